@@ -1,0 +1,1 @@
+"""The penps grammar, shipped as package data (``penps.lark``)."""

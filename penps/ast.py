@@ -1,0 +1,206 @@
+"""The abstract syntax tree: shaped like the source, frozen, a span on every node.
+
+Both front ends (the penps language in :mod:`penps.syntax`, PeP's ``.pep`` format in
+:mod:`penps.pep`) build these nodes; every later stage (:mod:`penps.check`,
+:mod:`penps.lower`) reads only these nodes, so the two formats share one meaning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .diagnostics import NOWHERE, Span
+
+# ---------------------------------------------------------------- expressions
+
+
+@dataclass(frozen=True)
+class Expr:
+    span: Span
+
+
+@dataclass(frozen=True)
+class Num(Expr):
+    value: float
+
+
+@dataclass(frozen=True)
+class Name(Expr):
+    """A reference to a variable, an enzyme or a parameter (resolved by the checker)."""
+
+    name: str
+
+
+@dataclass(frozen=True)
+class Unary(Expr):
+    op: str  # "-"
+    operand: Expr
+
+
+#: Binary operators of the expression language, from loosest to tightest binding:
+#: comparisons, additive, multiplicative, power.
+COMPARISONS = ("<", "<=", ">", ">=", "==", "!=")
+BINARY_OPS = COMPARISONS + ("+", "-", "*", "/", "^")
+
+
+@dataclass(frozen=True)
+class Binary(Expr):
+    op: str  # one of BINARY_OPS
+    left: Expr
+    right: Expr
+
+
+@dataclass(frozen=True)
+class Call(Expr):
+    func: str
+    args: tuple[Expr, ...]
+    func_span: Span = NOWHERE  # the span of the function name alone
+
+
+# ---------------------------------------------------------------- declarations
+
+
+@dataclass(frozen=True)
+class Target:
+    """One term ``c|v`` of a repartition protocol."""
+
+    coef: float
+    name: str
+    span: Span  # the whole term
+    name_span: Span = NOWHERE
+    coef_span: Span = NOWHERE
+
+
+@dataclass(frozen=True)
+class Program:
+    """``F -> c1|v1 + ...`` or, enzymatic, ``F [e ->] c1|v1 + ...``.
+
+    ``nonlocal_`` marks a program that may read and send to variables of any membrane
+    (PeP's global names); the locality checks skip it.
+    """
+
+    production: Expr
+    targets: tuple[Target, ...]
+    span: Span
+    enzyme: Name | None = None
+    nonlocal_: bool = False
+
+
+VAR = "var"
+ENZYME = "enzyme"
+
+
+@dataclass(frozen=True)
+class VarDecl:
+    """A variable or enzyme with its initial value (an expression over parameters)."""
+
+    name: str
+    kind: str  # VAR or ENZYME
+    init: Expr
+    span: Span
+
+
+AUTO = "auto"  # enzymatic if the membrane declares enzymes, else random
+RANDOM = "random"  # one program per step, chosen uniformly from a seeded generator
+PARALLEL = "parallel"  # all programs every step (a plain membrane only)
+
+
+@dataclass(frozen=True)
+class Membrane:
+    name: str
+    span: Span  # the whole block
+    name_span: Span
+    mode: str = AUTO
+    mode_span: Span = NOWHERE
+    decls: tuple[VarDecl, ...] = ()
+    programs: tuple[Program, ...] = ()
+    children: tuple[Membrane, ...] = ()
+
+
+@dataclass(frozen=True)
+class Param:
+    """A named constant that a user may override at load or run time without recompiling."""
+
+    name: str
+    value: float
+    span: Span
+
+
+@dataclass(frozen=True)
+class Host:
+    """The host interface: what a controller host writes, reads and restores each sample.
+
+    A sample runs ``steps`` steps if ``until`` is None, else steps until ``until`` is
+    non-zero (checked after each step), at most ``max_steps``.
+    """
+
+    span: Span
+    inputs: tuple[Name, ...] = ()
+    outputs: tuple[Name, ...] = ()
+    restore: tuple[Name, ...] = ()
+    steps: int = 1
+    until: Expr | None = None
+    steps_span: Span = NOWHERE
+
+
+@dataclass(frozen=True)
+class Comment:
+    """A source comment, kept so that converters can carry it over."""
+
+    text: str
+    span: Span
+
+
+@dataclass(frozen=True)
+class System:
+    """A whole model: parameters, the membrane tree rooted at the skin, the host interface.
+
+    ``layout`` fixes the order of value slots (variables and enzymes) when it is not
+    the declaration order of a pre-order walk of the tree (PeP lays variables out in the
+    order membrane blocks appear in the file). ``source_format`` is "penps" or "pep".
+    """
+
+    name: str
+    span: Span
+    skin: Membrane
+    params: tuple[Param, ...] = ()
+    host: Host | None = None
+    layout: tuple[str, ...] | None = None
+    source_format: str = "penps"
+    comments: tuple[Comment, ...] = field(default=(), compare=False)
+
+
+# ---------------------------------------------------------------- walking
+
+
+def membranes(system: System) -> list[Membrane]:
+    """All membranes in pre-order (skin first, children in declaration order)."""
+    out: list[Membrane] = []
+
+    def walk(m: Membrane) -> None:
+        out.append(m)
+        for c in m.children:
+            walk(c)
+
+    walk(system.skin)
+    return out
+
+
+def names_in(expr: Expr) -> list[Name]:
+    """Every name an expression reads, in left-to-right order (with repeats)."""
+    out: list[Name] = []
+
+    def walk(e: Expr) -> None:
+        if isinstance(e, Name):
+            out.append(e)
+        elif isinstance(e, Unary):
+            walk(e.operand)
+        elif isinstance(e, Binary):
+            walk(e.left)
+            walk(e.right)
+        elif isinstance(e, Call):
+            for a in e.args:
+                walk(a)
+
+    walk(expr)
+    return out

@@ -1,0 +1,97 @@
+"""Source spans and compiler diagnostics.
+
+Every stage that can find a fault in a model reports it as a :class:`Diagnostic`
+with a stable code and a :class:`Span`; :func:`render` prints it the way compilers do::
+
+    model.penps:12:9: error[E0101]: undeclared name `x_9`
+       12 |     x_9 + 1 -> 1|y;
+          |     ^^^
+       = note: declared names in membrane `m1`: x, y
+
+Codes are grouped: E00xx syntax, E01xx names and structure, E02xx programs,
+E03xx host interface, E04xx `.pep` import, W01xx warnings.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+ERROR = "error"
+WARNING = "warning"
+
+
+@dataclass(frozen=True)
+class Span:
+    """A region of a source file; lines and columns are 1-based, ``end_col`` exclusive."""
+
+    file: str
+    line: int
+    col: int
+    end_line: int
+    end_col: int
+
+    def __str__(self) -> str:
+        return f"{self.file}:{self.line}:{self.col}"
+
+
+#: A span for things that have no place in a source file (built in code, tests).
+NOWHERE = Span("<generated>", 0, 0, 0, 0)
+
+
+@dataclass(frozen=True)
+class Diagnostic:
+    severity: str  # ERROR or WARNING
+    code: str  # e.g. "E0101"
+    message: str
+    span: Span
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def is_error(self) -> bool:
+        return self.severity == ERROR
+
+
+def error(code: str, message: str, span: Span, *notes: str) -> Diagnostic:
+    return Diagnostic(ERROR, code, message, span, tuple(notes))
+
+
+def warning(code: str, message: str, span: Span, *notes: str) -> Diagnostic:
+    return Diagnostic(WARNING, code, message, span, tuple(notes))
+
+
+class CompileError(Exception):
+    """Raised by a stage when the model has errors; carries all of them."""
+
+    def __init__(self, diagnostics: Sequence[Diagnostic], sources: dict[str, str] | None = None):
+        self.diagnostics = tuple(diagnostics)
+        self.sources = dict(sources or {})
+        super().__init__(render_all(self.diagnostics, self.sources))
+
+
+def render(d: Diagnostic, source: str | None) -> str:
+    """Format one diagnostic with the source line and a caret under the place."""
+    out = [f"{d.span}: {d.severity}[{d.code}]: {d.message}"]
+    lines = source.splitlines() if source is not None else []
+    if 1 <= d.span.line <= len(lines):
+        text = lines[d.span.line - 1].expandtabs(4)
+        gutter = str(d.span.line)
+        pad = " " * len(gutter)
+        if d.span.end_line == d.span.line and d.span.end_col > d.span.col:
+            width = d.span.end_col - d.span.col
+        else:
+            width = 1
+        width = max(1, min(width, len(text) - d.span.col + 2))
+        out.append(f" {gutter} | {text}")
+        out.append(f" {pad} | {' ' * (d.span.col - 1)}{'^' * width}")
+    for note in d.notes:
+        out.append(f"   = note: {note}")
+    return "\n".join(out)
+
+
+def render_all(diagnostics: Iterable[Diagnostic], sources: dict[str, str]) -> str:
+    return "\n".join(render(d, sources.get(d.span.file)) for d in diagnostics)
+
+
+def sort_key(d: Diagnostic) -> tuple[str, int, int, str]:
+    return (d.span.file, d.span.line, d.span.col, d.code)

@@ -1,0 +1,132 @@
+"""The execution IR: shaped for running, not for reading.
+
+Every variable and enzyme is a numbered slot of one float64 state vector; parameters
+are numbered slots of a parameter vector; a program knows the slots its production
+function reads (which are exactly the slots it consumes), its gate slot, and its
+repartition as (slot, normalised weight) pairs computed once here. The reference
+interpreter (:mod:`penps.interp`) and the code generator (:mod:`penps.codegen`) read
+only this module's types. Built by :mod:`penps.lower` from a checked AST.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .diagnostics import Span
+
+# ---------------------------------------------------------------- expressions
+
+
+@dataclass(frozen=True)
+class IExpr:
+    pass
+
+
+@dataclass(frozen=True)
+class Const(IExpr):
+    value: float
+
+
+@dataclass(frozen=True)
+class Ref(IExpr):
+    """Read of a state slot (a variable or an enzyme)."""
+
+    slot: int
+
+
+@dataclass(frozen=True)
+class ParamRef(IExpr):
+    """Read of a parameter slot."""
+
+    index: int
+
+
+@dataclass(frozen=True)
+class Neg(IExpr):
+    operand: IExpr
+
+
+@dataclass(frozen=True)
+class Bin(IExpr):
+    op: str  # + - * / ^ < <= > >= == !=
+    left: IExpr
+    right: IExpr
+
+
+@dataclass(frozen=True)
+class Fn(IExpr):
+    func: str  # a key of penps.functions.FUNCTIONS
+    args: tuple[IExpr, ...]
+
+
+# ---------------------------------------------------------------- system
+
+ENZYMATIC = "enzymatic"  # every active program applies (membranes that declare enzymes)
+RANDOM = "random"  # one program per step, uniformly from the seeded generator
+PARALLEL = "parallel"  # every program applies
+
+
+@dataclass(frozen=True)
+class Slot:
+    index: int
+    name: str
+    kind: str  # "var" or "enzyme"
+    membrane: int
+    span: Span
+
+
+@dataclass(frozen=True)
+class Parameter:
+    index: int
+    name: str
+    default: float
+    span: Span
+
+
+@dataclass(frozen=True)
+class IRProgram:
+    index: int
+    membrane: int
+    production: IExpr
+    reads: tuple[int, ...]  # distinct slots F reads, first-appearance order; all consumed
+    enzyme: int | None  # gate slot; None for a plain program
+    repartition: tuple[tuple[int, float], ...]  # (slot, c_i / sum c), source order
+    span: Span
+    label: str  # e.g. "m1 program 2"
+
+
+@dataclass(frozen=True)
+class IRMembrane:
+    index: int
+    name: str
+    mode: str  # ENZYMATIC, RANDOM or PARALLEL
+    parent: int | None
+    programs: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class IRHost:
+    inputs: tuple[int, ...]
+    outputs: tuple[int, ...]
+    restore: tuple[int, ...]
+    max_steps: int  # the fixed count when ``until`` is None, else the upper bound
+    until: IExpr | None
+
+
+@dataclass(frozen=True)
+class IRSystem:
+    name: str
+    file: str
+    source_hash: str  # sha256 of the source text
+    slots: tuple[Slot, ...]
+    params: tuple[Parameter, ...]
+    init: tuple[IExpr, ...]  # initial value of each slot, over Const and ParamRef only
+    membranes: tuple[IRMembrane, ...]  # pre-order
+    programs: tuple[IRProgram, ...]  # membrane pre-order, then source order
+    host: IRHost | None
+
+    def slot(self, name: str) -> Slot:
+        for s in self.slots:
+            if s.name == name:
+                return s
+        raise KeyError(name)

@@ -1,0 +1,1 @@
+"""The wheeled-mobile-robot simulator and the paper's experiments."""
