@@ -1,0 +1,916 @@
+"""Read PeP's ``.pep`` files into the same AST the penps language produces.
+
+PeP (Python, 2016-2018) is the simulator most published ENPS robot controllers were
+written for. This front end accepts what PeP's own parser accepts (ENPS.md, last section:
+commas or spaces in lists, a trailing comma, ``- 2``, ``E`` before ``var``, a missing final
+``;``, statements over several lines, the same target twice) and reproduces PeP's meaning:
+
+- names are global: a program may read or send to any membrane's variables; exactly the
+  programs that rely on it get ``Program.nonlocal_`` (so a converted model marks only them);
+- PeP ranks every operator separately (``+`` < ``-`` < ``*`` < ``/`` < ``^`` < ``~``), so
+  ``^`` is left-associative and ``~`` (unary minus) binds tighter than ``^``;
+- two-argument functions take juxtaposed bracketed arguments: ``min((a) (b))``;
+- a membrane is enzymatic exactly when it declares ``E``; missing ``var0``/``E0`` values
+  are 0; variables are laid out as PeP lays them out (every membrane's ``var`` list in the
+  order the blocks appear in the file, then every membrane's ``E`` list in that order).
+
+PeP's bugs are not reproduced: what PeP would silently misread or crash on is reported
+as an error (codes E04xx, and the native E0101/E0205 where the fault is the same).
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib.resources
+import re
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lark import Lark, Token, Tree
+from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken
+
+from . import ast
+from .diagnostics import CompileError, Diagnostic, Span, error
+from .functions import FUNCTIONS
+
+__all__ = ["parse", "parse_file", "PEP_KEYWORDS", "function_prefix"]
+
+#: Words that PeP reads as statement keywords; a name spelled like one cannot be written
+#: everywhere a name goes, so :func:`penps.printer.to_pep` refuses them.
+PEP_KEYWORDS = frozenset({"H", "structure", "var", "E", "var0", "E0", "pr"})
+
+# Codes of this front end (E04xx), next to the native ones it reuses.
+E_SYNTAX = "E0001"  # as the native parser
+E_UNDECLARED = "E0101"  # as the native checker
+E_ZERO_SUM = "E0205"  # as the native checker
+E_NOT_IN_H = "E0401"  # a membrane block whose name is not in H
+E_NO_BLOCK = "E0402"  # a name in H with no block
+E_TWICE = "E0403"  # a name (variable, enzyme, membrane) declared twice
+E_TOO_MANY_INIT = "E0404"  # var0 / E0 longer than var / E
+E_STRUCTURE_H = "E0405"  # structure and H disagree
+E_STRUCTURE_SHAPE = "E0406"  # a membrane twice (or inside itself) in structure, bad closing label
+E_FUNC_PREFIX = "E0407"  # a name that starts with (or is) a function name
+E_SCI_NUMBER = "E0408"  # 1e3, .5, 2.: PeP does not read these as one number
+E_PLAIN_IN_ENZ = "E0409"  # a plain program in a membrane that declares E
+E_MINUS = "E0410"  # unary minus written `-` (PeP writes `~`)
+E_COMMA_ARGS = "E0411"  # min(a, b) (PeP writes min((a) (b)))
+E_COEF = "E0412"  # a coefficient that is not a whole number
+E_STMT_TWICE = "E0413"  # the same statement (var, E, var0, E0, H, structure) twice
+E_MISSING = "E0414"  # no H or no structure
+E_GATE = "E0415"  # a gate that is not an enzyme, or a gated program where no E is declared
+E_FUNCTION = "E0416"  # unknown function, wrong number of arguments
+E_CHAIN = "E0417"  # chained comparisons
+
+
+def function_prefix(name: str) -> str | None:
+    """The function name that ``name`` is or starts with, as PeP's tokenizer sees it.
+
+    PeP matches function names before identifiers, so ``cost`` reads as ``cos`` then ``t``.
+    Returns the longest such function name, or None for a name PeP reads whole.
+    """
+    best: str | None = None
+    for f in FUNCTIONS:
+        if name.startswith(f) and (best is None or len(f) > len(best)):
+            best = f
+    return best
+
+
+# ---------------------------------------------------------------- the parser
+
+_PARSER: Lark | None = None
+
+
+def _grammar_text() -> str:
+    try:
+        return importlib.resources.files("penps_grammar").joinpath("pep.lark").read_text("utf-8")
+    except (ModuleNotFoundError, FileNotFoundError, OSError):
+        return (Path(__file__).resolve().parent.parent / "grammar" / "pep.lark").read_text("utf-8")
+
+
+def _parser() -> Lark:
+    """The process-wide parser for ``.pep`` (built on first use; tables cached on disk)."""
+    global _PARSER
+    if _PARSER is None:
+        kwargs: dict[str, Any] = dict(
+            parser="lalr", lexer="contextual", propagate_positions=True, maybe_placeholders=False
+        )
+        text = _grammar_text()
+        try:
+            _PARSER = Lark(text, cache=True, **kwargs)
+        except OSError:
+            _PARSER = Lark(text, **kwargs)
+    return _PARSER
+
+
+_TOKEN_TEXT = {
+    "LBRACE": "`{`",
+    "RBRACE": "`}`",
+    "LPAR": "`(`",
+    "RPAR": "`)`",
+    "LSQB": "`[`",
+    "RSQB": "`]`",
+    "SEMICOLON": "`;`",
+    "COMMA": "`,`",
+    "EQUAL": "`=`",
+    "VBAR": "`|`",
+    "ARROW": "`->`",
+    "PLUS": "`+`",
+    "MINUS": "`-`",
+    "STAR": "`*`",
+    "SLASH": "`/`",
+    "CARET": "`^`",
+    "TILDE": "`~`",
+    "COMP_OP": "a comparison",
+    "NAME": "a name",
+    "NUMBER": "a number",
+    "BAD_NUMBER": "a number",
+    "$END": "end of file",
+}
+_EXPR_START = {"NAME", "NUMBER", "BAD_NUMBER", "LPAR", "TILDE", "MINUS"}
+_OPERATORS = {"PLUS", "MINUS", "STAR", "SLASH", "CARET", "COMP_OP"}
+
+
+def _describe_expected(expected: Iterable[str]) -> str:
+    exp = set(expected)
+    parts: list[str] = []
+    if _EXPR_START <= exp:
+        exp -= _EXPR_START
+        parts.append("an expression")
+    if exp & _OPERATORS and ("ARROW" in exp or "RPAR" in exp or "LSQB" in exp):
+        exp -= _OPERATORS
+        parts.append("an operator")
+    keywords = sorted(t for t in exp if t not in _TOKEN_TEXT and not t.startswith("__"))
+    for t in sorted(exp & set(_TOKEN_TEXT)):
+        if t in _OPERATORS:
+            continue
+        text = _TOKEN_TEXT[t]
+        if text not in parts:
+            parts.append(text)
+    for k in keywords:
+        parts.append(f"`{k.lower() if k != 'E' else k}`" if len(k) > 1 else f"`{k}`")
+    if not parts:
+        return "something else"
+    if len(parts) == 1:
+        return parts[0]
+    return ", ".join(parts[:-1]) + " or " + parts[-1]
+
+
+def _keyword_text(tok: Token) -> str:
+    """Describe a found token for a syntax error."""
+    if tok.type == "$END":
+        return "end of file"
+    if tok.type == "NAME":
+        return f"name `{tok}`"
+    if tok.type in ("NUMBER", "BAD_NUMBER"):
+        return f"number `{tok}`"
+    return f"`{tok}`"
+
+
+def _syntax_error(e: UnexpectedInput, file: str, text: str) -> Diagnostic:
+    line = getattr(e, "line", 1) or 1
+    col = getattr(e, "column", 1) or 1
+    if isinstance(e, UnexpectedCharacters):
+        ch = text[e.pos_in_stream] if e.pos_in_stream < len(text) else "?"
+        notes = []
+        if ch == "!":
+            notes.append("to compare, write `!=`")
+        shown = f"`{ch}`" if ch.isprintable() and ch != "`" else f"U+{ord(ch):04X}"
+        return error(
+            E_SYNTAX, f"unexpected character {shown}", Span(file, line, col, line, col + 1)
+        )
+    if isinstance(e, UnexpectedEOF):
+        lines = text.splitlines() or [""]
+        line, col = len(lines), len(lines[-1]) + 1
+        return error(
+            E_SYNTAX,
+            f"unexpected end of file; expected {_describe_expected(e.expected)}",
+            Span(file, line, col, line, col + 1),
+        )
+    assert isinstance(e, UnexpectedToken)
+    tok = e.token
+    expected = set(e.expected or ())
+    if tok.type == "$END":
+        lines = text.splitlines() or [""]
+        line, col = len(lines), len(lines[-1]) + 1
+        span = Span(file, line, col, line, col + 1)
+    else:
+        span = Span(file, tok.line, tok.column, tok.end_line, tok.end_column)
+    notes: list[str] = []
+    if "SEMICOLON" in expected and tok.type in ("NAME", "RBRACE") and tok.type != "$END":
+        notes.append("items of a block are separated by `;`")
+    if tok.type == "COMMA" and "RPAR" in expected:
+        notes.append("PeP writes two-argument functions with juxtaposed arguments: min((a) (b))")
+    if tok.type == "NUMBER" and "NAME" in expected and "VBAR" not in expected:
+        notes.append("a repartition term is written COEFFICIENT|NAME, e.g. 2|x")
+    return error(
+        E_SYNTAX,
+        f"unexpected {_keyword_text(tok)}; expected {_describe_expected(expected)}",
+        span,
+        *notes,
+    )
+
+
+# ---------------------------------------------------------------- the builder
+
+
+def _tok_span(file: str, tok: Token) -> Span:
+    return Span(file, tok.line, tok.column, tok.end_line or tok.line, tok.end_column or tok.column)
+
+
+def _tree_span(file: str, t: Tree) -> Span:
+    m = t.meta
+    if getattr(m, "empty", True):
+        return Span(file, 0, 0, 0, 0)
+    return Span(file, m.line, m.column, m.end_line, m.end_column)
+
+
+def _join(a: Span, b: Span) -> Span:
+    return Span(a.file, a.line, a.col, b.end_line, b.end_col)
+
+
+def _where(s: Span) -> str:
+    return f"{s.line}:{s.col}"
+
+
+@dataclass
+class _Block:
+    """One ``NAME = { ... }`` membrane block, as written."""
+
+    name: str
+    span: Span
+    name_span: Span
+    order: int  # position among the blocks of the file
+    vars: list[tuple[str, Span]] = field(default_factory=list)
+    enzymes: list[tuple[str, Span]] = field(default_factory=list)
+    declares_e: bool = False
+    var0: list[tuple[float, Span]] = field(default_factory=list)
+    e0: list[tuple[float, Span]] = field(default_factory=list)
+    programs: list[Tree] = field(default_factory=list)
+    seen: dict[str, Span] = field(default_factory=dict)  # statement kind -> first place
+
+
+class _Builder:
+    def __init__(self, file: str):
+        self.file = file
+        self.diags: list[Diagnostic] = []
+
+    # -- helpers
+
+    def err(self, code: str, message: str, span: Span, *notes: str) -> None:
+        self.diags.append(error(code, message, span, *notes))
+
+    def tspan(self, node: Tree | Token) -> Span:
+        if isinstance(node, Token):
+            return _tok_span(self.file, node)
+        return _tree_span(self.file, node)
+
+    def number(self, t: Tree) -> tuple[float, Span]:
+        tok = t.children[0]
+        span = self.tspan(tok)
+        text = str(tok)
+        if tok.type == "BAD_NUMBER":
+            self.bad_number(text, span)
+            try:
+                return float(text), span
+            except ValueError:
+                return 0.0, span
+        return float(text), span
+
+    def bad_number(self, text: str, span: Span) -> None:
+        lower = text.lower()
+        if "e" in lower:
+            mantissa = text[: lower.index("e")] or "0"
+            try:
+                value = float(text)
+                plain = _plain_decimal(value)
+                hint = f"write it out: `{plain}`"
+            except (ValueError, OverflowError):
+                hint = "write the number out in full"
+            self.err(
+                E_SCI_NUMBER,
+                f"PeP does not read `{text}` as one number (it reads `{mantissa}` and then "
+                f"the name `{text[len(mantissa) :]}`)",
+                span,
+                hint,
+            )
+        elif text.startswith("."):
+            self.err(
+                E_SCI_NUMBER,
+                f"PeP does not read `{text}` as a number",
+                span,
+                f"write `0{text}`",
+            )
+        else:
+            self.err(
+                E_SCI_NUMBER,
+                f"PeP does not read `{text}` as a number",
+                span,
+                f"write `{text}0` or `{text[:-1]}`",
+            )
+
+    # -- names PeP's tokenizer would split
+
+    def check_identifiers(self, tree: Tree, call_names: set[int]) -> None:
+        """Report every name that is, or starts with, a function name (once per name)."""
+        places: dict[str, list[Token]] = {}
+        for tok in tree.scan_values(lambda v: isinstance(v, Token) and v.type == "NAME"):
+            if id(tok) in call_names:
+                continue
+            if function_prefix(str(tok)) is not None:
+                places.setdefault(str(tok), []).append(tok)
+        for name, toks in places.items():
+            f = function_prefix(name)
+            assert f is not None
+            first = toks[0]
+            more = [f"also used at {_where(self.tspan(t))}" for t in toks[1:4]]
+            if len(toks) > 4:
+                more.append(f"and {len(toks) - 4} more places")
+            if name == f:
+                self.err(
+                    E_FUNC_PREFIX,
+                    f"`{name}` is a function name; PeP cannot use it as a name",
+                    self.tspan(first),
+                    "rename it",
+                    *more,
+                )
+            else:
+                self.err(
+                    E_FUNC_PREFIX,
+                    f"`{name}` starts with the function name `{f}`: PeP reads it as `{f}` "
+                    f"followed by `{name[len(f) :]}`",
+                    self.tspan(first),
+                    f"rename it so that it does not start with `{f}`",
+                    *more,
+                )
+
+    # -- expressions
+
+    def expr(self, t: Tree | Token) -> ast.Expr:
+        if isinstance(t, Token):  # every expression rule makes a tree; defensive only
+            return ast.Name(self.tspan(t), str(t))
+        d = t.data
+        span = self.tspan(t)
+        if d == "number":
+            value, nspan = self.number(t)
+            return ast.Num(nspan, value)
+        if d == "name":
+            return ast.Name(span, str(t.children[0]))
+        if d == "neg":
+            return ast.Unary(span, "-", self.expr(t.children[1]))
+        if d == "minus_neg":
+            minus = t.children[0]
+            self.err(
+                E_MINUS,
+                "PeP has no unary `-`; it writes unary minus as `~`",
+                self.tspan(minus),
+                "write `~x` for minus x (it binds tighter than `^`: ~2^2 = 4)",
+            )
+            return ast.Unary(span, "-", self.expr(t.children[1]))
+        if d == "binary":
+            left, op, right = t.children
+            return ast.Binary(span, str(op), self.expr(left), self.expr(right))
+        if d == "compare":
+            parts = t.children
+            if len(parts) > 3:
+                self.err(
+                    E_CHAIN,
+                    "comparisons cannot be chained; add parentheses",
+                    self.tspan(parts[3]),
+                    "PeP ranks `==` below `!=` below `<` ..., which no reader expects",
+                )
+            return ast.Binary(span, str(parts[1]), self.expr(parts[0]), self.expr(parts[2]))
+        if d in ("call", "juxtaposed_call", "comma_call", "empty_call"):
+            fname = t.children[0]
+            rest = t.children[1:]
+            if d == "juxtaposed_call":
+                args = tuple(self.expr(g.children[0]) for g in rest)
+            else:
+                args = tuple(self.expr(a) for a in rest)
+            self.check_call(str(fname), self.tspan(fname), len(args), d, span)
+            return ast.Call(span, str(fname), args, func_span=self.tspan(fname))
+        if d == "group":
+            return self.expr(t.children[0])
+        raise AssertionError(f"unknown expression node {d}")
+
+    def check_call(self, name: str, fspan: Span, n: int, kind: str, span: Span) -> None:
+        f = FUNCTIONS.get(name)
+        if f is None:
+            close = difflib.get_close_matches(name, list(FUNCTIONS), n=1)
+            notes = [f"did you mean `{close[0]}`?"] if close else []
+            notes.append("functions: " + ", ".join(FUNCTIONS))
+            self.err(E_FUNCTION, f"unknown function `{name}`", fspan, *notes)
+            return
+        if kind == "comma_call":
+            self.err(
+                E_COMMA_ARGS,
+                f"PeP writes the arguments of `{name}` juxtaposed, each in brackets, "
+                "not separated by commas",
+                span,
+                f"write {name}((a) (b))",
+            )
+            return
+        if not f.accepts(n):
+            example = f" (written {name}((a) (b)))" if f.min_args >= 2 else ""
+            self.err(
+                E_FUNCTION,
+                f"`{name}` takes {f.arity_text()}{example}, not {n}",
+                span,
+            )
+
+    # -- the file
+
+    def system(self, tree: Tree) -> tuple[ast.System | None, list[Diagnostic]]:
+        name_tok = tree.children[0]
+        items = tree.children[1]
+
+        call_names = {
+            id(t.children[0])
+            for t in tree.iter_subtrees()
+            if t.data in ("call", "juxtaposed_call", "comma_call", "empty_call")
+        }
+        self.check_identifiers(tree, call_names)
+
+        h_items: list[tuple[str, Span]] = []
+        h_span: Span | None = None
+        structure: Tree | None = None
+        blocks: list[_Block] = []
+        block_by_name: dict[str, _Block] = {}
+
+        for item in items.children:
+            if not isinstance(item, Tree):
+                continue
+            if item.data == "h_decl":
+                if h_span is not None:
+                    self.err(
+                        E_STMT_TWICE,
+                        "`H` is given twice",
+                        self.tspan(item),
+                        f"the first `H` is at {_where(h_span)}",
+                    )
+                    continue
+                h_span = self.tspan(item)
+                seen_h: dict[str, Span] = {}
+                for tok in item.children[0].children:
+                    s = self.tspan(tok)
+                    if str(tok) in seen_h:
+                        self.err(
+                            E_TWICE,
+                            f"membrane `{tok}` is named twice in `H`",
+                            s,
+                            f"first named at {_where(seen_h[str(tok)])}",
+                        )
+                        continue
+                    seen_h[str(tok)] = s
+                    h_items.append((str(tok), s))
+            elif item.data == "structure":
+                if structure is not None:
+                    self.err(
+                        E_STMT_TWICE,
+                        "`structure` is given twice",
+                        self.tspan(item),
+                        f"the first `structure` is at {_where(self.tspan(structure))}",
+                    )
+                    continue
+                structure = item
+            elif item.data == "membrane_block":
+                b = self.block(item, len(blocks))
+                if b.name in block_by_name:
+                    self.err(
+                        E_TWICE,
+                        f"membrane `{b.name}` is defined twice",
+                        b.name_span,
+                        f"first defined at {_where(block_by_name[b.name].name_span)}",
+                    )
+                    continue
+                block_by_name[b.name] = b
+                blocks.append(b)
+
+        sys_span = self.tspan(tree)
+        if h_span is None:
+            self.err(
+                E_MISSING,
+                "the system has no `H` (the list of membrane names)",
+                self.tspan(name_tok),
+                "add e.g. `H = {m1, m2};`",
+            )
+        h_names = {n for n, _ in h_items}
+        if h_span is not None:
+            for b in blocks:
+                if b.name not in h_names:
+                    close = difflib.get_close_matches(b.name, list(h_names), n=1)
+                    notes = [f"did you mean `{close[0]}`?"] if close else []
+                    notes.append("H = {" + ", ".join(n for n, _ in h_items) + "}")
+                    self.err(
+                        E_NOT_IN_H,
+                        f"membrane block `{b.name}` is not named in `H`",
+                        b.name_span,
+                        *notes,
+                    )
+            for n, s in h_items:
+                if n not in block_by_name:
+                    self.err(
+                        E_NO_BLOCK,
+                        f"membrane `{n}` is named in `H` but has no block",
+                        s,
+                        f"add `{n} = {{ var = {{...}}; ... }};`",
+                    )
+
+        # the membrane tree
+        children: dict[str, list[str]] = {}
+        parent: dict[str, str | None] = {}
+        root: str | None = None
+        if structure is None:
+            self.err(
+                E_MISSING,
+                "the system has no `structure` (the membrane tree)",
+                self.tspan(name_tok),
+                "add e.g. `structure = [m1 [m2 ]m2 ]m1;`",
+            )
+        else:
+            root = self.structure(structure, h_items, children, parent)
+
+        # declarations: every name once in the whole system
+        declared: dict[str, tuple[str, str, Span]] = {}  # name -> (kind, membrane, span)
+        for b in blocks:
+            for kind, names in ((ast.VAR, b.vars), (ast.ENZYME, b.enzymes)):
+                for n, s in names:
+                    if n in declared:
+                        k0, m0, s0 = declared[n]
+                        what = "variable" if k0 == ast.VAR else "enzyme"
+                        self.err(
+                            E_TWICE,
+                            f"`{n}` is declared twice",
+                            s,
+                            f"first declared as {what} of membrane `{m0}` at {_where(s0)}",
+                            "PeP's names are global: every variable and enzyme needs its own name",
+                        )
+                        continue
+                    declared[n] = (kind, b.name, s)
+            for label, inits, names, what in (
+                ("var0", b.var0, b.vars, "var"),
+                ("E0", b.e0, b.enzymes, "E"),
+            ):
+                if len(inits) > len(names):
+                    extra = inits[len(names)]
+                    self.err(
+                        E_TOO_MANY_INIT,
+                        f"`{label}` of membrane `{b.name}` gives {len(inits)} values but "
+                        f"`{what}` declares {len(names)}",
+                        extra[1],
+                        f"values are matched to `{what}` by position; this one has no "
+                        "name to go to",
+                    )
+
+        # programs
+        membranes_programs: dict[str, list[ast.Program]] = {}
+        for b in blocks:
+            own = {n for n, _ in b.vars} | {n for n, _ in b.enzymes}
+            near = set(own)
+            p = parent.get(b.name)
+            near_blocks = [c for c in children.get(b.name, [])] + ([p] if p else [])
+            for nb in near_blocks:
+                blk = block_by_name.get(nb)
+                if blk is not None:
+                    near |= {n for n, _ in blk.vars} | {n for n, _ in blk.enzymes}
+            progs = []
+            for pt in b.programs:
+                prog = self.program(pt, b, declared, own, near)
+                if prog is not None:
+                    progs.append(prog)
+            membranes_programs[b.name] = progs
+
+        if self.diags:
+            return None, self.diags
+        assert root is not None
+
+        def build(name: str) -> ast.Membrane:
+            b = block_by_name[name]
+            decls: list[ast.VarDecl] = []
+            for kind, names, inits in ((ast.VAR, b.vars, b.var0), (ast.ENZYME, b.enzymes, b.e0)):
+                for i, (n, s) in enumerate(names):
+                    init = ast.Num(inits[i][1], inits[i][0]) if i < len(inits) else ast.Num(s, 0.0)
+                    decls.append(ast.VarDecl(n, kind, init, s))
+            decls.sort(key=lambda d: (d.span.line, d.span.col))
+            return ast.Membrane(
+                name=name,
+                span=b.span,
+                name_span=b.name_span,
+                mode=ast.AUTO,
+                decls=tuple(decls),
+                programs=tuple(membranes_programs[name]),
+                children=tuple(build(c) for c in children.get(name, [])),
+            )
+
+        skin = build(root)
+        layout = [n for b in blocks for n, _ in b.vars] + [n for b in blocks for n, _ in b.enzymes]
+        return (
+            ast.System(
+                name=str(name_tok),
+                span=sys_span,
+                skin=skin,
+                layout=tuple(layout),
+                source_format="pep",
+            ),
+            [],
+        )
+
+    def structure(
+        self,
+        st: Tree,
+        h_items: list[tuple[str, Span]],
+        children: dict[str, list[str]],
+        parent: dict[str, str | None],
+    ) -> str | None:
+        """Read ``[m1 [m2 ]m2 ]m1`` into ``children``/``parent``; returns the root's name."""
+        h_names = {n for n, _ in h_items}
+        where: dict[str, Span] = {}
+        tree = st.children[0]
+
+        def walk(t: Tree, up: str | None, path: list[str]) -> None:
+            open_tok, *subs, close_tok = t.children
+            name = str(open_tok)
+            s = self.tspan(open_tok)
+            if str(close_tok) != name:
+                self.err(
+                    E_STRUCTURE_SHAPE,
+                    f"`]{close_tok}` closes `[{name}`",
+                    self.tspan(close_tok),
+                    f"`[{name}` opened at {_where(s)}; close it with `]{name}`",
+                )
+            if h_items and name not in h_names:
+                self.err(
+                    E_STRUCTURE_H,
+                    f"`structure` names membrane `{name}`, which is not in `H`",
+                    s,
+                    "H = {" + ", ".join(n for n, _ in h_items) + "}",
+                )
+            if name in path:
+                self.err(
+                    E_STRUCTURE_SHAPE,
+                    f"membrane `{name}` is placed inside itself in `structure`",
+                    s,
+                    f"`[{name}` first opened at {_where(where[name])}",
+                )
+                return
+            if name in where:
+                self.err(
+                    E_STRUCTURE_SHAPE,
+                    f"membrane `{name}` appears twice in `structure`",
+                    s,
+                    f"first placed at {_where(where[name])}; a membrane has one place",
+                )
+                return
+            where[name] = s
+            parent[name] = up
+            children.setdefault(name, [])
+            if up is not None:
+                children[up].append(name)
+            for sub in subs:
+                walk(sub, name, path + [name])
+
+        walk(tree, None, [])
+        for n, s in h_items:
+            if n not in where:
+                self.err(
+                    E_STRUCTURE_H,
+                    f"membrane `{n}` is in `H` but not in `structure`",
+                    s,
+                    "place it in the tree, e.g. [m1 [" + n + " ]" + n + " ]m1",
+                )
+        return str(tree.children[0])
+
+    def block(self, t: Tree, order: int) -> _Block:
+        name_tok, mitems = t.children
+        b = _Block(str(name_tok), self.tspan(t), self.tspan(name_tok), order)
+        for item in mitems.children:
+            if not isinstance(item, Tree):
+                continue
+            kind = item.data
+            if kind == "program":
+                b.programs.append(item)
+                continue
+            label = {"var_decl": "var", "enzyme_decl": "E", "var0": "var0", "e0": "E0"}[kind]
+            s = self.tspan(item)
+            if label in b.seen:
+                self.err(
+                    E_STMT_TWICE,
+                    f"`{label}` is given twice in membrane `{b.name}`",
+                    s,
+                    f"the first `{label}` is at {_where(b.seen[label])}; "
+                    "list everything in one statement",
+                )
+                continue
+            b.seen[label] = s
+            if kind in ("var_decl", "enzyme_decl"):
+                names = [(str(tok), self.tspan(tok)) for tok in item.children[0].children]
+                if kind == "var_decl":
+                    b.vars = names
+                else:
+                    b.enzymes = names
+                    b.declares_e = True
+            else:
+                values = [self.signed(sg) for sg in item.children[0].children]
+                if kind == "var0":
+                    b.var0 = values
+                else:
+                    b.e0 = values
+        return b
+
+    def signed(self, t: Tree) -> tuple[float, Span]:
+        if len(t.children) == 2:
+            minus, num = t.children
+            value, s = self.number(num)
+            return -value, _join(self.tspan(minus), s)
+        return self.number(t.children[0])
+
+    def program(
+        self,
+        t: Tree,
+        b: _Block,
+        declared: dict[str, tuple[str, str, Span]],
+        own: set[str],
+        near: set[str],
+    ) -> ast.Program | None:
+        expr_tree, arrow, dist = t.children
+        span = self.tspan(t)
+        production = self.expr(expr_tree)
+        enzyme: ast.Name | None = None
+        if arrow.data == "enzyme_arrow":
+            etok = arrow.children[0]
+            enzyme = ast.Name(self.tspan(etok), str(etok))
+
+        targets: list[ast.Target] = []
+        total = 0.0
+        for term in dist.children:
+            if not isinstance(term, Tree):
+                continue
+            num, name_tok = term.children
+            coef, cspan = self.number(num)
+            text = str(num.children[0])
+            if num.children[0].type == "NUMBER" and "." in text:
+                self.err(
+                    E_COEF,
+                    f"PeP's coefficients are whole numbers, not `{text}`",
+                    cspan,
+                    "scale all the coefficients of this program to whole numbers "
+                    "(only their ratios matter)",
+                )
+            total += coef
+            targets.append(
+                ast.Target(
+                    coef=coef,
+                    name=str(name_tok),
+                    span=self.tspan(term),
+                    name_span=self.tspan(name_tok),
+                    coef_span=cspan,
+                )
+            )
+        if targets and total == 0.0:
+            self.err(
+                E_ZERO_SUM,
+                "the coefficients of this repartition add up to 0",
+                self.tspan(dist),
+                "each target gets c/(sum of c) of the production; give at least one "
+                "coefficient a positive value",
+            )
+
+        # mode: a membrane is enzymatic exactly when it declares E
+        if b.declares_e and enzyme is None:
+            self.err(
+                E_PLAIN_IN_ENZ,
+                f"a program without an enzyme in membrane `{b.name}`, which declares `E`",
+                span,
+                "PeP crashes on this; give it an enzyme, `[e ->]`, or move it to a "
+                "membrane without `E`",
+            )
+        if enzyme is not None and not b.declares_e:
+            self.err(
+                E_GATE,
+                f"an enzymatic program in membrane `{b.name}`, which declares no `E`",
+                enzyme.span,
+                "PeP makes a membrane enzymatic by declaring `E`; add `E = {...};` to it",
+            )
+        elif enzyme is not None and b.declares_e and not b.enzymes:
+            self.err(
+                E_GATE,
+                f"membrane `{b.name}` declares an empty `E` but has enzymatic programs",
+                enzyme.span,
+                "declare its enzymes in its own `E` list",
+            )
+
+        # names: declared somewhere (PeP's names are global)
+        reads = ast.names_in(production)
+        for n in reads:
+            self.check_declared(n.name, n.span, declared, "name")
+        for tg in targets:
+            self.check_declared(tg.name, tg.name_span, declared, "target")
+        if enzyme is not None and self.check_declared(enzyme.name, enzyme.span, declared, "enzyme"):
+            kind, m, _ = declared[enzyme.name]
+            if kind != ast.ENZYME:
+                self.err(
+                    E_GATE,
+                    f"`{enzyme.name}` gates this program but is a variable of membrane `{m}`, "
+                    "not an enzyme",
+                    enzyme.span,
+                    "declare it in the `E` list of its membrane",
+                )
+
+        # global names: mark exactly the programs that go beyond the native locality
+        nonlocal_ = (
+            any(n.name not in own for n in reads)
+            or any(tg.name not in near for tg in targets)
+            or (enzyme is not None and enzyme.name not in own)
+        )
+        return ast.Program(
+            production=production,
+            targets=tuple(targets),
+            span=span,
+            enzyme=enzyme,
+            nonlocal_=nonlocal_,
+        )
+
+    def check_declared(
+        self, name: str, span: Span, declared: dict[str, tuple[str, str, Span]], what: str
+    ) -> bool:
+        if name in declared:
+            return True
+        if function_prefix(name) is not None:
+            return False  # already reported as a name PeP would split
+        close = difflib.get_close_matches(name, list(declared), n=1)
+        notes = [f"did you mean `{close[0]}`?"] if close else []
+        notes.append("PeP's names are global: declare it in the `var` or `E` list of a membrane")
+        self.err(E_UNDECLARED, f"undeclared {what} `{name}`", span, *notes)
+        return False
+
+
+def _plain_decimal(value: float) -> str:
+    """A float as PeP can read it: digits, optionally one dot and digits (no exponent)."""
+    from decimal import Decimal
+
+    text = format(Decimal(repr(float(value))), "f")
+    if "." in text:
+        text = text.rstrip("0").rstrip(".")
+    return text
+
+
+# ---------------------------------------------------------------- public API
+
+
+def parse(text: str, filename: str = "<string>") -> ast.System:
+    """Parse one ``.pep`` file's text into the AST (``source_format="pep"``).
+
+    Raises :class:`~penps.diagnostics.CompileError` with every error found (a syntax
+    error stops the file at its first one; every other fault is collected), sorted by
+    place, with ``text`` as the source for rendering.
+    """
+    try:
+        tree = _parser().parse(text)
+    except UnexpectedInput as e:
+        raise CompileError([_syntax_error(e, filename, text)], {filename: text}) from None
+    builder = _Builder(filename)
+    system, diags = builder.system(tree)
+    if diags or system is None:
+        raise CompileError(
+            sorted(diags, key=lambda d: (d.span.line, d.span.col, d.code)), {filename: text}
+        )
+    kept = tuple(_comments(text, filename))
+    return ast.System(
+        name=system.name,
+        span=system.span,
+        skin=system.skin,
+        params=(),
+        host=None,
+        layout=system.layout,
+        source_format="pep",
+        comments=kept,
+    )
+
+
+_COMMENT_RX = re.compile(r"#[^\n]*")
+
+
+def _comments(text: str, file: str) -> list[ast.Comment]:
+    """Every comment of the file (the grammar skips them; converters carry them over).
+
+    The format has no strings, so every `#` starts a comment and a plain scan is exact.
+    """
+    out = []
+    for m in _COMMENT_RX.finditer(text):
+        pos = m.start()
+        line = text.count("\n", 0, pos) + 1
+        col = pos - (text.rfind("\n", 0, pos) + 1) + 1
+        out.append(ast.Comment(m.group(0), Span(file, line, col, line, col + len(m.group(0)))))
+    return out
+
+
+def parse_file(path: str | Path) -> tuple[ast.System, str]:
+    """Read and parse a ``.pep`` file; returns the system and the source text.
+
+    Raises :class:`OSError` / :class:`UnicodeDecodeError` for unreadable files and
+    :class:`~penps.diagnostics.CompileError` for a bad model.
+    """
+    p = Path(path)
+    text = p.read_text(encoding="utf-8")
+    return parse(text, str(path)), text
