@@ -1,0 +1,541 @@
+"""The reference interpreter: the executable specification of one ENPS step.
+
+Written straight from ``docs/semantics.md`` (and ENPS.md), for clarity rather than speed.
+It runs over the very buffers of the compiled-kernel contract (``buf`` float64, ``ibuf``
+uint64, layout in :class:`Layout`), so that a :class:`penps.runtime.System` can switch
+engines and the compiled code (:mod:`penps.codegen`) can be tested against it trace for
+trace. The compiled code performs the same floating-point operations in the same order.
+
+One step, all on start-of-step values:
+1. choose: per membrane in pre-order; ENZYMATIC and PARALLEL membranes take all their
+   programs, a RANDOM membrane with programs draws one (one splitmix64 draw); a gated
+   program is then active only if its enzyme > min(values its F reads) (or F reads none);
+2. produce: F of every active program, in program order;
+3. consume: every slot read by an active program's F becomes 0 (once);
+4. distribute: each active program adds w_i * F to target i, program order, source order.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import ir
+from .diagnostics import Span
+from .functions import FUNCTIONS, DomainError
+
+# ---------------------------------------------------------------- buffers
+
+#: ibuf indices (see the kernel contract in the docs).
+IB_RNG = 0  # splitmix64 state
+IB_ERROR = 1  # 0 = no error, else 1 + program index (n_programs + 1: halting condition)
+IB_ERROR_STEP = 2  # the step (1-based since reset) that failed
+IB_ERROR_KIND = 3  # one of the *_KIND codes below
+IB_STEPS = 4  # steps run since reset
+IB_LAST_STEPS = 5  # steps run by the last sample
+IB_HALTED = 6  # 1 if the last sample stopped because its halting condition held
+IBUF_LEN = 8
+
+DIVISION_KIND = 1
+DOMAIN_KIND = 2
+NONFINITE_KIND = 3
+KIND_TEXT = {
+    DIVISION_KIND: "division by zero",
+    DOMAIN_KIND: "domain error",
+    NONFINITE_KIND: "non-finite value",
+}
+
+MASK64 = (1 << 64) - 1
+SPLITMIX_GAMMA = 0x9E3779B97F4A7C15
+SPLITMIX_M1 = 0xBF58476D1CE4E5B9
+SPLITMIX_M2 = 0x94D049BB133111EB
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Offsets into ``buf``: [state | initial values | params | workspace]."""
+
+    n_slots: int
+    n_params: int
+    n_programs: int
+
+    @property
+    def x0_offset(self) -> int:
+        return self.n_slots
+
+    @property
+    def param_offset(self) -> int:
+        return 2 * self.n_slots
+
+    @property
+    def work_offset(self) -> int:
+        return 2 * self.n_slots + self.n_params
+
+    @property
+    def buf_len(self) -> int:
+        # workspace: the production value of each program at its last application, then
+        # the last value of the halting condition
+        return self.work_offset + self.n_programs + 1
+
+    @staticmethod
+    def of(system: ir.IRSystem) -> Layout:
+        return Layout(len(system.slots), len(system.params), len(system.programs))
+
+
+def splitmix64(state: int) -> tuple[int, int]:
+    """One splitmix64 draw: (new state, 64-bit output)."""
+    state = (state + SPLITMIX_GAMMA) & MASK64
+    z = state
+    z = ((z ^ (z >> 30)) * SPLITMIX_M1) & MASK64
+    z = ((z ^ (z >> 27)) * SPLITMIX_M2) & MASK64
+    return state, z ^ (z >> 31)
+
+
+def draw_index(state: int, n: int) -> tuple[int, int]:
+    """A uniform index in [0, n): (new state, index), index = int(u * n), u in [0, 1)."""
+    state, z = splitmix64(state)
+    u = float(z >> 11) * 2.0**-53
+    return state, int(u * n)
+
+
+# ---------------------------------------------------------------- errors
+
+
+class PenpsRuntimeError(ArithmeticError):
+    """A runtime error in a model: names the program, its place, the step and the values read."""
+
+    def __init__(
+        self,
+        kind: int,
+        detail: str,
+        where: str,
+        span: Span | None,
+        step: int,
+        values: Sequence[tuple[str, float]],
+    ):
+        self.kind = kind
+        self.detail = detail
+        self.where = where
+        self.span = span
+        self.step = step
+        self.values = tuple(values)
+        place = f"{span}: " if span is not None and span.line > 0 else ""
+        vals = ", ".join(f"{n}={v!r}" for n, v in self.values) or "no values"
+        when = f"at step {step}" if step > 0 else "at reset"
+        super().__init__(
+            f"{place}runtime error: {KIND_TEXT.get(kind, 'error')} in {where} {when}: "
+            f"{detail} (values read: {vals})"
+        )
+
+
+class _Fault(Exception):
+    """Raised inside evaluation; turned into a PenpsRuntimeError with context by the caller."""
+
+    def __init__(self, kind: int, detail: str):
+        super().__init__(detail)
+        self.kind = kind
+        self.detail = detail
+
+
+# ---------------------------------------------------------------- expressions
+
+_DEG = math.pi / 180.0
+
+
+def _np1(f: Callable[[np.float64], np.float64]) -> Callable[..., float]:
+    def g(*xs: float) -> float:
+        with np.errstate(all="ignore"):
+            return float(f(*(np.float64(v) for v in xs)))
+
+    return g
+
+
+# IEEE results for arguments where the Python implementation raises (overflow, nan/inf
+# arguments, or, in ieee mode, out-of-domain values). Only reached for special values.
+_IEEE: dict[str, Callable[..., float]] = {
+    "sin": _np1(np.sin),
+    "cos": _np1(np.cos),
+    "tan": _np1(np.tan),
+    "asin": _np1(np.arcsin),
+    "acos": _np1(np.arccos),
+    "atan": _np1(np.arctan),
+    "atan2": _np1(np.arctan2),
+    "sinh": _np1(np.sinh),
+    "cosh": _np1(np.cosh),
+    "tanh": _np1(np.tanh),
+    "exp": _np1(np.exp),
+    "log": _np1(np.log),
+    "log10": _np1(np.log10),
+    "log2": _np1(np.log2),
+    "sqrt": _np1(np.sqrt),
+    "abs": _np1(np.abs),
+    "floor": _np1(np.floor),
+    "ceil": _np1(np.ceil),
+    "cot": _np1(lambda x: 1.0 / np.tan(x)),
+    "acot": _np1(lambda x: math.pi / 2.0 - np.arctan(x)),
+    "sind": _np1(lambda x: np.sin(x * _DEG)),
+    "cosd": _np1(lambda x: np.cos(x * _DEG)),
+    "tand": _np1(lambda x: np.tan(x * _DEG)),
+    "cotd": _np1(lambda x: 1.0 / np.tan(x * _DEG)),
+    "asind": _np1(lambda x: np.arcsin(x) / _DEG),
+    "acosd": _np1(lambda x: np.arccos(x) / _DEG),
+    "atand": _np1(lambda x: np.arctan(x) / _DEG),
+    "acotd": _np1(lambda x: (math.pi / 2.0 - np.arctan(x)) / _DEG),
+    "atan2d": _np1(lambda y, x: np.arctan2(y, x) / _DEG),
+}
+
+
+def call_function(name: str, args: Sequence[float], ieee: bool) -> float:
+    """Apply a function of the expression language with penps's error rules."""
+    f = FUNCTIONS[name]
+    try:
+        return float(f.impl(*args))
+    except DomainError as e:
+        if not ieee:
+            raise _Fault(DOMAIN_KIND, str(e)) from None
+        return _IEEE[name](*args)
+    except (OverflowError, ValueError):
+        # math raises on overflow and on inf/nan arguments; IEEE gives inf or nan and the
+        # production's finiteness check decides
+        return _IEEE[name](*args)
+
+
+def _is_integral(b: float) -> bool:
+    # the compiled code tests ``b == floor(b)``: true for +-inf, false for nan
+    if math.isinf(b):
+        return True
+    return b == b and b == math.floor(b)
+
+
+def power(a: float, b: float, ieee: bool) -> float:
+    """``a ^ b``: 0 to a negative power is a division by zero, a negative base needs an
+    integer exponent; otherwise the C library's pow."""
+    if not ieee:
+        if a == 0.0 and b < 0.0:
+            raise _Fault(DIVISION_KIND, f"0 raised to a negative power ({a!r} ^ {b!r})")
+        if a < 0.0 and not _is_integral(b):
+            raise _Fault(DOMAIN_KIND, f"negative base with a non-integer exponent ({a!r} ^ {b!r})")
+    try:
+        return math.pow(a, b)
+    except (OverflowError, ValueError):
+        with np.errstate(all="ignore"):
+            return float(np.power(np.float64(a), np.float64(b)))
+
+
+def divide(a: float, b: float, ieee: bool) -> float:
+    """``a / b``; dividing by zero is an error unless ``ieee``."""
+    if b == 0.0:
+        if not ieee:
+            raise _Fault(DIVISION_KIND, f"division by zero ({a!r} / {b!r})")
+        with np.errstate(all="ignore"):
+            return float(np.float64(a) / np.float64(b))
+    return a / b
+
+
+def evaluate(e: ir.IExpr, x: Sequence[float], p: Sequence[float], ieee: bool) -> float:
+    """Evaluate an IR expression on state values ``x`` and parameter values ``p``."""
+    if isinstance(e, ir.Const):
+        return e.value
+    if isinstance(e, ir.Ref):
+        return x[e.slot]
+    if isinstance(e, ir.ParamRef):
+        return p[e.index]
+    if isinstance(e, ir.Neg):
+        return -evaluate(e.operand, x, p, ieee)
+    if isinstance(e, ir.Bin):
+        a = evaluate(e.left, x, p, ieee)
+        b = evaluate(e.right, x, p, ieee)
+        op = e.op
+        if op == "+":
+            return a + b
+        if op == "-":
+            return a - b
+        if op == "*":
+            return a * b
+        if op == "/":
+            return divide(a, b, ieee)
+        if op == "^":
+            return power(a, b, ieee)
+        if op == "<":
+            return 1.0 if a < b else 0.0
+        if op == "<=":
+            return 1.0 if a <= b else 0.0
+        if op == ">":
+            return 1.0 if a > b else 0.0
+        if op == ">=":
+            return 1.0 if a >= b else 0.0
+        if op == "==":
+            return 1.0 if a == b else 0.0
+        if op == "!=":
+            return 1.0 if a != b else 0.0
+        raise ValueError(f"unknown operator {op!r}")
+    if isinstance(e, ir.Fn):
+        args = [evaluate(a, x, p, ieee) for a in e.args]
+        return call_function(e.func, args, ieee)
+    raise TypeError(f"not an IR expression: {e!r}")
+
+
+def params_read(e: ir.IExpr) -> tuple[int, ...]:
+    """The distinct parameters an IR expression reads, in first-appearance order."""
+    seen: dict[int, None] = {}
+
+    def walk(n: ir.IExpr) -> None:
+        if isinstance(n, ir.ParamRef):
+            seen.setdefault(n.index, None)
+        elif isinstance(n, ir.Neg):
+            walk(n.operand)
+        elif isinstance(n, ir.Bin):
+            walk(n.left)
+            walk(n.right)
+        elif isinstance(n, ir.Fn):
+            for a in n.args:
+                walk(a)
+
+    walk(e)
+    return tuple(seen)
+
+
+def _slots_read(e: ir.IExpr) -> tuple[int, ...]:
+    seen: dict[int, None] = {}
+
+    def walk(n: ir.IExpr) -> None:
+        if isinstance(n, ir.Ref):
+            seen.setdefault(n.slot, None)
+        elif isinstance(n, ir.Neg):
+            walk(n.operand)
+        elif isinstance(n, ir.Bin):
+            walk(n.left)
+            walk(n.right)
+        elif isinstance(n, ir.Fn):
+            for a in n.args:
+                walk(a)
+
+    walk(e)
+    return tuple(seen)
+
+
+# ---------------------------------------------------------------- the interpreter
+
+
+class Interpreter:
+    """Runs an IR system over kernel-contract buffers, one step at a time, in Python.
+
+    ``step`` and ``sample`` have the kernel's signatures but raise
+    :class:`PenpsRuntimeError` on a runtime error (after recording it in ``ibuf`` and
+    leaving the state, RNG included, as at the start of the failing step).
+    """
+
+    def __init__(self, system: ir.IRSystem, ieee: bool = False):
+        self.system = system
+        self.ieee = ieee
+        self.layout = Layout.of(system)
+
+    # -- values
+
+    def initial_values(self, params: Sequence[float]) -> list[float]:
+        """The initial value of every slot for the given parameter values."""
+        out = []
+        for s, e in zip(self.system.slots, self.system.init, strict=True):
+            try:
+                v = evaluate(e, (), params, self.ieee)
+            except _Fault as f:
+                raise self._error(f.kind, f.detail, s, 0, e, (), params) from None
+            if not self.ieee and not math.isfinite(v):
+                detail = f"initial value of `{s.name}` is {v!r}"
+                raise self._error(NONFINITE_KIND, detail, s, 0, e, (), params)
+            out.append(v)
+        return out
+
+    def init(self, buf: np.ndarray) -> int:
+        """Compute the initial values (x0) from the parameters in ``buf``."""
+        lay = self.layout
+        params = buf[lay.param_offset : lay.work_offset].tolist()
+        buf[lay.x0_offset : lay.param_offset] = self.initial_values(params)
+        return 0
+
+    def _error(
+        self,
+        kind: int,
+        detail: str,
+        where: ir.IRProgram | ir.Slot | None,
+        step: int,
+        expr: ir.IExpr,
+        x: Sequence[float],
+        p: Sequence[float],
+    ) -> PenpsRuntimeError:
+        sysm = self.system
+        values = [(sysm.slots[i].name, x[i]) for i in _slots_read(expr)]
+        values += [(sysm.params[i].name, p[i]) for i in params_read(expr)]
+        if isinstance(where, ir.IRProgram):
+            return PenpsRuntimeError(
+                kind, detail, f"program `{where.label}`", where.span, step, values
+            )
+        if isinstance(where, ir.Slot):
+            return PenpsRuntimeError(
+                kind, detail, f"the initial value of `{where.name}`", where.span, step, values
+            )
+        return PenpsRuntimeError(kind, detail, "the halting condition", None, step, values)
+
+    # -- one step
+
+    def _active(self, x: list[float], rng: int) -> tuple[list[bool], int]:
+        sysm = self.system
+        active = [False] * len(sysm.programs)
+        for m in sysm.membranes:
+            if not m.programs:
+                continue
+            if m.mode == ir.RANDOM:
+                rng, k = draw_index(rng, len(m.programs))
+                candidates: Sequence[int] = (m.programs[k],)
+            else:  # ENZYMATIC and PARALLEL: every program is a candidate
+                candidates = m.programs
+            for pi in candidates:
+                prog = sysm.programs[pi]
+                if prog.enzyme is None or not prog.reads:
+                    active[pi] = True
+                else:
+                    low = x[prog.reads[0]]
+                    for r in prog.reads[1:]:
+                        if x[r] < low:
+                            low = x[r]
+                    active[pi] = x[prog.enzyme] > low
+        return active, rng
+
+    def step_values(
+        self, x: list[float], p: Sequence[float], rng: int, step: int
+    ) -> tuple[list[float], int, list[float | None]]:
+        """One step on plain lists: (new state, new RNG state, production per program,
+        None for a program not applied).
+
+        ``x`` is not modified. Raises PenpsRuntimeError (nothing is changed then).
+        """
+        sysm = self.system
+        active, rng = self._active(x, rng)
+        produced: list[float | None] = [None] * len(sysm.programs)
+        for prog in sysm.programs:
+            if not active[prog.index]:
+                continue
+            try:
+                v = evaluate(prog.production, x, p, self.ieee)
+            except _Fault as f:
+                raise self._error(f.kind, f.detail, prog, step, prog.production, x, p) from None
+            if not self.ieee and not math.isfinite(v):
+                raise self._error(
+                    NONFINITE_KIND,
+                    f"the production value is {v!r}",
+                    prog,
+                    step,
+                    prog.production,
+                    x,
+                    p,
+                )
+            produced[prog.index] = v
+        new = list(x)
+        for prog in sysm.programs:  # consume: each read slot becomes 0, once
+            if active[prog.index]:
+                for r in prog.reads:
+                    new[r] = 0.0
+        for prog in sysm.programs:  # distribute
+            if active[prog.index]:
+                v = produced[prog.index]
+                assert v is not None
+                for s, w in prog.repartition:
+                    new[s] += w * v
+        return new, rng, produced
+
+    def step(self, buf: np.ndarray, ibuf: np.ndarray, n: int) -> int:
+        """Run ``n`` steps on the buffers; returns 0 (raises on a runtime error)."""
+        lay = self.layout
+        x = buf[: lay.n_slots].tolist()
+        p = buf[lay.param_offset : lay.work_offset].tolist()
+        rng = int(ibuf[IB_RNG])
+        steps = int(ibuf[IB_STEPS])
+        try:
+            for _ in range(n):
+                x, rng, produced = self.step_values(x, p, rng, steps + 1)
+                steps += 1
+                for i, v in enumerate(produced):
+                    if v is not None:
+                        buf[lay.work_offset + i] = v
+        except PenpsRuntimeError as e:
+            ibuf[IB_ERROR] = self._program_of(e) + 1
+            ibuf[IB_ERROR_STEP] = e.step
+            ibuf[IB_ERROR_KIND] = e.kind
+            raise
+        finally:
+            buf[: lay.n_slots] = x
+            ibuf[IB_RNG] = np.uint64(rng)
+            ibuf[IB_STEPS] = steps
+        return 0
+
+    def _program_of(self, e: PenpsRuntimeError) -> int:
+        for prog in self.system.programs:
+            if e.where == f"program `{prog.label}`":
+                return prog.index
+        return len(self.system.programs)
+
+    def halted(self, buf: np.ndarray, step: int) -> bool:
+        """Evaluate the halting condition on the current state (stores it in the workspace)."""
+        host = self.system.host
+        assert host is not None and host.until is not None
+        lay = self.layout
+        x = buf[: lay.n_slots].tolist()
+        p = buf[lay.param_offset : lay.work_offset].tolist()
+        try:
+            v = evaluate(host.until, x, p, self.ieee)
+        except _Fault as f:
+            raise self._error(f.kind, f.detail, None, step, host.until, x, p) from None
+        if not self.ieee and not math.isfinite(v):
+            raise self._error(
+                NONFINITE_KIND, f"the halting condition is {v!r}", None, step, host.until, x, p
+            )
+        buf[lay.work_offset + lay.n_programs] = v
+        return v != 0.0
+
+    def sample(
+        self, buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs: np.ndarray
+    ) -> int:
+        """One host sample: restore, write inputs, run the steps, read outputs.
+
+        Returns the number of steps run (raises PenpsRuntimeError on a runtime error).
+        """
+        lay = self.layout
+        host = self.system.host
+        ibuf[IB_LAST_STEPS] = 0
+        ibuf[IB_HALTED] = 0
+        if host is None:
+            self.step(buf, ibuf, 1)
+            ibuf[IB_LAST_STEPS] = 1
+            return 1
+        for s in host.restore:
+            buf[s] = buf[lay.x0_offset + s]
+        for i, s in enumerate(host.inputs):
+            buf[s] = inputs[i]
+        if host.until is None:
+            s0 = int(ibuf[IB_STEPS])
+            try:
+                self.step(buf, ibuf, host.max_steps)
+            finally:
+                ibuf[IB_LAST_STEPS] = int(ibuf[IB_STEPS]) - s0
+        else:
+            done = 0
+            while done < host.max_steps:
+                self.step(buf, ibuf, 1)
+                done += 1
+                ibuf[IB_LAST_STEPS] = done
+                try:
+                    stop = self.halted(buf, int(ibuf[IB_STEPS]))
+                except PenpsRuntimeError as e:
+                    ibuf[IB_ERROR] = lay.n_programs + 1
+                    ibuf[IB_ERROR_STEP] = e.step
+                    ibuf[IB_ERROR_KIND] = e.kind
+                    raise
+                if stop:
+                    ibuf[IB_HALTED] = 1
+                    break
+        for j, s in enumerate(host.outputs):
+            outputs[j] = buf[s]
+        return int(ibuf[IB_LAST_STEPS])

@@ -1,0 +1,97 @@
+"""The disk cache of generated modules, and importing them.
+
+numba caches machine code only for functions that live in a real file, keyed by that
+file's path and modification time. So each generated module is written once, atomically,
+to ``$PENPS_CACHE`` (default ``~/.cache/penps``) under a hash of its text and of every
+version that affects the binary (penps, numba, numpy, python); it is never rewritten
+while its content is right, so numba's ``cache=True`` finds its compiled code beside it
+(in ``__pycache__``) in the next process.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import tempfile
+from pathlib import Path
+from types import ModuleType
+
+from . import __version__
+
+MODULE_PREFIX = "penps_kernel_"
+
+
+def cache_dir() -> Path:
+    """The cache folder: ``$PENPS_CACHE`` if set, else ``~/.cache/penps``."""
+    env = os.environ.get("PENPS_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "penps"
+
+
+def _versions() -> str:
+    import numba
+    import numpy
+
+    py = ".".join(str(v) for v in sys.version_info[:3])
+    return f"penps={__version__};numba={numba.__version__};numpy={numpy.__version__};py={py}"
+
+
+def cache_key(text: str) -> str:
+    """The content hash naming a generated module."""
+    h = hashlib.sha256()
+    h.update(_versions().encode())
+    h.update(b"\0")
+    h.update(text.encode("utf-8"))
+    return h.hexdigest()[:32]
+
+
+def module_path(text: str) -> Path:
+    """Where the module for this text lives in the cache."""
+    return cache_dir() / f"{MODULE_PREFIX}{cache_key(text)}.py"
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_module(text: str) -> Path:
+    """Make sure the cache holds this module's text; return its path."""
+    path = module_path(text)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        current = path.read_text(encoding="utf-8")
+    except (FileNotFoundError, UnicodeDecodeError):
+        current = None
+    if current != text:  # missing or damaged: (re)write; an intact file keeps its mtime
+        _write_atomically(path, text)
+    return path
+
+
+def load_module(text: str) -> ModuleType:
+    """Import the generated module for ``text`` (compiling it, or loading numba's cache)."""
+    path = write_module(text)
+    name = path.stem
+    mod = sys.modules.get(name)
+    if mod is not None:
+        return mod
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:  # pragma: no cover - only for a broken path
+        raise ImportError(f"cannot import generated module {path}")
+    mod = importlib.util.module_from_spec(spec)
+    # numba's cache locator looks the module up by name while compiling
+    sys.modules[name] = mod
+    try:
+        spec.loader.exec_module(mod)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return mod

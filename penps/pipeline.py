@@ -1,0 +1,135 @@
+"""The whole pipeline on one screen: parse -> check -> lower -> compile.
+
+:func:`load` reads a ``.penps`` or ``.pep`` file and gives a :class:`Model` (AST, IR and
+the diagnostics of the checks); :meth:`Model.compile` turns it into a running
+:class:`penps.runtime.System` with the chosen engine.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from . import ast, ir
+from .diagnostics import CompileError, Diagnostic, sort_key
+
+if TYPE_CHECKING:
+    from .runtime import System
+
+FORMATS = ("penps", "pep")
+
+
+class UsageError(ValueError):
+    """A request that cannot be met (unknown format, unknown parameter, ...): one line."""
+
+
+def format_of(path: str | os.PathLike[str], format: str | None = None) -> str:
+    """The input format: explicit, or from the file extension (.penps / .pep)."""
+    if format is not None:
+        if format not in FORMATS:
+            raise UsageError(f"unknown format `{format}` (choose from {', '.join(FORMATS)})")
+        return format
+    ext = Path(path).suffix.lower()
+    if ext == ".pep":
+        return "pep"
+    if ext == ".penps":
+        return "penps"
+    raise UsageError(
+        f"{os.fspath(path)}: cannot tell the format from the extension `{ext or '(none)'}`; "
+        "use .penps or .pep, or pass --format"
+    )
+
+
+def parse(text: str, filename: str, format: str = "penps") -> ast.System:
+    """Parse source text of the given format to an AST (raises CompileError)."""
+    if format == "pep":
+        from . import pep
+
+        return pep.parse(text, filename)
+    if format == "penps":
+        from . import syntax
+
+        return syntax.parse(text, filename)
+    raise UsageError(f"unknown format `{format}` (choose from {', '.join(FORMATS)})")
+
+
+def diagnose(
+    text: str, filename: str, format: str = "penps"
+) -> tuple[ast.System | None, list[Diagnostic]]:
+    """Parse and check: the AST (None if it does not parse) and every diagnostic, sorted."""
+    from . import check
+
+    try:
+        system = parse(text, filename, format)
+    except CompileError as e:
+        return None, sorted(e.diagnostics, key=sort_key)
+    return system, sorted(check.check(system), key=sort_key)
+
+
+@dataclass(frozen=True)
+class Model:
+    """A parsed, checked and lowered model; :meth:`compile` makes it runnable."""
+
+    ast: ast.System
+    ir: ir.IRSystem
+    diagnostics: tuple[Diagnostic, ...]
+    source: str
+    filename: str
+    params: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def warnings(self) -> tuple[Diagnostic, ...]:
+        return tuple(d for d in self.diagnostics if not d.is_error)
+
+    def compile(self, engine: str = "jit", seed: int = 0, ieee: bool = False) -> System:
+        """A runnable system: engine "jit" (numba) or "interp" (reference interpreter)."""
+        from .runtime import System
+
+        return System(self.ir, engine=engine, seed=seed, ieee=ieee, params=self.params)
+
+
+def _check_params(system: ir.IRSystem, params: dict[str, float] | None) -> dict[str, float]:
+    out: dict[str, float] = {}
+    known = {p.name for p in system.params}
+    slots = {s.name for s in system.slots}
+    for name, value in (params or {}).items():
+        if name not in known:
+            listing = ", ".join(p.name for p in system.params) or "none"
+            what = "a variable, not a parameter" if name in slots else "not a parameter"
+            raise UsageError(f"`{name}` is {what} of {system.name} (parameters: {listing})")
+        try:
+            out[name] = float(value)
+        except (TypeError, ValueError):
+            raise UsageError(f"parameter `{name}`: {value!r} is not a number") from None
+    return out
+
+
+def load_text(
+    text: str,
+    filename: str = "<string>",
+    params: dict[str, float] | None = None,
+    format: str = "penps",
+) -> Model:
+    """Parse, check and lower source text; raises CompileError with every error found."""
+    from .lower import lower
+
+    system, diags = diagnose(text, filename, format)
+    errors = [d for d in diags if d.is_error]
+    if system is None or errors:
+        raise CompileError(errors or diags, {filename: text})
+    irs = lower(system, text, filename)
+    return Model(system, irs, tuple(diags), text, filename, _check_params(irs, params))
+
+
+def load(
+    path: str | os.PathLike[str],
+    params: dict[str, float] | None = None,
+    format: str | None = None,
+) -> Model:
+    """Load a model file (.penps or .pep, or ``format``); OSError if it cannot be read."""
+    fmt = format_of(path, format)
+    with open(path, encoding="utf-8") as f:
+        text = f.read()
+    return load_text(text, os.fspath(path), params, fmt)

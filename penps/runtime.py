@@ -1,0 +1,336 @@
+"""The runtime API: a compiled system over the kernel-contract buffers.
+
+A :class:`System` owns two flat buffers (``buf`` float64, ``ibuf`` uint64; layout in
+:class:`penps.interp.Layout` and ``docs/semantics.md``) and runs them with either engine:
+``"jit"`` (the generated numba module, see :mod:`penps.codegen` and :mod:`penps.jit`) or
+``"interp"`` (the reference interpreter). Both engines read and write the same buffers in
+the same way, so a system can be inspected, tuned and stepped identically.
+
+For a simulator's own ``@numba.njit`` loop, :attr:`System.kernel` hands out the jitted
+``sample``/``step`` functions and the buffers; calling them allocates nothing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from . import ir
+from .interp import (
+    IB_ERROR,
+    IB_ERROR_KIND,
+    IB_ERROR_STEP,
+    IB_HALTED,
+    IB_LAST_STEPS,
+    IB_RNG,
+    IB_STEPS,
+    IBUF_LEN,
+    KIND_TEXT,
+    MASK64,
+    Interpreter,
+    Layout,
+    PenpsRuntimeError,
+)
+
+ENGINES = ("jit", "interp")
+
+__all__ = ["ENGINES", "Kernel", "Params", "PenpsRuntimeError", "System"]
+
+
+class Kernel(NamedTuple):
+    """What a host loop needs: ``sample(buf, ibuf, inputs, outputs) -> int64``,
+    ``step(buf, ibuf, n) -> int64``, ``init(buf) -> int64`` and the two buffers."""
+
+    sample: Any
+    step: Any
+    init: Any
+    buf: np.ndarray
+    ibuf: np.ndarray
+
+
+class Params:
+    """The parameters of a system by name; setting one takes effect at once (no recompile).
+
+    A parameter is read by production functions on every step; the initial values
+    (``x0``, which ``restore`` and :meth:`System.reset` use) are recomputed at once too.
+    """
+
+    def __init__(self, system: System):
+        self._system = system
+
+    def _index(self, name: str) -> int:
+        for p in self._system.ir.params:
+            if p.name == name:
+                return p.index
+        known = ", ".join(p.name for p in self._system.ir.params) or "none"
+        raise KeyError(f"no parameter `{name}` (parameters: {known})")
+
+    def __getitem__(self, name: str) -> float:
+        s = self._system
+        return float(s.buf[s.layout.param_offset + self._index(name)])
+
+    def __setitem__(self, name: str, value: float) -> None:
+        s = self._system
+        s.buf[s.layout.param_offset + self._index(name)] = float(value)
+        s._compute_initial_values()
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(p.name for p in self._system.ir.params)
+
+    def __len__(self) -> int:
+        return len(self._system.ir.params)
+
+    def __contains__(self, name: object) -> bool:
+        return any(p.name == name for p in self._system.ir.params)
+
+    def as_dict(self) -> dict[str, float]:
+        return {n: self[n] for n in self}
+
+    def __repr__(self) -> str:
+        return f"Params({self.as_dict()!r})"
+
+
+class System:
+    """An ENPS system ready to run: reset, step, sample, named access, both engines.
+
+    ``engine`` is ``"jit"`` (default) or ``"interp"``; ``seed`` seeds the splitmix64
+    generator of random membranes at every :meth:`reset`; ``ieee`` lets inf/nan propagate
+    instead of raising :class:`PenpsRuntimeError`; ``params`` overrides parameter values.
+    """
+
+    def __init__(
+        self,
+        system: ir.IRSystem,
+        engine: str = "jit",
+        seed: int = 0,
+        ieee: bool = False,
+        params: dict[str, float] | None = None,
+    ):
+        if engine not in ENGINES:
+            raise ValueError(f"unknown engine {engine!r} (choose from {', '.join(ENGINES)})")
+        self.ir = system
+        self.engine = engine
+        self.ieee = ieee
+        self.layout = Layout.of(system)
+        self.buf = np.zeros(self.layout.buf_len, dtype=np.float64)
+        self.ibuf = np.zeros(IBUF_LEN, dtype=np.uint64)
+        self._interp = Interpreter(system, ieee=ieee)
+        self._slot_index = {s.name: s.index for s in system.slots}
+        self.params = Params(self)
+        po = self.layout.param_offset
+        for p in system.params:
+            self.buf[po + p.index] = p.default
+        for name, value in (params or {}).items():
+            self.buf[po + self.params._index(name)] = float(value)
+        self.module: Any = None
+        if engine == "jit":
+            from . import codegen, jit
+
+            self.module = jit.load_module(codegen.generate(system, ieee=ieee))
+            self._step = self.module.step
+            self._sample = self.module.sample
+            self._init = self.module.init
+        else:
+            self._step = self._interp.step
+            self._sample = self._interp.sample
+            self._init = self._interp.init
+        self._seed = int(seed)
+        self.reset()
+
+    # ------------------------------------------------------------ layout and views
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Every variable and enzyme, in slot order."""
+        return tuple(s.name for s in self.ir.slots)
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.ir.params)
+
+    @property
+    def n_slots(self) -> int:
+        return self.layout.n_slots
+
+    @property
+    def state(self) -> np.ndarray:
+        """The state vector (a writable view into ``buf``)."""
+        return self.buf[: self.layout.n_slots]
+
+    @property
+    def initial(self) -> np.ndarray:
+        """The initial values x0 (a view into ``buf``; computed from the parameters)."""
+        return self.buf[self.layout.x0_offset : self.layout.param_offset]
+
+    @property
+    def param_values(self) -> np.ndarray:
+        """The parameter vector (a view into ``buf``; prefer ``params[name] = v``)."""
+        return self.buf[self.layout.param_offset : self.layout.work_offset]
+
+    @property
+    def workspace(self) -> np.ndarray:
+        """Per program its last production value, then the last halting-condition value."""
+        return self.buf[self.layout.work_offset :]
+
+    @property
+    def x0_offset(self) -> int:
+        return self.layout.x0_offset
+
+    @property
+    def param_offset(self) -> int:
+        return self.layout.param_offset
+
+    @property
+    def work_offset(self) -> int:
+        return self.layout.work_offset
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        h = self.ir.host
+        return tuple(self.ir.slots[i].name for i in h.inputs) if h else ()
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        h = self.ir.host
+        return tuple(self.ir.slots[i].name for i in h.outputs) if h else ()
+
+    def index(self, name: str) -> int:
+        """The slot index of a variable or enzyme."""
+        try:
+            return self._slot_index[name]
+        except KeyError:
+            raise KeyError(f"no variable or enzyme `{name}` in system {self.ir.name}") from None
+
+    def __getitem__(self, name: str) -> float:
+        if name not in self._slot_index and name in self.params:
+            return self.params[name]
+        return float(self.buf[self.index(name)])
+
+    def __setitem__(self, name: str, value: float) -> None:
+        if name not in self._slot_index and name in self.params:
+            self.params[name] = value
+            return
+        self.buf[self.index(name)] = float(value)
+
+    def values(self) -> dict[str, float]:
+        """The state as a dict name -> value."""
+        return dict(zip(self.names, self.state.tolist(), strict=True))
+
+    # ------------------------------------------------------------ running
+
+    @property
+    def seed(self) -> int:
+        """The RNG seed used by :meth:`reset`; setting it reseeds the generator at once."""
+        return self._seed
+
+    @seed.setter
+    def seed(self, value: int) -> None:
+        self._seed = int(value)
+        self.ibuf[IB_RNG] = np.uint64(self._seed & MASK64)
+
+    @property
+    def steps(self) -> int:
+        """Steps run since the last reset."""
+        return int(self.ibuf[IB_STEPS])
+
+    @property
+    def last_steps(self) -> int:
+        """Steps run by the last sample."""
+        return int(self.ibuf[IB_LAST_STEPS])
+
+    @property
+    def halted(self) -> bool:
+        """Whether the last sample stopped because its halting condition held."""
+        return bool(self.ibuf[IB_HALTED])
+
+    def _compute_initial_values(self) -> None:
+        if self._init(self.buf) != 0:
+            # the compiled init only says "failed"; the interpreter says where and why
+            self._interp.initial_values(self.param_values.tolist())
+            raise PenpsRuntimeError(0, "an initial value is not finite", "reset", None, 0, ())
+
+    def reset(self, seed: int | None = None) -> None:
+        """Initial values from the parameters, counters cleared, the RNG seeded."""
+        if seed is not None:
+            self._seed = int(seed)
+        self._compute_initial_values()
+        self.state[:] = self.initial
+        self.workspace[:] = 0.0
+        self.ibuf[:] = 0
+        self.ibuf[IB_RNG] = np.uint64(self._seed & MASK64)
+
+    def _raise_runtime_error(self) -> None:
+        """Turn the error recorded in ibuf by the compiled code into a detailed exception.
+
+        The compiled step left the state (and RNG) as at the start of the failing step,
+        so the interpreter re-runs it on copies and reports the same fault in full.
+        """
+        which = int(self.ibuf[IB_ERROR]) - 1
+        step = int(self.ibuf[IB_ERROR_STEP])
+        kind = int(self.ibuf[IB_ERROR_KIND])
+        buf, ibuf = self.buf.copy(), self.ibuf.copy()
+        if which < len(self.ir.programs):
+            ibuf[IB_STEPS] = step - 1
+            self._interp.step(buf, ibuf, 1)  # raises the detailed error
+        else:
+            self._interp.halted(buf, step)
+        # only reached if the two engines disagree about the fault
+        where = (
+            f"program `{self.ir.programs[which].label}`"
+            if 0 <= which < len(self.ir.programs)
+            else "the halting condition"
+        )
+        span = self.ir.programs[which].span if 0 <= which < len(self.ir.programs) else None
+        raise PenpsRuntimeError(kind, KIND_TEXT.get(kind, "error"), where, span, step, ())
+
+    def step(self, n: int = 1) -> None:
+        """Run ``n`` steps (raises PenpsRuntimeError; the state is then as at the start of
+        the failing step)."""
+        if n < 0:
+            raise ValueError("the number of steps must be >= 0")
+        if self._step(self.buf, self.ibuf, int(n)) != 0:
+            self._raise_runtime_error()
+
+    def sample(self, inputs: Sequence[float] | np.ndarray = ()) -> np.ndarray:
+        """One host sample: restore, write ``inputs``, run the steps, return the outputs."""
+        host = self.ir.host
+        n_in = len(host.inputs) if host else 0
+        n_out = len(host.outputs) if host else 0
+        inp = np.ascontiguousarray(inputs, dtype=np.float64).reshape(-1)
+        if inp.shape[0] != n_in:
+            raise ValueError(
+                f"system {self.ir.name} takes {n_in} input(s) ({', '.join(self.inputs)}), "
+                f"got {inp.shape[0]}"
+            )
+        out = np.zeros(n_out, dtype=np.float64)
+        if self._sample(self.buf, self.ibuf, inp, out) < 0:
+            self._raise_runtime_error()
+        return out
+
+    def run(self, n: int) -> np.ndarray:
+        """The trace of ``n`` steps: an (n+1, n_slots) array, row 0 the current state."""
+        if n < 0:
+            raise ValueError("the number of steps must be >= 0")
+        trace = np.empty((n + 1, self.layout.n_slots), dtype=np.float64)
+        trace[0] = self.state
+        for k in range(1, n + 1):
+            self.step(1)
+            trace[k] = self.state
+        return trace
+
+    @property
+    def kernel(self) -> Kernel:
+        """The jitted functions and buffers, for a host's own ``@numba.njit`` loop.
+
+        For the interpreter engine the functions are plain Python (usable from Python
+        loops only, and they raise instead of returning error codes).
+        """
+        return Kernel(self._sample, self._step, self._init, self.buf, self.ibuf)
+
+    def __repr__(self) -> str:
+        return (
+            f"<System {self.ir.name} engine={self.engine} slots={self.layout.n_slots} "
+            f"steps={self.steps}>"
+        )
