@@ -1,0 +1,117 @@
+"""``bench-kinematic``: simulated seconds per wall second of the kinematic loop.
+
+For each controller the compiled loop (:func:`sim.track.simulate_kinematic`) runs a long
+horizon; the very same loop as plain Python (the functions' original Python code, with every
+compiled callee swapped for its Python original too) runs a shorter one and is scaled. Both
+report simulated seconds per wall-clock second and their ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+import types
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numba.core.registry import CPUDispatcher
+
+from sim import kinematic_control as kc
+from sim.kinematics import METHODS
+from sim.track import N_COLS, simulate_kinematic
+from sim.trajectories import Reference, figure_eight
+
+
+def pure_python(
+    func: Any, _seen: dict[int, Callable[..., Any]] | None = None
+) -> Callable[..., Any]:
+    """The plain-Python version of a numba-compiled function and of everything it calls.
+
+    Rebuilds the original function with a copy of its globals in which every compiled global
+    is replaced (recursively) by its own plain-Python version.
+    """
+    seen = {} if _seen is None else _seen
+    if id(func) in seen:
+        return seen[id(func)]
+    py = func.py_func if isinstance(func, CPUDispatcher) else func
+    env = dict(py.__globals__)
+    clone = types.FunctionType(py.__code__, env, py.__name__, py.__defaults__, py.__closure__)
+    seen[id(func)] = clone
+    for name in py.__code__.co_names:
+        value = env.get(name)
+        if isinstance(value, CPUDispatcher):
+            env[name] = pure_python(value, seen)
+    return clone
+
+
+def _run(loop: Callable[..., int], ref: Reference, kind: int, n: int) -> float:
+    """Wall time of one run of ``loop`` over the first ``n`` samples of ``ref``."""
+    params = kc.default_params(kind)
+    out = np.empty((n, N_COLS))
+    pose = np.array(ref.initial_pose)
+    th = ref.theta[:n]
+    args = (ref.x[:n], ref.y[:n], th, np.cos(th), np.sin(th), ref.v[:n], ref.w[:n], ref.vdot[:n])
+    t0 = time.perf_counter()
+    loop(kind, *args, params, ref.dt, METHODS["euler"], pose, out)
+    return time.perf_counter() - t0
+
+
+def bench(
+    T_compiled: float = 200.0, T_python: float = 2.0, dt: float = 1e-3, repeats: int = 3
+) -> dict[str, dict[str, float]]:
+    """``{controller: {compiled, python (simulated s per wall s), ratio}}`` on a figure-eight."""
+    ref = figure_eight(T=T_compiled, dt=dt)
+    n_c = ref.n
+    n_p = min(n_c, int(round(T_python / dt)) + 1)
+    slow = pure_python(simulate_kinematic)
+    results: dict[str, dict[str, float]] = {}
+    for name, kind in kc.KINDS.items():
+        _run(simulate_kinematic, ref, kind, 10)  # compile (or load from the cache) first
+        wall_c = min(_run(simulate_kinematic, ref, kind, n_c) for _ in range(repeats))
+        wall_p = _run(slow, ref, kind, n_p)
+        rate_c = (n_c - 1) * dt / wall_c
+        rate_p = (n_p - 1) * dt / wall_p
+        results[name] = {
+            "compiled_sim_s_per_s": rate_c,
+            "python_sim_s_per_s": rate_p,
+            "ratio": rate_c / rate_p,
+            "steps_compiled": float(n_c - 1),
+            "steps_python": float(n_p - 1),
+        }
+    return results
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the ``bench-kinematic`` subcommand."""
+    p = subparsers.add_parser(
+        "bench-kinematic",
+        help="speed of the kinematic loop: compiled vs plain Python",
+        description="Simulated seconds per wall second for each kinematic controller "
+        "(figure-eight, Euler, dt = 1 ms), compiled loop vs the same loop in plain Python.",
+    )
+    p.add_argument("--T", type=float, default=200.0, help="simulated s for the compiled loop")
+    p.add_argument("--T-python", type=float, default=2.0, help="simulated s for plain Python")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.set_defaults(handler=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Run the ``bench-kinematic`` subcommand."""
+    from sim.cli import CliError
+
+    if not (args.T > 0 and args.T_python > 0):
+        raise CliError("--T and --T-python must be positive")
+    res = bench(args.T, args.T_python)
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    print("kinematic loop, figure-eight, Euler, dt = 1 ms (simulated seconds per wall second)")
+    print(f"{'controller':<12}{'compiled':>14}{'plain Python':>14}{'ratio':>10}")
+    for name, r in res.items():
+        print(
+            f"{name:<12}{r['compiled_sim_s_per_s']:>14.4g}{r['python_sim_s_per_s']:>14.4g}"
+            f"{r['ratio']:>9.0f}x"
+        )
+    return 0

@@ -1,0 +1,69 @@
+"""The ``penps sim`` command line: a registry of experiment subcommands.
+
+Each module named in :data:`SUBCOMMANDS` exposes ``register(subparsers)``, which adds its
+parser and sets ``handler`` (a function ``(args) -> int``) with ``set_defaults``. Other parts of
+the simulator append their modules to the list. A handler reports bad input by raising
+:class:`CliError`; :func:`main` prints it as one line and returns exit code 2, as it does for
+usage errors. ``python -m sim ARGS`` and ``penps sim ARGS`` both end up in :func:`main`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import NoReturn
+
+#: Modules that provide subcommands, in the order ``--help`` lists them.
+SUBCOMMANDS: list[str] = [
+    "sim.table1",
+    "sim.track",
+    "sim.bench_kinematic",
+]
+
+PROG = "penps sim"
+
+
+class CliError(Exception):
+    """Bad command-line input (or an unreadable file): one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors become :class:`CliError` (one line, no usage dump)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise CliError(f"{self.prog}: error: {message}")
+
+
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    """The top-level parser with every registered subcommand."""
+    parser = _Parser(
+        prog=prog, description="Wheeled-mobile-robot simulator and the paper's experiments."
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in SUBCOMMANDS:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None, prog: str = PROG) -> int:
+    """Run a ``penps sim`` command line; returns the exit code (0 ok, 2 usage or input error)."""
+    args_list = sys.argv[1:] if argv is None else list(argv)
+    try:
+        parser = build_parser(prog)
+        args = parser.parse_args(args_list)
+        handler = getattr(args, "handler", None)
+        if handler is None:
+            parser.print_usage(sys.stderr)
+            print(f"{prog}: error: a command is required", file=sys.stderr)
+            return 2
+        return int(handler(args))
+    except CliError as exc:
+        msg = str(exc)
+        print(msg if msg.startswith(prog) else f"{prog}: error: {msg}", file=sys.stderr)
+        return 2
+    except SystemExit as exc:  # --help and --version exit through argparse
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 2)
+    except BrokenPipeError:  # output piped into `head`
+        return 0

@@ -1,0 +1,130 @@
+"""Headless figure helpers shared by the experiments (matplotlib with the Agg backend, PNG).
+
+This module imports matplotlib only when a figure is drawn, so commands without ``--plot`` never
+pay for it. A figure is a grid of panels: :class:`XYPanel` (a path in the plane, reference
+dashed, robot solid) and :class:`SeriesPanel` (signals over time).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class XYPanel:
+    """A path in the plane: the reference dashed, the robot solid, equal axes."""
+
+    title: str
+    ref_x: np.ndarray
+    ref_y: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    ref_label: str = "reference"
+    label: str = "robot"
+    #: Optional (x0, y0, x1, y1) window of a zoomed inset (the paper's Fig. 5 zooms).
+    zoom: tuple[float, float, float, float] | None = None
+
+
+@dataclass
+class SeriesPanel:
+    """Signals over time: ``lines`` maps a legend label to ``(t, values)``.
+
+    Labels starting with ``ref`` are drawn dashed.
+    """
+
+    title: str
+    ylabel: str
+    lines: Mapping[str, tuple[np.ndarray, np.ndarray]]
+    xlabel: str = "t [s]"
+    logy: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)  # headless: never needs a display
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _draw_xy(ax: Any, p: XYPanel) -> None:
+    ax.plot(p.ref_x, p.ref_y, "r--", lw=1.2, label=p.ref_label)
+    ax.plot(p.x, p.y, "b-", lw=1.0, label=p.label)
+    if len(p.x):
+        ax.plot([p.x[0]], [p.y[0]], "bo", ms=3)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(p.title, fontsize=9)
+    ax.grid(True, lw=0.3)
+    ax.legend(fontsize=7, loc="best")
+    if p.zoom is not None:
+        x0, y0, x1, y1 = p.zoom
+        ins = ax.inset_axes([0.58, 0.58, 0.4, 0.4])
+        ins.plot(p.ref_x, p.ref_y, "r--", lw=1.0)
+        ins.plot(p.x, p.y, "b-", lw=0.8)
+        ins.set_xlim(x0, x1)
+        ins.set_ylim(y0, y1)
+        ins.tick_params(labelsize=6)
+        ax.indicate_inset_zoom(ins, edgecolor="0.4")
+
+
+def _draw_series(ax: Any, p: SeriesPanel) -> None:
+    for label, (t, y) in p.lines.items():
+        style = "--" if label.startswith("ref") else "-"
+        ax.plot(t, y, style, lw=1.0, label=label)
+    if p.logy:
+        ax.set_yscale("log")
+    ax.set_xlabel(p.xlabel)
+    ax.set_ylabel(p.ylabel)
+    ax.set_title(p.title, fontsize=9)
+    ax.grid(True, lw=0.3)
+    if p.lines:
+        ax.legend(fontsize=7, loc="best")
+
+
+def save_figure(
+    path: str | os.PathLike[str],
+    panels: Sequence[XYPanel | SeriesPanel],
+    ncols: int | None = None,
+    title: str | None = None,
+    panel_size: tuple[float, float] = (4.0, 3.6),
+) -> str:
+    """Draw ``panels`` on a grid (``ncols`` per row, default all in one row) and save a PNG.
+
+    Creates the parent directory if needed and returns the path written.
+    """
+    if not panels:
+        raise ValueError("a figure needs at least one panel")
+    plt = _pyplot()
+    ncols = ncols or len(panels)
+    nrows = (len(panels) + ncols - 1) // ncols
+    fig, axes = plt.subplots(
+        nrows, ncols, figsize=(panel_size[0] * ncols, panel_size[1] * nrows), squeeze=False
+    )
+    for i, ax in enumerate(axes.flat):
+        if i >= len(panels):
+            ax.set_visible(False)
+            continue
+        p = panels[i]
+        if isinstance(p, XYPanel):
+            _draw_xy(ax, p)
+        else:
+            _draw_series(ax, p)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    out = os.fspath(path)
+    parent = os.path.dirname(out)
+    if parent:
+        os.makedirs(parent, exist_ok=True)
+    fig.savefig(out, dpi=110, format="png")
+    plt.close(fig)
+    return out
