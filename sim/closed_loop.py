@@ -1,0 +1,627 @@
+"""The full tracking loop of Fig. 2, compiled with numba end to end, at a 1 ms sample rate.
+
+Per sample ``k`` (time ``t = k dt``):
+
+1. measure the robot's velocities ``(v, w)`` (plus seeded sensor noise, :mod:`sim.dynamics`);
+2. posture error (3) against reference sample ``k``; the kinematic controller (5), (9) or (10)
+   gives the commanded ``(v_c, w_c)``, saturated to ``+-v_max``, ``+-w_max``;
+3. two inner controllers, one per velocity, each a kernel ``sample(buf, ibuf, inputs, outputs)``
+   (any entry of :data:`sim.inner.INNER`, or the compiled membrane model's jitted sample),
+   get the normalised velocity error and its differences and return ``u1`` (for v) and ``u2``
+   (for w);
+4. the outputs are clamped, scaled to torques ``tau_r = u1 + u2``, ``tau_l = u1 - u2``;
+5. the dynamics (18)-(19) with the wheel rim acceleration limit advance ``(v, w)``, and the
+   kinematic model (2) advances the pose (both explicit Euler over ``dt``).
+
+Inner-loop shaping (the paper gives none; NOTES.md "Full robot"), per channel ``c`` in
+``{v, w}``, in the float array built by :func:`loop_params`:
+
+- ``e_scale_c``: error normalisation. The controllers see ``e / e_scale``; the incremental
+  controllers' gain ``K = 0.02`` was designed for unit-free errors of order 1.
+- ``tau_c``: a time scale for the differences. The inputs are
+  ``x = [e, (tau/dt) de, (tau/dt)^2 dde] / e_scale``, i.e. the differences are expressed per
+  ``tau`` instead of per sample. With raw per-sample differences at 1 kHz the integral branch
+  (input e) outweighs the proportional one (input de) a thousandfold and the loop rings; with
+  ``tau`` the integral time of a single-neuron PID is ``tau * w_P / w_I``.
+- ``gain_c``: acceleration (m/s^2 for v, rad/s^2 for w) per unit of controller output; the
+  nominal inverse of E turns it into torques, so the shaping does not depend on the robot;
+- ``u_max_c``: clamp on the controller output (before ``gain_c``). For controllers that keep
+  their last output in ``buf`` (incremental ones), the clamped value is written back into that
+  slot each sample, which is the anti-windup: the stored u never runs past the clamp.
+- ``v_max``, ``w_max``: saturation of the kinematic commands.
+
+Defaults per inner controller are in :data:`DEFAULT_SHAPING` with the reasoning beside them.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from sim import dynamics as dyn
+from sim import kinematic_control as kc
+from sim.kinematics import posture_error, unicycle_step
+from sim.trajectories import Reference
+
+# Loop parameter slots.
+(
+    E_SCALE_V,
+    E_SCALE_W,
+    TAU_V,
+    TAU_W,
+    GAIN_V,
+    GAIN_W,
+    U_MAX_V,
+    U_MAX_W,
+    V_MAX,
+    W_MAX,
+    SUBSTEPS,
+) = range(11)
+LOOP_NAMES: tuple[str, ...] = (
+    "e_scale_v",
+    "e_scale_w",
+    "tau_v",
+    "tau_w",
+    "gain_v",
+    "gain_w",
+    "u_max_v",
+    "u_max_w",
+    "v_max",
+    "w_max",
+    "substeps",
+)
+
+# Columns of the recorded run.
+(
+    C_X,
+    C_Y,
+    C_TH,
+    C_V,
+    C_W,
+    C_VC,
+    C_WC,
+    C_XE,
+    C_YE,
+    C_THE,
+    C_U1,
+    C_U2,
+    C_TAUR,
+    C_TAUL,
+    C_AR,
+    C_AL,
+    C_SCALE,
+    C_STEPS,
+) = range(18)
+COLUMNS: tuple[str, ...] = (
+    "x",
+    "y",
+    "theta",
+    "v",
+    "w",
+    "v_c",
+    "w_c",
+    "xe",
+    "ye",
+    "the",
+    "u1",
+    "u2",
+    "tau_r",
+    "tau_l",
+    "a_r",
+    "a_l",
+    "limit_scale",
+    "inner_steps",
+)
+N_COLS = len(COLUMNS)
+
+# Status codes of :func:`simulate`.
+OK = 0
+INNER_V_FAILED = 1
+INNER_W_FAILED = 2
+NON_FINITE = 3
+STATUS_TEXT = {
+    OK: "ok",
+    INNER_V_FAILED: "the v inner controller reported a runtime error",
+    INNER_W_FAILED: "the w inner controller reported a runtime error",
+    NON_FINITE: "a non-finite value appeared",
+}
+
+
+@njit(cache=True)
+def _clamp(x: float, lim: float) -> float:
+    if x > lim:
+        return lim
+    if x < -lim:
+        return -lim
+    return x
+
+
+# Slots of the controller's own memory ``mem`` (error history, per-sample scratch).
+M_EV1, M_EV2, M_EW1, M_EW2, M_STARTED = range(5)
+# Slots of the per-sample results ``io`` written by :func:`controller_sample`.
+(
+    IO_VC,
+    IO_WC,
+    IO_XE,
+    IO_YE,
+    IO_THE,
+    IO_U1,
+    IO_U2,
+    IO_TAUR,
+    IO_TAUL,
+    IO_TSCALE,
+    IO_STEPS,
+) = range(11)
+N_MEM = 5
+N_IO = 11
+
+
+@njit
+def controller_sample(
+    kind: int,
+    xr: float,
+    yr: float,
+    thr: float,
+    vr: float,
+    wr: float,
+    vrdot: float,
+    kparams: np.ndarray,
+    dt: float,
+    pose: np.ndarray,
+    vm: float,
+    wm: float,
+    robot: np.ndarray,
+    loop: np.ndarray,
+    mem: np.ndarray,
+    inp_v: np.ndarray,
+    inp_w: np.ndarray,
+    o_v: np.ndarray,
+    o_w: np.ndarray,
+    sample_v: Any,
+    buf_v: np.ndarray,
+    ibuf_v: np.ndarray,
+    slot_v: int,
+    sample_w: Any,
+    buf_w: np.ndarray,
+    ibuf_w: np.ndarray,
+    slot_w: int,
+    io: np.ndarray,
+) -> int:
+    """One 1 ms sample of the whole controller: kinematic law, two inner controllers, torques.
+
+    Shared by both backends, so the equations and MuJoCo runs use the very same controller.
+    ``pose`` and ``(vm, wm)`` are what the robot's sensors report. Results go to ``io``
+    (slots ``IO_*``); returns :data:`OK` or a failure code.
+    """
+    xe, ye, the = posture_error(pose[0], pose[1], pose[2], xr, yr, thr)
+    vc, wc = kc.control(kind, xe, ye, the, vr, wr, vrdot, kparams)
+    vc = _clamp(vc, loop[V_MAX])
+    wc = _clamp(wc, loop[W_MAX])
+    ev = vc - vm
+    ew = wc - wm
+    if mem[M_STARTED] == 0.0:  # bumpless start: no difference kick from an assumed e(-1) = 0
+        mem[M_EV1] = ev
+        mem[M_EV2] = ev
+        mem[M_EW1] = ew
+        mem[M_EW2] = ew
+        mem[M_STARTED] = 1.0
+    sv = loop[TAU_V] / dt
+    sw = loop[TAU_W] / dt
+    inv_ev = 1.0 / loop[E_SCALE_V]
+    inv_ew = 1.0 / loop[E_SCALE_W]
+    dev = ev - mem[M_EV1]
+    dew = ew - mem[M_EW1]
+    inp_v[0] = ev * inv_ev
+    inp_v[1] = dev * sv * inv_ev
+    inp_v[2] = (dev - (mem[M_EV1] - mem[M_EV2])) * sv * sv * inv_ev
+    inp_w[0] = ew * inv_ew
+    inp_w[1] = dew * sw * inv_ew
+    inp_w[2] = (dew - (mem[M_EW1] - mem[M_EW2])) * sw * sw * inv_ew
+    mem[M_EV2] = mem[M_EV1]
+    mem[M_EV1] = ev
+    mem[M_EW2] = mem[M_EW1]
+    mem[M_EW1] = ew
+    steps_v = sample_v(buf_v, ibuf_v, inp_v, o_v)
+    if steps_v < 0:
+        return INNER_V_FAILED
+    steps_w = sample_w(buf_w, ibuf_w, inp_w, o_w)
+    if steps_w < 0:
+        return INNER_W_FAILED
+    uv = _clamp(o_v[0], loop[U_MAX_V])
+    uw = _clamp(o_w[0], loop[U_MAX_W])
+    if slot_v >= 0:
+        buf_v[slot_v] = uv
+    if slot_w >= 0:
+        buf_w[slot_w] = uw
+    # gain_* are accelerations per unit output; the nominal E^-1 turns them into torques:
+    # tau_r + tau_l = m r v_dot, tau_r - tau_l = I r w_dot / R.
+    r = robot[dyn.WHEEL]
+    u1 = 0.5 * robot[dyn.M] * r * loop[GAIN_V] * uv
+    u2 = 0.5 * robot[dyn.INERTIA] * r / robot[dyn.RADIUS] * loop[GAIN_W] * uw
+    tr, tl = dyn.torques(u1, u2, robot[dyn.TAU_MAX])
+    tr, tl, tscale = dyn.limit_torques(robot, tr, tl)
+    io[IO_VC] = vc
+    io[IO_WC] = wc
+    io[IO_XE] = xe
+    io[IO_YE] = ye
+    io[IO_THE] = the
+    io[IO_U1] = u1
+    io[IO_U2] = u2
+    io[IO_TAUR] = tr
+    io[IO_TAUL] = tl
+    io[IO_TSCALE] = tscale
+    io[IO_STEPS] = steps_v + steps_w
+    return OK
+
+
+# No cache=True: the sample functions' dispatcher types differ per process, so numba would add
+# a cache entry per run without ever reusing one.
+@njit
+def simulate(
+    kind: int,
+    xr: np.ndarray,
+    yr: np.ndarray,
+    thr: np.ndarray,
+    vr: np.ndarray,
+    wr: np.ndarray,
+    vrdot: np.ndarray,
+    kparams: np.ndarray,
+    dt: float,
+    state0: np.ndarray,
+    robot: np.ndarray,
+    dist: np.ndarray,
+    loop: np.ndarray,
+    seed: int,
+    sample_v: Any,
+    buf_v: np.ndarray,
+    ibuf_v: np.ndarray,
+    slot_v: int,
+    sample_w: Any,
+    buf_w: np.ndarray,
+    ibuf_w: np.ndarray,
+    slot_w: int,
+    out: np.ndarray,
+    record: bool,
+    status: np.ndarray,
+) -> int:
+    """Run the closed loop (equations backend) over every reference sample.
+
+    ``state0 = [x, y, theta, v, w]``. ``sample_v``/``sample_w`` are jitted kernel samples
+    (the same function may serve both, with different buffers). ``slot_v``/``slot_w`` index the
+    buffer slot where a controller keeps its last output (-1: none). Rows of ``out`` (shape
+    (n, :data:`N_COLS`)) are written when ``record``; otherwise only row 0 is overwritten (for
+    benchmarks). ``status[0]`` receives a status code and ``status[1]`` the failing sample.
+    Returns the number of samples run. Nothing is allocated per sample.
+    """
+    n = xr.shape[0]
+    dyn.seed_noise(seed)
+    pose = np.empty(3)
+    pose[0] = state0[0]
+    pose[1] = state0[1]
+    pose[2] = state0[2]
+    vel = np.empty(2)
+    vel[0] = state0[3]
+    vel[1] = state0[4]
+    inp_v = np.zeros(3)
+    inp_w = np.zeros(3)
+    o_v = np.zeros(1)
+    o_w = np.zeros(1)
+    mem = np.zeros(N_MEM)
+    io = np.zeros(N_IO)
+    substeps = max(1, int(loop[SUBSTEPS]))
+    h = dt / substeps
+    big_r = robot[dyn.RADIUS]
+    status[0] = OK
+    status[1] = -1
+    for k in range(n):
+        t = k * dt
+        vm, wm = dyn.measure(vel[0], vel[1], dist)
+        code = controller_sample(
+            kind, xr[k], yr[k], thr[k], vr[k], wr[k], vrdot[k], kparams, dt, pose, vm, wm,
+            robot, loop, mem, inp_v, inp_w, o_v, o_w, sample_v, buf_v, ibuf_v, slot_v,
+            sample_w, buf_w, ibuf_w, slot_w, io,
+        )  # fmt: skip
+        if code != OK:
+            status[0] = code
+            status[1] = k
+            return k
+        v_old = vel[0]
+        w_old = vel[1]
+        scale = io[IO_TSCALE]
+        for j in range(substeps):
+            s = dyn.velocity_step(vel, robot, dist, t + j * h, io[IO_TAUR], io[IO_TAUL], h)
+            if s < scale:
+                scale = s
+        row = k if record else 0
+        out[row, C_X] = pose[0]
+        out[row, C_Y] = pose[1]
+        out[row, C_TH] = pose[2]
+        out[row, C_V] = v_old
+        out[row, C_W] = w_old
+        out[row, C_VC] = io[IO_VC]
+        out[row, C_WC] = io[IO_WC]
+        out[row, C_XE] = io[IO_XE]
+        out[row, C_YE] = io[IO_YE]
+        out[row, C_THE] = io[IO_THE]
+        out[row, C_U1] = io[IO_U1]
+        out[row, C_U2] = io[IO_U2]
+        out[row, C_TAUR] = io[IO_TAUR]
+        out[row, C_TAUL] = io[IO_TAUL]
+        out[row, C_AR] = ((vel[0] - v_old) + big_r * (vel[1] - w_old)) / dt
+        out[row, C_AL] = ((vel[0] - v_old) - big_r * (vel[1] - w_old)) / dt
+        out[row, C_SCALE] = scale
+        out[row, C_STEPS] = io[IO_STEPS]
+        # Pose: explicit Euler with the velocity held over the sample (as the kinematic runs).
+        unicycle_step(pose, v_old, w_old, dt)
+        if not (math.isfinite(pose[0]) and math.isfinite(vel[0]) and math.isfinite(vel[1])):
+            status[0] = NON_FINITE
+            status[1] = k
+            return k + 1
+    return n
+
+
+# --------------------------------------------------------------------------- inner controllers
+
+
+@dataclass
+class InnerKernel:
+    """One inner controller instance as the loop needs it.
+
+    ``sample`` is a jitted ``(buf, ibuf, inputs, outputs) -> int64``; ``reset`` restores its
+    initial state; ``out_slot`` is the index in ``buf`` of its stored last output (-1: none).
+    """
+
+    name: str
+    sample: Any
+    buf: np.ndarray
+    ibuf: np.ndarray
+    reset: Callable[[], None]
+    out_slot: int = -1
+    owner: Any = None  # the object that owns the buffers (kept alive)
+
+
+#: Inner controller factories registered here besides :data:`sim.inner.INNER` (tests, adapters).
+EXTRA_INNER: dict[str, Callable[[], InnerKernel]] = {}
+
+
+def inner_names() -> list[str]:
+    """Names accepted by :func:`make_inner` (``pidmc`` means the membrane model if present)."""
+    names = list(EXTRA_INNER)
+    try:
+        from sim.inner import INNER
+
+        names += [n for n in INNER if n not in names]
+    except ImportError:
+        pass
+    if "pidmc-enps" in names and "pidmc" not in names:
+        names.append("pidmc")
+    return names
+
+
+def make_inner(name: str, **params: float) -> InnerKernel:
+    """Build one inner controller by name.
+
+    ``pidmc`` resolves to the compiled membrane model (``pidmc-enps``) when it is registered,
+    else to the hand-written PIDMC; ``pidmc-hand`` always means the hand-written one.
+    """
+    if name in EXTRA_INNER:
+        return EXTRA_INNER[name]()
+    from sim import inner as inner_mod
+
+    registry: Mapping[str, Any] = inner_mod.INNER
+    key = name
+    if name == "pidmc" and "pidmc-enps" in registry:
+        key = "pidmc-enps"
+    elif name == "pidmc-hand":
+        key = "pidmc"
+    if key not in registry:
+        known = ", ".join(sorted(set(registry) | {"pidmc-hand"} | set(EXTRA_INNER)))
+        raise ValueError(f"unknown inner controller {name!r} (known: {known})")
+    obj = registry[key](**params) if params else registry[key]()
+    return _adapt(name, obj)
+
+
+def _adapt(name: str, obj: Any) -> InnerKernel:
+    """Adapter from a controller object of :mod:`sim.inner` (or a compiled System)."""
+    kernel = obj.kernel
+    sample, buf, ibuf = kernel[0], kernel[1], kernel[2]
+    if not callable(sample):  # a compiled System's kernel may be ((sample, step), buf, ibuf)
+        sample = sample[0]
+    slot = int(getattr(obj, "output_slot", getattr(obj, "out_slot", -1)))
+    return InnerKernel(name, sample, buf, ibuf, obj.reset, slot, obj)
+
+
+# --------------------------------------------------------------------------- shaping defaults
+
+#: Per inner controller defaults of the loop shaping (see the module docstring). Chosen as
+#: follows. The plant per channel is an integrator: v_dot = 2 gain_v u / (m r) = 25 gain_v u,
+#: w_dot = 2 R gain_w u / (I r) = 10 gain_w u. The outer (kinematic) loop has gains of 4-6 /s,
+#: so the inner loop should settle ~10x faster (tens of ms). For the incremental single-neuron
+#: controllers (pidmc, pid, hebb) u = K (w_P x_P + w_I x_I + w_D x_D) summed over samples, so
+#: with inputs scaled by tau/dt the loop behaves like a PID with Kp = K gain w_P tau /
+#: (dt e_scale), Ti = tau w_P / w_I. tau = 0.02 s gives Ti ~ 20 ms, and gain/e_scale sets
+#: the bandwidth; the values were then checked by a grid search over circle, figure-eight and
+#: a grid path (final error, ISE), see the report of this part.
+DEFAULT_SHAPING: dict[str, dict[str, float]] = {}
+
+_BASE_SHAPING = {
+    "e_scale_v": 0.1,
+    "e_scale_w": 0.2,
+    "tau_v": 0.02,
+    "tau_w": 0.02,
+    "gain_v": 0.1,
+    "gain_w": 0.1,
+    "u_max_v": 20.0,
+    "u_max_w": 20.0,
+    "v_max": 2.0,
+    "w_max": 6.0,
+    "substeps": 1.0,
+}
+
+
+def loop_params(inner: str = "pidmc", **overrides: float) -> np.ndarray:
+    """The loop shaping array (slots :data:`LOOP_NAMES`) for inner controller ``inner``."""
+    values = dict(_BASE_SHAPING)
+    base = "pidmc" if inner in ("pidmc-enps", "pidmc-hand") else inner
+    values.update(DEFAULT_SHAPING.get(base, {}))
+    for name, value in overrides.items():
+        if name not in values:
+            raise ValueError(f"unknown loop parameter {name!r} (known: {', '.join(LOOP_NAMES)})")
+        x = float(value)
+        if not (x > 0.0 and math.isfinite(x)):
+            raise ValueError(f"loop parameter {name} must be a positive number, got {value!r}")
+        values[name] = x
+    return np.array([values[n] for n in LOOP_NAMES], dtype=np.float64)
+
+
+# --------------------------------------------------------------------------- runs
+
+
+@dataclass(eq=False)
+class LoopRun:
+    """One closed-loop run: recorded columns (:data:`COLUMNS`), metrics and timing."""
+
+    reference: Reference
+    kinematic: str
+    inner: str
+    backend: str
+    data: np.ndarray
+    n_valid: int
+    status: int
+    wall_time: float
+    initial_pose: tuple[float, float, float]
+    metrics: dict[str, float] = field(default_factory=dict)
+
+    def col(self, name: str) -> np.ndarray:
+        """One recorded column by name, over the valid samples."""
+        return self.data[: self.n_valid, COLUMNS.index(name)]
+
+    @property
+    def t(self) -> np.ndarray:
+        """Sample times of the valid samples."""
+        return self.reference.t[: self.n_valid]
+
+    @property
+    def ok(self) -> bool:
+        """True when the run finished without a runtime error or a non-finite value."""
+        return self.status == OK and self.n_valid == self.reference.n
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        sim_time = self.n_valid * self.reference.dt
+        return sim_time / self.wall_time if self.wall_time > 0 else math.inf
+
+    def summary(self) -> dict[str, object]:
+        """JSON-ready summary (no arrays)."""
+        return {
+            "trajectory": self.reference.name,
+            "kinematic": self.kinematic,
+            "inner": self.inner,
+            "backend": self.backend,
+            "dt": self.reference.dt,
+            "T": float(self.reference.t[-1]),
+            "initial_pose": list(self.initial_pose),
+            "status": STATUS_TEXT.get(self.status, str(self.status)),
+            "samples": self.n_valid,
+            **self.metrics,
+            "real_time_factor": self.real_time_factor,
+            "wall_time_s": self.wall_time,
+        }
+
+
+def compute_metrics(ref: Reference, data: np.ndarray, n_valid: int) -> dict[str, float]:
+    """ISE, ITSE (integrals of xe^2 + ye^2 + the^2, as Tables 1 and 4), position errors, peaks."""
+    if n_valid < ref.n:
+        inf = math.inf
+        return {
+            "ISE": inf,
+            "ITSE": inf,
+            "final_position_error": inf,
+            "max_position_error": inf,
+            "mean_position_error": inf,
+            "final_heading_error": inf,
+            "max_wheel_acceleration": inf,
+            "max_torque": inf,
+        }
+    d = data[:n_valid]
+    dt = ref.dt
+    e2 = d[:, C_XE] ** 2 + d[:, C_YE] ** 2 + d[:, C_THE] ** 2
+    t = ref.t[:n_valid]
+    pos = np.hypot(d[:, C_X] - ref.x[:n_valid], d[:, C_Y] - ref.y[:n_valid])
+    return {
+        "ISE": float(np.sum(e2) * dt),
+        "ITSE": float(np.sum(t * e2) * dt),
+        "final_position_error": float(pos[-1]),
+        "max_position_error": float(pos.max()),
+        "mean_position_error": float(pos.mean()),
+        "final_heading_error": float(abs(d[-1, C_THE])),
+        "max_wheel_acceleration": float(np.abs(d[:, [C_AR, C_AL]]).max()),
+        "max_torque": float(np.abs(d[:, [C_TAUR, C_TAUL]]).max()),
+    }
+
+
+def run_loop(
+    reference: Reference,
+    inner: str = "pidmc",
+    kinematic: str | int = "integrated",
+    *,
+    kparams: np.ndarray | None = None,
+    loop: np.ndarray | None = None,
+    robot: np.ndarray | None = None,
+    dist: np.ndarray | None = None,
+    initial_pose: Sequence[float] | None = None,
+    initial_velocity: Sequence[float] = (0.0, 0.0),
+    seed: int = 0,
+    inner_v: InnerKernel | None = None,
+    inner_w: InnerKernel | None = None,
+    record: bool = True,
+) -> LoopRun:
+    """Simulate the full loop on ``reference`` with inner controller ``inner`` on both channels.
+
+    Defaults: integrated kinematic law (10) with the paper's gains, Table 2 robot, no
+    disturbance, the shaping of :func:`loop_params` for ``inner``, the reference's initial pose,
+    robot at rest. ``inner_v``/``inner_w`` pass ready-made kernels instead (they are reset).
+    """
+    k = kc.kind_of(kinematic)
+    kp = kc.default_params(k) if kparams is None else np.ascontiguousarray(kparams, np.float64)
+    lp = loop_params(inner) if loop is None else np.ascontiguousarray(loop, np.float64)
+    rb = dyn.robot_params() if robot is None else np.ascontiguousarray(robot, np.float64)
+    ds = dyn.disturbance_params() if dist is None else np.ascontiguousarray(dist, np.float64)
+    iv = make_inner(inner) if inner_v is None else inner_v
+    iw = make_inner(inner) if inner_w is None else inner_w
+    iv.reset()
+    iw.reset()
+    pose = reference.initial_pose if initial_pose is None else initial_pose
+    pose3 = tuple(float(c) for c in pose)
+    state0 = np.array([*pose3, float(initial_velocity[0]), float(initial_velocity[1])])
+    r = reference
+    out = np.zeros((r.n if record else 1, N_COLS))
+    status = np.zeros(2, dtype=np.int64)
+    args = (
+        k, r.x, r.y, r.theta, r.v, r.w, r.vdot, kp, r.dt, state0, rb, ds, lp, int(seed),
+        iv.sample, iv.buf, iv.ibuf, int(iv.out_slot), iw.sample, iw.buf, iw.ibuf,
+        int(iw.out_slot), out, record, status,
+    )  # fmt: skip
+    t0 = time.perf_counter()
+    n_valid = simulate(*args)
+    wall = time.perf_counter() - t0
+    run = LoopRun(
+        r, kc.KIND_NAMES[k], inner, "equations", out, int(n_valid), int(status[0]), wall, pose3
+    )
+    if record:
+        run.metrics = compute_metrics(r, out, run.n_valid)
+    return run
+
+
+def warm_up(inner: str = "pidmc", kinematic: str | int = "integrated") -> None:
+    """Compile the loop for ``inner`` (numba compiles per distinct sample function)."""
+    from sim.trajectories import circle
+
+    run_loop(circle(0.01, 1e-3), inner, kinematic)
