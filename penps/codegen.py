@@ -118,10 +118,13 @@ def constant_names(system: ir.IRSystem) -> tuple[list[str], list[str]]:
 class _Block:
     """Lines of code at one indentation level, with fresh temporaries."""
 
-    def __init__(self, gen: _Gen, indent: int, fail: Callable[[int], list[str]]):
+    def __init__(
+        self, gen: _Gen, indent: int, fail: Callable[[int], list[str]], local: bool = False
+    ):
         self.gen = gen
         self.indent = indent
         self.fail = fail
+        self.local = local  # read slots and parameters from locals instead of buf
         self.lines: list[str] = []
 
     def add(self, line: str, extra: int = 0) -> None:
@@ -144,8 +147,12 @@ class _Block:
         if isinstance(e, ir.Const):
             return literal(e.value)
         if isinstance(e, ir.Ref):
+            if self.local:
+                return g.slot_local(e.slot)
             return f"buf[{g.slot_names[e.slot]}]"
         if isinstance(e, ir.ParamRef):
+            if self.local:
+                return g.param_local(e.index)
             return f"buf[{g.param_names[e.index]}]"
         if isinstance(e, ir.Neg):
             return f"(-{self.expr(e.operand)})"
@@ -235,21 +242,28 @@ class _Gen:
         self.slot_names, self.param_names = constant_names(system)
         self.counter = 0
 
+    def slot_local(self, slot: int) -> str:
+        # X_name -> x_name, SLOT_3 -> slot_3: no other local starts with x_ or slot_
+        return (
+            self.slot_names[slot].lower()
+            if self.slot_names[slot].startswith("SLOT_")
+            else ("x_" + self.slot_names[slot][2:])
+        )
+
+    def param_local(self, index: int) -> str:
+        name = self.param_names[index]
+        return name.lower() if name.startswith("PARAM_") else "p_" + name[2:]
+
     def fresh(self) -> str:
         self.counter += 1
         return f"t{self.counter}"
 
 
 def _fail_step(program: int) -> Callable[[int], list[str]]:
-    # the state and the RNG are untouched until every production is known, so failing
-    # leaves them as at the start of the step
+    # leave the loop at once: the state locals are untouched until every production of
+    # the step is known, so they still hold the start of the failing step
     def lines(kind: int) -> list[str]:
-        return [
-            f"ibuf[{IB_ERROR}] = {program + 1}",
-            f"ibuf[{IB_ERROR_STEP}] = ibuf[{IB_STEPS}] + _ONE",
-            f"ibuf[{IB_ERROR_KIND}] = {kind}",
-            "return 1",
-        ]
+        return [f"err_prog = {program + 1}", f"err_kind = {kind}", "rng = rng0", "break"]
 
     return lines
 
@@ -350,21 +364,31 @@ def _init(gen: _Gen) -> list[str]:
 def _step(gen: _Gen) -> list[str]:
     system = gen.system
     sn = gen.slot_names
+    progs = system.programs
     lines = [_decorator("_STEP_SIG"), "def step(buf, ibuf, n):"]
     lines.append('    """Run n steps; 0, or 1 on a runtime error (state as at its start)."""')
-    lines.append("    for _ in range(n):")
-    body: list[str] = []
+
+    def top(text: str) -> None:
+        lines.append("    " + text)
 
     def add(text: str, depth: int = 0) -> None:
-        body.append("    " * (2 + depth) + text)
+        lines.append("    " * (2 + depth) + text)
 
-    progs = system.programs
-    if not progs:
-        add(f"ibuf[{IB_STEPS}] += _ONE")
-        lines += body
-        lines.append("    return 0")
-        return lines
-    add(f"rng = ibuf[{IB_RNG}]")
+    # The state, parameters and workspace live in locals during the loop (registers,
+    # not memory), and go back to buf when the loop ends or fails.
+    top("# load")
+    for s in system.slots:
+        top(f"{gen.slot_local(s.index)} = buf[{sn[s.index]}]")
+    for p in system.params:
+        top(f"{gen.param_local(p.index)} = buf[{gen.param_names[p.index]}]")
+    for p in progs:
+        top(f"w{p.index} = buf[WORK + {p.index}]")
+    top(f"rng = ibuf[{IB_RNG}]")
+    top(f"done = ibuf[{IB_STEPS}]")
+    top("err_prog = 0")
+    top("err_kind = 0")
+    top("for _ in range(n):")
+    add("rng0 = rng")
     # 1. choose
     always: set[int] = set()
     for m in system.membranes:
@@ -387,11 +411,11 @@ def _step(gen: _Gen) -> list[str]:
             cond = chosen.get(pi, "")
             if p.enzyme is not None and p.reads:
                 g = f"g{pi}"
-                add(f"{g} = buf[{sn[p.reads[0]]}]")
+                add(f"{g} = {gen.slot_local(p.reads[0])}")
                 for rslot in p.reads[1:]:
-                    add(f"if buf[{sn[rslot]}] < {g}:")
-                    add(f"{g} = buf[{sn[rslot]}]", 1)
-                gate = f"buf[{sn[p.enzyme]}] > {g}"
+                    add(f"if {gen.slot_local(rslot)} < {g}:")
+                    add(f"{g} = {gen.slot_local(rslot)}", 1)
+                gate = f"{gen.slot_local(p.enzyme)} > {g}"
                 cond = f"{cond} and {gate}" if cond else gate
             if cond:
                 add(f"a{pi} = {cond}")
@@ -409,41 +433,53 @@ def _step(gen: _Gen) -> list[str]:
             add(f"f{p.index} = 0.0")
             add(f"if a{p.index}:")
             depth = 1
-        b = _Block(gen, 2 + depth, _fail_step(p.index))
+        b = _Block(gen, 2 + depth, _fail_step(p.index), local=True)
         value = b.expr(p.production)
-        body.extend(b.lines)
+        lines.extend(b.lines)
         add(f"f{p.index} = {value}", depth)
         if gen.checked:
             add(f"if not math.isfinite(f{p.index}):", depth)
             for line in _fail_step(p.index)(NONFINITE_KIND):
                 add(line, depth + 1)
     # 3. consume: each slot read by an applied program, once
-    add("# consume")
     readers: dict[int, list[int]] = {}
     for p in progs:
         for rslot in p.reads:
             readers.setdefault(rslot, []).append(p.index)
+    if readers:
+        add("# consume")
     for rslot in sorted(readers):
         who = readers[rslot]
         if any(pi in always for pi in who):
-            add(f"buf[{sn[rslot]}] = 0.0")
+            add(f"{gen.slot_local(rslot)} = 0.0")
         else:
             add(f"if {' or '.join(f'a{pi}' for pi in who)}:")
-            add(f"buf[{sn[rslot]}] = 0.0", 1)
+            add(f"{gen.slot_local(rslot)} = 0.0", 1)
     # 4. distribute
-    add("# distribute")
+    if progs:
+        add("# distribute")
     for p in progs:
         depth = 0
         if p.index not in always:
             add(f"if a{p.index}:")
             depth = 1
-        add(f"buf[WORK + {p.index}] = f{p.index}", depth)
+        add(f"w{p.index} = f{p.index}", depth)
         for s, wt in p.repartition:
-            add(f"buf[{sn[s]}] += {literal(wt)} * f{p.index}", depth)
-    add(f"ibuf[{IB_RNG}] = rng")
-    add(f"ibuf[{IB_STEPS}] += _ONE")
-    lines += body
-    lines.append("    return 0")
+            add(f"{gen.slot_local(s)} += {literal(wt)} * f{p.index}", depth)
+    add("done += _ONE")
+    top("# store")
+    for s in system.slots:
+        top(f"buf[{sn[s.index]}] = {gen.slot_local(s.index)}")
+    for p in progs:
+        top(f"buf[WORK + {p.index}] = w{p.index}")
+    top(f"ibuf[{IB_RNG}] = rng")
+    top(f"ibuf[{IB_STEPS}] = done")
+    top("if err_prog != 0:")
+    top(f"    ibuf[{IB_ERROR}] = err_prog")
+    top(f"    ibuf[{IB_ERROR_STEP}] = done + _ONE")
+    top(f"    ibuf[{IB_ERROR_KIND}] = err_kind")
+    top("    return 1")
+    top("return 0")
     return lines
 
 

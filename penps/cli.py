@@ -1,0 +1,426 @@
+"""The ``penps`` command line.
+
+    penps check FILE...                       diagnostics only (exit 0 clean/warnings, 1 errors)
+    penps compile FILE [--emit ast|ir|python] [-o OUT]   (no --emit: build the jit cache)
+    penps run FILE --steps N [--engine interp|jit] [--seed S] [--set NAME=VALUE ...]
+              [--csv OUT] [--ieee]
+    penps bench FILE [--json]
+    penps graph FILE
+    penps convert FILE [-o OUT] [--to penps|pep]
+    penps sim ...                             the robot simulator (sim.cli)
+
+Every file command takes ``--format penps|pep`` (default: from the extension). A bad
+argument or an unreadable file gives one line on stderr and exit 2; a model with errors
+gives the rendered diagnostics and exit 1; a model's runtime error, its message and exit 1.
+Never a traceback for a user error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Sequence
+from typing import IO, Any, NoReturn
+
+from . import __version__
+from .diagnostics import CompileError, render
+from .pipeline import FORMATS, UsageError
+
+PROG = "penps"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f"{self.prog}: error: {message} (see `{self.prog} --help`)", file=sys.stderr)
+        raise SystemExit(2)
+
+
+class _Fail(Exception):
+    """A usage or file error: print one line, exit 2."""
+
+
+# ---------------------------------------------------------------- helpers
+
+
+def _read(path: str) -> str:
+    try:
+        with open(path, encoding="utf-8") as f:
+            return f.read()
+    except UnicodeDecodeError:
+        raise _Fail(f"{path}: not a UTF-8 text file") from None
+    except OSError as e:
+        raise _Fail(f"{path}: {e.strerror or e}") from None
+
+
+def _load(path: str, fmt: str | None, params: dict[str, float] | None = None) -> Any:
+    from .pipeline import format_of, load_text
+
+    kind = format_of(path, fmt)
+    return load_text(_read(path), path, params, kind)
+
+
+def _write_out(out: str | None, text: str, force: bool) -> None:
+    if out is None or out == "-":
+        sys.stdout.write(text)
+        return
+    if os.path.exists(out) and not force:
+        raise _Fail(f"{out}: exists; not overwriting it (use --force)")
+    try:
+        with open(out, "w", encoding="utf-8") as f:
+            f.write(text)
+    except OSError as e:
+        raise _Fail(f"{out}: {e.strerror or e}") from None
+
+
+def _parse_sets(items: Sequence[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise _Fail(f"--set {item!r}: expected NAME=VALUE")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise _Fail(f"--set {item!r}: {value!r} is not a number") from None
+    return out
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is negative")
+    return v
+
+
+def dump_ast(node: Any, indent: int = 0) -> str:
+    """A readable, indented dump of an AST (``--emit ast``); spans shown as @line:col."""
+    pad = "  " * indent
+    if dataclasses.is_dataclass(node) and not isinstance(node, type):
+        name = type(node).__name__
+        if name == "Span":
+            return f"@{node.line}:{node.col}"
+        simple = []
+        nested = []
+        for f in dataclasses.fields(node):
+            v = getattr(node, f.name)
+            if f.name.endswith("span") or f.name == "comments":
+                if f.name == "span":
+                    simple.append(f"@{v.line}:{v.col}")
+                continue
+            if dataclasses.is_dataclass(v) or (
+                isinstance(v, tuple) and v and not isinstance(v[0], str | int | float)
+            ):
+                nested.append((f.name, v))
+            elif v is not None and v != () and v != "":
+                simple.append(f"{f.name}={v!r}")
+        head = f"{pad}{name}({', '.join(simple)})"
+        lines = [head]
+        for fname, v in nested:
+            if isinstance(v, tuple):
+                lines.append(f"{pad}  {fname}:")
+                lines.extend(dump_ast(item, indent + 2) for item in v)
+            else:
+                lines.append(f"{pad}  {fname}:")
+                lines.append(dump_ast(v, indent + 2))
+        return "\n".join(lines)
+    return f"{pad}{node!r}"
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.10g}"
+
+
+def _table(names: Sequence[str], rows: Any, out: IO[str]) -> None:
+    cols = ["step", *names]
+    cells = [[str(k)] + [_fmt(v) for v in row] for k, row in enumerate(rows.tolist())]
+    widths = [
+        max(len(c), *(len(r[i]) for r in cells)) if cells else len(c) for i, c in enumerate(cols)
+    ]
+    out.write("  ".join(c.rjust(w) for c, w in zip(cols, widths, strict=True)) + "\n")
+    for r in cells:
+        out.write("  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) + "\n")
+
+
+def _csv(names: Sequence[str], rows: Any, out: IO[str]) -> None:
+    out.write(",".join(["step", *names]) + "\n")
+    for k, row in enumerate(rows.tolist()):
+        out.write(",".join([str(k)] + [repr(v) for v in row]) + "\n")
+
+
+# ---------------------------------------------------------------- commands
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from .pipeline import diagnose, format_of
+
+    status = 0
+    for path in args.files:
+        try:
+            kind = format_of(path, args.format)
+            text = _read(path)
+        except (_Fail, UsageError) as e:
+            print(f"{PROG}: error: {e}", file=sys.stderr)
+            status = 2
+            continue
+        _, diags = diagnose(text, path, kind)
+        for d in diags:
+            print(render(d, text))
+        n_err = sum(d.is_error for d in diags)
+        n_warn = len(diags) - n_err
+        if diags:
+            print(
+                f"{path}: {n_err} error{'s' * (n_err != 1)}, {n_warn} warning{'s' * (n_warn != 1)}"
+            )
+        if n_err and status == 0:
+            status = 1
+    return status
+
+
+def cmd_compile(args: argparse.Namespace) -> int:
+    model = _load(args.file, args.format)
+    if args.emit is None:
+        from . import codegen, jit
+
+        t0 = time.perf_counter()
+        text = codegen.generate(model.ir, ieee=args.ieee)
+        jit.load_module(text)
+        dt = time.perf_counter() - t0
+        print(f"compiled {model.ir.name} -> {jit.module_path(text)} ({dt:.2f} s)")
+        return 0
+    if args.emit == "ast":
+        text = dump_ast(model.ast) + "\n"
+    elif args.emit == "ir":
+        from .lower import format_ir
+
+        text = format_ir(model.ir)
+    else:
+        from .codegen import generate
+
+        text = generate(model.ir, ieee=args.ieee)
+    _write_out(args.output, text, args.force)
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .interp import PenpsRuntimeError
+
+    model = _load(args.file, args.format, _parse_sets(args.set or []))
+    system = model.compile(engine=args.engine, seed=args.seed, ieee=args.ieee)
+    rows = [system.state.copy()]
+    failure: PenpsRuntimeError | None = None
+    try:
+        for _ in range(args.steps):
+            system.step(1)
+            rows.append(system.state.copy())
+    except PenpsRuntimeError as e:
+        failure = e
+    import numpy as np
+
+    trace = np.array(rows)
+    if args.csv is None:
+        _table(system.names, trace, sys.stdout)
+    elif args.csv == "-":
+        _csv(system.names, trace, sys.stdout)
+    else:
+        try:
+            with open(args.csv, "w", encoding="utf-8") as f:
+                _csv(system.names, trace, f)
+        except OSError as e:
+            raise _Fail(f"{args.csv}: {e.strerror or e}") from None
+    if failure is not None:
+        print(str(failure), file=sys.stderr)
+        return 1
+    return 0
+
+
+def _ns_per_step(system: Any, chunk: int, budget: float) -> float:
+    """Time ``system.step(chunk)`` repeatedly for about ``budget`` seconds, resetting the
+    state to its initial values between chunks (not timed) so a growing model never fails."""
+    total_steps = 0
+    total_time = 0.0
+    while total_time < budget:
+        system.state[:] = system.initial
+        t0 = time.perf_counter()
+        system.step(chunk)
+        total_time += time.perf_counter() - t0
+        total_steps += chunk
+    return total_time / total_steps * 1e9
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .interp import PenpsRuntimeError
+
+    model = _load(args.file, args.format)
+    jit_sys = model.compile(engine="jit")
+    interp_sys = model.compile(engine="interp")
+    # how long the model runs without a runtime error (values may grow without bound)
+    cap = 1_000_000
+    try:
+        jit_sys.step(cap)
+        clean = cap
+    except PenpsRuntimeError:
+        clean = jit_sys.steps
+    if clean == 0:
+        raise _Fail(f"{args.file}: the model fails at its first step; nothing to measure")
+    jit_sys.reset()
+    interp_sys.step(min(clean, 20))  # warm-up
+    interp_sys.reset()
+    interp_ns = _ns_per_step(interp_sys, min(clean, 500), 0.5)
+    jit_ns = _ns_per_step(jit_sys, min(clean, cap), 0.5)
+    result = {
+        "model": args.file,
+        "interp_ns_per_step": interp_ns,
+        "jit_ns_per_step": jit_ns,
+        "speedup": interp_ns / jit_ns if jit_ns > 0 else math.inf,
+        "steps_per_call": min(clean, cap),
+    }
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(
+            f"model        {args.file} ({model.ir.name}, {len(model.ir.slots)} slots, "
+            f"{len(model.ir.programs)} programs)"
+        )
+        print(f"interpreter  {interp_ns:12.1f} ns/step")
+        print(
+            f"jit          {jit_ns:12.2f} ns/step  (inside one jitted call of "
+            f"{result['steps_per_call']} steps)"
+        )
+        print(f"speedup      {result['speedup']:12.0f}x")
+    return 0
+
+
+def cmd_graph(args: argparse.Namespace) -> int:
+    model = _load(args.file, args.format)
+    try:
+        from .graph import to_dot
+    except ImportError:
+        raise _Fail("penps graph is not available in this installation") from None
+    _write_out(args.output, to_dot(model.ast), args.force)
+    return 0
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    from .pipeline import format_of
+
+    kind = format_of(args.file, args.format)
+    model = _load(args.file, kind)
+    target = args.to or ("pep" if kind == "penps" else "penps")
+    try:
+        from . import printer
+    except ImportError:
+        raise _Fail("penps convert is not available in this installation") from None
+    text = printer.to_pep(model.ast) if target == "pep" else printer.to_penps(model.ast)
+    _write_out(args.output, text, args.force)
+    return 0
+
+
+# ---------------------------------------------------------------- the parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description="Enzymatic Numerical P systems: check, compile, run.")
+    p.add_argument("--version", action="version", version=f"penps {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    def file_command(name: str, help: str) -> argparse.ArgumentParser:
+        c = sub.add_parser(name, help=help, description=help)
+        c.add_argument("file", metavar="FILE")
+        c.add_argument("--format", choices=FORMATS, help="input format (default: from extension)")
+        return c
+
+    c = sub.add_parser("check", help="report diagnostics", description="report diagnostics")
+    c.add_argument("files", metavar="FILE", nargs="+")
+    c.add_argument("--format", choices=FORMATS, help="input format (default: from extension)")
+    c.set_defaults(handler=cmd_check)
+
+    c = file_command("compile", "emit the AST, IR or generated Python, or build the jit cache")
+    c.add_argument("--emit", choices=("ast", "ir", "python"))
+    c.add_argument("-o", "--output", metavar="OUT", help="write here instead of stdout")
+    c.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
+    c.add_argument("--ieee", action="store_true", help="compile for IEEE semantics")
+    c.set_defaults(handler=cmd_compile)
+
+    c = file_command("run", "run N steps and print the trace")
+    c.add_argument("--steps", type=_nonneg_int, required=True, metavar="N")
+    c.add_argument("--engine", choices=("interp", "jit"), default="jit")
+    c.add_argument("--seed", type=int, default=0, metavar="S")
+    c.add_argument("--set", action="append", metavar="NAME=VALUE", help="set a parameter")
+    c.add_argument("--csv", metavar="OUT", help="write the trace as CSV ('-' for stdout)")
+    c.add_argument("--ieee", action="store_true", help="let inf/nan propagate")
+    c.set_defaults(handler=cmd_run)
+
+    c = file_command("bench", "per-step cost of the interpreter and the jit")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(handler=cmd_bench)
+
+    c = file_command("graph", "the membrane tree as Graphviz DOT")
+    c.add_argument("-o", "--output", metavar="OUT")
+    c.add_argument("--force", action="store_true")
+    c.set_defaults(handler=cmd_graph)
+
+    c = file_command("convert", "convert between .penps and .pep")
+    c.add_argument("--to", choices=FORMATS)
+    c.add_argument("-o", "--output", metavar="OUT")
+    c.add_argument("--force", action="store_true")
+    c.set_defaults(handler=cmd_convert)
+
+    sub.add_parser("sim", help="the robot simulator (penps sim --help)", add_help=False)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code."""
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    if args_list and args_list[0] == "sim":
+        try:
+            from sim import cli as sim_cli
+        except ImportError as e:
+            print(f"{PROG}: error: the simulator is not available ({e})", file=sys.stderr)
+            return 2
+        return int(sim_cli.main(args_list[1:]) or 0)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(args_list)
+    except SystemExit as e:
+        return int(e.code or 0)
+    handler = getattr(args, "handler", None)
+    if handler is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(handler(args))
+    except CompileError as e:
+        print(str(e), file=sys.stderr)
+        n = sum(d.is_error for d in e.diagnostics)
+        print(f"{PROG}: {n} error{'s' * (n != 1)}; stopped", file=sys.stderr)
+        return 1
+    except (_Fail, UsageError) as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    except ArithmeticError as e:
+        from .interp import PenpsRuntimeError
+
+        if not isinstance(e, PenpsRuntimeError):  # a bug, not the model's fault
+            raise
+        print(str(e), file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
