@@ -202,7 +202,7 @@ def _syntax_error(e: UnexpectedInput, file: str, text: str) -> Diagnostic:
         notes.append("items of a block are separated by `;`")
     if tok.type == "COMMA" and "RPAR" in expected:
         notes.append("PeP writes two-argument functions with juxtaposed arguments: min((a) (b))")
-    if tok.type == "NUMBER" and "NAME" in expected and "VBAR" not in expected:
+    if tok.type == "NAME" and expected == {"NUMBER", "BAD_NUMBER"}:
         notes.append("a repartition term is written COEFFICIENT|NAME, e.g. 2|x")
     return error(
         E_SYNTAX,
@@ -290,8 +290,8 @@ class _Builder:
                 hint = "write the number out in full"
             self.err(
                 E_SCI_NUMBER,
-                f"PeP does not read `{text}` as one number (it reads `{mantissa}` and then "
-                f"the name `{text[len(mantissa) :]}`)",
+                f"PeP does not read `{text}` as one number: it reads the number `{mantissa}` "
+                f"and then `{text[len(mantissa) :]}` as more tokens",
                 span,
                 hint,
             )

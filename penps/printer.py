@@ -1,0 +1,613 @@
+"""Print an AST as source text: the penps language (:func:`to_penps`) or PeP's ``.pep``
+format (:func:`to_pep`).
+
+Both printers keep the meaning exactly: every expression is printed with the parentheses
+its target grammar needs to rebuild the same tree (PeP's left-associative ``^`` prints as
+``(2^3)^2`` in penps; penps's ``2^3^2`` prints as ``2^(3^2)`` in ``.pep``), numbers are
+printed so that they read back as the same double, and comments are carried over next
+to the item they were written beside. Parsing the output gives the same IR, so the same
+trace, as the input.
+
+:func:`to_pep` raises :class:`~penps.diagnostics.CompileError` naming everything the
+``.pep`` format cannot express (parameters, the host interface, parallel membranes,
+non-integer coefficients, ...), all at once.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from decimal import Decimal
+
+from . import ast
+from .diagnostics import CompileError, Diagnostic, Span, error
+from .functions import FUNCTIONS
+from .pep import PEP_KEYWORDS, function_prefix
+
+__all__ = ["to_penps", "to_pep", "penps_expr", "pep_expr", "E_NOT_PEP", "E_NOT_PENPS"]
+
+E_NOT_PEP = "E0420"  # the model uses something the .pep format cannot express
+E_NOT_PENPS = "E0421"  # a .pep name that the penps language reserves
+
+#: Reserved words of the penps language (docs/language.md).
+PENPS_KEYWORDS = frozenset(
+    "system param membrane var enzyme host input output restore run until max "
+    "random parallel global".split()
+)
+
+INDENT = "    "
+WIDTH = 100
+
+# ---------------------------------------------------------------- numbers
+
+
+def penps_number(v: float) -> str:
+    """A float as the penps lexer reads it back exactly (``2``, ``0.1``, ``1e-05``)."""
+    if v == int(v) and abs(v) < 1e15:
+        return str(int(v))
+    return repr(float(v))
+
+
+def pep_number(v: float) -> str:
+    """A non-negative float as PeP reads it back exactly: digits, maybe ``.digits``."""
+    if v == int(v) and abs(v) < 1e15:
+        return str(int(v))
+    text = format(Decimal(repr(float(v))), "f")
+    if "." in text:
+        text = text.rstrip("0").rstrip(".")
+    return text
+
+
+# ---------------------------------------------------------------- expressions
+
+_CMP = 1
+
+
+def penps_expr(e: ast.Expr) -> str:
+    """An expression in the penps language (standard precedence, right-associative ``^``)."""
+    return _penps(e)[0]
+
+
+# penps levels: comparison 1 < additive 2 < multiplicative 3 < unary 4 < power 5 < atom 6
+_PENPS_LEVEL = {"+": 2, "-": 2, "*": 3, "/": 3, "^": 5}
+
+
+def _penps(e: ast.Expr) -> tuple[str, int]:
+    if isinstance(e, ast.Num):
+        if e.value < 0 or (e.value == 0 and math.copysign(1.0, e.value) < 0):
+            return "-" + penps_number(-e.value), 4
+        return penps_number(e.value), 6
+    if isinstance(e, ast.Name):
+        return e.name, 6
+    if isinstance(e, ast.Unary):
+        text, level = _penps(e.operand)
+        # -a^b is -(a^b) in penps, so a power operand needs no brackets; a unary one does
+        return "-" + (text if level >= 5 else f"({text})"), 4
+    if isinstance(e, ast.Call):
+        return f"{e.func}({', '.join(penps_expr(a) for a in e.args)})", 6
+    if isinstance(e, ast.Binary):
+        lt, ll = _penps(e.left)
+        rt, rl = _penps(e.right)
+        if e.op in ast.COMPARISONS:
+            return f"{_wrap(lt, ll < 2)} {e.op} {_wrap(rt, rl < 2)}", _CMP
+        level = _PENPS_LEVEL[e.op]
+        if e.op == "^":  # right-associative; a unary base needs brackets: (-2)^2
+            return f"{_wrap(lt, ll < 6)}^{_wrap(rt, rl < 5)}", level
+        # left-associative; a unary right operand is bracketed for the reader: a - (-b)
+        left = _wrap(lt, ll < level)
+        right = _wrap(rt, rl <= level or rl == 4)
+        return f"{left} {e.op} {right}", level
+    raise TypeError(f"not an expression: {e!r}")
+
+
+def _wrap(text: str, need: bool) -> str:
+    return f"({text})" if need else text
+
+
+def pep_expr(e: ast.Expr) -> str:
+    """An expression in PeP's notation (``~`` for minus, ``min((a) (b))``, PeP's ranks)."""
+    return _pep(e)[0]
+
+
+# PeP ranks: comparison 1 < + 2 < - 3 < * 4 < / 5 < ^ 6 (left-assoc) < ~ 7 < atom 8
+_PEP_LEVEL = {"+": 2, "-": 3, "*": 4, "/": 5, "^": 6}
+
+
+def _pep(e: ast.Expr) -> tuple[str, int]:
+    if isinstance(e, ast.Num):
+        if e.value < 0 or (e.value == 0 and math.copysign(1.0, e.value) < 0):
+            return "~" + pep_number(-e.value), 7
+        return pep_number(e.value), 8
+    if isinstance(e, ast.Name):
+        return e.name, 8
+    if isinstance(e, ast.Unary):
+        text, level = _pep(e.operand)
+        return "~" + _wrap(text, level < 7), 7
+    if isinstance(e, ast.Call):
+        if len(e.args) == 1:
+            return f"{e.func}({pep_expr(e.args[0])})", 8
+        return f"{e.func}({' '.join(f'({pep_expr(a)})' for a in e.args)})", 8
+    if isinstance(e, ast.Binary):
+        lt, ll = _pep(e.left)
+        rt, rl = _pep(e.right)
+        if e.op in ast.COMPARISONS:
+            return f"{_wrap(lt, ll < 2)} {e.op} {_wrap(rt, rl < 2)}", _CMP
+        level = _PEP_LEVEL[e.op]
+        text = f"{_wrap(lt, ll < level)} {e.op} {_wrap(rt, rl <= level)}"
+        if e.op in ("^", "*", "/"):
+            text = text.replace(f" {e.op} ", e.op)
+        return text, level
+    raise TypeError(f"not an expression: {e!r}")
+
+
+def _split_variadic(e: ast.Expr) -> ast.Expr:
+    """``min(a, b, c)`` as ``min(min(a, b), c)`` (PeP's min and max take two arguments)."""
+    if isinstance(e, ast.Call):
+        args = tuple(_split_variadic(a) for a in e.args)
+        if e.func in ("min", "max") and len(args) > 2:
+            acc: ast.Expr = ast.Call(e.span, e.func, args[:2], func_span=e.func_span)
+            for a in args[2:]:
+                acc = ast.Call(e.span, e.func, (acc, a), func_span=e.func_span)
+            return acc
+        return ast.Call(e.span, e.func, args, func_span=e.func_span)
+    if isinstance(e, ast.Unary):
+        return ast.Unary(e.span, e.op, _split_variadic(e.operand))
+    if isinstance(e, ast.Binary):
+        return ast.Binary(e.span, e.op, _split_variadic(e.left), _split_variadic(e.right))
+    return e
+
+
+# ---------------------------------------------------------------- comments
+
+
+@dataclass
+class _Comments:
+    """Comments sorted into the places of the printed text they belong to."""
+
+    header: list[str] = field(default_factory=list)
+    leading: dict[tuple, list[str]] = field(default_factory=dict)
+    trailing: dict[tuple, list[str]] = field(default_factory=dict)
+    footer: list[str] = field(default_factory=list)
+
+    def lead(self, key: tuple) -> list[str]:
+        return self.leading.get(key, [])
+
+    def trail(self, key: tuple) -> str:
+        return "  ".join(self.trailing.get(key, []))
+
+
+def _place_comments(system: ast.System) -> _Comments:
+    """Attach each comment to the item on its line, else to the next item below it.
+
+    Items are membrane headers, each membrane's variable and enzyme declarations, each
+    program, and each membrane's closing brace; a comment after all of them ends the file.
+    """
+    out = _Comments()
+    if not system.comments:
+        return out
+    same_line: dict[int, tuple] = {}
+    starts: list[tuple[int, int, tuple]] = []  # (line, rank, key)
+
+    def add(key: tuple, span: Span, rank: int, covers: bool = True) -> None:
+        if span.line <= 0:
+            return
+        starts.append((span.line, rank, key))
+        last = span.end_line if covers else span.line
+        for line in range(span.line, max(span.line, last) + 1):
+            same_line.setdefault(line, key)
+
+    for m in ast.membranes(system):
+        add(("membrane", m.name), m.name_span, 0, covers=False)
+        for d in m.decls:
+            key = ("decls", m.name, d.kind)
+            add(key, d.span, 1)
+            add(key, d.init.span, 1)
+        for i, p in enumerate(m.programs):
+            add(("program", m.name, i), p.span, 2)
+        if m.span.end_line > 0:
+            starts.append((m.span.end_line, 3, ("end", m.name)))
+    starts.sort()
+    for c in system.comments:
+        text = c.text
+        if text.startswith("//"):
+            text = "#" + text[2:]
+        line = c.span.line
+        if line < system.span.line:
+            out.header.append(text)
+            continue
+        key = same_line.get(line)
+        if key is not None:
+            out.trailing.setdefault(key, []).append(text)
+            continue
+        nxt = next((k for ln, _, k in starts if ln > line), None)
+        if nxt is None:
+            out.footer.append(text)
+        else:
+            out.leading.setdefault(nxt, []).append(text)
+    return out
+
+
+# ---------------------------------------------------------------- the membrane tree
+
+
+def _owners(system: ast.System) -> tuple[dict[str, str], dict[str, str | None], dict[str, list]]:
+    """name -> its membrane; membrane -> parent; membrane -> children names."""
+    owner: dict[str, str] = {}
+    parent: dict[str, str | None] = {system.skin.name: None}
+    children: dict[str, list[str]] = {}
+    for m in ast.membranes(system):
+        children[m.name] = [c.name for c in m.children]
+        for c in m.children:
+            parent[c.name] = m.name
+        for d in m.decls:
+            owner[d.name] = m.name
+    return owner, parent, children
+
+
+def _global_note(
+    m: ast.Membrane, p: ast.Program, owner: dict[str, str], parent: dict, children: dict
+) -> str:
+    """Say what a program reaches beyond its locality (the reason it is `global`)."""
+    near = {m.name, *children.get(m.name, [])}
+    if parent.get(m.name):
+        near.add(parent[m.name])
+    parts: list[str] = []
+    seen: set[str] = set()
+    for n in ast.names_in(p.production):
+        o = owner.get(n.name)
+        if o is not None and o != m.name and n.name not in seen:
+            seen.add(n.name)
+            parts.append(f"reads `{n.name}` of `{o}`")
+    if p.enzyme is not None and owner.get(p.enzyme.name) not in (None, m.name):
+        parts.append(f"is gated by `{p.enzyme.name}` of `{owner[p.enzyme.name]}`")
+    for t in p.targets:
+        o = owner.get(t.name)
+        if o is not None and o not in near and t.name not in seen:
+            seen.add(t.name)
+            parts.append(f"sends to `{t.name}` of `{o}`")
+    what = ", ".join(parts) if parts else "reaches beyond its membrane"
+    return f"# global: PeP's names are global, and this program {what}"
+
+
+# ---------------------------------------------------------------- to penps
+
+
+def to_penps(system: ast.System) -> str:
+    """The system in the penps language: readable, nested, with its comments.
+
+    Programs that rely on PeP's global names are written ``global``, with a comment
+    naming what they reach. Raises :class:`CompileError` (E0421) for a name the penps
+    language reserves as a keyword.
+    """
+    diags: list[Diagnostic] = []
+    for name, span in _all_names(system):
+        if name in PENPS_KEYWORDS:
+            diags.append(
+                error(
+                    E_NOT_PENPS,
+                    f"`{name}` is a keyword of the penps language and cannot be a name there",
+                    span,
+                    "rename it before converting",
+                )
+            )
+    if diags:
+        raise CompileError(diags)
+
+    comments = _place_comments(system)
+    owner, parent, children = _owners(system)
+    out: list[str] = []
+    out.extend(comments.header)
+    if system.source_format == "pep":
+        src = system.span.file
+        out.append(f"# converted from PeP's .pep format ({src}) by penps convert")
+    out.append(f"system {system.name} {{")
+    for prm in system.params:
+        out.append(f"{INDENT}param {prm.name} = {penps_number(prm.value)};")
+
+    def emit(line: str, depth: int, trail: str = "") -> None:
+        text = INDENT * depth + line
+        out.append(f"{text}  {trail}" if trail else text)
+
+    def membrane(m: ast.Membrane, depth: int) -> None:
+        key = ("membrane", m.name)
+        for c in comments.lead(key):
+            emit(c, depth)
+        mode = f" {m.mode}" if m.mode in (ast.RANDOM, ast.PARALLEL) else ""
+        emit(f"membrane {m.name}{mode} {{", depth, comments.trail(key))
+        for kind, word in ((ast.VAR, "var"), (ast.ENZYME, "enzyme")):
+            decls = [d for d in m.decls if d.kind == kind]
+            if not decls:
+                continue
+            dkey = ("decls", m.name, kind)
+            for c in comments.lead(dkey):
+                emit(c, depth + 1)
+            items = [f"{d.name} = {penps_expr(d.init)}" for d in decls]
+            one = f"{word} {', '.join(items)};"
+            trail = comments.trail(dkey)
+            if len(INDENT * (depth + 1) + one) <= WIDTH:
+                emit(one, depth + 1, trail)
+            else:
+                pad = " " * (len(word) + 1)
+                for i, it in enumerate(items):
+                    last = i == len(items) - 1
+                    head = f"{word} " if i == 0 else pad
+                    emit(head + it + (";" if last else ","), depth + 1, trail if last else "")
+        for i, p in enumerate(m.programs):
+            pkey = ("program", m.name, i)
+            for c in comments.lead(pkey):
+                emit(c, depth + 1)
+            if p.nonlocal_:
+                emit(_global_note(m, p, owner, parent, children), depth + 1)
+            emit(_penps_program(p) + ";", depth + 1, comments.trail(pkey))
+        for c in m.children:
+            membrane(c, depth + 1)
+        for c in comments.lead(("end", m.name)):
+            emit(c, depth + 1)
+        emit("}", depth)
+
+    membrane(system.skin, 1)
+    if system.host is not None:
+        out.extend(_penps_host(system.host))
+    for c in comments.footer:
+        emit(c, 1)
+    out.append("}")
+    return "\n".join(out) + "\n"
+
+
+def _penps_program(p: ast.Program) -> str:
+    arrow = "->" if p.enzyme is None else f"[{p.enzyme.name} ->]"
+    terms = " + ".join(f"{penps_number(t.coef)}|{t.name}" for t in p.targets)
+    head = "global " if p.nonlocal_ else ""
+    return f"{head}{penps_expr(p.production)} {arrow} {terms}"
+
+
+def _penps_host(h: ast.Host) -> list[str]:
+    out = [f"{INDENT}host {{"]
+    for word, names in (("input", h.inputs), ("output", h.outputs), ("restore", h.restore)):
+        if names:
+            out.append(f"{INDENT * 2}{word} {', '.join(n.name for n in names)};")
+    if h.until is None:
+        out.append(f"{INDENT * 2}run {h.steps};")
+    else:
+        out.append(f"{INDENT * 2}run until {penps_expr(h.until)} max {h.steps};")
+    out.append(f"{INDENT}}}")
+    return out
+
+
+def _all_names(system: ast.System) -> list[tuple[str, Span]]:
+    """Every name the system declares (system, membranes, values, parameters)."""
+    out = [(system.name, system.span)]
+    for prm in system.params:
+        out.append((prm.name, prm.span))
+    for m in ast.membranes(system):
+        out.append((m.name, m.name_span))
+        for d in m.decls:
+            out.append((d.name, d.span))
+    return out
+
+
+# ---------------------------------------------------------------- to pep
+
+
+def _const_value(e: ast.Expr) -> float | None:
+    """The value of an expression made of numbers only (an initial value), else None."""
+    if isinstance(e, ast.Num):
+        return e.value
+    if isinstance(e, ast.Unary):
+        v = _const_value(e.operand)
+        return None if v is None else -v
+    if isinstance(e, ast.Binary) and e.op in _PEP_LEVEL:
+        a, b = _const_value(e.left), _const_value(e.right)
+        if a is None or b is None:
+            return None
+        try:
+            ops: dict[str, Callable[[float, float], float]] = {
+                "+": lambda x, y: x + y,
+                "-": lambda x, y: x - y,
+                "*": lambda x, y: x * y,
+                "/": lambda x, y: x / y,
+                "^": lambda x, y: x**y,
+            }
+            r = ops[e.op](a, b)
+        except (ZeroDivisionError, OverflowError, ValueError):
+            return None
+        return float(r) if isinstance(r, (int, float)) else None
+    if isinstance(e, ast.Call) and e.func in FUNCTIONS:
+        args = [_const_value(a) for a in e.args]
+        if any(a is None for a in args) or not FUNCTIONS[e.func].accepts(len(args)):
+            return None
+        try:
+            return float(FUNCTIONS[e.func].impl(*args))
+        except (ArithmeticError, ValueError):
+            return None
+    return None
+
+
+def _pep_name_problems(name: str, span: Span, what: str) -> list[Diagnostic]:
+    out = []
+    if name in PEP_KEYWORDS:
+        out.append(
+            error(
+                E_NOT_PEP,
+                f"the {what} `{name}` is spelled like a PeP keyword; .pep cannot express it",
+                span,
+                "rename it before converting",
+            )
+        )
+    f = function_prefix(name)
+    if f is not None:
+        how = "is a function name" if f == name else f"starts with the function name `{f}`"
+        out.append(
+            error(
+                E_NOT_PEP,
+                f"the {what} `{name}` {how}, which PeP's tokenizer splits; .pep cannot express it",
+                span,
+                "rename it before converting",
+            )
+        )
+    return out
+
+
+def to_pep(system: ast.System) -> str:
+    """The system in PeP's ``.pep`` format.
+
+    Raises :class:`CompileError` (E0420) naming every construct ``.pep`` cannot express:
+    parameters, the host interface, parallel membranes, non-integer coefficients, plain
+    programs in a membrane with enzymes, initial values that are not numbers, names that
+    PeP's tokenizer would split or read as keywords, non-finite numbers.
+    """
+    diags: list[Diagnostic] = []
+
+    def bad(message: str, span: Span, *notes: str) -> None:
+        diags.append(error(E_NOT_PEP, message, span, *notes))
+
+    for prm in system.params:
+        bad(
+            f"parameter `{prm.name}`: .pep has no parameters",
+            prm.span,
+            "replace it by its value, or keep the model in penps",
+        )
+    if system.host is not None:
+        bad(
+            "the host interface (input, output, restore, run): .pep has none",
+            system.host.span,
+            "PeP runs a system on its own, step by step; keep controllers in penps",
+        )
+    diags.extend(_pep_name_problems(system.name, system.span, "system name"))
+    mems = ast.membranes(system)
+    for m in mems:
+        diags.extend(_pep_name_problems(m.name, m.name_span, "membrane name"))
+        has_enzymes = any(d.kind == ast.ENZYME for d in m.decls)
+        if m.mode == ast.PARALLEL:
+            bad(
+                f"membrane `{m.name}` is `parallel`: .pep has no parallel plain membranes",
+                m.mode_span if m.mode_span.line > 0 else m.name_span,
+                "PeP applies one random program per step in a membrane without `E`",
+            )
+        for d in m.decls:
+            diags.extend(_pep_name_problems(d.name, d.span, "name"))
+            v = _const_value(d.init)
+            if v is None:
+                bad(
+                    f"the initial value of `{d.name}` is not a number: .pep lists plain numbers",
+                    d.init.span,
+                )
+            elif not math.isfinite(v):
+                bad(f"the initial value of `{d.name}` is {v!r}", d.init.span)
+        for p in m.programs:
+            if has_enzymes and p.enzyme is None:
+                bad(
+                    f"a program without an enzyme in membrane `{m.name}`, which has enzymes: "
+                    "PeP crashes on these",
+                    p.span,
+                    "give it an enzyme that is always active, or move it to a membrane "
+                    "without enzymes",
+                )
+            if p.enzyme is not None and not has_enzymes:
+                bad(
+                    f"an enzymatic program in membrane `{m.name}`, which declares no enzyme: "
+                    "PeP makes a membrane enzymatic by declaring `E`",
+                    p.enzyme.span,
+                )
+            for t in p.targets:
+                if t.coef != int(t.coef) or t.coef < 0:
+                    bad(
+                        f"the coefficient {penps_number(t.coef)} of `{t.name}` is not a whole "
+                        "number: PeP's coefficients are whole numbers",
+                        t.coef_span if t.coef_span.line > 0 else t.span,
+                        "scale the coefficients of this program to whole numbers "
+                        "(only their ratios matter)",
+                    )
+            for n in _numbers(p.production):
+                if not math.isfinite(n.value):
+                    bad(f"the number {n.value!r} has no .pep spelling", n.span)
+    if diags:
+        raise CompileError(diags)
+
+    comments = _place_comments(system)
+    index = {n: i for i, n in enumerate(system.layout)} if system.layout else {}
+    if index:
+        # Keep the file's layout: PeP lays out values in the order of the blocks.
+        def first(m: ast.Membrane) -> float:
+            idx = [index[d.name] for d in m.decls if d.name in index]
+            return min(idx) if idx else math.inf
+
+        order = sorted(mems, key=lambda m: (first(m), mems.index(m)))
+    else:
+        order = mems
+
+    out: list[str] = []
+    out.extend(comments.header)
+    out.append(f"{system.name} = {{")
+    out.append(f"{INDENT}H = {{{', '.join(m.name for m in mems)}}};")
+    out.append(f"{INDENT}structure = {_pep_structure(system.skin)};")
+
+    def emit(line: str, depth: int, trail: str = "") -> None:
+        text = INDENT * depth + line
+        out.append(f"{text}  {trail}" if trail else text)
+
+    for m in order:
+        out.append("")
+        key = ("membrane", m.name)
+        for c in comments.lead(key):
+            emit(c, 1)
+        emit(f"{m.name} = {{", 1, comments.trail(key))
+        for kind, word, word0 in ((ast.VAR, "var", "var0"), (ast.ENZYME, "E", "E0")):
+            decls = [d for d in m.decls if d.kind == kind]
+            if index:
+                decls.sort(key=lambda d: index.get(d.name, math.inf))
+            if not decls:
+                continue
+            dkey = ("decls", m.name, kind)
+            for c in comments.lead(dkey):
+                emit(c, 2)
+            emit(f"{word} = {{{', '.join(d.name for d in decls)}}};", 2, comments.trail(dkey))
+            values = []
+            for d in decls:
+                v = _const_value(d.init)
+                assert v is not None
+                values.append(("-" if v < 0 else "") + pep_number(abs(v)))
+            emit(f"{word0} = ({', '.join(values)});", 2)
+        for i, p in enumerate(m.programs):
+            pkey = ("program", m.name, i)
+            for c in comments.lead(pkey):
+                emit(c, 2)
+            emit(f"pr = {{{_pep_program(p)}}};", 2, comments.trail(pkey))
+        for c in comments.lead(("end", m.name)):
+            emit(c, 2)
+        emit("};", 1)
+    for c in comments.footer:
+        emit(c, 1)
+    out.append("}")
+    return "\n".join(out) + "\n"
+
+
+def _numbers(e: ast.Expr) -> list[ast.Num]:
+    out: list[ast.Num] = []
+
+    def walk(x: ast.Expr) -> None:
+        if isinstance(x, ast.Num):
+            out.append(x)
+        elif isinstance(x, ast.Unary):
+            walk(x.operand)
+        elif isinstance(x, ast.Binary):
+            walk(x.left)
+            walk(x.right)
+        elif isinstance(x, ast.Call):
+            for a in x.args:
+                walk(a)
+
+    walk(e)
+    return out
+
+
+def _pep_program(p: ast.Program) -> str:
+    arrow = "->" if p.enzyme is None else f"[{p.enzyme.name} -> ]"
+    terms = " + ".join(f"{int(t.coef)}|{t.name}" for t in p.targets)
+    return f"{pep_expr(_split_variadic(p.production))} {arrow} {terms}"
+
+
+def _pep_structure(m: ast.Membrane) -> str:
+    inner = " ".join(_pep_structure(c) for c in m.children)
+    return f"[{m.name} {inner + ' ' if inner else ''}]{m.name}"

@@ -1,0 +1,370 @@
+"""The .pep front end: fixtures (valid/invalid pairs per diagnostic), PeP's leniencies and
+semantic differences at AST level, hand-checked traces, and fuzzed input."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pep_trace import trace
+
+from penps import ast, pep
+from penps.diagnostics import CompileError
+
+FIXTURES = Path(__file__).parent / "fixtures" / "pep"
+INVALID = sorted(FIXTURES.glob("*_invalid.pep"))
+VALID = sorted(p for p in FIXTURES.glob("*.pep") if not p.name.endswith("_invalid.pep"))
+
+
+def load(name: str) -> tuple[ast.System, str]:
+    text = (FIXTURES / name).read_text()
+    return pep.parse(text, name), text
+
+
+def walk_exprs(system: ast.System) -> list[ast.Program]:
+    return [p for m in ast.membranes(system) for p in m.programs]
+
+
+# ---------------------------------------------------------------- fixtures
+
+
+def test_every_code_has_a_fixture_pair() -> None:
+    codes = {p.name.split("_")[0] for p in INVALID}
+    required = {"E0101", "E0205"} | {f"E04{n:02d}" for n in range(1, 10)}
+    assert required <= codes
+    for code in codes:
+        assert (FIXTURES / f"{code}_valid.pep").exists(), code
+        assert (FIXTURES / f"{code}_invalid.expected").exists(), code
+
+
+@pytest.mark.parametrize("path", INVALID, ids=lambda p: p.stem)
+def test_invalid_fixture_gives_expected_diagnostics(path: Path) -> None:
+    text = path.read_text()
+    with pytest.raises(CompileError) as info:
+        pep.parse(text, path.name)
+    expected = path.with_suffix(".expected").read_text()
+    assert str(info.value) + "\n" == expected
+    code = path.name.split("_")[0]
+    assert all(d.code == code for d in info.value.diagnostics)
+    assert all(d.span.file == path.name and d.span.line >= 1 for d in info.value.diagnostics)
+
+
+@pytest.mark.parametrize("path", VALID, ids=lambda p: p.stem)
+def test_valid_fixture_parses_and_lowers(path: Path) -> None:
+    text = path.read_text()
+    system = pep.parse(text, path.name)
+    assert system.source_format == "pep"
+    assert system.host is None and system.params == ()
+    assert system.layout is not None
+    declared = [d.name for m in ast.membranes(system) for d in m.decls]
+    assert sorted(system.layout) == sorted(declared)
+    trace(system, text, 1)  # lowers and runs one step without error
+
+
+def test_all_errors_are_collected_in_one_run() -> None:
+    text = """ps = {
+        H = {m1};
+        structure = [m1 ]m1;
+        m1 = { var = {cost, x}; pr = {x + y -> 0|x}; var0 = (1, 2, 3); };
+        m9 = {};
+    }"""
+    with pytest.raises(CompileError) as info:
+        pep.parse(text, "many.pep")
+    codes = [d.code for d in info.value.diagnostics]
+    assert sorted(codes) == sorted(["E0407", "E0101", "E0205", "E0404", "E0401"])
+    lines = [d.span.line for d in info.value.diagnostics]
+    assert lines == sorted(lines)
+
+
+# ---------------------------------------------------------------- leniencies
+
+
+def test_leniencies_of_peps_parser() -> None:
+    system, _ = load("features.pep")
+    m1 = system.skin
+    (m2,) = m1.children
+    assert m1.name == "m1" and m2.name == "m2"
+    # spaces or commas in lists, trailing comma, `- 1`, braces for var0
+    assert [(d.name, d.kind, d.init.value) for d in m2.decls] == [
+        ("p", ast.VAR, 3.0),
+        ("q", ast.VAR, -1.0),
+        ("g", ast.ENZYME, 0.0),  # E0 missing: 0
+    ]
+    # E before var: declarations keep the file's order
+    assert [d.name for d in m1.decls] == ["e", "a", "b", "c"]
+    # a statement over two lines; the same target twice; the final `;` left out
+    p1, p2 = m1.programs
+    assert [(t.coef, t.name) for t in p1.targets] == [(1.0, "a"), (1.0, "a"), (2.0, "q")]
+    assert p1.span.line == 20 and p1.span.end_line == 21
+    assert p2.enzyme is not None and p2.enzyme.name == "e"
+
+
+def test_layout_is_blocks_in_file_order_vars_then_enzymes() -> None:
+    system, _ = load("features.pep")
+    assert system.layout == ("p", "q", "a", "b", "c", "g", "e")
+
+
+def test_extra_semicolons_and_empty_lists() -> None:
+    text = "ps = { H = {m1};; structure = [m1 ]m1; m1 = { var = {}; var0 = (); E0 = {}; };; };"
+    system = pep.parse(text, "x.pep")
+    assert system.skin.decls == () and system.skin.programs == ()
+
+
+def test_comments_are_kept() -> None:
+    system, text = load("pavel_buiu.pep")
+    texts = [c.text for c in system.comments]
+    assert texts[0].startswith("# Pavel & Buiu")
+    assert "# membrane 2" in texts
+    for c in system.comments:
+        line = text.splitlines()[c.span.line - 1]
+        assert line[c.span.col - 1 : c.span.end_col - 1] == c.text
+
+
+# ---------------------------------------------------------------- semantic differences
+
+
+def expr_of(src: str) -> ast.Expr:
+    text = (
+        "ps = { H = {m1}; structure = [m1 ]m1; "
+        f"m1 = {{ var = {{a, b, c, d}}; pr = {{{src} -> 1|a}}; }}; }}"
+    )
+    return pep.parse(text, "e.pep").skin.programs[0].production
+
+
+def shape(e: ast.Expr) -> str:
+    """A fully bracketed rendering of the tree, to test grouping."""
+    if isinstance(e, ast.Num):
+        return repr(e.value)
+    if isinstance(e, ast.Name):
+        return e.name
+    if isinstance(e, ast.Unary):
+        return f"(-{shape(e.operand)})"
+    if isinstance(e, ast.Binary):
+        return f"({shape(e.left)} {e.op} {shape(e.right)})"
+    if isinstance(e, ast.Call):
+        return f"{e.func}[{', '.join(shape(a) for a in e.args)}]"
+    raise TypeError(e)
+
+
+@pytest.mark.parametrize(
+    ("src", "tree"),
+    [
+        ("a^b^c", "((a ^ b) ^ c)"),  # left-associative ^
+        ("~a^b", "((-a) ^ b)"),  # ~ binds tighter than ^
+        ("a^~b", "(a ^ (-b))"),
+        ("~~a", "(-(-a))"),
+        ("a - b - c", "((a - b) - c)"),
+        ("a - b + c", "((a - b) + c)"),
+        ("a + b - c", "(a + (b - c))"),  # PeP ranks - above +
+        ("a + b - c - d", "(a + ((b - c) - d))"),
+        ("a / b / c", "((a / b) / c)"),
+        ("a / b * c", "((a / b) * c)"),
+        ("a * b / c", "(a * (b / c))"),  # PeP ranks / above *
+        ("a - b * c + d", "((a - (b * c)) + d)"),
+        ("a + b < c * d", "((a + b) < (c * d))"),
+        ("min((a) (b))", "min[a, b]"),
+        ("atan2((a + 1) (~b))", "atan2[(a + 1.0), (-b)]"),
+        ("sin((a))", "sin[a]"),
+        ("sind(a)^2", "(sind[a] ^ 2.0)"),
+        ("max((min((a) (b))) (c))", "max[min[a, b], c]"),
+        ("2.5 * a", "(2.5 * a)"),
+    ],
+)
+def test_expression_grouping_is_peps(src: str, tree: str) -> None:
+    assert shape(expr_of(src)) == tree
+
+
+def test_degree_functions_are_available() -> None:
+    e = expr_of("sind(a) + cosd(a) + tand(a) + cotd(a) + asind(a) + acosd(a) + atand(a)")
+    assert {c.func for c in _calls(e)} == {
+        "sind",
+        "cosd",
+        "tand",
+        "cotd",
+        "asind",
+        "acosd",
+        "atand",
+    }
+    e = expr_of("atan2d((a) (b)) + acotd(a) + cot(a) + acot(a)")
+    assert {c.func for c in _calls(e)} == {"atan2d", "acotd", "cot", "acot"}
+
+
+def _calls(e: ast.Expr) -> list[ast.Call]:
+    out = []
+    if isinstance(e, ast.Call):
+        out.append(e)
+        for a in e.args:
+            out.extend(_calls(a))
+    elif isinstance(e, ast.Binary):
+        out.extend(_calls(e.left) + _calls(e.right))
+    elif isinstance(e, ast.Unary):
+        out.extend(_calls(e.operand))
+    return out
+
+
+def test_nonlocal_marks_exactly_the_programs_beyond_locality() -> None:
+    system, _ = load("global_names.pep")
+    flags = {m.name: [p.nonlocal_ for p in m.programs] for m in ast.membranes(system)}
+    assert flags == {"skin": [True], "mid": [False], "leaf": [], "side": [True]}
+    # the worked example reads and sends only within the native locality
+    system, _ = load("pavel_buiu.pep")
+    assert not any(p.nonlocal_ for p in walk_exprs(system))
+
+
+def test_foreign_gate_is_nonlocal() -> None:
+    text = """g = { H = {m1, m2}; structure = [m1 [m2 ]m2 ]m1;
+      m1 = { var = {x}; E = {e}; E0 = (9); var0 = (1); };
+      m2 = { var = {y}; E = {f}; var0 = (2); pr = {y [e -> ] 1|y}; }; }"""
+    (prog,) = pep.parse(text, "g.pep").skin.children[0].programs
+    assert prog.nonlocal_
+
+
+def test_mode_follows_declaring_e() -> None:
+    system, _ = load("features.pep")
+    for m in ast.membranes(system):
+        assert m.mode == ast.AUTO
+    assert any(d.kind == ast.ENZYME for d in system.skin.decls)
+
+
+def test_function_prefix() -> None:
+    assert pep.function_prefix("cost") == "cos"
+    assert pep.function_prefix("sinder") == "sind"
+    assert pep.function_prefix("log10x") == "log10"
+    assert pep.function_prefix("abs") == "abs"
+    assert pep.function_prefix("x_cos") is None
+    assert pep.function_prefix("e_1_1") is None
+
+
+# ---------------------------------------------------------------- hand-checked traces
+
+
+def test_hand_trace_worked_example() -> None:
+    # ENPS.md, "A worked example": the values after steps 1 and 2, computed there by hand
+    system, text = load("pavel_buiu.pep")
+    t = trace(system, text, 2)
+    order = ["x_1_1", "x_2_1", "x_3_1", "x_1_2", "x_2_2", "x_1_3", "x_2_3", "x_3_3"]
+    expected = [
+        [2, 3, 4, 3, 2, 2, 4, 1],
+        [0, 9, 7 / 3, 14, 5 / 3, 7 / 3, 7 / 3, 7 / 3],
+        [28 / 9, 178 / 9, 3, 170 / 9, 47 / 9, 7 / 3, 7 / 3, 7 / 3],
+    ]
+    for step, row in enumerate(expected):
+        for name, want in zip(order, row, strict=True):
+            assert math.isclose(t[name][step], want, rel_tol=1e-12), (step, name)
+    assert t["e_1_1"] == [4, 4, 4] and t["e_2_1"] == [1, 1, 1] and t["e_1_2"] == [5, 5, 5]
+
+
+def test_hand_trace_features() -> None:
+    system, text = load("features.pep")
+    t = trace(system, text, 3)
+    # step 1: in m1, e = 100 > min(a, b, c) = 2, both programs apply.
+    #   F1 = a^b^2 - ~c = (2^3)^2 + 4 = 68, shared 1:1:2 -> a gets 17 + 17, q gets 34
+    #   F2 = min(b, c) + sind(30) = 3 + 0.5 = 3.5 -> c
+    #   a, b, c are consumed; q = -1 + 34 = 33 (not read, so it accumulates)
+    #   in m2, g = 0 (E0 missing) is not > min(p) = 3: the program does not apply, p stays 3
+    # step 2: F1 = (34^0)^2 + 3.5 = 4.5 -> a = 2.25, q = 33 + 2.25 = 35.25
+    #         F2 = min(0, 3.5) + 0.5 = 0.5 -> c = 0.5
+    # step 3: F1 = (2.25^0)^2 + 0.5 = 1.5 -> a = 0.75, q = 36;  F2 = min(0, 0.5) + 0.5 -> c = 0.5
+    expected = {
+        "a": [2, 34, 2.25, 0.75],
+        "b": [3, 0, 0, 0],
+        "c": [4, 3.5, 0.5, 0.5],
+        "q": [-1, 33, 35.25, 36],
+        "p": [3, 3, 3, 3],
+        "g": [0, 0, 0, 0],
+        "e": [100, 100, 100, 100],
+    }
+    for name, want in expected.items():
+        for step, (got, w) in enumerate(zip(t[name], want, strict=True)):
+            assert math.isclose(got, w, rel_tol=1e-12, abs_tol=1e-15), (name, step, got)
+
+
+def test_hand_trace_global_names() -> None:
+    system, text = load("global_names.pep")
+    t = trace(system, text, 2)
+    # step 1: skin F = s + l = 1 + 3 = 4 -> s 2, l 2;  mid F = 2*m = 10 -> m 5, s 5;
+    #         side F = d = 7 -> l 7;  s, l, m, d consumed:  s = 7, l = 9, m = 5, d = 0
+    # step 2: skin F = 7 + 9 = 16 -> s 8, l 8;  mid F = 10 -> m 5, s 5;  side F = 0
+    #         s = 13, l = 8, m = 5, d = 0
+    assert t == {
+        "s": [1, 7, 13],
+        "m": [5, 5, 5],
+        "l": [3, 9, 8],
+        "d": [7, 0, 0],
+    }
+
+
+def test_hand_trace_operators() -> None:
+    system, text = load("operators.pep")
+    t = trace(system, text, 1)
+    after = {k: v[1] for k, v in t.items()}
+    assert after["r1"] == 64  # (2^3)^2
+    assert after["r2"] == 2.5  # (~2)^2 + ~1.5 = 4 - 1.5
+    assert after["r3"] == -0.5  # 1.5 + (2 - 3 * (2 / 1.5)) = 1.5 - 2
+    assert math.isclose(after["r4"], 90, rel_tol=1e-12)  # max(1.5, 2) * atan2d(1, 1) = 2 * 45
+    assert after["r5"] == 2  # (1.5 < 2) + (2 >= 3) + (3 == 3)
+    assert math.isclose(after["r6"], 9.5, rel_tol=1e-12)  # sqrt(16) + 3 + 2 + cosd(60)
+    # cot(atan(2)) = 1/2, acot(1) = pi/4, acotd(1) = 45
+    assert math.isclose(after["r7"], 0.5 + math.pi / 4 - 45 + 0.25, rel_tol=1e-12)
+    assert after["a"] == after["b"] == after["c"] == 0  # consumed
+
+
+# ---------------------------------------------------------------- fuzzing
+
+_SEEDS = [p.read_text() for p in VALID] + [p.read_text() for p in INVALID]
+_PIECES = list("{}()[];,=|+-*/^~<>#.\n ") + [
+    "->",
+    "[e -> ]",
+    "pr = {",
+    "var = {",
+    "E = {",
+    "var0 = (",
+    "1e3",
+    "cost",
+    "min((a) (b))",
+    "]m1",
+    "H = {",
+    "structure =",
+    "0|x",
+]
+
+
+@st.composite
+def mutated(draw: st.DrawFn) -> str:
+    text = draw(st.sampled_from(_SEEDS))
+    for _ in range(draw(st.integers(1, 4))):
+        i = draw(st.integers(0, len(text)))
+        j = draw(st.integers(i, min(len(text), i + 12)))
+        op = draw(st.sampled_from(["delete", "insert", "replace"]))
+        piece = draw(st.sampled_from(_PIECES))
+        if op == "delete":
+            text = text[:i] + text[j:]
+        elif op == "insert":
+            text = text[:i] + piece + text[i:]
+        else:
+            text = text[:i] + piece + text[j:]
+    return text
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(mutated())
+def test_fuzzed_text_gives_a_system_or_a_compile_error(text: str) -> None:
+    try:
+        system = pep.parse(text, "fuzz.pep")
+    except CompileError as e:
+        assert e.diagnostics
+        for d in e.diagnostics:
+            assert d.span.file == "fuzz.pep" and d.span.line >= 1 and d.span.col >= 1
+        str(e)  # renders
+        return
+    assert isinstance(system, ast.System)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.text(alphabet=st.characters(codec="utf-8"), max_size=60))
+def test_arbitrary_text_gives_a_compile_error(text: str) -> None:
+    with pytest.raises(CompileError):
+        pep.parse(text, "junk.pep")
