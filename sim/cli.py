@@ -19,6 +19,10 @@ SUBCOMMANDS: list[str] = [
     "sim.table1",
     "sim.track",
     "sim.bench_kinematic",
+    "sim.track_loop",  # extends `track` with the full loop (--inner, --backend, maps)
+    "sim.table4",
+    "sim.bench_loop",
+    "sim.report",  # `all`
 ]
 
 PROG = "penps sim"

@@ -1,0 +1,139 @@
+"""``penps sim bench-loop``: the cost of the full closed loop per 1 ms sample.
+
+It times :func:`sim.closed_loop.simulate` (compiled beforehand) over a long circle run with
+each inner controller on both channels, best of ``--repeat`` runs, and prints the real-time
+factor (simulated seconds per wall second; the target with PIDMC through the membrane model
+is >= 1000) and nanoseconds per sample, with the recording of every sample on (the normal
+runs) and off (only the loop). The MuJoCo backend's factor follows when mujoco is installed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from typing import Any
+
+from sim import closed_loop as cl
+from sim.trajectories import circle
+
+
+def time_loop(inner: str, seconds: float, repeat: int, record: bool) -> dict[str, float]:
+    """Best-of-``repeat`` timing of the equations loop with ``inner`` over ``seconds``."""
+    ref = circle(seconds, 1e-3)
+    iv = cl.make_inner(inner)
+    iw = cl.make_inner(inner)
+    cl.run_loop(circle(0.01, 1e-3), inner, inner_v=iv, inner_w=iw, record=record)  # compile
+    best = math.inf
+    steps = 0.0
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        run = cl.run_loop(ref, inner, inner_v=iv, inner_w=iw, record=record)
+        best = min(best, time.perf_counter() - t0)
+        if record:
+            steps = float(run.col("inner_steps").mean())
+    n = ref.n
+    out = {
+        "real_time_factor": n * ref.dt / best,
+        "ns_per_sample": best / n * 1e9,
+        "samples": float(n),
+    }
+    if record:
+        out["inner_steps_per_sample"] = steps
+    return out
+
+
+def time_mujoco(inner: str, seconds: float) -> dict[str, float]:
+    """The MuJoCo backend's real-time factor with ``inner`` (one run after a warm-up)."""
+    from sim.mujoco_backend import run_mujoco
+
+    run_mujoco(circle(0.05, 1e-3), inner)
+    ref = circle(seconds, 1e-3)
+    run = run_mujoco(ref, inner)
+    return {
+        "real_time_factor": run.real_time_factor,
+        "ns_per_sample": run.wall_time / ref.n * 1e9,
+        "samples": float(ref.n),
+    }
+
+
+def run_bench(
+    seconds: float = 60.0, repeat: int = 3, mujoco_seconds: float = 5.0
+) -> dict[str, Any]:
+    """All figures: membrane-model PIDMC, hand-written PIDMC, MuJoCo."""
+    names = cl.inner_names()
+    enps = "pidmc-enps" in names
+    res: dict[str, Any] = {"dt": 1e-3, "trajectory": f"circle {seconds:g} s"}
+    if enps:
+        res["pidmc_enps"] = time_loop("pidmc", seconds, repeat, True)
+        res["pidmc_enps_norecord"] = time_loop("pidmc", seconds, repeat, False)
+    else:
+        res["pidmc_enps"] = None
+        res["note"] = "the compiled membrane model (pidmc-enps) is not registered yet"
+    res["pidmc_hand"] = time_loop("pidmc-hand", seconds, repeat, True)
+    res["pidmc_hand_norecord"] = time_loop("pidmc-hand", seconds, repeat, False)
+    if enps:
+        res["enps_over_hand"] = (
+            res["pidmc_enps"]["ns_per_sample"] / res["pidmc_hand"]["ns_per_sample"]
+        )
+    from sim.mujoco_backend import available
+
+    if available() and mujoco_seconds > 0:
+        res["mujoco"] = time_mujoco("pidmc", mujoco_seconds)
+    else:
+        res["mujoco"] = None
+    return res
+
+
+def format_bench(res: dict[str, Any]) -> str:
+    """The figures as a small table."""
+    lines = [
+        f"full loop at dt = 1 ms on {res['trajectory']} (kinematic (10) + 2 inner + dynamics)",
+        f"{'loop':34s} {'real-time factor':>17s} {'ns/sample':>10s}",
+    ]
+    rows = [
+        ("PIDMC via membrane model", "pidmc_enps"),
+        ("  (no recording)", "pidmc_enps_norecord"),
+        ("PIDMC hand-written numba", "pidmc_hand"),
+        ("  (no recording)", "pidmc_hand_norecord"),
+        ("MuJoCo backend (Python stepping)", "mujoco"),
+    ]
+    for label, key in rows:
+        r = res.get(key)
+        if r is None:
+            lines.append(f"{label:34s} {'n/a':>17s}")
+            continue
+        lines.append(f"{label:34s} {r['real_time_factor']:17.1f} {r['ns_per_sample']:10.0f}")
+    if "enps_over_hand" in res:
+        lines.append(f"membrane model / hand-written per sample: {res['enps_over_hand']:.2f}x")
+    if res.get("pidmc_enps"):
+        steps = res["pidmc_enps"].get("inner_steps_per_sample", 0.0)
+        lines.append(f"ENPS steps per sample (both controllers): {steps:.1f}")
+    if "note" in res:
+        lines.append(f"note: {res['note']}")
+    return "\n".join(lines)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the ``bench-loop`` subcommand."""
+    p = subparsers.add_parser(
+        "bench-loop",
+        help="real-time factor and ns per 1 ms sample of the full loop (membrane PIDMC etc.)",
+    )
+    p.add_argument("--seconds", type=float, default=60.0, help="simulated seconds per run")
+    p.add_argument("--repeat", type=int, default=3, help="runs per figure (best is kept)")
+    p.add_argument("--mujoco-seconds", type=float, default=5.0, help="MuJoCo run length (0: skip)")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.set_defaults(handler=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Run the ``bench-loop`` subcommand."""
+    from sim.cli import CliError
+
+    if not (args.seconds > 0 and math.isfinite(args.seconds)) or args.repeat < 1:
+        raise CliError("--seconds must be positive and --repeat at least 1")
+    res = run_bench(args.seconds, args.repeat, args.mujoco_seconds)
+    print(json.dumps(res, indent=2) if args.json else format_bench(res))
+    return 0

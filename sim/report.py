@@ -1,0 +1,324 @@
+"""Figures of closed-loop runs and ``penps sim all``: every experiment of the paper, one report.
+
+Figures (PNG via headless matplotlib, GIF via pillow), imported lazily:
+
+- :func:`plot_map_runs`: the map's obstacles, the A* cells, the reference and each robot's path;
+- :func:`plot_run_signals`: position error and posture errors over time, commanded and actual
+  velocities, wheel torques, for one or several runs;
+- :func:`animate_run`: a GIF of the robot (a disk with a heading mark) driving along.
+
+``penps sim all --plot DIR`` runs table1, table3, lugre, robust and table4 (each through its
+own subcommand in-process, with ``--plot DIR/<name>``), collects their printed tables and the
+PNGs they write, and writes ``DIR/report.md``. An experiment whose module is not present is
+listed as skipped, with the reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib
+import io
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim import closed_loop as cl
+from sim.maps import GridMap, shipped_maps
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: str | Path) -> str:
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    _plt().close(fig)
+    return str(out)
+
+
+def draw_map(ax: Any, gmap: GridMap) -> None:
+    """Obstacle squares (grey) and the map's outer edge on ``ax``."""
+    from matplotlib.patches import Rectangle
+
+    for xmin, ymin, xmax, ymax in gmap.obstacle_boxes():
+        ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, color="0.45", lw=0))
+    x0, y0, x1, y1 = gmap.bounds()
+    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="k", lw=1.0))
+    for name, (i, j) in gmap.marks.items():
+        x, y = gmap.to_world(i, j)
+        ax.annotate(name, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax.set_xlim(x0 - 0.5, x1 + 0.5)
+    ax.set_ylim(y0 - 0.5, y1 + 0.5)
+    ax.set_aspect("equal")
+
+
+_COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
+
+
+def plot_map_runs(
+    gmap: GridMap,
+    planned: Any,
+    runs: dict[str, cl.LoopRun],
+    path: str | Path,
+    title: str = "",
+) -> str:
+    """Fig. 9-like: the map, the A* cells, the reference (dashed) and every robot's path."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.5, 6.0))
+    draw_map(ax, gmap)
+    cells = np.array([gmap.to_world(i, j) for i, j in planned.cells])
+    ax.plot(cells[:, 0], cells[:, 1], ".", color="0.6", ms=4, label="A* cells")
+    ref = planned.reference
+    ax.plot(ref.x, ref.y, "k--", lw=1.2, label="reference")
+    for c, (name, run) in zip(_COLOURS, runs.items(), strict=False):
+        ax.plot(run.col("x"), run.col("y"), "-", color=c, lw=1.1,
+                label=f"{name} (ISE {run.metrics.get('ISE', math.nan):.2f})")  # fmt: skip
+    x0, y0, _ = planned.start_pose
+    ax.plot([x0], [y0], "ko", ms=4)
+    ax.set_title(title, fontsize=10)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_run_signals(runs: Sequence[cl.LoopRun], path: str | Path) -> str:
+    """Errors over time, commanded vs actual velocities, and wheel torques of ``runs``."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 3, figsize=(13, 6.5))
+    ax = axes.flat
+    for c, run in zip(_COLOURS, runs, strict=False):
+        t = run.t
+        ref = run.reference
+        n = run.n_valid
+        pos = np.hypot(run.col("x") - ref.x[:n], run.col("y") - ref.y[:n])
+        lab = run.inner
+        ax[0].plot(t, pos, color=c, lw=1, label=lab)
+        ax[1].plot(t, run.col("ye"), color=c, lw=1, label=f"{lab} ye")
+        ax[1].plot(t, run.col("the"), color=c, lw=0.8, ls=":", label=f"{lab} the")
+        ax[2].plot(t, run.col("v_c"), color=c, lw=0.8, ls="--", label=f"{lab} v_c")
+        ax[2].plot(t, run.col("v"), color=c, lw=1, label=f"{lab} v")
+        ax[3].plot(t, run.col("w_c"), color=c, lw=0.8, ls="--", label=f"{lab} w_c")
+        ax[3].plot(t, run.col("w"), color=c, lw=1, label=f"{lab} w")
+        ax[4].plot(t, run.col("tau_r"), color=c, lw=0.8, label=f"{lab} tau_r")
+        ax[4].plot(t, run.col("tau_l"), color=c, lw=0.8, ls=":", label=f"{lab} tau_l")
+        ax[5].plot(t, np.maximum(np.abs(run.col("a_r")), np.abs(run.col("a_l"))), color=c,
+                   lw=0.8, label=lab)  # fmt: skip
+    titles = (
+        ("position error", "|p - p_r| [m]"),
+        ("posture errors", "ye [m], the [rad]"),
+        ("linear velocity (dashed: commanded)", "v [m/s]"),
+        ("angular velocity (dashed: commanded)", "w [rad/s]"),
+        ("wheel torques", "tau [N m]"),
+        ("largest wheel rim acceleration", "[m/s^2]"),
+    )
+    for a, (ti, yl) in zip(ax, titles, strict=True):
+        a.set_title(ti, fontsize=9)
+        a.set_ylabel(yl)
+        a.set_xlabel("t [s]")
+        a.grid(True, lw=0.3)
+        a.legend(fontsize=6, loc="best")
+    if runs:
+        a_max = float(cl.dyn.TABLE2["a_max"])
+        ax[5].axhline(a_max, color="k", lw=0.8, ls="--")
+        fig.suptitle(f"{runs[0].reference.name}: {runs[0].kinematic} kinematic law", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_track(run: cl.LoopRun, path: str | Path, gmap: GridMap | None = None) -> str:
+    """One ``track`` run: path on the plane (or map) beside its signals, one PNG."""
+    plt = _plt()
+    fig = plt.figure(figsize=(15, 6.5))
+    gs = fig.add_gridspec(2, 4)
+    axp = fig.add_subplot(gs[:, 0:2])
+    if gmap is not None:
+        draw_map(axp, gmap)
+    ref = run.reference
+    axp.plot(ref.x, ref.y, "r--", lw=1.2, label="reference")
+    axp.plot(run.col("x"), run.col("y"), "b-", lw=1.0, label=f"robot ({run.inner})")
+    axp.plot([run.initial_pose[0]], [run.initial_pose[1]], "bo", ms=4)
+    axp.set_aspect("equal", adjustable="datalim")
+    axp.grid(True, lw=0.3)
+    axp.legend(fontsize=8)
+    axp.set_title(
+        f"{ref.name}: {run.kinematic} + {run.inner} ({run.backend}), "
+        f"ISE {run.metrics.get('ISE', math.nan):.3f}",
+        fontsize=9,
+    )
+    t = run.t
+    n = run.n_valid
+    panels = [
+        ("position error [m]", {"|p - p_r|": np.hypot(run.col("x") - ref.x[:n],
+                                                      run.col("y") - ref.y[:n])}),
+        ("velocities", {"v": run.col("v"), "v_c": run.col("v_c"), "w": run.col("w"),
+                        "w_c": run.col("w_c")}),
+        ("posture errors", {"xe": run.col("xe"), "ye": run.col("ye"), "the": run.col("the")}),
+        ("torques [N m]", {"tau_r": run.col("tau_r"), "tau_l": run.col("tau_l")}),
+    ]  # fmt: skip
+    for idx, (ti, lines) in enumerate(panels):
+        a = fig.add_subplot(gs[idx // 2, 2 + idx % 2])
+        for lab, y in lines.items():
+            a.plot(t, y, "--" if lab.endswith("_c") else "-", lw=0.9, label=lab)
+        a.set_title(ti, fontsize=9)
+        a.set_xlabel("t [s]")
+        a.grid(True, lw=0.3)
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def animate_run(
+    run: cl.LoopRun,
+    path: str | Path,
+    gmap: GridMap | None = None,
+    fps: int = 20,
+    max_frames: int = 200,
+    robot_radius: float = 0.1,
+) -> str:
+    """A GIF of the robot (disk with heading line) following the reference; needs pillow."""
+    plt = _plt()
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.patches import Circle
+
+    ref = run.reference
+    n = run.n_valid
+    x, y, th = run.col("x"), run.col("y"), run.col("theta")
+    frames = np.unique(np.linspace(0, n - 1, min(max_frames, n)).astype(int))
+    fig, ax = plt.subplots(figsize=(5.5, 5.0))
+    if gmap is not None:
+        draw_map(ax, gmap)
+    ax.plot(ref.x, ref.y, "r--", lw=1.0)
+    pad = 3 * robot_radius
+    if gmap is None:
+        ax.set_xlim(min(x.min(), ref.x.min()) - pad, max(x.max(), ref.x.max()) + pad)
+        ax.set_ylim(min(y.min(), ref.y.min()) - pad, max(y.max(), ref.y.max()) + pad)
+        ax.set_aspect("equal")
+    (trail,) = ax.plot([], [], "b-", lw=1.0)
+    body = Circle((x[0], y[0]), robot_radius, fc="tab:blue", ec="k", alpha=0.7)
+    ax.add_patch(body)
+    (head,) = ax.plot([], [], "k-", lw=1.5)
+    (target,) = ax.plot([], [], "r.", ms=8)
+    label = ax.set_title("", fontsize=9)
+
+    def draw(k: int) -> tuple[Any, ...]:
+        trail.set_data(x[: k + 1], y[: k + 1])
+        body.center = (x[k], y[k])
+        head.set_data([x[k], x[k] + robot_radius * math.cos(th[k])],
+                      [y[k], y[k] + robot_radius * math.sin(th[k])])  # fmt: skip
+        target.set_data([ref.x[k]], [ref.y[k]])
+        label.set_text(f"{ref.name} / {run.inner}: t = {ref.t[k]:.2f} s")
+        return trail, body, head, target, label
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    anim.save(str(out), writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return str(out)
+
+
+# --------------------------------------------------------------------------- sim all
+
+#: The experiments of the paper, in the order of the paper, with what they reproduce.
+EXPERIMENTS: tuple[tuple[str, str, str], ...] = (
+    ("table1", "sim.table1", "Table 1, Figs. 4-5: kinematic controllers (Sec. 4.1)"),
+    ("table3", "sim.table3", "Table 3, Fig. 6: PID controllers on the delayed plant (Sec. 4.2)"),
+    ("lugre", "sim.lugre", "Fig. 7: servo with LuGre friction (Sec. 4.2 (2))"),
+    ("robust", "sim.robust", "Fig. 8: PIDMC vs NNSMC under (32) (Sec. 4.2 (3))"),
+    ("table4", "sim.table4", "Table 4, Fig. 9: planned grid paths, full loop (Sec. 4.3)"),
+)
+
+
+def _run_command(argv: list[str]) -> tuple[int, str, str]:
+    from sim.cli import main
+
+    out = io.StringIO()
+    err = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+def run_all(outdir: str | Path, only: Sequence[str] | None = None) -> str:
+    """Run every experiment, write ``outdir/report.md`` with tables and figures; returns it."""
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    sections = [
+        "# penps: the paper's experiments",
+        "",
+        "Reproduction of *Design and implementation of membrane controllers for trajectory "
+        "tracking of nonholonomic wheeled mobile robots* (ICAE 23(1), 2016) with penps. "
+        "Each section is one `penps sim` command; its printed output is quoted, its figures "
+        "follow. Where our numbers differ from the paper's, the printed tables say so.",
+        "",
+    ]
+    for name, module, what in EXPERIMENTS:
+        if only and name not in only:
+            continue
+        sections += [f"## {name}: {what}", ""]
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            sections += [f"*Skipped: module `{module}` is not present ({exc}).*", ""]
+            continue
+        sub = outdir / name
+        t0 = time.perf_counter()
+        if name == "table4":  # ours: a real Markdown table, one run per shipped map
+            from sim import table4
+
+            for mp in shipped_maps():
+                res = table4.run_table4(mp)
+                table4.plot_figures(res, sub)
+                sections += [f"Map `{mp.stem}`:", "", table4.format_table(res, True), ""]
+            sections += [f"Command: `penps sim table4 --map NAME --plot {sub}`", ""]
+        else:
+            code, text, errs = _run_command([name, "--plot", str(sub)])
+            wall = time.perf_counter() - t0
+            sections += [f"Command: `penps sim {name} --plot {sub}` ({wall:.1f} s)", ""]
+            if code != 0:
+                sections += [f"*Failed with exit code {code}:* `{errs.strip()}`", ""]
+                continue
+            text = "\n".join(ln for ln in text.splitlines() if not ln.startswith("wrote "))
+            sections += ["```", text.rstrip(), "```", ""]
+        for png in sorted(sub.glob("*.png")):
+            rel = png.relative_to(outdir)
+            sections += [f"![{png.stem}]({rel.as_posix()})", ""]
+    report = outdir / "report.md"
+    report.write_text("\n".join(sections), encoding="utf-8")
+    return str(report)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the ``all`` subcommand."""
+    p = subparsers.add_parser(
+        "all",
+        help="run every experiment of the paper and write a Markdown report with figures",
+        description="Run table1, table3, lugre, robust and table4, and write DIR/report.md.",
+    )
+    p.add_argument("--plot", metavar="DIR", required=True, help="output folder")
+    p.add_argument(
+        "--only", action="append", default=None, choices=[e[0] for e in EXPERIMENTS],
+        help="run only this experiment (repeatable)",
+    )  # fmt: skip
+    p.set_defaults(handler=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Run the ``all`` subcommand."""
+    path = run_all(args.plot, args.only)
+    print(f"wrote {path}")
+    return 0

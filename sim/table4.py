@@ -1,0 +1,246 @@
+"""Table 4 and Fig. 9: the robot following planned paths on a grid map (Sec. 4.3).
+
+For each start/target pair of the map (S -> T and S1 -> T1), the A* planner of
+:mod:`sim.planner` gives a rounded reference with a trapezoidal speed profile; the robot starts
+one cell off the path's start (the paper's robot at grid (1, 0) for a path from grid (0, 0)),
+and the full loop of :mod:`sim.closed_loop` tracks it with each inner controller. ISE and ITSE
+are the integrals of xe^2 + ye^2 + the^2 (and t times it) over the run, as in Tables 1 and 4.
+
+The paper's map is not given (Fig. 9 is missing from the text), so its numbers are printed
+beside ours for orientation only: they are not comparable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sim import closed_loop as cl
+from sim.maps import GridMap, MapError, load_map, resolve_map
+from sim.planner import PlanError, PlannedPath, plan
+
+#: The paper's Table 4 (controller -> pair -> (ISE, ITSE)); "hebb" is the controller of [5,48].
+PAPER_TABLE4: dict[str, dict[str, tuple[float, float]]] = {
+    "hebb": {"S->T": (25.37, 7.43), "S1->T1": (113.62, 28.48)},
+    "pidmc": {"S->T": (4.85, 2.21), "S1->T1": (20.54, 6.31)},
+}
+CAVEAT = (
+    "the paper's map (Fig. 9) is not in the text: its numbers come from another map, path and "
+    "speed, so they are shown for orientation only and are not comparable with ours"
+)
+DEFAULT_MAP = "lane"
+#: Controllers of the paper's Table 4 first, then the other baselines.
+DEFAULT_INNERS = ("hebb", "pidmc", "pid", "nnsmc")
+LABELS = {
+    "hebb": "Controller in [5,48] (Hebb PID)",
+    "pidmc": "PIDMC",
+    "pid": "Normal PID",
+    "nnsmc": "NNSMC",
+    "pidmc-hand": "PIDMC (hand-written)",
+    "positional": "Positional PID",
+}
+
+
+@dataclass
+class Table4Result:
+    """Runs per pair and controller, with the planned paths."""
+
+    gmap: GridMap
+    paths: dict[str, PlannedPath]
+    runs: dict[str, dict[str, cl.LoopRun]]
+    backend: str
+
+    def table(self) -> dict[str, dict[str, dict[str, float]]]:
+        """``{pair: {inner: {ISE, ITSE, final_position_error, max_position_error}}}``."""
+        keys = ("ISE", "ITSE", "final_position_error", "max_position_error")
+        return {
+            pair: {name: {k: run.metrics[k] for k in keys} for name, run in by.items()}
+            for pair, by in self.runs.items()
+        }
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready result with the paper's values and the caveat."""
+        return {
+            "map": self.gmap.name,
+            "backend": self.backend,
+            "paths": {
+                key: {
+                    "cells": len(p.cells),
+                    "length_cells": p.cost_cells,
+                    "duration_s": float(p.reference.t[-1]),
+                    "start_pose": list(p.start_pose),
+                    "corner_radius": p.corner_radius,
+                    "min_clearance": p.min_clearance,
+                }
+                for key, p in self.paths.items()
+            },
+            "results": self.table(),
+            "paper": {
+                inner: {pair: {"ISE": v[0], "ITSE": v[1]} for pair, v in by.items()}
+                for inner, by in PAPER_TABLE4.items()
+            },
+            "caveat": CAVEAT,
+        }
+
+
+def pair_key(pair: tuple[str, str]) -> str:
+    """``("S1", "T1") -> "S1->T1"``."""
+    return f"{pair[0]}->{pair[1]}"
+
+
+def run_table4(
+    map_path: str | Path | None = None,
+    inners: tuple[str, ...] | list[str] = DEFAULT_INNERS,
+    *,
+    backend: str = "equations",
+    speed: float = 0.5,
+    kinematic: str = "integrated",
+    dt: float = 1e-3,
+) -> Table4Result:
+    """Plan every pair of the map and track it with each inner controller.
+
+    Raises :class:`~sim.maps.MapError` or :class:`~sim.planner.PlanError` for a bad map.
+    """
+    gmap = load_map(resolve_map(str(map_path or DEFAULT_MAP)))
+    paths: dict[str, PlannedPath] = {}
+    runs: dict[str, dict[str, cl.LoopRun]] = {}
+    for pair in gmap.pairs():
+        key = pair_key(pair)
+        pp = plan(gmap, pair, speed=speed, dt=dt)
+        paths[key] = pp
+        runs[key] = {}
+        for inner in inners:
+            if backend == "mujoco":
+                from sim.mujoco_backend import run_mujoco
+
+                run = run_mujoco(pp.reference, inner, kinematic, initial_pose=pp.start_pose)
+            else:
+                run = cl.run_loop(pp.reference, inner, kinematic, initial_pose=pp.start_pose)
+            runs[key][inner] = run
+    return Table4Result(gmap, paths, runs, backend)
+
+
+def _fmt(x: float) -> str:
+    return "inf" if not math.isfinite(x) else f"{x:.3f}"
+
+
+def format_table(res: Table4Result, markdown: bool = False) -> str:
+    """Our ISE/ITSE per pair and controller, the paper's beside them, and the caveat."""
+    pairs = list(res.runs)
+    inners = list(next(iter(res.runs.values())))
+    head = ["controller"]
+    for p in pairs:
+        head += [f"{p} ISE", f"{p} ITSE", f"{p} final err [m]", f"paper {p} ISE", "ITSE"]
+    rows = []
+    for inner in inners:
+        row = [LABELS.get(inner, inner)]
+        for p in pairs:
+            m = res.runs[p][inner].metrics
+            paper = PAPER_TABLE4.get(inner, {}).get(p)
+            row += [_fmt(m["ISE"]), _fmt(m["ITSE"]), _fmt(m["final_position_error"])]
+            row += [f"{paper[0]:.2f}", f"{paper[1]:.2f}"] if paper else ["-", "-"]
+        rows.append(row)
+    lines = []
+    if markdown:
+        lines.append("| " + " | ".join(head) + " |")
+        lines.append("|" + "---|" * len(head))
+        lines += ["| " + " | ".join(r) + " |" for r in rows]
+    else:
+        widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+        for r in [head, *rows]:
+            lines.append(
+                "  ".join(
+                    c.rjust(w) if i else c.ljust(w)
+                    for i, (c, w) in enumerate(zip(r, widths, strict=True))
+                )
+            )
+    info = []
+    for p, pp in res.paths.items():
+        info.append(
+            f"{p}: {len(pp.cells)} cells, {pp.cost_cells:.2f} cells long, "
+            f"{pp.reference.t[-1]:.1f} s, corner radius {pp.corner_radius:g} m, "
+            f"robot start ({pp.start_pose[0]:g}, {pp.start_pose[1]:g})"
+        )
+    title = f"Table 4 on map {res.gmap.name!r} ({res.backend} backend)"
+    note = f"Note: {CAVEAT}."
+    if markdown:
+        return "\n".join([*lines, "", *[f"- {i}" for i in info], "", note])
+    return "\n".join([title, *lines, *info, note])
+
+
+def plot_figures(res: Table4Result, outdir: str | Path) -> list[str]:
+    """Fig. 9-like figures: paths on the map, errors over time, velocities and torques."""
+    from sim import report
+
+    out = []
+    outdir = Path(outdir)
+    for p, by in res.runs.items():
+        tag = p.replace("->", "-")
+        out.append(
+            report.plot_map_runs(
+                res.gmap, res.paths[p], by, outdir / f"fig9_{res.gmap.name}_{tag}.png",
+                title=f"{res.gmap.name}: {p}",
+            )
+        )  # fmt: skip
+        out.append(
+            report.plot_run_signals(
+                list(by.values()), outdir / f"table4_{res.gmap.name}_{tag}_signals.png"
+            )
+        )
+    return out
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the ``table4`` subcommand."""
+    p = subparsers.add_parser(
+        "table4",
+        help="Table 4 / Fig. 9: track planned grid paths with PIDMC and the other controllers",
+        description="Plan S->T and S1->T1 on a grid map with A*, track them with the full loop "
+        "and print ISE/ITSE per path and controller next to the paper's Table 4.",
+    )
+    p.add_argument("--map", default=DEFAULT_MAP, metavar="FILE", help="map file or shipped name")
+    p.add_argument(
+        "--inner", action="append", default=None, metavar="NAME",
+        help=f"inner controller (repeatable; default {' '.join(DEFAULT_INNERS)})",
+    )  # fmt: skip
+    p.add_argument("--backend", choices=("equations", "mujoco"), default="equations")
+    p.add_argument("--speed", type=float, default=0.5, help="path speed in m/s (default 0.5)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--plot", metavar="DIR", default=None, help="write Fig. 9-like PNGs into DIR")
+    p.set_defaults(handler=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Run the ``table4`` subcommand."""
+    from sim.cli import CliError
+
+    inners = tuple(args.inner) if args.inner else DEFAULT_INNERS
+    known = cl.inner_names() + ["pidmc-hand"]
+    for name in inners:
+        if name not in known:
+            raise CliError(f"unknown inner controller {name!r} (known: {', '.join(known)})")
+    if not (args.speed > 0 and math.isfinite(args.speed)):
+        raise CliError(f"--speed must be a positive number, got {args.speed}")
+    if args.backend == "mujoco":
+        from sim.mujoco_backend import available
+
+        if not available():
+            raise CliError("the mujoco backend needs the mujoco package (pip install mujoco)")
+    try:
+        res = run_table4(args.map, inners, backend=args.backend, speed=args.speed)
+    except (MapError, PlanError) as exc:
+        raise CliError(str(exc)) from None
+    files = plot_figures(res, args.plot) if args.plot else []
+    if args.json:
+        doc = res.to_json()
+        doc["figures"] = files
+        print(json.dumps(doc, indent=2))
+    else:
+        print(format_table(res))
+        for f in files:
+            print(f"wrote {f}")
+    return 0
