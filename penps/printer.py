@@ -161,6 +161,10 @@ def _split_variadic(e: ast.Expr) -> ast.Expr:
 # ---------------------------------------------------------------- comments
 
 
+_BANNER = "# converted from "
+_GLOBAL_NOTE = "# global: PeP's names are global"
+
+
 @dataclass
 class _Comments:
     """Comments sorted into the places of the printed text they belong to."""
@@ -212,9 +216,12 @@ def _place_comments(system: ast.System) -> _Comments:
         text = c.text
         if text.startswith("//"):
             text = "#" + text[2:]
+        if text.startswith(_GLOBAL_NOTE):
+            continue  # written by to_penps beside each `global` program; made afresh
         line = c.span.line
         if line < system.span.line:
-            out.header.append(text)
+            if not text.startswith(_BANNER):  # a new banner replaces an old one
+                out.header.append(text)
             continue
         key = same_line.get(line)
         if key is not None:
@@ -267,7 +274,7 @@ def _global_note(
             seen.add(t.name)
             parts.append(f"sends to `{t.name}` of `{o}`")
     what = ", ".join(parts) if parts else "reaches beyond its membrane"
-    return f"# global: PeP's names are global, and this program {what}"
+    return f"{_GLOBAL_NOTE}, and this program {what}"
 
 
 # ---------------------------------------------------------------- to penps
@@ -299,8 +306,7 @@ def to_penps(system: ast.System) -> str:
     out: list[str] = []
     out.extend(comments.header)
     if system.source_format == "pep":
-        src = system.span.file
-        out.append(f"# converted from PeP's .pep format ({src}) by penps convert")
+        out.append(f"# converted from PeP's .pep format ({system.span.file}) by penps convert")
     out.append(f"system {system.name} {{")
     for prm in system.params:
         out.append(f"{INDENT}param {prm.name} = {penps_number(prm.value)};")
@@ -527,18 +533,12 @@ def to_pep(system: ast.System) -> str:
 
     comments = _place_comments(system)
     index = {n: i for i, n in enumerate(system.layout)} if system.layout else {}
-    if index:
-        # Keep the file's layout: PeP lays out values in the order of the blocks.
-        def first(m: ast.Membrane) -> float:
-            idx = [index[d.name] for d in m.decls if d.name in index]
-            return min(idx) if idx else math.inf
-
-        order = sorted(mems, key=lambda m: (first(m), mems.index(m)))
-    else:
-        order = mems
+    order = _block_order(mems, index) if index else mems
 
     out: list[str] = []
     out.extend(comments.header)
+    if system.source_format == "penps":
+        out.append(f"# converted from the penps language ({system.span.file}) by penps convert")
     out.append(f"{system.name} = {{")
     out.append(f"{INDENT}H = {{{', '.join(m.name for m in mems)}}};")
     out.append(f"{INDENT}structure = {_pep_structure(system.skin)};")
@@ -581,6 +581,33 @@ def to_pep(system: ast.System) -> str:
         emit(c, 1)
     out.append("}")
     return "\n".join(out) + "\n"
+
+
+def _block_order(mems: list[ast.Membrane], index: dict[str, int]) -> list[ast.Membrane]:
+    """The order of blocks that gives back ``index`` (a layout PeP made from block order).
+
+    PeP's layout is every block's ``var`` list in block order, then every block's ``E``
+    list in block order: blocks with variables are ordered by their variables, and a block
+    with only enzymes goes before the first block whose enzymes come after its own.
+    """
+
+    def first(m: ast.Membrane, kind: str) -> float:
+        idx = [index[d.name] for d in m.decls if d.kind == kind and d.name in index]
+        return min(idx) if idx else math.inf
+
+    order = sorted(
+        (m for m in mems if first(m, ast.VAR) < math.inf), key=lambda m: first(m, ast.VAR)
+    )
+    for m in mems:
+        if first(m, ast.VAR) < math.inf:
+            continue
+        mine = first(m, ast.ENZYME)
+        at = next(
+            (i for i, o in enumerate(order) if mine < first(o, ast.ENZYME) < math.inf),
+            len(order),
+        )
+        order.insert(at, m)
+    return order
 
 
 def _numbers(e: ast.Expr) -> list[ast.Num]:
