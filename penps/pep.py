@@ -10,7 +10,8 @@ commas or spaces in lists, a trailing comma, ``- 2``, ``E`` before ``var``, a mi
 - PeP ranks every operator separately (``+`` < ``-`` < ``*`` < ``/`` < ``^`` < ``~``), so
   ``^`` is left-associative and ``~`` (unary minus) binds tighter than ``^``;
 - two-argument functions take juxtaposed bracketed arguments: ``min((a) (b))``;
-- a membrane is enzymatic exactly when it declares ``E``; missing ``var0``/``E0`` values
+- a membrane is enzymatic exactly when it declares enzymes (PeP counts them: ``E = {}``
+  leaves it plain); missing ``var0``/``E0`` values
   are 0; variables are laid out as PeP lays them out (every membrane's ``var`` list in the
   order the blocks appear in the file, then every membrane's ``E`` list in that order).
 
@@ -244,7 +245,7 @@ class _Block:
     order: int  # position among the blocks of the file
     vars: list[tuple[str, Span]] = field(default_factory=list)
     enzymes: list[tuple[str, Span]] = field(default_factory=list)
-    declares_e: bool = False
+    declares_e: bool = False  # a non-empty E list: the membrane is enzymatic
     var0: list[tuple[float, Span]] = field(default_factory=list)
     e0: list[tuple[float, Span]] = field(default_factory=list)
     programs: list[Tree] = field(default_factory=list)
@@ -708,8 +709,9 @@ class _Builder:
                 if kind == "var_decl":
                     b.vars = names
                 else:
+                    # PeP decides the mode by the number of enzymes: `E = {}` is plain
                     b.enzymes = names
-                    b.declares_e = True
+                    b.declares_e = bool(names)
             else:
                 values = [self.signed(sg) for sg in item.children[0].children]
                 if kind == "var0":
@@ -791,13 +793,6 @@ class _Builder:
                 f"an enzymatic program in membrane `{b.name}`, which declares no `E`",
                 enzyme.span,
                 "PeP makes a membrane enzymatic by declaring `E`; add `E = {...};` to it",
-            )
-        elif enzyme is not None and b.declares_e and not b.enzymes:
-            self.err(
-                E_GATE,
-                f"membrane `{b.name}` declares an empty `E` but has enzymatic programs",
-                enzyme.span,
-                "declare its enzymes in its own `E` list",
             )
 
         # names: declared somewhere (PeP's names are global)

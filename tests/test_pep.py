@@ -229,6 +229,17 @@ def test_mode_follows_declaring_e() -> None:
     assert any(d.kind == ast.ENZYME for d in system.skin.decls)
 
 
+def test_empty_e_list_leaves_the_membrane_plain() -> None:
+    # PeP picks the mode by counting enzymes, so `E = {}` with a plain program is fine
+    text = "ps = { H = {m1}; structure = [m1 ]m1; m1 = { var = {x}; E = {}; pr = {x -> 1|x}; }; }"
+    (prog,) = pep.parse(text, "x.pep").skin.programs
+    assert prog.enzyme is None
+    gated = text.replace("{x -> 1|x}", "{x [x -> ] 1|x}")
+    with pytest.raises(CompileError) as info:
+        pep.parse(gated, "x.pep")
+    assert [d.code for d in info.value.diagnostics] == ["E0415", "E0415"]
+
+
 def test_function_prefix() -> None:
     assert pep.function_prefix("cost") == "cos"
     assert pep.function_prefix("sinder") == "sind"
