@@ -83,7 +83,7 @@ def bench(
     return results
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``bench-kinematic`` subcommand."""
     p = subparsers.add_parser(
         "bench-kinematic",

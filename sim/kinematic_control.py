@@ -144,13 +144,13 @@ def params_from(kind: int | str, values: Mapping[str, float | str]) -> np.ndarra
 # --------------------------------------------------------------------------- the laws
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def sig(s: float, mu: float) -> float:
     """The smoothed sign of (12): 2(1 - e^(-mu s)) / (mu (1 + e^(-mu s))) = (2/mu) tanh(mu s/2)."""
     return 2.0 / mu * math.tanh(0.5 * mu * s)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _tanhc(z: float) -> float:
     """tanh(z)/z with its limit 1 at z = 0 (series near 0 avoids cancellation)."""
     if abs(z) < 1e-4:
@@ -158,7 +158,7 @@ def _tanhc(z: float) -> float:
     return math.tanh(z) / z
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _over_ye(num: float, ye: float, eps: float, mode: int) -> float:
     """``num / ye`` with the chosen singularity treatment."""
     if mode == SINGULAR_DAMPED:
@@ -170,7 +170,7 @@ def _over_ye(num: float, ye: float, eps: float, mode: int) -> float:
     return num / ye
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def feedforward(
     xe: float, ye: float, the: float, vr: float, wr: float, vrdot: float, params: np.ndarray
 ) -> tuple[float, float]:
@@ -178,7 +178,7 @@ def feedforward(
     return feedforward_trig(xe, ye, the, math.sin(the), math.cos(the), vr, wr, vrdot, params)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def feedforward_trig(
     xe: float,
     ye: float,
@@ -222,7 +222,7 @@ def feedforward_trig(
     return vf, wf
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def control(
     kind: int,
     xe: float,
@@ -241,7 +241,7 @@ def control(
     return control_trig(kind, xe, ye, the, math.sin(the), math.cos(the), vr, wr, vrdot, params)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def control_trig(
     kind: int,
     xe: float,
@@ -269,13 +269,13 @@ def control_trig(
     return vf + k1 * xe, wf + k2 * vr * ye * sinc + k3 * the
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def sliding_surface(xe: float, ye: float, the: float, vr: float) -> tuple[float, float]:
     """The switching function (11): ``(s1, s2) = (xe ye, the + atan(vR ye))``."""
     return xe * ye, the + math.atan(vr * ye)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def lyapunov_classic(xe: float, ye: float, the: float, k2: float) -> float:
     """V = (xe^2 + ye^2)/2 + (1 - cos(the))/k2, the Lyapunov function of the classic law (5)."""
     return 0.5 * (xe * xe + ye * ye) + (1.0 - math.cos(the)) / k2

@@ -24,7 +24,7 @@ METHODS = {"euler": EULER, "rk4": RK4}
 _TWO_PI = 2.0 * math.pi
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def wrap_angle(a: float) -> float:
     """Wrap an angle to the half-open interval (-pi, pi]."""
     if -math.pi < a <= math.pi:
@@ -37,7 +37,7 @@ def wrap_angle(a: float) -> float:
     return r
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def posture_error(
     x: float, y: float, th: float, xr: float, yr: float, thr: float
 ) -> tuple[float, float, float]:
@@ -52,7 +52,7 @@ def posture_error(
     return c * dx + s * dy, -s * dx + c * dy, wrap_angle(thr - th)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def unicycle_step(state: np.ndarray, v: float, w: float, dt: float, method: int = EULER) -> None:
     """Advance ``state = [x, y, theta]`` in place by one step of ``dt`` with ``(v, w)`` held.
 
@@ -81,7 +81,7 @@ def unicycle_step(state: np.ndarray, v: float, w: float, dt: float, method: int 
         state[2] = th + dt * w
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def error_rates(
     xe: float, ye: float, the: float, v: float, w: float, vr: float, wr: float
 ) -> tuple[float, float, float]:

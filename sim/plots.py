@@ -26,8 +26,10 @@ class XYPanel:
     y: np.ndarray
     ref_label: str = "reference"
     label: str = "robot"
-    #: Optional (x0, y0, x1, y1) window of a zoomed inset (the paper's Fig. 5 zooms).
-    zoom: tuple[float, float, float, float] | None = None
+    #: Optional (x0, y0, x1, y1) window to show instead of the whole path (a zoom).
+    window: tuple[float, float, float, float] | None = None
+    #: Equal scales on both axes (a long flat path reads better without).
+    equal: bool = True
 
 
 @dataclass
@@ -59,21 +61,17 @@ def _draw_xy(ax: Any, p: XYPanel) -> None:
     ax.plot(p.x, p.y, "b-", lw=1.0, label=p.label)
     if len(p.x):
         ax.plot([p.x[0]], [p.y[0]], "bo", ms=3)
-    ax.set_aspect("equal", adjustable="datalim")
+    if p.window is not None:
+        x0, y0, x1, y1 = p.window
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+    if p.equal:
+        ax.set_aspect("equal", adjustable="box" if p.window is not None else "datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(p.title, fontsize=9)
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=7, loc="best")
-    if p.zoom is not None:
-        x0, y0, x1, y1 = p.zoom
-        ins = ax.inset_axes([0.58, 0.58, 0.4, 0.4])
-        ins.plot(p.ref_x, p.ref_y, "r--", lw=1.0)
-        ins.plot(p.x, p.y, "b-", lw=0.8)
-        ins.set_xlim(x0, x1)
-        ins.set_ylim(y0, y1)
-        ins.tick_params(labelsize=6)
-        ax.indicate_inset_zoom(ins, edgecolor="0.4")
 
 
 def _draw_series(ax: Any, p: SeriesPanel) -> None:

@@ -92,21 +92,27 @@ def format_table(runs: dict[str, dict[str, KinematicRun]]) -> str:
     return "\n".join(lines)
 
 
-def _zoom_for(runs: dict[str, KinematicRun]) -> tuple[float, float, float, float] | None:
-    """A window around where the robots reach the reference (the paper zooms in Fig. 5)."""
-    pts = []
+def _zoom_for(runs: dict[str, KinematicRun]) -> tuple[float, float, float, float]:
+    """A window on the reference where the robots join it (the paper zooms in Fig. 5)."""
+    ends = []
     for r in runs.values():
-        err = np.hypot(r.xe, r.ye)
-        k = int(np.argmax(err < 0.05)) if np.any(err < 0.05) else r.n_valid - 1
-        pts.append((r.x[k], r.y[k]))
-    a = np.array(pts)
-    cx, cy = a.mean(axis=0)
-    half = max(0.5, float(np.ptp(a[:, 0])), float(np.ptp(a[:, 1])))
-    return (cx - half, cy - half, cx + half, cy + half)
+        norm = np.sqrt(r.xe**2 + r.ye**2 + r.the**2)
+        small = np.flatnonzero(norm[: r.n_valid] < 0.02)
+        ends.append(int(small[0]) if small.size else r.n_valid - 1)
+    ref = next(iter(runs.values())).reference
+    k = max(ends) + 1
+    x0, x1 = float(np.min(ref.x[:k])), float(np.max(ref.x[:k]))
+    y0, y1 = float(np.min(ref.y[:k])), float(np.max(ref.y[:k]))
+    pad = 0.15 * max(x1 - x0, y1 - y0, 0.5)
+    return (x0 - pad, y0 - pad, x1 + pad, y1 + pad)
 
 
 def plot_figures(runs: dict[str, dict[str, KinematicRun]], outdir: str) -> list[str]:
-    """Figs. 4 and 5 equivalents: one panel per controller plus the error norms over time."""
+    """Figs. 4 and 5 equivalents, one PNG per scenario in ``outdir``.
+
+    Row 1: one panel per controller (reference dashed, robot solid); for ``sine`` row 2 zooms
+    on where the robots join the reference, as the paper's Fig. 5 does; last: the error norms.
+    """
     from sim import plots
 
     files = {
@@ -116,33 +122,33 @@ def plot_figures(runs: dict[str, dict[str, KinematicRun]], outdir: str) -> list[
     }
     written = []
     for scen, row in runs.items():
+        flat = scen == "sine"  # 30 m long and 2 m high: equal scales would squash it
         panels: list[plots.XYPanel | plots.SeriesPanel] = []
-        zoom = _zoom_for(row) if scen == "sine" else None
         for kind, r in row.items():
             k = r.n_valid
-            panels.append(
-                plots.XYPanel(
-                    f"{scen}: {kind} (ISE {r.ise:.3f})",
-                    r.reference.x,
-                    r.reference.y,
-                    r.x[:k],
-                    r.y[:k],
-                    zoom=zoom,
+            title = f"{scen}: {kind} (ISE {r.ise:.3f})"
+            ref = r.reference
+            panels.append(plots.XYPanel(title, ref.x, ref.y, r.x[:k], r.y[:k], equal=not flat))
+        if flat:
+            zoom = _zoom_for(row)
+            for kind, r in row.items():
+                k = r.n_valid
+                ref = r.reference
+                panels.append(
+                    plots.XYPanel(f"zoom: {kind}", ref.x, ref.y, r.x[:k], r.y[:k], window=zoom)
                 )
-            )
         norms = {
             kind: (r.t[: r.n_valid], np.sqrt(r.xe**2 + r.ye**2 + r.the**2)[: r.n_valid] + 1e-12)
             for kind, r in row.items()
         }
         panels.append(plots.SeriesPanel("|(xe, ye, the)|", "error norm", norms, logy=True))
         path = os.path.join(outdir, files.get(scen, f"table1_{scen}.png"))
-        written.append(
-            plots.save_figure(path, panels, ncols=2, title=f"{scen}: reference dashed, robot solid")
-        )
+        title = f"{scen}: reference dashed, robot solid"
+        written.append(plots.save_figure(path, panels, ncols=3, title=title))
     return written
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``table1`` subcommand."""
     p = subparsers.add_parser(
         "table1",

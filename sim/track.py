@@ -31,7 +31,7 @@ COL_X, COL_Y, COL_TH, COL_V, COL_W, COL_XE, COL_YE, COL_THE = range(8)
 N_COLS = 8
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def simulate_kinematic(
     kind: int,
     xr: np.ndarray,
@@ -197,9 +197,27 @@ def run_kinematic(
         metrics = all_metrics(err, r.dt)
     else:
         metrics = {name: math.inf for name in METRIC_NAMES}
-    cols = [np.ascontiguousarray(out[:, c]) for c in range(N_COLS)]
+
+    def col(c: int) -> np.ndarray:
+        return np.ascontiguousarray(out[:, c])
+
     return KinematicRun(
-        r, kc.KIND_NAMES[k], params, method, pose, r.t, *cols, n_valid=n_valid, metrics=metrics
+        reference=r,
+        kind=kc.KIND_NAMES[k],
+        params=params,
+        method=method,
+        initial_pose=(pose[0], pose[1], pose[2]),
+        t=r.t,
+        x=col(COL_X),
+        y=col(COL_Y),
+        theta=col(COL_TH),
+        v=col(COL_V),
+        w=col(COL_W),
+        xe=col(COL_XE),
+        ye=col(COL_YE),
+        the=col(COL_THE),
+        n_valid=n_valid,
+        metrics=metrics,
     )
 
 
@@ -277,7 +295,7 @@ def params_from_args(kind: int | str, args: argparse.Namespace) -> np.ndarray:
     return p
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``track`` subcommand."""
     p = subparsers.add_parser(
         "track",

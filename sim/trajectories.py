@@ -74,10 +74,7 @@ class Reference:
             raise ValueError("a Reference needs at least one sample")
         if not (self.dt > 0.0 and math.isfinite(self.dt)):
             raise ValueError(f"Reference.dt must be positive, got {self.dt!r}")
-        pose = tuple(float(c) for c in self.initial_pose)
-        if len(pose) != 3:
-            raise ValueError("initial_pose must be (x, y, theta)")
-        object.__setattr__(self, "initial_pose", pose)
+        object.__setattr__(self, "initial_pose", _pose3(self.initial_pose))
 
     @property
     def n(self) -> int:
@@ -95,10 +92,17 @@ class Reference:
 
     def with_initial_pose(self, pose: Sequence[float]) -> Reference:
         """The same reference with another default robot start."""
-        return dataclasses.replace(self, initial_pose=tuple(float(c) for c in pose))
+        return dataclasses.replace(self, initial_pose=_pose3(pose))
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+def _pose3(pose: Sequence[float]) -> Pose:
+    """A pose as a tuple of three floats (ValueError otherwise)."""
+    if len(pose) != 3:
+        raise ValueError(f"a pose is (x, y, theta), got {tuple(pose)!r}")
+    return (float(pose[0]), float(pose[1]), float(pose[2]))
 
 
 def _times(T: float, dt: float) -> np.ndarray:
@@ -132,7 +136,7 @@ def _from_derivatives(
     theta = np.unwrap(np.arctan2(dy, dx))
     w = (dx * ddy - dy * ddx) / (v * v)
     vdot = (dx * ddx + dy * ddy) / v
-    return Reference(t, x, y, theta, v, w, vdot, dt, name, tuple(initial_pose))
+    return Reference(t, x, y, theta, v, w, vdot, dt, name, _pose3(initial_pose))
 
 
 # --------------------------------------------------------------------------- paper scenarios
@@ -164,7 +168,7 @@ def circle(
         np.zeros(n),
         dt,
         "circle",
-        tuple(initial_pose),
+        _pose3(initial_pose),
     )
 
 
@@ -194,7 +198,7 @@ def circle_lateral(
         np.zeros(n),
         dt,
         "circle-lateral",
-        tuple(initial_pose),
+        _pose3(initial_pose),
     )
 
 
@@ -290,7 +294,7 @@ def line(
         np.zeros(n),
         dt,
         "line",
-        tuple(initial_pose),
+        _pose3(initial_pose),
     )
 
 
@@ -441,7 +445,9 @@ def polyline(
         raise ValueError(f"polyline: unknown speed profile {profile!r} (constant, trapezoidal)")
 
     t_end = t_move + hold
-    n = int(math.ceil(t_end / dt - 1e-9)) + 1
+    # Samples up to t_end (the last within dt of the end: a sample past the end of a constant
+    # profile would show a stopped reference).
+    n = int(math.floor(t_end / dt + 1e-9)) + 1
     t = np.arange(n, dtype=np.float64) * dt
     tm = np.minimum(t, t_move)
     if t_ramp > 0.0:
@@ -464,7 +470,7 @@ def polyline(
     x, y, h, k = _polyline_eval(pieces, s)
     if initial_pose is None:
         initial_pose = (float(pts[0, 0]), float(pts[0, 1]), pieces[0].h0)
-    return Reference(t, x, y, h, sd, k * sd, sdd, dt, name, tuple(initial_pose))
+    return Reference(t, x, y, h, sd, k * sd, sdd, dt, name, _pose3(initial_pose))
 
 
 # --------------------------------------------------------------------------- CSV
@@ -610,7 +616,7 @@ def from_csv(
     if initial_pose is None:
         initial_pose = (float(xk[0]), float(yk[0]), float(data[0, 3]))
     stem = name or os.path.splitext(os.path.basename(p))[0]
-    return Reference(t, x, y, th, v, dth, vdot, dt, stem, tuple(initial_pose))
+    return Reference(t, x, y, th, v, dth, vdot, dt, stem, _pose3(initial_pose))
 
 
 # --------------------------------------------------------------------------- by name

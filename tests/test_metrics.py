@@ -54,12 +54,12 @@ def test_integrals_match_continuous_closed_forms(e0: float, a: float, T: float) 
     def int_texp(b: float) -> float:  # integral_0^T t exp(-b t) dt
         return (1 - math.exp(-b * T) * (1 + b * T)) / b**2
 
-    # Left rectangles on a decreasing function overestimate by about b*dt/2 relative.
-    rel = 5.0 * a * dt
-    assert m.ise_integral(e, dt) == pytest.approx(e0**2 * int_exp(2 * a), rel=rel)
-    assert m.iae_integral(e, dt) == pytest.approx(e0 * int_exp(a), rel=rel)
-    assert m.itse_integral(e, dt) == pytest.approx(e0**2 * int_texp(2 * a), rel=rel, abs=dt)
-    assert m.itae_integral(e, dt) == pytest.approx(e0 * int_texp(a), rel=rel, abs=dt)
+    # Left rectangles are off by at most dt times the integrand's total variation: e0^p for
+    # the decreasing e^p, and at most 2 max(t e^p) <= 2 T e0^p for the time-weighted ones.
+    assert m.ise_integral(e, dt) == pytest.approx(e0**2 * int_exp(2 * a), abs=dt * e0**2)
+    assert m.iae_integral(e, dt) == pytest.approx(e0 * int_exp(a), abs=dt * e0)
+    assert m.itse_integral(e, dt) == pytest.approx(e0**2 * int_texp(2 * a), abs=2 * dt * T * e0**2)
+    assert m.itae_integral(e, dt) == pytest.approx(e0 * int_texp(a), abs=2 * dt * T * e0)
     assert m.ise_integral(e, dt) == pytest.approx(dt * m.ise_sum(e, dt), rel=1e-14)
 
 

@@ -1,0 +1,187 @@
+"""The kinematic controllers: Lyapunov decrease (5), convergence, the sliding dynamics (12)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from sim import kinematic_control as kc
+from sim import trajectories as tr
+from sim.track import run_kinematic
+
+
+def constant_twist(vr: float, wr: float, T: float, dt: float) -> tr.Reference:
+    """The exact reference for constant (vR, omegaR) from the origin heading 0."""
+    t = np.arange(int(round(T / dt)) + 1) * dt
+    th = wr * t
+    if abs(wr) > 1e-9:
+        x = vr / wr * np.sin(th)
+        y = vr / wr * (1.0 - np.cos(th))
+    else:
+        x, y = vr * t, np.zeros_like(t)
+    n = t.shape[0]
+    return tr.Reference(t, x, y, th, np.full(n, vr), np.full(n, wr), np.zeros(n), dt, "twist")
+
+
+def pose_with_error(ref: tr.Reference, xe: float, ye: float, the: float) -> tuple[float, ...]:
+    """The robot pose whose posture error (3) against the reference's first pose is given."""
+    xr, yr, thr = ref.pose(0)
+    th = thr - the
+    c, s = math.cos(th), math.sin(th)
+    return (xr - (c * xe - s * ye), yr - (s * xe + c * ye), th)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    xe0=st.floats(-1.5, 1.5),
+    ye0=st.floats(-1.5, 1.5),
+    the0=st.floats(-3.0, 3.0),
+    k1=st.floats(0.5, 10.0),
+    k2=st.floats(0.5, 10.0),
+    k3=st.floats(0.5, 10.0),
+    vr=st.floats(0.2, 2.0),
+    wr=st.floats(-2.0, 2.0),
+)
+def test_classic_lyapunov_never_increases(xe0, ye0, the0, k1, k2, k3, vr, wr) -> None:
+    dt = 1e-4
+    ref = constant_twist(vr, wr, 2.0, dt)
+    params = kc.default_params("classic", k1=k1, k2=k2, k3=k3)
+    run = run_kinematic(ref, "classic", params, initial_pose=pose_with_error(ref, xe0, ye0, the0))
+    xe, ye, the, v, w = run.xe, run.ye, run.the, run.v, run.w
+    V = 0.5 * (xe**2 + ye**2) + (1.0 - np.cos(the)) / k2
+    dV = np.diff(V)
+    # In continuous time dV/dt = -k1 xe^2 - (k3 vR / k2) sin^2(the) <= 0. The simulation holds
+    # (v, w) over each step (and integrates by Euler), so one step changes V by
+    # dt * dV/dt(t_k) + R_k with |R_k| <= dt^2/2 * max |V''| over the step, V'' taken with the
+    # command held. With (4): V'' = xe'^2 + ye'^2 + xe xe'' + ye ye'' + cos(the) the'^2 / k2,
+    # xe'' = ye' w - vR sin(the) the', ye'' = -xe' w + vR cos(the) the', the'' = 0, which we
+    # bound at t_k by absolute values; a factor 2 covers its change within the step (< 1% at
+    # dt = 1e-4), and 1e-13 covers rounding in V.
+    xd = ye * w - v + vr * np.cos(the)
+    yd = -xe * w + vr * np.sin(the)
+    td = wr - w
+    bound = (
+        xd**2
+        + yd**2
+        + np.abs(xe) * (np.abs(yd * w) + vr * np.abs(td))
+        + np.abs(ye) * (np.abs(xd * w) + vr * np.abs(td))
+        + td**2 / k2
+    )
+    tol = dt * dt * bound[:-1] + 1e-13
+    assert np.all(dV <= tol), f"V rose by {np.max(dV - tol):.3g} beyond the bound"
+    if V[0] > 1e-6:
+        assert V[-1] < V[0]
+
+
+SMALL_ERRORS = [(0.1, -0.1, 0.1), (-0.15, 0.05, -0.2)]
+TRAJECTORIES = ["circle", "circle-lateral", "sine", "figure-eight", "line"]
+
+
+@pytest.mark.parametrize("name", TRAJECTORIES)
+@pytest.mark.parametrize("kind", list(kc.KINDS))
+@pytest.mark.parametrize("err", SMALL_ERRORS)
+def test_all_controllers_converge_from_small_errors(name: str, kind: str, err) -> None:
+    ref = tr.by_name(name, T=8.0)
+    run = run_kinematic(ref, kind, initial_pose=pose_with_error(ref, *err))
+    assert not run.diverged
+    norm = np.sqrt(run.xe**2 + run.ye**2 + run.the**2)
+    last_second = norm[-1000:]
+    # From an error of ~0.17-0.25 every law brings the error down to the O(dt) offset that the
+    # sampled Euler loop keeps on a curved path (below 1e-3 at dt = 1 ms).
+    assert np.max(last_second) < 2e-3, f"{kind} on {name}: {np.max(last_second):.3g}"
+    assert np.max(last_second) < 0.02 * norm[0]
+
+
+def _s_rates(name: str, dt: float) -> tuple[float, float, int, int]:
+    """Max |ds/dt (numerical) - rhs of (12)| for s1 and s2 where law (9) is not regularised."""
+    ref = tr.by_name(name, dt=dt, T=3.0)
+    p = kc.default_params("feedforward", singular="clamp")  # exact (9) wherever |ye| >= eps
+    run = run_kinematic(ref, "feedforward", p)
+    eta, kap, mu, eps, floor = 0.01, 5.0, 0.6, p[kc.EPS], p[kc.FLOOR]
+    xe, ye, the, vr = run.xe, run.ye, run.the, ref.v
+    s1 = xe * ye
+    s2 = the + np.arctan(vr * ye)
+
+    def rhs(s: np.ndarray) -> np.ndarray:  # (12)
+        return -eta * 2.0 / mu * np.tanh(0.5 * mu * s) - kap * s
+
+    d1 = np.diff(s1) / dt - rhs(s1[:-1])
+    d2 = np.diff(s2) / dt - rhs(s2[:-1])
+    den = 1.0 + vr / (1.0 + (vr * ye) ** 2) * xe
+    # Not regularised over the whole step: |ye| >= eps for s1 (s1's equation holds whatever
+    # wf is), the denominator not floored for s2, and no wrap of the in between.
+    ok1 = (np.abs(ye[:-1]) >= eps) & (np.abs(ye[1:]) >= eps)
+    ok2 = (np.abs(den[:-1]) >= floor) & (np.abs(den[1:]) >= floor)
+    ok2 &= np.abs(np.diff(the)) < math.pi
+    return float(np.max(np.abs(d1[ok1]))), float(np.max(np.abs(d2[ok2]))), ok1.sum(), ok2.sum()
+
+
+@pytest.mark.parametrize("name", ["circle", "circle-lateral", "sine"])
+def test_feedforward_law_makes_s_follow_12(name: str) -> None:
+    # The law sets ds/dt = rhs(s) exactly at each sample; holding (v, w) for a step makes the
+    # forward difference differ by O(dt). So the mismatch must be small and shrink like dt.
+    a1, a2, n1, n2 = _s_rates(name, 1e-3)
+    b1, b2, m1, m2 = _s_rates(name, 1e-4)
+    assert n1 > 100 and n2 > 1000 and m1 > 1000 and m2 > 10000
+    assert b1 < 0.05 and b2 < 0.05
+    # First order: ten times smaller dt, about ten times smaller mismatch.
+    assert b1 < a1 / 7.0 and b2 < a2 / 7.0
+
+
+def test_analytic_limits_are_finite_and_continuous_at_ye_zero() -> None:
+    p = kc.default_params("feedforward")
+    at0 = kc.feedforward(0.8, 0.0, 0.3, 1.0, 0.5, 0.1, p)
+    near = kc.feedforward(0.8, 1e-9, 0.3, 1.0, 0.5, 0.1, p)
+    assert all(math.isfinite(c) for c in at0)
+    assert at0 == pytest.approx(near, abs=1e-6)
+    # The limits equal the regularised terms far from the singularity.
+    q = kc.default_params("feedforward", limits=0.0, eps=1e-9)
+    far = kc.feedforward(0.8, 0.7, 0.3, 1.0, 0.5, 0.1, p)
+    far_q = kc.feedforward(0.8, 0.7, 0.3, 1.0, 0.5, 0.1, q)
+    assert far[1] == far_q[1]
+    # Only the singular term differs: by the damping factor ye^2/(ye^2 + eps^2).
+    assert far[0] == pytest.approx(far_q[0], rel=0.05)
+
+
+def test_denominator_floor_keeps_sign() -> None:
+    # 1 + phi_y xe with vR = 1, ye = 0: 1 + xe. xe = -1.05 gives -0.05, floored to -0.1.
+    p = kc.default_params("feedforward")
+    xe, ye, the, vr, wr = -1.05, 0.0, 0.2, 1.0, 0.4
+    _, wf = kc.feedforward(xe, ye, the, vr, wr, 0.0, p)
+    num = wr + vr * math.sin(the) + kc.sig(the, 0.6) * 0.01 + 5.0 * the
+    assert wf == pytest.approx(num / -0.1)
+    p0 = kc.default_params("feedforward", floor=0.0)
+    assert kc.feedforward(xe, ye, the, vr, wr, 0.0, p0)[1] == pytest.approx(num / -0.05)
+
+
+def test_integrated_is_feedforward_plus_feedback_14() -> None:
+    p = kc.default_params("integrated")
+    e = (0.3, -0.4, 0.5, 1.2, 0.7, 0.2)
+    vf, wf = kc.control(kc.FEEDFORWARD, *e, p)
+    v, w = kc.control(kc.INTEGRATED, *e, p)
+    xe, ye, the, vr = e[0], e[1], e[2], e[3]
+    assert v == pytest.approx(vf + 4.0 * xe)
+    assert w == pytest.approx(wf + 6.0 * vr * ye * math.sin(the) / the + 4.0 * the)
+
+
+def test_params_by_name_and_errors() -> None:
+    p = kc.default_params("classic", k1=2.0, singular="raw")
+    assert kc.params_dict(p)["k1"] == 2.0 and p[kc.SINGULAR] == kc.SINGULAR_RAW
+    assert kc.params_dict(kc.default_params())["eps"] == 0.1
+    with pytest.raises(ValueError, match="unknown controller parameter"):
+        kc.default_params("classic", k9=1.0)
+    with pytest.raises(ValueError, match="unknown kinematic controller"):
+        kc.default_params("fancy")
+    with pytest.raises(ValueError, match="positive"):
+        kc.default_params("feedforward", mu1=0.0)
+
+
+def test_raw_singularity_is_reported_not_hidden() -> None:
+    # As printed, (9) divides by ye = 0 at the circle's start: the run stops as diverged.
+    ref = tr.circle(T=1.0)
+    run = run_kinematic(ref, "feedforward", kc.default_params("feedforward", singular="raw"))
+    assert run.diverged and run.n_valid == 0 and math.isinf(run.ise)
