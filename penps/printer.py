@@ -42,6 +42,17 @@ WIDTH = 100
 # ---------------------------------------------------------------- numbers
 
 
+def _sources(system: ast.System, given: dict[str, str] | None) -> dict[str, str]:
+    """Source texts for rendering diagnostics: those given, else the model's own file."""
+    if given is not None:
+        return given
+    try:
+        with open(system.span.file, encoding="utf-8") as f:
+            return {system.span.file: f.read()}
+    except (OSError, UnicodeDecodeError, ValueError):
+        return {}
+
+
 def penps_number(v: float) -> str:
     """A float as the penps lexer reads it back exactly (``2``, ``0.1``, ``1e-05``)."""
     if v == int(v) and abs(v) < 1e15:
@@ -50,13 +61,17 @@ def penps_number(v: float) -> str:
 
 
 def pep_number(v: float) -> str:
-    """A non-negative float as PeP reads it back exactly: digits, maybe ``.digits``."""
-    if v == int(v) and abs(v) < 1e15:
+    """A non-negative float as PeP reads it back exactly: digits, maybe ``.digits``.
+
+    Whole numbers are written without a dot (PeP then computes with a Python int, which
+    is exact there), except beyond 2^53 where an int would no longer round like a double.
+    """
+    if v == int(v) and abs(v) < 2.0**53:
         return str(int(v))
     text = format(Decimal(repr(float(v))), "f")
     if "." in text:
         text = text.rstrip("0").rstrip(".")
-    return text
+    return text if "." in text else text + ".0"
 
 
 # ---------------------------------------------------------------- expressions
@@ -280,12 +295,13 @@ def _global_note(
 # ---------------------------------------------------------------- to penps
 
 
-def to_penps(system: ast.System) -> str:
+def to_penps(system: ast.System, sources: dict[str, str] | None = None) -> str:
     """The system in the penps language: readable, nested, with its comments.
 
     Programs that rely on PeP's global names are written ``global``, with a comment
     naming what they reach. Raises :class:`CompileError` (E0421) for a name the penps
-    language reserves as a keyword.
+    language reserves as a keyword; ``sources`` (file name -> text) lets its diagnostics
+    show the source lines (by default the file named by the spans is read, if it exists).
     """
     diags: list[Diagnostic] = []
     for name, span in _all_names(system):
@@ -299,7 +315,7 @@ def to_penps(system: ast.System) -> str:
                 )
             )
     if diags:
-        raise CompileError(diags)
+        raise CompileError(diags, _sources(system, sources))
 
     comments = _place_comments(system)
     owner, parent, children = _owners(system)
@@ -455,13 +471,14 @@ def _pep_name_problems(name: str, span: Span, what: str) -> list[Diagnostic]:
     return out
 
 
-def to_pep(system: ast.System) -> str:
+def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
     """The system in PeP's ``.pep`` format.
 
     Raises :class:`CompileError` (E0420) naming every construct ``.pep`` cannot express:
     parameters, the host interface, parallel membranes, non-integer coefficients, plain
     programs in a membrane with enzymes, initial values that are not numbers, names that
-    PeP's tokenizer would split or read as keywords, non-finite numbers.
+    PeP's tokenizer would split or read as keywords, non-finite numbers. ``sources`` as
+    for :func:`to_penps`.
     """
     diags: list[Diagnostic] = []
 
@@ -529,7 +546,7 @@ def to_pep(system: ast.System) -> str:
                 if not math.isfinite(n.value):
                     bad(f"the number {n.value!r} has no .pep spelling", n.span)
     if diags:
-        raise CompileError(diags)
+        raise CompileError(diags, _sources(system, sources))
 
     comments = _place_comments(system)
     index = {n: i for i, n in enumerate(system.layout)} if system.layout else {}

@@ -81,7 +81,7 @@ def test_pep_expressions_print_as_penps(src: str, penps_text: str) -> None:
         ("min(a, b, c)", "min((min((a) (b))) (c))"),
         ("atan2(a, b) + sin(a)", "atan2((a) (b)) + sin(a)"),
         ("1e-3 * a", "0.001*a"),
-        ("2.5e20 + a", "250000000000000000000 + a"),
+        ("2.5e20 + a", "250000000000000000000.0 + a"),
     ],
 )
 def test_penps_expressions_print_as_pep(src: str, pep_text: str) -> None:
