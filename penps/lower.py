@@ -213,6 +213,8 @@ def expr_text(e: ir.IExpr, system: ir.IRSystem, parent: int = 0) -> str:
         if e.op == "^":
             text = f"{expr_text(e.left, system, 6)}^{expr_text(e.right, system, 5)}"
             return f"({text})" if parent > 5 else text
+        if e.op not in _IR_PREC:
+            raise ValueError(f"unknown operator {e.op!r}")
         p = _IR_PREC[e.op]
         text = f"{expr_text(e.left, system, p)} {e.op} {expr_text(e.right, system, p + 1)}"
         return f"({text})" if p < parent else text

@@ -1,0 +1,225 @@
+"""Generated code: golden files, determinism, and that no model can inject code.
+
+Refresh the golden files with ``pytest tests/test_codegen.py --update-golden``.
+"""
+
+from __future__ import annotations
+
+import ast as pyast
+import io
+import os
+import re
+import tokenize
+
+import numpy as np
+import pytest
+from astbuild import (
+    add,
+    binop,
+    call,
+    enz,
+    membrane,
+    mul,
+    name,
+    num,
+    pavel_buiu,
+    prog,
+    sp,
+    system,
+    var,
+)
+
+from penps import ast, ir
+from penps.codegen import constant_names, generate, literal, safe_comment
+from penps.lower import lower
+from penps.runtime import System
+
+GOLDEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "golden")
+VERSION_LINE = re.compile(r"^# penps .*, numba .*, python .*$", re.M)
+
+
+def host_model() -> ast.System:
+    """A controller-like model: params, inputs, outputs, restore, run until."""
+    m = membrane(
+        "ctl",
+        [var("e_in"), var("u"), var("K", "gain"), enz("E_T")],
+        [
+            prog(mul("K", "e_in"), [(1, "u")]),
+            prog(call("max", "E_T", num(0.0), binop("/", num(1.0), add("lim", 1.0))), [(1, "E_T")]),
+            prog(binop("^", "u", num(2.0)), [(3, "u"), (1, "E_T")], "E_T"),
+        ],
+    )
+    host = ast.Host(
+        sp(),
+        inputs=(name("e_in"),),
+        outputs=(name("u"),),
+        restore=(name("K"),),
+        steps=4,
+        until=binop(">", "E_T", num(0.5)),
+    )
+    return system(m, params=[("gain", 2.5), ("lim", 3.0)], host=host, n="Controller")
+
+
+CASES = {
+    "pavel_buiu_checked": (pavel_buiu, False),
+    "pavel_buiu_ieee": (pavel_buiu, True),
+    "host_model_checked": (host_model, False),
+}
+
+
+def _normalise(text: str) -> str:
+    return VERSION_LINE.sub("# penps <version>, numba <version>, python <version>", text)
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_golden_generated_code(case: str, update_golden: bool) -> None:
+    build, ieee = CASES[case]
+    text = _normalise(generate(lower(build(), "source text", "<test>"), ieee=ieee))
+    path = os.path.join(GOLDEN, f"{case}.py")
+    if update_golden:
+        os.makedirs(GOLDEN, exist_ok=True)
+        with open(path, "w", encoding="utf-8") as f:
+            f.write(text)
+        return
+    with open(path, encoding="utf-8") as f:
+        want = f.read()
+    assert text == want, f"generated code changed; rerun with --update-golden if intended ({path})"
+
+
+def test_generation_is_deterministic() -> None:
+    irs = lower(host_model(), "x", "<test>")
+    assert generate(irs) == generate(lower(host_model(), "x", "<test>"))
+
+
+def test_header_names_source_hash_and_versions_and_program_lines() -> None:
+    text = generate(lower(pavel_buiu(), "some source", "models/pb.penps"))
+    assert "# source: models/pb.penps" in text
+    from penps.lower import source_hash
+
+    assert f"# source sha256: {source_hash('some source')}" in text
+    assert re.search(r"^# penps \S+, numba \S+, python \S+$", text, re.M)
+    assert "# m1 program 1 at <test>:5:5" in text  # astbuild spans use file <test>
+
+
+def test_literals() -> None:
+    assert literal(2.0) == "2.0"
+    assert literal(-0.5) == "(-0.5)"
+    assert literal(1e-300) == "1e-300"
+    assert literal(float("inf")) == "math.inf"
+    assert literal(float("-inf")) == "(-math.inf)"
+    assert literal(float("nan")) == "math.nan"
+    assert safe_comment("a\nb\r\x00c\u2028") == "a?b??c?"
+
+
+# ---------------------------------------------------------------- injection
+
+HOSTILE = [
+    "__import__",
+    "os",
+    "lambda",
+    "import",
+    "buf",
+    "ibuf",
+    "step",
+    "math",
+    "np",
+    "rng",
+    "done",
+    "a0",
+    "f0",
+    "X_a",
+    "_GAMMA",
+    "v" * 300,
+    'x"); __import__("os").system("echo pwned',
+    "a\nimport os\nb",
+    "é",
+]
+
+
+def hostile_model() -> ast.System:
+    names = [f"{h}" for h in HOSTILE]
+    decls = [var(n, float(i + 1)) for i, n in enumerate(names)]
+    progs = [
+        prog(add(n, 1.0), [(1.0, names[(i + 1) % len(names)]), (2.0, n)])
+        for i, n in enumerate(names)
+    ]
+    skin = ast.Membrane(
+        "skin\nimport os", sp(), sp(), ast.PARALLEL, sp(), tuple(decls), tuple(progs), ()
+    )
+    return ast.System(
+        "Evil\n__import__('os')",
+        sp(),
+        skin,
+        (ast.Param("__builtins__", 2.0, sp()), ast.Param("p\nq", 1.0, sp())),
+        None,
+    )
+
+
+ALLOWED_GLOBALS = {
+    "math", "numba", "np", "init", "step", "sample", "range", "int", "abs",
+    "N_SLOTS", "N_PARAMS", "N_PROGRAMS", "X0", "PARAMS", "WORK", "BUF_LEN",
+    "_GAMMA", "_M1", "_M2", "_S11", "_S27", "_S30", "_S31", "_ONE", "_TWO_M53", "_DEG",
+    "_HALF_PI", "_INIT_SIG", "_STEP_SIG", "_SAMPLE_SIG",
+    "buf", "ibuf", "n", "inputs", "outputs", "rng", "rng0", "z", "done", "err_prog",
+    "err_kind", "k", "h", "s0", "_",
+}  # fmt: skip
+ALLOWED_PATTERN = re.compile(
+    r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
+    r"|x_[A-Za-z0-9_]{1,40}|slot_\d+|p_[A-Za-z0-9_]{1,40}|param_\d+|[afgwrt]\d+)"
+)
+
+
+def test_hostile_names_cannot_inject_code() -> None:
+    irs = lower(hostile_model(), "", "evil\nimport os\n.penps")
+    text = generate(irs)
+    tree = pyast.parse(text)
+    for node in pyast.walk(tree):
+        if isinstance(node, pyast.Import):
+            assert [a.name for a in node.names] in (["math"], ["numba"], ["numpy"])
+        assert not isinstance(node, pyast.ImportFrom)
+        if isinstance(node, pyast.Name):
+            assert node.id in ALLOWED_GLOBALS or ALLOWED_PATTERN.fullmatch(node.id), node.id
+        if isinstance(node, pyast.Attribute):
+            base = node.value
+            assert isinstance(base, pyast.Attribute | pyast.Name)
+        if isinstance(node, pyast.Constant) and isinstance(node.value, str):
+            docstring = ("Compiled ENPS", "Compute the", "Run n", "One host")
+            assert node.value == "numpy" or node.value.startswith(docstring)  # error_model
+    # comments stay on their line and are plain ASCII
+    for tok in tokenize.generate_tokens(io.StringIO(text).readline):
+        if tok.type == tokenize.COMMENT:
+            assert all(" " <= c <= "~" for c in tok.string)
+    # identifiers from the model appear only prefixed, never bare
+    code_names = {
+        t.string
+        for t in tokenize.generate_tokens(io.StringIO(text).readline)
+        if t.type == tokenize.NAME
+    }
+    assert "__import__" not in code_names and "os" not in code_names
+    assert "__builtins__" not in code_names and "lambda" not in code_names
+    slots, params = constant_names(irs)
+    assert "X_lambda" in slots and "X___import__" in slots
+    assert any(s.startswith("SLOT_") for s in slots)  # the long and the odd names
+    assert params == ["P___builtins__", "PARAM_1"]
+
+
+def test_hostile_model_runs_and_matches_interpreter() -> None:
+    irs = lower(hostile_model(), "", "evil\nimport os\n.penps")
+    a = System(irs, "jit").run(5)
+    b = System(irs, "interp").run(5)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_unknown_function_or_operator_is_refused() -> None:
+    base = lower(pavel_buiu(), "", "<test>")
+    bad_fn = ir.Fn("__import__", (ir.Const(1.0),))
+    bad_op = ir.Bin("; import os;", ir.Const(1.0), ir.Const(2.0))
+    for bad in (bad_fn, bad_op):
+        p0 = base.programs[0]
+        progs = (ir.IRProgram(0, 0, bad, (), None, p0.repartition, p0.span, p0.label),)
+        sysm = ir.IRSystem(
+            base.name, base.file, base.source_hash, base.slots, base.params, base.init,
+            (ir.IRMembrane(0, "m1", ir.PARALLEL, None, (0,)),), progs, None,
+        )  # fmt: skip
+        with pytest.raises(ValueError):
+            generate(sysm)
