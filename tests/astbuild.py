@@ -80,9 +80,7 @@ def membrane(
     children: list[ast.Membrane] = (),  # type: ignore[assignment]
     mode: str = ast.AUTO,
 ) -> ast.Membrane:
-    return ast.Membrane(
-        n, sp(), sp(), mode, sp(), tuple(decls), tuple(programs), tuple(children)
-    )
+    return ast.Membrane(n, sp(), sp(), mode, sp(), tuple(decls), tuple(programs), tuple(children))
 
 
 def system(
@@ -91,9 +89,7 @@ def system(
     host: ast.Host | None = None,
     n: str = "Test",
 ) -> ast.System:
-    return ast.System(
-        n, sp(), skin, tuple(ast.Param(a, float(v), sp()) for a, v in params), host
-    )
+    return ast.System(n, sp(), skin, tuple(ast.Param(a, float(v), sp()) for a, v in params), host)
 
 
 def pavel_buiu() -> ast.System:
@@ -106,17 +102,47 @@ def pavel_buiu() -> ast.System:
     m3 = membrane(
         "m3",
         [var("x_1_3", 2), var("x_2_3", 4), var("x_3_3", 1)],
-        [prog(add("x_1_3", "x_2_3", "x_3_3"), [(1, "x_1_3"), (1, "x_2_3"), (1, "x_3_3")], None, 12)],
+        [
+            prog(
+                add("x_1_3", "x_2_3", "x_3_3"), [(1, "x_1_3"), (1, "x_2_3"), (1, "x_3_3")], None, 12
+            )
+        ],
     )
     m1 = membrane(
         "m1",
         [var("x_1_1", 2), var("x_2_1", 3), var("x_3_1", 4), enz("e_1_1", 4), enz("e_2_1", 1)],
         [
-            prog(add(mul(2, "x_1_1"), "x_2_1"), [(1, "x_2_1"), (1, "x_3_1"), (1, "x_1_2")],
-                 "e_1_1", 5),
+            prog(
+                add(mul(2, "x_1_1"), "x_2_1"),
+                [(1, "x_2_1"), (1, "x_3_1"), (1, "x_1_2")],
+                "e_1_1",
+                5,
+            ),
             prog(add("x_2_1", mul(3, "x_3_1")), [(1, "x_2_1"), (2, "x_1_2")], "e_1_1", 6),
             prog(add("x_1_1", mul(4, "x_3_1")), [(1, "x_1_1"), (2, "x_2_1")], "e_2_1", 7),
         ],
         [m2, m3],
     )
     return system(m1, n="PavelBuiu")
+
+
+def host_model() -> ast.System:
+    """A controller-like model: params, inputs, outputs, restore, run until."""
+    m = membrane(
+        "ctl",
+        [var("e_in"), var("u"), var("K", "gain"), enz("E_T")],
+        [
+            prog(mul("K", "e_in"), [(1, "u")]),
+            prog(call("max", "E_T", num(0.0), binop("/", num(1.0), add("lim", 1.0))), [(1, "E_T")]),
+            prog(binop("^", "u", num(2.0)), [(3, "u"), (1, "E_T")], "E_T"),
+        ],
+    )
+    host = ast.Host(
+        sp(),
+        inputs=(name("e_in"),),
+        outputs=(name("u"),),
+        restore=(name("K"),),
+        steps=4,
+        until=binop(">", "E_T", num(0.5)),
+    )
+    return system(m, params=[("gain", 2.5), ("lim", 3.0)], host=host, n="Controller")

@@ -13,21 +13,7 @@ import tokenize
 
 import numpy as np
 import pytest
-from astbuild import (
-    add,
-    binop,
-    call,
-    enz,
-    membrane,
-    mul,
-    name,
-    num,
-    pavel_buiu,
-    prog,
-    sp,
-    system,
-    var,
-)
+from astbuild import add, host_model, pavel_buiu, prog, sp, var
 
 from penps import ast, ir
 from penps.codegen import constant_names, generate, literal, safe_comment
@@ -36,28 +22,6 @@ from penps.runtime import System
 
 GOLDEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "golden")
 VERSION_LINE = re.compile(r"^# penps .*, numba .*, python .*$", re.M)
-
-
-def host_model() -> ast.System:
-    """A controller-like model: params, inputs, outputs, restore, run until."""
-    m = membrane(
-        "ctl",
-        [var("e_in"), var("u"), var("K", "gain"), enz("E_T")],
-        [
-            prog(mul("K", "e_in"), [(1, "u")]),
-            prog(call("max", "E_T", num(0.0), binop("/", num(1.0), add("lim", 1.0))), [(1, "E_T")]),
-            prog(binop("^", "u", num(2.0)), [(3, "u"), (1, "E_T")], "E_T"),
-        ],
-    )
-    host = ast.Host(
-        sp(),
-        inputs=(name("e_in"),),
-        outputs=(name("u"),),
-        restore=(name("K"),),
-        steps=4,
-        until=binop(">", "E_T", num(0.5)),
-    )
-    return system(m, params=[("gain", 2.5), ("lim", 3.0)], host=host, n="Controller")
 
 
 CASES = {
