@@ -3,7 +3,8 @@
 For each controller the compiled loop (:func:`sim.track.simulate_kinematic`) runs a long
 horizon; the very same loop as plain Python (the functions' original Python code, with every
 compiled callee swapped for its Python original too) runs a shorter one and is scaled. Both
-report simulated seconds per wall-clock second and their ratio.
+report simulated seconds per wall-clock second (best of a few repeats, so that other load on
+the machine disturbs the figures less) and their ratio.
 """
 
 from __future__ import annotations
@@ -59,7 +60,7 @@ def _run(loop: Callable[..., int], ref: Reference, kind: int, n: int) -> float:
 
 
 def bench(
-    T_compiled: float = 200.0, T_python: float = 2.0, dt: float = 1e-3, repeats: int = 3
+    T_compiled: float = 200.0, T_python: float = 5.0, dt: float = 1e-3, repeats: int = 3
 ) -> dict[str, dict[str, float]]:
     """``{controller: {compiled, python (simulated s per wall s), ratio}}`` on a figure-eight."""
     ref = figure_eight(T=T_compiled, dt=dt)
@@ -70,7 +71,7 @@ def bench(
     for name, kind in kc.KINDS.items():
         _run(simulate_kinematic, ref, kind, 10)  # compile (or load from the cache) first
         wall_c = min(_run(simulate_kinematic, ref, kind, n_c) for _ in range(repeats))
-        wall_p = _run(slow, ref, kind, n_p)
+        wall_p = min(_run(slow, ref, kind, n_p) for _ in range(repeats))
         rate_c = (n_c - 1) * dt / wall_c
         rate_p = (n_p - 1) * dt / wall_p
         results[name] = {
@@ -92,7 +93,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(figure-eight, Euler, dt = 1 ms), compiled loop vs the same loop in plain Python.",
     )
     p.add_argument("--T", type=float, default=200.0, help="simulated s for the compiled loop")
-    p.add_argument("--T-python", type=float, default=2.0, help="simulated s for plain Python")
+    p.add_argument("--T-python", type=float, default=5.0, help="simulated s for plain Python")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.set_defaults(handler=handle)
 

@@ -651,5 +651,7 @@ def resolve(spec: str, dt: float = 1e-3, T: float | None = None) -> Reference:
     if spec in BUILDERS:
         return by_name(spec, dt=dt) if T is None else by_name(spec, dt=dt, T=T)
     if spec.lower().endswith(".csv") or os.path.sep in spec:
+        if T is not None:
+            raise ValueError(f"{spec}: a CSV trajectory has its own duration; drop T (--T)")
         return from_csv(spec, dt=dt)
     return by_name(spec)  # raises the "unknown trajectory" error
