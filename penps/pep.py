@@ -133,6 +133,14 @@ _EXPR_START = {"NAME", "NUMBER", "BAD_NUMBER", "LPAR", "TILDE", "MINUS"}
 _OPERATORS = {"PLUS", "MINUS", "STAR", "SLASH", "CARET", "COMP_OP"}
 
 
+def _literal(name: str) -> str | None:
+    """The text of a keyword terminal of the grammar (``E0`` for terminal ``E0``)."""
+    for t in _parser().terminals:
+        if t.name == name and t.pattern.type == "str":
+            return str(t.pattern.value)
+    return None
+
+
 def _describe_expected(expected: Iterable[str]) -> str:
     exp = set(expected)
     parts: list[str] = []
@@ -142,15 +150,17 @@ def _describe_expected(expected: Iterable[str]) -> str:
     if exp & _OPERATORS and ("ARROW" in exp or "RPAR" in exp or "LSQB" in exp):
         exp -= _OPERATORS
         parts.append("an operator")
-    keywords = sorted(t for t in exp if t not in _TOKEN_TEXT and not t.startswith("__"))
-    for t in sorted(exp & set(_TOKEN_TEXT)):
-        if t in _OPERATORS:
+    for t in sorted(exp):
+        if t in _OPERATORS and parts:
             continue
-        text = _TOKEN_TEXT[t]
+        text = _TOKEN_TEXT.get(t)
+        if text is None:
+            lit = _literal(t)
+            if lit is None:
+                continue
+            text = f"`{lit}`"
         if text not in parts:
             parts.append(text)
-    for k in keywords:
-        parts.append(f"`{k.lower() if k != 'E' else k}`" if len(k) > 1 else f"`{k}`")
     if not parts:
         return "something else"
     if len(parts) == 1:
@@ -199,7 +209,7 @@ def _syntax_error(e: UnexpectedInput, file: str, text: str) -> Diagnostic:
     else:
         span = Span(file, tok.line, tok.column, tok.end_line, tok.end_column)
     notes: list[str] = []
-    if "SEMICOLON" in expected and tok.type in ("NAME", "RBRACE") and tok.type != "$END":
+    if "SEMICOLON" in expected and tok.type == "NAME":
         notes.append("items of a block are separated by `;`")
     if tok.type == "COMMA" and "RPAR" in expected:
         notes.append("PeP writes two-argument functions with juxtaposed arguments: min((a) (b))")
@@ -856,14 +866,13 @@ def _plain_decimal(value: float) -> str:
 def parse(text: str, filename: str = "<string>") -> ast.System:
     """Parse one ``.pep`` file's text into the AST (``source_format="pep"``).
 
-    Raises :class:`~penps.diagnostics.CompileError` with every error found (a syntax
-    error stops the file at its first one; every other fault is collected), sorted by
-    place, with ``text`` as the source for rendering.
+    Raises :class:`~penps.diagnostics.CompileError` with every error found, sorted by
+    place, with ``text`` as the source for rendering. Syntax errors are collected by
+    skipping to the end of the bad statement; only a file without them is checked further.
     """
-    try:
-        tree = _parser().parse(text)
-    except UnexpectedInput as e:
-        raise CompileError([_syntax_error(e, filename, text)], {filename: text}) from None
+    tree, syntax = _parse_recovering(text, filename)
+    if syntax or tree is None:
+        raise CompileError(syntax, {filename: text})
     builder = _Builder(filename)
     system, diags = builder.system(tree)
     if diags or system is None:
@@ -881,6 +890,99 @@ def parse(text: str, filename: str = "<string>") -> ast.System:
         source_format="pep",
         comments=kept,
     )
+
+
+#: Stop collecting syntax errors after this many (the rest are usually consequences).
+MAX_SYNTAX_ERRORS = 20
+
+
+def _parse_recovering(text: str, file: str) -> tuple[Tree | None, list[Diagnostic]]:
+    """The parse tree, or None and every syntax error found.
+
+    After each error the statement that holds it is blanked out (spaces, newlines kept,
+    so every position stays right) and the file is parsed again; a stray character is
+    blanked alone. So each bad statement is reported once, with no cascade after it.
+    """
+    diags: list[Diagnostic] = []
+    chars = text
+    for _ in range(MAX_SYNTAX_ERRORS):
+        try:
+            tree = _parser().parse(chars)
+        except UnexpectedInput as e:
+            diags.append(_syntax_error(e, file, chars))
+            if isinstance(e, UnexpectedCharacters):
+                lo, hi = e.pos_in_stream, e.pos_in_stream + 1
+            else:
+                token = getattr(e, "token", None)
+                pos = getattr(token, "start_pos", None)
+                if pos is None or getattr(token, "type", "$END") == "$END":
+                    break  # the end of the file: nothing after it to recover into
+                if token.type == "RBRACE":
+                    lo, hi = pos, pos + 1  # a stray `}`: drop it alone
+                else:
+                    lo, hi = _statement_around(chars, pos)
+            if not chars[lo:hi].strip():
+                break  # nothing left to blank: stop rather than report it again
+            chars = chars[:lo] + "".join(c if c == "\n" else " " for c in chars[lo:hi]) + chars[hi:]
+            continue
+        return (tree, []) if not diags else (None, _sorted(diags))
+    return None, _sorted(diags)
+
+
+_BLOCK_HEAD = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)\s*=\s*$")
+
+
+def _statement_around(text: str, pos: int) -> tuple[int, int]:
+    """The extent [lo, hi) of the statement of a system or membrane block holding ``pos``.
+
+    A block brace is the ``{`` of ``NAME = {`` where NAME is not one of PeP's statement
+    keywords; the statement runs from just after the previous `;` (or the block's `{`) to
+    its own `;` (or just before the block's `}`). Comments count as text here, which is
+    harmless: blanking a comment changes nothing.
+    """
+    depth = 0
+    lo = 0
+    i = pos - 1
+    while i >= 0:
+        c = text[i]
+        if c == "}":
+            depth += 1
+        elif c == "{":
+            if depth == 0:
+                head = _BLOCK_HEAD.search(text, 0, i)
+                if head is not None and head.group(1) not in PEP_KEYWORDS:
+                    lo = i + 1
+                    break
+            else:
+                depth -= 1
+        elif c == ";" and depth == 0:
+            lo = i + 1
+            break
+        i -= 1
+    # braces opened inside the statement before ``pos`` are closed inside it too
+    depth = 0
+    for c in text[lo:pos]:
+        if c == "{":
+            depth += 1
+        elif c == "}" and depth > 0:
+            depth -= 1
+    j = pos
+    while j < len(text):
+        c = text[j]
+        if c == "{":
+            depth += 1
+        elif c == "}":
+            if depth == 0:
+                return lo, j
+            depth -= 1
+        elif c == ";" and depth == 0:
+            return lo, j + 1
+        j += 1
+    return lo, len(text)
+
+
+def _sorted(diags: list[Diagnostic]) -> list[Diagnostic]:
+    return sorted(diags, key=lambda d: (d.span.line, d.span.col, d.code))
 
 
 _COMMENT_RX = re.compile(r"#[^\n]*")

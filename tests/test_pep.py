@@ -79,6 +79,25 @@ def test_all_errors_are_collected_in_one_run() -> None:
     assert lines == sorted(lines)
 
 
+def test_syntax_errors_are_collected_statement_by_statement() -> None:
+    text = """ps = {
+        H = {m1};
+        structure = [m1 ]m1;
+        m1 = {
+            var = {x y};
+            pr = {x -> x};
+            pr = {x + -> 1|x};
+            var0 = (1 $ 2);
+            pr = {x -> 1|x}
+        };
+    }"""
+    with pytest.raises(CompileError) as info:
+        pep.parse(text, "syn.pep")
+    got = [(d.code, d.span.line, d.span.col) for d in info.value.diagnostics]
+    assert got == [("E0001", 6, 24), ("E0001", 7, 24), ("E0001", 8, 23)]
+    assert "unexpected character `$`" in info.value.diagnostics[2].message
+
+
 # ---------------------------------------------------------------- leniencies
 
 
