@@ -185,3 +185,67 @@ def test_raw_singularity_is_reported_not_hidden() -> None:
     ref = tr.circle(T=1.0)
     run = run_kinematic(ref, "feedforward", kc.default_params("feedforward", singular="raw"))
     assert run.diverged and run.n_valid == 0 and math.isinf(run.ise)
+
+
+def _reach(s: float) -> float:
+    """The right-hand side of (12) with the paper's constants: -(eta sig(s) + kappa s)."""
+    return -(0.01 * kc.sig(s, 0.6) + 5.0 * s)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    xe=st.floats(-3.0, 3.0),
+    ye=st.floats(-3.0, 3.0).filter(lambda y: abs(y) >= 0.1),
+    the=st.floats(-3.1, 3.1),
+    vr=st.floats(0.1, 3.0),
+    wr=st.floats(-3.0, 3.0),
+    vrdot=st.floats(-2.0, 2.0),
+)
+def test_feedforward_solves_8_exactly_where_not_regularised(xe, ye, the, vr, wr, vrdot) -> None:
+    # Put (vf, wf) into the error dynamics (4) and differentiate (11) along them: the result
+    # must be (12) exactly (to rounding) wherever |ye| >= eps and 1 + phi_y xe is not floored.
+    from sim.kinematics import error_rates
+
+    p = kc.default_params("feedforward", singular="clamp")
+    q = 1.0 + (vr * ye) ** 2
+    phi_y, phi_v = vr / q, ye / q
+    if abs(1.0 + phi_y * xe) < 0.1:
+        return
+    vf, wf = kc.feedforward(xe, ye, the, vr, wr, vrdot, p)
+    dxe, dye, dthe = error_rates(xe, ye, the, vf, wf, vr, wr)
+    s1, s2 = kc.sliding_surface(xe, ye, the, vr)
+    ds1 = dxe * ye + xe * dye
+    ds2 = dthe + phi_v * vrdot + phi_y * dye
+    scale = 1.0 + abs(vf) + abs(wf) + abs(xe * wf)  # rounding grows with the terms' size
+    assert ds1 == pytest.approx(_reach(s1), abs=1e-12 * scale * (1 + abs(xe) + abs(ye)) ** 2)
+    assert ds2 == pytest.approx(_reach(s2), abs=1e-12 * scale * (1 + abs(xe)) * 10)
+
+
+@pytest.mark.parametrize("kind", list(kc.KINDS))
+@pytest.mark.parametrize("method", ["euler", "rk4"])
+def test_compiled_loop_equals_the_public_functions_step_by_step(kind: str, method: str) -> None:
+    # The loop shares sin/cos between (3), the law and Euler's step for speed; it must give
+    # what posture_error, control and unicycle_step give one step at a time.
+    from sim.kinematics import METHODS, posture_error, unicycle_step
+
+    ref = tr.figure_eight(T=2.0)
+    run = run_kinematic(ref, kind, method=method)
+    p = kc.default_params(kind)
+    state = np.array(ref.initial_pose)
+    for k in range(ref.n):
+        e = posture_error(*state, *ref.pose(k))
+        v, w = kc.control(kc.KINDS[kind], *e, ref.v[k], ref.w[k], ref.vdot[k], p)
+        assert (run.xe[k], run.ye[k], run.the[k]) == pytest.approx(e, abs=1e-9)
+        assert (run.v[k], run.w[k]) == pytest.approx((v, w), rel=1e-9, abs=1e-9)
+        unicycle_step(state, v, w, ref.dt, METHODS[method])
+
+
+def test_rk4_removes_the_euler_offset_on_a_circle() -> None:
+    # Holding (vR, omegaR) the Euler step cuts the circle's chord, which leaves an O(dt)
+    # steady error; RK4 integrates the arc (almost) exactly, so the error goes to ~0.
+    ref = tr.circle()
+    euler = run_kinematic(ref, "classic", method="euler")
+    rk4 = run_kinematic(ref, "classic", method="rk4")
+    e_euler = math.hypot(euler.xe[-1], euler.ye[-1])
+    e_rk4 = math.hypot(rk4.xe[-1], rk4.ye[-1])
+    assert 1e-4 < e_euler < 1e-3 and e_rk4 < 1e-7
