@@ -125,10 +125,12 @@ class PenpsRuntimeError(ArithmeticError):
         place = f"{span}: " if span is not None and span.line > 0 else ""
         vals = ", ".join(f"{n}={v!r}" for n, v in self.values) or "no values"
         when = f"at step {step}" if step > 0 else "at reset"
-        super().__init__(
-            f"{place}runtime error: {KIND_TEXT.get(kind, 'error')} in {where} {when}: "
-            f"{detail} (values read: {vals})"
-        )
+        what = KIND_TEXT.get(kind, "error")
+        if not detail.startswith(what):
+            what = f"{what}: {detail}" if detail else what
+        else:
+            what = detail
+        super().__init__(f"{place}runtime error: {what} in {where} {when} (values read: {vals})")
 
 
 class _Fault(Exception):
