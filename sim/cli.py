@@ -46,7 +46,13 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in SUBCOMMANDS:
-        importlib.import_module(name).register(sub)
+        try:
+            module = importlib.import_module(name)
+        except ImportError as exc:
+            # A subcommand whose optional dependency is missing must not take the others down.
+            print(f"{prog}: warning: commands of {name} unavailable: {exc}", file=sys.stderr)
+            continue
+        module.register(sub)
     return parser
 
 
