@@ -60,7 +60,9 @@ def test_classic_lyapunov_never_increases(xe0, ye0, the0, k1, k2, k3, vr, wr) ->
     # command held. With (4): V'' = xe'^2 + ye'^2 + xe xe'' + ye ye'' + cos(the) the'^2 / k2,
     # xe'' = ye' w - vR sin(the) the', ye'' = -xe' w + vR cos(the) the', the'' = 0, which we
     # bound at t_k by absolute values; a factor 2 covers its change within the step (< 1% at
-    # dt = 1e-4), and 1e-13 covers rounding in V.
+    # dt = 1e-4). Euler also cuts the held command's arc by a chord, off by at most
+    # dt^2/2 |v w| in position, which moves V by at most that times |(xe, ye)| (again x2).
+    # 1e-13 covers rounding in V.
     xd = ye * w - v + vr * np.cos(the)
     yd = -xe * w + vr * np.sin(the)
     td = wr - w
@@ -71,7 +73,8 @@ def test_classic_lyapunov_never_increases(xe0, ye0, the0, k1, k2, k3, vr, wr) ->
         + np.abs(ye) * (np.abs(xd * w) + vr * np.abs(td))
         + td**2 / k2
     )
-    tol = dt * dt * bound[:-1] + 1e-13
+    chord = np.abs(v * w) * np.hypot(xe, ye)
+    tol = dt * dt * (bound + chord)[:-1] + 1e-13
     assert np.all(dV <= tol), f"V rose by {np.max(dV - tol):.3g} beyond the bound"
     if V[0] > 1e-6:
         assert V[-1] < V[0]
