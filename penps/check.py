@@ -1,0 +1,674 @@
+"""Static checks of a parsed system: names, locality, coefficients, host interface.
+
+:func:`check` returns every error and warning of a model, sorted by place; it never raises
+for a bad model. Both front ends (``.penps`` and ``.pep``) build the same AST and call it.
+
+Codes (stable; see docs/language.md):
+
+========  ===========================================================================
+E0101     undeclared name                      E0102  duplicate name
+E0103     duplicate membrane name              E0104  cycle / second parent in the tree
+E0105     not exactly one top-level membrane
+E0201     production reads another membrane    E0202  target outside own/parent/children
+E0203     gate is not an enzyme of the membrane
+E0204     non-positive coefficient             E0205  coefficients sum to zero
+E0206     unknown function                     E0207  wrong number of arguments
+E0208     parameter used as target or gate     E0209  initial value reads a variable
+E0210     mode keyword on an enzymatic membrane
+E0301     host name is not a variable/enzyme   E0302  halting condition never changes
+E0303     step count / bound not >= 1          E0305  name listed twice in a host list
+W0101     unused variable or enzyme            W0102  program that can never fire
+W0103     unused parameter                     W0104  output that never changes
+========  ===========================================================================
+(E0304, a second ``host`` block or ``run`` line, is reported by the parser.)
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+from . import ast
+from .diagnostics import Diagnostic, Span, error, sort_key, warning
+from .functions import FUNCTIONS, DomainError
+
+__all__ = ["check", "check_membrane_tree", "errors_of"]
+
+PARAM = "param"
+
+
+@dataclass(frozen=True)
+class _Symbol:
+    name: str
+    kind: str  # ast.VAR, ast.ENZYME or PARAM
+    membrane: str | None  # None for a parameter
+    span: Span
+
+    def describe(self) -> str:
+        if self.kind == PARAM:
+            return "a parameter"
+        what = "a variable" if self.kind == ast.VAR else "an enzyme"
+        return f"{what} of membrane `{self.membrane}`"
+
+
+def _at(span: Span) -> str:
+    return f"{span.line}:{span.col}"
+
+
+def _name_span(decl: ast.VarDecl) -> Span:
+    """The span of a declaration's name (a declaration starts with its name)."""
+    s = decl.span
+    if s.line <= 0:
+        return s
+    return Span(s.file, s.line, s.col, s.line, s.col + len(decl.name))
+
+
+def _param_name_span(p: ast.Param) -> Span:
+    s = p.span
+    if s.line <= 0:
+        return s
+    return Span(s.file, s.line, s.col, s.line, s.col + len(p.name))
+
+
+def errors_of(diagnostics: Iterable[Diagnostic]) -> list[Diagnostic]:
+    """Only the errors of a list of diagnostics."""
+    return [d for d in diagnostics if d.is_error]
+
+
+def _near(name: str, candidates: Iterable[str]) -> list[str]:
+    return difflib.get_close_matches(name, sorted(set(candidates)), n=3, cutoff=0.6)
+
+
+def _quote_list(names: Sequence[str], limit: int = 12) -> str:
+    shown = ", ".join(f"`{n}`" for n in names[:limit])
+    if len(names) > limit:
+        shown += f", ... ({len(names) - limit} more)"
+    return shown
+
+
+def _calls(expr: ast.Expr) -> list[ast.Call]:
+    out: list[ast.Call] = []
+
+    def walk(e: ast.Expr) -> None:
+        if isinstance(e, ast.Call):
+            out.append(e)
+            for a in e.args:
+                walk(a)
+        elif isinstance(e, ast.Unary):
+            walk(e.operand)
+        elif isinstance(e, ast.Binary):
+            walk(e.left)
+            walk(e.right)
+
+    walk(expr)
+    return out
+
+
+def _const_value(expr: ast.Expr) -> float | None:
+    """The value of an expression that reads no name, or None (names, errors, non-finite)."""
+
+    def ev(e: ast.Expr) -> float:
+        if isinstance(e, ast.Num):
+            return e.value
+        if isinstance(e, ast.Unary):
+            return -ev(e.operand)
+        if isinstance(e, ast.Binary):
+            a, b = ev(e.left), ev(e.right)
+            op = e.op
+            if op == "+":
+                return a + b
+            if op == "-":
+                return a - b
+            if op == "*":
+                return a * b
+            if op == "/":
+                return a / b
+            if op == "^":
+                return float(a**b)
+            return float(
+                {"<": a < b, "<=": a <= b, ">": a > b, ">=": a >= b, "==": a == b, "!=": a != b}[op]
+            )
+        if isinstance(e, ast.Call):
+            f = FUNCTIONS[e.func]
+            return float(f.impl(*[ev(a) for a in e.args]))
+        raise LookupError  # a name: not a constant
+
+    try:
+        v = ev(expr)
+    except (LookupError, ArithmeticError, DomainError, ValueError, TypeError):
+        return None
+    return v if isinstance(v, float) and math.isfinite(v) else None
+
+
+# ---------------------------------------------------------------- membrane tree
+
+
+def check_membrane_tree(
+    membranes: Sequence[tuple[str, Span]], edges: Sequence[tuple[str, str, Span]]
+) -> list[Diagnostic]:
+    """Check a membrane tree given as declared membranes and (parent, child, span) edges.
+
+    For front ends that build the tree from a separate structure description (the
+    ``.pep`` importer): reports E0103 (a membrane declared twice), E0101 (an edge naming an
+    undeclared membrane), E0104 (a membrane with two parents, or inside itself) and E0105
+    (not exactly one top-level membrane). ``check`` covers the same rules for an AST.
+    """
+    diags: list[Diagnostic] = []
+    first: dict[str, Span] = {}
+    for name, span in membranes:
+        if name in first:
+            diags.append(
+                error(
+                    "E0103",
+                    f"duplicate membrane name `{name}`",
+                    span,
+                    f"`{name}` is first declared at {_at(first[name])}",
+                )
+            )
+        else:
+            first[name] = span
+    parent: dict[str, str] = {}
+    for p, c, span in edges:
+        bad = False
+        for n in (p, c):
+            if n not in first:
+                near = _near(n, first)
+                notes = [f"did you mean `{near[0]}`?"] if near else []
+                diags.append(error("E0101", f"undeclared membrane `{n}`", span, *notes))
+                bad = True
+        if bad:
+            continue
+        if c in parent and parent[c] != p:
+            diags.append(
+                error(
+                    "E0104",
+                    f"membrane `{c}` has two parents, `{parent[c]}` and `{p}`",
+                    span,
+                    "membranes form a tree: each one sits inside exactly one other",
+                )
+            )
+            continue
+        if c == p:
+            diags.append(error("E0104", f"membrane `{c}` is placed inside itself", span))
+            continue
+        parent[c] = p
+    # cycles: follow parents; a walk that comes back to its start is a cycle
+    in_cycle: set[str] = set()
+    reported: set[frozenset[str]] = set()
+    for start in parent:
+        path = [start]
+        seen = {start}
+        cur = start
+        while cur in parent:
+            cur = parent[cur]
+            if cur in seen:
+                if cur == start:
+                    ring = frozenset(path)
+                    in_cycle |= ring
+                    if ring not in reported:
+                        reported.add(ring)
+                        chain = " inside ".join(f"`{n}`" for n in [*path, start])
+                        diags.append(
+                            error(
+                                "E0104",
+                                f"cycle in the membrane tree: {chain}",
+                                first[start],
+                            )
+                        )
+                break
+            seen.add(cur)
+            path.append(cur)
+    roots = [n for n in first if n not in parent and n not in in_cycle]
+    if len(roots) != 1:
+        if not roots:
+            anchor = membranes[0][1] if membranes else Span("<generated>", 0, 0, 0, 0)
+            diags.append(
+                error("E0105", "no top-level membrane (the skin); the tree has no root", anchor)
+            )
+        else:
+            for r in roots[1:]:
+                diags.append(
+                    error(
+                        "E0105",
+                        f"a second top-level membrane `{r}`; a system has exactly one skin",
+                        first[r],
+                        f"the skin is `{roots[0]}`",
+                    )
+                )
+    return sorted(diags, key=sort_key)
+
+
+# ---------------------------------------------------------------- the checker
+
+
+class _Checker:
+    def __init__(self, system: ast.System):
+        self.system = system
+        self.diags: list[Diagnostic] = []
+        self.symbols: dict[str, _Symbol] = {}
+        self.parent: dict[str, str | None] = {}
+        self.members: dict[str, list[str]] = {}  # membrane -> its slot names
+        self.has_enzymes: dict[str, bool] = {}
+        # usage
+        self.read: set[str] = set()  # read by a production (hence consumed when applied)
+        self.targeted: set[str] = set()
+        self.gates: set[str] = set()
+        self.host_used: set[str] = set()
+        self.params_used: set[str] = set()
+
+    def err(self, code: str, msg: str, span: Span, *notes: str) -> None:
+        self.diags.append(error(code, msg, span, *notes))
+
+    def warn(self, code: str, msg: str, span: Span, *notes: str) -> None:
+        self.diags.append(warning(code, msg, span, *notes))
+
+    # -- declarations
+
+    def collect(self) -> None:
+        for p in self.system.params:
+            self.declare(_Symbol(p.name, PARAM, None, _param_name_span(p)))
+        seen_membranes: dict[str, Span] = {}
+
+        def walk(m: ast.Membrane, parent: str | None) -> None:
+            if m.name in seen_membranes:
+                self.err(
+                    "E0103",
+                    f"duplicate membrane name `{m.name}`",
+                    m.name_span,
+                    f"`{m.name}` is first declared at {_at(seen_membranes[m.name])}",
+                )
+            else:
+                seen_membranes[m.name] = m.name_span
+                self.parent[m.name] = parent
+                self.members[m.name] = []
+                self.has_enzymes[m.name] = False
+            for d in m.decls:
+                sym = _Symbol(d.name, d.kind, m.name, _name_span(d))
+                if self.declare(sym) and m.name in self.members:
+                    self.members[m.name].append(d.name)
+                if d.kind == ast.ENZYME:
+                    self.has_enzymes[m.name] = True
+            for c in m.children:
+                walk(c, m.name)
+
+        walk(self.system.skin, None)
+
+    def declare(self, sym: _Symbol) -> bool:
+        prev = self.symbols.get(sym.name)
+        if prev is not None:
+            self.err(
+                "E0102",
+                f"duplicate name `{sym.name}`",
+                sym.span,
+                f"`{sym.name}` is first declared at {_at(prev.span)} as {prev.describe()}",
+                "variables, enzymes and parameters share one namespace in the whole system",
+            )
+            return False
+        self.symbols[sym.name] = sym
+        return True
+
+    # -- names
+
+    def undeclared(self, name: ast.Name, visible: Sequence[str], where: str) -> None:
+        if name.name in FUNCTIONS:
+            self.err(
+                "E0101",
+                f"undeclared name `{name.name}`",
+                name.span,
+                f"`{name.name}` is a function; call it as `{name.name}(...)`",
+            )
+            return
+        near = _near(name.name, visible) or _near(name.name, self.symbols)
+        if near:
+            note = "did you mean " + " or ".join(f"`{n}`" for n in near) + "?"
+        elif visible:
+            note = f"names declared {where}: {_quote_list(list(visible))}"
+        else:
+            note = f"no names are declared {where}"
+        self.err("E0101", f"undeclared name `{name.name}`", name.span, note)
+
+    def functions(self, expr: ast.Expr) -> None:
+        for call in _calls(expr):
+            span = call.func_span if call.func_span.line > 0 else call.span
+            f = FUNCTIONS.get(call.func)
+            if f is None:
+                near = _near(call.func, FUNCTIONS)
+                notes = [f"did you mean `{near[0]}`?"] if near else []
+                if call.func in self.symbols:
+                    notes.append(f"`{call.func}` is {self.symbols[call.func].describe()}")
+                self.err("E0206", f"unknown function `{call.func}`", span, *notes)
+            elif not f.accepts(len(call.args)):
+                n = len(call.args)
+                self.err(
+                    "E0207",
+                    f"`{call.func}` takes {f.arity_text()}, "
+                    f"not {n} argument{'s' if n != 1 else ''}",
+                    span,
+                )
+
+    def visible_in(self, membrane: str) -> list[str]:
+        return [*self.members.get(membrane, []), *(p.name for p in self.system.params)]
+
+    def init(self, decl: ast.VarDecl, membrane: str) -> None:
+        self.functions(decl.init)
+        for n in ast.names_in(decl.init):
+            sym = self.symbols.get(n.name)
+            if sym is None:
+                self.undeclared(n, [p.name for p in self.system.params], "as parameters")
+            elif sym.kind != PARAM:
+                self.err(
+                    "E0209",
+                    f"the initial value of `{decl.name}` reads `{n.name}`, {sym.describe()}",
+                    n.span,
+                    "initial values are expressions over parameters and numbers only",
+                )
+            else:
+                self.params_used.add(n.name)
+
+    # -- programs
+
+    def neighbourhood(self, m: str) -> set[str]:
+        near = {m}
+        p = self.parent.get(m)
+        if p is not None:
+            near.add(p)
+        near.update(c for c, par in self.parent.items() if par == m)
+        return near
+
+    def program(self, prog: ast.Program, m: ast.Membrane) -> None:
+        mname = m.name
+        self.functions(prog.production)
+        visible = self.visible_in(mname)
+        for n in ast.names_in(prog.production):
+            sym = self.symbols.get(n.name)
+            if sym is None:
+                self.undeclared(n, visible, f"in membrane `{mname}` and as parameters")
+                continue
+            if sym.kind == PARAM:
+                self.params_used.add(n.name)
+                continue
+            self.read.add(n.name)
+            if sym.membrane != mname and not prog.nonlocal_:
+                self.err(
+                    "E0201",
+                    f"the production function reads `{n.name}`, {sym.describe()}",
+                    n.span,
+                    f"a program of membrane `{mname}` reads only its own membrane's variables"
+                    " and enzymes, and parameters",
+                    f"`{n.name}` is declared at {_at(sym.span)}; write `global` before the "
+                    "program to lift this rule",
+                )
+
+        if prog.enzyme is not None:
+            self.gate(prog, prog.enzyme, mname, visible)
+
+        total = 0.0
+        for t in prog.targets:
+            total += t.coef
+            cspan = t.coef_span if t.coef_span.line > 0 else t.span
+            if not (t.coef > 0.0) or not math.isfinite(t.coef):
+                self.err(
+                    "E0204",
+                    f"the coefficient of `{t.name}` must be a positive number, not {t.coef:g}",
+                    cspan,
+                )
+            nspan = t.name_span if t.name_span.line > 0 else t.span
+            sym = self.symbols.get(t.name)
+            if sym is None:
+                near = sorted(self.neighbourhood(mname))
+                names = [v for mm in near for v in self.members.get(mm, [])]
+                self.undeclared(
+                    ast.Name(nspan, t.name), names, f"in `{mname}`, its parent and its children"
+                )
+                continue
+            if sym.kind == PARAM:
+                self.params_used.add(t.name)
+                self.err(
+                    "E0208",
+                    f"the target `{t.name}` is a parameter; parameters cannot be targets",
+                    nspan,
+                    "declare it with `var` in a membrane if programs should send to it",
+                )
+                continue
+            self.targeted.add(t.name)
+            if not prog.nonlocal_ and sym.membrane not in self.neighbourhood(mname):
+                self.err(
+                    "E0202",
+                    f"the target `{t.name}` is in membrane `{sym.membrane}`, which is not "
+                    f"`{mname}`, its parent or one of its children",
+                    nspan,
+                    f"`{t.name}` is declared at {_at(sym.span)}; write `global` before the "
+                    "program to lift this rule",
+                )
+        if prog.targets and total == 0.0:
+            first, last = prog.targets[0].span, prog.targets[-1].span
+            span = Span(first.file, first.line, first.col, last.end_line, last.end_col)
+            self.err(
+                "E0205",
+                "the coefficients of the repartition sum to zero",
+                span,
+                "each target receives coefficient / sum of the production value",
+            )
+
+    def gate(self, prog: ast.Program, e: ast.Name, mname: str, visible: list[str]) -> None:
+        sym = self.symbols.get(e.name)
+        if sym is None:
+            enzymes = [v for v in self.members.get(mname, []) if self.is_enzyme(v)]
+            self.undeclared(e, enzymes, f"as enzymes of membrane `{mname}`")
+            return
+        self.gates.add(e.name)
+        if sym.kind == PARAM:
+            self.params_used.add(e.name)
+            self.err(
+                "E0208",
+                f"the gate `{e.name}` is a parameter; a program is gated by an enzyme",
+                e.span,
+                f"declare `{e.name}` with `enzyme` in membrane `{mname}`",
+            )
+        elif sym.kind != ast.ENZYME:
+            self.err(
+                "E0203",
+                f"the gate `{e.name}` is {sym.describe()}, not an enzyme",
+                e.span,
+                f"declare it with `enzyme` in membrane `{mname}`",
+            )
+        elif sym.membrane != mname and not prog.nonlocal_:
+            self.err(
+                "E0203",
+                f"the gate `{e.name}` is {sym.describe()}, not of `{mname}`",
+                e.span,
+                "a program is gated by an enzyme of its own membrane",
+            )
+
+    def is_enzyme(self, name: str) -> bool:
+        s = self.symbols.get(name)
+        return s is not None and s.kind == ast.ENZYME
+
+    # -- host
+
+    def host(self, host: ast.Host) -> None:
+        lists = (("input", host.inputs), ("output", host.outputs), ("restore", host.restore))
+        for label, names in lists:
+            seen: dict[str, Span] = {}
+            for n in names:
+                if n.name in seen:
+                    self.err(
+                        "E0305",
+                        f"`{n.name}` is listed twice in `{label}`",
+                        n.span,
+                        f"first listed at {_at(seen[n.name])}",
+                    )
+                    continue
+                seen[n.name] = n.span
+                sym = self.symbols.get(n.name)
+                if sym is None:
+                    slots = [s for s, v in self.symbols.items() if v.kind != PARAM]
+                    self.undeclared(n, slots, "as variables or enzymes")
+                elif sym.kind == PARAM:
+                    self.params_used.add(n.name)
+                    extra = (
+                        "parameters never change, so they need no restoring"
+                        if label == "restore"
+                        else "set parameters at load time (--set NAME=VALUE)"
+                    )
+                    self.err(
+                        "E0301",
+                        f"`{label}` lists `{n.name}`, a parameter; it takes variables and enzymes",
+                        n.span,
+                        extra,
+                    )
+                else:
+                    self.host_used.add(n.name)
+        if host.steps < 1:
+            span = host.steps_span if host.steps_span.line > 0 else host.span
+            what = "the step bound after `max`" if host.until is not None else "the step count"
+            self.err("E0303", f"{what} must be >= 1, not {host.steps}", span)
+        if host.until is not None:
+            self.functions(host.until)
+            reads: list[str] = []
+            for n in ast.names_in(host.until):
+                sym = self.symbols.get(n.name)
+                if sym is None:
+                    self.undeclared(n, list(self.symbols), "in the system")
+                elif sym.kind == PARAM:
+                    self.params_used.add(n.name)
+                else:
+                    self.host_used.add(n.name)
+                    reads.append(n.name)
+
+    def halting(self, host: ast.Host) -> None:
+        """E0302, once every program has been seen (it needs the written-to sets)."""
+        if host.until is None:
+            return
+        names = ast.names_in(host.until)
+        if any(n.name not in self.symbols for n in names):
+            return  # already an E0101
+        changing = self.read | self.targeted | {n.name for n in host.inputs}
+        slots = [n.name for n in names if self.symbols[n.name].kind != PARAM]
+        if not any(s in changing for s in slots):
+            if slots:
+                reason = (
+                    "no program targets or consumes "
+                    + _quote_list(sorted(set(slots)))
+                    + ", and none is an input"
+                )
+            else:
+                reason = "it reads no variable or enzyme"
+            self.err(
+                "E0302",
+                "the halting condition can never change during a sample",
+                host.until.span,
+                reason,
+                "a sample would always stop after one step, or always run to the bound",
+            )
+
+    # -- warnings
+
+    def warnings(self) -> None:
+        host = self.system.host
+        for m in ast.membranes(self.system):
+            for d in m.decls:
+                sym = self.symbols.get(d.name)
+                if sym is None or sym.span != _name_span(d):
+                    continue  # a duplicate, already an error
+                used = d.name in self.read or d.name in self.targeted or d.name in self.gates
+                if not used and d.name not in self.host_used:
+                    what = "variable" if d.kind == ast.VAR else "enzyme"
+                    self.warn(
+                        "W0101",
+                        f"unused {what} `{d.name}`",
+                        _name_span(d),
+                        "no program reads or targets it and the host does not use it",
+                    )
+            for prog in m.programs:
+                self.never_fires(prog, host)
+        for p in self.system.params:
+            if p.name not in self.params_used and self.symbols.get(p.name) is not None:
+                self.warn("W0103", f"unused parameter `{p.name}`", _param_name_span(p))
+        if host is not None:
+            inputs = {n.name for n in host.inputs}
+            for n in host.outputs:
+                sym = self.symbols.get(n.name)
+                if sym is None or sym.kind == PARAM:
+                    continue
+                if n.name not in self.targeted and n.name not in inputs:
+                    if n.name in self.read:
+                        fate = "it only ever keeps its value or is consumed to 0"
+                    else:
+                        fate = "it always reads its initial value"
+                    self.warn(
+                        "W0104",
+                        f"the output `{n.name}` is never the target of a program",
+                        n.span,
+                        fate,
+                    )
+
+    def never_fires(self, prog: ast.Program, host: ast.Host | None) -> None:
+        if prog.enzyme is None:
+            return
+        e = prog.enzyme.name
+        sym = self.symbols.get(e)
+        if sym is None or sym.kind != ast.ENZYME:
+            return
+        inputs = {n.name for n in host.inputs} if host is not None else set()
+        if e in self.targeted or e in inputs or e in self.read:
+            return  # its value can change
+        decl = self.decl_of(e)
+        if decl is None:
+            return
+        start = _const_value(decl.init)
+        if start is None or start > 0.0:
+            return
+        reads = [
+            n.name
+            for n in ast.names_in(prog.production)
+            if n.name in self.symbols and self.symbols[n.name].kind != PARAM
+        ]
+        if not reads:
+            return  # F reads no variable: always active
+        self.warn(
+            "W0102",
+            f"this program may never fire: its enzyme `{e}` stays {start:g}",
+            prog.enzyme.span,
+            f"no program writes `{e}` and it is not an input; the program fires only when "
+            f"{_quote_list(sorted(set(reads)))} goes below {start:g} (the minimum of what "
+            "it reads must be less than the enzyme)",
+        )
+
+    def decl_of(self, name: str) -> ast.VarDecl | None:
+        for m in ast.membranes(self.system):
+            for d in m.decls:
+                if d.name == name:
+                    return d
+        return None
+
+    # -- driver
+
+    def run(self) -> list[Diagnostic]:
+        self.collect()
+        for m in ast.membranes(self.system):
+            if m.mode != ast.AUTO and self.has_enzymes.get(m.name, False):
+                span = m.mode_span if m.mode_span.line > 0 else m.name_span
+                self.err(
+                    "E0210",
+                    f"membrane `{m.name}` declares enzymes, so it cannot be `{m.mode}`",
+                    span,
+                    "a membrane with enzymes applies every active program each step; "
+                    "modes are for plain membranes",
+                )
+            for d in m.decls:
+                self.init(d, m.name)
+            for prog in m.programs:
+                self.program(prog, m)
+        if self.system.host is not None:
+            self.host(self.system.host)
+            self.halting(self.system.host)
+        self.warnings()
+        return sorted(self.diags, key=sort_key)
+
+
+def check(system: ast.System) -> list[Diagnostic]:
+    """Every error and warning of ``system``, sorted by place (file, line, column, code)."""
+    return _Checker(system).run()

@@ -1,0 +1,801 @@
+"""Parse penps source text into the AST (:mod:`penps.ast`).
+
+The grammar is ``grammar/penps.lark`` (shipped as package data of ``penps_grammar``). The
+Lark LALR parser is built once per process, lazily, from Lark's on-disk grammar cache.
+
+Parsing is driven token by token through Lark's interactive parser so that one run can
+report every syntax error it finds: on an error the parser first tries a one-token repair
+(a missing ``;``, a missing ``}`` at the end of the file, a keyword used as a name); if
+none fits it skips to the end of the current statement (the next ``;``, or the ``}`` that
+closes the enclosing block) and resumes from the state at the statement's start.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from lark import Lark, Token, Tree
+from lark.exceptions import UnexpectedCharacters, UnexpectedInput, UnexpectedToken
+
+from . import ast
+from .diagnostics import CompileError, Diagnostic, Span, error
+
+__all__ = ["parse", "parse_file", "get_parser", "KEYWORDS"]
+
+#: Reserved words of the language (they cannot be used as names; ``max`` is also a function).
+KEYWORDS = frozenset(
+    "system param membrane var enzyme host input output restore run until max "
+    "random parallel global".split()
+)
+
+#: Stop collecting syntax errors after this many (the rest are usually consequences).
+MAX_ERRORS = 30
+
+_PARSER: Lark | None = None
+
+
+def _grammar_text() -> str:
+    try:
+        return importlib.resources.files("penps_grammar").joinpath("penps.lark").read_text("utf-8")
+    except (ModuleNotFoundError, FileNotFoundError, OSError):
+        # running from a source tree that was not installed
+        return (Path(__file__).resolve().parent.parent / "grammar" / "penps.lark").read_text(
+            "utf-8"
+        )
+
+
+def get_parser() -> Lark:
+    """The process-wide Lark parser (built on first use; Lark caches the tables on disk)."""
+    global _PARSER
+    if _PARSER is None:
+        text = _grammar_text()
+        kwargs: dict[str, Any] = dict(
+            parser="lalr", lexer="basic", propagate_positions=True, maybe_placeholders=True
+        )
+        try:
+            _PARSER = Lark(text, cache=True, **kwargs)
+        except OSError:
+            # no writable temp directory: build without the cache
+            _PARSER = Lark(text, **kwargs)
+    return _PARSER
+
+
+# ---------------------------------------------------------------- token descriptions
+
+_PUNCT = {
+    "LBRACE": "{",
+    "RBRACE": "}",
+    "SEMICOLON": ";",
+    "COMMA": ",",
+    "EQUAL": "=",
+    "LPAR": "(",
+    "RPAR": ")",
+    "LSQB": "[",
+    "RSQB": "]",
+    "VBAR": "|",
+    "ARROW": "->",
+    "PLUS": "+",
+    "MINUS": "-",
+    "POW": "^",
+}
+_KEYWORD_TYPES = {k.upper(): k for k in KEYWORDS}
+_OPERATORS = {"PLUS", "MINUS", "MUL_OP", "POW", "COMP_OP"}
+_EXPR_START = {"NAME", "NUMBER", "LPAR", "MINUS"}
+
+
+def _describe_token(tok: Token) -> str:
+    if tok.type == "$END":
+        return "end of file"
+    if tok.type == "NAME":
+        return f"name `{tok}`"
+    if tok.type == "NUMBER":
+        return f"number `{tok}`"
+    if tok.type in _KEYWORD_TYPES:
+        return f"keyword `{tok}`"
+    return f"`{tok}`"
+
+
+def _describe_expected(expected: set[str]) -> str:
+    exp = set(expected)
+    parts: list[str] = []
+    if _EXPR_START <= exp:
+        exp -= _EXPR_START
+        exp.discard("MAX")
+        parts.append("an expression")
+    ops = exp & _OPERATORS
+    exp -= _OPERATORS
+    if {"ARROW", "LSQB"} <= exp:
+        exp -= {"ARROW", "LSQB"}
+        parts.append("`->` or `[enzyme ->]`")
+    if "RBRACE" in exp and exp & {"VAR", "ENZYME", "MEMBRANE"}:
+        exp -= {"VAR", "ENZYME", "MEMBRANE", "GLOBAL"}
+        parts.append("a declaration, a program")
+    for t in sorted(exp):
+        if t in _PUNCT:
+            parts.append(f"`{_PUNCT[t]}`")
+        elif t in _KEYWORD_TYPES:
+            parts.append(f"`{_KEYWORD_TYPES[t]}`")
+        elif t == "NAME":
+            parts.append("a name")
+        elif t == "NUMBER":
+            parts.append("a number")
+        elif t == "$END":
+            parts.append("end of file")
+    if ops and not parts:
+        parts.append("an operator")
+    if not parts:
+        return "something else"
+    if len(parts) == 1:
+        return parts[0]
+    return ", ".join(parts[:-1]) + " or " + parts[-1]
+
+
+def _tok_span(file: str, tok: Token) -> Span:
+    if tok.type == "$END" or tok.line is None:
+        line = tok.line or 1
+        col = tok.column or 1
+        return Span(file, line, col, line, col + 1)
+    return Span(file, tok.line, tok.column, tok.end_line or tok.line, tok.end_column or tok.column)
+
+
+def _after(file: str, tok: Token | None) -> Span:
+    """A one-column span just after ``tok`` (where a forgotten `;` or `}` belongs)."""
+    if tok is None:
+        return Span(file, 1, 1, 1, 2)
+    line = tok.end_line or tok.line or 1
+    col = tok.end_column or tok.column or 1
+    return Span(file, line, col, line, col + 1)
+
+
+# ---------------------------------------------------------------- lexing
+
+
+def _lex(
+    text: str, file: str, diags: list[Diagnostic], bad_chars: list[int]
+) -> tuple[list[Token], list[Token], bool]:
+    """Tokens and comments of ``text``; each unexpected character is reported and skipped.
+
+    Returns (tokens, comments, complete); complete is False when lexing gave up early.
+    """
+    parser = get_parser()
+    chars = text
+    reported = 0
+    while True:
+        tokens: list[Token] = []
+        try:
+            for tok in parser.lex(chars, dont_ignore=False):
+                tokens.append(tok)
+            break
+        except UnexpectedCharacters as e:
+            pos = e.pos_in_stream
+            bad_chars.append(pos)
+            ch = chars[pos]
+            shown = f"`{ch}`" if ch.isprintable() and ch != "`" else f"U+{ord(ch):04X}"
+            if ch == "`":
+                shown = "'`'"
+            notes: list[str] = []
+            if ch in "\"'":
+                notes.append("the language has no strings")
+            diags.append(
+                error(
+                    "E0001",
+                    f"unexpected character {shown}",
+                    Span(file, e.line, e.column, e.line, e.column + 1),
+                    *notes,
+                )
+            )
+            reported += 1
+            if reported >= MAX_ERRORS:
+                return tokens, [], False
+            # blank it out (same length, so every position stays right) and lex again
+            chars = chars[:pos] + " " + chars[pos + 1 :]
+    comments = _comments(chars, tokens)
+    return tokens, comments, True
+
+
+_COMMENT_RX = re.compile(r"#[^\n]*|//[^\n]*")
+
+
+def _comments(text: str, tokens: list[Token]) -> list[Token]:
+    """Comments are ignored by the parser; find them in the gaps between tokens.
+
+    A gap holds only whitespace and comments, so a left-to-right regex scan is exact.
+    """
+    out: list[Token] = []
+    starts = [0] + [t.end_pos or 0 for t in tokens]
+    ends = [t.start_pos or 0 for t in tokens] + [len(text)]
+    for a, b in zip(starts, ends, strict=True):
+        for m in _COMMENT_RX.finditer(text, a, b):
+            pos = m.start()
+            line = text.count("\n", 0, pos) + 1
+            col = pos - (text.rfind("\n", 0, pos) + 1) + 1
+            out.append(Token("COMMENT", m.group(0), pos, line, col, line, col + len(m.group(0))))
+    return out
+
+
+# ---------------------------------------------------------------- recovering parser
+
+
+@dataclass
+class _Block:
+    kind: str  # "system", "membrane", "host"
+    name: str
+    opened: Token  # the keyword that opened it
+
+
+_STMT_KIND = {
+    "VAR": "variable declaration",
+    "ENZYME": "enzyme declaration",
+    "PARAM": "parameter declaration",
+    "INPUT": "`input` list",
+    "OUTPUT": "`output` list",
+    "RESTORE": "`restore` list",
+    "RUN": "`run` line",
+}
+
+
+class _Parser:
+    """Feeds tokens to Lark's interactive parser, collecting errors and recovering."""
+
+    def __init__(self, tokens: list[Token], file: str, diags: list[Diagnostic], complete: bool):
+        self.tokens = tokens
+        self.file = file
+        self.diags = diags
+        self.complete = complete
+        self.blocks: list[_Block] = []
+        self.errors = 0
+        self.keyword_noted = False
+        self.muted = False
+        # where the lexer blanked out a bad character: a parse error in the same statement
+        # is a consequence of it and is not reported again
+        self.lex_error_pos: list[int] = []
+
+    # -- helpers
+
+    def _eof(self) -> Token:
+        last = self.tokens[-1] if self.tokens else None
+        if last is None:
+            return Token("$END", "", 0, 1, 1, 1, 1)
+        return Token.new_borrow_pos("$END", "", last)
+
+    def _tok(self, i: int) -> Token:
+        return self.tokens[i] if i < len(self.tokens) else self._eof()
+
+    def _report(self, d: Diagnostic) -> None:
+        if self.muted:
+            return
+        self.errors += 1
+        if self.errors <= MAX_ERRORS:
+            self.diags.append(d)
+
+    def _try(self, ip: Any, toks: list[Token]) -> bool:
+        """Whether ``toks`` can be fed from ``ip`` (on a copy) without an error."""
+        c = ip.copy(deepcopy_values=False)
+        try:
+            for t in toks:
+                if t.type == "$END":
+                    c.feed_eof(t)
+                    return True
+                c.feed_token(t)
+        except UnexpectedInput:
+            return False
+        return True
+
+    def _lookahead(self, i: int, n: int = 3) -> list[Token]:
+        out = [self._tok(j) for j in range(i, min(i + n, len(self.tokens)))]
+        if i + n > len(self.tokens):
+            out.append(self._eof())
+        return out
+
+    def _update_blocks(self, i: int) -> None:
+        tok = self.tokens[i]
+        if tok.type == "LBRACE":
+            prev = [self.tokens[j] for j in range(max(0, i - 3), i)]
+            types = [t.type for t in prev]
+            if types[-2:] and types[-1] == "HOST":
+                self.blocks.append(_Block("host", "", prev[-1]))
+            elif len(types) >= 2 and types[-2] == "SYSTEM":
+                self.blocks.append(_Block("system", str(prev[-1]), prev[-2]))
+            elif len(types) >= 2 and types[-2] == "MEMBRANE":
+                self.blocks.append(_Block("membrane", str(prev[-1]), prev[-2]))
+            elif len(types) >= 3 and types[-3] == "MEMBRANE":
+                self.blocks.append(_Block("membrane", str(prev[-2]), prev[-3]))
+            else:
+                self.blocks.append(_Block("block", "", tok))
+        elif tok.type == "RBRACE" and self.blocks:
+            self.blocks.pop()
+
+    @staticmethod
+    def _block_text(b: _Block) -> str:
+        where = f"{b.opened.line}:{b.opened.column}"
+        if b.kind == "host":
+            return f"the `host` block (opened at {where})"
+        if b.name:
+            return f"{b.kind} `{b.name}` (opened at {where})"
+        return f"the block opened at {where}"
+
+    # -- main loop
+
+    def run(self) -> Tree | None:
+        parser = get_parser()
+        ip = parser.parse_interactive()
+        snapshot = ip.copy(deepcopy_values=False)
+        snap_depth = 0
+        stmt_start = 0
+        i = 0
+        n = len(self.tokens)
+        budget = 4 * n + 16  # every pass feeds, repairs or skips; this only guards against bugs
+        while budget > 0:
+            budget -= 1
+            tok = self._tok(i)
+            try:
+                if tok.type == "$END":
+                    return ip.feed_eof(tok)  # type: ignore[no-any-return]
+                ip.feed_token(tok)
+            except UnexpectedToken:
+                if tok.type == "$END" and not self.complete:
+                    return None  # the lexer gave up; the end is not real
+                expected = set(ip.accepts())
+                lo = self._tok(stmt_start).start_pos or 0
+                hi = tok.start_pos if tok.type != "$END" else None
+                self.muted = any(lo <= p and (hi is None or p <= hi) for p in self.lex_error_pos)
+                action = self._recover(ip, i, expected, stmt_start)
+                self.muted = False
+                if action is None:
+                    if tok.type == "$END" or snap_depth == 0:
+                        # at the end, or before `system NAME {`: nothing sensible follows
+                        return None
+                    # skip to the end of the statement, resume from its start
+                    ip = snapshot.copy(deepcopy_values=False)
+                    del self.blocks[snap_depth:]
+                    i = self._skip(ip, i)
+                    if i < 0:
+                        return None
+                    stmt_start = i
+                    continue
+                kind, new_ip, new_i = action
+                ip = new_ip
+                if kind == "done":
+                    return ip  # type: ignore[no-any-return]
+                i = new_i
+                continue
+            self._update_blocks(i)
+            i += 1
+            if tok.type in ("SEMICOLON", "LBRACE", "RBRACE"):
+                snapshot = ip.copy(deepcopy_values=False)
+                snap_depth = len(self.blocks)
+                stmt_start = i
+            if i > n:
+                return None
+        return None
+
+    def _skip(self, ip: Any, i: int) -> int:
+        """Index to resume at after skipping the rest of a bad statement from token ``i``."""
+        depth = 0
+        j = i
+        n = len(self.tokens)
+        while j < n:
+            t = self.tokens[j]
+            if t.type == "LBRACE":
+                depth += 1
+            elif t.type == "RBRACE":
+                if depth == 0:
+                    if self._try(ip, [t]):
+                        return j
+                    j += 1  # a stray `}`: drop it
+                    continue
+                depth -= 1
+                if depth == 0:
+                    return j + 1
+            elif t.type == "SEMICOLON" and depth == 0:
+                return j + 1
+            j += 1
+        return n
+
+    def _recover(
+        self, ip: Any, i: int, expected: set[str], stmt_start: int
+    ) -> tuple[str, Any, int] | None:
+        """Report the error at token ``i`` and try a one-token repair.
+
+        Returns (kind, parser, next index) when a repair fits, None to skip the statement.
+        """
+        tok = self._tok(i)
+        prev = self.tokens[i - 1] if 0 < i <= len(self.tokens) else None
+        file = self.file
+        first = self._tok(stmt_start)
+        stmt_kind = _STMT_KIND.get(first.type, "program")
+        if first.type in ("MEMBRANE", "HOST", "SYSTEM") or stmt_start >= len(self.tokens):
+            stmt_kind = "item"
+
+        # a forgotten `}` at the end of the file
+        if tok.type == "$END" and "RBRACE" in expected and self.blocks:
+            inner = self.blocks[-1]
+            notes = [f"also unclosed: {self._block_text(b)}" for b in reversed(self.blocks[:-1])]
+            self._report(
+                error(
+                    "E0003",
+                    f"expected `}}` to close {self._block_text(inner)}",
+                    _after(file, prev),
+                    *notes,
+                )
+            )
+            c = ip.copy(deepcopy_values=False)
+            try:
+                for _ in range(len(self.blocks) + 1):
+                    if "RBRACE" not in c.accepts():
+                        break
+                    c.feed_token(Token.new_borrow_pos("RBRACE", "}", tok))
+                return ("done", c.feed_eof(tok), i)
+            except UnexpectedInput:
+                return ("done", None, i)
+
+        # a forgotten `;`
+        if "SEMICOLON" in expected:
+            semi = Token.new_borrow_pos("SEMICOLON", ";", prev if prev is not None else tok)
+            fits = self._try(ip, [semi, *self._lookahead(i)])
+            if fits or (prev is not None and tok.line != prev.end_line):
+                self._report(
+                    error("E0002", f"expected `;` after the {stmt_kind}", _after(file, prev))
+                )
+                if fits:
+                    c = ip.copy(deepcopy_values=False)
+                    c.feed_token(semi)
+                    return ("resume", c, i)
+                return None
+
+        span = _tok_span(file, tok)
+        notes: list[str] = []
+        inner = self.blocks[-1] if self.blocks else None
+        if tok.type == "PARAM" and inner is not None and inner.kind == "membrane":
+            msg = "parameters are declared at system level, not inside a membrane"
+        elif tok.type == "HOST" and inner is not None and inner.kind == "membrane":
+            msg = "the `host` block belongs at system level, not inside a membrane"
+        elif tok.type in _KEYWORD_TYPES and "NAME" in expected:
+            # a keyword where a name belongs: report, then read it as that name
+            if not self.keyword_noted:
+                notes.append("keywords: " + ", ".join(sorted(KEYWORDS)))
+                self.keyword_noted = True
+            self._report(
+                error("E0004", f"`{tok}` is a keyword and cannot be used as a name", span, *notes)
+            )
+            as_name = Token.new_borrow_pos("NAME", str(tok), tok)
+            if self._try(ip, [as_name, *self._lookahead(i + 1)]):
+                c = ip.copy(deepcopy_values=False)
+                c.feed_token(as_name)
+                return ("resume", c, i + 1)
+            return None
+        elif tok.type == "COMP_OP" and prev is not None:
+            msg = "comparisons cannot be chained (`a < b < c`); add parentheses"
+        elif tok.type == "$END" and not self.tokens:
+            msg = "the file is empty; expected `system NAME { ... }`"
+        elif tok.type == "$END":
+            msg = f"unexpected end of file; expected {_describe_expected(expected)}"
+        elif tok.type == "RBRACE" and not self.blocks:
+            msg = "unexpected `}`; there is no open block to close"
+        else:
+            msg = f"unexpected {_describe_token(tok)}; expected {_describe_expected(expected)}"
+            if (
+                tok.type == "NAME"
+                and prev is not None
+                and prev.type == "NUMBER"
+                and prev.end_pos == tok.start_pos
+            ):
+                notes.append(f"to multiply, write `{prev}*{tok}`")
+            if tok.type == "EQUAL" and "COMP_OP" in expected:
+                notes.append("to compare, write `==`")
+        self._report(error("E0001", msg, span, *notes))
+        return None
+
+
+# ---------------------------------------------------------------- tree -> AST
+
+
+def _meta_span(file: str, tree: Tree) -> Span:
+    m = tree.meta
+    if getattr(m, "empty", True):
+        return Span(file, 0, 0, 0, 0)
+    return Span(file, m.line, m.column, m.end_line, m.end_column)
+
+
+class _Builder:
+    """Turns Lark's parse tree into AST nodes; reports E0105/E0303/E0304 while at it."""
+
+    def __init__(self, file: str, diags: list[Diagnostic]):
+        self.file = file
+        self.diags = diags
+
+    def span(self, node: Tree | Token) -> Span:
+        if isinstance(node, Token):
+            return _tok_span(self.file, node)
+        return _meta_span(self.file, node)
+
+    # -- expressions
+
+    def expr(self, t: Tree | Token) -> ast.Expr:
+        if isinstance(t, Token):  # only via inlined rules; never expected
+            return (
+                ast.Num(self.span(t), float(t))
+                if t.type == "NUMBER"
+                else ast.Name(self.span(t), str(t))
+            )
+        d = t.data
+        span = self.span(t)
+        if d == "number":
+            return ast.Num(span, float(t.children[0]))
+        if d == "name":
+            return ast.Name(span, str(t.children[0]))
+        if d == "neg":
+            return ast.Unary(span, "-", self.expr(t.children[1]))
+        if d in ("binary", "compare"):
+            left, op, right = t.children
+            return ast.Binary(span, str(op), self.expr(left), self.expr(right))
+        if d == "call":
+            fname = t.children[0]
+            args = tuple(self.expr(a) for a in t.children[1:] if a is not None)
+            return ast.Call(span, str(fname), args, func_span=self.span(fname))
+        raise AssertionError(f"unknown expression node {d}")
+
+    def signed(self, t: Tree) -> float:
+        toks = t.children
+        value = float(toks[-1])
+        return -value if len(toks) == 2 else value
+
+    # -- structure
+
+    def system(self, t: Tree) -> ast.System:
+        name_tok = t.children[0]
+        params: list[ast.Param] = []
+        skins: list[ast.Membrane] = []
+        hosts: list[tuple[Tree, ast.Host]] = []
+        for item in t.children[1:]:
+            if not isinstance(item, Tree):
+                continue
+            if item.data == "param_decl":
+                for pd in item.children:
+                    if isinstance(pd, Tree):
+                        params.append(
+                            ast.Param(
+                                str(pd.children[0]), self.signed(pd.children[1]), self.span(pd)
+                            )
+                        )
+            elif item.data == "membrane":
+                skins.append(self.membrane(item))
+            elif item.data == "host":
+                host = self.host(item)
+                if hosts:
+                    first = hosts[0][0]
+                    self.diags.append(
+                        error(
+                            "E0304",
+                            "a second `host` block; a system has at most one",
+                            Span(
+                                self.file,
+                                item.meta.line,
+                                item.meta.column,
+                                item.meta.line,
+                                item.meta.column + 4,
+                            ),
+                            f"the first `host` block is at {first.meta.line}:{first.meta.column}",
+                        )
+                    )
+                else:
+                    hosts.append((item, host))
+        span = self.span(t)
+        if not skins:
+            self.diags.append(
+                error(
+                    "E0105",
+                    f"system `{name_tok}` has no membrane; it needs exactly one top-level "
+                    "membrane (the skin)",
+                    self.span(name_tok),
+                )
+            )
+            skin = ast.Membrane("", span, span)
+        else:
+            skin = skins[0]
+            for extra in skins[1:]:
+                self.diags.append(
+                    error(
+                        "E0105",
+                        f"a second top-level membrane `{extra.name}`; a system has exactly one "
+                        "skin membrane",
+                        extra.name_span,
+                        f"the skin is `{skin.name}` ({skin.name_span.line}:{skin.name_span.col});"
+                        " nest the other membranes inside it",
+                    )
+                )
+        return ast.System(
+            name=str(name_tok),
+            span=span,
+            skin=skin,
+            params=tuple(params),
+            host=hosts[0][1] if hosts else None,
+        )
+
+    def membrane(self, t: Tree) -> ast.Membrane:
+        name_tok = t.children[0]
+        mode = ast.AUTO
+        mode_span = ast.NOWHERE
+        decls: list[ast.VarDecl] = []
+        programs: list[ast.Program] = []
+        children: list[ast.Membrane] = []
+        for item in t.children[1:]:
+            if not isinstance(item, Tree):
+                continue
+            if item.data == "mode":
+                tok = item.children[0]
+                mode = ast.RANDOM if tok.type == "RANDOM" else ast.PARALLEL
+                mode_span = self.span(tok)
+            elif item.data in ("var_decl", "enzyme_decl"):
+                kind = ast.VAR if item.data == "var_decl" else ast.ENZYME
+                for d in item.children:
+                    if isinstance(d, Tree):
+                        decls.append(self.decl(d, kind))
+            elif item.data == "program":
+                programs.append(self.program(item))
+            elif item.data == "membrane":
+                children.append(self.membrane(item))
+        return ast.Membrane(
+            name=str(name_tok),
+            span=self.span(t),
+            name_span=self.span(name_tok),
+            mode=mode,
+            mode_span=mode_span,
+            decls=tuple(decls),
+            programs=tuple(programs),
+            children=tuple(children),
+        )
+
+    def decl(self, t: Tree, kind: str) -> ast.VarDecl:
+        name_tok = t.children[0]
+        init_tree = t.children[1] if len(t.children) > 1 else None
+        if init_tree is None:
+            init: ast.Expr = ast.Num(self.span(name_tok), 0.0)
+        else:
+            init = self.expr(init_tree)
+        return ast.VarDecl(str(name_tok), kind, init, self.span(t))
+
+    def program(self, t: Tree) -> ast.Program:
+        children = list(t.children)
+        nonlocal_ = False
+        if isinstance(children[0], Token) and children[0].type == "GLOBAL":
+            nonlocal_ = True
+            children = children[1:]
+        production = self.expr(children[0])
+        arrow = children[1]
+        enzyme = None
+        if arrow.data == "enzyme_arrow":
+            etok = arrow.children[0]
+            enzyme = ast.Name(self.span(etok), str(etok))
+        targets = []
+        for term in children[2:]:
+            if isinstance(term, Tree) and term.data == "term":
+                coef_tree, name_tok = term.children
+                targets.append(
+                    ast.Target(
+                        coef=self.signed(coef_tree),
+                        name=str(name_tok),
+                        span=self.span(term),
+                        name_span=self.span(name_tok),
+                        coef_span=self.span(coef_tree),
+                    )
+                )
+        return ast.Program(
+            production=production,
+            targets=tuple(targets),
+            span=self.span(t),
+            enzyme=enzyme,
+            nonlocal_=nonlocal_,
+        )
+
+    def host(self, t: Tree) -> ast.Host:
+        inputs: list[ast.Name] = []
+        outputs: list[ast.Name] = []
+        restore: list[ast.Name] = []
+        steps = 1
+        until: ast.Expr | None = None
+        steps_span = ast.NOWHERE
+        first_run: Token | None = None
+        lists = {"host_input": inputs, "host_output": outputs, "host_restore": restore}
+        for item in t.children:
+            if not isinstance(item, Tree):
+                continue
+            if item.data in lists:
+                names = item.children[0]
+                for tok in names.children:
+                    if isinstance(tok, Token):
+                        lists[item.data].append(ast.Name(self.span(tok), str(tok)))
+                continue
+            run_tok = item.children[0]
+            if first_run is not None:
+                self.diags.append(
+                    error(
+                        "E0304",
+                        "a second `run` line; a host block has exactly one",
+                        self.span(run_tok),
+                        f"the first `run` is at {first_run.line}:{first_run.column}",
+                    )
+                )
+                continue
+            first_run = run_tok
+            if item.data == "host_run":
+                count_tree = item.children[1]
+            else:
+                until = self.expr(item.children[1])
+                count_tree = item.children[-1]
+            steps_span = self.span(count_tree)
+            value = self.signed(count_tree)
+            if value != int(value) or abs(value) >= 2**62:
+                self.diags.append(
+                    error(
+                        "E0303",
+                        "the step count must be a whole number >= 1, not "
+                        f"{count_tree.children[-1]}",
+                        steps_span,
+                    )
+                )
+                steps = 1
+            else:
+                steps = int(value)
+        return ast.Host(
+            span=self.span(t),
+            inputs=tuple(inputs),
+            outputs=tuple(outputs),
+            restore=tuple(restore),
+            steps=steps,
+            until=until,
+            steps_span=steps_span,
+        )
+
+
+# ---------------------------------------------------------------- public API
+
+
+def parse(text: str, filename: str = "<string>") -> ast.System:
+    """Parse one penps system.
+
+    Raises :class:`~penps.diagnostics.CompileError` carrying every syntax error found (and the
+    structural errors E0105, E0303 for a non-integral step count, E0304), with ``text`` as the
+    source for rendering.
+    """
+    diags: list[Diagnostic] = []
+    bad_chars: list[int] = []
+    tokens, comments, complete = _lex(text, filename, diags, bad_chars)
+    p = _Parser(tokens, filename, diags, complete)
+    p.lex_error_pos = bad_chars
+    tree = p.run()
+    system: ast.System | None = None
+    if not diags and isinstance(tree, Tree):
+        system = _Builder(filename, diags).system(tree)
+    if diags or system is None:
+        if not diags:  # defensive: a failed parse always reports something
+            diags.append(error("E0001", "could not parse the file", Span(filename, 1, 1, 1, 2)))
+        raise CompileError(sorted(diags, key=_key), {filename: text})
+    kept = tuple(ast.Comment(str(c), _tok_span(filename, c)) for c in comments)
+    return ast.System(
+        name=system.name,
+        span=system.span,
+        skin=system.skin,
+        params=system.params,
+        host=system.host,
+        comments=kept,
+    )
+
+
+def _key(d: Diagnostic) -> tuple[int, int, str]:
+    return (d.span.line, d.span.col, d.code)
+
+
+def parse_file(path: str | Path) -> tuple[ast.System, str]:
+    """Read and parse a ``.penps`` file; returns the system and the source text.
+
+    Raises :class:`OSError` / :class:`UnicodeDecodeError` for unreadable files and
+    :class:`~penps.diagnostics.CompileError` for a bad model.
+    """
+    p = Path(path)
+    text = p.read_text(encoding="utf-8")
+    return parse(text, str(path)), text
