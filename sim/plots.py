@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -44,7 +44,6 @@ class SeriesPanel:
     lines: Mapping[str, tuple[np.ndarray, np.ndarray]]
     xlabel: str = "t [s]"
     logy: bool = False
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def _pyplot() -> Any:
