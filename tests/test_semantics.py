@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,8 +32,18 @@ def interp(s: ast.System, seed: int = 0) -> System:
 # ---------------------------------------------------------------- the worked example
 
 
-def test_pavel_buiu_trace_matches_enps_md() -> None:
-    sysm = interp(pavel_buiu())
+SHIPPED_PB = Path(__file__).resolve().parent.parent / "models" / "examples" / "pavel_buiu.penps"
+
+
+@pytest.mark.parametrize("source", ["ast", "shipped", "shipped-jit"])
+def test_pavel_buiu_trace_matches_enps_md(source: str) -> None:
+    if source == "ast":
+        sysm = interp(pavel_buiu())
+    else:
+        import penps
+
+        engine = "jit" if source.endswith("jit") else "interp"
+        sysm = penps.load(SHIPPED_PB).compile(engine=engine)
     trace = sysm.run(2)
     names = ["x_1_1", "x_2_1", "x_3_1", "x_1_2", "x_2_2", "x_1_3", "x_2_3", "x_3_3"]
     F = Fraction
