@@ -19,16 +19,28 @@ Inner-loop shaping (the paper gives none; NOTES.md "Full robot"), per channel ``
 - ``e_scale_c``: error normalisation. The controllers see ``e / e_scale``; the incremental
   controllers' gain ``K = 0.02`` was designed for unit-free errors of order 1.
 - ``tau_c``: a time scale for the differences. The inputs are
-  ``x = [e, (tau/dt) de, (tau/dt)^2 dde] / e_scale``, i.e. the differences are expressed per
-  ``tau`` instead of per sample. With raw per-sample differences at 1 kHz the integral branch
-  (input e) outweighs the proportional one (input de) a thousandfold and the loop rings; with
-  ``tau`` the integral time of a single-neuron PID is ``tau * w_P / w_I``.
+  ``x = [e, (tau/dt) de, (tau/dt) dde] / e_scale``: both differences are multiplied by
+  ``tau/dt``. With raw per-sample differences at 1 kHz the integral branch (input e) outweighs
+  the proportional one (input de) a thousandfold and the loop rings; with ``tau`` the integral
+  time of a single-neuron PID is ``tau * w_P / w_I`` and its derivative time
+  ``tau * w_D / w_P * dt / tau``... i.e. ``Kd = Kp * dt * w_D / w_P``, small enough that the
+  sampled derivative action stays stable (a (tau/dt)^2 scaling of dde made it chatter).
+  Controllers that read ``inputs[1] / ts`` as a derivative (positional PID, NNSMC) get
+  ``tau = dt``, i.e. raw differences.
 - ``gain_c``: acceleration (m/s^2 for v, rad/s^2 for w) per unit of controller output; the
   nominal inverse of E turns it into torques, so the shaping does not depend on the robot;
-- ``u_max_c``: clamp on the controller output (before ``gain_c``). For controllers that keep
-  their last output in ``buf`` (incremental ones), the clamped value is written back into that
-  slot each sample, which is the anti-windup: the stored u never runs past the clamp.
-- ``v_max``, ``w_max``: saturation of the kinematic commands.
+- ``acc_max_c``: clamp on the commanded acceleration ``gain_c * u`` (m/s^2, rad/s^2), i.e. on
+  the controller output at ``acc_max_c / gain_c``. For controllers that keep their last output
+  in ``buf`` (incremental ones), the clamped value is written back into that slot each sample,
+  which is the anti-windup: the stored u never runs past what the robot can do.
+- ``v_max``, ``w_max``: saturation of the kinematic commands;
+- ``dv_max``, ``dw_max``: rate limits on the kinematic commands (m/s^2, rad/s^2). The law (10)
+  jumps at the start and wherever the robot is off the path; the inner loop then sees a ramp
+  it can follow instead of a step it cannot. Without them the incremental controllers'
+  first-sample kicks saturate, the clamp keeps the wrong half of the kick, and PIDMC's PD zone
+  (no I branch, constant error, zero increments) holds that wrong output: it stalls.
+  Defaults 8 m/s^2 and 20 rad/s^2 keep the worst-case rim acceleration 8 + 20 R = 10 m/s^2.
+- ``substeps``: Euler steps of the dynamics per sample (the sample rate stays 1 kHz).
 
 Defaults per inner controller are in :data:`DEFAULT_SHAPING` with the reasoning beside them.
 """
@@ -57,12 +69,14 @@ from sim.trajectories import Reference
     TAU_W,
     GAIN_V,
     GAIN_W,
-    U_MAX_V,
-    U_MAX_W,
+    ACC_MAX_V,
+    ACC_MAX_W,
     V_MAX,
     W_MAX,
+    DV_MAX,
+    DW_MAX,
     SUBSTEPS,
-) = range(11)
+) = range(13)
 LOOP_NAMES: tuple[str, ...] = (
     "e_scale_v",
     "e_scale_w",
@@ -70,10 +84,12 @@ LOOP_NAMES: tuple[str, ...] = (
     "tau_w",
     "gain_v",
     "gain_w",
-    "u_max_v",
-    "u_max_w",
+    "acc_max_v",
+    "acc_max_w",
     "v_max",
     "w_max",
+    "dv_max",
+    "dw_max",
     "substeps",
 )
 
@@ -143,7 +159,7 @@ def _clamp(x: float, lim: float) -> float:
 
 
 # Slots of the controller's own memory ``mem`` (error history, per-sample scratch).
-M_EV1, M_EV2, M_EW1, M_EW2, M_STARTED = range(5)
+M_EV1, M_EV2, M_EW1, M_EW2, M_VC, M_WC = range(6)
 # Slots of the per-sample results ``io`` written by :func:`controller_sample`.
 (
     IO_VC,
@@ -158,7 +174,7 @@ M_EV1, M_EV2, M_EW1, M_EW2, M_STARTED = range(5)
     IO_TSCALE,
     IO_STEPS,
 ) = range(11)
-N_MEM = 5
+N_MEM = 6
 N_IO = 11
 
 
@@ -186,11 +202,11 @@ def controller_sample(
     sample_v: Any,
     buf_v: np.ndarray,
     ibuf_v: np.ndarray,
-    slot_v: int,
+    slots_v: np.ndarray,
     sample_w: Any,
     buf_w: np.ndarray,
     ibuf_w: np.ndarray,
-    slot_w: int,
+    slots_w: np.ndarray,
     io: np.ndarray,
 ) -> int:
     """One 1 ms sample of the whole controller: kinematic law, two inner controllers, torques.
@@ -203,14 +219,17 @@ def controller_sample(
     vc, wc = kc.control(kind, xe, ye, the, vr, wr, vrdot, kparams)
     vc = _clamp(vc, loop[V_MAX])
     wc = _clamp(wc, loop[W_MAX])
+    # Rate limits: the commands start from the measured velocities at rest (mem zeroed).
+    vc = mem[M_VC] + _clamp(vc - mem[M_VC], loop[DV_MAX] * dt)
+    wc = mem[M_WC] + _clamp(wc - mem[M_WC], loop[DW_MAX] * dt)
+    mem[M_VC] = vc
+    mem[M_WC] = wc
     ev = vc - vm
     ew = wc - wm
-    if mem[M_STARTED] == 0.0:  # bumpless start: no difference kick from an assumed e(-1) = 0
-        mem[M_EV1] = ev
-        mem[M_EV2] = ev
-        mem[M_EW1] = ew
-        mem[M_EW2] = ew
-        mem[M_STARTED] = 1.0
+    # e(-1) = e(-2) = 0 (mem starts zeroed): an incremental controller gets its proportional
+    # action on the initial error through de(0) = e(0). A "bumpless" start (e(-1) = e(0)) would
+    # hide that error from the P branch for good, and in PIDMC's PD zone (no I branch) the
+    # controller would then stall with u = 0.
     sv = loop[TAU_V] / dt
     sw = loop[TAU_W] / dt
     inv_ev = 1.0 / loop[E_SCALE_V]
@@ -219,10 +238,10 @@ def controller_sample(
     dew = ew - mem[M_EW1]
     inp_v[0] = ev * inv_ev
     inp_v[1] = dev * sv * inv_ev
-    inp_v[2] = (dev - (mem[M_EV1] - mem[M_EV2])) * sv * sv * inv_ev
+    inp_v[2] = (dev - (mem[M_EV1] - mem[M_EV2])) * sv * inv_ev
     inp_w[0] = ew * inv_ew
     inp_w[1] = dew * sw * inv_ew
-    inp_w[2] = (dew - (mem[M_EW1] - mem[M_EW2])) * sw * sw * inv_ew
+    inp_w[2] = (dew - (mem[M_EW1] - mem[M_EW2])) * sw * inv_ew
     mem[M_EV2] = mem[M_EV1]
     mem[M_EV1] = ev
     mem[M_EW2] = mem[M_EW1]
@@ -233,12 +252,12 @@ def controller_sample(
     steps_w = sample_w(buf_w, ibuf_w, inp_w, o_w)
     if steps_w < 0:
         return INNER_W_FAILED
-    uv = _clamp(o_v[0], loop[U_MAX_V])
-    uw = _clamp(o_w[0], loop[U_MAX_W])
-    if slot_v >= 0:
-        buf_v[slot_v] = uv
-    if slot_w >= 0:
-        buf_w[slot_w] = uw
+    uv = _clamp(o_v[0], loop[ACC_MAX_V] / loop[GAIN_V])
+    uw = _clamp(o_w[0], loop[ACC_MAX_W] / loop[GAIN_W])
+    for j in range(slots_v.shape[0]):
+        buf_v[slots_v[j]] = uv
+    for j in range(slots_w.shape[0]):
+        buf_w[slots_w[j]] = uw
     # gain_* are accelerations per unit output; the nominal E^-1 turns them into torques:
     # tau_r + tau_l = m r v_dot, tau_r - tau_l = I r w_dot / R.
     r = robot[dyn.WHEEL]
@@ -281,11 +300,11 @@ def simulate(
     sample_v: Any,
     buf_v: np.ndarray,
     ibuf_v: np.ndarray,
-    slot_v: int,
+    slots_v: np.ndarray,
     sample_w: Any,
     buf_w: np.ndarray,
     ibuf_w: np.ndarray,
-    slot_w: int,
+    slots_w: np.ndarray,
     out: np.ndarray,
     record: bool,
     status: np.ndarray,
@@ -293,11 +312,12 @@ def simulate(
     """Run the closed loop (equations backend) over every reference sample.
 
     ``state0 = [x, y, theta, v, w]``. ``sample_v``/``sample_w`` are jitted kernel samples
-    (the same function may serve both, with different buffers). ``slot_v``/``slot_w`` index the
-    buffer slot where a controller keeps its last output (-1: none). Rows of ``out`` (shape
-    (n, :data:`N_COLS`)) are written when ``record``; otherwise only row 0 is overwritten (for
-    benchmarks). ``status[0]`` receives a status code and ``status[1]`` the failing sample.
-    Returns the number of samples run. Nothing is allocated per sample.
+    (the same function may serve both, with different buffers). ``slots_v``/``slots_w`` (int64
+    arrays, maybe empty) index the buffer slots where a controller keeps its last output.
+    Rows of ``out`` (shape (n, :data:`N_COLS`)) are written when ``record``; otherwise only
+    row 0 is overwritten (for benchmarks). ``status[0]`` receives a status code and
+    ``status[1]`` the failing sample. Returns the number of samples run; allocates nothing
+    per sample.
     """
     n = xr.shape[0]
     dyn.seed_noise(seed)
@@ -324,8 +344,8 @@ def simulate(
         vm, wm = dyn.measure(vel[0], vel[1], dist)
         code = controller_sample(
             kind, xr[k], yr[k], thr[k], vr[k], wr[k], vrdot[k], kparams, dt, pose, vm, wm,
-            robot, loop, mem, inp_v, inp_w, o_v, o_w, sample_v, buf_v, ibuf_v, slot_v,
-            sample_w, buf_w, ibuf_w, slot_w, io,
+            robot, loop, mem, inp_v, inp_w, o_v, o_w, sample_v, buf_v, ibuf_v, slots_v,
+            sample_w, buf_w, ibuf_w, slots_w, io,
         )  # fmt: skip
         if code != OK:
             status[0] = code
@@ -374,7 +394,9 @@ class InnerKernel:
     """One inner controller instance as the loop needs it.
 
     ``sample`` is a jitted ``(buf, ibuf, inputs, outputs) -> int64``; ``reset`` restores its
-    initial state; ``out_slot`` is the index in ``buf`` of its stored last output (-1: none).
+    initial state; ``out_slot`` is the index in ``buf`` of its stored last output (-1: none),
+    ``sync_slots`` further slots that hold a copy of it (the membrane model keeps u(k-1) in
+    ``sg`` too, for the sign of (27)); the anti-windup clamp writes all of them.
     """
 
     name: str
@@ -384,6 +406,13 @@ class InnerKernel:
     reset: Callable[[], None]
     out_slot: int = -1
     owner: Any = None  # the object that owns the buffers (kept alive)
+    sync_slots: tuple[int, ...] = ()
+
+    @property
+    def slots(self) -> np.ndarray:
+        """Every slot the anti-windup clamp writes (int64 array, maybe empty)."""
+        s = ([self.out_slot] if self.out_slot >= 0 else []) + list(self.sync_slots)
+        return np.array(s, dtype=np.int64)
 
 
 #: Inner controller factories registered here besides :data:`sim.inner.INNER` (tests, adapters).
@@ -405,7 +434,7 @@ def inner_names() -> list[str]:
 
 
 def make_inner(name: str, **params: float) -> InnerKernel:
-    """Build one inner controller by name.
+    """Build one inner controller by name, with :data:`DEFAULT_INNER_PARAMS` under ``params``.
 
     ``pidmc`` resolves to the compiled membrane model (``pidmc-enps``) when it is registered,
     else to the hand-written PIDMC; ``pidmc-hand`` always means the hand-written one.
@@ -423,7 +452,8 @@ def make_inner(name: str, **params: float) -> InnerKernel:
     if key not in registry:
         known = ", ".join(sorted(set(registry) | {"pidmc-hand"} | set(EXTRA_INNER)))
         raise ValueError(f"unknown inner controller {name!r} (known: {known})")
-    obj = registry[key](**params) if params else registry[key]()
+    merged = {**DEFAULT_INNER_PARAMS.get(key, {}), **params}
+    obj = registry[key](**merged)
     return _adapt(name, obj)
 
 
@@ -434,33 +464,63 @@ def _adapt(name: str, obj: Any) -> InnerKernel:
     if not callable(sample):  # a compiled System's kernel may be ((sample, step), buf, ibuf)
         sample = sample[0]
     slot = int(getattr(obj, "output_slot", getattr(obj, "out_slot", -1)))
-    return InnerKernel(name, sample, buf, ibuf, obj.reset, slot, obj)
+    sync: tuple[int, ...] = ()
+    system = getattr(obj, "system", None)
+    if system is not None:  # the compiled membrane model: u(k-1) also lives in `sg`
+        try:
+            sync = (int(system.index("sg")),)
+        except (KeyError, ValueError, AttributeError):
+            sync = ()
+    return InnerKernel(name, sample, buf, ibuf, obj.reset, slot, obj, sync)
 
 
 # --------------------------------------------------------------------------- shaping defaults
 
-#: Per inner controller defaults of the loop shaping (see the module docstring). Chosen as
-#: follows. The plant per channel is an integrator: v_dot = 2 gain_v u / (m r) = 25 gain_v u,
-#: w_dot = 2 R gain_w u / (I r) = 10 gain_w u. The outer (kinematic) loop has gains of 4-6 /s,
-#: so the inner loop should settle ~10x faster (tens of ms). For the incremental single-neuron
-#: controllers (pidmc, pid, hebb) u = K (w_P x_P + w_I x_I + w_D x_D) summed over samples, so
-#: with inputs scaled by tau/dt the loop behaves like a PID with Kp = K gain w_P tau /
-#: (dt e_scale), Ti = tau w_P / w_I. tau = 0.02 s gives Ti ~ 20 ms, and gain/e_scale sets
-#: the bandwidth; the values were then checked by a grid search over circle, figure-eight and
-#: a grid path (final error, ISE), see the report of this part.
-DEFAULT_SHAPING: dict[str, dict[str, float]] = {}
+#: Per inner controller defaults of the loop shaping (see the module docstring), chosen so:
+#: the plant of each channel is an integrator, v_dot = gain_v * u (w likewise), and the outer
+#: kinematic loop has gains of 4-6 /s, so the inner loop should settle ~10x faster (tens of
+#: ms). The incremental single-neuron controllers (pidmc, pid, hebb) add K * sum(w x) / sum|w|
+#: per sample, so with the inputs of the module docstring they act like a PID with
+#: Kp = gain K w_P tau / (dt e_scale), Ki = gain K w_I / (dt e_scale),
+#: Kd = gain K w_D tau / e_scale. With K = 0.02, w(0) = (0.34, 0.32, 0.33), tau = 0.02 s and
+#: gain / e_scale = 1000 /s^2 this is b Kp ~ 140 /s, b Ki ~ 6500 /s^2, b Kd ~ 0.13: a step of
+#: the commanded velocity settles in ~75 ms, well damped, and the sampled D action stays
+#: stable (b Kd < 1). e_scale = 1 keeps the normalised inputs near the paper's unit-size
+#: errors, which matters for PIDMC's learning (27): its weight steps grow with x^2, and with
+#: e_scale = 0.1 they blew up. Positional PID and NNSMC read inputs[1] / ts as a derivative,
+#: so they get tau = dt; NNSMC's b_hat = 25 is its nominal input gain, hence gain = 25; the
+#: positional PID's Kd = 7 (the LuGre servo's gains) only stays stable with b Kd < 1, hence
+#: gain = 0.1 (it tracks, loosely). A grid search over circle, figure-eight and the lane map's
+#: S->T path (ISE, final error) confirmed these: results hardly change for gains 3x either
+#: way once the command rate limits are on.
+DEFAULT_SHAPING: dict[str, dict[str, float]] = {
+    "nnsmc": {"tau_v": 1e-3, "tau_w": 1e-3, "gain_v": 25.0, "gain_w": 25.0},
+    "positional": {"tau_v": 1e-3, "tau_w": 1e-3, "gain_v": 0.1, "gain_w": 0.1},
+}
+
+#: Per inner controller parameter overrides for the robot loop. PIDMC keeps the paper's
+#: constants and its sgn(u(k-1)) gradient, plus a weight floor: in a velocity loop u changes
+#: sign whenever the robot brakes, sgn(u) then has the wrong sign for the plant's Jacobian
+#: (which is +gain), learning drives the weights negative and the controller runs away (the
+#: lane path diverged without the floor). A floor of 0.05 keeps every branch alive.
+DEFAULT_INNER_PARAMS: dict[str, dict[str, float]] = {
+    "pidmc": {"w_floor": 0.05},
+    "pidmc-enps": {"w_floor": 0.05},
+}
 
 _BASE_SHAPING = {
-    "e_scale_v": 0.1,
-    "e_scale_w": 0.2,
+    "e_scale_v": 1.0,
+    "e_scale_w": 1.0,
     "tau_v": 0.02,
     "tau_w": 0.02,
-    "gain_v": 0.1,
-    "gain_w": 0.1,
-    "u_max_v": 20.0,
-    "u_max_w": 20.0,
+    "gain_v": 1000.0,
+    "gain_w": 1000.0,
+    "acc_max_v": 10.0,  # the rim limit a_max: more cannot be had anyway
+    "acc_max_w": 50.0,  # half the rim budget (R w_dot = 5 m/s^2) for turning alone
     "v_max": 2.0,
     "w_max": 6.0,
+    "dv_max": 8.0,
+    "dw_max": 20.0,
     "substeps": 1.0,
 }
 
@@ -606,8 +666,8 @@ def run_loop(
     status = np.zeros(2, dtype=np.int64)
     args = (
         k, r.x, r.y, r.theta, r.v, r.w, r.vdot, kp, r.dt, state0, rb, ds, lp, int(seed),
-        iv.sample, iv.buf, iv.ibuf, int(iv.out_slot), iw.sample, iw.buf, iw.ibuf,
-        int(iw.out_slot), out, record, status,
+        iv.sample, iv.buf, iv.ibuf, iv.slots, iw.sample, iw.buf, iw.ibuf, iw.slots, out,
+        record, status,
     )  # fmt: skip
     t0 = time.perf_counter()
     n_valid = simulate(*args)

@@ -11,7 +11,7 @@ The inner controllers' outputs map to torques as ``tau_r = u1 + u2``, ``tau_l = 
 (NOTES.md: the printed (21) swaps them, which feeds w back positively). On top of the ideal
 model this module adds what a real robot has:
 
-- a torque limit per wheel (motor saturation), ``tau_max``;
+- a torque limit per wheel (motor saturation), ``tau_max``, scaling both wheels together;
 - the no-skid limit on each wheel's rim acceleration, ``|v_dot +- R w_dot| <= a_max`` (10 m/s^2,
   Sec. 2.1): when one wheel would exceed it, both wheels' accelerations are scaled by the same
   factor, so the commanded ratio of v_dot to w_dot (the direction of the push) is kept;
@@ -134,17 +134,18 @@ def input_matrix(robot: np.ndarray) -> np.ndarray:
 
 @njit(cache=True)
 def torques(u1: float, u2: float, tau_max: float) -> tuple[float, float]:
-    """Wheel torques ``(tau_r, tau_l)`` from the inner outputs, each clamped to +-tau_max."""
+    """Wheel torques ``(tau_r, tau_l)`` from the inner outputs, limited to +-tau_max.
+
+    When one wheel would exceed the limit both are scaled by the same factor, so a large turning
+    demand cannot cancel the common (forward) torque, as clamping each wheel alone would.
+    """
     tr = u1 + u2
     tl = u1 - u2
-    if tr > tau_max:
-        tr = tau_max
-    elif tr < -tau_max:
-        tr = -tau_max
-    if tl > tau_max:
-        tl = tau_max
-    elif tl < -tau_max:
-        tl = -tau_max
+    peak = max(abs(tr), abs(tl))
+    if peak > tau_max:
+        s = tau_max / peak
+        tr *= s
+        tl *= s
     return tr, tl
 
 

@@ -197,6 +197,8 @@ def run_mujoco(
     inp_w = np.zeros(3)
     o_v = np.zeros(1)
     o_w = np.zeros(1)
+    slots_v = iv.slots
+    slots_w = iw.slots
     dyn.seed_noise(int(seed))
     status = cl.OK
     n_valid = r.n
@@ -221,7 +223,7 @@ def run_mujoco(
         code = cl.controller_sample(
             k, r.x[kk], r.y[kk], r.theta[kk], r.v[kk], r.w[kk], r.vdot[kk], kp, dt, pose,
             vm, wm, rb, lp, mem, inp_v, inp_w, o_v, o_w, iv.sample, iv.buf, iv.ibuf,
-            iv.out_slot, iw.sample, iw.buf, iw.ibuf, iw.out_slot, io,
+            slots_v, iw.sample, iw.buf, iw.ibuf, slots_w, io,
         )  # fmt: skip
         if code != cl.OK:
             status, n_valid = code, kk

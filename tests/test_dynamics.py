@@ -28,8 +28,9 @@ def test_sign_of_21_gives_negative_feedback_on_w() -> None:
 
 
 def test_torque_clamp() -> None:
-    assert dyn.torques(4.0, 3.0, 5.0) == (5.0, 1.0)
-    assert dyn.torques(-4.0, 3.0, 5.0) == (-1.0, -5.0)
+    assert dyn.torques(1.0, 2.0, 5.0) == (3.0, -1.0)
+    assert dyn.torques(4.0, 6.0, 5.0) == pytest.approx((5.0, -1.0))  # both scaled by 1/2
+    assert dyn.torques(-4.0, 1.0, 5.0) == pytest.approx((-3.0, -5.0))
 
 
 torque = st.floats(-5.0, 5.0, allow_nan=False)
