@@ -28,7 +28,7 @@ from collections.abc import Sequence
 from typing import IO, Any, NoReturn
 
 from . import __version__
-from .diagnostics import CompileError, render
+from .diagnostics import CompileError, Span, render
 from .pipeline import FORMATS, UsageError
 
 PROG = "penps"
@@ -107,7 +107,7 @@ def dump_ast(node: Any, indent: int = 0) -> str:
     pad = "  " * indent
     if dataclasses.is_dataclass(node) and not isinstance(node, type):
         name = type(node).__name__
-        if name == "Span":
+        if isinstance(node, Span):
             return f"@{node.line}:{node.col}"
         simple = []
         nested = []
@@ -339,7 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
         c.add_argument("--format", choices=FORMATS, help="input format (default: from extension)")
         return c
 
-    c = sub.add_parser("check", help="report diagnostics", description="report diagnostics")
+    c: argparse.ArgumentParser = sub.add_parser(
+        "check", help="report diagnostics", description="report diagnostics"
+    )
     c.add_argument("files", metavar="FILE", nargs="+")
     c.add_argument("--format", choices=FORMATS, help="input format (default: from extension)")
     c.set_defaults(handler=cmd_check)

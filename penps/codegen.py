@@ -379,10 +379,10 @@ def _step(gen: _Gen) -> list[str]:
     top("# load")
     for s in system.slots:
         top(f"{gen.slot_local(s.index)} = buf[{sn[s.index]}]")
-    for p in system.params:
-        top(f"{gen.param_local(p.index)} = buf[{gen.param_names[p.index]}]")
-    for p in progs:
-        top(f"w{p.index} = buf[WORK + {p.index}]")
+    for par in system.params:
+        top(f"{gen.param_local(par.index)} = buf[{gen.param_names[par.index]}]")
+    for prg in progs:
+        top(f"w{prg.index} = buf[WORK + {prg.index}]")
     top(f"rng = ibuf[{IB_RNG}]")
     top(f"done = ibuf[{IB_STEPS}]")
     top("err_prog = 0")
@@ -464,8 +464,8 @@ def _step(gen: _Gen) -> list[str]:
             add(f"if a{p.index}:")
             depth = 1
         add(f"w{p.index} = f{p.index}", depth)
-        for s, wt in p.repartition:
-            add(f"{gen.slot_local(s)} += {literal(wt)} * f{p.index}", depth)
+        for target, wt in p.repartition:
+            add(f"{gen.slot_local(target)} += {literal(wt)} * f{p.index}", depth)
     add("done += _ONE")
     top("# store")
     for s in system.slots:

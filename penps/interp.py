@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -147,7 +148,7 @@ class _Fault(Exception):
 _DEG = math.pi / 180.0
 
 
-def _np1(f: Callable[[np.float64], np.float64]) -> Callable[..., float]:
+def _np1(f: Callable[..., Any]) -> Callable[..., float]:
     def g(*xs: float) -> float:
         with np.errstate(all="ignore"):
             return float(f(*(np.float64(v) for v in xs)))
@@ -442,10 +443,10 @@ class Interpreter:
                     new[r] = 0.0
         for prog in sysm.programs:  # distribute
             if active[prog.index]:
-                v = produced[prog.index]
-                assert v is not None
+                value = produced[prog.index]
+                assert value is not None
                 for s, w in prog.repartition:
-                    new[s] += w * v
+                    new[s] += w * value
         return new, rng, produced
 
     def step(self, buf: np.ndarray, ibuf: np.ndarray, n: int) -> int:

@@ -228,16 +228,16 @@ def format_ir(system: ir.IRSystem) -> str:
     out = [f"system {system.name}  # {system.file} sha256={system.source_hash}"]
     out.append(f"slots ({len(system.slots)}):")
     for s, init in zip(system.slots, system.init, strict=True):
-        m = system.membranes[s.membrane].name
-        out.append(f"  [{s.index}] {s.kind} {s.name} in {m} = {expr_text(init, system)}")
+        where = system.membranes[s.membrane].name
+        out.append(f"  [{s.index}] {s.kind} {s.name} in {where} = {expr_text(init, system)}")
     out.append(f"params ({len(system.params)}):")
-    for p in system.params:
-        out.append(f"  [{p.index}] {p.name} = {p.default!r}")
+    for par in system.params:
+        out.append(f"  [{par.index}] {par.name} = {par.default!r}")
     out.append("membranes:")
     for m in system.membranes:
-        par = "-" if m.parent is None else system.membranes[m.parent].name
+        up = "-" if m.parent is None else system.membranes[m.parent].name
         progs = ", ".join(str(i) for i in m.programs) or "-"
-        out.append(f"  [{m.index}] {m.name} mode={m.mode} parent={par} programs={progs}")
+        out.append(f"  [{m.index}] {m.name} mode={m.mode} parent={up} programs={progs}")
     out.append("programs:")
     for p in system.programs:
         gate = "" if p.enzyme is None else f" gate={system.slots[p.enzyme].name}"
