@@ -257,6 +257,8 @@ class _Checker:
         self.gates: set[str] = set()
         self.host_used: set[str] = set()
         self.params_used: set[str] = set()
+        # names declared twice: already an E0102, so no further judgement on their uses
+        self.ambiguous: set[str] = set()
 
     def err(self, code: str, msg: str, span: Span, *notes: str) -> None:
         self.diags.append(error(code, msg, span, *notes))
@@ -298,6 +300,7 @@ class _Checker:
     def declare(self, sym: _Symbol) -> bool:
         prev = self.symbols.get(sym.name)
         if prev is not None:
+            self.ambiguous.add(sym.name)
             self.err(
                 "E0102",
                 f"duplicate name `{sym.name}`",
@@ -335,18 +338,15 @@ class _Checker:
             f = FUNCTIONS.get(call.func)
             if f is None:
                 near = _near(call.func, FUNCTIONS)
-                notes = [f"did you mean `{near[0]}`?"] if near else []
+                notes = (
+                    ["did you mean " + " or ".join(f"`{n}`" for n in near) + "?"] if near else []
+                )
                 if call.func in self.symbols:
                     notes.append(f"`{call.func}` is {self.symbols[call.func].describe()}")
                 self.err("E0206", f"unknown function `{call.func}`", span, *notes)
             elif not f.accepts(len(call.args)):
                 n = len(call.args)
-                self.err(
-                    "E0207",
-                    f"`{call.func}` takes {f.arity_text()}, "
-                    f"not {n} argument{'s' if n != 1 else ''}",
-                    span,
-                )
+                self.err("E0207", f"`{call.func}` takes {f.arity_text()}, but is given {n}", span)
 
     def visible_in(self, membrane: str) -> list[str]:
         return [*self.members.get(membrane, []), *(p.name for p in self.system.params)]
@@ -357,6 +357,8 @@ class _Checker:
             sym = self.symbols.get(n.name)
             if sym is None:
                 self.undeclared(n, [p.name for p in self.system.params], "as parameters")
+            elif n.name in self.ambiguous:
+                self.params_used.add(n.name)
             elif sym.kind != PARAM:
                 self.err(
                     "E0209",
@@ -390,7 +392,7 @@ class _Checker:
                 self.params_used.add(n.name)
                 continue
             self.read.add(n.name)
-            if sym.membrane != mname and not prog.nonlocal_:
+            if sym.membrane != mname and not prog.nonlocal_ and n.name not in self.ambiguous:
                 self.err(
                     "E0201",
                     f"the production function reads `{n.name}`, {sym.describe()}",
@@ -423,6 +425,9 @@ class _Checker:
                     ast.Name(nspan, t.name), names, f"in `{mname}`, its parent and its children"
                 )
                 continue
+            if t.name in self.ambiguous:
+                self.targeted.add(t.name)
+                continue
             if sym.kind == PARAM:
                 self.params_used.add(t.name)
                 self.err(
@@ -442,7 +447,8 @@ class _Checker:
                     f"`{t.name}` is declared at {_at(sym.span)}; write `global` before the "
                     "program to lift this rule",
                 )
-        if prog.targets and total == 0.0:
+        # one term with a zero coefficient is already an E0204; a cancelling sum is news
+        if len(prog.targets) > 1 and total == 0.0:
             first, last = prog.targets[0].span, prog.targets[-1].span
             span = Span(first.file, first.line, first.col, last.end_line, last.end_col)
             self.err(
@@ -459,6 +465,8 @@ class _Checker:
             self.undeclared(e, enzymes, f"as enzymes of membrane `{mname}`")
             return
         self.gates.add(e.name)
+        if e.name in self.ambiguous:
+            return
         if sym.kind == PARAM:
             self.params_used.add(e.name)
             self.err(
@@ -503,7 +511,9 @@ class _Checker:
                     continue
                 seen[n.name] = n.span
                 sym = self.symbols.get(n.name)
-                if sym is None:
+                if n.name in self.ambiguous:
+                    self.host_used.add(n.name)
+                elif sym is None:
                     slots = [s for s, v in self.symbols.items() if v.kind != PARAM]
                     self.undeclared(n, slots, "as variables or enzymes")
                 elif sym.kind == PARAM:
@@ -585,7 +595,7 @@ class _Checker:
             for prog in m.programs:
                 self.never_fires(prog, host)
         for p in self.system.params:
-            if p.name not in self.params_used and self.symbols.get(p.name) is not None:
+            if p.name not in self.params_used and p.name not in self.ambiguous:
                 self.warn("W0103", f"unused parameter `{p.name}`", _param_name_span(p))
         if host is not None:
             inputs = {n.name for n in host.inputs}

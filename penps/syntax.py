@@ -13,6 +13,7 @@ closes the enclosing block) and resumes from the state at the statement's start.
 from __future__ import annotations
 
 import importlib.resources
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -139,7 +140,8 @@ def _tok_span(file: str, tok: Token) -> Span:
         line = tok.line or 1
         col = tok.column or 1
         return Span(file, line, col, line, col + 1)
-    return Span(file, tok.line, tok.column, tok.end_line or tok.line, tok.end_column or tok.column)
+    line, col = tok.line, tok.column or 1
+    return Span(file, line, col, tok.end_line or line, tok.end_column or col)
 
 
 def _after(file: str, tok: Token | None) -> Span:
@@ -171,7 +173,7 @@ def _lex(
                 tokens.append(tok)
             break
         except UnexpectedCharacters as e:
-            pos = e.pos_in_stream
+            pos = e.pos_in_stream or 0
             bad_chars.append(pos)
             ch = chars[pos]
             shown = f"`{ch}`" if ch.isprintable() and ch != "`" else f"U+{ord(ch):04X}"
@@ -184,7 +186,7 @@ def _lex(
                 error(
                     "E0001",
                     f"unexpected character {shown}",
-                    Span(file, e.line, e.column, e.line, e.column + 1),
+                    Span(file, e.line or 1, e.column or 1, e.line or 1, (e.column or 1) + 1),
                     *notes,
                 )
             )
@@ -247,6 +249,7 @@ class _Parser:
         self.diags = diags
         self.complete = complete
         self.blocks: list[_Block] = []
+        self.closed: list[tuple[_Block, Token]] = []  # every closed block with its `}`
         self.errors = 0
         self.keyword_noted = False
         self.muted = False
@@ -307,7 +310,28 @@ class _Parser:
             else:
                 self.blocks.append(_Block("block", "", tok))
         elif tok.type == "RBRACE" and self.blocks:
-            self.blocks.pop()
+            self.closed.append((self.blocks.pop(), tok))
+
+    def _indentation_hint(self) -> list[str]:
+        """A note naming the block whose `}` is probably missing, judged by indentation.
+
+        A `}` that starts its line left of the keyword that opened the block it closed
+        most likely was meant for an outer block.
+        """
+        line_start: dict[int, Token] = {}
+        for t in self.tokens:
+            if t.line is not None and t.line not in line_start:
+                line_start[t.line] = t
+        for block, closer in self.closed:
+            if line_start.get(closer.line) is not closer or block.opened.line == closer.line:
+                continue
+            if (closer.column or 0) < (block.opened.column or 0):
+                return [
+                    f"judging by indentation, {self._block_text(block)} is the one without its"
+                    f" `}}`: the `}}` at {closer.line}:{closer.column} lines up with an outer"
+                    " block"
+                ]
+        return []
 
     @staticmethod
     def _block_text(b: _Block) -> str:
@@ -334,7 +358,7 @@ class _Parser:
             tok = self._tok(i)
             try:
                 if tok.type == "$END":
-                    return ip.feed_eof(tok)  # type: ignore[no-any-return]
+                    return ip.feed_eof(tok)
                 ip.feed_token(tok)
             except UnexpectedToken:
                 if tok.type == "$END" and not self.complete:
@@ -360,8 +384,12 @@ class _Parser:
                 kind, new_ip, new_i = action
                 ip = new_ip
                 if kind == "done":
-                    return ip  # type: ignore[no-any-return]
+                    return ip
                 i = new_i
+                if kind == "semicolon":  # a repaired `;` ends the statement like a real one
+                    snapshot = ip.copy(deepcopy_values=False)
+                    snap_depth = len(self.blocks)
+                    stmt_start = i
                 continue
             self._update_blocks(i)
             i += 1
@@ -414,13 +442,14 @@ class _Parser:
         # a forgotten `}` at the end of the file
         if tok.type == "$END" and "RBRACE" in expected and self.blocks:
             inner = self.blocks[-1]
-            notes = [f"also unclosed: {self._block_text(b)}" for b in reversed(self.blocks[:-1])]
+            unclosed = [f"also unclosed: {self._block_text(b)}" for b in reversed(self.blocks[:-1])]
+            unclosed += self._indentation_hint()
             self._report(
                 error(
                     "E0003",
                     f"expected `}}` to close {self._block_text(inner)}",
                     _after(file, prev),
-                    *notes,
+                    *unclosed,
                 )
             )
             c = ip.copy(deepcopy_values=False)
@@ -444,15 +473,16 @@ class _Parser:
                 if fits:
                     c = ip.copy(deepcopy_values=False)
                     c.feed_token(semi)
-                    return ("resume", c, i)
+                    return ("semicolon", c, i)
                 return None
 
         span = _tok_span(file, tok)
         notes: list[str] = []
-        inner = self.blocks[-1] if self.blocks else None
-        if tok.type == "PARAM" and inner is not None and inner.kind == "membrane":
+        block = self.blocks[-1] if self.blocks else None
+        in_membrane = block is not None and block.kind == "membrane" and i == stmt_start
+        if tok.type == "PARAM" and in_membrane:
             msg = "parameters are declared at system level, not inside a membrane"
-        elif tok.type == "HOST" and inner is not None and inner.kind == "membrane":
+        elif tok.type == "HOST" and in_membrane:
             msg = "the `host` block belongs at system level, not inside a membrane"
         elif tok.type in _KEYWORD_TYPES and "NAME" in expected:
             # a keyword where a name belongs: report, then read it as that name
@@ -525,7 +555,7 @@ class _Builder:
         d = t.data
         span = self.span(t)
         if d == "number":
-            return ast.Num(span, float(t.children[0]))
+            return ast.Num(span, self.number(t.children[0]))
         if d == "name":
             return ast.Name(span, str(t.children[0]))
         if d == "neg":
@@ -539,9 +569,23 @@ class _Builder:
             return ast.Call(span, str(fname), args, func_span=self.span(fname))
         raise AssertionError(f"unknown expression node {d}")
 
+    def number(self, tok: Any) -> float:
+        value = float(str(tok))
+        if not math.isfinite(value):
+            self.diags.append(
+                error(
+                    "E0005",
+                    f"the number `{tok}` is too large for double precision",
+                    self.span(tok),
+                    "the largest double is about 1.8e308",
+                )
+            )
+            return 0.0
+        return value
+
     def signed(self, t: Tree) -> float:
         toks = t.children
-        value = float(toks[-1])
+        value = self.number(toks[-1])
         return -value if len(toks) == 2 else value
 
     # -- structure
@@ -627,9 +671,10 @@ class _Builder:
             if not isinstance(item, Tree):
                 continue
             if item.data == "mode":
-                tok = item.children[0]
-                mode = ast.RANDOM if tok.type == "RANDOM" else ast.PARALLEL
-                mode_span = self.span(tok)
+                mtok = item.children[0]
+                assert isinstance(mtok, Token)
+                mode = ast.RANDOM if mtok.type == "RANDOM" else ast.PARALLEL
+                mode_span = self.span(mtok)
             elif item.data in ("var_decl", "enzyme_decl"):
                 kind = ast.VAR if item.data == "var_decl" else ast.ENZYME
                 for d in item.children:
@@ -721,6 +766,7 @@ class _Builder:
                     )
                 )
                 continue
+            assert isinstance(run_tok, Token)
             first_run = run_tok
             if item.data == "host_run":
                 count_tree = item.children[1]

@@ -1,0 +1,209 @@
+"""Checker tests: a valid/invalid fixture pair for every diagnostic code, plus unit tests.
+
+Each ``tests/fixtures/check/<CODE>_invalid.penps`` has a ``<CODE>_invalid.expected`` with
+the exact header lines (``file:line:col: severity[code]: message``) of every diagnostic
+the file produces; ``<CODE>_valid.penps`` must produce no diagnostic of that code (and no
+error at all). Set PENPS_REFRESH_EXPECTED=1 to rewrite the ``.expected`` files (then
+review the diff: they are the specification of the messages).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from penps import ast
+from penps.check import check, check_membrane_tree, errors_of
+from penps.diagnostics import CompileError, Diagnostic, Span, render
+from penps.syntax import parse
+
+FIXTURES = Path(__file__).parent / "fixtures" / "check"
+CODES = sorted({p.name.split("_")[0] for p in FIXTURES.glob("*_invalid.penps")})
+REFRESH = os.environ.get("PENPS_REFRESH_EXPECTED") == "1"
+
+
+def diagnose(path: Path) -> tuple[list[Diagnostic], str]:
+    """Every diagnostic of a model file, from the parser or, if it parses, the checker."""
+    text = path.read_text()
+    try:
+        system = parse(text, path.name)
+    except CompileError as e:
+        return list(e.diagnostics), text
+    return check(system), text
+
+
+def headers(diags: list[Diagnostic], text: str) -> str:
+    return "".join(render(d, text).splitlines()[0] + "\n" for d in diags)
+
+
+def test_every_code_has_a_pair() -> None:
+    expected = {
+        *(f"E000{i}" for i in range(1, 6)),
+        *(f"E01{i:02d}" for i in (1, 2, 3, 5)),
+        *(f"E02{i:02d}" for i in range(1, 11)),
+        *(f"E03{i:02d}" for i in range(1, 6)),
+        *(f"W01{i:02d}" for i in range(1, 5)),
+    }
+    assert expected <= set(CODES)
+    for code in CODES:
+        assert (FIXTURES / f"{code}_valid.penps").exists()
+        assert (FIXTURES / f"{code}_invalid.expected").exists() or REFRESH
+
+
+@pytest.mark.parametrize("code", CODES)
+def test_invalid_fixture(code: str) -> None:
+    path = FIXTURES / f"{code}_invalid.penps"
+    diags, text = diagnose(path)
+    got = headers(diags, text)
+    exp_path = path.with_suffix(".expected")
+    if REFRESH:
+        exp_path.write_text(got)
+    assert code in {d.code for d in diags}
+    assert got == exp_path.read_text()
+
+
+@pytest.mark.parametrize("code", CODES)
+def test_valid_fixture(code: str) -> None:
+    diags, text = diagnose(FIXTURES / f"{code}_valid.penps")
+    assert code not in {d.code for d in diags}, headers(diags, text)
+    assert not errors_of(diags), headers(diags, text)
+
+
+# ---------------------------------------------------------------- unit tests
+
+
+def diags_of(src: str) -> list[Diagnostic]:
+    return check(parse(src, "u.penps"))
+
+
+def test_all_errors_of_a_file_are_reported() -> None:
+    src = """system S {
+    membrane m1 {
+        var x = 1;
+        x + nope -> 1|x;
+        sinus(x) -> 1|x;
+        x -> 0|x;
+    }
+}
+"""
+    ds = errors_of(diags_of(src))
+    assert [(d.code, d.span.line, d.span.col) for d in ds] == [
+        ("E0101", 4, 13),
+        ("E0206", 5, 9),
+        ("E0204", 6, 14),
+    ]
+
+
+def test_rendered_diagnostic_with_caret_and_notes() -> None:
+    path = FIXTURES / "E0201_invalid.penps"
+    diags, text = diagnose(path)
+    assert render(diags[0], text) == (
+        "E0201_invalid.penps:6:34: error[E0201]: the production function reads `x`, "
+        "a variable of membrane `m1`\n"
+        " 6 |         membrane m2 { var y = 2; x + y -> 1|y; }\n"
+        "   |                                  ^\n"
+        "   = note: a program of membrane `m2` reads only its own membrane's variables and "
+        "enzymes, and parameters\n"
+        "   = note: `x` is declared at 4:13; write `global` before the program to lift this rule"
+    )
+
+
+def test_near_miss_notes() -> None:
+    (d,) = diags_of("system S { membrane m { var x_1_2 = 1; x_1_3 -> 1|x_1_2; } }")
+    assert d.code == "E0101" and d.notes == ("did you mean `x_1_2`?",)
+    (d,) = diags_of("system S { membrane m { var x = 1; sinh(x) + cso(x) -> 1|x; } }")
+    assert d.code == "E0206" and "`cos`" in d.notes[0]
+    (d,) = diags_of("system S { membrane m { var x = 1; x + sin -> 1|x; } }")
+    assert "call it as `sin(...)`" in d.notes[0]
+
+
+def test_global_lifts_locality_but_gate_must_be_an_enzyme() -> None:
+    src = """system S {
+    membrane a {
+        var x = 1; enzyme e = 1;
+        x [e ->] 1|x;
+        membrane b { var y; membrane c { var z; global x + z [e ->] 1|x + 1|z; } }
+    }
+    host { output y; }
+}"""
+    assert errors_of(diags_of(src)) == []
+    bad = src.replace("global x + z [e ->]", "global x + z [y ->]")
+    assert [d.code for d in errors_of(diags_of(bad))] == ["E0203"]
+
+
+def test_w0102_is_honest_about_when_it_fires() -> None:
+    src = "system S { membrane m { var x = 1; enzyme e = -1; x [e ->] 1|x; } }"
+    (d,) = diags_of(src)
+    assert d.code == "W0102" and "stays -1" in d.message
+    assert "fires only when" in d.notes[0] and "below -1" in d.notes[0]
+    # an enzyme whose start depends on a parameter may be overridden: no warning
+    src2 = "system S { param p = 0; membrane m { var x = 1; enzyme e = p; x [e ->] 1|x; } }"
+    assert diags_of(src2) == []
+    # F reads no variable: always active
+    src3 = "system S { membrane m { var x = 1; enzyme e = 0; 2 [e ->] 1|x; } }"
+    assert diags_of(src3) == []
+
+
+def test_diagnostics_are_sorted_by_place() -> None:
+    ds = diags_of(
+        "system S { param q = 1; membrane m { var a, b; c -> 1|a; a -> 1|d; b -> 0|b; } }"
+    )
+    keys = [(d.span.line, d.span.col) for d in ds]
+    assert keys == sorted(keys) and len(ds) >= 4
+
+
+def test_check_of_an_ast_built_in_code() -> None:
+    """A front end may build nodes without real spans; the checker must still work."""
+    from penps.diagnostics import NOWHERE
+
+    prog = ast.Program(
+        production=ast.Name(NOWHERE, "x"),
+        targets=(ast.Target(1.0, "y", NOWHERE),),
+        span=NOWHERE,
+    )
+    skin = ast.Membrane(
+        "m",
+        NOWHERE,
+        NOWHERE,
+        decls=(ast.VarDecl("x", ast.VAR, ast.Num(NOWHERE, 1.0), NOWHERE),),
+        programs=(prog,),
+    )
+    ds = check(ast.System("S", NOWHERE, skin))
+    assert [d.code for d in ds] == ["E0101"]
+
+
+# ---------------------------------------------------------------- membrane tree helper
+
+
+def _s(line: int) -> Span:
+    return Span("t.pep", line, 1, line, 2)
+
+
+def test_tree_valid() -> None:
+    nodes = [("m1", _s(1)), ("m2", _s(2)), ("m3", _s(3))]
+    edges = [("m1", "m2", _s(4)), ("m1", "m3", _s(4))]
+    assert check_membrane_tree(nodes, edges) == []
+
+
+def test_tree_cycle_is_e0104() -> None:
+    nodes = [("m1", _s(1)), ("m2", _s(2)), ("m3", _s(3))]
+    edges = [("m2", "m3", _s(4)), ("m3", "m2", _s(4))]
+    ds = check_membrane_tree(nodes, edges)
+    assert [d.code for d in ds] == ["E0104"]
+    assert "cycle" in ds[0].message and "`m2`" in ds[0].message
+
+
+def test_tree_two_parents_and_self_parent() -> None:
+    nodes = [("a", _s(1)), ("b", _s(2)), ("c", _s(3))]
+    ds = check_membrane_tree(nodes, [("a", "b", _s(5)), ("a", "c", _s(5)), ("c", "b", _s(6))])
+    assert [d.code for d in ds] == ["E0104"] and "two parents" in ds[0].message
+    ds = check_membrane_tree([("a", _s(1))], [("a", "a", _s(2))])
+    assert [d.code for d in ds] == ["E0104"]
+
+
+def test_tree_duplicates_roots_and_unknown() -> None:
+    nodes = [("a", _s(1)), ("b", _s(2)), ("a", _s(3))]
+    ds = check_membrane_tree(nodes, [("a", "zz", _s(4))])
+    assert sorted(d.code for d in ds) == ["E0101", "E0103", "E0105"]
