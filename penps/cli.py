@@ -63,7 +63,11 @@ def _load(path: str, fmt: str | None, params: dict[str, float] | None = None) ->
     from .pipeline import format_of, load_text
 
     kind = format_of(path, fmt)
-    return load_text(_read(path), path, params, kind)
+    text = _read(path)
+    model = load_text(text, path, params, kind)
+    for d in model.warnings:  # on stderr, so that emitted code or CSV on stdout stays clean
+        print(render(d, text), file=sys.stderr)
+    return model
 
 
 def _write_out(out: str | None, text: str, force: bool) -> None:
