@@ -23,6 +23,10 @@ SUBCOMMANDS: list[str] = [
     "sim.table4",
     "sim.bench_loop",
     "sim.report",  # `all`
+    "sim.table3",  # PIDMC part: Table 3 / Fig. 6
+    "sim.lugre",  # Fig. 7
+    "sim.robust",  # Fig. 8
+    "sim.bench",  # per-sample cost of the membrane model
 ]
 
 PROG = "penps sim"

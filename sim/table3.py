@@ -1,0 +1,227 @@
+"""Table 3 of the paper: normal PID, ref PID [5,48] and PIDMC on the delayed plant, Fig. 6.
+
+The plant, disturbances and tests are NOTES.md's: step r = 1 for 1000 samples with d1 (0.7 for
+200 < k < 400) and d2 (0.57 at k = 700) on the measured output; sawtooth r(t) = t mod 1 for
+3000 samples, no disturbance; ts = 1 ms. The error is e = r - measured output.
+Metrics (sim.metrics): ISE and ITSE from the step test, IAE and ITAE from the sawtooth, as the
+paper's magnitudes are, sums over samples with time weight t = k ts in seconds; the integral
+forms (the sums times ts) are reported under ``*_integral`` keys.
+
+Controllers: ``normal`` = the incremental PID with the fixed normalised weights w(0) = (0.34,
+0.32, 0.33), K = 0.02 (PIDMC with learning and zones off); ``ref`` = the Hebb single-neuron
+PID (NOTES.md constants); ``pidmc`` = the compiled membrane model ``models/pidmc.penps`` with
+the paper's constants (zones on, emax = 2, M1 = 0.8, M2 = 0.2). ``--pidmc-param NAME=VALUE``
+overrides a model parameter (e.g. ``zones=0``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim import metrics
+from sim.inner import HebbPID, IncrementalPID, PIDMCEnps
+from sim.plants import run_delayed, step_disturbance
+
+TS = 1e-3
+N_STEP = 1000
+N_SAW = 3000
+CONTROLLERS: tuple[str, ...] = ("normal", "ref", "pidmc")
+LABELS = {"normal": "Normal PID", "ref": "Ref PID [5,48]", "pidmc": "PIDMC"}
+#: The paper's Table 3.
+PAPER: dict[str, dict[str, float]] = {
+    "normal": {"ISE": 37.78, "ITSE": 10.21, "IAE": 209.03, "ITAE": 315.57},
+    "ref": {"ISE": 29.90, "ITSE": 7.31, "IAE": 141.72, "ITAE": 247.80},
+    "pidmc": {"ISE": 20.21, "ITSE": 5.10, "IAE": 95.47, "ITAE": 168.12},
+}
+METRICS = ("ISE", "ITSE", "IAE", "ITAE")
+
+
+@dataclass
+class Response:
+    """One controller's run on one test: time, reference, measured output, control, error."""
+
+    t: np.ndarray
+    r: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    e: np.ndarray
+
+
+def make_controller(name: str, pidmc_params: dict[str, float] | None = None):
+    """A fresh controller object of :mod:`sim.inner` for a Table 3 row."""
+    if name == "normal":
+        return IncrementalPID()
+    if name == "ref":
+        return HebbPID()
+    if name == "pidmc":
+        return PIDMCEnps(**(pidmc_params or {}))
+    raise ValueError(f"unknown Table 3 controller {name!r} (known: {', '.join(CONTROLLERS)})")
+
+
+def run_test(ctl, test: str) -> Response:
+    """Run one controller on the ``step`` or ``sawtooth`` test."""
+    if test == "step":
+        n = N_STEP
+        r = np.ones(n)
+        d = step_disturbance(n)
+    elif test == "sawtooth":
+        n = N_SAW
+        r = np.mod(np.arange(n) * TS, 1.0)
+        d = np.zeros(n)
+    else:
+        raise ValueError(f"unknown test {test!r} (step, sawtooth)")
+    y, u, e = np.zeros(n), np.zeros(n), np.zeros(n)
+    fn, buf, ibuf = ctl.kernel
+    failed = run_delayed(fn, buf, ibuf, r, d, y, u, e, np.ones(3))
+    if failed:
+        raise RuntimeError(f"the controller failed at sample {failed - 1} of the {test} test")
+    return Response(np.arange(n) * TS, r, y, u, e)
+
+
+def table_metrics(step: Response, saw: Response) -> dict[str, float]:
+    """The row of Table 3 (sums) plus the integral forms (``*_integral``)."""
+    out = {
+        "ISE": metrics.ise_sum(step.e, TS),
+        "ITSE": metrics.itse_sum(step.e, TS),
+        "IAE": metrics.iae_sum(saw.e, TS),
+        "ITAE": metrics.itae_sum(saw.e, TS),
+    }
+    for key in METRICS:
+        out[f"{key}_integral"] = TS * out[key]
+    return out
+
+
+def run_table3(
+    pidmc_params: dict[str, float] | None = None,
+) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, Response]]]:
+    """Every controller on both tests: ``({controller: metrics}, {controller: {test: run}})``."""
+    table: dict[str, dict[str, float]] = {}
+    runs: dict[str, dict[str, Response]] = {}
+    for name in CONTROLLERS:
+        step = run_test(make_controller(name, pidmc_params), "step")
+        saw = run_test(make_controller(name, pidmc_params), "sawtooth")
+        runs[name] = {"step": step, "sawtooth": saw}
+        table[name] = table_metrics(step, saw)
+    return table, runs
+
+
+def format_table(table: dict[str, dict[str, float]]) -> str:
+    """Ours beside the paper's, with the differences explained."""
+    lines = [
+        "Table 3 (sums over samples, t = k ts in s; ISE/ITSE: step, IAE/ITAE: sawtooth)",
+        f"{'controller':<16}" + "".join(f"{m:>18}" for m in METRICS),
+        f"{'':<16}" + "".join(f"{'ours / paper':>18}" for _ in METRICS),
+    ]
+    for name in CONTROLLERS:
+        row = table[name]
+        cells = "".join(f"{row[m]:>9.2f} / {PAPER[name][m]:<6.2f}" for m in METRICS)
+        lines.append(f"{LABELS[name]:<16}{cells}")
+    lines.append(
+        "integral forms (x ts): "
+        + "; ".join(
+            f"{n}: " + ", ".join(f"{m} {table[n][m + '_integral']:.4g}" for m in METRICS)
+            for n in CONTROLLERS
+        )
+    )
+    order_ours = sorted(CONTROLLERS, key=lambda n: table[n]["ISE"])
+    lines += [
+        "Differences from the paper: the plant is not given there; ours is NOTES.md's classic",
+        "delayed plant, so absolute values differ. PIDMC and the ref PID both normalise their",
+        "weights (29) with K = 0.02, which bounds both loop gains by K, so on the step they end",
+        "up close (NOTES.md: the paper's ISE 20.21 may be out of reach). The zone thresholds",
+        "(emax, M1, M2) are not in the paper (ours: 2, 0.8, 0.2).",
+        f"ISE ordering here: {' < '.join(LABELS[n] for n in order_ours)}"
+        " (paper: PIDMC < Ref PID < Normal PID).",
+    ]
+    return "\n".join(lines)
+
+
+def plot_figures(runs: dict[str, dict[str, Response]], outdir: str) -> list[str]:
+    """Fig. 6 (a) step (with a zoom at the k = 700 disturbance) and (b) sawtooth."""
+    from sim import plots
+
+    written = []
+    for test, fname, title in (
+        ("step", "fig6a_step.png", "Fig. 6(a): step tracking with disturbances d1, d2"),
+        ("sawtooth", "fig6b_sawtooth.png", "Fig. 6(b): sawtooth tracking"),
+    ):
+        first = runs[CONTROLLERS[0]][test]
+        lines = {"ref r": (first.t, first.r)}
+        lines.update({LABELS[n]: (runs[n][test].t, runs[n][test].y) for n in CONTROLLERS})
+        panels: list[plots.SeriesPanel] = [plots.SeriesPanel(title, "output y", lines)]
+        if test == "step":
+            sl = slice(650, 850)
+            zoom = {"ref r": (first.t[sl], first.r[sl])}
+            zoom.update(
+                {LABELS[n]: (runs[n][test].t[sl], runs[n][test].y[sl]) for n in CONTROLLERS}
+            )
+            panels.append(plots.SeriesPanel("zoom: k = 650..850 (d2 at k = 700)", "y", zoom))
+        controls = {LABELS[n]: (runs[n][test].t, runs[n][test].u) for n in CONTROLLERS}
+        panels.append(plots.SeriesPanel("control u", "u", controls))
+        written.append(plots.save_figure(os.path.join(outdir, fname), panels))
+    return written
+
+
+def parse_assignments(items: list[str] | None, what: str) -> dict[str, float]:
+    """``["NAME=VALUE", ...]`` -> dict; raises CliError naming the bad item."""
+    from sim.cli import CliError
+
+    out: dict[str, float] = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise CliError(f"{what}: expected NAME=VALUE, got {item!r}")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise CliError(f"{what}: {value!r} is not a number (in {item!r})") from None
+    return out
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``table3`` subcommand."""
+    p = subparsers.add_parser(
+        "table3",
+        help="the paper's Table 3: normal PID, ref PID and PIDMC on the delayed plant (Fig. 6)",
+        description="Step (with disturbances) and sawtooth tracking on the delayed plant of "
+        "NOTES.md; PIDMC runs through the compiled membrane model models/pidmc.penps.",
+    )
+    p.add_argument("--json", action="store_true", help="print {controller: {ISE, ITSE, ...}}")
+    p.add_argument("--plot", metavar="DIR", default=None, help="write Fig. 6 PNGs into DIR")
+    p.add_argument(
+        "--pidmc-param",
+        action="append",
+        metavar="NAME=VALUE",
+        help="override a parameter of the membrane model (repeatable), e.g. zones=0",
+    )
+    p.set_defaults(handler=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Run the ``table3`` subcommand."""
+    from sim.cli import CliError
+
+    params = parse_assignments(args.pidmc_param, "--pidmc-param")
+    try:
+        table, runs = run_table3(params)
+    except ValueError as exc:  # an unknown model parameter
+        raise CliError(str(exc)) from None
+    except RuntimeError as exc:
+        raise CliError(str(exc)) from None
+    if args.json:
+        print(json.dumps(table, indent=2))
+    else:
+        print(format_table(table))
+    if args.plot:
+        try:
+            for path in plot_figures(runs, args.plot):
+                if not args.json:
+                    print(f"wrote {path}")
+        except OSError as exc:
+            raise CliError(f"--plot {args.plot}: {exc.strerror or exc}") from None
+    return 0
