@@ -149,7 +149,7 @@ STATUS_TEXT = {
 }
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _clamp(x: float, lim: float) -> float:
     if x > lim:
         return lim
@@ -178,7 +178,7 @@ N_MEM = 6
 N_IO = 11
 
 
-@njit
+@njit(inline="always")  # inlined: a call would pay reference counting on its 13 arrays
 def controller_sample(
     kind: int,
     xr: float,
@@ -339,9 +339,14 @@ def simulate(
     big_r = robot[dyn.RADIUS]
     status[0] = OK
     status[1] = -1
+    noisy = dist[dyn.NOISE_V] > 0.0 or dist[dyn.NOISE_W] > 0.0
     for k in range(n):
         t = k * dt
-        vm, wm = dyn.measure(vel[0], vel[1], dist)
+        if noisy:  # the generator's state lookup costs ~15 ns even when it is not drawn from
+            vm, wm = dyn.measure(vel[0], vel[1], dist)
+        else:
+            vm = vel[0]
+            wm = vel[1]
         code = controller_sample(
             kind, xr[k], yr[k], thr[k], vr[k], wr[k], vrdot[k], kparams, dt, pose, vm, wm,
             robot, loop, mem, inp_v, inp_w, o_v, o_w, sample_v, buf_v, ibuf_v, slots_v,

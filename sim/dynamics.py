@@ -21,7 +21,9 @@ model this module adds what a real robot has:
   sinusoid ``d_amp sin(2 pi d_freq t)`` on both wheels;
 - seeded Gaussian noise on the *measured* velocities (the controller sees it, the robot does not).
 
-Everything is in two float64 arrays so that jitted loops can take them: the robot's physical
+The helpers are inlined into the jitted loops (``inline="always"``): as separate calls, every
+array argument costs reference-count updates, which made one dynamics step ~130 ns instead
+of a few. Everything is in two float64 arrays so that jitted loops can take them: the robot's physical
 parameters (:func:`robot_params`, slots ``M .. TAU_MAX``) and the disturbance scenario
 (:func:`disturbance_params`, slots ``T_I .. NOISE_W``).
 """
@@ -132,7 +134,7 @@ def input_matrix(robot: np.ndarray) -> np.ndarray:
     return np.array([[a, a], [b, -b]])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def torques(u1: float, u2: float, tau_max: float) -> tuple[float, float]:
     """Wheel torques ``(tau_r, tau_l)`` from the inner outputs, limited to +-tau_max.
 
@@ -149,7 +151,7 @@ def torques(u1: float, u2: float, tau_max: float) -> tuple[float, float]:
     return tr, tl
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def limit_torques(robot: np.ndarray, tau_r: float, tau_l: float) -> tuple[float, float, float]:
     """Scale both torques so the nominal model's rim accelerations stay within ``a_max``.
 
@@ -167,7 +169,7 @@ def limit_torques(robot: np.ndarray, tau_r: float, tau_l: float) -> tuple[float,
     return tau_r, tau_l, 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def mass_inertia(robot: np.ndarray, dist: np.ndarray, t: float) -> tuple[float, float]:
     """The (possibly varied) mass and inertia at time ``t``."""
     m = robot[M]
@@ -179,7 +181,7 @@ def mass_inertia(robot: np.ndarray, dist: np.ndarray, t: float) -> tuple[float, 
     return m, inertia
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def disturbance_torque(dist: np.ndarray, t: float) -> tuple[float, float]:
     """The disturbance torques ``(d_r, d_l)`` added to the wheels at time ``t``."""
     dr = 0.0
@@ -194,7 +196,7 @@ def disturbance_torque(dist: np.ndarray, t: float) -> tuple[float, float]:
     return dr, dl
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def accelerations(
     robot: np.ndarray, dist: np.ndarray, t: float, tau_r: float, tau_l: float
 ) -> tuple[float, float, float]:
@@ -221,7 +223,7 @@ def accelerations(
     return vdot, wdot, scale
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def velocity_step(
     vel: np.ndarray,
     robot: np.ndarray,
@@ -238,7 +240,7 @@ def velocity_step(
     return scale
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def measure(v: float, w: float, dist: np.ndarray) -> tuple[float, float]:
     """Measured velocities: the true ones plus Gaussian noise (numba's seeded generator)."""
     if dist[NOISE_V] > 0.0:
