@@ -46,23 +46,27 @@ PEP_KEYWORDS = frozenset({"H", "structure", "var", "E", "var0", "E0", "pr"})
 E_SYNTAX = "E0001"  # as the native parser
 E_UNDECLARED = "E0101"  # as the native checker
 E_ZERO_SUM = "E0205"  # as the native checker
+E_DUP_NAME = "E0102"  # as the native checker: a variable or enzyme declared twice
+E_DUP_MEMBRANE = "E0103"  # as the native checker: a membrane defined (or named in H) twice
+E_TREE = "E0104"  # as the native checker: a membrane twice in the tree, or inside itself
+E_NOT_ENZYME = "E0203"  # as the native checker: a gate that is not an enzyme
+E_UNKNOWN_FUNCTION = "E0206"  # as the native checker
+E_ARITY = "E0207"  # as the native checker
 E_NOT_IN_H = "E0401"  # a membrane block whose name is not in H
 E_NO_BLOCK = "E0402"  # a name in H with no block
-E_TWICE = "E0403"  # a name (variable, enzyme, membrane) declared twice
-E_TOO_MANY_INIT = "E0404"  # var0 / E0 longer than var / E
-E_STRUCTURE_H = "E0405"  # structure and H disagree
-E_STRUCTURE_SHAPE = "E0406"  # a membrane twice (or inside itself) in structure, bad closing label
-E_FUNC_PREFIX = "E0407"  # a name that starts with (or is) a function name
-E_SCI_NUMBER = "E0408"  # 1e3, .5, 2.: PeP does not read these as one number
-E_PLAIN_IN_ENZ = "E0409"  # a plain program in a membrane that declares E
-E_MINUS = "E0410"  # unary minus written `-` (PeP writes `~`)
-E_COMMA_ARGS = "E0411"  # min(a, b) (PeP writes min((a) (b)))
-E_COEF = "E0412"  # a coefficient that is not a whole number
-E_STMT_TWICE = "E0413"  # the same statement (var, E, var0, E0, H, structure) twice
-E_MISSING = "E0414"  # no H or no structure
-E_GATE = "E0415"  # a gate that is not an enzyme, or a gated program where no E is declared
-E_FUNCTION = "E0416"  # unknown function, wrong number of arguments
-E_CHAIN = "E0417"  # chained comparisons
+E_TOO_MANY_INIT = "E0403"  # var0 / E0 longer than var / E
+E_STRUCTURE_H = "E0404"  # structure and H disagree
+E_CLOSING = "E0405"  # `[m2 ... ]m3`: a closing label that is not the opening one
+E_FUNC_PREFIX = "E0406"  # a name that starts with (or is) a function name
+E_SCI_NUMBER = "E0407"  # 1e3, .5, 2.: PeP does not read these as one number
+E_PLAIN_IN_ENZ = "E0408"  # a plain program in a membrane that declares E
+E_MINUS = "E0409"  # unary minus written `-` (PeP writes `~`)
+E_COMMA_ARGS = "E0410"  # min(a, b) (PeP writes min((a) (b)))
+E_COEF = "E0411"  # a coefficient that is not a whole number
+E_STMT_TWICE = "E0412"  # the same statement (var, E, var0, E0, H, structure) twice
+E_MISSING = "E0413"  # no H or no structure
+E_GATE_NO_E = "E0414"  # a gated program in a membrane that declares no enzymes
+E_CHAIN = "E0415"  # chained comparisons
 
 
 def function_prefix(name: str) -> str | None:
@@ -411,7 +415,7 @@ class _Builder:
             close = difflib.get_close_matches(name, list(FUNCTIONS), n=1)
             notes = [f"did you mean `{close[0]}`?"] if close else []
             notes.append("functions: " + ", ".join(FUNCTIONS))
-            self.err(E_FUNCTION, f"unknown function `{name}`", fspan, *notes)
+            self.err(E_UNKNOWN_FUNCTION, f"unknown function `{name}`", fspan, *notes)
             return
         if kind == "comma_call":
             self.err(
@@ -425,7 +429,7 @@ class _Builder:
         if not f.accepts(n):
             example = f" (written {name}((a) (b)))" if f.min_args >= 2 else ""
             self.err(
-                E_FUNCTION,
+                E_ARITY,
                 f"`{name}` takes {f.arity_text()}{example}, not {n}",
                 span,
             )
@@ -467,7 +471,7 @@ class _Builder:
                     s = self.tspan(tok)
                     if str(tok) in seen_h:
                         self.err(
-                            E_TWICE,
+                            E_DUP_MEMBRANE,
                             f"membrane `{tok}` is named twice in `H`",
                             s,
                             f"first named at {_where(seen_h[str(tok)])}",
@@ -489,7 +493,7 @@ class _Builder:
                 b = self.block(item, len(blocks))
                 if b.name in block_by_name:
                     self.err(
-                        E_TWICE,
+                        E_DUP_MEMBRANE,
                         f"membrane `{b.name}` is defined twice",
                         b.name_span,
                         f"first defined at {_where(block_by_name[b.name].name_span)}",
@@ -551,7 +555,7 @@ class _Builder:
                         k0, m0, s0 = declared[n]
                         what = "variable" if k0 == ast.VAR else "enzyme"
                         self.err(
-                            E_TWICE,
+                            E_DUP_NAME,
                             f"`{n}` is declared twice",
                             s,
                             f"first declared as {what} of membrane `{m0}` at {_where(s0)}",
@@ -645,7 +649,7 @@ class _Builder:
             s = self.tspan(open_tok)
             if str(close_tok) != name:
                 self.err(
-                    E_STRUCTURE_SHAPE,
+                    E_CLOSING,
                     f"`]{close_tok}` closes `[{name}`",
                     self.tspan(close_tok),
                     f"`[{name}` opened at {_where(s)}; close it with `]{name}`",
@@ -659,7 +663,7 @@ class _Builder:
                 )
             if name in path:
                 self.err(
-                    E_STRUCTURE_SHAPE,
+                    E_TREE,
                     f"membrane `{name}` is placed inside itself in `structure`",
                     s,
                     f"`[{name}` first opened at {_where(where[name])}",
@@ -667,7 +671,7 @@ class _Builder:
                 return
             if name in where:
                 self.err(
-                    E_STRUCTURE_SHAPE,
+                    E_TREE,
                     f"membrane `{name}` appears twice in `structure`",
                     s,
                     f"first placed at {_where(where[name])}; a membrane has one place",
@@ -787,6 +791,9 @@ class _Builder:
                 "each target gets c/(sum of c) of the production; give at least one "
                 "coefficient a positive value",
             )
+        # PeP accepts a 0 coefficient next to positive ones; its share is 0, so the term
+        # is left out (the native language asks for positive coefficients)
+        targets = [tg for tg in targets if tg.coef != 0.0] or targets
 
         # mode: a membrane is enzymatic exactly when it declares E
         if b.declares_e and enzyme is None:
@@ -799,8 +806,8 @@ class _Builder:
             )
         if enzyme is not None and not b.declares_e:
             self.err(
-                E_GATE,
-                f"an enzymatic program in membrane `{b.name}`, which declares no `E`",
+                E_GATE_NO_E,
+                f"an enzymatic program in membrane `{b.name}`, which declares no enzymes",
                 enzyme.span,
                 "PeP makes a membrane enzymatic by declaring `E`; add `E = {...};` to it",
             )
@@ -815,7 +822,7 @@ class _Builder:
             kind, m, _ = declared[enzyme.name]
             if kind != ast.ENZYME:
                 self.err(
-                    E_GATE,
+                    E_NOT_ENZYME,
                     f"`{enzyme.name}` gates this program but is a variable of membrane `{m}`, "
                     "not an enzyme",
                     enzyme.span,

@@ -33,7 +33,8 @@ def walk_exprs(system: ast.System) -> list[ast.Program]:
 
 def test_every_code_has_a_fixture_pair() -> None:
     codes = {p.name.split("_")[0] for p in INVALID}
-    required = {"E0101", "E0205"} | {f"E04{n:02d}" for n in range(1, 10)}
+    native = {"E0101", "E0102", "E0103", "E0104", "E0203", "E0205", "E0206", "E0207"}
+    required = native | {f"E04{n:02d}" for n in range(1, 16)}
     assert required <= codes
     for code in codes:
         assert (FIXTURES / f"{code}_valid.pep").exists(), code
@@ -74,7 +75,7 @@ def test_all_errors_are_collected_in_one_run() -> None:
     with pytest.raises(CompileError) as info:
         pep.parse(text, "many.pep")
     codes = [d.code for d in info.value.diagnostics]
-    assert sorted(codes) == sorted(["E0407", "E0101", "E0205", "E0404", "E0401"])
+    assert sorted(codes) == sorted(["E0406", "E0101", "E0205", "E0403", "E0401"])
     lines = [d.span.line for d in info.value.diagnostics]
     assert lines == sorted(lines)
 
@@ -256,7 +257,7 @@ def test_empty_e_list_leaves_the_membrane_plain() -> None:
     gated = text.replace("{x -> 1|x}", "{x [x -> ] 1|x}")
     with pytest.raises(CompileError) as info:
         pep.parse(gated, "x.pep")
-    assert [d.code for d in info.value.diagnostics] == ["E0415", "E0415"]
+    assert sorted(d.code for d in info.value.diagnostics) == ["E0203", "E0414"]
 
 
 def test_function_prefix() -> None:

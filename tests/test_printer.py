@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pep_trace import same_trace, trace
 
-from penps import ast, interp, pep, printer, syntax
+from penps import ast, check, interp, pep, printer, syntax
 from penps.diagnostics import NOWHERE, CompileError
 
 FIXTURES = Path(__file__).parent / "fixtures" / "pep"
@@ -346,9 +346,12 @@ def test_random_models_give_the_same_trace_through_both_front_ends(
     want = run_seeded(model, "", seed)
     assert run_seeded(via_pep, pep_text, seed) == want
     assert run_seeded(via_penps, penps_text, seed) == want
-    # the .pep front end marks `global` exactly where the model relies on it
+    # the .pep front end marks `global` exactly where the model relies on it, and the
+    # native checks accept both parses
     flags = [p.nonlocal_ for m in ast.membranes(via_pep) for p in m.programs]
     assert flags == [p.nonlocal_ for m in ast.membranes(model) for p in m.programs]
+    for parsed in (via_pep, via_penps):
+        assert not check.errors_of(check.check(parsed))
 
 
 def run_seeded(system: ast.System, text: str, seed: int) -> object:
