@@ -23,9 +23,9 @@ model this module adds what a real robot has:
 
 The helpers are inlined into the jitted loops (``inline="always"``): as separate calls, every
 array argument costs reference-count updates, which made one dynamics step ~130 ns instead
-of a few. Everything is in two float64 arrays so that jitted loops can take them: the robot's physical
-parameters (:func:`robot_params`, slots ``M .. TAU_MAX``) and the disturbance scenario
-(:func:`disturbance_params`, slots ``T_I .. NOISE_W``).
+of a few. Everything is in two float64 arrays so that jitted loops can take them: the
+robot's physical parameters (:func:`robot_params`, slots ``M .. TAU_MAX``) and the
+disturbance scenario (:func:`disturbance_params`, slots ``T_I .. NOISE_W``).
 """
 
 from __future__ import annotations
