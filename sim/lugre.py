@@ -1,0 +1,167 @@
+"""Sec. 4.2 (2), Fig. 7: the servo with LuGre friction, conventional PID (25, 4, 7) vs PIDMC.
+
+Plant: I theta_dd = u - F with the LuGre friction of NOTES.md (sim.plants), reference
+theta_d = 0.05 sin(2 pi t), T = 3 s, ts = 1 ms, 10 RK4 sub-steps per sample.
+
+The conventional PID is positional: u = 25 e + 4 integral(e) + 7 de/dt. PIDMC (the compiled
+membrane model) starts from the same gains, as the paper says ("initial weights the same as
+the conventional PID"): w(0) = (25, 4, 7), K = 25 + 4 + 7 = 36, and the host scales its
+inputs to x = [ts e, de, dde/ts] so that K w_bar(0) . x is exactly the PID's increment. The
+learning rates keep the paper's zeta_i K products (zeta_i' = zeta_i 0.02 / K), so the
+adaptation speed per unit of gain is that of Sec. 4.2; zones are off (the paper gives no
+thresholds for the servo). ``--pidmc-param`` overrides any of these.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import numpy as np
+
+from sim.inner import PIDMCEnps, PositionalPID
+from sim.plants import lugre_params, run_lugre
+
+TS = 1e-3
+T_END = 3.0
+SUBSTEPS = 10
+PID_GAINS = {"Kp": 25.0, "Ki": 4.0, "Kd": 7.0}
+
+
+def pidmc_servo_params() -> dict[str, float]:
+    """PIDMC's parameters for the servo (see the module docstring)."""
+    k = sum(PID_GAINS.values())
+    scale = 0.02 / k
+    return {
+        "K": k,
+        "w1_0": PID_GAINS["Kp"],
+        "w2_0": PID_GAINS["Ki"],
+        "w3_0": PID_GAINS["Kd"],
+        "zeta1": 12.0 * scale,
+        "zeta2": 3.0 * scale,
+        "zeta3": 6.0 * scale,
+        "zones": 0.0,
+    }
+
+
+def run_servo(ctl, in_scale: np.ndarray) -> dict[str, np.ndarray]:
+    """One controller on the servo: t, reference angle/speed, angle, speed, u, error."""
+    n = int(round(T_END / TS))
+    t = np.arange(n) * TS
+    ref = 0.05 * np.sin(2.0 * np.pi * t)
+    th, v, u = np.zeros(n), np.zeros(n), np.zeros(n)
+    fn, buf, ibuf = ctl.kernel
+    failed = run_lugre(fn, buf, ibuf, ref, TS, SUBSTEPS, lugre_params(), in_scale, th, v, u)
+    if failed:
+        raise RuntimeError(f"the controller failed at sample {failed - 1}")
+    ref_v = 0.05 * 2.0 * np.pi * np.cos(2.0 * np.pi * t)
+    return {"t": t, "ref": ref, "ref_v": ref_v, "theta": th, "v": v, "u": u, "e": ref - th}
+
+
+def run_lugre_test(
+    pidmc_params: dict[str, float] | None = None,
+) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, np.ndarray]]]:
+    """Both controllers: ``({name: {max_error, rms_error, ...}}, {name: signals})``."""
+    params = {**pidmc_servo_params(), **(pidmc_params or {})}
+    runs = {
+        "pid": run_servo(PositionalPID(**PID_GAINS, ts=TS), np.ones(3)),
+        "pidmc": run_servo(PIDMCEnps(**params), np.array([TS, 1.0, 1.0 / TS])),
+    }
+    table = {}
+    for name, r in runs.items():
+        e = r["e"]
+        ev = r["ref_v"] - r["v"]
+        table[name] = {
+            "max_error": float(np.max(np.abs(e))),
+            "rms_error": float(np.sqrt(np.mean(e * e))),
+            "max_speed_error": float(np.max(np.abs(ev))),
+            "rms_speed_error": float(np.sqrt(np.mean(ev * ev))),
+        }
+    return table, runs
+
+
+def format_table(table: dict[str, dict[str, float]]) -> str:
+    """The errors of both controllers, with what the paper shows."""
+    lines = [
+        "LuGre servo, theta_d = 0.05 sin(2 pi t), 3 s (angle error in rad, speed error in rad/s)",
+        f"{'controller':<22}{'max |e|':>10}{'RMS e':>10}{'max |ev|':>10}{'RMS ev':>10}",
+    ]
+    for name, label in (("pid", "PID (25, 4, 7)"), ("pidmc", "PIDMC (membrane)")):
+        r = table[name]
+        lines.append(
+            f"{label:<22}{r['max_error']:>10.4f}{r['rms_error']:>10.4f}"
+            f"{r['max_speed_error']:>10.4f}{r['rms_speed_error']:>10.4f}"
+        )
+    lines += [
+        "Paper (Fig. 7, no numbers): PID shows dead zone and flat tops, PIDMC tracks closely.",
+        "Here PIDMC stays close to the PID it starts from: the normalisation (29) keeps its total",
+        "gain at K = 36 whatever the weights learn, and friction needs more gain, not another",
+        "split of the same gain; with the learning off it equals the PID to rounding.",
+    ]
+    return "\n".join(lines)
+
+
+def plot_figures(runs: dict[str, dict[str, np.ndarray]], outdir: str) -> list[str]:
+    """Fig. 7 (a) PID and (b) PIDMC: position and speed tracking."""
+    from sim import plots
+
+    panels = []
+    for name, label in (("pid", "(a) PID (25, 4, 7)"), ("pidmc", "(b) PIDMC")):
+        r = runs[name]
+        panels.append(
+            plots.SeriesPanel(
+                f"{label}: position",
+                "theta [rad]",
+                {"ref theta_d": (r["t"], r["ref"]), "theta": (r["t"], r["theta"])},
+            )
+        )
+        panels.append(
+            plots.SeriesPanel(
+                f"{label}: speed",
+                "speed [rad/s]",
+                {"ref speed": (r["t"], r["ref_v"]), "speed": (r["t"], r["v"])},
+            )
+        )
+    path = os.path.join(outdir, "fig7_lugre.png")
+    return [plots.save_figure(path, panels, ncols=2, title="Fig. 7: servo with LuGre friction")]
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``lugre`` subcommand."""
+    p = subparsers.add_parser(
+        "lugre",
+        help="Fig. 7: servo with LuGre friction, conventional PID (25, 4, 7) vs PIDMC",
+        description="Track 0.05 sin(2 pi t) on I theta_dd = u - F(LuGre) for 3 s with the "
+        "positional PID (25, 4, 7) and with PIDMC (the compiled membrane model).",
+    )
+    p.add_argument("--json", action="store_true", help="print {controller: {max_error, ...}}")
+    p.add_argument("--plot", metavar="DIR", default=None, help="write the Fig. 7 PNG into DIR")
+    p.add_argument(
+        "--pidmc-param",
+        action="append",
+        metavar="NAME=VALUE",
+        help="override a parameter of the membrane model (repeatable)",
+    )
+    p.set_defaults(handler=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Run the ``lugre`` subcommand."""
+    from sim.cli import CliError
+    from sim.table3 import parse_assignments
+
+    params = parse_assignments(args.pidmc_param, "--pidmc-param")
+    try:
+        table, runs = run_lugre_test(params)
+    except (ValueError, RuntimeError) as exc:
+        raise CliError(str(exc)) from None
+    print(json.dumps(table, indent=2) if args.json else format_table(table))
+    if args.plot:
+        try:
+            for path in plot_figures(runs, args.plot):
+                if not args.json:
+                    print(f"wrote {path}")
+        except OSError as exc:
+            raise CliError(f"--plot {args.plot}: {exc.strerror or exc}") from None
+    return 0
