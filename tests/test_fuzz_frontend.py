@@ -1,0 +1,117 @@
+"""Fuzzing the front end: any text gives a CompileError or a list of diagnostics.
+
+Random text and random token/character mutations of the example models must never raise
+anything else from ``parse`` and ``check``, and every diagnostic must point inside the
+file and render.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from penps.check import check
+from penps.diagnostics import CompileError, Diagnostic, render
+from penps.syntax import parse
+
+EXAMPLES = sorted((Path(__file__).parent.parent / "models" / "examples").glob("*.penps"))
+SOURCES = [p.read_text() for p in EXAMPLES]
+TOKEN_RX = re.compile(r"\s+|#[^\n]*|//[^\n]*|[A-Za-z_]\w*|\d+\.?\d*(?:[eE][+-]?\d+)?|->|.", re.S)
+VOCAB = [
+    "system", "membrane", "var", "enzyme", "param", "host", "input", "output", "restore",
+    "run", "until", "max", "random", "parallel", "global", "{", "}", "(", ")", "[", "]",
+    ";", ",", "|", "->", "+", "-", "*", "/", "^", "<", "<=", "==", "!=", "=", "x", "e",
+    "sin", "min", "1", "0", ".5", "1e-3", "1e999", "\n", " ", "#c\n", "$", "\t", "é",
+]  # fmt: skip
+
+#: PENPS_FUZZ_EXAMPLES=5000 for a long run; the default keeps the suite fast
+SETTINGS = settings(
+    max_examples=int(os.environ.get("PENPS_FUZZ_EXAMPLES", "200")),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+
+
+def run_front_end(text: str) -> list[Diagnostic]:
+    """parse + check; returns the diagnostics, whichever stage found them."""
+    try:
+        system = parse(text, "fuzz.penps")
+    except CompileError as e:
+        assert e.diagnostics, "a CompileError always carries a diagnostic"
+        diags = list(e.diagnostics)
+        assert any(d.is_error for d in diags)
+    else:
+        diags = check(system)
+    n_lines = text.count("\n") + 1
+    for d in diags:
+        assert 1 <= d.span.line <= n_lines, d
+        assert d.span.col >= 1, d
+        assert d.code[0] in "EW" and len(d.code) == 5
+        render(d, text)
+    return diags
+
+
+@SETTINGS
+@given(st.text(max_size=300))
+def test_random_text(text: str) -> None:
+    run_front_end(text)
+
+
+@SETTINGS
+@given(st.lists(st.sampled_from(VOCAB), max_size=80))
+def test_random_token_soup(tokens: list[str]) -> None:
+    run_front_end(" ".join(tokens))
+
+
+mutation = st.tuples(
+    st.sampled_from(["delete", "insert", "swap", "dup"]),
+    st.integers(min_value=0, max_value=10**6),
+    st.integers(min_value=0, max_value=10**6),
+    st.sampled_from(VOCAB),
+)
+
+
+@SETTINGS
+@given(st.sampled_from(range(len(SOURCES))), st.lists(mutation, min_size=1, max_size=4))
+def test_token_mutations_of_examples(which: int, muts: list[tuple[str, int, int, str]]) -> None:
+    toks = TOKEN_RX.findall(SOURCES[which])
+    for kind, a, b, word in muts:
+        if not toks:
+            break
+        i, j = a % len(toks), b % len(toks)
+        if kind == "delete":
+            del toks[i]
+        elif kind == "insert":
+            toks.insert(i, word)
+        elif kind == "swap":
+            toks[i], toks[j] = toks[j], toks[i]
+        else:
+            toks.insert(i, toks[j])
+    run_front_end("".join(toks))
+
+
+@SETTINGS
+@given(
+    st.sampled_from(range(len(SOURCES))),
+    st.lists(
+        st.tuples(st.integers(min_value=0, max_value=10**6), st.sampled_from(["del", "ins"]),
+                  st.characters()),
+        min_size=1,
+        max_size=6,
+    ),
+)  # fmt: skip
+def test_character_mutations_of_examples(which: int, muts: list[tuple[int, str, str]]) -> None:
+    text = SOURCES[which]
+    for pos, kind, ch in muts:
+        i = pos % (len(text) + 1)
+        text = text[:i] + text[i + 1 :] if kind == "del" else text[:i] + ch + text[i:]
+    run_front_end(text)
+
+
+def test_unmutated_examples_are_clean() -> None:
+    for src in SOURCES:
+        assert run_front_end(src) == []
