@@ -207,3 +207,58 @@ def test_generated_models_jit_equals_interp(model: ast.System, seed: int, ieee: 
         jit.state[:] = start
         ref.state[:] = start
         assert_same_run(jit, ref, 8)
+
+
+@st.composite
+def host_models(draw: st.DrawFn) -> ast.System:
+    base = draw(models())
+    names = [d.name for m in ast.membranes(base) for d in m.decls]
+    inputs = draw(st.lists(st.sampled_from(names), min_size=0, max_size=2, unique=True))
+    outputs = draw(st.lists(st.sampled_from(names), min_size=1, max_size=2, unique=True))
+    restore = draw(st.lists(st.sampled_from(names), min_size=0, max_size=2, unique=True))
+    until = draw(st.one_of(st.none(), expressions(names)))
+    host = ast.Host(
+        sp(),
+        inputs=tuple(ast.Name(sp(), n) for n in inputs),
+        outputs=tuple(ast.Name(sp(), n) for n in outputs),
+        restore=tuple(ast.Name(sp(), n) for n in restore),
+        steps=draw(st.integers(1, 4)),
+        until=until,
+    )
+    return ast.System(base.name, base.span, base.skin, base.params, host)
+
+
+@settings(
+    max_examples=3,
+    derandomize=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+@given(model=host_models(), seed=st.integers(0, 2**32))
+def test_generated_host_samples_jit_equals_interp(model: ast.System, seed: int) -> None:
+    irs = lower(model, "", "<test>")
+    jit = System(irs, "jit", seed=seed)
+    ref = System(irs, "interp", seed=seed)
+    rng = np.random.default_rng(seed)
+    assert irs.host is not None
+    for _ in range(6):
+        jit.reset()
+        ref.reset()
+        start = rng.normal(size=jit.n_slots)
+        jit.state[:] = start
+        ref.state[:] = start
+        for _ in range(5):
+            inputs = rng.normal(size=len(irs.host.inputs))
+            try:
+                out_j = jit.sample(inputs)
+            except PenpsRuntimeError as e:
+                with pytest.raises(PenpsRuntimeError) as info:
+                    ref.sample(inputs)
+                assert str(info.value) == str(e)
+                np.testing.assert_array_equal(jit.state, ref.state)
+                break
+            out_r = ref.sample(inputs)
+            np.testing.assert_array_equal(out_j, out_r)
+            assert (jit.last_steps, jit.halted) == (ref.last_steps, ref.halted)
+            np.testing.assert_array_equal(jit.buf, ref.buf)
+            assert (jit.ibuf == ref.ibuf).all()
