@@ -354,7 +354,7 @@ def _init(gen: _Gen) -> list[str]:
         value = b.expr(e)
         lines += b.lines
         lines.append(f"    buf[X0 + {cname}] = {value}")
-        if gen.checked:
+        if gen.checked and not (isinstance(e, ir.Const) and math.isfinite(e.value)):
             lines.append(f"    if not math.isfinite(buf[X0 + {cname}]):")
             lines.append("        return 1")
     lines.append("    return 0")

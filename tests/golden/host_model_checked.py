@@ -51,17 +51,11 @@ _SAMPLE_SIG = numba.int64(
 def init(buf):
     """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""
     buf[X0 + X_e_in] = 0.0
-    if not math.isfinite(buf[X0 + X_e_in]):
-        return 1
     buf[X0 + X_u] = 0.0
-    if not math.isfinite(buf[X0 + X_u]):
-        return 1
     buf[X0 + X_K] = buf[P_gain]
     if not math.isfinite(buf[X0 + X_K]):
         return 1
     buf[X0 + X_E_T] = 0.0
-    if not math.isfinite(buf[X0 + X_E_T]):
-        return 1
     return 0
 
 

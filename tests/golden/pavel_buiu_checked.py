@@ -55,38 +55,16 @@ _SAMPLE_SIG = numba.int64(
 def init(buf):
     """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""
     buf[X0 + X_x_1_1] = 2.0
-    if not math.isfinite(buf[X0 + X_x_1_1]):
-        return 1
     buf[X0 + X_x_2_1] = 3.0
-    if not math.isfinite(buf[X0 + X_x_2_1]):
-        return 1
     buf[X0 + X_x_3_1] = 4.0
-    if not math.isfinite(buf[X0 + X_x_3_1]):
-        return 1
     buf[X0 + X_e_1_1] = 4.0
-    if not math.isfinite(buf[X0 + X_e_1_1]):
-        return 1
     buf[X0 + X_e_2_1] = 1.0
-    if not math.isfinite(buf[X0 + X_e_2_1]):
-        return 1
     buf[X0 + X_x_1_2] = 3.0
-    if not math.isfinite(buf[X0 + X_x_1_2]):
-        return 1
     buf[X0 + X_x_2_2] = 2.0
-    if not math.isfinite(buf[X0 + X_x_2_2]):
-        return 1
     buf[X0 + X_e_1_2] = 5.0
-    if not math.isfinite(buf[X0 + X_e_1_2]):
-        return 1
     buf[X0 + X_x_1_3] = 2.0
-    if not math.isfinite(buf[X0 + X_x_1_3]):
-        return 1
     buf[X0 + X_x_2_3] = 4.0
-    if not math.isfinite(buf[X0 + X_x_2_3]):
-        return 1
     buf[X0 + X_x_3_3] = 1.0
-    if not math.isfinite(buf[X0 + X_x_3_3]):
-        return 1
     return 0
 
 
