@@ -187,13 +187,15 @@ def _syntax_error(e: UnexpectedInput, file: str, text: str) -> Diagnostic:
     line = getattr(e, "line", 1) or 1
     col = getattr(e, "column", 1) or 1
     if isinstance(e, UnexpectedCharacters):
-        ch = text[e.pos_in_stream] if e.pos_in_stream < len(text) else "?"
-        notes = []
-        if ch == "!":
-            notes.append("to compare, write `!=`")
+        at = e.pos_in_stream or 0
+        ch = text[at] if at < len(text) else "?"
+        hints = ["to compare, write `!=`"] if ch == "!" else []
         shown = f"`{ch}`" if ch.isprintable() and ch != "`" else f"U+{ord(ch):04X}"
         return error(
-            E_SYNTAX, f"unexpected character {shown}", Span(file, line, col, line, col + 1)
+            E_SYNTAX,
+            f"unexpected character {shown}",
+            Span(file, line, col, line, col + 1),
+            *hints,
         )
     if isinstance(e, UnexpectedEOF):
         lines = text.splitlines() or [""]
@@ -211,7 +213,7 @@ def _syntax_error(e: UnexpectedInput, file: str, text: str) -> Diagnostic:
         line, col = len(lines), len(lines[-1]) + 1
         span = Span(file, line, col, line, col + 1)
     else:
-        span = Span(file, tok.line, tok.column, tok.end_line, tok.end_column)
+        span = _tok_span(file, tok)
     notes: list[str] = []
     if "SEMICOLON" in expected and tok.type == "NAME":
         notes.append("items of a block are separated by `;`")
@@ -231,7 +233,9 @@ def _syntax_error(e: UnexpectedInput, file: str, text: str) -> Diagnostic:
 
 
 def _tok_span(file: str, tok: Token) -> Span:
-    return Span(file, tok.line, tok.column, tok.end_line or tok.line, tok.end_column or tok.column)
+    line = tok.line or 1
+    col = tok.column or 1
+    return Span(file, line, col, tok.end_line or line, tok.end_column or col)
 
 
 def _tree_span(file: str, t: Tree) -> Span:
@@ -283,6 +287,7 @@ class _Builder:
 
     def number(self, t: Tree) -> tuple[float, Span]:
         tok = t.children[0]
+        assert isinstance(tok, Token)
         span = self.tspan(tok)
         text = str(tok)
         if tok.type == "BAD_NUMBER":
@@ -764,8 +769,9 @@ class _Builder:
                 continue
             num, name_tok = term.children
             coef, cspan = self.number(num)
-            text = str(num.children[0])
-            if num.children[0].type == "NUMBER" and "." in text:
+            num_tok = num.children[0]
+            text = str(num_tok)
+            if isinstance(num_tok, Token) and num_tok.type == "NUMBER" and "." in text:
                 self.err(
                     E_COEF,
                     f"PeP's coefficients are whole numbers, not `{text}`",
@@ -918,11 +924,12 @@ def _parse_recovering(text: str, file: str) -> tuple[Tree | None, list[Diagnosti
         except UnexpectedInput as e:
             diags.append(_syntax_error(e, file, chars))
             if isinstance(e, UnexpectedCharacters):
-                lo, hi = e.pos_in_stream, e.pos_in_stream + 1
+                lo = e.pos_in_stream or 0
+                hi = lo + 1
             else:
                 token = getattr(e, "token", None)
                 pos = getattr(token, "start_pos", None)
-                if pos is None or getattr(token, "type", "$END") == "$END":
+                if token is None or pos is None or token.type == "$END":
                     break  # the end of the file: nothing after it to recover into
                 if token.type == "RBRACE":
                     lo, hi = pos, pos + 1  # a stray `}`: drop it alone

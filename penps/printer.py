@@ -185,6 +185,7 @@ class _Comments:
     """Comments sorted into the places of the printed text they belong to."""
 
     header: list[str] = field(default_factory=list)
+    top: list[str] = field(default_factory=list)
     leading: dict[tuple, list[str]] = field(default_factory=dict)
     trailing: dict[tuple, list[str]] = field(default_factory=dict)
     footer: list[str] = field(default_factory=list)
@@ -196,15 +197,20 @@ class _Comments:
         return "  ".join(self.trailing.get(key, []))
 
 
-def _place_comments(system: ast.System) -> _Comments:
+def _place_comments(system: ast.System, sources: dict[str, str]) -> _Comments:
     """Attach each comment to the item on its line, else to the next item below it.
 
     Items are membrane headers, each membrane's variable and enzyme declarations, each
     program, and each membrane's closing brace; a comment after all of them ends the file.
+    A comment at the end of a line of code that is none of these (``H``, ``structure``,
+    ``param``), known when the source text is at hand, goes to the top of the system.
+    An item with several comments on its lines gets them above it, in order.
     """
     out = _Comments()
     if not system.comments:
         return out
+    source = sources.get(system.span.file)
+    lines = source.splitlines() if source is not None else []
     same_line: dict[int, tuple] = {}
     starts: list[tuple[int, int, tuple]] = []  # (line, rank, key)
 
@@ -238,15 +244,22 @@ def _place_comments(system: ast.System) -> _Comments:
             if not text.startswith(_BANNER):  # a new banner replaces an old one
                 out.header.append(text)
             continue
-        key = same_line.get(line)
-        if key is not None:
-            out.trailing.setdefault(key, []).append(text)
+        on_line = same_line.get(line)
+        if on_line is not None:
+            out.trailing.setdefault(on_line, []).append(text)
+            continue
+        if 1 <= line <= len(lines) and lines[line - 1][: c.span.col - 1].strip():
+            out.top.append(text)  # beside a line of code that is not an item
             continue
         nxt = next((k for ln, _, k in starts if ln > line), None)
         if nxt is None:
             out.footer.append(text)
         else:
             out.leading.setdefault(nxt, []).append(text)
+    for key, texts in list(out.trailing.items()):
+        if len(texts) > 1:  # one line cannot hold them readably
+            out.leading.setdefault(key, []).extend(texts)
+            del out.trailing[key]
     return out
 
 
@@ -317,13 +330,15 @@ def to_penps(system: ast.System, sources: dict[str, str] | None = None) -> str:
     if diags:
         raise CompileError(diags, _sources(system, sources))
 
-    comments = _place_comments(system)
+    comments = _place_comments(system, _sources(system, sources))
     owner, parent, children = _owners(system)
     out: list[str] = []
     out.extend(comments.header)
     if system.source_format == "pep":
         out.append(f"# converted from PeP's .pep format ({system.span.file}) by penps convert")
     out.append(f"system {system.name} {{")
+    for c in comments.top:
+        out.append(INDENT + c)
     for prm in system.params:
         out.append(f"{INDENT}param {prm.name} = {penps_number(prm.value)};")
 
@@ -362,8 +377,8 @@ def to_penps(system: ast.System, sources: dict[str, str] | None = None) -> str:
             if p.nonlocal_:
                 emit(_global_note(m, p, owner, parent, children), depth + 1)
             emit(_penps_program(p) + ";", depth + 1, comments.trail(pkey))
-        for c in m.children:
-            membrane(c, depth + 1)
+        for child in m.children:
+            membrane(child, depth + 1)
         for c in comments.lead(("end", m.name)):
             emit(c, depth + 1)
         emit("}", depth)
@@ -548,7 +563,7 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
     if diags:
         raise CompileError(diags, _sources(system, sources))
 
-    comments = _place_comments(system)
+    comments = _place_comments(system, _sources(system, sources))
     index = {n: i for i, n in enumerate(system.layout)} if system.layout else {}
     order = _block_order(mems, index) if index else mems
 
@@ -557,6 +572,8 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
     if system.source_format == "penps":
         out.append(f"# converted from the penps language ({system.span.file}) by penps convert")
     out.append(f"{system.name} = {{")
+    for c in comments.top:
+        out.append(INDENT + c)
     out.append(f"{INDENT}H = {{{', '.join(m.name for m in mems)}}};")
     out.append(f"{INDENT}structure = {_pep_structure(system.skin)};")
 

@@ -131,6 +131,20 @@ def test_to_penps_keeps_comments_next_to_their_items() -> None:
     assert any(ln.strip().startswith("enzyme e_1_1") and "# set of enzyme" in ln for ln in lines)
 
 
+def test_comments_beside_h_go_to_the_top_and_pairs_go_above() -> None:
+    text = (FIXTURES / "features.pep").read_text()
+    system = pep.parse(text, "features.pep")
+    lines = printer.to_penps(system, {"features.pep": text}).splitlines()
+    at = lines.index("system feat {")
+    assert lines[at + 1] == "    # spaces between names, a trailing comma"
+    # two comments on the lines of one declaration go above it, in order
+    v = next(i for i, ln in enumerate(lines) if ln.strip().startswith("var p = 3"))
+    assert [ln.strip() for ln in lines[v - 2 : v]] == [
+        "# no comma",
+        "# braces, and a negative number with a space",
+    ]
+
+
 def test_to_penps_marks_global_programs_with_a_reason() -> None:
     text = (FIXTURES / "global_names.pep").read_text()
     out = printer.to_penps(pep.parse(text, "global_names.pep"))
