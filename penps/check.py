@@ -259,6 +259,7 @@ class _Checker:
         self.params_used: set[str] = set()
         # names declared twice: already an E0102, so no further judgement on their uses
         self.ambiguous: set[str] = set()
+        self._may_neg: set[str] | None = None
 
     def err(self, code: str, msg: str, span: Span, *notes: str) -> None:
         self.diags.append(error(code, msg, span, *notes))
@@ -616,11 +617,18 @@ class _Checker:
                     )
 
     def never_fires(self, prog: ast.Program, host: ast.Host | None) -> None:
+        """W0102: a gate that is a constant c <= 0 while everything F reads stays >= 0.
+
+        The program is active only when its enzyme exceeds the minimum of the values its
+        production reads; with a constant enzyme c <= 0 that needs a value below c, hence
+        a negative one. The sign analysis (:meth:`may_go_negative`) is conservative, so
+        the warning is given only when the program provably never fires.
+        """
         if prog.enzyme is None:
             return
         e = prog.enzyme.name
         sym = self.symbols.get(e)
-        if sym is None or sym.kind != ast.ENZYME:
+        if sym is None or sym.kind != ast.ENZYME or e in self.ambiguous:
             return
         inputs = {n.name for n in host.inputs} if host is not None else set()
         if e in self.targeted or e in inputs or e in self.read:
@@ -631,21 +639,84 @@ class _Checker:
         start = _const_value(decl.init)
         if start is None or start > 0.0:
             return
-        reads = [
-            n.name
-            for n in ast.names_in(prog.production)
-            if n.name in self.symbols and self.symbols[n.name].kind != PARAM
-        ]
+        reads = sorted(
+            {
+                n.name
+                for n in ast.names_in(prog.production)
+                if n.name in self.symbols and self.symbols[n.name].kind != PARAM
+            }
+        )
         if not reads:
             return  # F reads no variable: always active
+        negative = self.may_go_negative(host)
+        if any(r in negative for r in reads):
+            return  # it fires when one of them goes below the threshold: a gate idiom
         self.warn(
             "W0102",
-            f"this program may never fire: its enzyme `{e}` stays {start:g}",
+            f"this program can never fire: its enzyme `{e}` is always {start:g}",
             prog.enzyme.span,
-            f"no program writes `{e}` and it is not an input; the program fires only when "
-            f"{_quote_list(sorted(set(reads)))} goes below {start:g} (the minimum of what "
-            "it reads must be less than the enzyme)",
+            f"it fires only when the smallest of {_quote_list(reads)} is below {start:g}, but "
+            "they start >= 0 and only ever receive non-negative values",
+            f"no program writes `{e}` and the host does not input it",
         )
+
+    def may_go_negative(self, host: ast.Host | None) -> set[str]:
+        """Variables and enzymes that might ever hold a negative value (over-approximated).
+
+        A slot may be negative if it starts negative (or from an expression over
+        parameters, which a user may override), if the host writes it, or if a program
+        whose production might be negative sends to it. Consumption sets values to 0 and
+        shares have the sign of the production, so everything else stays >= 0.
+        """
+        if self._may_neg is not None:
+            return self._may_neg
+        neg: set[str] = {n.name for n in host.inputs} if host is not None else set()
+        for m in ast.membranes(self.system):
+            for d in m.decls:
+                v = _const_value(d.init)
+                if v is None or v < 0.0:
+                    neg.add(d.name)
+        programs = [p for m in ast.membranes(self.system) for p in m.programs]
+        changed = True
+        while changed:
+            changed = False
+            for prog in programs:
+                if not self.nonnegative(prog.production, neg):
+                    for t in prog.targets:
+                        if t.name not in neg:
+                            neg.add(t.name)
+                            changed = True
+        self._may_neg = neg
+        return neg
+
+    def nonnegative(self, e: ast.Expr, neg: set[str]) -> bool:
+        """Whether ``e`` is surely >= 0 when no slot outside ``neg`` is negative."""
+        if isinstance(e, ast.Num):
+            return e.value >= 0.0
+        if isinstance(e, ast.Name):
+            sym = self.symbols.get(e.name)
+            return sym is not None and sym.kind != PARAM and e.name not in neg
+        if isinstance(e, ast.Unary):
+            return isinstance(e.operand, ast.Num) and e.operand.value <= 0.0
+        if isinstance(e, ast.Binary):
+            if e.op in ast.COMPARISONS:
+                return True
+            left = self.nonnegative(e.left, neg)
+            if e.op == "^":
+                even = isinstance(e.right, ast.Num) and e.right.value % 2 == 0
+                return left or even
+            if e.op == "-":
+                return left and isinstance(e.right, ast.Num) and e.right.value <= 0.0
+            return left and self.nonnegative(e.right, neg)  # + * /
+        if isinstance(e, ast.Call):
+            if e.func in ("abs", "sqrt", "exp", "cosh", "acos", "acosd", "acot", "acotd"):
+                return True
+            args = [self.nonnegative(a, neg) for a in e.args]
+            if e.func in ("min", "floor", "ceil", "sinh", "tanh", "atan", "asin", "sgn"):
+                return bool(args) and all(args)
+            if e.func == "max":
+                return any(args)
+        return False
 
     def decl_of(self, name: str) -> ast.VarDecl | None:
         for m in ast.membranes(self.system):

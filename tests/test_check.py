@@ -136,8 +136,13 @@ def test_global_lifts_locality_but_gate_must_be_an_enzyme() -> None:
 def test_w0102_is_honest_about_when_it_fires() -> None:
     src = "system S { membrane m { var x = 1; enzyme e = -1; x [e ->] 1|x; } }"
     (d,) = diags_of(src)
-    assert d.code == "W0102" and "stays -1" in d.message
+    assert d.code == "W0102" and "is always -1" in d.message
     assert "fires only when" in d.notes[0] and "below -1" in d.notes[0]
+    # a zero-threshold gate on a value that can go negative is an idiom, not a mistake
+    src_neg = "system S { membrane m { var x = 1; enzyme e = 0; x - 2 [e ->] 1|x; } }"
+    assert diags_of(src_neg) == []
+    src_in = "system S { membrane m { var x = 1; enzyme e = 0; x [e ->] 1|x; } host { input x; } }"
+    assert diags_of(src_in) == []
     # an enzyme whose start depends on a parameter may be overridden: no warning
     src2 = "system S { param p = 0; membrane m { var x = 1; enzyme e = p; x [e ->] 1|x; } }"
     assert diags_of(src2) == []
