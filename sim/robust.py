@@ -1,0 +1,230 @@
+"""Sec. 4.2 (3), Fig. 8: velocity tracking of the robot under the variations (32), PIDMC vs NNSMC.
+
+Both channels of (18)-(19) (linear v and angular w) track 0.5 cos(2 pi t) for 10 s at 1 ms,
+with the inertia step I = 0.5 + 0.35 from t = 3 s and the mass swing m = 2 + 1.25 sin(2 pi t)
+for 6 < t < 9 s (sim.plants). One controller per channel.
+
+PIDMC (the compiled membrane model) per channel: the plant is an integrator with gain b
+(b_v = 2/(m r) = 25, b_w = 2R/(I r) = 10 at the nominal m, I); the starting gains are a PI
+placed at a double pole of 20 rad/s (Kp = 40/b, Ki = 400/b) plus a small Kd = 0.002 Kp, as
+w(0) = (Kp, Ki, Kd), K = Kp + Ki + Kd, inputs [ts e, de, dde/ts] (as in ``sim.lugre``), the
+paper's zeta_i K products, zones off, and the weight floor 0: without it the sgn(u) gradient
+turns a weight negative within a few samples and the loop diverges (NOTES.md).
+NNSMC per channel: :class:`sim.inner.NNSMC` with b_hat = the nominal b and its defaults.
+
+Reported: RMS |error| of v and w (over the run, and after the first second), max |error|
+after the first 0.5 s (both start from rest against a reference at 0.5), and the total
+variation sum |u(k) - u(k-1)| of u1 and u2 (smoothness; chattering makes it large).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import numpy as np
+
+from sim.inner import NNSMC, PIDMCEnps
+from sim.plants import ROBOT, run_robot_velocity
+
+TS = 1e-3
+T_END = 10.0
+POLE = 20.0  # rad/s, the double pole of the starting PI
+CHANNEL_GAIN = {
+    "v": 2.0 / (ROBOT["m"] * ROBOT["r"]),
+    "w": 2.0 * ROBOT["R"] / (ROBOT["I"] * ROBOT["r"]),
+}
+
+
+def pidmc_channel_params(b: float) -> dict[str, float]:
+    """PIDMC parameters for a channel with input gain ``b`` (see the module docstring)."""
+    kp = 2.0 * POLE / b
+    ki = POLE * POLE / b
+    kd = 0.002 * kp
+    k = kp + ki + kd
+    scale = 0.02 / k
+    return {
+        "K": k,
+        "w1_0": kp,
+        "w2_0": ki,
+        "w3_0": kd,
+        "zeta1": 12.0 * scale,
+        "zeta2": 3.0 * scale,
+        "zeta3": 6.0 * scale,
+        "zones": 0.0,
+        "w_floor": 0.0,
+    }
+
+
+def run_pair(cv, cw, in_scale: np.ndarray, vary: bool = True) -> dict[str, np.ndarray]:
+    """Both channels with controllers ``cv`` (linear) and ``cw`` (angular)."""
+    n = int(round(T_END / TS))
+    t = np.arange(n) * TS
+    ref = 0.5 * np.cos(2.0 * np.pi * t)
+    out = np.zeros((n, 6))
+    geom = np.array([ROBOT["m"], ROBOT["I"], ROBOT["R"], ROBOT["r"]])
+    fv, bv, iv = cv.kernel
+    fw, bw, iw = cw.kernel
+    failed = run_robot_velocity(fv, bv, iv, fw, bw, iw, ref, ref, TS, geom, in_scale, vary, out)
+    if failed:
+        raise RuntimeError(f"a controller failed at sample {failed - 1}")
+    return {
+        "t": t,
+        "ref": ref,
+        "v": out[:, 0],
+        "w": out[:, 1],
+        "u1": out[:, 2],
+        "u2": out[:, 3],
+        "m": out[:, 4],
+        "I": out[:, 5],
+    }
+
+
+def run_robust(
+    pidmc_params: dict[str, float] | None = None,
+) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, np.ndarray]]]:
+    """PIDMC and NNSMC: ``({name: metrics}, {name: signals})``."""
+    extra = pidmc_params or {}
+    runs = {
+        "pidmc": run_pair(
+            PIDMCEnps(**{**pidmc_channel_params(CHANNEL_GAIN["v"]), **extra}),
+            PIDMCEnps(**{**pidmc_channel_params(CHANNEL_GAIN["w"]), **extra}),
+            np.array([TS, 1.0, 1.0 / TS]),
+        ),
+        "nnsmc": run_pair(
+            NNSMC(b_hat=CHANNEL_GAIN["v"], ts=TS),
+            NNSMC(b_hat=CHANNEL_GAIN["w"], ts=TS),
+            np.ones(3),
+        ),
+    }
+    skip = int(round(0.5 / TS))
+    table = {}
+    for name, r in runs.items():
+        ev = r["ref"] - r["v"]
+        ew = r["ref"] - r["w"]
+        table[name] = {
+            "rms_error_v": float(np.sqrt(np.mean(ev * ev))),
+            "rms_error_w": float(np.sqrt(np.mean(ew * ew))),
+            "rms_error_v_after_1s": float(np.sqrt(np.mean(ev[2 * skip :] ** 2))),
+            "rms_error_w_after_1s": float(np.sqrt(np.mean(ew[2 * skip :] ** 2))),
+            "max_error_v": float(np.max(np.abs(ev[skip:]))),
+            "max_error_w": float(np.max(np.abs(ew[skip:]))),
+            "tv_u1": float(np.sum(np.abs(np.diff(r["u1"])))),
+            "tv_u2": float(np.sum(np.abs(np.diff(r["u2"])))),
+        }
+    return table, runs
+
+
+def format_table(table: dict[str, dict[str, float]]) -> str:
+    """Both controllers' errors and smoothness, with the paper's qualitative claims."""
+    cols = (
+        "rms_error_v",
+        "rms_error_w",
+        "rms_error_v_after_1s",
+        "rms_error_w_after_1s",
+        "max_error_v",
+        "max_error_w",
+        "tv_u1",
+        "tv_u2",
+    )
+    head = ("RMS ev", "RMS ew", "ev >1s", "ew >1s", "max|ev|", "max|ew|", "TV u1", "TV u2")
+    lines = [
+        "Velocity tracking 0.5 cos(2 pi t), 10 s, variations (32) (max after 0.5 s; TV = "
+        "total variation of u)",
+        f"{'controller':<18}" + "".join(f"{h:>10}" for h in head),
+    ]
+    for name, label in (("pidmc", "PIDMC (membrane)"), ("nnsmc", "NNSMC")):
+        lines.append(f"{label:<18}" + "".join(f"{table[name][c]:>10.4f}" for c in cols))
+    smoother = "PIDMC" if table["pidmc"]["tv_u1"] < table["nnsmc"]["tv_u1"] else "NNSMC"
+    key = "rms_error_v_after_1s"
+    closer = "NNSMC" if table["nnsmc"][key] < table["pidmc"][key] else "PIDMC"
+    lines += [
+        "Paper (Fig. 8, no numbers): PIDMC has a slightly larger tracking error than NNSMC",
+        "and a smoother control (no chattering).",
+        f"Here: smaller RMS error on v after 1 s: {closer}; smoother u1: {smoother}. PIDMC's",
+        "start-up overshoot (v to ~2.2) comes from its learning: with zeta = 0 it peaks at 0.54.",
+        "The NNSMC design (sim.inner.NNSMC) is ours; ref [21]'s gains are not given; neither",
+        "controller is tuned to the paper.",
+    ]
+    return "\n".join(lines)
+
+
+def plot_figures(runs: dict[str, dict[str, np.ndarray]], outdir: str) -> list[str]:
+    """Fig. 8: (a) tracking errors, (b) velocities, (c) control outputs, plus m and I."""
+    from sim import plots
+
+    p, n = runs["pidmc"], runs["nnsmc"]
+    t = p["t"]
+    panels = [
+        plots.SeriesPanel(
+            "(a) tracking error",
+            "error",
+            {
+                "PIDMC ev": (t, p["ref"] - p["v"]),
+                "NNSMC ev": (t, n["ref"] - n["v"]),
+                "PIDMC ew": (t, p["ref"] - p["w"]),
+                "NNSMC ew": (t, n["ref"] - n["w"]),
+            },
+        ),
+        plots.SeriesPanel(
+            "(b) velocity tracking",
+            "v [m/s], w [rad/s]",
+            {"ref": (t, p["ref"]), "PIDMC v": (t, p["v"]), "NNSMC v": (t, n["v"])},
+        ),
+        plots.SeriesPanel(
+            "(c) control outputs",
+            "u",
+            {
+                "PIDMC u1": (t, p["u1"]),
+                "NNSMC u1": (t, n["u1"]),
+                "PIDMC u2": (t, p["u2"]),
+                "NNSMC u2": (t, n["u2"]),
+            },
+        ),
+        plots.SeriesPanel(
+            "parameter variations (32)", "m [kg], I [kg m^2]", {"m": (t, p["m"]), "I": (t, p["I"])}
+        ),
+    ]
+    path = os.path.join(outdir, "fig8_robust.png")
+    return [plots.save_figure(path, panels, ncols=2, title="Fig. 8: PIDMC vs NNSMC")]
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``robust`` subcommand."""
+    p = subparsers.add_parser(
+        "robust",
+        help="Fig. 8: velocity tracking under the mass/inertia variations (32), PIDMC vs NNSMC",
+        description="Track 0.5 cos(2 pi t) with both velocity channels of the robot under the "
+        "variations (32), with PIDMC (the compiled membrane model) and NNSMC.",
+    )
+    p.add_argument("--json", action="store_true", help="print {controller: {metric: value}}")
+    p.add_argument("--plot", metavar="DIR", default=None, help="write the Fig. 8 PNG into DIR")
+    p.add_argument(
+        "--pidmc-param",
+        action="append",
+        metavar="NAME=VALUE",
+        help="override a parameter of the membrane model on both channels (repeatable)",
+    )
+    p.set_defaults(handler=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Run the ``robust`` subcommand."""
+    from sim.cli import CliError
+    from sim.table3 import parse_assignments
+
+    params = parse_assignments(args.pidmc_param, "--pidmc-param")
+    try:
+        table, runs = run_robust(params)
+    except (ValueError, RuntimeError) as exc:
+        raise CliError(str(exc)) from None
+    print(json.dumps(table, indent=2) if args.json else format_table(table))
+    if args.plot:
+        try:
+            for path in plot_figures(runs, args.plot):
+                if not args.json:
+                    print(f"wrote {path}")
+        except OSError as exc:
+            raise CliError(f"--plot {args.plot}: {exc.strerror or exc}") from None
+    return 0
