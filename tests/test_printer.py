@@ -5,6 +5,7 @@ including a hypothesis test over random .pep-expressible models."""
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -382,3 +383,60 @@ def test_same_trace_helper() -> None:
     assert same_trace(a, {"x": [1.0, 2.0]})
     assert not same_trace(a, {"x": [1.0, 2.0000001]})
     assert same_trace(a, {"x": [1.0, 2.0000000000001]}, rel=1e-9)
+
+
+@st.composite
+def lenient_spelling(draw: st.DrawFn, text: str) -> str:
+    """``text`` (as to_pep writes it) respelled with PeP's leniencies, chosen at random:
+    spaces or commas in lists, trailing commas, `- 2`, braces for value lists, `E` before
+    `var`, no `;` after a block's last item, a statement split over two lines."""
+    out: list[str] = []
+    lines = text.splitlines()
+    i = 0
+    while i < len(lines):
+        ln = lines[i]
+        s = ln.strip()
+        indent = ln[: len(ln) - len(ln.lstrip())]
+        if s.startswith(("var = {", "E = {", "H = {")):
+            head, body = s.split("{", 1)
+            items = body[: body.index("}")].split(", ")
+            sep = draw(st.sampled_from([", ", " ", ",", " , "]))
+            tail = draw(st.sampled_from(["", ","]))
+            ln = f"{indent}{head}{{{sep.join(items)}{tail}}};"
+        elif s.startswith(("var0 = (", "E0 = (")):
+            head, body = s.split("(", 1)
+            minus = draw(st.sampled_from(["-", "- "]))
+            items = [v.replace("-", minus) for v in body[:-2].split(", ")]
+            o, c = draw(st.sampled_from([("(", ")"), ("{", "}")]))
+            sep = draw(st.sampled_from([", ", " "]))
+            ln = f"{indent}{head}{o}{sep.join(items)}{c};"
+        elif s.startswith("pr = {") and " -> " in s and draw(st.booleans()):
+            cut = s.index(" -> ") if "[" not in s else s.index(" [")
+            ln = f"{indent}{s[:cut]}\n{indent}      {s[cut + 1 :]}"
+        out.append(ln)
+        i += 1
+    # E before var: swap a block's `var` and `E` statements (with their value lists)
+    joined = "\n".join(out)
+    if draw(st.booleans()):
+        joined = re.sub(
+            r"(\n +var = \{[^\n]*\n +var0 = [^\n]*)(\n +E = \{[^\n]*\n +E0 = [^\n]*)",
+            r"\2\1",
+            joined,
+        )
+    # the `;` after the last item of a block may be left out
+    if draw(st.booleans()):
+        joined = re.sub(r";(\n +\};)", r"\1", joined)
+    return joined + "\n"
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_peps_leniencies_do_not_change_the_model(data: st.DataObject) -> None:
+    model = data.draw(pep_models())
+    text = printer.to_pep(model)
+    respelled = data.draw(lenient_spelling(text))
+    plain = pep.parse(text, "plain.pep")
+    lenient = pep.parse(respelled, "lenient.pep")
+    assert lenient.layout == plain.layout
+    assert run_seeded(lenient, respelled, 7) == run_seeded(plain, text, 7)
+    assert body(printer.to_pep(lenient)) == body(text)
