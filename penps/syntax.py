@@ -110,10 +110,12 @@ def _describe_expected(expected: set[str]) -> str:
     ops = exp & _OPERATORS
     exp -= _OPERATORS
     if {"ARROW", "LSQB"} <= exp:
-        exp -= {"ARROW", "LSQB"}
+        exp -= {"ARROW", "LSQB", "LPAR"}  # `(` only if the name were a function
         parts.append("`->` or `[enzyme ->]`")
     if "RBRACE" in exp and exp & {"VAR", "ENZYME", "MEMBRANE"}:
         exp -= {"VAR", "ENZYME", "MEMBRANE", "GLOBAL"}
+        if parts and parts[0] == "an expression":
+            parts.pop(0)
         parts.append("a declaration, a program")
     for t in sorted(exp):
         if t in _PUNCT:
@@ -498,6 +500,10 @@ class _Parser:
                 c.feed_token(as_name)
                 return ("resume", c, i + 1)
             return None
+        elif tok.type in ("VAR", "ENZYME") and block is not None and block.kind == "system":
+            msg = f"`{tok}` declarations belong inside a membrane, not at system level"
+        elif tok.type == "SEMICOLON" and prev is not None and prev.type == "SEMICOLON":
+            msg = "a stray `;` (an empty statement)"
         elif tok.type == "COMP_OP" and prev is not None:
             msg = "comparisons cannot be chained (`a < b < c`); add parentheses"
         elif tok.type == "$END" and not self.tokens:
@@ -516,7 +522,20 @@ class _Parser:
             ):
                 notes.append(f"to multiply, write `{prev}*{tok}`")
             if tok.type == "EQUAL" and "COMP_OP" in expected:
-                notes.append("to compare, write `==`")
+                notes.append(
+                    "there is no assignment: a program is written `F -> 1|x`; "
+                    "to compare, write `==`"
+                )
+            if (
+                expected <= {"VBAR", "NUMBER", "MINUS"}
+                and prev is not None
+                and ("VBAR" in expected or prev.type in ("ARROW", "PLUS", "RSQB"))
+            ):
+                notes.append("a repartition term is `coefficient|target`, e.g. `1|x`")
+            if tok.type == "RSQB" and "ARROW" in expected:
+                notes.append("an enzymatic program is written `F [e ->] 1|x`")
+            if not self.blocks and tok.type != "SYSTEM" and i == 0:
+                notes.append("a model is written `system NAME { ... }`")
         self._report(error("E0001", msg, span, *notes))
         return None
 

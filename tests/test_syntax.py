@@ -298,3 +298,28 @@ def test_parser_is_built_once_and_quickly() -> None:
     a = get_parser()
     assert get_parser() is a
     assert time.perf_counter() - t0 < 1.0  # cached tables; the real figure is in the report
+
+
+@pytest.mark.parametrize(
+    "body, where, message, note",
+    [
+        ("var x; x -> x;", "1:37", "unexpected name `x`; expected a number", "`1|x`"),
+        ("var x; enzyme e; x [e] -> 1|x;", "1:46", "unexpected `]`; expected `->`", "[e ->]"),
+        ("var x; x -> 1|x;;", "1:41", "a stray `;` (an empty statement)", None),
+        ("var x; x = 1;", "1:34", "unexpected `=`; expected `->` or `[enzyme ->]`", "`==`"),
+        ("var x; param k = 1;", "1:32", "parameters are declared at system level", None),
+    ],
+)
+def test_curated_messages(body: str, where: str, message: str, note: str | None) -> None:
+    with pytest.raises(CompileError) as info:
+        parse(f"system S {{ membrane m {{ {body} }} }}", "t")
+    d = info.value.diagnostics[0]
+    assert f"{d.span.line}:{d.span.col}" == where
+    assert d.message.startswith(message)
+    if note is not None:
+        assert any(note in n for n in d.notes)
+
+
+def test_declaration_outside_membrane() -> None:
+    msgs = errors("system S { var x = 1; membrane m { var y; y -> 1|y; } }")
+    assert msgs == ["1:12 E0001 `var` declarations belong inside a membrane, not at system level"]
