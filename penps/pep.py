@@ -11,12 +11,12 @@ commas or spaces in lists, a trailing comma, ``- 2``, ``E`` before ``var``, a mi
   ``^`` is left-associative and ``~`` (unary minus) binds tighter than ``^``;
 - two-argument functions take juxtaposed bracketed arguments: ``min((a) (b))``;
 - a membrane is enzymatic exactly when it declares enzymes (PeP counts them: ``E = {}``
-  leaves it plain); missing ``var0``/``E0`` values
-  are 0; variables are laid out as PeP lays them out (every membrane's ``var`` list in the
-  order the blocks appear in the file, then every membrane's ``E`` list in that order).
+  leaves it plain); missing ``var0``/``E0`` values are 0;
+- values are laid out as PeP lays them out and writes its CSV: every block's ``var`` list
+  in the order the blocks appear in the file, then every block's ``E`` list in that order.
 
 PeP's bugs are not reproduced: what PeP would silently misread or crash on is reported
-as an error (codes E04xx, and the native E0101/E0205 where the fault is the same).
+as an error (codes E04xx below, and the native codes where the fault is the same).
 """
 
 from __future__ import annotations
@@ -305,7 +305,7 @@ class _Builder:
             try:
                 value = float(text)
                 plain = _plain_decimal(value)
-                hint = f"write it out: `{plain}`"
+                hint = f"write it out: `{plain}`" if len(plain) <= 40 else "write it out"
             except (ValueError, OverflowError):
                 hint = "write the number out in full"
             self.err(
@@ -344,9 +344,11 @@ class _Builder:
             f = function_prefix(name)
             assert f is not None
             first = toks[0]
-            more = [f"also used at {_where(self.tspan(t))}" for t in toks[1:4]]
-            if len(toks) > 4:
-                more.append(f"and {len(toks) - 4} more places")
+            more: list[str] = []
+            if len(toks) > 1:
+                at = ", ".join(_where(self.tspan(t)) for t in toks[1:6])
+                rest = f" and {len(toks) - 6} more places" if len(toks) > 6 else ""
+                more.append(f"also used at {at}{rest}")
             if name == f:
                 self.err(
                     E_FUNC_PREFIX,
