@@ -8,14 +8,12 @@ keep the chassis level. The chassis carries the mass and the yaw inertia of the 
 with its centre of mass on the wheel axle; the wheels are light (1 % of the mass) so that
 (17)-(19) stay the right reduced model.
 
-Two robots are provided (:data:`ROBOTS`):
-
-- ``table2``: m = 2 kg, I = 0.5 kg m^2, R = 0.1 m, r = 0.04 m. Its yaw inertia is far larger
-  than a body of that size can have (radius of gyration 0.5 m), so turning it quickly needs
-  wheel forces far beyond what gravity-loaded tyres give with mu = 1; the wheel friction is
-  therefore raised (``mu = 40``), otherwise the wheels skid on every turn.
-- ``epuck``: an e-puck-sized robot (m = 0.2 kg, R = 0.0265 m, r = 0.0205 m, I from a uniform
-  disk of radius 0.037 m) with mu = 1.5, where the 10 m/s^2 no-skid limit is physical.
+The robot (:data:`ROBOTS`, ``table2``): m = 2 kg, I = 0.5 kg m^2, R = 0.1 m, r = 0.04 m. Its
+yaw inertia is far larger than a body of that size can have (radius of gyration 0.5 m), so
+turning it quickly needs wheel forces beyond what gravity-loaded tyres give with mu = 1; the
+wheel friction is therefore raised (``mu = 40``), otherwise the wheels skid on every turn.
+(An e-puck-sized variant, m = 0.2 kg, was tried and dropped: with its tiny inertias the
+contact dynamics destabilised the 1 kHz inner loop, whatever the MuJoCo time step.)
 
 Each 1 ms sample, the host reads the pose and the body-frame velocities (v forward, w yaw) from
 MuJoCo, calls the jitted :func:`sim.closed_loop.controller_sample` (the very function the
@@ -61,7 +59,6 @@ class RobotSpec:
 
 ROBOTS: dict[str, RobotSpec] = {
     "table2": RobotSpec("table2", 2.0, 0.5, 0.1, 0.04, 40.0),
-    "epuck": RobotSpec("epuck", 0.2, 0.5 * 0.2 * 0.037**2, 0.0265, 0.0205, 1.5),
 }
 
 
@@ -95,6 +92,10 @@ def mjcf(spec: RobotSpec, timestep: float = 5e-4) -> str:
   <compiler angle="radian"/>
   <option timestep="{timestep}" integrator="implicitfast" cone="elliptic" impratio="10"
           noslip_iterations="3"/>
+  <default>
+    <!-- stiffer contacts than the default 20 ms time constant: the inner loop is fast -->
+    <geom solref="0.004 1"/>
+  </default>
   <worldbody>
     <geom name="floor" type="plane" size="50 50 0.1" friction="{spec.mu} 0.005 0.0001"/>
     <body name="chassis" pos="0 0 {r}">
@@ -107,7 +108,7 @@ def mjcf(spec: RobotSpec, timestep: float = 5e-4) -> str:
       <geom name="caster_rear" type="sphere" size="{caster_r}" pos="{-caster_x} 0 {caster_z}"
             condim="1" priority="1" friction="0 0 0" mass="0"/>
       <body name="wheel_r" pos="0 {-big_r} 0">
-        <joint name="hinge_r" type="hinge" axis="0 1 0"/>
+        <joint name="hinge_r" type="hinge" axis="0 1 0" armature="{j_w}"/>
         <inertial pos="0 0 0" mass="{m_wheel}" diaginertia="{j_side} {j_w} {j_side}"/>
         <geom type="sphere" size="{r}" mass="0" condim="3" friction="{spec.mu} 0 0"
               rgba="0 0 0 0"/>
@@ -115,7 +116,7 @@ def mjcf(spec: RobotSpec, timestep: float = 5e-4) -> str:
               contype="0" conaffinity="0" rgba="0.1 0.1 0.1 1"/>
       </body>
       <body name="wheel_l" pos="0 {big_r} 0">
-        <joint name="hinge_l" type="hinge" axis="0 1 0"/>
+        <joint name="hinge_l" type="hinge" axis="0 1 0" armature="{j_w}"/>
         <inertial pos="0 0 0" mass="{m_wheel}" diaginertia="{j_side} {j_w} {j_side}"/>
         <geom type="sphere" size="{r}" mass="0" condim="3" friction="{spec.mu} 0 0"
               rgba="0 0 0 0"/>

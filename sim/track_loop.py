@@ -42,9 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         default=None,
         help="plant of the full loop: our equations (18)-(19) or MuJoCo (default equations)",
     )
-    g.add_argument(
-        "--robot", choices=("table2", "epuck"), default="table2", help="MuJoCo robot variant"
-    )
+    g.add_argument("--robot", choices=("table2",), default="table2", help="MuJoCo robot")
     g.add_argument(
         "--pair", choices=("S", "S1"), default="S", help="with a map: plan S->T or S1->T1"
     )
