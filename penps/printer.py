@@ -24,22 +24,15 @@ from . import ast
 from .diagnostics import CompileError, Diagnostic, Span, error
 from .functions import FUNCTIONS
 from .pep import PEP_KEYWORDS, function_prefix
+from .syntax import KEYWORDS as PENPS_KEYWORDS
 
 __all__ = ["to_penps", "to_pep", "penps_expr", "pep_expr", "E_NOT_PEP", "E_NOT_PENPS"]
 
 E_NOT_PEP = "E0420"  # the model uses something the .pep format cannot express
 E_NOT_PENPS = "E0421"  # a .pep name that the penps language reserves
 
-#: Reserved words of the penps language (docs/language.md).
-PENPS_KEYWORDS = frozenset(
-    "system param membrane var enzyme host input output restore run until max "
-    "random parallel global".split()
-)
-
 INDENT = "    "
 WIDTH = 100
-
-# ---------------------------------------------------------------- numbers
 
 
 def _sources(system: ast.System, given: dict[str, str] | None) -> dict[str, str]:
@@ -51,6 +44,9 @@ def _sources(system: ast.System, given: dict[str, str] | None) -> dict[str, str]
             return {system.span.file: f.read()}
     except (OSError, UnicodeDecodeError, ValueError):
         return {}
+
+
+# ---------------------------------------------------------------- numbers
 
 
 def penps_number(v: float) -> str:
