@@ -325,7 +325,7 @@ class _Parser:
             if t.line is not None and t.line not in line_start:
                 line_start[t.line] = t
         for block, closer in self.closed:
-            if line_start.get(closer.line) is not closer or block.opened.line == closer.line:
+            if line_start.get(closer.line or 0) is not closer or block.opened.line == closer.line:
                 continue
             if (closer.column or 0) < (block.opened.column or 0):
                 return [
