@@ -14,7 +14,7 @@ E0203     gate is not an enzyme of the membrane
 E0204     non-positive coefficient             E0205  coefficients sum to zero
 E0206     unknown function                     E0207  wrong number of arguments
 E0208     parameter used as target or gate     E0209  initial value reads a variable
-E0210     mode keyword on an enzymatic membrane
+E0210     mode keyword on an enzymatic membrane  E0211  expression nested too deeply
 E0301     host name is not a variable/enzyme   E0302  halting condition never changes
 E0303     step count / bound not >= 1          E0305  name listed twice in a host list
 W0101     unused variable or enzyme            W0102  program that can never fire
@@ -750,6 +750,54 @@ class _Checker:
         return sorted(self.diags, key=sort_key)
 
 
+#: The deepest expression the later stages accept (the same limit as the parser's).
+MAX_EXPR_DEPTH = 150
+
+
+def _depth(expr: ast.Expr) -> int:
+    """Nesting depth of an expression, computed without recursion (it may be huge)."""
+    best = 0
+    stack: list[tuple[ast.Expr, int]] = [(expr, 1)]
+    while stack:
+        e, d = stack.pop()
+        best = max(best, d)
+        if isinstance(e, ast.Unary):
+            stack.append((e.operand, d + 1))
+        elif isinstance(e, ast.Binary):
+            stack.append((e.left, d + 1))
+            stack.append((e.right, d + 1))
+        elif isinstance(e, ast.Call):
+            stack.extend((a, d + 1) for a in e.args)
+    return best
+
+
+def _too_deep(system: ast.System) -> list[Diagnostic]:
+    """E0211 for every expression nested beyond MAX_EXPR_DEPTH (front ends other than
+    :mod:`penps.syntax` may build them); the other checks walk expressions recursively."""
+    exprs: list[ast.Expr] = []
+    for m in ast.membranes(system):
+        exprs.extend(d.init for d in m.decls)
+        exprs.extend(p.production for p in m.programs)
+    if system.host is not None and system.host.until is not None:
+        exprs.append(system.host.until)
+    out = []
+    for e in exprs:
+        depth = _depth(e)
+        if depth > MAX_EXPR_DEPTH:
+            out.append(
+                error(
+                    "E0211",
+                    f"this expression is nested {depth} levels deep; the limit is {MAX_EXPR_DEPTH}",
+                    e.span,
+                    "split it over several programs or intermediate variables",
+                )
+            )
+    return out
+
+
 def check(system: ast.System) -> list[Diagnostic]:
     """Every error and warning of ``system``, sorted by place (file, line, column, code)."""
+    deep = _too_deep(system)
+    if deep:
+        return sorted(deep, key=sort_key)
     return _Checker(system).run()

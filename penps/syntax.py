@@ -36,6 +36,9 @@ KEYWORDS = frozenset(
 #: Stop collecting syntax errors after this many (the rest are usually consequences).
 MAX_ERRORS = 30
 
+#: Deepest nesting of blocks (the system, then membranes) the later stages accept.
+MAX_NESTING = 100
+
 _PARSER: Lark | None = None
 
 
@@ -394,6 +397,16 @@ class _Parser:
                     stmt_start = i
                 continue
             self._update_blocks(i)
+            if len(self.blocks) > MAX_NESTING:
+                self._report(
+                    error(
+                        "E0007",
+                        f"blocks are nested more than {MAX_NESTING} deep here",
+                        _tok_span(self.file, tok),
+                        "membrane trees that deep are not supported",
+                    )
+                )
+                return None
             i += 1
             if tok.type in ("SEMICOLON", "LBRACE", "RBRACE"):
                 snapshot = ip.copy(deepcopy_values=False)
@@ -542,6 +555,23 @@ class _Parser:
 
 # ---------------------------------------------------------------- tree -> AST
 
+#: Deepest expression accepted (operators and calls on the longest path). Later stages
+#: walk expressions recursively and generated code nests one pair of parentheses per
+#: level (Python allows 200), so a limit here keeps every stage safe.
+MAX_EXPR_DEPTH = 150
+
+
+def _tree_depth(t: Tree | Token) -> int:
+    """Nesting depth of a parse tree, computed without recursion."""
+    best = 0
+    stack: list[tuple[Any, int]] = [(t, 1)]
+    while stack:
+        node, d = stack.pop()
+        if isinstance(node, Tree):
+            best = max(best, d)
+            stack.extend((c, d + 1) for c in node.children)
+    return best
+
 
 def _meta_span(file: str, tree: Tree) -> Span:
     m = tree.meta
@@ -563,6 +593,22 @@ class _Builder:
         return _meta_span(self.file, node)
 
     # -- expressions
+
+    def top_expr(self, t: Tree | Token) -> ast.Expr:
+        """A whole expression, refused (E0006) if nested deeper than MAX_EXPR_DEPTH."""
+        depth = _tree_depth(t)
+        if depth > MAX_EXPR_DEPTH:
+            span = self.span(t)
+            self.diags.append(
+                error(
+                    "E0006",
+                    f"this expression is nested {depth} levels deep; the limit is {MAX_EXPR_DEPTH}",
+                    Span(span.file, span.line, span.col, span.line, span.col + 1),
+                    "split it over several programs or intermediate variables",
+                )
+            )
+            return ast.Num(span, 0.0)
+        return self.expr(t)
 
     def expr(self, t: Tree | Token) -> ast.Expr:
         if isinstance(t, Token):  # only via inlined rules; never expected
@@ -720,7 +766,7 @@ class _Builder:
         if init_tree is None:
             init: ast.Expr = ast.Num(self.span(name_tok), 0.0)
         else:
-            init = self.expr(init_tree)
+            init = self.top_expr(init_tree)
         return ast.VarDecl(str(name_tok), kind, init, self.span(t))
 
     def program(self, t: Tree) -> ast.Program:
@@ -729,7 +775,7 @@ class _Builder:
         if isinstance(children[0], Token) and children[0].type == "GLOBAL":
             nonlocal_ = True
             children = children[1:]
-        production = self.expr(children[0])
+        production = self.top_expr(children[0])
         arrow = children[1]
         enzyme = None
         if arrow.data == "enzyme_arrow":
@@ -790,7 +836,7 @@ class _Builder:
             if item.data == "host_run":
                 count_tree = item.children[1]
             else:
-                until = self.expr(item.children[1])
+                until = self.top_expr(item.children[1])
                 count_tree = item.children[-1]
             steps_span = self.span(count_tree)
             value = self.signed(count_tree)

@@ -40,7 +40,7 @@ def headers(diags: list[Diagnostic], text: str) -> str:
 
 def test_every_code_has_a_pair() -> None:
     expected = {
-        *(f"E000{i}" for i in range(1, 6)),
+        *(f"E000{i}" for i in range(1, 8)),
         *(f"E01{i:02d}" for i in (1, 2, 3, 5)),
         *(f"E02{i:02d}" for i in range(1, 11)),
         *(f"E03{i:02d}" for i in range(1, 6)),
@@ -212,3 +212,26 @@ def test_tree_duplicates_roots_and_unknown() -> None:
     nodes = [("a", _s(1)), ("b", _s(2)), ("a", _s(3))]
     ds = check_membrane_tree(nodes, [("a", "zz", _s(4))])
     assert sorted(d.code for d in ds) == ["E0101", "E0103", "E0105"]
+
+
+def test_e0211_expression_too_deep_from_another_front_end() -> None:
+    """The parser refuses deep expressions itself (E0006); check covers built ASTs."""
+    from penps import ast
+    from penps.check import MAX_EXPR_DEPTH
+    from penps.diagnostics import NOWHERE
+
+    def chain(n: int) -> ast.Expr:
+        e: ast.Expr = ast.Name(NOWHERE, "x")
+        for _ in range(n - 1):
+            e = ast.Binary(NOWHERE, "+", e, ast.Name(NOWHERE, "x"))
+        return e
+
+    def system(depth: int) -> ast.System:
+        decl = ast.VarDecl("x", ast.VAR, ast.Num(NOWHERE, 1.0), NOWHERE)
+        prog = ast.Program(chain(depth), (ast.Target(1.0, "x", NOWHERE),), NOWHERE)
+        return ast.System(
+            "S", NOWHERE, ast.Membrane("m", NOWHERE, NOWHERE, decls=(decl,), programs=(prog,))
+        )
+
+    assert check(system(MAX_EXPR_DEPTH)) == []
+    assert [d.code for d in check(system(5000))] == ["E0211"]
