@@ -204,7 +204,7 @@ def _lex(
     return tokens, comments, True
 
 
-_COMMENT_RX = re.compile(r"#[^\n]*|//[^\n]*")
+_COMMENT_RX = re.compile(r"#[^\r\n]*|//[^\r\n]*")
 
 
 def _comments(text: str, tokens: list[Token]) -> list[Token]:
@@ -908,5 +908,5 @@ def parse_file(path: str | Path) -> tuple[ast.System, str]:
     :class:`~penps.diagnostics.CompileError` for a bad model.
     """
     p = Path(path)
-    text = p.read_text(encoding="utf-8")
+    text = p.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the model
     return parse(text, str(path)), text

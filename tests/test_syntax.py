@@ -323,3 +323,23 @@ def test_curated_messages(body: str, where: str, message: str, note: str | None)
 def test_declaration_outside_membrane() -> None:
     msgs = errors("system S { var x = 1; membrane m { var y; y -> 1|y; } }")
     assert msgs == ["1:12 E0001 `var` declarations belong inside a membrane, not at system level"]
+
+
+def test_bom_and_crlf(tmp_path: Path) -> None:
+    p = tmp_path / "w.penps"
+    p.write_bytes(
+        b"\xef\xbb\xbf# bom\r\nsystem S {\r\n membrane m { var x; x -> 1|x; } // c\r\n}\r\n"
+    )
+    s, _ = parse_file(p)
+    assert [c.text for c in s.comments] == ["# bom", "// c"]
+    assert (s.skin.decls[0].span.line, s.skin.decls[0].span.col) == (3, 19)
+
+
+def test_deep_input_gives_diagnostics_not_recursion_errors() -> None:
+    deep_sum = " + ".join(["x"] * 3000)
+    msgs = errors(f"system S {{ membrane m {{ var x; {deep_sum} -> 1|x; }} }}")
+    assert msgs == ["1:33 E0006 this expression is nested 3000 levels deep; the limit is 150"]
+    nested = "system S {" + "membrane m {" * 500 + "}" * 501
+    assert errors(nested)[0].split(" ")[1] == "E0007"
+    parens = "(" * 1000 + "x" + ")" * 1000  # parentheses add no depth
+    parse(f"system S {{ membrane m {{ var x; {parens} -> 1|x; }} }}", "p")
