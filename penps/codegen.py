@@ -28,6 +28,7 @@ from .interp import (
     IB_ERROR,
     IB_ERROR_KIND,
     IB_ERROR_STEP,
+    IB_HALT_MODE,
     IB_HALTED,
     IB_LAST_STEPS,
     IB_RNG,
@@ -263,7 +264,13 @@ def _fail_step(program: int) -> Callable[[int], list[str]]:
     # leave the loop at once: the state locals are untouched until every production of
     # the step is known, so they still hold the start of the failing step
     def lines(kind: int) -> list[str]:
-        return [f"err_prog = {program + 1}", f"err_kind = {kind}", "rng = rng0", "break"]
+        return [
+            f"err_prog = {program + 1}",
+            f"err_kind = {kind}",
+            "err_step = done + _ONE",
+            "rng = rng0",
+            "break",
+        ]
 
     return lines
 
@@ -383,10 +390,19 @@ def _step(gen: _Gen) -> list[str]:
         top(f"{gen.param_local(par.index)} = buf[{gen.param_names[par.index]}]")
     for prg in progs:
         top(f"w{prg.index} = buf[WORK + {prg.index}]")
+    host = system.host
+    until = host.until if host is not None else None
+    if until is not None:
+        top(f"wh = buf[WORK + {len(progs)}]")
     top(f"rng = ibuf[{IB_RNG}]")
     top(f"done = ibuf[{IB_STEPS}]")
     top("err_prog = 0")
     top("err_kind = 0")
+    top("err_step = done")
+    if until is not None:
+        # a sample sets the halt mode: stop after the first step at whose end the halting
+        # condition holds (evaluated here, on the locals, so a sample is one call)
+        top(f"halt = ibuf[{IB_HALT_MODE}] != 0")
     top("for _ in range(n):")
     add("rng0 = rng")
     # 1. choose
@@ -467,16 +483,39 @@ def _step(gen: _Gen) -> list[str]:
         for target, wt in p.repartition:
             add(f"{gen.slot_local(target)} += {literal(wt)} * f{p.index}", depth)
     add("done += _ONE")
+    if until is not None:
+        assert host is not None
+        n_prog = len(progs)
+
+        def fail_until(kind: int) -> list[str]:
+            # the step itself completed: the state stays after it
+            return [f"err_prog = {n_prog + 1}", f"err_kind = {kind}", "err_step = done", "break"]
+
+        add(f"# halting condition: {safe_comment(expr_text(until, system), 100)}")
+        add("if halt:")
+        b = _Block(gen, 3, fail_until, local=True)
+        value = b.expr(until)
+        lines.extend(b.lines)
+        add(f"wh = {value}", 1)
+        if gen.checked:
+            add("if not math.isfinite(wh):", 1)
+            for line in fail_until(NONFINITE_KIND):
+                add(line, 2)
+        add("if wh != 0.0:", 1)
+        add(f"ibuf[{IB_HALTED}] = 1", 2)
+        add("break", 2)
     top("# store")
     for s in system.slots:
         top(f"buf[{sn[s.index]}] = {gen.slot_local(s.index)}")
     for p in progs:
         top(f"buf[WORK + {p.index}] = w{p.index}")
+    if until is not None:
+        top(f"buf[WORK + {len(progs)}] = wh")
     top(f"ibuf[{IB_RNG}] = rng")
     top(f"ibuf[{IB_STEPS}] = done")
     top("if err_prog != 0:")
     top(f"    ibuf[{IB_ERROR}] = err_prog")
-    top(f"    ibuf[{IB_ERROR_STEP}] = done + _ONE")
+    top(f"    ibuf[{IB_ERROR_STEP}] = err_step")
     top(f"    ibuf[{IB_ERROR_KIND}] = err_kind")
     top("    return 1")
     top("return 0")
@@ -517,36 +556,15 @@ def _sample(gen: _Gen) -> list[str]:
         add(f"ibuf[{IB_LAST_STEPS}] = ibuf[{IB_STEPS}] - s0", 1)
         add("return -1", 1)
     else:
-        n_prog = len(system.programs)
-
-        def fail(kind: int) -> list[str]:
-            return [
-                f"ibuf[{IB_ERROR}] = {n_prog + 1}",
-                f"ibuf[{IB_ERROR_STEP}] = ibuf[{IB_STEPS}]",
-                f"ibuf[{IB_ERROR_KIND}] = {kind}",
-                f"ibuf[{IB_LAST_STEPS}] = k",
-                "return -1",
-            ]
-
-        add(f"# run until {safe_comment(expr_text(host.until, system), 100)}")
-        add("k = 0")
-        add(f"while k < {host.max_steps}:")
-        add("if step(buf, ibuf, 1) != 0:", 1)
-        add(f"ibuf[{IB_LAST_STEPS}] = k", 2)
-        add("return -1", 2)
-        add("k += 1", 1)
-        b = _Block(gen, 2, fail)
-        value = b.expr(host.until)
-        lines.extend(b.lines)
-        add(f"h = {value}", 1)
-        if gen.checked:
-            add("if not math.isfinite(h):", 1)
-            for line in fail(NONFINITE_KIND):
-                add(line, 2)
-        add(f"buf[WORK + {n_prog}] = h", 1)
-        add("if h != 0.0:", 1)
-        add(f"ibuf[{IB_HALTED}] = 1", 2)
-        add("break", 2)
+        cond = safe_comment(expr_text(host.until, system), 100)
+        add(f"# run until {cond}, at most {host.max_steps} steps (the step checks it)")
+        add(f"ibuf[{IB_HALT_MODE}] = 1")
+        add(f"r = step(buf, ibuf, {host.max_steps})")
+        add(f"ibuf[{IB_HALT_MODE}] = 0")
+        add(f"k = ibuf[{IB_STEPS}] - s0")
+        add("if r != 0:")
+        add(f"ibuf[{IB_LAST_STEPS}] = k", 1)
+        add("return -1", 1)
     add(f"ibuf[{IB_LAST_STEPS}] = k")
     if host.outputs:
         add("# outputs")

@@ -38,6 +38,7 @@ IB_ERROR_KIND = 3  # one of the *_KIND codes below
 IB_STEPS = 4  # steps run since reset
 IB_LAST_STEPS = 5  # steps run by the last sample
 IB_HALTED = 6  # 1 if the last sample stopped because its halting condition held
+IB_HALT_MODE = 7  # internal: 1 while a compiled sample runs steps until its halting condition
 IBUF_LEN = 8
 
 DIVISION_KIND = 1

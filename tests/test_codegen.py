@@ -125,7 +125,7 @@ ALLOWED_GLOBALS = {
     "_GAMMA", "_M1", "_M2", "_S11", "_S27", "_S30", "_S31", "_ONE", "_TWO_M53", "_DEG",
     "_HALF_PI", "_INIT_SIG", "_STEP_SIG", "_SAMPLE_SIG",
     "buf", "ibuf", "n", "inputs", "outputs", "rng", "rng0", "z", "done", "err_prog",
-    "err_kind", "k", "h", "s0", "_",
+    "err_kind", "err_step", "halt", "wh", "r", "k", "h", "s0", "_",
 }  # fmt: skip
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"

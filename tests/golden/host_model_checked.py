@@ -72,10 +72,13 @@ def step(buf, ibuf, n):
     w0 = buf[WORK + 0]
     w1 = buf[WORK + 1]
     w2 = buf[WORK + 2]
+    wh = buf[WORK + 3]
     rng = ibuf[0]
     done = ibuf[4]
     err_prog = 0
     err_kind = 0
+    err_step = done
+    halt = ibuf[7] != 0
     for _ in range(n):
         rng0 = rng
         # membrane ctl: enzymatic
@@ -87,6 +90,7 @@ def step(buf, ibuf, n):
         if not math.isfinite(f0):
             err_prog = 1
             err_kind = 3
+            err_step = done + _ONE
             rng = rng0
             break
         # ctl program 2 at <test>:1:5
@@ -96,6 +100,7 @@ def step(buf, ibuf, n):
         if t2 == 0.0:
             err_prog = 2
             err_kind = 1
+            err_step = done + _ONE
             rng = rng0
             break
         t3 = x_E_T
@@ -109,6 +114,7 @@ def step(buf, ibuf, n):
         if not math.isfinite(f1):
             err_prog = 2
             err_kind = 3
+            err_step = done + _ONE
             rng = rng0
             break
         # ctl program 3 at <test>:1:5
@@ -120,17 +126,20 @@ def step(buf, ibuf, n):
             if t6 == 0.0 and t7 < 0.0:
                 err_prog = 3
                 err_kind = 1
+                err_step = done + _ONE
                 rng = rng0
                 break
             if t6 < 0.0 and t7 != np.floor(t7):
                 err_prog = 3
                 err_kind = 2
+                err_step = done + _ONE
                 rng = rng0
                 break
             f2 = (t6 ** t7)
             if not math.isfinite(f2):
                 err_prog = 3
                 err_kind = 3
+                err_step = done + _ONE
                 rng = rng0
                 break
         # consume
@@ -149,6 +158,17 @@ def step(buf, ibuf, n):
             x_u += 0.75 * f2
             x_E_T += 0.25 * f2
         done += _ONE
+        # halting condition: E_T > 0.5
+        if halt:
+            wh = (1.0 if x_E_T > 0.5 else 0.0)
+            if not math.isfinite(wh):
+                err_prog = 4
+                err_kind = 3
+                err_step = done
+                break
+            if wh != 0.0:
+                ibuf[6] = 1
+                break
     # store
     buf[X_e_in] = x_e_in
     buf[X_u] = x_u
@@ -157,11 +177,12 @@ def step(buf, ibuf, n):
     buf[WORK + 0] = w0
     buf[WORK + 1] = w1
     buf[WORK + 2] = w2
+    buf[WORK + 3] = wh
     ibuf[0] = rng
     ibuf[4] = done
     if err_prog != 0:
         ibuf[1] = err_prog
-        ibuf[2] = done + _ONE
+        ibuf[2] = err_step
         ibuf[3] = err_kind
         return 1
     return 0
@@ -177,24 +198,14 @@ def sample(buf, ibuf, inputs, outputs):
     buf[X_K] = buf[X0 + X_K]
     # inputs
     buf[X_e_in] = inputs[0]
-    # run until E_T > 0.5
-    k = 0
-    while k < 4:
-        if step(buf, ibuf, 1) != 0:
-            ibuf[5] = k
-            return -1
-        k += 1
-        h = (1.0 if buf[X_E_T] > 0.5 else 0.0)
-        if not math.isfinite(h):
-            ibuf[1] = 4
-            ibuf[2] = ibuf[4]
-            ibuf[3] = 3
-            ibuf[5] = k
-            return -1
-        buf[WORK + 3] = h
-        if h != 0.0:
-            ibuf[6] = 1
-            break
+    # run until E_T > 0.5, at most 4 steps (the step checks it)
+    ibuf[7] = 1
+    r = step(buf, ibuf, 4)
+    ibuf[7] = 0
+    k = ibuf[4] - s0
+    if r != 0:
+        ibuf[5] = k
+        return -1
     ibuf[5] = k
     # outputs
     outputs[0] = buf[X_u]

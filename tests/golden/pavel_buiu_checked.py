@@ -92,6 +92,7 @@ def step(buf, ibuf, n):
     done = ibuf[4]
     err_prog = 0
     err_kind = 0
+    err_step = done
     for _ in range(n):
         rng0 = rng
         # membrane m1: enzymatic
@@ -127,6 +128,7 @@ def step(buf, ibuf, n):
             if not math.isfinite(f0):
                 err_prog = 1
                 err_kind = 3
+                err_step = done + _ONE
                 rng = rng0
                 break
         # m1 program 2 at <test>:6:5
@@ -137,6 +139,7 @@ def step(buf, ibuf, n):
             if not math.isfinite(f1):
                 err_prog = 2
                 err_kind = 3
+                err_step = done + _ONE
                 rng = rng0
                 break
         # m1 program 3 at <test>:7:5
@@ -147,6 +150,7 @@ def step(buf, ibuf, n):
             if not math.isfinite(f2):
                 err_prog = 3
                 err_kind = 3
+                err_step = done + _ONE
                 rng = rng0
                 break
         # m2 program 1 at <test>:10:5
@@ -157,6 +161,7 @@ def step(buf, ibuf, n):
             if not math.isfinite(f3):
                 err_prog = 4
                 err_kind = 3
+                err_step = done + _ONE
                 rng = rng0
                 break
         # m3 program 1 at <test>:12:5
@@ -167,6 +172,7 @@ def step(buf, ibuf, n):
             if not math.isfinite(f4):
                 err_prog = 5
                 err_kind = 3
+                err_step = done + _ONE
                 rng = rng0
                 break
         # consume
@@ -232,7 +238,7 @@ def step(buf, ibuf, n):
     ibuf[4] = done
     if err_prog != 0:
         ibuf[1] = err_prog
-        ibuf[2] = done + _ONE
+        ibuf[2] = err_step
         ibuf[3] = err_kind
         return 1
     return 0

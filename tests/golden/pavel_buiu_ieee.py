@@ -92,6 +92,7 @@ def step(buf, ibuf, n):
     done = ibuf[4]
     err_prog = 0
     err_kind = 0
+    err_step = done
     for _ in range(n):
         rng0 = rng
         # membrane m1: enzymatic
@@ -207,7 +208,7 @@ def step(buf, ibuf, n):
     ibuf[4] = done
     if err_prog != 0:
         ibuf[1] = err_prog
-        ibuf[2] = done + _ONE
+        ibuf[2] = err_step
         ibuf[3] = err_kind
         return 1
     return 0
