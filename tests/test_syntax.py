@@ -338,7 +338,7 @@ def test_bom_and_crlf(tmp_path: Path) -> None:
 def test_deep_input_gives_diagnostics_not_recursion_errors() -> None:
     deep_sum = " + ".join(["x"] * 3000)
     msgs = errors(f"system S {{ membrane m {{ var x; {deep_sum} -> 1|x; }} }}")
-    assert msgs == ["1:33 E0006 this expression is nested 3000 levels deep; the limit is 150"]
+    assert msgs == ["1:32 E0006 this expression is nested 3000 levels deep; the limit is 150"]
     nested = "system S {" + "membrane m {" * 500 + "}" * 501
     assert errors(nested)[0].split(" ")[1] == "E0007"
     parens = "(" * 1000 + "x" + ")" * 1000  # parentheses add no depth
