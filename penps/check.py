@@ -538,7 +538,6 @@ class _Checker:
             self.err("E0303", f"{what} must be >= 1, not {host.steps}", span)
         if host.until is not None:
             self.functions(host.until)
-            reads: list[str] = []
             for n in ast.names_in(host.until):
                 sym = self.symbols.get(n.name)
                 if sym is None:
@@ -547,7 +546,6 @@ class _Checker:
                     self.params_used.add(n.name)
                 else:
                     self.host_used.add(n.name)
-                    reads.append(n.name)
 
     def halting(self, host: ast.Host) -> None:
         """E0302, once every program has been seen (it needs the written-to sets)."""
