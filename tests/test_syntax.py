@@ -6,6 +6,8 @@ import time
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from penps import ast
 from penps.check import check
@@ -343,3 +345,67 @@ def test_deep_input_gives_diagnostics_not_recursion_errors() -> None:
     assert errors(nested)[0].split(" ")[1] == "E0007"
     parens = "(" * 1000 + "x" + ")" * 1000  # parentheses add no depth
     parse(f"system S {{ membrane m {{ var x; {parens} -> 1|x; }} }}", "p")
+
+
+# ---------------------------------------------------------------- precedence, generated
+
+_PREC = {"<": 1, "<=": 1, ">": 1, ">=": 1, "==": 1, "!=": 1, "+": 2, "-": 2, "*": 3, "/": 3}
+_UNARY, _POW, _ATOM = 4, 5, 6
+
+
+def _prec(e: ast.Expr) -> int:
+    if isinstance(e, ast.Binary):
+        return _POW if e.op == "^" else _PREC[e.op]
+    if isinstance(e, ast.Unary):
+        return _UNARY
+    return _ATOM
+
+
+def _minimal(e: ast.Expr) -> str:
+    """Source text with only the parentheses docs/language.md's precedence table needs."""
+
+    def wrap(x: ast.Expr, need: bool) -> str:
+        return f"({_minimal(x)})" if need else _minimal(x)
+
+    if isinstance(e, ast.Num):
+        return repr(e.value)
+    if isinstance(e, ast.Name):
+        return e.name
+    if isinstance(e, ast.Call):
+        return f"{e.func}({', '.join(_minimal(a) for a in e.args)})"
+    if isinstance(e, ast.Unary):
+        return "-" + wrap(e.operand, _prec(e.operand) < _UNARY)
+    assert isinstance(e, ast.Binary)
+    p, lp, rp = _prec(e), _prec(e.left), _prec(e.right)
+    if e.op == "^":  # right-associative; its left operand is an atom
+        return f"{wrap(e.left, lp < _ATOM)}^{wrap(e.right, rp < _UNARY)}"
+    if p == 1:  # comparisons do not associate
+        return f"{wrap(e.left, lp <= 1)} {e.op} {wrap(e.right, rp <= 1)}"
+    return f"{wrap(e.left, lp < p)} {e.op} {wrap(e.right, rp <= p)}"
+
+
+_N = Span("gen", 0, 0, 0, 0)
+_leaves = st.one_of(
+    st.floats(min_value=0, max_value=1e6, allow_nan=False).map(lambda v: ast.Num(_N, v)),
+    st.sampled_from(["a", "b", "c", "p"]).map(lambda n: ast.Name(_N, n)),
+)
+_exprs = st.recursive(
+    _leaves,
+    lambda sub: st.one_of(
+        st.builds(lambda o: ast.Unary(_N, "-", o), sub),
+        st.builds(
+            lambda op, a, b: ast.Binary(_N, op, a, b),
+            st.sampled_from(["+", "-", "*", "/", "^", "<", "==", "!="]),
+            sub,
+            sub,
+        ),
+        st.builds(lambda a, b: ast.Call(_N, "max", (a, b)), sub, sub),
+    ),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(_exprs)
+def test_generated_expressions_parse_with_the_documented_precedence(e: ast.Expr) -> None:
+    assert show(expr(_minimal(e))) == show(e)
