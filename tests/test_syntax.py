@@ -409,3 +409,20 @@ _exprs = st.recursive(
 @given(_exprs)
 def test_generated_expressions_parse_with_the_documented_precedence(e: ast.Expr) -> None:
     assert show(expr(_minimal(e))) == show(e)
+
+
+def test_host_interface_example() -> None:
+    system, _ = parse_file(next(p for p in EXAMPLES if p.name == "host_interface.penps"))
+    host = system.host
+    assert host is not None
+    assert [n.name for n in host.inputs] == ["err"]
+    assert [n.name for n in host.outputs] == ["u"]
+    assert [n.name for n in host.restore] == ["kp", "ki", "u", "done"]
+    assert host.steps == 5 and isinstance(host.until, ast.Binary) and host.until.op == ">"
+
+
+def test_random_choice_example_modes() -> None:
+    system, text = parse_file(next(p for p in EXAMPLES if p.name == "random_choice.penps"))
+    assert system.skin.mode == ast.RANDOM and len(system.skin.programs) == 3
+    assert system.skin.children[0].mode == ast.PARALLEL
+    assert "--seed" in text
