@@ -274,8 +274,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         clean = cap
     except PenpsRuntimeError:
         clean = jit_sys.steps
-    if clean == 0:
-        raise _Fail(f"{args.file}: the model fails at its first step; nothing to measure")
+        if clean == 0:  # nothing to measure: report the model's error (exit 1)
+            raise
     jit_sys.reset()
     interp_sys.step(min(clean, 20))  # warm-up
     interp_sys.reset()
