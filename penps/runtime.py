@@ -41,13 +41,13 @@ __all__ = ["ENGINES", "Kernel", "Params", "PenpsRuntimeError", "System"]
 
 class Kernel(NamedTuple):
     """What a host loop needs: ``sample(buf, ibuf, inputs, outputs) -> int64``,
-    ``step(buf, ibuf, n) -> int64``, ``init(buf) -> int64`` and the two buffers."""
+    ``step(buf, ibuf, n) -> int64``, the two buffers, and ``init(buf) -> int64``."""
 
     sample: Any
     step: Any
-    init: Any
     buf: np.ndarray
     ibuf: np.ndarray
+    init: Any
 
 
 class Params:
@@ -327,7 +327,7 @@ class System:
         For the interpreter engine the functions are plain Python (usable from Python
         loops only, and they raise instead of returning error codes).
         """
-        return Kernel(self._sample, self._step, self._init, self.buf, self.ibuf)
+        return Kernel(self._sample, self._step, self.buf, self.ibuf, self._init)
 
     def __repr__(self) -> str:
         return (
