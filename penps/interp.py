@@ -117,6 +117,7 @@ class PenpsRuntimeError(ArithmeticError):
         span: Span | None,
         step: int,
         values: Sequence[tuple[str, float]],
+        program: int | None = None,
     ):
         self.kind = kind
         self.detail = detail
@@ -124,6 +125,7 @@ class PenpsRuntimeError(ArithmeticError):
         self.span = span
         self.step = step
         self.values = tuple(values)
+        self.program = program  # the IR index of the failing program, if it is one
         place = f"{span}: " if span is not None and span.line > 0 else ""
         vals = ", ".join(f"{n}={v!r}" for n, v in self.values) or "no values"
         when = f"at step {step}" if step > 0 else "at reset"
@@ -375,7 +377,7 @@ class Interpreter:
         values += [(sysm.params[i].name, p[i]) for i in params_read(expr)]
         if isinstance(where, ir.IRProgram):
             return PenpsRuntimeError(
-                kind, detail, f"program `{where.label}`", where.span, step, values
+                kind, detail, f"program `{where.label}`", where.span, step, values, where.index
             )
         if isinstance(where, ir.Slot):
             return PenpsRuntimeError(
@@ -465,7 +467,7 @@ class Interpreter:
                     if v is not None:
                         buf[lay.work_offset + i] = v
         except PenpsRuntimeError as e:
-            ibuf[IB_ERROR] = self._program_of(e) + 1
+            ibuf[IB_ERROR] = (len(self.system.programs) if e.program is None else e.program) + 1
             ibuf[IB_ERROR_STEP] = e.step
             ibuf[IB_ERROR_KIND] = e.kind
             raise
@@ -474,12 +476,6 @@ class Interpreter:
             ibuf[IB_RNG] = np.uint64(rng)
             ibuf[IB_STEPS] = steps
         return 0
-
-    def _program_of(self, e: PenpsRuntimeError) -> int:
-        for prog in self.system.programs:
-            if e.where == f"program `{prog.label}`":
-                return prog.index
-        return len(self.system.programs)
 
     def halted(self, buf: np.ndarray, step: int) -> bool:
         """Evaluate the halting condition on the current state (stores it in the workspace)."""
