@@ -115,3 +115,75 @@ def test_character_mutations_of_examples(which: int, muts: list[tuple[int, str, 
 def test_unmutated_examples_are_clean() -> None:
     for src in SOURCES:
         assert run_front_end(src) == []
+
+
+# ---------------------------------------------------------------- generated models
+
+NAMES = ["x", "y", "z", "e", "f", "k", "m1", "m2"]
+FUNCS = ["sin", "max", "min", "atan2", "nope"]
+
+
+@st.composite
+def models(draw: st.DrawFn) -> str:
+    """Structurally valid models whose names, gates, targets and modes are random, so
+    that every check (undeclared, duplicate, locality, gates, host) gets exercised."""
+    name = st.sampled_from(NAMES)
+
+    def expression(depth: int = 0) -> str:
+        choice = draw(st.integers(0, 4 if depth < 3 else 1))
+        if choice == 0:
+            return draw(name)
+        if choice == 1:
+            return draw(st.sampled_from(["0", "1", "2.5", "-1"]))
+        if choice == 2:
+            op = draw(st.sampled_from(["+", "-", "*", "/", "^", "<", "=="]))
+            return f"({expression(depth + 1)} {op} {expression(depth + 1)})"
+        if choice == 3:
+            args = draw(st.integers(0, 3))
+            f = draw(st.sampled_from(FUNCS))
+            return f"{f}({', '.join(expression(depth + 1) for _ in range(args))})"
+        return f"-{expression(depth + 1)}"
+
+    def membrane(depth: int) -> str:
+        mode = draw(st.sampled_from(["", " random", " parallel"]))
+        out = [f"membrane {draw(name)}{mode} {{"]
+        for _ in range(draw(st.integers(0, 3))):
+            kw = draw(st.sampled_from(["var", "enzyme"]))
+            out.append(f"{kw} {draw(name)} = {expression(2)};")
+        for _ in range(draw(st.integers(0, 3))):
+            glob = draw(st.sampled_from(["", "global "]))
+            gate = draw(st.sampled_from(["->", f"[{draw(name)} ->]"]))
+            terms = " + ".join(
+                f"{draw(st.sampled_from(['1', '2', '0', '-1', '.5']))}|{draw(name)}"
+                for _ in range(draw(st.integers(1, 3)))
+            )
+            out.append(f"{glob}{expression()} {gate} {terms};")
+        if depth < 2:
+            for _ in range(draw(st.integers(0, 2))):
+                out.append(membrane(depth + 1))
+        out.append("}")
+        return "\n".join(out)
+
+    parts = ["system G {"]
+    if draw(st.booleans()):
+        parts.append(f"param {draw(name)} = {draw(st.sampled_from(['1', '-2', '0.5']))};")
+    parts.append(membrane(0))
+    if draw(st.booleans()):
+        host = ["host {"]
+        for kw in ("input", "output", "restore"):
+            if draw(st.booleans()):
+                host.append(f"{kw} {', '.join(draw(st.lists(name, min_size=1, max_size=3)))};")
+        if draw(st.booleans()):
+            host.append(f"run until {expression(1)} max {draw(st.sampled_from(['0', '3']))};")
+        else:
+            host.append(f"run {draw(st.sampled_from(['0', '1', '4']))};")
+        host.append("}")
+        parts.append("\n".join(host))
+    parts.append("}")
+    return "\n".join(parts)
+
+
+@SETTINGS
+@given(models())
+def test_generated_models(text: str) -> None:
+    run_front_end(text)
