@@ -426,3 +426,23 @@ def test_random_choice_example_modes() -> None:
     assert system.skin.mode == ast.RANDOM and len(system.skin.programs) == 3
     assert system.skin.children[0].mode == ast.PARALLEL
     assert "--seed" in text
+
+
+def test_missing_brace_indentation_hint() -> None:
+    src = (
+        "system S {\n"
+        "    membrane m1 {\n"
+        "        var x;\n"
+        "        x -> 1|x;\n"
+        "        membrane m2 {\n"
+        "            var y;\n"
+        "            y -> 1|y;\n"
+        "    }\n"  # meant for m1, but closes m2
+        "}\n"
+    )
+    with pytest.raises(CompileError) as info:
+        parse(src, "t")
+    (d,) = info.value.diagnostics
+    assert (d.code, d.span.line, d.span.col) == ("E0003", 9, 2)
+    assert d.message == "expected `}` to close system `S` (opened at 1:1)"  # as parsed
+    assert any("membrane `m2` (opened at 5:9) is the one without its `}`" in n for n in d.notes)
