@@ -52,9 +52,11 @@ def draw_map(ax: Any, gmap: GridMap) -> None:
     """Obstacle squares (grey) and the map's outer edge on ``ax``."""
     from matplotlib.patches import Rectangle
 
-    for xmin, ymin, xmax, ymax in gmap.obstacle_boxes():
-        ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, color="0.45", lw=0))
     x0, y0, x1, y1 = gmap.bounds()
+    # One image for all obstacle cells (a patch per cell makes animations crawl).
+    rgba = np.zeros((*gmap.occupied.shape, 4))
+    rgba[gmap.occupied] = (0.45, 0.45, 0.45, 1.0)
+    ax.imshow(rgba, origin="lower", extent=(x0, x1, y0, y1), interpolation="nearest", zorder=0)
     ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="k", lw=1.0))
     for name, (i, j) in gmap.marks.items():
         x, y = gmap.to_world(i, j)
@@ -62,6 +64,11 @@ def draw_map(ax: Any, gmap: GridMap) -> None:
     ax.set_xlim(x0 - 0.5, x1 + 0.5)
     ax.set_ylim(y0 - 0.5, y1 + 0.5)
     ax.set_aspect("equal")
+
+
+def _every(n: int, most: int = 4000) -> slice:
+    """A stride that keeps at most ``most`` points of ``n`` (plots of 60 000 samples are slow)."""
+    return slice(None, None, max(1, n // most))
 
 
 _COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
@@ -83,7 +90,8 @@ def plot_map_runs(
     ref = planned.reference
     ax.plot(ref.x, ref.y, "k--", lw=1.2, label="reference")
     for c, (name, run) in zip(_COLOURS, runs.items(), strict=False):
-        ax.plot(run.col("x"), run.col("y"), "-", color=c, lw=1.1,
+        sl = _every(run.n_valid)
+        ax.plot(run.col("x")[sl], run.col("y")[sl], "-", color=c, lw=1.1,
                 label=f"{name} (ISE {run.metrics.get('ISE', math.nan):.2f})")  # fmt: skip
     x0, y0, _ = planned.start_pose
     ax.plot([x0], [y0], "ko", ms=4)
@@ -101,22 +109,30 @@ def plot_run_signals(runs: Sequence[cl.LoopRun], path: str | Path) -> str:
     fig, axes = plt.subplots(2, 3, figsize=(13, 6.5))
     ax = axes.flat
     for c, run in zip(_COLOURS, runs, strict=False):
-        t = run.t
         ref = run.reference
         n = run.n_valid
-        pos = np.hypot(run.col("x") - ref.x[:n], run.col("y") - ref.y[:n])
+        sl = _every(n)
+        t = run.t[sl]
+
+        def col(name: str, run: cl.LoopRun = run, sl: slice = sl) -> np.ndarray:
+            return run.col(name)[sl]
+
+        pos = np.hypot(run.col("x") - ref.x[:n], run.col("y") - ref.y[:n])[sl]
         lab = run.inner
         ax[0].plot(t, pos, color=c, lw=1, label=lab)
-        ax[1].plot(t, run.col("ye"), color=c, lw=1, label=f"{lab} ye")
-        ax[1].plot(t, run.col("the"), color=c, lw=0.8, ls=":", label=f"{lab} the")
-        ax[2].plot(t, run.col("v_c"), color=c, lw=0.8, ls="--", label=f"{lab} v_c")
-        ax[2].plot(t, run.col("v"), color=c, lw=1, label=f"{lab} v")
-        ax[3].plot(t, run.col("w_c"), color=c, lw=0.8, ls="--", label=f"{lab} w_c")
-        ax[3].plot(t, run.col("w"), color=c, lw=1, label=f"{lab} w")
-        ax[4].plot(t, run.col("tau_r"), color=c, lw=0.8, label=f"{lab} tau_r")
-        ax[4].plot(t, run.col("tau_l"), color=c, lw=0.8, ls=":", label=f"{lab} tau_l")
-        ax[5].plot(t, np.maximum(np.abs(run.col("a_r")), np.abs(run.col("a_l"))), color=c,
-                   lw=0.8, label=lab)  # fmt: skip
+        ax[1].plot(t, col("ye"), color=c, lw=1, label=f"{lab} ye")
+        ax[1].plot(t, col("the"), color=c, lw=0.8, ls=":", label=f"{lab} the")
+        ax[2].plot(t, col("v_c"), color=c, lw=0.8, ls="--", label=f"{lab} v_c")
+        ax[2].plot(t, col("v"), color=c, lw=1, label=f"{lab} v")
+        ax[3].plot(t, col("w_c"), color=c, lw=0.8, ls="--", label=f"{lab} w_c")
+        ax[3].plot(t, col("w"), color=c, lw=1, label=f"{lab} w")
+        ax[4].plot(t, col("tau_r"), color=c, lw=0.8, label=f"{lab} tau_r")
+        ax[4].plot(t, col("tau_l"), color=c, lw=0.8, ls=":", label=f"{lab} tau_l")
+        # The largest rim acceleration within each plotted stride, so no peak is hidden.
+        rim = np.maximum(np.abs(run.col("a_r")), np.abs(run.col("a_l")))
+        step = sl.step or 1
+        peaks = np.maximum.reduceat(rim, np.arange(0, n, step)) if n else rim
+        ax[5].plot(run.t[::step][: len(peaks)], peaks, color=c, lw=0.8, label=lab)
     titles = (
         ("position error", "|p - p_r| [m]"),
         ("posture errors", "ye [m], the [rad]"),
@@ -151,7 +167,8 @@ def plot_track(run: cl.LoopRun, path: str | Path, gmap: GridMap | None = None) -
     axp.plot(ref.x, ref.y, "r--", lw=1.2, label="reference")
     axp.plot(run.col("x"), run.col("y"), "b-", lw=1.0, label=f"robot ({run.inner})")
     axp.plot([run.initial_pose[0]], [run.initial_pose[1]], "bo", ms=4)
-    axp.set_aspect("equal", adjustable="datalim")
+    if gmap is None:  # draw_map fixed the limits and the aspect already
+        axp.set_aspect("equal", adjustable="datalim")
     axp.grid(True, lw=0.3)
     axp.legend(fontsize=8)
     axp.set_title(
@@ -159,8 +176,9 @@ def plot_track(run: cl.LoopRun, path: str | Path, gmap: GridMap | None = None) -
         f"ISE {run.metrics.get('ISE', math.nan):.3f}",
         fontsize=9,
     )
-    t = run.t
     n = run.n_valid
+    sl = _every(n)
+    t = run.t[sl]
     panels = [
         ("position error [m]", {"|p - p_r|": np.hypot(run.col("x") - ref.x[:n],
                                                       run.col("y") - ref.y[:n])}),
@@ -172,7 +190,7 @@ def plot_track(run: cl.LoopRun, path: str | Path, gmap: GridMap | None = None) -
     for idx, (ti, lines) in enumerate(panels):
         a = fig.add_subplot(gs[idx // 2, 2 + idx % 2])
         for lab, y in lines.items():
-            a.plot(t, y, "--" if lab.endswith("_c") else "-", lw=0.9, label=lab)
+            a.plot(t, y[sl], "--" if lab.endswith("_c") else "-", lw=0.9, label=lab)
         a.set_title(ti, fontsize=9)
         a.set_xlabel("t [s]")
         a.grid(True, lw=0.3)
@@ -185,8 +203,8 @@ def animate_run(
     run: cl.LoopRun,
     path: str | Path,
     gmap: GridMap | None = None,
-    fps: int = 20,
-    max_frames: int = 200,
+    fps: int = 15,
+    max_frames: int = 120,
     robot_radius: float = 0.1,
 ) -> str:
     """A GIF of the robot (disk with heading line) following the reference; needs pillow."""
@@ -201,7 +219,10 @@ def animate_run(
     fig, ax = plt.subplots(figsize=(5.5, 5.0))
     if gmap is not None:
         draw_map(ax, gmap)
-    ax.plot(ref.x, ref.y, "r--", lw=1.0)
+    sl = _every(n, 1500)  # every frame redraws the lines: keep them light
+    ax.plot(ref.x[sl], ref.y[sl], "r--", lw=1.0)
+    xs, ys = x[sl], y[sl]
+    stride = sl.step or 1
     pad = 3 * robot_radius
     if gmap is None:
         ax.set_xlim(min(x.min(), ref.x.min()) - pad, max(x.max(), ref.x.max()) + pad)
@@ -215,7 +236,8 @@ def animate_run(
     label = ax.set_title("", fontsize=9)
 
     def draw(k: int) -> tuple[Any, ...]:
-        trail.set_data(x[: k + 1], y[: k + 1])
+        m = k // stride + 1
+        trail.set_data(np.append(xs[:m], x[k]), np.append(ys[:m], y[k]))
         body.center = (x[k], y[k])
         head.set_data([x[k], x[k] + robot_radius * math.cos(th[k])],
                       [y[k], y[k] + robot_radius * math.sin(th[k])])  # fmt: skip

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from sim import closed_loop as cl
+from sim import dynamics as dyn
 from sim.maps import GridMap, MapError, load_map, resolve_map
 from sim.planner import PlanError, PlannedPath, plan
 
@@ -53,6 +54,7 @@ class Table4Result:
     paths: dict[str, PlannedPath]
     runs: dict[str, dict[str, cl.LoopRun]]
     backend: str
+    disturbance: str = "none"
 
     def table(self) -> dict[str, dict[str, dict[str, float]]]:
         """``{pair: {inner: {ISE, ITSE, final_position_error, max_position_error}}}``."""
@@ -67,6 +69,7 @@ class Table4Result:
         return {
             "map": self.gmap.name,
             "backend": self.backend,
+            "disturbance": self.disturbance,
             "paths": {
                 key: {
                     "cells": len(p.cells),
@@ -100,12 +103,15 @@ def run_table4(
     speed: float = 0.5,
     kinematic: str = "integrated",
     dt: float = 1e-3,
+    disturbance: str = "none",
+    seed: int = 0,
 ) -> Table4Result:
     """Plan every pair of the map and track it with each inner controller.
 
     Raises :class:`~sim.maps.MapError` or :class:`~sim.planner.PlanError` for a bad map.
     """
     gmap = load_map(resolve_map(str(map_path or DEFAULT_MAP)))
+    dist = dyn.disturbance_params(disturbance)
     paths: dict[str, PlannedPath] = {}
     runs: dict[str, dict[str, cl.LoopRun]] = {}
     for pair in gmap.pairs():
@@ -117,11 +123,17 @@ def run_table4(
             if backend == "mujoco":
                 from sim.mujoco_backend import run_mujoco
 
-                run = run_mujoco(pp.reference, inner, kinematic, initial_pose=pp.start_pose)
+                run = run_mujoco(
+                    pp.reference, inner, kinematic, initial_pose=pp.start_pose, dist=dist,
+                    seed=seed,
+                )  # fmt: skip
             else:
-                run = cl.run_loop(pp.reference, inner, kinematic, initial_pose=pp.start_pose)
+                run = cl.run_loop(
+                    pp.reference, inner, kinematic, initial_pose=pp.start_pose, dist=dist,
+                    seed=seed,
+                )  # fmt: skip
             runs[key][inner] = run
-    return Table4Result(gmap, paths, runs, backend)
+    return Table4Result(gmap, paths, runs, backend, disturbance)
 
 
 def _fmt(x: float) -> str:
@@ -165,7 +177,9 @@ def format_table(res: Table4Result, markdown: bool = False) -> str:
             f"{pp.reference.t[-1]:.1f} s, corner radius {pp.corner_radius:g} m, "
             f"robot start ({pp.start_pose[0]:g}, {pp.start_pose[1]:g})"
         )
-    title = f"Table 4 on map {res.gmap.name!r} ({res.backend} backend)"
+    title = (
+        f"Table 4 on map {res.gmap.name!r} ({res.backend} backend, disturbance {res.disturbance})"
+    )
     note = f"Note: {CAVEAT}."
     if markdown:
         return "\n".join([*lines, "", *[f"- {i}" for i in info], "", note])
@@ -179,7 +193,7 @@ def plot_figures(res: Table4Result, outdir: str | Path) -> list[str]:
     out = []
     outdir = Path(outdir)
     for p, by in res.runs.items():
-        tag = p.replace("->", "-")
+        tag = p.replace("->", "-") + ("" if res.disturbance == "none" else "_dist")
         out.append(
             report.plot_map_runs(
                 res.gmap, res.paths[p], by, outdir / f"fig9_{res.gmap.name}_{tag}.png",
@@ -209,6 +223,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     )  # fmt: skip
     p.add_argument("--backend", choices=("equations", "mujoco"), default="equations")
     p.add_argument("--speed", type=float, default=0.5, help="path speed in m/s (default 0.5)")
+    p.add_argument(
+        "--disturbance", choices=("none", "32"), default="none",
+        help="32: parameter variations (32), a torque pulse and sensor noise (sim.dynamics)",
+    )  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--plot", metavar="DIR", default=None, help="write Fig. 9-like PNGs into DIR")
     p.set_defaults(handler=handle)
@@ -231,7 +250,10 @@ def handle(args: argparse.Namespace) -> int:
         if not available():
             raise CliError("the mujoco backend needs the mujoco package (pip install mujoco)")
     try:
-        res = run_table4(args.map, inners, backend=args.backend, speed=args.speed)
+        res = run_table4(
+            args.map, inners, backend=args.backend, speed=args.speed,
+            disturbance=args.disturbance, seed=args.seed,
+        )  # fmt: skip
     except (MapError, PlanError) as exc:
         raise CliError(str(exc)) from None
     files = plot_figures(res, args.plot) if args.plot else []

@@ -63,6 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         help=f"override an inner-loop shaping parameter ({', '.join(cl.LOOP_NAMES)})",
     )
     g.add_argument("--animate", metavar="FILE.gif", default=None, help="write a GIF of the run")
+    g.add_argument("--frames", type=int, default=120, help="GIF frames (default 120)")
     p.set_defaults(handler=handle, _kinematic_handler=p.get_default("handler"))
 
 
@@ -150,7 +151,12 @@ def handle(args: argparse.Namespace) -> int:
     if args.animate:
         from sim import report
 
-        files.append(report.animate_run(run, args.animate, gmap, robot_radius=_radius(gmap)))
+        frames = max(2, args.frames)
+        files.append(
+            report.animate_run(
+                run, args.animate, gmap, max_frames=frames, robot_radius=_radius(gmap)
+            )
+        )
     if args.json:
         doc: dict[str, Any] = run.summary()
         doc["loop"] = {n: float(loop[i]) for i, n in enumerate(cl.LOOP_NAMES)}
