@@ -74,16 +74,19 @@ def render(d: Diagnostic, source: str | None) -> str:
     out = [f"{d.span}: {d.severity}[{d.code}]: {d.message}"]
     lines = source.splitlines() if source is not None else []
     if 1 <= d.span.line <= len(lines):
-        text = lines[d.span.line - 1].expandtabs(4)
-        gutter = str(d.span.line)
-        pad = " " * len(gutter)
+        raw = lines[d.span.line - 1]
+        text = raw.expandtabs(4)
+        # columns count characters of the raw line; tabs widen on screen, so measure the
+        # expanded prefix to put the caret under the place
+        start = len(raw[: d.span.col - 1].expandtabs(4))
         if d.span.end_line == d.span.line and d.span.end_col > d.span.col:
-            width = d.span.end_col - d.span.col
+            width = len(raw[: d.span.end_col - 1].expandtabs(4)) - start
         else:
             width = 1
-        width = max(1, min(width, len(text) - d.span.col + 2))
+        width = max(1, min(width, len(text) - start + 1))
+        gutter = str(d.span.line)
         out.append(f" {gutter} | {text}")
-        out.append(f" {pad} | {' ' * (d.span.col - 1)}{'^' * width}")
+        out.append(f" {' ' * len(gutter)} | {' ' * start}{'^' * width}")
     for note in d.notes:
         out.append(f"   = note: {note}")
     return "\n".join(out)
