@@ -28,7 +28,7 @@ def _null_sample(buf, ibuf, inputs, outputs) -> int:
     return 1
 
 
-@njit(cache=True)
+@njit(cache=False)  # takes a jitted function: numba cannot cache that across processes
 def host_loop(sample, buf, ibuf, errors: np.ndarray) -> float:
     """Feed ``errors`` (with their differences) to one controller; returns the sum of u."""
     inp = np.zeros(3)

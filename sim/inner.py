@@ -99,7 +99,7 @@ PIDMC_DEFAULTS: dict[str, float] = {
 PIDMC_STATE: tuple[str, ...] = ("u", "w1", "w2", "w3", "xl1", "xl2", "xl3", "sum")
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def pidmc_sample(buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs: np.ndarray) -> int:
     """One PIDMC sample (law (22)-(30)); see the module docstring for the exact law."""
     e = inputs[0]
@@ -179,7 +179,7 @@ def pidmc_sample(buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs:
 # --------------------------------------------------------------------------- incremental PID
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def incremental_pid_sample(
     buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs: np.ndarray
 ) -> int:
@@ -199,7 +199,7 @@ def incremental_pid_sample(
 # --------------------------------------------------------------------------- Hebb PID
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def hebb_pid_sample(
     buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs: np.ndarray
 ) -> int:
@@ -232,7 +232,7 @@ def hebb_pid_sample(
 # --------------------------------------------------------------------------- positional PID
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def positional_pid_sample(
     buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs: np.ndarray
 ) -> int:
@@ -260,7 +260,7 @@ NNSMC_GRID = 5
 _NN_OFFSET = 16  # first weight slot in buf
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def nnsmc_sample(buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs: np.ndarray) -> int:
     """RBF-network sliding-mode controller (after ref [21]); the design is in :class:`NNSMC`."""
     e = inputs[0]

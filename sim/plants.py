@@ -49,7 +49,7 @@ def step_disturbance(n: int) -> np.ndarray:
     return d
 
 
-@njit(cache=True)
+@njit(cache=False)  # takes a jitted function: numba cannot cache that across processes
 def run_delayed(
     sample,
     buf,
@@ -136,7 +136,7 @@ def lugre_params(**overrides: float) -> np.ndarray:
     return np.array([vals[k] for k in LUGRE], dtype=np.float64)
 
 
-@njit(cache=True)
+@njit(cache=False)  # takes a jitted function: numba cannot cache that across processes
 def run_lugre(
     sample,
     buf,
@@ -182,7 +182,7 @@ def robot_mass_inertia(t: float, m0: float, i0: float) -> tuple[float, float]:
     return m, inertia
 
 
-@njit(cache=True)
+@njit(cache=False)  # takes a jitted function: numba cannot cache that across processes
 def run_robot_velocity(
     sample_v,
     buf_v,

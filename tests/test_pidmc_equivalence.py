@@ -26,7 +26,7 @@ N_JIT = 1500  # samples replayed through the compiled model and the hand-written
 N_INTERP = 150  # of which the interpreter replays the first ones (it is ~1 ms per sample)
 
 
-@njit(cache=True)
+@njit(cache=False)  # takes a jitted function: numba cannot cache that across processes
 def _replay(
     sample, buf, ibuf, inputs: np.ndarray, out: np.ndarray, peak: np.ndarray, start: int
 ) -> int:
