@@ -1,0 +1,76 @@
+"""`penps graph`: the DOT drawing of the membrane tree."""
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from penps import ast
+from penps.graph import expr_text, to_dot
+from penps.syntax import parse, parse_file
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "models" / "examples"
+
+
+def test_pavel_buiu_graph_has_clusters_nodes_and_edges():
+    system, _ = parse_file(EXAMPLES / "pavel_buiu.penps")
+    dot = to_dot(system)
+    for m in ("m1", "m2", "m3"):
+        assert f'subgraph "cluster_{m}"' in dot
+    # m2 nests inside m1: its cluster opens before m1's closes
+    assert dot.index('"cluster_m2"') > dot.index('"cluster_m1"')
+    assert '"v:e_1_1" [shape=diamond' in dot
+    assert '"v:x_1_1" [shape=ellipse' in dot
+    # program 1 of m1 reads x_1_1 and x_2_1, is gated by e_1_1 and sends 1|x_1_2
+    assert '"v:x_1_1" -> "p:1";' in dot
+    assert '"v:x_2_1" -> "p:1";' in dot
+    assert '"v:e_1_1" -> "p:1" [style=dashed' in dot
+    assert '"p:1" -> "v:x_1_2" [label="1"];' in dot
+    # the parameter k is not drawn as a variable read
+    assert '"v:k"' not in dot
+
+
+def test_hostile_names_stay_inside_quotes():
+    src = "system S { membrane m { var a = 1; a -> 1|a; } }"
+    system = parse(src, "s.penps")
+    dot = to_dot(system)
+    assert dot.count("{") == dot.count("}")
+    assert "\\" not in dot.replace("\\n", "")
+
+
+def _shape(e):
+    """An expression tree without its spans, for comparing parses."""
+    if isinstance(e, ast.Num):
+        return e.value
+    if isinstance(e, ast.Name):
+        return e.name
+    if isinstance(e, ast.Unary):
+        return (e.op, _shape(e.operand))
+    if isinstance(e, ast.Binary):
+        return (e.op, _shape(e.left), _shape(e.right))
+    return (e.func, tuple(_shape(a) for a in e.args))
+
+
+@pytest.mark.parametrize(
+    "expr",
+    ["(a - b) - (a - b) * -a ^ 2 ^ b + min(a, b)", "(2 ^ a) ^ b", "-(a + b) / (a * b)", "a < b"],
+)
+def test_expr_text_reparses_to_the_same_tree(expr):
+    def prog(text):
+        src = f"system S {{ membrane m {{ var a = 1, b = 2; {text} -> 1|a; }} }}"
+        return parse(src, "s.penps").skin.programs[0].production
+
+    first = prog(expr)
+    assert _shape(prog(expr_text(first))) == _shape(first)
+
+
+@pytest.mark.skipif(shutil.which("dot") is None, reason="graphviz not installed")
+def test_graphviz_accepts_every_example(tmp_path):
+    for path in sorted(EXAMPLES.parent.rglob("*.penps")):
+        system, _ = parse_file(path)
+        out = subprocess.run(
+            ["dot", "-Tsvg"], input=to_dot(system), capture_output=True, text=True, check=False
+        )
+        assert out.returncode == 0, (path, out.stderr)
+        assert "<svg" in out.stdout
