@@ -7,10 +7,12 @@ Figures (PNG via headless matplotlib, GIF via pillow), imported lazily:
   velocities, wheel torques, for one or several runs;
 - :func:`animate_run`: a GIF of the robot (a disk with a heading mark) driving along.
 
-``penps sim all --plot DIR`` runs table1, table3, lugre, robust and table4 (each through its
-own subcommand in-process, with ``--plot DIR/<name>``), collects their printed tables and the
-PNGs they write, and writes ``DIR/report.md``. An experiment whose module is not present is
-listed as skipped, with the reason.
+``penps sim all --plot DIR`` runs table1, table3, lugre and robust (each through its own
+subcommand in-process, with ``--plot DIR/<name>``: their printed tables are the stable
+interface, whatever their run functions are called), then table4 on every shipped map (with
+and without disturbances), the full loop with every inner controller on both backends, and
+the loop benchmark; it collects tables and PNGs and writes ``DIR/report.md``. An
+experiment whose module is not present is listed as skipped, with the reason.
 """
 
 from __future__ import annotations
@@ -262,7 +264,11 @@ EXPERIMENTS: tuple[tuple[str, str, str], ...] = (
     ("lugre", "sim.lugre", "Fig. 7: servo with LuGre friction (Sec. 4.2 (2))"),
     ("robust", "sim.robust", "Fig. 8: PIDMC vs NNSMC under (32) (Sec. 4.2 (3))"),
     ("table4", "sim.table4", "Table 4, Fig. 9: planned grid paths, full loop (Sec. 4.3)"),
+    ("loop", "sim.closed_loop", "The full loop of Fig. 2 with every inner controller"),
+    ("bench", "sim.bench_loop", "Speed of the full loop (bench-loop)"),
 )
+#: Inner controllers of the full-loop section.
+LOOP_INNERS = ("pidmc", "pidmc-hand", "pid", "hebb", "nnsmc")
 
 
 def _run_command(argv: list[str]) -> tuple[int, str, str]:
@@ -273,6 +279,59 @@ def _run_command(argv: list[str]) -> tuple[int, str, str]:
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = main(argv)
     return code, out.getvalue(), err.getvalue()
+
+
+def _loop_section(sub: Path, outdir: Path) -> list[str]:
+    """Circle and figure-eight with every inner controller; MuJoCo beside the equations."""
+    from sim.mujoco_backend import available, run_mujoco
+    from sim.trajectories import circle, figure_eight
+
+    refs = [circle(10.0, 1e-3), figure_eight(T=20.0, dt=1e-3)]
+    names = [n for n in LOOP_INNERS if n != "pidmc" or "pidmc-enps" in cl.inner_names()]
+    rows = [
+        "| trajectory | inner | backend | ISE | ITSE | final err [m] | max err [m] | "
+        "max rim acc [m/s^2] | real-time factor |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    keep: list[cl.LoopRun] = []
+    for ref in refs:
+        for inner in names:
+            cl.warm_up(inner)
+            runs = [cl.run_loop(ref, inner)]
+            if inner == "pidmc-hand" and available():
+                runs.append(run_mujoco(ref, inner))
+            for run in runs:
+                m = run.metrics
+                rows.append(
+                    f"| {ref.name} | {inner} | {run.backend} | {m['ISE']:.4f} | "
+                    f"{m['ITSE']:.4f} | {m['final_position_error']:.4f} | "
+                    f"{m['max_position_error']:.3f} | {m['max_wheel_acceleration']:.2f} | "
+                    f"{run.real_time_factor:.0f} |"
+                )
+            if ref.name == "figure-eight":
+                keep.extend(runs)
+    sub.mkdir(parents=True, exist_ok=True)
+    figs = [plot_run_signals(keep, sub / "loop_figure_eight_signals.png")]
+    pidmc = next((r for r in keep if r.backend == "equations"), None)
+    if pidmc is not None:
+        figs.append(plot_track(pidmc, sub / "loop_figure_eight_track.png"))
+        figs.append(animate_run(pidmc, sub / "loop_figure_eight.gif", max_frames=80))
+    out = [
+        "Integrated kinematic law (10), Table 2 robot, dt = 1 ms, robot at rest at the "
+        "reference's start pose (NOTES.md scenarios). Inner-loop shaping: "
+        "`sim.closed_loop.DEFAULT_SHAPING`. `pidmc` is the compiled membrane model "
+        "(`models/pidmc.penps`), `pidmc-hand` the hand-written numba PIDMC (bit-identical "
+        "runs); MuJoCo runs the same jitted controller on a physics model of the robot.",
+        "",
+        *rows,
+        "",
+        "Command: `penps sim track --trajectory NAME --inner NAME [--backend mujoco] --json`",
+        "",
+    ]
+    for f in figs:
+        rel = Path(f).relative_to(outdir).as_posix()
+        out += [f"![{Path(f).stem}]({rel})", ""]
+    return out
 
 
 def run_all(outdir: str | Path, only: Sequence[str] | None = None) -> str:
@@ -306,7 +365,25 @@ def run_all(outdir: str | Path, only: Sequence[str] | None = None) -> str:
                 res = table4.run_table4(mp)
                 table4.plot_figures(res, sub)
                 sections += [f"Map `{mp.stem}`:", "", table4.format_table(res, True), ""]
-            sections += [f"Command: `penps sim table4 --map NAME --plot {sub}`", ""]
+            res = table4.run_table4(shipped_maps()[0], disturbance="32")
+            sections += [
+                f"Map `{shipped_maps()[0].stem}` with the disturbances of `sim.dynamics` "
+                "scenario 32 (I + 0.35 from 3 s, m + 1.25 for 6-9 s, a 0.05 N m torque "
+                "pulse for 10-12 s, sensor noise 0.005 m/s and 0.01 rad/s):",
+                "",
+                table4.format_table(res, True),
+                "",
+                f"Command: `penps sim table4 --map NAME [--disturbance 32] --plot {sub}`",
+                "",
+            ]
+        elif name == "loop":
+            sections += _loop_section(sub, outdir)
+        elif name == "bench":
+            from sim import bench_loop
+
+            res_b = bench_loop.run_bench(seconds=20.0, repeat=2, mujoco_seconds=3.0)
+            sections += ["Command: `penps sim bench-loop`", "", "```"]
+            sections += [bench_loop.format_bench(res_b), "```", ""]
         else:
             code, text, errs = _run_command([name, "--plot", str(sub)])
             wall = time.perf_counter() - t0
@@ -316,6 +393,8 @@ def run_all(outdir: str | Path, only: Sequence[str] | None = None) -> str:
                 continue
             text = "\n".join(ln for ln in text.splitlines() if not ln.startswith("wrote "))
             sections += ["```", text.rstrip(), "```", ""]
+        if name == "loop":
+            continue
         for png in sorted(sub.glob("*.png")):
             rel = png.relative_to(outdir)
             sections += [f"![{png.stem}]({rel.as_posix()})", ""]
