@@ -4,7 +4,8 @@ It times :func:`sim.closed_loop.simulate` (compiled beforehand) over a long circ
 each inner controller on both channels, best of ``--repeat`` runs, and prints the real-time
 factor (simulated seconds per wall second; the target with PIDMC through the membrane model
 is >= 1000) and nanoseconds per sample, with the recording of every sample on (the normal
-runs) and off (only the loop). The MuJoCo backend's factor follows when mujoco is installed.
+runs) and off (only the loop), and the cost of one controller sample alone. The MuJoCo backend's
+factor follows when mujoco is installed.
 """
 
 from __future__ import annotations
@@ -14,6 +15,9 @@ import json
 import math
 import time
 from typing import Any
+
+import numpy as np
+from numba import njit
 
 from sim import closed_loop as cl
 from sim.trajectories import circle
@@ -44,6 +48,35 @@ def time_loop(inner: str, seconds: float, repeat: int, record: bool) -> dict[str
     return out
 
 
+@njit
+def _sample_loop(n: int, sample: Any, buf: np.ndarray, ibuf: np.ndarray) -> int:
+    inp = np.zeros(3)
+    out = np.zeros(1)
+    steps = 0
+    for k in range(n):
+        # A slowly varying velocity error, like the loop's: e, (tau/dt) de, (tau/dt) dde.
+        e = 0.1 * math.sin(1e-3 * k)
+        inp[0] = e
+        inp[1] = 2e-3 * math.cos(1e-3 * k)
+        inp[2] = -2e-6 * math.sin(1e-3 * k)
+        steps += sample(buf, ibuf, inp, out)
+    return steps
+
+
+def time_sample(inner: str, n: int = 200_000) -> dict[str, float]:
+    """Cost of one controller sample alone, inside a jitted loop (best of 3)."""
+    k = cl.make_inner(inner)
+    _sample_loop(10, k.sample, k.buf, k.ibuf)
+    best = math.inf
+    steps = 0
+    for _ in range(3):
+        k.reset()
+        t0 = time.perf_counter()
+        steps = _sample_loop(n, k.sample, k.buf, k.ibuf)
+        best = min(best, time.perf_counter() - t0)
+    return {"ns_per_sample": best / n * 1e9, "steps_per_sample": steps / n}
+
+
 def time_mujoco(inner: str, seconds: float) -> dict[str, float]:
     """The MuJoCo backend's real-time factor with ``inner`` (one run after a warm-up)."""
     from sim.mujoco_backend import run_mujoco
@@ -71,6 +104,11 @@ def run_bench(
     else:
         res["pidmc_enps"] = None
         res["note"] = "the compiled membrane model (pidmc-enps) is not registered yet"
+    res["sample_only"] = {
+        name: time_sample(name)
+        for name in ("pidmc", "pidmc-hand")
+        if name in names + ["pidmc-hand"]
+    }
     res["pidmc_hand"] = time_loop("pidmc-hand", seconds, repeat, True)
     res["pidmc_hand_norecord"] = time_loop("pidmc-hand", seconds, repeat, False)
     if enps:
@@ -105,6 +143,12 @@ def format_bench(res: dict[str, Any]) -> str:
             lines.append(f"{label:34s} {'n/a':>17s}")
             continue
         lines.append(f"{label:34s} {r['real_time_factor']:17.1f} {r['ns_per_sample']:10.0f}")
+    for name, r in res.get("sample_only", {}).items():
+        label = "membrane model" if name == "pidmc" else "hand-written"
+        lines.append(
+            f"one {label} PIDMC sample alone: {r['ns_per_sample']:.0f} ns "
+            f"({r['steps_per_sample']:.0f} step(s))"
+        )
     if "enps_over_hand" in res:
         lines.append(f"membrane model / hand-written per sample: {res['enps_over_hand']:.2f}x")
     if res.get("pidmc_enps"):
