@@ -117,16 +117,19 @@ def constant_names(system: ir.IRSystem) -> tuple[list[str], list[str]]:
 
 
 class _Block:
-    """Lines of code at one indentation level, with fresh temporaries."""
+    """Straight-line code for one expression: temporaries and the domain checks it needs.
 
-    def __init__(
-        self, gen: _Gen, indent: int, fail: Callable[[int], list[str]], local: bool = False
-    ):
+    Checks are collected, not branched on: the caller folds them into one error code
+    (``max(cond_i * code_i)``, the first failing check in evaluation order wins), which
+    keeps the generated functions free of branches that numba would otherwise have to
+    put into SSA form (the cost of compiling grows with branches times reassigned names).
+    """
+
+    def __init__(self, gen: _Gen, indent: int):
         self.gen = gen
         self.indent = indent
-        self.fail = fail
-        self.local = local  # read slots and parameters from locals instead of buf
         self.lines: list[str] = []
+        self.checks: list[tuple[str, int]] = []  # (boolean expression, kind), in order
 
     def add(self, line: str, extra: int = 0) -> None:
         self.lines.append("    " * (self.indent + extra) + line)
@@ -137,10 +140,16 @@ class _Block:
         return name
 
     def check(self, condition: str, kind: int) -> None:
-        """Emit ``if condition: <fail>`` (only in checked mode)."""
-        self.add(f"if {condition}:")
-        for line in self.fail(kind):
-            self.add(line, 1)
+        if self.gen.checked:
+            self.checks.append((condition, kind))
+
+    def error_code(self) -> str | None:
+        """An int expression: 0, or 4 * rank + kind of the first failing check."""
+        if not self.checks:
+            return None
+        n = len(self.checks)
+        terms = [f"({c}) * {4 * (n - i) + k}" for i, (c, k) in enumerate(self.checks)]
+        return terms[0] if n == 1 else f"max({', '.join(terms)})"
 
     def expr(self, e: ir.IExpr) -> str:
         """Emit the statements an expression needs; return its value as an expression."""
@@ -148,12 +157,8 @@ class _Block:
         if isinstance(e, ir.Const):
             return literal(e.value)
         if isinstance(e, ir.Ref):
-            if self.local:
-                return g.slot_local(e.slot)
             return f"buf[{g.slot_names[e.slot]}]"
         if isinstance(e, ir.ParamRef):
-            if self.local:
-                return g.param_local(e.index)
             return f"buf[{g.param_names[e.index]}]"
         if isinstance(e, ir.Neg):
             return f"(-{self.expr(e.operand)})"
@@ -170,7 +175,7 @@ class _Block:
         if op in _ARITH:
             return f"({a} {_ARITH[op]} {b})"
         if op in _COMPARE:
-            return f"(1.0 if {a} {_COMPARE[op]} {b} else 0.0)"
+            return f"np.float64({a} {_COMPARE[op]} {b})"
         if op == "/":
             if not self.gen.checked:
                 return f"({a} / {b})"
@@ -183,8 +188,8 @@ class _Block:
                 return f"({a} ** {b})"
             ta = self.temp(a)
             tb = self.temp(b)
-            self.check(f"{ta} == 0.0 and {tb} < 0.0", DIVISION_KIND)
-            self.check(f"{ta} < 0.0 and {tb} != np.floor({tb})", DOMAIN_KIND)
+            self.check(f"({ta} == 0.0) & ({tb} < 0.0)", DIVISION_KIND)
+            self.check(f"({ta} < 0.0) & ({tb} != np.floor({tb}))", DOMAIN_KIND)
             return f"({ta} ** {tb})"
         raise ValueError(f"unknown operator {op!r}")
 
@@ -194,17 +199,12 @@ class _Block:
         if name in ("min", "max"):
             if len(args) < 2:
                 raise ValueError(f"{name} needs two or more arguments")
-            # left to right, keeping the first of equals: as penps.functions does
-            temps = [self.temp(a) for a in args]
-            acc = temps[0]
-            cmp = "<" if name == "min" else ">"
-            for t in temps[1:]:
-                self.add(f"if {t} {cmp} {acc}:")
-                self.add(f"{acc} = {t}", 1)
-            return acc
+            # numba's min/max fold left to right with `<` / `>` and keep the first of
+            # equals, exactly as penps.functions does (nan included)
+            return f"{name}({', '.join(args)})"
         if name == "sgn":
             t = self.temp(args[0])
-            return f"(1.0 if {t} > 0.0 else (-1.0 if {t} < 0.0 else 0.0))"
+            return f"(np.float64({t} > 0.0) - np.float64({t} < 0.0))"
         if name == "atan2":
             self._arity(name, args, 2)
             return f"math.atan2({args[0]}, {args[1]})"
@@ -243,40 +243,20 @@ class _Gen:
         self.slot_names, self.param_names = constant_names(system)
         self.counter = 0
 
-    def slot_local(self, slot: int) -> str:
-        # X_name -> x_name, SLOT_3 -> slot_3: no other local starts with x_ or slot_
-        return (
-            self.slot_names[slot].lower()
-            if self.slot_names[slot].startswith("SLOT_")
-            else ("x_" + self.slot_names[slot][2:])
-        )
-
-    def param_local(self, index: int) -> str:
-        name = self.param_names[index]
-        return name.lower() if name.startswith("PARAM_") else "p_" + name[2:]
-
     def fresh(self) -> str:
         self.counter += 1
         return f"t{self.counter}"
 
+    def value(self, e: ir.IExpr, indent: int, target: str) -> tuple[list[str], str | None]:
+        """Lines computing ``target = e`` and the error-code expression (None: no checks).
 
-def _fail_step(program: int) -> Callable[[int], list[str]]:
-    # leave the loop at once: the state locals are untouched until every production of
-    # the step is known, so they still hold the start of the failing step
-    def lines(kind: int) -> list[str]:
-        return [
-            f"err_prog = {program + 1}",
-            f"err_kind = {kind}",
-            "err_step = done + _ONE",
-            "rng = rng0",
-            "break",
-        ]
-
-    return lines
-
-
-def _fail_init(kind: int) -> list[str]:
-    return ["return 1"]
+        The finiteness of the value is the last check, as in the interpreter.
+        """
+        b = _Block(self, indent)
+        text = b.expr(e)
+        b.add(f"{target} = {text}")
+        b.check(f"not math.isfinite({target})", NONFINITE_KIND)
+        return b.lines, b.error_code()
 
 
 def generate(system: ir.IRSystem, ieee: bool = False) -> str:
@@ -356,13 +336,15 @@ def _init(gen: _Gen) -> list[str]:
     system = gen.system
     lines = [_decorator("_INIT_SIG"), "def init(buf):"]
     lines.append('    """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""')
-    for e, cname in zip(system.init, gen.slot_names, strict=True):
-        b = _Block(gen, 1, _fail_init)
-        value = b.expr(e)
-        lines += b.lines
-        lines.append(f"    buf[X0 + {cname}] = {value}")
-        if gen.checked and not (isinstance(e, ir.Const) and math.isfinite(e.value)):
-            lines.append(f"    if not math.isfinite(buf[X0 + {cname}]):")
+    for i, (e, cname) in enumerate(zip(system.init, gen.slot_names, strict=True)):
+        if isinstance(e, ir.Const) and math.isfinite(e.value):
+            lines.append(f"    buf[X0 + {cname}] = {literal(e.value)}")
+            continue
+        body, code = gen.value(e, 1, f"v{i}")
+        lines += body
+        lines.append(f"    buf[X0 + {cname}] = v{i}")
+        if code is not None:
+            lines.append(f"    if {code} != 0:")
             lines.append("        return 1")
     lines.append("    return 0")
     return lines
@@ -381,32 +363,24 @@ def _step(gen: _Gen) -> list[str]:
     def add(text: str, depth: int = 0) -> None:
         lines.append("    " * (2 + depth) + text)
 
-    # The state, parameters and workspace live in locals during the loop (registers,
-    # not memory), and go back to buf when the loop ends or fails.
-    top("# load")
-    for s in system.slots:
-        top(f"{gen.slot_local(s.index)} = buf[{sn[s.index]}]")
-    for par in system.params:
-        top(f"{gen.param_local(par.index)} = buf[{gen.param_names[par.index]}]")
-    for prg in progs:
-        top(f"w{prg.index} = buf[WORK + {prg.index}]")
+    def fail(code: str, program: int, step: str, depth: int) -> None:
+        # nothing of the state, the RNG or the counter has changed yet in this step
+        add(f"ibuf[{IB_ERROR}] = {program + 1}", depth)
+        add(f"ibuf[{IB_ERROR_STEP}] = {step}", depth)
+        add(f"ibuf[{IB_ERROR_KIND}] = {code}", depth)
+        add("return 1", depth)
+
     host = system.host
     until = host.until if host is not None else None
     if until is not None:
-        top(f"wh = buf[WORK + {len(progs)}]")
-    top(f"rng = ibuf[{IB_RNG}]")
-    top(f"done = ibuf[{IB_STEPS}]")
-    top("err_prog = 0")
-    top("err_kind = 0")
-    top("err_step = done")
-    if until is not None:
         # a sample sets the halt mode: stop after the first step at whose end the halting
-        # condition holds (evaluated here, on the locals, so a sample is one call)
+        # condition holds, so that a whole sample is one call
         top(f"halt = ibuf[{IB_HALT_MODE}] != 0")
     top("for _ in range(n):")
-    add("rng0 = rng")
-    # 1. choose
+    # 1. choose (on start-of-step values; every name is assigned once per step)
     always: set[int] = set()
+    rng = f"ibuf[{IB_RNG}]"
+    draws = 0
     for m in system.membranes:
         if not m.programs:
             continue
@@ -415,29 +389,29 @@ def _step(gen: _Gen) -> list[str]:
         if m.mode == ir.RANDOM:
             k = len(m.programs)
             r = f"r{m.index}"
-            add("rng = rng + _GAMMA")
-            add("z = (rng ^ (rng >> _S30)) * _M1")
-            add("z = (z ^ (z >> _S27)) * _M2")
-            add("z = z ^ (z >> _S31)")
-            add(f"{r} = int(np.float64(z >> _S11) * _TWO_M53 * {literal(float(k))})")
+            q = f"q{draws}"
+            draws += 1
+            add(f"{q} = {rng} + _GAMMA  # splitmix64")
+            add(f"za{m.index} = ({q} ^ ({q} >> _S30)) * _M1")
+            add(f"zb{m.index} = (za{m.index} ^ (za{m.index} >> _S27)) * _M2")
+            add(f"zc{m.index} = zb{m.index} ^ (zb{m.index} >> _S31)")
+            add(f"{r} = int(np.float64(zc{m.index} >> _S11) * _TWO_M53 * {literal(float(k))})")
+            rng = q
             for j, pi in enumerate(m.programs):
-                chosen[pi] = f"{r} == {j}"
+                chosen[pi] = f"({r} == {j})"
         for pi in m.programs:
             p = progs[pi]
             cond = chosen.get(pi, "")
             if p.enzyme is not None and p.reads:
-                g = f"g{pi}"
-                add(f"{g} = {gen.slot_local(p.reads[0])}")
-                for rslot in p.reads[1:]:
-                    add(f"if {gen.slot_local(rslot)} < {g}:")
-                    add(f"{g} = {gen.slot_local(rslot)}", 1)
-                gate = f"{gen.slot_local(p.enzyme)} > {g}"
-                cond = f"{cond} and {gate}" if cond else gate
+                reads = [f"buf[{sn[r]}]" for r in p.reads]
+                low = reads[0] if len(reads) == 1 else f"min({', '.join(reads)})"
+                gate = f"(buf[{sn[p.enzyme]}] > {low})"
+                cond = f"{cond} & {gate}" if cond else gate
             if cond:
                 add(f"a{pi} = {cond}")
             else:
                 always.add(pi)
-    # 2. produce
+    # 2. produce, in program order; the first failing check stops the step
     for p in progs:
         where = f"{p.label} at {p.span}"
         gate = "" if p.enzyme is None else f" [{system.slots[p.enzyme].name} ->]"
@@ -449,29 +423,32 @@ def _step(gen: _Gen) -> list[str]:
             add(f"f{p.index} = 0.0")
             add(f"if a{p.index}:")
             depth = 1
-        b = _Block(gen, 2 + depth, _fail_step(p.index), local=True)
-        value = b.expr(p.production)
-        lines.extend(b.lines)
-        add(f"f{p.index} = {value}", depth)
-        if gen.checked:
-            add(f"if not math.isfinite(f{p.index}):", depth)
-            for line in _fail_step(p.index)(NONFINITE_KIND):
-                add(line, depth + 1)
-    # 3. consume: each slot read by an applied program, once
+        body, code = gen.value(p.production, 2 + depth, f"f{p.index}")
+        lines.extend(body)
+        if code is not None:
+            add(f"e{p.index} = {code}", depth)
+            add(f"if e{p.index} != 0:", depth)
+            fail(f"e{p.index} % 4", p.index, f"ibuf[{IB_STEPS}] + _ONE", depth + 1)
+    # 3. consume: each slot read by an applied program, once (grouped by who reads it)
     readers: dict[int, list[int]] = {}
     for p in progs:
         for rslot in p.reads:
             readers.setdefault(rslot, []).append(p.index)
-    if readers:
-        add("# consume")
+    groups: dict[str, list[int]] = {}
     for rslot in sorted(readers):
         who = readers[rslot]
-        if any(pi in always for pi in who):
-            add(f"{gen.slot_local(rslot)} = 0.0")
-        else:
-            add(f"if {' or '.join(f'a{pi}' for pi in who)}:")
-            add(f"{gen.slot_local(rslot)} = 0.0", 1)
-    # 4. distribute
+        key = "" if any(pi in always for pi in who) else " | ".join(f"a{pi}" for pi in who)
+        groups.setdefault(key, []).append(rslot)
+    if groups:
+        add("# consume")
+    for key, slots in groups.items():
+        depth = 0
+        if key:
+            add(f"if {key}:")
+            depth = 1
+        for rslot in slots:
+            add(f"buf[{sn[rslot]}] = 0.0", depth)
+    # 4. distribute, in program order
     if progs:
         add("# distribute")
     for p in progs:
@@ -479,45 +456,26 @@ def _step(gen: _Gen) -> list[str]:
         if p.index not in always:
             add(f"if a{p.index}:")
             depth = 1
-        add(f"w{p.index} = f{p.index}", depth)
+        add(f"buf[WORK + {p.index}] = f{p.index}", depth)
         for target, wt in p.repartition:
-            add(f"{gen.slot_local(target)} += {literal(wt)} * f{p.index}", depth)
-    add("done += _ONE")
+            add(f"buf[{sn[target]}] += {literal(wt)} * f{p.index}", depth)
+    if rng != f"ibuf[{IB_RNG}]":
+        add(f"ibuf[{IB_RNG}] = {rng}")
+    add(f"ibuf[{IB_STEPS}] += _ONE")
     if until is not None:
-        assert host is not None
-        n_prog = len(progs)
-
-        def fail_until(kind: int) -> list[str]:
-            # the step itself completed: the state stays after it
-            return [f"err_prog = {n_prog + 1}", f"err_kind = {kind}", "err_step = done", "break"]
-
         add(f"# halting condition: {safe_comment(expr_text(until, system), 100)}")
         add("if halt:")
-        b = _Block(gen, 3, fail_until, local=True)
-        value = b.expr(until)
-        lines.extend(b.lines)
-        add(f"wh = {value}", 1)
-        if gen.checked:
-            add("if not math.isfinite(wh):", 1)
-            for line in fail_until(NONFINITE_KIND):
-                add(line, 2)
-        add("if wh != 0.0:", 1)
+        body, code = gen.value(until, 3, "h")
+        lines.extend(body)
+        if code is not None:
+            add("eh = " + code, 1)
+            add("if eh != 0:", 1)
+            # the step itself completed: the state stays after it
+            fail("eh % 4", len(progs), f"ibuf[{IB_STEPS}]", 2)
+        add(f"buf[WORK + {len(progs)}] = h", 1)
+        add("if h != 0.0:", 1)
         add(f"ibuf[{IB_HALTED}] = 1", 2)
-        add("break", 2)
-    top("# store")
-    for s in system.slots:
-        top(f"buf[{sn[s.index]}] = {gen.slot_local(s.index)}")
-    for p in progs:
-        top(f"buf[WORK + {p.index}] = w{p.index}")
-    if until is not None:
-        top(f"buf[WORK + {len(progs)}] = wh")
-    top(f"ibuf[{IB_RNG}] = rng")
-    top(f"ibuf[{IB_STEPS}] = done")
-    top("if err_prog != 0:")
-    top(f"    ibuf[{IB_ERROR}] = err_prog")
-    top(f"    ibuf[{IB_ERROR_STEP}] = err_step")
-    top(f"    ibuf[{IB_ERROR_KIND}] = err_kind")
-    top("    return 1")
+        add("return 0", 2)
     top("return 0")
     return lines
 

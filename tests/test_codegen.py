@@ -120,16 +120,15 @@ def hostile_model() -> ast.System:
 
 
 ALLOWED_GLOBALS = {
-    "math", "numba", "np", "init", "step", "sample", "range", "int", "abs",
+    "math", "numba", "np", "init", "step", "sample", "range", "int", "abs", "min", "max",
     "N_SLOTS", "N_PARAMS", "N_PROGRAMS", "X0", "PARAMS", "WORK", "BUF_LEN",
     "_GAMMA", "_M1", "_M2", "_S11", "_S27", "_S30", "_S31", "_ONE", "_TWO_M53", "_DEG",
     "_HALF_PI", "_INIT_SIG", "_STEP_SIG", "_SAMPLE_SIG",
-    "buf", "ibuf", "n", "inputs", "outputs", "rng", "rng0", "z", "done", "err_prog",
-    "err_kind", "err_step", "halt", "wh", "r", "k", "h", "s0", "_",
+    "buf", "ibuf", "n", "inputs", "outputs", "halt", "eh", "r", "k", "h", "s0", "_",
 }  # fmt: skip
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
-    r"|x_[A-Za-z0-9_]{1,40}|slot_\d+|p_[A-Za-z0-9_]{1,40}|param_\d+|[afgwrt]\d+)"
+    r"|[aefqrtv]\d+|z[abc]\d+)"
 )
 
 

@@ -52,8 +52,9 @@ def init(buf):
     """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""
     buf[X0 + X_e_in] = 0.0
     buf[X0 + X_u] = 0.0
-    buf[X0 + X_K] = buf[P_gain]
-    if not math.isfinite(buf[X0 + X_K]):
+    v2 = buf[P_gain]
+    buf[X0 + X_K] = v2
+    if (not math.isfinite(v2)) * 7 != 0:
         return 1
     buf[X0 + X_E_T] = 0.0
     return 0
@@ -62,129 +63,72 @@ def init(buf):
 @numba.njit(_STEP_SIG, cache=True, error_model="numpy", nogil=True)
 def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (state as at its start)."""
-    # load
-    x_e_in = buf[X_e_in]
-    x_u = buf[X_u]
-    x_K = buf[X_K]
-    x_E_T = buf[X_E_T]
-    p_gain = buf[P_gain]
-    p_lim = buf[P_lim]
-    w0 = buf[WORK + 0]
-    w1 = buf[WORK + 1]
-    w2 = buf[WORK + 2]
-    wh = buf[WORK + 3]
-    rng = ibuf[0]
-    done = ibuf[4]
-    err_prog = 0
-    err_kind = 0
-    err_step = done
     halt = ibuf[7] != 0
     for _ in range(n):
-        rng0 = rng
         # membrane ctl: enzymatic
-        g2 = x_u
-        a2 = x_E_T > g2
+        a2 = (buf[X_E_T] > buf[X_u])
         # ctl program 1 at <test>:1:5
         #   K * e_in 1.0|u
-        f0 = (x_K * x_e_in)
-        if not math.isfinite(f0):
-            err_prog = 1
-            err_kind = 3
-            err_step = done + _ONE
-            rng = rng0
-            break
+        f0 = (buf[X_K] * buf[X_e_in])
+        e0 = (not math.isfinite(f0)) * 7
+        if e0 != 0:
+            ibuf[1] = 1
+            ibuf[2] = ibuf[4] + _ONE
+            ibuf[3] = e0 % 4
+            return 1
         # ctl program 2 at <test>:1:5
         #   max(E_T, 0.0, 1.0 / (lim + 1.0)) 1.0|E_T
         t1 = 1.0
-        t2 = (p_lim + 1.0)
-        if t2 == 0.0:
-            err_prog = 2
-            err_kind = 1
-            err_step = done + _ONE
-            rng = rng0
-            break
-        t3 = x_E_T
-        t4 = 0.0
-        t5 = (t1 / t2)
-        if t4 > t3:
-            t3 = t4
-        if t5 > t3:
-            t3 = t5
-        f1 = t3
-        if not math.isfinite(f1):
-            err_prog = 2
-            err_kind = 3
-            err_step = done + _ONE
-            rng = rng0
-            break
+        t2 = (buf[P_lim] + 1.0)
+        f1 = max(buf[X_E_T], 0.0, (t1 / t2))
+        e1 = max((t2 == 0.0) * 9, (not math.isfinite(f1)) * 7)
+        if e1 != 0:
+            ibuf[1] = 2
+            ibuf[2] = ibuf[4] + _ONE
+            ibuf[3] = e1 % 4
+            return 1
         # ctl program 3 at <test>:1:5
         #   u^2.0 [E_T ->] 0.75|u + 0.25|E_T
         f2 = 0.0
         if a2:
-            t6 = x_u
-            t7 = 2.0
-            if t6 == 0.0 and t7 < 0.0:
-                err_prog = 3
-                err_kind = 1
-                err_step = done + _ONE
-                rng = rng0
-                break
-            if t6 < 0.0 and t7 != np.floor(t7):
-                err_prog = 3
-                err_kind = 2
-                err_step = done + _ONE
-                rng = rng0
-                break
-            f2 = (t6 ** t7)
-            if not math.isfinite(f2):
-                err_prog = 3
-                err_kind = 3
-                err_step = done + _ONE
-                rng = rng0
-                break
+            t3 = buf[X_u]
+            t4 = 2.0
+            f2 = (t3 ** t4)
+            e2 = max(((t3 == 0.0) & (t4 < 0.0)) * 13, ((t3 < 0.0) & (t4 != np.floor(t4))) * 10, (not math.isfinite(f2)) * 7)
+            if e2 != 0:
+                ibuf[1] = 3
+                ibuf[2] = ibuf[4] + _ONE
+                ibuf[3] = e2 % 4
+                return 1
         # consume
-        x_e_in = 0.0
+        buf[X_e_in] = 0.0
+        buf[X_K] = 0.0
+        buf[X_E_T] = 0.0
         if a2:
-            x_u = 0.0
-        x_K = 0.0
-        x_E_T = 0.0
+            buf[X_u] = 0.0
         # distribute
-        w0 = f0
-        x_u += 1.0 * f0
-        w1 = f1
-        x_E_T += 1.0 * f1
+        buf[WORK + 0] = f0
+        buf[X_u] += 1.0 * f0
+        buf[WORK + 1] = f1
+        buf[X_E_T] += 1.0 * f1
         if a2:
-            w2 = f2
-            x_u += 0.75 * f2
-            x_E_T += 0.25 * f2
-        done += _ONE
+            buf[WORK + 2] = f2
+            buf[X_u] += 0.75 * f2
+            buf[X_E_T] += 0.25 * f2
+        ibuf[4] += _ONE
         # halting condition: E_T > 0.5
         if halt:
-            wh = (1.0 if x_E_T > 0.5 else 0.0)
-            if not math.isfinite(wh):
-                err_prog = 4
-                err_kind = 3
-                err_step = done
-                break
-            if wh != 0.0:
+            h = np.float64(buf[X_E_T] > 0.5)
+            eh = (not math.isfinite(h)) * 7
+            if eh != 0:
+                ibuf[1] = 4
+                ibuf[2] = ibuf[4]
+                ibuf[3] = eh % 4
+                return 1
+            buf[WORK + 3] = h
+            if h != 0.0:
                 ibuf[6] = 1
-                break
-    # store
-    buf[X_e_in] = x_e_in
-    buf[X_u] = x_u
-    buf[X_K] = x_K
-    buf[X_E_T] = x_E_T
-    buf[WORK + 0] = w0
-    buf[WORK + 1] = w1
-    buf[WORK + 2] = w2
-    buf[WORK + 3] = wh
-    ibuf[0] = rng
-    ibuf[4] = done
-    if err_prog != 0:
-        ibuf[1] = err_prog
-        ibuf[2] = err_step
-        ibuf[3] = err_kind
-        return 1
+                return 0
     return 0
 
 

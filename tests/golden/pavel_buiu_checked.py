@@ -71,176 +71,115 @@ def init(buf):
 @numba.njit(_STEP_SIG, cache=True, error_model="numpy", nogil=True)
 def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (state as at its start)."""
-    # load
-    x_x_1_1 = buf[X_x_1_1]
-    x_x_2_1 = buf[X_x_2_1]
-    x_x_3_1 = buf[X_x_3_1]
-    x_e_1_1 = buf[X_e_1_1]
-    x_e_2_1 = buf[X_e_2_1]
-    x_x_1_2 = buf[X_x_1_2]
-    x_x_2_2 = buf[X_x_2_2]
-    x_e_1_2 = buf[X_e_1_2]
-    x_x_1_3 = buf[X_x_1_3]
-    x_x_2_3 = buf[X_x_2_3]
-    x_x_3_3 = buf[X_x_3_3]
-    w0 = buf[WORK + 0]
-    w1 = buf[WORK + 1]
-    w2 = buf[WORK + 2]
-    w3 = buf[WORK + 3]
-    w4 = buf[WORK + 4]
-    rng = ibuf[0]
-    done = ibuf[4]
-    err_prog = 0
-    err_kind = 0
-    err_step = done
     for _ in range(n):
-        rng0 = rng
         # membrane m1: enzymatic
-        g0 = x_x_1_1
-        if x_x_2_1 < g0:
-            g0 = x_x_2_1
-        a0 = x_e_1_1 > g0
-        g1 = x_x_2_1
-        if x_x_3_1 < g1:
-            g1 = x_x_3_1
-        a1 = x_e_1_1 > g1
-        g2 = x_x_1_1
-        if x_x_3_1 < g2:
-            g2 = x_x_3_1
-        a2 = x_e_2_1 > g2
+        a0 = (buf[X_e_1_1] > min(buf[X_x_1_1], buf[X_x_2_1]))
+        a1 = (buf[X_e_1_1] > min(buf[X_x_2_1], buf[X_x_3_1]))
+        a2 = (buf[X_e_2_1] > min(buf[X_x_1_1], buf[X_x_3_1]))
         # membrane m2: enzymatic
-        g3 = x_x_1_2
-        if x_x_2_2 < g3:
-            g3 = x_x_2_2
-        a3 = x_e_1_2 > g3
+        a3 = (buf[X_e_1_2] > min(buf[X_x_1_2], buf[X_x_2_2]))
         # membrane m3: random
-        rng = rng + _GAMMA
-        z = (rng ^ (rng >> _S30)) * _M1
-        z = (z ^ (z >> _S27)) * _M2
-        z = z ^ (z >> _S31)
-        r2 = int(np.float64(z >> _S11) * _TWO_M53 * 1.0)
-        a4 = r2 == 0
+        q0 = ibuf[0] + _GAMMA  # splitmix64
+        za2 = (q0 ^ (q0 >> _S30)) * _M1
+        zb2 = (za2 ^ (za2 >> _S27)) * _M2
+        zc2 = zb2 ^ (zb2 >> _S31)
+        r2 = int(np.float64(zc2 >> _S11) * _TWO_M53 * 1.0)
+        a4 = (r2 == 0)
         # m1 program 1 at <test>:5:5
         #   2.0 * x_1_1 + x_2_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.3333333333333333|x_3_1 + 0.3333333333333333|x_1_2
         f0 = 0.0
         if a0:
-            f0 = ((2.0 * x_x_1_1) + x_x_2_1)
-            if not math.isfinite(f0):
-                err_prog = 1
-                err_kind = 3
-                err_step = done + _ONE
-                rng = rng0
-                break
+            f0 = ((2.0 * buf[X_x_1_1]) + buf[X_x_2_1])
+            e0 = (not math.isfinite(f0)) * 7
+            if e0 != 0:
+                ibuf[1] = 1
+                ibuf[2] = ibuf[4] + _ONE
+                ibuf[3] = e0 % 4
+                return 1
         # m1 program 2 at <test>:6:5
         #   x_2_1 + 3.0 * x_3_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.6666666666666666|x_1_2
         f1 = 0.0
         if a1:
-            f1 = (x_x_2_1 + (3.0 * x_x_3_1))
-            if not math.isfinite(f1):
-                err_prog = 2
-                err_kind = 3
-                err_step = done + _ONE
-                rng = rng0
-                break
+            f1 = (buf[X_x_2_1] + (3.0 * buf[X_x_3_1]))
+            e1 = (not math.isfinite(f1)) * 7
+            if e1 != 0:
+                ibuf[1] = 2
+                ibuf[2] = ibuf[4] + _ONE
+                ibuf[3] = e1 % 4
+                return 1
         # m1 program 3 at <test>:7:5
         #   x_1_1 + 4.0 * x_3_1 [e_2_1 ->] 0.3333333333333333|x_1_1 + 0.6666666666666666|x_2_1
         f2 = 0.0
         if a2:
-            f2 = (x_x_1_1 + (4.0 * x_x_3_1))
-            if not math.isfinite(f2):
-                err_prog = 3
-                err_kind = 3
-                err_step = done + _ONE
-                rng = rng0
-                break
+            f2 = (buf[X_x_1_1] + (4.0 * buf[X_x_3_1]))
+            e2 = (not math.isfinite(f2)) * 7
+            if e2 != 0:
+                ibuf[1] = 3
+                ibuf[2] = ibuf[4] + _ONE
+                ibuf[3] = e2 % 4
+                return 1
         # m2 program 1 at <test>:10:5
         #   x_1_2 + x_2_2 [e_1_2 ->] 0.3333333333333333|x_1_2 + 0.3333333333333333|x_2_2 + 0.3333333333333333|x_2_1
         f3 = 0.0
         if a3:
-            f3 = (x_x_1_2 + x_x_2_2)
-            if not math.isfinite(f3):
-                err_prog = 4
-                err_kind = 3
-                err_step = done + _ONE
-                rng = rng0
-                break
+            f3 = (buf[X_x_1_2] + buf[X_x_2_2])
+            e3 = (not math.isfinite(f3)) * 7
+            if e3 != 0:
+                ibuf[1] = 4
+                ibuf[2] = ibuf[4] + _ONE
+                ibuf[3] = e3 % 4
+                return 1
         # m3 program 1 at <test>:12:5
         #   x_1_3 + x_2_3 + x_3_3 0.3333333333333333|x_1_3 + 0.3333333333333333|x_2_3 + 0.3333333333333333|x_3_3
         f4 = 0.0
         if a4:
-            f4 = ((x_x_1_3 + x_x_2_3) + x_x_3_3)
-            if not math.isfinite(f4):
-                err_prog = 5
-                err_kind = 3
-                err_step = done + _ONE
-                rng = rng0
-                break
+            f4 = ((buf[X_x_1_3] + buf[X_x_2_3]) + buf[X_x_3_3])
+            e4 = (not math.isfinite(f4)) * 7
+            if e4 != 0:
+                ibuf[1] = 5
+                ibuf[2] = ibuf[4] + _ONE
+                ibuf[3] = e4 % 4
+                return 1
         # consume
-        if a0 or a2:
-            x_x_1_1 = 0.0
-        if a0 or a1:
-            x_x_2_1 = 0.0
-        if a1 or a2:
-            x_x_3_1 = 0.0
+        if a0 | a2:
+            buf[X_x_1_1] = 0.0
+        if a0 | a1:
+            buf[X_x_2_1] = 0.0
+        if a1 | a2:
+            buf[X_x_3_1] = 0.0
         if a3:
-            x_x_1_2 = 0.0
-        if a3:
-            x_x_2_2 = 0.0
+            buf[X_x_1_2] = 0.0
+            buf[X_x_2_2] = 0.0
         if a4:
-            x_x_1_3 = 0.0
-        if a4:
-            x_x_2_3 = 0.0
-        if a4:
-            x_x_3_3 = 0.0
+            buf[X_x_1_3] = 0.0
+            buf[X_x_2_3] = 0.0
+            buf[X_x_3_3] = 0.0
         # distribute
         if a0:
-            w0 = f0
-            x_x_2_1 += 0.3333333333333333 * f0
-            x_x_3_1 += 0.3333333333333333 * f0
-            x_x_1_2 += 0.3333333333333333 * f0
+            buf[WORK + 0] = f0
+            buf[X_x_2_1] += 0.3333333333333333 * f0
+            buf[X_x_3_1] += 0.3333333333333333 * f0
+            buf[X_x_1_2] += 0.3333333333333333 * f0
         if a1:
-            w1 = f1
-            x_x_2_1 += 0.3333333333333333 * f1
-            x_x_1_2 += 0.6666666666666666 * f1
+            buf[WORK + 1] = f1
+            buf[X_x_2_1] += 0.3333333333333333 * f1
+            buf[X_x_1_2] += 0.6666666666666666 * f1
         if a2:
-            w2 = f2
-            x_x_1_1 += 0.3333333333333333 * f2
-            x_x_2_1 += 0.6666666666666666 * f2
+            buf[WORK + 2] = f2
+            buf[X_x_1_1] += 0.3333333333333333 * f2
+            buf[X_x_2_1] += 0.6666666666666666 * f2
         if a3:
-            w3 = f3
-            x_x_1_2 += 0.3333333333333333 * f3
-            x_x_2_2 += 0.3333333333333333 * f3
-            x_x_2_1 += 0.3333333333333333 * f3
+            buf[WORK + 3] = f3
+            buf[X_x_1_2] += 0.3333333333333333 * f3
+            buf[X_x_2_2] += 0.3333333333333333 * f3
+            buf[X_x_2_1] += 0.3333333333333333 * f3
         if a4:
-            w4 = f4
-            x_x_1_3 += 0.3333333333333333 * f4
-            x_x_2_3 += 0.3333333333333333 * f4
-            x_x_3_3 += 0.3333333333333333 * f4
-        done += _ONE
-    # store
-    buf[X_x_1_1] = x_x_1_1
-    buf[X_x_2_1] = x_x_2_1
-    buf[X_x_3_1] = x_x_3_1
-    buf[X_e_1_1] = x_e_1_1
-    buf[X_e_2_1] = x_e_2_1
-    buf[X_x_1_2] = x_x_1_2
-    buf[X_x_2_2] = x_x_2_2
-    buf[X_e_1_2] = x_e_1_2
-    buf[X_x_1_3] = x_x_1_3
-    buf[X_x_2_3] = x_x_2_3
-    buf[X_x_3_3] = x_x_3_3
-    buf[WORK + 0] = w0
-    buf[WORK + 1] = w1
-    buf[WORK + 2] = w2
-    buf[WORK + 3] = w3
-    buf[WORK + 4] = w4
-    ibuf[0] = rng
-    ibuf[4] = done
-    if err_prog != 0:
-        ibuf[1] = err_prog
-        ibuf[2] = err_step
-        ibuf[3] = err_kind
-        return 1
+            buf[WORK + 4] = f4
+            buf[X_x_1_3] += 0.3333333333333333 * f4
+            buf[X_x_2_3] += 0.3333333333333333 * f4
+            buf[X_x_3_3] += 0.3333333333333333 * f4
+        ibuf[0] = q0
+        ibuf[4] += _ONE
     return 0
 
 
