@@ -208,6 +208,13 @@ def run_mujoco(
     qvel = data.qvel
     ctrl = data.ctrl
     big_r = spec.big_r
+    # Compile the controller for these kernels first (on copies), so the timing is honest.
+    cl.controller_sample(
+        k, r.x[0], r.y[0], r.theta[0], r.v[0], r.w[0], r.vdot[0], kp, dt, pose.copy(), 0.0,
+        0.0, rb, lp, mem.copy(), inp_v.copy(), inp_w.copy(), o_v.copy(), o_w.copy(), iv.sample,
+        iv.buf.copy(), iv.ibuf.copy(), slots_v, iw.sample, iw.buf.copy(), iw.ibuf.copy(),
+        slots_w, io.copy(),
+    )  # fmt: skip
     t0 = time.perf_counter()
     v_prev = 0.0
     w_prev = 0.0
@@ -257,8 +264,7 @@ def run_mujoco(
             out[kk - 1, cl.C_AR] = ((v - v_prev) + big_r * (w - w_prev)) / dt
             out[kk - 1, cl.C_AL] = ((v - v_prev) - big_r * (w - w_prev)) / dt
         v_prev, w_prev = v, w
-        for _ in range(substeps):
-            mujoco.mj_step(model, data)
+        mujoco.mj_step(model, data, substeps)
         if not math.isfinite(qpos[0]):
             status, n_valid = cl.NON_FINITE, kk + 1
             break
