@@ -257,7 +257,7 @@ def positional_pid_sample(
 
 #: RBF centres of the NNSMC network: a 5 x 5 grid over (e/e_ref, de_dt/de_ref) in [-2, 2]^2.
 NNSMC_GRID = 5
-_NN_OFFSET = 16  # first weight slot in buf
+_NN_OFFSET = 13  # first weight slot in buf (after 11 params, u and the integral)
 
 
 @njit(cache=True, error_model="numpy")
@@ -495,8 +495,8 @@ class NNSMC(InnerController):
         "de_ref": 2.0,
         "u_max": math.inf,
     }
-    # u, integral, (3 spare), then the network weights
-    N_STATE = _NN_OFFSET - 11 + NNSMC_GRID * NNSMC_GRID
+    STATE_NAMES = ("u", "integral")  # then the network weights
+    N_STATE = 2 + NNSMC_GRID * NNSMC_GRID
     OUT_REL = 0
     _SAMPLE = nnsmc_sample
 
