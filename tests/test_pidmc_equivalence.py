@@ -181,3 +181,21 @@ def test_random_parameters_and_sequences(
 ) -> None:
     assume(all(math.isfinite(v) for v in params.values()))
     _check(params, _error_sequence(params, seed, amp, noise))
+
+
+def test_parameters_change_without_recompiling() -> None:
+    """Model parameters are runtime values: one compiled module serves every parameter set."""
+    seq = _error_sequence({}, seed=1, amp=2.5, noise=0.05, require=_require)[:500]
+    model = PIDMCEnps()
+    module = model.system.module
+    params: dict[str, float] = {}
+    for change in ({"zones": 0.0}, {"sgn_mode": 1.0, "sgn_gain": 4.0, "K": 0.03}):
+        for name, value in change.items():
+            model.system.params[name] = value
+        params.update(change)
+        model.reset()
+        hand = PIDMC(**params)
+        u = np.array([model.sample(*row) for row in seq])
+        v = np.array([hand.sample(*row) for row in seq])
+        _assert_close(u, v, f"after setting {params}")
+        assert model.system.module is module
