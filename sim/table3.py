@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim import metrics
-from sim.inner import HebbPID, IncrementalPID, PIDMCEnps
+from sim.inner import PIDMC, HebbPID, IncrementalPID, PIDMCEnps
 from sim.plants import run_delayed, step_disturbance
 
 TS = 1e-3
@@ -110,7 +110,16 @@ def run_table3(
     return table, runs
 
 
-def format_table(table: dict[str, dict[str, float]]) -> str:
+def handwritten_agrees(pidmc_params: dict[str, float] | None, runs: dict) -> bool:
+    """Whether the hand-written PIDMC gives the membrane model's u(k) on both tests (1e-12)."""
+    for test in ("step", "sawtooth"):
+        hand = run_test(PIDMC(**(pidmc_params or {})), test)
+        if not np.allclose(hand.u, runs["pidmc"][test].u, rtol=1e-12, atol=0.0):
+            return False
+    return True
+
+
+def format_table(table: dict[str, dict[str, float]], agrees: bool | None = None) -> str:
     """Ours beside the paper's, with the differences explained."""
     lines = [
         "Table 3 (sums over samples, t = k ts in s; ISE/ITSE: step, IAE/ITAE: sawtooth)",
@@ -121,13 +130,16 @@ def format_table(table: dict[str, dict[str, float]]) -> str:
         row = table[name]
         cells = "".join(f"{row[m]:>9.2f} / {PAPER[name][m]:<6.2f}" for m in METRICS)
         lines.append(f"{LABELS[name]:<16}{cells}")
-    lines.append(
-        "integral forms (x ts): "
-        + "; ".join(
-            f"{n}: " + ", ".join(f"{m} {table[n][m + '_integral']:.4g}" for m in METRICS)
-            for n in CONTROLLERS
+    lines.append("integral forms (the sums times ts = 1 ms):")
+    for name in CONTROLLERS:
+        row = table[name]
+        cells = "".join(f"{row[m + '_integral']:>18.5g}" for m in METRICS)
+        lines.append(f"{LABELS[name]:<16}{cells}")
+    if agrees is not None:
+        lines.append(
+            "PIDMC ran through the compiled membrane model; the hand-written numba PIDMC gives "
+            + ("the same u(k) (1e-12)." if agrees else "DIFFERENT u(k): please report this.")
         )
-    )
     order_ours = sorted(CONTROLLERS, key=lambda n: table[n]["ISE"])
     lines += [
         "Differences from the paper: the plant is not given there; ours is NOTES.md's classic",
@@ -216,7 +228,7 @@ def handle(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(table, indent=2))
     else:
-        print(format_table(table))
+        print(format_table(table, handwritten_agrees(params, runs)))
     if args.plot:
         try:
             for path in plot_figures(runs, args.plot):
