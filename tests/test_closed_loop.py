@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from numba import njit
 
 from sim import closed_loop as cl
@@ -119,3 +121,22 @@ def test_loop_params_and_names() -> None:
     with pytest.raises(ValueError, match="unknown inner controller 'foo'"):
         cl.make_inner("foo")
     assert set(REQUIRED) - {"pidmc-hand"} <= set(cl.inner_names())
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    x0=st.floats(-2.0, 2.0),
+    y0=st.floats(-2.0, 2.0),
+    th0=st.floats(-math.pi, math.pi),
+    torque=st.floats(-0.3, 0.3),
+)
+def test_rim_limit_holds_from_any_start(x0: float, y0: float, th0: float, torque: float) -> None:
+    # Random starts and a random torque pulse on the right wheel (3 to 4 s).
+    dist = dyn.disturbance_params(t_d0=3.0, t_d1=4.0, d_r=torque)
+    run = cl.run_loop(_CIRCLE6, "hebb", initial_pose=(x0, y0, th0), dist=dist)
+    assert run.ok
+    rims = np.maximum(np.abs(run.col("a_r")), np.abs(run.col("a_l")))
+    assert rims.max() <= 10.0 * (1 + 1e-12)
+
+
+_CIRCLE6 = circle(6.0, 1e-3)
