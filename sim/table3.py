@@ -119,7 +119,18 @@ def handwritten_agrees(pidmc_params: dict[str, float] | None, runs: dict) -> boo
     return True
 
 
-def format_table(table: dict[str, dict[str, float]], agrees: bool | None = None) -> str:
+def pidmc_variant(params: dict[str, float]) -> dict[str, float]:
+    """Table 3's metrics of the membrane PIDMC with other parameters (e.g. zones off)."""
+    step = run_test(PIDMCEnps(**params), "step")
+    saw = run_test(PIDMCEnps(**params), "sawtooth")
+    return table_metrics(step, saw)
+
+
+def format_table(
+    table: dict[str, dict[str, float]],
+    agrees: bool | None = None,
+    zones_off: dict[str, float] | None = None,
+) -> str:
     """Ours beside the paper's, with the differences explained."""
     lines = [
         "Table 3 (sums over samples, t = k ts in s; ISE/ITSE: step, IAE/ITAE: sawtooth)",
@@ -130,6 +141,9 @@ def format_table(table: dict[str, dict[str, float]], agrees: bool | None = None)
         row = table[name]
         cells = "".join(f"{row[m]:>9.2f} / {PAPER[name][m]:<6.2f}" for m in METRICS)
         lines.append(f"{LABELS[name]:<16}{cells}")
+    if zones_off is not None:
+        cells = "".join(f"{zones_off[m]:>9.2f}{'':9}" for m in METRICS)
+        lines.append(f"{'PIDMC zones off':<16}{cells}(effect of the zones (30))")
     lines.append("integral forms (the sums times ts = 1 ms):")
     for name in CONTROLLERS:
         row = table[name]
@@ -228,7 +242,8 @@ def handle(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(table, indent=2))
     else:
-        print(format_table(table, handwritten_agrees(params, runs)))
+        off = None if params.get("zones") == 0.0 else pidmc_variant({**params, "zones": 0.0})
+        print(format_table(table, handwritten_agrees(params, runs), off))
     if args.plot:
         try:
             for path in plot_figures(runs, args.plot):
