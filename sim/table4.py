@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ from sim import closed_loop as cl
 from sim import dynamics as dyn
 from sim.maps import GridMap, MapError, load_map, resolve_map
 from sim.planner import PlanError, PlannedPath, plan
+from sim.track import run_kinematic
 
 #: The paper's Table 4 (controller -> pair -> (ISE, ITSE)); "hebb" is the controller of [5,48].
 PAPER_TABLE4: dict[str, dict[str, tuple[float, float]]] = {
@@ -55,6 +56,8 @@ class Table4Result:
     runs: dict[str, dict[str, cl.LoopRun]]
     backend: str
     disturbance: str = "none"
+    #: ISE/ITSE of the kinematic model alone on each pair (commands applied as velocities).
+    ideal: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def table(self) -> dict[str, dict[str, dict[str, float]]]:
         """``{pair: {inner: {ISE, ITSE, final_position_error, max_position_error}}}``."""
@@ -82,6 +85,7 @@ class Table4Result:
                 for key, p in self.paths.items()
             },
             "results": self.table(),
+            "kinematic_only": self.ideal,
             "paper": {
                 inner: {pair: {"ISE": v[0], "ITSE": v[1]} for pair, v in by.items()}
                 for inner, by in PAPER_TABLE4.items()
@@ -114,11 +118,17 @@ def run_table4(
     dist = dyn.disturbance_params(disturbance)
     paths: dict[str, PlannedPath] = {}
     runs: dict[str, dict[str, cl.LoopRun]] = {}
+    ideal: dict[str, dict[str, float]] = {}
     for pair in gmap.pairs():
         key = pair_key(pair)
         pp = plan(gmap, pair, speed=speed, dt=dt)
         paths[key] = pp
         runs[key] = {}
+        kin = run_kinematic(pp.reference, kinematic, initial_pose=pp.start_pose)
+        ideal[key] = {
+            "ISE": kin.metrics["ise_integral"],
+            "ITSE": kin.metrics["itse_integral"],
+        }
         for inner in inners:
             if backend == "mujoco":
                 from sim.mujoco_backend import run_mujoco
@@ -133,7 +143,7 @@ def run_table4(
                     seed=seed,
                 )  # fmt: skip
             runs[key][inner] = run
-    return Table4Result(gmap, paths, runs, backend, disturbance)
+    return Table4Result(gmap, paths, runs, backend, disturbance, ideal)
 
 
 def _fmt(x: float) -> str:
@@ -155,6 +165,11 @@ def format_table(res: Table4Result, markdown: bool = False) -> str:
             paper = PAPER_TABLE4.get(inner, {}).get(p)
             row += [_fmt(m["ISE"]), _fmt(m["ITSE"]), _fmt(m["final_position_error"])]
             row += [f"{paper[0]:.2f}", f"{paper[1]:.2f}"] if paper else ["-", "-"]
+        rows.append(row)
+    if res.ideal:
+        row = ["(kinematic model only, no dynamics)"]
+        for p in pairs:
+            row += [_fmt(res.ideal[p]["ISE"]), _fmt(res.ideal[p]["ITSE"]), "-", "-", "-"]
         rows.append(row)
     lines = []
     if markdown:
