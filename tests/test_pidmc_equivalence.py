@@ -199,3 +199,27 @@ def test_parameters_change_without_recompiling() -> None:
         v = np.array([hand.sample(*row) for row in seq])
         _assert_close(u, v, f"after setting {params}")
         assert model.system.module is module
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    params=_params,
+    seed=st.integers(0, 2**31 - 1),
+    amp=st.floats(0.01, 2.0),
+    kind=st.sampled_from(["noise", "walk", "steps"]),
+)
+def test_random_open_loop_sequences(
+    params: dict[str, float], seed: int, amp: float, kind: str
+) -> None:
+    """Errors that no loop produced: white noise, a random walk, random steps."""
+    rng = np.random.default_rng(seed)
+    n = N_JIT
+    if kind == "noise":
+        e = amp * rng.standard_normal(n)
+    elif kind == "walk":
+        e = amp * np.cumsum(rng.standard_normal(n)) / np.sqrt(n)
+    else:
+        e = np.repeat(rng.uniform(-amp, amp, n // 50 + 1), 50)[:n]
+    de = np.diff(e, prepend=0.0)
+    seq = np.ascontiguousarray(np.stack([e, de, np.diff(de, prepend=0.0)], axis=1))
+    _check(params, seq)
