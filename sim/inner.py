@@ -528,17 +528,21 @@ class PIDMCEnps:
 
     @property
     def out_slot(self) -> int:
+        """The index of u (the variable ``Ucur``) in ``buf``."""
         return self.system.index("Ucur")
 
     @property
     def kernel(self) -> tuple[Any, np.ndarray, np.ndarray]:
+        """``(sample, buf, ibuf)`` of the compiled system, for a host's jitted loop."""
         k = self.system.kernel
         return (k.sample, k.buf, k.ibuf)
 
     def reset(self) -> None:
+        """Initial values from the (current) parameters, counters cleared."""
         self.system.reset()
 
     def sample(self, e: float, de: float, dde: float) -> float:
+        """One host sample from Python; raises PenpsRuntimeError naming the program."""
         self._in[0] = e
         self._in[1] = de
         self._in[2] = dde
@@ -546,6 +550,7 @@ class PIDMCEnps:
 
     @property
     def weights(self) -> tuple[float, float, float]:
+        """The current (w_1, w_2, w_3) = (P, I, D) weights of the membrane."""
         s = self.system
         return (s["w_1"], s["w_2"], s["w_3"])
 
