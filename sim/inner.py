@@ -548,11 +548,29 @@ class PIDMCEnps:
         self._in[2] = dde
         return float(self.system.sample(self._in)[0])
 
+    def failure_message(self) -> str:
+        """After a kernel call returned -1: the membrane's account (program, step, values)."""
+        try:
+            # the runtime re-runs the failing step in the interpreter to name the fault
+            self.system._raise_runtime_error()
+        except Exception as exc:  # PenpsRuntimeError, or anything the re-run raised
+            return str(exc)
+        return "runtime error (no details recorded)"
+
     @property
     def weights(self) -> tuple[float, float, float]:
         """The current (w_1, w_2, w_3) = (P, I, D) weights of the membrane."""
         s = self.system
         return (s["w_1"], s["w_2"], s["w_3"])
+
+
+def failure_text(ctl: Any) -> str:
+    """Why a controller's kernel returned -1, as one line (details where the controller has
+    them, e.g. the membrane model's program and values)."""
+    explain = getattr(ctl, "failure_message", None)
+    if explain is None:
+        return f"{getattr(ctl, 'NAME', 'controller')}: non-finite control value"
+    return " ".join(explain().split())
 
 
 def pidmc_model_path() -> str:

@@ -20,7 +20,7 @@ import os
 
 import numpy as np
 
-from sim.inner import PIDMCEnps, PositionalPID
+from sim.inner import PIDMCEnps, PositionalPID, failure_text
 from sim.plants import lugre_params, run_lugre
 
 TS = 1e-3
@@ -54,7 +54,7 @@ def run_servo(ctl, in_scale: np.ndarray) -> dict[str, np.ndarray]:
     fn, buf, ibuf = ctl.kernel
     failed = run_lugre(fn, buf, ibuf, ref, TS, SUBSTEPS, lugre_params(), in_scale, th, v, u)
     if failed:
-        raise RuntimeError(f"the controller failed at sample {failed - 1}")
+        raise RuntimeError(f"the controller failed at sample {failed - 1}: {failure_text(ctl)}")
     ref_v = 0.05 * 2.0 * np.pi * np.cos(2.0 * np.pi * t)
     return {"t": t, "ref": ref, "ref_v": ref_v, "theta": th, "v": v, "u": u, "e": ref - th}
 
@@ -93,11 +93,13 @@ def format_table(table: dict[str, dict[str, float]]) -> str:
             f"{label:<22}{r['max_error']:>10.4f}{r['rms_error']:>10.4f}"
             f"{r['max_speed_error']:>10.4f}{r['rms_speed_error']:>10.4f}"
         )
+    ratio = table["pidmc"]["rms_error"] / table["pid"]["rms_error"]
     lines += [
         "Paper (Fig. 7, no numbers): PID shows dead zone and flat tops, PIDMC tracks closely.",
-        "Here PIDMC stays close to the PID it starts from: the normalisation (29) keeps its total",
-        "gain at K = 36 whatever the weights learn, and friction needs more gain, not another",
-        "split of the same gain; with the learning off it equals the PID to rounding.",
+        f"Here PIDMC's RMS angle error is {ratio:.2f}x the PID's. With the default settings it",
+        "stays close to the PID it starts from: the normalisation (29) keeps its total gain at K",
+        "whatever the weights learn, and friction needs more gain, not another split of the",
+        "same gain; with the learning off (zeta = 0) it equals the PID to rounding.",
     ]
     return "\n".join(lines)
 

@@ -25,7 +25,7 @@ import os
 
 import numpy as np
 
-from sim.inner import NNSMC, PIDMCEnps
+from sim.inner import NNSMC, PIDMCEnps, failure_text
 from sim.plants import ROBOT, run_robot_velocity
 
 TS = 1e-3
@@ -68,7 +68,9 @@ def run_pair(cv, cw, in_scale: np.ndarray, vary: bool = True) -> dict[str, np.nd
     fw, bw, iw = cw.kernel
     failed = run_robot_velocity(fv, bv, iv, fw, bw, iw, ref, ref, TS, geom, in_scale, vary, out)
     if failed:
-        raise RuntimeError(f"a controller failed at sample {failed - 1}")
+        which = [c for c in (cv, cw) if getattr(c, "system", None) is not None and c.system.ibuf[1]]
+        why = "; ".join(failure_text(c) for c in which) or "a non-finite control value"
+        raise RuntimeError(f"a controller failed at sample {failed - 1}: {why}")
     return {
         "t": t,
         "ref": ref,

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim import metrics
-from sim.inner import PIDMC, HebbPID, IncrementalPID, PIDMCEnps
+from sim.inner import PIDMC, HebbPID, IncrementalPID, PIDMCEnps, failure_text
 from sim.plants import run_delayed, step_disturbance
 
 TS = 1e-3
@@ -79,7 +79,9 @@ def run_test(ctl, test: str) -> Response:
     fn, buf, ibuf = ctl.kernel
     failed = run_delayed(fn, buf, ibuf, r, d, y, u, e, np.ones(3))
     if failed:
-        raise RuntimeError(f"the controller failed at sample {failed - 1} of the {test} test")
+        raise RuntimeError(
+            f"the controller failed at sample {failed - 1} of the {test} test: {failure_text(ctl)}"
+        )
     return Response(np.arange(n) * TS, r, y, u, e)
 
 
