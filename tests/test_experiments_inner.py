@@ -74,3 +74,9 @@ def test_bench_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert out["steps_per_sample"] == 4
     assert out["outputs_identical"] is True
     assert main(["bench", "--samples", "0"]) == 2
+
+
+def test_membrane_runtime_error_names_the_program(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["table3", "--pidmc-param", "emax=0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "pidmc.penps:" in err and "division by zero" in err and "\n" not in err
