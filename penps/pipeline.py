@@ -59,13 +59,13 @@ def diagnose(
     text: str, filename: str, format: str = "penps"
 ) -> tuple[ast.System | None, list[Diagnostic]]:
     """Parse and check: the AST (None if it does not parse) and every diagnostic, sorted."""
-    from . import check
+    from .check import check as run_checks
 
     try:
         system = parse(text, filename, format)
     except CompileError as e:
         return None, sorted(e.diagnostics, key=sort_key)
-    return system, sorted(check.check(system), key=sort_key)
+    return system, sorted(run_checks(system), key=sort_key)
 
 
 @dataclass(frozen=True)
