@@ -15,6 +15,7 @@ import importlib.util
 import os
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 from types import ModuleType
 
@@ -63,9 +64,32 @@ def _write_atomically(path: Path, text: str) -> None:
         raise
 
 
+def _fallback_dir() -> Path:
+    uid = os.getuid() if hasattr(os, "getuid") else 0
+    return Path(tempfile.gettempdir()) / f"penps-cache-{uid}"
+
+
 def write_module(text: str) -> Path:
-    """Make sure the cache holds this module's text; return its path."""
+    """Make sure the cache holds this module's text; return its path.
+
+    If the cache folder cannot be written (a read-only home, say), a folder in the
+    system's temporary directory is used instead, with a warning.
+    """
     path = module_path(text)
+    try:
+        return _ensure(path, text)
+    except OSError as e:
+        fallback = _fallback_dir() / path.name
+        warnings.warn(
+            f"penps: cannot write the cache {path.parent} ({e.strerror or e}); "
+            f"using {fallback.parent}",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return _ensure(fallback, text)
+
+
+def _ensure(path: Path, text: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
         current = path.read_text(encoding="utf-8")

@@ -82,3 +82,13 @@ def test_second_process_loads_machine_code_from_cache(cache) -> None:
     assert second.returncode == 0, second.stderr
     hits, misses = map(int, second.stdout.split())
     assert hits == 3 and misses == 0
+
+
+def test_unwritable_cache_falls_back_to_temp(tmp_path, monkeypatch) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("PENPS_CACHE", str(blocker / "cache"))  # cannot be created
+    monkeypatch.setattr(jit, "_fallback_dir", lambda: tmp_path / "fallback")
+    with pytest.warns(RuntimeWarning, match="cannot write the cache"):
+        path = jit.write_module("# fallback\n")
+    assert path.parent == tmp_path / "fallback" and path.read_text() == "# fallback\n"
