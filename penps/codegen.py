@@ -38,6 +38,7 @@ from .interp import (
     SPLITMIX_M1,
     SPLITMIX_M2,
     Layout,
+    params_read,
 )
 from .lower import expr_text
 
@@ -125,9 +126,10 @@ class _Block:
     put into SSA form (the cost of compiling grows with branches times reassigned names).
     """
 
-    def __init__(self, gen: _Gen, indent: int):
+    def __init__(self, gen: _Gen, indent: int, local: bool = False):
         self.gen = gen
         self.indent = indent
+        self.local = local  # read slots and parameters from the step's locals s<i>, p<i>
         self.lines: list[str] = []
         self.checks: list[tuple[str, int]] = []  # (boolean expression, kind), in order
 
@@ -143,13 +145,20 @@ class _Block:
         if self.gen.checked:
             self.checks.append((condition, kind))
 
-    def error_code(self) -> str | None:
-        """An int expression: 0, or 4 * rank + kind of the first failing check."""
+    def error_test(self, var: str) -> tuple[list[str], str, str] | None:
+        """How to test for an error: (statements, condition, kind), or None (no checks).
+
+        One check is tested directly; several are folded into ``var``, an int that is 0
+        or 4 * rank + kind of the first failing check (``max(cond_i * code_i)``).
+        """
         if not self.checks:
             return None
+        if len(self.checks) == 1:
+            cond, kind = self.checks[0]
+            return [], cond, str(kind)
         n = len(self.checks)
         terms = [f"({c}) * {4 * (n - i) + k}" for i, (c, k) in enumerate(self.checks)]
-        return terms[0] if n == 1 else f"max({', '.join(terms)})"
+        return [f"{var} = max({', '.join(terms)})"], f"{var} != 0", f"{var} % 4"
 
     def expr(self, e: ir.IExpr) -> str:
         """Emit the statements an expression needs; return its value as an expression."""
@@ -157,9 +166,9 @@ class _Block:
         if isinstance(e, ir.Const):
             return literal(e.value)
         if isinstance(e, ir.Ref):
-            return f"buf[{g.slot_names[e.slot]}]"
+            return f"s{e.slot}" if self.local else f"buf[{g.slot_names[e.slot]}]"
         if isinstance(e, ir.ParamRef):
-            return f"buf[{g.param_names[e.index]}]"
+            return f"p{e.index}" if self.local else f"buf[{g.param_names[e.index]}]"
         if isinstance(e, ir.Neg):
             return f"(-{self.expr(e.operand)})"
         if isinstance(e, ir.Bin):
@@ -247,16 +256,18 @@ class _Gen:
         self.counter += 1
         return f"t{self.counter}"
 
-    def value(self, e: ir.IExpr, indent: int, target: str) -> tuple[list[str], str | None]:
-        """Lines computing ``target = e`` and the error-code expression (None: no checks).
+    def value(
+        self, e: ir.IExpr, indent: int, target: str, code_var: str, local: bool = False
+    ) -> tuple[list[str], tuple[list[str], str, str] | None]:
+        """Lines computing ``target = e`` and the error test (see ``_Block.error_test``).
 
         The finiteness of the value is the last check, as in the interpreter.
         """
-        b = _Block(self, indent)
+        b = _Block(self, indent, local)
         text = b.expr(e)
         b.add(f"{target} = {text}")
         b.check(f"not math.isfinite({target})", NONFINITE_KIND)
-        return b.lines, b.error_code()
+        return b.lines, b.error_test(code_var)
 
 
 def generate(system: ir.IRSystem, ieee: bool = False) -> str:
@@ -311,11 +322,15 @@ def generate(system: ir.IRSystem, ieee: bool = False) -> str:
     w("")
     w("_INIT_SIG = numba.int64(numba.float64[::1])")
     w("_STEP_SIG = numba.int64(numba.float64[::1], numba.uint64[::1], numba.int64)")
+    w("_FAIL_SIG = numba.int64(numba.uint64[::1], numba.int64, numba.int64, numba.int64)")
     w(
         "_SAMPLE_SIG = numba.int64(\n"
         "    numba.float64[::1], numba.uint64[::1], numba.float64[::1], numba.float64[::1]\n"
         ")"
     )
+    w("")
+    w("")
+    out += _fail_helper()
     w("")
     w("")
     out += _init(gen)
@@ -332,6 +347,18 @@ def _decorator(sig: str) -> str:
     return f'@numba.njit({sig}, cache=True, error_model="numpy", nogil=True)'
 
 
+def _fail_helper() -> list[str]:
+    return [
+        _decorator("_FAIL_SIG"),
+        "def _fail(ibuf, which, kind, offset):",
+        '    """Record a runtime error: ibuf[1] = which, [2] = the step, [3] = kind; 1."""',
+        f"    ibuf[{IB_ERROR}] = which",
+        f"    ibuf[{IB_ERROR_STEP}] = ibuf[{IB_STEPS}] + np.uint64(offset)",
+        f"    ibuf[{IB_ERROR_KIND}] = kind",
+        "    return 1",
+    ]
+
+
 def _init(gen: _Gen) -> list[str]:
     system = gen.system
     lines = [_decorator("_INIT_SIG"), "def init(buf):"]
@@ -340,11 +367,13 @@ def _init(gen: _Gen) -> list[str]:
         if isinstance(e, ir.Const) and math.isfinite(e.value):
             lines.append(f"    buf[X0 + {cname}] = {literal(e.value)}")
             continue
-        body, code = gen.value(e, 1, f"v{i}")
+        body, test = gen.value(e, 1, f"v{i}", f"e{i}")
         lines += body
         lines.append(f"    buf[X0 + {cname}] = v{i}")
-        if code is not None:
-            lines.append(f"    if {code} != 0:")
+        if test is not None:
+            pre, cond, _ = test
+            lines += [f"    {line}" for line in pre]
+            lines.append(f"    if {cond}:")
             lines.append("        return 1")
     lines.append("    return 0")
     return lines
@@ -363,12 +392,10 @@ def _step(gen: _Gen) -> list[str]:
     def add(text: str, depth: int = 0) -> None:
         lines.append("    " * (2 + depth) + text)
 
-    def fail(code: str, program: int, step: str, depth: int) -> None:
-        # nothing of the state, the RNG or the counter has changed yet in this step
-        add(f"ibuf[{IB_ERROR}] = {program + 1}", depth)
-        add(f"ibuf[{IB_ERROR_STEP}] = {step}", depth)
-        add(f"ibuf[{IB_ERROR_KIND}] = {code}", depth)
-        add("return 1", depth)
+    def fail(kind: str, program: int, offset: int, depth: int) -> None:
+        # a failing program has changed nothing of the state, the RNG or the counter yet;
+        # the step of the error is ibuf[4] + offset
+        add(f"return _fail(ibuf, {program + 1}, {kind}, {offset})", depth)
 
     host = system.host
     until = host.until if host is not None else None
@@ -376,7 +403,20 @@ def _step(gen: _Gen) -> list[str]:
         # a sample sets the halt mode: stop after the first step at whose end the halting
         # condition holds, so that a whole sample is one call
         top(f"halt = ibuf[{IB_HALT_MODE}] != 0")
+    # The start-of-step values that programs read are loaded once per step into s<i>
+    # (parameters once per call into p<i>): fewer array accesses for numba to lower.
+    read_slots: set[int] = set()
+    read_params: set[int] = set()
+    for prg in progs:
+        read_slots.update(prg.reads)
+        read_params.update(params_read(prg.production))
+        if prg.enzyme is not None and prg.reads:
+            read_slots.add(prg.enzyme)
+    for i in sorted(read_params):
+        top(f"p{i} = buf[{gen.param_names[i]}]")
     top("for _ in range(n):")
+    for i in sorted(read_slots):
+        add(f"s{i} = buf[{sn[i]}]")
     # 1. choose (on start-of-step values; every name is assigned once per step)
     always: set[int] = set()
     rng = f"ibuf[{IB_RNG}]"
@@ -403,9 +443,9 @@ def _step(gen: _Gen) -> list[str]:
             p = progs[pi]
             cond = chosen.get(pi, "")
             if p.enzyme is not None and p.reads:
-                reads = [f"buf[{sn[r]}]" for r in p.reads]
+                reads = [f"s{r}" for r in p.reads]
                 low = reads[0] if len(reads) == 1 else f"min({', '.join(reads)})"
-                gate = f"(buf[{sn[p.enzyme]}] > {low})"
+                gate = f"(s{p.enzyme} > {low})"
                 cond = f"{cond} & {gate}" if cond else gate
             if cond:
                 add(f"a{pi} = {cond}")
@@ -423,12 +463,14 @@ def _step(gen: _Gen) -> list[str]:
             add(f"f{p.index} = 0.0")
             add(f"if a{p.index}:")
             depth = 1
-        body, code = gen.value(p.production, 2 + depth, f"f{p.index}")
+        body, test = gen.value(p.production, 2 + depth, f"f{p.index}", f"e{p.index}", True)
         lines.extend(body)
-        if code is not None:
-            add(f"e{p.index} = {code}", depth)
-            add(f"if e{p.index} != 0:", depth)
-            fail(f"e{p.index} % 4", p.index, f"ibuf[{IB_STEPS}] + _ONE", depth + 1)
+        if test is not None:
+            pre, cond, kind = test
+            for line in pre:
+                add(line, depth)
+            add(f"if {cond}:", depth)
+            fail(kind, p.index, 1, depth + 1)
     # 3. consume: each slot read by an applied program, once (grouped by who reads it)
     readers: dict[int, list[int]] = {}
     for p in progs:
@@ -465,13 +507,14 @@ def _step(gen: _Gen) -> list[str]:
     if until is not None:
         add(f"# halting condition: {safe_comment(expr_text(until, system), 100)}")
         add("if halt:")
-        body, code = gen.value(until, 3, "h")
+        body, test = gen.value(until, 3, "h", "eh")
         lines.extend(body)
-        if code is not None:
-            add("eh = " + code, 1)
-            add("if eh != 0:", 1)
-            # the step itself completed: the state stays after it
-            fail("eh % 4", len(progs), f"ibuf[{IB_STEPS}]", 2)
+        if test is not None:
+            pre, cond, kind = test
+            for line in pre:
+                add(line, 1)
+            add(f"if {cond}:", 1)
+            fail(kind, len(progs), 0, 2)  # the step completed: the state stays after it
         add(f"buf[WORK + {len(progs)}] = h", 1)
         add("if h != 0.0:", 1)
         add(f"ibuf[{IB_HALTED}] = 1", 2)

@@ -123,12 +123,13 @@ ALLOWED_GLOBALS = {
     "math", "numba", "np", "init", "step", "sample", "range", "int", "abs", "min", "max",
     "N_SLOTS", "N_PARAMS", "N_PROGRAMS", "X0", "PARAMS", "WORK", "BUF_LEN",
     "_GAMMA", "_M1", "_M2", "_S11", "_S27", "_S30", "_S31", "_ONE", "_TWO_M53", "_DEG",
-    "_HALF_PI", "_INIT_SIG", "_STEP_SIG", "_SAMPLE_SIG",
+    "_HALF_PI", "_INIT_SIG", "_STEP_SIG", "_SAMPLE_SIG", "_FAIL_SIG", "_fail", "which",
+    "kind", "offset",
     "buf", "ibuf", "n", "inputs", "outputs", "halt", "eh", "r", "k", "h", "s0", "_",
 }  # fmt: skip
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
-    r"|[aefqrtv]\d+|z[abc]\d+)"
+    r"|[aefpqrstv]\d+|z[abc]\d+)"
 )
 
 
@@ -146,7 +147,7 @@ def test_hostile_names_cannot_inject_code() -> None:
             base = node.value
             assert isinstance(base, pyast.Attribute | pyast.Name)
         if isinstance(node, pyast.Constant) and isinstance(node.value, str):
-            docstring = ("Compiled ENPS", "Compute the", "Run n", "One host")
+            docstring = ("Compiled ENPS", "Compute the", "Run n", "One host", "Record a runtime")
             assert node.value == "numpy" or node.value.startswith(docstring)  # error_model
     # comments stay on their line and are plain ASCII
     for tok in tokenize.generate_tokens(io.StringIO(text).readline):

@@ -42,9 +42,19 @@ _HALF_PI = math.pi / 2.0
 
 _INIT_SIG = numba.int64(numba.float64[::1])
 _STEP_SIG = numba.int64(numba.float64[::1], numba.uint64[::1], numba.int64)
+_FAIL_SIG = numba.int64(numba.uint64[::1], numba.int64, numba.int64, numba.int64)
 _SAMPLE_SIG = numba.int64(
     numba.float64[::1], numba.uint64[::1], numba.float64[::1], numba.float64[::1]
 )
+
+
+@numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True)
+def _fail(ibuf, which, kind, offset):
+    """Record a runtime error: ibuf[1] = which, [2] = the step, [3] = kind; 1."""
+    ibuf[1] = which
+    ibuf[2] = ibuf[4] + np.uint64(offset)
+    ibuf[3] = kind
+    return 1
 
 
 @numba.njit(_INIT_SIG, cache=True, error_model="numpy", nogil=True)
@@ -54,7 +64,7 @@ def init(buf):
     buf[X0 + X_u] = 0.0
     v2 = buf[P_gain]
     buf[X0 + X_K] = v2
-    if (not math.isfinite(v2)) * 7 != 0:
+    if not math.isfinite(v2):
         return 1
     buf[X0 + X_E_T] = 0.0
     return 0
@@ -64,42 +74,37 @@ def init(buf):
 def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (state as at its start)."""
     halt = ibuf[7] != 0
+    p1 = buf[P_lim]
     for _ in range(n):
+        s0 = buf[X_e_in]
+        s1 = buf[X_u]
+        s2 = buf[X_K]
+        s3 = buf[X_E_T]
         # membrane ctl: enzymatic
-        a2 = (buf[X_E_T] > buf[X_u])
+        a2 = (s3 > s1)
         # ctl program 1 at <test>:1:5
         #   K * e_in 1.0|u
-        f0 = (buf[X_K] * buf[X_e_in])
-        e0 = (not math.isfinite(f0)) * 7
-        if e0 != 0:
-            ibuf[1] = 1
-            ibuf[2] = ibuf[4] + _ONE
-            ibuf[3] = e0 % 4
-            return 1
+        f0 = (s2 * s0)
+        if not math.isfinite(f0):
+            return _fail(ibuf, 1, 3, 1)
         # ctl program 2 at <test>:1:5
         #   max(E_T, 0.0, 1.0 / (lim + 1.0)) 1.0|E_T
         t1 = 1.0
-        t2 = (buf[P_lim] + 1.0)
-        f1 = max(buf[X_E_T], 0.0, (t1 / t2))
+        t2 = (p1 + 1.0)
+        f1 = max(s3, 0.0, (t1 / t2))
         e1 = max((t2 == 0.0) * 9, (not math.isfinite(f1)) * 7)
         if e1 != 0:
-            ibuf[1] = 2
-            ibuf[2] = ibuf[4] + _ONE
-            ibuf[3] = e1 % 4
-            return 1
+            return _fail(ibuf, 2, e1 % 4, 1)
         # ctl program 3 at <test>:1:5
         #   u^2.0 [E_T ->] 0.75|u + 0.25|E_T
         f2 = 0.0
         if a2:
-            t3 = buf[X_u]
+            t3 = s1
             t4 = 2.0
             f2 = (t3 ** t4)
             e2 = max(((t3 == 0.0) & (t4 < 0.0)) * 13, ((t3 < 0.0) & (t4 != np.floor(t4))) * 10, (not math.isfinite(f2)) * 7)
             if e2 != 0:
-                ibuf[1] = 3
-                ibuf[2] = ibuf[4] + _ONE
-                ibuf[3] = e2 % 4
-                return 1
+                return _fail(ibuf, 3, e2 % 4, 1)
         # consume
         buf[X_e_in] = 0.0
         buf[X_K] = 0.0
@@ -119,12 +124,8 @@ def step(buf, ibuf, n):
         # halting condition: E_T > 0.5
         if halt:
             h = np.float64(buf[X_E_T] > 0.5)
-            eh = (not math.isfinite(h)) * 7
-            if eh != 0:
-                ibuf[1] = 4
-                ibuf[2] = ibuf[4]
-                ibuf[3] = eh % 4
-                return 1
+            if not math.isfinite(h):
+                return _fail(ibuf, 4, 3, 0)
             buf[WORK + 3] = h
             if h != 0.0:
                 ibuf[6] = 1

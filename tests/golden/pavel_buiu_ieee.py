@@ -46,9 +46,19 @@ _HALF_PI = math.pi / 2.0
 
 _INIT_SIG = numba.int64(numba.float64[::1])
 _STEP_SIG = numba.int64(numba.float64[::1], numba.uint64[::1], numba.int64)
+_FAIL_SIG = numba.int64(numba.uint64[::1], numba.int64, numba.int64, numba.int64)
 _SAMPLE_SIG = numba.int64(
     numba.float64[::1], numba.uint64[::1], numba.float64[::1], numba.float64[::1]
 )
+
+
+@numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True)
+def _fail(ibuf, which, kind, offset):
+    """Record a runtime error: ibuf[1] = which, [2] = the step, [3] = kind; 1."""
+    ibuf[1] = which
+    ibuf[2] = ibuf[4] + np.uint64(offset)
+    ibuf[3] = kind
+    return 1
 
 
 @numba.njit(_INIT_SIG, cache=True, error_model="numpy", nogil=True)
@@ -72,12 +82,23 @@ def init(buf):
 def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (state as at its start)."""
     for _ in range(n):
+        s0 = buf[X_x_1_1]
+        s1 = buf[X_x_2_1]
+        s2 = buf[X_x_3_1]
+        s3 = buf[X_e_1_1]
+        s4 = buf[X_e_2_1]
+        s5 = buf[X_x_1_2]
+        s6 = buf[X_x_2_2]
+        s7 = buf[X_e_1_2]
+        s8 = buf[X_x_1_3]
+        s9 = buf[X_x_2_3]
+        s10 = buf[X_x_3_3]
         # membrane m1: enzymatic
-        a0 = (buf[X_e_1_1] > min(buf[X_x_1_1], buf[X_x_2_1]))
-        a1 = (buf[X_e_1_1] > min(buf[X_x_2_1], buf[X_x_3_1]))
-        a2 = (buf[X_e_2_1] > min(buf[X_x_1_1], buf[X_x_3_1]))
+        a0 = (s3 > min(s0, s1))
+        a1 = (s3 > min(s1, s2))
+        a2 = (s4 > min(s0, s2))
         # membrane m2: enzymatic
-        a3 = (buf[X_e_1_2] > min(buf[X_x_1_2], buf[X_x_2_2]))
+        a3 = (s7 > min(s5, s6))
         # membrane m3: random
         q0 = ibuf[0] + _GAMMA  # splitmix64
         za2 = (q0 ^ (q0 >> _S30)) * _M1
@@ -89,27 +110,27 @@ def step(buf, ibuf, n):
         #   2.0 * x_1_1 + x_2_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.3333333333333333|x_3_1 + 0.3333333333333333|x_1_2
         f0 = 0.0
         if a0:
-            f0 = ((2.0 * buf[X_x_1_1]) + buf[X_x_2_1])
+            f0 = ((2.0 * s0) + s1)
         # m1 program 2 at <test>:6:5
         #   x_2_1 + 3.0 * x_3_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.6666666666666666|x_1_2
         f1 = 0.0
         if a1:
-            f1 = (buf[X_x_2_1] + (3.0 * buf[X_x_3_1]))
+            f1 = (s1 + (3.0 * s2))
         # m1 program 3 at <test>:7:5
         #   x_1_1 + 4.0 * x_3_1 [e_2_1 ->] 0.3333333333333333|x_1_1 + 0.6666666666666666|x_2_1
         f2 = 0.0
         if a2:
-            f2 = (buf[X_x_1_1] + (4.0 * buf[X_x_3_1]))
+            f2 = (s0 + (4.0 * s2))
         # m2 program 1 at <test>:10:5
         #   x_1_2 + x_2_2 [e_1_2 ->] 0.3333333333333333|x_1_2 + 0.3333333333333333|x_2_2 + 0.3333333333333333|x_2_1
         f3 = 0.0
         if a3:
-            f3 = (buf[X_x_1_2] + buf[X_x_2_2])
+            f3 = (s5 + s6)
         # m3 program 1 at <test>:12:5
         #   x_1_3 + x_2_3 + x_3_3 0.3333333333333333|x_1_3 + 0.3333333333333333|x_2_3 + 0.3333333333333333|x_3_3
         f4 = 0.0
         if a4:
-            f4 = ((buf[X_x_1_3] + buf[X_x_2_3]) + buf[X_x_3_3])
+            f4 = ((s8 + s9) + s10)
         # consume
         if a0 | a2:
             buf[X_x_1_1] = 0.0
