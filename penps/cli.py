@@ -288,6 +288,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         "speedup": interp_ns / jit_ns if jit_ns > 0 else math.inf,
         "steps_per_call": min(clean, cap),
     }
+    if model.ir.host is not None:
+        per_sample = _sample_cost(jit_sys)
+        if per_sample is not None:
+            result["jit_ns_per_sample"], result["steps_per_sample"] = per_sample
     if args.json:
         print(json.dumps(result, indent=2))
     else:
@@ -301,7 +305,47 @@ def cmd_bench(args: argparse.Namespace) -> int:
             f"{result['steps_per_call']} steps)"
         )
         print(f"speedup      {result['speedup']:12.0f}x")
+        if "jit_ns_per_sample" in result:
+            print(
+                f"sample       {result['jit_ns_per_sample']:12.1f} ns/sample (from a jitted "
+                f"host loop, {result['steps_per_sample']:.2f} steps per sample)"
+            )
     return 0
+
+
+def _sample_cost(system: Any, n: int = 20000) -> tuple[float, float] | None:
+    """ns per host sample and steps per sample, from a jitted loop like a simulator's
+    (inputs: a fixed pseudo-random sequence of small values); None if the model fails."""
+    import numba
+    import numpy as np
+
+    n_out = max(1, len(system.outputs))
+
+    @numba.njit
+    def loop(sample: Any, buf: Any, ibuf: Any, inputs: Any, n: int) -> int:
+        out = np.zeros(n_out)
+        steps = 0
+        for k in range(n):
+            r = sample(buf, ibuf, inputs[k % inputs.shape[0]], out)
+            if r < 0:
+                return -1
+            steps += r
+        return steps
+
+    n_in = len(system.inputs)
+    inputs = np.random.default_rng(0).normal(scale=0.1, size=(64, n_in))
+    k = system.kernel
+    system.reset()
+    if loop(k.sample, k.buf, k.ibuf, inputs, 10) < 0:  # compiles the loop, too
+        return None
+    system.reset()
+    t0 = time.perf_counter()
+    steps = loop(k.sample, k.buf, k.ibuf, inputs, n)
+    dt = time.perf_counter() - t0
+    system.reset()
+    if steps < 0:
+        return None
+    return dt / n * 1e9, steps / n
 
 
 def cmd_graph(args: argparse.Namespace) -> int:

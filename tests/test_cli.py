@@ -151,6 +151,12 @@ def test_bench_json(capsys) -> None:
     assert data["model"] == PB
     assert data["interp_ns_per_step"] > data["jit_ns_per_step"] > 0
     assert data["speedup"] == pytest.approx(data["interp_ns_per_step"] / data["jit_ns_per_step"])
+    assert "jit_ns_per_sample" not in data  # no host interface
+
+
+def test_bench_host_model_reports_sample_cost(capsys) -> None:
+    code, out, _ = run(capsys, "bench", CTL)
+    assert code == 0 and "ns/sample" in out and "speedup" in out
 
 
 def test_graph(capsys) -> None:
