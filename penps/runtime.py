@@ -285,6 +285,30 @@ class System:
         span = self.ir.programs[which].span if 0 <= which < len(self.ir.programs) else None
         raise PenpsRuntimeError(kind, KIND_TEXT.get(kind, "error"), where, span, step, ())
 
+    @property
+    def failed(self) -> bool:
+        """Whether a runtime error has been recorded in ``ibuf`` since the last reset."""
+        return int(self.ibuf[IB_ERROR]) != 0
+
+    def check_error(self) -> None:
+        """Raise the recorded runtime error, if any, as a detailed :class:`PenpsRuntimeError`.
+
+        For hosts that call :attr:`kernel` functions themselves: after ``sample`` returned -1
+        or ``step`` returned 1, this names the program, its source place, the step and the
+        values it read. Does nothing when no error is recorded (``ibuf[1] == 0``); the record
+        stays until :meth:`reset`.
+        """
+        if self.failed:
+            self._raise_runtime_error()
+
+    def error_message(self) -> str | None:
+        """The message of the recorded runtime error (see :meth:`check_error`), or None."""
+        try:
+            self.check_error()
+        except PenpsRuntimeError as exc:
+            return str(exc)
+        return None
+
     def step(self, n: int = 1) -> None:
         """Run ``n`` steps (raises PenpsRuntimeError; the state is then as at the start of
         the failing step)."""

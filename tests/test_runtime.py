@@ -173,3 +173,33 @@ def test_kernel_step_and_init_from_njit() -> None:
 def test_unknown_engine() -> None:
     with pytest.raises(ValueError, match="unknown engine"):
         System(lower(pavel_buiu(), "", "<t>"), "gpu")
+
+
+def _failing_system(engine: str) -> System:
+    """sqrt(x) -> out with x = -4: the first step fails."""
+    from penps.pipeline import load_text
+
+    text = (
+        "system Bad {\n    membrane m {\n        var x = -4, out = 0;\n"
+        "        sqrt(x) -> 1|out;\n    }\n}\n"
+    )
+    return System(load_text(text, "bad.penps").ir, engine)
+
+
+def test_check_error_after_a_kernel_call() -> None:
+    from penps.interp import PenpsRuntimeError
+
+    s = _failing_system("jit")
+    assert not s.failed and s.error_message() is None
+    s.check_error()  # nothing recorded: no exception
+    k = s.kernel
+    assert k.step(k.buf, k.ibuf, 3) == 1  # the kernel only returns a code
+    assert s.failed
+    with pytest.raises(PenpsRuntimeError) as info:
+        s.check_error()
+    text = str(info.value)
+    assert text.startswith("bad.penps:4:9: runtime error:") and "sqrt" in text
+    assert "x=-4.0" in text and "at step 1" in text
+    assert s.error_message() == text
+    s.reset()
+    assert not s.failed and s.error_message() is None
