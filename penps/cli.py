@@ -3,7 +3,7 @@
     penps check FILE...                       diagnostics only (exit 0 clean/warnings, 1 errors)
     penps compile FILE [--emit ast|ir|python] [-o OUT]   (no --emit: build the jit cache)
     penps run FILE --steps N [--engine interp|jit] [--seed S] [--set NAME=VALUE ...]
-              [--csv OUT] [--ieee]
+              [--csv OUT [--force]] [--ieee]
     penps bench FILE [--json]
     penps graph FILE
     penps convert FILE [-o OUT] [--to penps|pep]
@@ -74,13 +74,19 @@ def _write_out(out: str | None, text: str, force: bool) -> None:
     if out is None or out == "-":
         sys.stdout.write(text)
         return
-    if os.path.exists(out) and not force:
-        raise _Fail(f"{out}: exists; not overwriting it (use --force)")
+    _refuse_overwrite(out, force)
     try:
         with open(out, "w", encoding="utf-8") as f:
             f.write(text)
     except OSError as e:
         raise _Fail(f"{out}: {e.strerror or e}") from None
+
+
+def _refuse_overwrite(out: str, force: bool) -> None:
+    """A user's existing regular file is only replaced with --force; devices and pipes
+    (``/dev/null``, ``/dev/stdout``, a FIFO) are written as asked."""
+    if os.path.isfile(out) and not force:
+        raise _Fail(f"{out}: exists; not overwriting it (use --force)")
 
 
 def _parse_sets(items: Sequence[str]) -> dict[str, float]:
@@ -218,6 +224,8 @@ def cmd_compile(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from .interp import PenpsRuntimeError
 
+    if args.csv not in (None, "-"):
+        _refuse_overwrite(args.csv, args.force)  # before the run, not after it
     model = _load(args.file, args.format, _parse_sets(args.set or []))
     system = model.compile(engine=args.engine, seed=args.seed, ieee=args.ieee)
     rows = [system.state.copy()]
@@ -407,6 +415,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0, metavar="S")
     c.add_argument("--set", action="append", metavar="NAME=VALUE", help="set a parameter")
     c.add_argument("--csv", metavar="OUT", help="write the trace as CSV ('-' for stdout)")
+    c.add_argument("--force", action="store_true", help="overwrite the CSV file if it exists")
     c.add_argument("--ieee", action="store_true", help="let inf/nan propagate")
     c.set_defaults(handler=cmd_run)
 

@@ -52,6 +52,21 @@ def test_unknown_extension_and_bad_format(capsys, tmp_path) -> None:
     assert code == 2 and len(err.strip().splitlines()) == 1
 
 
+def test_run_csv_does_not_overwrite_a_file_without_force(capsys, tmp_path) -> None:
+    target = tmp_path / "mine.csv"
+    target.write_text("precious\n")
+    code, _, err = run(capsys, "run", PB, "--steps", "2", "--csv", str(target))
+    assert code == 2 and "--force" in err and len(err.strip().splitlines()) == 1
+    assert target.read_text() == "precious\n"
+    code, _, _ = run(capsys, "run", PB, "--steps", "2", "--csv", str(target), "--force")
+    assert code == 0 and target.read_text().startswith("step,x_1_1,")
+
+
+def test_output_to_a_device_needs_no_force(capsys) -> None:
+    assert run(capsys, "run", PB, "--steps", "1", "--csv", os.devnull)[0] == 0
+    assert run(capsys, "graph", PB, "-o", os.devnull)[0] == 0
+
+
 def test_run_table_and_csv(capsys, tmp_path) -> None:
     code, out, _ = run(capsys, "run", PB, "--steps", "2")
     assert code == 0
