@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.shipped import shipped_path
+
 #: The characters a grid row may contain, and what they mean.
 CELL_CHARS = {
     "#": "obstacle",
@@ -242,8 +244,8 @@ def load_map(path: str | Path) -> GridMap:
     return parse_map(text, str(p))
 
 
-#: The folder of the shipped maps (repo checkout: models/maps/).
-MAPS_DIR = Path(__file__).resolve().parent.parent / "models" / "maps"
+#: The folder of the shipped maps (``models/maps/``, package data ``penps_models``).
+MAPS_DIR = shipped_path("maps")
 
 
 def shipped_maps() -> list[Path]:
