@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from sim.inner import PIDMC, PIDMCEnps
+from sim.kernels import SampleKernel, specialise
 
 
 @njit(cache=True)
@@ -28,9 +29,13 @@ def _null_sample(buf, ibuf, inputs, outputs) -> int:
     return 1
 
 
-@njit(cache=False)  # takes a jitted function: numba cannot cache that across processes
-def host_loop(sample, buf, ibuf, errors: np.ndarray) -> float:
+def host_loop(sample, buf: np.ndarray, ibuf: np.ndarray, errors: np.ndarray) -> float:
     """Feed ``errors`` (with their differences) to one controller; returns the sum of u."""
+    return float(specialise(_host_loop, {"sample": sample})(sample, buf, ibuf, errors))
+
+
+@njit(cache=True, inline="always")  # specialised per controller (sim.kernels.specialise)
+def _host_loop(sample, buf, ibuf, errors):
     inp = np.zeros(3)
     out = np.zeros(1)
     acc = 0.0
@@ -74,8 +79,8 @@ def run_bench(samples: int = 200_000, interp_samples: int = 300, repeat: int = 5
     hand = PIDMC()
     null_buf, null_ibuf = np.zeros(1), np.zeros(8, dtype=np.uint64)
 
-    def timed(ctl_kernel, reset):
-        fn, buf, ibuf = ctl_kernel
+    def timed(kernel, reset):
+        fn, buf, ibuf = kernel.sample, kernel.buf, kernel.ibuf
         host_loop(fn, buf, ibuf, errors[:10])  # compile outside the timing
 
         def go():
@@ -84,16 +89,17 @@ def run_bench(samples: int = 200_000, interp_samples: int = 300, repeat: int = 5
 
         return _best_ns(go, repeat, samples)
 
-    null_ns = timed((_null_sample, null_buf, null_ibuf), lambda: None)
+    null_ns = timed(SampleKernel(_null_sample, null_buf, null_ibuf), lambda: None)
     enps_ns = timed(enps.kernel, enps.reset)
     hand_ns = timed(hand.kernel, hand.reset)
     steps = int(enps.system.last_steps)
     # the same inputs give the same outputs (a cheap guard that the figures compare like with like)
     enps.reset()
     hand.reset()
-    fe, be, ie = enps.kernel
-    fh, bh, ih = hand.kernel
-    same = host_loop(fe, be, ie, errors[:5000]) == host_loop(fh, bh, ih, errors[:5000])
+    ke, kh = enps.kernel, hand.kernel
+    same = host_loop(ke.sample, ke.buf, ke.ibuf, errors[:5000]) == host_loop(
+        kh.sample, kh.buf, kh.ibuf, errors[:5000]
+    )
 
     interp = PIDMCEnps(engine="interp")
     rows = np.stack([errors, np.diff(errors, prepend=0.0), np.zeros(samples)], axis=1)

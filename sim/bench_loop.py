@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from sim import closed_loop as cl
+from sim.kernels import specialise
 from sim.trajectories import circle
 
 
@@ -48,7 +49,7 @@ def time_loop(inner: str, seconds: float, repeat: int, record: bool) -> dict[str
     return out
 
 
-@njit
+@njit(cache=True, inline="always")  # specialised per controller (sim.kernels.specialise)
 def _sample_loop(n: int, sample: Any, buf: np.ndarray, ibuf: np.ndarray) -> int:
     inp = np.zeros(3)
     out = np.zeros(1)
@@ -66,13 +67,14 @@ def _sample_loop(n: int, sample: Any, buf: np.ndarray, ibuf: np.ndarray) -> int:
 def time_sample(inner: str, n: int = 200_000) -> dict[str, float]:
     """Cost of one controller sample alone, inside a jitted loop (best of 3)."""
     k = cl.make_inner(inner)
-    _sample_loop(10, k.sample, k.buf, k.ibuf)
+    loop = specialise(_sample_loop, {"sample": k.sample})
+    loop(10, k.sample, k.buf, k.ibuf)
     best = math.inf
     steps = 0
     for _ in range(3):
         k.reset()
         t0 = time.perf_counter()
-        steps = _sample_loop(n, k.sample, k.buf, k.ibuf)
+        steps = loop(n, k.sample, k.buf, k.ibuf)
         best = min(best, time.perf_counter() - t0)
     return {"ns_per_sample": best / n * 1e9, "steps_per_sample": steps / n}
 

@@ -58,6 +58,7 @@ from numba import njit
 
 from sim import dynamics as dyn
 from sim import kinematic_control as kc
+from sim.kernels import first_class, specialise
 from sim.kinematics import posture_error, unicycle_step
 from sim.trajectories import Reference
 
@@ -178,7 +179,9 @@ N_MEM = 6
 N_IO = 11
 
 
-@njit(inline="always")  # inlined: a call would pay reference counting on its 13 arrays
+# Inlined: a call would pay reference counting on its 13 arrays. Cached: the sample functions
+# come in as first-class functions (sim.kernels), whose type is the same in every process.
+@njit(cache=True, inline="always")
 def controller_sample(
     kind: int,
     xr: float,
@@ -279,9 +282,10 @@ def controller_sample(
     return OK
 
 
-# No cache=True: the sample functions' dispatcher types differ per process, so numba would add
-# a cache entry per run without ever reusing one.
-@njit
+# Cached and inlined: run_loop runs it through sim.kernels.specialise, which compiles it with
+# the two sample functions as direct calls into a module of the disk cache; called as it is, it
+# takes first-class functions (one fixed type, so its cache serves every later process).
+@njit(cache=True, inline="always")
 def simulate(
     kind: int,
     xr: np.ndarray,
@@ -311,8 +315,9 @@ def simulate(
 ) -> int:
     """Run the closed loop (equations backend) over every reference sample.
 
-    ``state0 = [x, y, theta, v, w]``. ``sample_v``/``sample_w`` are jitted kernel samples
-    (the same function may serve both, with different buffers). ``slots_v``/``slots_w`` (int64
+    ``state0 = [x, y, theta, v, w]``. ``sample_v``/``sample_w`` are kernel samples as
+    first-class functions (:func:`sim.kernels.first_class`; the same function may serve both,
+    with different buffers). ``slots_v``/``slots_w`` (int64
     arrays, maybe empty) index the buffer slots where a controller keeps its last output.
     Rows of ``out`` (shape (n, :data:`N_COLS`)) are written when ``record``; otherwise only
     row 0 is overwritten (for benchmarks). ``status[0]`` receives a status code and
@@ -398,7 +403,8 @@ def simulate(
 class InnerKernel:
     """One inner controller instance as the loop needs it.
 
-    ``sample`` is a jitted ``(buf, ibuf, inputs, outputs) -> int64``; ``reset`` restores its
+    ``sample`` is a jitted ``(buf, ibuf, inputs, outputs) -> int64``, kept as a first-class
+    function (:func:`sim.kernels.first_class`, applied here); ``reset`` restores its
     initial state; ``out_slot`` is the index in ``buf`` of its stored last output (-1: none),
     ``sync_slots`` further slots that hold a copy of it (the membrane model keeps u(k-1) in
     ``sg`` too, for the sign of (27)); the anti-windup clamp writes all of them.
@@ -412,6 +418,9 @@ class InnerKernel:
     out_slot: int = -1
     owner: Any = None  # the object that owns the buffers (kept alive)
     sync_slots: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        self.sample = first_class(self.sample)
 
     @property
     def slots(self) -> np.ndarray:
@@ -459,16 +468,16 @@ def make_inner(name: str, **params: float) -> InnerKernel:
         raise ValueError(f"unknown inner controller {name!r} (known: {known})")
     merged = {**DEFAULT_INNER_PARAMS.get(key, {}), **params}
     obj = registry[key](**merged)
-    return _adapt(name, obj)
+    return adapt(name, obj)
 
 
-def _adapt(name: str, obj: Any) -> InnerKernel:
-    """Adapter from a controller object of :mod:`sim.inner` (or a compiled System)."""
+def adapt(name: str, obj: Any) -> InnerKernel:
+    """An :class:`InnerKernel` for a controller object of :mod:`sim.inner` or a compiled
+    :class:`penps.runtime.System` (engine "jit"): anything with ``kernel`` (fields ``sample``,
+    ``buf``, ``ibuf``) and ``reset()``. ``out_slot``, where the object has one, is the slot
+    the anti-windup clamp writes; a bare System has none (-1)."""
     kernel = obj.kernel
-    sample, buf, ibuf = kernel[0], kernel[1], kernel[2]
-    if not callable(sample):  # a compiled System's kernel may be ((sample, step), buf, ibuf)
-        sample = sample[0]
-    slot = int(getattr(obj, "output_slot", getattr(obj, "out_slot", -1)))
+    slot = int(getattr(obj, "out_slot", -1))
     sync: tuple[int, ...] = ()
     system = getattr(obj, "system", None)
     if system is not None:  # the compiled membrane model: u(k-1) also lives in `sg`
@@ -476,7 +485,7 @@ def _adapt(name: str, obj: Any) -> InnerKernel:
             sync = (int(system.index("sg")),)
         except (KeyError, ValueError, AttributeError):
             sync = ()
-    return InnerKernel(name, sample, buf, ibuf, obj.reset, slot, obj, sync)
+    return InnerKernel(name, kernel.sample, kernel.buf, kernel.ibuf, obj.reset, slot, obj, sync)
 
 
 # --------------------------------------------------------------------------- shaping defaults
@@ -675,7 +684,7 @@ def run_loop(
         record, status,
     )  # fmt: skip
     t0 = time.perf_counter()
-    n_valid = simulate(*args)
+    n_valid = specialise(simulate, {"sample_v": iv.sample, "sample_w": iw.sample})(*args)
     wall = time.perf_counter() - t0
     run = LoopRun(
         r, kc.KIND_NAMES[k], inner, "equations", out, int(n_valid), int(status[0]), wall, pose3

@@ -7,9 +7,10 @@ difference, computed by the host), ``outputs = [u(k)]``. ``buf`` holds the param
 the state after them; ``ibuf`` follows the runtime layout ([4] samples since reset, [5] steps of
 the last sample = 1, [6] halted = 1). A sample returns 1 (one "step"), or -1 on a non-finite
 result. A small Python class per controller allocates and initialises the buffers and exposes
-``kernel = (sample, buf, ibuf)``, ``reset()``, ``sample(e, de, dde) -> u`` and ``out_slot``
+``kernel`` (a named tuple with the fields ``sample``, ``buf``, ``ibuf``, as
+:attr:`penps.runtime.System.kernel`), ``reset()``, ``sample(e, de, dde) -> u`` and ``out_slot``
 (the index of u in ``buf``), so a host loop (``sim.closed_loop``, the experiments) can take any
-of them from the registry :data:`INNER`.
+of them from the registry :data:`INNER`, or a compiled penps System.
 
 The PIDMC law (22)-(30), as ``NOTES.md`` resolves it, with the exact order of operations that
 ``models/pidmc.penps`` performs (so the two agree to the last bit on ordinary inputs):
@@ -38,6 +39,8 @@ from typing import Any, ClassVar
 import numpy as np
 from numba import njit
 
+from sim.kernels import SampleKernel
+
 # ibuf slots (the runtime's layout)
 IB_STEPS = 4
 IB_LAST_STEPS = 5
@@ -50,6 +53,24 @@ def _count(ibuf: np.ndarray) -> None:
     ibuf[IB_STEPS] += np.uint64(1)
     ibuf[IB_LAST_STEPS] = np.uint64(1)
     ibuf[IB_HALTED] = np.uint64(1)
+
+
+@njit(cache=True, inline="always")
+def _finish(ibuf: np.ndarray, outputs: np.ndarray, u: float) -> int:
+    """Every sample's end: u out, the counters, 1 (one step) or -1 if u is not finite."""
+    outputs[0] = u
+    _count(ibuf)
+    return 1 if math.isfinite(u) else -1
+
+
+@njit(cache=True, inline="always")
+def _clip(x: float, lim: float) -> float:
+    """x clamped to [-lim, lim] (nan passes through)."""
+    if x > lim:
+        return lim
+    if x < -lim:
+        return -lim
+    return x
 
 
 @njit(cache=True, inline="always")
@@ -171,9 +192,7 @@ def pidmc_sample(buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs:
     buf[s0 + 5] = de
     buf[s0 + 6] = dde
     buf[s0 + 7] = total
-    outputs[0] = u
-    _count(ibuf)
-    return 1 if math.isfinite(u) else -1
+    return _finish(ibuf, outputs, u)
 
 
 # --------------------------------------------------------------------------- incremental PID
@@ -191,9 +210,7 @@ def incremental_pid_sample(
     norm = abs(wp) + abs(wi) + abs(wd)
     u = buf[4] + K * (wp * inputs[1] + wi * inputs[0] + wd * inputs[2]) / norm
     buf[4] = u
-    outputs[0] = u
-    _count(ibuf)
-    return 1 if math.isfinite(u) else -1
+    return _finish(ibuf, outputs, u)
 
 
 # --------------------------------------------------------------------------- Hebb PID
@@ -224,9 +241,7 @@ def hebb_pid_sample(
     buf[11] = e
     buf[12] = de
     buf[13] = dde
-    outputs[0] = u
-    _count(ibuf)
-    return 1 if math.isfinite(u) else -1
+    return _finish(ibuf, outputs, u)
 
 
 # --------------------------------------------------------------------------- positional PID
@@ -241,16 +256,10 @@ def positional_pid_sample(
     ts = buf[3]
     integral = buf[5] + e * ts
     u = buf[0] * e + buf[1] * integral + buf[2] * inputs[1] / ts
-    lim = buf[4]
-    if u > lim:
-        u = lim
-    elif u < -lim:
-        u = -lim
+    u = _clip(u, buf[4])
     buf[5] = integral
     buf[6] = u
-    outputs[0] = u
-    _count(ibuf)
-    return 1 if math.isfinite(u) else -1
+    return _finish(ibuf, outputs, u)
 
 
 # --------------------------------------------------------------------------- NNSMC
@@ -293,24 +302,21 @@ def nnsmc_sample(buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs:
             idx = _NN_OFFSET + i * g + j
             f_hat += buf[idx] * h
             buf[idx] += gamma * s * h * ts
-    sat = s / phi
-    if sat > 1.0:
-        sat = 1.0
-    elif sat < -1.0:
-        sat = -1.0
-    u = (f_hat + lam * e + eta * sat + k_s * s) / b_hat
-    if u > u_max:
-        u = u_max
-    elif u < -u_max:
-        u = -u_max
+    sat = _clip(s / phi, 1.0)
+    u = _clip((f_hat + lam * e + eta * sat + k_s * s) / b_hat, u_max)
     buf[11] = u
     buf[12] = integral
-    outputs[0] = u
-    _count(ibuf)
-    return 1 if math.isfinite(u) else -1
+    return _finish(ibuf, outputs, u)
 
 
 # --------------------------------------------------------------------------- Python classes
+
+
+def _initial_weights(params: dict[str, float], state: np.ndarray) -> None:
+    """w1..w3 (state slots 1-3, after u) from the parameters w1_0..w3_0."""
+    state[1] = params["w1_0"]
+    state[2] = params["w2_0"]
+    state[3] = params["w3_0"]
 
 
 class InnerController:
@@ -352,9 +358,9 @@ class InnerController:
         return len(self.PARAMS) + self.OUT_REL
 
     @property
-    def kernel(self) -> tuple[Any, np.ndarray, np.ndarray]:
-        """``(sample, buf, ibuf)`` for a host's own jitted loop."""
-        return (type(self)._SAMPLE, self.buf, self.ibuf)
+    def kernel(self) -> SampleKernel:
+        """``sample``, ``buf`` and ``ibuf`` for a host's own jitted loop."""
+        return SampleKernel(type(self)._SAMPLE, self.buf, self.ibuf)
 
     def reset(self) -> None:
         """Parameters written into ``buf``, state to its initial values, counters cleared."""
@@ -398,9 +404,7 @@ class PIDMC(InnerController):
     _SAMPLE = pidmc_sample
 
     def _init_state(self, state: np.ndarray) -> None:
-        state[1] = self.params["w1_0"]
-        state[2] = self.params["w2_0"]
-        state[3] = self.params["w3_0"]
+        _initial_weights(self.params, state)
 
     @property
     def weights(self) -> tuple[float, float, float]:
@@ -439,9 +443,7 @@ class HebbPID(InnerController):
     _SAMPLE = hebb_pid_sample
 
     def _init_state(self, state: np.ndarray) -> None:
-        state[1] = self.params["w1_0"]
-        state[2] = self.params["w2_0"]
-        state[3] = self.params["w3_0"]
+        _initial_weights(self.params, state)
 
 
 class PositionalPID(InnerController):
@@ -505,7 +507,7 @@ class PIDMCEnps:
     """PIDMC run by the compiled membrane model ``models/pidmc.penps`` (engine "jit").
 
     Same parameter names as :class:`PIDMC` (plus ``big``, the enzyme level); ``kernel`` is
-    the compiled System's ``sample`` with its ``buf`` and ``ibuf``.
+    the compiled System's kernel (fields ``sample``, ``buf``, ``ibuf``, and ``step``, ``init``).
     """
 
     NAME = "pidmc-enps"
@@ -532,10 +534,9 @@ class PIDMCEnps:
         return self.system.index("Ucur")
 
     @property
-    def kernel(self) -> tuple[Any, np.ndarray, np.ndarray]:
-        """``(sample, buf, ibuf)`` of the compiled system, for a host's jitted loop."""
-        k = self.system.kernel
-        return (k.sample, k.buf, k.ibuf)
+    def kernel(self) -> Any:
+        """The compiled system's :class:`penps.runtime.Kernel`, for a host's jitted loop."""
+        return self.system.kernel
 
     def reset(self) -> None:
         """Initial values from the (current) parameters, counters cleared."""
@@ -550,12 +551,8 @@ class PIDMCEnps:
 
     def failure_message(self) -> str:
         """After a kernel call returned -1: the membrane's account (program, step, values)."""
-        try:
-            # the runtime re-runs the failing step in the interpreter to name the fault
-            self.system._raise_runtime_error()
-        except Exception as exc:  # PenpsRuntimeError, or anything the re-run raised
-            return str(exc)
-        return "runtime error (no details recorded)"
+        message = self.system.error_message()
+        return message if message is not None else "runtime error (no details recorded)"
 
     @property
     def weights(self) -> tuple[float, float, float]:
@@ -574,11 +571,10 @@ def failure_text(ctl: Any) -> str:
 
 
 def pidmc_model_path() -> str:
-    """The path of ``models/pidmc.penps`` (next to the package in the repository)."""
-    import os
+    """The path of the shipped ``models/pidmc.penps`` (package data ``penps_models``)."""
+    from sim.shipped import shipped_path
 
-    here = os.path.dirname(os.path.abspath(__file__))
-    return os.path.join(os.path.dirname(here), "models", "pidmc.penps")
+    return str(shipped_path("pidmc.penps"))
 
 
 _MODEL_CACHE: dict[str, Any] = {}

@@ -15,11 +15,11 @@ thresholds for the servo). ``--pidmc-param`` overrides any of these.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 import numpy as np
 
+from sim import experiment
 from sim.inner import PIDMCEnps, PositionalPID, failure_text
 from sim.plants import lugre_params, run_lugre
 
@@ -51,8 +51,10 @@ def run_servo(ctl, in_scale: np.ndarray) -> dict[str, np.ndarray]:
     t = np.arange(n) * TS
     ref = 0.05 * np.sin(2.0 * np.pi * t)
     th, v, u = np.zeros(n), np.zeros(n), np.zeros(n)
-    fn, buf, ibuf = ctl.kernel
-    failed = run_lugre(fn, buf, ibuf, ref, TS, SUBSTEPS, lugre_params(), in_scale, th, v, u)
+    k = ctl.kernel
+    failed = run_lugre(
+        k.sample, k.buf, k.ibuf, ref, TS, SUBSTEPS, lugre_params(), in_scale, th, v, u
+    )
     if failed:
         raise RuntimeError(f"the controller failed at sample {failed - 1}: {failure_text(ctl)}")
     ref_v = 0.05 * 2.0 * np.pi * np.cos(2.0 * np.pi * t)
@@ -137,33 +139,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Track 0.05 sin(2 pi t) on I theta_dd = u - F(LuGre) for 3 s with the "
         "positional PID (25, 4, 7) and with PIDMC (the compiled membrane model).",
     )
-    p.add_argument("--json", action="store_true", help="print {controller: {max_error, ...}}")
-    p.add_argument("--plot", metavar="DIR", default=None, help="write the Fig. 7 PNG into DIR")
-    p.add_argument(
-        "--pidmc-param",
-        action="append",
-        metavar="NAME=VALUE",
-        help="override a parameter of the membrane model (repeatable)",
+    experiment.add_options(
+        p,
+        json_help="print {controller: {max_error, ...}}",
+        plot_help="write the Fig. 7 PNG into DIR",
+        param_help="override a parameter of the membrane model (repeatable)",
     )
     p.set_defaults(handler=handle)
 
 
 def handle(args: argparse.Namespace) -> int:
     """Run the ``lugre`` subcommand."""
-    from sim.cli import CliError
-    from sim.table3 import parse_assignments
-
-    params = parse_assignments(args.pidmc_param, "--pidmc-param")
-    try:
-        table, runs = run_lugre_test(params)
-    except (ValueError, RuntimeError) as exc:
-        raise CliError(str(exc)) from None
-    print(json.dumps(table, indent=2) if args.json else format_table(table))
-    if args.plot:
-        try:
-            for path in plot_figures(runs, args.plot):
-                if not args.json:
-                    print(f"wrote {path}")
-        except OSError as exc:
-            raise CliError(f"--plot {args.plot}: {exc.strerror or exc}") from None
-    return 0
+    return experiment.handle(
+        args, run_lugre_test, lambda table, runs, params: format_table(table), plot_figures
+    )

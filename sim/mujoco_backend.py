@@ -87,6 +87,19 @@ def mjcf(spec: RobotSpec, timestep: float = 5e-4) -> str:
     caster_x = 0.8 * big_r + caster_r
     caster_z = -(r - caster_r)
     half_l = caster_x + caster_r
+
+    def wheel(side: str, y: float) -> str:
+        # one wheel: the sphere that touches the floor and the disk that is drawn
+        return f"""      <body name="wheel_{side}" pos="0 {y} 0">
+        <joint name="hinge_{side}" type="hinge" axis="0 1 0" armature="{j_w}"/>
+        <inertial pos="0 0 0" mass="{m_wheel}" diaginertia="{j_side} {j_w} {j_side}"/>
+        <geom type="sphere" size="{r}" mass="0" condim="3" friction="{spec.mu} 0 0"
+              rgba="0 0 0 0"/>
+        <geom type="cylinder" size="{r} {wheel_w}" euler="1.5707963267948966 0 0" mass="0"
+              contype="0" conaffinity="0" rgba="0.1 0.1 0.1 1"/>
+      </body>
+"""
+
     return f"""
 <mujoco model="wmr-{spec.name}">
   <compiler angle="radian"/>
@@ -107,23 +120,7 @@ def mjcf(spec: RobotSpec, timestep: float = 5e-4) -> str:
             condim="1" priority="1" friction="0 0 0" mass="0"/>
       <geom name="caster_rear" type="sphere" size="{caster_r}" pos="{-caster_x} 0 {caster_z}"
             condim="1" priority="1" friction="0 0 0" mass="0"/>
-      <body name="wheel_r" pos="0 {-big_r} 0">
-        <joint name="hinge_r" type="hinge" axis="0 1 0" armature="{j_w}"/>
-        <inertial pos="0 0 0" mass="{m_wheel}" diaginertia="{j_side} {j_w} {j_side}"/>
-        <geom type="sphere" size="{r}" mass="0" condim="3" friction="{spec.mu} 0 0"
-              rgba="0 0 0 0"/>
-        <geom type="cylinder" size="{r} {wheel_w}" euler="1.5707963267948966 0 0" mass="0"
-              contype="0" conaffinity="0" rgba="0.1 0.1 0.1 1"/>
-      </body>
-      <body name="wheel_l" pos="0 {big_r} 0">
-        <joint name="hinge_l" type="hinge" axis="0 1 0" armature="{j_w}"/>
-        <inertial pos="0 0 0" mass="{m_wheel}" diaginertia="{j_side} {j_w} {j_side}"/>
-        <geom type="sphere" size="{r}" mass="0" condim="3" friction="{spec.mu} 0 0"
-              rgba="0 0 0 0"/>
-        <geom type="cylinder" size="{r} {wheel_w}" euler="1.5707963267948966 0 0" mass="0"
-              contype="0" conaffinity="0" rgba="0.1 0.1 0.1 1"/>
-      </body>
-    </body>
+{wheel("r", -big_r)}{wheel("l", big_r)}    </body>
   </worldbody>
   <actuator>
     <motor name="tau_r" joint="hinge_r" gear="1"/>

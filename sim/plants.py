@@ -12,17 +12,22 @@
   I = 0.5 + 0.35 from t = 3 s, m = 2 + 1.25 sin(2 pi t) while 6 < t < 9 s (the printed
   "2 +- 1.25" read as a 1 Hz swing between 0.75 and 3.25 kg).
 
-Each ``run_*`` function is ``@njit`` and takes an inner controller's kernel (``sample, buf,
-ibuf``, see :mod:`sim.inner`), so one compiled loop runs any controller, the compiled membrane
-model included. They return 0, or the sample index + 1 at which the controller failed.
+Each ``run_*`` function takes an inner controller's kernel fields (``sample, buf, ibuf``, see
+:mod:`sim.inner`) and runs one ``@njit`` loop, so one compiled loop runs any controller, the
+compiled membrane model included; :func:`sim.kernels.specialise` compiles the loop with the
+controller's ``sample`` as a direct call, cached on disk for every later process.
+They return 0, or the sample index + 1 at which the controller failed.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
+
+from sim.kernels import specialise
 
 #: Coefficients of the delayed plant: y(k) = A1 y(k-1) + A2 y(k-2) + B6 u(k-6) + B7 u(k-7).
 DELAYED = {"a1": 0.368, "a2": 0.26, "b6": 1.0, "b7": 0.632}
@@ -49,11 +54,18 @@ def step_disturbance(n: int) -> np.ndarray:
     return d
 
 
-@njit(cache=False)  # takes a jitted function: numba cannot cache that across processes
+@njit(cache=True, inline="always")
+def _scaled_inputs(inp: np.ndarray, e: float, de: float, dde: float, scale: np.ndarray) -> None:
+    """The controller's inputs [e, de, dde], each times its ``scale`` entry."""
+    inp[0] = e * scale[0]
+    inp[1] = de * scale[1]
+    inp[2] = dde * scale[2]
+
+
 def run_delayed(
-    sample,
-    buf,
-    ibuf,
+    sample: Any,
+    buf: np.ndarray,
+    ibuf: np.ndarray,
     ref: np.ndarray,
     dist: np.ndarray,
     y_out: np.ndarray,
@@ -67,6 +79,12 @@ def run_delayed(
     the controller gets [e, de, dde] (each times ``in_scale``) and gives u(k). ``y_out`` holds
     the measured output, ``e_out`` the error.
     """
+    loop = specialise(_delayed_loop, {"sample": sample})
+    return int(loop(sample, buf, ibuf, ref, dist, y_out, u_out, e_out, in_scale))
+
+
+@njit(cache=True, inline="always")  # specialised per controller (sim.kernels)
+def _delayed_loop(sample, buf, ibuf, ref, dist, y_out, u_out, e_out, in_scale):
     a1, a2, b6, b7 = 0.368, 0.26, 1.0, 0.632
     n = ref.shape[0]
     uh = np.zeros(8)  # uh[j] = u(k - j)
@@ -82,9 +100,7 @@ def run_delayed(
         e = ref[k] - ym
         de = e - e1
         dde = de - de1
-        inp[0] = e * in_scale[0]
-        inp[1] = de * in_scale[1]
-        inp[2] = dde * in_scale[2]
+        _scaled_inputs(inp, e, de, dde, in_scale)
         if sample(buf, ibuf, inp, out) < 0:
             return k + 1
         for j in range(7, 0, -1):
@@ -136,11 +152,10 @@ def lugre_params(**overrides: float) -> np.ndarray:
     return np.array([vals[k] for k in LUGRE], dtype=np.float64)
 
 
-@njit(cache=False)  # takes a jitted function: numba cannot cache that across processes
 def run_lugre(
-    sample,
-    buf,
-    ibuf,
+    sample: Any,
+    buf: np.ndarray,
+    ibuf: np.ndarray,
     ref: np.ndarray,
     ts: float,
     substeps: int,
@@ -151,6 +166,13 @@ def run_lugre(
     u_out: np.ndarray,
 ) -> int:
     """The LuGre servo tracking ``ref`` (angle), one controller sample per ``ts``."""
+    loop = specialise(_lugre_loop, {"sample": sample})
+    args = (ref, float(ts), int(substeps), p, in_scale, th_out, v_out, u_out)
+    return int(loop(sample, buf, ibuf, *args))
+
+
+@njit(cache=True, inline="always")  # specialised per controller (sim.kernels)
+def _lugre_loop(sample, buf, ibuf, ref, ts, substeps, p, in_scale, th_out, v_out, u_out):
     state = np.zeros(3)
     inp = np.zeros(3)
     out = np.zeros(1)
@@ -160,9 +182,7 @@ def run_lugre(
         e = ref[k] - state[0]
         de = e - e1
         dde = de - de1
-        inp[0] = e * in_scale[0]
-        inp[1] = de * in_scale[1]
-        inp[2] = dde * in_scale[2]
+        _scaled_inputs(inp, e, de, dde, in_scale)
         if sample(buf, ibuf, inp, out) < 0:
             return k + 1
         th_out[k] = state[0]
@@ -182,14 +202,13 @@ def robot_mass_inertia(t: float, m0: float, i0: float) -> tuple[float, float]:
     return m, inertia
 
 
-@njit(cache=False)  # takes a jitted function: numba cannot cache that across processes
 def run_robot_velocity(
-    sample_v,
-    buf_v,
-    ibuf_v,
-    sample_w,
-    buf_w,
-    ibuf_w,
+    sample_v: Any,
+    buf_v: np.ndarray,
+    ibuf_v: np.ndarray,
+    sample_w: Any,
+    buf_w: np.ndarray,
+    ibuf_w: np.ndarray,
     ref_v: np.ndarray,
     ref_w: np.ndarray,
     ts: float,
@@ -204,6 +223,15 @@ def run_robot_velocity(
     dynamics are integrated exactly over a sample (the torque is held, the acceleration is
     constant within it).
     """
+    loop = specialise(_robot_velocity_loop, {"sample_v": sample_v, "sample_w": sample_w})
+    args = (ref_v, ref_w, float(ts), geom, in_scale, bool(vary), out)
+    return int(loop(sample_v, buf_v, ibuf_v, sample_w, buf_w, ibuf_w, *args))
+
+
+@njit(cache=True, inline="always")  # specialised per controller (sim.kernels)
+def _robot_velocity_loop(
+    sample_v, buf_v, ibuf_v, sample_w, buf_w, ibuf_w, ref_v, ref_w, ts, geom, in_scale, vary, out
+):
     m0, i0, big_r, r = geom[0], geom[1], geom[2], geom[3]
     v = 0.0
     w = 0.0
@@ -221,17 +249,13 @@ def run_robot_velocity(
             m, inertia = m0, i0
         ev = ref_v[k] - v
         dev = ev - ev1
-        inp[0] = ev * in_scale[0]
-        inp[1] = dev * in_scale[1]
-        inp[2] = (dev - dev1) * in_scale[2]
+        _scaled_inputs(inp, ev, dev, dev - dev1, in_scale)
         if sample_v(buf_v, ibuf_v, inp, o) < 0:
             return k + 1
         u1 = o[0]
         ew = ref_w[k] - w
         dew = ew - ew1
-        inp[0] = ew * in_scale[0]
-        inp[1] = dew * in_scale[1]
-        inp[2] = (dew - dew1) * in_scale[2]
+        _scaled_inputs(inp, ew, dew, dew - dew1, in_scale)
         if sample_w(buf_w, ibuf_w, inp, o) < 0:
             return k + 1
         u2 = o[0]

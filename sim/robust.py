@@ -20,11 +20,11 @@ variation sum |u(k) - u(k-1)| of u1 and u2 (smoothness; chattering makes it larg
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 import numpy as np
 
+from sim import experiment
 from sim.inner import NNSMC, PIDMCEnps, failure_text
 from sim.plants import ROBOT, run_robot_velocity
 
@@ -64,9 +64,11 @@ def run_pair(cv, cw, in_scale: np.ndarray, vary: bool = True) -> dict[str, np.nd
     ref = 0.5 * np.cos(2.0 * np.pi * t)
     out = np.zeros((n, 6))
     geom = np.array([ROBOT["m"], ROBOT["I"], ROBOT["R"], ROBOT["r"]])
-    fv, bv, iv = cv.kernel
-    fw, bw, iw = cw.kernel
-    failed = run_robot_velocity(fv, bv, iv, fw, bw, iw, ref, ref, TS, geom, in_scale, vary, out)
+    kv, kw = cv.kernel, cw.kernel
+    failed = run_robot_velocity(
+        kv.sample, kv.buf, kv.ibuf, kw.sample, kw.buf, kw.ibuf, ref, ref, TS, geom, in_scale,
+        vary, out,
+    )  # fmt: skip
     if failed:
         which = [c for c in (cv, cw) if getattr(c, "system", None) is not None and c.system.ibuf[1]]
         why = "; ".join(failure_text(c) for c in which) or "a non-finite control value"
@@ -200,33 +202,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Track 0.5 cos(2 pi t) with both velocity channels of the robot under the "
         "variations (32), with PIDMC (the compiled membrane model) and NNSMC.",
     )
-    p.add_argument("--json", action="store_true", help="print {controller: {metric: value}}")
-    p.add_argument("--plot", metavar="DIR", default=None, help="write the Fig. 8 PNG into DIR")
-    p.add_argument(
-        "--pidmc-param",
-        action="append",
-        metavar="NAME=VALUE",
-        help="override a parameter of the membrane model on both channels (repeatable)",
+    experiment.add_options(
+        p,
+        json_help="print {controller: {metric: value}}",
+        plot_help="write the Fig. 8 PNG into DIR",
+        param_help="override a parameter of the membrane model on both channels (repeatable)",
     )
     p.set_defaults(handler=handle)
 
 
 def handle(args: argparse.Namespace) -> int:
     """Run the ``robust`` subcommand."""
-    from sim.cli import CliError
-    from sim.table3 import parse_assignments
-
-    params = parse_assignments(args.pidmc_param, "--pidmc-param")
-    try:
-        table, runs = run_robust(params)
-    except (ValueError, RuntimeError) as exc:
-        raise CliError(str(exc)) from None
-    print(json.dumps(table, indent=2) if args.json else format_table(table))
-    if args.plot:
-        try:
-            for path in plot_figures(runs, args.plot):
-                if not args.json:
-                    print(f"wrote {path}")
-        except OSError as exc:
-            raise CliError(f"--plot {args.plot}: {exc.strerror or exc}") from None
-    return 0
+    return experiment.handle(
+        args, run_robust, lambda table, runs, params: format_table(table), plot_figures
+    )

@@ -17,13 +17,12 @@ overrides a model parameter (e.g. ``zones=0``).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from dataclasses import dataclass
 
 import numpy as np
 
-from sim import metrics
+from sim import experiment, metrics
 from sim.inner import PIDMC, HebbPID, IncrementalPID, PIDMCEnps, failure_text
 from sim.plants import run_delayed, step_disturbance
 
@@ -76,8 +75,8 @@ def run_test(ctl, test: str) -> Response:
     else:
         raise ValueError(f"unknown test {test!r} (step, sawtooth)")
     y, u, e = np.zeros(n), np.zeros(n), np.zeros(n)
-    fn, buf, ibuf = ctl.kernel
-    failed = run_delayed(fn, buf, ibuf, r, d, y, u, e, np.ones(3))
+    k = ctl.kernel
+    failed = run_delayed(k.sample, k.buf, k.ibuf, r, d, y, u, e, np.ones(3))
     if failed:
         raise RuntimeError(
             f"the controller failed at sample {failed - 1} of the {test} test: {failure_text(ctl)}"
@@ -195,22 +194,6 @@ def plot_figures(runs: dict[str, dict[str, Response]], outdir: str) -> list[str]
     return written
 
 
-def parse_assignments(items: list[str] | None, what: str) -> dict[str, float]:
-    """``["NAME=VALUE", ...]`` -> dict; raises CliError naming the bad item."""
-    from sim.cli import CliError
-
-    out: dict[str, float] = {}
-    for item in items or []:
-        name, sep, value = item.partition("=")
-        if not sep or not name:
-            raise CliError(f"{what}: expected NAME=VALUE, got {item!r}")
-        try:
-            out[name.strip()] = float(value)
-        except ValueError:
-            raise CliError(f"{what}: {value!r} is not a number (in {item!r})") from None
-    return out
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``table3`` subcommand."""
     p = subparsers.add_parser(
@@ -219,38 +202,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Step (with disturbances) and sawtooth tracking on the delayed plant of "
         "NOTES.md; PIDMC runs through the compiled membrane model models/pidmc.penps.",
     )
-    p.add_argument("--json", action="store_true", help="print {controller: {ISE, ITSE, ...}}")
-    p.add_argument("--plot", metavar="DIR", default=None, help="write Fig. 6 PNGs into DIR")
-    p.add_argument(
-        "--pidmc-param",
-        action="append",
-        metavar="NAME=VALUE",
-        help="override a parameter of the membrane model (repeatable), e.g. zones=0",
+    experiment.add_options(
+        p,
+        json_help="print {controller: {ISE, ITSE, ...}}",
+        plot_help="write Fig. 6 PNGs into DIR",
+        param_help="override a parameter of the membrane model (repeatable), e.g. zones=0",
     )
     p.set_defaults(handler=handle)
 
 
+def _text(table: dict[str, dict[str, float]], runs: dict, params: dict[str, float]) -> str:
+    """The text report: the table, whether the hand-written PIDMC agrees, PIDMC zones off."""
+    off = None if params.get("zones") == 0.0 else pidmc_variant({**params, "zones": 0.0})
+    return format_table(table, handwritten_agrees(params, runs), off)
+
+
 def handle(args: argparse.Namespace) -> int:
     """Run the ``table3`` subcommand."""
-    from sim.cli import CliError
-
-    params = parse_assignments(args.pidmc_param, "--pidmc-param")
-    try:
-        table, runs = run_table3(params)
-    except ValueError as exc:  # an unknown model parameter
-        raise CliError(str(exc)) from None
-    except RuntimeError as exc:
-        raise CliError(str(exc)) from None
-    if args.json:
-        print(json.dumps(table, indent=2))
-    else:
-        off = None if params.get("zones") == 0.0 else pidmc_variant({**params, "zones": 0.0})
-        print(format_table(table, handwritten_agrees(params, runs), off))
-    if args.plot:
-        try:
-            for path in plot_figures(runs, args.plot):
-                if not args.json:
-                    print(f"wrote {path}")
-        except OSError as exc:
-            raise CliError(f"--plot {args.plot}: {exc.strerror or exc}") from None
-    return 0
+    return experiment.handle(args, run_table3, _text, plot_figures)

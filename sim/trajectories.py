@@ -153,21 +153,43 @@ def circle(
 
     ``radius`` and ``speed`` generalise it (counter-clockwise, centred on the origin).
     """
+    t, om = _circle_times("circle", T, dt, radius, speed)
+    x, y, theta = radius * np.cos(om * t), radius * np.sin(om * t), om * t + 0.5 * math.pi
+    return _circular("circle", t, dt, x, y, theta, speed, om, initial_pose)
+
+
+def _circle_times(
+    name: str, T: float, dt: float, radius: float, speed: float
+) -> tuple[np.ndarray, float]:
+    """The sample times and the angular rate of a circle run (radius and speed checked)."""
     if not (radius > 0.0 and speed > 0.0):
-        raise ValueError("circle: radius and speed must be positive")
-    t = _times(T, dt)
-    om = speed / radius
+        raise ValueError(f"{name}: radius and speed must be positive")
+    return _times(T, dt), speed / radius
+
+
+def _circular(
+    name: str,
+    t: np.ndarray,
+    dt: float,
+    x: np.ndarray,
+    y: np.ndarray,
+    theta: np.ndarray,
+    speed: float,
+    om: float,
+    initial_pose: Sequence[float],
+) -> Reference:
+    """A reference at constant speed and turn rate (so vdot = 0)."""
     n = t.shape[0]
     return Reference(
         t,
-        radius * np.cos(om * t),
-        radius * np.sin(om * t),
-        om * t + 0.5 * math.pi,
+        x,
+        y,
+        theta,
         np.full(n, speed),
         np.full(n, om),
         np.zeros(n),
         dt,
-        "circle",
+        name,
         _pose3(initial_pose),
     )
 
@@ -183,23 +205,9 @@ def circle_lateral(
 
     The reference starts at (0, -1) heading along +x, so the robot at the origin starts beside it.
     """
-    if not (radius > 0.0 and speed > 0.0):
-        raise ValueError("circle-lateral: radius and speed must be positive")
-    t = _times(T, dt)
-    om = speed / radius
-    n = t.shape[0]
-    return Reference(
-        t,
-        radius * np.sin(om * t),
-        -radius * np.cos(om * t),
-        om * t,
-        np.full(n, speed),
-        np.full(n, om),
-        np.zeros(n),
-        dt,
-        "circle-lateral",
-        _pose3(initial_pose),
-    )
+    t, om = _circle_times("circle-lateral", T, dt, radius, speed)
+    x, y, theta = radius * np.sin(om * t), -radius * np.cos(om * t), om * t
+    return _circular("circle-lateral", t, dt, x, y, theta, speed, om, initial_pose)
 
 
 def sine(

@@ -23,8 +23,8 @@ def _step_response(ctl, n: int = 1000, dist: bool = False) -> tuple[np.ndarray, 
     ref = np.ones(n)
     d = step_disturbance(n) if dist else np.zeros(n)
     y, u, e = np.zeros(n), np.zeros(n), np.zeros(n)
-    fn, buf, ibuf = ctl.kernel
-    assert run_delayed(fn, buf, ibuf, ref, d, y, u, e, np.ones(3)) == 0
+    k = ctl.kernel
+    assert run_delayed(k.sample, k.buf, k.ibuf, ref, d, y, u, e, np.ones(3)) == 0
     return y, u
 
 
@@ -53,7 +53,8 @@ def test_each_controller_tracks_a_step(name: str) -> None:
 @pytest.mark.parametrize("name", sorted(INNER))
 def test_kernel_contract(name: str) -> None:
     ctl = INNER[name]()
-    fn, buf, ibuf = ctl.kernel
+    k = ctl.kernel
+    fn, buf, ibuf = k.sample, k.buf, k.ibuf
     assert buf.dtype == np.float64 and ibuf.dtype == np.uint64
     out = np.zeros(1)
     steps = fn(buf, ibuf, np.array([0.3, 0.3, 0.3]), out)

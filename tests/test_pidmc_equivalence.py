@@ -54,8 +54,8 @@ def _error_sequence(
     dist = np.where(rng.random(n) < 0.01, rng.normal(0.0, amp, n), 0.0)
     ctl = PIDMC(**params)
     y, u, e = np.zeros(n), np.zeros(n), np.zeros(n)
-    fn, buf, ibuf = ctl.kernel
-    failed = run_delayed(fn, buf, ibuf, ref, dist, y, u, e, np.ones(3))
+    k = ctl.kernel
+    failed = run_delayed(k.sample, k.buf, k.ibuf, ref, dist, y, u, e, np.ones(3))
     require(failed == 0)
     de = np.diff(e, prepend=0.0)
     dde = np.diff(de, prepend=0.0)
@@ -81,12 +81,14 @@ def _check(params: dict[str, float], seq: np.ndarray, require=assume) -> None:
     u_hand = np.zeros(len(seq))
     u_jit = np.zeros(len(seq))
     peak = np.zeros(1)
-    fn, buf, ibuf = hand.kernel
+    k = hand.kernel
+    fn, buf, ibuf = k.sample, k.buf, k.ibuf
     assert _replay(fn, buf, ibuf, seq, u_hand, peak, len(hand.PARAMS)) == 0
     # Some parameter sets let the raw weights diverge (the normalised output stays bounded);
     # the membrane's enzyme gates assume every value stays far below `big` = 1e300.
     require(peak[0] < 1e200)
-    fn, buf, ibuf = jit.kernel
+    k = jit.kernel
+    fn, buf, ibuf = k.sample, k.buf, k.ibuf
     assert _replay(fn, buf, ibuf, seq, u_jit, np.zeros(1), buf.shape[0]) == 0
     assert jit.system.halted and jit.system.last_steps == 4
     _assert_close(u_jit, u_hand, "compiled model vs hand-written")

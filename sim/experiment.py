@@ -1,0 +1,67 @@
+"""The command-line plumbing shared by the inner-loop experiments (``table3``, ``lugre``,
+``robust``): the ``--json``/``--plot``/``--pidmc-param`` options and one handler that runs the
+experiment, prints its table (text or JSON) and writes its figures."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Callable
+from typing import Any
+
+#: ``run(params) -> (table, runs)``: the experiment with membrane-model parameter overrides.
+Runner = Callable[[dict[str, float]], tuple[dict[str, Any], Any]]
+
+
+def add_options(
+    p: argparse.ArgumentParser, json_help: str, plot_help: str, param_help: str
+) -> None:
+    """``--json``, ``--plot DIR`` and the repeatable ``--pidmc-param NAME=VALUE``."""
+    p.add_argument("--json", action="store_true", help=json_help)
+    p.add_argument("--plot", metavar="DIR", default=None, help=plot_help)
+    p.add_argument("--pidmc-param", action="append", metavar="NAME=VALUE", help=param_help)
+
+
+def parse_assignments(items: list[str] | None, what: str) -> dict[str, float]:
+    """``["NAME=VALUE", ...]`` -> dict; raises CliError naming the bad item."""
+    from sim.cli import CliError
+
+    out: dict[str, float] = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise CliError(f"{what}: expected NAME=VALUE, got {item!r}")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise CliError(f"{what}: {value!r} is not a number (in {item!r})") from None
+    return out
+
+
+def handle(
+    args: argparse.Namespace,
+    run: Runner,
+    text: Callable[[dict[str, Any], Any, dict[str, float]], str],
+    plot: Callable[[Any, str], list[str]],
+) -> int:
+    """Run an experiment for the parsed ``args``: its table as text (``text(table, runs,
+    params)``) or JSON, then the figures of ``plot(runs, outdir)`` with ``--plot``. A bad
+    parameter (ValueError), a failing controller (RuntimeError) or an unwritable folder
+    becomes a one-line CliError."""
+    from sim.cli import CliError
+
+    params = parse_assignments(args.pidmc_param, "--pidmc-param")
+    try:
+        table, runs = run(params)
+        report = json.dumps(table, indent=2) if args.json else text(table, runs, params)
+    except (ValueError, RuntimeError) as exc:
+        raise CliError(str(exc)) from None
+    print(report)
+    if args.plot:
+        try:
+            for path in plot(runs, args.plot):
+                if not args.json:
+                    print(f"wrote {path}")
+        except OSError as exc:
+            raise CliError(f"--plot {args.plot}: {exc.strerror or exc}") from None
+    return 0

@@ -1,0 +1,206 @@
+"""The simulator's side of the compiled-kernel contract: one kernel shape, cacheable host loops.
+
+Every inner controller (:mod:`sim.inner`) and every compiled penps System hands out a kernel
+with the fields ``sample``, ``buf`` and ``ibuf`` (:class:`SampleKernel` here,
+:class:`penps.runtime.Kernel` there, which adds ``step`` and ``init``); host code reads them by
+name, so either can be passed wherever the other is.
+
+Host loops (``@njit`` functions that call a controller's ``sample`` every sample) take the
+sample function as an argument. Passed as a numba dispatcher, its type names that very
+dispatcher object, which differs in every process, so ``cache=True`` would add a cache entry
+per run and recompile the loop (seconds) each time. :func:`first_class` wraps the dispatcher
+as a first-class function of the fixed type :data:`SAMPLE_TYPE`; a loop that takes it compiles
+once and is then loaded from numba's disk cache. The call goes through a function pointer,
+which costs about a nanosecond per call over a direct one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import sys
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+from numba import types
+from numba.core.dispatcher import Dispatcher
+from numba.core.types import WrapperAddressProtocol
+
+#: ``sample(buf, ibuf, inputs, outputs) -> int64`` over C-contiguous 1-d arrays.
+SAMPLE_SIG = types.int64(
+    types.float64[::1], types.uint64[::1], types.float64[::1], types.float64[::1]
+)
+#: The numba type of a first-class sample function (what cached host loops are compiled for).
+SAMPLE_TYPE = types.FunctionType(SAMPLE_SIG)
+
+
+class SampleKernel(NamedTuple):
+    """What a host loop needs of an inner controller: its jitted ``sample`` and two buffers."""
+
+    sample: Any
+    buf: np.ndarray
+    ibuf: np.ndarray
+
+
+class SampleFunction(WrapperAddressProtocol):
+    """A jitted sample function as a first-class numba function of type :data:`SAMPLE_TYPE`.
+
+    Callable from Python too (it forwards to the dispatcher). ``dispatcher`` is the wrapped
+    function; its code for :data:`SAMPLE_SIG` is compiled (or loaded from cache) once here.
+    """
+
+    def __init__(self, dispatcher: Dispatcher):
+        self.dispatcher = dispatcher
+        cres = dispatcher.overloads.get(SAMPLE_SIG.args)
+        if cres is None:  # a lazily compiled function (an explicit signature is compiled)
+            try:
+                dispatcher.compile(SAMPLE_SIG)
+            except RuntimeError:  # compilation disabled: fixed signatures, none of them this
+                pass
+            cres = dispatcher.overloads.get(SAMPLE_SIG.args)
+        if cres is None:
+            raise TypeError(f"{dispatcher.py_func.__qualname__} has no {SAMPLE_SIG} version")
+        self._address = int(
+            cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
+        )
+
+    def __wrapper_address__(self) -> int:
+        return self._address
+
+    def signature(self) -> Any:
+        return SAMPLE_SIG
+
+    def __call__(
+        self, buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs: np.ndarray
+    ) -> int:
+        return int(self.dispatcher(buf, ibuf, inputs, outputs))
+
+    def __repr__(self) -> str:
+        return f"SampleFunction({self.dispatcher.py_func.__qualname__})"
+
+
+_WRAPPED: dict[int, SampleFunction] = {}
+
+
+def first_class(sample: Any) -> SampleFunction:
+    """``sample`` (a numba-jitted sample function, or an already wrapped one) as a
+    :class:`SampleFunction`, for a cached host loop. One wrapper per dispatcher is kept.
+
+    Raises TypeError for anything else (e.g. the interpreter engine's Python ``sample``,
+    which a jitted loop cannot call).
+    """
+    if isinstance(sample, SampleFunction):
+        return sample
+    if not isinstance(sample, Dispatcher):
+        raise TypeError(
+            f"a host loop needs a numba-jitted sample function, got {type(sample).__name__} "
+            "(a penps System must use engine 'jit')"
+        )
+    key = id(sample)
+    wrapped = _WRAPPED.get(key)
+    if wrapped is None or wrapped.dispatcher is not sample:
+        wrapped = SampleFunction(sample)
+        _WRAPPED[key] = wrapped
+    return wrapped
+
+
+def kernel_of(controller: Any) -> SampleKernel:
+    """The ``(sample, buf, ibuf)`` of an inner controller or a compiled System, by field name."""
+    k = controller.kernel
+    return SampleKernel(k.sample, k.buf, k.ibuf)
+
+
+# --------------------------------------------------------------------------- specialised loops
+
+_LOOPS: dict[tuple[int, tuple[tuple[str, int], ...]], Callable[..., Any]] = {}
+
+
+def _import_name(dispatcher: Any) -> tuple[str, str] | None:
+    """``(module, name)`` under which ``dispatcher`` can be imported again, else None."""
+    if not isinstance(dispatcher, Dispatcher):
+        return None
+    py = dispatcher.py_func
+    module = sys.modules.get(py.__module__)
+    if (
+        module is None
+        or "<" in py.__qualname__
+        or getattr(module, py.__name__, None) is not dispatcher
+    ):
+        return None
+    return py.__module__, py.__name__
+
+
+def _sources_hash() -> str:
+    """A hash of this package's sources: a specialised loop is regenerated when they change
+    (numba's cache only watches the file of the function it caches, not what it inlines)."""
+    h = hashlib.sha256()
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def specialise(body: Dispatcher, samples: Mapping[str, Any]) -> Callable[..., Any]:
+    """``body`` (an ``@njit(cache=True, inline="always")`` host loop) with the sample functions
+    of ``samples`` (parameter name -> jitted sample) compiled in as direct calls.
+
+    Returns a callable with ``body``'s parameters. Where every sample function can be
+    imported by name, it is a generated module in penps's disk cache (:mod:`penps.jit`) whose
+    one ``@njit(cache=True)`` function inlines ``body`` and calls the samples as globals, so
+    numba may inline them too (a direct call is ~1.6x faster than a first-class one for the
+    compiled PIDMC model) and a later process loads it from the cache. Otherwise it is
+    ``body`` itself, given first-class functions. Either way the sample arguments are passed
+    through :func:`first_class`.
+    """
+    params = list(inspect.signature(body.py_func).parameters)
+    positions = [params.index(name) for name in samples]
+    raw = {name: getattr(s, "dispatcher", s) for name, s in samples.items()}
+    key = (id(body), tuple((name, id(d)) for name, d in raw.items()))
+    loop = _LOOPS.get(key)
+    if loop is None:
+        target = _generate(body, params, raw)
+        loop = _converting(target, positions)
+        _LOOPS[key] = loop
+    return loop
+
+
+def _converting(target: Callable[..., Any], positions: list[int]) -> Callable[..., Any]:
+    def call(*args: Any) -> Any:
+        fixed = list(args)
+        for i in positions:
+            fixed[i] = first_class(fixed[i])
+        return target(*fixed)
+
+    call.target = target  # type: ignore[attr-defined]  # the jitted function, for inspection
+    return call
+
+
+def _generate(body: Dispatcher, params: list[str], raw: Mapping[str, Any]) -> Callable[..., Any]:
+    where = _import_name(body)
+    names = {p: _import_name(d) for p, d in raw.items()}
+    if where is None or any(n is None for n in names.values()):
+        return body
+    from penps import jit
+
+    lines = [
+        f"# A host loop specialised by sim.kernels.specialise (sim sources {_sources_hash()}).",
+        "import numba",
+        f"from {where[0]} import {where[1]} as _body",
+    ]
+    bound = {}
+    for i, (p, n) in enumerate(names.items()):
+        assert n is not None
+        lines.append(f"from {n[0]} import {n[1]} as _sample{i}")
+        bound[p] = f"_sample{i}"
+    call = ", ".join(bound.get(p, p) for p in params)
+    lines += [
+        "",
+        "",
+        "@numba.njit(cache=True)",
+        f"def loop({', '.join(params)}):",
+        f"    return _body({call})",
+        "",
+    ]
+    return jit.load_module("\n".join(lines)).loop
