@@ -565,9 +565,13 @@ def failure_text(ctl: Any) -> str:
     """Why a controller's kernel returned -1, as one line (details where the controller has
     them, e.g. the membrane model's program and values)."""
     explain = getattr(ctl, "failure_message", None)
-    if explain is None:
-        return f"{getattr(ctl, 'NAME', 'controller')}: non-finite control value"
-    return " ".join(explain().split())
+    if explain is not None:
+        return " ".join(explain().split())
+    recorded = getattr(ctl, "error_message", None)  # a penps System passed as the controller
+    message = recorded() if recorded is not None else None
+    if message is not None:
+        return " ".join(message.split())
+    return f"{getattr(ctl, 'NAME', 'controller')}: non-finite control value"
 
 
 def pidmc_model_path() -> str:

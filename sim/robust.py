@@ -70,7 +70,7 @@ def run_pair(cv, cw, in_scale: np.ndarray, vary: bool = True) -> dict[str, np.nd
         vary, out,
     )  # fmt: skip
     if failed:
-        which = [c for c in (cv, cw) if getattr(c, "system", None) is not None and c.system.ibuf[1]]
+        which = [c for c in (cv, cw) if getattr(getattr(c, "system", c), "failed", False)]
         why = "; ".join(failure_text(c) for c in which) or "a non-finite control value"
         raise RuntimeError(f"a controller failed at sample {failed - 1}: {why}")
     return {

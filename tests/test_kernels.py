@@ -134,3 +134,35 @@ def test_a_later_process_loads_the_host_loops_from_the_cache(tmp_path) -> None:
         for _ in range(2)
     ]
     assert runs[1] == ["2", "0"], runs  # the second process compiles neither loop
+
+
+def test_a_failing_system_is_explained_like_the_membrane_controller() -> None:
+    s = _system()
+    s.params["emax"] = 0.0
+    s.reset()
+    with pytest.raises(RuntimeError, match=r"pidmc\.penps:\d+:\d+: runtime error: division by"):
+        table3.run_test(s, "step")
+    with pytest.raises(RuntimeError, match=r"program `ComputeControlValue program 1` at step 1"):
+        table3.run_test(PIDMCEnps(emax=0.0), "step")
+
+
+def test_shipped_files_are_package_data() -> None:
+    from fnmatch import fnmatch
+    from pathlib import Path
+
+    from sim.shipped import models_dir, shipped_path
+
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+    root = Path(__file__).resolve().parent.parent
+    assert models_dir().resolve() == (root / "models").resolve()
+    assert shipped_path("pidmc.penps").is_file() and shipped_path("maps", "lane.map").is_file()
+    cfg = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert cfg["package-dir"]["penps_models"] == "models"
+    patterns = cfg["package-data"]["penps_models"]
+    files = [
+        p.relative_to(root / "models").as_posix()
+        for p in (root / "models").rglob("*")
+        if p.is_file() and "__pycache__" not in p.parts and p.suffix != ".py"
+    ]
+    missing = [f for f in files if not any(fnmatch(f, pat) for pat in patterns)]
+    assert files and not missing, f"files under models/ not shipped: {missing}"
