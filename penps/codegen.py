@@ -120,10 +120,11 @@ def constant_names(system: ir.IRSystem) -> tuple[list[str], list[str]]:
 class _Block:
     """Straight-line code for one expression: temporaries and the domain checks it needs.
 
-    Checks are collected, not branched on: the caller folds them into one error code
-    (``max(cond_i * code_i)``, the first failing check in evaluation order wins), which
-    keeps the generated functions free of branches that numba would otherwise have to
-    put into SSA form (the cost of compiling grows with branches times reassigned names).
+    Checks are collected, not branched on: each is a branch-free boolean expression, and
+    the caller folds them (``|`` for "any", or ``max(cond_i * code_i)`` for "which first").
+    The generated functions then have few branches for numba to put into SSA form (the
+    cost of compiling grows with branches times reassigned names) and none for the CPU
+    to mispredict.
     """
 
     def __init__(self, gen: _Gen, indent: int, local: bool = False):
@@ -141,24 +142,17 @@ class _Block:
         self.add(f"{name} = {value}")
         return name
 
+    def atom(self, value: str) -> str:
+        """``value`` itself if it is a plain name or number, else a temporary holding it."""
+        return (
+            value
+            if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*|[0-9.e+\-]+", value)
+            else self.temp(value)
+        )
+
     def check(self, condition: str, kind: int) -> None:
         if self.gen.checked:
             self.checks.append((condition, kind))
-
-    def error_test(self, var: str) -> tuple[list[str], str, str] | None:
-        """How to test for an error: (statements, condition, kind), or None (no checks).
-
-        One check is tested directly; several are folded into ``var``, an int that is 0
-        or 4 * rank + kind of the first failing check (``max(cond_i * code_i)``).
-        """
-        if not self.checks:
-            return None
-        if len(self.checks) == 1:
-            cond, kind = self.checks[0]
-            return [], cond, str(kind)
-        n = len(self.checks)
-        terms = [f"({c}) * {4 * (n - i) + k}" for i, (c, k) in enumerate(self.checks)]
-        return [f"{var} = max({', '.join(terms)})"], f"{var} != 0", f"{var} % 4"
 
     def expr(self, e: ir.IExpr) -> str:
         """Emit the statements an expression needs; return its value as an expression."""
@@ -208,9 +202,14 @@ class _Block:
         if name in ("min", "max"):
             if len(args) < 2:
                 raise ValueError(f"{name} needs two or more arguments")
-            # numba's min/max fold left to right with `<` / `>` and keep the first of
-            # equals, exactly as penps.functions does (nan included)
-            return f"{name}({', '.join(args)})"
+            # a left fold keeping the first of equals (a later nan never wins, a first nan
+            # stays), exactly as penps.functions; one select per argument, no branch
+            cmp = "<" if name == "min" else ">"
+            acc = self.atom(args[0])
+            for a in args[1:]:
+                v = self.atom(a)
+                acc = self.temp(f"_sel({v} {cmp} {acc}, {v}, {acc})")
+            return acc
         if name == "sgn":
             t = self.temp(args[0])
             return f"(np.float64({t} > 0.0) - np.float64({t} < 0.0))"
@@ -257,17 +256,32 @@ class _Gen:
         return f"t{self.counter}"
 
     def value(
-        self, e: ir.IExpr, indent: int, target: str, code_var: str, local: bool = False
-    ) -> tuple[list[str], tuple[list[str], str, str] | None]:
-        """Lines computing ``target = e`` and the error test (see ``_Block.error_test``).
+        self, e: ir.IExpr, indent: int, target: str, local: bool = False
+    ) -> tuple[list[str], list[tuple[str, int]]]:
+        """Lines computing ``target = e`` and its checks, in evaluation order.
 
-        The finiteness of the value is the last check, as in the interpreter.
+        The finiteness of the value is the last check, as in the interpreter
+        (``x - x`` is 0.0 for a finite x and nan for inf or nan).
         """
         b = _Block(self, indent, local)
         text = b.expr(e)
         b.add(f"{target} = {text}")
-        b.check(f"not math.isfinite({target})", NONFINITE_KIND)
-        return b.lines, b.error_test(code_var)
+        b.check(f"{target} - {target} != 0.0", NONFINITE_KIND)
+        return b.lines, b.checks
+
+
+def _first_failure(checks: list[tuple[str, int]], var: str) -> tuple[list[str], str]:
+    """Statements setting ``var`` to 4 * rank + kind of the first failing check (0: none),
+    and the expression of its kind; for one check, no statements and its fixed kind."""
+    if len(checks) == 1:
+        return [], str(checks[0][1])
+    n = len(checks)
+    terms = [f"({c}) * {4 * (n - i) + k}" for i, (c, k) in enumerate(checks)]
+    return [f"{var} = max({', '.join(terms)})"], f"{var} % 4"
+
+
+def _any(conds: list[str]) -> str:
+    return " | ".join(f"({c})" for c in conds)
 
 
 def generate(system: ir.IRSystem, ieee: bool = False) -> str:
@@ -330,6 +344,9 @@ def generate(system: ir.IRSystem, ieee: bool = False) -> str:
     )
     w("")
     w("")
+    out += _select_helper()
+    w("")
+    w("")
     out += _fail_helper()
     w("")
     w("")
@@ -344,10 +361,12 @@ def generate(system: ir.IRSystem, ieee: bool = False) -> str:
 
 
 def _decorator(sig: str) -> str:
-    return f'@numba.njit({sig}, cache=True, error_model="numpy", nogil=True)'
+    return f'@numba.njit({sig}, cache=True, error_model="numpy", nogil=True, _nrt=False)'
 
 
 def _fail_helper() -> list[str]:
+    # a call, not inline stores: with it numba's reference-count pruning removes the
+    # incref/decref of the array arguments around step (~20 ns per call otherwise)
     return [
         _decorator("_FAIL_SIG"),
         "def _fail(ibuf, which, kind, offset):",
@@ -359,30 +378,75 @@ def _fail_helper() -> list[str]:
     ]
 
 
+def _select_helper() -> list[str]:
+    # An LLVM `select` written by hand: numba would turn `a if c else b` into branches
+    # (and blocks to type and put into SSA form) that LLVM may or may not fold back.
+    return [
+        "@numba.extending.intrinsic",
+        "def _sel(typingctx, c, a, b):",
+        '    """``a if c else b`` for float64 as one branch-free LLVM select."""',
+        "    sig = numba.float64(numba.boolean, numba.float64, numba.float64)",
+        "",
+        "    def codegen(context, builder, signature, args):",
+        "        return builder.select(args[0], args[1], args[2])",
+        "",
+        "    return sig, codegen",
+    ]
+
+
 def _init(gen: _Gen) -> list[str]:
     system = gen.system
     lines = [_decorator("_INIT_SIG"), "def init(buf):"]
     lines.append('    """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""')
+    conds: list[str] = []
     for i, (e, cname) in enumerate(zip(system.init, gen.slot_names, strict=True)):
         if isinstance(e, ir.Const) and math.isfinite(e.value):
             lines.append(f"    buf[X0 + {cname}] = {literal(e.value)}")
             continue
-        body, test = gen.value(e, 1, f"v{i}", f"e{i}")
+        body, checks = gen.value(e, 1, f"v{i}")
         lines += body
         lines.append(f"    buf[X0 + {cname}] = v{i}")
-        if test is not None:
-            pre, cond, _ = test
-            lines += [f"    {line}" for line in pre]
-            lines.append(f"    if {cond}:")
-            lines.append("        return 1")
-    lines.append("    return 0")
+        conds += [c for c, _ in checks]
+    if conds:
+        # 1 if any value failed a check (the runtime asks the interpreter what and where)
+        lines.append(f"    return np.int64({_any(conds)})")
+    else:
+        lines.append("    return 0")
     return lines
 
 
+def _runs(progs: tuple[ir.IRProgram, ...], act: dict[int, str | None]) -> list[list[int]]:
+    """Consecutive programs with the same activity flag (None: always), in program order."""
+    runs: list[list[int]] = []
+    for p in progs:
+        if runs and act[runs[-1][0]] == act[p.index]:
+            runs[-1].append(p.index)
+        else:
+            runs.append([p.index])
+    return runs
+
+
 def _step(gen: _Gen) -> list[str]:
+    """``step``: per step, the start-of-step values in locals, then two passes over branches.
+
+    1. gates: one compare per distinct (enzyme, read set), the minimum once per read set;
+    2. produce: one branch per run of consecutive programs with the same activity flag
+       computes their values from the start-of-step locals and consumes what they read
+       (buf[slot] = 0.0: nothing reads buf until the next step); checks are folded into one
+       error code, tested once per step: on an error the consumed slots get their
+       start-of-step values back, so the state is as at the start of the failing step;
+    3. distribute: again one branch per run, in program order (so every slot receives its
+       shares in the interpreter's order), storing the workspace too.
+    Branches here follow the membrane's own phases, which repeat, so they predict well;
+    evaluating idle programs branch-free costs more than that (measured on PIDMC).
+    """
     system = gen.system
     sn = gen.slot_names
     progs = system.programs
+    n_progs = len(progs)
+    checked = gen.checked
+    host = system.host
+    until = host.until if host is not None else None
     lines = [_decorator("_STEP_SIG"), "def step(buf, ibuf, n):"]
     lines.append('    """Run n steps; 0, or 1 on a runtime error (state as at its start)."""')
 
@@ -392,133 +456,171 @@ def _step(gen: _Gen) -> list[str]:
     def add(text: str, depth: int = 0) -> None:
         lines.append("    " * (2 + depth) + text)
 
-    def fail(kind: str, program: int, offset: int, depth: int) -> None:
-        # a failing program has changed nothing of the state, the RNG or the counter yet;
-        # the step of the error is ibuf[4] + offset
-        add(f"return _fail(ibuf, {program + 1}, {kind}, {offset})", depth)
+    used: set[int] = set()
+    params: set[int] = set()
+    for p in progs:
+        used.update(p.reads)
+        params.update(params_read(p.production))
+        if p.enzyme is not None and p.reads:
+            used.add(p.enzyme)
+    has_random = any(m.mode == ir.RANDOM and m.programs for m in system.membranes)
 
-    host = system.host
-    until = host.until if host is not None else None
     if until is not None:
         # a sample sets the halt mode: stop after the first step at whose end the halting
         # condition holds, so that a whole sample is one call
         top(f"halt = ibuf[{IB_HALT_MODE}] != 0")
-    # The start-of-step values that programs read are loaded once per step into s<i>
-    # (parameters once per call into p<i>): fewer array accesses for numba to lower.
-    read_slots: set[int] = set()
-    read_params: set[int] = set()
-    for prg in progs:
-        read_slots.update(prg.reads)
-        read_params.update(params_read(prg.production))
-        if prg.enzyme is not None and prg.reads:
-            read_slots.add(prg.enzyme)
-    for i in sorted(read_params):
+    if has_random:
+        top(f"rng = ibuf[{IB_RNG}]")
+    for i in sorted(params):
         top(f"p{i} = buf[{gen.param_names[i]}]")
+    if checked or until is not None:
+        top("status = 0  # 1: halted, 2: runtime error")
+    if checked:
+        top("which = kind = offset = 0")
     top("for _ in range(n):")
-    for i in sorted(read_slots):
+    for i in sorted(used):
         add(f"s{i} = buf[{sn[i]}]")
-    # 1. choose (on start-of-step values; every name is assigned once per step)
-    always: set[int] = set()
-    rng = f"ibuf[{IB_RNG}]"
-    draws = 0
+
+    # 1. choose (on start-of-step values)
+    act: dict[int, str | None] = {}  # program -> name of its activity flag, None: always
+    mins: dict[tuple[int, ...], str] = {}
+    gates: dict[tuple[int, tuple[int, ...]], str] = {}
+    blk = _Block(gen, 2, local=True)
+    rng = "rng"
+
+    def minimum(reads: tuple[int, ...]) -> str:
+        # the minimum over what F reads, first of equals as in the interpreter; a read set
+        # that extends one already computed starts from it
+        if reads in mins:
+            return mins[reads]
+        if len(reads) == 1:
+            low = f"s{reads[0]}"
+        else:
+            low = minimum(reads[:-1])
+            r = reads[-1]
+            low = blk.temp(f"_sel(s{r} < {low}, s{r}, {low})")
+        mins[reads] = low
+        return low
+
     for m in system.membranes:
         if not m.programs:
             continue
-        add(f"# membrane {safe_comment(m.name, 60)}: {m.mode}")
+        blk.add(f"# membrane {safe_comment(m.name, 60)}: {m.mode}")
         chosen: dict[int, str] = {}
         if m.mode == ir.RANDOM:
             k = len(m.programs)
             r = f"r{m.index}"
-            q = f"q{draws}"
-            draws += 1
-            add(f"{q} = {rng} + _GAMMA  # splitmix64")
-            add(f"za{m.index} = ({q} ^ ({q} >> _S30)) * _M1")
-            add(f"zb{m.index} = (za{m.index} ^ (za{m.index} >> _S27)) * _M2")
-            add(f"zc{m.index} = zb{m.index} ^ (zb{m.index} >> _S31)")
-            add(f"{r} = int(np.float64(zc{m.index} >> _S11) * _TWO_M53 * {literal(float(k))})")
+            q = f"q{m.index}"
+            blk.add(f"{q} = {rng} + _GAMMA  # splitmix64")
+            blk.add(f"za{m.index} = ({q} ^ ({q} >> _S30)) * _M1")
+            blk.add(f"zb{m.index} = (za{m.index} ^ (za{m.index} >> _S27)) * _M2")
+            blk.add(f"zc{m.index} = zb{m.index} ^ (zb{m.index} >> _S31)")
+            blk.add(f"{r} = int(np.float64(zc{m.index} >> _S11) * _TWO_M53 * {literal(float(k))})")
             rng = q
             for j, pi in enumerate(m.programs):
                 chosen[pi] = f"({r} == {j})"
         for pi in m.programs:
             p = progs[pi]
-            cond = chosen.get(pi, "")
+            gate = ""
             if p.enzyme is not None and p.reads:
-                reads = [f"s{r}" for r in p.reads]
-                low = reads[0] if len(reads) == 1 else f"min({', '.join(reads)})"
-                gate = f"(s{p.enzyme} > {low})"
-                cond = f"{cond} & {gate}" if cond else gate
-            if cond:
-                add(f"a{pi} = {cond}")
+                key = (p.enzyme, p.reads)
+                if key not in gates:
+                    low = minimum(p.reads)
+                    blk.add(f"a{pi} = s{p.enzyme} > {low}")
+                    gates[key] = f"a{pi}"
+                gate = gates[key]
+            if pi in chosen:
+                blk.add(f"a{pi} = {chosen[pi]} & {gate}" if gate else f"a{pi} = {chosen[pi]}")
+                act[pi] = f"a{pi}"
             else:
-                always.add(pi)
-    # 2. produce, in program order; the first failing check stops the step
-    for p in progs:
-        where = f"{p.label} at {p.span}"
-        gate = "" if p.enzyme is None else f" [{system.slots[p.enzyme].name} ->]"
-        rep = " + ".join(f"{wt!r}|{system.slots[s].name}" for s, wt in p.repartition)
-        add(f"# {safe_comment(where, 100)}")
-        add(f"#   {safe_comment(expr_text(p.production, system) + gate + ' ' + rep)}")
+                act[pi] = gate or None
+    lines.extend(blk.lines)
+    runs = _runs(progs, act)
+
+    # 2. produce and consume
+    if checked:
+        add("err = 0  # 4 * (N_PROGRAMS - p) + kind of the first failing program p")
+    for run in runs:
+        flag = act[run[0]]
         depth = 0
-        if p.index not in always:
-            add(f"f{p.index} = 0.0")
-            add(f"if a{p.index}:")
+        if flag is not None:
+            add(" = ".join(f"f{pi}" for pi in run) + " = 0.0")
+            add(f"if {flag}:")
             depth = 1
-        body, test = gen.value(p.production, 2 + depth, f"f{p.index}", f"e{p.index}", True)
-        lines.extend(body)
-        if test is not None:
-            pre, cond, kind = test
-            for line in pre:
-                add(line, depth)
-            add(f"if {cond}:", depth)
-            fail(kind, p.index, 1, depth + 1)
-    # 3. consume: each slot read by an applied program, once (grouped by who reads it)
-    readers: dict[int, list[int]] = {}
-    for p in progs:
-        for rslot in p.reads:
-            readers.setdefault(rslot, []).append(p.index)
-    groups: dict[str, list[int]] = {}
-    for rslot in sorted(readers):
-        who = readers[rslot]
-        key = "" if any(pi in always for pi in who) else " | ".join(f"a{pi}" for pi in who)
-        groups.setdefault(key, []).append(rslot)
-    if groups:
-        add("# consume")
-    for key, slots in groups.items():
+        consumed: list[int] = []
+        for pi in run:
+            p = progs[pi]
+            where = f"{p.label} at {p.span}"
+            gate = "" if p.enzyme is None else f" [{system.slots[p.enzyme].name} ->]"
+            rep = " + ".join(f"{wt!r}|{system.slots[s].name}" for s, wt in p.repartition)
+            add(f"# {safe_comment(where, 100)}", depth)
+            add(f"#   {safe_comment(expr_text(p.production, system) + gate + ' ' + rep)}", depth)
+            body, checks = gen.value(p.production, 2 + depth, f"f{pi}", True)
+            lines.extend(body)
+            if checks:
+                pre, kind = _first_failure(checks, f"c{pi}")
+                for line in pre:
+                    add(line, depth)
+                cond = f"c{pi} != 0" if pre else checks[0][0]
+                add(f"err = max(err, ({cond}) * ({4 * (n_progs - pi)} + {kind}))", depth)
+            consumed += [r for r in p.reads if r not in consumed]
+        for r in consumed:
+            add(f"buf[{sn[r]}] = 0.0", depth)
+    all_consumed = sorted({r for p in progs for r in p.reads})
+    if checked:
+        # one test per step; the first failing program in program order has the largest code
+        add("if err != 0:")
+        for r in all_consumed:
+            add(f"buf[{sn[r]}] = s{r}", 1)
+        add(f"which = {n_progs + 1} - err // 4  # 1 + program index", 1)
+        add("kind = err % 4", 1)
+        add("offset = 1  # the failing step is the next one", 1)
+        add("status = 2", 1)
+        add("break", 1)
+
+    # 3. distribute, in program order
+    for run in runs:
+        flag = act[run[0]]
         depth = 0
-        if key:
-            add(f"if {key}:")
+        if flag is not None:
+            add(f"if {flag}:")
             depth = 1
-        for rslot in slots:
-            add(f"buf[{sn[rslot]}] = 0.0", depth)
-    # 4. distribute, in program order
-    if progs:
-        add("# distribute")
-    for p in progs:
-        depth = 0
-        if p.index not in always:
-            add(f"if a{p.index}:")
-            depth = 1
-        add(f"buf[WORK + {p.index}] = f{p.index}", depth)
-        for target, wt in p.repartition:
-            add(f"buf[{sn[target]}] += {literal(wt)} * f{p.index}", depth)
-    if rng != f"ibuf[{IB_RNG}]":
-        add(f"ibuf[{IB_RNG}] = {rng}")
+        for pi in run:
+            add(f"buf[WORK + {pi}] = f{pi}", depth)
+            for target, wt in progs[pi].repartition:
+                share = f"f{pi}" if wt == 1.0 else f"{literal(wt)} * f{pi}"
+                add(f"buf[{sn[target]}] += {share}", depth)
+    if rng != "rng":
+        add(f"rng = {rng}")
     add(f"ibuf[{IB_STEPS}] += _ONE")
     if until is not None:
         add(f"# halting condition: {safe_comment(expr_text(until, system), 100)}")
         add("if halt:")
-        body, test = gen.value(until, 3, "h", "eh")
+        body, checks = gen.value(until, 3, "h")
         lines.extend(body)
-        if test is not None:
-            pre, cond, kind = test
+        if checks:
+            pre, kind = _first_failure(checks, "eh")
             for line in pre:
                 add(line, 1)
-            add(f"if {cond}:", 1)
-            fail(kind, len(progs), 0, 2)  # the step completed: the state stays after it
-        add(f"buf[WORK + {len(progs)}] = h", 1)
+            add(f"if {'eh != 0' if pre else checks[0][0]}:", 1)
+            add(f"which = {n_progs + 1}", 2)
+            add(f"kind = {kind}", 2)
+            add("offset = 0  # the step completed: the state stays after it", 2)
+            add("status = 2", 2)
+            add("break", 2)
+        add(f"buf[WORK + {n_progs}] = h", 1)
         add("if h != 0.0:", 1)
-        add(f"ibuf[{IB_HALTED}] = 1", 2)
-        add("return 0", 2)
+        add("status = 1", 2)
+        add("break", 2)
+    # one way out of the function (numba then drops its reference counting of the arrays)
+    if has_random:
+        top(f"ibuf[{IB_RNG}] = rng")
+    if until is not None:
+        top("if status == 1:")
+        top(f"    ibuf[{IB_HALTED}] = 1")
+    if checked:
+        top("if status == 2:")
+        top("    return _fail(ibuf, which, kind, offset)")
     top("return 0")
     return lines
 

@@ -124,12 +124,15 @@ ALLOWED_GLOBALS = {
     "N_SLOTS", "N_PARAMS", "N_PROGRAMS", "X0", "PARAMS", "WORK", "BUF_LEN",
     "_GAMMA", "_M1", "_M2", "_S11", "_S27", "_S30", "_S31", "_ONE", "_TWO_M53", "_DEG",
     "_HALF_PI", "_INIT_SIG", "_STEP_SIG", "_SAMPLE_SIG", "_FAIL_SIG", "_fail", "which",
-    "kind", "offset",
+    "kind", "offset", "err", "status", "rng",
     "buf", "ibuf", "n", "inputs", "outputs", "halt", "eh", "r", "k", "h", "s0", "_",
+    # the select intrinsic: fixed text, no model name reaches it
+    "_sel", "typingctx", "c", "a", "b", "sig", "codegen", "context", "builder", "signature",
+    "args",
 }  # fmt: skip
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
-    r"|[aefpqrstv]\d+|z[abc]\d+)"
+    r"|[acefpqrstv]\d+|z[abc]\d+)"
 )
 
 
@@ -148,6 +151,7 @@ def test_hostile_names_cannot_inject_code() -> None:
             assert isinstance(base, pyast.Attribute | pyast.Name)
         if isinstance(node, pyast.Constant) and isinstance(node.value, str):
             docstring = ("Compiled ENPS", "Compute the", "Run n", "One host", "Record a runtime")
+            docstring += ("``a if c else b``",)
             assert node.value == "numpy" or node.value.startswith(docstring)  # error_model
     # comments stay on their line and are plain ASCII
     for tok in tokenize.generate_tokens(io.StringIO(text).readline):

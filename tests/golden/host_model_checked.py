@@ -48,7 +48,18 @@ _SAMPLE_SIG = numba.int64(
 )
 
 
-@numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True)
+@numba.extending.intrinsic
+def _sel(typingctx, c, a, b):
+    """``a if c else b`` for float64 as one branch-free LLVM select."""
+    sig = numba.float64(numba.boolean, numba.float64, numba.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.select(args[0], args[1], args[2])
+
+    return sig, codegen
+
+
+@numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
 def _fail(ibuf, which, kind, offset):
     """Record a runtime error: ibuf[1] = which, [2] = the step, [3] = kind; 1."""
     ibuf[1] = which
@@ -57,65 +68,73 @@ def _fail(ibuf, which, kind, offset):
     return 1
 
 
-@numba.njit(_INIT_SIG, cache=True, error_model="numpy", nogil=True)
+@numba.njit(_INIT_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
 def init(buf):
     """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""
     buf[X0 + X_e_in] = 0.0
     buf[X0 + X_u] = 0.0
     v2 = buf[P_gain]
     buf[X0 + X_K] = v2
-    if not math.isfinite(v2):
-        return 1
     buf[X0 + X_E_T] = 0.0
-    return 0
+    return np.int64((v2 - v2 != 0.0))
 
 
-@numba.njit(_STEP_SIG, cache=True, error_model="numpy", nogil=True)
+@numba.njit(_STEP_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
 def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (state as at its start)."""
     halt = ibuf[7] != 0
     p1 = buf[P_lim]
+    status = 0  # 1: halted, 2: runtime error
+    which = kind = offset = 0
     for _ in range(n):
         s0 = buf[X_e_in]
         s1 = buf[X_u]
         s2 = buf[X_K]
         s3 = buf[X_E_T]
         # membrane ctl: enzymatic
-        a2 = (s3 > s1)
+        a2 = s3 > s1
+        err = 0  # 4 * (N_PROGRAMS - p) + kind of the first failing program p
         # ctl program 1 at <test>:1:5
         #   K * e_in 1.0|u
         f0 = (s2 * s0)
-        if not math.isfinite(f0):
-            return _fail(ibuf, 1, 3, 1)
+        err = max(err, (f0 - f0 != 0.0) * (12 + 3))
         # ctl program 2 at <test>:1:5
         #   max(E_T, 0.0, 1.0 / (lim + 1.0)) 1.0|E_T
         t1 = 1.0
         t2 = (p1 + 1.0)
-        f1 = max(s3, 0.0, (t1 / t2))
-        e1 = max((t2 == 0.0) * 9, (not math.isfinite(f1)) * 7)
-        if e1 != 0:
-            return _fail(ibuf, 2, e1 % 4, 1)
-        # ctl program 3 at <test>:1:5
-        #   u^2.0 [E_T ->] 0.75|u + 0.25|E_T
+        t3 = _sel(0.0 > s3, 0.0, s3)
+        t4 = (t1 / t2)
+        t5 = _sel(t4 > t3, t4, t3)
+        f1 = t5
+        c1 = max((t2 == 0.0) * 9, (f1 - f1 != 0.0) * 7)
+        err = max(err, (c1 != 0) * (8 + c1 % 4))
+        buf[X_K] = 0.0
+        buf[X_e_in] = 0.0
+        buf[X_E_T] = 0.0
         f2 = 0.0
         if a2:
-            t3 = s1
-            t4 = 2.0
-            f2 = (t3 ** t4)
-            e2 = max(((t3 == 0.0) & (t4 < 0.0)) * 13, ((t3 < 0.0) & (t4 != np.floor(t4))) * 10, (not math.isfinite(f2)) * 7)
-            if e2 != 0:
-                return _fail(ibuf, 3, e2 % 4, 1)
-        # consume
-        buf[X_e_in] = 0.0
-        buf[X_K] = 0.0
-        buf[X_E_T] = 0.0
-        if a2:
+            # ctl program 3 at <test>:1:5
+            #   u^2.0 [E_T ->] 0.75|u + 0.25|E_T
+            t6 = s1
+            t7 = 2.0
+            f2 = (t6 ** t7)
+            c2 = max(((t6 == 0.0) & (t7 < 0.0)) * 13, ((t6 < 0.0) & (t7 != np.floor(t7))) * 10, (f2 - f2 != 0.0) * 7)
+            err = max(err, (c2 != 0) * (4 + c2 % 4))
             buf[X_u] = 0.0
-        # distribute
+        if err != 0:
+            buf[X_e_in] = s0
+            buf[X_u] = s1
+            buf[X_K] = s2
+            buf[X_E_T] = s3
+            which = 4 - err // 4  # 1 + program index
+            kind = err % 4
+            offset = 1  # the failing step is the next one
+            status = 2
+            break
         buf[WORK + 0] = f0
-        buf[X_u] += 1.0 * f0
+        buf[X_u] += f0
         buf[WORK + 1] = f1
-        buf[X_E_T] += 1.0 * f1
+        buf[X_E_T] += f1
         if a2:
             buf[WORK + 2] = f2
             buf[X_u] += 0.75 * f2
@@ -124,16 +143,24 @@ def step(buf, ibuf, n):
         # halting condition: E_T > 0.5
         if halt:
             h = np.float64(buf[X_E_T] > 0.5)
-            if not math.isfinite(h):
-                return _fail(ibuf, 4, 3, 0)
+            if h - h != 0.0:
+                which = 4
+                kind = 3
+                offset = 0  # the step completed: the state stays after it
+                status = 2
+                break
             buf[WORK + 3] = h
             if h != 0.0:
-                ibuf[6] = 1
-                return 0
+                status = 1
+                break
+    if status == 1:
+        ibuf[6] = 1
+    if status == 2:
+        return _fail(ibuf, which, kind, offset)
     return 0
 
 
-@numba.njit(_SAMPLE_SIG, cache=True, error_model="numpy", nogil=True)
+@numba.njit(_SAMPLE_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
 def sample(buf, ibuf, inputs, outputs):
     """One host sample; the number of steps run, or -1 on a runtime error."""
     ibuf[5] = 0

@@ -52,7 +52,18 @@ _SAMPLE_SIG = numba.int64(
 )
 
 
-@numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True)
+@numba.extending.intrinsic
+def _sel(typingctx, c, a, b):
+    """``a if c else b`` for float64 as one branch-free LLVM select."""
+    sig = numba.float64(numba.boolean, numba.float64, numba.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.select(args[0], args[1], args[2])
+
+    return sig, codegen
+
+
+@numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
 def _fail(ibuf, which, kind, offset):
     """Record a runtime error: ibuf[1] = which, [2] = the step, [3] = kind; 1."""
     ibuf[1] = which
@@ -61,7 +72,7 @@ def _fail(ibuf, which, kind, offset):
     return 1
 
 
-@numba.njit(_INIT_SIG, cache=True, error_model="numpy", nogil=True)
+@numba.njit(_INIT_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
 def init(buf):
     """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""
     buf[X0 + X_x_1_1] = 2.0
@@ -78,9 +89,10 @@ def init(buf):
     return 0
 
 
-@numba.njit(_STEP_SIG, cache=True, error_model="numpy", nogil=True)
+@numba.njit(_STEP_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
 def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (state as at its start)."""
+    rng = ibuf[0]
     for _ in range(n):
         s0 = buf[X_x_1_1]
         s1 = buf[X_x_2_1]
@@ -94,58 +106,58 @@ def step(buf, ibuf, n):
         s9 = buf[X_x_2_3]
         s10 = buf[X_x_3_3]
         # membrane m1: enzymatic
-        a0 = (s3 > min(s0, s1))
-        a1 = (s3 > min(s1, s2))
-        a2 = (s4 > min(s0, s2))
+        t1 = _sel(s1 < s0, s1, s0)
+        a0 = s3 > t1
+        t2 = _sel(s2 < s1, s2, s1)
+        a1 = s3 > t2
+        t3 = _sel(s2 < s0, s2, s0)
+        a2 = s4 > t3
         # membrane m2: enzymatic
-        a3 = (s7 > min(s5, s6))
+        t4 = _sel(s6 < s5, s6, s5)
+        a3 = s7 > t4
         # membrane m3: random
-        q0 = ibuf[0] + _GAMMA  # splitmix64
-        za2 = (q0 ^ (q0 >> _S30)) * _M1
+        q2 = rng + _GAMMA  # splitmix64
+        za2 = (q2 ^ (q2 >> _S30)) * _M1
         zb2 = (za2 ^ (za2 >> _S27)) * _M2
         zc2 = zb2 ^ (zb2 >> _S31)
         r2 = int(np.float64(zc2 >> _S11) * _TWO_M53 * 1.0)
         a4 = (r2 == 0)
-        # m1 program 1 at <test>:5:5
-        #   2.0 * x_1_1 + x_2_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.3333333333333333|x_3_1 + 0.3333333333333333|x_1_2
         f0 = 0.0
         if a0:
+            # m1 program 1 at <test>:5:5
+            #   2.0 * x_1_1 + x_2_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.3333333333333333|x_3_1 + 0.3333333333333333|x_1_2
             f0 = ((2.0 * s0) + s1)
-        # m1 program 2 at <test>:6:5
-        #   x_2_1 + 3.0 * x_3_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.6666666666666666|x_1_2
+            buf[X_x_1_1] = 0.0
+            buf[X_x_2_1] = 0.0
         f1 = 0.0
         if a1:
+            # m1 program 2 at <test>:6:5
+            #   x_2_1 + 3.0 * x_3_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.6666666666666666|x_1_2
             f1 = (s1 + (3.0 * s2))
-        # m1 program 3 at <test>:7:5
-        #   x_1_1 + 4.0 * x_3_1 [e_2_1 ->] 0.3333333333333333|x_1_1 + 0.6666666666666666|x_2_1
+            buf[X_x_2_1] = 0.0
+            buf[X_x_3_1] = 0.0
         f2 = 0.0
         if a2:
+            # m1 program 3 at <test>:7:5
+            #   x_1_1 + 4.0 * x_3_1 [e_2_1 ->] 0.3333333333333333|x_1_1 + 0.6666666666666666|x_2_1
             f2 = (s0 + (4.0 * s2))
-        # m2 program 1 at <test>:10:5
-        #   x_1_2 + x_2_2 [e_1_2 ->] 0.3333333333333333|x_1_2 + 0.3333333333333333|x_2_2 + 0.3333333333333333|x_2_1
+            buf[X_x_1_1] = 0.0
+            buf[X_x_3_1] = 0.0
         f3 = 0.0
         if a3:
+            # m2 program 1 at <test>:10:5
+            #   x_1_2 + x_2_2 [e_1_2 ->] 0.3333333333333333|x_1_2 + 0.3333333333333333|x_2_2 + 0.3333333333333333|x_2_1
             f3 = (s5 + s6)
-        # m3 program 1 at <test>:12:5
-        #   x_1_3 + x_2_3 + x_3_3 0.3333333333333333|x_1_3 + 0.3333333333333333|x_2_3 + 0.3333333333333333|x_3_3
-        f4 = 0.0
-        if a4:
-            f4 = ((s8 + s9) + s10)
-        # consume
-        if a0 | a2:
-            buf[X_x_1_1] = 0.0
-        if a0 | a1:
-            buf[X_x_2_1] = 0.0
-        if a1 | a2:
-            buf[X_x_3_1] = 0.0
-        if a3:
             buf[X_x_1_2] = 0.0
             buf[X_x_2_2] = 0.0
+        f4 = 0.0
         if a4:
+            # m3 program 1 at <test>:12:5
+            #   x_1_3 + x_2_3 + x_3_3 0.3333333333333333|x_1_3 + 0.3333333333333333|x_2_3 + 0.3333333333333333|x_3_3
+            f4 = ((s8 + s9) + s10)
             buf[X_x_1_3] = 0.0
             buf[X_x_2_3] = 0.0
             buf[X_x_3_3] = 0.0
-        # distribute
         if a0:
             buf[WORK + 0] = f0
             buf[X_x_2_1] += 0.3333333333333333 * f0
@@ -169,12 +181,13 @@ def step(buf, ibuf, n):
             buf[X_x_1_3] += 0.3333333333333333 * f4
             buf[X_x_2_3] += 0.3333333333333333 * f4
             buf[X_x_3_3] += 0.3333333333333333 * f4
-        ibuf[0] = q0
+        rng = q2
         ibuf[4] += _ONE
+    ibuf[0] = rng
     return 0
 
 
-@numba.njit(_SAMPLE_SIG, cache=True, error_model="numpy", nogil=True)
+@numba.njit(_SAMPLE_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
 def sample(buf, ibuf, inputs, outputs):
     """One host sample; the number of steps run, or -1 on a runtime error."""
     ibuf[5] = 0
