@@ -438,6 +438,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _silence_stdout() -> None:
+    """Point stdout at the null device, so that the interpreter's flush at exit cannot fail
+    again on the closed pipe (it would print "Exception ignored ... BrokenPipeError")."""
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, sys.stdout.fileno())
+    except (OSError, ValueError):  # no real file descriptor (e.g. captured by a test)
+        pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code."""
     args_list = list(sys.argv[1:] if argv is None else argv)
@@ -467,6 +477,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (_Fail, UsageError) as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into `head`: stop quietly, as `penps sim` does
+        _silence_stdout()
+        return 0
     except OSError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2

@@ -219,3 +219,18 @@ def test_console_script_runs() -> None:
                        text=True, timeout=120)  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert list(csv.reader(io.StringIO(r.stdout)))[1][:2] == ["0", "2.0"]
+
+
+def test_output_piped_into_head_stops_quietly() -> None:
+    # `penps run ... | head -1`: the reader goes away after one line; no error, no traceback.
+    p = subprocess.Popen(
+        [sys.executable, "-m", "penps.cli", "run", PB, "--steps", "200000", "--engine", "jit",
+         "--csv", "-"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    assert p.stdout is not None and p.stderr is not None
+    assert p.stdout.readline().startswith(b"step,x_1_1,")
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 0, err
+    assert err == ""
