@@ -8,10 +8,15 @@ name, so either can be passed wherever the other is.
 Host loops (``@njit`` functions that call a controller's ``sample`` every sample) take the
 sample function as an argument. Passed as a numba dispatcher, its type names that very
 dispatcher object, which differs in every process, so ``cache=True`` would add a cache entry
-per run and recompile the loop (seconds) each time. :func:`first_class` wraps the dispatcher
-as a first-class function of the fixed type :data:`SAMPLE_TYPE`; a loop that takes it compiles
-once and is then loaded from numba's disk cache. The call goes through a function pointer,
-which costs about a nanosecond per call over a direct one.
+per run and recompile the loop (seconds) each time. Two remedies, both cached on disk:
+
+- :func:`specialise` (what the simulator uses): a generated module in penps's cache imports
+  the loop and the sample functions by name and compiles the loop with direct calls to them,
+  as fast as the uncached loop was;
+- :func:`first_class`: the dispatcher as a first-class function of the fixed type
+  :data:`SAMPLE_TYPE`, for loops that must serve any controller with one compiled body (the
+  MuJoCo host's per-sample call, or a sample function that cannot be imported by name). The
+  call then goes through a function pointer: ~10% slower for the compiled PIDMC model.
 """
 
 from __future__ import annotations
@@ -117,8 +122,9 @@ def kernel_of(controller: Any) -> SampleKernel:
 _LOOPS: dict[tuple[int, tuple[tuple[str, int], ...]], Callable[..., Any]] = {}
 
 
-def _import_name(dispatcher: Any) -> tuple[str, str] | None:
-    """``(module, name)`` under which ``dispatcher`` can be imported again, else None."""
+def _import_name(dispatcher: Any) -> tuple[str, str, str] | None:
+    """``(module, name, hash of the module's file)`` under which ``dispatcher`` can be imported
+    again, else None (no file to hash, a nested function, a name bound to something else)."""
     if not isinstance(dispatcher, Dispatcher):
         return None
     py = dispatcher.py_func
@@ -129,7 +135,13 @@ def _import_name(dispatcher: Any) -> tuple[str, str] | None:
         or getattr(module, py.__name__, None) is not dispatcher
     ):
         return None
-    return py.__module__, py.__name__
+    try:
+        # the generated text names the file's content, so an edited module (or another
+        # script run as __main__) gets a loop of its own, never another one's cached code
+        digest = hashlib.sha256(Path(module.__file__).read_bytes()).hexdigest()[:16]
+    except (AttributeError, TypeError, OSError):
+        return None
+    return py.__module__, py.__name__, digest
 
 
 def _sources_hash() -> str:
@@ -149,7 +161,7 @@ def specialise(body: Dispatcher, samples: Mapping[str, Any]) -> Callable[..., An
     Returns a callable with ``body``'s parameters. Where every sample function can be
     imported by name, it is a generated module in penps's disk cache (:mod:`penps.jit`) whose
     one ``@njit(cache=True)`` function inlines ``body`` and calls the samples as globals, so
-    numba may inline them too (a direct call is ~1.6x faster than a first-class one for the
+    numba may inline them too (a direct call is ~10% faster than a first-class one for the
     compiled PIDMC model) and a later process loads it from the cache. Otherwise it is
     ``body`` itself, given first-class functions. Either way the sample arguments are passed
     through :func:`first_class`.
@@ -187,12 +199,12 @@ def _generate(body: Dispatcher, params: list[str], raw: Mapping[str, Any]) -> Ca
     lines = [
         f"# A host loop specialised by sim.kernels.specialise (sim sources {_sources_hash()}).",
         "import numba",
-        f"from {where[0]} import {where[1]} as _body",
+        f"from {where[0]} import {where[1]} as _body  # {where[2]}",
     ]
     bound = {}
     for i, (p, n) in enumerate(names.items()):
         assert n is not None
-        lines.append(f"from {n[0]} import {n[1]} as _sample{i}")
+        lines.append(f"from {n[0]} import {n[1]} as _sample{i}  # {n[2]}")
         bound[p] = f"_sample{i}"
     call = ", ".join(bound.get(p, p) for p in params)
     lines += [

@@ -234,7 +234,8 @@ def _pose(text: str) -> tuple[float, float, float]:
     return (parts[0], parts[1], parts[2])
 
 
-def _assignment(text: str) -> tuple[str, str]:
+def assignment(text: str) -> tuple[str, str]:
+    """argparse type of a ``NAME=VALUE`` option: ``(name, value)``, both stripped."""
     name, sep, value = text.partition("=")
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
@@ -268,7 +269,7 @@ def add_kinematic_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--param",
-        type=_assignment,
+        type=assignment,
         action="append",
         default=[],
         metavar="NAME=VALUE",

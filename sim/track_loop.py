@@ -21,6 +21,7 @@ from typing import Any
 
 from sim import closed_loop as cl
 from sim import dynamics as dyn
+from sim.track import assignment
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -56,7 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     g.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     g.add_argument(
         "--loop-param",
-        type=_assignment,
+        type=assignment,
         action="append",
         default=[],
         metavar="NAME=VALUE",
@@ -65,13 +66,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     g.add_argument("--animate", metavar="FILE.gif", default=None, help="write a GIF of the run")
     g.add_argument("--frames", type=int, default=120, help="GIF frames (default 120)")
     p.set_defaults(handler=handle, _kinematic_handler=p.get_default("handler"))
-
-
-def _assignment(text: str) -> tuple[str, str]:
-    name, sep, value = text.partition("=")
-    if not sep or not name:
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
-    return name.strip(), value.strip()
 
 
 def _is_map(name: str) -> bool:
