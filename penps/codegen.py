@@ -250,6 +250,7 @@ class _Gen:
         self.checked = checked
         self.slot_names, self.param_names = constant_names(system)
         self.counter = 0
+        self.header: list[str] = []  # module-level constants the functions need
 
     def fresh(self) -> str:
         self.counter += 1
@@ -353,22 +354,28 @@ def generate(system: ir.IRSystem, ieee: bool = False) -> str:
     out += _init(gen)
     w("")
     w("")
-    out += _step(gen)
+    step = _step(gen)
+    if gen.header:
+        out += gen.header + ["", ""]
+    out += step
     w("")
     w("")
     out += _sample(gen)
     return "\n".join(out) + "\n"
 
 
-def _decorator(sig: str) -> str:
-    return f'@numba.njit({sig}, cache=True, error_model="numpy", nogil=True, _nrt=False)'
+def _decorator(sig: str, wrapper: bool = True) -> str:
+    # no reference counting (_nrt=False): the kernels allocate nothing and only borrow
+    # the arrays they are given, and the incref/decref pairs numba would put around a
+    # large function cost ~20 ns per call; a helper called only from kernels needs no
+    # Python wrapper (less to compile)
+    extra = "" if wrapper else ", no_cpython_wrapper=True"
+    return f'@numba.njit({sig}, cache=True, error_model="numpy", nogil=True, _nrt=False{extra})'
 
 
 def _fail_helper() -> list[str]:
-    # a call, not inline stores: with it numba's reference-count pruning removes the
-    # incref/decref of the array arguments around step (~20 ns per call otherwise)
     return [
-        _decorator("_FAIL_SIG"),
+        _decorator("_FAIL_SIG", wrapper=False),
         "def _fail(ibuf, which, kind, offset):",
         '    """Record a runtime error: ibuf[1] = which, [2] = the step, [3] = kind; 1."""',
         f"    ibuf[{IB_ERROR}] = which",
@@ -396,16 +403,17 @@ def _select_helper() -> list[str]:
 
 def _init(gen: _Gen) -> list[str]:
     system = gen.system
+    lay = Layout.of(system)
     lines = [_decorator("_INIT_SIG"), "def init(buf):"]
     lines.append('    """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""')
     conds: list[str] = []
     for i, (e, cname) in enumerate(zip(system.init, gen.slot_names, strict=True)):
         if isinstance(e, ir.Const) and math.isfinite(e.value):
-            lines.append(f"    buf[X0 + {cname}] = {literal(e.value)}")
+            lines.append(f"    buf[{lay.x0_offset + i}] = {literal(e.value)}  # X0 + {cname}")
             continue
         body, checks = gen.value(e, 1, f"v{i}")
         lines += body
-        lines.append(f"    buf[X0 + {cname}] = v{i}")
+        lines.append(f"    buf[{lay.x0_offset + i}] = v{i}  # X0 + {cname}")
         conds += [c for c, _ in checks]
     if conds:
         # 1 if any value failed a check (the runtime asks the interpreter what and where)
@@ -444,6 +452,7 @@ def _step(gen: _Gen) -> list[str]:
     sn = gen.slot_names
     progs = system.programs
     n_progs = len(progs)
+    work = Layout.of(system).work_offset
     checked = gen.checked
     host = system.host
     until = host.until if host is not None else None
@@ -538,6 +547,7 @@ def _step(gen: _Gen) -> list[str]:
     runs = _runs(progs, act)
 
     # 2. produce and consume
+    finite_only: list[int] = []  # programs whose only check is that the value is finite
     if checked:
         add("err = 0  # 4 * (N_PROGRAMS - p) + kind of the first failing program p")
     for run in runs:
@@ -557,7 +567,9 @@ def _step(gen: _Gen) -> list[str]:
             add(f"#   {safe_comment(expr_text(p.production, system) + gate + ' ' + rep)}", depth)
             body, checks = gen.value(p.production, 2 + depth, f"f{pi}", True)
             lines.extend(body)
-            if checks:
+            if len(checks) == 1 and checks[0][1] == NONFINITE_KIND:
+                finite_only.append(pi)  # checked once per step, all together
+            elif checks:
                 pre, kind = _first_failure(checks, f"c{pi}")
                 for line in pre:
                     add(line, depth)
@@ -568,15 +580,32 @@ def _step(gen: _Gen) -> list[str]:
             add(f"buf[{sn[r]}] = 0.0", depth)
     all_consumed = sorted({r for p in progs for r in p.reads})
     if checked:
-        # one test per step; the first failing program in program order has the largest code
-        add("if err != 0:")
+        # one test per step. The values that only need to be finite are summed (an idle
+        # program's is 0.0): a non-finite one makes the sum non-finite; only then, in
+        # program order, the first non-finite one is looked for (the sum of finite values
+        # may overflow too: then none is found and the step goes on). The first failing
+        # program in program order has the largest code.
+        depth = 0
+        if finite_only:
+            add(f"v0 = {' + '.join(f'f{pi}' for pi in finite_only)}")
+            add("if (err != 0) | (v0 - v0 != 0.0):")
+            add(f"v1 = ({', '.join(f'f{pi}' for pi in finite_only)},)", 1)
+            add(f"for j in range({len(finite_only)}):", 1)
+            add("if v1[j] - v1[j] != 0.0:", 2)
+            add("err = max(err, _FIN[j])", 3)
+            add("break", 3)
+            depth = 1
+        add("if err != 0:", depth)
         for r in all_consumed:
-            add(f"buf[{sn[r]}] = s{r}", 1)
-        add(f"which = {n_progs + 1} - err // 4  # 1 + program index", 1)
-        add("kind = err % 4", 1)
-        add("offset = 1  # the failing step is the next one", 1)
-        add("status = 2", 1)
-        add("break", 1)
+            add(f"buf[{sn[r]}] = s{r}", depth + 1)
+        add(f"which = {n_progs + 1} - err // 4  # 1 + program index", depth + 1)
+        add("kind = err % 4", depth + 1)
+        add("offset = 1  # the failing step is the next one", depth + 1)
+        add("status = 2", depth + 1)
+        add("break", depth + 1)
+        if finite_only:
+            codes = ", ".join(str(4 * (n_progs - pi) + NONFINITE_KIND) for pi in finite_only)
+            gen.header.append(f"_FIN = ({codes},)  # error code of each value in the sum v0")
 
     # 3. distribute, in program order
     for run in runs:
@@ -586,7 +615,7 @@ def _step(gen: _Gen) -> list[str]:
             add(f"if {flag}:")
             depth = 1
         for pi in run:
-            add(f"buf[WORK + {pi}] = f{pi}", depth)
+            add(f"buf[{work + pi}] = f{pi}  # WORK + {pi}", depth)
             for target, wt in progs[pi].repartition:
                 share = f"f{pi}" if wt == 1.0 else f"{literal(wt)} * f{pi}"
                 add(f"buf[{sn[target]}] += {share}", depth)
@@ -608,7 +637,7 @@ def _step(gen: _Gen) -> list[str]:
             add("offset = 0  # the step completed: the state stays after it", 2)
             add("status = 2", 2)
             add("break", 2)
-        add(f"buf[WORK + {n_progs}] = h", 1)
+        add(f"buf[{work + n_progs}] = h  # WORK + {n_progs}", 1)
         add("if h != 0.0:", 1)
         add("status = 1", 2)
         add("break", 2)
@@ -627,6 +656,7 @@ def _step(gen: _Gen) -> list[str]:
 
 def _sample(gen: _Gen) -> list[str]:
     system = gen.system
+    x0 = Layout.of(system).x0_offset
     sn = gen.slot_names
     host = system.host
     lines = [_decorator("_SAMPLE_SIG"), "def sample(buf, ibuf, inputs, outputs):"]
@@ -648,7 +678,7 @@ def _sample(gen: _Gen) -> list[str]:
     if host.restore:
         add("# restore")
     for s in host.restore:
-        add(f"buf[{sn[s]}] = buf[X0 + {sn[s]}]")
+        add(f"buf[{sn[s]}] = buf[{x0 + s}]  # X0 + {sn[s]}")
     if host.inputs:
         add("# inputs")
     for i, s in enumerate(host.inputs):

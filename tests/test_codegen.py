@@ -124,7 +124,7 @@ ALLOWED_GLOBALS = {
     "N_SLOTS", "N_PARAMS", "N_PROGRAMS", "X0", "PARAMS", "WORK", "BUF_LEN",
     "_GAMMA", "_M1", "_M2", "_S11", "_S27", "_S30", "_S31", "_ONE", "_TWO_M53", "_DEG",
     "_HALF_PI", "_INIT_SIG", "_STEP_SIG", "_SAMPLE_SIG", "_FAIL_SIG", "_fail", "which",
-    "kind", "offset", "err", "status", "rng",
+    "kind", "offset", "err", "status", "rng", "_FIN", "j",
     "buf", "ibuf", "n", "inputs", "outputs", "halt", "eh", "r", "k", "h", "s0", "_",
     # the select intrinsic: fixed text, no model name reaches it
     "_sel", "typingctx", "c", "a", "b", "sig", "codegen", "context", "builder", "signature",
@@ -191,3 +191,52 @@ def test_unknown_function_or_operator_is_refused() -> None:
         )  # fmt: skip
         with pytest.raises(ValueError):
             generate(sysm)
+
+
+# ---------------------------------------------------------------- the combined checks
+
+
+def _big_values_model(third: float) -> ast.System:
+    # x and y are huge and finite: their sum overflows, which alone is no error; the third
+    # program divides by w (a division by zero when w == 0)
+    from astbuild import binop, membrane, system
+
+    skin = membrane(
+        "m",
+        [var("x", 1e308), var("y", 1e308), var("w", third), var("u", 0.0), var("v", 0.0)],
+        [
+            prog("x", [(1.0, "u")]),
+            prog("y", [(1.0, "v")]),
+            prog(binop("/", 1.0, "w"), [(1.0, "w")]),
+        ],
+        mode=ast.PARALLEL,
+    )
+    return system(skin)
+
+
+def test_overflowing_sum_of_finite_values_is_not_an_error() -> None:
+    irs = lower(_big_values_model(2.0), "", "<test>")
+    assert "v0 = " in generate(irs)  # the values are checked through their sum
+    a = System(irs, "jit").run(3)
+    b = System(irs, "interp").run(3)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_first_failing_program_is_reported_with_the_sum_check() -> None:
+    from penps.interp import PenpsRuntimeError
+
+    irs = lower(_big_values_model(0.0), "", "<test>")
+    outcomes = []
+    for engine in ("jit", "interp"):
+        s = System(irs, engine)
+        with pytest.raises(PenpsRuntimeError) as info:
+            s.step(2)
+        outcomes.append((str(info.value), s.ibuf[:5].tolist(), s.state.tolist()))
+    assert outcomes[0] == outcomes[1]
+
+
+def test_kernels_do_no_reference_counting() -> None:
+    # numba's incref/decref around a large kernel cost more than a small model's step
+    text = generate(lower(host_model(), "x", "<test>"))
+    decorators = [line for line in text.splitlines() if line.startswith("@numba.njit")]
+    assert decorators and all("_nrt=False" in d for d in decorators)

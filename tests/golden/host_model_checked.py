@@ -59,7 +59,7 @@ def _sel(typingctx, c, a, b):
     return sig, codegen
 
 
-@numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
+@numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False, no_cpython_wrapper=True)
 def _fail(ibuf, which, kind, offset):
     """Record a runtime error: ibuf[1] = which, [2] = the step, [3] = kind; 1."""
     ibuf[1] = which
@@ -71,12 +71,15 @@ def _fail(ibuf, which, kind, offset):
 @numba.njit(_INIT_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
 def init(buf):
     """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""
-    buf[X0 + X_e_in] = 0.0
-    buf[X0 + X_u] = 0.0
+    buf[4] = 0.0  # X0 + X_e_in
+    buf[5] = 0.0  # X0 + X_u
     v2 = buf[P_gain]
-    buf[X0 + X_K] = v2
-    buf[X0 + X_E_T] = 0.0
+    buf[6] = v2  # X0 + X_K
+    buf[7] = 0.0  # X0 + X_E_T
     return np.int64((v2 - v2 != 0.0))
+
+
+_FIN = (15,)  # error code of each value in the sum v0
 
 
 @numba.njit(_STEP_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
@@ -97,7 +100,6 @@ def step(buf, ibuf, n):
         # ctl program 1 at <test>:1:5
         #   K * e_in 1.0|u
         f0 = (s2 * s0)
-        err = max(err, (f0 - f0 != 0.0) * (12 + 3))
         # ctl program 2 at <test>:1:5
         #   max(E_T, 0.0, 1.0 / (lim + 1.0)) 1.0|E_T
         t1 = 1.0
@@ -121,22 +123,29 @@ def step(buf, ibuf, n):
             c2 = max(((t6 == 0.0) & (t7 < 0.0)) * 13, ((t6 < 0.0) & (t7 != np.floor(t7))) * 10, (f2 - f2 != 0.0) * 7)
             err = max(err, (c2 != 0) * (4 + c2 % 4))
             buf[X_u] = 0.0
-        if err != 0:
-            buf[X_e_in] = s0
-            buf[X_u] = s1
-            buf[X_K] = s2
-            buf[X_E_T] = s3
-            which = 4 - err // 4  # 1 + program index
-            kind = err % 4
-            offset = 1  # the failing step is the next one
-            status = 2
-            break
-        buf[WORK + 0] = f0
+        v0 = f0
+        if (err != 0) | (v0 - v0 != 0.0):
+            v1 = (f0,)
+            for j in range(1):
+                if v1[j] - v1[j] != 0.0:
+                    err = max(err, _FIN[j])
+                    break
+            if err != 0:
+                buf[X_e_in] = s0
+                buf[X_u] = s1
+                buf[X_K] = s2
+                buf[X_E_T] = s3
+                which = 4 - err // 4  # 1 + program index
+                kind = err % 4
+                offset = 1  # the failing step is the next one
+                status = 2
+                break
+        buf[10] = f0  # WORK + 0
         buf[X_u] += f0
-        buf[WORK + 1] = f1
+        buf[11] = f1  # WORK + 1
         buf[X_E_T] += f1
         if a2:
-            buf[WORK + 2] = f2
+            buf[12] = f2  # WORK + 2
             buf[X_u] += 0.75 * f2
             buf[X_E_T] += 0.25 * f2
         ibuf[4] += _ONE
@@ -149,7 +158,7 @@ def step(buf, ibuf, n):
                 offset = 0  # the step completed: the state stays after it
                 status = 2
                 break
-            buf[WORK + 3] = h
+            buf[13] = h  # WORK + 3
             if h != 0.0:
                 status = 1
                 break
@@ -167,7 +176,7 @@ def sample(buf, ibuf, inputs, outputs):
     ibuf[6] = 0
     s0 = ibuf[4]
     # restore
-    buf[X_K] = buf[X0 + X_K]
+    buf[X_K] = buf[6]  # X0 + X_K
     # inputs
     buf[X_e_in] = inputs[0]
     # run until E_T > 0.5, at most 4 steps (the step checks it)

@@ -63,7 +63,7 @@ def _sel(typingctx, c, a, b):
     return sig, codegen
 
 
-@numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
+@numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False, no_cpython_wrapper=True)
 def _fail(ibuf, which, kind, offset):
     """Record a runtime error: ibuf[1] = which, [2] = the step, [3] = kind; 1."""
     ibuf[1] = which
@@ -75,18 +75,21 @@ def _fail(ibuf, which, kind, offset):
 @numba.njit(_INIT_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
 def init(buf):
     """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""
-    buf[X0 + X_x_1_1] = 2.0
-    buf[X0 + X_x_2_1] = 3.0
-    buf[X0 + X_x_3_1] = 4.0
-    buf[X0 + X_e_1_1] = 4.0
-    buf[X0 + X_e_2_1] = 1.0
-    buf[X0 + X_x_1_2] = 3.0
-    buf[X0 + X_x_2_2] = 2.0
-    buf[X0 + X_e_1_2] = 5.0
-    buf[X0 + X_x_1_3] = 2.0
-    buf[X0 + X_x_2_3] = 4.0
-    buf[X0 + X_x_3_3] = 1.0
+    buf[11] = 2.0  # X0 + X_x_1_1
+    buf[12] = 3.0  # X0 + X_x_2_1
+    buf[13] = 4.0  # X0 + X_x_3_1
+    buf[14] = 4.0  # X0 + X_e_1_1
+    buf[15] = 1.0  # X0 + X_e_2_1
+    buf[16] = 3.0  # X0 + X_x_1_2
+    buf[17] = 2.0  # X0 + X_x_2_2
+    buf[18] = 5.0  # X0 + X_e_1_2
+    buf[19] = 2.0  # X0 + X_x_1_3
+    buf[20] = 4.0  # X0 + X_x_2_3
+    buf[21] = 1.0  # X0 + X_x_3_3
     return 0
+
+
+_FIN = (23, 19, 15, 11, 7,)  # error code of each value in the sum v0
 
 
 @numba.njit(_STEP_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
@@ -130,7 +133,6 @@ def step(buf, ibuf, n):
             # m1 program 1 at <test>:5:5
             #   2.0 * x_1_1 + x_2_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.3333333333333333|x_3_1 + 0.3333333333333333|x_1_2
             f0 = ((2.0 * s0) + s1)
-            err = max(err, (f0 - f0 != 0.0) * (20 + 3))
             buf[X_x_1_1] = 0.0
             buf[X_x_2_1] = 0.0
         f1 = 0.0
@@ -138,7 +140,6 @@ def step(buf, ibuf, n):
             # m1 program 2 at <test>:6:5
             #   x_2_1 + 3.0 * x_3_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.6666666666666666|x_1_2
             f1 = (s1 + (3.0 * s2))
-            err = max(err, (f1 - f1 != 0.0) * (16 + 3))
             buf[X_x_2_1] = 0.0
             buf[X_x_3_1] = 0.0
         f2 = 0.0
@@ -146,7 +147,6 @@ def step(buf, ibuf, n):
             # m1 program 3 at <test>:7:5
             #   x_1_1 + 4.0 * x_3_1 [e_2_1 ->] 0.3333333333333333|x_1_1 + 0.6666666666666666|x_2_1
             f2 = (s0 + (4.0 * s2))
-            err = max(err, (f2 - f2 != 0.0) * (12 + 3))
             buf[X_x_1_1] = 0.0
             buf[X_x_3_1] = 0.0
         f3 = 0.0
@@ -154,7 +154,6 @@ def step(buf, ibuf, n):
             # m2 program 1 at <test>:10:5
             #   x_1_2 + x_2_2 [e_1_2 ->] 0.3333333333333333|x_1_2 + 0.3333333333333333|x_2_2 + 0.3333333333333333|x_2_1
             f3 = (s5 + s6)
-            err = max(err, (f3 - f3 != 0.0) * (8 + 3))
             buf[X_x_1_2] = 0.0
             buf[X_x_2_2] = 0.0
         f4 = 0.0
@@ -162,44 +161,50 @@ def step(buf, ibuf, n):
             # m3 program 1 at <test>:12:5
             #   x_1_3 + x_2_3 + x_3_3 0.3333333333333333|x_1_3 + 0.3333333333333333|x_2_3 + 0.3333333333333333|x_3_3
             f4 = ((s8 + s9) + s10)
-            err = max(err, (f4 - f4 != 0.0) * (4 + 3))
             buf[X_x_1_3] = 0.0
             buf[X_x_2_3] = 0.0
             buf[X_x_3_3] = 0.0
-        if err != 0:
-            buf[X_x_1_1] = s0
-            buf[X_x_2_1] = s1
-            buf[X_x_3_1] = s2
-            buf[X_x_1_2] = s5
-            buf[X_x_2_2] = s6
-            buf[X_x_1_3] = s8
-            buf[X_x_2_3] = s9
-            buf[X_x_3_3] = s10
-            which = 6 - err // 4  # 1 + program index
-            kind = err % 4
-            offset = 1  # the failing step is the next one
-            status = 2
-            break
+        v0 = f0 + f1 + f2 + f3 + f4
+        if (err != 0) | (v0 - v0 != 0.0):
+            v1 = (f0, f1, f2, f3, f4,)
+            for j in range(5):
+                if v1[j] - v1[j] != 0.0:
+                    err = max(err, _FIN[j])
+                    break
+            if err != 0:
+                buf[X_x_1_1] = s0
+                buf[X_x_2_1] = s1
+                buf[X_x_3_1] = s2
+                buf[X_x_1_2] = s5
+                buf[X_x_2_2] = s6
+                buf[X_x_1_3] = s8
+                buf[X_x_2_3] = s9
+                buf[X_x_3_3] = s10
+                which = 6 - err // 4  # 1 + program index
+                kind = err % 4
+                offset = 1  # the failing step is the next one
+                status = 2
+                break
         if a0:
-            buf[WORK + 0] = f0
+            buf[22] = f0  # WORK + 0
             buf[X_x_2_1] += 0.3333333333333333 * f0
             buf[X_x_3_1] += 0.3333333333333333 * f0
             buf[X_x_1_2] += 0.3333333333333333 * f0
         if a1:
-            buf[WORK + 1] = f1
+            buf[23] = f1  # WORK + 1
             buf[X_x_2_1] += 0.3333333333333333 * f1
             buf[X_x_1_2] += 0.6666666666666666 * f1
         if a2:
-            buf[WORK + 2] = f2
+            buf[24] = f2  # WORK + 2
             buf[X_x_1_1] += 0.3333333333333333 * f2
             buf[X_x_2_1] += 0.6666666666666666 * f2
         if a3:
-            buf[WORK + 3] = f3
+            buf[25] = f3  # WORK + 3
             buf[X_x_1_2] += 0.3333333333333333 * f3
             buf[X_x_2_2] += 0.3333333333333333 * f3
             buf[X_x_2_1] += 0.3333333333333333 * f3
         if a4:
-            buf[WORK + 4] = f4
+            buf[26] = f4  # WORK + 4
             buf[X_x_1_3] += 0.3333333333333333 * f4
             buf[X_x_2_3] += 0.3333333333333333 * f4
             buf[X_x_3_3] += 0.3333333333333333 * f4

@@ -63,7 +63,7 @@ def _sel(typingctx, c, a, b):
     return sig, codegen
 
 
-@numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
+@numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False, no_cpython_wrapper=True)
 def _fail(ibuf, which, kind, offset):
     """Record a runtime error: ibuf[1] = which, [2] = the step, [3] = kind; 1."""
     ibuf[1] = which
@@ -75,17 +75,17 @@ def _fail(ibuf, which, kind, offset):
 @numba.njit(_INIT_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
 def init(buf):
     """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""
-    buf[X0 + X_x_1_1] = 2.0
-    buf[X0 + X_x_2_1] = 3.0
-    buf[X0 + X_x_3_1] = 4.0
-    buf[X0 + X_e_1_1] = 4.0
-    buf[X0 + X_e_2_1] = 1.0
-    buf[X0 + X_x_1_2] = 3.0
-    buf[X0 + X_x_2_2] = 2.0
-    buf[X0 + X_e_1_2] = 5.0
-    buf[X0 + X_x_1_3] = 2.0
-    buf[X0 + X_x_2_3] = 4.0
-    buf[X0 + X_x_3_3] = 1.0
+    buf[11] = 2.0  # X0 + X_x_1_1
+    buf[12] = 3.0  # X0 + X_x_2_1
+    buf[13] = 4.0  # X0 + X_x_3_1
+    buf[14] = 4.0  # X0 + X_e_1_1
+    buf[15] = 1.0  # X0 + X_e_2_1
+    buf[16] = 3.0  # X0 + X_x_1_2
+    buf[17] = 2.0  # X0 + X_x_2_2
+    buf[18] = 5.0  # X0 + X_e_1_2
+    buf[19] = 2.0  # X0 + X_x_1_3
+    buf[20] = 4.0  # X0 + X_x_2_3
+    buf[21] = 1.0  # X0 + X_x_3_3
     return 0
 
 
@@ -159,25 +159,25 @@ def step(buf, ibuf, n):
             buf[X_x_2_3] = 0.0
             buf[X_x_3_3] = 0.0
         if a0:
-            buf[WORK + 0] = f0
+            buf[22] = f0  # WORK + 0
             buf[X_x_2_1] += 0.3333333333333333 * f0
             buf[X_x_3_1] += 0.3333333333333333 * f0
             buf[X_x_1_2] += 0.3333333333333333 * f0
         if a1:
-            buf[WORK + 1] = f1
+            buf[23] = f1  # WORK + 1
             buf[X_x_2_1] += 0.3333333333333333 * f1
             buf[X_x_1_2] += 0.6666666666666666 * f1
         if a2:
-            buf[WORK + 2] = f2
+            buf[24] = f2  # WORK + 2
             buf[X_x_1_1] += 0.3333333333333333 * f2
             buf[X_x_2_1] += 0.6666666666666666 * f2
         if a3:
-            buf[WORK + 3] = f3
+            buf[25] = f3  # WORK + 3
             buf[X_x_1_2] += 0.3333333333333333 * f3
             buf[X_x_2_2] += 0.3333333333333333 * f3
             buf[X_x_2_1] += 0.3333333333333333 * f3
         if a4:
-            buf[WORK + 4] = f4
+            buf[26] = f4  # WORK + 4
             buf[X_x_1_3] += 0.3333333333333333 * f4
             buf[X_x_2_3] += 0.3333333333333333 * f4
             buf[X_x_3_3] += 0.3333333333333333 * f4
