@@ -154,7 +154,7 @@ def test_shipped_files_are_package_data() -> None:
 
     tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
     root = Path(__file__).resolve().parent.parent
-    assert models_dir().resolve() == (root / "models").resolve()
+    assert (models_dir() / "pidmc.penps").is_file()  # the installed copy, or this checkout's
     assert shipped_path("pidmc.penps").is_file() and shipped_path("maps", "lane.map").is_file()
     cfg = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
     assert cfg["package-dir"]["penps_models"] == "models"
