@@ -31,7 +31,7 @@ def _null_sample(buf, ibuf, inputs, outputs) -> int:
 
 def host_loop(sample, buf: np.ndarray, ibuf: np.ndarray, errors: np.ndarray) -> float:
     """Feed ``errors`` (with their differences) to one controller; returns the sum of u."""
-    return float(specialise(_host_loop, {"sample": sample})(sample, buf, ibuf, errors))
+    return float(specialise(_host_loop, {"sample": sample})(buf, ibuf, errors))
 
 
 @njit(cache=True, inline="always")  # specialised per controller (sim.kernels.specialise)

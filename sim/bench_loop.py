@@ -68,13 +68,13 @@ def time_sample(inner: str, n: int = 200_000) -> dict[str, float]:
     """Cost of one controller sample alone, inside a jitted loop (best of 3)."""
     k = cl.make_inner(inner)
     loop = specialise(_sample_loop, {"sample": k.sample})
-    loop(10, k.sample, k.buf, k.ibuf)
+    loop(10, k.buf, k.ibuf)
     best = math.inf
     steps = 0
     for _ in range(3):
         k.reset()
         t0 = time.perf_counter()
-        steps = loop(n, k.sample, k.buf, k.ibuf)
+        steps = loop(n, k.buf, k.ibuf)
         best = min(best, time.perf_counter() - t0)
     return {"ns_per_sample": best / n * 1e9, "steps_per_sample": steps / n}
 

@@ -680,11 +680,11 @@ def run_loop(
     status = np.zeros(2, dtype=np.int64)
     args = (
         k, r.x, r.y, r.theta, r.v, r.w, r.vdot, kp, r.dt, state0, rb, ds, lp, int(seed),
-        iv.sample, iv.buf, iv.ibuf, iv.slots, iw.sample, iw.buf, iw.ibuf, iw.slots, out,
-        record, status,
+        iv.buf, iv.ibuf, iv.slots, iw.buf, iw.ibuf, iw.slots, out, record, status,
     )  # fmt: skip
+    loop = specialise(simulate, {"sample_v": iv.sample, "sample_w": iw.sample})
     t0 = time.perf_counter()
-    n_valid = specialise(simulate, {"sample_v": iv.sample, "sample_w": iw.sample})(*args)
+    n_valid = loop(*args)
     wall = time.perf_counter() - t0
     run = LoopRun(
         r, kc.KIND_NAMES[k], inner, "equations", out, int(n_valid), int(status[0]), wall, pose3

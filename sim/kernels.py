@@ -156,44 +156,53 @@ def _sources_hash() -> str:
 
 def specialise(body: Dispatcher, samples: Mapping[str, Any]) -> Callable[..., Any]:
     """``body`` (an ``@njit(cache=True, inline="always")`` host loop) with the sample functions
-    of ``samples`` (parameter name -> jitted sample) compiled in as direct calls.
+    of ``samples`` (parameter name -> jitted sample, or a :class:`SampleFunction`) built in.
 
-    Returns a callable with ``body``'s parameters. Where every sample function can be
-    imported by name, it is a generated module in penps's disk cache (:mod:`penps.jit`) whose
-    one ``@njit(cache=True)`` function inlines ``body`` and calls the samples as globals, so
-    numba may inline them too (a direct call is ~10% faster than a first-class one for the
-    compiled PIDMC model) and a later process loads it from the cache. Otherwise it is
-    ``body`` itself, given first-class functions. Either way the sample arguments are passed
-    through :func:`first_class`.
+    Returns a callable taking ``body``'s other parameters, in order (the sample parameters
+    are left out). Where every sample function can be imported by name, it is the jitted
+    function of a generated module in penps's disk cache (:mod:`penps.jit`) that inlines
+    ``body`` and calls the samples as globals, so numba may inline them too (a direct call is
+    ~10% faster than a first-class one for the compiled PIDMC model); a later process loads it
+    from the cache, and a call passes only arrays and numbers. Otherwise it is ``body`` given
+    the samples as first-class functions (also cacheable).
     """
     params = list(inspect.signature(body.py_func).parameters)
-    positions = [params.index(name) for name in samples]
+    unknown = [name for name in samples if name not in params]
+    if unknown:
+        raise TypeError(f"{body.py_func.__qualname__} has no parameter(s) {', '.join(unknown)}")
     raw = {name: getattr(s, "dispatcher", s) for name, s in samples.items()}
     key = (id(body), tuple((name, id(d)) for name, d in raw.items()))
     loop = _LOOPS.get(key)
     if loop is None:
-        target = _generate(body, params, raw)
-        loop = _converting(target, positions)
+        loop = _generate(body, params, raw)
+        if loop is None:
+            loop = _with_first_class(body, params, {n: first_class(d) for n, d in raw.items()})
         _LOOPS[key] = loop
     return loop
 
 
-def _converting(target: Callable[..., Any], positions: list[int]) -> Callable[..., Any]:
-    def call(*args: Any) -> Any:
-        fixed = list(args)
-        for i in positions:
-            fixed[i] = first_class(fixed[i])
-        return target(*fixed)
+def _with_first_class(
+    body: Dispatcher, params: list[str], fixed: Mapping[str, SampleFunction]
+) -> Callable[..., Any]:
+    """``body`` with the ``fixed`` parameters filled in (the fallback of :func:`specialise`)."""
+    slots = [(i, fixed[p]) for i, p in enumerate(params) if p in fixed]
 
-    call.target = target  # type: ignore[attr-defined]  # the jitted function, for inspection
+    def call(*args: Any) -> Any:
+        full = list(args)
+        for i, f in slots:
+            full.insert(i, f)
+        return body(*full)
+
     return call
 
 
-def _generate(body: Dispatcher, params: list[str], raw: Mapping[str, Any]) -> Callable[..., Any]:
+def _generate(
+    body: Dispatcher, params: list[str], raw: Mapping[str, Any]
+) -> Callable[..., Any] | None:
     where = _import_name(body)
     names = {p: _import_name(d) for p, d in raw.items()}
     if where is None or any(n is None for n in names.values()):
-        return body
+        return None
     from penps import jit
 
     lines = [
@@ -211,7 +220,7 @@ def _generate(body: Dispatcher, params: list[str], raw: Mapping[str, Any]) -> Ca
         "",
         "",
         "@numba.njit(cache=True)",
-        f"def loop({', '.join(params)}):",
+        f"def loop({', '.join(p for p in params if p not in bound)}):",
         f"    return _body({call})",
         "",
     ]

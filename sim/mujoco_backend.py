@@ -36,6 +36,7 @@ from numba import njit
 from sim import closed_loop as cl
 from sim import dynamics as dyn
 from sim import kinematic_control as kc
+from sim.kernels import specialise
 from sim.trajectories import Reference
 
 
@@ -205,12 +206,15 @@ def run_mujoco(
     qvel = data.qvel
     ctrl = data.ctrl
     big_r = spec.big_r
-    # Compile the controller for these kernels first (on copies), so the timing is honest.
-    cl.controller_sample(
+    # The controller with both sample functions built in (sim.kernels.specialise): a call
+    # then passes only arrays and numbers. Compiled (or loaded) first, on copies, so the
+    # timing is honest.
+    controller = specialise(cl.controller_sample, {"sample_v": iv.sample, "sample_w": iw.sample})
+    controller(
         k, r.x[0], r.y[0], r.theta[0], r.v[0], r.w[0], r.vdot[0], kp, dt, pose.copy(), 0.0,
-        0.0, rb, lp, mem.copy(), inp_v.copy(), inp_w.copy(), o_v.copy(), o_w.copy(), iv.sample,
-        iv.buf.copy(), iv.ibuf.copy(), slots_v, iw.sample, iw.buf.copy(), iw.ibuf.copy(),
-        slots_w, io.copy(),
+        0.0, rb, lp, mem.copy(), inp_v.copy(), inp_w.copy(), o_v.copy(), o_w.copy(),
+        iv.buf.copy(), iv.ibuf.copy(), slots_v, iw.buf.copy(), iw.ibuf.copy(), slots_w,
+        io.copy(),
     )  # fmt: skip
     t0 = time.perf_counter()
     v_prev = 0.0
@@ -225,10 +229,10 @@ def run_mujoco(
         pose[1] = qpos[1]
         pose[2] = th
         vm, wm = dyn.measure(v, w, ds)
-        code = cl.controller_sample(
+        code = controller(
             k, r.x[kk], r.y[kk], r.theta[kk], r.v[kk], r.w[kk], r.vdot[kk], kp, dt, pose,
-            vm, wm, rb, lp, mem, inp_v, inp_w, o_v, o_w, iv.sample, iv.buf, iv.ibuf,
-            slots_v, iw.sample, iw.buf, iw.ibuf, slots_w, io,
+            vm, wm, rb, lp, mem, inp_v, inp_w, o_v, o_w, iv.buf, iv.ibuf, slots_v, iw.buf,
+            iw.ibuf, slots_w, io,
         )  # fmt: skip
         if code != cl.OK:
             status, n_valid = code, kk

@@ -80,7 +80,7 @@ def run_delayed(
     the measured output, ``e_out`` the error.
     """
     loop = specialise(_delayed_loop, {"sample": sample})
-    return int(loop(sample, buf, ibuf, ref, dist, y_out, u_out, e_out, in_scale))
+    return int(loop(buf, ibuf, ref, dist, y_out, u_out, e_out, in_scale))
 
 
 @njit(cache=True, inline="always")  # specialised per controller (sim.kernels)
@@ -168,7 +168,7 @@ def run_lugre(
     """The LuGre servo tracking ``ref`` (angle), one controller sample per ``ts``."""
     loop = specialise(_lugre_loop, {"sample": sample})
     args = (ref, float(ts), int(substeps), p, in_scale, th_out, v_out, u_out)
-    return int(loop(sample, buf, ibuf, *args))
+    return int(loop(buf, ibuf, *args))
 
 
 @njit(cache=True, inline="always")  # specialised per controller (sim.kernels)
@@ -225,7 +225,7 @@ def run_robot_velocity(
     """
     loop = specialise(_robot_velocity_loop, {"sample_v": sample_v, "sample_w": sample_w})
     args = (ref_v, ref_w, float(ts), geom, in_scale, bool(vary), out)
-    return int(loop(sample_v, buf_v, ibuf_v, sample_w, buf_w, ibuf_w, *args))
+    return int(loop(buf_v, ibuf_v, buf_w, ibuf_w, *args))
 
 
 @njit(cache=True, inline="always")  # specialised per controller (sim.kernels)

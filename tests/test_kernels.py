@@ -89,18 +89,38 @@ def _delayed(ctl, loop) -> np.ndarray:
     n = 600
     y, u, e = np.zeros(n), np.zeros(n), np.zeros(n)
     k = ctl.kernel
-    assert loop(k.sample, k.buf, k.ibuf, np.ones(n), step_disturbance(n), y, u, e, np.ones(3)) == 0
+    assert loop(k.buf, k.ibuf, np.ones(n), step_disturbance(n), y, u, e, np.ones(3)) == 0
     return u
 
 
 def test_specialised_loop_equals_the_first_class_loop() -> None:
     for make in (PIDMC, PIDMCEnps):
-        spec = specialise(_delayed_loop, {"sample": make().kernel.sample})
-        assert spec.target is not _delayed_loop  # the samples are importable: a generated loop
-        fixed = _delayed(make(), run_delayed)
+        sample = make().kernel.sample
+        spec = specialise(_delayed_loop, {"sample": sample})
+        assert spec is not _delayed_loop and hasattr(spec, "stats")  # a generated jitted loop
+        fixed = _delayed(make(), lambda *a, s=sample: run_delayed(s, *a))
         np.testing.assert_array_equal(fixed, _delayed(make(), spec))
-        plain = _delayed(make(), lambda s, *a: _delayed_loop(first_class(s), *a))
+        plain = _delayed(make(), lambda *a, s=sample: _delayed_loop(first_class(s), *a))
         np.testing.assert_array_equal(fixed, plain)
+
+
+def test_unimportable_samples_use_first_class_functions() -> None:
+    from numba import njit
+
+    @njit(cache=False)
+    def local_sample(buf, ibuf, inputs, outputs):  # noqa: ANN001, ANN202
+        outputs[0] = 0.5 * inputs[0]
+        return 1
+
+    loop = specialise(_delayed_loop, {"sample": local_sample})
+    assert not hasattr(loop, "stats")  # the fallback: body with a first-class function
+    n = 50
+    y, u, e = np.zeros(n), np.zeros(n), np.zeros(n)
+    buf, ibuf = np.zeros(1), np.zeros(8, dtype=np.uint64)
+    assert loop(buf, ibuf, np.ones(n), np.zeros(n), y, u, e, np.ones(3)) == 0
+    assert u[0] == 0.5 and np.array_equal(u, 0.5 * e)
+    with pytest.raises(TypeError, match="no parameter"):
+        specialise(_delayed_loop, {"smaple": local_sample})
 
 
 def test_a_later_process_loads_the_host_loops_from_the_cache(tmp_path) -> None:
@@ -118,10 +138,10 @@ def test_a_later_process_loads_the_host_loops_from_the_cache(tmp_path) -> None:
         k = PIDMCEnps().kernel
         delayed = specialise(_delayed_loop, {"sample": k.sample})
         n = 10
-        delayed(k.sample, k.buf, k.ibuf, np.ones(n), np.zeros(n), np.zeros(n), np.zeros(n),
-                np.zeros(n), np.ones(3))
-        loops = [specialise(cl.simulate, {"sample_v": iv.sample, "sample_w": iv.sample}).target,
-                 delayed.target]
+        delayed(k.buf, k.ibuf, np.ones(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
+                np.ones(3))
+        loops = [specialise(cl.simulate, {"sample_v": iv.sample, "sample_w": iv.sample}),
+                 delayed]
         print(sum(sum(f.stats.cache_hits.values()) for f in loops),
               sum(sum(f.stats.cache_misses.values()) for f in loops))
         """
