@@ -160,9 +160,9 @@ class _Block:
         if isinstance(e, ir.Const):
             return literal(e.value)
         if isinstance(e, ir.Ref):
-            return f"s{e.slot}" if self.local else f"buf[{g.slot_names[e.slot]}]"
+            return f"s{e.slot}" if self.local else f"_ld(buf, {g.slot_names[e.slot]})"
         if isinstance(e, ir.ParamRef):
-            return f"p{e.index}" if self.local else f"buf[{g.param_names[e.index]}]"
+            return f"p{e.index}" if self.local else f"_ld(buf, {g.param_names[e.index]})"
         if isinstance(e, ir.Neg):
             return f"(-{self.expr(e.operand)})"
         if isinstance(e, ir.Bin):
@@ -281,6 +281,15 @@ def _first_failure(checks: list[tuple[str, int]], var: str) -> tuple[list[str], 
     return [f"{var} = max({', '.join(terms)})"], f"{var} % 4"
 
 
+def _tree_sum(terms: list[str]) -> str:
+    """``terms`` added pairwise (a short dependency chain; the order does not matter
+    here: the sum only tells whether some term is not finite, or it overflowed)."""
+    if len(terms) == 1:
+        return terms[0]
+    half = len(terms) // 2
+    return f"({_tree_sum(terms[:half])} + {_tree_sum(terms[half:])})"
+
+
 def _any(conds: list[str]) -> str:
     return " | ".join(f"({c})" for c in conds)
 
@@ -388,7 +397,37 @@ def _fail_helper() -> list[str]:
 def _select_helper() -> list[str]:
     # An LLVM `select` written by hand: numba would turn `a if c else b` into branches
     # (and blocks to type and put into SSA form) that LLVM may or may not fold back.
+    # Loads and stores of float64 arrays at constant indices likewise: numba types and
+    # lowers `buf[i]` through its general indexing machinery (negative indices and all),
+    # ~3 ms of compiling per access against ~1.5 ms for these (no bounds check either way).
     return [
+        "@numba.extending.intrinsic",
+        "def _ld(typingctx, a, i):",
+        '    """``a[i]`` for a float64 array and an index known to be in range."""',
+        "    sig = numba.float64(a, numba.intp)",
+        "",
+        "    def codegen(context, builder, signature, args):",
+        "        make = context.make_array(signature.args[0])",
+        "        ary = make(context, builder, args[0])",
+        "        return builder.load(builder.gep(ary.data, [args[1]], inbounds=True))",
+        "",
+        "    return sig, codegen",
+        "",
+        "",
+        "@numba.extending.intrinsic",
+        "def _st(typingctx, a, i, v):",
+        '    """``a[i] = v`` for a float64 array and an index known to be in range."""',
+        "    sig = numba.void(a, numba.intp, numba.float64)",
+        "",
+        "    def codegen(context, builder, signature, args):",
+        "        make = context.make_array(signature.args[0])",
+        "        ary = make(context, builder, args[0])",
+        "        builder.store(args[2], builder.gep(ary.data, [args[1]], inbounds=True))",
+        "        return context.get_dummy_value()",
+        "",
+        "    return sig, codegen",
+        "",
+        "",
         "@numba.extending.intrinsic",
         "def _sel(typingctx, c, a, b):",
         '    """``a if c else b`` for float64 as one branch-free LLVM select."""',
@@ -409,11 +448,11 @@ def _init(gen: _Gen) -> list[str]:
     conds: list[str] = []
     for i, (e, cname) in enumerate(zip(system.init, gen.slot_names, strict=True)):
         if isinstance(e, ir.Const) and math.isfinite(e.value):
-            lines.append(f"    buf[{lay.x0_offset + i}] = {literal(e.value)}  # X0 + {cname}")
+            lines.append(f"    _st(buf, {lay.x0_offset + i}, {literal(e.value)})  # X0 + {cname}")
             continue
         body, checks = gen.value(e, 1, f"v{i}")
         lines += body
-        lines.append(f"    buf[{lay.x0_offset + i}] = v{i}  # X0 + {cname}")
+        lines.append(f"    _st(buf, {lay.x0_offset + i}, v{i})  # X0 + {cname}")
         conds += [c for c, _ in checks]
     if conds:
         # 1 if any value failed a check (the runtime asks the interpreter what and where)
@@ -481,14 +520,14 @@ def _step(gen: _Gen) -> list[str]:
     if has_random:
         top(f"rng = ibuf[{IB_RNG}]")
     for i in sorted(params):
-        top(f"p{i} = buf[{gen.param_names[i]}]")
+        top(f"p{i} = _ld(buf, {gen.param_names[i]})")
     if checked or until is not None:
         top("status = 0  # 1: halted, 2: runtime error")
     if checked:
         top("which = kind = offset = 0")
     top("for _ in range(n):")
     for i in sorted(used):
-        add(f"s{i} = buf[{sn[i]}]")
+        add(f"s{i} = _ld(buf, {sn[i]})")
 
     # 1. choose (on start-of-step values)
     act: dict[int, str | None] = {}  # program -> name of its activity flag, None: always
@@ -577,7 +616,7 @@ def _step(gen: _Gen) -> list[str]:
                 add(f"err = max(err, ({cond}) * ({4 * (n_progs - pi)} + {kind}))", depth)
             consumed += [r for r in p.reads if r not in consumed]
         for r in consumed:
-            add(f"buf[{sn[r]}] = 0.0", depth)
+            add(f"_st(buf, {sn[r]}, 0.0)", depth)
     all_consumed = sorted({r for p in progs for r in p.reads})
     if checked:
         # one test per step. The values that only need to be finite are summed (an idle
@@ -587,7 +626,7 @@ def _step(gen: _Gen) -> list[str]:
         # program in program order has the largest code.
         depth = 0
         if finite_only:
-            add(f"v0 = {' + '.join(f'f{pi}' for pi in finite_only)}")
+            add(f"v0 = {_tree_sum([f'f{pi}' for pi in finite_only])}")
             add("if (err != 0) | (v0 - v0 != 0.0):")
             add(f"v1 = ({', '.join(f'f{pi}' for pi in finite_only)},)", 1)
             add(f"for j in range({len(finite_only)}):", 1)
@@ -597,7 +636,7 @@ def _step(gen: _Gen) -> list[str]:
             depth = 1
         add("if err != 0:", depth)
         for r in all_consumed:
-            add(f"buf[{sn[r]}] = s{r}", depth + 1)
+            add(f"_st(buf, {sn[r]}, s{r})", depth + 1)
         add(f"which = {n_progs + 1} - err // 4  # 1 + program index", depth + 1)
         add("kind = err % 4", depth + 1)
         add("offset = 1  # the failing step is the next one", depth + 1)
@@ -615,10 +654,10 @@ def _step(gen: _Gen) -> list[str]:
             add(f"if {flag}:")
             depth = 1
         for pi in run:
-            add(f"buf[{work + pi}] = f{pi}  # WORK + {pi}", depth)
+            add(f"_st(buf, {work + pi}, f{pi})  # WORK + {pi}", depth)
             for target, wt in progs[pi].repartition:
                 share = f"f{pi}" if wt == 1.0 else f"{literal(wt)} * f{pi}"
-                add(f"buf[{sn[target]}] += {share}", depth)
+                add(f"_st(buf, {sn[target]}, _ld(buf, {sn[target]}) + {share})", depth)
     if rng != "rng":
         add(f"rng = {rng}")
     add(f"ibuf[{IB_STEPS}] += _ONE")
@@ -637,7 +676,7 @@ def _step(gen: _Gen) -> list[str]:
             add("offset = 0  # the step completed: the state stays after it", 2)
             add("status = 2", 2)
             add("break", 2)
-        add(f"buf[{work + n_progs}] = h  # WORK + {n_progs}", 1)
+        add(f"_st(buf, {work + n_progs}, h)  # WORK + {n_progs}", 1)
         add("if h != 0.0:", 1)
         add("status = 1", 2)
         add("break", 2)
@@ -678,11 +717,11 @@ def _sample(gen: _Gen) -> list[str]:
     if host.restore:
         add("# restore")
     for s in host.restore:
-        add(f"buf[{sn[s]}] = buf[{x0 + s}]  # X0 + {sn[s]}")
+        add(f"_st(buf, {sn[s]}, _ld(buf, {x0 + s}))  # X0 + {sn[s]}")
     if host.inputs:
         add("# inputs")
     for i, s in enumerate(host.inputs):
-        add(f"buf[{sn[s]}] = inputs[{i}]")
+        add(f"_st(buf, {sn[s]}, _ld(inputs, {i}))")
     if host.until is None:
         add(f"k = {host.max_steps}")
         add("if step(buf, ibuf, k) != 0:")
@@ -702,6 +741,6 @@ def _sample(gen: _Gen) -> list[str]:
     if host.outputs:
         add("# outputs")
     for j, s in enumerate(host.outputs):
-        add(f"outputs[{j}] = buf[{sn[s]}]")
+        add(f"_st(outputs, {j}, _ld(buf, {sn[s]}))")
     add("return k")
     return lines

@@ -128,7 +128,7 @@ ALLOWED_GLOBALS = {
     "buf", "ibuf", "n", "inputs", "outputs", "halt", "eh", "r", "k", "h", "s0", "_",
     # the select intrinsic: fixed text, no model name reaches it
     "_sel", "typingctx", "c", "a", "b", "sig", "codegen", "context", "builder", "signature",
-    "args",
+    "args", "_ld", "_st", "i", "v", "make", "ary",
 }  # fmt: skip
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
@@ -151,7 +151,7 @@ def test_hostile_names_cannot_inject_code() -> None:
             assert isinstance(base, pyast.Attribute | pyast.Name)
         if isinstance(node, pyast.Constant) and isinstance(node.value, str):
             docstring = ("Compiled ENPS", "Compute the", "Run n", "One host", "Record a runtime")
-            docstring += ("``a if c else b``",)
+            docstring += ("``a if c else b``", "``a[i]", "``a[i] = v``")
             assert node.value == "numpy" or node.value.startswith(docstring)  # error_model
     # comments stay on their line and are plain ASCII
     for tok in tokenize.generate_tokens(io.StringIO(text).readline):

@@ -49,6 +49,33 @@ _SAMPLE_SIG = numba.int64(
 
 
 @numba.extending.intrinsic
+def _ld(typingctx, a, i):
+    """``a[i]`` for a float64 array and an index known to be in range."""
+    sig = numba.float64(a, numba.intp)
+
+    def codegen(context, builder, signature, args):
+        make = context.make_array(signature.args[0])
+        ary = make(context, builder, args[0])
+        return builder.load(builder.gep(ary.data, [args[1]], inbounds=True))
+
+    return sig, codegen
+
+
+@numba.extending.intrinsic
+def _st(typingctx, a, i, v):
+    """``a[i] = v`` for a float64 array and an index known to be in range."""
+    sig = numba.void(a, numba.intp, numba.float64)
+
+    def codegen(context, builder, signature, args):
+        make = context.make_array(signature.args[0])
+        ary = make(context, builder, args[0])
+        builder.store(args[2], builder.gep(ary.data, [args[1]], inbounds=True))
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.extending.intrinsic
 def _sel(typingctx, c, a, b):
     """``a if c else b`` for float64 as one branch-free LLVM select."""
     sig = numba.float64(numba.boolean, numba.float64, numba.float64)
@@ -71,11 +98,11 @@ def _fail(ibuf, which, kind, offset):
 @numba.njit(_INIT_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
 def init(buf):
     """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""
-    buf[4] = 0.0  # X0 + X_e_in
-    buf[5] = 0.0  # X0 + X_u
-    v2 = buf[P_gain]
-    buf[6] = v2  # X0 + X_K
-    buf[7] = 0.0  # X0 + X_E_T
+    _st(buf, 4, 0.0)  # X0 + X_e_in
+    _st(buf, 5, 0.0)  # X0 + X_u
+    v2 = _ld(buf, P_gain)
+    _st(buf, 6, v2)  # X0 + X_K
+    _st(buf, 7, 0.0)  # X0 + X_E_T
     return np.int64((v2 - v2 != 0.0))
 
 
@@ -86,14 +113,14 @@ _FIN = (15,)  # error code of each value in the sum v0
 def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (state as at its start)."""
     halt = ibuf[7] != 0
-    p1 = buf[P_lim]
+    p1 = _ld(buf, P_lim)
     status = 0  # 1: halted, 2: runtime error
     which = kind = offset = 0
     for _ in range(n):
-        s0 = buf[X_e_in]
-        s1 = buf[X_u]
-        s2 = buf[X_K]
-        s3 = buf[X_E_T]
+        s0 = _ld(buf, X_e_in)
+        s1 = _ld(buf, X_u)
+        s2 = _ld(buf, X_K)
+        s3 = _ld(buf, X_E_T)
         # membrane ctl: enzymatic
         a2 = s3 > s1
         err = 0  # 4 * (N_PROGRAMS - p) + kind of the first failing program p
@@ -110,9 +137,9 @@ def step(buf, ibuf, n):
         f1 = t5
         c1 = max((t2 == 0.0) * 9, (f1 - f1 != 0.0) * 7)
         err = max(err, (c1 != 0) * (8 + c1 % 4))
-        buf[X_K] = 0.0
-        buf[X_e_in] = 0.0
-        buf[X_E_T] = 0.0
+        _st(buf, X_K, 0.0)
+        _st(buf, X_e_in, 0.0)
+        _st(buf, X_E_T, 0.0)
         f2 = 0.0
         if a2:
             # ctl program 3 at <test>:1:5
@@ -122,7 +149,7 @@ def step(buf, ibuf, n):
             f2 = (t6 ** t7)
             c2 = max(((t6 == 0.0) & (t7 < 0.0)) * 13, ((t6 < 0.0) & (t7 != np.floor(t7))) * 10, (f2 - f2 != 0.0) * 7)
             err = max(err, (c2 != 0) * (4 + c2 % 4))
-            buf[X_u] = 0.0
+            _st(buf, X_u, 0.0)
         v0 = f0
         if (err != 0) | (v0 - v0 != 0.0):
             v1 = (f0,)
@@ -131,34 +158,34 @@ def step(buf, ibuf, n):
                     err = max(err, _FIN[j])
                     break
             if err != 0:
-                buf[X_e_in] = s0
-                buf[X_u] = s1
-                buf[X_K] = s2
-                buf[X_E_T] = s3
+                _st(buf, X_e_in, s0)
+                _st(buf, X_u, s1)
+                _st(buf, X_K, s2)
+                _st(buf, X_E_T, s3)
                 which = 4 - err // 4  # 1 + program index
                 kind = err % 4
                 offset = 1  # the failing step is the next one
                 status = 2
                 break
-        buf[10] = f0  # WORK + 0
-        buf[X_u] += f0
-        buf[11] = f1  # WORK + 1
-        buf[X_E_T] += f1
+        _st(buf, 10, f0)  # WORK + 0
+        _st(buf, X_u, _ld(buf, X_u) + f0)
+        _st(buf, 11, f1)  # WORK + 1
+        _st(buf, X_E_T, _ld(buf, X_E_T) + f1)
         if a2:
-            buf[12] = f2  # WORK + 2
-            buf[X_u] += 0.75 * f2
-            buf[X_E_T] += 0.25 * f2
+            _st(buf, 12, f2)  # WORK + 2
+            _st(buf, X_u, _ld(buf, X_u) + 0.75 * f2)
+            _st(buf, X_E_T, _ld(buf, X_E_T) + 0.25 * f2)
         ibuf[4] += _ONE
         # halting condition: E_T > 0.5
         if halt:
-            h = np.float64(buf[X_E_T] > 0.5)
+            h = np.float64(_ld(buf, X_E_T) > 0.5)
             if h - h != 0.0:
                 which = 4
                 kind = 3
                 offset = 0  # the step completed: the state stays after it
                 status = 2
                 break
-            buf[13] = h  # WORK + 3
+            _st(buf, 13, h)  # WORK + 3
             if h != 0.0:
                 status = 1
                 break
@@ -176,9 +203,9 @@ def sample(buf, ibuf, inputs, outputs):
     ibuf[6] = 0
     s0 = ibuf[4]
     # restore
-    buf[X_K] = buf[6]  # X0 + X_K
+    _st(buf, X_K, _ld(buf, 6))  # X0 + X_K
     # inputs
-    buf[X_e_in] = inputs[0]
+    _st(buf, X_e_in, _ld(inputs, 0))
     # run until E_T > 0.5, at most 4 steps (the step checks it)
     ibuf[7] = 1
     r = step(buf, ibuf, 4)
@@ -189,5 +216,5 @@ def sample(buf, ibuf, inputs, outputs):
         return -1
     ibuf[5] = k
     # outputs
-    outputs[0] = buf[X_u]
+    _st(outputs, 0, _ld(buf, X_u))
     return k

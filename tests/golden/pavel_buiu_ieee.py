@@ -53,6 +53,33 @@ _SAMPLE_SIG = numba.int64(
 
 
 @numba.extending.intrinsic
+def _ld(typingctx, a, i):
+    """``a[i]`` for a float64 array and an index known to be in range."""
+    sig = numba.float64(a, numba.intp)
+
+    def codegen(context, builder, signature, args):
+        make = context.make_array(signature.args[0])
+        ary = make(context, builder, args[0])
+        return builder.load(builder.gep(ary.data, [args[1]], inbounds=True))
+
+    return sig, codegen
+
+
+@numba.extending.intrinsic
+def _st(typingctx, a, i, v):
+    """``a[i] = v`` for a float64 array and an index known to be in range."""
+    sig = numba.void(a, numba.intp, numba.float64)
+
+    def codegen(context, builder, signature, args):
+        make = context.make_array(signature.args[0])
+        ary = make(context, builder, args[0])
+        builder.store(args[2], builder.gep(ary.data, [args[1]], inbounds=True))
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.extending.intrinsic
 def _sel(typingctx, c, a, b):
     """``a if c else b`` for float64 as one branch-free LLVM select."""
     sig = numba.float64(numba.boolean, numba.float64, numba.float64)
@@ -75,17 +102,17 @@ def _fail(ibuf, which, kind, offset):
 @numba.njit(_INIT_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False)
 def init(buf):
     """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""
-    buf[11] = 2.0  # X0 + X_x_1_1
-    buf[12] = 3.0  # X0 + X_x_2_1
-    buf[13] = 4.0  # X0 + X_x_3_1
-    buf[14] = 4.0  # X0 + X_e_1_1
-    buf[15] = 1.0  # X0 + X_e_2_1
-    buf[16] = 3.0  # X0 + X_x_1_2
-    buf[17] = 2.0  # X0 + X_x_2_2
-    buf[18] = 5.0  # X0 + X_e_1_2
-    buf[19] = 2.0  # X0 + X_x_1_3
-    buf[20] = 4.0  # X0 + X_x_2_3
-    buf[21] = 1.0  # X0 + X_x_3_3
+    _st(buf, 11, 2.0)  # X0 + X_x_1_1
+    _st(buf, 12, 3.0)  # X0 + X_x_2_1
+    _st(buf, 13, 4.0)  # X0 + X_x_3_1
+    _st(buf, 14, 4.0)  # X0 + X_e_1_1
+    _st(buf, 15, 1.0)  # X0 + X_e_2_1
+    _st(buf, 16, 3.0)  # X0 + X_x_1_2
+    _st(buf, 17, 2.0)  # X0 + X_x_2_2
+    _st(buf, 18, 5.0)  # X0 + X_e_1_2
+    _st(buf, 19, 2.0)  # X0 + X_x_1_3
+    _st(buf, 20, 4.0)  # X0 + X_x_2_3
+    _st(buf, 21, 1.0)  # X0 + X_x_3_3
     return 0
 
 
@@ -94,17 +121,17 @@ def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (state as at its start)."""
     rng = ibuf[0]
     for _ in range(n):
-        s0 = buf[X_x_1_1]
-        s1 = buf[X_x_2_1]
-        s2 = buf[X_x_3_1]
-        s3 = buf[X_e_1_1]
-        s4 = buf[X_e_2_1]
-        s5 = buf[X_x_1_2]
-        s6 = buf[X_x_2_2]
-        s7 = buf[X_e_1_2]
-        s8 = buf[X_x_1_3]
-        s9 = buf[X_x_2_3]
-        s10 = buf[X_x_3_3]
+        s0 = _ld(buf, X_x_1_1)
+        s1 = _ld(buf, X_x_2_1)
+        s2 = _ld(buf, X_x_3_1)
+        s3 = _ld(buf, X_e_1_1)
+        s4 = _ld(buf, X_e_2_1)
+        s5 = _ld(buf, X_x_1_2)
+        s6 = _ld(buf, X_x_2_2)
+        s7 = _ld(buf, X_e_1_2)
+        s8 = _ld(buf, X_x_1_3)
+        s9 = _ld(buf, X_x_2_3)
+        s10 = _ld(buf, X_x_3_3)
         # membrane m1: enzymatic
         t1 = _sel(s1 < s0, s1, s0)
         a0 = s3 > t1
@@ -127,60 +154,60 @@ def step(buf, ibuf, n):
             # m1 program 1 at <test>:5:5
             #   2.0 * x_1_1 + x_2_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.3333333333333333|x_3_1 + 0.3333333333333333|x_1_2
             f0 = ((2.0 * s0) + s1)
-            buf[X_x_1_1] = 0.0
-            buf[X_x_2_1] = 0.0
+            _st(buf, X_x_1_1, 0.0)
+            _st(buf, X_x_2_1, 0.0)
         f1 = 0.0
         if a1:
             # m1 program 2 at <test>:6:5
             #   x_2_1 + 3.0 * x_3_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.6666666666666666|x_1_2
             f1 = (s1 + (3.0 * s2))
-            buf[X_x_2_1] = 0.0
-            buf[X_x_3_1] = 0.0
+            _st(buf, X_x_2_1, 0.0)
+            _st(buf, X_x_3_1, 0.0)
         f2 = 0.0
         if a2:
             # m1 program 3 at <test>:7:5
             #   x_1_1 + 4.0 * x_3_1 [e_2_1 ->] 0.3333333333333333|x_1_1 + 0.6666666666666666|x_2_1
             f2 = (s0 + (4.0 * s2))
-            buf[X_x_1_1] = 0.0
-            buf[X_x_3_1] = 0.0
+            _st(buf, X_x_1_1, 0.0)
+            _st(buf, X_x_3_1, 0.0)
         f3 = 0.0
         if a3:
             # m2 program 1 at <test>:10:5
             #   x_1_2 + x_2_2 [e_1_2 ->] 0.3333333333333333|x_1_2 + 0.3333333333333333|x_2_2 + 0.3333333333333333|x_2_1
             f3 = (s5 + s6)
-            buf[X_x_1_2] = 0.0
-            buf[X_x_2_2] = 0.0
+            _st(buf, X_x_1_2, 0.0)
+            _st(buf, X_x_2_2, 0.0)
         f4 = 0.0
         if a4:
             # m3 program 1 at <test>:12:5
             #   x_1_3 + x_2_3 + x_3_3 0.3333333333333333|x_1_3 + 0.3333333333333333|x_2_3 + 0.3333333333333333|x_3_3
             f4 = ((s8 + s9) + s10)
-            buf[X_x_1_3] = 0.0
-            buf[X_x_2_3] = 0.0
-            buf[X_x_3_3] = 0.0
+            _st(buf, X_x_1_3, 0.0)
+            _st(buf, X_x_2_3, 0.0)
+            _st(buf, X_x_3_3, 0.0)
         if a0:
-            buf[22] = f0  # WORK + 0
-            buf[X_x_2_1] += 0.3333333333333333 * f0
-            buf[X_x_3_1] += 0.3333333333333333 * f0
-            buf[X_x_1_2] += 0.3333333333333333 * f0
+            _st(buf, 22, f0)  # WORK + 0
+            _st(buf, X_x_2_1, _ld(buf, X_x_2_1) + 0.3333333333333333 * f0)
+            _st(buf, X_x_3_1, _ld(buf, X_x_3_1) + 0.3333333333333333 * f0)
+            _st(buf, X_x_1_2, _ld(buf, X_x_1_2) + 0.3333333333333333 * f0)
         if a1:
-            buf[23] = f1  # WORK + 1
-            buf[X_x_2_1] += 0.3333333333333333 * f1
-            buf[X_x_1_2] += 0.6666666666666666 * f1
+            _st(buf, 23, f1)  # WORK + 1
+            _st(buf, X_x_2_1, _ld(buf, X_x_2_1) + 0.3333333333333333 * f1)
+            _st(buf, X_x_1_2, _ld(buf, X_x_1_2) + 0.6666666666666666 * f1)
         if a2:
-            buf[24] = f2  # WORK + 2
-            buf[X_x_1_1] += 0.3333333333333333 * f2
-            buf[X_x_2_1] += 0.6666666666666666 * f2
+            _st(buf, 24, f2)  # WORK + 2
+            _st(buf, X_x_1_1, _ld(buf, X_x_1_1) + 0.3333333333333333 * f2)
+            _st(buf, X_x_2_1, _ld(buf, X_x_2_1) + 0.6666666666666666 * f2)
         if a3:
-            buf[25] = f3  # WORK + 3
-            buf[X_x_1_2] += 0.3333333333333333 * f3
-            buf[X_x_2_2] += 0.3333333333333333 * f3
-            buf[X_x_2_1] += 0.3333333333333333 * f3
+            _st(buf, 25, f3)  # WORK + 3
+            _st(buf, X_x_1_2, _ld(buf, X_x_1_2) + 0.3333333333333333 * f3)
+            _st(buf, X_x_2_2, _ld(buf, X_x_2_2) + 0.3333333333333333 * f3)
+            _st(buf, X_x_2_1, _ld(buf, X_x_2_1) + 0.3333333333333333 * f3)
         if a4:
-            buf[26] = f4  # WORK + 4
-            buf[X_x_1_3] += 0.3333333333333333 * f4
-            buf[X_x_2_3] += 0.3333333333333333 * f4
-            buf[X_x_3_3] += 0.3333333333333333 * f4
+            _st(buf, 26, f4)  # WORK + 4
+            _st(buf, X_x_1_3, _ld(buf, X_x_1_3) + 0.3333333333333333 * f4)
+            _st(buf, X_x_2_3, _ld(buf, X_x_2_3) + 0.3333333333333333 * f4)
+            _st(buf, X_x_3_3, _ld(buf, X_x_3_3) + 0.3333333333333333 * f4)
         rng = q2
         ibuf[4] += _ONE
     ibuf[0] = rng
