@@ -415,6 +415,21 @@ def _select_helper() -> list[str]:
         "",
         "",
         "@numba.extending.intrinsic",
+        "def _acc(typingctx, a, i, v):",
+        '    """``a[i] += v`` for a float64 array and an index known to be in range."""',
+        "    sig = numba.void(a, numba.intp, numba.float64)",
+        "",
+        "    def codegen(context, builder, signature, args):",
+        "        make = context.make_array(signature.args[0])",
+        "        ary = make(context, builder, args[0])",
+        "        ptr = builder.gep(ary.data, [args[1]], inbounds=True)",
+        "        builder.store(builder.fadd(builder.load(ptr), args[2]), ptr)",
+        "        return context.get_dummy_value()",
+        "",
+        "    return sig, codegen",
+        "",
+        "",
+        "@numba.extending.intrinsic",
         "def _st(typingctx, a, i, v):",
         '    """``a[i] = v`` for a float64 array and an index known to be in range."""',
         "    sig = numba.void(a, numba.intp, numba.float64)",
@@ -635,8 +650,16 @@ def _step(gen: _Gen) -> list[str]:
             add("break", 3)
             depth = 1
         add("if err != 0:", depth)
-        for r in all_consumed:
-            add(f"_st(buf, {sn[r]}, s{r})", depth + 1)
+        if len(all_consumed) > 4:
+            # the consumed slots get their start-of-step values back (a loop: less code)
+            add(f"v2 = ({', '.join(f's{r}' for r in all_consumed)})", depth + 1)
+            add(f"for j in range({len(all_consumed)}):", depth + 1)
+            add("_st(buf, _CON[j], v2[j])", depth + 2)
+            slots = ", ".join(str(r) for r in all_consumed)
+            gen.header.append(f"_CON = ({slots})  # the slots a step may consume")
+        else:
+            for r in all_consumed:
+                add(f"_st(buf, {sn[r]}, s{r})", depth + 1)
         add(f"which = {n_progs + 1} - err // 4  # 1 + program index", depth + 1)
         add("kind = err % 4", depth + 1)
         add("offset = 1  # the failing step is the next one", depth + 1)
@@ -657,7 +680,7 @@ def _step(gen: _Gen) -> list[str]:
             add(f"_st(buf, {work + pi}, f{pi})  # WORK + {pi}", depth)
             for target, wt in progs[pi].repartition:
                 share = f"f{pi}" if wt == 1.0 else f"{literal(wt)} * f{pi}"
-                add(f"_st(buf, {sn[target]}, _ld(buf, {sn[target]}) + {share})", depth)
+                add(f"_acc(buf, {sn[target]}, {share})", depth)
     if rng != "rng":
         add(f"rng = {rng}")
     add(f"ibuf[{IB_STEPS}] += _ONE")

@@ -124,11 +124,11 @@ ALLOWED_GLOBALS = {
     "N_SLOTS", "N_PARAMS", "N_PROGRAMS", "X0", "PARAMS", "WORK", "BUF_LEN",
     "_GAMMA", "_M1", "_M2", "_S11", "_S27", "_S30", "_S31", "_ONE", "_TWO_M53", "_DEG",
     "_HALF_PI", "_INIT_SIG", "_STEP_SIG", "_SAMPLE_SIG", "_FAIL_SIG", "_fail", "which",
-    "kind", "offset", "err", "status", "rng", "_FIN", "j",
+    "kind", "offset", "err", "status", "rng", "_FIN", "_CON", "j",
     "buf", "ibuf", "n", "inputs", "outputs", "halt", "eh", "r", "k", "h", "s0", "_",
     # the select intrinsic: fixed text, no model name reaches it
     "_sel", "typingctx", "c", "a", "b", "sig", "codegen", "context", "builder", "signature",
-    "args", "_ld", "_st", "i", "v", "make", "ary",
+    "args", "_ld", "_st", "_acc", "i", "v", "make", "ary", "ptr",
 }  # fmt: skip
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
@@ -151,7 +151,7 @@ def test_hostile_names_cannot_inject_code() -> None:
             assert isinstance(base, pyast.Attribute | pyast.Name)
         if isinstance(node, pyast.Constant) and isinstance(node.value, str):
             docstring = ("Compiled ENPS", "Compute the", "Run n", "One host", "Record a runtime")
-            docstring += ("``a if c else b``", "``a[i]", "``a[i] = v``")
+            docstring += ("``a if c else b``", "``a[i]")
             assert node.value == "numpy" or node.value.startswith(docstring)  # error_model
     # comments stay on their line and are plain ASCII
     for tok in tokenize.generate_tokens(io.StringIO(text).readline):
@@ -240,3 +240,24 @@ def test_kernels_do_no_reference_counting() -> None:
     text = generate(lower(host_model(), "x", "<test>"))
     decorators = [line for line in text.splitlines() if line.startswith("@numba.njit")]
     assert decorators and all("_nrt=False" in d for d in decorators)
+
+
+def test_failing_step_leaves_every_consumed_slot_as_it_was() -> None:
+    # more consumed slots than the generator restores one by one (it loops over them)
+    from astbuild import binop, membrane, system
+
+    from penps.interp import PenpsRuntimeError
+
+    names = [f"x{i}" for i in range(7)]
+    progs = [prog(n, [(1.0, names[(i + 1) % 7])]) for i, n in enumerate(names[:-1])]
+    progs.append(prog(binop("/", "x6", "x0"), [(1.0, "x0")]))
+    skin = membrane("m", [var(n, float(i)) for i, n in enumerate(names)], progs)
+    irs = lower(system(skin), "", "<test>")
+    assert "_CON = (" in generate(irs)
+    outcomes = []
+    for engine in ("jit", "interp"):
+        s = System(irs, engine)
+        with pytest.raises(PenpsRuntimeError) as info:
+            s.step(3)  # x0 is 0: a division by zero in step 1, after six consumptions
+        outcomes.append((str(info.value), s.ibuf[:5].tolist(), s.buf.tolist()))
+    assert outcomes[0] == outcomes[1]

@@ -62,6 +62,21 @@ def _ld(typingctx, a, i):
 
 
 @numba.extending.intrinsic
+def _acc(typingctx, a, i, v):
+    """``a[i] += v`` for a float64 array and an index known to be in range."""
+    sig = numba.void(a, numba.intp, numba.float64)
+
+    def codegen(context, builder, signature, args):
+        make = context.make_array(signature.args[0])
+        ary = make(context, builder, args[0])
+        ptr = builder.gep(ary.data, [args[1]], inbounds=True)
+        builder.store(builder.fadd(builder.load(ptr), args[2]), ptr)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.extending.intrinsic
 def _st(typingctx, a, i, v):
     """``a[i] = v`` for a float64 array and an index known to be in range."""
     sig = numba.void(a, numba.intp, numba.float64)
@@ -168,13 +183,13 @@ def step(buf, ibuf, n):
                 status = 2
                 break
         _st(buf, 10, f0)  # WORK + 0
-        _st(buf, X_u, _ld(buf, X_u) + f0)
+        _acc(buf, X_u, f0)
         _st(buf, 11, f1)  # WORK + 1
-        _st(buf, X_E_T, _ld(buf, X_E_T) + f1)
+        _acc(buf, X_E_T, f1)
         if a2:
             _st(buf, 12, f2)  # WORK + 2
-            _st(buf, X_u, _ld(buf, X_u) + 0.75 * f2)
-            _st(buf, X_E_T, _ld(buf, X_E_T) + 0.25 * f2)
+            _acc(buf, X_u, 0.75 * f2)
+            _acc(buf, X_E_T, 0.25 * f2)
         ibuf[4] += _ONE
         # halting condition: E_T > 0.5
         if halt:

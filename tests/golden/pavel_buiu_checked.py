@@ -66,6 +66,21 @@ def _ld(typingctx, a, i):
 
 
 @numba.extending.intrinsic
+def _acc(typingctx, a, i, v):
+    """``a[i] += v`` for a float64 array and an index known to be in range."""
+    sig = numba.void(a, numba.intp, numba.float64)
+
+    def codegen(context, builder, signature, args):
+        make = context.make_array(signature.args[0])
+        ary = make(context, builder, args[0])
+        ptr = builder.gep(ary.data, [args[1]], inbounds=True)
+        builder.store(builder.fadd(builder.load(ptr), args[2]), ptr)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.extending.intrinsic
 def _st(typingctx, a, i, v):
     """``a[i] = v`` for a float64 array and an index known to be in range."""
     sig = numba.void(a, numba.intp, numba.float64)
@@ -116,6 +131,7 @@ def init(buf):
     return 0
 
 
+_CON = (0, 1, 2, 5, 6, 8, 9, 10)  # the slots a step may consume
 _FIN = (23, 19, 15, 11, 7,)  # error code of each value in the sum v0
 
 
@@ -199,14 +215,9 @@ def step(buf, ibuf, n):
                     err = max(err, _FIN[j])
                     break
             if err != 0:
-                _st(buf, X_x_1_1, s0)
-                _st(buf, X_x_2_1, s1)
-                _st(buf, X_x_3_1, s2)
-                _st(buf, X_x_1_2, s5)
-                _st(buf, X_x_2_2, s6)
-                _st(buf, X_x_1_3, s8)
-                _st(buf, X_x_2_3, s9)
-                _st(buf, X_x_3_3, s10)
+                v2 = (s0, s1, s2, s5, s6, s8, s9, s10)
+                for j in range(8):
+                    _st(buf, _CON[j], v2[j])
                 which = 6 - err // 4  # 1 + program index
                 kind = err % 4
                 offset = 1  # the failing step is the next one
@@ -214,27 +225,27 @@ def step(buf, ibuf, n):
                 break
         if a0:
             _st(buf, 22, f0)  # WORK + 0
-            _st(buf, X_x_2_1, _ld(buf, X_x_2_1) + 0.3333333333333333 * f0)
-            _st(buf, X_x_3_1, _ld(buf, X_x_3_1) + 0.3333333333333333 * f0)
-            _st(buf, X_x_1_2, _ld(buf, X_x_1_2) + 0.3333333333333333 * f0)
+            _acc(buf, X_x_2_1, 0.3333333333333333 * f0)
+            _acc(buf, X_x_3_1, 0.3333333333333333 * f0)
+            _acc(buf, X_x_1_2, 0.3333333333333333 * f0)
         if a1:
             _st(buf, 23, f1)  # WORK + 1
-            _st(buf, X_x_2_1, _ld(buf, X_x_2_1) + 0.3333333333333333 * f1)
-            _st(buf, X_x_1_2, _ld(buf, X_x_1_2) + 0.6666666666666666 * f1)
+            _acc(buf, X_x_2_1, 0.3333333333333333 * f1)
+            _acc(buf, X_x_1_2, 0.6666666666666666 * f1)
         if a2:
             _st(buf, 24, f2)  # WORK + 2
-            _st(buf, X_x_1_1, _ld(buf, X_x_1_1) + 0.3333333333333333 * f2)
-            _st(buf, X_x_2_1, _ld(buf, X_x_2_1) + 0.6666666666666666 * f2)
+            _acc(buf, X_x_1_1, 0.3333333333333333 * f2)
+            _acc(buf, X_x_2_1, 0.6666666666666666 * f2)
         if a3:
             _st(buf, 25, f3)  # WORK + 3
-            _st(buf, X_x_1_2, _ld(buf, X_x_1_2) + 0.3333333333333333 * f3)
-            _st(buf, X_x_2_2, _ld(buf, X_x_2_2) + 0.3333333333333333 * f3)
-            _st(buf, X_x_2_1, _ld(buf, X_x_2_1) + 0.3333333333333333 * f3)
+            _acc(buf, X_x_1_2, 0.3333333333333333 * f3)
+            _acc(buf, X_x_2_2, 0.3333333333333333 * f3)
+            _acc(buf, X_x_2_1, 0.3333333333333333 * f3)
         if a4:
             _st(buf, 26, f4)  # WORK + 4
-            _st(buf, X_x_1_3, _ld(buf, X_x_1_3) + 0.3333333333333333 * f4)
-            _st(buf, X_x_2_3, _ld(buf, X_x_2_3) + 0.3333333333333333 * f4)
-            _st(buf, X_x_3_3, _ld(buf, X_x_3_3) + 0.3333333333333333 * f4)
+            _acc(buf, X_x_1_3, 0.3333333333333333 * f4)
+            _acc(buf, X_x_2_3, 0.3333333333333333 * f4)
+            _acc(buf, X_x_3_3, 0.3333333333333333 * f4)
         rng = q2
         ibuf[4] += _ONE
     ibuf[0] = rng

@@ -66,6 +66,21 @@ def _ld(typingctx, a, i):
 
 
 @numba.extending.intrinsic
+def _acc(typingctx, a, i, v):
+    """``a[i] += v`` for a float64 array and an index known to be in range."""
+    sig = numba.void(a, numba.intp, numba.float64)
+
+    def codegen(context, builder, signature, args):
+        make = context.make_array(signature.args[0])
+        ary = make(context, builder, args[0])
+        ptr = builder.gep(ary.data, [args[1]], inbounds=True)
+        builder.store(builder.fadd(builder.load(ptr), args[2]), ptr)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.extending.intrinsic
 def _st(typingctx, a, i, v):
     """``a[i] = v`` for a float64 array and an index known to be in range."""
     sig = numba.void(a, numba.intp, numba.float64)
@@ -187,27 +202,27 @@ def step(buf, ibuf, n):
             _st(buf, X_x_3_3, 0.0)
         if a0:
             _st(buf, 22, f0)  # WORK + 0
-            _st(buf, X_x_2_1, _ld(buf, X_x_2_1) + 0.3333333333333333 * f0)
-            _st(buf, X_x_3_1, _ld(buf, X_x_3_1) + 0.3333333333333333 * f0)
-            _st(buf, X_x_1_2, _ld(buf, X_x_1_2) + 0.3333333333333333 * f0)
+            _acc(buf, X_x_2_1, 0.3333333333333333 * f0)
+            _acc(buf, X_x_3_1, 0.3333333333333333 * f0)
+            _acc(buf, X_x_1_2, 0.3333333333333333 * f0)
         if a1:
             _st(buf, 23, f1)  # WORK + 1
-            _st(buf, X_x_2_1, _ld(buf, X_x_2_1) + 0.3333333333333333 * f1)
-            _st(buf, X_x_1_2, _ld(buf, X_x_1_2) + 0.6666666666666666 * f1)
+            _acc(buf, X_x_2_1, 0.3333333333333333 * f1)
+            _acc(buf, X_x_1_2, 0.6666666666666666 * f1)
         if a2:
             _st(buf, 24, f2)  # WORK + 2
-            _st(buf, X_x_1_1, _ld(buf, X_x_1_1) + 0.3333333333333333 * f2)
-            _st(buf, X_x_2_1, _ld(buf, X_x_2_1) + 0.6666666666666666 * f2)
+            _acc(buf, X_x_1_1, 0.3333333333333333 * f2)
+            _acc(buf, X_x_2_1, 0.6666666666666666 * f2)
         if a3:
             _st(buf, 25, f3)  # WORK + 3
-            _st(buf, X_x_1_2, _ld(buf, X_x_1_2) + 0.3333333333333333 * f3)
-            _st(buf, X_x_2_2, _ld(buf, X_x_2_2) + 0.3333333333333333 * f3)
-            _st(buf, X_x_2_1, _ld(buf, X_x_2_1) + 0.3333333333333333 * f3)
+            _acc(buf, X_x_1_2, 0.3333333333333333 * f3)
+            _acc(buf, X_x_2_2, 0.3333333333333333 * f3)
+            _acc(buf, X_x_2_1, 0.3333333333333333 * f3)
         if a4:
             _st(buf, 26, f4)  # WORK + 4
-            _st(buf, X_x_1_3, _ld(buf, X_x_1_3) + 0.3333333333333333 * f4)
-            _st(buf, X_x_2_3, _ld(buf, X_x_2_3) + 0.3333333333333333 * f4)
-            _st(buf, X_x_3_3, _ld(buf, X_x_3_3) + 0.3333333333333333 * f4)
+            _acc(buf, X_x_1_3, 0.3333333333333333 * f4)
+            _acc(buf, X_x_2_3, 0.3333333333333333 * f4)
+            _acc(buf, X_x_3_3, 0.3333333333333333 * f4)
         rng = q2
         ibuf[4] += _ONE
     ibuf[0] = rng
