@@ -187,10 +187,8 @@ def cmd_check(args: argparse.Namespace) -> int:
             print(render(d, text))
         n_err = sum(d.is_error for d in diags)
         n_warn = len(diags) - n_err
-        if diags:
-            print(
-                f"{path}: {n_err} error{'s' * (n_err != 1)}, {n_warn} warning{'s' * (n_warn != 1)}"
-            )
+        # one summary line per file, clean or not, so a silent success is never ambiguous
+        print(f"{path}: {n_err} error{'s' * (n_err != 1)}, {n_warn} warning{'s' * (n_warn != 1)}")
         if n_err and status == 0:
             status = 1
     return status

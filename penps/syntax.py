@@ -604,6 +604,7 @@ class _Builder:
                     "E0006",
                     f"this expression is nested {depth} levels deep; the limit is {MAX_EXPR_DEPTH}",
                     Span(span.file, span.line, span.col, span.line, span.col + 1),
+                    "every operator counts one level: a sum of n terms is n levels deep",
                     "split it over several programs or intermediate variables",
                 )
             )

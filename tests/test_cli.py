@@ -234,3 +234,13 @@ def test_output_piped_into_head_stops_quietly() -> None:
     err = p.stderr.read().decode()
     assert p.wait(timeout=120) == 0, err
     assert err == ""
+
+
+def test_check_prints_a_summary_for_a_clean_file(capsys):
+    from pathlib import Path
+
+    from penps.cli import main
+
+    path = Path(__file__).resolve().parent.parent / "models" / "examples" / "exchange.penps"
+    assert main(["check", str(path)]) == 0
+    assert capsys.readouterr().out.strip().endswith("exchange.penps: 0 errors, 0 warnings")
