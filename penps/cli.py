@@ -271,6 +271,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from .interp import PenpsRuntimeError
 
     model = _load(args.file, args.format)
+    if not model.ir.programs:
+        raise _Fail(f"{args.file}: the model has no programs, so there is no step to measure")
     jit_sys = model.compile(engine="jit")
     interp_sys = model.compile(engine="interp")
     # how long the model runs without a runtime error (values may grow without bound)

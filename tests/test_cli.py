@@ -244,3 +244,12 @@ def test_check_prints_a_summary_for_a_clean_file(capsys):
     path = Path(__file__).resolve().parent.parent / "models" / "examples" / "exchange.penps"
     assert main(["check", str(path)]) == 0
     assert capsys.readouterr().out.strip().endswith("exchange.penps: 0 errors, 0 warnings")
+
+
+def test_bench_refuses_a_model_without_programs(tmp_path, capsys):
+    from penps.cli import main
+
+    path = tmp_path / "empty.penps"
+    path.write_text("system E { membrane m { var a = 1; } }\n")
+    assert main(["bench", str(path)]) == 2
+    assert "no programs" in capsys.readouterr().err
