@@ -244,6 +244,22 @@ class _Block:
             raise ValueError(f"{name} takes {n} argument(s), got {len(args)}")
 
 
+# Functions cheap enough to evaluate whether or not their program applies.
+_CHEAP_FUNCTIONS = frozenset({"min", "max", "abs", "sgn", "floor", "ceil"})
+
+
+def _is_cheap(e: ir.IExpr) -> bool:
+    if isinstance(e, ir.Const | ir.Ref | ir.ParamRef):
+        return True
+    if isinstance(e, ir.Neg):
+        return _is_cheap(e.operand)
+    if isinstance(e, ir.Bin):
+        return e.op != "^" and _is_cheap(e.left) and _is_cheap(e.right)
+    if isinstance(e, ir.Fn):
+        return e.func in _CHEAP_FUNCTIONS and all(_is_cheap(a) for a in e.args)
+    return False
+
+
 class _Gen:
     def __init__(self, system: ir.IRSystem, checked: bool):
         self.system = system
@@ -343,6 +359,7 @@ def generate(system: ir.IRSystem, ieee: bool = False) -> str:
     w("_TWO_M53 = 2.0**-53")
     w("_DEG = math.pi / 180.0")
     w("_HALF_PI = math.pi / 2.0")
+    w("_NEG0 = -0.0  # the share of an idle program: x + -0.0 == x for every x")
     w("")
     w("_INIT_SIG = numba.int64(numba.float64[::1])")
     w("_STEP_SIG = numba.int64(numba.float64[::1], numba.uint64[::1], numba.int64)")
@@ -536,6 +553,7 @@ def _step(gen: _Gen) -> list[str]:
         top(f"rng = ibuf[{IB_RNG}]")
     for i in sorted(params):
         top(f"p{i} = _ld(buf, {gen.param_names[i]})")
+    top(f"steps = ibuf[{IB_STEPS}]  # in a register for the call, stored at its end")
     if checked or until is not None:
         top("status = 0  # 1: halted, 2: runtime error")
     if checked:
@@ -543,9 +561,11 @@ def _step(gen: _Gen) -> list[str]:
     top("for _ in range(n):")
     for i in sorted(used):
         add(f"s{i} = _ld(buf, {sn[i]})")
+    loads_at = len(lines)
 
     # 1. choose (on start-of-step values)
     act: dict[int, str | None] = {}  # program -> name of its activity flag, None: always
+    random_flags: set[str | None] = set()  # the flags that depend on a random draw
     mins: dict[tuple[int, ...], str] = {}
     gates: dict[tuple[int, tuple[int, ...]], str] = {}
     blk = _Block(gen, 2, local=True)
@@ -595,6 +615,7 @@ def _step(gen: _Gen) -> list[str]:
             if pi in chosen:
                 blk.add(f"a{pi} = {chosen[pi]} & {gate}" if gate else f"a{pi} = {chosen[pi]}")
                 act[pi] = f"a{pi}"
+                random_flags.add(f"a{pi}")
             else:
                 act[pi] = gate or None
     lines.extend(blk.lines)
@@ -604,10 +625,36 @@ def _step(gen: _Gen) -> list[str]:
     finite_only: list[int] = []  # programs whose only check is that the value is finite
     if checked:
         add("err = 0  # 4 * (N_PROGRAMS - p) + kind of the first failing program p")
+    # A run chosen by a random draw is evaluated branch-free when that is cheap: its
+    # branch would be mispredicted about every other step. Its values are then computed
+    # whether or not it applies and selected: 0.0 for the checks, -0.0 as the share of
+    # an idle program (x + -0.0 == x for every x), the slot's current value when it is
+    # not consumed.
+    selected = {
+        run[0]
+        for run in runs
+        if act[run[0]] in random_flags and all(_is_cheap(progs[pi].production) for pi in run)
+    }
+    value = {p.index: f"f{p.index}" for p in progs}  # what the checks see
+    # Slots that no branch touches get their new value in registers, stored once per
+    # step at its end (no chain of stores and reloads of one slot through memory).
+    in_branch = {pi for run in runs if run[0] not in selected and act[run[0]] for pi in run}
+    touched_by_branch = {
+        s for pi in in_branch for s in (*progs[pi].reads, *(t for t, _ in progs[pi].repartition))
+    }
+    direct = sorted(
+        {s for p in progs for s in (*p.reads, *(t for t, _ in p.repartition))} - touched_by_branch
+    )
+    for s in direct:
+        if s not in used:
+            used.add(s)
+            lines.insert(loads_at, "    " * 2 + f"s{s} = _ld(buf, {sn[s]})")
     for run in runs:
         flag = act[run[0]]
         depth = 0
-        if flag is not None:
+        if run[0] in selected:
+            pass
+        elif flag is not None:
             add(" = ".join(f"f{pi}" for pi in run) + " = 0.0")
             add(f"if {flag}:")
             depth = 1
@@ -621,6 +668,10 @@ def _step(gen: _Gen) -> list[str]:
             add(f"#   {safe_comment(expr_text(p.production, system) + gate + ' ' + rep)}", depth)
             body, checks = gen.value(p.production, 2 + depth, f"f{pi}", True)
             lines.extend(body)
+            if run[0] in selected and checks:
+                value[pi] = f"g{pi}"
+                add(f"g{pi} = _sel({flag}, f{pi}, 0.0)")
+                checks = [(f"{flag} & ({c})", k) for c, k in checks]
             if len(checks) == 1 and checks[0][1] == NONFINITE_KIND:
                 finite_only.append(pi)  # checked once per step, all together
             elif checks:
@@ -631,7 +682,12 @@ def _step(gen: _Gen) -> list[str]:
                 add(f"err = max(err, ({cond}) * ({4 * (n_progs - pi)} + {kind}))", depth)
             consumed += [r for r in p.reads if r not in consumed]
         for r in consumed:
-            add(f"_st(buf, {sn[r]}, 0.0)", depth)
+            if r in direct:
+                continue
+            if run[0] in selected:
+                add(f"_st(buf, {sn[r]}, _sel({flag}, 0.0, _ld(buf, {sn[r]})))")
+            else:
+                add(f"_st(buf, {sn[r]}, 0.0)", depth)
     all_consumed = sorted({r for p in progs for r in p.reads})
     if checked:
         # one test per step. The values that only need to be finite are summed (an idle
@@ -641,9 +697,9 @@ def _step(gen: _Gen) -> list[str]:
         # program in program order has the largest code.
         depth = 0
         if finite_only:
-            add(f"v0 = {_tree_sum([f'f{pi}' for pi in finite_only])}")
+            add(f"v0 = {_tree_sum([value[pi] for pi in finite_only])}")
             add("if (err != 0) | (v0 - v0 != 0.0):")
-            add(f"v1 = ({', '.join(f'f{pi}' for pi in finite_only)},)", 1)
+            add(f"v1 = ({', '.join(value[pi] for pi in finite_only)},)", 1)
             add(f"for j in range({len(finite_only)}):", 1)
             add("if v1[j] - v1[j] != 0.0:", 2)
             add("err = max(err, _FIN[j])", 3)
@@ -673,17 +729,46 @@ def _step(gen: _Gen) -> list[str]:
     for run in runs:
         flag = act[run[0]]
         depth = 0
-        if flag is not None:
+        if flag is not None and run[0] not in selected:
             add(f"if {flag}:")
             depth = 1
         for pi in run:
+            if run[0] in selected:
+                add(f"_st(buf, {work + pi}, _sel({flag}, f{pi}, _ld(buf, {work + pi})))")
+                for target, wt in progs[pi].repartition:
+                    if target in direct:
+                        continue
+                    share = f"f{pi}" if wt == 1.0 else f"{literal(wt)} * f{pi}"
+                    add(f"_acc(buf, {sn[target]}, _sel({flag}, {share}, _NEG0))")
+                continue
             add(f"_st(buf, {work + pi}, f{pi})  # WORK + {pi}", depth)
             for target, wt in progs[pi].repartition:
+                if target in direct:
+                    continue
                 share = f"f{pi}" if wt == 1.0 else f"{literal(wt)} * f{pi}"
                 add(f"_acc(buf, {sn[target]}, {share})", depth)
+    for s in direct:
+        # start value (0.0 if consumed) plus the shares in program order
+        who = [progs[pi] for pi in range(n_progs) if s in progs[pi].reads]
+        if any(act[p.index] is None for p in who):
+            base = "0.0"
+        elif who:
+            flags = " | ".join(dict.fromkeys(str(act[p.index]) for p in who))
+            base = f"_sel({flags}, 0.0, s{s})"
+        else:
+            base = f"s{s}"
+        terms = [base]
+        for p in progs:
+            for target, wt in p.repartition:
+                if target != s:
+                    continue
+                share = f"f{p.index}" if wt == 1.0 else f"{literal(wt)} * f{p.index}"
+                a = act[p.index]
+                terms.append(share if a is None else f"_sel({a}, {share}, _NEG0)")
+        add(f"_st(buf, {sn[s]}, {' + '.join(terms)})")
     if rng != "rng":
         add(f"rng = {rng}")
-    add(f"ibuf[{IB_STEPS}] += _ONE")
+    add("steps += _ONE")
     if until is not None:
         add(f"# halting condition: {safe_comment(expr_text(until, system), 100)}")
         add("if halt:")
@@ -703,7 +788,7 @@ def _step(gen: _Gen) -> list[str]:
         add("if h != 0.0:", 1)
         add("status = 1", 2)
         add("break", 2)
-    # one way out of the function (numba then drops its reference counting of the arrays)
+    top(f"ibuf[{IB_STEPS}] = steps")
     if has_random:
         top(f"ibuf[{IB_RNG}] = rng")
     if until is not None:

@@ -124,7 +124,7 @@ ALLOWED_GLOBALS = {
     "N_SLOTS", "N_PARAMS", "N_PROGRAMS", "X0", "PARAMS", "WORK", "BUF_LEN",
     "_GAMMA", "_M1", "_M2", "_S11", "_S27", "_S30", "_S31", "_ONE", "_TWO_M53", "_DEG",
     "_HALF_PI", "_INIT_SIG", "_STEP_SIG", "_SAMPLE_SIG", "_FAIL_SIG", "_fail", "which",
-    "kind", "offset", "err", "status", "rng", "_FIN", "_CON", "j",
+    "kind", "offset", "err", "status", "rng", "steps", "_FIN", "_CON", "_NEG0", "j",
     "buf", "ibuf", "n", "inputs", "outputs", "halt", "eh", "r", "k", "h", "s0", "_",
     # the select intrinsic: fixed text, no model name reaches it
     "_sel", "typingctx", "c", "a", "b", "sig", "codegen", "context", "builder", "signature",
@@ -132,7 +132,7 @@ ALLOWED_GLOBALS = {
 }  # fmt: skip
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
-    r"|[acefpqrstv]\d+|z[abc]\d+)"
+    r"|[acefgpqrstv]\d+|z[abc]\d+)"
 )
 
 
@@ -261,3 +261,30 @@ def test_failing_step_leaves_every_consumed_slot_as_it_was() -> None:
             s.step(3)  # x0 is 0: a division by zero in step 1, after six consumptions
         outcomes.append((str(info.value), s.ibuf[:5].tolist(), s.buf.tolist()))
     assert outcomes[0] == outcomes[1]
+
+
+def test_random_membrane_branch_free_checks_only_the_chosen_program() -> None:
+    # the division by zero is evaluated every step (branch-free) but is an error only
+    # in a step whose draw chose it
+    from astbuild import binop, membrane, system
+
+    from penps.interp import PenpsRuntimeError
+
+    skin = membrane(
+        "walk",
+        [var("x", 0.0), var("y", 0.0)],
+        [prog(binop("/", 1.0, "x"), [(1.0, "y")]), prog(add("x", 0.0), [(1.0, "x")])],
+        mode=ast.RANDOM,
+    )
+    irs = lower(system(skin), "", "<test>")
+    assert "_sel(a0" in generate(irs)
+    for seed in range(6):
+        outcomes = []
+        for engine in ("jit", "interp"):
+            s = System(irs, engine, seed=seed)
+            try:
+                s.step(20)
+                outcomes.append(("ok", s.ibuf[:5].tolist(), s.buf.tolist()))
+            except PenpsRuntimeError as e:
+                outcomes.append((str(e), s.ibuf[:5].tolist(), s.buf.tolist()))
+        assert outcomes[0] == outcomes[1]

@@ -39,6 +39,7 @@ _ONE = np.uint64(1)
 _TWO_M53 = 2.0**-53
 _DEG = math.pi / 180.0
 _HALF_PI = math.pi / 2.0
+_NEG0 = -0.0  # the share of an idle program: x + -0.0 == x for every x
 
 _INIT_SIG = numba.int64(numba.float64[::1])
 _STEP_SIG = numba.int64(numba.float64[::1], numba.uint64[::1], numba.int64)
@@ -129,6 +130,7 @@ def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (state as at its start)."""
     halt = ibuf[7] != 0
     p1 = _ld(buf, P_lim)
+    steps = ibuf[4]  # in a register for the call, stored at its end
     status = 0  # 1: halted, 2: runtime error
     which = kind = offset = 0
     for _ in range(n):
@@ -152,8 +154,6 @@ def step(buf, ibuf, n):
         f1 = t5
         c1 = max((t2 == 0.0) * 9, (f1 - f1 != 0.0) * 7)
         err = max(err, (c1 != 0) * (8 + c1 % 4))
-        _st(buf, X_K, 0.0)
-        _st(buf, X_e_in, 0.0)
         _st(buf, X_E_T, 0.0)
         f2 = 0.0
         if a2:
@@ -190,7 +190,9 @@ def step(buf, ibuf, n):
             _st(buf, 12, f2)  # WORK + 2
             _acc(buf, X_u, 0.75 * f2)
             _acc(buf, X_E_T, 0.25 * f2)
-        ibuf[4] += _ONE
+        _st(buf, X_e_in, 0.0)
+        _st(buf, X_K, 0.0)
+        steps += _ONE
         # halting condition: E_T > 0.5
         if halt:
             h = np.float64(_ld(buf, X_E_T) > 0.5)
@@ -204,6 +206,7 @@ def step(buf, ibuf, n):
             if h != 0.0:
                 status = 1
                 break
+    ibuf[4] = steps
     if status == 1:
         ibuf[6] = 1
     if status == 2:

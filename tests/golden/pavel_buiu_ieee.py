@@ -43,6 +43,7 @@ _ONE = np.uint64(1)
 _TWO_M53 = 2.0**-53
 _DEG = math.pi / 180.0
 _HALF_PI = math.pi / 2.0
+_NEG0 = -0.0  # the share of an idle program: x + -0.0 == x for every x
 
 _INIT_SIG = numba.int64(numba.float64[::1])
 _STEP_SIG = numba.int64(numba.float64[::1], numba.uint64[::1], numba.int64)
@@ -135,6 +136,7 @@ def init(buf):
 def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (state as at its start)."""
     rng = ibuf[0]
+    steps = ibuf[4]  # in a register for the call, stored at its end
     for _ in range(n):
         s0 = _ld(buf, X_x_1_1)
         s1 = _ld(buf, X_x_2_1)
@@ -192,14 +194,9 @@ def step(buf, ibuf, n):
             f3 = (s5 + s6)
             _st(buf, X_x_1_2, 0.0)
             _st(buf, X_x_2_2, 0.0)
-        f4 = 0.0
-        if a4:
-            # m3 program 1 at <test>:12:5
-            #   x_1_3 + x_2_3 + x_3_3 0.3333333333333333|x_1_3 + 0.3333333333333333|x_2_3 + 0.3333333333333333|x_3_3
-            f4 = ((s8 + s9) + s10)
-            _st(buf, X_x_1_3, 0.0)
-            _st(buf, X_x_2_3, 0.0)
-            _st(buf, X_x_3_3, 0.0)
+        # m3 program 1 at <test>:12:5
+        #   x_1_3 + x_2_3 + x_3_3 0.3333333333333333|x_1_3 + 0.3333333333333333|x_2_3 + 0.3333333333333333|x_3_3
+        f4 = ((s8 + s9) + s10)
         if a0:
             _st(buf, 22, f0)  # WORK + 0
             _acc(buf, X_x_2_1, 0.3333333333333333 * f0)
@@ -218,13 +215,13 @@ def step(buf, ibuf, n):
             _acc(buf, X_x_1_2, 0.3333333333333333 * f3)
             _acc(buf, X_x_2_2, 0.3333333333333333 * f3)
             _acc(buf, X_x_2_1, 0.3333333333333333 * f3)
-        if a4:
-            _st(buf, 26, f4)  # WORK + 4
-            _acc(buf, X_x_1_3, 0.3333333333333333 * f4)
-            _acc(buf, X_x_2_3, 0.3333333333333333 * f4)
-            _acc(buf, X_x_3_3, 0.3333333333333333 * f4)
+        _st(buf, 26, _sel(a4, f4, _ld(buf, 26)))
+        _st(buf, X_x_1_3, _sel(a4, 0.0, s8) + _sel(a4, 0.3333333333333333 * f4, _NEG0))
+        _st(buf, X_x_2_3, _sel(a4, 0.0, s9) + _sel(a4, 0.3333333333333333 * f4, _NEG0))
+        _st(buf, X_x_3_3, _sel(a4, 0.0, s10) + _sel(a4, 0.3333333333333333 * f4, _NEG0))
         rng = q2
-        ibuf[4] += _ONE
+        steps += _ONE
+    ibuf[4] = steps
     ibuf[0] = rng
     return 0
 
