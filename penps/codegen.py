@@ -590,7 +590,13 @@ def _step(gen: _Gen) -> list[str]:
             continue
         blk.add(f"# membrane {safe_comment(m.name, 60)}: {m.mode}")
         chosen: dict[int, str] = {}
-        if m.mode == ir.RANDOM:
+        if m.mode == ir.RANDOM and len(m.programs) == 1:
+            # a draw among one program always picks it (the uniform value is < 1): only
+            # the generator's state advances
+            q = f"q{m.index}"
+            blk.add(f"{q} = {rng} + _GAMMA  # splitmix64 (the draw itself is not needed)")
+            rng = q
+        elif m.mode == ir.RANDOM:
             k = len(m.programs)
             r = f"r{m.index}"
             q = f"q{m.index}"

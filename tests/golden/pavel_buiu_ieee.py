@@ -160,12 +160,7 @@ def step(buf, ibuf, n):
         t4 = _sel(s6 < s5, s6, s5)
         a3 = s7 > t4
         # membrane m3: random
-        q2 = rng + _GAMMA  # splitmix64
-        za2 = (q2 ^ (q2 >> _S30)) * _M1
-        zb2 = (za2 ^ (za2 >> _S27)) * _M2
-        zc2 = zb2 ^ (zb2 >> _S31)
-        r2 = int(np.float64(zc2 >> _S11) * _TWO_M53 * 1.0)
-        a4 = (r2 == 0)
+        q2 = rng + _GAMMA  # splitmix64 (the draw itself is not needed)
         f0 = 0.0
         if a0:
             # m1 program 1 at <test>:5:5
@@ -215,10 +210,10 @@ def step(buf, ibuf, n):
             _acc(buf, X_x_1_2, 0.3333333333333333 * f3)
             _acc(buf, X_x_2_2, 0.3333333333333333 * f3)
             _acc(buf, X_x_2_1, 0.3333333333333333 * f3)
-        _st(buf, 26, _sel(a4, f4, _ld(buf, 26)))
-        _st(buf, X_x_1_3, _sel(a4, 0.0, s8) + _sel(a4, 0.3333333333333333 * f4, _NEG0))
-        _st(buf, X_x_2_3, _sel(a4, 0.0, s9) + _sel(a4, 0.3333333333333333 * f4, _NEG0))
-        _st(buf, X_x_3_3, _sel(a4, 0.0, s10) + _sel(a4, 0.3333333333333333 * f4, _NEG0))
+        _st(buf, 26, f4)  # WORK + 4
+        _st(buf, X_x_1_3, 0.0 + 0.3333333333333333 * f4)
+        _st(buf, X_x_2_3, 0.0 + 0.3333333333333333 * f4)
+        _st(buf, X_x_3_3, 0.0 + 0.3333333333333333 * f4)
         rng = q2
         steps += _ONE
     ibuf[4] = steps
