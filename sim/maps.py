@@ -20,7 +20,8 @@ following non-comment line is one row of the grid, all of the same width, top ro
 Coordinates: cell ``(i, j)`` is column ``i`` from the left and row ``j`` from the *bottom*.
 World coordinates (metres) put the origin at the centre of the ``S`` cell, so cell ``(i, j)``
 is centred at ``((i - iS) * cell, (j - jS) * cell)`` and the main path starts at the paper's
-"grid (0, 0)". Everything outside the grid counts as an obstacle.
+"grid (0, 0)". Everything outside the grid counts as an obstacle; a map needs no ``#`` cell at
+all (the planner keeps the robot's body inside the edge, see :func:`sim.planner.plan`).
 
 Malformed files raise :class:`MapError` whose message is ``file:line:col: message``.
 """
@@ -71,6 +72,17 @@ class GridMap:
     cell: float
     marks: dict[str, tuple[int, int]] = field(default_factory=dict)
     name: str = "map"
+    #: The file the map came from (for error messages), and each mark's ``(line, col)`` there.
+    source: str = ""
+    mark_places: dict[str, tuple[int, int]] = field(default_factory=dict)
+
+    def where(self, mark: str | None = None) -> str:
+        """``file:line:col`` of ``mark`` (or just the file) for error messages."""
+        src = self.source or f"{self.name}.map"
+        if mark is not None and mark in self.mark_places:
+            line, col = self.mark_places[mark]
+            return f"{src}:{line}:{col}"
+        return src
 
     @property
     def width(self) -> int:
@@ -131,14 +143,21 @@ class GridMap:
         x1, y1 = self.to_world(self.width - 1, self.height - 1)
         return (x0 - h, y0 - h, x1 + h, y1 + h)
 
-    def clearance(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Distance from each point to the nearest obstacle square or the map's outer edge."""
+    def edge_clearance(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Distance from each point to the map's outer edge (0 outside the map)."""
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
         xmin, ymin, xmax, ymax = self.bounds()
-        # Outside the grid is an obstacle: distance to the outer edge (0 once outside).
         edge = np.minimum.reduce([x - xmin, xmax - x, y - ymin, ymax - y])
-        best = np.maximum(edge, 0.0)
+        return np.maximum(edge, 0.0)
+
+    def clearance(self, x: np.ndarray, y: np.ndarray, edge: bool = True) -> np.ndarray:
+        """Distance from each point to the nearest obstacle square or (with ``edge``) the
+        map's outer edge; without obstacles and ``edge=False`` it is ``inf``."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        # Outside the grid is an obstacle: distance to the outer edge (0 once outside).
+        best = self.edge_clearance(x, y) if edge else np.full(x.shape, np.inf)
         boxes = self.obstacle_boxes()
         if boxes.size:
             flat_x = x.reshape(-1, 1)
@@ -210,7 +229,11 @@ def parse_map(text: str, filename: str = "<map>") -> GridMap:
     # Store rows bottom-up so that j grows with y.
     occupied = grid[::-1].copy()
     marks = {name: (i, nrows - 1 - r) for name, (i, r, _, _) in found.items()}
-    return GridMap(occupied=occupied, cell=cell, marks=marks, name=Path(filename).stem)
+    places = {name: (line, col) for name, (_, _, line, col) in found.items()}
+    return GridMap(
+        occupied=occupied, cell=cell, marks=marks, name=Path(filename).stem, source=filename,
+        mark_places=places,
+    )  # fmt: skip
 
 
 def _parse_header(line: str, lineno: int, filename: str) -> float:

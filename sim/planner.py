@@ -3,7 +3,10 @@
 The pipeline for one start/target pair of a :class:`~sim.maps.GridMap`:
 
 1. :func:`inflate` blocks every cell whose centre lies closer than ``margin`` metres to an
-   obstacle square or the map's outer edge (the robot's body plus a safety distance).
+   obstacle square (the robot's body plus a safety distance) or closer than ``edge_margin`` to
+   the map's outer edge. :func:`plan` uses the robot's radius as ``edge_margin``: the body
+   stays on the map, and since every cell centre is half a cell from the edge, the edge alone
+   never blocks a cell (a map without obstacles always plans).
 2. :func:`astar` finds a shortest 8-connected path over the free cells. A diagonal move is
    allowed only when both orthogonal neighbours it passes are free too (no corner cutting).
    Costs are 1 per orthogonal and sqrt(2) per diagonal move (in cells); the octile heuristic is
@@ -45,7 +48,7 @@ class PlanError(ValueError):
     """No path exists, or a start/target is not usable; the message says which and where."""
 
 
-def inflate(gmap: GridMap, margin: float) -> np.ndarray:
+def inflate(gmap: GridMap, margin: float, edge_margin: float | None = None) -> np.ndarray:
     """Blocked cells, ``[j, i]`` like ``gmap.occupied``: obstacles plus cells within ``margin``.
 
     A free cell is blocked when its centre is closer than ``margin`` metres to an obstacle
@@ -56,8 +59,11 @@ def inflate(gmap: GridMap, margin: float) -> np.ndarray:
         raise PlanError(f"clearance margin must be >= 0, got {margin}")
     jj, ii = np.mgrid[0 : gmap.height, 0 : gmap.width]
     i0, j0 = gmap.origin
-    clear = gmap.clearance((ii - i0) * gmap.cell, (jj - j0) * gmap.cell)
-    return gmap.occupied | (clear < margin - 1e-9)
+    x, y = (ii - i0) * gmap.cell, (jj - j0) * gmap.cell
+    edge_margin = margin if edge_margin is None else edge_margin
+    near_obstacle = gmap.clearance(x, y, edge=False) < margin - 1e-9
+    near_edge = gmap.edge_clearance(x, y) < edge_margin - 1e-9
+    return gmap.occupied | near_obstacle | near_edge
 
 
 def _passable(blocked: np.ndarray, i: int, j: int) -> bool:
@@ -139,23 +145,40 @@ def segment_clearance(gmap: GridMap, p: np.ndarray, q: np.ndarray) -> float:
     return float(gmap.clearance(pts[:, 0], pts[:, 1]).min())
 
 
-def shortcut(gmap: GridMap, cells: list[tuple[int, int]], margin: float) -> np.ndarray:
+def _segment_ok(
+    gmap: GridMap, p: np.ndarray, q: np.ndarray, margin: float, edge_margin: float
+) -> bool:
+    """True if the segment p-q keeps ``margin`` from obstacles and ``edge_margin`` from the
+    edge (sampled every cell/20)."""
+    n = max(2, int(math.ceil(float(np.hypot(*(q - p))) / (gmap.cell / 20.0))) + 1)
+    s = np.linspace(0.0, 1.0, n)
+    pts = p[None, :] + s[:, None] * (q - p)[None, :]
+    x, y = pts[:, 0], pts[:, 1]
+    if float(gmap.edge_clearance(x, y).min()) < edge_margin - 1e-9:
+        return False
+    return float(gmap.clearance(x, y, edge=False).min()) >= margin - 1e-9
+
+
+def shortcut(
+    gmap: GridMap, cells: list[tuple[int, int]], margin: float, edge_margin: float | None = None
+) -> np.ndarray:
     """Waypoints (metres, shape (n, 2)) from a cell path by greedy line-of-sight.
 
     From each kept waypoint it jumps to the farthest later path cell that is visible with at
-    least ``margin`` clearance along the whole segment; the result never has less clearance
-    than the grid path's own segments allow.
+    least ``margin`` clearance from obstacles (``edge_margin``, default ``margin``, from the
+    edge) along the whole segment; the result never has less clearance than the grid path's
+    own segments allow.
     """
     pts = np.array([gmap.to_world(i, j) for i, j in cells], dtype=np.float64)
     if len(pts) <= 2:
         return pts
-    need = margin - 1e-9
+    edge_margin = margin if edge_margin is None else edge_margin
     out = [pts[0]]
     k = 0
     while k < len(pts) - 1:
         nxt = k + 1
         for m in range(len(pts) - 1, k + 1, -1):
-            if segment_clearance(gmap, pts[k], pts[m]) >= need:
+            if _segment_ok(gmap, pts[k], pts[m], margin, edge_margin):
                 nxt = m
                 break
         out.append(pts[nxt])
@@ -237,12 +260,26 @@ def plan(
     for name in pair:
         if name not in gmap.marks:
             have = ", ".join(sorted(gmap.marks))
-            raise PlanError(f"map {gmap.name!r} has no mark {name} (it has {have})")
-    blocked = inflate(gmap, margin)
-    cells = astar(blocked, gmap.marks[pair[0]], gmap.marks[pair[1]])
+            raise PlanError(f"{gmap.where()}: the map has no mark {name} (it has {have})")
+    # The body must stay on the map; the safety distance applies to obstacles only.
+    edge_margin = min(margin, robot_radius)
+    blocked = inflate(gmap, margin, edge_margin)
+    for name in pair:
+        i, j = gmap.marks[name]
+        if blocked[j, i]:
+            raise PlanError(
+                f"{gmap.where(name)}: {name} cell ({i}, {j}) lies within the clearance margin "
+                f"({margin:g} m) of an obstacle: move it further from the '#' cells"
+            )
+    try:
+        cells = astar(blocked, gmap.marks[pair[0]], gmap.marks[pair[1]])
+    except PlanError as exc:
+        raise PlanError(
+            f"{gmap.where()}: {pair[0]}->{pair[1]}: {exc} ({margin:g} m from obstacles)"
+        ) from None
     if len(cells) < 2:
-        raise PlanError(f"{pair[0]} and {pair[1]} are the same cell")
-    wps = shortcut(gmap, cells, margin)
+        raise PlanError(f"{gmap.where(pair[1])}: {pair[0]} and {pair[1]} are the same cell")
+    wps = shortcut(gmap, cells, margin, edge_margin)
     radius = corner_radius
     while True:
         ref = polyline(
