@@ -102,7 +102,16 @@ def run_robust(
             np.ones(3),
         ),
     }
+    # The same PIDMC with its learning (27) off (zeta = 0): how much of the start-up
+    # overshoot the learning causes. Measured here, never a fixed number in the text.
+    frozen = {"zeta1": 0.0, "zeta2": 0.0, "zeta3": 0.0}
+    no_learning = run_pair(
+        PIDMCEnps(**{**pidmc_channel_params(CHANNEL_GAIN["v"]), **extra, **frozen}),
+        PIDMCEnps(**{**pidmc_channel_params(CHANNEL_GAIN["w"]), **extra, **frozen}),
+        np.array([TS, 1.0, 1.0 / TS]),
+    )
     skip = int(round(0.5 / TS))
+    startup = int(round(1.0 / TS))
     table = {}
     for name, r in runs.items():
         ev = r["ref"] - r["v"]
@@ -116,8 +125,24 @@ def run_robust(
             "max_error_w": float(np.max(np.abs(ew[skip:]))),
             "tv_u1": float(np.sum(np.abs(np.diff(r["u1"])))),
             "tv_u2": float(np.sum(np.abs(np.diff(r["u2"])))),
+            "peak_v_first_1s": float(np.max(r["v"][:startup])),
         }
+    table["pidmc"]["peak_v_first_1s_no_learning"] = float(np.max(no_learning["v"][:startup]))
     return table, runs
+
+
+def _overshoot_text(row: dict[str, float]) -> str:
+    """PIDMC's measured start-up peak of v, with and without its learning (reference 0.5)."""
+    peak = row["peak_v_first_1s"]
+    frozen = row.get("peak_v_first_1s_no_learning")
+    text = f"PIDMC's v peaks at {peak:.3g} in the first second (reference peak 0.5)"
+    if frozen is None:
+        return text + "."
+    if peak > 1.05 * frozen:
+        cause = "so the overshoot comes from its learning"
+    else:
+        cause = "so the learning adds no overshoot"
+    return f"{text};\nwith its learning off (zeta = 0) it peaks at {frozen:.3g}, {cause}."
 
 
 def format_table(table: dict[str, dict[str, float]]) -> str:
@@ -146,8 +171,8 @@ def format_table(table: dict[str, dict[str, float]]) -> str:
     lines += [
         "Paper (Fig. 8, no numbers): PIDMC has a slightly larger tracking error than NNSMC",
         "and a smoother control (no chattering).",
-        f"Here: smaller RMS error on v after 1 s: {closer}; smoother u1: {smoother}. PIDMC's",
-        "start-up overshoot (v to ~2.2) comes from its learning: with zeta = 0 it peaks at 0.54.",
+        f"Here: smaller RMS error on v after 1 s: {closer}; smoother u1: {smoother}.",
+        _overshoot_text(table["pidmc"]),
         "The NNSMC design (sim.inner.NNSMC) is ours; ref [21]'s gains are not given; neither",
         "controller is tuned to the paper.",
     ]

@@ -127,12 +127,47 @@ def pidmc_variant(params: dict[str, float]) -> dict[str, float]:
     return table_metrics(step, saw)
 
 
+def controller_params(pidmc_params: dict[str, float] | None = None) -> dict[str, dict[str, float]]:
+    """The parameter values each Table 3 controller actually runs with (``--pidmc-param``
+    overrides included), read back from the controllers themselves."""
+    system = PIDMCEnps(**(pidmc_params or {})).system
+    return {
+        "normal": dict(IncrementalPID().params),
+        "ref": dict(HebbPID().params),
+        "pidmc": {
+            n: float(v) for n, v in zip(system.param_names, system.param_values, strict=True)
+        },
+    }
+
+
+def _differences(params: dict[str, dict[str, float]] | None) -> list[str]:
+    """The 'differences from the paper' paragraph with the parameter values in use."""
+    if params is None:
+        params = controller_params()
+    pm, ref = params["pidmc"], params["ref"]
+    if pm["K"] == ref["K"]:
+        k_text = f"K = {pm['K']:g}"
+    else:
+        k_text = f"K = {pm['K']:g} (PIDMC) and {ref['K']:g} (ref PID)"
+    zones = "on" if pm["zones"] else "off"
+    return [
+        "Differences from the paper: the plant is not given there; ours is NOTES.md's classic",
+        "delayed plant, so absolute values differ. PIDMC and the ref PID both normalise their",
+        f"weights (29) with {k_text}, which bounds both loop gains by K, so on the step they",
+        "end up close (NOTES.md: the paper's ISE 20.21 may be out of reach). The zone thresholds",
+        f"(emax, M1, M2) are not in the paper (ours: {pm['emax']:g}, {pm['M1']:g}, "
+        f"{pm['M2']:g}; zones {zones}).",
+    ]
+
+
 def format_table(
     table: dict[str, dict[str, float]],
     agrees: bool | None = None,
     zones_off: dict[str, float] | None = None,
+    params: dict[str, dict[str, float]] | None = None,
 ) -> str:
-    """Ours beside the paper's, with the differences explained."""
+    """Ours beside the paper's, with the differences explained; ``params`` are the values
+    the controllers ran with (:func:`controller_params`, the defaults when not given)."""
     lines = [
         "Table 3 (sums over samples, t = k ts in s; ISE/ITSE: step, IAE/ITAE: sawtooth)",
         f"{'controller':<16}" + "".join(f"{m:>18}" for m in METRICS),
@@ -157,11 +192,7 @@ def format_table(
         )
     order_ours = sorted(CONTROLLERS, key=lambda n: table[n]["ISE"])
     lines += [
-        "Differences from the paper: the plant is not given there; ours is NOTES.md's classic",
-        "delayed plant, so absolute values differ. PIDMC and the ref PID both normalise their",
-        "weights (29) with K = 0.02, which bounds both loop gains by K, so on the step they end",
-        "up close (NOTES.md: the paper's ISE 20.21 may be out of reach). The zone thresholds",
-        "(emax, M1, M2) are not in the paper (ours: 2, 0.8, 0.2).",
+        *_differences(params),
         f"ISE ordering here: {' < '.join(LABELS[n] for n in order_ours)}"
         " (paper: PIDMC < Ref PID < Normal PID).",
     ]
@@ -214,7 +245,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _text(table: dict[str, dict[str, float]], runs: dict, params: dict[str, float]) -> str:
     """The text report: the table, whether the hand-written PIDMC agrees, PIDMC zones off."""
     off = None if params.get("zones") == 0.0 else pidmc_variant({**params, "zones": 0.0})
-    return format_table(table, handwritten_agrees(params, runs), off)
+    return format_table(table, handwritten_agrees(params, runs), off, controller_params(params))
 
 
 def handle(args: argparse.Namespace) -> int:
