@@ -72,6 +72,20 @@ def _best_ns(fn, repeat: int, n: int) -> float:
     return best / n * 1e9
 
 
+def time_kernel(kernel: SampleKernel, reset, errors: np.ndarray, repeat: int) -> float:
+    """ns per controller sample of ``kernel`` fed ``errors`` by the jitted host loop (best of
+    ``repeat`` runs, each after ``reset()``; compiled outside the timing). ``penps sim bench``
+    and ``penps sim bench-loop`` both measure a sample this way."""
+    fn, buf, ibuf = kernel.sample, kernel.buf, kernel.ibuf
+    host_loop(fn, buf, ibuf, errors[:10])  # compile outside the timing
+
+    def go():
+        reset()
+        host_loop(fn, buf, ibuf, errors)
+
+    return _best_ns(go, repeat, errors.shape[0])
+
+
 def run_bench(samples: int = 200_000, interp_samples: int = 300, repeat: int = 5) -> dict:
     """The figures of ``penps sim bench`` as a dict."""
     errors = error_sequence(samples)
@@ -80,14 +94,7 @@ def run_bench(samples: int = 200_000, interp_samples: int = 300, repeat: int = 5
     null_buf, null_ibuf = np.zeros(1), np.zeros(8, dtype=np.uint64)
 
     def timed(kernel, reset):
-        fn, buf, ibuf = kernel.sample, kernel.buf, kernel.ibuf
-        host_loop(fn, buf, ibuf, errors[:10])  # compile outside the timing
-
-        def go():
-            reset()
-            host_loop(fn, buf, ibuf, errors)
-
-        return _best_ns(go, repeat, samples)
+        return time_kernel(kernel, reset, errors, repeat)
 
     null_ns = timed(SampleKernel(_null_sample, null_buf, null_ibuf), lambda: None)
     enps_ns = timed(enps.kernel, enps.reset)

@@ -4,13 +4,15 @@ For each controller the compiled loop (:func:`sim.track.simulate_kinematic`) run
 horizon; the very same loop as plain Python (the functions' original Python code, with every
 compiled callee swapped for its Python original too) runs a shorter one and is scaled. Both
 report simulated seconds per wall-clock second (best of a few repeats, so that other load on
-the machine disturbs the figures less) and their ratio.
+the machine disturbs the figures less) and their ratio, and whether the ratio meets the
+target :data:`TARGET_RATIO`.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 import types
 from collections.abc import Callable
@@ -23,6 +25,11 @@ from sim import kinematic_control as kc
 from sim.kinematics import METHODS
 from sim.track import N_COLS, simulate_kinematic
 from sim.trajectories import Reference, figure_eight
+
+#: The speed-up of the compiled loop over plain Python that the project aims for.
+TARGET_RATIO = 100.0
+#: Sample time of the benchmark (s).
+DT = 1e-3
 
 
 def pure_python(
@@ -92,8 +99,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Simulated seconds per wall second for each kinematic controller "
         "(figure-eight, Euler, dt = 1 ms), compiled loop vs the same loop in plain Python.",
     )
-    p.add_argument("--T", type=float, default=200.0, help="simulated s for the compiled loop")
-    p.add_argument("--T-python", type=float, default=5.0, help="simulated s for plain Python")
+    p.add_argument(
+        "--T", type=float, default=200.0, help="simulated s for the compiled loop (>= 0.002)"
+    )
+    p.add_argument(
+        "--T-python", type=float, default=5.0, help="simulated s for plain Python (>= 0.002)"
+    )
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.set_defaults(handler=handle)
 
@@ -102,11 +113,20 @@ def handle(args: argparse.Namespace) -> int:
     """Run the ``bench-kinematic`` subcommand."""
     from sim.cli import CliError
 
-    if not (args.T > 0 and args.T_python > 0):
-        raise CliError("--T and --T-python must be positive")
-    res = bench(args.T, args.T_python)
+    # Each run needs at least two samples (one step) of dt = 1 ms to be timed at all.
+    for opt, value in (("--T", args.T), ("--T-python", args.T_python)):
+        if not (math.isfinite(value) and value >= 2 * DT):
+            raise CliError(f"{opt} must be a number of seconds >= {2 * DT:g}, got {value:g}")
+    res = bench(args.T, args.T_python, dt=DT)
+    worst = min(r["ratio"] for r in res.values())
+    met = worst >= TARGET_RATIO
     if args.json:
-        print(json.dumps(res, indent=2))
+        # Per controller, so the top level stays {controller: figures}.
+        doc = {
+            name: {**r, "target_ratio": TARGET_RATIO, "meets_target": r["ratio"] >= TARGET_RATIO}
+            for name, r in res.items()
+        }
+        print(json.dumps(doc, indent=2))
         return 0
     print("kinematic loop, figure-eight, Euler, dt = 1 ms (simulated seconds per wall second)")
     print(f"{'controller':<12}{'compiled':>14}{'plain Python':>14}{'ratio':>10}")
@@ -115,4 +135,6 @@ def handle(args: argparse.Namespace) -> int:
             f"{name:<12}{r['compiled_sim_s_per_s']:>14.4g}{r['python_sim_s_per_s']:>14.4g}"
             f"{r['ratio']:>9.0f}x"
         )
+    verdict = "met" if met else "NOT met"
+    print(f"target compiled / plain Python >= {TARGET_RATIO:g}x: {verdict} (lowest {worst:.0f}x)")
     return 0

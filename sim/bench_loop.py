@@ -4,8 +4,12 @@ It times :func:`sim.closed_loop.simulate` (compiled beforehand) over a long circ
 each inner controller on both channels, best of ``--repeat`` runs, and prints the real-time
 factor (simulated seconds per wall second; the target with PIDMC through the membrane model
 is >= 1000) and nanoseconds per sample, with the recording of every sample on (the normal
-runs) and off (only the loop), and the cost of one controller sample alone. The MuJoCo backend's
-factor follows when mujoco is installed.
+runs) and off (only the loop), and the cost of one controller sample alone, measured exactly as
+``penps sim bench`` measures it (:func:`sim.bench.time_kernel`: the same jitted host loop and
+error sequence, best of 3 here, of ``--repeat`` there; only the controller's parameters
+differ: the loop's :data:`sim.closed_loop.DEFAULT_INNER_PARAMS` here, the model's own there).
+The MuJoCo backend's factor follows
+when mujoco is installed.
 """
 
 from __future__ import annotations
@@ -50,33 +54,36 @@ def time_loop(inner: str, seconds: float, repeat: int, record: bool) -> dict[str
 
 
 @njit(cache=True, inline="always")  # specialised per controller (sim.kernels.specialise)
-def _sample_loop(n: int, sample: Any, buf: np.ndarray, ibuf: np.ndarray) -> int:
+def _count_steps(sample: Any, buf: np.ndarray, ibuf: np.ndarray, errors: np.ndarray) -> int:
+    """Steps run by the controller over ``errors`` fed as sim.bench's host loop feeds them."""
     inp = np.zeros(3)
     out = np.zeros(1)
     steps = 0
-    for k in range(n):
-        # A slowly varying velocity error, like the loop's: e, (tau/dt) de, (tau/dt) dde.
-        e = 0.1 * math.sin(1e-3 * k)
+    e1 = 0.0
+    de1 = 0.0
+    for k in range(errors.shape[0]):
+        e = errors[k]
+        de = e - e1
         inp[0] = e
-        inp[1] = 2e-3 * math.cos(1e-3 * k)
-        inp[2] = -2e-6 * math.sin(1e-3 * k)
+        inp[1] = de
+        inp[2] = de - de1
         steps += sample(buf, ibuf, inp, out)
+        e1 = e
+        de1 = de
     return steps
 
 
 def time_sample(inner: str, n: int = 200_000) -> dict[str, float]:
-    """Cost of one controller sample alone, inside a jitted loop (best of 3)."""
+    """Cost of one controller sample alone: :func:`sim.bench.time_kernel` (best of 3) on
+    :func:`sim.bench.error_sequence`, the measurement of ``penps sim bench``."""
+    from sim.bench import error_sequence, time_kernel
+
     k = cl.make_inner(inner)
-    loop = specialise(_sample_loop, {"sample": k.sample})
-    loop(10, k.buf, k.ibuf)
-    best = math.inf
-    steps = 0
-    for _ in range(3):
-        k.reset()
-        t0 = time.perf_counter()
-        steps = loop(n, k.buf, k.ibuf)
-        best = min(best, time.perf_counter() - t0)
-    return {"ns_per_sample": best / n * 1e9, "steps_per_sample": steps / n}
+    errors = error_sequence(n)
+    ns = time_kernel(k, k.reset, errors, 3)
+    k.reset()
+    steps = specialise(_count_steps, {"sample": k.sample})(k.buf, k.ibuf, errors)
+    return {"ns_per_sample": ns, "steps_per_sample": steps / n}
 
 
 def time_mujoco(inner: str, seconds: float) -> dict[str, float]:
@@ -152,7 +159,14 @@ def format_bench(res: dict[str, Any]) -> str:
             f"({r['steps_per_sample']:.0f} step(s))"
         )
     if "enps_over_hand" in res:
-        lines.append(f"membrane model / hand-written per sample: {res['enps_over_hand']:.2f}x")
+        lines.append(
+            "full loop, membrane model / hand-written PIDMC (ns per loop sample, recording on): "
+            f"{res['enps_over_hand']:.2f}x"
+        )
+    only = res.get("sample_only", {})
+    if "pidmc" in only and "pidmc-hand" in only:
+        ratio = only["pidmc"]["ns_per_sample"] / only["pidmc-hand"]["ns_per_sample"]
+        lines.append(f"one controller sample alone, membrane model / hand-written: {ratio:.2f}x")
     if res.get("pidmc_enps"):
         steps = res["pidmc_enps"].get("inner_steps_per_sample", 0.0)
         lines.append(f"ENPS steps per sample (both controllers): {steps:.1f}")
@@ -166,6 +180,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p = subparsers.add_parser(
         "bench-loop",
         help="real-time factor and ns per 1 ms sample of the full loop (membrane PIDMC etc.)",
+        description="Time the full closed loop (kinematic law (10), two inner controllers, the "
+        "robot's dynamics) at dt = 1 ms on a circle: real-time factor and ns per sample with "
+        "PIDMC through the compiled membrane model and hand-written, with and without "
+        "recording; the cost of one controller sample alone (measured as `penps sim bench` "
+        "does); and the MuJoCo backend's real-time factor when mujoco is installed.",
     )
     p.add_argument("--seconds", type=float, default=60.0, help="simulated seconds per run")
     p.add_argument("--repeat", type=int, default=3, help="runs per figure (best is kept)")
