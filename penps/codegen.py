@@ -297,6 +297,14 @@ def _first_failure(checks: list[tuple[str, int]], var: str) -> tuple[list[str], 
     return [f"{var} = max({', '.join(terms)})"], f"{var} % 4"
 
 
+def _one_of(group: list[tuple[str, str]]) -> str:
+    """The share of whichever program of ``group`` (flag, share) applies, else -0.0."""
+    inner = "_NEG0"
+    for a, share in reversed(group):
+        inner = f"_sel({a}, {share}, {inner})"
+    return inner
+
+
 def _tree_sum(terms: list[str]) -> str:
     """``terms`` added pairwise (a short dependency chain; the order does not matter
     here: the sum only tells whether some term is not finite, or it overflowed)."""
@@ -763,14 +771,34 @@ def _step(gen: _Gen) -> list[str]:
             base = f"_sel({flags}, 0.0, s{s})"
         else:
             base = f"s{s}"
+        # consecutive shares from one random membrane: at most one of them applies, so
+        # adding them one by one equals adding the one chosen (idle ones add -0.0), and
+        # nested selects give that one without a chain of additions
         terms = [base]
+        # (a program that sends two shares to the slot starts a new group: both apply)
+        group: list[tuple[str, str]] = []  # (flag, share) of the current random run
+        group_membrane = -1
         for p in progs:
             for target, wt in p.repartition:
                 if target != s:
                     continue
                 share = f"f{p.index}" if wt == 1.0 else f"{literal(wt)} * f{p.index}"
                 a = act[p.index]
-                terms.append(share if a is None else f"_sel({a}, {share}, _NEG0)")
+                fresh = all(flag != a for flag, _ in group)
+                if a in random_flags and fresh and (not group or p.membrane == group_membrane):
+                    group.append((str(a), share))
+                    group_membrane = p.membrane
+                    continue
+                if group:
+                    terms.append(_one_of(group))
+                    group = []
+                if a in random_flags:
+                    group.append((str(a), share))
+                    group_membrane = p.membrane
+                else:
+                    terms.append(share if a is None else f"_sel({a}, {share}, _NEG0)")
+        if group:
+            terms.append(_one_of(group))
         add(f"_st(buf, {sn[s]}, {' + '.join(terms)})")
     if rng != "rng":
         add(f"rng = {rng}")

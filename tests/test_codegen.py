@@ -288,3 +288,20 @@ def test_random_membrane_branch_free_checks_only_the_chosen_program() -> None:
             except PenpsRuntimeError as e:
                 outcomes.append((str(e), s.ibuf[:5].tolist(), s.buf.tolist()))
         assert outcomes[0] == outcomes[1]
+
+
+def test_random_program_sending_two_shares_to_one_slot() -> None:
+    # found by hypothesis: both shares of the chosen program count
+    from astbuild import membrane, system
+
+    skin = membrane(
+        "walk",
+        [var("x", 1.0), var("y", 1.0)],
+        [prog("x", [(1.0, "x")]), prog("x", [(1.0, "x"), (1.0, "x")]), prog("y", [(1.0, "y")])],
+        mode=ast.RANDOM,
+    )
+    irs = lower(system(skin), "", "<test>")
+    for ieee in (False, True):
+        a = System(irs, "jit", seed=3, ieee=ieee).run(12)
+        b = System(irs, "interp", seed=3, ieee=ieee).run(12)
+        np.testing.assert_array_equal(a, b)
