@@ -4,7 +4,11 @@ Each module named in :data:`SUBCOMMANDS` exposes ``register(subparsers)``, which
 parser and sets ``handler`` (a function ``(args) -> int``) with ``set_defaults``. Other parts of
 the simulator append their modules to the list. A handler reports bad input by raising
 :class:`CliError`; :func:`main` prints it as one line and returns exit code 2, as it does for
-usage errors. ``python -m sim ARGS`` and ``penps sim ARGS`` both end up in :func:`main`.
+usage errors. An ``OSError`` or ``ValueError`` escaping a handler is treated the same way (bad
+file or value, exit 2), a ``RuntimeError`` or ``ArithmeticError`` as a failed run (exit 1);
+never a traceback. A module whose ``register()`` fails is skipped with a one-line warning, so
+the other subcommands keep working. ``python -m sim ARGS`` and ``penps sim ARGS`` both end up
+in :func:`main`.
 """
 
 from __future__ import annotations
@@ -52,16 +56,33 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     for name in SUBCOMMANDS:
         try:
             module = importlib.import_module(name)
-        except ImportError as exc:
+        except Exception as exc:  # noqa: BLE001 - any broken module, not only a missing one
             # A subcommand whose optional dependency is missing must not take the others down.
-            print(f"{prog}: warning: commands of {name} unavailable: {exc}", file=sys.stderr)
+            print(f"{prog}: warning: commands of {name} unavailable: {_one_line(exc)}",
+                  file=sys.stderr)  # fmt: skip
             continue
-        module.register(sub)
+        before = set(sub.choices)
+        n_actions = len(sub._choices_actions)
+        try:
+            module.register(sub)
+        except Exception as exc:  # noqa: BLE001
+            # Drop what the failed register() half-added, so no subcommand lacks its handler.
+            for added in set(sub.choices) - before:
+                del sub.choices[added]
+            del sub._choices_actions[n_actions:]
+            print(f"{prog}: warning: commands of {name} unavailable: {_one_line(exc)}",
+                  file=sys.stderr)  # fmt: skip
     return parser
 
 
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if str(exc) else type(exc).__name__
+
+
 def main(argv: list[str] | None = None, prog: str = PROG) -> int:
-    """Run a ``penps sim`` command line; returns the exit code (0 ok, 2 usage or input error)."""
+    """Run a ``penps sim`` command line; returns the exit code (0 ok, 1 failed run, 2 usage or
+    input error)."""
     args_list = sys.argv[1:] if argv is None else list(argv)
     try:
         parser = build_parser(prog)
@@ -81,3 +102,13 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
         return code if isinstance(code, int) else (0 if code is None else 2)
     except BrokenPipeError:  # output piped into `head`
         return 0
+    except OSError as exc:  # a file or folder the handler could not use
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"{prog}: error: {where}{exc.strerror or _one_line(exc)}", file=sys.stderr)
+        return 2
+    except ValueError as exc:  # a bad value that a handler did not check itself
+        print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except (RuntimeError, ArithmeticError) as exc:  # the run itself failed
+        print(f"{prog}: error: run failed: {_one_line(exc)}", file=sys.stderr)
+        return 1
