@@ -19,6 +19,9 @@ def add_options(
     """``--json``, ``--plot DIR`` and the repeatable ``--pidmc-param NAME=VALUE``."""
     p.add_argument("--json", action="store_true", help=json_help)
     p.add_argument("--plot", metavar="DIR", default=None, help=plot_help)
+    p.add_argument(
+        "--force", action="store_true", help="replace existing files penps did not write"
+    )
     p.add_argument("--pidmc-param", action="append", metavar="NAME=VALUE", help=param_help)
 
 
@@ -48,10 +51,13 @@ def handle(
     params)``) or JSON, then the figures of ``plot(runs, outdir)`` with ``--plot``. A bad
     parameter (ValueError), a failing controller (RuntimeError) or an unwritable folder
     becomes a one-line CliError."""
+    from sim import outputs
     from sim.cli import CliError
 
     params = parse_assignments(args.pidmc_param, "--pidmc-param")
     try:
+        if args.plot:
+            outputs.folder(args.plot)  # up front: a bad folder must not cost a whole run
         table, runs = run(params)
         report = json.dumps(table, indent=2) if args.json else text(table, runs, params)
     except (ValueError, RuntimeError) as exc:
@@ -59,9 +65,12 @@ def handle(
     print(report)
     if args.plot:
         try:
+            outputs.subfolder(args.plot)
             for path in plot(runs, args.plot):
                 if not args.json:
                     print(f"wrote {path}")
         except OSError as exc:
             raise CliError(f"--plot {args.plot}: {exc.strerror or exc}") from None
+        except outputs.OutputError as exc:
+            raise CliError(str(exc)) from None
     return 0

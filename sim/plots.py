@@ -96,8 +96,12 @@ def save_figure(
 ) -> str:
     """Draw ``panels`` on a grid (``ncols`` per row, default all in one row) and save a PNG.
 
-    Creates the parent directory if needed and returns the path written.
+    The folder must exist (folder outputs create theirs first, :func:`sim.outputs.subfolder`);
+    an existing file penps did not write is refused (:func:`sim.outputs.claim`). The PNG
+    carries penps's marker in its metadata. Returns the path written.
     """
+    from sim import outputs
+
     if not panels:
         raise ValueError("a figure needs at least one panel")
     plt = _pyplot()
@@ -119,9 +123,9 @@ def save_figure(
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     out = os.fspath(path)
-    parent = os.path.dirname(out)
-    if parent:
-        os.makedirs(parent, exist_ok=True)
-    fig.savefig(out, dpi=110, format="png")
-    plt.close(fig)
+    try:
+        outputs.claim(out)
+        fig.savefig(out, dpi=110, format="png", metadata={"Software": outputs.MARKER})
+    finally:
+        plt.close(fig)
     return out

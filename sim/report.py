@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from sim import closed_loop as cl
+from sim import outputs
 from sim.maps import GridMap, shipped_maps
 
 
@@ -43,10 +44,13 @@ def _plt() -> Any:
 
 
 def _save(fig: Any, path: str | Path) -> str:
+    """Save a PNG with penps's marker; refuses a file penps did not write (sim.outputs)."""
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    _plt().close(fig)
+    try:
+        outputs.claim(out)
+        fig.savefig(out, dpi=110, format="png", metadata={"Software": outputs.MARKER})
+    finally:
+        _plt().close(fig)
     return str(out)
 
 
@@ -247,11 +251,23 @@ def animate_run(
         label.set_text(f"{ref.name} / {run.inner}: t = {ref.t[k]:.2f} s")
         return trail, body, head, target, label
 
+    class _MarkedWriter(PillowWriter):
+        """PillowWriter whose GIF carries penps's marker as its comment."""
+
+        def finish(self) -> None:
+            frames = self._frames  # type: ignore[attr-defined]
+            frames[0].save(
+                self.outfile, save_all=True, append_images=frames[1:],
+                duration=int(1000 / self.fps), loop=0, comment=outputs.MARKER.encode(),
+            )  # fmt: skip
+
     anim = FuncAnimation(fig, draw, frames=frames, blit=False)
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    anim.save(str(out), writer=PillowWriter(fps=fps))
-    plt.close(fig)
+    try:
+        outputs.claim(out)
+        anim.save(str(out), writer=_MarkedWriter(fps=fps))
+    finally:
+        plt.close(fig)
     return str(out)
 
 
@@ -289,7 +305,8 @@ def _loop_section(sub: Path, outdir: Path) -> list[str]:
     refs = [circle(10.0, 1e-3), figure_eight(T=20.0, dt=1e-3)]
     names = [n for n in LOOP_INNERS if n != "pidmc" or "pidmc-enps" in cl.inner_names()]
     rows = [
-        "| trajectory | inner | backend | ISE | ITSE | final err [m] | max err [m] | "
+        "| trajectory | inner | backend | ISE (integral) | ITSE (integral) | final err [m] | "
+        "max err [m] | "
         "max rim acc [m/s^2] | real-time factor |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
@@ -310,7 +327,7 @@ def _loop_section(sub: Path, outdir: Path) -> list[str]:
                 )
             if ref.name == "figure-eight":
                 keep.extend(runs)
-    sub.mkdir(parents=True, exist_ok=True)
+    outputs.subfolder(sub)
     figs = [plot_run_signals(keep, sub / "loop_figure_eight_signals.png")]
     pidmc = next((r for r in keep if r.backend == "equations"), None)
     if pidmc is not None:
@@ -319,7 +336,9 @@ def _loop_section(sub: Path, outdir: Path) -> list[str]:
     out = [
         "Integrated kinematic law (10), Table 2 robot, dt = 1 ms, robot at rest at the "
         "reference's start pose (NOTES.md scenarios). Inner-loop shaping: "
-        "`sim.closed_loop.DEFAULT_SHAPING`. `pidmc` is the compiled membrane model "
+        "`sim.closed_loop.DEFAULT_SHAPING`. ISE and ITSE are integrals over [0, T) of "
+        "xe^2 + ye^2 + the^2 (times t for ITSE), the sum over samples times dt. `pidmc` is "
+        "the compiled membrane model "
         "(`models/pidmc.penps`), `pidmc-hand` the hand-written numba PIDMC (bit-identical "
         "runs); MuJoCo runs the same jitted controller on a physics model of the robot.",
         "",
@@ -335,10 +354,17 @@ def _loop_section(sub: Path, outdir: Path) -> list[str]:
 
 
 def run_all(outdir: str | Path, only: Sequence[str] | None = None) -> str:
-    """Run every experiment, write ``outdir/report.md`` with tables and figures; returns it."""
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
+    """Run every experiment, write ``outdir/report.md`` with tables and figures; returns it.
+
+    ``outdir`` is created if missing. An existing ``report.md`` (or figure) that penps did not
+    write is refused with :class:`sim.outputs.OutputError` before anything runs, unless
+    overwriting is allowed (:func:`sim.outputs.allow_overwrite`, ``--force``).
+    """
+    outdir = outputs.subfolder(outdir)
+    report = outputs.claim_report(outdir / "report.md")
+    force = ["--force"] if outputs.overwrite_allowed() else []
     sections = [
+        outputs.REPORT_MARKER,
         "# penps: the paper's experiments",
         "",
         "Reproduction of *Design and implementation of membrane controllers for trajectory "
@@ -385,7 +411,7 @@ def run_all(outdir: str | Path, only: Sequence[str] | None = None) -> str:
             sections += ["Command: `penps sim bench-loop`", "", "```"]
             sections += [bench_loop.format_bench(res_b), "```", ""]
         else:
-            code, text, errs = _run_command([name, "--plot", str(sub)])
+            code, text, errs = _run_command([name, "--plot", str(sub), *force])
             wall = time.perf_counter() - t0
             sections += [f"Command: `penps sim {name} --plot {sub}` ({wall:.1f} s)", ""]
             if code != 0:
@@ -398,7 +424,7 @@ def run_all(outdir: str | Path, only: Sequence[str] | None = None) -> str:
         for png in sorted(sub.glob("*.png")):
             rel = png.relative_to(outdir)
             sections += [f"![{png.stem}]({rel.as_posix()})", ""]
-    report = outdir / "report.md"
+    outputs.claim_report(report)  # again: the file may have appeared during the run
     report.write_text("\n".join(sections), encoding="utf-8")
     return str(report)
 
@@ -410,7 +436,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         help="run every experiment of the paper and write a Markdown report with figures",
         description="Run table1, table3, lugre, robust and table4, and write DIR/report.md.",
     )
-    p.add_argument("--plot", metavar="DIR", required=True, help="output folder")
+    p.add_argument(
+        "--plot", metavar="DIR", required=True,
+        help="output folder (created if missing; its parent must exist); an existing "
+        "DIR/report.md or figure that penps did not write is refused unless --force",
+    )  # fmt: skip
+    p.add_argument(
+        "--force", action="store_true", help="replace existing files penps did not write"
+    )
     p.add_argument(
         "--only", action="append", default=None, choices=[e[0] for e in EXPERIMENTS],
         help="run only this experiment (repeatable)",
@@ -420,6 +453,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 def handle(args: argparse.Namespace) -> int:
     """Run the ``all`` subcommand."""
-    path = run_all(args.plot, args.only)
+    from sim.cli import CliError
+
+    try:
+        outputs.folder(args.plot)
+        with outputs.allow_overwrite(args.force):
+            path = run_all(args.plot, args.only)
+    except outputs.OutputError as exc:
+        raise CliError(str(exc)) from None
     print(f"wrote {path}")
     return 0

@@ -113,8 +113,9 @@ def plot_figures(runs: dict[str, dict[str, KinematicRun]], outdir: str) -> list[
     Row 1: one panel per controller (reference dashed, robot solid); for ``sine`` row 2 zooms
     on where the robots join the reference, as the paper's Fig. 5 does; last: the error norms.
     """
-    from sim import plots
+    from sim import outputs, plots
 
+    outputs.subfolder(outdir)
     files = {
         "circle": "fig4_circle.png",
         "circle-lateral": "fig4_circle_lateral.png",
@@ -158,19 +159,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_kinematic_arguments(p)
     p.add_argument("--json", action="store_true", help="print {scenario: {controller: ISE}}")
-    p.add_argument("--plot", metavar="DIR", default=None, help="write Fig. 4/5 PNGs into DIR")
+    p.add_argument(
+        "--plot", metavar="DIR", default=None,
+        help="write Fig. 4/5 PNGs into DIR (created if missing; its parent must exist)",
+    )  # fmt: skip
+    p.add_argument(
+        "--force", action="store_true", help="replace existing files penps did not write"
+    )
     p.set_defaults(handler=handle)
 
 
 def handle(args: argparse.Namespace) -> int:
     """Run the ``table1`` subcommand."""
+    from sim import outputs
     from sim.cli import CliError
 
     try:
         params = {kind: params_from_args(kind, args) for kind in CONTROLLERS}
-    except ValueError as exc:
+        if args.plot:
+            outputs.folder(args.plot)
+        runs = run_table1(args.dt, args.method, params)
+    except ValueError as exc:  # bad parameter, sample time or output folder
         raise CliError(str(exc)) from None
-    runs = run_table1(args.dt, args.method, params)
     written = plot_figures(runs, args.plot) if args.plot else []
     if args.json:
         table = {

@@ -32,7 +32,15 @@ PAPER_TABLE4: dict[str, dict[str, tuple[float, float]]] = {
 }
 CAVEAT = (
     "the paper's map (Fig. 9) is not in the text: its numbers come from another map, path and "
-    "speed, so they are shown for orientation only and are not comparable with ours"
+    "speed, so they are shown for orientation only and are not comparable with ours. All "
+    "inner loops give nearly the same ISE because they settle much faster (~75 ms) than the "
+    "kinematic loop (gains 4-6 /s, sim.closed_loop): the tracking error is set by the "
+    "kinematic law, not by the inner controller"
+)
+#: How the metrics are computed (issue 3: integral or sum over samples).
+METRIC_NOTE = (
+    "ISE and ITSE are integrals over [0, T) of xe^2 + ye^2 + the^2 (times t for ITSE), "
+    "computed as the sum over samples times dt; errors are in m"
 )
 DEFAULT_MAP = "lane"
 #: Controllers of the paper's Table 4 first, then the other baselines.
@@ -77,6 +85,7 @@ class Table4Result:
                 key: {
                     "cells": len(p.cells),
                     "length_cells": p.cost_cells,
+                    "straight_cells": straight_cells(self.gmap, p),
                     "duration_s": float(p.reference.t[-1]),
                     "start_pose": list(p.start_pose),
                     "corner_radius": p.corner_radius,
@@ -91,7 +100,15 @@ class Table4Result:
                 for inner, by in PAPER_TABLE4.items()
             },
             "caveat": CAVEAT,
+            "metrics": METRIC_NOTE,
         }
+
+
+def straight_cells(gmap: GridMap, path: PlannedPath) -> float:
+    """Straight-line distance (in cells) between the two marks of ``path``: the planned
+    length over it says how much of a detour (a sub-optimal route, Fig. 9's S1->T1) it is."""
+    (i0, j0), (i1, j1) = gmap.marks[path.pair[0]], gmap.marks[path.pair[1]]
+    return math.hypot(i1 - i0, j1 - j0)
 
 
 def pair_key(pair: tuple[str, str]) -> str:
@@ -156,7 +173,10 @@ def format_table(res: Table4Result, markdown: bool = False) -> str:
     inners = list(next(iter(res.runs.values())))
     head = ["controller"]
     for p in pairs:
-        head += [f"{p} ISE", f"{p} ITSE", f"{p} final err [m]", f"paper {p} ISE", "ITSE"]
+        head += [
+            f"{p} ISE (integral)", f"{p} ITSE (integral)", f"{p} final err [m]",
+            f"paper {p} ISE", "paper ITSE",
+        ]  # fmt: skip
     rows = []
     for inner in inners:
         row = [LABELS.get(inner, inner)]
@@ -188,14 +208,16 @@ def format_table(res: Table4Result, markdown: bool = False) -> str:
     info = []
     for p, pp in res.paths.items():
         info.append(
-            f"{p}: {len(pp.cells)} cells, {pp.cost_cells:.2f} cells long, "
+            f"{p}: {len(pp.cells)} cells, {pp.cost_cells:.2f} cells long "
+            f"({pp.cost_cells / max(straight_cells(res.gmap, pp), 1e-12):.2f} x the straight "
+            f"{straight_cells(res.gmap, pp):.2f}), {len(pp.waypoints) - 2} corners, "
             f"{pp.reference.t[-1]:.1f} s, corner radius {pp.corner_radius:g} m, "
             f"robot start ({pp.start_pose[0]:g}, {pp.start_pose[1]:g})"
         )
     title = (
         f"Table 4 on map {res.gmap.name!r} ({res.backend} backend, disturbance {res.disturbance})"
     )
-    note = f"Note: {CAVEAT}."
+    note = f"Note: {CAVEAT}.\n{METRIC_NOTE}."
     if markdown:
         return "\n".join([*lines, "", *[f"- {i}" for i in info], "", note])
     return "\n".join([title, *lines, *info, note])
@@ -203,10 +225,10 @@ def format_table(res: Table4Result, markdown: bool = False) -> str:
 
 def plot_figures(res: Table4Result, outdir: str | Path) -> list[str]:
     """Fig. 9-like figures: paths on the map, errors over time, velocities and torques."""
-    from sim import report
+    from sim import outputs, report
 
     out = []
-    outdir = Path(outdir)
+    outdir = outputs.subfolder(outdir)
     for p, by in res.runs.items():
         tag = p.replace("->", "-") + ("" if res.disturbance == "none" else "_dist")
         out.append(
@@ -244,7 +266,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--plot", metavar="DIR", default=None, help="write Fig. 9-like PNGs into DIR")
+    p.add_argument(
+        "--plot", metavar="DIR", default=None,
+        help="write Fig. 9-like PNGs into DIR (created if missing; its parent must exist)",
+    )  # fmt: skip
+    p.add_argument(
+        "--force", action="store_true", help="replace existing files penps did not write"
+    )
     p.set_defaults(handler=handle)
 
 
@@ -264,12 +292,16 @@ def handle(args: argparse.Namespace) -> int:
 
         if not available():
             raise CliError("the mujoco backend needs the mujoco package (pip install mujoco)")
+    from sim import outputs
+
     try:
+        if args.plot:
+            outputs.folder(args.plot)
         res = run_table4(
             args.map, inners, backend=args.backend, speed=args.speed,
             disturbance=args.disturbance, seed=args.seed,
         )  # fmt: skip
-    except (MapError, PlanError) as exc:
+    except (MapError, PlanError, outputs.OutputError) as exc:
         raise CliError(str(exc)) from None
     files = plot_figures(res, args.plot) if args.plot else []
     if args.json:

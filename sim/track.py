@@ -316,7 +316,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--T", type=_positive, default=None, help="duration in s (named trajectories)")
     p.add_argument("--start", type=_pose, default=None, metavar="X,Y,THETA", help="robot start")
     add_kinematic_arguments(p)
-    p.add_argument("--plot", metavar="FILE.png", default=None, help="write a PNG of the run")
+    p.add_argument(
+        "--plot", metavar="FILE.png", default=None,
+        help="write a PNG of the run (its folder must exist; an existing file needs --force)",
+    )  # fmt: skip
+    p.add_argument("--force", action="store_true", help="replace existing output files")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(handler=handle)
 
@@ -375,21 +379,25 @@ def plot_run(run: KinematicRun, path: str) -> str:
 
 
 def handle(args: argparse.Namespace) -> int:
-    """Run the ``track`` subcommand."""
+    """Run the ``track`` subcommand: exit code 0, or 1 when the run diverged."""
+    from sim import outputs
     from sim.cli import CliError
 
     try:
+        if args.plot:
+            outputs.single_file(args.plot, "--plot", (".png",), args.force)
         reference = resolve(args.trajectory, dt=args.dt, T=args.T)
         params = params_from_args(args.kinematic, args)
     except (TrajectoryError, ValueError) as exc:
         raise CliError(str(exc)) from None
     run = run_kinematic(reference, args.kinematic, params, args.method, args.start)
     if args.plot:
-        plot_run(run, args.plot)
+        with outputs.allow_overwrite(args.force):
+            plot_run(run, args.plot)
     if args.json:
         print(json.dumps(run.summary(), indent=2))
     else:
         print(format_run(run))
         if args.plot:
             print(f"wrote {args.plot}")
-    return 0
+    return 1 if run.diverged else 0

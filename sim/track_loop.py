@@ -17,11 +17,25 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 from typing import Any
 
 from sim import closed_loop as cl
 from sim import dynamics as dyn
-from sim.track import assignment
+from sim.track import _positive, assignment
+
+#: GIF frames when --animate is given without --frames.
+DEFAULT_FRAMES = 120
+
+
+def _frames(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if n < 2:
+        raise argparse.ArgumentTypeError(f"a GIF needs at least 2 frames, got {n}")
+    return n
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -45,9 +59,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     )
     g.add_argument("--robot", choices=("table2",), default="table2", help="MuJoCo robot")
     g.add_argument(
-        "--pair", choices=("S", "S1"), default="S", help="with a map: plan S->T or S1->T1"
-    )
-    g.add_argument("--speed", type=float, default=0.5, help="with a map: path speed in m/s")
+        "--pair", choices=("S", "S1"), default=None,
+        help="map trajectories only (an error otherwise): plan S->T or S1->T1 (default S)",
+    )  # fmt: skip
+    g.add_argument(
+        "--speed", type=_positive, default=None,
+        help="map trajectories only (an error otherwise): path speed in m/s (default 0.5)",
+    )  # fmt: skip
     g.add_argument(
         "--disturbance",
         choices=("none", "32"),
@@ -63,8 +81,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         metavar="NAME=VALUE",
         help=f"override an inner-loop shaping parameter ({', '.join(cl.LOOP_NAMES)})",
     )
-    g.add_argument("--animate", metavar="FILE.gif", default=None, help="write a GIF of the run")
-    g.add_argument("--frames", type=int, default=120, help="GIF frames (default 120)")
+    g.add_argument(
+        "--animate", metavar="FILE.gif", default=None,
+        help="write a GIF of the full-loop run (an error without --inner, --backend or a map; "
+        "its folder must exist, an existing file needs --force)",
+    )  # fmt: skip
+    g.add_argument(
+        "--frames", type=_frames, default=None,
+        help="GIF frames, >= 2 (default 120; needs --animate)",
+    )  # fmt: skip
     p.set_defaults(handler=handle, _kinematic_handler=p.get_default("handler"))
 
 
@@ -75,12 +100,35 @@ def _is_map(name: str) -> bool:
 
 
 def handle(args: argparse.Namespace) -> int:
-    """``track``: the kinematic-only run, or the full loop when --inner/--backend is given."""
+    """``track``: the kinematic-only run, or the full loop when --inner/--backend is given.
+
+    Exit code 0, or 1 when the run failed (a controller error or a diverged plant)."""
+    from sim import outputs
     from sim.cli import CliError
 
-    full = args.inner is not None or args.backend is not None or _is_map(args.trajectory)
+    is_map = _is_map(args.trajectory)
+    full = args.inner is not None or args.backend is not None or is_map
+    if not is_map:
+        for opt, value in (("--pair", args.pair), ("--speed", args.speed)):
+            if value is not None:
+                raise CliError(f"{opt} needs a map trajectory (a *.map file or a shipped map)")
+    if args.frames is not None and not args.animate:
+        raise CliError("--frames needs --animate")
     if not full:
+        if args.animate:
+            raise CliError(
+                "--animate needs the full loop: add --inner NAME (or --backend, or a map)"
+            )
         return int(args._kinematic_handler(args))
+    try:
+        if args.plot:
+            outputs.single_file(args.plot, "--plot", (".png",), args.force)
+        if args.animate:
+            outputs.single_file(args.animate, "--animate", (".gif",), args.force)
+    except outputs.OutputError as exc:
+        raise CliError(str(exc)) from None
+    if args.plot and args.animate and Path(args.plot).resolve() == Path(args.animate).resolve():
+        raise CliError("--plot and --animate name the same file")
     inner = args.inner or "pidmc"
     backend = args.backend or "equations"
     known = cl.inner_names() + ["pidmc-hand"]
@@ -101,14 +149,15 @@ def handle(args: argparse.Namespace) -> int:
 
         kparams = params_from_args(args.kinematic, args)
         dist = dyn.disturbance_params(args.disturbance)
-        if _is_map(args.trajectory):
+        if is_map:
             from sim.maps import MapError, load_map, resolve_map
             from sim.planner import PlanError, plan
 
             try:
                 gmap = load_map(resolve_map(args.trajectory))
-                pair = ("S", "T") if args.pair == "S" else ("S1", "T1")
-                planned = plan(gmap, pair, speed=args.speed, dt=args.dt)
+                pair = ("S1", "T1") if args.pair == "S1" else ("S", "T")
+                speed = 0.5 if args.speed is None else args.speed
+                planned = plan(gmap, pair, speed=speed, dt=args.dt)
             except (MapError, PlanError) as exc:
                 raise CliError(str(exc)) from None
             reference = planned.reference
@@ -138,19 +187,23 @@ def handle(args: argparse.Namespace) -> int:
             initial_pose=start, seed=args.seed,
         )  # fmt: skip
     files = []
-    if args.plot:
-        from sim import report
+    try:
+        with outputs.allow_overwrite(args.force):
+            if args.plot:
+                from sim import report
 
-        files.append(report.plot_track(run, args.plot, gmap))
-    if args.animate:
-        from sim import report
+                files.append(report.plot_track(run, args.plot, gmap))
+            if args.animate:
+                from sim import report
 
-        frames = max(2, args.frames)
-        files.append(
-            report.animate_run(
-                run, args.animate, gmap, max_frames=frames, robot_radius=_radius(gmap)
-            )
-        )
+                frames = args.frames or DEFAULT_FRAMES
+                files.append(
+                    report.animate_run(
+                        run, args.animate, gmap, max_frames=frames, robot_radius=_radius(gmap)
+                    )
+                )
+    except outputs.OutputError as exc:
+        raise CliError(str(exc)) from None
     if args.json:
         doc: dict[str, Any] = run.summary()
         doc["loop"] = {n: float(loop[i]) for i, n in enumerate(cl.LOOP_NAMES)}
@@ -161,7 +214,7 @@ def handle(args: argparse.Namespace) -> int:
         print(format_loop_run(run))
         for f in files:
             print(f"wrote {f}")
-    return 0
+    return 0 if run.ok else 1
 
 
 def _radius(gmap: Any) -> float:
@@ -182,7 +235,7 @@ def format_loop_run(run: cl.LoopRun) -> str:
         lines.append(f"FAILED at t = {t_fail:g} s: {cl.STATUS_TEXT.get(run.status, run.status)}")
     lines += [
         f"  ISE  = {m['ISE']:.6g}   (integral of xe^2 + ye^2 + the^2)",
-        f"  ITSE = {m['ITSE']:.6g}",
+        f"  ITSE = {m['ITSE']:.6g}   (integral of t (xe^2 + ye^2 + the^2))",
         f"  position error: final {m['final_position_error']:.4g} m, "
         f"max {m['max_position_error']:.4g} m, mean {m['mean_position_error']:.4g} m",
         f"  max wheel rim acceleration {m['max_wheel_acceleration']:.4g} m/s^2, "

@@ -1,0 +1,139 @@
+"""One rule for every file the ``penps sim`` commands write (``--plot``, ``--animate``, ``-o``).
+
+- A single-file output (``track --plot FILE.png``, ``--animate FILE.gif``) must carry the
+  right extension, its folder must already exist (never created silently) and an existing
+  file is refused unless ``--force``.
+- A folder output (``--plot DIR``) may be created (its parent must exist); the files penps
+  writes into it carry a marker (PNG metadata ``Software: penps``, a GIF comment, a first
+  Markdown line), and an existing file *without* that marker is refused unless ``--force``,
+  so re-running a command replaces its own figures but never a user's file.
+
+Commands validate their outputs up front with :func:`single_file` / :func:`folder` (before a
+long run), and the writers call :func:`claim` right before writing. Both raise
+:class:`OutputError` (a ``ValueError``) with a one-line message naming the option and path.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+#: What penps puts into every file it writes, so that it can recognise its own files.
+MARKER = "penps sim"
+#: The first line of a Markdown report written by penps.
+REPORT_MARKER = "<!-- written by penps sim all; re-running it replaces this file -->"
+
+_force = False
+
+
+class OutputError(ValueError):
+    """An output path that penps refuses to write (one line, names the option and path)."""
+
+
+@contextlib.contextmanager
+def allow_overwrite(force: bool) -> Iterator[None]:
+    """Within the block, :func:`claim` replaces existing files when ``force`` is true."""
+    global _force
+    saved = _force
+    _force = bool(force) or saved
+    try:
+        yield
+    finally:
+        _force = saved
+
+
+def overwrite_allowed() -> bool:
+    """True inside :func:`allow_overwrite` with ``force`` set (``--force``)."""
+    return _force
+
+
+def written_by_penps(path: str | os.PathLike[str]) -> bool:
+    """True if the file at ``path`` carries penps's marker (read from its first 4 KiB)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return False
+    return MARKER.encode() in head
+
+
+def claim(path: str | os.PathLike[str], what: str = "output") -> Path:
+    """Check right before writing ``path``: not a folder, and not an existing file that
+    penps did not write (unless overwriting is allowed); its folder must exist."""
+    p = Path(path)
+    if p.is_dir():
+        raise OutputError(f"{what} {p}: is a folder, expected a file")
+    parent = p.parent
+    if not parent.is_dir():
+        raise OutputError(f"{what} {p}: folder {parent} does not exist")
+    if p.exists() and not _force and not written_by_penps(p):
+        raise OutputError(
+            f"{what} {p}: an existing file that penps did not write; use --force to replace it"
+        )
+    return p
+
+
+def claim_report(path: str | os.PathLike[str], option: str = "--plot") -> Path:
+    """Like :func:`claim` for a Markdown report: penps's own report starts with
+    :data:`REPORT_MARKER` on its first line; any other existing file needs ``--force``."""
+    p = Path(path)
+    if p.is_dir():
+        raise OutputError(f"{option}: {p} is a folder, expected a file")
+    if p.exists() and not _force:
+        try:
+            with open(p, encoding="utf-8", errors="replace") as fh:
+                first = fh.readline().rstrip("\n")
+        except OSError as exc:
+            raise OutputError(f"{option}: cannot read {p}: {exc.strerror or exc}") from None
+        if first != REPORT_MARKER:
+            raise OutputError(
+                f"{option}: {p} exists and was not written by penps; use --force to replace it"
+            )
+    return p
+
+
+def single_file(path: str, option: str, extensions: tuple[str, ...], force: bool = False) -> Path:
+    """Validate a single-file output given as ``option`` (e.g. ``--plot``): the extension
+    must be one of ``extensions``, the folder must exist, an existing file needs ``force``."""
+    p = Path(path)
+    if p.is_dir():
+        raise OutputError(f"{option} {path}: is a folder, expected a {'/'.join(extensions)} file")
+    if p.suffix.lower() not in extensions:
+        raise OutputError(
+            f"{option} {path}: expected a file name ending in {' or '.join(extensions)}"
+        )
+    parent = p.parent
+    if not parent.is_dir():
+        raise OutputError(f"{option} {path}: folder {parent} does not exist")
+    if p.exists() and not force:
+        raise OutputError(f"{option} {path}: file exists; use --force to replace it")
+    return p
+
+
+def folder(path: str, option: str = "--plot") -> Path:
+    """Validate (and create) a folder output: not an existing file, parent folder exists."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise OutputError(f"{option} {path}: is a file, expected a folder")
+    if not p.exists():
+        parent = p.parent
+        if not parent.is_dir():
+            raise OutputError(f"{option} {path}: folder {parent} does not exist")
+        try:
+            p.mkdir()
+        except OSError as exc:
+            raise OutputError(f"{option} {path}: cannot create: {exc.strerror or exc}") from None
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise OutputError(f"{option} {path}: folder is not writable")
+    return p
+
+
+def subfolder(path: str | os.PathLike[str]) -> Path:
+    """A folder penps makes inside a validated output folder (``DIR/table1``)."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise OutputError(f"{p}: is a file, expected a folder")
+    p.mkdir(parents=True, exist_ok=True)
+    return p
