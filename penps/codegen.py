@@ -3,8 +3,16 @@
 The module implements the compiled-kernel contract (see ``docs/semantics.md``):
 ``init(buf)``, ``step(buf, ibuf, n)`` and ``sample(buf, ibuf, inputs, outputs)``, each
 ``@numba.njit`` with an explicit signature and ``cache=True``. The code is straight-line:
-one block per program, the same floating-point operations in the same order as the
-reference interpreter (:mod:`penps.interp`), so traces agree bit for bit.
+the same floating-point operations in the same order as the reference interpreter
+(:mod:`penps.interp`), so traces agree bit for bit.
+
+Shape of ``step`` (each choice measured on PIDMC and the examples; see ``_step``): the
+start-of-step values are loaded into locals; gates are computed once per distinct
+(enzyme, read set) with branch-free minima; each run of consecutive programs sharing an
+activity flag is one branch (the membrane's phases repeat, so these predict well), except
+runs chosen by a random draw, which are branch-free selects; checks are folded into one
+test per step; nothing does reference counting (``_nrt=False``), and float64 loads and
+stores go through three tiny intrinsics that numba compiles faster than ``buf[i]``.
 
 Safety: nothing from a model reaches the text except
 - slot and parameter names that match ``[A-Za-z_][A-Za-z0-9_]{0,39}`` (prefixed, so no
@@ -525,7 +533,10 @@ def _step(gen: _Gen) -> list[str]:
     3. distribute: again one branch per run, in program order (so every slot receives its
        shares in the interpreter's order), storing the workspace too.
     Branches here follow the membrane's own phases, which repeat, so they predict well;
-    evaluating idle programs branch-free costs more than that (measured on PIDMC).
+    evaluating idle programs branch-free costs more than that (measured: PIDMC ~1.6x,
+    Pavel & Buiu ~2x slower). Runs chosen by a random draw are the exception (their
+    branch is a coin toss): they are computed anyway and selected. Slots that no branch
+    touches get their new value as one expression, stored once per step.
     """
     system = gen.system
     sn = gen.slot_names
@@ -694,15 +705,15 @@ def _step(gen: _Gen) -> list[str]:
                     add(line, depth)
                 cond = f"c{pi} != 0" if pre else checks[0][0]
                 add(f"err = max(err, ({cond}) * ({4 * (n_progs - pi)} + {kind}))", depth)
-            consumed += [r for r in p.reads if r not in consumed]
-        for r in consumed:
-            if r in direct:
+            consumed += [slot for slot in p.reads if slot not in consumed]
+        for slot in consumed:
+            if slot in direct:
                 continue
             if run[0] in selected:
-                add(f"_st(buf, {sn[r]}, _sel({flag}, 0.0, _ld(buf, {sn[r]})))")
+                add(f"_st(buf, {sn[slot]}, _sel({flag}, 0.0, _ld(buf, {sn[slot]})))")
             else:
-                add(f"_st(buf, {sn[r]}, 0.0)", depth)
-    all_consumed = sorted({r for p in progs for r in p.reads})
+                add(f"_st(buf, {sn[slot]}, 0.0)", depth)
+    all_consumed = sorted({slot for p in progs for slot in p.reads})
     if checked:
         # one test per step. The values that only need to be finite are summed (an idle
         # program's is 0.0): a non-finite one makes the sum non-finite; only then, in
@@ -728,8 +739,8 @@ def _step(gen: _Gen) -> list[str]:
             slots = ", ".join(str(r) for r in all_consumed)
             gen.header.append(f"_CON = ({slots})  # the slots a step may consume")
         else:
-            for r in all_consumed:
-                add(f"_st(buf, {sn[r]}, s{r})", depth + 1)
+            for slot in all_consumed:
+                add(f"_st(buf, {sn[slot]}, s{slot})", depth + 1)
         add(f"which = {n_progs + 1} - err // 4  # 1 + program index", depth + 1)
         add("kind = err % 4", depth + 1)
         add("offset = 1  # the failing step is the next one", depth + 1)
