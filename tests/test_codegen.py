@@ -129,6 +129,8 @@ ALLOWED_GLOBALS = {
     # the select intrinsic: fixed text, no model name reaches it
     "_sel", "typingctx", "c", "a", "b", "sig", "codegen", "context", "builder", "signature",
     "args", "_ld", "_st", "_acc", "i", "v", "make", "ary", "ptr",
+    # the plain-Python fallback for NUMBA_DISABLE_JIT=1: fixed text too
+    "warnings", "RuntimeWarning", "__name__",
 }  # fmt: skip
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
@@ -142,7 +144,7 @@ def test_hostile_names_cannot_inject_code() -> None:
     tree = pyast.parse(text)
     for node in pyast.walk(tree):
         if isinstance(node, pyast.Import):
-            assert [a.name for a in node.names] in (["math"], ["numba"], ["numpy"])
+            assert [a.name for a in node.names] in (["math"], ["numba"], ["numpy"], ["warnings"])
         assert not isinstance(node, pyast.ImportFrom)
         if isinstance(node, pyast.Name):
             assert node.id in ALLOWED_GLOBALS or ALLOWED_PATTERN.fullmatch(node.id), node.id
@@ -152,7 +154,8 @@ def test_hostile_names_cannot_inject_code() -> None:
         if isinstance(node, pyast.Constant) and isinstance(node.value, str):
             docstring = ("Compiled ENPS", "Compute the", "Run n", "One host", "Record a runtime")
             docstring += ("``a if c else b``", "``a[i]")
-            assert node.value == "numpy" or node.value.startswith(docstring)  # error_model
+            fixed = ("numpy", "ignore", "overflow encountered")  # error_model, warnings filter
+            assert node.value in fixed or node.value.startswith(docstring)
     # comments stay on their line and are plain ASCII
     for tok in tokenize.generate_tokens(io.StringIO(text).readline):
         if tok.type == tokenize.COMMENT:
@@ -305,3 +308,24 @@ def test_random_program_sending_two_shares_to_one_slot() -> None:
         a = System(irs, "jit", seed=3, ieee=ieee).run(12)
         b = System(irs, "interp", seed=3, ieee=ieee).run(12)
         np.testing.assert_array_equal(a, b)
+
+
+def test_generated_module_runs_without_numba_jit(tmp_path) -> None:
+    """STYLE: a person can run the generated code as plain Python (NUMBA_DISABLE_JIT=1)."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import penps\n"
+        "s = penps.load('models/examples/pavel_buiu.penps').compile(engine='jit')\n"
+        "print(s.run(2)[2, 1])\n"
+    )
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", PENPS_CACHE=str(tmp_path))
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    assert abs(float(out.stdout) - 178 / 9) < 1e-12
+    assert "Warning" not in out.stderr

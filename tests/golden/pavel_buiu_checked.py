@@ -106,6 +106,27 @@ def _sel(typingctx, c, a, b):
     return sig, codegen
 
 
+if numba.config.DISABLE_JIT:  # NUMBA_DISABLE_JIT=1: the same kernels as plain Python
+    import warnings
+
+    # splitmix64 wraps modulo 2**64 on purpose; numpy scalars warn about it
+    warnings.filterwarnings(
+        "ignore", "overflow encountered", RuntimeWarning, module=__name__
+    )
+
+    def _ld(a, i):
+        return a[i]
+
+    def _acc(a, i, v):
+        a[i] += v
+
+    def _st(a, i, v):
+        a[i] = v
+
+    def _sel(c, a, b):
+        return a if c else b
+
+
 @numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False, no_cpython_wrapper=True)
 def _fail(ibuf, which, kind, offset):
     """Record a runtime error: ibuf[1] = which, [2] = the step, [3] = kind; 1."""
