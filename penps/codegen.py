@@ -708,7 +708,7 @@ def _step(gen: _Gen) -> list[str]:
         for pi in run:
             p = progs[pi]
             where = f"{p.label} at {p.span}"
-            gate = "" if p.enzyme is None else f" [{system.slots[p.enzyme].name} ->]"
+            gate = " ->" if p.enzyme is None else f" [{system.slots[p.enzyme].name} ->]"
             rep = " + ".join(f"{wt!r}|{system.slots[s].name}" for s, wt in p.repartition)
             add(f"# {safe_comment(where, 100)}", depth)
             add(f"#   {safe_comment(expr_text(p.production, system) + gate + ' ' + rep)}", depth)

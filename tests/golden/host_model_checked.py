@@ -163,10 +163,10 @@ def step(buf, ibuf, n):
         a2 = s3 > s1
         err = 0  # 4 * (N_PROGRAMS - p) + kind of the first failing program p
         # ctl program 1 at <test>:1:5
-        #   K * e_in 1.0|u
+        #   K * e_in -> 1.0|u
         f0 = (s2 * s0)
         # ctl program 2 at <test>:1:5
-        #   max(E_T, 0.0, 1.0 / (lim + 1.0)) 1.0|E_T
+        #   max(E_T, 0.0, 1.0 / (lim + 1.0)) -> 1.0|E_T
         t1 = 1.0
         t2 = (p1 + 1.0)
         t3 = _sel(0.0 > s3, 0.0, s3)
