@@ -284,12 +284,15 @@ def evaluate(e: ir.IExpr, x: Sequence[float], p: Sequence[float], ieee: bool) ->
     raise TypeError(f"not an IR expression: {e!r}")
 
 
-def params_read(e: ir.IExpr) -> tuple[int, ...]:
-    """The distinct parameters an IR expression reads, in first-appearance order."""
+def _distinct(e: ir.IExpr, leaf: type[ir.Ref] | type[ir.ParamRef]) -> tuple[int, ...]:
+    """The distinct slots (Ref) or parameters (ParamRef) an expression reads, first-appearance
+    order."""
     seen: dict[int, None] = {}
 
     def walk(n: ir.IExpr) -> None:
-        if isinstance(n, ir.ParamRef):
+        if isinstance(n, ir.Ref) and leaf is ir.Ref:
+            seen.setdefault(n.slot, None)
+        elif isinstance(n, ir.ParamRef) and leaf is ir.ParamRef:
             seen.setdefault(n.index, None)
         elif isinstance(n, ir.Neg):
             walk(n.operand)
@@ -304,23 +307,13 @@ def params_read(e: ir.IExpr) -> tuple[int, ...]:
     return tuple(seen)
 
 
+def params_read(e: ir.IExpr) -> tuple[int, ...]:
+    """The distinct parameters an IR expression reads, in first-appearance order."""
+    return _distinct(e, ir.ParamRef)
+
+
 def _slots_read(e: ir.IExpr) -> tuple[int, ...]:
-    seen: dict[int, None] = {}
-
-    def walk(n: ir.IExpr) -> None:
-        if isinstance(n, ir.Ref):
-            seen.setdefault(n.slot, None)
-        elif isinstance(n, ir.Neg):
-            walk(n.operand)
-        elif isinstance(n, ir.Bin):
-            walk(n.left)
-            walk(n.right)
-        elif isinstance(n, ir.Fn):
-            for a in n.args:
-                walk(a)
-
-    walk(e)
-    return tuple(seen)
+    return _distinct(e, ir.Ref)
 
 
 # ---------------------------------------------------------------- the interpreter
