@@ -13,7 +13,7 @@ Per sample ``k`` (time ``t = k dt``):
 5. the dynamics (18)-(19) with the wheel rim acceleration limit advance ``(v, w)``, and the
    kinematic model (2) advances the pose (both explicit Euler over ``dt``).
 
-Inner-loop shaping (the paper gives none; NOTES.md "Full robot"), per channel ``c`` in
+Inner-loop shaping (the paper gives none; docs/paper.md, "The robot"), per channel ``c`` in
 ``{v, w}``, in the float array built by :func:`loop_params`:
 
 - ``e_scale_c``: error normalisation. The controllers see ``e / e_scale``; the incremental

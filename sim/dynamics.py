@@ -8,7 +8,7 @@ The inner loop's plant is ``v_dot = E tau`` with ``v = [v, w]`` (linear, angular
                                      #                                              [5, -5]]
 
 The inner controllers' outputs map to torques as ``tau_r = u1 + u2``, ``tau_l = u1 - u2``
-(NOTES.md: the printed (21) swaps them, which feeds w back positively). On top of the ideal
+(docs/paper.md: the printed (21) swaps them, which feeds w back positively). On top of the ideal
 model this module adds what a real robot has:
 
 - a torque limit per wheel (motor saturation), ``tau_max``, scaling both wheels together;

@@ -12,7 +12,7 @@ result. A small Python class per controller allocates and initialises the buffer
 (the index of u in ``buf``), so a host loop (``sim.closed_loop``, the experiments) can take any
 of them from the registry :data:`INNER`, or a compiled penps System.
 
-The PIDMC law (22)-(30), as ``NOTES.md`` resolves it, with the exact order of operations that
+The PIDMC law (22)-(30), as ``docs/paper.md`` resolves it, with the exact order of operations that
 ``models/pidmc.penps`` performs (so the two agree to the last bit on ordinary inputs):
 
 - branches: P has weight w1 and input x2 = de, I has w2 and x1 = e, D has w3 and x3 = dde;
@@ -98,7 +98,7 @@ PIDMC_PARAMS: tuple[str, ...] = (
     "sgn_gain",
     "w_floor",
 )
-#: Sec. 4.2 constants; zones and the sgn choice as NOTES.md; no weight floor.
+#: Sec. 4.2 constants; zones and the sgn choice as docs/paper.md; no weight floor.
 PIDMC_DEFAULTS: dict[str, float] = {
     "K": 0.02,
     "zeta1": 12.0,
@@ -220,7 +220,7 @@ def incremental_pid_sample(
 def hebb_pid_sample(
     buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs: np.ndarray
 ) -> int:
-    """Single-neuron adaptive PID with supervised Hebb learning (refs [5,48], NOTES.md).
+    """Single-neuron adaptive PID with supervised Hebb learning (refs [5,48], docs/paper.md).
 
     w_i(k) = w_i(k-1) + eta_i e(k) u(k-1) x_i(k-1); u(k) = u(k-1) + K sum w_i x_i(k)/sum|w_i|.
     """
@@ -425,7 +425,7 @@ class IncrementalPID(InnerController):
 
 
 class HebbPID(InnerController):
-    """Single-neuron adaptive PID with supervised Hebb learning (refs [5,48], NOTES.md)."""
+    """Single-neuron adaptive PID with supervised Hebb learning (refs [5,48], docs/paper.md)."""
 
     NAME = "hebb"
     PARAMS = ("K", "eta1", "eta2", "eta3", "w1_0", "w2_0", "w3_0")

@@ -2,7 +2,7 @@
 
 - ``CLASSIC`` (5): the Kanayama-type law
   v = vR cos(the) + k1 xe,  w = wR + vR (k2 ye + k3 sin(the)).
-- ``FEEDFORWARD`` (9): the sliding-mode law re-derived from (8), (11), (12) as NOTES.md says,
+- ``FEEDFORWARD`` (9): the sliding-mode law re-derived from (8), (11), (12) as docs/paper.md says,
   with s1 = xe ye, s2 = the + atan(vR ye), sig(s) = (2/mu) tanh(mu s/2) and
   phi_y = vR/(1 + (vR ye)^2), phi_v = ye/(1 + (vR ye)^2):
   wf = [wR + phi_v vR' + phi_y vR sin(the) + eta2 sig(s2) + kappa2 s2] / (1 + phi_y xe),
@@ -35,7 +35,7 @@ KINDS: dict[str, int] = {"classic": CLASSIC, "feedforward": FEEDFORWARD, "integr
 KIND_NAMES: dict[int, str] = {v: k for k, v in KINDS.items()}
 
 # Ways to treat the singular term xe (vR sin(the) - xe wf) / ye of (9).
-#: Multiply by ye/(ye^2 + eps^2) instead of dividing by ye (NOTES.md; the default).
+#: Multiply by ye/(ye^2 + eps^2) instead of dividing by ye (docs/paper.md; the default).
 SINGULAR_DAMPED = 0
 #: Divide by ye with |ye| floored at eps, keeping its sign (exact (9) wherever |ye| >= eps).
 SINGULAR_CLAMP = 1
@@ -49,7 +49,7 @@ SINGULAR_MODES: dict[str, int] = {
 
 # Slots of the parameter array.
 K1, K2, K3, ETA1, ETA2, KAPPA1, KAPPA2, MU1, MU2, EPS, FLOOR, SINGULAR, LIMITS = range(13)
-#: Names of the parameter slots, in order (Sec. 4.1 values as defaults; NOTES.md options).
+#: Names of the parameter slots, in order (Sec. 4.1 values as defaults; docs/paper.md options).
 PARAM_NAMES: tuple[str, ...] = (
     "k1",
     "k2",

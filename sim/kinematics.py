@@ -56,7 +56,7 @@ def posture_error(
 def unicycle_step(state: np.ndarray, v: float, w: float, dt: float, method: int = EULER) -> None:
     """Advance ``state = [x, y, theta]`` in place by one step of ``dt`` with ``(v, w)`` held.
 
-    ``method`` is :data:`EULER` (the paper's choice, NOTES.md) or :data:`RK4`. The inputs are
+    ``method`` is :data:`EULER` (the paper's choice, docs/paper.md) or :data:`RK4`. The inputs are
     held constant over the step (zero-order hold), as a sampled controller applies them.
     """
     x = state[0]

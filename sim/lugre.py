@@ -1,6 +1,6 @@
 """Sec. 4.2 (2), Fig. 7: the servo with LuGre friction, conventional PID (25, 4, 7) vs PIDMC.
 
-Plant: I theta_dd = u - F with the LuGre friction of NOTES.md (sim.plants), reference
+Plant: I theta_dd = u - F with the LuGre friction of docs/paper.md (sim.plants), reference
 theta_d = 0.05 sin(2 pi t), T = 3 s, ts = 1 ms, 10 RK4 sub-steps per sample.
 
 The conventional PID is positional: u = 25 e + 4 integral(e) + 7 de/dt. PIDMC (the compiled

@@ -1,10 +1,10 @@
 """Plants of the inner-loop experiments (Sec. 4.2) and their jitted closed loops.
 
-- The delayed discrete plant of the classic single-neuron PID example (NOTES.md):
+- The delayed discrete plant of the classic single-neuron PID example (docs/paper.md):
   ``y(k) = 0.368 y(k-1) + 0.26 y(k-2) + u(k-6) + 0.632 u(k-7)``, sample time 1 ms, with the
   output disturbances d1 (0.7 for 200 < k < 400) and d2 (0.57 at k = 700) added to the
   measured output.
-- The servo ``I theta_dd = u - F`` with LuGre friction (NOTES.md's standard form):
+- The servo ``I theta_dd = u - F`` with LuGre friction (docs/paper.md's standard form):
   ``z_dot = v - s0 |v| z / g(v)``, ``g(v) = Fc + (Fs - Fc) exp(-(v/Vs)^2)``,
   ``F = s0 z + s1 z_dot + beta v``; the stiff state z is integrated with RK4 sub-steps.
 - The robot's velocity dynamics (18)-(19) per channel, ``v_dot = 2 u1 / (m r)``,
@@ -31,7 +31,7 @@ from sim.kernels import specialise
 
 #: Coefficients of the delayed plant: y(k) = A1 y(k-1) + A2 y(k-2) + B6 u(k-6) + B7 u(k-7).
 DELAYED = {"a1": 0.368, "a2": 0.26, "b6": 1.0, "b7": 0.632}
-#: Table 2 and the LuGre constants of Sec. 4.2 (NOTES.md).
+#: Table 2 and the LuGre constants of Sec. 4.2 (docs/paper.md).
 LUGRE = {
     "inertia": 1.0,
     "sigma0": 230.0,

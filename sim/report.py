@@ -335,7 +335,7 @@ def _loop_section(sub: Path, outdir: Path) -> list[str]:
         figs.append(animate_run(pidmc, sub / "loop_figure_eight.gif", max_frames=80))
     out = [
         "Integrated kinematic law (10), Table 2 robot, dt = 1 ms, robot at rest at the "
-        "reference's start pose (NOTES.md scenarios). Inner-loop shaping: "
+        "reference's start pose (docs/paper.md scenarios). Inner-loop shaping: "
         "`sim.closed_loop.DEFAULT_SHAPING`. ISE and ITSE are integrals over [0, T) of "
         "xe^2 + ye^2 + the^2 (times t for ITSE), the sum over samples times dt. `pidmc` is "
         "the compiled membrane model "

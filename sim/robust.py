@@ -9,7 +9,7 @@ PIDMC (the compiled membrane model) per channel: the plant is an integrator with
 placed at a double pole of 20 rad/s (Kp = 40/b, Ki = 400/b) plus a small Kd = 0.002 Kp, as
 w(0) = (Kp, Ki, Kd), K = Kp + Ki + Kd, inputs [ts e, de, dde/ts] (as in ``sim.lugre``), the
 paper's zeta_i K products, zones off, and the weight floor 0: without it the sgn(u) gradient
-turns a weight negative within a few samples and the loop diverges (NOTES.md).
+turns a weight negative within a few samples and the loop diverges (docs/paper.md).
 NNSMC per channel: :class:`sim.inner.NNSMC` with b_hat = the nominal b and its defaults.
 
 Reported: RMS |error| of v and w (over the run, and after the first second), max |error|

@@ -1,7 +1,7 @@
 """Table 1 of the paper: ISE of the three kinematic controllers, and Figs. 4 and 5.
 
 The three controllers (classic (5), feed-forward (9), integrated (10)) track the scenarios
-``circle``, ``circle-lateral`` and ``sine`` of NOTES.md from the robot pose (0, 0, 0), on the
+``circle``, ``circle-lateral`` and ``sine`` of docs/paper.md from the robot pose (0, 0, 0), on the
 kinematic model (2) integrated by Euler at dt = 1 ms. ISE is the integral of
 xe^2 + ye^2 + the^2 over [0, T) by rectangles. The paper's Table 1 has one "circular line"
 column; which of the two circle scenarios it used is ambiguous, so its values are shown next to
@@ -21,7 +21,7 @@ from sim import kinematic_control as kc
 from sim.track import KinematicRun, add_kinematic_arguments, params_from_args, run_kinematic
 from sim.trajectories import Reference, by_name
 
-#: The scenarios, in the order of the table (NOTES.md definitions).
+#: The scenarios, in the order of the table (docs/paper.md definitions).
 SCENARIOS: tuple[str, ...] = ("circle", "circle-lateral", "sine")
 #: The controllers, in the order of the table.
 CONTROLLERS: tuple[str, ...] = ("classic", "feedforward", "integrated")

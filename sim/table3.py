@@ -1,6 +1,6 @@
 """Table 3 of the paper: normal PID, ref PID [5,48] and PIDMC on the delayed plant, Fig. 6.
 
-The plant, disturbances and tests are NOTES.md's: step r = 1 for 1000 samples with d1 (0.7 for
+The plant, disturbances and tests are docs/paper.md's: step r = 1 for 1000 samples with d1 (0.7 for
 200 < k < 400) and d2 (0.57 at k = 700) on the measured output; sawtooth r(t) = t mod 1 for
 3000 samples, no disturbance; ts = 1 ms. The error is e = r - measured output.
 Metrics (sim.metrics): ISE and ITSE from the step test, IAE and ITAE from the sawtooth, as the
@@ -9,7 +9,7 @@ forms (the sums times ts) are reported under ``*_integral`` keys.
 
 Controllers: ``normal`` = the incremental PID with the fixed normalised weights w(0) = (0.34,
 0.32, 0.33), K = 0.02 (PIDMC with learning and zones off); ``ref`` = the Hebb single-neuron
-PID (NOTES.md constants); ``pidmc`` = the compiled membrane model ``models/pidmc.penps`` with
+PID (docs/paper.md constants); ``pidmc`` = the compiled membrane model ``models/pidmc.penps`` with
 the paper's constants (zones on, emax = 2, M1 = 0.8, M2 = 0.2). ``--pidmc-param NAME=VALUE``
 overrides a model parameter (e.g. ``zones=0``).
 """
@@ -151,10 +151,10 @@ def _differences(params: dict[str, dict[str, float]] | None) -> list[str]:
         k_text = f"K = {pm['K']:g} (PIDMC) and {ref['K']:g} (ref PID)"
     zones = "on" if pm["zones"] else "off"
     return [
-        "Differences from the paper: the plant is not given there; ours is NOTES.md's classic",
-        "delayed plant, so absolute values differ. PIDMC and the ref PID both normalise their",
-        f"weights (29) with {k_text}, which bounds both loop gains by K, so on the step they",
-        "end up close (NOTES.md: the paper's ISE 20.21 may be out of reach). The zone thresholds",
+        "Differences from the paper: the plant is not given there; ours is the classic delayed",
+        "plant of docs/paper.md, so absolute values differ. PIDMC and the ref PID both normalise",
+        f"their weights (29) with {k_text}, which bounds both loop gains by K, so on the step they",
+        "end up close (the paper's ISE 20.21 may be out of reach). The zone thresholds",
         f"(emax, M1, M2) are not in the paper (ours: {pm['emax']:g}, {pm['M1']:g}, "
         f"{pm['M2']:g}; zones {zones}).",
     ]
@@ -231,7 +231,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "table3",
         help="the paper's Table 3: normal PID, ref PID and PIDMC on the delayed plant (Fig. 6)",
         description="Step (with disturbances) and sawtooth tracking on the delayed plant of "
-        "NOTES.md; PIDMC runs through the compiled membrane model models/pidmc.penps.",
+        "docs/paper.md; PIDMC runs through the compiled membrane model models/pidmc.penps.",
     )
     experiment.add_options(
         p,

@@ -5,7 +5,7 @@ pose ``(x, y, theta)`` with ``theta`` continuous (not wrapped), the reference ve
 ``v`` (= vR) and ``w`` (= omegaR) and the reference acceleration ``vdot`` (= vR'), which the
 feed-forward law (9) needs. It also carries the robot's default initial pose for its scenario.
 
-The paper's scenarios follow NOTES.md (``circle``, ``circle-lateral``, ``sine``; robot at
+The paper's scenarios follow docs/paper.md (``circle``, ``circle-lateral``, ``sine``; robot at
 (0, 0, 0)). There are also a figure-eight, a straight line, a polyline through waypoints with
 rounded corners (for grid paths) and timed poses read from a CSV file.
 """
@@ -23,7 +23,7 @@ import numpy as np
 
 Pose = tuple[float, float, float]
 
-#: The robot's start in the paper's scenarios (NOTES.md).
+#: The robot's start in the paper's scenarios (docs/paper.md).
 ORIGIN: Pose = (0.0, 0.0, 0.0)
 
 
@@ -149,7 +149,7 @@ def circle(
     speed: float = 1.0,
     initial_pose: Sequence[float] = ORIGIN,
 ) -> Reference:
-    """``circle`` (NOTES.md): xr = cos t, yr = sin t, thetar = t + pi/2 (vR = 1, omegaR = 1).
+    """``circle`` (docs/paper.md): xr = cos t, yr = sin t, thetar = t + pi/2 (vR = 1, omegaR = 1).
 
     ``radius`` and ``speed`` generalise it (counter-clockwise, centred on the origin).
     """
@@ -201,7 +201,7 @@ def circle_lateral(
     speed: float = 1.0,
     initial_pose: Sequence[float] = ORIGIN,
 ) -> Reference:
-    """``circle-lateral`` (NOTES.md): xr = sin t, yr = -cos t, thetar = t.
+    """``circle-lateral`` (docs/paper.md): xr = sin t, yr = -cos t, thetar = t.
 
     The reference starts at (0, -1) heading along +x, so the robot at the origin starts beside it.
     """
@@ -218,7 +218,7 @@ def sine(
     speed_x: float = 1.0,
     initial_pose: Sequence[float] = ORIGIN,
 ) -> Reference:
-    """``sine`` (NOTES.md): yr = sin(xr - 10) with xr' = 1 from xr = 10; robot at the origin.
+    """``sine`` (docs/paper.md): yr = sin(xr - 10) with xr' = 1 from xr = 10; robot at the origin.
 
     vR = sqrt(1 + cos^2(xr - 10)); thetar = atan2(yr', xr'); omegaR is its derivative.
     """

@@ -3,7 +3,7 @@ hand-written PIDMC of sim/inner.py give the same u(k), to 1e-12 relative, on lon
 sequences, with the expert zones on and off and for many parameter sets.
 
 The error sequences are realistic ones: the hand-written PIDMC drives the delayed plant of
-NOTES.md through a random piecewise-constant reference with noise and output disturbances
+docs/paper.md through a random piecewise-constant reference with noise and output disturbances
 (so the errors visit the PD, PID and PI zones), and the recorded errors are then replayed
 into all three implementations.
 """

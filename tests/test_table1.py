@@ -18,7 +18,7 @@ def runs():
 
 def test_ordering_claims_of_notes(runs) -> None:
     ise = table1.ise_table(runs)
-    # NOTES.md: classic > feed-forward > integrated on circle and sine, not on circle-lateral.
+    # docs/paper.md: classic > feed-forward > integrated on circle and sine, not on circle-lateral.
     assert table1.ordering_holds(ise["circle"])
     assert table1.ordering_holds(ise["sine"])
     assert not table1.ordering_holds(ise["circle-lateral"])

@@ -38,7 +38,7 @@ def test_named_references_are_consistent(name: str) -> None:
     assert ref.name == name and ref.t[0] == 0.0 and ref.dt == 1e-3
     assert np.all(np.diff(ref.t) > 0) and np.all(ref.v > 0)
     _check_consistent(ref, 1e-5)
-    assert ref.initial_pose == (0.0, 0.0, 0.0)  # NOTES.md: the robot starts at the origin
+    assert ref.initial_pose == (0.0, 0.0, 0.0)  # docs/paper.md: the robot starts at the origin
 
 
 def test_paper_scenarios_as_notes_define_them() -> None:
