@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import pytest
+from exprshape import bracketed
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pep_trace import trace
@@ -155,18 +156,8 @@ def expr_of(src: str) -> ast.Expr:
 
 
 def shape(e: ast.Expr) -> str:
-    """A fully bracketed rendering of the tree, to test grouping."""
-    if isinstance(e, ast.Num):
-        return repr(e.value)
-    if isinstance(e, ast.Name):
-        return e.name
-    if isinstance(e, ast.Unary):
-        return f"(-{shape(e.operand)})"
-    if isinstance(e, ast.Binary):
-        return f"({shape(e.left)} {e.op} {shape(e.right)})"
-    if isinstance(e, ast.Call):
-        return f"{e.func}[{', '.join(shape(a) for a in e.args)}]"
-    raise TypeError(e)
+    """A fully bracketed rendering of the tree (calls as ``f[...]``), to test grouping."""
+    return bracketed(e, "[]")
 
 
 @pytest.mark.parametrize(

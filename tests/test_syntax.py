@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 import pytest
+from exprshape import bracketed
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -25,17 +26,7 @@ def expr(text: str) -> ast.Expr:
 
 def show(e: ast.Expr) -> str:
     """A fully parenthesised rendering, to compare tree shapes."""
-    if isinstance(e, ast.Num):
-        return repr(e.value)
-    if isinstance(e, ast.Name):
-        return e.name
-    if isinstance(e, ast.Unary):
-        return f"(-{show(e.operand)})"
-    if isinstance(e, ast.Binary):
-        return f"({show(e.left)} {e.op} {show(e.right)})"
-    if isinstance(e, ast.Call):
-        return f"{e.func}({', '.join(show(a) for a in e.args)})"
-    raise AssertionError(e)
+    return bracketed(e)
 
 
 def errors(text: str) -> list[str]:
