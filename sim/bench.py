@@ -31,7 +31,16 @@ def _null_sample(buf, ibuf, inputs, outputs) -> int:
 
 def host_loop(sample, buf: np.ndarray, ibuf: np.ndarray, errors: np.ndarray) -> float:
     """Feed ``errors`` (with their differences) to one controller; returns the sum of u."""
-    return float(specialise(_host_loop, {"sample": sample})(buf, ibuf, errors))
+    return run_host_loop(sample, buf, ibuf, errors)[0]
+
+
+def run_host_loop(
+    sample, buf: np.ndarray, ibuf: np.ndarray, errors: np.ndarray
+) -> tuple[float, int]:
+    """Feed ``errors`` to one controller as the robot's host does (inputs e, de, dde); returns
+    (sum of u, steps run), or (nan, -1) at the first failed sample."""
+    acc, steps = specialise(_host_loop, {"sample": sample})(buf, ibuf, errors)
+    return float(acc), int(steps)
 
 
 @njit(cache=True, inline="always")  # specialised per controller (sim.kernels.specialise)
@@ -39,6 +48,7 @@ def _host_loop(sample, buf, ibuf, errors):
     inp = np.zeros(3)
     out = np.zeros(1)
     acc = 0.0
+    steps = 0
     e1 = 0.0
     de1 = 0.0
     for k in range(errors.shape[0]):
@@ -47,12 +57,14 @@ def _host_loop(sample, buf, ibuf, errors):
         inp[0] = e
         inp[1] = de
         inp[2] = de - de1
-        if sample(buf, ibuf, inp, out) < 0:
-            return np.nan
+        ran = sample(buf, ibuf, inp, out)
+        if ran < 0:
+            return np.nan, -1
         acc += out[0]
+        steps += ran
         e1 = e
         de1 = de
-    return acc
+    return acc, steps
 
 
 def error_sequence(n: int, seed: int = 0) -> np.ndarray:

@@ -20,11 +20,7 @@ import math
 import time
 from typing import Any
 
-import numpy as np
-from numba import njit
-
 from sim import closed_loop as cl
-from sim.kernels import specialise
 from sim.trajectories import circle
 
 
@@ -53,36 +49,16 @@ def time_loop(inner: str, seconds: float, repeat: int, record: bool) -> dict[str
     return out
 
 
-@njit(cache=True, inline="always")  # specialised per controller (sim.kernels.specialise)
-def _count_steps(sample: Any, buf: np.ndarray, ibuf: np.ndarray, errors: np.ndarray) -> int:
-    """Steps run by the controller over ``errors`` fed as sim.bench's host loop feeds them."""
-    inp = np.zeros(3)
-    out = np.zeros(1)
-    steps = 0
-    e1 = 0.0
-    de1 = 0.0
-    for k in range(errors.shape[0]):
-        e = errors[k]
-        de = e - e1
-        inp[0] = e
-        inp[1] = de
-        inp[2] = de - de1
-        steps += sample(buf, ibuf, inp, out)
-        e1 = e
-        de1 = de
-    return steps
-
-
 def time_sample(inner: str, n: int = 200_000) -> dict[str, float]:
     """Cost of one controller sample alone: :func:`sim.bench.time_kernel` (best of 3) on
     :func:`sim.bench.error_sequence`, the measurement of ``penps sim bench``."""
-    from sim.bench import error_sequence, time_kernel
+    from sim.bench import error_sequence, run_host_loop, time_kernel
 
     k = cl.make_inner(inner)
     errors = error_sequence(n)
     ns = time_kernel(k, k.reset, errors, 3)
     k.reset()
-    steps = specialise(_count_steps, {"sample": k.sample})(k.buf, k.ibuf, errors)
+    _, steps = run_host_loop(k.sample, k.buf, k.ibuf, errors)
     return {"ns_per_sample": ns, "steps_per_sample": steps / n}
 
 
