@@ -198,17 +198,21 @@ def pidmc_sample(buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs:
 # --------------------------------------------------------------------------- incremental PID
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _normalised_step(
+    u: float, K: float, wp: float, wi: float, wd: float, e: float, de: float, dde: float
+) -> float:
+    """u(k-1) + K (wP de + wI e + wD dde) / (|wP|+|wI|+|wD|): the normalised incremental law."""
+    norm = abs(wp) + abs(wi) + abs(wd)
+    return u + K * (wp * de + wi * e + wd * dde) / norm
+
+
 @njit(cache=True, error_model="numpy")
 def incremental_pid_sample(
     buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs: np.ndarray
 ) -> int:
     """Normal incremental PID: u(k) = u(k-1) + K (wP de + wI e + wD dde) / (|wP|+|wI|+|wD|)."""
-    K = buf[0]
-    wp = buf[1]
-    wi = buf[2]
-    wd = buf[3]
-    norm = abs(wp) + abs(wi) + abs(wd)
-    u = buf[4] + K * (wp * inputs[1] + wi * inputs[0] + wd * inputs[2]) / norm
+    u = _normalised_step(buf[4], buf[0], buf[1], buf[2], buf[3], inputs[0], inputs[1], inputs[2])
     buf[4] = u
     return _finish(ibuf, outputs, u)
 
@@ -232,8 +236,7 @@ def hebb_pid_sample(
     w1 = buf[8] + buf[1] * e * u * buf[12]  # P: x = de
     w2 = buf[9] + buf[2] * e * u * buf[11]  # I: x = e
     w3 = buf[10] + buf[3] * e * u * buf[13]  # D: x = dde
-    norm = abs(w1) + abs(w2) + abs(w3)
-    u = u + K * (w1 * de + w2 * e + w3 * dde) / norm
+    u = _normalised_step(u, K, w1, w2, w3, e, de, dde)
     buf[7] = u
     buf[8] = w1
     buf[9] = w2
