@@ -5,6 +5,7 @@ experiment, prints its table (text or JSON) and writes its figures."""
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from collections.abc import Callable
 from typing import Any
@@ -23,6 +24,26 @@ def add_options(
         "--force", action="store_true", help="replace existing files penps did not write"
     )
     p.add_argument("--pidmc-param", action="append", metavar="NAME=VALUE", help=param_help)
+
+
+def add_command(
+    subparsers: argparse._SubParsersAction,
+    name: str,
+    *,
+    help: str,
+    description: str,
+    json_help: str,
+    plot_help: str,
+    param_help: str,
+    run: Runner,
+    text: Callable[[dict[str, Any], Any, dict[str, float]], str],
+    plot: Callable[[Any, str], list[str]],
+) -> None:
+    """Add the subcommand ``name`` of one experiment: :func:`add_options`, handled by
+    :func:`handle` with ``run``, ``text`` and ``plot``."""
+    p = subparsers.add_parser(name, help=help, description=description)
+    add_options(p, json_help=json_help, plot_help=plot_help, param_help=param_help)
+    p.set_defaults(handler=functools.partial(handle, run=run, text=text, plot=plot))
 
 
 def parse_assignments(items: list[str] | None, what: str) -> dict[str, float]:

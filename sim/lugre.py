@@ -133,23 +133,16 @@ def plot_figures(runs: dict[str, dict[str, np.ndarray]], outdir: str) -> list[st
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``lugre`` subcommand."""
-    p = subparsers.add_parser(
+    experiment.add_command(
+        subparsers,
         "lugre",
         help="Fig. 7: servo with LuGre friction, conventional PID (25, 4, 7) vs PIDMC",
         description="Track 0.05 sin(2 pi t) on I theta_dd = u - F(LuGre) for 3 s with the "
         "positional PID (25, 4, 7) and with PIDMC (the compiled membrane model).",
-    )
-    experiment.add_options(
-        p,
         json_help="print {controller: {max_error, ...}}",
         plot_help="write the Fig. 7 PNG into DIR",
         param_help="override a parameter of the membrane model (repeatable)",
-    )
-    p.set_defaults(handler=handle)
-
-
-def handle(args: argparse.Namespace) -> int:
-    """Run the ``lugre`` subcommand."""
-    return experiment.handle(
-        args, run_lugre_test, lambda table, runs, params: format_table(table), plot_figures
+        run=run_lugre_test,
+        text=lambda table, runs, params: format_table(table),
+        plot=plot_figures,
     )

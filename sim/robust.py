@@ -221,23 +221,16 @@ def plot_figures(runs: dict[str, dict[str, np.ndarray]], outdir: str) -> list[st
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``robust`` subcommand."""
-    p = subparsers.add_parser(
+    experiment.add_command(
+        subparsers,
         "robust",
         help="Fig. 8: velocity tracking under the mass/inertia variations (32), PIDMC vs NNSMC",
         description="Track 0.5 cos(2 pi t) with both velocity channels of the robot under the "
         "variations (32), with PIDMC (the compiled membrane model) and NNSMC.",
-    )
-    experiment.add_options(
-        p,
         json_help="print {controller: {metric: value}}",
         plot_help="write the Fig. 8 PNG into DIR",
         param_help="override a parameter of the membrane model on both channels (repeatable)",
-    )
-    p.set_defaults(handler=handle)
-
-
-def handle(args: argparse.Namespace) -> int:
-    """Run the ``robust`` subcommand."""
-    return experiment.handle(
-        args, run_robust, lambda table, runs, params: format_table(table), plot_figures
+        run=run_robust,
+        text=lambda table, runs, params: format_table(table),
+        plot=plot_figures,
     )

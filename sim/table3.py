@@ -227,27 +227,22 @@ def plot_figures(runs: dict[str, dict[str, Response]], outdir: str) -> list[str]
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``table3`` subcommand."""
-    p = subparsers.add_parser(
+    experiment.add_command(
+        subparsers,
         "table3",
         help="the paper's Table 3: normal PID, ref PID and PIDMC on the delayed plant (Fig. 6)",
         description="Step (with disturbances) and sawtooth tracking on the delayed plant of "
         "docs/paper.md; PIDMC runs through the compiled membrane model models/pidmc.penps.",
-    )
-    experiment.add_options(
-        p,
         json_help="print {controller: {ISE, ITSE, ...}}",
         plot_help="write Fig. 6 PNGs into DIR",
         param_help="override a parameter of the membrane model (repeatable), e.g. zones=0",
+        run=run_table3,
+        text=_text,
+        plot=plot_figures,
     )
-    p.set_defaults(handler=handle)
 
 
 def _text(table: dict[str, dict[str, float]], runs: dict, params: dict[str, float]) -> str:
     """The text report: the table, whether the hand-written PIDMC agrees, PIDMC zones off."""
     off = None if params.get("zones") == 0.0 else pidmc_variant({**params, "zones": 0.0})
     return format_table(table, handwritten_agrees(params, runs), off, controller_params(params))
-
-
-def handle(args: argparse.Namespace) -> int:
-    """Run the ``table3`` subcommand."""
-    return experiment.handle(args, run_table3, _text, plot_figures)
