@@ -10,6 +10,8 @@ import json
 from collections.abc import Callable
 from typing import Any
 
+from sim import outputs
+
 #: ``run(params) -> (table, runs)``: the experiment with membrane-model parameter overrides.
 Runner = Callable[[dict[str, float]], tuple[dict[str, Any], Any]]
 
@@ -17,12 +19,8 @@ Runner = Callable[[dict[str, float]], tuple[dict[str, Any], Any]]
 def add_options(
     p: argparse.ArgumentParser, json_help: str, plot_help: str, param_help: str
 ) -> None:
-    """``--json``, ``--plot DIR`` and the repeatable ``--pidmc-param NAME=VALUE``."""
-    p.add_argument("--json", action="store_true", help=json_help)
-    p.add_argument("--plot", metavar="DIR", default=None, help=plot_help)
-    p.add_argument(
-        "--force", action="store_true", help="replace existing files penps did not write"
-    )
+    """``--json``, ``--plot DIR``, ``--force`` and the repeatable ``--pidmc-param NAME=VALUE``."""
+    outputs.add_folder_options(p, json_help, plot_help)
     p.add_argument("--pidmc-param", action="append", metavar="NAME=VALUE", help=param_help)
 
 
@@ -72,7 +70,6 @@ def handle(
     params)``) or JSON, then the figures of ``plot(runs, outdir)`` with ``--plot``. A bad
     parameter (ValueError), a failing controller (RuntimeError) or an unwritable folder
     becomes a one-line CliError."""
-    from sim import outputs
     from sim.cli import CliError
 
     params = parse_assignments(args.pidmc_param, "--pidmc-param")

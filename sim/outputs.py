@@ -15,6 +15,7 @@ long run), and the writers call :func:`claim` right before writing. Both raise
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import os
 from collections.abc import Iterator
@@ -30,6 +31,16 @@ _force = False
 
 class OutputError(ValueError):
     """An output path that penps refuses to write (one line, names the option and path)."""
+
+
+def add_folder_options(p: argparse.ArgumentParser, json_help: str, plot_help: str) -> None:
+    """``--json``, ``--plot DIR`` (a folder output) and ``--force``, as the table and figure
+    commands spell them."""
+    p.add_argument("--json", action="store_true", help=json_help)
+    p.add_argument("--plot", metavar="DIR", default=None, help=plot_help)
+    p.add_argument(
+        "--force", action="store_true", help="replace existing files penps did not write"
+    )
 
 
 @contextlib.contextmanager

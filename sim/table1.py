@@ -18,6 +18,7 @@ import os
 import numpy as np
 
 from sim import kinematic_control as kc
+from sim import outputs
 from sim.track import KinematicRun, add_kinematic_arguments, params_from_args, run_kinematic
 from sim.trajectories import Reference, by_name
 
@@ -113,7 +114,7 @@ def plot_figures(runs: dict[str, dict[str, KinematicRun]], outdir: str) -> list[
     Row 1: one panel per controller (reference dashed, robot solid); for ``sine`` row 2 zooms
     on where the robots join the reference, as the paper's Fig. 5 does; last: the error norms.
     """
-    from sim import outputs, plots
+    from sim import plots
 
     outputs.subfolder(outdir)
     files = {
@@ -158,20 +159,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "circle-lateral and sine, and print ISE next to the paper's Table 1.",
     )
     add_kinematic_arguments(p)
-    p.add_argument("--json", action="store_true", help="print {scenario: {controller: ISE}}")
-    p.add_argument(
-        "--plot", metavar="DIR", default=None,
-        help="write Fig. 4/5 PNGs into DIR (created if missing; its parent must exist)",
-    )  # fmt: skip
-    p.add_argument(
-        "--force", action="store_true", help="replace existing files penps did not write"
+    outputs.add_folder_options(
+        p,
+        json_help="print {scenario: {controller: ISE}}",
+        plot_help="write Fig. 4/5 PNGs into DIR (created if missing; its parent must exist)",
     )
     p.set_defaults(handler=handle)
 
 
 def handle(args: argparse.Namespace) -> int:
     """Run the ``table1`` subcommand."""
-    from sim import outputs
     from sim.cli import CliError
 
     try:

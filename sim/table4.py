@@ -21,6 +21,7 @@ from typing import Any
 
 from sim import closed_loop as cl
 from sim import dynamics as dyn
+from sim import outputs
 from sim.maps import GridMap, MapError, load_map, resolve_map
 from sim.planner import PlanError, PlannedPath, plan
 from sim.track import run_kinematic
@@ -225,7 +226,7 @@ def format_table(res: Table4Result, markdown: bool = False) -> str:
 
 def plot_figures(res: Table4Result, outdir: str | Path) -> list[str]:
     """Fig. 9-like figures: paths on the map, errors over time, velocities and torques."""
-    from sim import outputs, report
+    from sim import report
 
     out = []
     outdir = outputs.subfolder(outdir)
@@ -265,13 +266,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         help="32: parameter variations (32), a torque pulse and sensor noise (sim.dynamics)",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument(
-        "--plot", metavar="DIR", default=None,
-        help="write Fig. 9-like PNGs into DIR (created if missing; its parent must exist)",
-    )  # fmt: skip
-    p.add_argument(
-        "--force", action="store_true", help="replace existing files penps did not write"
+    outputs.add_folder_options(
+        p,
+        json_help="print the result as JSON",
+        plot_help="write Fig. 9-like PNGs into DIR (created if missing; its parent must exist)",
     )
     p.set_defaults(handler=handle)
 
@@ -292,7 +290,6 @@ def handle(args: argparse.Namespace) -> int:
 
         if not available():
             raise CliError("the mujoco backend needs the mujoco package (pip install mujoco)")
-    from sim import outputs
 
     try:
         if args.plot:
