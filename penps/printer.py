@@ -86,9 +86,7 @@ _PENPS_LEVEL = {"+": 2, "-": 2, "*": 3, "/": 3, "^": 5}
 
 def _penps(e: ast.Expr) -> tuple[str, int]:
     if isinstance(e, ast.Num):
-        if e.value < 0 or (e.value == 0 and math.copysign(1.0, e.value) < 0):
-            return "-" + penps_number(-e.value), 4
-        return penps_number(e.value), 6
+        return _signed(e.value, penps_number, "-", 4, 6)
     if isinstance(e, ast.Name):
         return e.name, 6
     if isinstance(e, ast.Unary):
@@ -101,7 +99,7 @@ def _penps(e: ast.Expr) -> tuple[str, int]:
         lt, ll = _penps(e.left)
         rt, rl = _penps(e.right)
         if e.op in ast.COMPARISONS:
-            return f"{_wrap(lt, ll < 2)} {e.op} {_wrap(rt, rl < 2)}", _CMP
+            return _comparison(e.op, lt, ll, rt, rl)
         level = _PENPS_LEVEL[e.op]
         if e.op == "^":  # right-associative; a unary base needs brackets: (-2)^2
             return f"{_wrap(lt, ll < 6)}^{_wrap(rt, rl < 5)}", level
@@ -116,6 +114,20 @@ def _wrap(text: str, need: bool) -> str:
     return f"({text})" if need else text
 
 
+def _signed(
+    v: float, number: Callable[[float], str], minus: str, unary: int, atom: int
+) -> tuple[str, int]:
+    """A literal at its level: a negative one (-0.0 too) is the minus operator on ``-v``."""
+    if v < 0 or (v == 0 and math.copysign(1.0, v) < 0):
+        return minus + number(-v), unary
+    return number(v), atom
+
+
+def _comparison(op: str, lt: str, ll: int, rt: str, rl: int) -> tuple[str, int]:
+    """``l op r``: comparisons sit below every arithmetic level in both notations (level 1)."""
+    return f"{_wrap(lt, ll < 2)} {op} {_wrap(rt, rl < 2)}", _CMP
+
+
 def pep_expr(e: ast.Expr) -> str:
     """An expression in PeP's notation (``~`` for minus, ``min((a) (b))``, PeP's ranks)."""
     return _pep(e)[0]
@@ -127,9 +139,7 @@ _PEP_LEVEL = {"+": 2, "-": 3, "*": 4, "/": 5, "^": 6}
 
 def _pep(e: ast.Expr) -> tuple[str, int]:
     if isinstance(e, ast.Num):
-        if e.value < 0 or (e.value == 0 and math.copysign(1.0, e.value) < 0):
-            return "~" + pep_number(-e.value), 7
-        return pep_number(e.value), 8
+        return _signed(e.value, pep_number, "~", 7, 8)
     if isinstance(e, ast.Name):
         return e.name, 8
     if isinstance(e, ast.Unary):
@@ -143,7 +153,7 @@ def _pep(e: ast.Expr) -> tuple[str, int]:
         lt, ll = _pep(e.left)
         rt, rl = _pep(e.right)
         if e.op in ast.COMPARISONS:
-            return f"{_wrap(lt, ll < 2)} {e.op} {_wrap(rt, rl < 2)}", _CMP
+            return _comparison(e.op, lt, ll, rt, rl)
         level = _PEP_LEVEL[e.op]
         text = f"{_wrap(lt, ll < level)} {e.op} {_wrap(rt, rl <= level)}"
         if e.op in ("^", "*", "/"):
