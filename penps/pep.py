@@ -22,12 +22,10 @@ as an error (codes E04xx below, and the native codes where the fault is the same
 from __future__ import annotations
 
 import difflib
-import importlib.resources
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from lark import Lark, Token, Tree
 from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken
@@ -35,6 +33,7 @@ from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput
 from . import ast
 from .diagnostics import CompileError, Diagnostic, Span, error
 from .functions import FUNCTIONS
+from .syntax import build_parser
 
 __all__ = ["parse", "parse_file", "PEP_KEYWORDS", "function_prefix"]
 
@@ -87,25 +86,11 @@ def function_prefix(name: str) -> str | None:
 _PARSER: Lark | None = None
 
 
-def _grammar_text() -> str:
-    try:
-        return importlib.resources.files("penps_grammar").joinpath("pep.lark").read_text("utf-8")
-    except (ModuleNotFoundError, FileNotFoundError, OSError):
-        return (Path(__file__).resolve().parent.parent / "grammar" / "pep.lark").read_text("utf-8")
-
-
 def _parser() -> Lark:
     """The process-wide parser for ``.pep`` (built on first use; tables cached on disk)."""
     global _PARSER
     if _PARSER is None:
-        kwargs: dict[str, Any] = dict(
-            parser="lalr", lexer="contextual", propagate_positions=True, maybe_placeholders=False
-        )
-        text = _grammar_text()
-        try:
-            _PARSER = Lark(text, cache=True, **kwargs)
-        except OSError:
-            _PARSER = Lark(text, **kwargs)
+        _PARSER = build_parser("pep.lark", lexer="contextual", maybe_placeholders=False)
     return _PARSER
 
 

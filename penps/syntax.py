@@ -42,29 +42,31 @@ MAX_NESTING = 100
 _PARSER: Lark | None = None
 
 
-def _grammar_text() -> str:
+def grammar_text(name: str) -> str:
+    """A grammar shipped in ``grammar/`` (package ``penps_grammar``), e.g. ``"penps.lark"``."""
     try:
-        return importlib.resources.files("penps_grammar").joinpath("penps.lark").read_text("utf-8")
+        return importlib.resources.files("penps_grammar").joinpath(name).read_text("utf-8")
     except (ModuleNotFoundError, FileNotFoundError, OSError):
         # running from a source tree that was not installed
-        return (Path(__file__).resolve().parent.parent / "grammar" / "penps.lark").read_text(
-            "utf-8"
-        )
+        return (Path(__file__).resolve().parent.parent / "grammar" / name).read_text("utf-8")
+
+
+def build_parser(name: str, **options: Any) -> Lark:
+    """An LALR parser with positions for a shipped grammar; Lark caches its tables on disk."""
+    text = grammar_text(name)
+    kwargs: dict[str, Any] = dict(parser="lalr", propagate_positions=True, **options)
+    try:
+        return Lark(text, cache=True, **kwargs)
+    except OSError:
+        # no writable temp directory: build without the cache
+        return Lark(text, **kwargs)
 
 
 def get_parser() -> Lark:
-    """The process-wide Lark parser (built on first use; Lark caches the tables on disk)."""
+    """The process-wide Lark parser (built on first use)."""
     global _PARSER
     if _PARSER is None:
-        text = _grammar_text()
-        kwargs: dict[str, Any] = dict(
-            parser="lalr", lexer="basic", propagate_positions=True, maybe_placeholders=True
-        )
-        try:
-            _PARSER = Lark(text, cache=True, **kwargs)
-        except OSError:
-            # no writable temp directory: build without the cache
-            _PARSER = Lark(text, **kwargs)
+        _PARSER = build_parser("penps.lark", lexer="basic", maybe_placeholders=True)
     return _PARSER
 
 
