@@ -132,7 +132,7 @@ def _const_value(expr: ast.Expr) -> float | None:
             )
         if isinstance(e, ast.Call):
             f = FUNCTIONS[e.func]
-            return float(f.impl(*[ev(a) for a in e.args]))
+            return float(f.python(*[ev(a) for a in e.args]))
         raise LookupError  # a name: not a constant
 
     try:

@@ -27,10 +27,11 @@ from __future__ import annotations
 import math
 import re
 import sys
-from collections.abc import Callable
 
 from . import __version__, ir
-from .interp import (
+from .functions import FUNCTIONS
+from .interp import params_read
+from .kernel import (
     DIVISION_KIND,
     DOMAIN_KIND,
     IB_ERROR,
@@ -46,7 +47,6 @@ from .interp import (
     SPLITMIX_M1,
     SPLITMIX_M2,
     Layout,
-    params_read,
 )
 from .lower import expr_text
 
@@ -54,40 +54,6 @@ _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,39}")
 
 _COMPARE = {"<": "<", "<=": "<=", ">": ">", ">=": ">=", "==": "==", "!=": "!="}
 _ARITH = {"+": "+", "-": "-", "*": "*"}
-
-# Functions that are a plain call of a numba-supported math function (no domain check).
-_PLAIN: dict[str, Callable[[str], str]] = {
-    "sin": lambda a: f"math.sin({a})",
-    "cos": lambda a: f"math.cos({a})",
-    "tan": lambda a: f"math.tan({a})",
-    "atan": lambda a: f"math.atan({a})",
-    "sinh": lambda a: f"math.sinh({a})",
-    "cosh": lambda a: f"math.cosh({a})",
-    "tanh": lambda a: f"math.tanh({a})",
-    "exp": lambda a: f"math.exp({a})",
-    "abs": lambda a: f"abs({a})",
-    "floor": lambda a: f"np.floor({a})",
-    "ceil": lambda a: f"np.ceil({a})",
-    "acot": lambda a: f"(_HALF_PI - math.atan({a}))",
-    "sind": lambda a: f"math.sin(({a}) * _DEG)",
-    "cosd": lambda a: f"math.cos(({a}) * _DEG)",
-    "tand": lambda a: f"math.tan(({a}) * _DEG)",
-    "atand": lambda a: f"(math.atan({a}) / _DEG)",
-    "acotd": lambda a: f"((_HALF_PI - math.atan({a})) / _DEG)",
-}
-
-# Functions with a domain: (check on the argument temp t -> condition that is an error,
-# the value given t). The conditions mirror penps.functions exactly.
-_CHECKED: dict[str, tuple[str, Callable[[str], str]]] = {
-    "log": ("{t} <= 0.0", lambda t: f"math.log({t})"),
-    "log10": ("{t} <= 0.0", lambda t: f"math.log10({t})"),
-    "log2": ("{t} <= 0.0", lambda t: f"math.log2({t})"),
-    "sqrt": ("{t} < 0.0", lambda t: f"math.sqrt({t})"),
-    "asin": ("not ({t} >= -1.0 and {t} <= 1.0)", lambda t: f"math.asin({t})"),
-    "acos": ("not ({t} >= -1.0 and {t} <= 1.0)", lambda t: f"math.acos({t})"),
-    "asind": ("not ({t} >= -1.0 and {t} <= 1.0)", lambda t: f"(math.asin({t}) / _DEG)"),
-    "acosd": ("not ({t} >= -1.0 and {t} <= 1.0)", lambda t: f"(math.acos({t}) / _DEG)"),
-}
 
 
 def safe_comment(text: str, limit: int = 160) -> str:
@@ -206,54 +172,30 @@ class _Block:
 
     def _call(self, e: ir.Fn) -> str:
         name = e.func
+        f = FUNCTIONS.get(name)
+        if f is None:
+            raise ValueError(f"unknown function {name!r}")
         args = [self.expr(a) for a in e.args]
-        if name in ("min", "max"):
-            if len(args) < 2:
-                raise ValueError(f"{name} needs two or more arguments")
+        if not f.accepts(len(args)):
+            raise ValueError(f"{name} takes {f.arity_text()}, got {len(args)}")
+        code = f.numba
+        if code.fold:
             # a left fold keeping the first of equals (a later nan never wins, a first nan
             # stays), exactly as penps.functions; one select per argument, no branch
-            cmp = "<" if name == "min" else ">"
             acc = self.atom(args[0])
             for a in args[1:]:
                 v = self.atom(a)
-                acc = self.temp(f"_sel({v} {cmp} {acc}, {v}, {acc})")
+                acc = self.temp(f"_sel({v} {code.fold} {acc}, {v}, {acc})")
             return acc
-        if name == "sgn":
-            t = self.temp(args[0])
-            return f"(np.float64({t} > 0.0) - np.float64({t} < 0.0))"
-        if name == "atan2":
-            self._arity(name, args, 2)
-            return f"math.atan2({args[0]}, {args[1]})"
-        if name == "atan2d":
-            self._arity(name, args, 2)
-            return f"(math.atan2({args[0]}, {args[1]}) / _DEG)"
-        self._arity(name, args, 1)
-        if name in _PLAIN:
-            return _PLAIN[name](args[0])
-        if name in ("cot", "cotd"):
-            arg = args[0] if name == "cot" else f"({args[0]}) * _DEG"
-            if not self.gen.checked:
-                return f"(1.0 / math.tan({arg}))"
-            t = self.temp(f"math.tan({arg})")
-            self.check(f"{t} == 0.0", DOMAIN_KIND)
-            return f"(1.0 / {t})"
-        if name in _CHECKED:
-            cond, value = _CHECKED[name]
-            if not self.gen.checked:
-                return value(args[0])
-            t = self.temp(args[0])
-            self.check(cond.format(t=t), DOMAIN_KIND)
-            return value(t)
-        raise ValueError(f"unknown function {name!r}")
-
-    @staticmethod
-    def _arity(name: str, args: list[str], n: int) -> None:
-        if len(args) != n:
-            raise ValueError(f"{name} takes {n} argument(s), got {len(args)}")
-
-
-# Functions cheap enough to evaluate whether or not their program applies.
-_CHEAP_FUNCTIONS = frozenset({"min", "max", "abs", "sgn", "floor", "ceil"})
+        if not code.reads_operand():
+            return code.value.format(*args)
+        operand = code.operand.format(*args)
+        if not code.temp and not (code.error and self.gen.checked):
+            return code.value.format(t=operand)
+        t = self.temp(operand)
+        if code.error:
+            self.check(code.error.format(t=t), DOMAIN_KIND)
+        return code.value.format(t=t)
 
 
 def _is_cheap(e: ir.IExpr) -> bool:
@@ -264,7 +206,7 @@ def _is_cheap(e: ir.IExpr) -> bool:
     if isinstance(e, ir.Bin):
         return e.op != "^" and _is_cheap(e.left) and _is_cheap(e.right)
     if isinstance(e, ir.Fn):
-        return e.func in _CHEAP_FUNCTIONS and all(_is_cheap(a) for a in e.args)
+        return FUNCTIONS[e.func].cheap and all(_is_cheap(a) for a in e.args)
     return False
 
 

@@ -1,9 +1,18 @@
-"""The functions of the expression language: names, arities and domains.
+"""The functions of the expression language: one table that every back end reads.
 
-One table serves the checker (unknown function, wrong arity), the reference
-interpreter (Python implementations) and the code generator (which emits calls to
-same-named helpers in the generated module). The degree variants and cot/acot are
-PeP's; the penps language accepts them too so that converted models stay readable.
+Each :class:`Function` carries everything about one function: its name, arity and domain
+(for the checker's messages), and one form per back end:
+
+- ``python``: the reference implementation (the interpreter, constant folding), raising
+  :class:`DomainError` outside the domain;
+- ``ieee``: the IEEE result where ``python`` raises (overflow, inf/nan arguments, or an
+  out-of-domain value in ieee mode), a numpy expression;
+- ``numba``: a :class:`Code`, how the code generator writes it in the generated module.
+
+Adding a function is one entry of :data:`FUNCTIONS`; a new back end adds one field (a
+:class:`Code` of its own) and reads it as the code generator reads ``numba``. The degree
+variants and cot/acot are PeP's; the penps language accepts them too so that converted
+models stay readable.
 """
 
 from __future__ import annotations
@@ -11,6 +20,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
 
 
 class DomainError(ArithmeticError):
@@ -18,12 +30,40 @@ class DomainError(ArithmeticError):
 
 
 @dataclass(frozen=True)
+class Code:
+    """How a generated back end writes one call, as templates over argument texts.
+
+    Without ``error``, ``value`` is the call over ``{0}``, ``{1}``, ... (the argument
+    expressions). With ``error`` (a function with a domain), the checked code binds
+    ``operand`` (over the arguments) to a temporary ``{t}``, records a domain error where
+    ``error`` (over ``{t}``) holds, and ``value`` (over ``{t}``) is the result; unchecked
+    code writes ``value`` with ``operand`` in place of ``{t}``. ``temp``: bind ``operand`` to
+    a temporary always (it is read more than once). ``fold``: an n-ary function written as a
+    left fold of selects with this comparison (``acc = v if v <cmp> acc else acc``).
+    Templates may use the generated module's constants ``_DEG`` and ``_HALF_PI``.
+    """
+
+    value: str = ""
+    error: str = ""
+    operand: str = "{0}"
+    temp: bool = False
+    fold: str = ""
+
+    def reads_operand(self) -> bool:
+        """Whether ``value`` is written over the temporary ``{t}`` rather than the arguments."""
+        return bool(self.error) or self.temp
+
+
+@dataclass(frozen=True)
 class Function:
     name: str
     min_args: int
     max_args: int | None  # None: any number >= min_args
-    impl: Callable[..., float]
+    python: Callable[..., float]
+    numba: Code
+    ieee: Callable[..., float] | None = None  # None: ``python`` never raises
     domain: str = ""  # human description of the domain, for error messages
+    cheap: bool = False  # cheap enough to evaluate whether or not its program applies
 
     def accepts(self, n: int) -> bool:
         return n >= self.min_args and (self.max_args is None or n <= self.max_args)
@@ -34,6 +74,16 @@ class Function:
         if self.min_args == self.max_args:
             return f"{self.min_args} argument{'s' if self.min_args != 1 else ''}"
         return f"{self.min_args} to {self.max_args} arguments"
+
+
+def _np(f: Callable[..., Any]) -> Callable[..., float]:
+    """A numpy expression as an IEEE form: float64 arguments, no warnings."""
+
+    def g(*xs: float) -> float:
+        with np.errstate(all="ignore"):
+            return float(f(*(np.float64(v) for v in xs)))
+
+    return g
 
 
 _DEG = math.pi / 180.0
@@ -111,41 +161,165 @@ def _max(*xs: float) -> float:
     return m
 
 
+def _floor(x: float) -> float:
+    return float(math.floor(x))
+
+
+def _ceil(x: float) -> float:
+    return float(math.ceil(x))
+
+
+_IN_UNIT = "not ({t} >= -1.0 and {t} <= 1.0)"
+
 FUNCTIONS: dict[str, Function] = {
     f.name: f
     for f in [
-        Function("sin", 1, 1, math.sin),
-        Function("cos", 1, 1, math.cos),
-        Function("tan", 1, 1, _tan),
-        Function("asin", 1, 1, _asin, "[-1, 1]"),
-        Function("acos", 1, 1, _acos, "[-1, 1]"),
-        Function("atan", 1, 1, math.atan),
-        Function("atan2", 2, 2, math.atan2),
-        Function("sinh", 1, 1, math.sinh),
-        Function("cosh", 1, 1, math.cosh),
-        Function("tanh", 1, 1, math.tanh),
-        Function("exp", 1, 1, math.exp),
-        Function("log", 1, 1, _log, "positive values"),
-        Function("log10", 1, 1, _log10, "positive values"),
-        Function("log2", 1, 1, _log2, "positive values"),
-        Function("sqrt", 1, 1, _sqrt, "non-negative values"),
-        Function("abs", 1, 1, abs),
-        Function("sgn", 1, 1, _sgn),
-        Function("min", 2, None, _min),
-        Function("max", 2, None, _max),
-        Function("floor", 1, 1, lambda x: float(math.floor(x))),
-        Function("ceil", 1, 1, lambda x: float(math.ceil(x))),
+        Function("sin", 1, 1, math.sin, Code("math.sin({0})"), _np(np.sin)),
+        Function("cos", 1, 1, math.cos, Code("math.cos({0})"), _np(np.cos)),
+        Function("tan", 1, 1, _tan, Code("math.tan({0})"), _np(np.tan)),
+        Function("asin", 1, 1, _asin, Code("math.asin({t})", _IN_UNIT), _np(np.arcsin), "[-1, 1]"),
+        Function("acos", 1, 1, _acos, Code("math.acos({t})", _IN_UNIT), _np(np.arccos), "[-1, 1]"),
+        Function("atan", 1, 1, math.atan, Code("math.atan({0})"), _np(np.arctan)),
+        Function("atan2", 2, 2, math.atan2, Code("math.atan2({0}, {1})"), _np(np.arctan2)),
+        Function("sinh", 1, 1, math.sinh, Code("math.sinh({0})"), _np(np.sinh)),
+        Function("cosh", 1, 1, math.cosh, Code("math.cosh({0})"), _np(np.cosh)),
+        Function("tanh", 1, 1, math.tanh, Code("math.tanh({0})"), _np(np.tanh)),
+        Function("exp", 1, 1, math.exp, Code("math.exp({0})"), _np(np.exp)),
+        Function(
+            "log", 1, 1, _log, Code("math.log({t})", "{t} <= 0.0"), _np(np.log), "positive values"
+        ),
+        Function(
+            "log10",
+            1,
+            1,
+            _log10,
+            Code("math.log10({t})", "{t} <= 0.0"),
+            _np(np.log10),
+            "positive values",
+        ),
+        Function(
+            "log2",
+            1,
+            1,
+            _log2,
+            Code("math.log2({t})", "{t} <= 0.0"),
+            _np(np.log2),
+            "positive values",
+        ),
+        Function(
+            "sqrt",
+            1,
+            1,
+            _sqrt,
+            Code("math.sqrt({t})", "{t} < 0.0"),
+            _np(np.sqrt),
+            "non-negative values",
+        ),
+        Function("abs", 1, 1, abs, Code("abs({0})"), _np(np.abs), cheap=True),
+        Function(
+            "sgn",
+            1,
+            1,
+            _sgn,
+            Code("(np.float64({t} > 0.0) - np.float64({t} < 0.0))", temp=True),
+            cheap=True,
+        ),
+        Function("min", 2, None, _min, Code(fold="<"), cheap=True),
+        Function("max", 2, None, _max, Code(fold=">"), cheap=True),
+        Function("floor", 1, 1, _floor, Code("np.floor({0})"), _np(np.floor), cheap=True),
+        Function("ceil", 1, 1, _ceil, Code("np.ceil({0})"), _np(np.ceil), cheap=True),
         # PeP's extras
-        Function("cot", 1, 1, _cot, "not a multiple of pi"),
-        Function("acot", 1, 1, _acot),
-        Function("sind", 1, 1, lambda x: math.sin(x * _DEG)),
-        Function("cosd", 1, 1, lambda x: math.cos(x * _DEG)),
-        Function("tand", 1, 1, lambda x: math.tan(x * _DEG)),
-        Function("cotd", 1, 1, lambda x: _cot(x * _DEG), "not a multiple of 180"),
-        Function("asind", 1, 1, lambda x: _asin(x) / _DEG, "[-1, 1]"),
-        Function("acosd", 1, 1, lambda x: _acos(x) / _DEG, "[-1, 1]"),
-        Function("atand", 1, 1, lambda x: math.atan(x) / _DEG),
-        Function("acotd", 1, 1, lambda x: _acot(x) / _DEG),
-        Function("atan2d", 2, 2, lambda y, x: math.atan2(y, x) / _DEG),
+        Function(
+            "cot",
+            1,
+            1,
+            _cot,
+            Code("(1.0 / {t})", "{t} == 0.0", "math.tan({0})"),
+            _np(lambda x: 1.0 / np.tan(x)),
+            "not a multiple of pi",
+        ),
+        Function(
+            "acot",
+            1,
+            1,
+            _acot,
+            Code("(_HALF_PI - math.atan({0}))"),
+            _np(lambda x: math.pi / 2.0 - np.arctan(x)),
+        ),
+        Function(
+            "sind",
+            1,
+            1,
+            lambda x: math.sin(x * _DEG),
+            Code("math.sin(({0}) * _DEG)"),
+            _np(lambda x: np.sin(x * _DEG)),
+        ),
+        Function(
+            "cosd",
+            1,
+            1,
+            lambda x: math.cos(x * _DEG),
+            Code("math.cos(({0}) * _DEG)"),
+            _np(lambda x: np.cos(x * _DEG)),
+        ),
+        Function(
+            "tand",
+            1,
+            1,
+            lambda x: math.tan(x * _DEG),
+            Code("math.tan(({0}) * _DEG)"),
+            _np(lambda x: np.tan(x * _DEG)),
+        ),
+        Function(
+            "cotd",
+            1,
+            1,
+            lambda x: _cot(x * _DEG),
+            Code("(1.0 / {t})", "{t} == 0.0", "math.tan(({0}) * _DEG)"),
+            _np(lambda x: 1.0 / np.tan(x * _DEG)),
+            "not a multiple of 180",
+        ),
+        Function(
+            "asind",
+            1,
+            1,
+            lambda x: _asin(x) / _DEG,
+            Code("(math.asin({t}) / _DEG)", _IN_UNIT),
+            _np(lambda x: np.arcsin(x) / _DEG),
+            "[-1, 1]",
+        ),
+        Function(
+            "acosd",
+            1,
+            1,
+            lambda x: _acos(x) / _DEG,
+            Code("(math.acos({t}) / _DEG)", _IN_UNIT),
+            _np(lambda x: np.arccos(x) / _DEG),
+            "[-1, 1]",
+        ),
+        Function(
+            "atand",
+            1,
+            1,
+            lambda x: math.atan(x) / _DEG,
+            Code("(math.atan({0}) / _DEG)"),
+            _np(lambda x: np.arctan(x) / _DEG),
+        ),
+        Function(
+            "acotd",
+            1,
+            1,
+            lambda x: _acot(x) / _DEG,
+            Code("((_HALF_PI - math.atan({0})) / _DEG)"),
+            _np(lambda x: (math.pi / 2.0 - np.arctan(x)) / _DEG),
+        ),
+        Function(
+            "atan2d",
+            2,
+            2,
+            lambda y, x: math.atan2(y, x) / _DEG,
+            Code("(math.atan2({0}, {1}) / _DEG)"),
+            _np(lambda y, x: np.arctan2(y, x) / _DEG),
+        ),
     ]
 }

@@ -2,7 +2,7 @@
 
 Written straight from ``docs/semantics.md`` (and ENPS.md), for clarity rather than speed.
 It runs over the very buffers of the compiled-kernel contract (``buf`` float64, ``ibuf``
-uint64, layout in :class:`Layout`), so that a :class:`penps.runtime.System` can switch
+uint64; :mod:`penps.kernel`), so that a :class:`penps.runtime.System` can switch
 engines and the compiled code (:mod:`penps.codegen`) can be tested against it trace for
 trace. The compiled code performs the same floating-point operations in the same order.
 
@@ -18,90 +18,28 @@ One step, all on start-of-step values:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
 
 from . import ir
 from .diagnostics import Span
 from .functions import FUNCTIONS, DomainError
-
-# ---------------------------------------------------------------- buffers
-
-#: ibuf indices (see the kernel contract in the docs).
-IB_RNG = 0  # splitmix64 state
-IB_ERROR = 1  # 0 = no error, else 1 + program index (n_programs + 1: halting condition)
-IB_ERROR_STEP = 2  # the step (1-based since reset) that failed
-IB_ERROR_KIND = 3  # one of the *_KIND codes below
-IB_STEPS = 4  # steps run since reset
-IB_LAST_STEPS = 5  # steps run by the last sample
-IB_HALTED = 6  # 1 if the last sample stopped because its halting condition held
-IB_HALT_MODE = 7  # internal: 1 while a compiled sample runs steps until its halting condition
-IBUF_LEN = 8
-
-DIVISION_KIND = 1
-DOMAIN_KIND = 2
-NONFINITE_KIND = 3
-KIND_TEXT = {
-    DIVISION_KIND: "division by zero",
-    DOMAIN_KIND: "domain error",
-    NONFINITE_KIND: "non-finite value",
-}
-
-MASK64 = (1 << 64) - 1
-SPLITMIX_GAMMA = 0x9E3779B97F4A7C15
-SPLITMIX_M1 = 0xBF58476D1CE4E5B9
-SPLITMIX_M2 = 0x94D049BB133111EB
-
-
-@dataclass(frozen=True)
-class Layout:
-    """Offsets into ``buf``: [state | initial values | params | workspace]."""
-
-    n_slots: int
-    n_params: int
-    n_programs: int
-
-    @property
-    def x0_offset(self) -> int:
-        return self.n_slots
-
-    @property
-    def param_offset(self) -> int:
-        return 2 * self.n_slots
-
-    @property
-    def work_offset(self) -> int:
-        return 2 * self.n_slots + self.n_params
-
-    @property
-    def buf_len(self) -> int:
-        # workspace: the production value of each program at its last application, then
-        # the last value of the halting condition
-        return self.work_offset + self.n_programs + 1
-
-    @staticmethod
-    def of(system: ir.IRSystem) -> Layout:
-        return Layout(len(system.slots), len(system.params), len(system.programs))
-
-
-def splitmix64(state: int) -> tuple[int, int]:
-    """One splitmix64 draw: (new state, 64-bit output)."""
-    state = (state + SPLITMIX_GAMMA) & MASK64
-    z = state
-    z = ((z ^ (z >> 30)) * SPLITMIX_M1) & MASK64
-    z = ((z ^ (z >> 27)) * SPLITMIX_M2) & MASK64
-    return state, z ^ (z >> 31)
-
-
-def draw_index(state: int, n: int) -> tuple[int, int]:
-    """A uniform index in [0, n): (new state, index), index = int(u * n), u in [0, 1)."""
-    state, z = splitmix64(state)
-    u = float(z >> 11) * 2.0**-53
-    return state, int(u * n)
-
+from .kernel import (
+    DIVISION_KIND,
+    DOMAIN_KIND,
+    IB_ERROR,
+    IB_ERROR_KIND,
+    IB_ERROR_STEP,
+    IB_HALTED,
+    IB_LAST_STEPS,
+    IB_RNG,
+    IB_STEPS,
+    KIND_TEXT,
+    NONFINITE_KIND,
+    Layout,
+    draw_index,
+)
 
 # ---------------------------------------------------------------- errors
 
@@ -148,65 +86,22 @@ class _Fault(Exception):
 
 # ---------------------------------------------------------------- expressions
 
-_DEG = math.pi / 180.0
-
-
-def _np1(f: Callable[..., Any]) -> Callable[..., float]:
-    def g(*xs: float) -> float:
-        with np.errstate(all="ignore"):
-            return float(f(*(np.float64(v) for v in xs)))
-
-    return g
-
-
-# IEEE results for arguments where the Python implementation raises (overflow, nan/inf
-# arguments, or, in ieee mode, out-of-domain values). Only reached for special values.
-_IEEE: dict[str, Callable[..., float]] = {
-    "sin": _np1(np.sin),
-    "cos": _np1(np.cos),
-    "tan": _np1(np.tan),
-    "asin": _np1(np.arcsin),
-    "acos": _np1(np.arccos),
-    "atan": _np1(np.arctan),
-    "atan2": _np1(np.arctan2),
-    "sinh": _np1(np.sinh),
-    "cosh": _np1(np.cosh),
-    "tanh": _np1(np.tanh),
-    "exp": _np1(np.exp),
-    "log": _np1(np.log),
-    "log10": _np1(np.log10),
-    "log2": _np1(np.log2),
-    "sqrt": _np1(np.sqrt),
-    "abs": _np1(np.abs),
-    "floor": _np1(np.floor),
-    "ceil": _np1(np.ceil),
-    "cot": _np1(lambda x: 1.0 / np.tan(x)),
-    "acot": _np1(lambda x: math.pi / 2.0 - np.arctan(x)),
-    "sind": _np1(lambda x: np.sin(x * _DEG)),
-    "cosd": _np1(lambda x: np.cos(x * _DEG)),
-    "tand": _np1(lambda x: np.tan(x * _DEG)),
-    "cotd": _np1(lambda x: 1.0 / np.tan(x * _DEG)),
-    "asind": _np1(lambda x: np.arcsin(x) / _DEG),
-    "acosd": _np1(lambda x: np.arccos(x) / _DEG),
-    "atand": _np1(lambda x: np.arctan(x) / _DEG),
-    "acotd": _np1(lambda x: (math.pi / 2.0 - np.arctan(x)) / _DEG),
-    "atan2d": _np1(lambda y, x: np.arctan2(y, x) / _DEG),
-}
-
 
 def call_function(name: str, args: Sequence[float], ieee: bool) -> float:
     """Apply a function of the expression language with penps's error rules."""
     f = FUNCTIONS[name]
     try:
-        return float(f.impl(*args))
+        return float(f.python(*args))
     except DomainError as e:
-        if not ieee:
+        if not ieee or f.ieee is None:
             raise _Fault(DOMAIN_KIND, str(e)) from None
-        return _IEEE[name](*args)
+        return f.ieee(*args)
     except (OverflowError, ValueError):
         # math raises on overflow and on inf/nan arguments; IEEE gives inf or nan and the
         # production's finiteness check decides
-        return _IEEE[name](*args)
+        if f.ieee is None:
+            raise
+        return f.ieee(*args)
 
 
 def _is_integral(b: float) -> bool:

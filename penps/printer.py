@@ -461,7 +461,7 @@ def _const_value(e: ast.Expr) -> float | None:
         if any(a is None for a in args) or not FUNCTIONS[e.func].accepts(len(args)):
             return None
         try:
-            return float(FUNCTIONS[e.func].impl(*args))
+            return float(FUNCTIONS[e.func].python(*args))
         except (ArithmeticError, ValueError):
             return None
     return None

@@ -1,24 +1,26 @@
 """The runtime API: a compiled system over the kernel-contract buffers.
 
 A :class:`System` owns two flat buffers (``buf`` float64, ``ibuf`` uint64; layout in
-:class:`penps.interp.Layout` and ``docs/semantics.md``) and runs them with either engine:
+:mod:`penps.kernel` and ``docs/semantics.md``) and runs them with either engine:
 ``"jit"`` (the generated numba module, see :mod:`penps.codegen` and :mod:`penps.jit`) or
 ``"interp"`` (the reference interpreter). Both engines read and write the same buffers in
 the same way, so a system can be inspected, tuned and stepped identically.
 
 For a simulator's own ``@numba.njit`` loop, :attr:`System.kernel` hands out the jitted
-``sample``/``step`` functions and the buffers; calling them allocates nothing.
+``sample``/``step`` functions and the buffers (a :class:`penps.kernel.Kernel`); calling them
+allocates nothing.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
 from . import ir
-from .interp import (
+from .interp import Interpreter, PenpsRuntimeError
+from .kernel import (
     IB_ERROR,
     IB_ERROR_KIND,
     IB_ERROR_STEP,
@@ -26,28 +28,16 @@ from .interp import (
     IB_LAST_STEPS,
     IB_RNG,
     IB_STEPS,
-    IBUF_LEN,
     KIND_TEXT,
     MASK64,
-    Interpreter,
+    Kernel,
     Layout,
-    PenpsRuntimeError,
+    new_ibuf,
 )
 
 ENGINES = ("jit", "interp")
 
 __all__ = ["ENGINES", "Kernel", "Params", "PenpsRuntimeError", "System"]
-
-
-class Kernel(NamedTuple):
-    """What a host loop needs: ``sample(buf, ibuf, inputs, outputs) -> int64``,
-    ``step(buf, ibuf, n) -> int64``, the two buffers, and ``init(buf) -> int64``."""
-
-    sample: Any
-    step: Any
-    buf: np.ndarray
-    ibuf: np.ndarray
-    init: Any
 
 
 class Params:
@@ -115,7 +105,7 @@ class System:
         self.ieee = ieee
         self.layout = Layout.of(system)
         self.buf = np.zeros(self.layout.buf_len, dtype=np.float64)
-        self.ibuf = np.zeros(IBUF_LEN, dtype=np.uint64)
+        self.ibuf = new_ibuf()
         self._interp = Interpreter(system, ieee=ieee)
         self._slot_index = {s.name: s.index for s in system.slots}
         self.params = Params(self)
@@ -351,7 +341,7 @@ class System:
         For the interpreter engine the functions are plain Python (usable from Python
         loops only, and they raise instead of returning error codes).
         """
-        return Kernel(self._sample, self._step, self.buf, self.ibuf, self._init)
+        return Kernel(self._sample, self.buf, self.ibuf, self._step, self._init)
 
     def __repr__(self) -> str:
         return (

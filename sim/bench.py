@@ -19,8 +19,9 @@ import time
 import numpy as np
 from numba import njit
 
+from penps.kernel import Kernel, new_ibuf
 from sim.inner import PIDMC, PIDMCEnps
-from sim.kernels import SampleKernel, specialise
+from sim.kernels import specialise
 
 
 @njit(cache=True)
@@ -84,7 +85,7 @@ def _best_ns(fn, repeat: int, n: int) -> float:
     return best / n * 1e9
 
 
-def time_kernel(kernel: SampleKernel, reset, errors: np.ndarray, repeat: int) -> float:
+def time_kernel(kernel: Kernel, reset, errors: np.ndarray, repeat: int) -> float:
     """ns per controller sample of ``kernel`` fed ``errors`` by the jitted host loop (best of
     ``repeat`` runs, each after ``reset()``; compiled outside the timing). ``penps sim bench``
     and ``penps sim bench-loop`` both measure a sample this way."""
@@ -103,12 +104,12 @@ def run_bench(samples: int = 200_000, interp_samples: int = 300, repeat: int = 5
     errors = error_sequence(samples)
     enps = PIDMCEnps()
     hand = PIDMC()
-    null_buf, null_ibuf = np.zeros(1), np.zeros(8, dtype=np.uint64)
+    null_buf, null_ibuf = np.zeros(1), new_ibuf()
 
     def timed(kernel, reset):
         return time_kernel(kernel, reset, errors, repeat)
 
-    null_ns = timed(SampleKernel(_null_sample, null_buf, null_ibuf), lambda: None)
+    null_ns = timed(Kernel(_null_sample, null_buf, null_ibuf), lambda: None)
     enps_ns = timed(enps.kernel, enps.reset)
     hand_ns = timed(hand.kernel, hand.reset)
     steps = int(enps.system.last_steps)

@@ -1,16 +1,17 @@
 """Inner (velocity / servo) controllers, all behind one jitted kernel interface.
 
 Every controller here is a plain ``@njit`` function ``sample(buf, ibuf, inputs, outputs) ->
-int64`` over two flat buffers (the compiled-kernel contract of penps.runtime): ``inputs =
+int64`` over two flat buffers (the compiled-kernel contract, :mod:`penps.kernel`): ``inputs =
 [e(k), de(k), dde(k)]`` are x1, x2, x3 of eq. (22) (the error, its first and its second
 difference, computed by the host), ``outputs = [u(k)]``. ``buf`` holds the parameters first and
-the state after them; ``ibuf`` follows the runtime layout ([4] samples since reset, [5] steps of
-the last sample = 1, [6] halted = 1). A sample returns 1 (one "step"), or -1 on a non-finite
-result. A small Python class per controller allocates and initialises the buffers and exposes
-``kernel`` (a named tuple with the fields ``sample``, ``buf``, ``ibuf``, as
-:attr:`penps.runtime.System.kernel`), ``reset()``, ``sample(e, de, dde) -> u`` and ``out_slot``
-(the index of u in ``buf``), so a host loop (``sim.closed_loop``, the experiments) can take any
-of them from the registry :data:`INNER`, or a compiled penps System.
+the state after them; ``ibuf`` follows the contract's layout (``IB_STEPS``: samples since
+reset, ``IB_LAST_STEPS``: steps of the last sample = 1, ``IB_HALTED`` = 1). A sample returns 1
+(one "step"), or -1 on a non-finite result. A small Python class per controller allocates
+and initialises the buffers and exposes ``kernel`` (a :class:`penps.kernel.Kernel`, as
+:attr:`penps.runtime.System.kernel`, without ``step`` and ``init``), ``reset()``,
+``sample(e, de, dde) -> u`` and ``out_slot`` (the index of u in ``buf``), so a host loop
+(``sim.closed_loop``, the experiments) can take any of them from the registry :data:`INNER`,
+or a compiled penps System.
 
 The PIDMC law (22)-(30), as ``docs/paper.md`` resolves it, with the exact order of operations that
 ``models/pidmc.penps`` performs (so the two agree to the last bit on ordinary inputs):
@@ -39,13 +40,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numba import njit
 
-from sim.kernels import SampleKernel
-
-# ibuf slots (the runtime's layout)
-IB_STEPS = 4
-IB_LAST_STEPS = 5
-IB_HALTED = 6
-IBUF_LEN = 8
+from penps.kernel import IB_HALTED, IB_LAST_STEPS, IB_STEPS, Kernel, new_ibuf
 
 
 @njit(cache=True, inline="always")
@@ -350,7 +345,7 @@ class InnerController:
         }
         n_p = len(self.PARAMS)
         self.buf = np.zeros(n_p + self.N_STATE, dtype=np.float64)
-        self.ibuf = np.zeros(IBUF_LEN, dtype=np.uint64)
+        self.ibuf = new_ibuf()
         self._in = np.zeros(3, dtype=np.float64)
         self._out = np.zeros(1, dtype=np.float64)
         self.reset()
@@ -361,9 +356,9 @@ class InnerController:
         return len(self.PARAMS) + self.OUT_REL
 
     @property
-    def kernel(self) -> SampleKernel:
+    def kernel(self) -> Kernel:
         """``sample``, ``buf`` and ``ibuf`` for a host's own jitted loop."""
-        return SampleKernel(type(self)._SAMPLE, self.buf, self.ibuf)
+        return Kernel(type(self)._SAMPLE, self.buf, self.ibuf)
 
     def reset(self) -> None:
         """Parameters written into ``buf``, state to its initial values, counters cleared."""

@@ -1,9 +1,8 @@
 """The simulator's side of the compiled-kernel contract: one kernel shape, cacheable host loops.
 
-Every inner controller (:mod:`sim.inner`) and every compiled penps System hands out a kernel
-with the fields ``sample``, ``buf`` and ``ibuf`` (:class:`SampleKernel` here,
-:class:`penps.runtime.Kernel` there, which adds ``step`` and ``init``); host code reads them by
-name, so either can be passed wherever the other is.
+Every inner controller (:mod:`sim.inner`) and every compiled penps System hands out one kernel
+type, :class:`penps.kernel.Kernel` (``sample``, ``buf``, ``ibuf``; a compiled System adds
+``step`` and ``init``), so either can be passed wherever the other is.
 
 Host loops (``@njit`` functions that call a controller's ``sample`` every sample) take the
 sample function as an argument. Passed as a numba dispatcher, its type names that very
@@ -26,7 +25,7 @@ import inspect
 import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 from numba import types
@@ -39,14 +38,6 @@ SAMPLE_SIG = types.int64(
 )
 #: The numba type of a first-class sample function (what cached host loops are compiled for).
 SAMPLE_TYPE = types.FunctionType(SAMPLE_SIG)
-
-
-class SampleKernel(NamedTuple):
-    """What a host loop needs of an inner controller: its jitted ``sample`` and two buffers."""
-
-    sample: Any
-    buf: np.ndarray
-    ibuf: np.ndarray
 
 
 class SampleFunction(WrapperAddressProtocol):
@@ -109,12 +100,6 @@ def first_class(sample: Any) -> SampleFunction:
         wrapped = SampleFunction(sample)
         _WRAPPED[key] = wrapped
     return wrapped
-
-
-def kernel_of(controller: Any) -> SampleKernel:
-    """The ``(sample, buf, ibuf)`` of an inner controller or a compiled System, by field name."""
-    k = controller.kernel
-    return SampleKernel(k.sample, k.buf, k.ibuf)
 
 
 # --------------------------------------------------------------------------- specialised loops

@@ -15,14 +15,14 @@ from astbuild import binop, call, enz, membrane, name, num, prog, system, var
 
 from penps import ast
 from penps.diagnostics import Span
-from penps.interp import (
+from penps.interp import PenpsRuntimeError
+from penps.kernel import (
     DIVISION_KIND,
     DOMAIN_KIND,
     IB_ERROR,
     IB_ERROR_KIND,
     IB_ERROR_STEP,
     NONFINITE_KIND,
-    PenpsRuntimeError,
     draw_index,
     splitmix64,
 )

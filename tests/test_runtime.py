@@ -8,7 +8,7 @@ import pytest
 from astbuild import host_model, membrane, num, pavel_buiu, prog, system, var
 
 from penps import ast
-from penps.interp import IB_HALTED, IB_LAST_STEPS, IB_STEPS, IBUF_LEN
+from penps.kernel import IB_HALTED, IB_LAST_STEPS, IB_STEPS, IBUF_LEN
 from penps.lower import lower
 from penps.runtime import System
 

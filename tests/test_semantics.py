@@ -269,7 +269,7 @@ def test_parallel_mode_applies_every_program() -> None:
 
 def test_rng_draws_one_per_random_membrane_in_preorder() -> None:
     # two random membranes: the skin draws first, then the child, from one generator
-    from penps.interp import draw_index
+    from penps.kernel import draw_index
 
     child = membrane(
         "c", [var("q0"), var("q1"), var("q2")], [prog(num(1), [(1, f"q{i}")]) for i in range(3)]

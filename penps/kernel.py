@@ -1,0 +1,123 @@
+"""The compiled-kernel contract: the buffers every engine and every host shares.
+
+One module states it, and the reference interpreter (:mod:`penps.interp`), the code
+generator (:mod:`penps.codegen`), the runtime (:mod:`penps.runtime`) and the simulator's
+host loops import it from here (``docs/semantics.md``, "The kernel contract"):
+
+- ``buf`` (float64) = [state | initial values | parameters | workspace], offsets in
+  :class:`Layout`;
+- ``ibuf`` (uint64), :data:`IBUF_LEN` slots named ``IB_*``;
+- the error kinds recorded in ``ibuf[IB_ERROR_KIND]`` and their text;
+- the splitmix64 generator of random membranes (its constants and one draw);
+- :class:`Kernel`, the one kernel type: what a host loop is handed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from . import ir
+
+# ---------------------------------------------------------------- ibuf
+
+IB_RNG = 0  # splitmix64 state
+IB_ERROR = 1  # 0 = no error, else 1 + program index (n_programs + 1: halting condition)
+IB_ERROR_STEP = 2  # the step (1-based since reset) that failed
+IB_ERROR_KIND = 3  # one of the *_KIND codes below
+IB_STEPS = 4  # steps run since reset
+IB_LAST_STEPS = 5  # steps run by the last sample
+IB_HALTED = 6  # 1 if the last sample stopped because its halting condition held
+IB_HALT_MODE = 7  # internal: 1 while a compiled sample runs steps until its halting condition
+IBUF_LEN = 8
+
+# ---------------------------------------------------------------- error kinds
+
+DIVISION_KIND = 1
+DOMAIN_KIND = 2
+NONFINITE_KIND = 3
+KIND_TEXT = {
+    DIVISION_KIND: "division by zero",
+    DOMAIN_KIND: "domain error",
+    NONFINITE_KIND: "non-finite value",
+}
+
+# ---------------------------------------------------------------- the generator
+
+MASK64 = (1 << 64) - 1
+SPLITMIX_GAMMA = 0x9E3779B97F4A7C15
+SPLITMIX_M1 = 0xBF58476D1CE4E5B9
+SPLITMIX_M2 = 0x94D049BB133111EB
+
+
+def splitmix64(state: int) -> tuple[int, int]:
+    """One splitmix64 draw: (new state, 64-bit output)."""
+    state = (state + SPLITMIX_GAMMA) & MASK64
+    z = state
+    z = ((z ^ (z >> 30)) * SPLITMIX_M1) & MASK64
+    z = ((z ^ (z >> 27)) * SPLITMIX_M2) & MASK64
+    return state, z ^ (z >> 31)
+
+
+def draw_index(state: int, n: int) -> tuple[int, int]:
+    """A uniform index in [0, n): (new state, index), index = int(u * n), u in [0, 1)."""
+    state, z = splitmix64(state)
+    u = float(z >> 11) * 2.0**-53
+    return state, int(u * n)
+
+
+# ---------------------------------------------------------------- buf
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Offsets into ``buf``: [state | initial values | params | workspace]."""
+
+    n_slots: int
+    n_params: int
+    n_programs: int
+
+    @property
+    def x0_offset(self) -> int:
+        return self.n_slots
+
+    @property
+    def param_offset(self) -> int:
+        return 2 * self.n_slots
+
+    @property
+    def work_offset(self) -> int:
+        return 2 * self.n_slots + self.n_params
+
+    @property
+    def buf_len(self) -> int:
+        # workspace: the production value of each program at its last application, then
+        # the last value of the halting condition
+        return self.work_offset + self.n_programs + 1
+
+    @staticmethod
+    def of(system: ir.IRSystem) -> Layout:
+        return Layout(len(system.slots), len(system.params), len(system.programs))
+
+
+def new_ibuf() -> np.ndarray:
+    """A cleared ``ibuf``."""
+    return np.zeros(IBUF_LEN, dtype=np.uint64)
+
+
+# ---------------------------------------------------------------- the kernel type
+
+
+class Kernel(NamedTuple):
+    """What a host loop needs: ``sample(buf, ibuf, inputs, outputs) -> int64`` and the two
+    buffers; a compiled system adds ``step(buf, ibuf, n) -> int64`` and ``init(buf) -> int64``
+    (None for a hand-written controller, which only samples)."""
+
+    sample: Any
+    buf: np.ndarray
+    ibuf: np.ndarray
+    step: Any = None
+    init: Any = None
