@@ -249,6 +249,9 @@ class _Checker:
         self.diags: list[Diagnostic] = []
         self.symbols: dict[str, _Symbol] = {}
         self.parent: dict[str, str | None] = {}
+        self.children: dict[str, list[str]] = {}  # membrane -> its child membranes
+        self.decls: dict[str, ast.VarDecl] = {}  # name -> its first declaration
+        self._near: dict[str, set[str]] = {}
         self.members: dict[str, list[str]] = {}  # membrane -> its slot names
         self.has_enzymes: dict[str, bool] = {}
         # usage
@@ -285,9 +288,12 @@ class _Checker:
             else:
                 seen_membranes[m.name] = m.name_span
                 self.parent[m.name] = parent
+                if parent is not None:
+                    self.children.setdefault(parent, []).append(m.name)
                 self.members[m.name] = []
                 self.has_enzymes[m.name] = False
             for d in m.decls:
+                self.decls.setdefault(d.name, d)
                 sym = _Symbol(d.name, d.kind, m.name, _name_span(d))
                 if self.declare(sym) and m.name in self.members:
                     self.members[m.name].append(d.name)
@@ -373,20 +379,22 @@ class _Checker:
     # -- programs
 
     def neighbourhood(self, m: str) -> set[str]:
-        near = {m}
-        p = self.parent.get(m)
-        if p is not None:
-            near.add(p)
-        near.update(c for c, par in self.parent.items() if par == m)
+        near = self._near.get(m)
+        if near is None:
+            near = {m, *self.children.get(m, ())}
+            p = self.parent.get(m)
+            if p is not None:
+                near.add(p)
+            self._near[m] = near
         return near
 
     def program(self, prog: ast.Program, m: ast.Membrane) -> None:
         mname = m.name
         self.functions(prog.production)
-        visible = self.visible_in(mname)
         for n in ast.names_in(prog.production):
             sym = self.symbols.get(n.name)
             if sym is None:
+                visible = self.visible_in(mname)
                 self.undeclared(n, visible, f"in membrane `{mname}` and as parameters")
                 continue
             if sym.kind == PARAM:
@@ -405,7 +413,7 @@ class _Checker:
                 )
 
         if prog.enzyme is not None:
-            self.gate(prog, prog.enzyme, mname, visible)
+            self.gate(prog, prog.enzyme, mname)
 
         total = 0.0
         for t in prog.targets:
@@ -459,7 +467,7 @@ class _Checker:
                 "each target receives coefficient / sum of the production value",
             )
 
-    def gate(self, prog: ast.Program, e: ast.Name, mname: str, visible: list[str]) -> None:
+    def gate(self, prog: ast.Program, e: ast.Name, mname: str) -> None:
         sym = self.symbols.get(e.name)
         if sym is None:
             enzymes = [v for v in self.members.get(mname, []) if self.is_enzyme(v)]
@@ -674,16 +682,27 @@ class _Checker:
                 v = _const_value(d.init)
                 if v is None or v < 0.0:
                     neg.add(d.name)
+        # a worklist: a program is looked at again only when a name it reads joins `neg`
         programs = [p for m in ast.membranes(self.system) for p in m.programs]
-        changed = True
-        while changed:
-            changed = False
-            for prog in programs:
-                if not self.nonnegative(prog.production, neg):
-                    for t in prog.targets:
-                        if t.name not in neg:
-                            neg.add(t.name)
-                            changed = True
+        readers: dict[str, list[int]] = {}
+        for i, prog in enumerate(programs):
+            for name in {n.name for n in ast.names_in(prog.production)}:
+                readers.setdefault(name, []).append(i)
+        pending = list(range(len(programs)))
+        queued = set(pending)
+        while pending:
+            i = pending.pop()
+            queued.discard(i)
+            prog = programs[i]
+            if self.nonnegative(prog.production, neg):
+                continue
+            for t in prog.targets:
+                if t.name not in neg:
+                    neg.add(t.name)
+                    for j in readers.get(t.name, ()):
+                        if j not in queued:
+                            queued.add(j)
+                            pending.append(j)
         self._may_neg = neg
         return neg
 
@@ -717,11 +736,7 @@ class _Checker:
         return False
 
     def decl_of(self, name: str) -> ast.VarDecl | None:
-        for m in ast.membranes(self.system):
-            for d in m.decls:
-                if d.name == name:
-                    return d
-        return None
+        return self.decls.get(name)
 
     # -- driver
 

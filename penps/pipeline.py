@@ -7,7 +7,10 @@ the diagnostics of the checks); :meth:`Model.compile` turns it into a running
 
 from __future__ import annotations
 
+import gc
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -106,6 +109,20 @@ def _check_params(system: ir.IRSystem, params: dict[str, float] | None) -> dict[
     return out
 
 
+@contextmanager
+def _no_cycle_collection() -> Iterator[None]:
+    """The front end builds hundreds of thousands of small objects and no reference cycles;
+    Python's cycle collector would scan them again and again as they pile up (a 40 000
+    program model: a third of the front end's time). They are freed by reference counting."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
 def load_text(
     text: str,
     filename: str = "<string>",
@@ -115,11 +132,12 @@ def load_text(
     """Parse, check and lower source text; raises CompileError with every error found."""
     from .lower import lower
 
-    system, diags = diagnose(text, filename, format)
-    errors = [d for d in diags if d.is_error]
-    if system is None or errors:
-        raise CompileError(errors or diags, {filename: text})
-    irs = lower(system, text, filename)
+    with _no_cycle_collection():
+        system, diags = diagnose(text, filename, format)
+        errors = [d for d in diags if d.is_error]
+        if system is None or errors:
+            raise CompileError(errors or diags, {filename: text})
+        irs = lower(system, text, filename)
     return Model(system, irs, tuple(diags), text, filename, _check_params(irs, params))
 
 
