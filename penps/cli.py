@@ -2,6 +2,7 @@
 
     penps check FILE...                       diagnostics only (exit 0 clean/warnings, 1 errors)
     penps compile FILE [--emit ast|ir|python] [-o OUT]   (no --emit: build the jit cache)
+    penps compile FILE --emit c -o DIR [--force]         (DIR/NAME.h, NAME.c, NAME_main.c)
     penps run FILE --steps N [--engine interp|jit] [--seed S] [--set NAME=VALUE ...]
               [--csv OUT [--force]] [--ieee]
     penps bench FILE [--json]
@@ -205,6 +206,25 @@ def cmd_compile(args: argparse.Namespace) -> int:
         dt = time.perf_counter() - t0
         print(f"compiled {model.ir.name} -> {jit.module_path(text)} ({dt:.2f} s)")
         return 0
+    if args.emit == "c":
+        from . import cbackend
+
+        if not args.output or args.output == "-":
+            raise _Fail("--emit c writes three files: give the folder with -o DIR")
+        if os.path.exists(args.output) and not os.path.isdir(args.output):
+            raise _Fail(
+                f"{args.output}: not a folder (--emit c writes NAME.h, NAME.c, NAME_main.c)"
+            )
+        try:
+            paths = cbackend.write(
+                cbackend.generate(model.ir, ieee=args.ieee), args.output, args.force
+            )
+        except FileExistsError as e:
+            raise _Fail(str(e)) from None
+        except OSError as e:
+            raise _Fail(f"{args.output}: {e.strerror or e}") from None
+        print("wrote " + ", ".join(paths), file=sys.stderr)
+        return 0
     if args.emit == "ast":
         text = dump_ast(model.ast) + "\n"
     elif args.emit == "ir":
@@ -402,9 +422,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--format", choices=FORMATS, help="input format (default: from extension)")
     c.set_defaults(handler=cmd_check)
 
-    c = file_command("compile", "emit the AST, IR or generated Python, or build the jit cache")
-    c.add_argument("--emit", choices=("ast", "ir", "python"))
-    c.add_argument("-o", "--output", metavar="OUT", help="write here instead of stdout")
+    c = file_command("compile", "emit the AST, IR, generated Python or C, or build the jit cache")
+    c.add_argument("--emit", choices=("ast", "ir", "python", "c"))
+    c.add_argument(
+        "-o", "--output", metavar="OUT", help="write here instead of stdout (--emit c: a folder)"
+    )
     c.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     c.add_argument("--ieee", action="store_true", help="compile for IEEE semantics")
     c.set_defaults(handler=cmd_compile)

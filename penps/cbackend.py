@@ -1,0 +1,974 @@
+"""The C back end: IR -> ``NAME.h``, ``NAME.c`` and ``NAME_main.c`` (C99).
+
+The generated code performs the floating-point operations of the reference interpreter
+(:mod:`penps.interp`) in the same order and calls the same C library functions, so a
+program built with ``cc -std=c99 -O2 -ffp-contract=off NAME.c NAME_main.c -lm`` prints
+the same trace as ``penps run FILE --csv -``, bit for bit. ``-ffp-contract=off`` forbids
+the compiler to fuse ``a * b + c`` into one fused multiply-add, which rounds once instead
+of twice and so gives a different double.
+
+The C API (``docs/embedding.md``): a parameter struct ``NAME_params`` (defaults in
+``NAME_default_params``), a state struct ``NAME_state`` holding the values, the initial
+values, the parameters, the splitmix64 generator, the step counter and the error record;
+``NAME_init``, ``NAME_step`` and, for a model with a ``host`` block, ``NAME_sample``.
+No heap, no global mutable state, no undefined behaviour on any input: every division,
+power and domain is checked before the operation (unless compiled for IEEE semantics,
+where IEC 60559 arithmetic is assumed), integer arithmetic is unsigned, and the one
+float-to-integer conversion (a random draw) is of a value known to be in range.
+
+Safety: nothing from a model reaches the C text except
+- names as struct fields when they pass :func:`c_names` (a C identifier, not a keyword,
+  not reserved, not a macro of the standard headers), otherwise mangled;
+- names and file names inside string literals, every byte outside a small safe set
+  written as an octal escape;
+- numbers as exact hexadecimal floating constants (integers as decimals);
+- comments reduced by :func:`c_comment` (no ``*/``, no trigraph, printable ASCII).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from . import __version__, ir
+from .interp import (
+    DIVISION_KIND,
+    DOMAIN_KIND,
+    NONFINITE_KIND,
+    SPLITMIX_GAMMA,
+    SPLITMIX_M1,
+    SPLITMIX_M2,
+)
+from .lower import expr_text
+
+# ---------------------------------------------------------------- names
+
+_C_IDENT = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,62}")
+
+#: C89 to C23 keywords (and the alternative spellings of C23's).
+C_KEYWORDS = frozenset(
+    """auto break case char const continue default do double else enum extern float for goto
+    if inline int long register restrict return short signed sizeof static struct switch
+    typedef union unsigned void volatile while alignas alignof bool constexpr false nullptr
+    static_assert thread_local true typeof typeof_unqual asm fortran""".split()
+)
+
+#: Macros (and macro-like names) of the standard headers the generated files and a host
+#: program are likely to include: <math.h>, <stdint.h>, <stdio.h>, <stdlib.h>, <stddef.h>,
+#: <errno.h>, <assert.h>, <float.h>, <limits.h>, <stdbool.h>, <complex.h>, <iso646.h>.
+C_RESERVED = frozenset(
+    """HUGE_VAL HUGE_VALF HUGE_VALL INFINITY NAN FP_INFINITE FP_NAN FP_NORMAL FP_SUBNORMAL
+    FP_ZERO FP_FAST_FMA FP_FAST_FMAF FP_FAST_FMAL FP_ILOGB0 FP_ILOGBNAN MATH_ERRNO
+    MATH_ERREXCEPT math_errhandling fpclassify isfinite isinf isnan isnormal signbit
+    isgreater isgreaterequal isless islessequal islessgreater isunordered
+    EOF NULL BUFSIZ FILENAME_MAX FOPEN_MAX L_tmpnam SEEK_CUR SEEK_END SEEK_SET TMP_MAX
+    stdin stdout stderr EXIT_SUCCESS EXIT_FAILURE RAND_MAX MB_CUR_MAX errno assert
+    offsetof CHAR_BIT SCHAR_MIN SCHAR_MAX UCHAR_MAX CHAR_MIN CHAR_MAX MB_LEN_MAX SHRT_MIN
+    SHRT_MAX USHRT_MAX INT_MIN INT_MAX UINT_MAX LONG_MIN LONG_MAX ULONG_MAX LLONG_MIN
+    LLONG_MAX ULLONG_MAX SIZE_MAX PTRDIFF_MIN PTRDIFF_MAX WCHAR_MIN WCHAR_MAX WINT_MIN
+    WINT_MAX SIG_ATOMIC_MIN SIG_ATOMIC_MAX complex imaginary I and and_eq bitand bitor
+    compl not not_eq or or_eq xor xor_eq main""".split()
+)
+#: Name patterns reserved for the standard headers' macros: E<digit|upper> (errno.h),
+#: DBL_/FLT_/LDBL_ (float.h), INT*/UINT* limits and constants (stdint.h), M_ constants,
+#: PRI/SCN (inttypes.h), FP_, SIG, LC_, __ and _<upper>.
+_RESERVED_PATTERN = re.compile(
+    r"E[0-9A-Z].*|(DBL|FLT|LDBL|FP|LC|M|SIG)_.*|SIG[A-Z].*|U?INT(MAX|PTR|_LEAST|_FAST)?[0-9]*_"
+    r"(MAX|MIN|C|WIDTH)|(PRI|SCN)[a-zX].*|_.*|.*__.*"
+)
+
+
+def _is_safe_name(name: str) -> bool:
+    return (
+        _C_IDENT.fullmatch(name) is not None
+        and name not in C_KEYWORDS
+        and name not in C_RESERVED
+        and _RESERVED_PATTERN.fullmatch(name) is None
+    )
+
+
+def c_names(names: Sequence[str], fallback: str) -> list[str]:
+    """The C field name of each model name, unique within ``names``.
+
+    A name that is a C identifier of up to 63 characters, not a keyword, not reserved
+    (leading ``_``, ``__`` anywhere) and not a macro of the standard headers is kept as
+    it is. Any other name becomes its letters, digits and single underscores (others
+    replaced by ``_``) with a trailing ``_`` (``int`` -> ``int_``); an empty or
+    non-alphabetic start gets ``FALLBACK<i>_``. A name whose result is already taken
+    gets ``_<i>`` appended (``i``: its index), repeated until it is unique. Kept names are
+    taken first, so a valid name is never renamed because of a mangled one.
+    """
+    out: list[str | None] = [None] * len(names)
+    used: set[str] = set()
+    for i, n in enumerate(names):
+        if _is_safe_name(n) and n not in used:
+            out[i] = n
+            used.add(n)
+    for i, n in enumerate(names):
+        if out[i] is not None:
+            continue
+        base = re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9_]", "_", n)).strip("_")[:50]
+        cand = base + "_"
+        if not base or not base[0].isalpha() or not _is_safe_name(cand):
+            cand = f"{fallback}{i}_{base}_" if base else f"{fallback}{i}_"
+        while cand in used:
+            cand += f"{i}_"
+        out[i] = cand
+        used.add(cand)
+    return [n for n in out if n is not None]
+
+
+def c_prefix(system_name: str) -> str:
+    """NAME: the prefix of the files, types and functions (the system's name, mangled
+    like a field name if it is not a safe C identifier)."""
+    return c_names([system_name], "system")[0].rstrip("_") or "system"
+
+
+_SAFE_STRING = re.compile(r"[A-Za-z0-9 _.,:;=+\-/()|<>\[\]{}#@!$%^&~`]")
+
+
+def c_string(text: str) -> str:
+    """``text`` as a C string literal (UTF-8; every byte outside a safe set, and ``?``,
+    as a three-digit octal escape, so neither quotes, backslashes nor trigraphs appear)."""
+    out = []
+    for ch in text:
+        if _SAFE_STRING.fullmatch(ch):
+            out.append(ch)
+        else:
+            out += [f"\\{b:03o}" for b in ch.encode("utf-8")]
+    return '"' + "".join(out) + '"'
+
+
+def c_comment(text: str, limit: int = 160) -> str:
+    """Text fit for the inside of a ``/* */`` comment: printable ASCII, no ``*/``, no
+    ``/*``, no ``??`` (trigraphs), no backslash."""
+    t = "".join(c if " " <= c <= "~" and c != "\\" else "?" for c in text)
+    t = t.replace("*/", "*_/").replace("/*", "/_*")
+    while "??" in t:
+        t = t.replace("??", "?_?")
+    return t if len(t) <= limit else t[: limit - 3] + "..."
+
+
+def c_double(v: float) -> str:
+    """A double as an exact C constant: an integer as ``2.0``, else hexadecimal."""
+    v = float(v)
+    if math.isnan(v):
+        return "((double)NAN)"
+    if math.isinf(v):
+        return "((double)INFINITY)" if v > 0 else "(-(double)INFINITY)"
+    if v == int(v) and abs(v) < 2.0**53 and not (v == 0.0 and math.copysign(1.0, v) < 0):
+        text = f"{int(v)}.0"
+    else:
+        text = v.hex()
+    return f"({text})" if text.startswith("-") else text
+
+
+# ---------------------------------------------------------------- functions: the C form
+
+_DEG = math.pi / 180.0
+_HALF_PI = math.pi / 2.0
+
+# One-argument functions that are a plain C expression of their argument (no domain).
+C_PLAIN: dict[str, Callable[[str], str]] = {
+    "sin": lambda a: f"sin({a})",
+    "cos": lambda a: f"cos({a})",
+    "tan": lambda a: f"tan({a})",
+    "atan": lambda a: f"atan({a})",
+    "sinh": lambda a: f"sinh({a})",
+    "cosh": lambda a: f"cosh({a})",
+    "tanh": lambda a: f"tanh({a})",
+    "exp": lambda a: f"exp({a})",
+    "abs": lambda a: f"fabs({a})",
+    "floor": lambda a: f"floor({a})",
+    "ceil": lambda a: f"ceil({a})",
+    "acot": lambda a: f"({c_double(_HALF_PI)} - atan({a}))",
+    "sind": lambda a: f"sin(({a}) * {c_double(_DEG)})",
+    "cosd": lambda a: f"cos(({a}) * {c_double(_DEG)})",
+    "tand": lambda a: f"tan(({a}) * {c_double(_DEG)})",
+    "atand": lambda a: f"(atan({a}) / {c_double(_DEG)})",
+    "acotd": lambda a: f"(({c_double(_HALF_PI)} - atan({a})) / {c_double(_DEG)})",
+}
+
+# Functions with a domain: (the condition on the argument temporary t that is an error,
+# the value given t); the same conditions as penps.functions.
+C_CHECKED: dict[str, tuple[str, Callable[[str], str]]] = {
+    "log": ("{t} <= 0.0", lambda t: f"log({t})"),
+    "log10": ("{t} <= 0.0", lambda t: f"log10({t})"),
+    "log2": ("{t} <= 0.0", lambda t: f"log2({t})"),
+    "sqrt": ("{t} < 0.0", lambda t: f"sqrt({t})"),
+    "asin": ("!({t} >= -1.0 && {t} <= 1.0)", lambda t: f"asin({t})"),
+    "acos": ("!({t} >= -1.0 && {t} <= 1.0)", lambda t: f"acos({t})"),
+    "asind": ("!({t} >= -1.0 && {t} <= 1.0)", lambda t: f"(asin({t}) / {c_double(_DEG)})"),
+    "acosd": ("!({t} >= -1.0 && {t} <= 1.0)", lambda t: f"(acos({t}) / {c_double(_DEG)})"),
+}
+
+_COMPARE = ("<", "<=", ">", ">=", "==", "!=")
+
+
+class _Expr:
+    """Straight-line C for one expression: temporaries and checks, in the interpreter's
+    evaluation order (operands left to right, then the operation's own check), each
+    check an early exit through ``fail`` (a format string taking ``{kind}``)."""
+
+    def __init__(self, gen: _Gen, indent: int, fail: str, slot: Callable[[int], str]):
+        self.gen = gen
+        self.indent = indent
+        self.fail = fail
+        self.slot = slot
+        self.lines: list[str] = []
+
+    def add(self, line: str) -> None:
+        self.lines.append("    " * self.indent + line)
+
+    def temp(self, value: str) -> str:
+        name = self.gen.fresh()
+        self.add(f"const double {name} = {value};")
+        return name
+
+    def check(self, condition: str, kind: int) -> None:
+        if self.gen.checked:
+            self.add(f"if ({condition}) {self.fail.replace('{kind}', str(kind))};")
+
+    def expr(self, e: ir.IExpr) -> str:
+        if isinstance(e, ir.Const):
+            return c_double(e.value)
+        if isinstance(e, ir.Ref):
+            return self.slot(e.slot)
+        if isinstance(e, ir.ParamRef):
+            return f"p->{self.gen.param_fields[e.index]}"
+        if isinstance(e, ir.Neg):
+            return f"(-{self.expr(e.operand)})"
+        if isinstance(e, ir.Bin):
+            return self._binary(e)
+        if isinstance(e, ir.Fn):
+            return self._call(e)
+        raise TypeError(f"not an IR expression: {e!r}")
+
+    def _binary(self, e: ir.Bin) -> str:
+        a = self.expr(e.left)
+        b = self.expr(e.right)
+        op = e.op
+        if op in ("+", "-", "*"):
+            return f"({a} {op} {b})"
+        if op in _COMPARE:
+            return f"({a} {op} {b} ? 1.0 : 0.0)"
+        if op == "/":
+            ta, tb = self.temp(a), self.temp(b)
+            self.check(f"{tb} == 0.0", DIVISION_KIND)
+            return f"({ta} / {tb})"
+        if op == "^":
+            ta, tb = self.temp(a), self.temp(b)
+            self.check(f"{ta} == 0.0 && {tb} < 0.0", DIVISION_KIND)
+            self.check(f"{ta} < 0.0 && {tb} != floor({tb})", DOMAIN_KIND)
+            return f"pow({ta}, {tb})"
+        raise ValueError(f"unknown operator {op!r}")
+
+    def _call(self, e: ir.Fn) -> str:
+        name = e.func
+        args = [self.expr(a) for a in e.args]
+        if name in ("min", "max"):
+            if len(args) < 2:
+                raise ValueError(f"{name} needs two or more arguments")
+            # a left fold keeping the first of equals, as penps.functions
+            cmp = "<" if name == "min" else ">"
+            acc = self.temp(args[0])
+            for a in args[1:]:
+                v = self.temp(a)
+                acc = self.temp(f"{v} {cmp} {acc} ? {v} : {acc}")
+            return acc
+        if name in ("atan2", "atan2d"):
+            if len(args) != 2:
+                raise ValueError(f"{name} takes 2 arguments, got {len(args)}")
+            v = f"atan2({args[0]}, {args[1]})"
+            return v if name == "atan2" else f"({v} / {c_double(_DEG)})"
+        if len(args) != 1:
+            raise ValueError(f"{name} takes 1 argument, got {len(args)}")
+        if name == "sgn":
+            t = self.temp(args[0])
+            return f"({t} > 0.0 ? 1.0 : ({t} < 0.0 ? -1.0 : 0.0))"
+        if name in C_PLAIN:
+            return C_PLAIN[name](args[0])
+        if name in ("cot", "cotd"):
+            arg = args[0] if name == "cot" else f"({args[0]}) * {c_double(_DEG)}"
+            t = self.temp(f"tan({arg})")
+            self.check(f"{t} == 0.0", DOMAIN_KIND)
+            return f"(1.0 / {t})"
+        if name in C_CHECKED:
+            cond, value = C_CHECKED[name]
+            t = self.temp(args[0])
+            self.check(cond.format(t=t), DOMAIN_KIND)
+            return value(t)
+        raise ValueError(f"unknown function {name!r}")
+
+
+class _Gen:
+    def __init__(self, system: ir.IRSystem, checked: bool):
+        self.system = system
+        self.checked = checked
+        self.name = c_prefix(system.name)
+        self.slot_fields = c_names([s.name for s in system.slots], "v")
+        self.param_fields = c_names([p.name for p in system.params], "p")
+        self.counter = 0
+
+    def fresh(self) -> str:
+        self.counter += 1
+        return f"t{self.counter}"
+
+    def value(
+        self, e: ir.IExpr, indent: int, target: str, fail: str, slot: Callable[[int], str]
+    ) -> list[str]:
+        """Lines setting ``target`` (declared by the caller) to ``e``, checks included; the
+        finiteness of the value is the last check, as in the interpreter."""
+        b = _Expr(self, indent, fail, slot)
+        text = b.expr(e)
+        b.add(f"{target} = {text};")
+        b.check(f"!isfinite({target})", NONFINITE_KIND)
+        return b.lines
+
+
+# ---------------------------------------------------------------- the files
+
+
+@dataclass(frozen=True)
+class CFiles:
+    """The three generated files: name -> text."""
+
+    name: str
+    header: str
+    source: str
+    main: str
+
+    def files(self) -> dict[str, str]:
+        return {
+            f"{self.name}.h": self.header,
+            f"{self.name}.c": self.source,
+            f"{self.name}_main.c": self.main,
+        }
+
+
+def generate(system: ir.IRSystem, ieee: bool = False) -> CFiles:
+    """The C files of a system (deterministic for a given IR and mode)."""
+    gen = _Gen(system, checked=not ieee)
+    return CFiles(gen.name, _header(gen, ieee), _source(gen), _main(gen))
+
+
+def write(files: CFiles, folder: str, force: bool = False) -> list[str]:
+    """Write the files into ``folder`` (created if missing), each atomically; an existing
+    file is only replaced with ``force`` (FileExistsError names it, before anything is
+    written). Returns the paths written."""
+    os.makedirs(folder, exist_ok=True)
+    paths = {os.path.join(folder, n): t for n, t in files.files().items()}
+    if not force:
+        for path in paths:
+            if os.path.lexists(path):
+                raise FileExistsError(f"{path}: exists; not overwriting it (use --force)")
+    for path, text in paths.items():
+        fd, tmp = tempfile.mkstemp(prefix=".penps-", suffix=".tmp", dir=folder)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
+                f.write(text)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+    return list(paths)
+
+
+def _banner(gen: _Gen, what: str) -> list[str]:
+    s = gen.system
+    return [
+        f"/* {c_comment(what)}",
+        f" * Generated by penps {__version__} from {c_comment(s.file, 100)}; do not edit.",
+        f" * source sha256: {s.source_hash}",
+        f" * system: {c_comment(s.name, 80)}",
+        " */",
+    ]
+
+
+def _header(gen: _Gen, ieee: bool) -> str:
+    s = gen.system
+    n = gen.name
+    host = s.host
+    out = _banner(gen, f"{n}.h: the C API of the compiled ENPS system (docs/embedding.md).")
+    guard = f"PENPS_{n.upper()}_H"
+    out += [f"#ifndef {guard}", f"#define {guard}", "", "#include <stdint.h>", ""]
+    arith = "IEEE (inf/nan propagate)" if ieee else "checked (runtime errors)"
+    out.append(f"/* arithmetic: {arith} */")
+    out.append(f"#define {n}_N_SLOTS {len(s.slots)}")
+    out.append(f"#define {n}_N_PARAMS {len(s.params)}")
+    out.append(f"#define {n}_N_PROGRAMS {len(s.programs)}")
+    if host is not None:
+        out.append(f"#define {n}_N_INPUTS {len(host.inputs)}")
+        out.append(f"#define {n}_N_OUTPUTS {len(host.outputs)}")
+        out.append(f"#define {n}_MAX_STEPS {host.max_steps}")
+    out += [
+        "",
+        "/* error kinds: the return value of init and step, minus that of sample */",
+        f"#define {n}_OK 0",
+        f"#define {n}_DIVISION {DIVISION_KIND}  /* division by zero, 0 to a negative power */",
+        f"#define {n}_DOMAIN {DOMAIN_KIND}  /* a value outside a function's domain */",
+        f"#define {n}_NONFINITE {NONFINITE_KIND}  /* a production value is inf or nan */",
+        "/* where: a program index (0-based, membrane pre-order then source order), or */",
+        f"#define {n}_AT_HALT (-1)  /* the halting condition */",
+        f"#define {n}_AT_INIT (-2)  /* an initial value (error.slot tells which) */",
+        "",
+        "typedef struct {",
+        "    int kind;        /* 0: no error */",
+        "    int where;       /* program index, or _AT_HALT, _AT_INIT */",
+        "    int slot;        /* for _AT_INIT: the slot; else -1 */",
+        "    int line, col;   /* the source position (0 if none) */",
+        "    uint64_t step;   /* the step that failed (1-based since init; 0: at init) */",
+        f"}} {n}_error;",
+        "",
+        "/* parameters; the defaults are in " + f"{n}_default_params */",
+        "typedef struct {",
+    ]
+    for p, f in zip(s.params, gen.param_fields, strict=True):
+        out.append(f"    double {f};  /* {c_comment(p.name, 60)} = {c_comment(repr(p.default))} */")
+    if not s.params:
+        out.append("    double unused_;  /* the model has no parameters */")
+    out += [f"}} {n}_params;", ""]
+    out.append("/* one double per variable and enzyme, in slot order */")
+    out.append("typedef struct {")
+    for sl, f in zip(s.slots, gen.slot_fields, strict=True):
+        mem = s.membranes[sl.membrane].name
+        out.append(
+            f"    double {f};  /* {sl.kind} {c_comment(sl.name, 60)} of {c_comment(mem, 60)} */"
+        )
+    if not s.slots:
+        out.append("    double unused_;  /* the model has no variables */")
+    out += [
+        f"}} {n}_values;",
+        "",
+        "typedef struct {",
+        f"    {n}_values x;      /* the current values */",
+        f"    {n}_values x0;     /* the initial values (what restore writes back) */",
+        f"    {n}_params p;      /* the parameters the programs read */",
+        "    uint64_t rng;        /* splitmix64 state of the random membranes */",
+        "    uint64_t steps;      /* steps run since init */",
+        "    uint64_t last_steps; /* steps run by the last sample */",
+        "    int halted;          /* 1 if the last sample stopped on its halting condition */",
+        f"    {n}_error error;   /* the first runtime error since init */",
+        f"}} {n}_state;",
+        "",
+        f"extern const {n}_params {n}_default_params;",
+        "",
+        "/* Initial values from the parameters (NULL: the defaults), counters cleared, the",
+        " * generator seeded; 0, or an error kind (then s->error says where). */",
+        f"int {n}_init({n}_state *s, const {n}_params *params, uint64_t seed);",
+        "/* New parameter values: the initial values are recomputed, the state is kept. */",
+        f"int {n}_set_params({n}_state *s, const {n}_params *params);",
+        "/* Run n steps; 0, or an error kind: the state is then as at the start of the",
+        " * failing step and s->error says which program failed, where and at which step. */",
+        f"int {n}_step({n}_state *s, uint64_t n);",
+    ]
+    if host is not None:
+        ins = ", ".join(s.slots[i].name for i in host.inputs) or "none"
+        outs = ", ".join(s.slots[i].name for i in host.outputs) or "none"
+        cond = "" if host.until is None else f" until {expr_text(host.until, s)}"
+        out += [
+            "/* One host sample: restore, write the inputs, run "
+            + c_comment(f"{host.max_steps} steps" if host.until is None else "the steps" + cond)
+            + f" (at most {host.max_steps}), read the outputs.",
+            f" * inputs[{n}_N_INPUTS]: {c_comment(ins)}",
+            f" * outputs[{n}_N_OUTPUTS]: {c_comment(outs)}",
+            " * Returns the number of steps run, or minus an error kind (outputs untouched). */",
+            f"int {n}_sample({n}_state *s, const double *inputs, double *outputs);",
+        ]
+    out += [
+        '/* The text of an error kind, and the label of a program ("m1 program 2"). */',
+        f"const char *{n}_error_text(int kind);",
+        f"const char *{n}_where_text(int where);",
+        "",
+        f"#endif /* {guard} */",
+        "",
+    ]
+    return "\n".join(out)
+
+
+def _source(gen: _Gen) -> str:
+    s = gen.system
+    n = gen.name
+    out = _banner(gen, f"{n}.c: the compiled ENPS system.")
+    out += [
+        "",
+        f'#include "{n}.h"',
+        "",
+        "#include <math.h>",
+        "",
+        f"const {n}_params {n}_default_params = {{",
+    ]
+    for p, f in zip(s.params, gen.param_fields, strict=True):
+        out.append(f"    {c_double(p.default)},  /* {f} */")
+    if not s.params:
+        out.append("    0.0")
+    out += ["};", ""]
+    out += [
+        f"static int {n}_fail({n}_state *s, int kind, int where, int line, int col, uint64_t step)",
+        "{",
+        "    if (s->error.kind == 0) {",
+        "        s->error.kind = kind;",
+        "        s->error.where = where;",
+        "        s->error.slot = -1;",
+        "        s->error.line = line;",
+        "        s->error.col = col;",
+        "        s->error.step = step;",
+        "    }",
+        "    return kind;",
+        "}",
+        "",
+    ]
+    out += _init(gen)
+    out += _step(gen)
+    if s.host is not None:
+        out += _sample(gen)
+    out += _texts(gen)
+    return "\n".join(out)
+
+
+def _init(gen: _Gen) -> list[str]:
+    s = gen.system
+    n = gen.name
+    out = [
+        f"static int {n}_initial_values({n}_values *x0, const {n}_params *p, {n}_error *e)",
+        "{",
+    ]
+    if not s.slots:
+        out += ["    (void)x0;"]
+    out += ["    (void)p;", "    (void)e;"]
+    for i, (sl, e) in enumerate(zip(s.slots, s.init, strict=True)):
+        f = gen.slot_fields[i]
+        line, col = sl.span.line, sl.span.col
+        fail = (
+            f"{{ e->kind = {{kind}}; e->where = {n}_AT_INIT; e->slot = {i}; "
+            f"e->line = {line}; e->col = {col}; e->step = 0; return {{kind}}; }}"
+        )
+        out.append("    {")
+        out.append(f"        double v;  /* {c_comment(sl.name, 60)} */")
+        out += gen.value(e, 2, "v", fail, lambda _: "0.0")
+        out.append(f"        x0->{f} = v;")
+        out.append("    }")
+    out += ["    return 0;", "}", ""]
+    out += [
+        f"int {n}_set_params({n}_state *s, const {n}_params *params)",
+        "{",
+        f"    {n}_values x0;",
+        f"    {n}_error e = {{0, 0, -1, 0, 0, 0}};",
+        f"    int r = {n}_initial_values(&x0, params, &e);",
+        "    if (r != 0) {",
+        "        if (s->error.kind == 0)",
+        "            s->error = e;",
+        "        return r;",
+        "    }",
+        "    s->p = *params;",
+        "    s->x0 = x0;",
+        "    return 0;",
+        "}",
+        "",
+        f"int {n}_init({n}_state *s, const {n}_params *params, uint64_t seed)",
+        "{",
+        f"    {n}_error none = {{0, 0, -1, 0, 0, 0}};",
+        "    int r;",
+        "    s->error = none;",
+        "    s->rng = seed;",
+        "    s->steps = 0;",
+        "    s->last_steps = 0;",
+        "    s->halted = 0;",
+        f"    r = {n}_set_params(s, params ? params : &{n}_default_params);",
+        "    if (r != 0)",
+        "        return r;",
+        "    s->x = s->x0;",
+        "    return 0;",
+        "}",
+        "",
+    ]
+    return out
+
+
+def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int, str], str]:
+    """A membrane's choice of programs on start-of-step values: the C lines, each
+    program's activity flag (a C expression) and the generator state after the choice.
+
+    ENZYMATIC and PARALLEL membranes take every program; a RANDOM membrane draws one
+    (one splitmix64 draw, index = floor(u * k)); a gated program is then active only if
+    its enzyme > min(what its F reads), first of equals (or F reads none)."""
+    s = gen.system
+    lines: list[str] = []
+    flags: dict[int, str] = {}
+    chosen: dict[int, str] = {}
+    if m.mode == ir.RANDOM:
+        k = len(m.programs)
+        q, z, r = f"q{m.index}", f"z{m.index}", f"r{m.index}"
+        lines += [
+            f"    /* membrane {c_comment(m.name, 60)}: random, one of {k} (splitmix64) */",
+            f"    const uint64_t {q} = {rng} + UINT64_C({SPLITMIX_GAMMA:#x});",
+            f"    uint64_t {z} = {q};",
+            f"    {z} = ({z} ^ ({z} >> 30)) * UINT64_C({SPLITMIX_M1:#x});",
+            f"    {z} = ({z} ^ ({z} >> 27)) * UINT64_C({SPLITMIX_M2:#x});",
+            f"    {z} = {z} ^ ({z} >> 31);",
+            # u * k < k: the conversion is in range (see penps.interp.draw_index)
+            f"    const uint64_t {r} = (uint64_t)((double)({z} >> 11) * 0x1p-53 * {float(k)!r});",
+        ]
+        rng = q
+        for j, pi in enumerate(m.programs):
+            chosen[pi] = f"({r} == {j})"
+    else:
+        lines.append(f"    /* membrane {c_comment(m.name, 60)}: {m.mode} */")
+    for pi in m.programs:
+        p = s.programs[pi]
+        terms = [chosen[pi]] if pi in chosen else []
+        if p.enzyme is not None and p.reads:
+            low = f"s{p.reads[0]}"
+            if len(p.reads) > 1:
+                lines.append(f"    double low{pi} = s{p.reads[0]};")
+                for rd in p.reads[1:]:
+                    lines.append(f"    if (s{rd} < low{pi}) low{pi} = s{rd};")
+                low = f"low{pi}"
+            terms.append(f"(s{p.enzyme} > {low})")
+        flags[pi] = " && ".join(terms) if terms else "1"
+    return lines, flags, rng
+
+
+def _step(gen: _Gen) -> list[str]:
+    """``NAME_step``: one static function per step (start-of-step values in locals, the
+    choice, the production of every active program with its checks, then consume and
+    distribute into new locals, stored only when the whole step succeeded)."""
+    s = gen.system
+    n = gen.name
+    x = gen.slot_fields
+    progs = s.programs
+    body: list[str] = []
+    for i in range(len(s.slots)):
+        body.append(f"    const double s{i} = s->x.{x[i]};")
+    body.append(f"    const {n}_params *p = &s->p;")
+    body.append("    (void)p;")
+    rng = "s->rng"
+    flags: dict[int, str] = {}
+    for m in s.membranes:
+        if not m.programs:
+            continue
+        lines, f, rng = _choose(gen, m, rng)
+        body += lines
+        flags.update(f)
+    for pi in flags:
+        body.append(f"    const int a{pi} = {flags[pi]};")
+    for p in progs:
+        where = f"{p.label} at {p.span}"
+        gate = " ->" if p.enzyme is None else f" [{s.slots[p.enzyme].name} ->]"
+        rep = " + ".join(f"{w!r}|{s.slots[t].name}" for t, w in p.repartition)
+        fail = f"return {n}_fail(s, {{kind}}, {p.index}, {p.span.line}, {p.span.col}, s->steps + 1)"
+        body.append(f"    /* {c_comment(where, 100)}")
+        body.append(f"     *   {c_comment(expr_text(p.production, s) + gate + ' ' + rep)} */")
+        body.append(f"    double f{p.index} = 0.0;")
+        body.append(f"    if (a{p.index}) {{")
+        body += gen.value(p.production, 2, f"f{p.index}", fail, lambda i: f"s{i}")
+        body.append("    }")
+    # consume, then distribute in program order, source order
+    readers: dict[int, list[int]] = {}
+    for p in progs:
+        for r in p.reads:
+            readers.setdefault(r, []).append(p.index)
+    for i in range(len(s.slots)):
+        who = readers.get(i)
+        if who:
+            cond = " || ".join(f"a{pi}" for pi in who)
+            body.append(f"    double n{i} = ({cond}) ? 0.0 : s{i};")
+        else:
+            body.append(f"    double n{i} = s{i};")
+    for p in progs:
+        if not p.repartition:
+            continue
+        body.append(f"    if (a{p.index}) {{")
+        for t, w in p.repartition:
+            share = f"f{p.index}" if w == 1.0 else f"{c_double(w)} * f{p.index}"
+            body.append(f"        n{t} += {share};")
+        body.append("    }")
+    for i in range(len(s.slots)):
+        body.append(f"    s->x.{x[i]} = n{i};")
+    if rng != "s->rng":
+        body.append(f"    s->rng = {rng};")
+    body.append("    s->steps += 1;")
+    body.append("    return 0;")
+    out = [f"static int {n}_step1({n}_state *s)", "{", *body, "}", ""]
+    out += [
+        f"int {n}_step({n}_state *s, uint64_t n)",
+        "{",
+        "    uint64_t k;",
+        "    for (k = 0; k < n; k++) {",
+        f"        const int r = {n}_step1(s);",
+        "        if (r != 0)",
+        "            return r;",
+        "    }",
+        "    return 0;",
+        "}",
+        "",
+    ]
+    return out
+
+
+def _sample(gen: _Gen) -> list[str]:
+    s = gen.system
+    n = gen.name
+    x = gen.slot_fields
+    host = s.host
+    assert host is not None
+    out = [f"int {n}_sample({n}_state *s, const double *inputs, double *outputs)", "{"]
+    out += ["    const uint64_t s0 = s->steps;", "    int r;"]
+    if not host.inputs:
+        out.append("    (void)inputs;")
+    if not host.outputs:
+        out.append("    (void)outputs;")
+    out += ["    s->last_steps = 0;", "    s->halted = 0;"]
+    for i in host.restore:
+        out.append(f"    s->x.{x[i]} = s->x0.{x[i]};  /* restore */")
+    for j, i in enumerate(host.inputs):
+        out.append(f"    s->x.{x[i]} = inputs[{j}];")
+    if host.until is None:
+        out += [
+            f"    r = {n}_step(s, {host.max_steps});",
+            "    s->last_steps = s->steps - s0;",
+            "    if (r != 0)",
+            "        return -r;",
+        ]
+    else:
+        fail = (
+            f"{{ s->last_steps = s->steps - s0; "
+            f"return -{n}_fail(s, {{kind}}, {n}_AT_HALT, 0, 0, s->steps); }}"
+        )
+        out += [
+            f"    while (s->steps - s0 < {host.max_steps}) {{",
+            "        double h;",
+            f"        r = {n}_step1(s);",
+            "        s->last_steps = s->steps - s0;",
+            "        if (r != 0)",
+            "            return -r;",
+            "        {",
+            f"            const {n}_params *p = &s->p;",
+            "            (void)p;",
+        ]
+        out += [f"            /* halting condition: {c_comment(expr_text(host.until, s), 100)} */"]
+        out += gen.value(host.until, 3, "h", fail, lambda i: f"s->x.{x[i]}")
+        out += [
+            "            if (h != 0.0) {",
+            "                s->halted = 1;",
+            "                break;",
+            "            }",
+            "        }",
+            "    }",
+        ]
+    for j, i in enumerate(host.outputs):
+        out.append(f"    outputs[{j}] = s->x.{x[i]};")
+    out += ["    return (int)s->last_steps;", "}", ""]
+    return out
+
+
+def _texts(gen: _Gen) -> list[str]:
+    n = gen.name
+    out = [
+        f"const char *{n}_error_text(int kind)",
+        "{",
+        "    switch (kind) {",
+        '    case 0: return "no error";',
+        f'    case {DIVISION_KIND}: return "division by zero";',
+        f'    case {DOMAIN_KIND}: return "domain error";',
+        f'    case {NONFINITE_KIND}: return "non-finite value";',
+        '    default: return "unknown error";',
+        "    }",
+        "}",
+        "",
+        f"const char *{n}_where_text(int where)",
+        "{",
+        "    switch (where) {",
+        f'    case {n}_AT_HALT: return "the halting condition";',
+        f'    case {n}_AT_INIT: return "an initial value";',
+    ]
+    for p in gen.system.programs:
+        out.append(f"    case {p.index}: return {c_string(p.label)};")
+    out += ['    default: return "nowhere";', "    }", "}", ""]
+    return out
+
+
+def _main(gen: _Gen) -> str:
+    """The driver: ``./prog STEPS [SEED]`` prints the trace as ``penps run --csv -``."""
+    s = gen.system
+    n = gen.name
+    x = gen.slot_fields
+    header = ",".join(["step", *(sl.name for sl in s.slots)])
+    out = _banner(gen, f"{n}_main.c: ./prog STEPS [SEED] prints the trace as penps run --csv -.")
+    out += [
+        "",
+        f'#include "{n}.h"',
+        "",
+        "#include <math.h>",
+        "#include <stdio.h>",
+        "#include <stdlib.h>",
+        "#include <string.h>",
+        "",
+        "/* Python's repr of a double: the shortest digits that read back as the same",
+        " * double (of the two p-digit decimals around v, the nearer that does), in fixed",
+        " * notation for 1e-4 <= |v| < 1e16 and as d.ddde+XX otherwise. */",
+        "static int penps_digits(double v, int prec, int bump, char *digits, int *decpt)",
+        "{",
+        "    char buf[40];",
+        "    char *e;",
+        "    int i, nd = 0;",
+        '    snprintf(buf, sizeof buf, "%.*e", prec - 1, v);',
+        "    for (i = 0; buf[i] != 'e'; i++)",
+        "        if (buf[i] >= '0' && buf[i] <= '9')",
+        "            digits[nd++] = buf[i];",
+        "    *decpt = (int)strtol(buf + i + 1, &e, 10) + 1;",
+        "    if (bump != 0) {  /* the next p-digit decimal up (+1) or down (-1) */",
+        "        for (i = nd - 1; i >= 0; i--) {",
+        "            if (bump > 0 && digits[i] == '9') { digits[i] = '0'; continue; }",
+        "            if (bump < 0 && digits[i] == '0') { digits[i] = '9'; continue; }",
+        "            digits[i] = (char)(digits[i] + bump);",
+        "            break;",
+        "        }",
+        "        if (i < 0) {  /* 99..9 + 1 = 100..0 */",
+        "            digits[0] = '1';",
+        "            for (i = 1; i < nd; i++) digits[i] = '0';",
+        "            *decpt += 1;",
+        "        } else if (digits[0] == '0') {  /* 10..0 - 1 = 9.9..9 times 10^(E-1) */",
+        "            for (i = 0; i < nd; i++) digits[i] = '9';",
+        "            *decpt -= 1;",
+        "        }",
+        "    }",
+        "    digits[nd] = 0;",
+        "    return nd;",
+        "}",
+        "",
+        "static double penps_value(const char *digits, int decpt)",
+        "{",
+        "    char buf[48];",
+        '    snprintf(buf, sizeof buf, "0.%se%d", digits, decpt);',
+        "    return strtod(buf, NULL);",
+        "}",
+        "",
+        "static void penps_repr(double v, char *out)",
+        "{",
+        "    char d[24], best[24];",
+        "    int prec, decpt = 0, nd, bd = 0, i, k = 0;",
+        '    if (isnan(v)) { strcpy(out, "nan"); return; }',
+        '    if (isinf(v)) { strcpy(out, v > 0 ? "inf" : "-inf"); return; }',
+        "    if (signbit(v)) { out[k++] = '-'; v = -v; }",
+        '    if (v == 0.0) { strcpy(out + k, "0.0"); return; }',
+        "    best[0] = 0;",
+        "    for (prec = 1; prec <= 17 && best[0] == 0; prec++) {",
+        "        nd = penps_digits(v, prec, 0, d, &decpt);",
+        "        if (penps_value(d, decpt) == v) {",
+        "            strcpy(best, d); bd = decpt;",
+        "        } else {",
+        "            int dp2;",
+        "            const int bump = penps_value(d, decpt) < v ? 1 : -1;",
+        "            char d2[24];",
+        "            if (penps_digits(v, prec, bump, d2, &dp2) > 0 && penps_value(d2, dp2) == v) {",
+        "                strcpy(best, d2); bd = dp2;",
+        "            }",
+        "        }",
+        "    }",
+        "    nd = (int)strlen(best);",
+        "    while (nd > 1 && best[nd - 1] == '0') best[--nd] = 0;",
+        "    if (bd <= -4 || bd > 16) {",
+        "        const int x = bd - 1;",
+        "        out[k++] = best[0];",
+        "        if (nd > 1) {",
+        "            out[k++] = '.';",
+        "            for (i = 1; i < nd; i++) out[k++] = best[i];",
+        "        }",
+        "        sprintf(out + k, \"e%c%02d\", x < 0 ? '-' : '+', x < 0 ? -x : x);",
+        "    } else if (bd <= 0) {",
+        "        out[k++] = '0';",
+        "        out[k++] = '.';",
+        "        for (i = 0; i < -bd; i++) out[k++] = '0';",
+        "        for (i = 0; i < nd; i++) out[k++] = best[i];",
+        "        out[k] = 0;",
+        "    } else if (bd >= nd) {",
+        "        for (i = 0; i < nd; i++) out[k++] = best[i];",
+        "        for (i = nd; i < bd; i++) out[k++] = '0';",
+        "        out[k++] = '.';",
+        "        out[k++] = '0';",
+        "        out[k] = 0;",
+        "    } else {",
+        "        for (i = 0; i < nd; i++) {",
+        "            if (i == bd) out[k++] = '.';",
+        "            out[k++] = best[i];",
+        "        }",
+        "        out[k] = 0;",
+        "    }",
+        "}",
+        "",
+        "/* A decimal integer, optionally negative, modulo 2^64 (a Python int & (2^64 - 1)). */",
+        "static int penps_parse(const char *t, int allow_minus, uint64_t *out)",
+        "{",
+        "    uint64_t v = 0;",
+        "    int neg = 0, any = 0;",
+        "    if (allow_minus && *t == '-') { neg = 1; t++; }",
+        "    else if (*t == '+') t++;",
+        "    for (; *t; t++) {",
+        "        if (*t < '0' || *t > '9') return 0;",
+        "        if (!allow_minus && v > (UINT64_MAX - 9) / 10) return 0;",
+        "        v = v * 10u + (uint64_t)(*t - '0');",
+        "        any = 1;",
+        "    }",
+        "    *out = neg ? (uint64_t)0 - v : v;",
+        "    return any;",
+        "}",
+        "",
+        f"static void penps_row(uint64_t k, const {n}_state *s)",
+        "{",
+        "    char buf[40];",
+        '    printf("%llu", (unsigned long long)k);',
+    ]
+    for i in range(len(s.slots)):
+        out.append(f'    penps_repr(s->x.{x[i]}, buf); printf(",%s", buf);')
+    out += [
+        "    putchar('\\n');",
+        "}",
+        "",
+        f"static void penps_report(const {n}_state *s)",
+        "{",
+        f"    const {n}_error *e = &s->error;",
+        "    if (e->line > 0)",
+        f'        fprintf(stderr, "%s:%d:%d: ", {c_string(s.file)}, e->line, e->col);',
+        f'    fprintf(stderr, "runtime error: %s in %s", {n}_error_text(e->kind),',
+        f"            {n}_where_text(e->where));",
+        "    if (e->step > 0)",
+        '        fprintf(stderr, " at step %llu\\n", (unsigned long long)e->step);',
+        "    else",
+        '        fprintf(stderr, " at init\\n");',
+        "}",
+        "",
+        "int main(int argc, char **argv)",
+        "{",
+        f"    {n}_state s;",
+        "    uint64_t steps, seed = 0, k;",
+        "    if (argc < 2 || argc > 3 || !penps_parse(argv[1], 0, &steps)",
+        "        || (argc == 3 && !penps_parse(argv[2], 1, &seed))) {",
+        '        fprintf(stderr, "usage: %s STEPS [SEED]  (STEPS >= 0, SEED an integer)\\n",',
+        '                argc > 0 ? argv[0] : "prog");',
+        "        return 2;",
+        "    }",
+        f"    if ({n}_init(&s, NULL, seed) != 0) {{",
+        "        penps_report(&s);",
+        "        return 1;",
+        "    }",
+        f"    puts({c_string(header)});",
+        "    penps_row(0, &s);",
+        "    for (k = 1; k <= steps; k++) {",
+        f"        if ({n}_step(&s, 1) != 0) {{",
+        "            fflush(stdout);",
+        "            penps_report(&s);",
+        "            return 1;",
+        "        }",
+        "        penps_row(k, &s);",
+        "    }",
+        "    return 0;",
+        "}",
+        "",
+    ]
+    return "\n".join(out)

@@ -1,0 +1,454 @@
+"""The C back end against the reference interpreter.
+
+Each test builds the generated files with the system C compiler exactly as the docs say
+(``cc -std=c99 -O2 -ffp-contract=off NAME.c NAME_main.c -lm``) and compares what the
+program prints with what ``penps run --csv -`` prints: byte for byte, so every value is
+the same double. Without ``cc`` the tests are skipped, unless ``PENPS_REQUIRE_CC=1``
+(CI), where a missing compiler is a failure.
+"""
+
+from __future__ import annotations
+
+import glob
+import io
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from astbuild import enz, membrane, prog, sp, system, var
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_engines import host_models, models
+
+import penps
+from penps import ast, cbackend, cli, ir
+from penps.diagnostics import CompileError
+from penps.interp import PenpsRuntimeError
+from penps.lower import lower
+from penps.runtime import System
+
+ROOT = Path(__file__).resolve().parent.parent
+CC = shutil.which("cc") or shutil.which("gcc")
+CFLAGS = ["-std=c99", "-O2", "-ffp-contract=off"]
+WARN = ["-Wall", "-Wextra", "-pedantic", "-Werror"]
+
+if CC is None and os.environ.get("PENPS_REQUIRE_CC") != "1":
+    pytest.skip("no C compiler (cc) on this machine", allow_module_level=True)
+
+MODEL_FILES = sorted(
+    glob.glob(str(ROOT / "models" / "**" / "*.penps"), recursive=True)
+    + glob.glob(str(ROOT / "models" / "**" / "*.pep"), recursive=True)
+)
+PEP_FILES = sorted(glob.glob(str(ROOT / "tests" / "fixtures" / "**" / "*.pep"), recursive=True))
+
+
+def build(irs: ir.IRSystem, folder: Path, ieee: bool = False, warn: bool = False) -> Path:
+    """Generate, write and compile the driver; the program's path."""
+    assert CC is not None, "PENPS_REQUIRE_CC=1 but no C compiler found"
+    files = cbackend.generate(irs, ieee=ieee)
+    cbackend.write(files, str(folder), force=True)
+    exe = folder / "prog"
+    cmd = [CC, *CFLAGS, *(WARN if warn else [])]
+    cmd += [str(folder / f"{files.name}.c"), str(folder / f"{files.name}_main.c")]
+    cmd += ["-lm", "-o", str(exe)]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    assert done.returncode == 0 and not done.stderr, done.stderr
+    return exe
+
+
+def run_c(exe: Path, steps: int, seed: int | None = None) -> tuple[int, str, str]:
+    args = [str(exe), str(steps)] + ([] if seed is None else [str(seed)])
+    done = subprocess.run(args, capture_output=True, text=True, timeout=60)
+    return done.returncode, done.stdout, done.stderr
+
+
+def interp_run(
+    irs: ir.IRSystem, steps: int, seed: int, ieee: bool = False
+) -> tuple[str, PenpsRuntimeError | None]:
+    """What ``penps run --steps STEPS --seed SEED --csv - --engine interp`` prints."""
+    s = System(irs, "interp", seed=seed, ieee=ieee)
+    rows = [s.state.copy()]
+    failure = None
+    try:
+        for _ in range(steps):
+            s.step(1)
+            rows.append(s.state.copy())
+    except PenpsRuntimeError as e:
+        failure = e
+    out = io.StringIO()
+    cli._csv(s.names, np.array(rows), out)
+    return out.getvalue(), failure
+
+
+_REPORT = re.compile(r"(?:(.*):(\d+):(\d+): )?runtime error: (.+?) in (.+) at step (\d+)$")
+
+
+def assert_same_trace(irs: ir.IRSystem, exe: Path, steps: int, seed: int, ieee: bool = False):
+    code, out, err = run_c(exe, steps, seed)
+    want, failure = interp_run(irs, steps, seed, ieee)
+    assert out == want
+    if failure is None:
+        assert (code, err) == (0, "")
+        return
+    assert code == 1
+    m = _REPORT.fullmatch(err.strip())
+    assert m, err
+    _, line, col, kind, where, step = m.groups()
+    assert int(step) == failure.step
+    assert failure.program is not None
+    assert where == irs.programs[failure.program].label
+    assert failure.kind == {"division by zero": 1, "domain error": 2, "non-finite value": 3}[kind]
+    span = irs.programs[failure.program].span
+    if span.line > 0:
+        assert (int(line), int(col)) == (span.line, span.col)
+
+
+# ---------------------------------------------------------------- shipped models, fixtures
+
+
+@pytest.mark.parametrize("path", MODEL_FILES, ids=[os.path.relpath(p, ROOT) for p in MODEL_FILES])
+def test_shipped_models_c_equals_penps_run(path: str, tmp_path: Path, capsys) -> None:
+    exe = build(penps.load(path).ir, tmp_path, warn=True)
+    for seed in (0, 7, -5):
+        code, out, err = run_c(exe, 120, seed)
+        argv = ["run", path, "--steps", "120", "--seed", str(seed), "--csv", "-"]
+        want = cli.main([*argv, "--engine", "interp"])
+        captured = capsys.readouterr()
+        assert (code, out) == (want, captured.out)
+
+
+def _loadable(path: str) -> ir.IRSystem | None:
+    try:
+        return penps.load(path).ir
+    except CompileError:
+        return None
+
+
+@pytest.mark.parametrize("path", PEP_FILES, ids=[os.path.relpath(p, ROOT) for p in PEP_FILES])
+def test_pep_fixtures_c_equals_interp(path: str, tmp_path: Path) -> None:
+    irs = _loadable(path)
+    if irs is None:
+        pytest.skip("an invalid fixture (rejected by the importer)")
+    exe = build(irs, tmp_path)
+    for seed in (0, 3):
+        assert_same_trace(irs, exe, 40, seed)
+
+
+def test_runtime_fault_same_step_and_program(tmp_path: Path) -> None:
+    path = str(ROOT / "tests" / "fixtures" / "backend" / "divzero.penps")
+    irs = penps.load(path).ir
+    exe = build(irs, tmp_path)
+    code, out, err = run_c(exe, 50, 0)
+    _, failure = interp_run(irs, 50, 0)
+    assert failure is not None and code == 1  # the fixture fails, and so does the program
+    assert_same_trace(irs, exe, 50, 0)
+    assert err.startswith(f"{path}:")
+
+
+def test_faults_of_every_kind_at_the_interpreters_step(tmp_path: Path) -> None:
+    from astbuild import binop, call, num
+
+    # x counts 3, 2, 1, 0: each program faults when its operand reaches zero, one per run
+    cases = {
+        "division": binop("/", num(1.0), "x"),
+        "log": call("log", "x"),
+        "power": binop("^", "x", num(-1.0)),
+        "nonfinite": binop("*", call("exp", binop("/", num(800.0), binop("+", "x", 1.0))), 1e300),
+        "sqrt": call("sqrt", binop("-", "x", 1.5)),
+    }
+    for i, (label, expr) in enumerate(cases.items()):
+        m = membrane(
+            "m",
+            [var("x", 3.0), var("y", 0.0), enz("E", 1e9)],
+            [prog(binop("-", "x", 1.0), [(1, "x")]), prog(expr, [(1, "y")], "E", line=7 + i)],
+        )
+        irs = lower(system(m, n=f"Fault_{label}"), "", "<test>")
+        exe = build(irs, tmp_path / label)
+        _, failure = interp_run(irs, 10, 0)
+        assert failure is not None, label
+        assert_same_trace(irs, exe, 10, 0)
+
+
+def test_initial_value_fault_is_reported(tmp_path: Path) -> None:
+    from astbuild import binop
+
+    m = membrane("m", [var("x", binop("/", 1.0, "p0")), var("y", 1.0)], [prog("y", [(1, "y")])])
+    irs = lower(system(m, params=[("p0", 0.0)], n="BadInit"), "", "<test>")
+    exe = build(irs, tmp_path)
+    code, out, err = run_c(exe, 3)
+    assert (code, out) == (1, "")
+    assert "runtime error: division by zero in an initial value at init" in err
+
+
+# ---------------------------------------------------------------- generated models
+
+
+@pytest.mark.parametrize("ieee", [False, True], ids=["checked", "ieee"])
+@settings(
+    max_examples=12,
+    derandomize=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+@given(model=models(), seed=st.integers(-(2**63), 2**64 - 1))
+def test_generated_models_c_equals_interp(
+    model: ast.System, seed: int, ieee: bool, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    irs = lower(model, "", "<test>")
+    exe = build(irs, tmp_path_factory.mktemp("gen"), ieee=ieee)
+    assert_same_trace(irs, exe, 25, seed, ieee)
+
+
+# ---------------------------------------------------------------- names
+
+
+HOSTILE = [
+    "int",
+    'x"); system("rm -rf /"); ("',
+    "a*/b/*c",
+    "q??/",
+    "back\\slash",
+    "EOF",
+    "NULL",
+    "_under",
+    "a__b",
+    "main",
+    "line\nbreak",
+    "λ",
+    "int_",
+    "E1",
+    "9lives",
+    "",
+    "x" * 80,
+]
+
+
+def test_hostile_names_cannot_inject_c(tmp_path: Path) -> None:
+    names = HOSTILE
+    decls = [var(n, float(i)) for i, n in enumerate(names)]
+    progs = [prog(names[i], [(1.0, names[(i + 1) % len(names)])]) for i in range(3)]
+    m = membrane("skin */ int x; /*", decls, progs, mode=ast.PARALLEL)
+    params = [("double", 2.0), ("p-q", 3.0)]
+    model = ast.System('sys"; int', sp(), m, tuple(ast.Param(a, v, sp()) for a, v in params), None)
+    irs = lower(model, "", 'file"name\n.penps')
+    files = cbackend.generate(irs)
+    for text in files.files().values():
+        # outside comments and string literals, no trace of a name's text
+        code = re.sub(r"/\*.*?\*/", " ", text, flags=re.S)
+        code = re.sub(r'"(?:\\.|[^"\\\n])*"', '""', code)
+        assert "rm -rf" not in code and "system(" not in code and "??" not in text
+    exe = build(irs, tmp_path, warn=True)
+    assert_same_trace(irs, exe, 6, 0)
+    fields = cbackend.c_names(names, "v")
+    assert len(set(fields)) == len(fields)
+    assert fields[names.index("int_")] == "int_" and fields[0] == "int_0_"
+    assert fields[names.index("main")] == "main_"
+    assert all(re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", f) for f in fields)
+
+
+def test_field_naming_rule() -> None:
+    names = ["Ucur", "int", "int_", "EOF", "E_T", "EDOM", "a b", "K", "_x", "x__y", "main"]
+    got = cbackend.c_names(names, "v")
+    assert got[:2] == ["Ucur", "int_1_"]
+    assert got[2] == "int_"  # a safe name is kept even though a mangled one wanted it
+    assert got[3] == "v3_EOF_"  # E<upper> is reserved for errno macros
+    assert got[4] == "E_T"  # E followed by _ is not an errno macro
+    assert got[5] == "v5_EDOM_"
+    assert got[6] == "a_b_"
+    assert got[7] == "K"
+    assert got[8] == "x_"
+    assert got[9] == "x_y_"
+    assert got[10] == "main_"
+
+
+# ---------------------------------------------------------------- the host sample
+
+
+HARNESS = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "PIDMC.h"
+
+int main(void)
+{
+    PIDMC_state s;
+    double in[PIDMC_N_INPUTS], out[PIDMC_N_OUTPUTS];
+    if (PIDMC_init(&s, NULL, 0) != 0) return 1;
+    while (scanf("%la %la %la", &in[0], &in[1], &in[2]) == 3) {
+        const int k = PIDMC_sample(&s, in, out);
+        printf("%a %d %d\n", out[0], k, s.halted);
+    }
+    return 0;
+}
+"""
+
+
+def test_pidmc_sample_from_c_equals_python(tmp_path: Path) -> None:
+    model = penps.load(str(ROOT / "models" / "pidmc.penps"))
+    files = cbackend.generate(model.ir)
+    cbackend.write(files, str(tmp_path))
+    (tmp_path / "harness.c").write_text(HARNESS)
+    exe = tmp_path / "harness"
+    cmd = [CC, *CFLAGS, *WARN, str(tmp_path / "PIDMC.c"), str(tmp_path / "harness.c")]
+    subprocess.run([*cmd, "-lm", "-o", str(exe)], check=True)
+    # a long error sequence: a slow sine with noise and steps, and its differences
+    rng = np.random.default_rng(1)
+    k = np.arange(20000)
+    e = 0.8 * np.sin(k / 300.0) + 0.05 * rng.normal(size=k.size) + 1.5 * ((k // 4000) % 2)
+    de = np.diff(e, prepend=0.0)
+    dde = np.diff(de, prepend=0.0)
+    rows = np.stack([e, de, dde], axis=1)
+    text = "".join(f"{a.hex()} {b.hex()} {c.hex()}\n" for a, b, c in rows.tolist())
+    done = subprocess.run([str(exe)], input=text, capture_output=True, text=True, check=True)
+    got = [line.split() for line in done.stdout.splitlines()]
+    assert len(got) == len(rows)
+    s = model.compile()
+    for row, (u, steps, halted) in zip(rows, got, strict=True):
+        want = s.sample(row)[0]
+        assert float.fromhex(u) == want
+        assert (int(steps), int(halted)) == (s.last_steps, int(s.halted))
+    assert s.halted and s.last_steps == 4
+
+
+def _sample_harness(name: str) -> str:
+    return f"""
+#include <stdio.h>
+#include "{name}.h"
+
+int main(void)
+{{
+    {name}_state s;
+    double in[{name}_N_INPUTS + 1], out[{name}_N_OUTPUTS + 1];
+    int i;
+    if ({name}_init(&s, NULL, 0) != 0) return 1;
+    for (;;) {{
+        for (i = 0; i < {name}_N_INPUTS; i++)
+            if (scanf("%la", &in[i]) != 1) return 0;
+        if (scanf(" x") == EOF) return 0;  /* each line ends in x (lines without inputs) */
+        const int k = {name}_sample(&s, in, out);
+        if (k < 0) {{
+            printf("error %d %d %llu\\n", -k, s.error.where, (unsigned long long)s.error.step);
+            return 0;
+        }}
+        printf("%d %d", k, s.halted);
+        for (i = 0; i < {name}_N_OUTPUTS; i++) printf(" %a", out[i]);
+        printf("\\n");
+    }}
+}}
+"""
+
+
+@settings(
+    max_examples=6,
+    derandomize=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+@given(model=host_models(), seed=st.integers(0, 2**32))
+def test_generated_host_samples_c_equals_interp(
+    model: ast.System, seed: int, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    irs = lower(model, "", "<test>")
+    assert irs.host is not None
+    folder = tmp_path_factory.mktemp("host")
+    files = cbackend.generate(irs)
+    cbackend.write(files, str(folder))
+    (folder / "harness.c").write_text(_sample_harness(files.name))
+    exe = folder / "harness"
+    cmd = [CC, *CFLAGS, *WARN, str(folder / f"{files.name}.c"), str(folder / "harness.c")]
+    subprocess.run([*cmd, "-lm", "-o", str(exe)], check=True)
+    rng = np.random.default_rng(seed)
+    inputs = rng.normal(size=(12, len(irs.host.inputs)))
+    feed = "".join(" ".join(v.hex() for v in row) + " x\n" for row in inputs.tolist())
+    done = subprocess.run([str(exe)], input=feed, capture_output=True, text=True, check=True)
+    got = done.stdout.splitlines()
+    ref = System(irs, "interp", seed=0)
+    for k, row in enumerate(inputs):
+        try:
+            out = ref.sample(row)
+        except PenpsRuntimeError as e:
+            where = -1 if e.program is None else e.program
+            assert got[k] == f"error {e.kind} {where} {e.step}"
+            assert len(got) == k + 1
+            return
+        fields = got[k].split()
+        assert [int(fields[0]), int(fields[1])] == [ref.last_steps, int(ref.halted)]
+        np.testing.assert_array_equal([float.fromhex(v) for v in fields[2:]], out)
+    assert len(got) == len(inputs)
+
+
+# ---------------------------------------------------------------- printing doubles
+
+
+def test_driver_prints_doubles_as_python_repr(tmp_path: Path) -> None:
+    # the driver's printer, compiled with a main that reads hex doubles
+    m = membrane("m", [var("x", 1.0)], [prog("x", [(1, "x")])])
+    irs = lower(system(m, n="Printer"), "", "<test>")
+    files = cbackend.generate(irs)
+    cbackend.write(files, str(tmp_path))
+    wrapper = (
+        "#define main penps_driver_main\n"
+        '#include "Printer_main.c"\n'
+        "#undef main\n"
+        "int main(void) {\n"
+        "    double v; char buf[40];\n"
+        '    while (scanf("%la", &v) == 1) { penps_repr(v, buf); puts(buf); }\n'
+        "    return penps_driver_main == 0;\n"
+        "}\n"
+    )
+    (tmp_path / "wrap.c").write_text(wrapper)
+    exe = tmp_path / "wrap"
+    cmd = [CC, *CFLAGS, "-I", str(tmp_path), str(tmp_path / "Printer.c"), str(tmp_path / "wrap.c")]
+    subprocess.run([*cmd, "-lm", "-o", str(exe)], check=True)
+    rng = np.random.default_rng(5)
+    bits = rng.integers(0, 2**63, size=20000, dtype=np.uint64) | (
+        rng.integers(0, 2, size=20000, dtype=np.uint64) << np.uint64(63)
+    )
+    values = [float(v) for v in bits.view(np.float64) if np.isfinite(v)]
+    values += [2.0**k for k in range(-1074, 1024)]
+    values += [float(f"1e{k}") for k in range(-30, 30)] + [float(f"9.5e{k}") for k in range(-6, 20)]
+    values += [5e-324, 2.2250738585072014e-308, 1.7976931348623157e308, 0.1, 0.3, 1 / 3]
+    values += [1e16, 9999999999999998.0, 1e-4, 9.999999999999999e-05, 123456789012345680.0]
+    values += [0.0, -0.0, float("inf"), float("-inf"), float("nan"), 2.0**53, 2.0**53 + 2]
+    values += [float(k) for k in range(-50, 50)] + [k / 7 for k in range(-50, 50)]
+    feed = "\n".join(v.hex() if np.isfinite(v) else repr(v) for v in values)
+    done = subprocess.run([str(exe)], input=feed, capture_output=True, text=True, check=True)
+    got = done.stdout.splitlines()
+    assert got == [repr(v) for v in values]
+
+
+# ---------------------------------------------------------------- the command line
+
+
+def test_cli_emit_c(tmp_path: Path, capsys) -> None:
+    path = str(ROOT / "models" / "pidmc.penps")
+    out = tmp_path / "c"
+    assert cli.main(["compile", path, "--emit", "c", "-o", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["PIDMC.c", "PIDMC.h", "PIDMC_main.c"]
+    before = (out / "PIDMC.c").read_text()
+    (out / "PIDMC.c").write_text("/* mine */\n")
+    capsys.readouterr()
+    assert cli.main(["compile", path, "--emit", "c", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "exists; not overwriting it (use --force)" in err and err.count("\n") == 1
+    assert (out / "PIDMC.c").read_text() == "/* mine */\n"  # nothing was replaced
+    assert cli.main(["compile", path, "--emit", "c", "-o", str(out), "--force"]) == 0
+    assert (out / "PIDMC.c").read_text() == before
+    assert cli.main(["compile", path, "--emit", "c"]) == 2
+    assert "-o DIR" in capsys.readouterr().err
+    (tmp_path / "plain").write_text("x")
+    assert cli.main(["compile", path, "--emit", "c", "-o", str(tmp_path / "plain")]) == 2
+    assert "not a folder" in capsys.readouterr().err
+
+
+def test_driver_rejects_bad_arguments(tmp_path: Path) -> None:
+    m = membrane("m", [var("x", 1.0)], [prog("x", [(1, "x")])])
+    exe = build(lower(system(m, n="Args"), "", "<test>"), tmp_path)
+    for args in ([], ["-1"], ["x"], ["1", "2", "3"], ["1", "2x"], ["99999999999999999999999"]):
+        done = subprocess.run([str(exe), *args], capture_output=True, text=True)
+        assert done.returncode == 2 and done.stdout == ""
+        assert done.stderr.startswith("usage:")
