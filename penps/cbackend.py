@@ -30,12 +30,14 @@ from __future__ import annotations
 import math
 import os
 import re
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 from . import __version__, ir
-from .interp import (
+from .functions import FUNCTIONS
+from .jit import write_atomically
+from .kernel import (
     DIVISION_KIND,
     DOMAIN_KIND,
     NONFINITE_KIND,
@@ -71,7 +73,7 @@ C_RESERVED = frozenset(
     SHRT_MAX USHRT_MAX INT_MIN INT_MAX UINT_MAX LONG_MIN LONG_MAX ULONG_MAX LLONG_MIN
     LLONG_MAX ULLONG_MAX SIZE_MAX PTRDIFF_MIN PTRDIFF_MAX WCHAR_MIN WCHAR_MAX WINT_MIN
     WINT_MAX SIG_ATOMIC_MIN SIG_ATOMIC_MAX complex imaginary I and and_eq bitand bitor
-    compl not not_eq or or_eq xor xor_eq main""".split()
+    compl not not_eq or or_eq xor xor_eq main PENPS_DEG PENPS_HALF_PI""".split()
 )
 #: Name patterns reserved for the standard headers' macros: E<digit|upper> (errno.h),
 #: DBL_/FLT_/LDBL_ (float.h), INT*/UINT* limits and constants (stdint.h), M_ constants,
@@ -167,44 +169,10 @@ def c_double(v: float) -> str:
     return f"({text})" if text.startswith("-") else text
 
 
-# ---------------------------------------------------------------- functions: the C form
+# ---------------------------------------------------------------- expressions
 
 _DEG = math.pi / 180.0
 _HALF_PI = math.pi / 2.0
-
-# One-argument functions that are a plain C expression of their argument (no domain).
-C_PLAIN: dict[str, Callable[[str], str]] = {
-    "sin": lambda a: f"sin({a})",
-    "cos": lambda a: f"cos({a})",
-    "tan": lambda a: f"tan({a})",
-    "atan": lambda a: f"atan({a})",
-    "sinh": lambda a: f"sinh({a})",
-    "cosh": lambda a: f"cosh({a})",
-    "tanh": lambda a: f"tanh({a})",
-    "exp": lambda a: f"exp({a})",
-    "abs": lambda a: f"fabs({a})",
-    "floor": lambda a: f"floor({a})",
-    "ceil": lambda a: f"ceil({a})",
-    "acot": lambda a: f"({c_double(_HALF_PI)} - atan({a}))",
-    "sind": lambda a: f"sin(({a}) * {c_double(_DEG)})",
-    "cosd": lambda a: f"cos(({a}) * {c_double(_DEG)})",
-    "tand": lambda a: f"tan(({a}) * {c_double(_DEG)})",
-    "atand": lambda a: f"(atan({a}) / {c_double(_DEG)})",
-    "acotd": lambda a: f"(({c_double(_HALF_PI)} - atan({a})) / {c_double(_DEG)})",
-}
-
-# Functions with a domain: (the condition on the argument temporary t that is an error,
-# the value given t); the same conditions as penps.functions.
-C_CHECKED: dict[str, tuple[str, Callable[[str], str]]] = {
-    "log": ("{t} <= 0.0", lambda t: f"log({t})"),
-    "log10": ("{t} <= 0.0", lambda t: f"log10({t})"),
-    "log2": ("{t} <= 0.0", lambda t: f"log2({t})"),
-    "sqrt": ("{t} < 0.0", lambda t: f"sqrt({t})"),
-    "asin": ("!({t} >= -1.0 && {t} <= 1.0)", lambda t: f"asin({t})"),
-    "acos": ("!({t} >= -1.0 && {t} <= 1.0)", lambda t: f"acos({t})"),
-    "asind": ("!({t} >= -1.0 && {t} <= 1.0)", lambda t: f"(asin({t}) / {c_double(_DEG)})"),
-    "acosd": ("!({t} >= -1.0 && {t} <= 1.0)", lambda t: f"(acos({t}) / {c_double(_DEG)})"),
-}
 
 _COMPARE = ("<", "<=", ">", ">=", "==", "!=")
 
@@ -268,41 +236,27 @@ class _Expr:
         raise ValueError(f"unknown operator {op!r}")
 
     def _call(self, e: ir.Fn) -> str:
-        name = e.func
+        # the C form of penps.functions (read as penps.codegen reads the numba form)
+        f = FUNCTIONS.get(e.func)
+        if f is None:
+            raise ValueError(f"unknown function {e.func!r}")
         args = [self.expr(a) for a in e.args]
-        if name in ("min", "max"):
-            if len(args) < 2:
-                raise ValueError(f"{name} needs two or more arguments")
+        if not f.accepts(len(args)):
+            raise ValueError(f"{e.func} takes {f.arity_text()}, got {len(args)}")
+        code = f.c
+        if code.fold:
             # a left fold keeping the first of equals, as penps.functions
-            cmp = "<" if name == "min" else ">"
             acc = self.temp(args[0])
             for a in args[1:]:
                 v = self.temp(a)
-                acc = self.temp(f"{v} {cmp} {acc} ? {v} : {acc}")
+                acc = self.temp(f"{v} {code.fold} {acc} ? {v} : {acc}")
             return acc
-        if name in ("atan2", "atan2d"):
-            if len(args) != 2:
-                raise ValueError(f"{name} takes 2 arguments, got {len(args)}")
-            v = f"atan2({args[0]}, {args[1]})"
-            return v if name == "atan2" else f"({v} / {c_double(_DEG)})"
-        if len(args) != 1:
-            raise ValueError(f"{name} takes 1 argument, got {len(args)}")
-        if name == "sgn":
-            t = self.temp(args[0])
-            return f"({t} > 0.0 ? 1.0 : ({t} < 0.0 ? -1.0 : 0.0))"
-        if name in C_PLAIN:
-            return C_PLAIN[name](args[0])
-        if name in ("cot", "cotd"):
-            arg = args[0] if name == "cot" else f"({args[0]}) * {c_double(_DEG)}"
-            t = self.temp(f"tan({arg})")
-            self.check(f"{t} == 0.0", DOMAIN_KIND)
-            return f"(1.0 / {t})"
-        if name in C_CHECKED:
-            cond, value = C_CHECKED[name]
-            t = self.temp(args[0])
-            self.check(cond.format(t=t), DOMAIN_KIND)
-            return value(t)
-        raise ValueError(f"unknown function {name!r}")
+        if not code.reads_operand():
+            return code.value.format(*args)
+        t = self.temp(code.operand.format(*args))
+        if code.error:
+            self.check(code.error.format(t=t), DOMAIN_KIND)
+        return code.value.format(t=t)
 
 
 class _Gen:
@@ -367,15 +321,7 @@ def write(files: CFiles, folder: str, force: bool = False) -> list[str]:
             if os.path.lexists(path):
                 raise FileExistsError(f"{path}: exists; not overwriting it (use --force)")
     for path, text in paths.items():
-        fd, tmp = tempfile.mkstemp(prefix=".penps-", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-                f.write(text)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        write_atomically(Path(path), text)
     return list(paths)
 
 
@@ -501,6 +447,9 @@ def _source(gen: _Gen) -> str:
         "",
         "#include <math.h>",
         "",
+        f"#define PENPS_DEG {c_double(_DEG)}  /* pi / 180 */",
+        f"#define PENPS_HALF_PI {c_double(_HALF_PI)}  /* pi / 2 */",
+        "",
         f"const {n}_params {n}_default_params = {{",
     ]
     for p, f in zip(s.params, gen.param_fields, strict=True):
@@ -508,7 +457,7 @@ def _source(gen: _Gen) -> str:
     if not s.params:
         out.append("    0.0")
     out += ["};", ""]
-    out += [
+    fail_helper = [
         f"static int {n}_fail({n}_state *s, int kind, int where, int line, int col, uint64_t step)",
         "{",
         "    if (s->error.kind == 0) {",
@@ -523,6 +472,8 @@ def _source(gen: _Gen) -> str:
         "}",
         "",
     ]
+    if gen.checked:  # IEEE code never fails
+        out += fail_helper
     out += _init(gen)
     out += _step(gen)
     if s.host is not None:

@@ -7,7 +7,8 @@ Each :class:`Function` carries everything about one function: its name, arity an
   :class:`DomainError` outside the domain;
 - ``ieee``: the IEEE result where ``python`` raises (overflow, inf/nan arguments, or an
   out-of-domain value in ieee mode), a numpy expression;
-- ``numba``: a :class:`Code`, how the code generator writes it in the generated module.
+- ``numba``: a :class:`Code`, how the code generator writes it in the generated module;
+- ``c``: a :class:`Code`, how the C back end (:mod:`penps.cbackend`) writes it.
 
 Adding a function is one entry of :data:`FUNCTIONS`; a new back end adds one field (a
 :class:`Code` of its own) and reads it as the code generator reads ``numba``. The degree
@@ -64,6 +65,7 @@ class Function:
     ieee: Callable[..., float] | None = None  # None: ``python`` never raises
     domain: str = ""  # human description of the domain, for error messages
     cheap: bool = False  # cheap enough to evaluate whether or not its program applies
+    c: Code = Code()  # the C form (penps.cbackend), over <math.h> and PENPS_DEG, PENPS_HALF_PI
 
     def accepts(self, n: int) -> bool:
         return n >= self.min_args and (self.max_args is None or n <= self.max_args)
@@ -170,23 +172,65 @@ def _ceil(x: float) -> float:
 
 
 _IN_UNIT = "not ({t} >= -1.0 and {t} <= 1.0)"
+_IN_UNIT_C = "!({t} >= -1.0 && {t} <= 1.0)"
 
 FUNCTIONS: dict[str, Function] = {
     f.name: f
     for f in [
-        Function("sin", 1, 1, math.sin, Code("math.sin({0})"), _np(np.sin)),
-        Function("cos", 1, 1, math.cos, Code("math.cos({0})"), _np(np.cos)),
-        Function("tan", 1, 1, _tan, Code("math.tan({0})"), _np(np.tan)),
-        Function("asin", 1, 1, _asin, Code("math.asin({t})", _IN_UNIT), _np(np.arcsin), "[-1, 1]"),
-        Function("acos", 1, 1, _acos, Code("math.acos({t})", _IN_UNIT), _np(np.arccos), "[-1, 1]"),
-        Function("atan", 1, 1, math.atan, Code("math.atan({0})"), _np(np.arctan)),
-        Function("atan2", 2, 2, math.atan2, Code("math.atan2({0}, {1})"), _np(np.arctan2)),
-        Function("sinh", 1, 1, math.sinh, Code("math.sinh({0})"), _np(np.sinh)),
-        Function("cosh", 1, 1, math.cosh, Code("math.cosh({0})"), _np(np.cosh)),
-        Function("tanh", 1, 1, math.tanh, Code("math.tanh({0})"), _np(np.tanh)),
-        Function("exp", 1, 1, math.exp, Code("math.exp({0})"), _np(np.exp)),
+        Function("sin", 1, 1, math.sin, Code("math.sin({0})"), _np(np.sin), c=Code("sin({0})")),
+        Function("cos", 1, 1, math.cos, Code("math.cos({0})"), _np(np.cos), c=Code("cos({0})")),
+        Function("tan", 1, 1, _tan, Code("math.tan({0})"), _np(np.tan), c=Code("tan({0})")),
         Function(
-            "log", 1, 1, _log, Code("math.log({t})", "{t} <= 0.0"), _np(np.log), "positive values"
+            "asin",
+            1,
+            1,
+            _asin,
+            Code("math.asin({t})", _IN_UNIT),
+            _np(np.arcsin),
+            "[-1, 1]",
+            c=Code("asin({t})", _IN_UNIT_C),
+        ),
+        Function(
+            "acos",
+            1,
+            1,
+            _acos,
+            Code("math.acos({t})", _IN_UNIT),
+            _np(np.arccos),
+            "[-1, 1]",
+            c=Code("acos({t})", _IN_UNIT_C),
+        ),
+        Function(
+            "atan", 1, 1, math.atan, Code("math.atan({0})"), _np(np.arctan), c=Code("atan({0})")
+        ),
+        Function(
+            "atan2",
+            2,
+            2,
+            math.atan2,
+            Code("math.atan2({0}, {1})"),
+            _np(np.arctan2),
+            c=Code("atan2({0}, {1})"),
+        ),
+        Function(
+            "sinh", 1, 1, math.sinh, Code("math.sinh({0})"), _np(np.sinh), c=Code("sinh({0})")
+        ),
+        Function(
+            "cosh", 1, 1, math.cosh, Code("math.cosh({0})"), _np(np.cosh), c=Code("cosh({0})")
+        ),
+        Function(
+            "tanh", 1, 1, math.tanh, Code("math.tanh({0})"), _np(np.tanh), c=Code("tanh({0})")
+        ),
+        Function("exp", 1, 1, math.exp, Code("math.exp({0})"), _np(np.exp), c=Code("exp({0})")),
+        Function(
+            "log",
+            1,
+            1,
+            _log,
+            Code("math.log({t})", "{t} <= 0.0"),
+            _np(np.log),
+            "positive values",
+            c=Code("log({t})", "{t} <= 0.0"),
         ),
         Function(
             "log10",
@@ -196,6 +240,7 @@ FUNCTIONS: dict[str, Function] = {
             Code("math.log10({t})", "{t} <= 0.0"),
             _np(np.log10),
             "positive values",
+            c=Code("log10({t})", "{t} <= 0.0"),
         ),
         Function(
             "log2",
@@ -205,6 +250,7 @@ FUNCTIONS: dict[str, Function] = {
             Code("math.log2({t})", "{t} <= 0.0"),
             _np(np.log2),
             "positive values",
+            c=Code("log2({t})", "{t} <= 0.0"),
         ),
         Function(
             "sqrt",
@@ -214,8 +260,9 @@ FUNCTIONS: dict[str, Function] = {
             Code("math.sqrt({t})", "{t} < 0.0"),
             _np(np.sqrt),
             "non-negative values",
+            c=Code("sqrt({t})", "{t} < 0.0"),
         ),
-        Function("abs", 1, 1, abs, Code("abs({0})"), _np(np.abs), cheap=True),
+        Function("abs", 1, 1, abs, Code("abs({0})"), _np(np.abs), cheap=True, c=Code("fabs({0})")),
         Function(
             "sgn",
             1,
@@ -223,11 +270,23 @@ FUNCTIONS: dict[str, Function] = {
             _sgn,
             Code("(np.float64({t} > 0.0) - np.float64({t} < 0.0))", temp=True),
             cheap=True,
+            c=Code("({t} > 0.0 ? 1.0 : ({t} < 0.0 ? -1.0 : 0.0))", temp=True),
         ),
-        Function("min", 2, None, _min, Code(fold="<"), cheap=True),
-        Function("max", 2, None, _max, Code(fold=">"), cheap=True),
-        Function("floor", 1, 1, _floor, Code("np.floor({0})"), _np(np.floor), cheap=True),
-        Function("ceil", 1, 1, _ceil, Code("np.ceil({0})"), _np(np.ceil), cheap=True),
+        Function("min", 2, None, _min, Code(fold="<"), cheap=True, c=Code(fold="<")),
+        Function("max", 2, None, _max, Code(fold=">"), cheap=True, c=Code(fold=">")),
+        Function(
+            "floor",
+            1,
+            1,
+            _floor,
+            Code("np.floor({0})"),
+            _np(np.floor),
+            cheap=True,
+            c=Code("floor({0})"),
+        ),
+        Function(
+            "ceil", 1, 1, _ceil, Code("np.ceil({0})"), _np(np.ceil), cheap=True, c=Code("ceil({0})")
+        ),
         # PeP's extras
         Function(
             "cot",
@@ -237,6 +296,7 @@ FUNCTIONS: dict[str, Function] = {
             Code("(1.0 / {t})", "{t} == 0.0", "math.tan({0})"),
             _np(lambda x: 1.0 / np.tan(x)),
             "not a multiple of pi",
+            c=Code("(1.0 / {t})", "{t} == 0.0", "tan({0})"),
         ),
         Function(
             "acot",
@@ -245,6 +305,7 @@ FUNCTIONS: dict[str, Function] = {
             _acot,
             Code("(_HALF_PI - math.atan({0}))"),
             _np(lambda x: math.pi / 2.0 - np.arctan(x)),
+            c=Code("(PENPS_HALF_PI - atan({0}))"),
         ),
         Function(
             "sind",
@@ -253,6 +314,7 @@ FUNCTIONS: dict[str, Function] = {
             lambda x: math.sin(x * _DEG),
             Code("math.sin(({0}) * _DEG)"),
             _np(lambda x: np.sin(x * _DEG)),
+            c=Code("sin(({0}) * PENPS_DEG)"),
         ),
         Function(
             "cosd",
@@ -261,6 +323,7 @@ FUNCTIONS: dict[str, Function] = {
             lambda x: math.cos(x * _DEG),
             Code("math.cos(({0}) * _DEG)"),
             _np(lambda x: np.cos(x * _DEG)),
+            c=Code("cos(({0}) * PENPS_DEG)"),
         ),
         Function(
             "tand",
@@ -269,6 +332,7 @@ FUNCTIONS: dict[str, Function] = {
             lambda x: math.tan(x * _DEG),
             Code("math.tan(({0}) * _DEG)"),
             _np(lambda x: np.tan(x * _DEG)),
+            c=Code("tan(({0}) * PENPS_DEG)"),
         ),
         Function(
             "cotd",
@@ -278,6 +342,7 @@ FUNCTIONS: dict[str, Function] = {
             Code("(1.0 / {t})", "{t} == 0.0", "math.tan(({0}) * _DEG)"),
             _np(lambda x: 1.0 / np.tan(x * _DEG)),
             "not a multiple of 180",
+            c=Code("(1.0 / {t})", "{t} == 0.0", "tan(({0}) * PENPS_DEG)"),
         ),
         Function(
             "asind",
@@ -287,6 +352,7 @@ FUNCTIONS: dict[str, Function] = {
             Code("(math.asin({t}) / _DEG)", _IN_UNIT),
             _np(lambda x: np.arcsin(x) / _DEG),
             "[-1, 1]",
+            c=Code("(asin({t}) / PENPS_DEG)", _IN_UNIT_C),
         ),
         Function(
             "acosd",
@@ -296,6 +362,7 @@ FUNCTIONS: dict[str, Function] = {
             Code("(math.acos({t}) / _DEG)", _IN_UNIT),
             _np(lambda x: np.arccos(x) / _DEG),
             "[-1, 1]",
+            c=Code("(acos({t}) / PENPS_DEG)", _IN_UNIT_C),
         ),
         Function(
             "atand",
@@ -304,6 +371,7 @@ FUNCTIONS: dict[str, Function] = {
             lambda x: math.atan(x) / _DEG,
             Code("(math.atan({0}) / _DEG)"),
             _np(lambda x: np.arctan(x) / _DEG),
+            c=Code("(atan({0}) / PENPS_DEG)"),
         ),
         Function(
             "acotd",
@@ -312,6 +380,7 @@ FUNCTIONS: dict[str, Function] = {
             lambda x: _acot(x) / _DEG,
             Code("((_HALF_PI - math.atan({0})) / _DEG)"),
             _np(lambda x: (math.pi / 2.0 - np.arctan(x)) / _DEG),
+            c=Code("((PENPS_HALF_PI - atan({0})) / PENPS_DEG)"),
         ),
         Function(
             "atan2d",
@@ -320,6 +389,7 @@ FUNCTIONS: dict[str, Function] = {
             lambda y, x: math.atan2(y, x) / _DEG,
             Code("(math.atan2({0}, {1}) / _DEG)"),
             _np(lambda y, x: np.arctan2(y, x) / _DEG),
+            c=Code("(atan2({0}, {1}) / PENPS_DEG)"),
         ),
     ]
 }

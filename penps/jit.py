@@ -52,7 +52,8 @@ def module_path(text: str) -> Path:
     return cache_dir() / f"{MODULE_PREFIX}{cache_key(text)}.py"
 
 
-def _write_atomically(path: Path, text: str) -> None:
+def write_atomically(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary file beside ``path``, then rename it into place."""
     fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
@@ -96,7 +97,7 @@ def _ensure(path: Path, text: str) -> Path:
     except (FileNotFoundError, UnicodeDecodeError):
         current = None
     if current != text:  # missing or damaged: (re)write; an intact file keeps its mtime
-        _write_atomically(path, text)
+        write_atomically(path, text)
     return path
 
 

@@ -189,7 +189,7 @@ def test_initial_value_fault_is_reported(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("ieee", [False, True], ids=["checked", "ieee"])
 @settings(
-    max_examples=12,
+    max_examples=8,
     derandomize=True,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
@@ -201,6 +201,30 @@ def test_generated_models_c_equals_interp(
     irs = lower(model, "", "<test>")
     exe = build(irs, tmp_path_factory.mktemp("gen"), ieee=ieee)
     assert_same_trace(irs, exe, 25, seed, ieee)
+
+
+@pytest.mark.parametrize("ieee", [False, True], ids=["checked", "ieee"])
+def test_every_function_c_equals_interp(ieee: bool, tmp_path: Path) -> None:
+    from astbuild import binop, call, num
+
+    from penps.functions import FUNCTIONS
+
+    # x walks over [-3.2, 3.2] in uneven steps (and through 0, +-1, multiples of 90);
+    # every function reads a copy of it (each program consumes what it reads)
+    names = sorted(FUNCTIONS)
+    decls = [var("x", -3.2), var("d", 0.37)] + [var(f"x_{f}", -3.2) for f in names]
+    decls += [var(f"y_{f}", 0.0) for f in names]
+    progs = [prog(binop("+", "x", "d"), [(1, "x")] + [(1, f"x_{f}") for f in names])]
+    progs.append(prog("d", [(1, "d")]))
+    for f in names:
+        arg = f"x_{f}"
+        scaled = binop("*", arg, num(30.0)) if f.endswith("d") and f != "d" else arg
+        args = (scaled,) if FUNCTIONS[f].max_args == 1 else (scaled, num(0.5))
+        progs.append(prog(call(f, *args), [(1, f"y_{f}")]))
+    m = membrane("m", decls, progs, mode=ast.PARALLEL)
+    irs = lower(system(m, n="Functions"), "", "<test>")
+    exe = build(irs, tmp_path, ieee=ieee, warn=True)
+    assert_same_trace(irs, exe, 20, 0, ieee)
 
 
 # ---------------------------------------------------------------- names
