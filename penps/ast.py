@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .diagnostics import NOWHERE, Span
+from .diagnostics import NOWHERE, Diagnostic, Span
 
 # ---------------------------------------------------------------- expressions
 
@@ -168,6 +168,8 @@ class System:
     layout: tuple[str, ...] | None = None
     source_format: str = "penps"
     comments: tuple[Comment, ...] = field(default=(), compare=False)
+    #: warnings of the front end (how it read the source); the checker adds its own
+    warnings: tuple[Diagnostic, ...] = field(default=(), compare=False)
 
 
 # ---------------------------------------------------------------- walking

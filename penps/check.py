@@ -585,11 +585,15 @@ class _Checker:
 
     def warnings(self) -> None:
         host = self.system.host
+        # declarations the front end has already warned about (a .pep name declared twice)
+        told = {(w.span.file, w.span.line, w.span.col) for w in self.system.warnings}
         for m in ast.membranes(self.system):
             for d in m.decls:
                 sym = self.symbols.get(d.name)
                 if sym is None or sym.span != _name_span(d):
                     continue  # a duplicate, already an error
+                if (d.span.file, d.span.line, d.span.col) in told:
+                    continue
                 used = d.name in self.read or d.name in self.targeted or d.name in self.gates
                 if not used and d.name not in self.host_used:
                     what = "variable" if d.kind == ast.VAR else "enzyme"

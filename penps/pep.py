@@ -31,7 +31,7 @@ from lark import Lark, Token, Tree
 from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken
 
 from . import ast
-from .diagnostics import CompileError, Diagnostic, Span, error
+from .diagnostics import CompileError, Diagnostic, Span, error, warning
 from .functions import FUNCTIONS
 from .syntax import build_parser
 
@@ -45,7 +45,6 @@ PEP_KEYWORDS = frozenset({"H", "structure", "var", "E", "var0", "E0", "pr"})
 E_SYNTAX = "E0001"  # as the native parser
 E_UNDECLARED = "E0101"  # as the native checker
 E_ZERO_SUM = "E0205"  # as the native checker
-E_DUP_NAME = "E0102"  # as the native checker: a variable or enzyme declared twice
 E_DUP_MEMBRANE = "E0103"  # as the native checker: a membrane defined (or named in H) twice
 E_TREE = "E0104"  # as the native checker: a membrane twice in the tree, or inside itself
 E_NOT_ENZYME = "E0203"  # as the native checker: a gate that is not an enzyme
@@ -66,6 +65,7 @@ E_STMT_TWICE = "E0412"  # the same statement (var, E, var0, E0, H, structure) tw
 E_MISSING = "E0413"  # no H or no structure
 E_GATE_NO_E = "E0414"  # a gated program in a membrane that declares no enzymes
 E_CHAIN = "E0415"  # chained comparisons
+W_SHARED_NAME = "W0401"  # a name declared in several places: PeP uses the first
 
 
 def function_prefix(name: str) -> str | None:
@@ -253,17 +253,25 @@ class _Block:
     e0: list[tuple[float, Span]] = field(default_factory=list)
     programs: list[Tree] = field(default_factory=list)
     seen: dict[str, Span] = field(default_factory=dict)  # statement kind -> first place
+    # the AST names of ``vars`` and ``enzymes`` (a name declared before elsewhere is
+    # qualified, ``membrane.name``: see :meth:`_Builder.resolve_names`)
+    var_names: list[str] = field(default_factory=list)
+    enzyme_names: list[str] = field(default_factory=list)
 
 
 class _Builder:
     def __init__(self, file: str):
         self.file = file
         self.diags: list[Diagnostic] = []
+        self.warnings: list[Diagnostic] = []
 
     # -- helpers
 
     def err(self, code: str, message: str, span: Span, *notes: str) -> None:
         self.diags.append(error(code, message, span, *notes))
+
+    def warn(self, code: str, message: str, span: Span, *notes: str) -> None:
+        self.warnings.append(warning(code, message, span, *notes))
 
     def tspan(self, node: Tree | Token) -> Span:
         if isinstance(node, Token):
@@ -538,23 +546,9 @@ class _Builder:
         else:
             root = self.structure(structure, h_items, children, parent)
 
-        # declarations: every name once in the whole system
-        declared: dict[str, tuple[str, str, Span]] = {}  # name -> (kind, membrane, span)
+        # declarations: PeP's resolution of names declared more than once
+        declared, gates = self.resolve_names(blocks)
         for b in blocks:
-            for kind, names in ((ast.VAR, b.vars), (ast.ENZYME, b.enzymes)):
-                for n, s in names:
-                    if n in declared:
-                        k0, m0, s0 = declared[n]
-                        what = "variable" if k0 == ast.VAR else "enzyme"
-                        self.err(
-                            E_DUP_NAME,
-                            f"`{n}` is declared twice",
-                            s,
-                            f"first declared as {what} of membrane `{m0}` at {_where(s0)}",
-                            "PeP's names are global: every variable and enzyme needs its own name",
-                        )
-                        continue
-                    declared[n] = (kind, b.name, s)
             for label, inits, names, what in (
                 ("var0", b.var0, b.vars, "var"),
                 ("E0", b.e0, b.enzymes, "E"),
@@ -573,17 +567,17 @@ class _Builder:
         # programs
         membranes_programs: dict[str, list[ast.Program]] = {}
         for b in blocks:
-            own = {n for n, _ in b.vars} | {n for n, _ in b.enzymes}
+            own = set(b.var_names) | set(b.enzyme_names)
             near = set(own)
             p = parent.get(b.name)
             near_blocks = [c for c in children.get(b.name, [])] + ([p] if p else [])
             for nb in near_blocks:
                 blk = block_by_name.get(nb)
                 if blk is not None:
-                    near |= {n for n, _ in blk.vars} | {n for n, _ in blk.enzymes}
+                    near |= set(blk.var_names) | set(blk.enzyme_names)
             progs = []
             for pt in b.programs:
-                prog = self.program(pt, b, declared, own, near)
+                prog = self.program(pt, b, declared, gates, own, near)
                 if prog is not None:
                     progs.append(prog)
             membranes_programs[b.name] = progs
@@ -595,8 +589,11 @@ class _Builder:
         def build(name: str) -> ast.Membrane:
             b = block_by_name[name]
             decls: list[ast.VarDecl] = []
-            for kind, names, inits in ((ast.VAR, b.vars, b.var0), (ast.ENZYME, b.enzymes, b.e0)):
-                for i, (n, s) in enumerate(names):
+            for kind, names, inits, ast_names in (
+                (ast.VAR, b.vars, b.var0, b.var_names),
+                (ast.ENZYME, b.enzymes, b.e0, b.enzyme_names),
+            ):
+                for i, ((_, s), n) in enumerate(zip(names, ast_names, strict=True)):
                     init = ast.Num(inits[i][1], inits[i][0]) if i < len(inits) else ast.Num(s, 0.0)
                     decls.append(ast.VarDecl(n, kind, init, s))
             decls.sort(key=lambda d: (d.span.line, d.span.col))
@@ -611,7 +608,9 @@ class _Builder:
             )
 
         skin = build(root)
-        layout = [n for b in blocks for n, _ in b.vars] + [n for b in blocks for n, _ in b.enzymes]
+        layout = [n for b in blocks for n in b.var_names] + [
+            n for b in blocks for n in b.enzyme_names
+        ]
         return (
             ast.System(
                 name=str(name_tok),
@@ -688,6 +687,82 @@ class _Builder:
                 )
         return str(tree.children[0])
 
+    def resolve_names(
+        self, blocks: list[_Block]
+    ) -> tuple[dict[str, tuple[str, str, Span]], dict[str, str]]:
+        """PeP's meaning of names declared more than once; sets each block's AST names.
+
+        PeP makes one object per declaration and lists them all, every block's ``var``
+        list in block order and then every block's ``E`` list. It then resolves each name
+        a production or a repartition uses, in any membrane, to the first object of that
+        list with the name, and a gate ``[e ->]`` to the first enzyme named ``e``. Every
+        other declaration is a separate value that no program reads or writes. That
+        declaration keeps its place and its initial value under the qualified name
+        ``membrane.name`` (its CSV column), with a warning naming both places.
+
+        Returns the live declaration of each name for reads and targets (kind, membrane,
+        place) and, for each enzyme name, the AST name of the enzyme its gates use.
+        """
+        first: dict[str, tuple[str, _Block, Span]] = {}
+        first_enzyme: dict[str, tuple[_Block, Span]] = {}
+        for b in blocks:
+            for n, s in b.vars:
+                first.setdefault(n, (ast.VAR, b, s))
+        for b in blocks:
+            for n, s in b.enzymes:
+                first.setdefault(n, (ast.ENZYME, b, s))
+                first_enzyme.setdefault(n, (b, s))
+        taken = set(first)
+        gates: dict[str, str] = {}
+        for b in blocks:
+            for kind, names, out in (
+                (ast.VAR, b.vars, b.var_names),
+                (ast.ENZYME, b.enzymes, b.enzyme_names),
+            ):
+                for n, s in names:
+                    k0, b0, s0 = first[n]
+                    if s == s0:
+                        out.append(n)
+                        if kind == ast.ENZYME:
+                            gates[n] = n
+                        continue
+                    qualified = f"{b.name}.{n}"
+                    i = 2
+                    while qualified in taken:
+                        qualified, i = f"{b.name}.{n}.{i}", i + 1
+                    taken.add(qualified)
+                    out.append(qualified)
+                    what = "variable" if kind == ast.VAR else "enzyme"
+                    live_what = "variable" if k0 == ast.VAR else "enzyme"
+                    live = f"the {live_what} `{n}` of membrane `{b0.name}` at {_where(s0)}"
+                    if kind == ast.ENZYME and first_enzyme[n][1] == s:
+                        # the first enzyme of the name: gates use it, nothing else does
+                        gates[n] = qualified
+                        self.warn(
+                            W_SHARED_NAME,
+                            f"enzyme `{n}` of membrane `{b.name}` has the name of a variable; "
+                            f"PeP reads and writes {live}, and uses this enzyme only as a gate",
+                            s,
+                            f"wherever `{n}` is read or sent to, in any membrane, PeP uses the "
+                            "variable",
+                            f"a gate `[{n} ->]` uses this enzyme, which no program changes "
+                            f"(CSV column `{qualified}`)",
+                            "rename one of them to make the model say what it means",
+                        )
+                        continue
+                    self.warn(
+                        W_SHARED_NAME,
+                        f"`{n}` is declared again in membrane `{b.name}`; PeP uses the first "
+                        f"`{n}`, {live}",
+                        s,
+                        f"every `{n}` in a program, in any membrane, reads or receives that one",
+                        f"this {what} is a separate value that no program reads or writes; "
+                        f"it keeps its initial value (CSV column `{qualified}`)",
+                        "to share one value, declare it once; to keep two, rename one",
+                    )
+        declared = {n: (k, b.name, s) for n, (k, b, s) in first.items()}
+        return declared, gates
+
     def block(self, t: Tree, order: int) -> _Block:
         name_tok, mitems = t.children
         b = _Block(str(name_tok), self.tspan(t), self.tspan(name_tok), order)
@@ -738,6 +813,7 @@ class _Builder:
         t: Tree,
         b: _Block,
         declared: dict[str, tuple[str, str, Span]],
+        gates: dict[str, str],
         own: set[str],
         near: set[str],
     ) -> ast.Program | None:
@@ -812,8 +888,12 @@ class _Builder:
         for tg in targets:
             self.check_declared(tg.name, tg.name_span, declared, "target")
         if enzyme is not None and self.check_declared(enzyme.name, enzyme.span, declared, "enzyme"):
-            kind, m, _ = declared[enzyme.name]
-            if kind != ast.ENZYME:
+            if enzyme.name in gates:
+                # PeP resolves a gate to the first enzyme of that name, even where a
+                # variable has the name too
+                enzyme = ast.Name(enzyme.span, gates[enzyme.name])
+            else:
+                _, m, _ = declared[enzyme.name]
                 self.err(
                     E_NOT_ENZYME,
                     f"`{enzyme.name}` gates this program but is a variable of membrane `{m}`, "
@@ -889,6 +969,7 @@ def parse(text: str, filename: str = "<string>") -> ast.System:
         layout=system.layout,
         source_format="pep",
         comments=kept,
+        warnings=tuple(_sorted(builder.warnings)),
     )
 
 

@@ -68,7 +68,7 @@ def diagnose(
         system = parse(text, filename, format)
     except CompileError as e:
         return None, sorted(e.diagnostics, key=sort_key)
-    return system, sorted(run_checks(system), key=sort_key)
+    return system, sorted([*system.warnings, *run_checks(system)], key=sort_key)
 
 
 @dataclass(frozen=True)

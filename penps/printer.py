@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from decimal import Decimal
 
 from . import ast
@@ -311,6 +311,117 @@ def _global_note(
     return f"{_GLOBAL_NOTE}, and this program {what}"
 
 
+# ---------------------------------------------------------------- names declared twice in .pep
+
+
+def _qualified_base(name: str, membrane: str) -> str | None:
+    """``gyro_z`` for ``angular.gyro_z`` declared in membrane ``angular``, else None.
+
+    The ``.pep`` front end gives a declaration that PeP never reads or writes (a name
+    declared before elsewhere) the name ``membrane.name`` (``membrane.name.2`` for a
+    second one in the same membrane); neither format can spell a name with a dot.
+    """
+    prefix = membrane + "."
+    if not name.startswith(prefix):
+        return None
+    return name[len(prefix) :].split(".")[0]
+
+
+def _qualified(system: ast.System) -> list[tuple[ast.Membrane, ast.VarDecl, str]]:
+    """Every declaration with a qualified name: (membrane, declaration, the name PeP wrote)."""
+    out = []
+    for m in ast.membranes(system):
+        for d in m.decls:
+            base = _qualified_base(d.name, m.name)
+            if base is not None:
+                out.append((m, d, base))
+    return out
+
+
+def _rename_expr(e: ast.Expr, mapping: dict[str, str]) -> ast.Expr:
+    if isinstance(e, ast.Name):
+        return replace(e, name=mapping.get(e.name, e.name))
+    if isinstance(e, ast.Unary):
+        return replace(e, operand=_rename_expr(e.operand, mapping))
+    if isinstance(e, ast.Binary):
+        return replace(e, left=_rename_expr(e.left, mapping), right=_rename_expr(e.right, mapping))
+    if isinstance(e, ast.Call):
+        return replace(e, args=tuple(_rename_expr(a, mapping) for a in e.args))
+    return e
+
+
+def _rename_program(p: ast.Program, mapping: dict[str, str]) -> ast.Program:
+    if not mapping:
+        return p
+    return replace(
+        p,
+        production=_rename_expr(p.production, mapping),
+        targets=tuple(replace(t, name=mapping.get(t.name, t.name)) for t in p.targets),
+        enzyme=None
+        if p.enzyme is None
+        else replace(p.enzyme, name=mapping.get(p.enzyme.name, p.enzyme.name)),
+    )
+
+
+def _rename(system: ast.System, mapping: dict[str, str]) -> ast.System:
+    """The system with every variable and enzyme name in ``mapping`` renamed."""
+    if not mapping:
+        return system
+
+    def name(n: ast.Name) -> ast.Name:
+        return replace(n, name=mapping.get(n.name, n.name))
+
+    def membrane(m: ast.Membrane) -> ast.Membrane:
+        return replace(
+            m,
+            decls=tuple(replace(d, name=mapping.get(d.name, d.name)) for d in m.decls),
+            programs=tuple(_rename_program(p, mapping) for p in m.programs),
+            children=tuple(membrane(c) for c in m.children),
+        )
+
+    host = system.host
+    if host is not None:
+        host = replace(
+            host,
+            inputs=tuple(name(n) for n in host.inputs),
+            outputs=tuple(name(n) for n in host.outputs),
+            restore=tuple(name(n) for n in host.restore),
+            until=None if host.until is None else _rename_expr(host.until, mapping),
+        )
+    layout = system.layout
+    if layout is not None:
+        layout = tuple(mapping.get(n, n) for n in layout)
+    return replace(system, skin=membrane(system.skin), host=host, layout=layout)
+
+
+def _penps_names_for_qualified(
+    system: ast.System,
+) -> tuple[dict[str, str], dict[str, list[str]]]:
+    """penps names for the qualified declarations (``angular.gyro_z`` -> ``angular_gyro_z``,
+    made unique) and, per membrane, a comment line for each saying what it is."""
+    found = _qualified(system)
+    if not found:
+        return {}, {}
+    taken = {d.name for m in ast.membranes(system) for d in m.decls}
+    taken |= {p.name for p in system.params} | set(PENPS_KEYWORDS)
+    gated = {p.enzyme.name for m in ast.membranes(system) for p in m.programs if p.enzyme}
+    mapping: dict[str, str] = {}
+    notes: dict[str, list[str]] = {}
+    for m, d, base in found:
+        new = f"{m.name}_{base}"
+        i = 2
+        while new in taken:
+            new, i = f"{m.name}_{base}_{i}", i + 1
+        taken.add(new)
+        mapping[d.name] = new
+        if d.name in gated:
+            what = f"the .pep enzyme `{base}` (a variable has its name); PeP uses it only as a gate"
+        else:
+            what = f"a second `{base}` in the .pep file; PeP reads and writes only the first"
+        notes.setdefault(m.name, []).append(f"# {new}: {what}")
+    return mapping, notes
+
+
 # ---------------------------------------------------------------- to penps
 
 
@@ -337,6 +448,8 @@ def to_penps(system: ast.System, sources: dict[str, str] | None = None) -> str:
         raise CompileError(diags, _sources(system, sources))
 
     comments = _place_comments(system, _sources(system, sources))
+    mapping, renamed = _penps_names_for_qualified(system)
+    system = _rename(system, mapping)
     owner, parent, children = _owners(system)
     out: list[str] = []
     out.extend(comments.header)
@@ -358,6 +471,8 @@ def to_penps(system: ast.System, sources: dict[str, str] | None = None) -> str:
             emit(c, depth)
         mode = f" {m.mode}" if m.mode in (ast.RANDOM, ast.PARALLEL) else ""
         emit(f"membrane {m.name}{mode} {{", depth, comments.trail(key))
+        for note in renamed.get(m.name, []):
+            emit(note, depth + 1)
         for kind, word in ((ast.VAR, "var"), (ast.ENZYME, "enzyme")):
             decls = [d for d in m.decls if d.kind == kind]
             if not decls:
@@ -519,6 +634,9 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
             "PeP runs a system on its own, step by step; keep controllers in penps",
         )
     diags.extend(_pep_name_problems(system.name, system.span, "system name"))
+    # a declaration PeP never reads or writes (see _qualified_base) is written with the
+    # name PeP saw; the order of blocks and lists, kept below, makes PeP read it the same
+    shown = {d.name: base for _, d, base in _qualified(system)}
     mems = ast.membranes(system)
     for m in mems:
         diags.extend(_pep_name_problems(m.name, m.name_span, "membrane name"))
@@ -530,7 +648,7 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
                 "PeP applies one random program per step in a membrane without `E`",
             )
         for d in m.decls:
-            diags.extend(_pep_name_problems(d.name, d.span, "name"))
+            diags.extend(_pep_name_problems(shown.get(d.name, d.name), d.span, "name"))
             v = _const_value(d.init)
             if v is None:
                 bad(
@@ -602,7 +720,8 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
             dkey = ("decls", m.name, kind)
             for c in comments.lead(dkey):
                 emit(c, 2)
-            emit(f"{word} = {{{', '.join(d.name for d in decls)}}};", 2, comments.trail(dkey))
+            names = ", ".join(shown.get(d.name, d.name) for d in decls)
+            emit(f"{word} = {{{names}}};", 2, comments.trail(dkey))
             values = []
             for d in decls:
                 v = _const_value(d.init)
@@ -613,7 +732,7 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
             pkey = ("program", m.name, i)
             for c in comments.lead(pkey):
                 emit(c, 2)
-            emit(f"pr = {{{_pep_program(p)}}};", 2, comments.trail(pkey))
+            emit(f"pr = {{{_pep_program(_rename_program(p, shown))}}};", 2, comments.trail(pkey))
         for c in comments.lead(("end", m.name)):
             emit(c, 2)
         emit("};", 1)

@@ -4,6 +4,7 @@ semantic differences at AST level, hand-checked traces, and fuzzed input."""
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -34,7 +35,7 @@ def walk_exprs(system: ast.System) -> list[ast.Program]:
 
 def test_every_code_has_a_fixture_pair() -> None:
     codes = {p.name.split("_")[0] for p in INVALID}
-    native = {"E0101", "E0102", "E0103", "E0104", "E0203", "E0205", "E0206", "E0207"}
+    native = {"E0101", "E0103", "E0104", "E0203", "E0205", "E0206", "E0207"}
     required = native | {f"E04{n:02d}" for n in range(1, 16)}
     assert required <= codes
     for code in codes:
@@ -262,6 +263,33 @@ def test_function_prefix() -> None:
 
 # ---------------------------------------------------------------- hand-checked traces
 
+_TRACE_LINE = re.compile(r"^#\s*trace\s+(\S+)\s*=\s*(.+)$", re.M)
+_WARNING_LINE = re.compile(r"^#\s*warning\s+(W\d{4})\s+at\s+(\d+):(\d+)\s*$", re.M)
+HAND_TRACED = [p for p in VALID if _TRACE_LINE.search(p.read_text())]
+
+
+def _value(text: str) -> float:
+    num, _, den = text.partition("/")
+    return float(num) / float(den) if den else float(num)
+
+
+@pytest.mark.parametrize("path", HAND_TRACED, ids=lambda p: p.stem)
+def test_fixture_gives_its_hand_computed_trace_and_warnings(path: Path) -> None:
+    """Fixtures that carry ``# trace NAME = v0 v1 ...`` lines (the arithmetic is in the
+    comments above them) and ``# warning CODE at LINE:COL`` lines for what must be said."""
+    text = path.read_text()
+    expected = {m[1]: [_value(v) for v in m[2].split()] for m in _TRACE_LINE.finditer(text)}
+    steps = len(next(iter(expected.values()))) - 1
+    system = pep.parse(text, path.name)
+    got = trace(system, text, steps)
+    assert set(got) == set(expected)  # every value is hand-traced, by its CSV name
+    for name, want in expected.items():
+        for step, (g, w) in enumerate(zip(got[name], want, strict=True)):
+            assert math.isclose(g, w, rel_tol=1e-12, abs_tol=1e-15), (name, step, g, w)
+    warned = sorted((w.code, w.span.line, w.span.col) for w in system.warnings)
+    said = sorted((m[1], int(m[2]), int(m[3])) for m in _WARNING_LINE.finditer(text))
+    assert warned == said
+
 
 def test_hand_trace_worked_example() -> None:
     # ENPS.md, "A worked example": the values after steps 1 and 2, computed there by hand
@@ -331,7 +359,8 @@ def test_hand_trace_operators() -> None:
     assert math.isclose(after["r6"], 9.5, rel_tol=1e-12)  # sqrt(16) + 3 + 2 + cosd(60)
     # cot(atan(2)) = 1/2, acot(1) = pi/4, acotd(1) = 45
     assert math.isclose(after["r7"], 0.5 + math.pi / 4 - 45 + 0.25, rel_tol=1e-12)
-    assert after["a"] == after["b"] == after["c"] == 0  # consumed
+    # consumed, then given back by the programs that read nothing
+    assert (after["a"], after["b"], after["c"]) == (1.5, 2, 3)
 
 
 # ---------------------------------------------------------------- fuzzing
@@ -390,3 +419,32 @@ def test_fuzzed_text_gives_a_system_or_a_compile_error(text: str) -> None:
 def test_arbitrary_text_gives_a_compile_error(text: str) -> None:
     with pytest.raises(CompileError):
         pep.parse(text, "junk.pep")
+
+
+def test_division_by_zero_is_a_runtime_error_at_the_step_peps_raises() -> None:
+    # divzero.pep: step 1 gives y = 1/2 and consumes x; step 2 divides by 0 (PeP raises
+    # ZeroDivisionError there, tests/test_pep_reference.py compares the two)
+    from penps import interp
+
+    system, text = load("divzero.pep")
+    with pytest.raises(interp.PenpsRuntimeError) as info:
+        trace(system, text, 3)
+    assert info.value.step == 2
+
+
+def test_shared_names_convert_with_the_same_meaning() -> None:
+    from penps import printer, syntax
+
+    system, text = load("shared_names.pep")
+    penps_text = printer.to_penps(system)
+    # the declarations PeP never uses get their own names, with a comment saying so
+    assert "var x = 7, z = 1;" not in penps_text and "m1_x = 7" in penps_text
+    assert "# m1_x: a second `x` in the .pep file" in penps_text
+    assert "# m3_y: the .pep enzyme `y` (a variable has its name)" in penps_text
+    assert "[m3_y ->]" in penps_text
+    back = syntax.parse(penps_text, "shared.penps")
+    names = {d.name for m in ast.membranes(back) for d in m.decls}
+    assert {"x", "y", "m2_y", "m1_x", "z", "w", "m3_y"} == names
+    # straight back to .pep, the file declares x, y and y again, in PeP's order
+    again = printer.to_pep(system)
+    assert "var = {x, y, y};" in again and "var = {x, z};" in again

@@ -1,28 +1,42 @@
-"""Traces of the .pep fixtures against PeP itself, where PeP is available.
+"""Traces of .pep models against PeP itself, where PeP is available.
 
 PeP is not on the package index, so it is never a dependency: point ``PENPS_PEP`` at a
 copy of PeP's ``pep.py`` (or put PeP's module on the path as ``pep``) to run these; they
-skip otherwise. PeP's API used here: ``readInputFile(path)`` gives a system whose
-``runSimulationStep()`` runs one step and whose ``variables``/``enzymes`` hold objects
-with ``name`` and ``value``.
+skip otherwise. ``PENPS_PEP_CORPUS`` adds PeP models from elsewhere: one or more folders
+(separated by ``os.pathsep``), every ``*.pep`` file under them, e.g. PeP's own
+``input_files/`` and the robot controllers of pep_controller's ``src/pep_input/``.
+
+PeP's API used here: ``readInputFile(path)`` gives a system whose ``runSimulationStep()``
+runs one step and whose ``variables`` and ``enzymes`` list one object per declaration,
+with ``name`` and ``value``, in the order penps lays out the model's values.
+
+Agreement, model by model:
+- PeP cannot load the file: penps reports errors for it;
+- PeP loads it: penps loads it (no errors), and step by step every value equals PeP's,
+  until the step at which PeP raises (a ZeroDivisionError, an OverflowError, ...), where
+  penps must report a runtime error at the same step.
+Models with a random choice (a membrane without enzymes and several programs) are left
+out: PeP draws from Python's ``random``, penps from its own seeded generator.
 """
 
 from __future__ import annotations
 
 import importlib
 import importlib.util
+import logging
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 
 import pytest
-from pep_trace import trace
 
-from penps import ast, pep
+from penps import ast, interp, pep, pipeline
+from penps.diagnostics import CompileError
 
 FIXTURES = Path(__file__).parent / "fixtures" / "pep"
-STEPS = 5
+STEPS = 20
 
 
 def _load_pep() -> ModuleType | None:
@@ -53,24 +67,122 @@ def deterministic(system: ast.System) -> bool:
     )
 
 
-CASES = [
-    p
-    for p in sorted(FIXTURES.glob("*.pep"))
-    if not p.name.endswith("_invalid.pep") and deterministic(pep.parse(p.read_text(), p.name))
-]
+def _random(path: Path) -> bool:
+    """A model penps reads that makes a random choice (it cannot be compared)."""
+    try:
+        return not deterministic(pep.parse(path.read_text(encoding="utf-8"), path.name))
+    except (CompileError, OSError, UnicodeDecodeError):
+        return False
 
 
-@pytest.mark.parametrize("path", CASES, ids=lambda p: p.stem)
-def test_trace_equals_peps(path: Path) -> None:
+def _corpus() -> list[Path]:
+    folders = [f for f in os.environ.get("PENPS_PEP_CORPUS", "").split(os.pathsep) if f]
+    return sorted(p for f in folders for p in Path(f).rglob("*.pep"))
+
+
+FIXTURE_CASES = [p for p in sorted(FIXTURES.glob("*.pep")) if not p.name.endswith("_invalid.pep")]
+CORPUS = _corpus()
+
+
+@dataclass
+class Run:
+    """A model run for ``STEPS`` steps: the values by step (names as laid out), or where
+    it stopped: ``loaded`` False if it did not load, ``fault_step`` the failing step."""
+
+    names: list[str]
+    rows: list[list[float]]
+    loaded: bool = True
+    fault_step: int | None = None
+    why: str = ""
+
+
+def run_pep(path: Path) -> Run:
     assert PEP is not None
-    text = path.read_text()
-    ours = trace(pep.parse(text, path.name), text, STEPS)
-    theirs = PEP.readInputFile(str(path))
-    objects = list(theirs.variables) + list(theirs.enzymes)
-    for step in range(STEPS + 1):
-        if step:
-            theirs.runSimulationStep()
-        for obj in objects:
-            want = float(obj.value)
-            got = ours[obj.name][step]
-            assert math.isclose(got, want, rel_tol=1e-9, abs_tol=1e-12), (obj.name, step)
+    logging.disable(logging.CRITICAL)  # PeP logs every step at INFO
+    try:
+        try:
+            system = PEP.readInputFile(str(path))
+        except Exception as e:  # PeP raises whatever its parser runs into
+            return Run([], [], loaded=False, why=f"{type(e).__name__}: {e}")
+        objects = list(system.variables) + list(system.enzymes)
+        names = [o.name for o in objects]
+        rows = [[float(o.value) for o in objects]]
+        for step in range(1, STEPS + 1):
+            try:
+                system.runSimulationStep()
+            except Exception as e:
+                return Run(names, rows, fault_step=step, why=f"{type(e).__name__}: {e}")
+            rows.append([float(o.value) for o in objects])
+        return Run(names, rows)
+    finally:
+        logging.disable(logging.NOTSET)
+
+
+def run_penps(path: Path) -> Run:
+    try:
+        model = pipeline.load(path)
+    except CompileError as e:
+        return Run([], [], loaded=False, why=str(e).splitlines()[0])
+    names = [s.name for s in model.ir.slots]
+    it = interp.Interpreter(model.ir)
+    params = [p.default for p in model.ir.params]
+    x = it.initial_values(params)
+    rows = [list(x)]
+    rng = 12345
+    for step in range(1, STEPS + 1):
+        try:
+            x, rng, _ = it.step_values(x, params, rng, step)
+        except interp.PenpsRuntimeError as e:
+            return Run(names, rows, fault_step=e.step, why=str(e).splitlines()[0])
+        rows.append(list(x))
+    return Run(names, rows)
+
+
+def _pep_name(name: str) -> str:
+    """The name PeP gives a value: ``gyro_z`` for penps's ``angular.gyro_z`` (a second
+    declaration of ``gyro_z``, in membrane ``angular``)."""
+    return name.split(".")[1] if "." in name else name
+
+
+def _same(a: float, b: float) -> bool:
+    return (math.isnan(a) and math.isnan(b)) or math.isclose(a, b, rel_tol=1e-12, abs_tol=0.0)
+
+
+def assert_agree(path: Path) -> None:
+    theirs = run_pep(path)
+    ours = run_penps(path)
+    if not theirs.loaded:
+        assert not ours.loaded, f"PeP cannot load it ({theirs.why}) but penps runs it"
+        return
+    assert ours.loaded, f"PeP runs it but penps refuses it: {ours.why}"
+    # one value per declaration, in the same order: PeP's variables, then its enzymes
+    assert [_pep_name(n) for n in ours.names] == theirs.names
+    assert ours.fault_step == theirs.fault_step, (
+        f"PeP: {theirs.why or 'no fault'} at step {theirs.fault_step}; "
+        f"penps: {ours.why or 'no fault'} at step {ours.fault_step}"
+    )
+    assert len(ours.rows) == len(theirs.rows)
+    for step, (mine, want) in enumerate(zip(ours.rows, theirs.rows, strict=True)):
+        for name, a, b in zip(ours.names, mine, want, strict=True):
+            assert _same(a, b), f"{name} at step {step}: penps {a!r}, PeP {b!r}"
+
+
+@pytest.mark.parametrize("path", [p for p in FIXTURE_CASES if not _random(p)], ids=lambda p: p.stem)
+def test_trace_equals_peps(path: Path) -> None:
+    assert_agree(path)
+
+
+@pytest.mark.skipif(not CORPUS, reason="no PeP models (set PENPS_PEP_CORPUS)")
+@pytest.mark.parametrize(
+    "path", [p for p in CORPUS if not _random(p)], ids=lambda p: f"{p.parent.name}/{p.stem}"
+)
+def test_corpus_model_agrees_with_pep(path: Path) -> None:
+    assert_agree(path)
+
+
+def test_a_fault_at_the_same_step_is_agreement() -> None:
+    """divzero.pep: PeP raises ZeroDivisionError at step 2, penps a runtime error there."""
+    path = FIXTURES / "divzero.pep"
+    theirs, ours = run_pep(path), run_penps(path)
+    assert theirs.fault_step == ours.fault_step == 2
+    assert_agree(path)

@@ -221,6 +221,12 @@ def test_pep_to_penps_and_back_gives_the_same_trace(path: Path) -> None:
     text = path.read_text()
     system = pep.parse(text, path.name)
     want = run(system, text)
+    # straight back to .pep: a name declared twice is written twice, in PeP's order
+    direct = printer.to_pep(system)
+    assert run(pep.parse(direct, path.stem + ".direct.pep"), direct) == want
+    # penps cannot declare a name twice: `m.x` (a .pep declaration PeP never uses) is
+    # written `m_x` (these fixtures have no other `m_x`)
+    want = unqualified(want)
     penps_text = printer.to_penps(system)
     via_penps = native(penps_text, path.stem + ".penps")
     assert run(via_penps, penps_text) == want
@@ -230,6 +236,10 @@ def test_pep_to_penps_and_back_gives_the_same_trace(path: Path) -> None:
     # the converted files are fixpoints of conversion (up to the banner line)
     assert body(printer.to_pep(back)) == body(pep_text)
     assert body(printer.to_penps(native(penps_text))) == body(penps_text)
+
+
+def unqualified(t: object) -> object:
+    return {k.replace(".", "_"): v for k, v in t.items()} if isinstance(t, dict) else t
 
 
 def body(text: str) -> list[str]:
