@@ -206,3 +206,22 @@ def names_in(expr: Expr) -> list[Name]:
 
     walk(expr)
     return out
+
+
+def calls_in(expr: Expr) -> list[Call]:
+    """Every function call of an expression, outer calls before the calls in their arguments."""
+    out: list[Call] = []
+
+    def walk(e: Expr) -> None:
+        if isinstance(e, Call):
+            out.append(e)
+            for a in e.args:
+                walk(a)
+        elif isinstance(e, Unary):
+            walk(e.operand)
+        elif isinstance(e, Binary):
+            walk(e.left)
+            walk(e.right)
+
+    walk(expr)
+    return out

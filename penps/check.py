@@ -88,24 +88,6 @@ def _quote_list(names: Sequence[str], limit: int = 12) -> str:
     return shown
 
 
-def _calls(expr: ast.Expr) -> list[ast.Call]:
-    out: list[ast.Call] = []
-
-    def walk(e: ast.Expr) -> None:
-        if isinstance(e, ast.Call):
-            out.append(e)
-            for a in e.args:
-                walk(a)
-        elif isinstance(e, ast.Unary):
-            walk(e.operand)
-        elif isinstance(e, ast.Binary):
-            walk(e.left)
-            walk(e.right)
-
-    walk(expr)
-    return out
-
-
 def _const_value(expr: ast.Expr) -> float | None:
     """The value of an expression that reads no name, or None (names, errors, non-finite)."""
 
@@ -340,7 +322,7 @@ class _Checker:
         self.err("E0101", f"undeclared name `{name.name}`", name.span, note)
 
     def functions(self, expr: ast.Expr) -> None:
-        for call in _calls(expr):
+        for call in ast.calls_in(expr):
             span = call.func_span if call.func_span.line > 0 else call.span
             f = FUNCTIONS.get(call.func)
             if f is None:

@@ -54,18 +54,36 @@ E_NOT_IN_H = "E0401"  # a membrane block whose name is not in H
 E_NO_BLOCK = "E0402"  # a name in H with no block
 E_TOO_MANY_INIT = "E0403"  # var0 / E0 longer than var / E
 E_STRUCTURE_H = "E0404"  # structure and H disagree
-E_CLOSING = "E0405"  # `[m2 ... ]m3`: a closing label that is not the opening one
 E_FUNC_PREFIX = "E0406"  # a name that starts with (or is) a function name
 E_SCI_NUMBER = "E0407"  # 1e3, .5, 2.: PeP does not read these as one number
 E_PLAIN_IN_ENZ = "E0408"  # a plain program in a membrane that declares E
 E_MINUS = "E0409"  # unary minus written `-` (PeP writes `~`)
 E_COMMA_ARGS = "E0410"  # min(a, b) (PeP writes min((a) (b)))
 E_COEF = "E0411"  # a coefficient that is not a whole number
-E_STMT_TWICE = "E0412"  # the same statement (var, E, var0, E0, H, structure) twice
+E_STMT_TWICE = "E0412"  # H or structure twice
 E_MISSING = "E0413"  # no H or no structure
 E_GATE_NO_E = "E0414"  # a gated program in a membrane that declares no enzymes
-E_CHAIN = "E0415"  # chained comparisons
+W_CHAIN = "W0402"  # comparisons chained without parentheses: PeP's ranks decide
+W_STMT_AGAIN = "W0403"  # var, E, var0 or E0 again in a block: PeP adds to, or overwrites, it
+W_UNPLACED = "W0404"  # a membrane of H that structure leaves out (PeP runs it)
+W_CLOSING = "W0405"  # `[m2 ... ]m3`: PeP does not read the closing label
+W_BARE_CALL = "W0406"  # `sin x`: PeP applies a function to the operand right after it
 W_SHARED_NAME = "W0401"  # a name declared in several places: PeP uses the first
+
+
+#: PeP's functions, as its tokenizer knows them (a subset of :data:`penps.functions.FUNCTIONS`),
+#: with the number of arguments each takes.
+PEP_FUNCTIONS = {
+    **dict.fromkeys(
+        "sin cos tan cot asin acos atan acot sind cosd tand cotd asind acosd atand acotd "
+        "sqrt abs log log10 log2".split(),
+        1,
+    ),
+    **dict.fromkeys(["atan2", "atan2d", "min", "max"], 2),
+}
+
+#: PeP's ranks of the comparisons, loosest first (the arithmetic operators rank above them).
+PEP_COMPARISON_RANK = {"==": 0, "!=": 1, "<": 2, "<=": 3, ">": 4, ">=": 5}
 
 
 def function_prefix(name: str) -> str | None:
@@ -75,7 +93,7 @@ def function_prefix(name: str) -> str | None:
     Returns the longest such function name, or None for a name PeP reads whole.
     """
     best: str | None = None
-    for f in FUNCTIONS:
+    for f in PEP_FUNCTIONS:
         if name.startswith(f) and (best is None or len(f) > len(best)):
             best = f
     return best
@@ -204,7 +222,7 @@ def _syntax_error(e: UnexpectedInput, file: str, text: str) -> Diagnostic:
         notes.append("items of a block are separated by `;`")
     if tok.type == "COMMA" and "RPAR" in expected:
         notes.append("PeP writes two-argument functions with juxtaposed arguments: min((a) (b))")
-    if tok.type == "NAME" and expected == {"NUMBER", "BAD_NUMBER"}:
+    if tok.type == "NAME" and expected - {"PLUS"} == {"NUMBER", "BAD_NUMBER"}:
         notes.append("a repartition term is written COEFFICIENT|NAME, e.g. 2|x")
     return error(
         E_SYNTAX,
@@ -328,7 +346,7 @@ class _Builder:
     def check_identifiers(self, tree: Tree, call_names: set[int]) -> None:
         """Report every name that is, or starts with, a function name (once per name)."""
         places: dict[str, list[Token]] = {}
-        for tok in tree.scan_values(lambda v: isinstance(v, Token) and v.type == "NAME"):
+        for tok in tree.scan_values(lambda v: isinstance(v, Token) and v.type in ("NAME", "FUNC")):
             if id(tok) in call_names:
                 continue
             if function_prefix(str(tok)) is not None:
@@ -387,34 +405,87 @@ class _Builder:
             left, op, right = t.children
             return ast.Binary(span, str(op), self.expr(left), self.expr(right))
         if d == "compare":
-            parts = t.children
-            if len(parts) > 3:
-                self.err(
-                    E_CHAIN,
-                    "comparisons cannot be chained; add parentheses",
-                    self.tspan(parts[3]),
-                    "PeP ranks `==` below `!=` below `<` ..., which no reader expects",
-                )
-            return ast.Binary(span, str(parts[1]), self.expr(parts[0]), self.expr(parts[2]))
+            return self.comparison_chain(t)
         if d in ("call", "juxtaposed_call", "comma_call", "empty_call"):
             fname = t.children[0]
             rest = t.children[1:]
             if d == "juxtaposed_call":
-                args = tuple(self.expr(g.children[0]) for g in rest)
+                args = tuple(
+                    self.expr(g.children[0] if g.data == "group" else g)
+                    for g in rest
+                    if isinstance(g, Tree)
+                )
             else:
                 args = tuple(self.expr(a) for a in rest)
             self.check_call(str(fname), self.tspan(fname), len(args), d, span)
             return ast.Call(span, str(fname), args, func_span=self.tspan(fname))
+        if d == "bare_call":
+            fname, operand = t.children
+            arg = self.expr(operand)
+            self.check_call(str(fname), self.tspan(fname), 1, d, span)
+            self.warn(
+                W_BARE_CALL,
+                f"`{fname}` without brackets: PeP applies it to the operand right after it, "
+                f"`{fname}({_source_text(operand)})`",
+                span,
+                f"so `{fname} x^2` is ({fname} x)^2 and `{fname} x*y` is ({fname} x)*y; "
+                f"write `{fname}(...)`",
+            )
+            return ast.Call(span, str(fname), (arg,), func_span=self.tspan(fname))
         if d == "group":
             return self.expr(t.children[0])
         raise AssertionError(f"unknown expression node {d}")
 
+    def comparison_chain(self, t: Tree) -> ast.Expr:
+        """``a OP b OP c ...`` grouped as PeP groups it, with a warning if there are two.
+
+        PeP ranks each comparison separately, loosest first ``==`` ``!=`` ``<`` ``<=``
+        ``>`` ``>=``, and an operator of the same or a lower rank closes the one before
+        it: ``1 == t < 2`` is ``1 == (t < 2)``, ``t < 2 == 1`` is ``(t < 2) == 1`` and
+        ``a < b < c`` is ``(a < b) < c``.
+        """
+        parts = t.children
+        operands = [self.expr(x) for x in parts[0::2]]
+        ops = [(str(op), self.tspan(op)) for op in parts[1::2]]
+        values: list[ast.Expr] = [operands[0]]
+        pending: list[str] = []
+
+        def reduce() -> None:
+            right, left = values.pop(), values.pop()
+            values.append(ast.Binary(_join(left.span, right.span), pending.pop(), left, right))
+
+        for (op, _), right in zip(ops, operands[1:], strict=True):
+            while pending and PEP_COMPARISON_RANK[pending[-1]] >= PEP_COMPARISON_RANK[op]:
+                reduce()
+            pending.append(op)
+            values.append(right)
+        while pending:
+            reduce()
+        (result,) = values
+        if len(ops) > 1:
+            from .printer import pep_expr
+
+            self.warn(
+                W_CHAIN,
+                f"comparisons chained without parentheses; PeP reads this as `{pep_expr(result)}`",
+                self.tspan(t),
+                "PeP ranks comparisons loosest first == != < <= > >=, and one of the same "
+                "rank closes the one before it (a < b < c is (a < b) < c)",
+                "write the parentheses to say which comparison comes first",
+            )
+        return result
+
     def check_call(self, name: str, fspan: Span, n: int, kind: str, span: Span) -> None:
-        f = FUNCTIONS.get(name)
-        if f is None:
-            close = difflib.get_close_matches(name, list(FUNCTIONS), n=1)
+        arity = PEP_FUNCTIONS.get(name)
+        if arity is None:
+            close = difflib.get_close_matches(name, list(PEP_FUNCTIONS), n=1)
             notes = [f"did you mean `{close[0]}`?"] if close else []
-            notes.append("functions: " + ", ".join(FUNCTIONS))
+            if name in FUNCTIONS:
+                notes.append(
+                    f"`{name}` is a function of the penps language, not of PeP, which reads "
+                    "it as a name"
+                )
+            notes.append("functions: " + ", ".join(PEP_FUNCTIONS))
             self.err(E_UNKNOWN_FUNCTION, f"unknown function `{name}`", fspan, *notes)
             return
         if kind == "comma_call":
@@ -426,13 +497,9 @@ class _Builder:
                 f"write {name}((a) (b))",
             )
             return
-        if not f.accepts(n):
-            example = f" (written {name}((a) (b)))" if f.min_args >= 2 else ""
-            self.err(
-                E_ARITY,
-                f"`{name}` takes {f.arity_text()}{example}, not {n}",
-                span,
-            )
+        if n != arity:
+            takes = "1 argument" if arity == 1 else f"2 arguments (written {name}((a) (b)))"
+            self.err(E_ARITY, f"`{name}` takes {takes}, not {n}", span)
 
     # -- the file
 
@@ -443,7 +510,7 @@ class _Builder:
         call_names = {
             id(t.children[0])
             for t in tree.iter_subtrees()
-            if t.data in ("call", "juxtaposed_call", "comma_call", "empty_call")
+            if t.data in ("call", "juxtaposed_call", "comma_call", "empty_call", "bare_call")
         }
         self.check_identifiers(tree, call_names)
 
@@ -548,22 +615,6 @@ class _Builder:
 
         # declarations: PeP's resolution of names declared more than once
         declared, gates = self.resolve_names(blocks)
-        for b in blocks:
-            for label, inits, names, what in (
-                ("var0", b.var0, b.vars, "var"),
-                ("E0", b.e0, b.enzymes, "E"),
-            ):
-                if len(inits) > len(names):
-                    extra = inits[len(names)]
-                    self.err(
-                        E_TOO_MANY_INIT,
-                        f"`{label}` of membrane `{b.name}` gives {len(inits)} values but "
-                        f"`{what}` declares {len(names)}",
-                        extra[1],
-                        f"values are matched to `{what}` by position; this one has no "
-                        "name to go to",
-                    )
-
         # programs
         membranes_programs: dict[str, list[ast.Program]] = {}
         for b in blocks:
@@ -639,11 +690,12 @@ class _Builder:
             name = str(open_tok)
             s = self.tspan(open_tok)
             if str(close_tok) != name:
-                self.err(
-                    E_CLOSING,
-                    f"`]{close_tok}` closes `[{name}`",
+                self.warn(
+                    W_CLOSING,
+                    f"`]{close_tok}` closes `[{name}`: PeP does not read the label after `]`, "
+                    "a `]` closes the membrane opened last",
                     self.tspan(close_tok),
-                    f"`[{name}` opened at {_where(s)}; close it with `]{name}`",
+                    f"`[{name}` opened at {_where(s)}; write `]{name}`",
                 )
             if h_items and name not in h_names:
                 self.err(
@@ -677,15 +729,21 @@ class _Builder:
                 walk(sub, name, path + [name])
 
         walk(tree, None, [])
+        root = str(tree.children[0])
         for n, s in h_items:
-            if n not in where:
-                self.err(
-                    E_STRUCTURE_H,
-                    f"membrane `{n}` is in `H` but not in `structure`",
+            if n not in where and root in where:
+                # PeP runs every membrane of H; its structure takes no part in a step
+                self.warn(
+                    W_UNPLACED,
+                    f"membrane `{n}` is in `H` but not in `structure`; PeP runs it all the "
+                    f"same, and penps places it inside `{root}`",
                     s,
-                    "place it in the tree, e.g. [m1 [" + n + " ]" + n + " ]m1",
+                    f"place it in the tree, e.g. [{root} [{n} ]{n} ]{root}",
                 )
-        return str(tree.children[0])
+                parent[n] = root
+                children[root].append(n)
+                children.setdefault(n, [])
+        return root
 
     def resolve_names(
         self, blocks: list[_Block]
@@ -775,30 +833,58 @@ class _Builder:
                 continue
             label = {"var_decl": "var", "enzyme_decl": "E", "var0": "var0", "e0": "E0"}[kind]
             s = self.tspan(item)
-            if label in b.seen:
-                self.err(
-                    E_STMT_TWICE,
-                    f"`{label}` is given twice in membrane `{b.name}`",
-                    s,
-                    f"the first `{label}` is at {_where(b.seen[label])}; "
-                    "list everything in one statement",
-                )
-                continue
-            b.seen[label] = s
+            again = b.seen.get(label)
+            b.seen.setdefault(label, s)
             if kind in ("var_decl", "enzyme_decl"):
                 names = [(str(tok), self.tspan(tok)) for tok in item.children[0].children]
+                if again is not None:
+                    self.warn(
+                        W_STMT_AGAIN,
+                        f"`{label}` is given again in membrane `{b.name}`; PeP adds these "
+                        f"names to those of the `{label}` at {_where(again)}",
+                        s,
+                        "list them in one statement to make it plain",
+                    )
                 if kind == "var_decl":
-                    b.vars = names
+                    b.vars.extend(names)
                 else:
                     # PeP decides the mode by the number of enzymes: `E = {}` is plain
-                    b.enzymes = names
-                    b.declares_e = bool(names)
-            else:
-                values = [self.signed(sg) for sg in item.children[0].children]
-                if kind == "var0":
-                    b.var0 = values
-                else:
-                    b.e0 = values
+                    b.enzymes.extend(names)
+                    b.declares_e = bool(b.enzymes)
+                continue
+            # PeP gives the values, by position, to the names listed so far
+            values = [self.signed(sg) for sg in item.children[0].children]
+            what = "var" if kind == "var0" else "E"
+            names = b.vars if kind == "var0" else b.enzymes
+            inits = b.var0 if kind == "var0" else b.e0
+            if len(values) > len(names) and what not in b.seen:
+                self.err(
+                    E_TOO_MANY_INIT,
+                    f"`{label}` of membrane `{b.name}` comes before its `{what}`: PeP gives "
+                    "values only to the names listed so far, and stops here",
+                    s,
+                    f"write `{label}` after `{what}`",
+                )
+                continue
+            if len(values) > len(names):
+                extra = values[len(names)]
+                self.err(
+                    E_TOO_MANY_INIT,
+                    f"`{label}` of membrane `{b.name}` gives {len(values)} values but "
+                    f"`{what}` declares {len(names)}",
+                    extra[1],
+                    f"values are matched to `{what}` by position; this one has no name to go to",
+                )
+                continue
+            if again is not None:
+                self.warn(
+                    W_STMT_AGAIN,
+                    f"`{label}` is given again in membrane `{b.name}`; PeP sets the first "
+                    f"{len(values)} values again, over those of the `{label}` at {_where(again)}",
+                    s,
+                    "give every value once, in one statement",
+                )
+            inits[: len(values)] = values
         return b
 
     def signed(self, t: Tree) -> tuple[float, Span]:
@@ -851,6 +937,13 @@ class _Builder:
                     name_span=self.tspan(name_tok),
                     coef_span=cspan,
                 )
+            )
+        if not targets:
+            self.err(
+                E_ZERO_SUM,
+                "the repartition of this program has no term",
+                self.tspan(dist),
+                "write at least one COEFFICIENT|NAME, e.g. 1|x",
             )
         if targets and total == 0.0:
             self.err(
@@ -928,6 +1021,12 @@ class _Builder:
         notes.append("PeP's names are global: declare it in the `var` or `E` list of a membrane")
         self.err(E_UNDECLARED, f"undeclared {what} `{name}`", span, *notes)
         return False
+
+
+def _source_text(t: Tree | Token) -> str:
+    """A name or a number as written (the operand of ``sin x``)."""
+    tok = t if isinstance(t, Token) else next(t.scan_values(lambda v: isinstance(v, Token)))
+    return str(tok)
 
 
 def _plain_decimal(value: float) -> str:

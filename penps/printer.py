@@ -23,7 +23,7 @@ from decimal import Decimal
 from . import ast
 from .diagnostics import CompileError, Diagnostic, Span, error
 from .functions import FUNCTIONS
-from .pep import PEP_KEYWORDS, function_prefix
+from .pep import PEP_FUNCTIONS, PEP_KEYWORDS, function_prefix
 from .syntax import KEYWORDS as PENPS_KEYWORDS
 
 __all__ = ["to_penps", "to_pep", "penps_expr", "pep_expr", "E_NOT_PEP", "E_NOT_PENPS"]
@@ -684,6 +684,13 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
             for n in _numbers(p.production):
                 if not math.isfinite(n.value):
                     bad(f"the number {n.value!r} has no .pep spelling", n.span)
+            for call in ast.calls_in(p.production):
+                if call.func not in PEP_FUNCTIONS:
+                    bad(
+                        f"`{call.func}` is not one of PeP's functions: PeP would read it as a name",
+                        call.func_span if call.func_span.line > 0 else call.span,
+                        "PeP's functions: " + ", ".join(PEP_FUNCTIONS),
+                    )
     if diags:
         raise CompileError(diags, _sources(system, sources))
 

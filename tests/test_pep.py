@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pep_trace import trace
 
-from penps import ast, pep
+from penps import ast, lower, pep, pipeline
 from penps.diagnostics import CompileError
 
 FIXTURES = Path(__file__).parent / "fixtures" / "pep"
@@ -36,7 +36,8 @@ def walk_exprs(system: ast.System) -> list[ast.Program]:
 def test_every_code_has_a_fixture_pair() -> None:
     codes = {p.name.split("_")[0] for p in INVALID}
     native = {"E0101", "E0103", "E0104", "E0203", "E0205", "E0206", "E0207"}
-    required = native | {f"E04{n:02d}" for n in range(1, 16)}
+    # E0405 (a closing label) and E0415 (chained comparisons) are warnings now: PeP runs both
+    required = native | {f"E04{n:02d}" for n in range(1, 15) if n != 5}
     assert required <= codes
     for code in codes:
         assert (FIXTURES / f"{code}_valid.pep").exists(), code
@@ -380,6 +381,16 @@ _PIECES = list("{}()[];,=|+-*/^~<>#.\n ") + [
     "H = {",
     "structure =",
     "0|x",
+    "var = (a1, a2,);",
+    "E = [e] ;",
+    "var0 = 1 2;",
+    "1 == x < 2",
+    "sin x",
+    "min(a b)",
+    " 2|x",
+    "+ +",
+    "]m2",
+    "x, x",
 ]
 
 
@@ -412,6 +423,10 @@ def test_fuzzed_text_gives_a_system_or_a_compile_error(text: str) -> None:
         str(e)  # renders
         return
     assert isinstance(system, ast.System)
+    # what parses goes through the checks and, without errors, lowers: no traceback
+    _, diags = pipeline.diagnose(text, "fuzz.pep", "pep")
+    if not any(d.is_error for d in diags):
+        lower.lower(system, text, "fuzz.pep")
 
 
 @settings(max_examples=100, deadline=None)

@@ -199,6 +199,17 @@ def test_to_pep_names_everything_it_cannot_express() -> None:
     assert len(got) == 7
 
 
+def test_to_pep_refuses_functions_pep_lacks() -> None:
+    src = "system S { membrane m { var x = 1; exp(x) + floor(x) -> 1|x; } }"
+    with pytest.raises(CompileError) as info:
+        printer.to_pep(native(src))
+    messages = [d.message for d in info.value.diagnostics]
+    assert messages == [
+        "`exp` is not one of PeP's functions: PeP would read it as a name",
+        "`floor` is not one of PeP's functions: PeP would read it as a name",
+    ]
+
+
 def test_to_pep_refuses_pep_keywords_as_names() -> None:
     src = "system S { membrane m { var E, var0; } }"
     with pytest.raises(CompileError) as info:
@@ -268,7 +279,8 @@ def run(system: ast.System, text: str, steps: int = 4) -> object:
 
 # ---------------------------------------------------------------- random models
 
-_FUNCS1 = ["sin", "cos", "atan", "abs", "sqrt", "sind", "cosd", "atand", "exp", "tanh", "acot"]
+# PeP's functions only: PeP reads any other (exp, tanh, ...) as a name
+_FUNCS1 = ["sin", "cos", "atan", "abs", "sqrt", "sind", "cosd", "atand", "tan", "acotd", "acot"]
 _FUNCS2 = ["min", "max", "atan2", "atan2d"]
 
 
