@@ -63,6 +63,8 @@ E_COEF = "E0411"  # a coefficient that is not a whole number
 E_STMT_TWICE = "E0412"  # H or structure twice
 E_MISSING = "E0413"  # no H or no structure
 E_GATE_NO_E = "E0414"  # a gated program in a membrane that declares no enzymes
+E_DOUBLE_NEGATE = "E0416"  # `~~x`: PeP stops when it runs the program
+E_BLOCK_BEFORE_H = "E0417"  # a membrane block before H: PeP stops there
 W_CHAIN = "W0402"  # comparisons chained without parentheses: PeP's ranks decide
 W_STMT_AGAIN = "W0403"  # var, E, var0 or E0 again in a block: PeP adds to, or overwrites, it
 W_UNPLACED = "W0404"  # a membrane of H that structure leaves out (PeP runs it)
@@ -391,7 +393,17 @@ class _Builder:
         if d == "name":
             return ast.Name(span, str(t.children[0]))
         if d == "neg":
-            return ast.Unary(span, "-", self.expr(t.children[1]))
+            operand = t.children[1]
+            if isinstance(operand, Tree) and operand.data == "neg":
+                # PeP's `~` closes a `~` before it, which then has nothing to negate
+                self.err(
+                    E_DOUBLE_NEGATE,
+                    "PeP cannot read `~~`: the first `~` is left with nothing to negate, and "
+                    "PeP stops when the program runs",
+                    _join(self.tspan(t.children[0]), self.tspan(operand.children[0])),
+                    "write `~(~x)`, or leave both out",
+                )
+            return ast.Unary(span, "-", self.expr(operand))
         if d == "minus_neg":
             minus = t.children[0]
             self.err(
@@ -432,7 +444,7 @@ class _Builder:
                 f"write `{fname}(...)`",
             )
             return ast.Call(span, str(fname), (arg,), func_span=self.tspan(fname))
-        if d == "group":
+        if d in ("group", "paren"):
             return self.expr(t.children[0])
         raise AssertionError(f"unknown expression node {d}")
 
@@ -558,6 +570,16 @@ class _Builder:
                 structure = item
             elif item.data == "membrane_block":
                 b = self.block(item, len(blocks))
+                if h_span is None and any(
+                    isinstance(i, Tree) and i.data == "h_decl" for i in items.children
+                ):
+                    self.err(
+                        E_BLOCK_BEFORE_H,
+                        f"membrane block `{b.name}` comes before `H`: PeP reads a block only "
+                        "for a name it has seen in `H`, and stops here",
+                        b.name_span,
+                        "write `H = {...};` first",
+                    )
                 if b.name in block_by_name:
                     self.err(
                         E_DUP_MEMBRANE,
@@ -730,6 +752,19 @@ class _Builder:
 
         walk(tree, None, [])
         root = str(tree.children[0])
+        for extra in st.children[1:]:
+            # PeP closes the first tree and opens another; its structure takes no part in a
+            # step, so that membrane runs like the others
+            name_tok = extra.children[0]
+            self.warn(
+                W_UNPLACED,
+                f"`structure` has a second outermost membrane, `{name_tok}`; PeP runs it all "
+                f"the same, and penps places it inside `{root}`",
+                self.tspan(name_tok),
+                f"one membrane holds all the others: [{root} ... [{name_tok} ]{name_tok} ]{root}",
+            )
+            if root in where:
+                walk(extra, root, [root])
         for n, s in h_items:
             if n not in where and root in where:
                 # PeP runs every membrane of H; its structure takes no part in a step

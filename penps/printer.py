@@ -144,7 +144,8 @@ def _pep(e: ast.Expr) -> tuple[str, int]:
         return e.name, 8
     if isinstance(e, ast.Unary):
         text, level = _pep(e.operand)
-        return "~" + _wrap(text, level < 7), 7
+        # a `~` right after a `~` closes it (PeP stops on `~~a`): bracket a unary operand
+        return "~" + _wrap(text, level <= 7), 7
     if isinstance(e, ast.Call):
         if len(e.args) == 1:
             return f"{e.func}({pep_expr(e.args[0])})", 8

@@ -37,7 +37,7 @@ def test_every_code_has_a_fixture_pair() -> None:
     codes = {p.name.split("_")[0] for p in INVALID}
     native = {"E0101", "E0103", "E0104", "E0203", "E0205", "E0206", "E0207"}
     # E0405 (a closing label) and E0415 (chained comparisons) are warnings now: PeP runs both
-    required = native | {f"E04{n:02d}" for n in range(1, 15) if n != 5}
+    required = native | {f"E04{n:02d}" for n in range(1, 18) if n not in (5, 15)}
     assert required <= codes
     for code in codes:
         assert (FIXTURES / f"{code}_valid.pep").exists(), code
@@ -168,7 +168,15 @@ def shape(e: ast.Expr) -> str:
         ("a^b^c", "((a ^ b) ^ c)"),  # left-associative ^
         ("~a^b", "((-a) ^ b)"),  # ~ binds tighter than ^
         ("a^~b", "(a ^ (-b))"),
-        ("~~a", "(-(-a))"),
+        ("~(~a)", "(-(-a))"),  # `~~a` is E0416: PeP stops on it
+        ("sin a^2", "(sin[a] ^ 2.0)"),  # a function takes the operand right after it
+        ("2 * sqrt a * b", "((2.0 * sqrt[a]) * b)"),
+        ("min(a b) + max((a) 2)", "(min[a, b] + max[a, 2.0])"),
+        ("1 == a < 2", "(1.0 == (a < 2.0))"),  # comparisons by PeP's ranks
+        ("a < b < c", "((a < b) < c)"),
+        ("a <= b < c", "((a <= b) < c)"),
+        ("a != b == c", "((a != b) == c)"),
+        ("a == b != c", "(a == (b != c))"),
         ("a - b - c", "((a - b) - c)"),
         ("a - b + c", "((a - b) + c)"),
         ("a + b - c", "(a + (b - c))"),  # PeP ranks - above +

@@ -56,7 +56,9 @@ def penps_e(src: str) -> ast.Expr:
         ("a - b + c", "a - b + c"),
         ("a * b / c", "a * (b / c)"),
         ("a - ~b", "a - (-b)"),
-        ("~~a", "-(-a)"),
+        ("~(~a)", "-(-a)"),
+        ("1 == a < 2", "1 == (a < 2)"),  # chained comparisons get PeP's grouping, bracketed
+        ("sin a^2", "sin(a)^2"),
         ("min((a) (b)) + atan2d((~a) (b))", "min(a, b) + atan2d(-a, b)"),
         ("(a < b) * 2", "(a < b) * 2"),
         ("0.1 + 2.5", "0.1 + 2.5"),
