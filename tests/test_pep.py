@@ -471,3 +471,37 @@ def test_shared_names_convert_with_the_same_meaning() -> None:
     # straight back to .pep, the file declares x, y and y again, in PeP's order
     again = printer.to_pep(system)
     assert "var = {x, y, y};" in again and "var = {x, z};" in again
+
+
+_BLOCK = "ps = {{ H = {{m1}}; structure = [m1 ]m1; m1 = {{ var = {{a, b}}; E = {{e}}; {} }}; }}"
+
+
+@pytest.mark.parametrize(
+    ("body", "where", "says"),
+    [
+        # PeP skips every token of a list but names and numbers: it reads {~1} as 1
+        ("var0 = {~1};", 77, "unexpected `~`"),
+        # PeP starts a term at each number: `1 2|a` is 2|a, the 1 is dropped
+        ("pr = {a [e -> ] 1 2|a};", 87, "unexpected number `2`"),
+        # a call as a bare operand: PeP reads min(sin(a) (b)) as min(a, sin(b))
+        ("pr = {min(sin(a) (b)) [e -> ] 1|a};", 86, "unexpected `(`"),
+        # PeP skips a `{` in a production
+        ("pr = {{a [e -> ] 1|a};", 75, "unexpected `{`"),
+        # PeP takes any one token for the `->` of a gate
+        ("pr = {a [e | ] 1|a};", 80, "unexpected `|`"),
+        # PeP reads --1 as -1
+        ("var0 = {--1};", 78, "unexpected `-`"),
+        # a stray statement ends the block for PeP: what follows it is read elsewhere
+        ("junk; pr = {a [e -> ] 1|a};", 69, "unexpected name `junk`"),
+        # PeP's names are \w+, so Unicode letters too; penps names are ASCII
+        ("pr = {a + θ [e -> ] 1|a};", 79, "unexpected character `θ`"),
+    ],
+)
+def test_what_pep_misreads_or_penps_does_not_read_is_a_syntax_error(
+    body: str, where: int, says: str
+) -> None:
+    with pytest.raises(CompileError) as info:
+        pep.parse(_BLOCK.format(body), "x.pep")
+    d = info.value.diagnostics[0]
+    assert (d.code, d.span.line, d.span.col) == ("E0001", 1, where)
+    assert d.message.startswith(says)

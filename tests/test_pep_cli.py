@@ -49,6 +49,21 @@ def test_run_writes_the_csv_in_the_files_layout(tmp_path: Path) -> None:
     assert by_name["a"] == [2, 34, 2.25, 0.75]
 
 
+def test_a_name_declared_twice_has_a_membrane_qualified_column(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "shared.csv"
+    args = ("--steps", "2", "--engine", "jit", "--csv", out)
+    assert run_cli("run", FIXTURES / "shared_names.pep", *args) == 0
+    header, rows = read_csv(out)
+    # PeP's layout; the declarations PeP never uses are qualified by their membrane
+    assert header == ["step", "x", "y", "m2.y", "m1.x", "z", "w", "m3.y"]
+    assert rows[2] == [2, 3, 17, 4, 7, 3, 2, 3]  # hand-traced in shared_names.pep
+    err = capsys.readouterr().err
+    assert err.count("warning[W0401]") == 3
+    assert "`x` is declared again in membrane `m1`; PeP uses the first `x`" in err
+
+
 def test_jit_and_interpreter_agree_on_a_pep_model(tmp_path: Path) -> None:
     a, b = tmp_path / "jit.csv", tmp_path / "interp.csv"
     path = FIXTURES / "pavel_buiu.pep"

@@ -14,7 +14,9 @@ Agreement, model by model:
 - PeP cannot load the file: penps reports errors for it;
 - PeP loads it: penps loads it (no errors), and step by step every value equals PeP's,
   until the step at which PeP raises (a ZeroDivisionError, an OverflowError, ...), where
-  penps must report a runtime error at the same step.
+  penps must report a runtime error at the same step. PeP carries a value that overflows
+  to inf (or becomes nan) on, where penps stops with a runtime error: a penps fault at the
+  first step at which one of PeP's values is not finite is agreement too.
 Models with a random choice (a membrane without enzymes and several programs) are left
 out: PeP draws from Python's ``random``, penps from its own seeded generator.
 """
@@ -96,7 +98,8 @@ class Run:
     why: str = ""
 
 
-def run_pep(path: Path) -> Run:
+def run_pep(path: Path, start: bool = False) -> Run:
+    """PeP's run; ``start``: every value first set to :func:`start_value` of its place."""
     assert PEP is not None
     logging.disable(logging.CRITICAL)  # PeP logs every step at INFO
     try:
@@ -106,6 +109,9 @@ def run_pep(path: Path) -> Run:
             return Run([], [], loaded=False, why=f"{type(e).__name__}: {e}")
         objects = list(system.variables) + list(system.enzymes)
         names = [o.name for o in objects]
+        if start:
+            for i, o in enumerate(objects):
+                o.value = start_value(i)
         rows = [[float(o.value) for o in objects]]
         for step in range(1, STEPS + 1):
             try:
@@ -118,7 +124,13 @@ def run_pep(path: Path) -> Run:
         logging.disable(logging.NOTSET)
 
 
-def run_penps(path: Path) -> Run:
+def start_value(i: int) -> float:
+    """Distinct non-zero values to start from (robot controllers start at 0 everywhere;
+    their inputs come from the robot): 1.5, 2.25, 3.0, ..."""
+    return 1.5 + 0.75 * i
+
+
+def run_penps(path: Path, start: bool = False) -> Run:
     try:
         model = pipeline.load(path)
     except CompileError as e:
@@ -127,6 +139,8 @@ def run_penps(path: Path) -> Run:
     it = interp.Interpreter(model.ir)
     params = [p.default for p in model.ir.params]
     x = it.initial_values(params)
+    if start:
+        x = [start_value(i) for i in range(len(x))]
     rows = [list(x)]
     rng = 12345
     for step in range(1, STEPS + 1):
@@ -145,18 +159,27 @@ def _pep_name(name: str) -> str:
 
 
 def _same(a: float, b: float) -> bool:
-    return (math.isnan(a) and math.isnan(b)) or math.isclose(a, b, rel_tol=1e-12, abs_tol=0.0)
+    return (math.isnan(a) and math.isnan(b)) or a == b
 
 
-def assert_agree(path: Path) -> None:
-    theirs = run_pep(path)
-    ours = run_penps(path)
+def assert_agree(path: Path, start: bool = False) -> None:
+    theirs = run_pep(path, start)
+    ours = run_penps(path, start)
     if not theirs.loaded:
         assert not ours.loaded, f"PeP cannot load it ({theirs.why}) but penps runs it"
         return
     assert ours.loaded, f"PeP runs it but penps refuses it: {ours.why}"
     # one value per declaration, in the same order: PeP's variables, then its enzymes
     assert [_pep_name(n) for n in ours.names] == theirs.names
+    stop = ours.fault_step
+    if (
+        stop is not None
+        and stop < len(theirs.rows)
+        and not all(map(math.isfinite, theirs.rows[stop]))
+    ):
+        # PeP carries an overflow to inf (or nan) on, and raises only later, if at all;
+        # penps stops at the first non-finite value: the traces agree up to there
+        theirs = Run(theirs.names, theirs.rows[:stop], fault_step=stop, why=theirs.why)
     assert ours.fault_step == theirs.fault_step, (
         f"PeP: {theirs.why or 'no fault'} at step {theirs.fault_step}; "
         f"penps: {ours.why or 'no fault'} at step {ours.fault_step}"
@@ -178,6 +201,15 @@ def test_trace_equals_peps(path: Path) -> None:
 )
 def test_corpus_model_agrees_with_pep(path: Path) -> None:
     assert_agree(path)
+
+
+@pytest.mark.skipif(not CORPUS, reason="no PeP models (set PENPS_PEP_CORPUS)")
+@pytest.mark.parametrize(
+    "path", [p for p in CORPUS if not _random(p)], ids=lambda p: f"{p.parent.name}/{p.stem}"
+)
+def test_corpus_model_agrees_with_pep_from_other_values(path: Path) -> None:
+    """The same from distinct non-zero values, so that every production computes."""
+    assert_agree(path, start=True)
 
 
 def test_a_fault_at_the_same_step_is_agreement() -> None:
