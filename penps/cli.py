@@ -8,12 +8,16 @@
     penps bench FILE [--json]
     penps graph FILE
     penps convert FILE [-o OUT] [--to penps|pep]
-    penps sim ...                             the robot simulator (sim.cli)
+    penps sim ...                             the robot simulator, a plug-in (below)
 
 Every file command takes ``--format penps|pep`` (default: from the extension). A bad
 argument or an unreadable file gives one line on stderr and exit 2; a model with errors
 gives the rendered diagnostics and exit 1; a model's runtime error, its message and exit 1.
 Never a traceback for a user error.
+
+Other packages add commands through the entry-point group ``penps.commands`` (see
+:func:`plugins`): the simulator (``penps_sim``) registers ``sim`` there, so this package
+never imports it.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import os
 import sys
 import time
 from collections.abc import Sequence
+from importlib import metadata
 from typing import IO, Any, NoReturn
 
 from . import __version__
@@ -456,8 +461,29 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--force", action="store_true")
     c.set_defaults(handler=cmd_convert)
 
-    sub.add_parser("sim", help="the robot simulator (penps sim --help)", add_help=False)
+    for name, ep in plugins().items():
+        where = ep.value.split(":")[0]
+        sub.add_parser(name, help=f"a plug-in command ({where}; penps {name} --help)",
+                       add_help=False)  # fmt: skip
     return p
+
+
+#: The commands of this package (a plug-in cannot take their names).
+BUILTIN_COMMANDS = ("check", "compile", "run", "bench", "graph", "convert")
+
+#: The entry-point group of plug-in commands: each entry is ``NAME = "module:function"``, a
+#: function taking the arguments after ``penps NAME`` and returning the exit code.
+PLUGIN_GROUP = "penps.commands"
+
+
+def plugins() -> dict[str, metadata.EntryPoint]:
+    """The installed plug-in commands by name (the simulator registers ``sim``); a name that
+    is a built-in command is ignored. Nothing is imported until a command is run."""
+    found: dict[str, metadata.EntryPoint] = {}
+    for ep in metadata.entry_points(group=PLUGIN_GROUP):
+        if ep.name not in BUILTIN_COMMANDS:
+            found.setdefault(ep.name, ep)
+    return found
 
 
 def _silence_stdout() -> None:
@@ -473,13 +499,15 @@ def _silence_stdout() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code."""
     args_list = list(sys.argv[1:] if argv is None else argv)
-    if args_list and args_list[0] == "sim":
-        try:
-            from sim import cli as sim_cli
-        except ImportError as e:
-            print(f"{PROG}: error: the simulator is not available ({e})", file=sys.stderr)
-            return 2
-        return int(sim_cli.main(args_list[1:]) or 0)
+    if args_list and args_list[0] not in BUILTIN_COMMANDS:
+        ep = plugins().get(args_list[0])
+        if ep is not None:
+            try:
+                command = ep.load()
+            except ImportError as e:
+                print(f"{PROG}: error: `{ep.name}` is not available ({e})", file=sys.stderr)
+                return 2
+            return int(command(args_list[1:]) or 0)
     parser = build_parser()
     try:
         args = parser.parse_args(args_list)

@@ -1,8 +1,8 @@
-"""``python -m sim ARGS``: the same as ``penps sim ARGS``."""
+"""``python -m penps_sim ARGS``: the same as ``penps sim ARGS``."""
 
 import sys
 
-from sim.cli import main
+from penps_sim.cli.main import main
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:], prog="python -m sim"))
+    sys.exit(main(sys.argv[1:], prog="python -m penps_sim"))

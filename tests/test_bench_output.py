@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 
 import pytest
-
-from sim import bench_loop, cli
+from penps_sim.bench import loop as bench_loop
+from penps_sim.cli import main as cli
 
 
 def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
@@ -37,7 +37,7 @@ def test_bench_loop_ratio_label_and_help(capsys: pytest.CaptureFixture[str]) -> 
 
 
 def test_bench_loop_sample_is_measured_as_bench_does(monkeypatch: pytest.MonkeyPatch) -> None:
-    import sim.bench as bench
+    import penps_sim.bench.inner as bench
 
     seen: list[int] = []
     real = bench.time_kernel

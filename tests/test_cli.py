@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import io
 import json
@@ -197,18 +198,51 @@ def test_convert_reports_what_pep_cannot_express(capsys) -> None:
     assert code == 1 and "error[" in err and "Traceback" not in err
 
 
-def test_sim_is_forwarded(capsys, monkeypatch) -> None:
+def test_sim_is_a_plugin_found_through_its_entry_point() -> None:
+    from penps.cli import BUILTIN_COMMANDS, build_parser, plugins
+
+    found = plugins()
+    assert found["sim"].value == "penps_sim.cli.main:main"
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(sub.choices) == set(BUILTIN_COMMANDS) | set(found)
+
+
+def test_plugin_command_is_forwarded(capsys, monkeypatch) -> None:
     import types
+    from importlib import metadata
+
+    import penps.cli
 
     seen: list[list[str]] = []
-    fake = types.ModuleType("sim.cli")
-    fake.main = lambda argv: seen.append(list(argv)) or 0  # type: ignore[attr-defined]
-    import sim
-
-    monkeypatch.setitem(sys.modules, "sim.cli", fake)
-    monkeypatch.setattr(sim, "cli", fake, raising=False)
-    assert main(["sim", "track", "--fast", "-x"]) == 0
+    fake = types.ModuleType("fake_penps_plugin")
+    fake.main = lambda argv: seen.append(list(argv)) or 3  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "fake_penps_plugin", fake)
+    ep = metadata.EntryPoint("sim", "fake_penps_plugin:main", penps.cli.PLUGIN_GROUP)
+    monkeypatch.setattr(penps.cli, "plugins", lambda: {"sim": ep})
+    assert main(["sim", "track", "--fast", "-x"]) == 3
     assert seen == [["track", "--fast", "-x"]]
+
+
+def test_broken_plugin_is_one_line(capsys, monkeypatch) -> None:
+    from importlib import metadata
+
+    import penps.cli
+
+    ep = metadata.EntryPoint("sim", "no_such_penps_plugin:main", penps.cli.PLUGIN_GROUP)
+    monkeypatch.setattr(penps.cli, "plugins", lambda: {"sim": ep})
+    assert main(["sim", "track"]) == 2
+    err = capsys.readouterr().err
+    assert "`sim` is not available" in err and "Traceback" not in err
+
+
+def test_the_compiler_does_not_import_the_simulator() -> None:
+    code = (
+        "import sys, penps.cli, penps.pipeline, penps.runtime; penps.cli.build_parser(); "
+        "print(sorted(m for m in sys.modules if m.startswith('penps_sim')))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
 
 
 def test_console_script_runs() -> None:

@@ -9,12 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numba import njit
-
-from sim import closed_loop as cl
-from sim import dynamics as dyn
-from sim.maps import load_map
-from sim.planner import plan
-from sim.trajectories import circle, figure_eight
+from penps_sim.loops import closed_loop as cl
+from penps_sim.robot import dynamics as dyn
+from penps_sim.world.maps import load_map
+from penps_sim.world.planner import plan
+from penps_sim.world.trajectories import circle, figure_eight
 
 REQUIRED = ("pidmc", "pidmc-hand", "pid", "hebb", "nnsmc")
 
@@ -26,7 +25,7 @@ def lane_path():
 
 
 def cl_maps_dir():
-    from sim.maps import MAPS_DIR
+    from penps_sim.world.maps import MAPS_DIR
 
     return MAPS_DIR
 

@@ -5,8 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
-
-from sim.cli import main
+from penps_sim.cli.main import main
 
 
 def _json(capsys: pytest.CaptureFixture[str], argv: list[str]) -> dict:

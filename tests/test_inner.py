@@ -1,4 +1,4 @@
-"""The inner controllers of sim/inner.py: contract, tracking, the PIDMC law's pieces."""
+"""The inner controllers of sim/control/inner.py: contract, tracking, the PIDMC law's pieces."""
 
 from __future__ import annotations
 
@@ -6,8 +6,7 @@ import math
 
 import numpy as np
 import pytest
-
-from sim.inner import (
+from penps_sim.control.inner import (
     INNER,
     NNSMC,
     PIDMC,
@@ -16,7 +15,7 @@ from sim.inner import (
     PIDMCEnps,
     PositionalPID,
 )
-from sim.plants import run_delayed, step_disturbance
+from penps_sim.robot.plants import run_delayed, step_disturbance
 
 
 def _step_response(ctl, n: int = 1000, dist: bool = False) -> tuple[np.ndarray, np.ndarray]:

@@ -1,5 +1,5 @@
-"""One kernel shape (sim.kernels): a penps System goes wherever an inner controller does, and
-host loops are served from numba's disk cache in a later process."""
+"""One kernel shape (penps_sim.control.kernels): a penps System goes wherever an inner controller
+does, and host loops are served from numba's disk cache in a later process."""
 
 from __future__ import annotations
 
@@ -10,13 +10,12 @@ import textwrap
 
 import numpy as np
 import pytest
-
-from sim import closed_loop as cl
-from sim import lugre, table3
-from sim.inner import INNER, PIDMC, PIDMCEnps, load_pidmc_model
-from sim.kernels import SampleFunction, first_class, specialise
-from sim.plants import _delayed_loop, run_delayed, step_disturbance
-from sim.trajectories import circle
+from penps_sim.control.inner import INNER, PIDMC, PIDMCEnps, load_pidmc_model
+from penps_sim.control.kernels import SampleFunction, first_class, specialise
+from penps_sim.experiments import lugre, table3
+from penps_sim.loops import closed_loop as cl
+from penps_sim.robot.plants import _delayed_loop, run_delayed, step_disturbance
+from penps_sim.world.trajectories import circle
 
 
 def _system():
@@ -127,11 +126,11 @@ def test_a_later_process_loads_the_host_loops_from_the_cache(tmp_path) -> None:
     script = textwrap.dedent(
         """
         import numpy as np
-        from sim import closed_loop as cl
-        from sim.inner import PIDMCEnps
-        from sim.kernels import specialise
-        from sim.plants import _delayed_loop
-        from sim.trajectories import circle
+        from penps_sim.loops import closed_loop as cl
+        from penps_sim.control.inner import PIDMCEnps
+        from penps_sim.control.kernels import specialise
+        from penps_sim.robot.plants import _delayed_loop
+        from penps_sim.world.trajectories import circle
 
         cl.run_loop(circle(0.01, 1e-3), "pidmc")
         iv = cl.make_inner("pidmc")
@@ -170,7 +169,7 @@ def test_shipped_files_are_package_data() -> None:
     from fnmatch import fnmatch
     from pathlib import Path
 
-    from sim.shipped import models_dir, shipped_path
+    from penps_sim.shipped import models_dir, shipped_path
 
     tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
     root = Path(__file__).resolve().parent.parent

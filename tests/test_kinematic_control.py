@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from sim import kinematic_control as kc
-from sim import trajectories as tr
-from sim.track import run_kinematic
+from penps_sim.control import kinematic as kc
+from penps_sim.loops.track import run_kinematic
+from penps_sim.world import trajectories as tr
 
 
 def constant_twist(vr: float, wr: float, T: float, dt: float) -> tr.Reference:
@@ -207,7 +206,7 @@ def _reach(s: float) -> float:
 def test_feedforward_solves_8_exactly_where_not_regularised(xe, ye, the, vr, wr, vrdot) -> None:
     # Put (vf, wf) into the error dynamics (4) and differentiate (11) along them: the result
     # must be (12) exactly (to rounding) wherever |ye| >= eps and 1 + phi_y xe is not floored.
-    from sim.kinematics import error_rates
+    from penps_sim.robot.kinematics import error_rates
 
     p = kc.default_params("feedforward", singular="clamp")
     q = 1.0 + (vr * ye) ** 2
@@ -229,7 +228,7 @@ def test_feedforward_solves_8_exactly_where_not_regularised(xe, ye, the, vr, wr,
 def test_compiled_loop_equals_the_public_functions_step_by_step(kind: str, method: str) -> None:
     # The loop shares sin/cos between (3), the law and Euler's step for speed; it must give
     # what posture_error, control and unicycle_step give one step at a time.
-    from sim.kinematics import METHODS, posture_error, unicycle_step
+    from penps_sim.robot.kinematics import METHODS, posture_error, unicycle_step
 
     ref = tr.figure_eight(T=2.0)
     run = run_kinematic(ref, kind, method=method)

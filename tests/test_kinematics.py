@@ -7,8 +7,14 @@ import math
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from sim.kinematics import EULER, RK4, error_rates, posture_error, unicycle_step, wrap_angle
+from penps_sim.robot.kinematics import (
+    EULER,
+    RK4,
+    error_rates,
+    posture_error,
+    unicycle_step,
+    wrap_angle,
+)
 
 angles = st.floats(-1e4, 1e4, allow_nan=False)
 

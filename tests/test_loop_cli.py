@@ -6,9 +6,8 @@ import json
 from pathlib import Path
 
 import pytest
-
-from sim import report
-from sim.cli import main
+from penps_sim.cli.main import main
+from penps_sim.experiments import report
 
 FIX = Path(__file__).parent / "fixtures" / "maps"
 SMALL = str(FIX / "small.map")
@@ -35,7 +34,7 @@ def test_track_without_inner_is_still_kinematic(capsys: pytest.CaptureFixture[st
     code, out, _ = run(capsys, "track", "--trajectory", "circle", "--json")
     assert code == 0
     doc = json.loads(out)
-    assert "metrics" in doc and "inner" not in doc  # sim.track's own summary
+    assert "metrics" in doc and "inner" not in doc  # penps_sim.loops.track's own summary
 
 
 def test_track_on_a_map_with_plots(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
@@ -98,10 +97,10 @@ def test_bench_loop_json(capsys: pytest.CaptureFixture[str]) -> None:
 def test_all_writes_a_report(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    experiments = (*report.EXPERIMENTS[:1], ("missing", "sim.no_such_module", "absent"))
+    experiments = (*report.EXPERIMENTS[:1], ("missing", "penps_sim.no_such_module", "absent"))
     monkeypatch.setattr(report, "EXPERIMENTS", experiments)
     code, out, _ = run(capsys, "all", "--plot", str(tmp_path))
     assert code == 0
     text = (tmp_path / "report.md").read_text()
     assert "## table1" in text and "](table1/" in text  # its table and its figures
-    assert "*Skipped: module `sim.no_such_module` is not present" in text
+    assert "*Skipped: module `penps_sim.no_such_module` is not present" in text

@@ -7,10 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from sim import cli
-from sim.maps import load_map, parse_map, shipped_maps
-from sim.planner import PlanError, plan
+from penps_sim.cli import main as cli
+from penps_sim.world.maps import load_map, parse_map, shipped_maps
+from penps_sim.world.planner import PlanError, plan
 
 
 def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from sim import metrics as m
+from penps_sim.loops import metrics as m
 
 
 def _signal(e0: float, a: float, dt: float, n: int) -> np.ndarray:

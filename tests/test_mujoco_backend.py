@@ -7,9 +7,9 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from sim import closed_loop as cl  # noqa: E402
-from sim.mujoco_backend import ROBOTS, mjcf, run_mujoco  # noqa: E402
-from sim.trajectories import figure_eight  # noqa: E402
+from penps_sim.loops import closed_loop as cl  # noqa: E402
+from penps_sim.robot.mujoco_backend import ROBOTS, mjcf, run_mujoco  # noqa: E402
+from penps_sim.world.trajectories import figure_eight  # noqa: E402
 
 pytestmark = pytest.mark.mujoco
 

@@ -1,5 +1,5 @@
 """The membrane model is the controller: models/pidmc.penps (compiled and interpreted) and the
-hand-written PIDMC of sim/inner.py give the same u(k), to 1e-12 relative, on long error
+hand-written PIDMC of sim/control/inner.py give the same u(k), to 1e-12 relative, on long error
 sequences, with the expert zones on and off and for many parameter sets.
 
 The error sequences are realistic ones: the hand-written PIDMC drives the delayed plant of
@@ -17,9 +17,8 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from numba import njit
-
-from sim.inner import PIDMC, PIDMC_DEFAULTS, PIDMCEnps
-from sim.plants import run_delayed
+from penps_sim.control.inner import PIDMC, PIDMC_DEFAULTS, PIDMCEnps
+from penps_sim.robot.plants import run_delayed
 
 REL = 1e-12
 N_JIT = 1500  # samples replayed through the compiled model and the hand-written law

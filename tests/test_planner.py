@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from sim.maps import GridMap, load_map, parse_map, shipped_maps
-from sim.planner import PlanError, astar, inflate, path_cost, plan
+from penps_sim.world.maps import GridMap, load_map, parse_map, shipped_maps
+from penps_sim.world.planner import PlanError, astar, inflate, path_cost, plan
 
 
 def _brute_force_costs(free: np.ndarray, start: tuple[int, int]) -> np.ndarray:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 
 def test_robust_prints_the_measured_peaks() -> None:
-    from sim import robust
+    from penps_sim.experiments import robust
 
     row = {k: 0.1 for k in ("rms_error_v", "rms_error_w", "rms_error_v_after_1s",
                             "rms_error_w_after_1s", "max_error_v", "max_error_w",
@@ -20,7 +20,7 @@ def test_robust_prints_the_measured_peaks() -> None:
 
 
 def test_table3_prints_the_parameters_in_use() -> None:
-    from sim import table3
+    from penps_sim.experiments import table3
 
     params = table3.controller_params({"K": 0.05, "M1": 0.7, "emax": 3.0})
     assert params["pidmc"]["K"] == 0.05
@@ -33,7 +33,7 @@ def test_table3_prints_the_parameters_in_use() -> None:
 
 
 def test_table4_caveat_explains_the_equal_ises() -> None:
-    from sim import table4
+    from penps_sim.experiments import table4
 
     assert "inner loops give nearly the same ISE" in table4.CAVEAT
     assert "faster" in table4.CAVEAT and "kinematic loop" in table4.CAVEAT

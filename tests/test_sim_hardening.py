@@ -11,9 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from numba import njit
-
-from sim import cli, outputs, report
-from sim import closed_loop as cl
+from penps_sim import outputs
+from penps_sim.cli import main as cli
+from penps_sim.experiments import report
+from penps_sim.loops import closed_loop as cl
 
 FIX = Path(__file__).parent / "fixtures" / "maps"
 
@@ -103,7 +104,7 @@ def test_handler_exceptions_become_one_line(
 
         sub.add_parser("boom").set_defaults(handler=handler)
 
-    _fake_module(monkeypatch, "sim._test_boom", register)
+    _fake_module(monkeypatch, "penps_sim._test_boom", register)
     got, _, err = run(capsys, "boom")
     assert got == code
     one_line_error(err, words)
@@ -116,10 +117,10 @@ def test_a_failing_register_does_not_break_the_others(
         sub.add_parser("half")  # added, then the module fails before setting its handler
         raise KeyError("oops")
 
-    _fake_module(monkeypatch, "sim._test_broken", register)
+    _fake_module(monkeypatch, "penps_sim._test_broken", register)
     code, out, err = run(capsys, "track", "--trajectory", "circle", "--T", "1")
     assert code == 0 and "ISE" in out
-    assert "warning: commands of sim._test_broken unavailable" in err
+    assert "warning: commands of penps_sim._test_broken unavailable" in err
     code, _, err = run(capsys, "half")
     assert code == 2 and "invalid choice" in err  # the half-registered command is gone
 

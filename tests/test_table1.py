@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from sim import cli, table1
+from penps_sim.cli import main as cli
+from penps_sim.experiments import table1
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def test_ordering_claims_of_notes(runs) -> None:
 
 def test_feedforward_column_depends_on_eps() -> None:
     p = {k: None for k in table1.CONTROLLERS}
-    from sim import kinematic_control as kc
+    from penps_sim.control import kinematic as kc
 
     p["feedforward"] = kc.default_params("feedforward", eps=0.05)
     p["integrated"] = kc.default_params("integrated", eps=0.05)

@@ -7,8 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from sim import trajectories as tr
+from penps_sim.world import trajectories as tr
 
 
 def _check_consistent(ref: tr.Reference, tol: float, skip: np.ndarray | None = None) -> None:

@@ -1,7 +1,7 @@
 """The simulator's side of the compiled-kernel contract: one kernel shape, cacheable host loops.
 
-Every inner controller (:mod:`sim.inner`) and every compiled penps System hands out one kernel
-type, :class:`penps.kernel.Kernel` (``sample``, ``buf``, ``ibuf``; a compiled System adds
+Every inner controller (:mod:`penps_sim.control.inner`) and every compiled penps System hands out
+one kernel type, :class:`penps.kernel.Kernel` (``sample``, ``buf``, ``ibuf``; a compiled System adds
 ``step`` and ``init``), so either can be passed wherever the other is.
 
 Host loops (``@njit`` functions that call a controller's ``sample`` every sample) take the
@@ -49,7 +49,7 @@ class SampleFunction(WrapperAddressProtocol):
 
     def __init__(self, dispatcher: Dispatcher):
         self.dispatcher = dispatcher
-        cres = dispatcher.overloads.get(SAMPLE_SIG.args)
+        cres: Any = dispatcher.overloads.get(SAMPLE_SIG.args)
         if cres is None:  # a lazily compiled function (an explicit signature is compiled)
             try:
                 dispatcher.compile(SAMPLE_SIG)
@@ -123,18 +123,19 @@ def _import_name(dispatcher: Any) -> tuple[str, str, str] | None:
     try:
         # the generated text names the file's content, so an edited module (or another
         # script run as __main__) gets a loop of its own, never another one's cached code
-        digest = hashlib.sha256(Path(module.__file__).read_bytes()).hexdigest()[:16]
+        digest = hashlib.sha256(Path(str(module.__file__)).read_bytes()).hexdigest()[:16]
     except (AttributeError, TypeError, OSError):
         return None
     return py.__module__, py.__name__, digest
 
 
 def _sources_hash() -> str:
-    """A hash of this package's sources: a specialised loop is regenerated when they change
+    """A hash of the simulator's sources: a specialised loop is regenerated when they change
     (numba's cache only watches the file of the function it caches, not what it inlines)."""
     h = hashlib.sha256()
-    for path in sorted(Path(__file__).parent.glob("*.py")):
-        h.update(path.name.encode())
+    package = Path(__file__).resolve().parents[1]
+    for path in sorted(package.rglob("*.py")):
+        h.update(path.relative_to(package).as_posix().encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:16]
 
@@ -191,7 +192,8 @@ def _generate(
     from penps import jit
 
     lines = [
-        f"# A host loop specialised by sim.kernels.specialise (sim sources {_sources_hash()}).",
+        f"# A host loop specialised by penps_sim.control.kernels.specialise "
+        f"(sources {_sources_hash()}).",
         "import numba",
         f"from {where[0]} import {where[1]} as _body  # {where[2]}",
     ]

@@ -7,7 +7,7 @@ the simulator append their modules to the list. A handler reports bad input by r
 usage errors. An ``OSError`` or ``ValueError`` escaping a handler is treated the same way (bad
 file or value, exit 2), a ``RuntimeError`` or ``ArithmeticError`` as a failed run (exit 1);
 never a traceback. A module whose ``register()`` fails is skipped with a one-line warning, so
-the other subcommands keep working. ``python -m sim ARGS`` and ``penps sim ARGS`` both end up
+the other subcommands keep working. ``python -m penps_sim ARGS`` and ``penps sim ARGS`` both end up
 in :func:`main`.
 """
 
@@ -20,17 +20,17 @@ from typing import NoReturn
 
 #: Modules that provide subcommands, in the order ``--help`` lists them.
 SUBCOMMANDS: list[str] = [
-    "sim.table1",
-    "sim.track",
-    "sim.bench_kinematic",
-    "sim.track_loop",  # extends `track` with the full loop (--inner, --backend, maps)
-    "sim.table4",
-    "sim.bench_loop",
-    "sim.report",  # `all`
-    "sim.table3",  # PIDMC part: Table 3 / Fig. 6
-    "sim.lugre",  # Fig. 7
-    "sim.robust",  # Fig. 8
-    "sim.bench",  # per-sample cost of the membrane model
+    "penps_sim.experiments.table1",
+    "penps_sim.loops.track",
+    "penps_sim.bench.kinematic",
+    "penps_sim.cli.track_loop",  # extends `track` with the full loop (--inner, --backend, maps)
+    "penps_sim.experiments.table4",
+    "penps_sim.bench.loop",
+    "penps_sim.experiments.report",  # `all`
+    "penps_sim.experiments.table3",  # PIDMC part: Table 3 / Fig. 6
+    "penps_sim.experiments.lugre",  # Fig. 7
+    "penps_sim.experiments.robust",  # Fig. 8
+    "penps_sim.bench.inner",  # per-sample cost of the membrane model
 ]
 
 PROG = "penps sim"

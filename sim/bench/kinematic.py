@@ -1,6 +1,6 @@
 """``bench-kinematic``: simulated seconds per wall second of the kinematic loop.
 
-For each controller the compiled loop (:func:`sim.track.simulate_kinematic`) runs a long
+For each controller the compiled loop (:func:`penps_sim.loops.track.simulate_kinematic`) runs a long
 horizon; the very same loop as plain Python (the functions' original Python code, with every
 compiled callee swapped for its Python original too) runs a shorter one and is scaled. Both
 report simulated seconds per wall-clock second (best of a few repeats, so that other load on
@@ -20,11 +20,10 @@ from typing import Any
 
 import numpy as np
 from numba.core.registry import CPUDispatcher
-
-from sim import kinematic_control as kc
-from sim.kinematics import METHODS
-from sim.track import N_COLS, simulate_kinematic
-from sim.trajectories import Reference, figure_eight
+from penps_sim.control import kinematic as kc
+from penps_sim.loops.track import N_COLS, simulate_kinematic
+from penps_sim.robot.kinematics import METHODS
+from penps_sim.world.trajectories import Reference, figure_eight
 
 #: The speed-up of the compiled loop over plain Python that the project aims for.
 TARGET_RATIO = 100.0
@@ -111,7 +110,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def handle(args: argparse.Namespace) -> int:
     """Run the ``bench-kinematic`` subcommand."""
-    from sim.cli import CliError
+    from penps_sim.cli.main import CliError
 
     # Each run needs at least two samples (one step) of dt = 1 ms to be timed at all.
     for opt, value in (("--T", args.T), ("--T-python", args.T_python)):

@@ -10,7 +10,7 @@ import json
 from collections.abc import Callable
 from typing import Any
 
-from sim import outputs
+from penps_sim import outputs
 
 #: ``run(params) -> (table, runs)``: the experiment with membrane-model parameter overrides.
 Runner = Callable[[dict[str, float]], tuple[dict[str, Any], Any]]
@@ -46,7 +46,7 @@ def add_command(
 
 def parse_assignments(items: list[str] | None, what: str) -> dict[str, float]:
     """``["NAME=VALUE", ...]`` -> dict; raises CliError naming the bad item."""
-    from sim.cli import CliError
+    from penps_sim.cli.main import CliError
 
     out: dict[str, float] = {}
     for item in items or []:
@@ -70,7 +70,7 @@ def handle(
     params)``) or JSON, then the figures of ``plot(runs, outdir)`` with ``--plot``. A bad
     parameter (ValueError), a failing controller (RuntimeError) or an unwritable folder
     becomes a one-line CliError."""
-    from sim.cli import CliError
+    from penps_sim.cli.main import CliError
 
     params = parse_assignments(args.pidmc_param, "--pidmc-param")
     try:

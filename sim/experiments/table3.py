@@ -3,9 +3,9 @@
 The plant, disturbances and tests are docs/paper.md's: step r = 1 for 1000 samples with d1 (0.7 for
 200 < k < 400) and d2 (0.57 at k = 700) on the measured output; sawtooth r(t) = t mod 1 for
 3000 samples, no disturbance; ts = 1 ms. The error is e = r - measured output.
-Metrics (sim.metrics): ISE and ITSE from the step test, IAE and ITAE from the sawtooth, as the
-paper's magnitudes are, sums over samples with time weight t = k ts in seconds; the integral
-forms (the sums times ts) are reported under ``*_integral`` keys.
+Metrics (penps_sim.loops.metrics): ISE and ITSE from the step test, IAE and ITAE from the
+sawtooth, as the paper's magnitudes are, sums over samples with time weight t = k ts in
+seconds; the integral forms (the sums times ts) are reported under ``*_integral`` keys.
 
 Controllers: ``normal`` = the incremental PID with the fixed normalised weights w(0) = (0.34,
 0.32, 0.33), K = 0.02 (PIDMC with learning and zones off); ``ref`` = the Hebb single-neuron
@@ -21,10 +21,10 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
-
-from sim import experiment, metrics
-from sim.inner import PIDMC, HebbPID, IncrementalPID, PIDMCEnps, failure_text
-from sim.plants import run_delayed, step_disturbance
+from penps_sim.cli import experiment
+from penps_sim.control.inner import PIDMC, HebbPID, IncrementalPID, PIDMCEnps, failure_text
+from penps_sim.loops import metrics
+from penps_sim.robot.plants import run_delayed, step_disturbance
 
 TS = 1e-3
 N_STEP = 1000
@@ -52,13 +52,13 @@ class Response:
 
 
 def make_controller(name: str, pidmc_params: dict[str, float] | None = None):
-    """A fresh controller object of :mod:`sim.inner` for a Table 3 row."""
+    """A fresh controller object of :mod:`penps_sim.control.inner` for a Table 3 row."""
     if name == "normal":
         return IncrementalPID()
     if name == "ref":
         return HebbPID()
     if name == "pidmc":
-        return PIDMCEnps(**(pidmc_params or {}))
+        return PIDMCEnps(engine="jit", **(pidmc_params or {}))
     raise ValueError(f"unknown Table 3 controller {name!r} (known: {', '.join(CONTROLLERS)})")
 
 
@@ -122,15 +122,15 @@ def handwritten_agrees(pidmc_params: dict[str, float] | None, runs: dict) -> boo
 
 def pidmc_variant(params: dict[str, float]) -> dict[str, float]:
     """Table 3's metrics of the membrane PIDMC with other parameters (e.g. zones off)."""
-    step = run_test(PIDMCEnps(**params), "step")
-    saw = run_test(PIDMCEnps(**params), "sawtooth")
+    step = run_test(PIDMCEnps(engine="jit", **params), "step")
+    saw = run_test(PIDMCEnps(engine="jit", **params), "sawtooth")
     return table_metrics(step, saw)
 
 
 def controller_params(pidmc_params: dict[str, float] | None = None) -> dict[str, dict[str, float]]:
     """The parameter values each Table 3 controller actually runs with (``--pidmc-param``
     overrides included), read back from the controllers themselves."""
-    system = PIDMCEnps(**(pidmc_params or {})).system
+    system = PIDMCEnps(engine="jit", **(pidmc_params or {})).system
     return {
         "normal": dict(IncrementalPID().params),
         "ref": dict(HebbPID().params),
@@ -201,7 +201,7 @@ def format_table(
 
 def plot_figures(runs: dict[str, dict[str, Response]], outdir: str) -> list[str]:
     """Fig. 6 (a) step (with a zoom at the k = 700 disturbance) and (b) sawtooth."""
-    from sim import plots
+    from penps_sim.plotting import plots
 
     written = []
     for test, fname, title in (

@@ -28,10 +28,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from sim import closed_loop as cl
-from sim import outputs
-from sim.maps import GridMap, shipped_maps
+from penps_sim import outputs
+from penps_sim.loops import closed_loop as cl
+from penps_sim.world.maps import GridMap, shipped_maps
 
 
 def _plt() -> Any:
@@ -44,7 +43,7 @@ def _plt() -> Any:
 
 
 def _save(fig: Any, path: str | Path) -> str:
-    """Save a PNG with penps's marker; refuses a file penps did not write (sim.outputs)."""
+    """Save a PNG with penps's marker; refuses a file penps did not write (penps_sim.outputs)."""
     out = Path(path)
     try:
         outputs.claim(out)
@@ -275,20 +274,32 @@ def animate_run(
 
 #: The experiments of the paper, in the order of the paper, with what they reproduce.
 EXPERIMENTS: tuple[tuple[str, str, str], ...] = (
-    ("table1", "sim.table1", "Table 1, Figs. 4-5: kinematic controllers (Sec. 4.1)"),
-    ("table3", "sim.table3", "Table 3, Fig. 6: PID controllers on the delayed plant (Sec. 4.2)"),
-    ("lugre", "sim.lugre", "Fig. 7: servo with LuGre friction (Sec. 4.2 (2))"),
-    ("robust", "sim.robust", "Fig. 8: PIDMC vs NNSMC under (32) (Sec. 4.2 (3))"),
-    ("table4", "sim.table4", "Table 4, Fig. 9: planned grid paths, full loop (Sec. 4.3)"),
-    ("loop", "sim.closed_loop", "The full loop of Fig. 2 with every inner controller"),
-    ("bench", "sim.bench_loop", "Speed of the full loop (bench-loop)"),
+    (
+        "table1",
+        "penps_sim.experiments.table1",
+        "Table 1, Figs. 4-5: kinematic controllers (Sec. 4.1)",
+    ),
+    (
+        "table3",
+        "penps_sim.experiments.table3",
+        "Table 3, Fig. 6: PID controllers on the delayed plant (Sec. 4.2)",
+    ),
+    ("lugre", "penps_sim.experiments.lugre", "Fig. 7: servo with LuGre friction (Sec. 4.2 (2))"),
+    ("robust", "penps_sim.experiments.robust", "Fig. 8: PIDMC vs NNSMC under (32) (Sec. 4.2 (3))"),
+    (
+        "table4",
+        "penps_sim.experiments.table4",
+        "Table 4, Fig. 9: planned grid paths, full loop (Sec. 4.3)",
+    ),
+    ("loop", "penps_sim.loops.closed_loop", "The full loop of Fig. 2 with every inner controller"),
+    ("bench", "penps_sim.bench.loop", "Speed of the full loop (bench-loop)"),
 )
 #: Inner controllers of the full-loop section.
 LOOP_INNERS = ("pidmc", "pidmc-hand", "pid", "hebb", "nnsmc")
 
 
 def _run_command(argv: list[str]) -> tuple[int, str, str]:
-    from sim.cli import main
+    from penps_sim.cli.main import main
 
     out = io.StringIO()
     err = io.StringIO()
@@ -299,8 +310,8 @@ def _run_command(argv: list[str]) -> tuple[int, str, str]:
 
 def _loop_section(sub: Path, outdir: Path) -> list[str]:
     """Circle and figure-eight with every inner controller; MuJoCo beside the equations."""
-    from sim.mujoco_backend import available, run_mujoco
-    from sim.trajectories import circle, figure_eight
+    from penps_sim.robot.mujoco_backend import available, run_mujoco
+    from penps_sim.world.trajectories import circle, figure_eight
 
     refs = [circle(10.0, 1e-3), figure_eight(T=20.0, dt=1e-3)]
     names = [n for n in LOOP_INNERS if n != "pidmc" or "pidmc-enps" in cl.inner_names()]
@@ -336,7 +347,7 @@ def _loop_section(sub: Path, outdir: Path) -> list[str]:
     out = [
         "Integrated kinematic law (10), Table 2 robot, dt = 1 ms, robot at rest at the "
         "reference's start pose (docs/paper.md scenarios). Inner-loop shaping: "
-        "`sim.closed_loop.DEFAULT_SHAPING`. ISE and ITSE are integrals over [0, T) of "
+        "`penps_sim.loops.closed_loop.DEFAULT_SHAPING`. ISE and ITSE are integrals over [0, T) of "
         "xe^2 + ye^2 + the^2 (times t for ITSE), the sum over samples times dt. `pidmc` is "
         "the compiled membrane model "
         "(`models/pidmc.penps`), `pidmc-hand` the hand-written numba PIDMC (bit-identical "
@@ -357,8 +368,8 @@ def run_all(outdir: str | Path, only: Sequence[str] | None = None) -> str:
     """Run every experiment, write ``outdir/report.md`` with tables and figures; returns it.
 
     ``outdir`` is created if missing. An existing ``report.md`` (or figure) that penps did not
-    write is refused with :class:`sim.outputs.OutputError` before anything runs, unless
-    overwriting is allowed (:func:`sim.outputs.allow_overwrite`, ``--force``).
+    write is refused with :class:`penps_sim.outputs.OutputError` before anything runs, unless
+    overwriting is allowed (:func:`penps_sim.outputs.allow_overwrite`, ``--force``).
     """
     outdir = outputs.subfolder(outdir)
     report = outputs.claim_report(outdir / "report.md")
@@ -385,7 +396,7 @@ def run_all(outdir: str | Path, only: Sequence[str] | None = None) -> str:
         sub = outdir / name
         t0 = time.perf_counter()
         if name == "table4":  # ours: a real Markdown table, one run per shipped map
-            from sim import table4
+            from penps_sim.experiments import table4
 
             for mp in shipped_maps():
                 res = table4.run_table4(mp)
@@ -393,9 +404,9 @@ def run_all(outdir: str | Path, only: Sequence[str] | None = None) -> str:
                 sections += [f"Map `{mp.stem}`:", "", table4.format_table(res, True), ""]
             res = table4.run_table4(shipped_maps()[0], disturbance="32")
             sections += [
-                f"Map `{shipped_maps()[0].stem}` with the disturbances of `sim.dynamics` "
-                "scenario 32 (I + 0.35 from 3 s, m + 1.25 for 6-9 s, a 0.05 N m torque "
-                "pulse for 10-12 s, sensor noise 0.005 m/s and 0.01 rad/s):",
+                f"Map `{shipped_maps()[0].stem}` with the disturbances of "
+                "`penps_sim.robot.dynamics` scenario 32 (I + 0.35 from 3 s, m + 1.25 for 6-9 s, "
+                "a 0.05 N m torque pulse for 10-12 s, sensor noise 0.005 m/s and 0.01 rad/s):",
                 "",
                 table4.format_table(res, True),
                 "",
@@ -405,7 +416,7 @@ def run_all(outdir: str | Path, only: Sequence[str] | None = None) -> str:
         elif name == "loop":
             sections += _loop_section(sub, outdir)
         elif name == "bench":
-            from sim import bench_loop
+            from penps_sim.bench import loop as bench_loop
 
             res_b = bench_loop.run_bench(seconds=20.0, repeat=2, mujoco_seconds=3.0)
             sections += ["Command: `penps sim bench-loop`", "", "```"]
@@ -429,7 +440,7 @@ def run_all(outdir: str | Path, only: Sequence[str] | None = None) -> str:
     return str(report)
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``all`` subcommand."""
     p = subparsers.add_parser(
         "all",
@@ -453,7 +464,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 def handle(args: argparse.Namespace) -> int:
     """Run the ``all`` subcommand."""
-    from sim.cli import CliError
+    from penps_sim.cli.main import CliError
 
     try:
         outputs.folder(args.plot)

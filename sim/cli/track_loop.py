@@ -1,10 +1,11 @@
 """The closed-loop options of ``penps sim track`` (--inner, --backend, --animate, maps).
 
 This module does not add a subcommand of its own: its :func:`register` finds the ``track``
-parser that :mod:`sim.track` registered and adds the full-loop options to it. Without
+parser that :mod:`penps_sim.loops.track` registered and adds the full-loop options to it. Without
 ``--inner`` the command behaves exactly as before (the kinematic-only run of
-:func:`sim.track.run_kinematic`); with ``--inner NAME`` (or ``--backend mujoco``) it runs the
-full loop of :mod:`sim.closed_loop` instead. ``--trajectory`` also accepts a grid map file
+:func:`penps_sim.loops.track.run_kinematic`); with ``--inner NAME`` (or ``--backend mujoco``) it
+runs the full loop of :mod:`penps_sim.loops.closed_loop` instead. ``--trajectory`` also accepts a
+grid map file
 (``*.map``, or the name of a shipped map such as ``lane``): the path of ``--pair`` is planned
 with A* and the robot starts one cell off it.
 
@@ -20,9 +21,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from sim import closed_loop as cl
-from sim import dynamics as dyn
-from sim.track import _positive, assignment
+from penps_sim.loops import closed_loop as cl
+from penps_sim.loops.track import _positive, assignment
+from penps_sim.robot import dynamics as dyn
 
 #: GIF frames when --animate is given without --frames.
 DEFAULT_FRAMES = 120
@@ -38,10 +39,10 @@ def _frames(text: str) -> int:
     return n
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the full-loop options to the already registered ``track`` parser."""
     p = subparsers.choices.get("track")
-    if p is None:  # sim.track not registered: nothing to extend
+    if p is None:  # penps_sim.loops.track not registered: nothing to extend
         return
     g = p.add_argument_group("full loop (kinematic + inner controllers + dynamics)")
     g.add_argument(
@@ -70,7 +71,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "--disturbance",
         choices=("none", "32"),
         default="none",
-        help="parameter variations (32) + torque pulse + sensor noise (see sim.dynamics)",
+        help="parameter variations (32) + torque pulse + sensor noise "
+        "(see penps_sim.robot.dynamics)",
     )
     g.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     g.add_argument(
@@ -94,7 +96,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 
 def _is_map(name: str) -> bool:
-    from sim.maps import MAPS_DIR
+    from penps_sim.world.maps import MAPS_DIR
 
     return name.endswith(".map") or (MAPS_DIR / f"{name}.map").exists()
 
@@ -103,8 +105,8 @@ def handle(args: argparse.Namespace) -> int:
     """``track``: the kinematic-only run, or the full loop when --inner/--backend is given.
 
     Exit code 0, or 1 when the run failed (a controller error or a diverged plant)."""
-    from sim import outputs
-    from sim.cli import CliError
+    from penps_sim import outputs
+    from penps_sim.cli.main import CliError
 
     is_map = _is_map(args.trajectory)
     full = args.inner is not None or args.backend is not None or is_map
@@ -135,7 +137,7 @@ def handle(args: argparse.Namespace) -> int:
     if inner not in known:
         raise CliError(f"unknown inner controller {inner!r} (known: {', '.join(known)})")
     if backend == "mujoco":
-        from sim.mujoco_backend import available
+        from penps_sim.robot.mujoco_backend import available
 
         if not available():
             raise CliError("the mujoco backend needs the mujoco package (pip install mujoco)")
@@ -145,13 +147,13 @@ def handle(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(f"--loop-param: {exc}") from None
     try:
-        from sim.track import params_from_args
+        from penps_sim.loops.track import params_from_args
 
         kparams = params_from_args(args.kinematic, args)
         dist = dyn.disturbance_params(args.disturbance)
         if is_map:
-            from sim.maps import MapError, load_map, resolve_map
-            from sim.planner import PlanError, plan
+            from penps_sim.world.maps import MapError, load_map, resolve_map
+            from penps_sim.world.planner import PlanError, plan
 
             try:
                 gmap = load_map(resolve_map(args.trajectory))
@@ -163,7 +165,7 @@ def handle(args: argparse.Namespace) -> int:
             reference = planned.reference
             start = args.start or planned.start_pose
         else:
-            from sim.trajectories import TrajectoryError, resolve
+            from penps_sim.world.trajectories import TrajectoryError, resolve
 
             try:
                 reference = resolve(args.trajectory, dt=args.dt, T=args.T)
@@ -174,7 +176,7 @@ def handle(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
 
     if backend == "mujoco":
-        from sim.mujoco_backend import run_mujoco
+        from penps_sim.robot.mujoco_backend import run_mujoco
 
         run = run_mujoco(
             reference, inner, args.kinematic, robot=args.robot, kparams=kparams, loop=loop,
@@ -190,11 +192,11 @@ def handle(args: argparse.Namespace) -> int:
     try:
         with outputs.allow_overwrite(args.force):
             if args.plot:
-                from sim import report
+                from penps_sim.experiments import report
 
                 files.append(report.plot_track(run, args.plot, gmap))
             if args.animate:
-                from sim import report
+                from penps_sim.experiments import report
 
                 frames = args.frames or DEFAULT_FRAMES
                 files.append(

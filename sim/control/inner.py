@@ -10,8 +10,8 @@ reset, ``IB_LAST_STEPS``: steps of the last sample = 1, ``IB_HALTED`` = 1). A sa
 and initialises the buffers and exposes ``kernel`` (a :class:`penps.kernel.Kernel`, as
 :attr:`penps.runtime.System.kernel`, without ``step`` and ``init``), ``reset()``,
 ``sample(e, de, dde) -> u`` and ``out_slot`` (the index of u in ``buf``), so a host loop
-(``sim.closed_loop``, the experiments) can take any of them from the registry :data:`INNER`,
-or a compiled penps System.
+(``penps_sim.loops.closed_loop``, the experiments) can take any of them from the registry
+:data:`INNER`, or a compiled penps System.
 
 The PIDMC law (22)-(30), as ``docs/paper.md`` resolves it, with the exact order of operations that
 ``models/pidmc.penps`` performs (so the two agree to the last bit on ordinary inputs):
@@ -510,7 +510,7 @@ class PIDMCEnps:
 
     NAME = "pidmc-enps"
 
-    def __init__(self, engine: str = "jit", **params: float):
+    def __init__(self, *, engine: str = "jit", **params: float):
         from penps.runtime import System
 
         model = load_pidmc_model()
@@ -574,7 +574,7 @@ def failure_text(ctl: Any) -> str:
 
 def pidmc_model_path() -> str:
     """The path of the shipped ``models/pidmc.penps`` (package data ``penps_models``)."""
-    from sim.shipped import shipped_path
+    from penps_sim.shipped import shipped_path
 
     return str(shipped_path("pidmc.penps"))
 

@@ -235,8 +235,8 @@ def control(
 ) -> tuple[float, float]:
     """The commanded ``(v, w)`` of controller ``kind`` for the posture error (xe, ye, the).
 
-    ``the`` must be wrapped to (-pi, pi] (as :func:`sim.kinematics.posture_error` returns it);
-    ``vr``, ``wr``, ``vrdot`` are the reference's vR, omegaR and dvR/dt.
+    ``the`` must be wrapped to (-pi, pi] (as :func:`penps_sim.robot.kinematics.posture_error`
+    returns it); ``vr``, ``wr``, ``vrdot`` are the reference's vR, omegaR and dvR/dt.
     """
     return control_trig(kind, xe, ye, the, math.sin(the), math.cos(the), vr, wr, vrdot, params)
 

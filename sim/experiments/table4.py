@@ -1,10 +1,11 @@
 """Table 4 and Fig. 9: the robot following planned paths on a grid map (Sec. 4.3).
 
 For each start/target pair of the map (S -> T and S1 -> T1), the A* planner of
-:mod:`sim.planner` gives a rounded reference with a trapezoidal speed profile; the robot starts
-one cell off the path's start (the paper's robot at grid (1, 0) for a path from grid (0, 0)),
-and the full loop of :mod:`sim.closed_loop` tracks it with each inner controller. ISE and ITSE
-are the integrals of xe^2 + ye^2 + the^2 (and t times it) over the run, as in Tables 1 and 4.
+:mod:`penps_sim.world.planner` gives a rounded reference with a trapezoidal speed profile; the robot
+starts one cell off the path's start (the paper's robot at grid (1, 0) for a path from grid (0, 0)),
+and the full loop of :mod:`penps_sim.loops.closed_loop` tracks it with each inner controller. ISE
+and ITSE are the integrals of xe^2 + ye^2 + the^2 (and t times it) over the run, as in Tables 1 and
+4.
 
 The paper's map is not given (Fig. 9 is missing from the text), so its numbers are printed
 beside ours for orientation only: they are not comparable.
@@ -19,12 +20,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sim import closed_loop as cl
-from sim import dynamics as dyn
-from sim import outputs
-from sim.maps import GridMap, MapError, load_map, resolve_map
-from sim.planner import PlanError, PlannedPath, plan
-from sim.track import run_kinematic
+from penps_sim import outputs
+from penps_sim.loops import closed_loop as cl
+from penps_sim.loops.track import run_kinematic
+from penps_sim.robot import dynamics as dyn
+from penps_sim.world.maps import GridMap, MapError, load_map, resolve_map
+from penps_sim.world.planner import PlanError, PlannedPath, plan
 
 #: The paper's Table 4 (controller -> pair -> (ISE, ITSE)); "hebb" is the controller of [5,48].
 PAPER_TABLE4: dict[str, dict[str, tuple[float, float]]] = {
@@ -35,7 +36,7 @@ CAVEAT = (
     "the paper's map (Fig. 9) is not in the text: its numbers come from another map, path and "
     "speed, so they are shown for orientation only and are not comparable with ours. All "
     "inner loops give nearly the same ISE because they settle much faster (~75 ms) than the "
-    "kinematic loop (gains 4-6 /s, sim.closed_loop): the tracking error is set by the "
+    "kinematic loop (gains 4-6 /s, penps_sim.loops.closed_loop): the tracking error is set by the "
     "kinematic law, not by the inner controller"
 )
 #: How the metrics are computed (issue 3: integral or sum over samples).
@@ -130,7 +131,8 @@ def run_table4(
 ) -> Table4Result:
     """Plan every pair of the map and track it with each inner controller.
 
-    Raises :class:`~sim.maps.MapError` or :class:`~sim.planner.PlanError` for a bad map.
+    Raises :class:`~penps_sim.world.maps.MapError` or :class:`~penps_sim.world.planner.PlanError`
+    for a bad map.
     """
     gmap = load_map(resolve_map(str(map_path or DEFAULT_MAP)))
     dist = dyn.disturbance_params(disturbance)
@@ -149,7 +151,7 @@ def run_table4(
         }
         for inner in inners:
             if backend == "mujoco":
-                from sim.mujoco_backend import run_mujoco
+                from penps_sim.robot.mujoco_backend import run_mujoco
 
                 run = run_mujoco(
                     pp.reference, inner, kinematic, initial_pose=pp.start_pose, dist=dist,
@@ -226,7 +228,7 @@ def format_table(res: Table4Result, markdown: bool = False) -> str:
 
 def plot_figures(res: Table4Result, outdir: str | Path) -> list[str]:
     """Fig. 9-like figures: paths on the map, errors over time, velocities and torques."""
-    from sim import report
+    from penps_sim.experiments import report
 
     out = []
     outdir = outputs.subfolder(outdir)
@@ -246,7 +248,7 @@ def plot_figures(res: Table4Result, outdir: str | Path) -> list[str]:
     return out
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``table4`` subcommand."""
     p = subparsers.add_parser(
         "table4",
@@ -263,7 +265,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--speed", type=float, default=0.5, help="path speed in m/s (default 0.5)")
     p.add_argument(
         "--disturbance", choices=("none", "32"), default="none",
-        help="32: parameter variations (32), a torque pulse and sensor noise (sim.dynamics)",
+        help="32: parameter variations (32), a torque pulse and sensor noise "
+        "(penps_sim.robot.dynamics)",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     outputs.add_folder_options(
@@ -276,7 +279,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 def handle(args: argparse.Namespace) -> int:
     """Run the ``table4`` subcommand."""
-    from sim.cli import CliError
+    from penps_sim.cli.main import CliError
 
     inners = tuple(args.inner) if args.inner else DEFAULT_INNERS
     known = cl.inner_names() + ["pidmc-hand"]
@@ -286,7 +289,7 @@ def handle(args: argparse.Namespace) -> int:
     if not (args.speed > 0 and math.isfinite(args.speed)):
         raise CliError(f"--speed must be a positive number, got {args.speed}")
     if args.backend == "mujoco":
-        from sim.mujoco_backend import available
+        from penps_sim.robot.mujoco_backend import available
 
         if not available():
             raise CliError("the mujoco backend needs the mujoco package (pip install mujoco)")

@@ -3,7 +3,7 @@
 Three ways to run the same controller law on the same error sequence:
 - ``enps``: the compiled ``models/pidmc.penps`` (its ``sample``: restore, inputs, every step
   until E_T fires, outputs), called from a jitted host loop;
-- ``handwritten``: :func:`sim.inner.pidmc_sample`, from the same jitted loop;
+- ``handwritten``: :func:`penps_sim.control.inner.pidmc_sample`, from the same jitted loop;
 - ``interp``: the reference interpreter running the model, from a Python loop.
 The loop also computes the errors' differences and accumulates u, as a host would; ``null_ns``
 is that loop with a do-nothing controller (the host's own share). Figures are the best of
@@ -18,10 +18,10 @@ import time
 
 import numpy as np
 from numba import njit
+from penps_sim.control.inner import PIDMC, PIDMCEnps
+from penps_sim.control.kernels import specialise
 
 from penps.kernel import Kernel, new_ibuf
-from sim.inner import PIDMC, PIDMCEnps
-from sim.kernels import specialise
 
 
 @njit(cache=True)
@@ -44,7 +44,8 @@ def run_host_loop(
     return float(acc), int(steps)
 
 
-@njit(cache=True, inline="always")  # specialised per controller (sim.kernels.specialise)
+# specialised per controller (penps_sim.control.kernels.specialise)
+@njit(cache=True, inline="always")
 def _host_loop(sample, buf, ibuf, errors):
     inp = np.zeros(3)
     out = np.zeros(1)
@@ -188,7 +189,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def handle(args: argparse.Namespace) -> int:
     """Run the ``bench`` subcommand."""
-    from sim.cli import CliError
+    from penps_sim.cli.main import CliError
 
     for name in ("samples", "interp_samples", "repeat"):
         if getattr(args, name) < 1:

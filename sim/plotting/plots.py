@@ -96,11 +96,11 @@ def save_figure(
 ) -> str:
     """Draw ``panels`` on a grid (``ncols`` per row, default all in one row) and save a PNG.
 
-    The folder must exist (folder outputs create theirs first, :func:`sim.outputs.subfolder`);
-    an existing file penps did not write is refused (:func:`sim.outputs.claim`). The PNG
+    The folder must exist (folder outputs create theirs first, :func:`penps_sim.outputs.subfolder`);
+    an existing file penps did not write is refused (:func:`penps_sim.outputs.claim`). The PNG
     carries penps's marker in its metadata. Returns the path written.
     """
-    from sim import outputs
+    from penps_sim import outputs
 
     if not panels:
         raise ValueError("a figure needs at least one panel")

@@ -1,7 +1,7 @@
 """Kinematic-only tracking runs and the ``track`` subcommand.
 
 :func:`run_kinematic` simulates the kinematic model (2) under one of the kinematic controllers
-against a :class:`~sim.trajectories.Reference`; the loop is one numba-compiled function
+against a :class:`~penps_sim.world.trajectories.Reference`; the loop is one numba-compiled function
 (:func:`simulate_kinematic`), so a run of 10^4 steps takes well under a millisecond.
 
 At each sample k the posture error (3) against reference sample k is computed, the controller
@@ -19,12 +19,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
-
-from sim import kinematic_control as kc
-from sim.kinematic_control import control_trig
-from sim.kinematics import EULER, METHODS, unicycle_step, wrap_angle
-from sim.metrics import METRIC_NAMES, all_metrics
-from sim.trajectories import Reference, TrajectoryError, resolve
+from penps_sim.control import kinematic as kc
+from penps_sim.control.kinematic import control_trig
+from penps_sim.loops.metrics import METRIC_NAMES, all_metrics
+from penps_sim.robot.kinematics import EULER, METHODS, unicycle_step, wrap_angle
+from penps_sim.world.trajectories import Reference, TrajectoryError, resolve
 
 # Columns of the recorded run.
 COL_X, COL_Y, COL_TH, COL_V, COL_W, COL_XE, COL_YE, COL_THE = range(8)
@@ -97,7 +96,8 @@ def simulate_kinematic(
 class KinematicRun:
     """One kinematic tracking run: the recorded arrays and its metrics.
 
-    ``metrics`` holds every name of :data:`sim.metrics.METRIC_NAMES` for the posture error
+    ``metrics`` holds every name of :data:`penps_sim.loops.metrics.METRIC_NAMES` for the posture
+    error
     (xe, ye, the) over [0, T); they are ``inf`` when the run ``diverged`` (non-finite command).
     """
 
@@ -158,7 +158,7 @@ def run_kinematic(
 ) -> KinematicRun:
     """Simulate the kinematic model under controller ``kind`` tracking ``reference``.
 
-    ``params`` defaults to :func:`sim.kinematic_control.default_params`; ``method`` is
+    ``params`` defaults to :func:`penps_sim.control.kinematic.default_params`; ``method`` is
     ``"euler"`` (the paper's) or ``"rk4"``; ``initial_pose`` defaults to the reference's.
     """
     k = kc.kind_of(kind)
@@ -356,7 +356,7 @@ def format_run(run: KinematicRun) -> str:
 
 def plot_run(run: KinematicRun, path: str) -> str:
     """Write a PNG with the path (reference dashed, robot solid) and the errors over time."""
-    from sim import plots
+    from penps_sim.plotting import plots
 
     r = run.reference
     k = run.n_valid
@@ -380,8 +380,8 @@ def plot_run(run: KinematicRun, path: str) -> str:
 
 def handle(args: argparse.Namespace) -> int:
     """Run the ``track`` subcommand: exit code 0, or 1 when the run diverged."""
-    from sim import outputs
-    from sim.cli import CliError
+    from penps_sim import outputs
+    from penps_sim.cli.main import CliError
 
     try:
         if args.plot:

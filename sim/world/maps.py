@@ -21,7 +21,7 @@ Coordinates: cell ``(i, j)`` is column ``i`` from the left and row ``j`` from th
 World coordinates (metres) put the origin at the centre of the ``S`` cell, so cell ``(i, j)``
 is centred at ``((i - iS) * cell, (j - jS) * cell)`` and the main path starts at the paper's
 "grid (0, 0)". Everything outside the grid counts as an obstacle; a map needs no ``#`` cell at
-all (the planner keeps the robot's body inside the edge, see :func:`sim.planner.plan`).
+all (the planner keeps the robot's body inside the edge, see :func:`penps_sim.world.planner.plan`).
 
 Malformed files raise :class:`MapError` whose message is ``file:line:col: message``.
 """
@@ -32,8 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from sim.shipped import shipped_path
+from penps_sim.shipped import shipped_path
 
 #: The characters a grid row may contain, and what they mean.
 CELL_CHARS = {

@@ -2,13 +2,14 @@
 
 Per sample ``k`` (time ``t = k dt``):
 
-1. measure the robot's velocities ``(v, w)`` (plus seeded sensor noise, :mod:`sim.dynamics`);
+1. measure the robot's velocities ``(v, w)`` (plus seeded sensor noise,
+   :mod:`penps_sim.robot.dynamics`);
 2. posture error (3) against reference sample ``k``; the kinematic controller (5), (9) or (10)
    gives the commanded ``(v_c, w_c)``, saturated to ``+-v_max``, ``+-w_max``;
 3. two inner controllers, one per velocity, each a kernel ``sample(buf, ibuf, inputs, outputs)``
-   (any entry of :data:`sim.inner.INNER`, or the compiled membrane model's jitted sample),
-   get the normalised velocity error and its differences and return ``u1`` (for v) and ``u2``
-   (for w);
+   (any entry of :data:`penps_sim.control.inner.INNER`, or the compiled membrane model's
+   jitted sample), get the normalised velocity error and its differences and return ``u1``
+   (for v) and ``u2`` (for w);
 4. the outputs are clamped, scaled to torques ``tau_r = u1 + u2``, ``tau_l = u1 - u2``;
 5. the dynamics (18)-(19) with the wheel rim acceleration limit advance ``(v, w)``, and the
    kinematic model (2) advances the pose (both explicit Euler over ``dt``).
@@ -55,12 +56,11 @@ from typing import Any
 
 import numpy as np
 from numba import njit
-
-from sim import dynamics as dyn
-from sim import kinematic_control as kc
-from sim.kernels import first_class, specialise
-from sim.kinematics import posture_error, unicycle_step
-from sim.trajectories import Reference
+from penps_sim.control import kinematic as kc
+from penps_sim.control.kernels import first_class, specialise
+from penps_sim.robot import dynamics as dyn
+from penps_sim.robot.kinematics import posture_error, unicycle_step
+from penps_sim.world.trajectories import Reference
 
 # Loop parameter slots.
 (
@@ -180,7 +180,8 @@ N_IO = 11
 
 
 # Inlined: a call would pay reference counting on its 13 arrays. Cached: the sample functions
-# come in as first-class functions (sim.kernels), whose type is the same in every process.
+# come in as first-class functions (penps_sim.control.kernels), whose type is the same in every
+# process.
 @njit(cache=True, inline="always")
 def controller_sample(
     kind: int,
@@ -282,9 +283,9 @@ def controller_sample(
     return OK
 
 
-# Cached and inlined: run_loop runs it through sim.kernels.specialise, which compiles it with
-# the two sample functions as direct calls into a module of the disk cache; called as it is, it
-# takes first-class functions (one fixed type, so its cache serves every later process).
+# Cached and inlined: run_loop runs it through penps_sim.control.kernels.specialise, which compiles
+# it with the two sample functions as direct calls into a module of the disk cache; called as it is,
+# it takes first-class functions (one fixed type, so its cache serves every later process).
 @njit(cache=True, inline="always")
 def simulate(
     kind: int,
@@ -316,8 +317,8 @@ def simulate(
     """Run the closed loop (equations backend) over every reference sample.
 
     ``state0 = [x, y, theta, v, w]``. ``sample_v``/``sample_w`` are kernel samples as
-    first-class functions (:func:`sim.kernels.first_class`; the same function may serve both,
-    with different buffers). ``slots_v``/``slots_w`` (int64
+    first-class functions (:func:`penps_sim.control.kernels.first_class`; the same function may
+    serve both, with different buffers). ``slots_v``/``slots_w`` (int64
     arrays, maybe empty) index the buffer slots where a controller keeps its last output.
     Rows of ``out`` (shape (n, :data:`N_COLS`)) are written when ``record``; otherwise only
     row 0 is overwritten (for benchmarks). ``status[0]`` receives a status code and
@@ -404,7 +405,7 @@ class InnerKernel:
     """One inner controller instance as the loop needs it.
 
     ``sample`` is a jitted ``(buf, ibuf, inputs, outputs) -> int64``, kept as a first-class
-    function (:func:`sim.kernels.first_class`, applied here); ``reset`` restores its
+    function (:func:`penps_sim.control.kernels.first_class`, applied here); ``reset`` restores its
     initial state; ``out_slot`` is the index in ``buf`` of its stored last output (-1: none),
     ``sync_slots`` further slots that hold a copy of it (the membrane model keeps u(k-1) in
     ``sg`` too, for the sign of (27)); the anti-windup clamp writes all of them.
@@ -429,7 +430,8 @@ class InnerKernel:
         return np.array(s, dtype=np.int64)
 
 
-#: Inner controller factories registered here besides :data:`sim.inner.INNER` (tests, adapters).
+#: Inner controller factories registered here besides :data:`penps_sim.control.inner.INNER` (tests,
+#: adapters).
 EXTRA_INNER: dict[str, Callable[[], InnerKernel]] = {}
 
 
@@ -437,7 +439,7 @@ def inner_names() -> list[str]:
     """Names accepted by :func:`make_inner` (``pidmc`` means the membrane model if present)."""
     names = list(EXTRA_INNER)
     try:
-        from sim.inner import INNER
+        from penps_sim.control.inner import INNER
 
         names += [n for n in INNER if n not in names]
     except ImportError:
@@ -455,7 +457,7 @@ def make_inner(name: str, **params: float) -> InnerKernel:
     """
     if name in EXTRA_INNER:
         return EXTRA_INNER[name]()
-    from sim import inner as inner_mod
+    from penps_sim.control import inner as inner_mod
 
     registry: Mapping[str, Any] = inner_mod.INNER
     key = name
@@ -472,10 +474,10 @@ def make_inner(name: str, **params: float) -> InnerKernel:
 
 
 def adapt(name: str, obj: Any) -> InnerKernel:
-    """An :class:`InnerKernel` for a controller object of :mod:`sim.inner` or a compiled
-    :class:`penps.runtime.System` (engine "jit"): anything with ``kernel`` (fields ``sample``,
-    ``buf``, ``ibuf``) and ``reset()``. ``out_slot``, where the object has one, is the slot
-    the anti-windup clamp writes; a bare System has none (-1)."""
+    """An :class:`InnerKernel` for a controller object of :mod:`penps_sim.control.inner` or a
+    compiled :class:`penps.runtime.System` (engine "jit"): anything with ``kernel`` (fields
+    ``sample``, ``buf``, ``ibuf``) and ``reset()``. ``out_slot``, where the object has one, is the
+    slot the anti-windup clamp writes; a bare System has none (-1)."""
     kernel = obj.kernel
     slot = int(getattr(obj, "out_slot", -1))
     sync: tuple[int, ...] = ()
@@ -673,7 +675,7 @@ def run_loop(
     iv.reset()
     iw.reset()
     pose = reference.initial_pose if initial_pose is None else initial_pose
-    pose3 = tuple(float(c) for c in pose)
+    pose3 = (float(pose[0]), float(pose[1]), float(pose[2]))
     state0 = np.array([*pose3, float(initial_velocity[0]), float(initial_velocity[1])])
     r = reference
     out = np.zeros((r.n if record else 1, N_COLS))
@@ -682,9 +684,9 @@ def run_loop(
         k, r.x, r.y, r.theta, r.v, r.w, r.vdot, kp, r.dt, state0, rb, ds, lp, int(seed),
         iv.buf, iv.ibuf, iv.slots, iw.buf, iw.ibuf, iw.slots, out, record, status,
     )  # fmt: skip
-    loop = specialise(simulate, {"sample_v": iv.sample, "sample_w": iw.sample})
+    compiled = specialise(simulate, {"sample_v": iv.sample, "sample_w": iw.sample})
     t0 = time.perf_counter()
-    n_valid = loop(*args)
+    n_valid = compiled(*args)
     wall = time.perf_counter() - t0
     run = LoopRun(
         r, kc.KIND_NAMES[k], inner, "equations", out, int(n_valid), int(status[0]), wall, pose3
@@ -696,6 +698,6 @@ def run_loop(
 
 def warm_up(inner: str = "pidmc", kinematic: str | int = "integrated") -> None:
     """Compile the loop for ``inner`` (numba compiles per distinct sample function)."""
-    from sim.trajectories import circle
+    from penps_sim.world.trajectories import circle
 
     run_loop(circle(0.01, 1e-3), inner, kinematic)

@@ -1,6 +1,6 @@
 """Grid path planning: A* with a clearance margin, and smoothing into a drivable reference.
 
-The pipeline for one start/target pair of a :class:`~sim.maps.GridMap`:
+The pipeline for one start/target pair of a :class:`~penps_sim.world.maps.GridMap`:
 
 1. :func:`inflate` blocks every cell whose centre lies closer than ``margin`` metres to an
    obstacle square (the robot's body plus a safety distance) or closer than ``edge_margin`` to
@@ -15,8 +15,8 @@ The pipeline for one start/target pair of a :class:`~sim.maps.GridMap`:
    waypoint only when the straight segment that would skip it passes closer than ``margin`` to
    an obstacle.
 4. :func:`plan` joins the waypoints by straight lines and circular arcs with
-   :func:`sim.trajectories.polyline` (rounded corners, a speed profile). It shrinks the corner
-   radius where a rounded corner would cut into the clearance the robot needs.
+   :func:`penps_sim.world.trajectories.polyline` (rounded corners, a speed profile). It shrinks the
+   corner radius where a rounded corner would cut into the clearance the robot needs.
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from sim.maps import GridMap
+from penps_sim.world.maps import GridMap
+from penps_sim.world.trajectories import Reference
 
 SQRT2 = math.sqrt(2.0)
 
@@ -197,7 +197,7 @@ class PlannedPath:
 
     cells: list[tuple[int, int]]
     waypoints: np.ndarray
-    reference: object  # sim.trajectories.Reference
+    reference: Reference
     start_pose: tuple[float, float, float]
     cost_cells: float
     margin: float
@@ -251,7 +251,7 @@ def plan(
     for a step in speed. The corner radius is halved (down to cell/16) while the rounded
     reference passes closer than ``robot_radius`` to an obstacle.
     """
-    from sim.trajectories import polyline
+    from penps_sim.world.trajectories import polyline
 
     cell = gmap.cell
     margin = 0.75 * cell if margin is None else margin

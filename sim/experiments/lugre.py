@@ -1,6 +1,7 @@
 """Sec. 4.2 (2), Fig. 7: the servo with LuGre friction, conventional PID (25, 4, 7) vs PIDMC.
 
-Plant: I theta_dd = u - F with the LuGre friction of docs/paper.md (sim.plants), reference
+Plant: I theta_dd = u - F with the LuGre friction of docs/paper.md (penps_sim.robot.plants),
+reference
 theta_d = 0.05 sin(2 pi t), T = 3 s, ts = 1 ms, 10 RK4 sub-steps per sample.
 
 The conventional PID is positional: u = 25 e + 4 integral(e) + 7 de/dt. PIDMC (the compiled
@@ -18,10 +19,9 @@ import argparse
 import os
 
 import numpy as np
-
-from sim import experiment
-from sim.inner import PIDMCEnps, PositionalPID, failure_text
-from sim.plants import lugre_params, run_lugre
+from penps_sim.cli import experiment
+from penps_sim.control.inner import PIDMCEnps, PositionalPID, failure_text
+from penps_sim.robot.plants import lugre_params, run_lugre
 
 TS = 1e-3
 T_END = 3.0
@@ -68,7 +68,7 @@ def run_lugre_test(
     params = {**pidmc_servo_params(), **(pidmc_params or {})}
     runs = {
         "pid": run_servo(PositionalPID(**PID_GAINS, ts=TS), np.ones(3)),
-        "pidmc": run_servo(PIDMCEnps(**params), np.array([TS, 1.0, 1.0 / TS])),
+        "pidmc": run_servo(PIDMCEnps(engine="jit", **params), np.array([TS, 1.0, 1.0 / TS])),
     }
     table = {}
     for name, r in runs.items():
@@ -108,7 +108,7 @@ def format_table(table: dict[str, dict[str, float]]) -> str:
 
 def plot_figures(runs: dict[str, dict[str, np.ndarray]], outdir: str) -> list[str]:
     """Fig. 7 (a) PID and (b) PIDMC: position and speed tracking."""
-    from sim import plots
+    from penps_sim.plotting import plots
 
     panels = []
     for name, label in (("pid", "(a) PID (25, 4, 7)"), ("pidmc", "(b) PIDMC")):

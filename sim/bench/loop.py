@@ -1,14 +1,14 @@
 """``penps sim bench-loop``: the cost of the full closed loop per 1 ms sample.
 
-It times :func:`sim.closed_loop.simulate` (compiled beforehand) over a long circle run with
-each inner controller on both channels, best of ``--repeat`` runs, and prints the real-time
+It times :func:`penps_sim.loops.closed_loop.simulate` (compiled beforehand) over a long circle run
+with each inner controller on both channels, best of ``--repeat`` runs, and prints the real-time
 factor (simulated seconds per wall second; the target with PIDMC through the membrane model
 is >= 1000) and nanoseconds per sample, with the recording of every sample on (the normal
 runs) and off (only the loop), and the cost of one controller sample alone, measured exactly as
-``penps sim bench`` measures it (:func:`sim.bench.time_kernel`: the same jitted host loop and
-error sequence, best of 3 here, of ``--repeat`` there; only the controller's parameters
-differ: the loop's :data:`sim.closed_loop.DEFAULT_INNER_PARAMS` here, the model's own there).
-The MuJoCo backend's factor follows
+``penps sim bench`` measures it (:func:`penps_sim.bench.inner.time_kernel`: the same jitted host
+loop and error sequence, best of 3 here, of ``--repeat`` there; only the controller's parameters
+differ: the loop's :data:`penps_sim.loops.closed_loop.DEFAULT_INNER_PARAMS` here, the model's own
+there). The MuJoCo backend's factor follows
 when mujoco is installed.
 """
 
@@ -20,8 +20,8 @@ import math
 import time
 from typing import Any
 
-from sim import closed_loop as cl
-from sim.trajectories import circle
+from penps_sim.loops import closed_loop as cl
+from penps_sim.world.trajectories import circle
 
 
 def time_loop(inner: str, seconds: float, repeat: int, record: bool) -> dict[str, float]:
@@ -50,13 +50,15 @@ def time_loop(inner: str, seconds: float, repeat: int, record: bool) -> dict[str
 
 
 def time_sample(inner: str, n: int = 200_000) -> dict[str, float]:
-    """Cost of one controller sample alone: :func:`sim.bench.time_kernel` (best of 3) on
-    :func:`sim.bench.error_sequence`, the measurement of ``penps sim bench``."""
-    from sim.bench import error_sequence, run_host_loop, time_kernel
+    """Cost of one controller sample alone: :func:`penps_sim.bench.inner.time_kernel` (best of 3) on
+    :func:`penps_sim.bench.inner.error_sequence`, the measurement of ``penps sim bench``."""
+    from penps_sim.bench.inner import error_sequence, run_host_loop, time_kernel
+
+    from penps.kernel import Kernel
 
     k = cl.make_inner(inner)
     errors = error_sequence(n)
-    ns = time_kernel(k, k.reset, errors, 3)
+    ns = time_kernel(Kernel(k.sample, k.buf, k.ibuf), k.reset, errors, 3)
     k.reset()
     _, steps = run_host_loop(k.sample, k.buf, k.ibuf, errors)
     return {"ns_per_sample": ns, "steps_per_sample": steps / n}
@@ -64,7 +66,7 @@ def time_sample(inner: str, n: int = 200_000) -> dict[str, float]:
 
 def time_mujoco(inner: str, seconds: float) -> dict[str, float]:
     """The MuJoCo backend's real-time factor with ``inner`` (one run after a warm-up)."""
-    from sim.mujoco_backend import run_mujoco
+    from penps_sim.robot.mujoco_backend import run_mujoco
 
     run_mujoco(circle(0.05, 1e-3), inner)
     ref = circle(seconds, 1e-3)
@@ -100,7 +102,7 @@ def run_bench(
         res["enps_over_hand"] = (
             res["pidmc_enps"]["ns_per_sample"] / res["pidmc_hand"]["ns_per_sample"]
         )
-    from sim.mujoco_backend import available
+    from penps_sim.robot.mujoco_backend import available
 
     if available() and mujoco_seconds > 0:
         res["mujoco"] = time_mujoco("pidmc", mujoco_seconds)
@@ -151,7 +153,7 @@ def format_bench(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``bench-loop`` subcommand."""
     p = subparsers.add_parser(
         "bench-loop",
@@ -171,7 +173,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 def handle(args: argparse.Namespace) -> int:
     """Run the ``bench-loop`` subcommand."""
-    from sim.cli import CliError
+    from penps_sim.cli.main import CliError
 
     if not (args.seconds > 0 and math.isfinite(args.seconds)) or args.repeat < 1:
         raise CliError("--seconds must be positive and --repeat at least 1")

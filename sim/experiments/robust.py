@@ -2,15 +2,17 @@
 
 Both channels of (18)-(19) (linear v and angular w) track 0.5 cos(2 pi t) for 10 s at 1 ms,
 with the inertia step I = 0.5 + 0.35 from t = 3 s and the mass swing m = 2 + 1.25 sin(2 pi t)
-for 6 < t < 9 s (sim.plants). One controller per channel.
+for 6 < t < 9 s (penps_sim.robot.plants). One controller per channel.
 
 PIDMC (the compiled membrane model) per channel: the plant is an integrator with gain b
 (b_v = 2/(m r) = 25, b_w = 2R/(I r) = 10 at the nominal m, I); the starting gains are a PI
 placed at a double pole of 20 rad/s (Kp = 40/b, Ki = 400/b) plus a small Kd = 0.002 Kp, as
-w(0) = (Kp, Ki, Kd), K = Kp + Ki + Kd, inputs [ts e, de, dde/ts] (as in ``sim.lugre``), the
-paper's zeta_i K products, zones off, and the weight floor 0: without it the sgn(u) gradient
+w(0) = (Kp, Ki, Kd), K = Kp + Ki + Kd, inputs [ts e, de, dde/ts] (as in
+``penps_sim.experiments.lugre``), the paper's zeta_i K products, zones off, and the weight
+floor 0: without it the sgn(u) gradient
 turns a weight negative within a few samples and the loop diverges (docs/paper.md).
-NNSMC per channel: :class:`sim.inner.NNSMC` with b_hat = the nominal b and its defaults.
+NNSMC per channel: :class:`penps_sim.control.inner.NNSMC` with b_hat = the nominal b and its
+defaults.
 
 Reported: RMS |error| of v and w (over the run, and after the first second), max |error|
 after the first 0.5 s (both start from rest against a reference at 0.5), and the total
@@ -23,10 +25,9 @@ import argparse
 import os
 
 import numpy as np
-
-from sim import experiment
-from sim.inner import NNSMC, PIDMCEnps, failure_text
-from sim.plants import ROBOT, run_robot_velocity
+from penps_sim.cli import experiment
+from penps_sim.control.inner import NNSMC, PIDMCEnps, failure_text
+from penps_sim.robot.plants import ROBOT, run_robot_velocity
 
 TS = 1e-3
 T_END = 10.0
@@ -92,8 +93,8 @@ def run_robust(
     extra = pidmc_params or {}
     runs = {
         "pidmc": run_pair(
-            PIDMCEnps(**{**pidmc_channel_params(CHANNEL_GAIN["v"]), **extra}),
-            PIDMCEnps(**{**pidmc_channel_params(CHANNEL_GAIN["w"]), **extra}),
+            PIDMCEnps(engine="jit", **{**pidmc_channel_params(CHANNEL_GAIN["v"]), **extra}),
+            PIDMCEnps(engine="jit", **{**pidmc_channel_params(CHANNEL_GAIN["w"]), **extra}),
             np.array([TS, 1.0, 1.0 / TS]),
         ),
         "nnsmc": run_pair(
@@ -106,8 +107,8 @@ def run_robust(
     # overshoot the learning causes. Measured here, never a fixed number in the text.
     frozen = {"zeta1": 0.0, "zeta2": 0.0, "zeta3": 0.0}
     no_learning = run_pair(
-        PIDMCEnps(**{**pidmc_channel_params(CHANNEL_GAIN["v"]), **extra, **frozen}),
-        PIDMCEnps(**{**pidmc_channel_params(CHANNEL_GAIN["w"]), **extra, **frozen}),
+        PIDMCEnps(engine="jit", **{**pidmc_channel_params(CHANNEL_GAIN["v"]), **extra, **frozen}),
+        PIDMCEnps(engine="jit", **{**pidmc_channel_params(CHANNEL_GAIN["w"]), **extra, **frozen}),
         np.array([TS, 1.0, 1.0 / TS]),
     )
     skip = int(round(0.5 / TS))
@@ -173,15 +174,15 @@ def format_table(table: dict[str, dict[str, float]]) -> str:
         "and a smoother control (no chattering).",
         f"Here: smaller RMS error on v after 1 s: {closer}; smoother u1: {smoother}.",
         _overshoot_text(table["pidmc"]),
-        "The NNSMC design (sim.inner.NNSMC) is ours; ref [21]'s gains are not given; neither",
-        "controller is tuned to the paper.",
+        "The NNSMC design (penps_sim.control.inner.NNSMC) is ours; ref [21]'s gains are not",
+        "given; neither controller is tuned to the paper.",
     ]
     return "\n".join(lines)
 
 
 def plot_figures(runs: dict[str, dict[str, np.ndarray]], outdir: str) -> list[str]:
     """Fig. 8: (a) tracking errors, (b) velocities, (c) control outputs, plus m and I."""
-    from sim import plots
+    from penps_sim.plotting import plots
 
     p, n = runs["pidmc"], runs["nnsmc"]
     t = p["t"]

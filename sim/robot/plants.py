@@ -13,10 +13,10 @@
   "2 +- 1.25" read as a 1 Hz swing between 0.75 and 3.25 kg).
 
 Each ``run_*`` function takes an inner controller's kernel fields (``sample, buf, ibuf``, see
-:mod:`sim.inner`) and runs one ``@njit`` loop, so one compiled loop runs any controller, the
-compiled membrane model included; :func:`sim.kernels.specialise` compiles the loop with the
-controller's ``sample`` as a direct call, cached on disk for every later process.
-They return 0, or the sample index + 1 at which the controller failed.
+:mod:`penps_sim.control.inner`) and runs one ``@njit`` loop, so one compiled loop runs any
+controller, the compiled membrane model included; :func:`penps_sim.control.kernels.specialise`
+compiles the loop with the controller's ``sample`` as a direct call, cached on disk for every later
+process. They return 0, or the sample index + 1 at which the controller failed.
 """
 
 from __future__ import annotations
@@ -26,8 +26,7 @@ from typing import Any
 
 import numpy as np
 from numba import njit
-
-from sim.kernels import specialise
+from penps_sim.control.kernels import specialise
 
 #: Coefficients of the delayed plant: y(k) = A1 y(k-1) + A2 y(k-2) + B6 u(k-6) + B7 u(k-7).
 DELAYED = {"a1": 0.368, "a2": 0.26, "b6": 1.0, "b7": 0.632}
@@ -83,7 +82,7 @@ def run_delayed(
     return int(loop(buf, ibuf, ref, dist, y_out, u_out, e_out, in_scale))
 
 
-@njit(cache=True, inline="always")  # specialised per controller (sim.kernels)
+@njit(cache=True, inline="always")  # specialised per controller (penps_sim.control.kernels)
 def _delayed_loop(sample, buf, ibuf, ref, dist, y_out, u_out, e_out, in_scale):
     a1, a2, b6, b7 = 0.368, 0.26, 1.0, 0.632
     n = ref.shape[0]
@@ -171,7 +170,7 @@ def run_lugre(
     return int(loop(buf, ibuf, *args))
 
 
-@njit(cache=True, inline="always")  # specialised per controller (sim.kernels)
+@njit(cache=True, inline="always")  # specialised per controller (penps_sim.control.kernels)
 def _lugre_loop(sample, buf, ibuf, ref, ts, substeps, p, in_scale, th_out, v_out, u_out):
     state = np.zeros(3)
     inp = np.zeros(3)
@@ -228,7 +227,7 @@ def run_robot_velocity(
     return int(loop(buf_v, ibuf_v, buf_w, ibuf_w, *args))
 
 
-@njit(cache=True, inline="always")  # specialised per controller (sim.kernels)
+@njit(cache=True, inline="always")  # specialised per controller (penps_sim.control.kernels)
 def _robot_velocity_loop(
     sample_v, buf_v, ibuf_v, sample_w, buf_w, ibuf_w, ref_v, ref_w, ts, geom, in_scale, vary, out
 ):

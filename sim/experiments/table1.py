@@ -16,11 +16,15 @@ import math
 import os
 
 import numpy as np
-
-from sim import kinematic_control as kc
-from sim import outputs
-from sim.track import KinematicRun, add_kinematic_arguments, params_from_args, run_kinematic
-from sim.trajectories import Reference, by_name
+from penps_sim import outputs
+from penps_sim.control import kinematic as kc
+from penps_sim.loops.track import (
+    KinematicRun,
+    add_kinematic_arguments,
+    params_from_args,
+    run_kinematic,
+)
+from penps_sim.world.trajectories import Reference, by_name
 
 #: The scenarios, in the order of the table (docs/paper.md definitions).
 SCENARIOS: tuple[str, ...] = ("circle", "circle-lateral", "sine")
@@ -114,7 +118,7 @@ def plot_figures(runs: dict[str, dict[str, KinematicRun]], outdir: str) -> list[
     Row 1: one panel per controller (reference dashed, robot solid); for ``sine`` row 2 zooms
     on where the robots join the reference, as the paper's Fig. 5 does; last: the error norms.
     """
-    from sim import plots
+    from penps_sim.plotting import plots
 
     outputs.subfolder(outdir)
     files = {
@@ -169,7 +173,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def handle(args: argparse.Namespace) -> int:
     """Run the ``table1`` subcommand."""
-    from sim.cli import CliError
+    from penps_sim.cli.main import CliError
 
     try:
         params = {kind: params_from_args(kind, args) for kind in CONTROLLERS}

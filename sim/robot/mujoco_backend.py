@@ -16,10 +16,10 @@ wheel friction is therefore raised (``mu = 40``), otherwise the wheels skid on e
 contact dynamics destabilised the 1 kHz inner loop, whatever the MuJoCo time step.)
 
 Each 1 ms sample, the host reads the pose and the body-frame velocities (v forward, w yaw) from
-MuJoCo, calls the jitted :func:`sim.closed_loop.controller_sample` (the very function the
-equations backend runs), applies the torques and steps MuJoCo ``substeps`` times (timestep
-``dt / substeps``, default 2). The disturbances of :mod:`sim.dynamics` apply here as well:
-torque disturbances are added to the motors, sensor noise to the measured velocities, and mass
+MuJoCo, calls the jitted :func:`penps_sim.loops.closed_loop.controller_sample` (the very function
+the equations backend runs), applies the torques and steps MuJoCo ``substeps`` times (timestep
+``dt / substeps``, default 2). The disturbances of :mod:`penps_sim.robot.dynamics` apply here as
+well: torque disturbances are added to the motors, sensor noise to the measured velocities, and mass
 and inertia variations change the chassis body at run time.
 """
 
@@ -32,12 +32,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-
-from sim import closed_loop as cl
-from sim import dynamics as dyn
-from sim import kinematic_control as kc
-from sim.kernels import specialise
-from sim.trajectories import Reference
+from penps_sim.control import kinematic as kc
+from penps_sim.control.kernels import specialise
+from penps_sim.loops import closed_loop as cl
+from penps_sim.robot import dynamics as dyn
+from penps_sim.world.trajectories import Reference
 
 
 @dataclass(frozen=True)
@@ -52,7 +51,8 @@ class RobotSpec:
     mu: float
 
     def robot_params(self, **overrides: float) -> np.ndarray:
-        """The :mod:`sim.dynamics` robot array for this robot (for the controller's E)."""
+        """The :mod:`penps_sim.robot.dynamics` robot array for this robot (for the controller's
+        E)."""
         vals = {"m": self.m, "I": self.inertia, "R": self.big_r, "r": self.r}
         vals.update(overrides)
         return dyn.robot_params(**vals)
@@ -206,8 +206,8 @@ def run_mujoco(
     qvel = data.qvel
     ctrl = data.ctrl
     big_r = spec.big_r
-    # The controller with both sample functions built in (sim.kernels.specialise): a call
-    # then passes only arrays and numbers. Compiled (or loaded) first, on copies, so the
+    # The controller with both sample functions built in (penps_sim.control.kernels.specialise): a
+    # call then passes only arrays and numbers. Compiled (or loaded) first, on copies, so the
     # timing is honest.
     controller = specialise(cl.controller_sample, {"sample_v": iv.sample, "sample_w": iw.sample})
     controller(

@@ -1,0 +1,1 @@
+"""The ``penps sim`` command line."""

@@ -1,0 +1,1 @@
+"""Controllers: the kinematic laws, the inner controllers, the kernel host loops."""

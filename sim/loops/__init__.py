@@ -1,0 +1,1 @@
+"""The loops: kinematic and closed loop, their results and metrics."""

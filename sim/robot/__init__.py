@@ -1,0 +1,1 @@
+"""The robot: kinematics, velocity dynamics, the inner-loop plants, the MuJoCo model."""

@@ -1,0 +1,1 @@
+"""The world: reference trajectories, grid maps, the path planner."""
