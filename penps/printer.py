@@ -16,6 +16,7 @@ non-integer coefficients, ...), all at once.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from decimal import Decimal
@@ -32,6 +33,7 @@ E_NOT_PEP = "E0420"  # the model uses something the .pep format cannot express
 E_NOT_PENPS = "E0421"  # a .pep name that the penps language reserves
 
 INDENT = "    "
+_PENPS_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 WIDTH = 100
 
 
@@ -431,11 +433,14 @@ def to_penps(system: ast.System, sources: dict[str, str] | None = None) -> str:
 
     Programs that rely on PeP's global names are written ``global``, with a comment
     naming what they reach. Raises :class:`CompileError` (E0421) for a name the penps
-    language reserves as a keyword; ``sources`` (file name -> text) lets its diagnostics
-    show the source lines (by default the file named by the spans is read, if it exists).
+    language reserves as a keyword or cannot spell (``θ``); ``sources`` (file name ->
+    text) lets its diagnostics show the source lines (by default the file named by the
+    spans is read, if it exists).
     """
+    mapping, renamed = _penps_names_for_qualified(system)
+    named = _rename(system, mapping)
     diags: list[Diagnostic] = []
-    for name, span in _all_names(system):
+    for name, span in _all_names(named):
         if name in PENPS_KEYWORDS:
             diags.append(
                 error(
@@ -445,12 +450,21 @@ def to_penps(system: ast.System, sources: dict[str, str] | None = None) -> str:
                     "rename it before converting",
                 )
             )
+        elif not _PENPS_NAME.fullmatch(name):
+            diags.append(
+                error(
+                    E_NOT_PENPS,
+                    f"`{name}` is not a name in the penps language, whose names are ASCII "
+                    "letters, digits and `_`",
+                    span,
+                    "rename it before converting",
+                )
+            )
     if diags:
         raise CompileError(diags, _sources(system, sources))
 
     comments = _place_comments(system, _sources(system, sources))
-    mapping, renamed = _penps_names_for_qualified(system)
-    system = _rename(system, mapping)
+    system = named
     owner, parent, children = _owners(system)
     out: list[str] = []
     out.extend(comments.header)

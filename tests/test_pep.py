@@ -493,8 +493,6 @@ _BLOCK = "ps = {{ H = {{m1}}; structure = [m1 ]m1; m1 = {{ var = {{a, b}}; E = {
         ("var0 = {--1};", 78, "unexpected `-`"),
         # a stray statement ends the block for PeP: what follows it is read elsewhere
         ("junk; pr = {a [e -> ] 1|a};", 69, "unexpected name `junk`"),
-        # PeP's names are \w+, so Unicode letters too; penps names are ASCII
-        ("pr = {a + θ [e -> ] 1|a};", 79, "unexpected character `θ`"),
     ],
 )
 def test_what_pep_misreads_or_penps_does_not_read_is_a_syntax_error(

@@ -20,7 +20,8 @@ FIXTURES = Path(__file__).parent / "fixtures" / "pep"
 VALID_PEP = sorted(
     p
     for p in FIXTURES.glob("*.pep")
-    if not p.name.endswith("_invalid.pep") and p.name != "random_choice.pep"
+    if not p.name.endswith("_invalid.pep")
+    and p.name not in ("random_choice.pep", "unicode_names.pep")  # penps names are ASCII
 )
 
 
@@ -199,6 +200,17 @@ def test_to_pep_names_everything_it_cannot_express() -> None:
     assert "coefficient 0.5 of `x` is not a whole number" in text
     assert "a program without an enzyme in membrane `skin`" in text
     assert len(got) == 7
+
+
+def test_to_penps_refuses_names_penps_cannot_spell() -> None:
+    text = (FIXTURES / "unicode_names.pep").read_text()
+    with pytest.raises(CompileError) as info:
+        printer.to_penps(pep.parse(text, "unicode_names.pep"))
+    got = [(d.code, d.span.line, d.message.split("`")[1]) for d in info.value.diagnostics]
+    assert got == [("E0421", 12, "viteză"), ("E0421", 13, "θ")]
+    # straight back to .pep they are fine
+    again = printer.to_pep(pep.parse(text, "unicode_names.pep"))
+    assert "var = {viteză};" in again
 
 
 def test_to_pep_refuses_functions_pep_lacks() -> None:
