@@ -65,6 +65,7 @@ E_MISSING = "E0413"  # no H or no structure
 E_GATE_NO_E = "E0414"  # a gated program in a membrane that declares no enzymes
 E_DOUBLE_NEGATE = "E0416"  # `~~x`: PeP stops when it runs the program
 E_BLOCK_BEFORE_H = "E0417"  # a membrane block before H: PeP stops there
+E_EMPTY_STATEMENT = "E0418"  # `;;` with statements after it: PeP ends the block there
 W_CHAIN = "W0402"  # comparisons chained without parentheses: PeP's ranks decide
 W_STMT_AGAIN = "W0403"  # var, E, var0 or E0 again in a block: PeP adds to, or overwrites, it
 W_UNPLACED = "W0404"  # a membrane of H that structure leaves out (PeP runs it)
@@ -518,6 +519,7 @@ class _Builder:
     def system(self, tree: Tree) -> tuple[ast.System | None, list[Diagnostic]]:
         name_tok = tree.children[0]
         items = tree.children[1]
+        self.check_empty_statements(items)
 
         call_names = {
             id(t.children[0])
@@ -856,8 +858,32 @@ class _Builder:
         declared = {n: (k, b.name, s) for n, (k, b, s) in first.items()}
         return declared, gates
 
+    def check_empty_statements(self, items: Tree) -> None:
+        """An empty statement (a `;` right after a `;` or a `{`) ends the block for PeP: the
+        rest of the block is read by the enclosing one, and PeP stops at its next statement.
+        Only one with no statement after it, up to the block's `}`, is harmless."""
+        previous_was_semicolon = True  # the block's `{`
+        empty: Token | None = None
+        for child in items.children:
+            if isinstance(child, Token) and child.type == "SEMICOLON":
+                if previous_was_semicolon and empty is None:
+                    empty = child
+                previous_was_semicolon = True
+                continue
+            previous_was_semicolon = False
+            if empty is not None:
+                self.err(
+                    E_EMPTY_STATEMENT,
+                    "an empty statement: PeP ends the block at this `;` and stops at the "
+                    "next statement",
+                    self.tspan(empty),
+                    "remove the extra `;`",
+                )
+                return
+
     def block(self, t: Tree, order: int) -> _Block:
         name_tok, mitems = t.children
+        self.check_empty_statements(mitems)
         b = _Block(str(name_tok), self.tspan(t), self.tspan(name_tok), order)
         for item in mitems.children:
             if not isinstance(item, Tree):

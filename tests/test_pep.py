@@ -37,7 +37,7 @@ def test_every_code_has_a_fixture_pair() -> None:
     codes = {p.name.split("_")[0] for p in INVALID}
     native = {"E0101", "E0103", "E0104", "E0203", "E0205", "E0206", "E0207"}
     # E0405 (a closing label) and E0415 (chained comparisons) are warnings now: PeP runs both
-    required = native | {f"E04{n:02d}" for n in range(1, 18) if n not in (5, 15)}
+    required = native | {f"E04{n:02d}" for n in range(1, 19) if n not in (5, 15)}
     assert required <= codes
     for code in codes:
         assert (FIXTURES / f"{code}_valid.pep").exists(), code
@@ -130,8 +130,9 @@ def test_layout_is_blocks_in_file_order_vars_then_enzymes() -> None:
     assert system.layout == ("p", "q", "a", "b", "c", "g", "e")
 
 
-def test_extra_semicolons_and_empty_lists() -> None:
-    text = "ps = { H = {m1};; structure = [m1 ]m1; m1 = { var = {}; var0 = (); E0 = {}; };; };"
+def test_extra_semicolons_at_the_end_of_a_block_and_empty_lists() -> None:
+    # an extra `;` ends the block for PeP: harmless with nothing after it (E0418 otherwise)
+    text = "ps = { H = {m1}; structure = [m1 ]m1; m1 = { var = {}; var0 = (); E0 = {};; };; };;"
     system = pep.parse(text, "x.pep")
     assert system.skin.decls == () and system.skin.programs == ()
 
