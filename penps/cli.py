@@ -3,9 +3,10 @@
     penps check FILE...                       diagnostics only (exit 0 clean/warnings, 1 errors)
     penps compile FILE [--emit ast|ir|python] [-o OUT]   (no --emit: build the jit cache)
     penps compile FILE --emit c -o DIR [--force]         (DIR/NAME.h, NAME.c, NAME_main.c)
-    penps run FILE --steps N [--engine interp|jit] [--seed S] [--set NAME=VALUE ...]
-              [--csv OUT [--force]] [--ieee]
-    penps bench FILE [--json]
+    penps run FILE --steps N [--engine auto|jit|array|interp] [-v] [--seed S]
+              [--set NAME=VALUE ...] [--csv OUT [--force]] [--ieee]
+    penps bench FILE [--engine auto|jit|array] [--json]
+    penps bench-scale [--sizes N,N,...] [--json]   generated models of growing size
     penps graph FILE
     penps convert FILE [-o OUT] [--to penps|pep]
     penps sim ...                             the robot simulator, a plug-in (below)
@@ -34,8 +35,11 @@ from importlib import metadata
 from typing import IO, Any, NoReturn
 
 from . import __version__
+from .benchscale import DEFAULT_SIZES, ns_per_step
 from .diagnostics import CompileError, Span, render
+from .jit import CompileFailed
 from .pipeline import FORMATS, UsageError
+from .runtime import AUTO_JIT_MAX_PROGRAMS, ENGINES
 
 PROG = "penps"
 
@@ -250,7 +254,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.csv not in (None, "-"):
         _refuse_overwrite(args.csv, args.force)  # before the run, not after it
     model = _load(args.file, args.format, _parse_sets(args.set or []))
-    system = model.compile(engine=args.engine, seed=args.seed, ieee=args.ieee)
+    system = _compile(model, args.engine, args.verbose, seed=args.seed, ieee=args.ieee)
     rows = [system.state.copy()]
     failure: PenpsRuntimeError | None = None
     try:
@@ -278,53 +282,56 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _ns_per_step(system: Any, chunk: int, budget: float) -> float:
-    """Time ``system.step(chunk)`` repeatedly for about ``budget`` seconds, resetting the
-    state to its initial values between chunks (not timed) so a growing model never fails."""
-    total_steps = 0
-    total_time = 0.0
-    while total_time < budget:
-        system.state[:] = system.initial
-        t0 = time.perf_counter()
-        system.step(chunk)
-        total_time += time.perf_counter() - t0
-        total_steps += chunk
-    return total_time / total_steps * 1e9
+def _compile(model: Any, engine: str, verbose: bool, quiet: bool = False, **options: Any) -> Any:
+    """``model.compile`` with the progress line of a long cold compile (unless ``quiet``);
+    ``verbose``: say on stderr which engine runs it and why."""
+    system = model.compile(engine=engine, progress=not quiet, **options)
+    if verbose:
+        print(f"engine: {system.engine} ({system.engine_reason})", file=sys.stderr)
+    return system
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from .interp import PenpsRuntimeError
 
     model = _load(args.file, args.format)
-    if not model.ir.programs:
+    n_progs = len(model.ir.programs)
+    if not n_progs:
         raise _Fail(f"{args.file}: the model has no programs, so there is no step to measure")
-    jit_sys = model.compile(engine="jit")
+    fast = _compile(model, args.engine, verbose=not args.json, quiet=args.json)
+    name = fast.engine
     interp_sys = model.compile(engine="interp")
-    # how long the model runs without a runtime error (values may grow without bound)
-    cap = 1_000_000
+    # how long the model runs without a runtime error (values may grow without bound);
+    # a large model gets fewer steps (about 10^8 program-steps at most)
+    cap = max(10, min(1_000_000, 100_000_000 // n_progs))
     try:
-        jit_sys.step(cap)
+        fast.step(cap)
         clean = cap
     except PenpsRuntimeError:
-        clean = jit_sys.steps
+        clean = fast.steps
         if clean == 0:  # nothing to measure: report the model's error (exit 1)
             raise
-    jit_sys.reset()
-    interp_sys.step(min(clean, 20))  # warm-up
+    fast.reset()
+    slow_chunk = max(1, min(clean, 500, 20_000 // n_progs))
+    interp_sys.step(min(clean, 20, slow_chunk))  # warm-up
     interp_sys.reset()
-    interp_ns = _ns_per_step(interp_sys, min(clean, 500), 0.5)
-    jit_ns = _ns_per_step(jit_sys, min(clean, cap), 0.5)
+    interp_ns = ns_per_step(interp_sys, slow_chunk, 0.5)
+    fast_ns = ns_per_step(fast, min(clean, cap), 0.5)
     result = {
         "model": args.file,
+        "engine": name,
+        "engine_reason": fast.engine_reason,
+        "programs": n_progs,
         "interp_ns_per_step": interp_ns,
-        "jit_ns_per_step": jit_ns,
-        "speedup": interp_ns / jit_ns if jit_ns > 0 else math.inf,
+        f"{name}_ns_per_step": fast_ns,
+        f"{name}_ns_per_program_step": fast_ns / n_progs,
+        "speedup": interp_ns / fast_ns if fast_ns > 0 else math.inf,
         "steps_per_call": min(clean, cap),
     }
     if model.ir.host is not None:
-        per_sample = _sample_cost(jit_sys)
+        per_sample = _sample_cost(fast)
         if per_sample is not None:
-            result["jit_ns_per_sample"], result["steps_per_sample"] = per_sample
+            result[f"{name}_ns_per_sample"], result["steps_per_sample"] = per_sample
     if args.json:
         print(json.dumps(result, indent=2))
     else:
@@ -334,15 +341,37 @@ def cmd_bench(args: argparse.Namespace) -> int:
         )
         print(f"interpreter  {interp_ns:12.1f} ns/step")
         print(
-            f"jit          {jit_ns:12.2f} ns/step  (inside one jitted call of "
-            f"{result['steps_per_call']} steps)"
+            f"{name:<12} {fast_ns:12.2f} ns/step  (inside one jitted call of "
+            f"{result['steps_per_call']} steps; {fast_ns / n_progs:.2f} ns per program-step)"
         )
         print(f"speedup      {result['speedup']:12.0f}x")
-        if "jit_ns_per_sample" in result:
+        if f"{name}_ns_per_sample" in result:
             print(
-                f"sample       {result['jit_ns_per_sample']:12.1f} ns/sample (from a jitted "
+                f"sample       {result[f'{name}_ns_per_sample']:12.1f} ns/sample (from a jitted "
                 f"host loop, {result['steps_per_sample']:.2f} steps per sample)"
             )
+    return 0
+
+
+def cmd_bench_scale(args: argparse.Namespace) -> int:
+    from . import benchscale
+
+    try:
+        sizes = [int(x) for x in args.sizes.split(",") if x.strip()]
+    except ValueError:
+        raise _Fail(f"--sizes {args.sizes!r}: expected numbers separated by commas") from None
+    if not sizes or min(sizes) < 1:
+        raise _Fail(f"--sizes {args.sizes!r}: every size must be >= 1")
+    if not args.json:
+        print(benchscale.HEADER, flush=True)
+
+    def show(r: dict[str, Any]) -> None:
+        if not args.json:
+            print(benchscale.row(r), flush=True)
+
+    results = benchscale.run(sizes, report=show)
+    if args.json:
+        print(json.dumps(results, indent=2))
     return 0
 
 
@@ -438,7 +467,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = file_command("run", "run N steps and print the trace")
     c.add_argument("--steps", type=_nonneg_int, required=True, metavar="N")
-    c.add_argument("--engine", choices=("interp", "jit"), default="jit")
+    c.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="auto",
+        help=f"auto (default): jit up to {AUTO_JIT_MAX_PROGRAMS} programs, array above; "
+        "interp: the reference interpreter",
+    )
+    c.add_argument(
+        "-v", "--verbose", action="store_true", help="say which engine runs and why (stderr)"
+    )
     c.add_argument("--seed", type=int, default=0, metavar="S")
     c.add_argument("--set", action="append", metavar="NAME=VALUE", help="set a parameter")
     c.add_argument("--csv", metavar="OUT", help="write the trace as CSV ('-' for stdout)")
@@ -446,9 +484,30 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--ieee", action="store_true", help="let inf/nan propagate")
     c.set_defaults(handler=cmd_run)
 
-    c = file_command("bench", "per-step cost of the interpreter and the jit")
+    c = file_command("bench", "per-step cost of the interpreter and the fast engine")
+    c.add_argument(
+        "--engine",
+        choices=[e for e in ENGINES if e != "interp"],
+        default="auto",
+        help="the engine measured against the interpreter (default: auto's choice)",
+    )
     c.add_argument("--json", action="store_true")
     c.set_defaults(handler=cmd_bench)
+
+    c = sub.add_parser(
+        "bench-scale",
+        help="compile and run generated models of growing size",
+        description="cold and warm `run --steps 10`, peak memory, front-end time and ns per "
+        "step of each engine on generated tree models (penps.generate)",
+    )
+    c.add_argument(
+        "--sizes",
+        default=",".join(str(n) for n in DEFAULT_SIZES),
+        metavar="N,N,...",
+        help="program counts (default: %(default)s)",
+    )
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(handler=cmd_bench_scale)
 
     c = file_command("graph", "the membrane tree as Graphviz DOT")
     c.add_argument("-o", "--output", metavar="OUT")
@@ -527,6 +586,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (_Fail, UsageError) as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
+    except CompileFailed as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 1
     except BrokenPipeError:  # output piped into `head`: stop quietly, as `penps sim` does
         _silence_stdout()
         return 0

@@ -247,12 +247,22 @@ def _first_failure(checks: list[tuple[str, int]], var: str) -> tuple[list[str], 
     return [f"{var} = max({', '.join(terms)})"], f"{var} % 4"
 
 
-def _one_of(group: list[tuple[str, str]]) -> str:
-    """The share of whichever program of ``group`` (flag, share) applies, else -0.0."""
-    inner = "_NEG0"
-    for a, share in reversed(group):
-        inner = f"_sel({a}, {share}, {inner})"
-    return inner
+#: The deepest nesting of calls the generated code uses for one select chain (Python's
+#: parser refuses more than 200 nested parentheses).
+MAX_NESTED_SELECTS = 40
+
+
+def _one_of(group: list[tuple[str, str]]) -> list[str]:
+    """Terms whose sum is the share of whichever program of ``group`` (flag, share)
+    applies: nested selects, -0.0 when none applies, one term per MAX_NESTED_SELECTS
+    programs (at most one term is not -0.0, and x + -0.0 == x for every x)."""
+    out = []
+    for at in range(0, len(group), MAX_NESTED_SELECTS):
+        inner = "_NEG0"
+        for a, share in reversed(group[at : at + MAX_NESTED_SELECTS]):
+            inner = f"_sel({a}, {share}, {inner})"
+        out.append(inner)
+    return out
 
 
 def _tree_sum(terms: list[str]) -> str:
@@ -465,9 +475,16 @@ def _init(gen: _Gen) -> list[str]:
         lines += body
         lines.append(f"    _st(buf, {lay.x0_offset + i}, v{i})  # X0 + {cname}")
         conds += [c for c, _ in checks]
-    if conds:
+    if 0 < len(conds) <= 16:
         # 1 if any value failed a check (the runtime asks the interpreter what and where)
         lines.append(f"    return np.int64({_any(conds)})")
+    elif conds:
+        # a few checks per line, not one expression of thousands (Python's compiler
+        # recurses once per operator)
+        lines.append("    bad = False")
+        for at in range(0, len(conds), 16):
+            lines.append(f"    bad = bad | {_any(conds[at : at + 16])}")
+        lines.append("    return np.int64(bad)")
     else:
         lines.append("    return 0")
     return lines
@@ -764,7 +781,7 @@ def _step(gen: _Gen) -> list[str]:
                     group_membrane = p.membrane
                     continue
                 if group:
-                    terms.append(_one_of(group))
+                    terms += _one_of(group)
                     group = []
                 if a in random_flags:
                     group.append((str(a), share))
@@ -772,7 +789,7 @@ def _step(gen: _Gen) -> list[str]:
                 else:
                     terms.append(share if a is None else f"_sel({a}, {share}, _NEG0)")
         if group:
-            terms.append(_one_of(group))
+            terms += _one_of(group)
         add(f"_st(buf, {sn[s]}, {' + '.join(terms)})")
     if rng != "rng":
         add(f"rng = {rng}")

@@ -14,12 +14,15 @@ from __future__ import annotations
 
 VARS_PER_MEMBRANE = 8
 
+# A variable is read by about 2 * per_membrane / VARS_PER_MEMBRANE programs of an
+# enzymatic membrane, each of which gets its whole value: the weights keep the sum of
+# what they produce from it below half of it, so no value grows without bound.
 _SHAPES = (
-    "0.5*{a} + 0.25*{b} + 0.125",
-    "0.3*{a} - 0.2*{b} + 1",
-    "0.5*sin({a}) + 0.25*{b}",
-    "min({a}, {b}) * 0.5 + 0.1",
-    "0.4*{a} + 0.1*abs({b}) - 0.05",
+    "0.05*{a} + 0.025*{b} + 0.125",
+    "0.03*{a} - 0.02*{b} + 1",
+    "0.5*sin({a}) + 0.025*{b}",
+    "min({a}, {b}) * 0.05 + 0.1",
+    "0.04*{a} + 0.01*abs({b}) - 0.05",
 )
 
 

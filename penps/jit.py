@@ -15,7 +15,11 @@ import importlib.util
 import os
 import sys
 import tempfile
+import threading
+import time
 import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
 
@@ -114,9 +118,95 @@ def load_module(text: str) -> ModuleType:
     mod = importlib.util.module_from_spec(spec)
     # numba's cache locator looks the module up by name while compiling
     sys.modules[name] = mod
+    loader = spec.loader
     try:
-        spec.loader.exec_module(mod)
+        _with_deep_stack(lambda: loader.exec_module(mod))
     except BaseException:
         del sys.modules[name]
         raise
     return mod
+
+
+class CompileFailed(RuntimeError):
+    """numba (or Python) could not compile a generated module: one line, no traceback."""
+
+
+#: numba's SSA reconstruction and Python's own compiler recurse once per block or nested
+#: expression; a wide model's step function needs more than the default 1000 frames (300
+#: gated programs in one membrane: RecursionError). A thread with a large stack gets them.
+COMPILE_RECURSION_LIMIT = 200_000
+COMPILE_STACK_BYTES = 1 << 30
+
+
+def _with_deep_stack(fn: Callable[[], None]) -> None:
+    """Run ``fn`` in a thread with a deep stack and recursion limit (re-raising its error);
+    a RecursionError or MemoryError even there becomes :class:`CompileFailed`."""
+    result: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            fn()
+        except BaseException as e:  # re-raised in the caller's thread
+            result.append(e)
+
+    old_limit = sys.getrecursionlimit()
+    old_size = threading.stack_size()
+    try:
+        threading.stack_size(COMPILE_STACK_BYTES)
+        sys.setrecursionlimit(max(old_limit, COMPILE_RECURSION_LIMIT))
+        worker = threading.Thread(target=run, name="penps-compile")
+        worker.start()
+    finally:
+        threading.stack_size(old_size)
+    try:
+        worker.join()
+    finally:
+        sys.setrecursionlimit(old_limit)
+    if result:
+        e = result[0]
+        if isinstance(e, RecursionError | MemoryError):
+            what = "ran out of memory" if isinstance(e, MemoryError) else "nested too deeply"
+            raise CompileFailed(
+                f"the generated code could not be compiled ({what}); "
+                "use --engine array, which compiles nothing per model"
+            ) from None
+        raise e
+
+
+def _cold(text: str | None) -> bool:
+    """Whether loading the module for ``text`` (None: the array engine's kernels) has to
+    compile: no numba index beside it. (If numba keeps the kernels' cache elsewhere, a
+    load that takes more than a second is announced too.)"""
+    if text is None:
+        path = Path(__file__).resolve().parent / "tape_kernels.py"
+    else:
+        path = module_path(text)
+    return not any((path.parent / "__pycache__").glob(f"{path.stem}.*.nbi"))
+
+
+@contextmanager
+def compile_progress(
+    name: str, programs: int | None, enabled: bool, text: str | None = None
+) -> Iterator[None]:
+    """While the body runs a cold compile for more than a second, say so on stderr
+    (``compiling NAME: N programs...``), then how long it took; silent on a warm cache."""
+    if not enabled or not _cold(text):
+        yield
+        return
+    shown = threading.Event()
+    what = f"{name}: {programs} programs" if programs is not None else name
+    t0 = time.perf_counter()
+
+    def announce() -> None:
+        shown.set()
+        print(f"compiling {what}...", file=sys.stderr, flush=True)
+
+    timer = threading.Timer(1.0, announce)
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
+        if shown.is_set():
+            print(f"compiled {what} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)

@@ -86,11 +86,18 @@ class Model:
     def warnings(self) -> tuple[Diagnostic, ...]:
         return tuple(d for d in self.diagnostics if not d.is_error)
 
-    def compile(self, engine: str = "jit", seed: int = 0, ieee: bool = False) -> System:
-        """A runnable system: engine "jit" (numba) or "interp" (reference interpreter)."""
+    def compile(
+        self, engine: str = "auto", seed: int = 0, ieee: bool = False, progress: bool = False
+    ) -> System:
+        """A runnable system: engine "auto" (the default: "jit" for small models, "array"
+        above :data:`penps.runtime.AUTO_JIT_MAX_PROGRAMS` programs), "jit" (straight-line
+        numba code), "array" (kernels compiled once, :mod:`penps.tape`) or "interp" (the
+        reference interpreter). ``progress``: a line on stderr during a long cold compile."""
         from .runtime import System
 
-        return System(self.ir, engine=engine, seed=seed, ieee=ieee, params=self.params)
+        return System(
+            self.ir, engine=engine, seed=seed, ieee=ieee, params=self.params, progress=progress
+        )
 
 
 def _check_params(system: ir.IRSystem, params: dict[str, float] | None) -> dict[str, float]:

@@ -28,16 +28,70 @@ from .kernel import (
     IB_LAST_STEPS,
     IB_RNG,
     IB_STEPS,
+    IBUF_LEN,
     KIND_TEXT,
     MASK64,
     Kernel,
     Layout,
     new_ibuf,
 )
+from .pipeline import UsageError
 
-ENGINES = ("jit", "interp")
+ENGINES = ("auto", "jit", "array", "interp")
 
-__all__ = ["ENGINES", "Kernel", "Params", "PenpsRuntimeError", "System"]
+#: ``auto`` picks the straight-line jit up to this many programs, the array engine above.
+#: Measured on a 2-core VM (README, "Speed"): a cold jit compile costs about 1.5 s plus
+#: 0.07 s of CPU per program and grows faster than linearly; the array engine compiles
+#: nothing per model but costs ~15x more per program-step than straight-line code. At
+#: 100 programs a cold jit compile is ~8 s, paid back after about a million steps.
+AUTO_JIT_MAX_PROGRAMS = 100
+
+#: Above this many programs (or this many in one membrane) the jit engine refuses: numba
+#: would compile for minutes and gigabytes (1000 gated programs in one membrane: 5 min, 10 GB).
+JIT_MAX_PROGRAMS = 1000
+JIT_MAX_MEMBRANE_PROGRAMS = 400
+
+
+class EngineRefused(UsageError):
+    """An engine that cannot reasonably run this model (one line, naming the alternative)."""
+
+
+def jit_size(system: ir.IRSystem) -> int:
+    """What the jit's compile time grows with: programs, plus initial values that are
+    computed (from parameters) rather than literal."""
+    computed = sum(not isinstance(e, ir.Const) for e in system.init)
+    return len(system.programs) + computed
+
+
+def choose_engine(system: ir.IRSystem, engine: str = "auto") -> tuple[str, str]:
+    """The engine that runs ``system`` and why: ``engine`` itself, or auto's choice.
+
+    Raises :class:`EngineRefused` for ``"jit"`` on a model too large for it."""
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r} (choose from {', '.join(ENGINES)})")
+    size = jit_size(system)
+    what = f"{len(system.programs)} programs"
+    if size != len(system.programs):
+        what += f" and {size - len(system.programs)} computed initial values"
+    if engine == "jit":
+        widest = max((len(m.programs) for m in system.membranes), default=0)
+        if size > JIT_MAX_PROGRAMS or widest > JIT_MAX_MEMBRANE_PROGRAMS:
+            reason = (
+                f"{what} (the jit's limit is {JIT_MAX_PROGRAMS} in all)"
+                if size > JIT_MAX_PROGRAMS
+                else f"{widest} programs in one membrane (the jit's limit is "
+                f"{JIT_MAX_MEMBRANE_PROGRAMS})"
+            )
+            raise EngineRefused(
+                f"{system.name}: not compiling {reason}: straight-line numba code for it would "
+                "take minutes and gigabytes to compile; use --engine array (or auto), which "
+                "compiles nothing per model"
+            )
+    if engine != "auto":
+        return engine, "as asked"
+    if size <= AUTO_JIT_MAX_PROGRAMS:
+        return "jit", f"auto: {what} <= {AUTO_JIT_MAX_PROGRAMS}, straight-line numba code"
+    return "array", f"auto: {what} > {AUTO_JIT_MAX_PROGRAMS}, no per-model compile"
 
 
 class Params:
@@ -85,7 +139,11 @@ class Params:
 class System:
     """An ENPS system ready to run: reset, step, sample, named access, both engines.
 
-    ``engine`` is ``"jit"`` (default) or ``"interp"``; ``seed`` seeds the splitmix64
+    ``engine`` is ``"auto"`` (default: see :func:`choose_engine`), ``"jit"`` (straight-line
+    numba code generated per model), ``"array"`` (the model as arrays, run by kernels
+    compiled once: :mod:`penps.tape`) or ``"interp"``; :attr:`engine` is the one chosen and
+    :attr:`engine_reason` says why. ``progress`` prints a line on stderr while a cold
+    compile runs longer than a second. ``seed`` seeds the splitmix64
     generator of random membranes at every :meth:`reset`; ``ieee`` lets inf/nan propagate
     instead of raising :class:`PenpsRuntimeError`; ``params`` overrides parameter values.
     """
@@ -93,18 +151,26 @@ class System:
     def __init__(
         self,
         system: ir.IRSystem,
-        engine: str = "jit",
+        engine: str = "auto",
         seed: int = 0,
         ieee: bool = False,
         params: dict[str, float] | None = None,
+        progress: bool = False,
     ):
-        if engine not in ENGINES:
-            raise ValueError(f"unknown engine {engine!r} (choose from {', '.join(ENGINES)})")
+        engine, self.engine_reason = choose_engine(system, engine)
         self.ir = system
         self.engine = engine
         self.ieee = ieee
         self.layout = Layout.of(system)
-        self.buf = np.zeros(self.layout.buf_len, dtype=np.float64)
+        tape: np.ndarray | None = None
+        if engine == "array":
+            from . import tape as array_engine
+
+            tape = array_engine.build(system, ieee=ieee)
+        extra = 0 if tape is None else tape.shape[0]
+        self.buf = np.zeros(self.layout.buf_len + extra, dtype=np.float64)
+        if tape is not None:
+            self.buf[self.layout.buf_len :] = tape  # after the contract part (penps.tape)
         self.ibuf = new_ibuf()
         self._interp = Interpreter(system, ieee=ieee)
         self._slot_index = {s.name: s.index for s in system.slots}
@@ -118,10 +184,18 @@ class System:
         if engine == "jit":
             from . import codegen, jit
 
-            self.module = jit.load_module(codegen.generate(system, ieee=ieee))
+            text = codegen.generate(system, ieee=ieee)
+            with jit.compile_progress(system.name, len(system.programs), progress, text):
+                self.module = jit.load_module(text)
             self._step = self.module.step
             self._sample = self.module.sample
             self._init = self.module.init
+        elif engine == "array":
+            from . import jit
+
+            with jit.compile_progress("the array engine", None, progress):
+                kernels = array_engine.kernels()
+            self._step, self._sample, self._init = kernels
         else:
             self._step = self._interp.step
             self._sample = self._interp.sample
@@ -162,7 +236,7 @@ class System:
     @property
     def workspace(self) -> np.ndarray:
         """Per program its last production value, then the last halting-condition value."""
-        return self.buf[self.layout.work_offset :]
+        return self.buf[self.layout.work_offset : self.layout.buf_len]
 
     @property
     def x0_offset(self) -> int:
@@ -248,7 +322,7 @@ class System:
         self._compute_initial_values()
         self.state[:] = self.initial
         self.workspace[:] = 0.0
-        self.ibuf[:] = 0
+        self.ibuf[:IBUF_LEN] = 0
         self.ibuf[IB_RNG] = np.uint64(self._seed & MASK64)
 
     def _raise_runtime_error(self) -> None:

@@ -1,4 +1,4 @@
-"""The compiled engine against the reference interpreter.
+"""The compiled engines (jit, and array for the shipped models) against the interpreter.
 
 Traces must be bitwise identical: the generated code performs the same floating-point
 operations in the same order as the interpreter and calls the same C library functions.
@@ -54,13 +54,14 @@ def assert_same_run(jit: System, ref: System, n: int) -> None:
 # ---------------------------------------------------------------- shipped models
 
 
+@pytest.mark.parametrize("engine", ["jit", "array"])
 @pytest.mark.parametrize("path", MODEL_FILES, ids=[os.path.relpath(p, ROOT) for p in MODEL_FILES])
-def test_shipped_models_jit_equals_interp(path: str) -> None:
+def test_shipped_models_jit_equals_interp(path: str, engine: str) -> None:
     import penps
 
     model = penps.load(path)
     for seed in (0, 7):
-        jit = model.compile(engine="jit", seed=seed)
+        jit = model.compile(engine=engine, seed=seed)
         ref = model.compile(engine="interp", seed=seed)
         assert_same_run(jit, ref, 50)
         if model.ir.host is not None:

@@ -1,0 +1,140 @@
+"""``penps bench-scale``: the compiler and the engines on generated models of growing size.
+
+For each size it writes :func:`penps.generate.tree_model` to a temporary folder and
+measures, in fresh processes (so that nothing is warm that a user's first run would not
+have warm): the end-to-end time of ``penps run FILE --steps 10`` with an empty model cache
+(cold) and again with that cache (warm), with the peak memory of each; then, in this
+process, the front end (parse, check, lower, CPU time) and the per-step cost of the array
+engine and, for models auto gives it, the jit. The array engine's kernels are compiled
+once per installation, before the first size, so "cold" means a model never seen before.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+DEFAULT_SIZES = (100, 1_000, 10_000)
+
+
+def _child(args: list[str], cache: Path) -> tuple[float, int, int]:
+    """(wall seconds, peak resident MB, exit code) of ``python -m penps.cli ARGS``."""
+    env = dict(os.environ, PENPS_CACHE=str(cache))
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "penps.cli", *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+    )
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return time.perf_counter() - t0, usage.ru_maxrss // 1024, proc.returncode
+
+
+def ns_per_step(
+    system: Any, chunk: int, budget: float, clock: Callable[[], float] = time.perf_counter
+) -> float:
+    """Time ``system.step(chunk)`` repeatedly for about ``budget`` seconds of ``clock``,
+    resetting the state to its initial values between chunks (not timed) so a growing model
+    never fails."""
+    total_steps = 0
+    total_time = 0.0
+    while total_time < budget:
+        system.state[:] = system.initial
+        t0 = clock()
+        system.step(chunk)
+        total_time += clock() - t0
+        total_steps += chunk
+    return total_time / total_steps * 1e9
+
+
+def _cpu_ns_per_step(system: Any, n_programs: int) -> float:
+    """CPU time per step (process time: the machine may be shared), about 0.3 s of it."""
+    system.step(1)
+    chunk = max(3, min(100_000, 3_000_000 // max(1, n_programs)))
+    return ns_per_step(system, chunk, 0.3, time.process_time)
+
+
+def measure(size: int, folder: Path, steps: int = 10) -> dict[str, Any]:
+    """Every figure for one generated model of ``size`` programs."""
+    from .generate import tree_model
+    from .pipeline import load_text
+    from .runtime import AUTO_JIT_MAX_PROGRAMS, choose_engine
+
+    path = folder / f"tree{size}.penps"
+    text = tree_model(size)
+    path.write_text(text, encoding="utf-8")
+    cache = folder / f"cache{size}"
+    run = ["run", str(path), "--steps", str(steps), "--csv", os.devnull, "--force"]
+    cold, cold_mb, rc = _child(run, cache)
+    warm, warm_mb, rc2 = _child(run, cache)
+    c0 = time.process_time()
+    model = load_text(text, str(path))
+    front = time.process_time() - c0
+    c0 = time.process_time()
+    array = model.compile("array")
+    build = time.process_time() - c0
+    out: dict[str, Any] = {
+        "programs": size,
+        "bytes": len(text.encode()),
+        "engine": choose_engine(model.ir)[0],
+        "cold_run_s": cold,
+        "cold_peak_mb": cold_mb,
+        "warm_run_s": warm,
+        "warm_peak_mb": warm_mb,
+        "exit": max(rc, rc2),
+        "front_end_cpu_s": front,
+        "array_build_cpu_s": build,
+    }
+    ns = _cpu_ns_per_step(array, size)
+    out["array_ns_per_step"] = ns
+    out["array_ns_per_program_step"] = ns / size
+    if size <= AUTO_JIT_MAX_PROGRAMS:
+        jit = model.compile("jit")
+        ns = _cpu_ns_per_step(jit, size)
+        out["jit_ns_per_step"] = ns
+        out["jit_ns_per_program_step"] = ns / size
+    return out
+
+
+def run(
+    sizes: Sequence[int] = DEFAULT_SIZES,
+    steps: int = 10,
+    report: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Measure every size in order (``report`` gets each result as it is ready)."""
+    from . import tape
+
+    tape.kernels()  # compiled once per installation, not part of any model's cold start
+    results = []
+    with tempfile.TemporaryDirectory(prefix="penps-bench-scale-") as tmp:
+        for size in sizes:
+            r = measure(size, Path(tmp), steps)
+            results.append(r)
+            if report is not None:
+                report(r)
+    return results
+
+
+HEADER = (
+    f"{'programs':>9} {'engine':>6} {'cold run':>9} {'warm run':>9} {'peak MB':>8} "
+    f"{'front end':>10} {'array ns/step':>14} {'ns/prog-step':>13} {'jit ns/prog-step':>17}"
+)
+
+
+def row(r: dict[str, Any]) -> str:
+    """One result as a line of the table under :data:`HEADER`."""
+    jit = r.get("jit_ns_per_program_step")
+    return (
+        f"{r['programs']:>9} {r['engine']:>6} {r['cold_run_s']:>8.1f}s {r['warm_run_s']:>8.1f}s "
+        f"{max(r['cold_peak_mb'], r['warm_peak_mb']):>8} {r['front_end_cpu_s']:>9.2f}s "
+        f"{r['array_ns_per_step']:>14.0f} {r['array_ns_per_program_step']:>13.1f} "
+        f"{'-' if jit is None else f'{jit:.2f}':>17}"
+    )
