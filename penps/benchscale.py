@@ -2,8 +2,8 @@
 
 For each size it writes :func:`penps.generate.tree_model` to a temporary folder and
 measures, in fresh processes (so that nothing is warm that a user's first run would not
-have warm): the end-to-end time of ``penps run FILE --steps 10`` with an empty model cache
-(cold) and again with that cache (warm), with the peak memory of each; then, in this
+have warm): the end-to-end time (wall and CPU) of ``penps run FILE --steps 10`` with an empty model
+cache (cold) and again with that cache (warm), with the peak memory of each; then, in this
 process, the front end (parse, check, lower, CPU time) and the per-step cost of the array
 engine and, for models auto gives it, the jit. The array engine's kernels are compiled
 once per installation, before the first size, so "cold" means a model never seen before.
@@ -23,8 +23,9 @@ from typing import Any
 DEFAULT_SIZES = (100, 1_000, 10_000)
 
 
-def _child(args: list[str], cache: Path) -> tuple[float, int, int]:
-    """(wall seconds, peak resident MB, exit code) of ``python -m penps.cli ARGS``."""
+def _child(args: list[str], cache: Path) -> tuple[float, float, int, int]:
+    """(wall seconds, CPU seconds, peak resident MB, exit code) of ``python -m penps.cli
+    ARGS``; the CPU time is the figure to compare on a shared machine."""
     env = dict(os.environ, PENPS_CACHE=str(cache))
     t0 = time.perf_counter()
     proc = subprocess.Popen(
@@ -35,7 +36,8 @@ def _child(args: list[str], cache: Path) -> tuple[float, int, int]:
     )
     _, status, usage = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)
-    return time.perf_counter() - t0, usage.ru_maxrss // 1024, proc.returncode
+    cpu = usage.ru_utime + usage.ru_stime
+    return time.perf_counter() - t0, cpu, usage.ru_maxrss // 1024, proc.returncode
 
 
 def ns_per_step(
@@ -73,8 +75,8 @@ def measure(size: int, folder: Path, steps: int = 10) -> dict[str, Any]:
     path.write_text(text, encoding="utf-8")
     cache = folder / f"cache{size}"
     run = ["run", str(path), "--steps", str(steps), "--csv", os.devnull, "--force"]
-    cold, cold_mb, rc = _child(run, cache)
-    warm, warm_mb, rc2 = _child(run, cache)
+    cold, cold_cpu, cold_mb, rc = _child(run, cache)
+    warm, warm_cpu, warm_mb, rc2 = _child(run, cache)
     c0 = time.process_time()
     model = load_text(text, str(path))
     front = time.process_time() - c0
@@ -86,8 +88,10 @@ def measure(size: int, folder: Path, steps: int = 10) -> dict[str, Any]:
         "bytes": len(text.encode()),
         "engine": choose_engine(model.ir)[0],
         "cold_run_s": cold,
+        "cold_run_cpu_s": cold_cpu,
         "cold_peak_mb": cold_mb,
         "warm_run_s": warm,
+        "warm_run_cpu_s": warm_cpu,
         "warm_peak_mb": warm_mb,
         "exit": max(rc, rc2),
         "front_end_cpu_s": front,
@@ -124,7 +128,7 @@ def run(
 
 
 HEADER = (
-    f"{'programs':>9} {'engine':>6} {'cold run':>9} {'warm run':>9} {'peak MB':>8} "
+    f"{'programs':>9} {'engine':>6} {'cold run (CPU)':>16} {'warm run (CPU)':>16} {'peak MB':>8} "
     f"{'front end':>10} {'array ns/step':>14} {'ns/prog-step':>13} {'jit ns/prog-step':>17}"
 )
 
@@ -133,7 +137,9 @@ def row(r: dict[str, Any]) -> str:
     """One result as a line of the table under :data:`HEADER`."""
     jit = r.get("jit_ns_per_program_step")
     return (
-        f"{r['programs']:>9} {r['engine']:>6} {r['cold_run_s']:>8.1f}s {r['warm_run_s']:>8.1f}s "
+        f"{r['programs']:>9} {r['engine']:>6} "
+        f"{r['cold_run_s']:>7.1f}s ({r['cold_run_cpu_s']:>5.1f}s) "
+        f"{r['warm_run_s']:>7.1f}s ({r['warm_run_cpu_s']:>5.1f}s) "
         f"{max(r['cold_peak_mb'], r['warm_peak_mb']):>8} {r['front_end_cpu_s']:>9.2f}s "
         f"{r['array_ns_per_step']:>14.0f} {r['array_ns_per_program_step']:>13.1f} "
         f"{'-' if jit is None else f'{jit:.2f}':>17}"

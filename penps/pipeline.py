@@ -64,11 +64,12 @@ def diagnose(
     """Parse and check: the AST (None if it does not parse) and every diagnostic, sorted."""
     from .check import check as run_checks
 
-    try:
-        system = parse(text, filename, format)
-    except CompileError as e:
-        return None, sorted(e.diagnostics, key=sort_key)
-    return system, sorted([*system.warnings, *run_checks(system)], key=sort_key)
+    with _no_cycle_collection():
+        try:
+            system = parse(text, filename, format)
+        except CompileError as e:
+            return None, sorted(e.diagnostics, key=sort_key)
+        return system, sorted([*system.warnings, *run_checks(system)], key=sort_key)
 
 
 @dataclass(frozen=True)

@@ -154,3 +154,22 @@ def test_wide_models_compile_with_the_jit(name: str, tmp_path) -> None:
     assert jit.returncode == 0 and "Traceback" not in jit.stderr, jit.stderr[-2000:]
     ref = _penps(["run", str(path), "--steps", "3", "--engine", "interp", "--csv", "-"], tmp_path)
     assert jit.stdout == ref.stdout
+
+
+def test_bench_scale_refuses_bad_sizes(capsys) -> None:
+    assert main(["bench-scale", "--sizes", "10,x"]) == 2
+    assert main(["bench-scale", "--sizes", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("--sizes") == 2 and "Traceback" not in err
+
+
+@pytest.mark.slow
+def test_bench_scale_measures_a_generated_model(capsys) -> None:
+    import json
+
+    assert main(["bench-scale", "--sizes", "150", "--json"]) == 0
+    (r,) = json.loads(capsys.readouterr().out)
+    assert r["programs"] == 150 and r["engine"] == "array" and r["exit"] == 0
+    assert r["cold_run_s"] > 0 and r["warm_run_cpu_s"] > 0 and r["cold_peak_mb"] > 0
+    assert r["array_ns_per_program_step"] == pytest.approx(r["array_ns_per_step"] / 150)
+    assert "jit_ns_per_step" not in r
