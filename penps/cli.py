@@ -528,7 +528,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: The commands of this package (a plug-in cannot take their names).
-BUILTIN_COMMANDS = ("check", "compile", "run", "bench", "graph", "convert")
+BUILTIN_COMMANDS = ("check", "compile", "run", "bench", "bench-scale", "graph", "convert")
 
 #: The entry-point group of plug-in commands: each entry is ``NAME = "module:function"``, a
 #: function taking the arguments after ``penps NAME`` and returning the exit code.

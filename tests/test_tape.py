@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -156,3 +157,26 @@ def test_the_tape_sits_after_the_contract_part() -> None:
     # reset clears the contract part only; the tape's tables are untouched
     head = tape.HEADER + 3 * len(model.ir.membranes) + 4 * len(model.ir.programs)
     np.testing.assert_array_equal(arr.buf[lay.buf_len : lay.buf_len + head], before[:head])
+
+
+def test_a_simulator_host_loop_runs_the_array_engine() -> None:
+    # the kernel contract's sample, as the simulator's jitted host loops call it
+    import numba
+    from penps_sim.control.kernels import first_class
+
+    model = penps.load(str(Path(__file__).parent.parent / "models" / "pidmc.penps"))
+    arr, ref = model.compile("array"), model.compile("interp")
+    sample = first_class(arr.kernel.sample)
+
+    @numba.njit
+    def loop(sample, buf, ibuf, inputs, outputs):  # type: ignore[no-untyped-def]
+        for k in range(inputs.shape[0]):
+            if sample(buf, ibuf, inputs[k], outputs[k]) < 0:
+                return -1
+        return 0
+
+    inputs = np.random.default_rng(3).normal(scale=0.2, size=(200, 3))
+    outputs = np.zeros((200, 1))
+    assert loop(sample, arr.buf, arr.ibuf, inputs, outputs) == 0
+    expected = np.array([ref.sample(x) for x in inputs])
+    np.testing.assert_array_equal(outputs, expected)

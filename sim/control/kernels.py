@@ -92,7 +92,7 @@ def first_class(sample: Any) -> SampleFunction:
     if not isinstance(sample, Dispatcher):
         raise TypeError(
             f"a host loop needs a numba-jitted sample function, got {type(sample).__name__} "
-            "(a penps System must use engine 'jit')"
+            "(a penps System must use engine 'jit' or 'array')"
         )
     key = id(sample)
     wrapped = _WRAPPED.get(key)
