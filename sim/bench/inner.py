@@ -4,7 +4,10 @@ Three ways to run the same controller law on the same error sequence:
 - ``enps``: the compiled ``models/pidmc.penps`` (its ``sample``: restore, inputs, every step
   until E_T fires, outputs), called from a jitted host loop;
 - ``handwritten``: :func:`penps_sim.control.inner.pidmc_sample`, from the same jitted loop;
-- ``interp``: the reference interpreter running the model, from a Python loop.
+- ``interp``: the reference interpreter running the model, from a Python loop;
+- ``c``: the model through the C back end (``penps compile --emit c``), built with the system
+  ``cc -std=c99 -O2 -ffp-contract=off`` and driven by the same host loop written in C (left
+  out when there is no C compiler).
 The loop also computes the errors' differences and accumulates u, as a host would; ``null_ns``
 is that loop with a do-nothing controller (the host's own share). Figures are the best of
 ``--repeat`` runs, in ns per controller sample.
@@ -14,6 +17,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
+import subprocess
+import tempfile
 import time
 
 import numpy as np
@@ -100,6 +107,89 @@ def time_kernel(kernel: Kernel, reset, errors: np.ndarray, repeat: int) -> float
     return _best_ns(go, repeat, errors.shape[0])
 
 
+_C_HOST_LOOP = r"""
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "@NAME@.h"
+
+/* The host loop of sim.bench in C: e, de, dde in, u out, summed; best of REPEAT runs. */
+static double now(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+int main(int argc, char **argv)
+{
+    FILE *f;
+    long n, k;
+    int r, repeat;
+    double *err, best = 1e300, acc = 0.0;
+    unsigned long long steps = 0;
+    if (argc != 3 || (f = fopen(argv[1], "rb")) == NULL) return 2;
+    repeat = atoi(argv[2]);
+    fseek(f, 0, SEEK_END);
+    n = ftell(f) / (long)sizeof(double);
+    fseek(f, 0, SEEK_SET);
+    err = malloc((size_t)n * sizeof *err);
+    if (err == NULL || fread(err, sizeof *err, (size_t)n, f) != (size_t)n) return 2;
+    for (r = 0; r < repeat; r++) {
+        @NAME@_state s;
+        double in[3], out[1], e1 = 0.0, de1 = 0.0, t0;
+        if (@NAME@_init(&s, NULL, 0) != 0) return 1;
+        acc = 0.0;
+        steps = 0;
+        t0 = now();
+        for (k = 0; k < n; k++) {
+            const double e = err[k], de = e - e1;
+            int ran;
+            in[0] = e;
+            in[1] = de;
+            in[2] = de - de1;
+            ran = @NAME@_sample(&s, in, out);
+            if (ran < 0) return 1;
+            acc += out[0];
+            steps += (unsigned long long)ran;
+            e1 = e;
+            de1 = de;
+        }
+        t0 = now() - t0;
+        if (t0 < best) best = t0;
+    }
+    printf("%.17g %a %llu\n", best / (double)n * 1e9, acc, steps);
+    return 0;
+}
+"""
+
+
+def time_c_sample(errors: np.ndarray, repeat: int) -> tuple[float, float] | None:
+    """ns per PIDMC sample through the C back end, and the sum of u (as the jitted host loop
+    sums it); None without a C compiler. Built with ``cc -std=c99 -O2 -ffp-contract=off``."""
+    from penps import cbackend
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        return None
+    files = cbackend.generate(PIDMCEnps().system.ir)
+    with tempfile.TemporaryDirectory(prefix="penps-cbench-") as tmp:
+        cbackend.write(files, tmp)
+        loop = os.path.join(tmp, "host_loop.c")
+        with open(loop, "w", encoding="utf-8") as f:
+            f.write(_C_HOST_LOOP.replace("@NAME@", files.name))
+        exe = os.path.join(tmp, "host_loop")
+        src = os.path.join(tmp, f"{files.name}.c")
+        cmd = [cc, "-std=c99", "-O2", "-ffp-contract=off", src, loop, "-lm", "-o", exe]
+        subprocess.run(cmd, check=True, capture_output=True)
+        data = os.path.join(tmp, "errors.bin")
+        np.ascontiguousarray(errors, dtype=np.float64).tofile(data)
+        done = subprocess.run([exe, data, str(repeat)], capture_output=True, text=True, check=True)
+    ns, acc, _ = done.stdout.split()
+    return float(ns), float.fromhex(acc)
+
+
 def run_bench(samples: int = 200_000, interp_samples: int = 300, repeat: int = 5) -> dict:
     """The figures of ``penps sim bench`` as a dict."""
     errors = error_sequence(samples)
@@ -133,7 +223,13 @@ def run_bench(samples: int = 200_000, interp_samples: int = 300, repeat: int = 5
 
     interp_ns = _best_ns(go_interp, max(1, min(repeat, 3)), interp_samples)
     n_prog = len(enps.system.ir.programs)
+    enps.reset()
+    c = time_c_sample(errors, repeat)
+    c_same = c is not None and c[1] == host_loop(ke.sample, ke.buf, ke.ibuf, errors)
     return {
+        "c_ns_per_sample": None if c is None else c[0],
+        "c_over_handwritten": None if c is None else c[0] / hand_ns,
+        "c_outputs_identical": c_same,
         "enps_ns_per_sample": enps_ns,
         "handwritten_ns_per_sample": hand_ns,
         "interp_ns_per_sample": interp_ns,
@@ -159,6 +255,13 @@ def format_report(r: dict) -> str:
             f"({r['steps_per_sample']} steps x {r['programs']} programs, "
             f"{r['enps_ns_per_program_step']:.2f} ns per program-step)",
             f"  hand-written numba        {r['handwritten_ns_per_sample']:10.1f} ns",
+            (
+                "  C back end (cc -O2)       (no C compiler)"
+                if r["c_ns_per_sample"] is None
+                else f"  C back end (cc -O2)       {r['c_ns_per_sample']:10.1f} ns   "
+                f"({r['c_over_handwritten']:.1f}x hand-written; same sum of u: "
+                f"{r['c_outputs_identical']})"
+            ),
             f"  interpreter (Python loop) {r['interp_ns_per_sample']:10.1f} ns   "
             f"({r['interp_samples']} samples)",
             f"  host loop alone           {r['null_ns_per_sample']:10.1f} ns",
