@@ -34,7 +34,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import __version__, ir
+from . import __version__, ir, specialise
 from .functions import FUNCTIONS
 from .jit import write_atomically
 from .kernel import (
@@ -45,7 +45,7 @@ from .kernel import (
     SPLITMIX_M1,
     SPLITMIX_M2,
 )
-from .lower import expr_text
+from .lower import expr_text, reads_of
 
 # ---------------------------------------------------------------- names
 
@@ -663,11 +663,14 @@ def _step(gen: _Gen) -> list[str]:
 
 
 def _sample(gen: _Gen) -> list[str]:
+    """``NAME_sample``: restore, inputs, the specialised steps where a schedule exists
+    (:mod:`penps.specialise`), then the general steps for whatever is left."""
     s = gen.system
     n = gen.name
     x = gen.slot_fields
     host = s.host
     assert host is not None
+    sched = specialise.schedule(s, ieee=not gen.checked)
     out = [f"int {n}_sample({n}_state *s, const double *inputs, double *outputs)", "{"]
     out += ["    const uint64_t s0 = s->steps;", "    int r;"]
     if not host.inputs:
@@ -679,9 +682,12 @@ def _sample(gen: _Gen) -> list[str]:
         out.append(f"    s->x.{x[i]} = s->x0.{x[i]};  /* restore */")
     for j, i in enumerate(host.inputs):
         out.append(f"    s->x.{x[i]} = inputs[{j}];")
+    if sched is not None:
+        out += _fast_sample(gen, sched)
+        out.append("    s->last_steps = s->steps - s0;")
     if host.until is None:
         out += [
-            f"    r = {n}_step(s, {host.max_steps});",
+            f"    r = {n}_step(s, {host.max_steps} - (s->steps - s0));",
             "    s->last_steps = s->steps - s0;",
             "    if (r != 0)",
             "        return -r;",
@@ -692,7 +698,7 @@ def _sample(gen: _Gen) -> list[str]:
             f"return -{n}_fail(s, {{kind}}, {n}_AT_HALT, 0, 0, s->steps); }}"
         )
         out += [
-            f"    while (s->steps - s0 < {host.max_steps}) {{",
+            f"    while (!s->halted && s->steps - s0 < {host.max_steps}) {{",
             "        double h;",
             f"        r = {n}_step1(s);",
             "        s->last_steps = s->steps - s0;",
@@ -715,6 +721,147 @@ def _sample(gen: _Gen) -> list[str]:
     for j, i in enumerate(host.outputs):
         out.append(f"    outputs[{j}] = s->x.{x[i]};")
     out += ["    return (int)s->last_steps;", "}", ""]
+    return out
+
+
+def _fast_sample(gen: _Gen, sched: specialise.Schedule) -> list[str]:
+    """The specialised steps: guarded by the schedule's assumptions; values in locals
+    ``v<i>``; each step evaluates only the programs that can apply, gates only where the
+    schedule left them open; a failing check leaves the step uncommitted and jumps to the
+    end, where the state is stored and the general steps take over from that step."""
+    s = gen.system
+    n = gen.name
+    x = gen.slot_fields
+    host = s.host
+    assert host is not None
+    guard = [f"s->p.{gen.param_fields[i]} == {c_double(v)}" for i, v in sched.params]
+    guard += [f"s->x.{x[i]} == {c_double(v)}" for i, v in sched.exact]
+    guard += [f"fabs(s->x.{x[i]}) <= {c_double(specialise.BOUND)}" for i in sched.bounded]
+    touched = sorted(
+        {
+            slot
+            for node in sched.root.nodes()
+            for prog in s.programs
+            if node.status[prog.index] != specialise.IDLE
+            for slot in (*prog.reads, *(t for t, _ in prog.repartition))
+        }
+    )
+    out = ["    /* the specialised steps (penps.specialise), under these assumptions: */"]
+    out.append(f"    if ({' && '.join(guard) or '1'}) {{")
+    out.append(f"        const {n}_params *p = &s->p;")
+    out.append("        uint64_t done = 0;")
+    used = set(touched)
+    for nd in sched.root.nodes():
+        for prog in s.programs:
+            if nd.status[prog.index] == specialise.GATED and prog.enzyme is not None:
+                used.add(prog.enzyme)
+    if host.until is not None:
+        used |= set(reads_of(host.until))
+    for i in sorted(used):
+        out.append(f"        double v{i} = s->x.{x[i]};")
+    out.append("        (void)p;")
+    counter = [0]
+
+    def node(step: specialise.Step, depth: int) -> list[str]:
+        counter[0] += 1
+        k = counter[0]
+        ind = "    " * depth
+        lines = [f"{ind}{{  /* specialised step, node {k} */"]
+        fail = "goto fast_end"
+        flags: dict[int, str] = {}
+        for prog in s.programs:
+            st = step.status[prog.index]
+            if st == specialise.GATED:
+                terms = []
+                if prog.enzyme is not None and prog.reads:
+                    low = f"v{prog.reads[0]}"
+                    if len(prog.reads) > 1:
+                        lines.append(f"{ind}    double low{prog.index}_{k} = {low};")
+                        for rd in prog.reads[1:]:
+                            lines.append(
+                                f"{ind}    if (v{rd} < low{prog.index}_{k}) "
+                                f"low{prog.index}_{k} = v{rd};"
+                            )
+                        low = f"low{prog.index}_{k}"
+                    terms.append(f"(v{prog.enzyme} > {low})")
+                flags[prog.index] = f"g{prog.index}_{k}"
+                lines.append(f"{ind}    const int g{prog.index}_{k} = {' && '.join(terms) or '1'};")
+        for prog in s.programs:
+            st = step.status[prog.index]
+            if st == specialise.IDLE:
+                continue
+            f = f"f{prog.index}_{k}"
+            lines.append(f"{ind}    double {f} = 0.0;  /* {c_comment(prog.label, 60)} */")
+            body = gen.value(prog.production, depth + 1, f, fail, lambda i: f"v{i}")
+            if st == specialise.ACTIVE:
+                lines += body
+            else:
+                lines.append(f"{ind}    if ({flags[prog.index]}) {{")
+                lines += ["    " + line for line in body]
+                lines.append(f"{ind}    }}")
+        readers = step.consumers(s)
+        changed = step.changed(s)
+        for i in changed:
+            who = readers.get(i, [])
+            if any(step.status[pi] == specialise.ACTIVE for pi in who):
+                base = "0.0"
+            elif who:
+                base = f"({' || '.join(flags[pi] for pi in who)}) ? 0.0 : v{i}"
+            else:
+                base = f"v{i}"
+            lines.append(f"{ind}    double n{i}_{k} = {base};")
+        for prog in s.programs:
+            st = step.status[prog.index]
+            if st == specialise.IDLE or not prog.repartition:
+                continue
+            f = f"f{prog.index}_{k}"
+            adds = []
+            for t, w in prog.repartition:
+                share = f if w == 1.0 else f"{c_double(w)} * {f}"
+                adds.append(f"n{t}_{k} += {share};")
+            if st == specialise.ACTIVE:
+                lines += [f"{ind}    {a}" for a in adds]
+            else:
+                lines.append(f"{ind}    if ({flags[prog.index]}) {{ {' '.join(adds)} }}")
+        if host.until is not None:
+            names = {i: f"n{i}_{k}" for i in changed}
+            lines.append(f"{ind}    double h{k};")
+            lines += gen.value(
+                host.until, depth + 1, f"h{k}", fail, lambda i: names.get(i, f"v{i}")
+            )
+        for i in changed:
+            lines.append(f"{ind}    v{i} = n{i}_{k};")
+        lines.append(f"{ind}    done += 1;")
+        if host.until is not None:
+            lines.append(f"{ind}    if (h{k} != 0.0) {{ s->halted = 1; goto fast_end; }}")
+        lines += children(step, depth + 1, k)
+        lines.append(f"{ind}}}")
+        return lines
+
+    def children(step: specialise.Step, depth: int, k: int) -> list[str]:
+        ind = "    " * depth
+
+        def pick(j: int, bits: int) -> list[str]:
+            if j == len(step.forks):
+                child = step.children[bits]
+                return [f"{ind}goto fast_end;"] if child is None else node(child, depth)
+            flag = f"g{step.forks[j]}_{k}"
+            return (
+                [f"{ind}if ({flag}) {{"]
+                + ["    " + line for line in pick(j + 1, bits | 1 << j)]
+                + [f"{ind}}} else {{"]
+                + ["    " + line for line in pick(j + 1, bits)]
+                + [f"{ind}}}"]
+            )
+
+        return pick(0, 0)
+
+    out += node(sched.root, 2)
+    out.append("    fast_end:")
+    for i in touched:
+        out.append(f"        s->x.{x[i]} = v{i};")
+    out.append("        s->steps += done;")
+    out.append("    }")
     return out
 
 

@@ -28,7 +28,7 @@ import math
 import re
 import sys
 
-from . import __version__, ir
+from . import __version__, ir, specialise
 from .functions import FUNCTIONS
 from .interp import params_read
 from .kernel import (
@@ -48,7 +48,7 @@ from .kernel import (
     SPLITMIX_M2,
     Layout,
 )
-from .lower import expr_text
+from .lower import expr_text, reads_of
 
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,39}")
 
@@ -811,7 +811,8 @@ def _step(gen: _Gen) -> list[str]:
 
 def _sample(gen: _Gen) -> list[str]:
     system = gen.system
-    x0 = Layout.of(system).x0_offset
+    lay = Layout.of(system)
+    x0 = lay.x0_offset
     sn = gen.slot_names
     host = system.host
     lines = [_decorator("_SAMPLE_SIG"), "def sample(buf, ibuf, inputs, outputs):"]
@@ -822,10 +823,10 @@ def _sample(gen: _Gen) -> list[str]:
 
     add(f"ibuf[{IB_LAST_STEPS}] = 0")
     add(f"ibuf[{IB_HALTED}] = 0")
-    add(f"s0 = ibuf[{IB_STEPS}]")
+    add(f"steps0 = ibuf[{IB_STEPS}]  # (s<i>: the values of slot i)")
     if host is None:
         add("if step(buf, ibuf, 1) != 0:")
-        add(f"ibuf[{IB_LAST_STEPS}] = ibuf[{IB_STEPS}] - s0", 1)
+        add(f"ibuf[{IB_LAST_STEPS}] = ibuf[{IB_STEPS}] - steps0", 1)
         add("return -1", 1)
         add(f"ibuf[{IB_LAST_STEPS}] = 1")
         add("return 1")
@@ -838,25 +839,187 @@ def _sample(gen: _Gen) -> list[str]:
         add("# inputs")
     for i, s in enumerate(host.inputs):
         add(f"_st(buf, {sn[s]}, _ld(inputs, {i}))")
+    sched = specialise.schedule(system, ieee=not gen.checked)
+    add("done = 0")
+    if sched is not None:
+        lines.extend(_fast_sample(gen, sched))
     if host.until is None:
-        add(f"k = {host.max_steps}")
-        add("if step(buf, ibuf, k) != 0:")
-        add(f"ibuf[{IB_LAST_STEPS}] = ibuf[{IB_STEPS}] - s0", 1)
+        add(f"if step(buf, ibuf, {host.max_steps} - done) != 0:")
+        add(f"ibuf[{IB_LAST_STEPS}] = ibuf[{IB_STEPS}] - steps0", 1)
         add("return -1", 1)
+        add(f"k = ibuf[{IB_STEPS}] - steps0")
     else:
         cond = safe_comment(expr_text(host.until, system), 100)
         add(f"# run until {cond}, at most {host.max_steps} steps (the step checks it)")
-        add(f"ibuf[{IB_HALT_MODE}] = 1")
-        add(f"r = step(buf, ibuf, {host.max_steps})")
-        add(f"ibuf[{IB_HALT_MODE}] = 0")
-        add(f"k = ibuf[{IB_STEPS}] - s0")
-        add("if r != 0:")
-        add(f"ibuf[{IB_LAST_STEPS}] = k", 1)
-        add("return -1", 1)
+        add(f"if ibuf[{IB_HALTED}] == 0 and done < {host.max_steps}:")
+        add(f"ibuf[{IB_HALT_MODE}] = 1", 1)
+        add(f"r = step(buf, ibuf, {host.max_steps} - done)", 1)
+        add(f"ibuf[{IB_HALT_MODE}] = 0", 1)
+        add("if r != 0:", 1)
+        add(f"ibuf[{IB_LAST_STEPS}] = ibuf[{IB_STEPS}] - steps0", 2)
+        add("return -1", 2)
+        add(f"k = ibuf[{IB_STEPS}] - steps0")
     add(f"ibuf[{IB_LAST_STEPS}] = k")
     if host.outputs:
         add("# outputs")
     for j, s in enumerate(host.outputs):
         add(f"_st(outputs, {j}, _ld(buf, {sn[s]}))")
     add("return k")
+    return lines
+
+
+def _fast_sample(gen: _Gen, sched: specialise.Schedule) -> list[str]:
+    """The specialised steps (:mod:`penps.specialise`): under the schedule's guards, values
+    in locals, each step evaluating only the programs that can apply and gates only where
+    the schedule left them open. A failing check leaves its step uncommitted; the state is
+    then stored and the general step takes over from that step (and fails as always)."""
+    system = gen.system
+    lay = Layout.of(system)
+    work = lay.work_offset
+    sn = gen.slot_names
+    progs = system.programs
+    host = system.host
+    assert host is not None
+    until = host.until
+    lines: list[str] = []
+    nodes = sched.root.nodes()
+
+    def add(text: str, depth: int) -> None:
+        lines.append("    " * (1 + depth) + text)
+
+    guard = [f"(_ld(buf, {gen.param_names[i]}) == {literal(v)})" for i, v in sched.params]
+    guard += [f"(_ld(buf, {sn[i]}) == {literal(v)})" for i, v in sched.exact]
+    guard += [f"(abs(_ld(buf, {sn[i]})) <= {literal(specialise.BOUND)})" for i in sched.bounded]
+    active = [p for p in progs if sched.may_apply(p.index)]
+    touched = sorted({s for p in active for s in (*p.reads, *(t for t, _ in p.repartition))})
+    used = set(touched)
+    params: set[int] = set()
+    for nd in nodes:
+        for p in progs:
+            if nd.status[p.index] == specialise.GATED and p.enzyme is not None:
+                used.add(p.enzyme)
+            if nd.status[p.index] != specialise.IDLE:
+                params.update(params_read(p.production))
+    if until is not None:
+        used |= set(reads_of(until))
+        params.update(params_read(until))
+    add("# the specialised steps (penps.specialise), under these assumptions:", 0)
+    add("if " + (" & ".join(guard) or "True") + ":", 0)
+    for i in sorted(params):
+        add(f"p{i} = _ld(buf, {gen.param_names[i]})", 1)
+    for i in sorted(used):
+        add(f"s{i} = _ld(buf, {sn[i]})", 1)
+    counter = [0]
+
+    def node(step: specialise.Step, depth: int) -> None:
+        counter[0] += 1
+        k = counter[0]
+        add(f"# specialised step, node {k}", depth)
+        flags: dict[int, str] = {}
+        for p in progs:
+            if step.status[p.index] != specialise.GATED:
+                continue
+            flag = f"g{p.index}_{k}"
+            flags[p.index] = flag
+            if p.enzyme is None or not p.reads:
+                add(f"{flag} = True", depth)
+                continue
+            low = f"s{p.reads[0]}"
+            for j, r in enumerate(p.reads[1:]):
+                add(f"m{p.index}_{k}_{j} = _sel(s{r} < {low}, s{r}, {low})", depth)
+                low = f"m{p.index}_{k}_{j}"
+            add(f"{flag} = s{p.enzyme} > {low}", depth)
+        add(f"bad{k} = False", depth)
+        for p in progs:
+            st = step.status[p.index]
+            if st == specialise.IDLE:
+                continue
+            f = f"f{p.index}_{k}"
+            d = depth
+            if st == specialise.GATED:
+                add(f"{f} = 0.0", depth)
+                add(f"if {flags[p.index]}:", depth)
+                d = depth + 1
+            body, checks = gen.value(p.production, 1 + d, f, True)
+            lines.extend(body)
+            if checks:
+                add(f"bad{k} = bad{k} | {_any([c for c, _ in checks])}", d)
+        add(f"if not bad{k}:", depth)
+        d = depth + 1
+        readers = step.consumers(system)
+        changed = step.changed(system)
+        for i in changed:
+            who = readers.get(i, [])
+            if any(step.status[pi] == specialise.ACTIVE for pi in who):
+                base = "0.0"
+            elif who:
+                base = f"_sel({' | '.join(flags[pi] for pi in who)}, 0.0, s{i})"
+            else:
+                base = f"s{i}"
+            terms = [base]
+            for p in progs:
+                st = step.status[p.index]
+                if st == specialise.IDLE:
+                    continue
+                for t, w in p.repartition:
+                    if t != i:
+                        continue
+                    f = f"f{p.index}_{k}"
+                    share = f if w == 1.0 else f"{literal(w)} * {f}"
+                    terms.append(
+                        share
+                        if st == specialise.ACTIVE
+                        else f"_sel({flags[p.index]}, {share}, _NEG0)"
+                    )
+            add(f"n{i}_{k} = {' + '.join(terms)}", d)
+        if until is not None:
+            # the halting condition on the new values (before they are committed)
+            new = {i: f"n{i}_{k}" for i in changed}
+
+            def rename(line: str) -> str:
+                return re.sub(r"\bs(\d+)\b", lambda m: new.get(int(m.group(1)), m.group(0)), line)
+
+            body, checks = gen.value(until, 1 + d, f"h{k}", True)
+            lines.extend(rename(line) for line in body)
+            if checks:
+                add(f"if not ({rename(_any([c for c, _ in checks]))}):", d)
+                d += 1
+        for i in changed:
+            add(f"s{i} = n{i}_{k}", d)
+        add("done += 1", d)
+        for p in progs:
+            st = step.status[p.index]
+            if st == specialise.ACTIVE:
+                add(f"_st(buf, {work + p.index}, f{p.index}_{k})", d)
+            elif st == specialise.GATED:
+                add(f"if {flags[p.index]}:", d)
+                add(f"_st(buf, {work + p.index}, f{p.index}_{k})", d + 1)
+        if until is not None:
+            add(f"_st(buf, {work + len(progs)}, h{k})", d)
+            add(f"if h{k} != 0.0:", d)
+            add(f"ibuf[{IB_HALTED}] = 1", d + 1)
+            add("else:", d)
+            d += 1
+        children(step, k, d)
+
+    def children(step: specialise.Step, k: int, depth: int) -> None:
+        def pick(j: int, bits: int, d: int) -> None:
+            if j == len(step.forks):
+                child = step.children[bits]
+                if child is None:
+                    add("pass", d)
+                else:
+                    node(child, d)
+                return
+            add(f"if g{step.forks[j]}_{k}:", d)
+            pick(j + 1, bits | 1 << j, d + 1)
+            add("else:", d)
+            pick(j + 1, bits, d + 1)
+
+        pick(0, 0, depth)
+
+    node(sched.root, 1)
+    for i in touched:
+        add(f"_st(buf, {sn[i]}, s{i})", 1)
+    add(f"ibuf[{IB_STEPS}] = ibuf[{IB_STEPS}] + np.uint64(done)", 1)
     return lines

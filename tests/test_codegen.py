@@ -126,6 +126,7 @@ ALLOWED_GLOBALS = {
     "_HALF_PI", "_INIT_SIG", "_STEP_SIG", "_SAMPLE_SIG", "_FAIL_SIG", "_fail", "which",
     "kind", "offset", "err", "status", "rng", "steps", "_FIN", "_CON", "_NEG0", "j",
     "buf", "ibuf", "n", "inputs", "outputs", "halt", "eh", "r", "k", "h", "s0", "_",
+    "steps0", "done",  # the host sample's counters
     # the select intrinsic: fixed text, no model name reaches it
     "_sel", "typingctx", "c", "a", "b", "sig", "codegen", "context", "builder", "signature",
     "args", "_ld", "_st", "_acc", "i", "v", "make", "ary", "ptr",
@@ -134,7 +135,8 @@ ALLOWED_GLOBALS = {
 }  # fmt: skip
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
-    r"|[acefgpqrstv]\d+|z[abc]\d+)"
+    r"|[acefgpqrstv]\d+|z[abc]\d+"
+    r"|[fgn]\d+_\d+|m\d+_\d+_\d+|bad\d+|h\d+)"  # the specialised steps (penps.specialise)
 )
 
 

@@ -240,19 +240,21 @@ def sample(buf, ibuf, inputs, outputs):
     """One host sample; the number of steps run, or -1 on a runtime error."""
     ibuf[5] = 0
     ibuf[6] = 0
-    s0 = ibuf[4]
+    steps0 = ibuf[4]  # (s<i>: the values of slot i)
     # restore
     _st(buf, X_K, _ld(buf, 6))  # X0 + X_K
     # inputs
     _st(buf, X_e_in, _ld(inputs, 0))
+    done = 0
     # run until E_T > 0.5, at most 4 steps (the step checks it)
-    ibuf[7] = 1
-    r = step(buf, ibuf, 4)
-    ibuf[7] = 0
-    k = ibuf[4] - s0
-    if r != 0:
-        ibuf[5] = k
-        return -1
+    if ibuf[6] == 0 and done < 4:
+        ibuf[7] = 1
+        r = step(buf, ibuf, 4 - done)
+        ibuf[7] = 0
+        if r != 0:
+            ibuf[5] = ibuf[4] - steps0
+            return -1
+    k = ibuf[4] - steps0
     ibuf[5] = k
     # outputs
     _st(outputs, 0, _ld(buf, X_u))

@@ -272,9 +272,9 @@ def sample(buf, ibuf, inputs, outputs):
     """One host sample; the number of steps run, or -1 on a runtime error."""
     ibuf[5] = 0
     ibuf[6] = 0
-    s0 = ibuf[4]
+    steps0 = ibuf[4]  # (s<i>: the values of slot i)
     if step(buf, ibuf, 1) != 0:
-        ibuf[5] = ibuf[4] - s0
+        ibuf[5] = ibuf[4] - steps0
         return -1
     ibuf[5] = 1
     return 1

@@ -1,0 +1,125 @@
+"""The specialised host sample (penps.specialise) against the general one.
+
+The schedule decides PIDMC's gates; the compiled sample takes the specialised steps only
+under its guards, and falls back to the general step (same results, same errors) when a
+guard fails or a check fails inside a specialised step.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from astbuild import binop, enz, membrane, prog, sp, system, var
+
+import penps
+from penps import ast, codegen, specialise
+from penps.interp import PenpsRuntimeError
+from penps.lower import lower
+from penps.runtime import System
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PIDMC = os.path.join(ROOT, "models", "pidmc.penps")
+
+
+def _labels(irs, step: specialise.Step, status: str) -> set[str]:
+    return {p.label for p in irs.programs if step.status[p.index] == status}
+
+
+def test_pidmc_schedule_decides_the_phases() -> None:
+    irs = penps.load(PIDMC).ir
+    sched = specialise.schedule(irs)
+    assert sched is not None
+    first = sched.root
+    assert _labels(irs, first, specialise.GATED) == set()  # step 1: every gate decided
+    # step 1 runs the read phase: Pr1/Pr3,control, Pr_read, Pr_next, sgn, keep, OFF, ...
+    assert len(_labels(irs, first, specialise.ACTIVE)) == 9
+    (second,) = first.children
+    assert second is not None
+    # step 2: the expert zones are data: Pr2,control and Pr4,control choose the continuation
+    assert [irs.programs[i].label for i in second.forks] == [
+        "ComputeControlValue program 5",
+        "ComputeControlValue program 6",
+    ]
+    leaves = [n for n in sched.root.nodes() if all(c is None for c in n.children)]
+    assert len(leaves) == 4
+    # only E_s's data tests (Pr5/Pr6,control) and the termination stay open at step 4
+    for leaf in leaves[:3]:
+        assert _labels(irs, leaf, specialise.GATED) <= {
+            "ComputeControlValue program 9",
+            "ComputeControlValue program 10",
+        }
+    assert sched.params and sched.exact and sched.bounded
+    text = codegen.generate(irs)
+    assert "# specialised step, node 1" in text
+
+
+def _pair(irs, **params: float) -> tuple[System, System]:
+    return System(irs, "jit", params=params), System(irs, "interp", params=params)
+
+
+def _same_samples(jit: System, ref: System, inputs: np.ndarray) -> None:
+    for row in inputs:
+        try:
+            out_j = jit.sample(row)
+        except PenpsRuntimeError as e:
+            with pytest.raises(PenpsRuntimeError) as info:
+                ref.sample(row)
+            assert str(info.value) == str(e)
+            np.testing.assert_array_equal(jit.buf, ref.buf)
+            assert (jit.ibuf == ref.ibuf).all()
+            return
+        out_r = ref.sample(row)
+        np.testing.assert_array_equal(out_j, out_r)
+        np.testing.assert_array_equal(jit.buf, ref.buf)
+        assert (jit.ibuf == ref.ibuf).all()
+
+
+@pytest.mark.parametrize(
+    "change",
+    ["none", "param", "state out of bounds", "exact slot"],
+)
+def test_pidmc_guards_fall_back_to_the_general_step(change: str) -> None:
+    irs = penps.load(PIDMC).ir
+    params = {"big": 1e299} if change == "param" else {}
+    jit, ref = _pair(irs, **params)
+    rng = np.random.default_rng(3)
+    inputs = rng.normal(scale=0.7, size=(200, 3))
+    _same_samples(jit, ref, inputs[:50])
+    if change == "state out of bounds":
+        jit["w_1"] = ref["w_1"] = 3e30  # beyond specialise.BOUND
+    if change == "exact slot":
+        jit["z_c"] = ref["z_c"] = 0.5  # a zero the schedule assumes
+    _same_samples(jit, ref, inputs[50:])
+
+
+def _faulting_host() -> ast.System:
+    # a gate on an enzyme read alone never opens (decided); 1/x faults at x == 0
+    m = membrane(
+        "m",
+        [var("x"), var("y"), var("u"), enz("E", 1.0), enz("F", 0.0)],
+        [
+            prog(binop("/", 1.0, "x"), [(1, "y")]),
+            prog("E", [(1, "F")], "E"),
+            prog(binop("*", "y", 2.0), [(1, "u")]),
+        ],
+    )
+    host = ast.Host(
+        sp(),
+        inputs=(ast.Name(sp(), "x"),),
+        outputs=(ast.Name(sp(), "u"),),
+        restore=(ast.Name(sp(), "E"),),
+        steps=1,
+        until=None,
+    )
+    return system(m, host=host, n="Faulting")
+
+
+def test_a_fault_inside_the_specialised_steps_is_the_general_steps_fault() -> None:
+    irs = lower(_faulting_host(), "", "<test>")
+    sched = specialise.schedule(irs)
+    assert sched is not None and sched.root.status[1] == specialise.IDLE
+    jit, ref = _pair(irs)
+    _same_samples(jit, ref, np.array([[2.0], [0.5], [0.0], [1.0]]))
+    assert jit.failed and jit.steps == ref.steps
