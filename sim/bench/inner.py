@@ -247,7 +247,7 @@ def run_bench(samples: int = 200_000, interp_samples: int = 300, repeat: int = 5
 
 def format_report(r: dict) -> str:
     """The figures as a small table."""
-    target = "meets" if r["enps_over_handwritten"] <= 5.0 else "misses"
+    target = "meets" if r["enps_over_handwritten"] <= 3.0 else "misses"
     return "\n".join(
         [
             f"PIDMC per controller sample (best of runs; {r['samples']} samples, jitted loop)",
@@ -266,7 +266,7 @@ def format_report(r: dict) -> str:
             f"({r['interp_samples']} samples)",
             f"  host loop alone           {r['null_ns_per_sample']:10.1f} ns",
             f"  ratios: membrane / hand-written = {r['enps_over_handwritten']:.1f}x "
-            f"({target} the 5x target); interpreter / membrane = {r['interp_over_enps']:.0f}x",
+            f"({target} the 3x target); interpreter / membrane = {r['interp_over_enps']:.0f}x",
             f"  outputs identical: {r['outputs_identical']}",
             "  What limits it: a synchronous ENPS step evaluates every program's gate (the min",
             "  over what F reads) and bookkeeping (consume, distribute, workspace) each step, so",
