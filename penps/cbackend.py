@@ -260,9 +260,10 @@ class _Expr:
 
 
 class _Gen:
-    def __init__(self, system: ir.IRSystem, checked: bool):
+    def __init__(self, system: ir.IRSystem, checked: bool, specialised: bool = True):
         self.system = system
         self.checked = checked
+        self.specialised = specialised
         self.name = c_prefix(system.name)
         self.slot_fields = c_names([s.name for s in system.slots], "v")
         self.param_fields = c_names([p.name for p in system.params], "p")
@@ -304,9 +305,11 @@ class CFiles:
         }
 
 
-def generate(system: ir.IRSystem, ieee: bool = False) -> CFiles:
-    """The C files of a system (deterministic for a given IR and mode)."""
-    gen = _Gen(system, checked=not ieee)
+def generate(system: ir.IRSystem, ieee: bool = False, specialised: bool = True) -> CFiles:
+    """The C files of a system (deterministic for a given IR and mode); ``specialised``:
+    ``NAME_sample`` takes the specialised steps of :mod:`penps.specialise` where it can
+    (faster, about twice the code)."""
+    gen = _Gen(system, checked=not ieee, specialised=specialised)
     return CFiles(gen.name, _header(gen, ieee), _source(gen), _main(gen))
 
 
@@ -670,7 +673,7 @@ def _sample(gen: _Gen) -> list[str]:
     x = gen.slot_fields
     host = s.host
     assert host is not None
-    sched = specialise.schedule(s, ieee=not gen.checked)
+    sched = specialise.schedule(s, ieee=not gen.checked) if gen.specialised else None
     out = [f"int {n}_sample({n}_state *s, const double *inputs, double *outputs)", "{"]
     out += ["    const uint64_t s0 = s->steps;", "    int r;"]
     if not host.inputs:

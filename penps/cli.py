@@ -2,7 +2,7 @@
 
     penps check FILE...                       diagnostics only (exit 0 clean/warnings, 1 errors)
     penps compile FILE [--emit ast|ir|python] [-o OUT]   (no --emit: build the jit cache)
-    penps compile FILE --emit c -o DIR [--force]         (DIR/NAME.h, NAME.c, NAME_main.c)
+    penps compile FILE --emit c -o DIR [--force] [--no-specialise]   (NAME.h, .c, _main.c)
     penps run FILE --steps N [--engine interp|jit] [--seed S] [--set NAME=VALUE ...]
               [--csv OUT [--force]] [--ieee]
     penps bench FILE [--json]
@@ -220,10 +220,9 @@ def cmd_compile(args: argparse.Namespace) -> int:
             raise _Fail(
                 f"{args.output}: not a folder (--emit c writes NAME.h, NAME.c, NAME_main.c)"
             )
+        files = cbackend.generate(model.ir, ieee=args.ieee, specialised=not args.no_specialise)
         try:
-            paths = cbackend.write(
-                cbackend.generate(model.ir, ieee=args.ieee), args.output, args.force
-            )
+            paths = cbackend.write(files, args.output, args.force)
         except FileExistsError as e:
             raise _Fail(str(e)) from None
         except OSError as e:
@@ -434,6 +433,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     c.add_argument("--ieee", action="store_true", help="compile for IEEE semantics")
+    c.add_argument(
+        "--no-specialise",
+        action="store_true",
+        help="--emit c: no specialised host sample (smaller code, slower samples)",
+    )
     c.set_defaults(handler=cmd_compile)
 
     c = file_command("run", "run N steps and print the trace")

@@ -311,9 +311,11 @@ int main(void)
 """
 
 
-def test_pidmc_sample_from_c_equals_python(tmp_path: Path) -> None:
+@pytest.mark.parametrize("specialised", [True, False], ids=["specialised", "general"])
+def test_pidmc_sample_from_c_equals_python(specialised: bool, tmp_path: Path) -> None:
     model = penps.load(str(ROOT / "models" / "pidmc.penps"))
-    files = cbackend.generate(model.ir)
+    files = cbackend.generate(model.ir, specialised=specialised)
+    assert ("specialised step" in files.source) == specialised
     cbackend.write(files, str(tmp_path))
     (tmp_path / "harness.c").write_text(HARNESS)
     exe = tmp_path / "harness"
