@@ -46,6 +46,7 @@ from .kernel import (
     SPLITMIX_M2,
 )
 from .lower import expr_text, reads_of
+from .pipeline import UsageError
 
 # ---------------------------------------------------------------- names
 
@@ -571,8 +572,10 @@ def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int,
         rng = q
         for j, pi in enumerate(m.programs):
             chosen[pi] = f"({r} == {j})"
-    else:
+    elif m.mode in (ir.ENZYMATIC, ir.PARALLEL):
         lines.append(f"    /* membrane {c_comment(m.name, 60)}: {m.mode} */")
+    else:
+        raise UsageError(f"the C back end does not know the membrane mode `{m.mode}`")
     for pi in m.programs:
         p = s.programs[pi]
         terms = [chosen[pi]] if pi in chosen else []

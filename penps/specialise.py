@@ -320,7 +320,9 @@ def schedule(system: ir.IRSystem, ieee: bool = False, leaves: int = LEAVES) -> S
     host = system.host
     if host is None or ieee:
         return None
-    if any(m.mode == ir.RANDOM and m.programs for m in system.membranes):
+    # every program of an ENZYMATIC or PARALLEL membrane is a candidate each step; any other
+    # mode (a random draw, ...) is not an interval question
+    if any(m.programs and m.mode not in (ir.ENZYMATIC, ir.PARALLEL) for m in system.membranes):
         return None
     starts, most = _profile(system)
     n_steps = min(most, host.max_steps, MAX_STEPS)
