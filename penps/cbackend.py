@@ -798,7 +798,13 @@ def _fast_sample(gen: _Gen, sched: specialise.Schedule) -> list[str]:
                 continue
             f = f"f{prog.index}_{k}"
             lines.append(f"{ind}    double {f} = 0.0;  /* {c_comment(prog.label, 60)} */")
-            body = gen.value(prog.production, depth + 1, f, fail, lambda i: f"v{i}")
+            body = gen.value(
+                specialise.simplify(prog.production, sched, step.start),
+                depth + 1,
+                f,
+                fail,
+                lambda i: f"v{i}",
+            )
             if st == specialise.ACTIVE:
                 lines += body
             else:

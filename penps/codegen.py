@@ -940,7 +940,9 @@ def _fast_sample(gen: _Gen, sched: specialise.Schedule) -> list[str]:
                 add(f"{f} = 0.0", depth)
                 add(f"if {flags[p.index]}:", depth)
                 d = depth + 1
-            body, checks = gen.value(p.production, 1 + d, f, True)
+            body, checks = gen.value(
+                specialise.simplify(p.production, sched, step.start), 1 + d, f, True
+            )
             lines.extend(body)
             if checks:
                 add(f"bad{k} = bad{k} | {_any([c for c, _ in checks])}", d)

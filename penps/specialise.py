@@ -28,12 +28,13 @@ zero inputs, at most :data:`MAX_STEPS`); later steps run the general step.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import ir
-from .interp import Interpreter
+from .interp import Interpreter, _Fault, evaluate
 from .kernel import Layout, new_ibuf
 
 #: The bound assumed (and checked) for the data a decision depends on.
@@ -214,6 +215,7 @@ class Step:
     status: tuple[str, ...]
     forks: tuple[int, ...]
     children: tuple[Step | None, ...]
+    start: tuple[Iv, ...] = ()  # the intervals of the slots at the start of the step
 
     def consumers(self, system: ir.IRSystem) -> dict[int, list[int]]:
         """Slot -> the programs that can apply at this step and read (so consume) it."""
@@ -253,6 +255,66 @@ class Schedule:
 
     def may_apply(self, program: int) -> bool:
         return any(n.status[program] != IDLE for n in self.root.nodes())
+
+
+# odd functions that keep the sign (and the zero) of a finite argument and stay finite:
+# 0.0 * f(x) == 0.0 * x, bit for bit, for every finite x
+_SIGN_KEEPING = frozenset({"tanh", "atan"})
+
+
+def simplify(e: ir.IExpr, sched: Schedule, x: Sequence[Iv]) -> ir.IExpr:
+    """``e`` as the specialised steps may compute it, the same double for every state the
+    guards admit: guarded parameters become their values, constant subexpressions their
+    values (where they do not fail), ``1.0 * y`` is ``y``, and ``0.0 * f(y)`` is ``0.0 * y``
+    for a sign-keeping bounded ``f`` (tanh, atan) when ``y`` is finite in ``x``."""
+    params = dict(sched.params)
+    guarded = {("param", i) for i in params} | {("slot", i) for i, _ in sched.exact}
+    guarded |= {("slot", i) for i in sched.bounded}
+    p = [TOP] * (max(params, default=-1) + 1)
+    for i, v in params.items():
+        p[i] = _exact(v)
+
+    def const(n: ir.IExpr) -> ir.IExpr:
+        # a subexpression over constants only: its value, unless it fails
+        try:
+            v = evaluate(n, (), (), False)
+        except (ArithmeticError, _Fault):
+            return n
+        return ir.Const(v) if math.isfinite(v) else n
+
+    def walk(n: ir.IExpr) -> ir.IExpr:
+        if isinstance(n, ir.ParamRef):
+            return ir.Const(params[n.index]) if n.index in params else n
+        if isinstance(n, ir.Neg):
+            o = walk(n.operand)
+            return const(ir.Neg(o)) if isinstance(o, ir.Const) else ir.Neg(o)
+        if isinstance(n, ir.Fn):
+            args = tuple(walk(a) for a in n.args)
+            out = ir.Fn(n.func, args)
+            return const(out) if all(isinstance(a, ir.Const) for a in args) else out
+        if isinstance(n, ir.Bin):
+            a, b = walk(n.left), walk(n.right)
+            if isinstance(a, ir.Const) and isinstance(b, ir.Const):
+                return const(ir.Bin(n.op, a, b))
+            if n.op == "*":
+                for c, y in ((a, b), (b, a)):
+                    if not isinstance(c, ir.Const):
+                        continue
+                    if c.value == 1.0:
+                        return y  # 1.0 * y == y for every double
+                    if (
+                        c.value == 0.0
+                        and isinstance(y, ir.Fn)
+                        and y.func in _SIGN_KEEPING
+                        and len(y.args) == 1
+                    ):
+                        arg = interval(y.args[0], list(x), p)
+                        if arg.finite and arg.deps <= guarded:
+                            return ir.Bin("*", c, y.args[0])
+            return ir.Bin(n.op, a, b)
+        return n
+
+    return walk(e)
 
 
 def _profile(system: ir.IRSystem, samples: int = 64) -> tuple[list[list[float]], int]:
@@ -427,7 +489,7 @@ def schedule(system: ir.IRSystem, ieee: bool = False, leaves: int = LEAVES) -> S
                 children.append(None)
             else:
                 children.append(analyse(new, k + 1, budget // 2 ** len(forks)))
-        return Step(tuple(status), tuple(forks), tuple(children))
+        return Step(tuple(status), tuple(forks), tuple(children), tuple(x))
 
     root = analyse(x, 0, leaves)
     gated = [prog.index for prog in progs if prog.enzyme is not None and prog.reads]

@@ -123,3 +123,44 @@ def test_a_fault_inside_the_specialised_steps_is_the_general_steps_fault() -> No
     jit, ref = _pair(irs)
     _same_samples(jit, ref, np.array([[2.0], [0.5], [0.0], [1.0]]))
     assert jit.failed and jit.steps == ref.steps
+
+
+def _outcome(e, x: list[float], p: list[float]) -> object:
+    """The bytes of a value, or the kind of fault (the same faults must stay)."""
+    from penps.interp import evaluate
+
+    try:
+        return np.float64(evaluate(e, x, p, False)).tobytes()
+    except Exception as e:  # penps.interp's internal fault carries the kind
+        return ("fault", getattr(e, "kind", type(e)))
+
+
+def test_simplified_productions_give_the_same_doubles() -> None:
+    from penps.lower import expr_text
+
+    irs = penps.load(PIDMC).ir
+    sched = specialise.schedule(irs)
+    assert sched is not None
+    params = [p.default for p in irs.params]
+    rng = np.random.default_rng(11)
+    changed = 0
+    for step in sched.root.nodes():
+        for pr in irs.programs:
+            if step.status[pr.index] == specialise.IDLE:
+                continue
+            simple = specialise.simplify(pr.production, sched, step.start)
+            changed += simple != pr.production
+            for _ in range(200):
+                # states the guards admit: the exact slots as assumed, the others bounded
+                x = rng.normal(scale=rng.choice([1e-300, 1e-3, 1.0, 1e3]), size=len(irs.slots))
+                x[rng.random(len(irs.slots)) < 0.1] = -0.0
+                for i, v in sched.exact:
+                    x[i] = v
+                xs = x.tolist()
+                want = _outcome(pr.production, xs, params)
+                got = _outcome(simple, xs, params)
+                assert got == want, expr_text(pr.production, irs)
+    assert changed > 0
+    sgn = next(p for p in irs.programs if "tanh" in expr_text(p.production, irs))
+    first = specialise.simplify(sgn.production, sched, sched.root.start)
+    assert "tanh" not in expr_text(first, irs)
