@@ -2,7 +2,7 @@
 
     penps check FILE...                       diagnostics only (exit 0 clean/warnings, 1 errors)
     penps compile FILE [--emit ast|ir|python] [-o OUT]   (no --emit: build the jit cache)
-    penps compile FILE --emit c -o DIR [--force] [--no-specialise]   (NAME.h, .c, _main.c)
+    penps compile FILE --emit c -o DIR [--force]         (DIR/NAME.h, NAME.c, NAME_main.c)
     penps run FILE --steps N [--engine interp|jit] [--seed S] [--set NAME=VALUE ...]
               [--csv OUT [--force]] [--ieee]
     penps bench FILE [--json]
