@@ -17,10 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import shutil
-import subprocess
-import tempfile
 import time
 
 import numpy as np
@@ -168,6 +164,11 @@ int main(int argc, char **argv)
 def time_c_sample(errors: np.ndarray, repeat: int) -> tuple[float, float] | None:
     """ns per PIDMC sample through the C back end, and the sum of u (as the jitted host loop
     sums it); None without a C compiler. Built with ``cc -std=c99 -O2 -ffp-contract=off``."""
+    import os
+    import shutil
+    import subprocess
+    import tempfile
+
     from penps import cbackend
 
     cc = shutil.which("cc") or shutil.which("gcc")
