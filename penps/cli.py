@@ -224,10 +224,9 @@ def cmd_compile(args: argparse.Namespace) -> int:
             raise _Fail(
                 f"{args.output}: not a folder (--emit c writes NAME.h, NAME.c, NAME_main.c)"
             )
+        files = cbackend.generate(model.ir, ieee=args.ieee, specialised=not args.no_specialise)
         try:
-            paths = cbackend.write(
-                cbackend.generate(model.ir, ieee=args.ieee), args.output, args.force
-            )
+            paths = cbackend.write(files, args.output, args.force)
         except FileExistsError as e:
             raise _Fail(str(e)) from None
         except OSError as e:
@@ -463,6 +462,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     c.add_argument("--ieee", action="store_true", help="compile for IEEE semantics")
+    c.add_argument(
+        "--no-specialise",
+        action="store_true",
+        help="--emit c: no specialised host sample (smaller code, slower samples)",
+    )
     c.set_defaults(handler=cmd_compile)
 
     c = file_command("run", "run N steps and print the trace")
