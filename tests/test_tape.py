@@ -12,6 +12,7 @@ import math
 import os
 from pathlib import Path
 
+import numba
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -161,7 +162,6 @@ def test_the_tape_sits_after_the_contract_part() -> None:
 
 def test_a_simulator_host_loop_runs_the_array_engine() -> None:
     # the kernel contract's sample, as the simulator's jitted host loops call it
-    import numba
     from penps_sim.control.kernels import first_class
 
     model = penps.load(str(Path(__file__).parent.parent / "models" / "pidmc.penps"))
