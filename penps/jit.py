@@ -184,6 +184,15 @@ def _cold(text: str | None) -> bool:
     return not any((path.parent / "__pycache__").glob(f"{path.stem}.*.nbi"))
 
 
+def _progress_delay() -> float:
+    """Seconds a cold compile runs before it is announced: 1, or ``$PENPS_PROGRESS_AFTER``
+    (tests set 0 so that the line does not depend on how fast the machine is)."""
+    try:
+        return max(0.0, float(os.environ.get("PENPS_PROGRESS_AFTER", "1")))
+    except ValueError:
+        return 1.0
+
+
 @contextmanager
 def compile_progress(
     name: str, programs: int | None, enabled: bool, text: str | None = None
@@ -201,7 +210,7 @@ def compile_progress(
         shown.set()
         print(f"compiling {what}...", file=sys.stderr, flush=True)
 
-    timer = threading.Timer(1.0, announce)
+    timer = threading.Timer(_progress_delay(), announce)
     timer.daemon = True
     timer.start()
     try:

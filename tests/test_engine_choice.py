@@ -116,7 +116,8 @@ def test_bench_names_the_engine(capsys, tmp_path) -> None:
 
 
 def _penps(args: list[str], cache: Path) -> subprocess.CompletedProcess[str]:
-    env = dict(os.environ, PENPS_CACHE=str(cache))
+    # announce a cold compile at once: how long a compile takes depends on the machine
+    env = dict(os.environ, PENPS_CACHE=str(cache), PENPS_PROGRESS_AFTER="0")
     return subprocess.run(
         [sys.executable, "-m", "penps.cli", *args],
         capture_output=True,
@@ -132,7 +133,6 @@ def _progress(stderr: str) -> list[str]:
 
 def test_compile_progress_line_on_a_cold_cache_only(tmp_path) -> None:
     path = tmp_path / "fresh.penps"
-    # a cold numba compile of even a tiny generated module takes more than a second
     path.write_text(tree_model(3, name="Fresh"))  # a model no cache has seen
     cold = _penps(["run", str(path), "--steps", "1"], tmp_path / "cache")
     assert cold.returncode == 0, cold.stderr
