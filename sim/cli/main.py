@@ -31,6 +31,10 @@ SUBCOMMANDS: list[str] = [
     "penps_sim.experiments.lugre",  # Fig. 7
     "penps_sim.experiments.robust",  # Fig. 8
     "penps_sim.bench.inner",  # per-sample cost of the membrane model
+    "penps_sim.tuning.tune",  # evolutionary tuning of full-loop runs
+    "penps_sim.tuning.campaign",  # Monte Carlo robustness of inner controllers
+    "penps_sim.experiments.tune_study",  # PIDMC, PID and Hebb PID tuned alike and compared
+    "penps_sim.bench.tune",  # evaluations/s of the tuning executors
 ]
 
 PROG = "penps sim"

@@ -2,7 +2,8 @@
 
 This module imports matplotlib only when a figure is drawn, so commands without ``--plot`` never
 pay for it. A figure is a grid of panels: :class:`XYPanel` (a path in the plane, reference
-dashed, robot solid) and :class:`SeriesPanel` (signals over time).
+dashed, robot solid), :class:`SeriesPanel` (signals over time) and :class:`BoxPanel`
+(distributions side by side).
 """
 
 from __future__ import annotations
@@ -43,6 +44,16 @@ class SeriesPanel:
     ylabel: str
     lines: Mapping[str, tuple[np.ndarray, np.ndarray]]
     xlabel: str = "t [s]"
+    logy: bool = False
+
+
+@dataclass
+class BoxPanel:
+    """Distributions side by side: ``groups`` maps a label to its values (a box plot)."""
+
+    title: str
+    ylabel: str
+    groups: Mapping[str, np.ndarray]
     logy: bool = False
 
 
@@ -87,9 +98,21 @@ def _draw_series(ax: Any, p: SeriesPanel) -> None:
         ax.legend(fontsize=7, loc="best")
 
 
+def _draw_box(ax: Any, p: BoxPanel) -> None:
+    labels = list(p.groups)
+    data = [np.asarray(p.groups[k], dtype=float) for k in labels]
+    ax.boxplot(data, whis=(5, 95), showfliers=True)
+    ax.set_xticks(range(1, len(labels) + 1), labels)
+    if p.logy:
+        ax.set_yscale("log")
+    ax.set_ylabel(p.ylabel)
+    ax.set_title(p.title, fontsize=9)
+    ax.grid(True, axis="y", lw=0.3)
+
+
 def save_figure(
     path: str | os.PathLike[str],
-    panels: Sequence[XYPanel | SeriesPanel],
+    panels: Sequence[XYPanel | SeriesPanel | BoxPanel],
     ncols: int | None = None,
     title: str | None = None,
     panel_size: tuple[float, float] = (4.0, 3.6),
@@ -117,6 +140,8 @@ def save_figure(
         p = panels[i]
         if isinstance(p, XYPanel):
             _draw_xy(ax, p)
+        elif isinstance(p, BoxPanel):
+            _draw_box(ax, p)
         else:
             _draw_series(ax, p)
     if title:

@@ -1,0 +1,196 @@
+"""Where the runs of a generation or a batch are scored: this process, local worker processes,
+or the workers of a Dask ``distributed`` scheduler.
+
+Every executor has one method, :meth:`Executor.score`: a list of
+:class:`penps_sim.tuning.evaluation.Task` in, the list of their
+:class:`~penps_sim.tuning.evaluation.Outcome` out, in the same order. The tasks are cut into
+batches (one call of :func:`penps_sim.tuning.evaluation.score_batch` each) so the per-task
+overhead of a process pool or of Dask is paid once per batch, not once per run: a 10 s full-loop
+run takes 10-40 ms, a Dask task round trip a few ms. Results depend only on the tasks, never
+on which worker ran them or in which order, so every executor and worker count gives the same
+numbers.
+
+- :class:`InProcess` (``--workers 1``): no pool, the runs happen here.
+- :class:`LocalPool` (``--workers N``, default every core): a ``concurrent.futures`` process
+  pool started with ``spawn`` (fresh interpreters, so no numba state is forked), each worker
+  warmed up once; a worker that dies makes the pool broken, and the batches in flight are run
+  again on a fresh pool.
+- :class:`DaskExecutor` (``--scheduler ADDRESS``): a ``distributed.Client``; Dask reruns the
+  tasks of a lost worker on the others itself (the tasks are pure functions of their input).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from typing import Any
+
+from penps_sim.tuning.evaluation import Outcome, Task, score_batch, warm
+
+#: Batches per worker and call: more batches balance uneven runs, fewer cut overhead.
+BATCHES_PER_WORKER = 2
+
+
+class ExecutorError(ValueError):
+    """An executor that cannot be set up (a clear one-line message)."""
+
+
+def batches(tasks: Sequence[Task], n_batches: int) -> list[list[Task]]:
+    """``tasks`` in at most ``n_batches`` consecutive batches of (nearly) equal size."""
+    n = len(tasks)
+    k = max(1, min(n_batches, n))
+    size = math.ceil(n / k) if n else 0
+    return [list(tasks[i : i + size]) for i in range(0, n, size)] if n else []
+
+
+def _warm_worker(inners: Sequence[str]) -> int:
+    for name in inners:
+        warm(name)
+    return os.getpid()
+
+
+class Executor:
+    """Scores task lists; ``workers`` is how many run at once, ``name`` how reports call it."""
+
+    name = "executor"
+    workers = 1
+
+    def score(self, tasks: Sequence[Task]) -> list[Outcome]:
+        raise NotImplementedError
+
+    def warm(self, inners: Sequence[str]) -> None:
+        """Compile the loops for ``inners`` on every worker (so timings exclude compilation)."""
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def describe(self) -> str:
+        return f"{self.name} ({self.workers} worker{'s' if self.workers != 1 else ''})"
+
+
+class InProcess(Executor):
+    """Runs every task in this process, one after the other."""
+
+    name = "local"
+
+    def score(self, tasks: Sequence[Task]) -> list[Outcome]:
+        return score_batch(list(tasks))
+
+    def warm(self, inners: Sequence[str]) -> None:
+        _warm_worker(inners)
+
+
+class LocalPool(Executor):
+    """A pool of ``workers`` local processes."""
+
+    name = "local"
+
+    def __init__(self, workers: int):
+        self.workers = int(workers)
+        self._pool: Any = None
+
+    def _get_pool(self) -> Any:
+        if self._pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            ctx = multiprocessing.get_context("spawn")
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+        return self._pool
+
+    def warm(self, inners: Sequence[str]) -> None:
+        pool = self._get_pool()
+        futures = [pool.submit(_warm_worker, list(inners)) for _ in range(self.workers)]
+        for f in futures:
+            f.result()
+
+    def score(self, tasks: Sequence[Task]) -> list[Outcome]:
+        from concurrent.futures.process import BrokenProcessPool
+
+        parts = batches(tasks, self.workers * BATCHES_PER_WORKER)
+        for attempt in range(3):
+            pool = self._get_pool()
+            try:
+                futures = [pool.submit(score_batch, part) for part in parts]
+                out: list[Outcome] = []
+                for f in futures:
+                    out.extend(f.result())
+                return out
+            except BrokenProcessPool:
+                # A worker died (killed, out of memory): the batches in flight are lost; the
+                # tasks are pure, so a fresh pool reruns them with the same results.
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
+                if attempt == 2:
+                    raise RuntimeError("local worker processes keep dying") from None
+        raise AssertionError("unreachable")
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+class DaskExecutor(Executor):
+    """The workers of a running Dask ``distributed`` scheduler at ``address``."""
+
+    name = "dask"
+
+    def __init__(self, address: str, timeout: float = 10.0):
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ExecutorError(
+                "--scheduler needs Dask's distributed package: pip install 'penps[dask]'"
+            ) from None
+        try:
+            self.client = Client(address, timeout=timeout)
+        except (OSError, TimeoutError) as exc:
+            raise ExecutorError(f"--scheduler {address}: cannot connect: {exc}") from None
+        self.address = address
+        self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        if not self.client.scheduler_info().get("workers"):
+            try:
+                self.client.wait_for_workers(1, timeout=timeout)
+            except TimeoutError:
+                self.client.close()
+                raise ExecutorError(f"--scheduler {address}: no workers joined") from None
+            self.workers = len(self.client.scheduler_info()["workers"])
+
+    def warm(self, inners: Sequence[str]) -> None:
+        self.client.run(_warm_worker, list(inners))
+
+    def score(self, tasks: Sequence[Task]) -> list[Outcome]:
+        self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        parts = batches(tasks, self.workers * BATCHES_PER_WORKER)
+        # pure=False: the same batch sent twice (a resumed run) is computed, not looked up.
+        futures = self.client.map(score_batch, parts, pure=False)
+        out: list[Outcome] = []
+        for result in self.client.gather(futures):
+            out.extend(result)
+        return out
+
+    def close(self) -> None:
+        self.client.close()
+
+    def describe(self) -> str:
+        return f"dask at {self.address} ({self.workers} workers)"
+
+
+def make_executor(workers: int | None = None, scheduler: str | None = None) -> Executor:
+    """The executor of ``--workers``/``--scheduler`` (default: a local pool on every core)."""
+    if scheduler is not None:
+        if workers is not None:
+            raise ExecutorError("--workers and --scheduler exclude each other")
+        return DaskExecutor(scheduler)
+    n = (os.cpu_count() or 1) if workers is None else int(workers)
+    if n < 1:
+        raise ExecutorError(f"--workers must be at least 1, got {n}")
+    return InProcess() if n == 1 else LocalPool(n)
