@@ -10,8 +10,9 @@ Figures (PNG via headless matplotlib, GIF via pillow), imported lazily:
 ``penps sim all --plot DIR`` runs table1, table3, lugre and robust (each through its own
 subcommand in-process, with ``--plot DIR/<name>``: their printed tables are the stable
 interface, whatever their run functions are called), then table4 on every shipped map (with
-and without disturbances), the full loop with every inner controller on both backends, and
-the loop benchmark; it collects tables and PNGs and writes ``DIR/report.md``. An
+and without disturbances), the full loop with every inner controller on both backends, the
+loop benchmark and a small ``tune-study --quick`` (PIDMC, PID and Hebb PID tuned with one
+budget); it collects tables and PNGs and writes ``DIR/report.md``. An
 experiment whose module is not present is listed as skipped, with the reason.
 """
 
@@ -293,7 +294,15 @@ EXPERIMENTS: tuple[tuple[str, str, str], ...] = (
     ),
     ("loop", "penps_sim.loops.closed_loop", "The full loop of Fig. 2 with every inner controller"),
     ("bench", "penps_sim.bench.loop", "Speed of the full loop (bench-loop)"),
+    (
+        "tune-study",
+        "penps_sim.experiments.tune_study",
+        "Beyond the paper: PIDMC, PID and Hebb PID tuned alike, held out and in a campaign",
+    ),
 )
+#: Extra arguments of an experiment's command in this report (a small tuning budget here; the
+#: full study is `penps sim tune-study`).
+EXTRA_ARGS: dict[str, tuple[str, ...]] = {"tune-study": ("--quick",)}
 #: Inner controllers of the full-loop section.
 LOOP_INNERS = ("pidmc", "pidmc-hand", "pid", "hebb", "nnsmc")
 
@@ -422,9 +431,11 @@ def run_all(outdir: str | Path, only: Sequence[str] | None = None) -> str:
             sections += ["Command: `penps sim bench-loop`", "", "```"]
             sections += [bench_loop.format_bench(res_b), "```", ""]
         else:
-            code, text, errs = _run_command([name, "--plot", str(sub), *force])
+            extra = list(EXTRA_ARGS.get(name, ()))
+            code, text, errs = _run_command([name, *extra, "--plot", str(sub), *force])
             wall = time.perf_counter() - t0
-            sections += [f"Command: `penps sim {name} --plot {sub}` ({wall:.1f} s)", ""]
+            shown = " ".join([name, *extra])
+            sections += [f"Command: `penps sim {shown} --plot {sub}` ({wall:.1f} s)", ""]
             if code != 0:
                 sections += [f"*Failed with exit code {code}:* `{errs.strip()}`", ""]
                 continue
@@ -445,7 +456,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "all",
         help="run every experiment of the paper and write a Markdown report with figures",
-        description="Run table1, table3, lugre, robust and table4, and write DIR/report.md.",
+        description="Run table1, table3, lugre, robust, table4, the full loop, its benchmark and "
+        "a small tuning study, and write DIR/report.md.",
     )
     p.add_argument(
         "--plot", metavar="DIR", required=True,
