@@ -24,6 +24,7 @@ distributed = pytest.importorskip("distributed")
 ARGS = ["--trajectory", "circle", "--T", "2", "--inner", "pid", "--inner-param", "K=0.002",
         "--tune", "K=0.001:0.2:log", "--tune", "loop.gain_v=200:3000:log",
         "--seed", "5"]  # fmt: skip
+WORKER_ENV = {"PYTHONUNBUFFERED": "1", "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False"}
 KEYS = ("best", "best_ISE", "default_ISE", "evaluations", "generations")
 
 
@@ -119,7 +120,7 @@ class Cluster:
     def _start(self, args: list[str], log: str) -> subprocess.Popen[bytes]:
         out = open(self.folder / f"{log}.log", "wb")  # noqa: SIM115 - closed with the process
         proc = subprocess.Popen([*_dask_cli(), *args], stdout=out, stderr=subprocess.STDOUT,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
+                                env={**os.environ, **WORKER_ENV})  # fmt: skip
         self.procs.append(proc)
         return proc
 

@@ -96,9 +96,14 @@ def test_other_bad_input_is_caught_before_any_run(
     assert code == 2 and "less than one CMA-ES generation" in err
 
 
-def test_tuning_reduces_the_metric_on_a_poor_default(capsys: pytest.CaptureFixture[str]) -> None:
+def test_tuning_reduces_the_metric_on_a_poor_default(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
     doc = tune_json(capsys, *POOR, "--tune", "K=0.001:0.2:log", "--budget", "24", "--workers",
-                    "1", "--test", "figure-eight", "--T", "2")  # fmt: skip
+                    "1", "--test", "figure-eight", "--T", "2", "--plot", str(tmp_path))  # fmt: skip
+    assert sorted(Path(f).name for f in doc["figures"]) == ["tune_convergence.png",
+                                                            "tune_tracks.png"]  # fmt: skip
+    assert all(Path(f).stat().st_size > 10_000 for f in doc["figures"])
     assert doc["default"] == {"K": 0.002}
     assert doc["best_ISE"] < 0.8 * doc["default_ISE"]
     assert doc["test_best_ISE"] < doc["test_default_ISE"]
@@ -191,3 +196,14 @@ def test_out_folder_rules(capsys: pytest.CaptureFixture[str], tmp_path: Path) ->
     assert (mine / "history.csv").read_text() == "my data\n"
     code, _, err = run(capsys, "tune", "--resume", str(tmp_path / "none"))
     assert code == 2 and "nothing to resume" in err
+
+
+def test_study_verdict_names_a_winner_only_beyond_the_tie_margin() -> None:
+    from penps_sim.experiments.tune_study import verdict
+
+    assert verdict({"pidmc": 1.0, "pid": 1.015, "hebb": 1.5}, "x") == (
+        "x: a tie within 2 % (PIDMC (membrane), PID)"
+    )
+    assert verdict({"pidmc": 1.2, "pid": 1.0, "hebb": 1.5}, "x") == (
+        "x: PID wins, 16.7 % below PIDMC (membrane)"
+    )

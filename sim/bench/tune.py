@@ -5,9 +5,11 @@ each with its own gain K, as ``penps sim tune`` sends them. The same set of eval
 scored by one worker (this process), by ``--workers`` local processes and by a Dask scheduler
 with as many worker processes (a ``LocalCluster`` started here on 127.0.0.1, or the scheduler
 of ``--scheduler``); every executor is warmed up first (compilation excluded), and each figure
-is the best of ``--repeat`` rounds. Dask is measured twice: batched as the tuner sends work
-(a few batches per worker) and with one task per run, which shows what batching saves. Every
-executor's results are checked to be identical to the first one's.
+is the best of ``--repeat`` rounds. The LocalCluster's workers run without Dask's profiler
+(``distributed.worker.profile.enabled: false``, as README advises). Dask is measured twice:
+batched as the tuner sends work (:func:`penps_sim.tuning.executors.batches`) and with one
+task per run, which shows what batching saves. Every executor's results are checked to be
+identical to the first one's.
 """
 
 from __future__ import annotations
@@ -80,19 +82,23 @@ def run_bench(
     cluster = None
     try:
         if scheduler is None:
+            import dask
             from distributed import LocalCluster
 
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None)  # fmt: skip
+            # Dask's statistical profiler samples a worker's stack 100 times a second: ~15 %
+            # of a run's time here, so it is off, as README advises for tuning workers.
+            with dask.config.set({"distributed.worker.profile.enabled": False}):
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address=None)  # fmt: skip
             address = cluster.scheduler_address
         else:
             address = scheduler
-        dask = DaskExecutor(address)
+        remote = DaskExecutor(address)
         try:
-            measure(f"dask, {dask.workers} workers, batched", dask)
-            measure(f"dask, {dask.workers} workers, one task per run", _Unbatched(dask))
+            measure(f"dask, {remote.workers} workers, batched", remote)
+            measure(f"dask, {remote.workers} workers, one task per run", _Unbatched(remote))
         finally:
-            dask.close()
+            remote.close()
     finally:
         if cluster is not None:
             cluster.close()

@@ -28,8 +28,13 @@ from typing import Any
 
 from penps_sim.tuning.evaluation import Outcome, Task, score_batch, warm
 
-#: Batches per worker and call: more batches balance uneven runs, fewer cut overhead.
+#: Batches per worker and call at least: more batches balance uneven runs, fewer cut overhead.
 BATCHES_PER_WORKER = 2
+#: Runs per batch at most: a batch of 4 runs (40-160 ms) pays a task's overhead (1-2 ms on
+#: Dask) a few percent at most, and small batches let a busy machine's fast workers take more
+#: of them (measured by ``penps sim bench-tune``: on a loaded machine one task per run beat
+#: one batch per worker and half generation).
+MOST_PER_BATCH = 4
 
 
 class ExecutorError(ValueError):
@@ -37,9 +42,10 @@ class ExecutorError(ValueError):
 
 
 def batches(tasks: Sequence[Task], n_batches: int) -> list[list[Task]]:
-    """``tasks`` in at most ``n_batches`` consecutive batches of (nearly) equal size."""
+    """``tasks`` in consecutive batches of (nearly) equal size: ``n_batches`` of them, or more
+    where that would put more than :data:`MOST_PER_BATCH` runs into one."""
     n = len(tasks)
-    k = max(1, min(n_batches, n))
+    k = max(1, min(max(n_batches, math.ceil(n / MOST_PER_BATCH)), n))
     size = math.ceil(n / k) if n else 0
     return [list(tasks[i : i + size]) for i in range(0, n, size)] if n else []
 
