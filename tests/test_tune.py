@@ -180,7 +180,9 @@ def test_resume_after_ctrl_c_equals_an_uninterrupted_search(
 def test_out_folder_rules(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     folder = tmp_path / "s"
     args = [*POOR, "--tune", "K=0.001:0.2:log", "--budget", "4", "--workers", "1"]
-    tune_json(capsys, *args, "--out", str(folder))
+    code, out, err = run(capsys, "tune", *args, "--out", str(folder))
+    assert code == 0 and "training ISE: start" in out
+    assert "tune: generation 1, 4/4 evaluations, best ISE" in err and "evaluations/s" in err
     assert json.loads((folder / "state.json").read_text())["finished"] is True
     assert (folder / "history.csv").read_text().startswith("# written by penps sim tune")
     code, _, err = run(capsys, "tune", *args, "--out", str(folder))
@@ -207,3 +209,14 @@ def test_study_verdict_names_a_winner_only_beyond_the_tie_margin() -> None:
     assert verdict({"pidmc": 1.2, "pid": 1.0, "hebb": 1.5}, "x") == (
         "x: PID wins, 16.7 % below PIDMC (membrane)"
     )
+
+
+def test_scheduler_without_distributed_is_a_clear_error(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, no_runs: None
+) -> None:
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as if it were not installed
+    code, _, err = run(capsys, "tune", *POOR, "--tune", "K=0.001:0.2", "--scheduler", "tcp://x:1")
+    assert code == 2 and "pip install 'penps[dask]'" in err
+    code, _, err = run(capsys, "tune", *POOR, "--tune", "K=0.001:0.2", "--scheduler", "tcp://x:1",
+                       "--workers", "2")  # fmt: skip
+    assert code == 2 and "not allowed with argument" in err
