@@ -368,7 +368,6 @@ def format_result(r: TuneResult) -> str:
     """The human-readable report of a search."""
     s = r.tuning.settings
     m = s.metric
-    pen = f" (>= {s.penalty:g}: penalised)"
     lines = [
         f"tune {s.inner} ({s.kinematic} law, {s.backend}, disturbance {s.disturbance}): "
         f"{s.method}, seed {s.seed}, {r.evaluations} evaluations in "
@@ -393,13 +392,16 @@ def format_result(r: TuneResult) -> str:
         )
     pen_runs = sum(f for *_, f in r.history)
     n_runs = r.evaluations * len(r.tuning.training)
-    lines.append(f"penalised (failed) runs during the search: {pen_runs} of {n_runs}" + pen)
+    lines.append(
+        f"penalised runs during the search (failed, scored >= the penalty {s.penalty:g}): "
+        f"{pen_runs} of {n_runs}"
+    )
     if r.default_failures or (r.test_default and r.test_default[1]):
         lines.append("note: the starting parameters fail on some runs (their score is a penalty)")
     rate = r.computed / r.wall_s if r.wall_s > 0 else 0.0
     lines.append(
         f"executor {r.executor} ({r.workers} worker{'s' if r.workers != 1 else ''}), "
-        f"{r.wall_s:.1f} s, {rate:.3g} evaluations/s"
+        f"{r.wall_s:.1f} s in all (start-up included), {rate:.3g} evaluations/s"
     )
     return "\n".join(lines)
 
