@@ -72,31 +72,30 @@ class SpaceError(ValueError):
 # --------------------------------------------------------------------------- parameters
 
 
-def _registry_key(inner: str) -> str:
-    """The key of :data:`penps_sim.control.inner.INNER` that ``make_inner(inner)`` builds."""
-    from penps_sim.control.inner import INNER
+_DEFAULTS: dict[str, dict[str, float]] = {}
 
-    if inner == "pidmc" and "pidmc-enps" in INNER:
-        return "pidmc-enps"
-    if inner == "pidmc-hand":
-        return "pidmc"
-    return inner
+
+def _owner_params(owner: Any) -> dict[str, float]:
+    """The parameters of a controller object: its ``params``, or a compiled System's."""
+    system = getattr(owner, "system", None)
+    if system is not None:
+        return {k: float(v) for k, v in system.params.as_dict().items()}
+    return {k: float(v) for k, v in owner.params.items()}
 
 
 def inner_defaults(inner: str) -> dict[str, float]:
-    """Every parameter of inner controller ``inner`` with the value the loop uses by default."""
-    from penps_sim.control.inner import INNER, load_pidmc_model
-
-    key = _registry_key(inner)
-    if key == "pidmc-enps":
-        base = {p.name: float(p.default) for p in load_pidmc_model().ir.params}
-    elif key in INNER:
-        base = dict(getattr(INNER[key], "DEFAULTS", {}))
-    else:
-        known = ", ".join(cl.inner_names() + ["pidmc-hand"])
-        raise SpaceError(f"unknown inner controller {inner!r} (known: {known})")
-    base.update(cl.DEFAULT_INNER_PARAMS.get(key, {}))
-    return base
+    """Every parameter of inner controller ``inner`` with the value the loop uses by default
+    (read from a controller built as the loop builds it; cached per process)."""
+    hit = _DEFAULTS.get(inner)
+    if hit is None:
+        with _BUILD_LOCK:
+            try:
+                kernel = cl.make_inner(inner)
+            except ValueError:
+                known = ", ".join(dict.fromkeys([*cl.inner_names(), "pidmc-hand"]))
+                raise SpaceError(f"unknown inner controller {inner!r} (known: {known})") from None
+            hit = _DEFAULTS[inner] = _owner_params(kernel.owner)
+    return dict(hit)
 
 
 def group_defaults(group: str, kinematic: str, inner: str) -> dict[str, float]:
