@@ -11,7 +11,7 @@ disturbances of scenario 32 (inertia step, mass change, torque pulse, sensor noi
 
 - training: circle and figure-eight (``--T`` seconds each);
 - held-out: the line and the lane map's S -> T path (a 63 s run);
-- campaign: ``--runs`` randomly disturbed runs per controller on the held-out trajectories
+- campaign: ``--runs`` randomly disturbed runs per controller on the lane path
   (:mod:`penps_sim.tuning.campaign`), with the starting and with the tuned parameters.
 
 The verdict is computed from the numbers: a controller "wins" a comparison only when it beats
@@ -37,6 +37,9 @@ TUNED: tuple[str, ...] = ("K=0.002:0.5:log", "w1_0=0.01:1:log", "w2_0=0.01:1:log
                           "w3_0=0.01:1:log")  # fmt: skip
 TRAINING: tuple[str, ...] = ("circle", "figure-eight")
 HELD_OUT: tuple[str, ...] = ("line", "lane")
+#: The campaign's trajectory: the long map path (a line's ISE is a tenth of it, and mixing
+#: them would make a two-humped distribution).
+CAMPAIGN: tuple[str, ...] = ("lane",)
 #: A difference below this fraction is a tie.
 TIE = 0.02
 FULL = {"budget": 160, "runs": 30, "T": 12.0}
@@ -54,7 +57,7 @@ def run_study(
                          disturbance="32", tune=list(TUNED), budget=budget, seed=seed)  # fmt: skip
             results[inner] = run_tuning(Tuning.prepare(s), ex)
         tuned = {i: r.tuning.values(r.best_point) for i, r in results.items()}
-        plain = CampaignSettings(trajectory=list(HELD_OUT), inner=list(INNERS), runs=runs, T=T,
+        plain = CampaignSettings(trajectory=list(CAMPAIGN), inner=list(INNERS), runs=runs, T=T,
                                  seed=seed)  # fmt: skip
         before = run_campaign(plain, ex)
         after = run_campaign(dataclasses.replace(plain, values=tuned), ex)
@@ -136,7 +139,7 @@ def format_study(doc: dict[str, Any]) -> str:
             {k: r["campaign_tuned"]["median"] for k, r in c.items()}, "campaign median ISE, tuned"
         ),  # fmt: skip
         verdict({k: r["test_start"] for k, r in c.items()}, "held-out ISE, untuned"),
-        f"(campaign: {doc['runs']} disturbed runs per controller on the held-out trajectories; "
+        f"(campaign: {doc['runs']} disturbed runs per controller on the lane path; "
         f"failures = diverged or final position error > 0.1 m; {doc['executor']})",
     ]
     return "\n".join(lines)
@@ -164,7 +167,7 @@ def plot_study(doc: dict[str, Any], outdir: str) -> list[str]:
             os.path.join(outdir, "tune_study_campaign.png"),
             [
                 plots.BoxPanel(
-                    f"ISE over {doc['runs']} disturbed runs (held-out trajectories)",
+                    f"ISE over {doc['runs']} disturbed runs on the lane path",
                     "ISE",
                     {k: np.array(v) for k, v in doc["campaign_ISE"].items()},
                     logy=True,

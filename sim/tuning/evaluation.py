@@ -292,7 +292,11 @@ class Case:
 
     @property
     def label(self) -> str:
-        return self.trajectory if self.T is None else f"{self.trajectory} ({self.T:g} s)"
+        """The trajectory, with ``T`` where it sets the duration (a named trajectory)."""
+        from penps_sim.world.trajectories import BUILDERS
+
+        named = self.trajectory in BUILDERS and self.T is not None
+        return f"{self.trajectory} ({self.T:g} s)" if named else self.trajectory
 
 
 @dataclass(frozen=True)

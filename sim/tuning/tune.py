@@ -371,7 +371,7 @@ def format_result(r: TuneResult) -> str:
     lines = [
         f"tune {s.inner} ({s.kinematic} law, {s.backend}, disturbance {s.disturbance}): "
         f"{s.method}, seed {s.seed}, {r.evaluations} evaluations in "
-        f"{(r.history[-1][0] + 1) if r.history else 0} generations (stopped: {r.stopped})",
+        f"{(r.history[-1][0] + 1) if r.history else 0} generation(s) (stopped: {r.stopped})",
         f"objective: {m} summed over {len(r.tuning.training)} training run(s): "
         + ", ".join(c.label for c in r.tuning.training),
         f"{'parameter':<22}{'start':>12}{'tuned':>12}   range",
