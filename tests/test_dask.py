@@ -152,7 +152,7 @@ def test_dask_processes_give_the_local_result(
 
 
 def test_a_killed_worker_changes_nothing(cluster: Cluster, tmp_path: Path) -> None:
-    budget = 60
+    budget = 120  # 20 generations: the kill lands while the search is running
     want = local(budget)
     folder = tmp_path / "state"
     proc = subprocess.Popen(
@@ -162,12 +162,14 @@ def test_a_killed_worker_changes_nothing(cluster: Cluster, tmp_path: Path) -> No
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 120
-        while not (folder / "history.csv").exists() and proc.poll() is None:
+        while not (folder / "state.json").exists() and proc.poll() is None:
             assert time.monotonic() < deadline, "no generation finished in time"
             time.sleep(0.02)
         victim = cluster.workers[0]
         victim.send_signal(signal.SIGKILL)
         victim.wait(timeout=20)
+        at_kill = json.loads((folder / "state.json").read_text())
+        assert not at_kill["finished"], "the search ended before the worker was killed"
         out, err = proc.communicate(timeout=180)
     finally:
         if proc.poll() is None:

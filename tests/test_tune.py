@@ -154,7 +154,8 @@ def _state_ready(folder: Path, generations: int) -> bool:
 def test_resume_after_ctrl_c_equals_an_uninterrupted_search(
     capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
-    args = [*POOR, "--tune", "K=0.001:0.2:log", "--budget", "40", "--popsize", "4",
+    # 30 generations: enough that the run is still going when the signal comes
+    args = [*POOR, "--tune", "K=0.001:0.2:log", "--budget", "120", "--popsize", "4",
             "--workers", "1"]  # fmt: skip
     whole = tune_json(capsys, *args)
     folder = tmp_path / "state"
@@ -169,12 +170,12 @@ def test_resume_after_ctrl_c_equals_an_uninterrupted_search(
     assert proc.returncode == 130, err.decode()
     assert b"continue with --resume" in err
     state = json.loads((folder / "state.json").read_text())
-    assert not state["finished"] and 0 < state["evaluations"] < 40
+    assert not state["finished"] and 0 < state["evaluations"] < 120
     resumed = tune_json(capsys, "--resume", str(folder), "--workers", "1")
     for key in ("best", "best_ISE", "default_ISE", "evaluations", "generations"):
         assert resumed[key] == whole[key]
     state = json.loads((folder / "state.json").read_text())
-    assert state["finished"] and state["evaluations"] == 40
+    assert state["finished"] and state["evaluations"] == 120
 
 
 def test_out_folder_rules(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
