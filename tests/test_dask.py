@@ -35,11 +35,12 @@ def tune(capsys: pytest.CaptureFixture[str], *argv: str) -> dict:
     return json.loads(out)
 
 
-def local(budget: int) -> dict:
+def local(budget: int, *extra: str) -> dict:
     """The result of the same search on this process alone."""
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        assert main(["tune", *ARGS, "--budget", str(budget), "--workers", "1", "--json"]) == 0
+        argv = ["tune", *ARGS, *extra, "--budget", str(budget), "--workers", "1", "--json"]
+        assert main(argv) == 0
     return json.loads(buf.getvalue())
 
 
@@ -152,12 +153,14 @@ def test_dask_processes_give_the_local_result(
 
 
 def test_a_killed_worker_changes_nothing(cluster: Cluster, tmp_path: Path) -> None:
-    budget = 120  # 20 generations: the kill lands while the search is running
-    want = local(budget)
+    # 20 generations of 6 s runs: the kill lands while the search is running (checked below)
+    budget = 120
+    longer = ("--T", "6")
+    want = local(budget, *longer)
     folder = tmp_path / "state"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "penps_sim", "tune", *ARGS, "--budget", str(budget), "--scheduler",
-         cluster.address, "--out", str(folder), "--json"],
+        [sys.executable, "-m", "penps_sim", "tune", *ARGS, *longer, "--budget", str(budget),
+         "--scheduler", cluster.address, "--out", str(folder), "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE,
     )  # fmt: skip
     try:

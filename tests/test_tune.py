@@ -154,8 +154,8 @@ def _state_ready(folder: Path, generations: int) -> bool:
 def test_resume_after_ctrl_c_equals_an_uninterrupted_search(
     capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
-    # 30 generations: enough that the run is still going when the signal comes
-    args = [*POOR, "--tune", "K=0.001:0.2:log", "--budget", "120", "--popsize", "4",
+    # 50 generations of 8 s runs: the search is still going when the signal comes
+    args = [*POOR, "--T", "8", "--tune", "K=0.001:0.2:log", "--budget", "200", "--popsize", "4",
             "--workers", "1"]  # fmt: skip
     whole = tune_json(capsys, *args)
     folder = tmp_path / "state"
@@ -163,19 +163,19 @@ def test_resume_after_ctrl_c_equals_an_uninterrupted_search(
     cmd = [sys.executable, "-m", "penps_sim", "tune", *args, "--out", str(folder), "--json"]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
-    while not _state_ready(folder, 2) and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
+    while not _state_ready(folder, 1) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err.decode()
     assert b"continue with --resume" in err
     state = json.loads((folder / "state.json").read_text())
-    assert not state["finished"] and 0 < state["evaluations"] < 120
+    assert not state["finished"] and 0 < state["evaluations"] < 200
     resumed = tune_json(capsys, "--resume", str(folder), "--workers", "1")
     for key in ("best", "best_ISE", "default_ISE", "evaluations", "generations"):
         assert resumed[key] == whole[key]
     state = json.loads((folder / "state.json").read_text())
-    assert state["finished"] and state["evaluations"] == 120
+    assert state["finished"] and state["evaluations"] == 200
 
 
 def test_out_folder_rules(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
