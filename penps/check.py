@@ -11,7 +11,7 @@ E0103     duplicate membrane name              E0104  cycle / second parent in t
 E0105     not exactly one top-level membrane
 E0201     production reads another membrane    E0202  target outside own/parent/children
 E0203     gate is not an enzyme of the membrane
-E0204     non-positive coefficient             E0205  coefficients sum to zero
+E0204     non-positive coefficient             E0205  coefficients sum to zero or overflow
 E0206     unknown function                     E0207  wrong number of arguments
 E0208     parameter used as target or gate     E0209  initial value reads a variable
 E0210     mode keyword on an enzymatic membrane  E0211  expression nested too deeply
@@ -438,16 +438,15 @@ class _Checker:
                     f"`{t.name}` is declared at {_at(sym.span)}; write `global` before the "
                     "program to lift this rule",
                 )
-        # one term with a zero coefficient is already an E0204; a cancelling sum is news
-        if len(prog.targets) > 1 and total == 0.0:
+        # one bad coefficient is already an E0204; a sum that cancels or overflows is news
+        if len(prog.targets) > 1 and (total == 0.0 or not math.isfinite(total)):
             first, last = prog.targets[0].span, prog.targets[-1].span
             span = Span(first.file, first.line, first.col, last.end_line, last.end_col)
-            self.err(
-                "E0205",
-                "the coefficients of the repartition sum to zero",
-                span,
-                "each target receives coefficient / sum of the production value",
-            )
+            what = "sum to zero" if total == 0.0 else "sum to more than the largest float"
+            note = "each target receives coefficient / sum of the production value"
+            if total != 0.0:
+                note += "; scale the coefficients down (only their ratios matter)"
+            self.err("E0205", f"the coefficients of the repartition {what}", span, note)
 
     def gate(self, prog: ast.Program, e: ast.Name, mname: str) -> None:
         sym = self.symbols.get(e.name)

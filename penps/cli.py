@@ -5,7 +5,7 @@
     penps compile FILE --emit c -o DIR [--force]         (DIR/NAME.h, NAME.c, NAME_main.c)
     penps run FILE --steps N [--engine auto|jit|array|interp] [-v] [--seed S]
               [--set NAME=VALUE ...] [--csv OUT [--force]] [--ieee]
-    penps bench FILE [--engine auto|jit|array] [--json]
+    penps bench FILE... [--engine auto|jit|array] [--json]
     penps bench-scale [--sizes N,N,...] [--json]   generated models of growing size
     penps graph FILE
     penps convert FILE [-o OUT] [--to penps|pep]
@@ -56,12 +56,16 @@ class _Fail(Exception):
     """A usage or file error: print one line, exit 2."""
 
 
+class _Interrupted(KeyboardInterrupt):
+    """Ctrl-C, with what it left undone (printed after ``interrupted``)."""
+
+
 # ---------------------------------------------------------------- helpers
 
 
 def _read(path: str) -> str:
     try:
-        with open(path, encoding="utf-8") as f:
+        with open(path, encoding="utf-8-sig") as f:  # -sig: a leading BOM is skipped
             return f.read()
     except UnicodeDecodeError:
         raise _Fail(f"{path}: not a UTF-8 text file") from None
@@ -80,36 +84,52 @@ def _load(path: str, fmt: str | None, params: dict[str, float] | None = None) ->
     return model
 
 
-def _write_out(out: str | None, text: str, force: bool) -> None:
+def _check_out(out: str | None, force: bool, option: str = "-o") -> None:
+    """Check an output path before any work (stdout, ``None`` or ``-``, needs none)."""
+    if out is None or out == "-":
+        return
+    from .outputs import check_output
+
+    check_output(out, force, option)
+
+
+def _write_out(out: str | None, text: str, force: bool, option: str = "-o") -> None:
     if out is None or out == "-":
         sys.stdout.write(text)
         return
-    _refuse_overwrite(out, force)
+    from .outputs import write_atomically
+
+    _check_out(out, force, option)
     try:
-        with open(out, "w", encoding="utf-8") as f:
-            f.write(text)
+        write_atomically(out, text)
     except OSError as e:
         raise _Fail(f"{out}: {e.strerror or e}") from None
-
-
-def _refuse_overwrite(out: str, force: bool) -> None:
-    """A user's existing regular file is only replaced with --force; devices and pipes
-    (``/dev/null``, ``/dev/stdout``, a FIFO) are written as asked."""
-    if os.path.isfile(out) and not force:
-        raise _Fail(f"{out}: exists; not overwriting it (use --force)")
 
 
 def _parse_sets(items: Sequence[str]) -> dict[str, float]:
     out: dict[str, float] = {}
     for item in items:
         name, sep, value = item.partition("=")
-        if not sep or not name.strip():
+        name = name.strip()
+        if not sep or not name:
             raise _Fail(f"--set {item!r}: expected NAME=VALUE")
+        if name in out:
+            raise _Fail(f"--set {name} given twice ({_fmt(out[name])} and {value.strip()})")
         try:
-            out[name.strip()] = float(value)
+            out[name] = float(value)
         except ValueError:
             raise _Fail(f"--set {item!r}: {value!r} is not a number") from None
     return out
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= v <= 2**64 - 1:
+        raise argparse.ArgumentTypeError(f"{text} is outside 0..2^64-1 (18446744073709551615)")
+    return v
 
 
 def _nonneg_int(text: str) -> int:
@@ -160,21 +180,81 @@ def _fmt(v: float) -> str:
     return f"{v:.10g}"
 
 
-def _table(names: Sequence[str], rows: Any, out: IO[str]) -> None:
-    cols = ["step", *names]
-    cells = [[str(k)] + [_fmt(v) for v in row] for k, row in enumerate(rows.tolist())]
-    widths = [
-        max(len(c), *(len(r[i]) for r in cells)) if cells else len(c) for i, c in enumerate(cols)
-    ]
-    out.write("  ".join(c.rjust(w) for c, w in zip(cols, widths, strict=True)) + "\n")
-    for r in cells:
-        out.write("  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) + "\n")
+#: Rows the table collects before printing, to choose its column widths from them.
+TABLE_BLOCK = 2048
 
 
-def _csv(names: Sequence[str], rows: Any, out: IO[str]) -> None:
-    out.write(",".join(["step", *names]) + "\n")
-    for k, row in enumerate(rows.tolist()):
-        out.write(",".join([str(k)] + [repr(v) for v in row]) + "\n")
+class TableTrace:
+    """The trace as an aligned table, streamed: the widths come from the first
+    :data:`TABLE_BLOCK` rows (all of them for a short run); a wider value later widens its
+    column from that row on."""
+
+    def __init__(self, names: Sequence[str], out: IO[str]):
+        self.cols = ["step", *names]
+        self.out = out
+        self.pending: list[list[str]] = []
+        self.widths: list[int] | None = None
+
+    def row(self, k: int, values: Sequence[float]) -> None:
+        cells = [str(k)] + [_fmt(v) for v in values]
+        if self.widths is None:
+            self.pending.append(cells)
+            if len(self.pending) >= TABLE_BLOCK:
+                self._flush_pending()
+            return
+        self._write(cells)
+
+    def _write(self, cells: list[str]) -> None:
+        assert self.widths is not None
+        for i, c in enumerate(cells):
+            if len(c) > self.widths[i]:
+                self.widths[i] = len(c)
+        self.out.write("  ".join(c.rjust(w) for c, w in zip(cells, self.widths, strict=True)))
+        self.out.write("\n")
+
+    def _flush_pending(self) -> None:
+        self.widths = [len(c) for c in self.cols]
+        for r in self.pending:
+            for i, c in enumerate(r):
+                self.widths[i] = max(self.widths[i], len(c))
+        self._write(self.cols)
+        for r in self.pending:
+            self._write(r)
+        self.pending = []
+
+    def close(self) -> None:
+        if self.widths is None:
+            self._flush_pending()
+
+
+class CsvTrace:
+    """The trace as CSV (exact values, ``repr``), streamed row by row."""
+
+    def __init__(self, names: Sequence[str], out: IO[str]):
+        self.out = out
+        out.write(",".join(["step", *names]) + "\n")
+
+    def row(self, k: int, values: Sequence[float]) -> None:
+        self.out.write(f"{k},{','.join(map(repr, values))}\n")
+
+    def close(self) -> None:
+        pass
+
+
+#: The engines count steps in 64 bits (``ibuf``), and ``step`` takes an int64.
+MAX_STEPS = 2**63 - 1
+
+
+def _min_csv_bytes(steps: int, n_slots: int) -> int:
+    """A lower bound on the size of a CSV trace of ``steps`` steps: every value takes at
+    least 3 characters (``0.0``) and a separator, every step number its digits."""
+    total = (steps + 1) * (4 * n_slots + 1)
+    digits, lo = 1, 0
+    while lo <= steps:
+        hi = min(steps, 10**digits - 1)
+        total += (hi - lo + 1) * digits
+        lo, digits = hi + 1, digits + 1
+    return total
 
 
 # ---------------------------------------------------------------- commands
@@ -205,15 +285,19 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_compile(args: argparse.Namespace) -> int:
+    if args.emit not in (None, "c"):  # --emit c checks its folder itself
+        _check_out(args.output, args.force)
+    elif args.emit is None and args.output is not None:
+        raise _Fail("-o/--output needs --emit (without it, compile only fills the jit cache)")
     model = _load(args.file, args.format)
     if args.emit is None:
         from . import codegen, jit
 
         t0 = time.perf_counter()
         text = codegen.generate(model.ir, ieee=args.ieee)
-        jit.load_module(text)
+        mod = jit.load_module(text)
         dt = time.perf_counter() - t0
-        print(f"compiled {model.ir.name} -> {jit.module_path(text)} ({dt:.2f} s)")
+        print(f"compiled {model.ir.name} -> {mod.__file__} ({dt:.2f} s)")  # where it was written
         return 0
     if args.emit == "c":
         from . import cbackend
@@ -248,34 +332,76 @@ def cmd_compile(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+def _check_steps(steps: int, n_slots: int, csv_path: str | None) -> None:
+    """Refuse a step count that cannot finish, saying why."""
+    if steps > MAX_STEPS:
+        raise _Fail(
+            f"--steps {steps}: more than the engines' 64-bit step counter holds "
+            f"(at most {MAX_STEPS})"
+        )
+    if csv_path in (None, "-") or not os.path.isdir(os.path.dirname(csv_path) or "."):
+        return
+    import shutil
+
+    from .outputs import human_bytes
+
+    need = _min_csv_bytes(steps, n_slots)
+    free = shutil.disk_usage(os.path.dirname(csv_path) or ".").free
+    if need > free:
+        raise _Fail(
+            f"--steps {steps}: the CSV trace needs at least {human_bytes(need)} and its folder "
+            f"has {human_bytes(free)} free"
+        )
+
+
+def stream_trace(system: Any, steps: int, writer: Any, progress: Any = None) -> Exception | None:
+    """Step ``system`` ``steps`` times, handing every state to ``writer``; memory stays
+    bounded. Returns the runtime error that stopped the run, if any."""
     from .interp import PenpsRuntimeError
 
-    if args.csv not in (None, "-"):
-        _refuse_overwrite(args.csv, args.force)  # before the run, not after it
-    model = _load(args.file, args.format, _parse_sets(args.set or []))
-    system = _compile(model, args.engine, args.verbose, seed=args.seed, ieee=args.ieee)
-    rows = [system.state.copy()]
-    failure: PenpsRuntimeError | None = None
+    writer.row(0, system.state.tolist())
     try:
-        for _ in range(args.steps):
+        for k in range(1, steps + 1):
             system.step(1)
-            rows.append(system.state.copy())
+            writer.row(k, system.state.tolist())
+            if progress is not None:
+                progress.update(k)
     except PenpsRuntimeError as e:
-        failure = e
-    import numpy as np
+        return e
+    finally:
+        if progress is not None:
+            progress.close()
+    return None
 
-    trace = np.array(rows)
-    if args.csv is None:
-        _table(system.names, trace, sys.stdout)
-    elif args.csv == "-":
-        _csv(system.names, trace, sys.stdout)
-    else:
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .outputs import atomic_file
+
+    _check_out(args.csv, args.force, "--csv")  # before the run, not after it
+    model = _load(args.file, args.format, _parse_sets(args.set or []))
+    _check_steps(args.steps, len(model.ir.slots), args.csv)
+    system = _compile(model, args.engine, args.verbose, seed=args.seed, ieee=args.ieee)
+    make = TableTrace if args.csv is None else CsvTrace
+    to_file = args.csv not in (None, "-")
+    from .progress import Progress, isatty
+
+    progress = None
+    if to_file or not isatty(sys.stdout):  # on a terminal the rows themselves show progress
+        progress = Progress(args.steps, "steps")
+    if to_file:
         try:
-            with open(args.csv, "w", encoding="utf-8") as f:
-                _csv(system.names, trace, f)
+            with atomic_file(args.csv) as f:
+                writer = make(system.names, f)
+                failure = stream_trace(system, args.steps, writer, progress)
+                writer.close()
+        except KeyboardInterrupt:
+            raise _Interrupted(f"{args.csv} not written") from None
         except OSError as e:
             raise _Fail(f"{args.csv}: {e.strerror or e}") from None
+    else:
+        writer = make(system.names, sys.stdout)
+        failure = stream_trace(system, args.steps, writer, progress)
+        writer.close()
     if failure is not None:
         print(str(failure), file=sys.stderr)
         return 1
@@ -292,13 +418,26 @@ def _compile(model: Any, engine: str, verbose: bool, quiet: bool = False, **opti
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    """Measure each file in turn; with several, ``--json`` prints a list and the text
+    reports are separated by a blank line. A file that cannot be measured stops the run."""
+    results = []
+    for i, path in enumerate(args.files):
+        if i and not args.json:
+            print()
+        results.append(_bench_one(path, args.format, args.engine, args.json))
+    if args.json:
+        print(json.dumps(results[0] if len(results) == 1 else results, indent=2))
+    return 0
+
+
+def _bench_one(path: str, fmt: str | None, engine: str, quiet: bool) -> dict[str, Any]:
     from .interp import PenpsRuntimeError
 
-    model = _load(args.file, args.format)
+    model = _load(path, fmt)
     n_progs = len(model.ir.programs)
     if not n_progs:
-        raise _Fail(f"{args.file}: the model has no programs, so there is no step to measure")
-    fast = _compile(model, args.engine, verbose=not args.json, quiet=args.json)
+        raise _Fail(f"{path}: the model has no programs, so there is no step to measure")
+    fast = _compile(model, engine, verbose=not quiet, quiet=quiet)
     name = fast.engine
     interp_sys = model.compile(engine="interp")
     # how long the model runs without a runtime error (values may grow without bound);
@@ -317,8 +456,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     interp_sys.reset()
     interp_ns = ns_per_step(interp_sys, slow_chunk, 0.5)
     fast_ns = ns_per_step(fast, min(clean, cap), 0.5)
-    result = {
-        "model": args.file,
+    result: dict[str, Any] = {
+        "model": path,
         "engine": name,
         "engine_reason": fast.engine_reason,
         "programs": n_progs,
@@ -332,11 +471,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         per_sample = _sample_cost(fast)
         if per_sample is not None:
             result[f"{name}_ns_per_sample"], result["steps_per_sample"] = per_sample
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
+    if not quiet:
         print(
-            f"model        {args.file} ({model.ir.name}, {len(model.ir.slots)} slots, "
+            f"model        {path} ({model.ir.name}, {len(model.ir.slots)} slots, "
             f"{len(model.ir.programs)} programs)"
         )
         print(f"interpreter  {interp_ns:12.1f} ns/step")
@@ -350,7 +487,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 f"sample       {result[f'{name}_ns_per_sample']:12.1f} ns/sample (from a jitted "
                 f"host loop, {result['steps_per_sample']:.2f} steps per sample)"
             )
-    return 0
+        sys.stdout.flush()
+    return result
 
 
 def cmd_bench_scale(args: argparse.Namespace) -> int:
@@ -411,6 +549,7 @@ def _sample_cost(system: Any, n: int = 20000) -> tuple[float, float] | None:
 
 
 def cmd_graph(args: argparse.Namespace) -> int:
+    _check_out(args.output, args.force)
     model = _load(args.file, args.format)
     try:
         from .graph import to_dot
@@ -424,6 +563,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
     from .pipeline import format_of
 
     kind = format_of(args.file, args.format)
+    _check_out(args.output, args.force)
     model = _load(args.file, kind)
     target = args.to or ("pep" if kind == "penps" else "penps")
     try:
@@ -456,8 +596,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--format", choices=FORMATS, help="input format (default: from extension)")
     c.set_defaults(handler=cmd_check)
 
-    c = file_command("compile", "emit the AST, IR, generated Python or C, or build the jit cache")
-    c.add_argument("--emit", choices=("ast", "ir", "python", "c"))
+    c = file_command(
+        "compile",
+        "with --emit, print (or write to -o OUT) the AST, the IR, the generated Python "
+        "module or the C back end's files; without it, compile the model with numba and fill "
+        "the jit cache ($PENPS_CACHE, default ~/.cache/penps), printing where the module was "
+        "written",
+    )
+    c.add_argument(
+        "--emit",
+        choices=("ast", "ir", "python", "c"),
+        help="what to emit (default: none, compile into the jit cache)",
+    )
     c.add_argument(
         "-o", "--output", metavar="OUT", help="write here instead of stdout (--emit c: a folder)"
     )
@@ -465,8 +615,13 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--ieee", action="store_true", help="compile for IEEE semantics")
     c.set_defaults(handler=cmd_compile)
 
-    c = file_command("run", "run N steps and print the trace")
-    c.add_argument("--steps", type=_nonneg_int, required=True, metavar="N")
+    c = file_command(
+        "run", "run N steps and print the trace (rows are streamed; memory does not grow with N)"
+    )
+    c.add_argument(
+        "--steps", type=_nonneg_int, required=True, metavar="N",
+        help=f"steps to run after the initial state (0..{MAX_STEPS})",
+    )  # fmt: skip
     c.add_argument(
         "--engine",
         choices=ENGINES,
@@ -477,21 +632,41 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument(
         "-v", "--verbose", action="store_true", help="say which engine runs and why (stderr)"
     )
-    c.add_argument("--seed", type=int, default=0, metavar="S")
-    c.add_argument("--set", action="append", metavar="NAME=VALUE", help="set a parameter")
-    c.add_argument("--csv", metavar="OUT", help="write the trace as CSV ('-' for stdout)")
+    c.add_argument(
+        "--seed", type=_seed, default=0, metavar="S",
+        help="seed of the random membranes' generator, 0..2^64-1 (default: 0)",
+    )  # fmt: skip
+    c.add_argument(
+        "--set", action="append", metavar="NAME=VALUE",
+        help="set a parameter (repeat for several; each name at most once)",
+    )  # fmt: skip
+    c.add_argument(
+        "--csv", metavar="OUT",
+        help="write the trace as CSV with exact values ('-' for stdout); a long run shows "
+        "progress on stderr",
+    )  # fmt: skip
     c.add_argument("--force", action="store_true", help="overwrite the CSV file if it exists")
-    c.add_argument("--ieee", action="store_true", help="let inf/nan propagate")
+    c.add_argument(
+        "--ieee", action="store_true", help="let inf/nan propagate instead of stopping the run"
+    )
     c.set_defaults(handler=cmd_run)
 
-    c = file_command("bench", "per-step cost of the interpreter and the fast engine")
+    c = sub.add_parser(
+        "bench",
+        help="per-step cost of the interpreter and the fast engine",
+        description="per-step cost of the interpreter and the fast engine, for each FILE in turn",
+    )
+    c.add_argument("files", metavar="FILE", nargs="+")
+    c.add_argument("--format", choices=FORMATS, help="input format (default: from extension)")
     c.add_argument(
         "--engine",
         choices=[e for e in ENGINES if e != "interp"],
         default="auto",
         help="the engine measured against the interpreter (default: auto's choice)",
     )
-    c.add_argument("--json", action="store_true")
+    c.add_argument(
+        "--json", action="store_true", help="print JSON (a list when several files are given)"
+    )
     c.set_defaults(handler=cmd_bench)
 
     c = sub.add_parser(
@@ -510,14 +685,17 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(handler=cmd_bench_scale)
 
     c = file_command("graph", "the membrane tree as Graphviz DOT")
-    c.add_argument("-o", "--output", metavar="OUT")
-    c.add_argument("--force", action="store_true")
+    c.add_argument("-o", "--output", metavar="OUT", help="write here instead of stdout")
+    c.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     c.set_defaults(handler=cmd_graph)
 
     c = file_command("convert", "convert between .penps and .pep")
-    c.add_argument("--to", choices=FORMATS)
-    c.add_argument("-o", "--output", metavar="OUT")
-    c.add_argument("--force", action="store_true")
+    c.add_argument(
+        "--to", choices=FORMATS,
+        help="the output language (default: the other one: .pep -> penps, .penps -> pep)",
+    )  # fmt: skip
+    c.add_argument("-o", "--output", metavar="OUT", help="write here instead of stdout")
+    c.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     c.set_defaults(handler=cmd_convert)
 
     for name, ep in plugins().items():
@@ -602,7 +780,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(str(e), file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
+        detail = f"; {e}" if isinstance(e, _Interrupted) and str(e) else ""
+        print(f"{PROG}: interrupted{detail}", file=sys.stderr)
         return 130
 
 

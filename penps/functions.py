@@ -164,11 +164,13 @@ def _max(*xs: float) -> float:
 
 
 def _floor(x: float) -> float:
-    return float(math.floor(x))
+    # math.floor gives an int, which has no -0: the result keeps the sign of x, as IEEE's
+    # floor does (floor(-0.0) = -0.0)
+    return math.copysign(float(math.floor(x)), x)
 
 
 def _ceil(x: float) -> float:
-    return float(math.ceil(x))
+    return math.copysign(float(math.ceil(x)), x)  # ceil(-0.5) = -0.0, as IEEE says
 
 
 _IN_UNIT = "not ({t} >= -1.0 and {t} <= 1.0)"

@@ -6,26 +6,45 @@ to ``$PENPS_CACHE`` (default ``~/.cache/penps``) under a hash of its text and of
 version that affects the binary (penps, numba, numpy, python); it is never rewritten
 while its content is right, so numba's ``cache=True`` finds its compiled code beside it
 (in ``__pycache__``) in the next process.
+
+numba's cache holds pickles, and loading a pickle runs code, so nothing is loaded from a
+folder another user could have written into: the cache folder is created with mode 0700
+and, before every load, it (and its ``__pycache__``) must be owned by this user and
+writable by nobody else. Otherwise, or if it cannot be written, a private folder of this
+user's in the system's temporary directory is used, and one line on stderr says so. A
+damaged cache entry (a truncated index or code file) is removed and rebuilt, with one
+line on stderr.
 """
 
 from __future__ import annotations
 
 import hashlib
 import importlib.util
+import logging
 import os
+import pickle
+import stat
 import sys
 import tempfile
 import threading
 import time
-import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
 
 from . import __version__
+from .outputs import write_atomically  # also used by the C back end
 
 MODULE_PREFIX = "penps_kernel_"
+
+#: Where the one-line cache notes go (shown on stderr unless the application configures
+#: logging itself).
+log = logging.getLogger("penps")
+
+
+class UnsafeCacheError(OSError):
+    """The cache folder could be written by another user; nothing is loaded from it."""
 
 
 def cache_dir() -> Path:
@@ -52,50 +71,73 @@ def cache_key(text: str) -> str:
 
 
 def module_path(text: str) -> Path:
-    """Where the module for this text lives in the cache."""
+    """Where the module for this text lives in the (preferred) cache folder."""
     return cache_dir() / f"{MODULE_PREFIX}{cache_key(text)}.py"
 
 
-def write_atomically(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path``, then rename it into place."""
-    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+def _uid() -> int | None:
+    return os.getuid() if hasattr(os, "getuid") else None
+
+
+def check_private(folder: Path) -> None:
+    """Raise :class:`UnsafeCacheError` unless ``folder`` is a directory owned by this user
+    that no other user can write."""
+    st = os.stat(folder)
+    if not stat.S_ISDIR(st.st_mode):
+        raise UnsafeCacheError(f"{folder} is not a folder")
+    uid = _uid()
+    if uid is not None and st.st_uid != uid:
+        raise UnsafeCacheError(f"{folder} is owned by another user (uid {st.st_uid})")
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise UnsafeCacheError(
+            f"{folder} is writable by other users (mode {stat.S_IMODE(st.st_mode):04o})"
+        )
+
+
+def _prepare(folder: Path) -> Path:
+    """Create ``folder`` (mode 0700) if needed and check it and its ``__pycache__``."""
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    check_private(folder)
+    pycache = folder / "__pycache__"
+    if os.path.lexists(pycache):
+        check_private(pycache)
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PermissionError(13, "Permission denied", str(folder))
+    return folder
 
 
 def _fallback_dir() -> Path:
-    uid = os.getuid() if hasattr(os, "getuid") else 0
-    return Path(tempfile.gettempdir()) / f"penps-cache-{uid}"
+    """This user's cache folder in the system's temporary directory."""
+    uid = _uid()
+    return Path(tempfile.gettempdir()) / f"penps-cache-{uid if uid is not None else 'user'}"
+
+
+_chosen: dict[Path, Path] = {}  # preferred folder -> the folder in use (one note per process)
+
+
+def _folder() -> Path:
+    """The cache folder to use now: the configured one, or a private fallback (said once)."""
+    wanted = cache_dir()
+    known = _chosen.get(wanted)
+    if known is not None:
+        return known
+    try:
+        use = _prepare(wanted)
+    except OSError as e:
+        reason = str(e) if isinstance(e, UnsafeCacheError) else (e.strerror or str(e))
+        try:
+            use = _prepare(_fallback_dir())
+        except OSError:  # the shared name is taken by someone else: a fresh private one
+            use = Path(tempfile.mkdtemp(prefix="penps-cache-"))
+        log.warning("penps: cannot use the cache folder %s (%s); using %s", wanted, reason, use)
+    _chosen[wanted] = use
+    return use
 
 
 def write_module(text: str) -> Path:
-    """Make sure the cache holds this module's text; return its path.
-
-    If the cache folder cannot be written (a read-only home, say), a folder in the
-    system's temporary directory is used instead, with a warning.
-    """
-    path = module_path(text)
-    try:
-        return _ensure(path, text)
-    except OSError as e:
-        fallback = _fallback_dir() / path.name
-        warnings.warn(
-            f"penps: cannot write the cache {path.parent} ({e.strerror or e}); "
-            f"using {fallback.parent}",
-            RuntimeWarning,
-            stacklevel=2,
-        )
-        return _ensure(fallback, text)
-
-
-def _ensure(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Make sure the cache holds this module's text; return its path (in the configured
+    cache folder, or in the fallback one if that cannot be used)."""
+    path = _folder() / module_path(text).name
     try:
         current = path.read_text(encoding="utf-8")
     except (FileNotFoundError, UnicodeDecodeError):
@@ -105,13 +147,16 @@ def _ensure(path: Path, text: str) -> Path:
     return path
 
 
-def load_module(text: str) -> ModuleType:
-    """Import the generated module for ``text`` (compiling it, or loading numba's cache)."""
-    path = write_module(text)
-    name = path.stem
-    mod = sys.modules.get(name)
-    if mod is not None:
-        return mod
+def _cache_entries(path: Path) -> list[Path]:
+    """numba's index and code files (and any bytecode) for the module at ``path``."""
+    pycache = path.parent / "__pycache__"
+    try:
+        return [p for p in pycache.iterdir() if p.name.startswith(path.stem + ".")]
+    except OSError:
+        return []
+
+
+def _import(name: str, path: Path) -> ModuleType:
     spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:  # pragma: no cover - only for a broken path
         raise ImportError(f"cannot import generated module {path}")
@@ -210,3 +255,94 @@ def compile_progress(
         timer.cancel()
         if shown.is_set():
             print(f"compiled {what} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+
+
+#: What unpickling a truncated or garbled file raises.
+_DAMAGE = (
+    pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError,
+    KeyError, ImportError,
+)  # fmt: skip
+_told: list[str] = []  # the first damaged file reported (one line per process)
+_guarded = False
+
+
+def _damaged(path: str, exc: BaseException) -> None:
+    """Remove an unreadable cache file; say so once (the first one) per process."""
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+    if not _told:
+        _told.append(path)
+        why = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        log.warning(
+            "penps: the compiled-code cache in %s was damaged (%s: %s); rebuilding the "
+            "damaged entries", os.path.dirname(path), os.path.basename(path), why,
+        )  # fmt: skip
+
+
+def guard_numba_cache() -> None:
+    """Make numba treat a cache file it cannot unpickle as a miss (removed, recompiled,
+    reported once, in one line) instead of failing every later run. Idempotent; does nothing if
+    this numba's cache reader is not the one it knows."""
+    global _guarded
+    if _guarded:
+        return
+    _guarded = True
+    try:
+        from numba.core.caching import IndexDataCacheFile
+    except ImportError:  # pragma: no cover - another numba layout
+        return
+    load_index = getattr(IndexDataCacheFile, "_load_index", None)
+    load_data = getattr(IndexDataCacheFile, "_load_data", None)
+    if load_index is None or load_data is None:  # pragma: no cover
+        return
+
+    def _load_index(self: object) -> object:
+        try:
+            return load_index(self)
+        except _DAMAGE as e:
+            _damaged(self._index_path, e)  # type: ignore[attr-defined]
+            return {}  # no entries: compile, then save a fresh index
+
+    def _load_data(self: object, name: str) -> object:
+        try:
+            return load_data(self, name)
+        except _DAMAGE as e:
+            _damaged(self._data_path(name), e)  # type: ignore[attr-defined]
+            raise OSError(f"damaged cache file {name}") from e  # numba: a miss
+
+    IndexDataCacheFile._load_index = _load_index  # type: ignore[method-assign]
+    IndexDataCacheFile._load_data = _load_data  # type: ignore[method-assign]
+
+
+def load_module(text: str) -> ModuleType:
+    """Import the generated module for ``text`` (compiling it, or loading numba's cache).
+
+    If loading fails while numba's cache holds entries for the module (a truncated or
+    otherwise damaged file), the entries are removed, the module compiled afresh, and
+    one line says so; an error that the fresh compile repeats is raised as it is.
+    """
+    path = write_module(text)
+    name = path.stem
+    mod = sys.modules.get(name)
+    if mod is not None:
+        return mod
+    guard_numba_cache()
+    check_private(path.parent)  # again, right before numba unpickles from it
+    try:
+        return _import(name, path)
+    except CompileFailed:
+        raise
+    except Exception as e:
+        damaged = _cache_entries(path)
+        if not damaged:
+            raise
+        for p in damaged:
+            p.unlink(missing_ok=True)
+        mod = _import(name, path)
+        why = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+        log.warning(
+            "penps: the compiled-code cache of %s was damaged (%s); rebuilding it", path.name, why
+        )
+        return mod

@@ -22,6 +22,7 @@ as an error (codes E04xx below, and the native codes where the fault is the same
 from __future__ import annotations
 
 import difflib
+import math
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -1013,6 +1014,14 @@ class _Builder:
                 self.tspan(dist),
                 "each target gets c/(sum of c) of the production; give at least one "
                 "coefficient a positive value",
+            )
+        elif targets and not math.isfinite(total):
+            self.err(
+                E_ZERO_SUM,
+                "the coefficients of this repartition add up to more than the largest float",
+                self.tspan(dist),
+                "each target gets c/(sum of c) of the production; scale the coefficients "
+                "down (only their ratios matter)",
             )
         # PeP accepts a 0 coefficient next to positive ones; its share is 0, so the term
         # is left out (the native language asks for positive coefficients)

@@ -45,8 +45,15 @@ def format_of(path: str | os.PathLike[str], format: str | None = None) -> str:
     )
 
 
+def strip_bom(text: str) -> str:
+    """``text`` without a leading byte-order mark (columns then count as an editor shows)."""
+    return text[1:] if text.startswith("\ufeff") else text
+
+
 def parse(text: str, filename: str, format: str = "penps") -> ast.System:
-    """Parse source text of the given format to an AST (raises CompileError)."""
+    """Parse source text of the given format to an AST (raises CompileError). A leading
+    UTF-8 byte-order mark (U+FEFF, which some editors write) is skipped."""
+    text = strip_bom(text)
     if format == "pep":
         from . import pep
 
@@ -140,6 +147,7 @@ def load_text(
     """Parse, check and lower source text; raises CompileError with every error found."""
     from .lower import lower
 
+    text = strip_bom(text)
     with _no_cycle_collection():
         system, diags = diagnose(text, filename, format)
         errors = [d for d in diags if d.is_error]
@@ -156,6 +164,6 @@ def load(
 ) -> Model:
     """Load a model file (.penps or .pep, or ``format``); OSError if it cannot be read."""
     fmt = format_of(path, format)
-    with open(path, encoding="utf-8") as f:
+    with open(path, encoding="utf-8-sig") as f:  # -sig: a leading BOM is skipped
         text = f.read()
     return load_text(text, os.fspath(path), params, fmt)

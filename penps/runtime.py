@@ -94,6 +94,14 @@ def choose_engine(system: ir.IRSystem, engine: str = "auto") -> tuple[str, str]:
     return "array", f"auto: {what} > {AUTO_JIT_MAX_PROGRAMS}, no per-model compile"
 
 
+def _checked_seed(seed: int) -> int:
+    """A seed of the 64-bit generator: an integer in 0..2^64-1 (never wrapped silently)."""
+    value = int(seed)
+    if value != seed or not 0 <= value <= MASK64:
+        raise ValueError(f"seed {seed!r} is not an integer in 0..2^64-1")
+    return value
+
+
 class Params:
     """The parameters of a system by name; setting one takes effect at once (no recompile).
 
@@ -200,7 +208,7 @@ class System:
             self._step = self._interp.step
             self._sample = self._interp.sample
             self._init = self._interp.init
-        self._seed = int(seed)
+        self._seed = _checked_seed(seed)
         self.reset()
 
     # ------------------------------------------------------------ layout and views
@@ -291,7 +299,7 @@ class System:
 
     @seed.setter
     def seed(self, value: int) -> None:
-        self._seed = int(value)
+        self._seed = _checked_seed(value)
         self.ibuf[IB_RNG] = np.uint64(self._seed & MASK64)
 
     @property
@@ -318,7 +326,7 @@ class System:
     def reset(self, seed: int | None = None) -> None:
         """Initial values from the parameters, counters cleared, the RNG seeded."""
         if seed is not None:
-            self._seed = int(seed)
+            self._seed = _checked_seed(seed)
         self._compute_initial_values()
         self.state[:] = self.initial
         self.workspace[:] = 0.0

@@ -71,16 +71,9 @@ def interp_run(
 ) -> tuple[str, PenpsRuntimeError | None]:
     """What ``penps run --steps STEPS --seed SEED --csv - --engine interp`` prints."""
     s = System(irs, "interp", seed=seed, ieee=ieee)
-    rows = [s.state.copy()]
-    failure = None
-    try:
-        for _ in range(steps):
-            s.step(1)
-            rows.append(s.state.copy())
-    except PenpsRuntimeError as e:
-        failure = e
     out = io.StringIO()
-    cli._csv(s.names, np.array(rows), out)
+    failure = cli.stream_trace(s, steps, cli.CsvTrace(s.names, out))
+    assert failure is None or isinstance(failure, PenpsRuntimeError)
     return out.getvalue(), failure
 
 
@@ -113,7 +106,7 @@ def assert_same_trace(irs: ir.IRSystem, exe: Path, steps: int, seed: int, ieee: 
 @pytest.mark.parametrize("path", MODEL_FILES, ids=[os.path.relpath(p, ROOT) for p in MODEL_FILES])
 def test_shipped_models_c_equals_penps_run(path: str, tmp_path: Path, capsys) -> None:
     exe = build(penps.load(path).ir, tmp_path, warn=True)
-    for seed in (0, 7, -5):
+    for seed in (0, 7, 2**64 - 5):  # penps run refuses seeds outside 0..2^64-1
         code, out, err = run_c(exe, 120, seed)
         argv = ["run", path, "--steps", "120", "--seed", str(seed), "--csv", "-"]
         want = cli.main([*argv, "--engine", "interp"])
@@ -194,7 +187,7 @@ def test_initial_value_fault_is_reported(tmp_path: Path) -> None:
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
-@given(model=models(), seed=st.integers(-(2**63), 2**64 - 1))
+@given(model=models(), seed=st.integers(0, 2**64 - 1))
 def test_generated_models_c_equals_interp(
     model: ast.System, seed: int, ieee: bool, tmp_path_factory: pytest.TempPathFactory
 ) -> None:

@@ -329,3 +329,104 @@ def test_generated_module_runs_without_numba_jit(tmp_path) -> None:
     assert out.returncode == 0, out.stderr
     assert abs(float(out.stdout) - 178 / 9) < 1e-12
     assert "Warning" not in out.stderr
+
+
+# the C back end's and the C language's reserved words (C11 and C23, and the names a C
+# translation unit commonly declares); a penps name must never clash with them either
+C_WORDS = (
+    "auto break case char const continue default do double else enum extern float for goto "
+    "if inline int long register restrict return short signed sizeof static struct switch "
+    "typedef union unsigned void volatile while _Alignas _Alignof _Atomic _Bool _Complex "
+    "_Generic _Imaginary _Noreturn _Static_assert _Thread_local alignas alignof bool "
+    "constexpr false nullptr static_assert thread_local true typeof typeof_unqual "
+    "main size_t uint64_t int64_t NAN INFINITY isfinite fabs floor ceil pow sqrt exp log "
+    "memcpy errno stdin stdout NULL"
+).split()
+
+
+def _generated_identifiers() -> list[str]:
+    """Every identifier the code generator writes, for the shipped example models."""
+    from penps.pipeline import load
+
+    found: set[str] = set()
+    examples = os.path.join(os.path.dirname(GOLDEN), "..", "models", "examples")
+    for name in sorted(os.listdir(examples)):
+        if name.endswith(".penps"):
+            for ieee in (False, True):
+                text = generate(load(os.path.join(examples, name)).ir, ieee=ieee)
+                for t in tokenize.generate_tokens(io.StringIO(text).readline):
+                    if t.type == tokenize.NAME and t.string.isascii():
+                        found.add(t.string)
+    return sorted(found)
+
+
+def colliding_model() -> tuple[str, list[str]]:
+    """A penps model whose every name (system, membranes, parameters, variables, enzymes,
+    host names) is an identifier of the generated module or a C keyword."""
+    from penps.functions import FUNCTIONS
+    from penps.syntax import KEYWORDS
+
+    names = sorted(
+        {n for n in _generated_identifiers() + C_WORDS if n not in KEYWORDS | set(FUNCTIONS)}
+    )
+    params, enzymes, rest = names[:6], names[6:10], names[10:-4]
+    lines = [f"system {names[-1]} {{", f"    param {', '.join(f'{p} = 0.5' for p in params)};"]
+    lines.append(f"    membrane {names[-2]} {{")
+    lines.append(f"        var {', '.join(f'{v} = {i % 7 + 1}' for i, v in enumerate(rest))};")
+    lines.append(f"        enzyme {', '.join(f'{e} = 3' for e in enzymes)};")
+    for g in range(0, len(rest), 8):
+        group = rest[g : g + 8]
+        gate = f" [{enzymes[g // 8 % len(enzymes)]} ->] " if g % 16 else " -> "
+        prod = " + ".join(group) + f" * {params[g // 8 % len(params)]}"
+        lines.append(f"        {prod}{gate}{' + '.join(f'1|{v}' for v in group)};")
+    lines.append(f"        {enzymes[0]} + 1 -> 1|{enzymes[0]};")
+    inner, x = names[-3], names[-4]
+    lines.append(f"        membrane {inner} random {{ var {x} = 1; {x} -> 1|{rest[2]}; }}")
+    lines.append("    }")
+    lines.append(
+        f"    host {{ input {rest[0]}; output {rest[1]}; run until {enzymes[0]} < 1 max 3; }}"
+    )
+    lines.append("}")
+    return "\n".join(lines) + "\n", names
+
+
+def test_names_colliding_with_generated_identifiers_and_c_keywords() -> None:
+    from penps.pipeline import load_text
+
+    text, names = colliding_model()
+    must = "buf ibuf step sample init np math numba s0 f0 _ld _sel X_a WORK int return main NAN"
+    assert set(must.split()) <= set(names)
+    model = load_text(text, "collide.penps")
+    assert not [d for d in model.warnings if d.is_error]
+    assert len(model.ir.slots) > 100
+    code = generate(model.ir)
+    assert_no_model_name_in_code(code, set(names))
+    slots, params = constant_names(model.ir)
+    assert len(set(slots + params)) == len(slots) + len(params)
+    jit = model.compile(engine="jit")
+    ref = model.compile(engine="interp")
+    np.testing.assert_array_equal(jit.run(4), ref.run(4))
+    jit.reset()
+    ref.reset()
+    for k in range(3):
+        np.testing.assert_array_equal(jit.sample([float(k)]), ref.sample([float(k)]))
+        np.testing.assert_array_equal(jit.state, ref.state)
+
+
+def assert_no_model_name_in_code(text: str, names: set[str]) -> None:
+    """Every identifier of ``text`` is fixed text or a prefixed model name (a model name
+    appears bare only where it is also one of those), and no module-level name is bound
+    twice (two model names never share a constant)."""
+    tree = pyast.parse(text)
+    for node in pyast.walk(tree):
+        if isinstance(node, pyast.Name):
+            assert node.id in ALLOWED_GLOBALS or ALLOWED_PATTERN.fullmatch(node.id), node.id
+    bound = [
+        t.id
+        for node in tree.body
+        if isinstance(node, pyast.Assign)
+        for t in node.targets
+        if isinstance(t, pyast.Name)
+    ]
+    assert len(bound) == len(set(bound))
+    assert {f"X_{n}" for n in names} & set(bound)  # the model's names are there, prefixed

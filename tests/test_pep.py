@@ -504,3 +504,16 @@ def test_what_pep_misreads_or_penps_does_not_read_is_a_syntax_error(
     d = info.value.diagnostics[0]
     assert (d.code, d.span.line, d.span.col) == ("E0001", 1, where)
     assert d.message.startswith(says)
+
+
+def test_coefficients_whose_sum_overflows_are_an_error() -> None:
+    big = "9" * 308
+    text = f"""ps = {{
+        H = {{m1}};
+        structure = [m1 ]m1;
+        m1 = {{ var = {{x, y}}; pr = {{x -> {big}|x + {big}|y}}; var0 = (1, 2); }};
+    }}"""
+    with pytest.raises(CompileError) as info:
+        pep.parse(text, "big.pep")
+    (d,) = info.value.diagnostics
+    assert d.code == "E0205" and "more than the largest float" in d.message
