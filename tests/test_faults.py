@@ -345,3 +345,30 @@ def test_language_docs_list_every_diagnostic_code() -> None:
     for lo, hi in re.findall(r"^\| ([EW]0\d{3})-[EW](0\d{3}) \|", docs, re.M):
         listed |= {f"{lo[0]}{n:04d}" for n in range(int(lo[1:]), int(hi) + 1)}
     assert sorted(used - listed) == []
+
+
+# ------------------------------------------------------------------ signed zeros
+
+SIGNED_ZERO = """
+system Z {
+    membrane m parallel {
+        var a = -0.5, z = -0.0, y = -0.0, r = 0, f = 0, c = 0;
+        atan2(ceil(a), -1) -> 1|r;
+        atan2(floor(z), -1) -> 1|f;
+        atan2(ceil(y), -1) -> 1|c;
+    }
+}
+"""
+
+
+@pytest.mark.parametrize("engine", ["interp", "jit"])
+def test_floor_and_ceil_keep_the_sign_of_zero_through_atan2(engine: str) -> None:
+    import math
+
+    from penps.pipeline import load_text
+
+    s = load_text(SIGNED_ZERO, "<zero>").compile(engine=engine)
+    s.step(1)
+    # ceil(-0.5), floor(-0.0) and ceil(-0.0) are -0.0, so atan2(-0.0, -1) is -pi (IEEE, C)
+    assert s.values() == {"a": 0.0, "z": 0.0, "y": 0.0, "r": -math.pi, "f": -math.pi,
+                          "c": -math.pi}  # fmt: skip
