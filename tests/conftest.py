@@ -1,8 +1,14 @@
-"""Shared pytest configuration: the ``--update-golden`` switch for golden-file tests."""
+"""Shared pytest configuration: the ``--update-golden`` switch for golden-file tests, and
+the run's seed for generated models in the report header."""
 
 from __future__ import annotations
 
 import pytest
+from runseed import reproduce_line
+
+
+def pytest_report_header(config: pytest.Config) -> str:
+    return reproduce_line()
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

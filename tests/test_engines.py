@@ -1,28 +1,37 @@
 """The compiled engines (jit, and array for the shipped models) against the interpreter.
 
-Traces must be bitwise identical: the generated code performs the same floating-point
-operations in the same order as the interpreter and calls the same C library functions.
-Runtime errors must happen at the same step, in the same program, with the same kind.
+Traces must be bitwise identical, signed zeros included: the generated code performs the
+same floating-point operations in the same order as the interpreter and calls the same C
+library functions. Runtime errors must happen at the same step, in the same program, with
+the same kind.
 
-Each distinct model costs a numba compile (~1 s), so the hypothesis test draws few model
-STRUCTURES (derandomized, so a warm cache makes reruns fast) and many initial states each.
+Each distinct model costs a numba compile (~0.5 s), so the property tests draw 40 model
+STRUCTURES per mode and many start states each (IEEE corners among them). The structures
+come from this run's seed (``runseed``, printed in pytest's header and in every failure),
+so each run explores new models and ``PENPS_TEST_SEED`` replays a failing one.
 """
 
 from __future__ import annotations
 
 import glob
+import math
 import os
 
 import numpy as np
 import pytest
 from astbuild import enz, membrane, prog, sp, system, var
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, given, note, settings
+from hypothesis import seed as seeded
 from hypothesis import strategies as st
+from runseed import RUN_SEED, reproduce_line
 
 from penps import ast
+from penps.functions import FUNCTIONS
 from penps.interp import PenpsRuntimeError
 from penps.lower import lower
+from penps.printer import to_penps
 from penps.runtime import System
+from penps.syntax import parse
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MODEL_FILES = sorted(
@@ -42,13 +51,26 @@ def _outcome(s: System, n: int) -> tuple[np.ndarray, tuple[object, ...] | None]:
     return np.array(rows), None
 
 
+def assert_bitwise(a: np.ndarray, b: np.ndarray, what: str = "values") -> None:
+    """Equal bit for bit (so -0.0 differs from 0.0); any nan matches any nan."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    assert a.shape == b.shape, (what, a.shape, b.shape)
+    nan = np.isnan(a)
+    same = (a.view(np.uint64) == b.view(np.uint64)) | (nan & np.isnan(b))
+    if not same.all():
+        where = [tuple(int(i) for i in ix) for ix in np.argwhere(~same)[:5]]
+        pairs = ", ".join(f"{ix}: {a[ix]!r} vs {b[ix]!r}" for ix in where)
+        raise AssertionError(f"{what} differ (jit vs interp) at {pairs}")
+
+
 def assert_same_run(jit: System, ref: System, n: int) -> None:
     a, ea = _outcome(jit, n)
     b, eb = _outcome(ref, n)
-    np.testing.assert_array_equal(a, b)  # bitwise (nan == nan here)
+    assert_bitwise(a, b, "traces")
     assert ea == eb
     assert (jit.ibuf[:5] == ref.ibuf[:5]).all()
-    np.testing.assert_array_equal(jit.workspace, ref.workspace)
+    assert_bitwise(jit.workspace, ref.workspace, "workspaces")
 
 
 # ---------------------------------------------------------------- shipped models
@@ -92,19 +114,21 @@ def test_pavel_buiu_engines_bitwise_long_run() -> None:
 
 # ---------------------------------------------------------------- generated models
 
+# Every function of the language except floor and ceil, which stay out of the generated
+# expressions while the interpreter rounds -0.0 to +0.0 there (the strict xfail cases of
+# test_floor_and_ceil_keep_the_sign_of_zero say when that is mended; add them back then).
 FUNCS1 = [
     "sin",
     "cos",
     "tan",
     "atan",
     "tanh",
+    "cosh",
     "exp",
     "log",
     "sqrt",
     "abs",
     "sgn",
-    "floor",
-    "ceil",
     "asin",
     "acos",
     "log10",
@@ -112,17 +136,49 @@ FUNCS1 = [
     "cot",
     "acot",
     "sind",
+    "cosd",
+    "tand",
+    "cotd",
     "asind",
+    "acosd",
+    "atand",
+    "acotd",
     "sinh",
 ]
 FUNCS2 = ["min", "max", "atan2", "atan2d"]
 OPS = ["+", "-", "*", "/", "^", "<", "<=", ">", ">=", "==", "!="]
 
+# IEEE corners: signed zeros, infinities, nan, the smallest subnormal and normal, the
+# largest finite value, and values at the functions' domain edges.
+TINY = 5e-324
+MIN_NORMAL = 2.2250738585072014e-308
+HUGE = 1.7976931348623157e308
+CORNERS = [
+    0.0,
+    -0.0,
+    math.inf,
+    -math.inf,
+    math.nan,
+    TINY,
+    -TINY,
+    MIN_NORMAL,
+    -MIN_NORMAL,
+    HUGE,
+    -HUGE,
+    1.0,
+    -1.0,
+    0.5,
+    -0.5,
+    710.0,
+    180.0,
+]
+CONSTANTS = [0.0, -0.0, 0.5, 1.0, 2.0, 3.0, -1.5, 1e-3, 1e308, TINY, 180.0]
+
 
 def expressions(names: list[str]) -> st.SearchStrategy[ast.Expr]:
     leaf = st.one_of(
         st.sampled_from(names).map(lambda n: ast.Name(sp(), n)),
-        st.sampled_from([0.0, 0.5, 1.0, 2.0, 3.0, -1.5, 1e-3]).map(lambda v: ast.Num(sp(), v)),
+        st.sampled_from(CONSTANTS).map(lambda v: ast.Num(sp(), v)),
     )
 
     def extend(inner: st.SearchStrategy[ast.Expr]) -> st.SearchStrategy[ast.Expr]:
@@ -135,20 +191,23 @@ def expressions(names: list[str]) -> st.SearchStrategy[ast.Expr]:
             st.tuples(st.sampled_from(FUNCS2), inner, inner).map(
                 lambda t: ast.Call(sp(), t[0], (t[1], t[2]))
             ),
+            st.tuples(st.sampled_from(["min", "max"]), inner, inner, inner).map(
+                lambda t: ast.Call(sp(), t[0], t[1:])
+            ),
         )
 
     return st.recursive(leaf, extend, max_leaves=6)
 
 
-@st.composite
-def models(draw: st.DrawFn) -> ast.System:
+def _skin(draw: st.DrawFn, prefix: str) -> ast.Membrane:
+    """A random membrane tree: a skin and up to two children, every name led by ``prefix``."""
     n_mem = draw(st.integers(1, 3))
     specs = []
     for m in range(n_mem):
         n_var = draw(st.integers(1, 3))
         n_enz = draw(st.integers(0, 2))
-        vars_ = [f"v{m}_{i}" for i in range(n_var)]
-        enzs = [f"e{m}_{i}" for i in range(n_enz)]
+        vars_ = [f"{prefix}v{m}_{i}" for i in range(n_var)]
+        enzs = [f"{prefix}e{m}_{i}" for i in range(n_enz)]
         specs.append((vars_, enzs))
     mems: list[ast.Membrane] = []
     # the skin is membrane 0; the others are its children
@@ -170,41 +229,72 @@ def models(draw: st.DrawFn) -> ast.System:
             progs.append(prog(production, targets, gate))
         mode = ast.AUTO if enzs else draw(st.sampled_from([ast.RANDOM, ast.PARALLEL]))
         decls = [var(v, 1.0) for v in vars_] + [enz(e, 1.0) for e in enzs]
-        mems.append(membrane(f"m{m}", decls, progs, mode=mode))
-    skin = ast.Membrane(
-        mems[0].name,
-        sp(),
-        sp(),
-        mems[0].mode,
-        sp(),
-        mems[0].decls,
-        mems[0].programs,
-        tuple(mems[1:]),
+        mems.append(membrane(f"{prefix}m{m}", decls, progs, mode=mode))
+    return membrane(
+        mems[0].name, list(mems[0].decls), list(mems[0].programs), mems[1:], mems[0].mode
     )
-    return system(skin)
+
+
+@st.composite
+def models(draw: st.DrawFn) -> ast.System:
+    return system(_skin(draw, ""))
+
+
+# Most of a numba compile is a fixed cost per module (~0.7 s of ~1 s here), so the property
+# tests compile BATCH generated models at a time: each model's membrane tree, its names
+# prefixed, hangs as a child of an empty skin. Nothing crosses between the trees (a program
+# reaches only its own membrane, parent and children), so each keeps its own meaning; they
+# share the random generator and, in checked mode, the first fault stops the whole step.
+BATCH = 5
+
+
+@st.composite
+def batches(draw: st.DrawFn) -> ast.System:
+    trees = [_skin(draw, f"b{i}_") for i in range(BATCH)]
+    return system(membrane("root", [], [], trees))
+
+
+def start_states(rng: np.random.Generator, n: int, trial: int) -> np.ndarray:
+    """Varied start states: three scales, rounded values (zeros and integers reach the
+    domain edges), and IEEE corners."""
+    kind = trial % 5
+    if kind == 4:
+        return rng.choice(np.array(CORNERS), size=n)
+    start = rng.normal(scale=[1.0, 10.0, 0.1, 1.0][kind], size=n)
+    if kind == 3:
+        start = np.round(start)  # -0.0 among them, where a negative value rounds to zero
+    return start
+
+
+def _note_model(model: ast.System, trial_seed: int) -> None:
+    note(reproduce_line())
+    note(f"start states from numpy seed {trial_seed}")
+    note("the model:\n" + to_penps(model))
+
+
+PROPERTY = settings(
+    max_examples=40 // BATCH,  # 40 generated models
+    deadline=None,
+    database=None,  # the run's seed alone decides the models, so a failure can be replayed
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 
 
 @pytest.mark.parametrize("ieee", [False, True], ids=["checked", "ieee"])
-@settings(
-    max_examples=4,
-    derandomize=True,
-    deadline=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-)
-@given(model=models(), seed=st.integers(0, 2**32))
-def test_generated_models_jit_equals_interp(model: ast.System, seed: int, ieee: bool) -> None:
+@seeded(RUN_SEED)
+@PROPERTY
+@given(model=batches(), trial_seed=st.integers(0, 2**32))
+def test_generated_models_jit_equals_interp(model: ast.System, trial_seed: int, ieee: bool) -> None:
+    _note_model(model, trial_seed)
     irs = lower(model, "", "<test>")
-    jit = System(irs, "jit", seed=seed, ieee=ieee)
-    ref = System(irs, "interp", seed=seed, ieee=ieee)
-    rng = np.random.default_rng(seed)
-    for trial in range(12):
+    jit = System(irs, "jit", seed=trial_seed, ieee=ieee)
+    ref = System(irs, "interp", seed=trial_seed, ieee=ieee)
+    rng = np.random.default_rng(trial_seed)
+    for trial in range(10):
         jit.reset()
         ref.reset()
         # vary the start state rather than the structure (one compile per structure)
-        scale = [1.0, 10.0, 0.1][trial % 3]
-        start = rng.normal(scale=scale, size=jit.n_slots)
-        if trial % 4 == 3:
-            start = np.round(start)  # zeros and integers reach the domain edges
+        start = start_states(rng, jit.n_slots, trial)
         jit.state[:] = start
         ref.state[:] = start
         assert_same_run(jit, ref, 8)
@@ -212,54 +302,177 @@ def test_generated_models_jit_equals_interp(model: ast.System, seed: int, ieee: 
 
 @st.composite
 def host_models(draw: st.DrawFn) -> ast.System:
-    base = draw(models())
+    """A batch of generated models with a host interface; three in four halt on a condition, which
+    may read inputs, outputs or anything else."""
+    base = draw(batches())
     names = [d.name for m in ast.membranes(base) for d in m.decls]
     inputs = draw(st.lists(st.sampled_from(names), min_size=0, max_size=2, unique=True))
     outputs = draw(st.lists(st.sampled_from(names), min_size=1, max_size=2, unique=True))
     restore = draw(st.lists(st.sampled_from(names), min_size=0, max_size=2, unique=True))
-    until = draw(st.one_of(st.none(), expressions(names)))
+    until = None
+    if draw(st.integers(0, 3)) > 0:
+        left = draw(expressions(names))
+        op = draw(st.sampled_from(["<", "<=", ">", ">=", "==", "!="]))
+        right = draw(st.sampled_from(CONSTANTS).map(lambda v: ast.Num(sp(), v)))
+        until = ast.Binary(sp(), op, left, right)
     host = ast.Host(
         sp(),
         inputs=tuple(ast.Name(sp(), n) for n in inputs),
         outputs=tuple(ast.Name(sp(), n) for n in outputs),
         restore=tuple(ast.Name(sp(), n) for n in restore),
-        steps=draw(st.integers(1, 4)),
+        steps=draw(st.integers(1, 5)),
         until=until,
     )
     return ast.System(base.name, base.span, base.skin, base.params, host)
 
 
-@settings(
-    max_examples=3,
-    derandomize=True,
-    deadline=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-)
-@given(model=host_models(), seed=st.integers(0, 2**32))
-def test_generated_host_samples_jit_equals_interp(model: ast.System, seed: int) -> None:
+@seeded(RUN_SEED)
+@PROPERTY
+@given(model=host_models(), trial_seed=st.integers(0, 2**32))
+def test_generated_host_samples_jit_equals_interp(model: ast.System, trial_seed: int) -> None:
+    _note_model(model, trial_seed)
     irs = lower(model, "", "<test>")
-    jit = System(irs, "jit", seed=seed)
-    ref = System(irs, "interp", seed=seed)
-    rng = np.random.default_rng(seed)
+    jit = System(irs, "jit", seed=trial_seed)
+    ref = System(irs, "interp", seed=trial_seed)
+    rng = np.random.default_rng(trial_seed)
     assert irs.host is not None
-    for _ in range(6):
+    for trial in range(6):
         jit.reset()
         ref.reset()
-        start = rng.normal(size=jit.n_slots)
+        start = start_states(rng, jit.n_slots, trial)
         jit.state[:] = start
         ref.state[:] = start
         for _ in range(5):
             inputs = rng.normal(size=len(irs.host.inputs))
+            if trial % 2:
+                inputs = rng.choice(np.array(CORNERS), size=len(irs.host.inputs))
             try:
                 out_j = jit.sample(inputs)
             except PenpsRuntimeError as e:
                 with pytest.raises(PenpsRuntimeError) as info:
                     ref.sample(inputs)
                 assert str(info.value) == str(e)
-                np.testing.assert_array_equal(jit.state, ref.state)
+                assert_bitwise(jit.state, ref.state, "states after the error")
                 break
             out_r = ref.sample(inputs)
-            np.testing.assert_array_equal(out_j, out_r)
+            assert_bitwise(out_j, out_r, "outputs")
             assert (jit.last_steps, jit.halted) == (ref.last_steps, ref.halted)
-            np.testing.assert_array_equal(jit.buf, ref.buf)
+            assert_bitwise(jit.buf, ref.buf, "buffers")
             assert (jit.ibuf == ref.ibuf).all()
+
+
+# ---------------------------------------------------------------- fixed cases
+
+
+def _both(src: str, ieee: bool = False) -> tuple[System, System]:
+    irs = lower(parse(src, "t.penps"), src, "t.penps")
+    return System(irs, "jit", ieee=ieee), System(irs, "interp", ieee=ieee)
+
+
+@pytest.mark.parametrize("engine", ["jit", "interp"])
+def test_gate_equal_to_the_least_read_value_does_not_fire(engine: str) -> None:
+    # ENPS: an enzyme-gated program fires only if e > min(the values it reads), strictly.
+    src = """system G { membrane m {
+        var x = 2, y = 3, z = 0; enzyme e = 2;
+        x + y [e ->] 1|z;
+    } }"""
+    s = dict(zip(["jit", "interp"], _both(src), strict=True))[engine]
+    s.step()
+    assert s.values() == {"x": 2.0, "y": 3.0, "z": 0.0, "e": 2.0}  # not fired, not consumed
+    s.reset()
+    s["e"] = math.nextafter(2.0, 3.0)  # the least value above min(x, y) = 2
+    s.step()
+    assert s.values() == {"x": 0.0, "y": 0.0, "z": 5.0, "e": math.nextafter(2.0, 3.0)}
+
+
+UNARY_ONLY = sorted(n for n, f in FUNCTIONS.items() if f.max_args == 1)
+BINARY = ["+", "-", "*", "/", "^", "<", "==", "min", "max", "atan2", "atan2d"]
+# the cases where the interpreter gives +0.0 and IEEE (the jit, C) gives -0.0
+SIGNED_ZERO_CASES = [
+    ("floor", -0.0),
+    ("ceil", -0.0),
+    ("ceil", -0.5),
+    ("ceil", -TINY),
+    ("ceil", -MIN_NORMAL),
+]
+
+
+def _slug(op: str) -> str:
+    return op if op[0].isalpha() else f"op{BINARY.index(op)}"
+
+
+def _corner_model(ops: list[str], arity: int) -> str:
+    """One parallel membrane, one program per function or operator on its own variables,
+    so a single compile covers them all. Each r starts at -0.0, so that r + f(a) keeps the
+    sign of a zero result."""
+    lines = []
+    for op in ops:
+        k = _slug(op)
+        if arity == 1:
+            lines.append(f"var a_{k} = 0, r_{k} = -0.0; {op}(a_{k}) -> 1|r_{k};")
+        else:
+            expr = f"{op}(a_{k}, b_{k})" if op[0].isalpha() else f"a_{k} {op} b_{k}"
+            lines.append(f"var a_{k} = 0, b_{k} = 0, r_{k} = -0.0; {expr} -> 1|r_{k};")
+    return "system C { membrane m parallel {\n" + "\n".join(lines) + "\n} }"
+
+
+def _corner_run(
+    jit: System, ref: System, values: dict[str, float], skip: set[str] = frozenset()
+) -> None:
+    """Set the named slots in both engines, run one step and compare (bitwise, except
+    the slots named in ``skip``)."""
+    for s in (jit, ref):
+        s.reset()
+        for k, v in values.items():
+            s[k] = v
+    a, ea = _outcome(jit, 1)
+    b, eb = _outcome(ref, 1)
+    assert ea == eb, values
+    keep = [i for i, n in enumerate(jit.names) if n not in skip]
+    assert_bitwise(a[:, keep], b[:, keep], f"traces for {values}")
+
+
+def _corner_values(names: list[str], given: dict[str, float]) -> dict[str, float]:
+    # 0.5 is inside every function's domain: in checked mode the first fault stops the
+    # step, so only the slots under test get a corner value
+    return {n: 0.5 for n in names} | given
+
+
+@pytest.mark.parametrize("ieee", [True, False], ids=["ieee", "checked"])
+def test_function_corners_jit_equals_interp(ieee: bool) -> None:
+    jit, ref = _both(_corner_model(UNARY_ONLY, 1), ieee)
+    args = [f"a_{f}" for f in UNARY_ONLY]
+    for a in CORNERS:
+        # the known signed-zero cases are left to the strict xfail test below
+        skip = {f"r_{f}" for f, v in SIGNED_ZERO_CASES if repr(v) == repr(a)}
+        if ieee:  # all functions at once
+            _corner_run(jit, ref, {n: a for n in args}, skip)
+        else:  # one at a time, so each one's fault (or none) is compared
+            for n in args:
+                _corner_run(jit, ref, _corner_values(args, {n: a}), skip)
+
+
+@pytest.mark.parametrize("ieee", [True, False], ids=["ieee", "checked"])
+def test_operator_corners_jit_equals_interp(ieee: bool) -> None:
+    jit, ref = _both(_corner_model(BINARY, 2), ieee)
+    names = [f"{p}_{_slug(op)}" for op in BINARY for p in "ab"]
+    for a in CORNERS:
+        for b in CORNERS:
+            if ieee:
+                values = {f"a_{_slug(op)}": a for op in BINARY}
+                _corner_run(jit, ref, values | {f"b_{_slug(op)}": b for op in BINARY})
+            else:
+                for op in BINARY:
+                    k = _slug(op)
+                    _corner_run(jit, ref, _corner_values(names, {f"a_{k}": a, f"b_{k}": b}))
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the interpreter's floor/ceil give +0.0 where IEEE gives -0.0 (-0.0, ceil of (-1, 0))",
+)
+@pytest.mark.parametrize("func,a", SIGNED_ZERO_CASES, ids=lambda v: repr(v))
+def test_floor_and_ceil_keep_the_sign_of_zero(func: str, a: float) -> None:
+    jit, ref = _both(_corner_model(UNARY_ONLY, 1), ieee=True)
+    _corner_run(jit, ref, {f"a_{func}": a})
+    assert math.copysign(1.0, ref[f"r_{func}"]) == -1.0
