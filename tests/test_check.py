@@ -22,6 +22,7 @@ from penps.syntax import parse
 FIXTURES = Path(__file__).parent / "fixtures" / "check"
 CODES = sorted({p.name.split("_")[0] for p in FIXTURES.glob("*_invalid.penps")})
 REFRESH = os.environ.get("PENPS_REFRESH_EXPECTED") == "1"
+REFRESHED = "rewrote {} from the code: review its diff (it is not checked against itself)"
 
 
 def diagnose(path: Path) -> tuple[list[Diagnostic], str]:
@@ -58,9 +59,10 @@ def test_invalid_fixture(code: str) -> None:
     diags, text = diagnose(path)
     got = headers(diags, text)
     exp_path = path.with_suffix(".expected")
+    assert code in {d.code for d in diags}
     if REFRESH:
         exp_path.write_text(got)
-    assert code in {d.code for d in diags}
+        pytest.skip(REFRESHED.format(exp_path.name))
     assert got == exp_path.read_text()
 
 
@@ -235,3 +237,34 @@ def test_e0211_expression_too_deep_from_another_front_end() -> None:
 
     assert check(system(MAX_EXPR_DEPTH)) == []
     assert [d.code for d in check(system(5000))] == ["E0211"]
+
+
+@pytest.mark.parametrize(
+    "src",
+    [
+        # the condition reads only an input: it changes from one sample to the next
+        "system S { membrane m { var u, x; x -> 1|x; }"
+        " host { input u; output x; run until u > 0 max 3; } }",
+        # an input the condition reads together with a constant enzyme
+        "system S { membrane m { var u, x; enzyme done = 0; x -> 1|x; }"
+        " host { input u; output x; run until done + u > 0 max 3; } }",
+        # a value a program consumes (reads) changes too
+        "system S { membrane m { var x, y; x -> 1|y; }"
+        " host { input y; output y; run until x == 0 max 3; } }",
+    ],
+    ids=["input", "input-and-constant", "consumed"],
+)
+def test_halting_on_an_input_or_a_consumed_value_is_accepted(src: str) -> None:
+    assert "E0302" not in {d.code for d in diags_of(src)}, src
+    assert not errors_of(diags_of(src))
+
+
+def test_halting_on_a_constant_is_e0302_with_its_reason() -> None:
+    src = (
+        "system S { membrane m { var u, x; enzyme done = 0; x -> 1|x; }\n"
+        " host { input u; output x; run until done > 0 max 3; } }"
+    )
+    (d,) = [d for d in diags_of(src) if d.code == "E0302"]
+    # " host { input u; output x; run until " is 37 characters: `done` starts at column 38
+    assert (d.span.line, d.span.col) == (2, 38)
+    assert "no program targets or consumes `done`, and none is an input" in render(d, src)
