@@ -56,6 +56,41 @@ def test_invalid_fixture_gives_expected_diagnostics(path: Path) -> None:
     assert all(d.span.file == path.name and d.span.line >= 1 for d in info.value.diagnostics)
 
 
+# Positions counted by hand from the fixture text, not from the code's output: (fixture,
+# line, column, the text that starts there, a phrase of the message). Columns count from
+# 1; the pr lines open with 8 spaces and `pr = {`, so their first expression is at 15.
+HAND_CHECKED = [
+    # `pr = {x_1 + x_3 -> 1|x_1 + 1|y_2};`: x_3 at 15+6, the target name y_2 at 38
+    ("E0101", 7, 21, "x_3", "undeclared name `x_3`"),
+    ("E0101", 7, 38, "y_2", "undeclared target `y_2`"),
+    # `pr = {x [y -> ] 1|x};`: the gate y after `x [`
+    ("E0203", 8, 18, "y -> ]", "`y` gates this program but is a variable"),
+    # the block `m3 = {` at 4 spaces
+    ("E0401", 14, 5, "m3 = {", "`m3` is not named in `H`"),
+    # `    structure = [m1 [m2 ]m3 ...`: `]` at 25, the wrong label m3 at 26
+    ("E0405", 4, 26, "m3 [m3", "`]m3` closes `[m2`"),
+    # `pr = {min(x, y) + atan2(y, x) ...`: min at 15, atan2 after `min(x, y) + `
+    ("E0410", 7, 15, "min(x, y)", "arguments of `min` juxtaposed"),
+    ("E0410", 7, 27, "atan2(y, x)", "arguments of `atan2` juxtaposed"),
+    # no H: the system itself, `ps = {` on line 2
+    ("E0413", 2, 1, "ps = {", "no `H`"),
+]
+
+
+@pytest.mark.parametrize("code,line,col,text,phrase", HAND_CHECKED)
+def test_diagnostic_positions_checked_by_hand(
+    code: str, line: int, col: int, text: str, phrase: str
+) -> None:
+    name = f"{code}_invalid.pep"
+    source = (FIXTURES / name).read_text()
+    assert source.splitlines()[line - 1][col - 1 :].startswith(text)  # the table itself
+    with pytest.raises(CompileError) as info:
+        pep.parse(source, name)
+    at = [d for d in info.value.diagnostics if (d.span.line, d.span.col) == (line, col)]
+    assert at and {d.code for d in at} == {code}, [str(d.span) for d in info.value.diagnostics]
+    assert any(phrase in d.message for d in at)
+
+
 @pytest.mark.parametrize("path", VALID, ids=lambda p: p.stem)
 def test_valid_fixture_parses_and_lowers(path: Path) -> None:
     text = path.read_text()
@@ -431,7 +466,11 @@ def test_fuzzed_text_gives_a_system_or_a_compile_error(text: str) -> None:
             assert d.span.file == "fuzz.pep" and d.span.line >= 1 and d.span.col >= 1
         str(e)  # renders
         return
-    assert isinstance(system, ast.System)
+    # accepted: every membrane and program points into the text it came from
+    n_lines = text.count("\n") + 1
+    for m in ast.membranes(system):
+        for span in [m.span, *(p.span for p in m.programs)]:
+            assert span.file == "fuzz.pep" and 1 <= span.line <= n_lines and span.col >= 1
     # what parses goes through the checks and, without errors, lowers: no traceback
     _, diags = pipeline.diagnose(text, "fuzz.pep", "pep")
     if not any(d.is_error for d in diags):
