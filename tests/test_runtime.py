@@ -70,11 +70,10 @@ def test_constructor_param_overrides(controller_ir) -> None:
     assert s["K"] == 10.0
 
 
-@pytest.mark.parametrize("engine", ENGINES)
-def test_sample_restores_writes_inputs_runs_until_and_reads_outputs(
-    engine: str, controller_ir
-) -> None:
-    s = System(controller_ir, engine)
+def test_sample_restores_writes_inputs_runs_until_and_reads_outputs(controller_ir) -> None:
+    # the jit against the interpreter; the interpreter's own numbers are checked against a
+    # trace computed by hand in test_hand_traces.py
+    s = System(controller_ir, "jit")
     ref = System(controller_ir, "interp")
     for e in (0.1, -0.3, 0.0, 2.0, 0.05):
         out = s.sample([e])
