@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from penps_sim.control import kinematic as kc
 from penps_sim.loops.track import run_kinematic
@@ -211,8 +211,7 @@ def test_feedforward_solves_8_exactly_where_not_regularised(xe, ye, the, vr, wr,
     p = kc.default_params("feedforward", singular="clamp")
     q = 1.0 + (vr * ye) ** 2
     phi_y, phi_v = vr / q, ye / q
-    if abs(1.0 + phi_y * xe) < 0.1:
-        return
+    assume(abs(1.0 + phi_y * xe) >= 0.1)
     vf, wf = kc.feedforward(xe, ye, the, vr, wr, vrdot, p)
     dxe, dye, dthe = error_rates(xe, ye, the, vf, wf, vr, wr)
     s1, s2 = kc.sliding_surface(xe, ye, the, vr)
@@ -223,20 +222,47 @@ def test_feedforward_solves_8_exactly_where_not_regularised(xe, ye, the, vr, wr,
     assert ds2 == pytest.approx(_reach(s2), abs=1e-12 * scale * (1 + abs(xe)) * 10)
 
 
+def _law_by_hand(
+    kind: str, xe: float, ye: float, the: float, vr: float, wr: float, vrdot: float
+) -> tuple[float, float]:
+    """The three laws written out from docs/paper.md with the default constants and options
+    (k = 4, 6, 4; eta = 0.01, kappa = 5, mu = 0.6; the 1/ye term damped by ye/(ye^2 + 0.1^2),
+    eta1 sig(s1)/ye and kappa1 s1/ye by their limits, |1 + phi_y xe| floored at 0.1)."""
+    if kind == "classic":  # (5)
+        return vr * math.cos(the) + 4.0 * xe, wr + vr * (6.0 * ye + 4.0 * math.sin(the))
+    q = 1.0 + (vr * ye) ** 2
+    phi_y, phi_v = vr / q, ye / q
+    s1, s2 = xe * ye, the + math.atan(vr * ye)
+    den = 1.0 + phi_y * xe
+    if abs(den) < 0.1:
+        den = math.copysign(0.1, den)
+    sig2 = 2.0 / 0.6 * math.tanh(0.3 * s2)
+    wf = (wr + phi_v * vrdot + phi_y * vr * math.sin(the) + 0.01 * sig2 + 5.0 * s2) / den
+    z = 0.3 * s1  # eta1 sig(s1)/ye = eta1 xe tanh(z)/z
+    tanhc = math.tanh(z) / z if z != 0.0 else 1.0
+    damped = xe * (vr * math.sin(the) - xe * wf) * ye / (ye * ye + 0.01)
+    vf = ye * wf + vr * math.cos(the) + damped + 0.01 * xe * tanhc + 5.0 * xe
+    if kind == "feedforward":  # (9)
+        return vf, wf
+    sinc = math.sin(the) / the if the != 0.0 else 1.0  # (10) = (9) + (14)
+    return vf + 4.0 * xe, wf + 6.0 * vr * ye * sinc + 4.0 * the
+
+
 @pytest.mark.parametrize("kind", list(kc.KINDS))
 @pytest.mark.parametrize("method", ["euler", "rk4"])
 def test_compiled_loop_equals_the_public_functions_step_by_step(kind: str, method: str) -> None:
     # The loop shares sin/cos between (3), the law and Euler's step for speed; it must give
     # what posture_error, control and unicycle_step give one step at a time.
+    # The reference law is the test's own transcription of (5), (9), (10) (_law_by_hand), not
+    # penps_sim.control.kinematic, so the loop is not compared with itself.
     from penps_sim.robot.kinematics import METHODS, posture_error, unicycle_step
 
     ref = tr.figure_eight(T=2.0)
     run = run_kinematic(ref, kind, method=method)
-    p = kc.default_params(kind)
     state = np.array(ref.initial_pose)
     for k in range(ref.n):
         e = posture_error(*state, *ref.pose(k))
-        v, w = kc.control(kc.KINDS[kind], *e, ref.v[k], ref.w[k], ref.vdot[k], p)
+        v, w = _law_by_hand(kind, *e, ref.v[k], ref.w[k], ref.vdot[k])
         assert (run.xe[k], run.ye[k], run.the[k]) == pytest.approx(e, abs=1e-9)
         assert (run.v[k], run.w[k]) == pytest.approx((v, w), rel=1e-9, abs=1e-9)
         unicycle_step(state, v, w, ref.dt, METHODS[method])
