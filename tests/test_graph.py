@@ -1,5 +1,6 @@
 """`penps graph`: the DOT drawing of the membrane tree."""
 
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -31,12 +32,42 @@ def test_pavel_buiu_graph_has_clusters_nodes_and_edges():
     assert '"v:k"' not in dot
 
 
+# names that are DOT keywords (DOT's keywords are case-insensitive) or look like the
+# drawing's own node and cluster ids; penps names are identifiers, so these are the ones
+# that could change a drawing's meaning if they were written unquoted
+HOSTILE = ["graph", "digraph", "subgraph", "node", "edge", "strict", "Node", "cluster_v", "p_1"]
+
+
+def _hostile_model(names: list[str]) -> str:
+    a, b, c, d, e, f, g, h, i = names
+    return f"""system {a} {{
+        membrane {b} {{
+            var {c} = 1, {d} = 2; enzyme {e} = 3;
+            {c} + {d} [{e} ->] 1|{f} + 2|{c};
+            membrane {g} random {{ var {f} = 0, {h} = 1; {h} - {f} -> 1|{h}; }}
+            membrane {i} {{ var w = 0; }}
+        }}
+    }}"""
+
+
+def _unquoted(dot: str) -> str:
+    """The DOT text with every double-quoted string replaced by a placeholder."""
+    return re.sub(r'"(?:[^"\\]|\\.)*"', "Q", dot)
+
+
 def test_hostile_names_stay_inside_quotes():
-    src = "system S { membrane m { var a = 1; a -> 1|a; } }"
-    system = parse(src, "s.penps")
-    dot = to_dot(system)
-    assert dot.count("{") == dot.count("}")
-    assert "\\" not in dot.replace("\\n", "")
+    benign = [f"n{k}" for k in range(len(HOSTILE))]
+    dot = to_dot(parse(_hostile_model(HOSTILE), "s.penps"))
+    plain = to_dot(parse(_hostile_model(benign), "s.penps"))
+    # renaming changes only what is inside quotes: the DOT structure is the same
+    assert _unquoted(dot) == _unquoted(plain)
+    for n in HOSTILE:
+        assert f'"v:{n}"' in dot or f'"cluster_{n}"' in dot or f'"{n}"' in dot, n
+    if shutil.which("dot"):
+        out = subprocess.run(["dot", "-Tsvg"], input=dot, capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        for n in ("digraph", "cluster_v", "strict", "p_1"):
+            assert f">{n}<" in out.stdout  # drawn as a label
 
 
 def _shape(e):

@@ -24,8 +24,10 @@ def test_track_full_loop_json(capsys: pytest.CaptureFixture[str]) -> None:
                        "--json")  # fmt: skip
     assert code == 0
     doc = json.loads(out)
-    for key in ("ISE", "ITSE", "final_position_error", "max_position_error", "real_time_factor"):
-        assert isinstance(doc[key], float)
+    # ISE = int e^2 dt and ITSE = int t e^2 dt over 4 s: 0 < ITSE < 4 ISE; the final error is
+    # one of the errors the maximum is taken over
+    assert 0.0 < doc["ITSE"] < 4.0 * doc["ISE"]
+    assert 0.0 <= doc["final_position_error"] <= doc["max_position_error"]
     assert doc["inner"] == "pid" and doc["backend"] == "equations" and doc["status"] == "ok"
     assert doc["final_position_error"] < 0.05 and doc["real_time_factor"] > 1.0
 
