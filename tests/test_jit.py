@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 from astbuild import pavel_buiu
@@ -55,9 +56,14 @@ def test_load_module_registers_in_sys_modules(cache) -> None:
     assert sys.modules[mod.__name__] is mod
     assert jit.load_module(text) is mod
     assert mod.__file__ == str(jit.module_path(text))
-    # numba wrote its index beside the module
-    pycache = cache / "__pycache__"
-    assert any(p.suffix == ".nbi" for p in pycache.iterdir())
+    # numba wrote its index where its locator says: beside the module, or under
+    # NUMBA_CACHE_DIR when that is set (the test holds either way)
+    import numba
+
+    where = Path(mod.step._cache._cache_path)
+    if not numba.config.CACHE_DIR:
+        assert where == cache / "__pycache__"
+    assert any(p.suffix == ".nbi" and p.name.startswith(mod.__name__) for p in where.iterdir())
 
 
 def test_second_process_loads_machine_code_from_cache(cache) -> None:
@@ -76,6 +82,7 @@ def test_second_process_loads_machine_code_from_cache(cache) -> None:
         """
     )
     env = dict(os.environ, PENPS_CACHE=str(cache))
+    env.pop("NUMBA_CACHE_DIR", None)  # numba's code beside the module, in this cache
     first = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
     assert first.returncode == 0, first.stderr
     second = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
