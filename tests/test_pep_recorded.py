@@ -1,0 +1,57 @@
+"""penps against traces that PeP itself computed (recorded once, checked in as data).
+
+PeP is not installable, so CI cannot run it; tests/record_pep_traces.py ran the real PeP on
+every deterministic .pep fixture and wrote what PeP computed to tests/fixtures/pep/traces/
+(see the README there). Here penps's reference interpreter must give the same values step
+by step, and fail where PeP failed, with the matching kind of error.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import pytest
+from test_pep_reference import CASES
+
+from penps import pep
+from penps.interp import PenpsRuntimeError
+from penps.lower import lower
+from penps.runtime import System
+
+TRACES = Path(__file__).parent / "fixtures" / "pep" / "traces"
+RECORDED = sorted(TRACES.glob("*.json"))
+# Python's exception in PeP -> penps's runtime error text
+KINDS = {"ZeroDivisionError": "division by zero", "ValueError": "domain error"}
+
+
+def test_every_deterministic_fixture_has_a_recording() -> None:
+    assert {p.stem for p in CASES} == {p.stem for p in RECORDED}
+    assert len(RECORDED) >= 20
+
+
+@pytest.mark.parametrize("path", RECORDED, ids=lambda p: p.stem)
+def test_trace_equals_the_recorded_pep_trace(path: Path) -> None:
+    doc = json.loads(path.read_text())
+    fixture = path.parent.parent / doc["fixture"]
+    text = fixture.read_text()
+    digest = hashlib.sha256(fixture.read_bytes()).hexdigest()
+    assert digest == doc["fixture_sha256"], (
+        f"{fixture.name} changed since PeP's trace was recorded: rerun tests/record_pep_traces.py"
+    )
+    s = System(lower(pep.parse(text, fixture.name), text, fixture.name), "interp")
+    want: dict[str, list[float]] = doc["values"]
+    assert set(want) == set(s.names)
+    for step in range(doc["steps"] + 1):
+        if step:
+            s.step()
+        for name, values in want.items():
+            # bit for bit: PeP evaluates the same operations on Python floats in the same
+            # order (penps's lowering of PeP's ^ and ~ keeps PeP's grouping)
+            assert s[name] == values[step], (name, step, s[name], values[step])
+    if "error" in doc:
+        with pytest.raises(PenpsRuntimeError) as info:
+            s.step()
+        assert info.value.step == doc["error"]["step"]
+        assert info.value.detail.startswith(KINDS[doc["error"]["kind"]])
