@@ -144,23 +144,30 @@ def test_zones_change_the_result() -> None:
     assert np.max(np.abs(u_on - u_off)) > 1e-3
 
 
+def _gain(lo: float, hi: float) -> st.SearchStrategy[float]:
+    # No subnormals: the two implementations group the learning products differently, and
+    # with a rate like P = 2e-313 each rounding is relative to the subnormal spacing, not to
+    # the value, so they drift apart by ~1e-10 relative (found by this test); 0 is still drawn.
+    return st.floats(lo, hi, allow_subnormal=False)
+
+
 _params = st.fixed_dictionaries(
     {
-        "K": st.floats(0.005, 0.05),
-        "zeta1": st.floats(0.0, 20.0),
-        "zeta2": st.floats(0.0, 20.0),
-        "zeta3": st.floats(0.0, 20.0),
-        "P": st.floats(0.0, 3.0),
-        "Q": st.floats(0.0, 3.0),
-        "w1_0": st.floats(0.05, 1.0),
-        "w2_0": st.floats(0.05, 1.0),
-        "w3_0": st.floats(0.05, 1.0),
-        "M1": st.floats(0.5, 0.95),
-        "M2": st.floats(0.05, 0.45),
-        "emax": st.floats(0.5, 3.0),
+        "K": _gain(0.005, 0.05),
+        "zeta1": _gain(0.0, 20.0),
+        "zeta2": _gain(0.0, 20.0),
+        "zeta3": _gain(0.0, 20.0),
+        "P": _gain(0.0, 3.0),
+        "Q": _gain(0.0, 3.0),
+        "w1_0": _gain(0.05, 1.0),
+        "w2_0": _gain(0.05, 1.0),
+        "w3_0": _gain(0.05, 1.0),
+        "M1": _gain(0.5, 0.95),
+        "M2": _gain(0.05, 0.45),
+        "emax": _gain(0.5, 3.0),
         "zones": st.sampled_from([0.0, 1.0]),
         "sgn_mode": st.sampled_from([0.0, 1.0, 2.0]),
-        "sgn_gain": st.floats(0.5, 5.0),
+        "sgn_gain": _gain(0.5, 5.0),
         "w_floor": st.sampled_from([-1e300, 0.0, 0.01]),
     }
 )
