@@ -26,7 +26,7 @@ from types import ModuleType
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from test_pep_reference import CASES  # noqa: E402  (the deterministic fixtures)
+from test_pep_recorded import CASES  # noqa: E402  (the deterministic fixtures)
 
 TRACES = HERE / "fixtures" / "pep" / "traces"
 STEPS = 10
@@ -49,10 +49,18 @@ def commit_of(path: Path) -> str | None:
 
 
 def record(pep: ModuleType, fixture: Path) -> dict[str, object]:
+    """PeP's values, one row per step, one column per variable and enzyme in PeP's order
+    (its ``variables`` then ``enzymes``: the order penps lays them out; names may repeat
+    across membranes, so columns go by place, not by name)."""
     system = pep.readInputFile(str(fixture))
     objects = list(system.variables) + list(system.enzymes)
-    values: dict[str, list[float]] = {str(o.name): [] for o in objects}
-    doc: dict[str, object] = {"fixture": fixture.name, "steps": STEPS, "values": values}
+    rows: list[list[float]] = []
+    doc: dict[str, object] = {
+        "fixture": fixture.name,
+        "steps": STEPS,
+        "names": [str(o.name) for o in objects],
+        "rows": rows,
+    }
     for step in range(STEPS + 1):
         if step:
             try:
@@ -61,8 +69,7 @@ def record(pep: ModuleType, fixture: Path) -> dict[str, object]:
                 doc["steps"] = step - 1
                 doc["error"] = {"step": step, "kind": type(e).__name__, "message": str(e)}
                 break
-        for o in objects:
-            values[str(o.name)].append(float(o.value))
+        rows.append([float(o.value) for o in objects])
     return doc
 
 
@@ -74,6 +81,11 @@ def main() -> int:
     pep = load_pep(args.pep_py)
     commit = commit_of(args.pep_py)
     TRACES.mkdir(exist_ok=True)
+    wanted = {f"{p.stem}.json" for p in CASES}
+    for old in TRACES.glob("*.json"):
+        if old.name not in wanted:  # its fixture is gone, or no longer deterministic
+            old.unlink()
+            print(f"removed {old.relative_to(HERE.parent)}")
     for fixture in CASES:
         doc = record(pep, fixture)
         doc["fixture_sha256"] = hashlib.sha256(fixture.read_bytes()).hexdigest()
@@ -83,7 +95,7 @@ def main() -> int:
         tmp = out.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
         tmp.replace(out)
-        print(f"{out.relative_to(HERE.parent)}: {len(doc['values'])} values")  # type: ignore[arg-type]
+        print(f"{out.relative_to(HERE.parent)}: {len(doc['names'])} values")  # type: ignore[arg-type]
     return 0
 
 

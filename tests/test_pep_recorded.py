@@ -13,14 +13,21 @@ import json
 from pathlib import Path
 
 import pytest
-from test_pep_reference import CASES
+from test_pep_reference import deterministic
 
 from penps import pep
 from penps.interp import PenpsRuntimeError
 from penps.lower import lower
 from penps.runtime import System
 
-TRACES = Path(__file__).parent / "fixtures" / "pep" / "traces"
+FIXTURES = Path(__file__).parent / "fixtures" / "pep"
+TRACES = FIXTURES / "traces"
+#: the valid fixtures without a random choice (PeP draws from Python's random, penps not)
+CASES = [
+    p
+    for p in sorted(FIXTURES.glob("*.pep"))
+    if not p.name.endswith("_invalid.pep") and deterministic(pep.parse(p.read_text(), p.name))
+]
 RECORDED = sorted(TRACES.glob("*.json"))
 # Python's exception in PeP -> penps's runtime error text
 KINDS = {"ZeroDivisionError": "division by zero", "ValueError": "domain error"}
@@ -41,15 +48,17 @@ def test_trace_equals_the_recorded_pep_trace(path: Path) -> None:
         f"{fixture.name} changed since PeP's trace was recorded: rerun tests/record_pep_traces.py"
     )
     s = System(lower(pep.parse(text, fixture.name), text, fixture.name), "interp")
-    want: dict[str, list[float]] = doc["values"]
-    assert set(want) == set(s.names)
+    # the same values in the same places; penps qualifies a name that several membranes
+    # declare with its membrane (`m1.x` for PeP's `x`)
+    assert len(doc["names"]) == len(s.names)
+    for ours, theirs in zip(s.names, doc["names"], strict=True):
+        assert ours == theirs or ours.endswith("." + theirs), (ours, theirs)
     for step in range(doc["steps"] + 1):
         if step:
             s.step()
-        for name, values in want.items():
-            # bit for bit: PeP evaluates the same operations on Python floats in the same
-            # order (penps's lowering of PeP's ^ and ~ keeps PeP's grouping)
-            assert s[name] == values[step], (name, step, s[name], values[step])
+        # bit for bit: PeP evaluates the same operations on Python floats in the same
+        # order (penps's lowering of PeP's ^ and ~ keeps PeP's grouping)
+        assert s.state.tolist() == doc["rows"][step], step
     if "error" in doc:
         with pytest.raises(PenpsRuntimeError) as info:
             s.step()
