@@ -67,8 +67,11 @@ HAND_CHECKED = [
     ("E0203", 8, 18, "y -> ]", "`y` gates this program but is a variable"),
     # the block `m3 = {` at 4 spaces
     ("E0401", 14, 5, "m3 = {", "`m3` is not named in `H`"),
-    # `    structure = [m1 [m2 ]m3 ...`: `]` at 25, the wrong label m3 at 26
-    ("E0405", 4, 26, "m3 [m3", "`]m3` closes `[m2`"),
+    # `        var = {cost, absx, y};`: `{` at 15, cost at 16, absx after `cost, `
+    ("E0406", 6, 16, "cost,", "`cost` starts with the function name `cos`"),
+    ("E0406", 6, 22, "absx", "`absx` starts with the function name `abs`"),
+    # `pr = {~~x + y -> 1|y};`: the first `~` opens the expression at 15
+    ("E0416", 7, 15, "~~x", "PeP cannot read `~~`"),
     # `pr = {min(x, y) + atan2(y, x) ...`: min at 15, atan2 after `min(x, y) + `
     ("E0410", 7, 15, "min(x, y)", "arguments of `min` juxtaposed"),
     ("E0410", 7, 27, "atan2(y, x)", "arguments of `atan2` juxtaposed"),
