@@ -237,6 +237,10 @@ def test_e0211_expression_too_deep_from_another_front_end() -> None:
 
     assert check(system(MAX_EXPR_DEPTH)) == []
     assert [d.code for d in check(system(5000))] == ["E0211"]
+    # the documented limit, at its edge (a chain of n names is n levels deep)
+    assert check(system(150)) == []
+    (d,) = check(system(151))
+    assert d.message == "this expression is nested 151 levels deep; the limit is 150"
 
 
 @pytest.mark.parametrize(
@@ -268,3 +272,84 @@ def test_halting_on_a_constant_is_e0302_with_its_reason() -> None:
     # " host { input u; output x; run until " is 37 characters: `done` starts at column 38
     assert (d.span.line, d.span.col) == (2, 38)
     assert "no program targets or consumes `done`, and none is an input" in render(d, src)
+
+
+def _w0102(src: str) -> list[str]:
+    return [d.message for d in diags_of(src) if d.code == "W0102"]
+
+
+@pytest.mark.parametrize(
+    "init,value",
+    [
+        # the enzyme's start folded by hand from its constant expression
+        ("0 - 3 * 2 / 4", "-1.5"),  # 3*2 = 6, 6/4 = 1.5
+        ("2 ^ 2 - 4", "0"),
+        ("(1 < 2) - (2 <= 1) - 1", "0"),  # comparisons are 1 or 0
+        ("1 / 4 - 0.5", "-0.25"),
+        ("-(1 + 1)", "-2"),
+        ("min(1, -3) + max(0, 1)", "-2"),
+    ],
+)
+def test_w0102_folds_the_enzyme_start(init: str, value: str) -> None:
+    src = f"system S {{ membrane m {{ var x = 1, y; enzyme e = {init}; x [e ->] 1|y; }} }}"
+    assert _w0102(src) == [f"this program can never fire: its enzyme `e` is always {value}"]
+
+
+@pytest.mark.parametrize("init", ["1 - 0.5", "2 * 3 - 5", "(2 > 1)", "3 / 2 - 1"])
+def test_w0102_not_given_for_a_positive_start(init: str) -> None:
+    src = f"system S {{ membrane m {{ var x = 1, y; enzyme e = {init}; x [e ->] 1|y; }} }}"
+    assert _w0102(src) == []
+
+
+@pytest.mark.parametrize(
+    "feed,fires",
+    [
+        # what a second program sends into x, the value the gated program reads: W0102 only
+        # if x provably stays >= 0 (then e = 0 is never above min(x))
+        ("y ^ 2", False),  # an even power of anything is >= 0
+        ("y ^ 3", True),  # y may be negative (an input)
+        ("y * y", True),  # not recognised as a square: over-approximated
+        ("x - 1", True),
+        ("x - 0", False),
+        ("-2", True),
+        ("-0", False),
+        ("x + 1", False),
+        ("(y < 0)", False),  # a comparison is 0 or 1
+        ("abs(y)", False),
+    ],
+)
+def test_w0102_follows_what_may_go_negative(feed: str, fires: bool) -> None:
+    src = (
+        "system S { membrane m { var x = 1, y, z; enzyme e = 0;"
+        f" x [e ->] 1|z; {feed} -> 1|x; }} host {{ input y; output z; }} }}"
+    )
+    assert bool(_w0102(src)) == (not fires), src
+
+
+@pytest.mark.parametrize(
+    "program,fate",
+    [
+        ("x -> 1|y;", "it only ever keeps its value or is consumed to 0"),  # x is read
+        ("y -> 1|y;", "it always reads its initial value"),  # x is never touched
+    ],
+)
+def test_w0104_says_why_an_output_never_changes(program: str, fate: str) -> None:
+    src = f"system S {{ membrane m {{ var x = 1, y = 2; {program} }} host {{ output x, y; }} }}"
+    (d,) = [d for d in diags_of(src) if d.code == "W0104"]
+    assert "`x`" in d.message and fate in render(d, src)
+
+
+@pytest.mark.parametrize(
+    "label,hint",
+    [
+        ("restore", "parameters never change, so they need no restoring"),
+        ("input", "set parameters at load time (--set NAME=VALUE)"),
+    ],
+)
+def test_e0301_hint_for_a_listed_parameter(label: str, hint: str) -> None:
+    src = (
+        "system S { param k = 1; membrane m { var x; k -> 1|x; }"
+        f" host {{ {label} k; output x; }} }}"
+    )
+    (d,) = [d for d in diags_of(src) if d.code == "E0301"]
+    assert hint in render(d, src)
