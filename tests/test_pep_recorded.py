@@ -34,8 +34,13 @@ KINDS = {"ZeroDivisionError": "division by zero", "ValueError": "domain error"}
 
 
 def test_every_deterministic_fixture_has_a_recording() -> None:
-    assert {p.stem for p in CASES} == {p.stem for p in RECORDED}
-    assert len(RECORDED) >= 20
+    missing = sorted({p.stem for p in CASES} - {p.stem for p in RECORDED})
+    stale = sorted({p.stem for p in RECORDED} - {p.stem for p in CASES})
+    assert not missing and not stale, (
+        f"PeP traces missing for {missing}, left over for {stale}: run "
+        "`python tests/record_pep_traces.py /path/to/pep/pep.py` (tests/fixtures/pep/traces/)"
+    )
+    assert len(RECORDED) >= 30
 
 
 @pytest.mark.parametrize("path", RECORDED, ids=lambda p: p.stem)
