@@ -30,24 +30,87 @@ def cl_maps_dir():
     return MAPS_DIR
 
 
+# Measured on this code (deterministic runs, no noise): ISE (m^2 s) and the final position
+# error (m) on the circle, the figure-eight and the lane path, and the rms wheel-speed
+# tracking error v_c - v (m/s) on the circle, the inner loop's own figure.
+MEASURED = {
+    "pidmc": ((1.4617, 0.1147, 5.5245), (4.50e-4, 1.65e-4, 0.0), 7.517e-3),
+    "pidmc-hand": ((1.4617, 0.1147, 5.5245), (4.50e-4, 1.65e-4, 0.0), 7.517e-3),
+    "pid": ((1.4988, 0.1152, 5.5227), (4.50e-4, 1.71e-4, 0.0), 9.961e-3),
+    "hebb": ((1.4925, 0.1152, 5.5226), (4.50e-4, 1.71e-4, 0.0), 1.0128e-2),
+    "nnsmc": ((2.0106, 0.1730, 5.4986), (4.45e-4, 1.91e-4, 8e-6), 8.463e-2),
+}
+# The same three runs with an inner controller that does nothing (zero torque on both
+# wheels): the robot stays at the start, so the error is the reference's own distance.
+IDLE_ISE = (49.72, 116.8, 14257.0)
+
+
+@njit
+def _idle_sample(buf, ibuf, inputs, outputs):  # noqa: ANN001, ANN202
+    outputs[0] = 0.0
+    return 1
+
+
+def _idle() -> cl.InnerKernel:
+    return cl.InnerKernel("idle", _idle_sample, np.zeros(1), np.zeros(8, np.uint64), lambda: None)
+
+
+def _cases(lane_path):  # noqa: ANN001, ANN202
+    return [
+        (circle(10.0, 1e-3), None),
+        (figure_eight(T=20.0, dt=1e-3), None),
+        (lane_path.reference, lane_path.start_pose),
+    ]
+
+
+def test_doing_nothing_is_far_off(lane_path) -> None:
+    for (ref, pose), ise in zip(_cases(lane_path), IDLE_ISE, strict=True):
+        run = cl.run_loop(ref, "idle", inner_v=_idle(), inner_w=_idle(), initial_pose=pose)
+        assert run.ok and run.metrics["ISE"] == pytest.approx(ise, rel=1e-3), ref.name
+        assert run.metrics["final_position_error"] > 0.9
+
+
 @pytest.mark.parametrize("inner", REQUIRED)
 def test_every_inner_controller_tracks(inner: str, lane_path) -> None:
     if inner == "pidmc" and "pidmc-enps" not in cl.inner_names():
         pytest.skip("the compiled membrane model is not registered")
-    cases = [
-        (circle(10.0, 1e-3), None, 3.0),
-        (figure_eight(T=20.0, dt=1e-3), None, 0.5),
-        (lane_path.reference, lane_path.start_pose, 10.0),
-    ]
-    for ref, pose, ise_bound in cases:
+    ises, finals, speed_rms = MEASURED[inner]
+    for (ref, pose), ise, final, idle in zip(
+        _cases(lane_path), ises, finals, IDLE_ISE, strict=True
+    ):
         run = cl.run_loop(ref, inner, initial_pose=pose)
         m = run.metrics
         assert run.ok, (inner, ref.name, run.status)
-        assert m["final_position_error"] < 0.02, (inner, ref.name, m)
-        assert m["final_heading_error"] < 0.05, (inner, ref.name, m)
-        assert m["ISE"] < ise_bound, (inner, ref.name, m)
+        # Within 1.2x of the measured value either way: the runs are deterministic, so the
+        # margin is for another platform's libm and small retuning; the ISE of doing
+        # nothing is 30 to 2600 times larger, and the controllers' own spread (pid 1.499,
+        # nnsmc 2.011 on the circle) is wider than the band.
+        assert ise / 1.2 <= m["ISE"] <= 1.2 * ise, (inner, ref.name, m["ISE"])
+        assert m["ISE"] < idle / 20.0
+        # the final error is the kinematic loop's Euler offset (~4.5e-4 m on the circle)
+        assert m["final_position_error"] <= 1.2 * final + 1e-5, (inner, ref.name, m)
+        assert m["final_heading_error"] < 1e-3, (inner, ref.name, m)
         # The no-skid limit holds on every sample, for both wheels.
         assert m["max_wheel_acceleration"] <= 10.0 + 1e-9
+        if ref.name.startswith("circle"):
+            ev = run.col("v_c") - run.col("v")
+            rms = float(np.sqrt(np.mean(ev * ev)))
+            assert speed_rms / 1.2 <= rms <= 1.2 * speed_rms, (inner, rms)
+
+
+def test_inner_controllers_are_told_apart_by_their_speed_tracking() -> None:
+    # pid and hebb differ only by Hebb's gain adaptation: 1.7% in the wheel-speed error
+    # here, too little for the 1.2x bands above, so their ratio is pinned instead; the
+    # membrane PIDMC tracks 25% better than both, NNSMC about 8x worse.
+    ref = circle(10.0, 1e-3)
+    rms = {}
+    for inner in ("pid", "hebb", "pidmc-hand", "nnsmc"):
+        run = cl.run_loop(ref, inner)
+        ev = run.col("v_c") - run.col("v")
+        rms[inner] = float(np.sqrt(np.mean(ev * ev)))
+    assert 1.005 < rms["hebb"] / rms["pid"] < 1.05, rms
+    assert 0.65 < rms["pidmc-hand"] / rms["pid"] < 0.85, rms
+    assert 6.0 < rms["nnsmc"] / rms["pid"] < 11.0, rms
 
 
 def test_membrane_model_equals_handwritten_pidmc_in_the_loop(lane_path) -> None:

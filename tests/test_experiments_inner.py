@@ -42,11 +42,31 @@ def test_bad_model_parameter_is_one_line(capsys: pytest.CaptureFixture[str]) -> 
     assert "NAME=VALUE" in capsys.readouterr().err
 
 
+# LuGre servo (Sec. 4.2 (2)), measured on this code: rms/max angle error (rad)
+LUGRE_MEASURED = {"pid": (0.02529, 0.03863), "pidmc": (0.02555, 0.03966)}
+
+
 def test_lugre(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
+    import numpy as np
+    from penps_sim.control.inner import PositionalPID
+    from penps_sim.experiments import lugre
+
     out = _json(capsys, ["lugre", "--json", "--plot", str(tmp_path)])
     assert set(out) == {"pid", "pidmc"}
-    for row in out.values():
-        assert 0.0 < row["rms_error"] <= row["max_error"] < 0.1  # tracks the 0.05 rad sine
+    # The do-nothing baseline, run on the same plant (a PID with zero gains): theta stays
+    # 0, so the error is the reference 0.05 sin(2 pi t) itself, rms 0.05/sqrt(2) = 0.0354.
+    idle = lugre.run_servo(PositionalPID(Kp=0.0, Ki=0.0, Kd=0.0, ts=lugre.TS), np.ones(3))
+    idle_rms = float(np.sqrt(np.mean(idle["e"] ** 2)))
+    assert idle_rms == pytest.approx(0.05 / np.sqrt(2.0), rel=1e-3)
+    for name, (rms, peak) in LUGRE_MEASURED.items():
+        row = out[name]
+        # The run has no noise, so these repeat to the digit here; 1.2x either way leaves
+        # room for another libm's rounding through the stick-slip and small retuning, yet
+        # excludes the idle controller (rms 0.0354 > 1.2 x 0.0256 = 0.0307, max 0.05 >
+        # 1.2 x 0.0397 = 0.0476) and one that makes things worse.
+        assert rms / 1.2 <= row["rms_error"] <= rms * 1.2, (name, row)
+        assert peak / 1.2 <= row["max_error"] <= peak * 1.2, (name, row)
+        assert row["rms_error"] < 0.85 * idle_rms
     assert (tmp_path / "fig7_lugre.png").stat().st_size > 10_000
 
 

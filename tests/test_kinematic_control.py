@@ -277,3 +277,23 @@ def test_rk4_removes_the_euler_offset_on_a_circle() -> None:
     e_euler = math.hypot(euler.xe[-1], euler.ye[-1])
     e_rk4 = math.hypot(rk4.xe[-1], rk4.ye[-1])
     assert 1e-4 < e_euler < 1e-3 and e_rk4 < 1e-7
+
+
+def test_feedforward_vrdot_term_pinned_on_the_figure_eight() -> None:
+    # The figure-eight's speed changes (|dvR/dt| up to 0.65 m/s^2), so the phi_v vR' term of
+    # (9) shapes the heading error once the start-up transient is over. Measured rms of it
+    # after the first quarter: 6.914e-4 rad; with vR' taken as 0 it is 5.80e-4, with its
+    # sign flipped 4.90e-4. The run is deterministic: a 5% band is wide for rounding
+    # differences and excludes both wrong laws.
+    import dataclasses
+
+    ref = tr.figure_eight(T=20.0)
+
+    def late_rms(r: tr.Reference) -> float:
+        run = run_kinematic(r, "feedforward")
+        tail = run.the[len(run.the) // 4 :]
+        return float(np.sqrt(np.mean(tail * tail)))
+
+    assert late_rms(ref) == pytest.approx(6.914e-4, rel=0.05)
+    assert late_rms(dataclasses.replace(ref, vdot=0.0 * ref.vdot)) < 0.9 * 6.914e-4
+    assert late_rms(dataclasses.replace(ref, vdot=-ref.vdot)) < 0.8 * 6.914e-4
