@@ -13,6 +13,14 @@ def _json(capsys: pytest.CaptureFixture[str], argv: list[str]) -> dict:
     return json.loads(capsys.readouterr().out)
 
 
+# Table 3 measured on this code: ISE, ITSE (step test), IAE, ITAE (sawtooth), sums
+TABLE3_MEASURED = {
+    "normal": (43.01, 7.207, 157.65, 238.70),
+    "ref": (29.34, 4.219, 95.65, 126.43),
+    "pidmc": (29.34, 4.334, 88.97, 124.82),
+}
+
+
 def test_table3_json_and_plots(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
     out = _json(capsys, ["table3", "--json", "--plot", str(tmp_path)])
     assert set(out) == {"normal", "ref", "pidmc"}
@@ -24,6 +32,24 @@ def test_table3_json_and_plots(capsys: pytest.CaptureFixture[str], tmp_path) -> 
     for key in ("ISE", "IAE", "ITAE"):
         assert out["pidmc"][key] < out["normal"][key]
         assert out["ref"][key] < out["normal"][key]
+    # Within 1.2x of the values measured here (deterministic runs: the margin is for another
+    # platform's rounding and small retuning); normal and pidmc are told apart by ISE (43.0
+    # against 29.3) and pidmc and ref by IAE (89.0 against 95.7, 7%: pinned by their ratio).
+    for name, row in TABLE3_MEASURED.items():
+        for key, value in zip(("ISE", "ITSE", "IAE", "ITAE"), row, strict=True):
+            assert value / 1.2 <= out[name][key] <= 1.2 * value, (name, key, out[name][key])
+    assert 0.88 < out["pidmc"]["IAE"] / out["ref"]["IAE"] < 0.96
+    # Doing nothing (a zero gain: u = 0) leaves the whole step and sawtooth as the error:
+    # ISE 818, ITSE 445, IAE 1498.5, ITAE 2497, 7 to 28 times the controllers' figures.
+    from penps_sim.control.inner import IncrementalPID
+    from penps_sim.experiments import table3
+
+    idle = table3.table_metrics(
+        table3.run_test(IncrementalPID(K=0.0), "step"),
+        table3.run_test(IncrementalPID(K=0.0), "sawtooth"),
+    )
+    for key in ("ISE", "ITSE", "IAE", "ITAE"):
+        assert idle[key] > 5.0 * max(out[n][key] for n in out), key
     for name in ("fig6a_step.png", "fig6b_sawtooth.png"):
         assert (tmp_path / name).stat().st_size > 10_000
 
@@ -70,11 +96,28 @@ def test_lugre(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
     assert (tmp_path / "fig7_lugre.png").stat().st_size > 10_000
 
 
+# The two-channel robot (Sec. 4.2 (3)), measured on this code: rms velocity errors after
+# the first second, linear and angular (m/s, rad/s)
+ROBUST_MEASURED = {"pidmc": (0.03725, 0.05895), "nnsmc": (0.01691, 0.03181)}
+
+
 def test_robust(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
+    import numpy as np
+    from penps_sim.control.inner import IncrementalPID
+    from penps_sim.experiments import robust
+
     out = _json(capsys, ["robust", "--json", "--plot", str(tmp_path)])
     assert set(out) == {"pidmc", "nnsmc"}
-    for row in out.values():
-        assert row["rms_error_v_after_1s"] < 0.1 and row["rms_error_w_after_1s"] < 0.1
+    # doing nothing (zero gains) leaves the reference 0.5 cos(2 pi t): rms 0.5/sqrt(2)
+    idle = robust.run_pair(IncrementalPID(K=0.0), IncrementalPID(K=0.0), np.ones(3))
+    idle_rms = float(np.sqrt(np.mean((idle["ref"] - idle["v"])[1000:] ** 2)))
+    assert idle_rms == pytest.approx(0.5 / np.sqrt(2.0), rel=1e-3)
+    for name, (ev, ew) in ROBUST_MEASURED.items():
+        row = out[name]
+        # 1.2x either way (deterministic runs; see test_lugre); idle is 6 to 20x worse
+        assert ev / 1.2 <= row["rms_error_v_after_1s"] <= 1.2 * ev, (name, row)
+        assert ew / 1.2 <= row["rms_error_w_after_1s"] <= 1.2 * ew, (name, row)
+        assert row["rms_error_v_after_1s"] < idle_rms / 5.0
         assert row["tv_u1"] > 0.0 and row["tv_u2"] > 0.0
     assert (tmp_path / "fig8_robust.png").stat().st_size > 10_000
 

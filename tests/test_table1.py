@@ -30,6 +30,37 @@ def test_ordering_claims_of_notes(runs) -> None:
     assert 12.5 < ise["sine"]["classic"] < 14.0
 
 
+# Table 1 measured on this code (ISE, Euler, dt = 1 ms)
+TABLE1_MEASURED = {
+    "circle": {"classic": 0.7471, "feedforward": 0.4318, "integrated": 0.3429},
+    "circle-lateral": {"classic": 1.1170, "feedforward": 1.1810, "integrated": 1.0700},
+    "sine": {"classic": 12.914, "feedforward": 4.6819, "integrated": 4.3339},
+}
+
+
+def _idle_ise(ref) -> float:  # noqa: ANN001
+    """The ISE of a robot that does not move from its start (v = w = 0)."""
+    from penps_sim.robot.kinematics import posture_error
+
+    total = 0.0
+    for k in range(ref.n):
+        xe, ye, the = posture_error(*ref.initial_pose, *ref.pose(k))
+        total += xe * xe + ye * ye + the * the
+    return total * ref.dt
+
+
+def test_table1_within_its_measured_band_and_far_from_doing_nothing(runs) -> None:
+    ise = table1.ise_table(runs)
+    for scenario, row in TABLE1_MEASURED.items():
+        idle = _idle_ise(next(iter(runs[scenario].values())).reference)
+        for kind, value in row.items():
+            # Deterministic runs: 1.2x either way is for another platform's rounding. It
+            # separates the laws where they differ by more (all but classic vs integrated
+            # on circle-lateral, 4%, whose order the ordering test above pins).
+            assert value / 1.2 <= ise[scenario][kind] <= 1.2 * value, (scenario, kind)
+            assert ise[scenario][kind] < idle / 4.0, (scenario, kind, idle)
+
+
 def test_feedforward_column_depends_on_eps() -> None:
     p = {k: None for k in table1.CONTROLLERS}
     from penps_sim.control import kinematic as kc
