@@ -288,6 +288,8 @@ def _w0102(src: str) -> list[str]:
         ("1 / 4 - 0.5", "-0.25"),
         ("-(1 + 1)", "-2"),
         ("min(1, -3) + max(0, 1)", "-2"),
+        ("(2 < 2) + (2 <= 2) - 2", "-1"),  # strict and not strict
+        ("(3 > 3) + (3 >= 3) + (2 == 2) + (2 != 2) - 3", "-1"),
     ],
 )
 def test_w0102_folds_the_enzyme_start(init: str, value: str) -> None:
@@ -316,6 +318,8 @@ def test_w0102_not_given_for_a_positive_start(init: str) -> None:
         ("x + 1", False),
         ("(y < 0)", False),  # a comparison is 0 or 1
         ("abs(y)", False),
+        ("0.5", False),  # a positive constant
+        ("0", False),
     ],
 )
 def test_w0102_follows_what_may_go_negative(feed: str, fires: bool) -> None:
@@ -353,3 +357,51 @@ def test_e0301_hint_for_a_listed_parameter(label: str, hint: str) -> None:
     )
     (d,) = [d for d in diags_of(src) if d.code == "E0301"]
     assert hint in render(d, src)
+
+
+@pytest.mark.parametrize(
+    "start,fires",
+    [("0.5", False), ("0", False), ("-0.5", True), ("k", True)],  # k: a user may override it
+)
+def test_w0102_reads_the_start_values(start: str, fires: bool) -> None:
+    src = (
+        "system S { param k = 1; membrane m {"
+        f" var x = {start}, z; enzyme e = 0; x [e ->] 1|z; }} }}"
+    )
+    assert bool(_w0102(src)) == (not fires), src
+
+
+def test_tree_without_a_root_anchors_at_the_first_membrane() -> None:
+    nodes = [("m1", _s(3)), ("m2", _s(5))]
+    ds = check_membrane_tree(nodes, [("m1", "m2", _s(7)), ("m2", "m1", _s(8))])
+    (root,) = [d for d in ds if d.code == "E0105"]
+    assert root.span == _s(3)
+
+
+def test_e0211_counts_unary_minus_levels() -> None:
+    NOWHERE = Span("<built>", 0, 0, 0, 0)  # noqa: N806
+    e: ast.Expr = ast.Name(NOWHERE, "x")
+    for _ in range(150):  # 150 minus signs over a name: 151 levels
+        e = ast.Unary(NOWHERE, "-", e)
+    decl = ast.VarDecl("x", ast.VAR, ast.Num(NOWHERE, 1.0), NOWHERE)
+    prog = ast.Program(e, (ast.Target(1.0, "x", NOWHERE),), NOWHERE)
+    system = ast.System(
+        "S", NOWHERE, ast.Membrane("m", NOWHERE, NOWHERE, decls=(decl,), programs=(prog,))
+    )
+    (d,) = check(system)
+    assert d.message == "this expression is nested 151 levels deep; the limit is 150"
+
+
+def test_e0211_counts_call_levels() -> None:
+    NOWHERE = Span("<built>", 0, 0, 0, 0)  # noqa: N806
+    e: ast.Expr = ast.Name(NOWHERE, "x")
+    for _ in range(150):  # abs(abs(...abs(x))): 151 levels
+        e = ast.Call(NOWHERE, "abs", (e,))
+    decl = ast.VarDecl("x", ast.VAR, ast.Num(NOWHERE, 1.0), NOWHERE)
+    prog = ast.Program(e, (ast.Target(1.0, "x", NOWHERE),), NOWHERE)
+    system = ast.System(
+        "S", NOWHERE, ast.Membrane("m", NOWHERE, NOWHERE, decls=(decl,), programs=(prog,))
+    )
+    assert [d.message for d in check(system)] == [
+        "this expression is nested 151 levels deep; the limit is 150"
+    ]
