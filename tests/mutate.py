@@ -194,6 +194,20 @@ def _copy_tree(dest: Path) -> None:
             shutil.copy2(src, dest / f)
 
 
+def _link_packages(copy: Path) -> None:
+    """Make the copy's packages importable under their installed names (pyproject's
+    package-dir, e.g. penps_sim = "sim"), so that they, not the installed ones, are used."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10: no package-dir mapping to follow
+        return
+    config = tomllib.loads((copy / "pyproject.toml").read_text())
+    dirs = config.get("tool", {}).get("setuptools", {}).get("package-dir", {})
+    for name, folder in dirs.items():
+        if name and not (copy / name).exists():
+            (copy / name).symlink_to(copy / folder, target_is_directory=True)
+
+
 def _replace_tests(copy: Path, rev: str) -> None:
     shutil.rmtree(copy / "tests")
     archive = subprocess.run(
@@ -248,6 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="penps-mutate-") as tmp:
         copy = Path(tmp) / "repo"
         _copy_tree(copy)
+        _link_packages(copy)
         if args.tests_rev:
             _replace_tests(copy, args.tests_rev)
         env = dict(os.environ, PYTHONPATH=str(copy), PENPS_TEST_SEED="1")
