@@ -297,3 +297,37 @@ def test_feedforward_vrdot_term_pinned_on_the_figure_eight() -> None:
     assert late_rms(ref) == pytest.approx(6.914e-4, rel=0.05)
     assert late_rms(dataclasses.replace(ref, vdot=0.0 * ref.vdot)) < 0.9 * 6.914e-4
     assert late_rms(dataclasses.replace(ref, vdot=-ref.vdot)) < 0.8 * 6.914e-4
+
+
+def test_law_helpers_at_their_edges() -> None:
+    # the series branches, checked against the closed forms where both are exact to rounding
+    for z in (1e-5, -3e-5, 9e-5):
+        assert kc._tanhc(z) == pytest.approx(math.tanh(z) / z, rel=1e-15, abs=0.0)
+    # the sliding-mode clamp of 1/ye (not the default): |ye| floored at eps, sign kept
+    clamp = kc.SINGULAR_CLAMP
+    assert kc._over_ye(1.0, 0.05, 0.1, clamp) == pytest.approx(10.0)
+    assert kc._over_ye(1.0, -0.05, 0.1, clamp) == pytest.approx(-10.0)
+    assert kc._over_ye(1.0, 0.0, 0.1, clamp) == pytest.approx(10.0)
+    assert kc._over_ye(1.0, 0.5, 0.1, clamp) == pytest.approx(2.0)
+    # V of (5): (xe^2 + ye^2)/2 + (1 - cos(the))/k2 = 2.5 + 1/6 at (1, 2, pi/2), k2 = 6
+    assert kc.lyapunov_classic(1.0, 2.0, math.pi / 2, 6.0) == pytest.approx(2.5 + 1.0 / 6.0)
+
+
+def test_integrated_law_near_zero_heading_error() -> None:
+    # sin(the)/the by its series for |the| <= 1e-6: the same as the closed form there
+    p = kc.default_params("integrated")
+    for the in (1e-7, -5e-7):
+        v, w = kc.control(kc.INTEGRATED, 0.1, 0.2, the, 1.0, 0.5, 0.3, p)
+        assert (v, w) == pytest.approx(_law_by_hand("integrated", 0.1, 0.2, the, 1.0, 0.5, 0.3))
+
+
+def test_feedforward_without_the_limits() -> None:
+    # limits = 0: eta1 sig(s1) + kappa1 s1 go through the damped 1/ye with the singular term
+    p = kc.default_params("feedforward", limits=False)
+    xe, ye, the, vr, wr, vrdot = 0.3, 0.2, 0.1, 1.0, 0.5, 0.4
+    vf, wf = kc.feedforward(xe, ye, the, vr, wr, vrdot, p)
+    _, wf_hand = _law_by_hand("feedforward", xe, ye, the, vr, wr, vrdot)
+    s1 = xe * ye
+    num = xe * (vr * math.sin(the) - xe * wf_hand) + 0.01 * 2 / 0.6 * math.tanh(0.3 * s1) + 5 * s1
+    vf_hand = ye * wf_hand + vr * math.cos(the) + num * ye / (ye * ye + 0.01)
+    assert (vf, wf) == pytest.approx((vf_hand, wf_hand), rel=1e-12)
