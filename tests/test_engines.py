@@ -114,9 +114,7 @@ def test_pavel_buiu_engines_bitwise_long_run() -> None:
 
 # ---------------------------------------------------------------- generated models
 
-# Every function of the language except floor and ceil, which stay out of the generated
-# expressions while the interpreter rounds -0.0 to +0.0 there (the strict xfail cases of
-# test_floor_and_ceil_keep_the_sign_of_zero say when that is mended; add them back then).
+# Every function of the language with one argument.
 FUNCS1 = [
     "sin",
     "cos",
@@ -144,6 +142,8 @@ FUNCS1 = [
     "atand",
     "acotd",
     "sinh",
+    "floor",
+    "ceil",
 ]
 FUNCS2 = ["min", "max", "atan2", "atan2d"]
 OPS = ["+", "-", "*", "/", "^", "<", "<=", ">", ">=", "==", "!="]
@@ -387,7 +387,7 @@ def test_gate_equal_to_the_least_read_value_does_not_fire(engine: str) -> None:
 
 UNARY_ONLY = sorted(n for n, f in FUNCTIONS.items() if f.max_args == 1)
 BINARY = ["+", "-", "*", "/", "^", "<", "==", "min", "max", "atan2", "atan2d"]
-# the cases where the interpreter gives +0.0 and IEEE (the jit, C) gives -0.0
+# floor and ceil with a zero result of negative sign: IEEE (and both engines) give -0.0
 SIGNED_ZERO_CASES = [
     ("floor", -0.0),
     ("ceil", -0.0),
@@ -416,11 +416,8 @@ def _corner_model(ops: list[str], arity: int) -> str:
     return "system C { membrane m parallel {\n" + "\n".join(lines) + "\n} }"
 
 
-def _corner_run(
-    jit: System, ref: System, values: dict[str, float], skip: set[str] = frozenset()
-) -> None:
-    """Set the named slots in both engines, run one step and compare (bitwise, except
-    the slots named in ``skip``)."""
+def _corner_run(jit: System, ref: System, values: dict[str, float]) -> None:
+    """Set the named slots in both engines, run one step and compare them bit for bit."""
     for s in (jit, ref):
         s.reset()
         for k, v in values.items():
@@ -428,8 +425,7 @@ def _corner_run(
     a, ea = _outcome(jit, 1)
     b, eb = _outcome(ref, 1)
     assert ea == eb, values
-    keep = [i for i, n in enumerate(jit.names) if n not in skip]
-    assert_bitwise(a[:, keep], b[:, keep], f"traces for {values}")
+    assert_bitwise(a, b, f"traces for {values}")
 
 
 def _corner_values(names: list[str], given: dict[str, float]) -> dict[str, float]:
@@ -443,13 +439,11 @@ def test_function_corners_jit_equals_interp(ieee: bool) -> None:
     jit, ref = _both(_corner_model(UNARY_ONLY, 1), ieee)
     args = [f"a_{f}" for f in UNARY_ONLY]
     for a in CORNERS:
-        # the known signed-zero cases are left to the strict xfail test below
-        skip = {f"r_{f}" for f, v in SIGNED_ZERO_CASES if repr(v) == repr(a)}
         if ieee:  # all functions at once
-            _corner_run(jit, ref, {n: a for n in args}, skip)
+            _corner_run(jit, ref, {n: a for n in args})
         else:  # one at a time, so each one's fault (or none) is compared
             for n in args:
-                _corner_run(jit, ref, _corner_values(args, {n: a}), skip)
+                _corner_run(jit, ref, _corner_values(args, {n: a}))
 
 
 @pytest.mark.parametrize("ieee", [True, False], ids=["ieee", "checked"])
@@ -467,10 +461,6 @@ def test_operator_corners_jit_equals_interp(ieee: bool) -> None:
                     _corner_run(jit, ref, _corner_values(names, {f"a_{k}": a, f"b_{k}": b}))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the interpreter's floor/ceil give +0.0 where IEEE gives -0.0 (-0.0, ceil of (-1, 0))",
-)
 @pytest.mark.parametrize("func,a", SIGNED_ZERO_CASES, ids=lambda v: repr(v))
 def test_floor_and_ceil_keep_the_sign_of_zero(func: str, a: float) -> None:
     jit, ref = _both(_corner_model(UNARY_ONLY, 1), ieee=True)
