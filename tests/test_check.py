@@ -22,6 +22,7 @@ from penps.syntax import parse
 FIXTURES = Path(__file__).parent / "fixtures" / "check"
 CODES = sorted({p.name.split("_")[0] for p in FIXTURES.glob("*_invalid.penps")})
 REFRESH = os.environ.get("PENPS_REFRESH_EXPECTED") == "1"
+REFRESHED = "rewrote {} from the code: review its diff (it is not checked against itself)"
 
 
 def diagnose(path: Path) -> tuple[list[Diagnostic], str]:
@@ -58,9 +59,10 @@ def test_invalid_fixture(code: str) -> None:
     diags, text = diagnose(path)
     got = headers(diags, text)
     exp_path = path.with_suffix(".expected")
+    assert code in {d.code for d in diags}
     if REFRESH:
         exp_path.write_text(got)
-    assert code in {d.code for d in diags}
+        pytest.skip(REFRESHED.format(exp_path.name))
     assert got == exp_path.read_text()
 
 
@@ -235,3 +237,171 @@ def test_e0211_expression_too_deep_from_another_front_end() -> None:
 
     assert check(system(MAX_EXPR_DEPTH)) == []
     assert [d.code for d in check(system(5000))] == ["E0211"]
+    # the documented limit, at its edge (a chain of n names is n levels deep)
+    assert check(system(150)) == []
+    (d,) = check(system(151))
+    assert d.message == "this expression is nested 151 levels deep; the limit is 150"
+
+
+@pytest.mark.parametrize(
+    "src",
+    [
+        # the condition reads only an input: it changes from one sample to the next
+        "system S { membrane m { var u, x; x -> 1|x; }"
+        " host { input u; output x; run until u > 0 max 3; } }",
+        # an input the condition reads together with a constant enzyme
+        "system S { membrane m { var u, x; enzyme done = 0; x -> 1|x; }"
+        " host { input u; output x; run until done + u > 0 max 3; } }",
+        # a value a program consumes (reads) changes too
+        "system S { membrane m { var x, y; x -> 1|y; }"
+        " host { input y; output y; run until x == 0 max 3; } }",
+    ],
+    ids=["input", "input-and-constant", "consumed"],
+)
+def test_halting_on_an_input_or_a_consumed_value_is_accepted(src: str) -> None:
+    assert "E0302" not in {d.code for d in diags_of(src)}, src
+    assert not errors_of(diags_of(src))
+
+
+def test_halting_on_a_constant_is_e0302_with_its_reason() -> None:
+    src = (
+        "system S { membrane m { var u, x; enzyme done = 0; x -> 1|x; }\n"
+        " host { input u; output x; run until done > 0 max 3; } }"
+    )
+    (d,) = [d for d in diags_of(src) if d.code == "E0302"]
+    # " host { input u; output x; run until " is 37 characters: `done` starts at column 38
+    assert (d.span.line, d.span.col) == (2, 38)
+    assert "no program targets or consumes `done`, and none is an input" in render(d, src)
+
+
+def _w0102(src: str) -> list[str]:
+    return [d.message for d in diags_of(src) if d.code == "W0102"]
+
+
+@pytest.mark.parametrize(
+    "init,value",
+    [
+        # the enzyme's start folded by hand from its constant expression
+        ("0 - 3 * 2 / 4", "-1.5"),  # 3*2 = 6, 6/4 = 1.5
+        ("2 ^ 2 - 4", "0"),
+        ("(1 < 2) - (2 <= 1) - 1", "0"),  # comparisons are 1 or 0
+        ("1 / 4 - 0.5", "-0.25"),
+        ("-(1 + 1)", "-2"),
+        ("min(1, -3) + max(0, 1)", "-2"),
+        ("(2 < 2) + (2 <= 2) - 2", "-1"),  # strict and not strict
+        ("(3 > 3) + (3 >= 3) + (2 == 2) + (2 != 2) - 3", "-1"),
+    ],
+)
+def test_w0102_folds_the_enzyme_start(init: str, value: str) -> None:
+    src = f"system S {{ membrane m {{ var x = 1, y; enzyme e = {init}; x [e ->] 1|y; }} }}"
+    assert _w0102(src) == [f"this program can never fire: its enzyme `e` is always {value}"]
+
+
+@pytest.mark.parametrize("init", ["1 - 0.5", "2 * 3 - 5", "(2 > 1)", "3 / 2 - 1"])
+def test_w0102_not_given_for_a_positive_start(init: str) -> None:
+    src = f"system S {{ membrane m {{ var x = 1, y; enzyme e = {init}; x [e ->] 1|y; }} }}"
+    assert _w0102(src) == []
+
+
+@pytest.mark.parametrize(
+    "feed,fires",
+    [
+        # what a second program sends into x, the value the gated program reads: W0102 only
+        # if x provably stays >= 0 (then e = 0 is never above min(x))
+        ("y ^ 2", False),  # an even power of anything is >= 0
+        ("y ^ 3", True),  # y may be negative (an input)
+        ("y * y", True),  # not recognised as a square: over-approximated
+        ("x - 1", True),
+        ("x - 0", False),
+        ("-2", True),
+        ("-0", False),
+        ("x + 1", False),
+        ("(y < 0)", False),  # a comparison is 0 or 1
+        ("abs(y)", False),
+        ("0.5", False),  # a positive constant
+        ("0", False),
+    ],
+)
+def test_w0102_follows_what_may_go_negative(feed: str, fires: bool) -> None:
+    src = (
+        "system S { membrane m { var x = 1, y, z; enzyme e = 0;"
+        f" x [e ->] 1|z; {feed} -> 1|x; }} host {{ input y; output z; }} }}"
+    )
+    assert bool(_w0102(src)) == (not fires), src
+
+
+@pytest.mark.parametrize(
+    "program,fate",
+    [
+        ("x -> 1|y;", "it only ever keeps its value or is consumed to 0"),  # x is read
+        ("y -> 1|y;", "it always reads its initial value"),  # x is never touched
+    ],
+)
+def test_w0104_says_why_an_output_never_changes(program: str, fate: str) -> None:
+    src = f"system S {{ membrane m {{ var x = 1, y = 2; {program} }} host {{ output x, y; }} }}"
+    (d,) = [d for d in diags_of(src) if d.code == "W0104"]
+    assert "`x`" in d.message and fate in render(d, src)
+
+
+@pytest.mark.parametrize(
+    "label,hint",
+    [
+        ("restore", "parameters never change, so they need no restoring"),
+        ("input", "set parameters at load time (--set NAME=VALUE)"),
+    ],
+)
+def test_e0301_hint_for_a_listed_parameter(label: str, hint: str) -> None:
+    src = (
+        "system S { param k = 1; membrane m { var x; k -> 1|x; }"
+        f" host {{ {label} k; output x; }} }}"
+    )
+    (d,) = [d for d in diags_of(src) if d.code == "E0301"]
+    assert hint in render(d, src)
+
+
+@pytest.mark.parametrize(
+    "start,fires",
+    [("0.5", False), ("0", False), ("-0.5", True), ("k", True)],  # k: a user may override it
+)
+def test_w0102_reads_the_start_values(start: str, fires: bool) -> None:
+    src = (
+        "system S { param k = 1; membrane m {"
+        f" var x = {start}, z; enzyme e = 0; x [e ->] 1|z; }} }}"
+    )
+    assert bool(_w0102(src)) == (not fires), src
+
+
+def test_tree_without_a_root_anchors_at_the_first_membrane() -> None:
+    nodes = [("m1", _s(3)), ("m2", _s(5))]
+    ds = check_membrane_tree(nodes, [("m1", "m2", _s(7)), ("m2", "m1", _s(8))])
+    (root,) = [d for d in ds if d.code == "E0105"]
+    assert root.span == _s(3)
+
+
+def test_e0211_counts_unary_minus_levels() -> None:
+    NOWHERE = Span("<built>", 0, 0, 0, 0)  # noqa: N806
+    e: ast.Expr = ast.Name(NOWHERE, "x")
+    for _ in range(150):  # 150 minus signs over a name: 151 levels
+        e = ast.Unary(NOWHERE, "-", e)
+    decl = ast.VarDecl("x", ast.VAR, ast.Num(NOWHERE, 1.0), NOWHERE)
+    prog = ast.Program(e, (ast.Target(1.0, "x", NOWHERE),), NOWHERE)
+    system = ast.System(
+        "S", NOWHERE, ast.Membrane("m", NOWHERE, NOWHERE, decls=(decl,), programs=(prog,))
+    )
+    (d,) = check(system)
+    assert d.message == "this expression is nested 151 levels deep; the limit is 150"
+
+
+def test_e0211_counts_call_levels() -> None:
+    NOWHERE = Span("<built>", 0, 0, 0, 0)  # noqa: N806
+    e: ast.Expr = ast.Name(NOWHERE, "x")
+    for _ in range(150):  # abs(abs(...abs(x))): 151 levels
+        e = ast.Call(NOWHERE, "abs", (e,))
+    decl = ast.VarDecl("x", ast.VAR, ast.Num(NOWHERE, 1.0), NOWHERE)
+    prog = ast.Program(e, (ast.Target(1.0, "x", NOWHERE),), NOWHERE)
+    system = ast.System(
+        "S", NOWHERE, ast.Membrane("m", NOWHERE, NOWHERE, decls=(decl,), programs=(prog,))
+    )
+    assert [d.message for d in check(system)] == [
+        "this expression is nested 151 levels deep; the limit is 150"
+    ]

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from penps_sim.control import kinematic as kc
 from penps_sim.loops.track import run_kinematic
@@ -211,8 +211,7 @@ def test_feedforward_solves_8_exactly_where_not_regularised(xe, ye, the, vr, wr,
     p = kc.default_params("feedforward", singular="clamp")
     q = 1.0 + (vr * ye) ** 2
     phi_y, phi_v = vr / q, ye / q
-    if abs(1.0 + phi_y * xe) < 0.1:
-        return
+    assume(abs(1.0 + phi_y * xe) >= 0.1)
     vf, wf = kc.feedforward(xe, ye, the, vr, wr, vrdot, p)
     dxe, dye, dthe = error_rates(xe, ye, the, vf, wf, vr, wr)
     s1, s2 = kc.sliding_surface(xe, ye, the, vr)
@@ -223,20 +222,47 @@ def test_feedforward_solves_8_exactly_where_not_regularised(xe, ye, the, vr, wr,
     assert ds2 == pytest.approx(_reach(s2), abs=1e-12 * scale * (1 + abs(xe)) * 10)
 
 
+def _law_by_hand(
+    kind: str, xe: float, ye: float, the: float, vr: float, wr: float, vrdot: float
+) -> tuple[float, float]:
+    """The three laws written out from docs/paper.md with the default constants and options
+    (k = 4, 6, 4; eta = 0.01, kappa = 5, mu = 0.6; the 1/ye term damped by ye/(ye^2 + 0.1^2),
+    eta1 sig(s1)/ye and kappa1 s1/ye by their limits, |1 + phi_y xe| floored at 0.1)."""
+    if kind == "classic":  # (5)
+        return vr * math.cos(the) + 4.0 * xe, wr + vr * (6.0 * ye + 4.0 * math.sin(the))
+    q = 1.0 + (vr * ye) ** 2
+    phi_y, phi_v = vr / q, ye / q
+    s1, s2 = xe * ye, the + math.atan(vr * ye)
+    den = 1.0 + phi_y * xe
+    if abs(den) < 0.1:
+        den = math.copysign(0.1, den)
+    sig2 = 2.0 / 0.6 * math.tanh(0.3 * s2)
+    wf = (wr + phi_v * vrdot + phi_y * vr * math.sin(the) + 0.01 * sig2 + 5.0 * s2) / den
+    z = 0.3 * s1  # eta1 sig(s1)/ye = eta1 xe tanh(z)/z
+    tanhc = math.tanh(z) / z if z != 0.0 else 1.0
+    damped = xe * (vr * math.sin(the) - xe * wf) * ye / (ye * ye + 0.01)
+    vf = ye * wf + vr * math.cos(the) + damped + 0.01 * xe * tanhc + 5.0 * xe
+    if kind == "feedforward":  # (9)
+        return vf, wf
+    sinc = math.sin(the) / the if the != 0.0 else 1.0  # (10) = (9) + (14)
+    return vf + 4.0 * xe, wf + 6.0 * vr * ye * sinc + 4.0 * the
+
+
 @pytest.mark.parametrize("kind", list(kc.KINDS))
 @pytest.mark.parametrize("method", ["euler", "rk4"])
 def test_compiled_loop_equals_the_public_functions_step_by_step(kind: str, method: str) -> None:
     # The loop shares sin/cos between (3), the law and Euler's step for speed; it must give
     # what posture_error, control and unicycle_step give one step at a time.
+    # The reference law is the test's own transcription of (5), (9), (10) (_law_by_hand), not
+    # penps_sim.control.kinematic, so the loop is not compared with itself.
     from penps_sim.robot.kinematics import METHODS, posture_error, unicycle_step
 
     ref = tr.figure_eight(T=2.0)
     run = run_kinematic(ref, kind, method=method)
-    p = kc.default_params(kind)
     state = np.array(ref.initial_pose)
     for k in range(ref.n):
         e = posture_error(*state, *ref.pose(k))
-        v, w = kc.control(kc.KINDS[kind], *e, ref.v[k], ref.w[k], ref.vdot[k], p)
+        v, w = _law_by_hand(kind, *e, ref.v[k], ref.w[k], ref.vdot[k])
         assert (run.xe[k], run.ye[k], run.the[k]) == pytest.approx(e, abs=1e-9)
         assert (run.v[k], run.w[k]) == pytest.approx((v, w), rel=1e-9, abs=1e-9)
         unicycle_step(state, v, w, ref.dt, METHODS[method])
@@ -251,3 +277,57 @@ def test_rk4_removes_the_euler_offset_on_a_circle() -> None:
     e_euler = math.hypot(euler.xe[-1], euler.ye[-1])
     e_rk4 = math.hypot(rk4.xe[-1], rk4.ye[-1])
     assert 1e-4 < e_euler < 1e-3 and e_rk4 < 1e-7
+
+
+def test_feedforward_vrdot_term_pinned_on_the_figure_eight() -> None:
+    # The figure-eight's speed changes (|dvR/dt| up to 0.65 m/s^2), so the phi_v vR' term of
+    # (9) shapes the heading error once the start-up transient is over. Measured rms of it
+    # after the first quarter: 6.914e-4 rad; with vR' taken as 0 it is 5.80e-4, with its
+    # sign flipped 4.90e-4. The run is deterministic: a 5% band is wide for rounding
+    # differences and excludes both wrong laws.
+    import dataclasses
+
+    ref = tr.figure_eight(T=20.0)
+
+    def late_rms(r: tr.Reference) -> float:
+        run = run_kinematic(r, "feedforward")
+        tail = run.the[len(run.the) // 4 :]
+        return float(np.sqrt(np.mean(tail * tail)))
+
+    assert late_rms(ref) == pytest.approx(6.914e-4, rel=0.05)
+    assert late_rms(dataclasses.replace(ref, vdot=0.0 * ref.vdot)) < 0.9 * 6.914e-4
+    assert late_rms(dataclasses.replace(ref, vdot=-ref.vdot)) < 0.8 * 6.914e-4
+
+
+def test_law_helpers_at_their_edges() -> None:
+    # the series branches, checked against the closed forms where both are exact to rounding
+    for z in (1e-5, -3e-5, 9e-5):
+        assert kc._tanhc(z) == pytest.approx(math.tanh(z) / z, rel=1e-15, abs=0.0)
+    # the sliding-mode clamp of 1/ye (not the default): |ye| floored at eps, sign kept
+    clamp = kc.SINGULAR_CLAMP
+    assert kc._over_ye(1.0, 0.05, 0.1, clamp) == pytest.approx(10.0)
+    assert kc._over_ye(1.0, -0.05, 0.1, clamp) == pytest.approx(-10.0)
+    assert kc._over_ye(1.0, 0.0, 0.1, clamp) == pytest.approx(10.0)
+    assert kc._over_ye(1.0, 0.5, 0.1, clamp) == pytest.approx(2.0)
+    # V of (5): (xe^2 + ye^2)/2 + (1 - cos(the))/k2 = 2.5 + 1/6 at (1, 2, pi/2), k2 = 6
+    assert kc.lyapunov_classic(1.0, 2.0, math.pi / 2, 6.0) == pytest.approx(2.5 + 1.0 / 6.0)
+
+
+def test_integrated_law_near_zero_heading_error() -> None:
+    # sin(the)/the by its series for |the| <= 1e-6: the same as the closed form there
+    p = kc.default_params("integrated")
+    for the in (1e-7, -5e-7):
+        v, w = kc.control(kc.INTEGRATED, 0.1, 0.2, the, 1.0, 0.5, 0.3, p)
+        assert (v, w) == pytest.approx(_law_by_hand("integrated", 0.1, 0.2, the, 1.0, 0.5, 0.3))
+
+
+def test_feedforward_without_the_limits() -> None:
+    # limits = 0: eta1 sig(s1) + kappa1 s1 go through the damped 1/ye with the singular term
+    p = kc.default_params("feedforward", limits=False)
+    xe, ye, the, vr, wr, vrdot = 0.3, 0.2, 0.1, 1.0, 0.5, 0.4
+    vf, wf = kc.feedforward(xe, ye, the, vr, wr, vrdot, p)
+    _, wf_hand = _law_by_hand("feedforward", xe, ye, the, vr, wr, vrdot)
+    s1 = xe * ye
+    num = xe * (vr * math.sin(the) - xe * wf_hand) + 0.01 * 2 / 0.6 * math.tanh(0.3 * s1) + 5 * s1
+    vf_hand = ye * wf_hand + vr * math.cos(the) + num * ye / (ye * ye + 0.01)
+    assert (vf, wf) == pytest.approx((vf_hand, wf_hand), rel=1e-12)
