@@ -100,9 +100,15 @@ class VarDecl:
     span: Span
 
 
-AUTO = "auto"  # enzymatic if the membrane declares enzymes, else random
+AUTO = "auto"  # `all` if the membrane declares enzymes, else `random`
 RANDOM = "random"  # one program per step, chosen uniformly from a seeded generator
 PARALLEL = "parallel"  # all programs every step (a plain membrane only)
+# derivation modes of an enzymatic membrane (Vasile, Pavel, Dumitrache and Paun, 2012)
+ALL = "all"  # every active program (the default)
+SEQUENTIAL = "sequential"  # one active program, uniformly at random
+ONE_PARALLEL = "one-parallel"  # a random maximal set of active programs with disjoint reads
+PLAIN_MODES = (RANDOM, PARALLEL)
+ENZYMATIC_MODES = (ALL, SEQUENTIAL, ONE_PARALLEL)
 
 
 @dataclass(frozen=True)

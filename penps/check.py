@@ -14,7 +14,8 @@ E0203     gate is not an enzyme of the membrane
 E0204     non-positive coefficient             E0205  coefficients sum to zero
 E0206     unknown function                     E0207  wrong number of arguments
 E0208     parameter used as target or gate     E0209  initial value reads a variable
-E0210     mode keyword on an enzymatic membrane  E0211  expression nested too deeply
+E0210     plain mode on an enzymatic membrane  E0211  expression nested too deeply
+E0212     enzymatic mode on a plain membrane
 E0301     host name is not a variable/enzyme   E0302  halting condition never changes
 E0303     step count / bound not >= 1          E0305  name listed twice in a host list
 W0101     unused variable or enzyme            W0102  program that can never fire
@@ -724,20 +725,38 @@ class _Checker:
     def decl_of(self, name: str) -> ast.VarDecl | None:
         return self.decls.get(name)
 
+    # -- derivation modes
+
+    def mode(self, m: ast.Membrane) -> None:
+        """E0210/E0212: plain modes for plain membranes, enzymatic modes for the others."""
+        if m.mode == ast.AUTO:
+            return
+        span = m.mode_span if m.mode_span.line > 0 else m.name_span
+        enzymatic = self.has_enzymes.get(m.name, False)
+        if enzymatic and m.mode in ast.PLAIN_MODES:
+            self.err(
+                "E0210",
+                f"membrane `{m.name}` declares enzymes, so it cannot be `{m.mode}`",
+                span,
+                "a membrane with enzymes is `all` (the default), `sequential` or `one-parallel`;"
+                " `random` and `parallel` are for plain membranes",
+            )
+        elif not enzymatic and m.mode in ast.ENZYMATIC_MODES:
+            like = "`random`" if m.mode == ast.SEQUENTIAL else "`parallel`"
+            self.err(
+                "E0212",
+                f"membrane `{m.name}` declares no enzyme, so it cannot be `{m.mode}`",
+                span,
+                "a plain membrane is `random` (the default) or `parallel`"
+                + ("" if m.mode == ast.ONE_PARALLEL else f"; for it, `{m.mode}` is {like}"),
+            )
+
     # -- driver
 
     def run(self) -> list[Diagnostic]:
         self.collect()
         for m in ast.membranes(self.system):
-            if m.mode != ast.AUTO and self.has_enzymes.get(m.name, False):
-                span = m.mode_span if m.mode_span.line > 0 else m.name_span
-                self.err(
-                    "E0210",
-                    f"membrane `{m.name}` declares enzymes, so it cannot be `{m.mode}`",
-                    span,
-                    "a membrane with enzymes applies every active program each step; "
-                    "modes are for plain membranes",
-                )
+            self.mode(m)
             for d in m.decls:
                 self.init(d, m.name)
             for prog in m.programs:

@@ -501,6 +501,83 @@ def _runs(progs: tuple[ir.IRProgram, ...], act: dict[int, str | None]) -> list[l
     return runs
 
 
+def _draw(blk: _Block, rng: str, tag: str, n: str) -> tuple[str, str]:
+    """One splitmix64 draw from the generator state ``rng``: lines computing the index
+    ``int(u * n)`` into ``r<tag>``; returns (index name, new state name)."""
+    q, r = f"q{tag}", f"r{tag}"
+    blk.add(f"{q} = {rng} + _GAMMA  # splitmix64")
+    blk.add(f"za{tag} = ({q} ^ ({q} >> _S30)) * _M1")
+    blk.add(f"zb{tag} = (za{tag} ^ (za{tag} >> _S27)) * _M2")
+    blk.add(f"zc{tag} = zb{tag} ^ (zb{tag} >> _S31)")
+    blk.add(f"{r} = int(np.float64(zc{tag} >> _S11) * _TWO_M53 * {n})")
+    return r, q
+
+
+def _sequential(
+    blk: _Block, m: ir.IRMembrane, gate_of: dict[int, str], rng: str, act: dict[int, str | None]
+) -> str:
+    """Flags ``a<p>`` of a sequential membrane: one draw, the k-th active program applies.
+
+    ``k<m>_<j>`` counts the active programs before position j (straight-line, no branch);
+    the draw scales by the count of active programs (1 when none is, and then none applies).
+    """
+    t = m.index
+    blk.add(f"k{t}_0 = 0")
+    for j, pi in enumerate(m.programs):
+        gate = gate_of[pi]
+        blk.add(f"k{t}_{j + 1} = k{t}_{j} + " + (f"np.int64({gate})" if gate else "1"))
+    n = len(m.programs)
+    r, rng = _draw(blk, rng, f"{t}", f"np.float64(max(k{t}_{n}, 1))")
+    for j, pi in enumerate(m.programs):
+        gate = gate_of[pi]
+        pick = f"(k{t}_{j} == {r})"
+        blk.add(f"a{pi} = {gate} & {pick}" if gate else f"a{pi} = {pick}")
+        act[pi] = f"a{pi}"
+    return rng
+
+
+def _one_parallel(
+    gen: _Gen,
+    blk: _Block,
+    m: ir.IRMembrane,
+    gate_of: dict[int, str],
+    rng: str,
+    act: dict[int, str | None],
+) -> str:
+    """Flags ``a<p>`` of a one-parallel membrane: Fisher-Yates over its n programs (n - 1
+    draws), then the greedy pass, both unrolled (n^2 lines, no branch, no array).
+
+    ``order`` holds the names of the integer locals of the permutation; a swap is one
+    sum of products for the new ``order[i]`` and one product per earlier position.
+    """
+    t = m.index
+    n = len(m.programs)
+    order = [str(j) for j in range(n)]
+    for i in range(n - 1, 0, -1):
+        r, rng = _draw(blk, rng, f"{t}_{i}", literal(float(i + 1)))
+        picked = " + ".join(f"{order[j]} * np.int64({r} == {j})" for j in range(i + 1))
+        new_i = blk.temp(picked)  # order[j]
+        for j in range(i):
+            order[j] = blk.temp(f"{order[j]} + np.int64({r} == {j}) * ({order[i]} - {order[j]})")
+        order[i] = new_i
+    clash = ir.conflicts(gen.system.programs, m.programs)
+    taken = ["False"] * n
+    for pos in range(n):
+        for q, pi in enumerate(m.programs):
+            cond = [f"({order[pos]} == {q})"]
+            if gate_of[pi]:
+                cond.append(gate_of[pi])
+            others = [taken[c] for c in clash[q] if taken[c] != "False"]
+            if others:
+                cond.append(f"(not ({' | '.join(others)}))")
+            now = " & ".join(cond)
+            taken[q] = blk.temp(now if taken[q] == "False" else f"{taken[q]} | ({now})")
+    for q, pi in enumerate(m.programs):
+        blk.add(f"a{pi} = {taken[q]}")
+        act[pi] = f"a{pi}"
+    return rng
+
+
 def _step(gen: _Gen) -> list[str]:
     """``step``: per step, the start-of-step values in locals, then two passes over branches.
 
@@ -542,7 +619,7 @@ def _step(gen: _Gen) -> list[str]:
         params.update(params_read(p.production))
         if p.enzyme is not None and p.reads:
             used.add(p.enzyme)
-    has_random = any(m.mode == ir.RANDOM and m.programs for m in system.membranes)
+    has_random = any(ir.draws_per_step(m.mode, len(m.programs)) for m in system.membranes)
 
     if until is not None:
         # a sample sets the halt mode: stop after the first step at whose end the halting
@@ -596,17 +673,10 @@ def _step(gen: _Gen) -> list[str]:
             blk.add(f"{q} = {rng} + _GAMMA  # splitmix64 (the draw itself is not needed)")
             rng = q
         elif m.mode == ir.RANDOM:
-            k = len(m.programs)
-            r = f"r{m.index}"
-            q = f"q{m.index}"
-            blk.add(f"{q} = {rng} + _GAMMA  # splitmix64")
-            blk.add(f"za{m.index} = ({q} ^ ({q} >> _S30)) * _M1")
-            blk.add(f"zb{m.index} = (za{m.index} ^ (za{m.index} >> _S27)) * _M2")
-            blk.add(f"zc{m.index} = zb{m.index} ^ (zb{m.index} >> _S31)")
-            blk.add(f"{r} = int(np.float64(zc{m.index} >> _S11) * _TWO_M53 * {literal(float(k))})")
-            rng = q
+            r, rng = _draw(blk, rng, f"{m.index}", literal(float(len(m.programs))))
             for j, pi in enumerate(m.programs):
                 chosen[pi] = f"({r} == {j})"
+        gate_of: dict[int, str] = {}
         for pi in m.programs:
             p = progs[pi]
             gate = ""
@@ -617,12 +687,18 @@ def _step(gen: _Gen) -> list[str]:
                     blk.add(f"a{pi} = s{p.enzyme} > {low}")
                     gates[key] = f"a{pi}"
                 gate = gates[key]
+            gate_of[pi] = gate
             if pi in chosen:
                 blk.add(f"a{pi} = {chosen[pi]} & {gate}" if gate else f"a{pi} = {chosen[pi]}")
                 act[pi] = f"a{pi}"
                 random_flags.add(f"a{pi}")
-            else:
+            elif m.mode not in (ir.SEQUENTIAL, ir.ONE_PARALLEL):
                 act[pi] = gate or None
+        if m.mode == ir.SEQUENTIAL:
+            rng = _sequential(blk, m, gate_of, rng, act)
+            random_flags.update(f"a{pi}" for pi in m.programs)  # at most one applies
+        elif m.mode == ir.ONE_PARALLEL:
+            rng = _one_parallel(gen, blk, m, gate_of, rng, act)
     lines.extend(blk.lines)
     runs = _runs(progs, act)
 

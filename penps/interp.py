@@ -7,9 +7,12 @@ engines and the compiled code (:mod:`penps.codegen`) can be tested against it tr
 trace. The compiled code performs the same floating-point operations in the same order.
 
 One step, all on start-of-step values:
-1. choose: per membrane in pre-order; ENZYMATIC and PARALLEL membranes take all their
-   programs, a RANDOM membrane with programs draws one (one splitmix64 draw); a gated
-   program is then active only if its enzyme > min(values its F reads) (or F reads none);
+1. choose: per membrane in pre-order; a gated program is active only if its enzyme >
+   min(values its F reads) (or F reads none). ENZYMATIC and PARALLEL membranes apply
+   every active program; a RANDOM membrane draws one program (one splitmix64 draw), applied
+   if active; a SEQUENTIAL one draws one of its active programs (one draw); a ONE_PARALLEL
+   one shuffles its programs (n - 1 draws) and takes greedily the active programs whose
+   reads are disjoint from those taken before;
 2. produce: F of every active program, in program order;
 3. consume: every slot read by an active program's F becomes 0 (once);
 4. distribute: each active program adds w_i * F to target i, program order, source order.
@@ -40,6 +43,43 @@ from .kernel import (
     Layout,
     draw_index,
 )
+
+def shuffle(state: int, n: int) -> tuple[int, list[int]]:
+    """A uniform permutation of ``range(n)`` by Fisher-Yates: (new state, permutation).
+
+    From the identity, for ``i = n-1`` down to ``1``: ``j = draw_index(i + 1)``, then
+    ``order[i], order[j] = order[j], order[i]``; n - 1 draws (none for n <= 1).
+    """
+    order = list(range(n))
+    for i in range(n - 1, 0, -1):
+        state, j = draw_index(state, i + 1)
+        order[i], order[j] = order[j], order[i]
+    return state, order
+
+
+def one_parallel_set(
+    programs: Sequence[ir.IRProgram],
+    members: Sequence[int],
+    open_: Sequence[bool],
+    order: Sequence[int],
+) -> list[int]:
+    """The greedy pass of one-parallel: positions (into ``members``) of the programs taken.
+
+    In the shuffled ``order``, a program is taken if it is active and reads no slot that a
+    program taken before it reads. The set is maximal: every active program left out
+    reads a slot of one that was taken. Returned in program order.
+    """
+    taken: list[int] = []
+    claimed: set[int] = set()
+    for j in order:
+        if not open_[j]:
+            continue
+        reads = programs[members[j]].reads
+        if claimed.isdisjoint(reads):
+            taken.append(j)
+            claimed.update(reads)
+    return sorted(taken)
+
 
 # ---------------------------------------------------------------- errors
 
@@ -275,6 +315,15 @@ class Interpreter:
 
     # -- one step
 
+    def _gate_open(self, prog: ir.IRProgram, x: list[float]) -> bool:
+        if prog.enzyme is None or not prog.reads:
+            return True
+        low = x[prog.reads[0]]
+        for r in prog.reads[1:]:
+            if x[r] < low:
+                low = x[r]
+        return x[prog.enzyme] > low
+
     def _active(self, x: list[float], rng: int) -> tuple[list[bool], int]:
         sysm = self.system
         active = [False] * len(sysm.programs)
@@ -283,19 +332,23 @@ class Interpreter:
                 continue
             if m.mode == ir.RANDOM:
                 rng, k = draw_index(rng, len(m.programs))
-                candidates: Sequence[int] = (m.programs[k],)
-            else:  # ENZYMATIC and PARALLEL: every program is a candidate
-                candidates = m.programs
-            for pi in candidates:
-                prog = sysm.programs[pi]
-                if prog.enzyme is None or not prog.reads:
-                    active[pi] = True
-                else:
-                    low = x[prog.reads[0]]
-                    for r in prog.reads[1:]:
-                        if x[r] < low:
-                            low = x[r]
-                    active[pi] = x[prog.enzyme] > low
+                pi = m.programs[k]
+                active[pi] = self._gate_open(sysm.programs[pi], x)
+                continue
+            open_ = [self._gate_open(sysm.programs[pi], x) for pi in m.programs]
+            if m.mode == ir.SEQUENTIAL:
+                # one draw whether or not a program is active; the k-th active one applies
+                candidates = [pi for pi, o in zip(m.programs, open_, strict=True) if o]
+                rng, k = draw_index(rng, max(len(candidates), 1))
+                if candidates:
+                    active[candidates[k]] = True
+            elif m.mode == ir.ONE_PARALLEL:
+                rng, order = shuffle(rng, len(m.programs))
+                for j in one_parallel_set(sysm.programs, m.programs, open_, order):
+                    active[m.programs[j]] = True
+            else:  # ENZYMATIC and PARALLEL: every active program
+                for pi, o in zip(m.programs, open_, strict=True):
+                    active[pi] = o
         return active, rng
 
     def step_values(

@@ -61,9 +61,13 @@ class Fn(IExpr):
 
 # ---------------------------------------------------------------- system
 
-ENZYMATIC = "enzymatic"  # every active program applies (membranes that declare enzymes)
+ENZYMATIC = "enzymatic"  # every active program applies (an enzymatic membrane in mode `all`)
+SEQUENTIAL = "sequential"  # one active program, uniformly from the seeded generator
+ONE_PARALLEL = "one-parallel"  # a random maximal set of active programs with disjoint reads
 RANDOM = "random"  # one program per step, uniformly from the seeded generator
 PARALLEL = "parallel"  # every program applies
+#: Every mode; docs/semantics.md says exactly what each chooses and which draws it takes.
+MODES = (ENZYMATIC, SEQUENTIAL, ONE_PARALLEL, RANDOM, PARALLEL)
 
 
 @dataclass(frozen=True)
@@ -99,9 +103,34 @@ class IRProgram:
 class IRMembrane:
     index: int
     name: str
-    mode: str  # ENZYMATIC, RANDOM or PARALLEL
+    mode: str  # one of MODES
     parent: int | None
     programs: tuple[int, ...]
+
+
+def draws_per_step(mode: str, n_programs: int) -> int:
+    """How many generator draws a membrane takes each step (the same every step).
+
+    RANDOM and SEQUENTIAL draw once if the membrane has programs; ONE_PARALLEL shuffles
+    all its programs (Fisher-Yates, n - 1 draws); ENZYMATIC and PARALLEL draw nothing.
+    """
+    if n_programs == 0:
+        return 0
+    if mode in (RANDOM, SEQUENTIAL):
+        return 1
+    if mode == ONE_PARALLEL:
+        return n_programs - 1
+    return 0
+
+
+def conflicts(programs: tuple[IRProgram, ...], members: tuple[int, ...]) -> list[list[int]]:
+    """For each program of ``members`` (by position), the positions of the others whose
+    read set meets its own: the pairs one-parallel never applies together."""
+    reads = [set(programs[p].reads) for p in members]
+    return [
+        [j for j in range(len(members)) if j != i and reads[i] & reads[j]]
+        for i in range(len(members))
+    ]
 
 
 @dataclass(frozen=True)

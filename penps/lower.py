@@ -75,6 +75,10 @@ def reads_of(expr: ir.IExpr) -> tuple[int, ...]:
 
 def _mode(m: ast.Membrane) -> str:
     if any(d.kind == ast.ENZYME for d in m.decls):
+        if m.mode == ast.SEQUENTIAL:
+            return ir.SEQUENTIAL
+        if m.mode == ast.ONE_PARALLEL:
+            return ir.ONE_PARALLEL
         return ir.ENZYMATIC
     if m.mode == ast.PARALLEL:
         return ir.PARALLEL

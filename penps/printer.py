@@ -484,7 +484,7 @@ def to_penps(system: ast.System, sources: dict[str, str] | None = None) -> str:
         key = ("membrane", m.name)
         for c in comments.lead(key):
             emit(c, depth)
-        mode = f" {m.mode}" if m.mode in (ast.RANDOM, ast.PARALLEL) else ""
+        mode = "" if m.mode == ast.AUTO else f" {m.mode}"
         emit(f"membrane {m.name}{mode} {{", depth, comments.trail(key))
         for note in renamed.get(m.name, []):
             emit(note, depth + 1)
@@ -661,6 +661,12 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
                 f"membrane `{m.name}` is `parallel`: .pep has no parallel plain membranes",
                 m.mode_span if m.mode_span.line > 0 else m.name_span,
                 "PeP applies one random program per step in a membrane without `E`",
+            )
+        if m.mode in (ast.SEQUENTIAL, ast.ONE_PARALLEL):
+            bad(
+                f"membrane `{m.name}` is `{m.mode}`: .pep has no derivation modes",
+                m.mode_span if m.mode_span.line > 0 else m.name_span,
+                "PeP applies every active program of a membrane with `E` (the mode `all`)",
             )
         for d in m.decls:
             diags.extend(_pep_name_problems(shown.get(d.name, d.name), d.span, "name"))

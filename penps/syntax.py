@@ -17,6 +17,7 @@ the ``}`` that closes the enclosing block) and resumes from the state at its sta
 
 from __future__ import annotations
 
+import difflib
 import importlib.resources
 import math
 import re
@@ -750,8 +751,8 @@ class _Builder:
             if item.data == "mode":
                 mtok = item.children[0]
                 assert isinstance(mtok, Token)
-                mode = ast.RANDOM if mtok.type == "RANDOM" else ast.PARALLEL
                 mode_span = self.span(mtok)
+                mode = self.mode(mtok, mode_span)
             elif item.data in ("var_decl", "enzyme_decl"):
                 kind = ast.VAR if item.data == "var_decl" else ast.ENZYME
                 for d in item.children:
@@ -771,6 +772,19 @@ class _Builder:
             programs=tuple(programs),
             children=tuple(children),
         )
+
+    def mode(self, tok: Token, span: Span) -> str:
+        """The derivation mode a mode word names (``all`` and ``sequential`` are not
+        reserved words, so any name parses here and is judged now: E0008)."""
+        word = str(tok)
+        if word in ast.PLAIN_MODES or word in ast.ENZYMATIC_MODES:
+            return word
+        known = (*ast.ENZYMATIC_MODES, *ast.PLAIN_MODES)
+        near = difflib.get_close_matches(word, known, n=1, cutoff=0.6)
+        notes = [f"did you mean `{near[0]}`?"] if near else []
+        notes.append("the modes are " + ", ".join(f"`{m}`" for m in known))
+        self.diags.append(error("E0008", f"unknown derivation mode `{word}`", span, *notes))
+        return ast.AUTO
 
     def decl(self, t: Tree, kind: str) -> ast.VarDecl:
         name_tok = t.children[0]

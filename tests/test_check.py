@@ -40,9 +40,9 @@ def headers(diags: list[Diagnostic], text: str) -> str:
 
 def test_every_code_has_a_pair() -> None:
     expected = {
-        *(f"E000{i}" for i in range(1, 8)),
+        *(f"E000{i}" for i in range(1, 9)),
         *(f"E01{i:02d}" for i in (1, 2, 3, 5)),
-        *(f"E02{i:02d}" for i in range(1, 11)),
+        *(f"E02{i:02d}" for i in (*range(1, 11), 12)),
         *(f"E03{i:02d}" for i in range(1, 6)),
         *(f"W01{i:02d}" for i in range(1, 5)),
     }
