@@ -26,9 +26,14 @@ class Num(Expr):
 
 @dataclass(frozen=True)
 class Name(Expr):
-    """A reference to a variable, an enzyme or a parameter (resolved by the checker)."""
+    """A reference to a variable, an enzyme or a parameter (resolved by the checker).
+
+    ``indices`` are those of an indexed name ``x[i, j+1]`` (``name`` is then ``x``) until
+    :mod:`penps.expand` replaces it by the instance's name ``x[3,4]``.
+    """
 
     name: str
+    indices: tuple[Expr, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -69,6 +74,7 @@ class Target:
     span: Span  # the whole term
     name_span: Span = NOWHERE
     coef_span: Span = NOWHERE
+    indices: tuple[Expr, ...] = ()  # of an indexed target, until expanded
 
 
 @dataclass(frozen=True)
@@ -98,6 +104,7 @@ class VarDecl:
     kind: str  # VAR or ENZYME
     init: Expr
     span: Span
+    indices: tuple[Expr, ...] = ()  # of an indexed declaration, until expanded
 
 
 AUTO = "auto"  # `all` if the membrane declares enzymes, else `random`
@@ -121,6 +128,41 @@ class Membrane:
     decls: tuple[VarDecl, ...] = ()
     programs: tuple[Program, ...] = ()
     children: tuple[Membrane, ...] = ()
+    indices: tuple[Expr, ...] = ()  # of an indexed membrane, until expanded
+    families: tuple[Family, ...] = ()  # expanded away by penps.expand
+
+
+@dataclass(frozen=True)
+class Family:
+    """``for var in lo..hi { body }``: the body once for each whole value lo..hi.
+
+    ``body`` holds the family's declarations, programs, membranes and nested families
+    (as a membrane without a name); ``at`` is how many declarations, programs and
+    membranes of the enclosing block come before the family, so that the expansion
+    keeps the source order.
+    """
+
+    var: str
+    var_span: Span
+    lo: Expr
+    hi: Expr
+    span: Span  # `for ... {` up to the closing `}`
+    body: Membrane
+    at: tuple[int, int, int] = (0, 0, 0)
+
+
+@dataclass(frozen=True)
+class HostFamily:
+    """``for var in lo..hi { input ...; output ...; }`` inside a host block; ``at`` counts
+    the inputs, outputs and restores before it."""
+
+    var: str
+    var_span: Span
+    lo: Expr
+    hi: Expr
+    span: Span
+    body: Host
+    at: tuple[int, int, int] = (0, 0, 0)
 
 
 @dataclass(frozen=True)
@@ -147,6 +189,7 @@ class Host:
     steps: int = 1
     until: Expr | None = None
     steps_span: Span = NOWHERE
+    families: tuple[HostFamily, ...] = ()  # expanded away by penps.expand
 
 
 @dataclass(frozen=True)

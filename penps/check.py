@@ -63,14 +63,14 @@ def _name_span(decl: ast.VarDecl) -> Span:
     s = decl.span
     if s.line <= 0:
         return s
-    return Span(s.file, s.line, s.col, s.line, s.col + len(decl.name))
+    return Span(s.file, s.line, s.col, s.line, s.col + len(decl.name), s.context)
 
 
 def _param_name_span(p: ast.Param) -> Span:
     s = p.span
     if s.line <= 0:
         return s
-    return Span(s.file, s.line, s.col, s.line, s.col + len(p.name))
+    return Span(s.file, s.line, s.col, s.line, s.col + len(p.name), s.context)
 
 
 def errors_of(diagnostics: Iterable[Diagnostic]) -> list[Diagnostic]:
@@ -235,6 +235,7 @@ class _Checker:
         self.children: dict[str, list[str]] = {}  # membrane -> its child membranes
         self.decls: dict[str, ast.VarDecl] = {}  # name -> its first declaration
         self._near: dict[str, set[str]] = {}
+        self._visible: dict[str, list[str]] = {}
         self.members: dict[str, list[str]] = {}  # membrane -> its slot names
         self.has_enzymes: dict[str, bool] = {}
         # usage
@@ -339,7 +340,12 @@ class _Checker:
                 self.err("E0207", f"`{call.func}` takes {f.arity_text()}, but is given {n}", span)
 
     def visible_in(self, membrane: str) -> list[str]:
-        return [*self.members.get(membrane, []), *(p.name for p in self.system.params)]
+        """The names a program of ``membrane`` may read (computed once per membrane: a
+        membrane of a large family may hold many thousands)."""
+        if membrane not in self._visible:
+            params = (p.name for p in self.system.params)
+            self._visible[membrane] = [*self.members.get(membrane, []), *params]
+        return self._visible[membrane]
 
     def init(self, decl: ast.VarDecl, membrane: str) -> None:
         self.functions(decl.init)
@@ -814,7 +820,18 @@ def _too_deep(system: ast.System) -> list[Diagnostic]:
 
 
 def check(system: ast.System) -> list[Diagnostic]:
-    """Every error and warning of ``system``, sorted by place (file, line, column, code)."""
+    """Every error and warning of ``system``, sorted by place (file, line, column, code).
+
+    A system with indexed families is expanded first (default parameter values) and its
+    expansion checked; :func:`penps.pipeline.front` does the same with overrides.
+    """
+    from .expand import expand, fold_instances, has_families
+
+    if has_families(system):
+        ex = expand(system)
+        if any(d.is_error for d in ex.diagnostics):
+            return sorted(ex.diagnostics, key=sort_key)
+        return fold_instances(sorted([*ex.diagnostics, *check(ex.system)], key=sort_key))
     deep = _too_deep(system)
     if deep:
         return sorted(deep, key=sort_key)

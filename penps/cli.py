@@ -1,14 +1,15 @@
 """The ``penps`` command line.
 
     penps check FILE...                       diagnostics only (exit 0 clean/warnings, 1 errors)
-    penps compile FILE [--emit ast|ir|python] [-o OUT]   (no --emit: build the jit cache)
+    penps compile FILE [--emit ast|ir|python|expanded] [--set NAME=VALUE ...] [-o OUT]
+              (no --emit: build the jit cache)
     penps compile FILE --emit c -o DIR [--force]         (DIR/NAME.h, NAME.c, NAME_main.c)
     penps run FILE --steps N [--engine auto|jit|array|interp] [-v] [--seed S]
               [--set NAME=VALUE ...] [--csv OUT [--force]] [--ieee]
     penps bench FILE [--engine auto|jit|array] [--json]
     penps bench-scale [--sizes N,N,...] [--json]   generated models of growing size
     penps graph FILE
-    penps convert FILE [-o OUT] [--to penps|pep]
+    penps convert FILE [-o OUT] [--to penps|pep] [--expand]
     penps sim ...                             the robot simulator, a plug-in (below)
 
 Every file command takes ``--format penps|pep`` (default: from the extension). A bad
@@ -205,7 +206,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_compile(args: argparse.Namespace) -> int:
-    model = _load(args.file, args.format)
+    model = _load(args.file, args.format, _parse_sets(args.set or []))
     if args.emit is None:
         from . import codegen, jit
 
@@ -234,7 +235,11 @@ def cmd_compile(args: argparse.Namespace) -> int:
         print("wrote " + ", ".join(paths), file=sys.stderr)
         return 0
     if args.emit == "ast":
-        text = dump_ast(model.ast) + "\n"
+        text = dump_ast(model.written) + "\n"
+    elif args.emit == "expanded":
+        from .printer import to_penps
+
+        text = to_penps(model.ast)
     elif args.emit == "ir":
         from .lower import format_ir
 
@@ -429,7 +434,24 @@ def cmd_convert(args: argparse.Namespace) -> int:
         from . import printer
     except ImportError:
         raise _Fail("penps convert is not available in this installation") from None
-    text = printer.to_pep(model.ast) if target == "pep" else printer.to_penps(model.ast)
+    system = model.ast if args.expand else model.written
+    if model.source_ast is not None and not args.expand and target == "penps":
+        raise _Fail(
+            f"{args.file}: the model has indexed families; penps convert writes them "
+            "expanded only (add --expand), penps compile --emit expanded prints them"
+        )
+    if target == "pep" and args.expand:
+        from .expand import with_plain_names
+
+        system, clashes = with_plain_names(system)
+        if clashes:
+            raise CompileError(clashes, {args.file: model.source})
+    try:
+        text = printer.to_pep(system) if target == "pep" else printer.to_penps(system)
+    except CompileError as e:
+        from .expand import fold_instances
+
+        raise CompileError(fold_instances(e.diagnostics), e.sources) from None
     _write_out(args.output, text, args.force)
     return 0
 
@@ -456,7 +478,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(handler=cmd_check)
 
     c = file_command("compile", "emit the AST, IR, generated Python or C, or build the jit cache")
-    c.add_argument("--emit", choices=("ast", "ir", "python", "c"))
+    c.add_argument(
+        "--emit",
+        choices=("ast", "ir", "python", "c", "expanded"),
+        help="ast: as written; expanded: the model with its families written out (penps)",
+    )
+    c.add_argument("--set", action="append", metavar="NAME=VALUE", help="set a parameter")
     c.add_argument(
         "-o", "--output", metavar="OUT", help="write here instead of stdout (--emit c: a folder)"
     )
@@ -520,6 +547,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = file_command("convert", "convert between .penps and .pep")
     c.add_argument("--to", choices=FORMATS)
+    c.add_argument(
+        "--expand",
+        action="store_true",
+        help="write indexed families expanded (x[3] as x_3 in .pep)",
+    )
     c.add_argument("-o", "--output", metavar="OUT")
     c.add_argument("--force", action="store_true")
     c.set_defaults(handler=cmd_convert)

@@ -9,7 +9,7 @@ with a stable code and a :class:`Span`; :func:`render` prints it the way compile
        = note: declared names in membrane `m1`: x, y
 
 Codes are grouped: E00xx syntax, E01xx names and structure, E02xx programs,
-E03xx host interface, E04xx `.pep` import, W01xx warnings.
+E03xx host interface, E04xx `.pep` import, E06xx indexed families, W01xx warnings.
 """
 
 from __future__ import annotations
@@ -30,6 +30,9 @@ class Span:
     col: int
     end_line: int
     end_col: int
+    # the instance of an indexed family this place stands for (set by penps.expand), e.g.
+    # "`for i in 0..N-1` at 5:9, with i = 7"; not part of the place itself
+    context: str = field(default="", compare=False, repr=False)
 
     def __str__(self) -> str:
         return f"{self.file}:{self.line}:{self.col}"

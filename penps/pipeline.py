@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from . import ast, ir
+from .ast import System as _System  # (a Model's field `ast` hides the module)
 from .diagnostics import CompileError, Diagnostic, sort_key
 
 if TYPE_CHECKING:
@@ -58,30 +59,84 @@ def parse(text: str, filename: str, format: str = "penps") -> ast.System:
     raise UsageError(f"unknown format `{format}` (choose from {', '.join(FORMATS)})")
 
 
+@dataclass(frozen=True)
+class Front:
+    """What the front end makes of a source: the AST as written, the AST with its
+    families expanded (the same object when it has none; None if it does not parse or
+    expand), the parameters the expansion fixed, and every diagnostic, sorted."""
+
+    source: ast.System | None
+    expanded: ast.System | None
+    fixed: dict[str, float]
+    diagnostics: list[Diagnostic]
+
+
+@contextmanager
+def _no_cycle_collection() -> Iterator[None]:
+    """The front end builds hundreds of thousands of small objects and no reference cycles;
+    Python's cycle collector would scan them again and again as they pile up (a 40 000
+    program model: a third of the front end's time; a 2^16-membrane family's expansion
+    most of it). They are freed by reference counting."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+def front(
+    text: str, filename: str, format: str = "penps", params: dict[str, float] | None = None
+) -> Front:
+    """Parse, expand the families (with ``params`` overriding parameter values), check."""
+    with _no_cycle_collection():
+        return _front(text, filename, format, params)
+
+
+def _front(text: str, filename: str, format: str, params: dict[str, float] | None) -> Front:
+    from .check import check as run_checks
+    from .expand import expand, fold_instances
+
+    try:
+        system = parse(text, filename, format)
+    except CompileError as e:
+        return Front(None, None, {}, sorted(e.diagnostics, key=sort_key))
+    ex = expand(system, params)
+    if any(d.is_error for d in ex.diagnostics):
+        return Front(system, None, ex.fixed, sorted(ex.diagnostics, key=sort_key))
+    diags = [*system.warnings, *ex.diagnostics, *run_checks(ex.system)]
+    if ex.expanded:
+        diags = fold_instances(sorted(diags, key=sort_key))
+    return Front(system, ex.system, ex.fixed, sorted(diags, key=sort_key))
+
+
 def diagnose(
     text: str, filename: str, format: str = "penps"
 ) -> tuple[ast.System | None, list[Diagnostic]]:
-    """Parse and check: the AST (None if it does not parse) and every diagnostic, sorted."""
-    from .check import check as run_checks
-
-    with _no_cycle_collection():
-        try:
-            system = parse(text, filename, format)
-        except CompileError as e:
-            return None, sorted(e.diagnostics, key=sort_key)
-        return system, sorted([*system.warnings, *run_checks(system)], key=sort_key)
+    """Parse, expand and check: the expanded AST (None if it does not parse or expand)
+    and every diagnostic, sorted."""
+    f = front(text, filename, format)
+    return f.expanded, f.diagnostics
 
 
 @dataclass(frozen=True)
 class Model:
     """A parsed, checked and lowered model; :meth:`compile` makes it runnable."""
 
-    ast: ast.System
+    ast: ast.System  # with its families expanded
     ir: ir.IRSystem
     diagnostics: tuple[Diagnostic, ...]
     source: str
     filename: str
     params: dict[str, float] = field(default_factory=dict)
+    source_ast: _System | None = None  # as written, if it has families (else `ast`)
+    fixed: dict[str, float] = field(default_factory=dict)  # parameters the expansion fixed
+
+    @property
+    def written(self) -> _System:
+        """The AST as written (families folded)."""
+        return self.source_ast if self.source_ast is not None else self.ast
 
     @property
     def warnings(self) -> tuple[Diagnostic, ...]:
@@ -117,20 +172,6 @@ def _check_params(system: ir.IRSystem, params: dict[str, float] | None) -> dict[
     return out
 
 
-@contextmanager
-def _no_cycle_collection() -> Iterator[None]:
-    """The front end builds hundreds of thousands of small objects and no reference cycles;
-    Python's cycle collector would scan them again and again as they pile up (a 40 000
-    program model: a third of the front end's time). They are freed by reference counting."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
-
-
 def load_text(
     text: str,
     filename: str = "<string>",
@@ -140,13 +181,29 @@ def load_text(
     """Parse, check and lower source text; raises CompileError with every error found."""
     from .lower import lower
 
+    for name, value in (params or {}).items():
+        try:
+            float(value)
+        except (TypeError, ValueError):
+            raise UsageError(f"parameter `{name}`: {value!r} is not a number") from None
+    f = front(text, filename, format, {k: float(v) for k, v in (params or {}).items()})
+    errors = [d for d in f.diagnostics if d.is_error]
+    if f.expanded is None or errors:
+        raise CompileError(errors or f.diagnostics, {filename: text})
+    system = f.expanded
     with _no_cycle_collection():
-        system, diags = diagnose(text, filename, format)
-        errors = [d for d in diags if d.is_error]
-        if system is None or errors:
-            raise CompileError(errors or diags, {filename: text})
         irs = lower(system, text, filename)
-    return Model(system, irs, tuple(diags), text, filename, _check_params(irs, params))
+    rest = {k: v for k, v in (params or {}).items() if k not in f.fixed}
+    return Model(
+        system,
+        irs,
+        tuple(f.diagnostics),
+        text,
+        filename,
+        _check_params(irs, rest),
+        source_ast=f.source if f.source is not system else None,
+        fixed=f.fixed,
+    )
 
 
 def load(

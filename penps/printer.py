@@ -488,16 +488,25 @@ def to_penps(system: ast.System, sources: dict[str, str] | None = None) -> str:
         emit(f"membrane {m.name}{mode} {{", depth, comments.trail(key))
         for note in renamed.get(m.name, []):
             emit(note, depth + 1)
-        for kind, word in ((ast.VAR, "var"), (ast.ENZYME, "enzyme")):
-            decls = [d for d in m.decls if d.kind == kind]
-            if not decls:
-                continue
+        # one line per run of declarations of one kind, in source order (the slot order);
+        # runs of one kind after another are joined unless that would reorder slots
+        runs: list[tuple[str, list[ast.VarDecl]]] = []
+        for d in m.decls:
+            if runs and runs[-1][0] == d.kind:
+                runs[-1][1].append(d)
+            else:
+                runs.append((d.kind, [d]))
+        seen: set[str] = set()
+        for kind, decls in runs:
+            word = "var" if kind == ast.VAR else "enzyme"
             dkey = ("decls", m.name, kind)
-            for c in comments.lead(dkey):
+            first_run = kind not in seen
+            seen.add(kind)
+            for c in comments.lead(dkey) if first_run else []:
                 emit(c, depth + 1)
             items = [f"{d.name} = {penps_expr(d.init)}" for d in decls]
             one = f"{word} {', '.join(items)};"
-            trail = comments.trail(dkey)
+            trail = comments.trail(dkey) if first_run else ""
             if len(INDENT * (depth + 1) + one) <= WIDTH:
                 emit(one, depth + 1, trail)
             else:
@@ -622,6 +631,27 @@ def _pep_name_problems(name: str, span: Span, what: str) -> list[Diagnostic]:
     return out
 
 
+def _family_spans(system: ast.System) -> list[Span]:
+    """Where the families of a system as written are (none once expanded)."""
+    out: list[Span] = []
+
+    def walk(m: ast.Membrane) -> None:
+        for f in m.families:
+            out.append(Span(f.span.file, f.span.line, f.span.col, f.span.line, f.span.col + 3))
+            walk(f.body)
+        for c in m.children:
+            walk(c)
+
+    walk(system.skin)
+    host = system.host
+    stack = list(host.families) if host is not None else []
+    while stack:
+        hf = stack.pop()
+        out.append(Span(hf.span.file, hf.span.line, hf.span.col, hf.span.line, hf.span.col + 3))
+        stack.extend(hf.body.families)
+    return out
+
+
 def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
     """The system in PeP's ``.pep`` format.
 
@@ -652,6 +682,12 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
     # a declaration PeP never reads or writes (see _qualified_base) is written with the
     # name PeP saw; the order of blocks and lists, kept below, makes PeP read it the same
     shown = {d.name: base for _, d, base in _qualified(system)}
+    for fam_span in _family_spans(system):
+        bad(
+            "an indexed family: .pep has no families",
+            fam_span,
+            "`penps convert --expand` writes the expansion (instance `x[3]` as `x_3`)",
+        )
     mems = ast.membranes(system)
     for m in mems:
         diags.extend(_pep_name_problems(m.name, m.name_span, "membrane name"))

@@ -37,7 +37,7 @@ __all__ = ["parse", "recovering_parse", "parse_file", "get_parser", "KEYWORDS"]
 #: Reserved words of the language (they cannot be used as names; ``max`` is also a function).
 KEYWORDS = frozenset(
     "system param membrane var enzyme host input output restore run until max "
-    "random parallel global".split()
+    "random parallel global for in".split()
 )
 
 #: Stop collecting syntax errors after this many (the rest are usually consequences).
@@ -636,6 +636,9 @@ class _Builder:
             return ast.Num(span, self.number(t.children[0]))
         if d == "name":
             return ast.Name(span, str(t.children[0]))
+        if d == "iname":
+            base, indices, _ = self.ref(t.children[0])
+            return ast.Name(span, base, indices)
         if d == "neg":
             return ast.Unary(span, "-", self.expr(t.children[1]))
         if d in ("binary", "compare"):
@@ -738,17 +741,39 @@ class _Builder:
             host=hosts[0][1] if hosts else None,
         )
 
+    def ref(self, node: Tree | Token) -> tuple[str, tuple[ast.Expr, ...], Span]:
+        """A name or an indexed name ``x[i, j]``: (base name, index expressions, span)."""
+        if isinstance(node, Token):
+            return str(node), (), self.span(node)
+        head = node.children[0]
+        indices = tuple(self.top_expr(c) for c in node.children[1:] if c is not None)
+        return str(head)[:-1], indices, self.span(node)
+
+    def family(self, t: Tree) -> tuple[str, Span, ast.Expr, ast.Expr]:
+        """The head ``for NAME in lo..hi`` of a family: (variable, its span, lo, hi)."""
+        var_tok, lo, hi = t.children[1], t.children[2], t.children[3]
+        return str(var_tok), self.span(var_tok), self.top_expr(lo), self.top_expr(hi)
+
     def membrane(self, t: Tree) -> ast.Membrane:
-        name_tok = t.children[0]
+        name, indices, name_span = self.ref(t.children[0])
         mode = ast.AUTO
         mode_span = ast.NOWHERE
         decls: list[ast.VarDecl] = []
         programs: list[ast.Program] = []
         children: list[ast.Membrane] = []
-        for item in t.children[1:]:
+        families: list[ast.Family] = []
+        items = t.children[1:]
+        if t.data == "family":
+            items = t.children[4:]
+        for item in items:
             if not isinstance(item, Tree):
                 continue
-            if item.data == "mode":
+            if item.data == "family":
+                var, var_span, lo, hi = self.family(item)
+                body = self.membrane(item)
+                at = (len(decls), len(programs), len(children))
+                families.append(ast.Family(var, var_span, lo, hi, self.span(item), body, at))
+            elif item.data == "mode":
                 mtok = item.children[0]
                 assert isinstance(mtok, Token)
                 mode_span = self.span(mtok)
@@ -763,14 +788,16 @@ class _Builder:
             elif item.data == "membrane":
                 children.append(self.membrane(item))
         return ast.Membrane(
-            name=str(name_tok),
+            name="" if t.data == "family" else name,
             span=self.span(t),
-            name_span=self.span(name_tok),
+            name_span=name_span,
             mode=mode,
             mode_span=mode_span,
             decls=tuple(decls),
             programs=tuple(programs),
             children=tuple(children),
+            indices=() if t.data == "family" else indices,
+            families=tuple(families),
         )
 
     def mode(self, tok: Token, span: Span) -> str:
@@ -787,13 +814,13 @@ class _Builder:
         return ast.AUTO
 
     def decl(self, t: Tree, kind: str) -> ast.VarDecl:
-        name_tok = t.children[0]
+        name, indices, name_span = self.ref(t.children[0])
         init_tree = t.children[1] if len(t.children) > 1 else None
         if init_tree is None:
-            init: ast.Expr = ast.Num(self.span(name_tok), 0.0)
+            init: ast.Expr = ast.Num(name_span, 0.0)
         else:
             init = self.top_expr(init_tree)
-        return ast.VarDecl(str(name_tok), kind, init, self.span(t))
+        return ast.VarDecl(name, kind, init, self.span(t), indices)
 
     def program(self, t: Tree) -> ast.Program:
         children = list(t.children)
@@ -805,19 +832,21 @@ class _Builder:
         arrow = children[1]
         enzyme = None
         if arrow.data == "enzyme_arrow":
-            etok = arrow.children[0]
-            enzyme = ast.Name(self.span(etok), str(etok))
+            ename, eindices, espan = self.ref(arrow.children[0])
+            enzyme = ast.Name(espan, ename, eindices)
         targets = []
         for term in children[2:]:
             if isinstance(term, Tree) and term.data == "term":
-                coef_tree, name_tok = term.children
+                coef_tree, name_node = term.children
+                tname, tindices, tspan = self.ref(name_node)
                 targets.append(
                     ast.Target(
                         coef=self.signed(coef_tree),
-                        name=str(name_tok),
+                        name=tname,
                         span=self.span(term),
-                        name_span=self.span(name_tok),
+                        name_span=tspan,
                         coef_span=self.span(coef_tree),
+                        indices=tindices,
                     )
                 )
         return ast.Program(
@@ -836,17 +865,35 @@ class _Builder:
         until: ast.Expr | None = None
         steps_span = ast.NOWHERE
         first_run: Token | None = None
+        families: list[ast.HostFamily] = []
         lists = {"host_input": inputs, "host_output": outputs, "host_restore": restore}
-        for item in t.children:
+        items = t.children[4:] if t.data == "host_family" else t.children
+        for item in items:
             if not isinstance(item, Tree):
                 continue
             if item.data in lists:
                 names = item.children[0]
-                for tok in names.children:
-                    if isinstance(tok, Token):
-                        lists[item.data].append(ast.Name(self.span(tok), str(tok)))
+                for node in names.children:
+                    if node is not None:
+                        name, indices, span = self.ref(node)
+                        lists[item.data].append(ast.Name(span, name, indices))
+                continue
+            if item.data == "host_family":
+                var, var_span, lo, hi = self.family(item)
+                at = (len(inputs), len(outputs), len(restore))
+                body = self.host(item)
+                families.append(ast.HostFamily(var, var_span, lo, hi, self.span(item), body, at))
                 continue
             run_tok = item.children[0]
+            if t.data == "host_family":
+                self.diags.append(
+                    error(
+                        "E0607",
+                        "a `run` line inside a family; a host block has one, outside families",
+                        self.span(run_tok),
+                    )
+                )
+                continue
             if first_run is not None:
                 self.diags.append(
                     error(
@@ -886,6 +933,7 @@ class _Builder:
             steps=steps,
             until=until,
             steps_span=steps_span,
+            families=tuple(families),
         )
 
 

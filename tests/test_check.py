@@ -16,7 +16,8 @@ import pytest
 
 from penps import ast
 from penps.check import check, check_membrane_tree, errors_of
-from penps.diagnostics import CompileError, Diagnostic, Span, render
+from penps.diagnostics import Diagnostic, Span, render
+from penps.pipeline import front
 from penps.syntax import parse
 
 FIXTURES = Path(__file__).parent / "fixtures" / "check"
@@ -27,11 +28,7 @@ REFRESH = os.environ.get("PENPS_REFRESH_EXPECTED") == "1"
 def diagnose(path: Path) -> tuple[list[Diagnostic], str]:
     """Every diagnostic of a model file, from the parser or, if it parses, the checker."""
     text = path.read_text()
-    try:
-        system = parse(text, path.name)
-    except CompileError as e:
-        return list(e.diagnostics), text
-    return check(system), text
+    return front(text, path.name).diagnostics, text
 
 
 def headers(diags: list[Diagnostic], text: str) -> str:
@@ -44,6 +41,7 @@ def test_every_code_has_a_pair() -> None:
         *(f"E01{i:02d}" for i in (1, 2, 3, 5)),
         *(f"E02{i:02d}" for i in (*range(1, 11), 12)),
         *(f"E03{i:02d}" for i in range(1, 6)),
+        *(f"E06{i:02d}" for i in range(1, 8)),
         *(f"W01{i:02d}" for i in range(1, 5)),
     }
     assert expected <= set(CODES)

@@ -25,9 +25,14 @@ from penps.lower import lower
 from penps.runtime import System
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: models too large for the straight-line jit at their default size (2^16 membranes);
+#: test_expand compares the engines on them at a small size
+LARGE = {"grid_diffusion.penps"}
 MODEL_FILES = sorted(
-    glob.glob(os.path.join(ROOT, "models", "**", "*.penps"), recursive=True)
+    p
+    for p in glob.glob(os.path.join(ROOT, "models", "**", "*.penps"), recursive=True)
     + glob.glob(os.path.join(ROOT, "models", "**", "*.pep"), recursive=True)
+    if os.path.basename(p) not in LARGE
 )
 
 

@@ -19,13 +19,15 @@ from penps.diagnostics import CompileError, Diagnostic, render
 from penps.syntax import parse
 
 EXAMPLES = sorted((Path(__file__).parent.parent / "models" / "examples").glob("*.penps"))
-SOURCES = [p.read_text() for p in EXAMPLES]
+#: the 2^16-membrane grid example at a small size (every mutation is expanded and checked)
+SOURCES = [p.read_text().replace("param N = 256;", "param N = 3;") for p in EXAMPLES]
 TOKEN_RX = re.compile(r"\s+|#[^\n]*|//[^\n]*|[A-Za-z_]\w*|\d+\.?\d*(?:[eE][+-]?\d+)?|->|.", re.S)
 VOCAB = [
     "system", "membrane", "var", "enzyme", "param", "host", "input", "output", "restore",
     "run", "until", "max", "random", "parallel", "global", "{", "}", "(", ")", "[", "]",
     ";", ",", "|", "->", "+", "-", "*", "/", "^", "<", "<=", "==", "!=", "=", "x", "e",
     "sin", "min", "1", "0", ".5", "1e-3", "1e999", "\n", " ", "#c\n", "$", "\t", "é",
+    "for", "in", "..", "%", "x[", "i", "sequential", "one-parallel",
 ]  # fmt: skip
 
 #: PENPS_FUZZ_EXAMPLES=5000 for a long run; the default keeps the suite fast

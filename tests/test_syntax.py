@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from penps import ast
-from penps.check import check
 from penps.diagnostics import CompileError, Span
+from penps.pipeline import front
 from penps.syntax import KEYWORDS, get_parser, parse, parse_file
 
 EXAMPLES = sorted((Path(__file__).parent.parent / "models" / "examples").glob("*.penps"))
@@ -53,7 +53,10 @@ def test_example_parses_and_checks_clean(path: Path) -> None:
     system, text = parse_file(path)
     assert text.startswith("#"), "every example starts with a header comment"
     assert system.comments and system.comments[0].span.line == 1
-    assert check(system) == []
+    # families are expanded before the checks (the 2^16 grid at a small size here; at its
+    # full size in test_expand, marked slow)
+    small = {"N": 4.0} if path.name == "grid_diffusion.penps" else None
+    assert front(text, path.name, "penps", small).diagnostics == []
 
 
 def test_pavel_buiu_structure() -> None:
