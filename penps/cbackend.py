@@ -551,7 +551,8 @@ def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int,
 
     ENZYMATIC and PARALLEL membranes take every program; a RANDOM membrane draws one
     (one splitmix64 draw, index = floor(u * k)); a gated program is then active only if
-    its enzyme > min(what its F reads), first of equals (or F reads none)."""
+    its enzyme > min(what its F reads), first of equals (or F reads none); SEQUENTIAL
+    and ONE_PARALLEL membranes then choose among the active programs."""
     s = gen.system
     lines: list[str] = []
     flags: dict[int, str] = {}
@@ -588,7 +589,85 @@ def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int,
                 low = f"low{pi}"
             terms.append(f"(s{p.enzyme} > {low})")
         flags[pi] = " && ".join(terms) if terms else "1"
+    if m.mode == ir.SEQUENTIAL:
+        rng = _sequential(m, flags, rng, lines)
+    elif m.mode == ir.ONE_PARALLEL:
+        rng = _one_parallel(s, m, flags, rng, lines)
     return lines, flags, rng
+
+
+def _draw_lines(state: str, z: str, scale: str) -> list[str]:
+    """One splitmix64 draw advancing the mutable ``state``; the index ``int(u * scale)``
+    is the value of the last line's expression, written into a variable by the caller."""
+    return [
+        f"{state} += UINT64_C({SPLITMIX_GAMMA:#x});",
+        f"uint64_t {z} = {state};",
+        f"{z} = ({z} ^ ({z} >> 30)) * UINT64_C({SPLITMIX_M1:#x});",
+        f"{z} = ({z} ^ ({z} >> 27)) * UINT64_C({SPLITMIX_M2:#x});",
+        f"{z} = {z} ^ ({z} >> 31);",
+        f"(int)((double)({z} >> 11) * 0x1p-53 * {scale})",
+    ]
+
+
+def _sequential(m: ir.IRMembrane, flags: dict[int, str], rng: str, lines: list[str]) -> str:
+    """Sequential (docs/semantics.md): one draw every step, scaled by the number k of
+    active programs (1 if none); the active program at that position among the active
+    ones applies."""
+    t = m.index
+    st = f"st{t}"
+    lines.append("    /* sequential: one draw, the r-th of the k active programs */")
+    lines.append(f"    uint64_t {st} = {rng};")
+    lines.append(f"    int k{t} = 0;")
+    for pi in m.programs:
+        lines.append(f"    const int g{pi} = {flags[pi]};")
+        lines.append(f"    k{t} += g{pi};")
+    draw = _draw_lines(st, f"z{t}", f"(double)(k{t} > 0 ? k{t} : 1)")
+    lines += ["    " + x for x in draw[:-1]]
+    lines.append(f"    const int r{t} = {draw[-1]};")
+    lines.append(f"    int c{t} = 0;")
+    for pi in m.programs:
+        lines.append(f"    const int h{pi} = g{pi} && c{t} == r{t};")
+        lines.append(f"    c{t} += g{pi};")
+        flags[pi] = f"h{pi}"
+    return st
+
+
+def _one_parallel(
+    s: ir.IRSystem, m: ir.IRMembrane, flags: dict[int, str], rng: str, lines: list[str]
+) -> str:
+    """One-parallel (docs/semantics.md): Fisher-Yates over the n programs from the
+    identity (n - 1 draws, i = n-1 down to 1), then a greedy pass in that order taking
+    each active program that reads no slot a taken one reads."""
+    t = m.index
+    n = len(m.programs)
+    st = f"st{t}"
+    lines.append(f"    /* one-parallel: shuffle {n} programs, then take greedily */")
+    lines.append(f"    uint64_t {st} = {rng};")
+    lines.append(f"    int o{t}[{n}], g{t}[{n}], t{t}[{n}];")
+    for j, pi in enumerate(m.programs):
+        lines.append(f"    o{t}[{j}] = {j}; g{t}[{j}] = {flags[pi]}; t{t}[{j}] = 0;")
+    draw = _draw_lines(st, f"z{t}", "(double)(i + 1)")
+    lines.append(f"    for (int i = {n - 1}; i >= 1; i--) {{")
+    lines += ["        " + x for x in draw[:-1]]
+    lines.append(f"        const int j = {draw[-1]};")
+    lines.append(f"        const int w = o{t}[i]; o{t}[i] = o{t}[j]; o{t}[j] = w;")
+    lines.append("    }")
+    clash = ir.conflicts(s.programs, m.programs)
+    lines.append(f"    for (int pos = 0; pos < {n}; pos++) {{")
+    lines.append(f"        const int q = o{t}[pos];")
+    lines.append(f"        int ok = g{t}[q];")
+    lines.append("        switch (q) {")
+    for q in range(n):
+        if clash[q]:
+            others = " || ".join(f"t{t}[{c}]" for c in clash[q])
+            lines.append(f"        case {q}: ok = ok && !({others}); break;")
+    lines.append("        default: break;")
+    lines.append("        }")
+    lines.append(f"        t{t}[q] = ok;")
+    lines.append("    }")
+    for j, pi in enumerate(m.programs):
+        flags[pi] = f"t{t}[{j}]"
+    return st
 
 
 def _step(gen: _Gen) -> list[str]:

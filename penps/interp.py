@@ -44,6 +44,7 @@ from .kernel import (
     draw_index,
 )
 
+
 def shuffle(state: int, n: int) -> tuple[int, list[int]]:
     """A uniform permutation of ``range(n)`` by Fisher-Yates: (new state, permutation).
 

@@ -559,6 +559,16 @@ class _Parser:
                 notes.append("a repartition term is `coefficient|target`, e.g. `1|x`")
             if tok.type == "RSQB" and "ARROW" in expected:
                 notes.append("an enzymatic program is written `F [e ->] 1|x`")
+            opened = next(
+                (self.tokens[j] for j in range(i - 1, max(-1, i - 4), -1)
+                 if self.tokens[j].type == "INDEXED"),
+                None,
+            )  # fmt: skip
+            if tok.type == "ARROW" and opened is not None:
+                notes.append(
+                    f"`{opened}` opens an index (no space before `[`); for an enzyme, write "
+                    f"`{str(opened)[:-1]} [e ->]`"
+                )
             if not self.blocks and tok.type != "SYSTEM" and i == 0:
                 notes.append("a model is written `system NAME { ... }`")
         self._report(error("E0001", msg, span, *notes))
@@ -949,12 +959,14 @@ _FAST_TOKEN = re.compile(
     r"(?P<ws>[ \t\f\r]+)"
     r"|(?P<nl>\n)"
     r"|(?P<comment>#[^\r\n]*|//[^\r\n]*)"
-    r"|(?P<NUMBER>(?:\d+\.\d*|\.\d+|\d+)(?:[eE][+-]?\d+)?)"
+    r"|(?P<NUMBER>(?:\d+\.(?!\.)\d*|\.\d+|\d+)(?:[eE][+-]?\d+)?)"
+    r"|(?P<INDEXED>[A-Za-z_][A-Za-z0-9_]*\[)"  # a name and the `[` right after it
+    r"|(?P<ONE_PARALLEL>one-parallel)"
     r"|(?P<NAME>[A-Za-z_][A-Za-z0-9_]*)"
     r"|(?P<COMP><=|>=|==|!=|<|>)"
-    r"|(?P<op>->|[-+*/^{}();,=\[\]|])"
+    r"|(?P<op>->|\.\.|[-+*/%^{}();,=\[\]|])"
 )
-_MUL = {"*": "MUL", "/": "MUL"}
+_MUL = {"*": "MUL", "/": "MUL", "%": "MUL"}
 
 
 #: An expression as the fast path builds it: (node, depth, then the start line and column
@@ -1119,13 +1131,7 @@ class _FastParser:
             args: list[ast.Expr] = []
             depth = 0
             if self.kinds[self.i] != ")":
-                while True:
-                    r = self.expr()
-                    args.append(r[0])
-                    depth = r[1] if r[1] > depth else depth
-                    if self.kinds[self.i] != ",":
-                        break
-                    self.i += 1
+                args, depth = self.expr_list(self.expr)
             close = self.expect(")")
             s = self.between(i, close)
             call = ast.Call(s, self.texts[i], tuple(args), func_span=self.tspan(i))
@@ -1136,7 +1142,49 @@ class _FastParser:
             close = self.expect(")")
             end = self.cols[close] + 1
             return r[0], r[1], self.lines[i], self.cols[i], self.lines[close], end
+        if kind == "INDEXED":
+            name, indices, s, depth = self.indexed()
+            # the grammar's tree: iname > indexed > the index expressions
+            return ast.Name(s, name, indices), depth + 2, s.line, s.col, s.end_line, s.end_col
         raise _GiveUp
+
+    def indexed(self) -> tuple[str, tuple[ast.Expr, ...], Span, int]:
+        """``x[e, ...]``: (base name, indices, span, deepest index)."""
+        first = self.expect("INDEXED")
+        indices, depth = self.expr_list(self.top_expr)
+        close = self.expect("]")
+        return self.texts[first][:-1], tuple(indices), self.between(first, close), depth
+
+    def expr_list(self, item: Callable[[], _Res]) -> tuple[list[ast.Expr], int]:
+        """``e ("," e)*``: the expressions and the deepest one's depth."""
+        out: list[ast.Expr] = []
+        depth = 0
+        while True:
+            r = item()
+            out.append(r[0])
+            depth = r[1] if r[1] > depth else depth
+            if self.kinds[self.i] != ",":
+                return out, depth
+            self.i += 1
+
+    def ref(self) -> tuple[str, tuple[ast.Expr, ...], Span]:
+        """A name or an indexed name: (base name, indices, span)."""
+        if self.kinds[self.i] == "INDEXED":
+            name, indices, span, _ = self.indexed()
+            return name, indices, span
+        n = self.expect("NAME")
+        return self.texts[n], (), self.tspan(n)
+
+    def family_head(self) -> tuple[int, str, Span, ast.Expr, ast.Expr]:
+        """``for NAME in lo..hi {``: (first token, variable, its span, lo, hi)."""
+        first = self.expect("for")
+        var = self.expect("NAME")
+        self.expect("in")
+        lo = self.top_expr()[0]
+        self.expect("..")
+        hi = self.top_expr()[0]
+        self.expect("{")
+        return first, self.texts[var], self.tspan(var), lo, hi
 
     # -- structure
 
@@ -1156,14 +1204,13 @@ class _FastParser:
         return ast.Param(self.texts[name], value, self.between(name, last))
 
     def decl(self, kind: str) -> ast.VarDecl:
-        name = self.expect("NAME")
+        name, indices, nspan = self.ref()
         if self.kinds[self.i] == "=":
             self.i += 1
             r = self.top_expr()
-            span = Span(self.file, self.lines[name], self.cols[name], r[4], r[5])
-            return ast.VarDecl(self.texts[name], kind, r[0], span)
-        span = self.tspan(name)
-        return ast.VarDecl(self.texts[name], kind, ast.Num(span, 0.0), span)
+            span = Span(self.file, nspan.line, nspan.col, r[4], r[5])
+            return ast.VarDecl(name, kind, r[0], span, indices)
+        return ast.VarDecl(name, kind, ast.Num(nspan, 0.0), nspan, indices)
 
     def var_decl(self) -> ast.VarDecl:
         return self.decl(ast.VAR)
@@ -1172,8 +1219,8 @@ class _FastParser:
         return self.decl(ast.ENZYME)
 
     def name(self) -> ast.Name:
-        n = self.expect("NAME")
-        return ast.Name(self.tspan(n), self.texts[n])
+        name, indices, span = self.ref()
+        return ast.Name(span, name, indices)
 
     def system(self) -> ast.System:
         start = self.expect("system")
@@ -1213,16 +1260,38 @@ class _FastParser:
         if depth > MAX_NESTING:
             raise _GiveUp  # E0007
         start = self.expect("membrane")
-        name = self.expect("NAME")
+        name, indices, name_span = self.ref()
         mode, mode_span = ast.AUTO, ast.NOWHERE
-        if self.kinds[self.i] in ("random", "parallel"):
-            mode = ast.RANDOM if self.kinds[self.i] == "random" else ast.PARALLEL
+        kind = self.kinds[self.i]
+        if kind in ("random", "parallel", "ONE_PARALLEL", "NAME"):
+            mode = self.texts[self.i]
+            if mode not in ast.PLAIN_MODES and mode not in ast.ENZYMATIC_MODES:
+                raise _GiveUp  # E0008
             mode_span = self.tspan(self.i)
             self.i += 1
         self.expect("{")
+        decls, programs, children, families, close = self.body(depth)
+        return ast.Membrane(
+            name=name,
+            span=self.between(start, close),
+            name_span=name_span,
+            mode=mode,
+            mode_span=mode_span,
+            decls=tuple(decls),
+            programs=tuple(programs),
+            children=tuple(children),
+            indices=indices,
+            families=tuple(families),
+        )
+
+    def body(
+        self, depth: int
+    ) -> tuple[list[ast.VarDecl], list[ast.Program], list[ast.Membrane], list[ast.Family], int]:
+        """The items of a membrane or a family up to its ``}`` (the index of the ``}``)."""
         decls: list[ast.VarDecl] = []
         programs: list[ast.Program] = []
         children: list[ast.Membrane] = []
+        families: list[ast.Family] = []
         kinds = self.kinds
         while True:
             kind = kinds[self.i]
@@ -1231,22 +1300,29 @@ class _FastParser:
                 decls += self.statement(self.var_decl if kind == "var" else self.enzyme_decl)
             elif kind == "membrane":
                 children.append(self.membrane(depth + 1))
+            elif kind == "for":
+                if depth + 1 > MAX_NESTING:
+                    raise _GiveUp  # E0007
+                at = (len(decls), len(programs), len(children))
+                first, var, var_span, lo, hi = self.family_head()
+                d, p, c, f, close = self.body(depth + 1)
+                span = self.between(first, close)
+                inner = ast.Membrane(
+                    name="",
+                    span=span,
+                    name_span=self.tspan(first),
+                    decls=tuple(d),
+                    programs=tuple(p),
+                    children=tuple(c),
+                    families=tuple(f),
+                )
+                families.append(ast.Family(var, var_span, lo, hi, span, inner, at))
             elif kind == "}":
                 break
             else:
                 programs.append(self.program())
                 self.expect(";")
-        close = self.expect("}")
-        return ast.Membrane(
-            name=self.texts[name],
-            span=self.between(start, close),
-            name_span=self.tspan(name),
-            mode=mode,
-            mode_span=mode_span,
-            decls=tuple(decls),
-            programs=tuple(programs),
-            children=tuple(children),
-        )
+        return decls, programs, children, families, self.expect("}")
 
     def program(self) -> ast.Program:
         kinds = self.kinds
@@ -1259,8 +1335,8 @@ class _FastParser:
         enzyme = None
         if kinds[self.i] == "[":
             self.i += 1
-            e = self.expect("NAME")
-            enzyme = ast.Name(self.tspan(e), self.texts[e])
+            ename, eindices, espan = self.ref()
+            enzyme = ast.Name(espan, ename, eindices)
             self.expect("->")
             self.expect("]")
         else:
@@ -1269,14 +1345,17 @@ class _FastParser:
         while True:
             value, c0, c1 = self.signed()
             self.expect("|")
-            t = self.expect("NAME")
+            tname, tindices, tspan = self.ref()
             targets.append(
                 ast.Target(
                     coef=value,
-                    name=self.texts[t],
-                    span=self.between(c0, t),
-                    name_span=self.tspan(t),
+                    name=tname,
+                    span=Span(
+                        self.file, self.lines[c0], self.cols[c0], tspan.end_line, tspan.end_col
+                    ),
+                    name_span=tspan,
                     coef_span=self.between(c0, c1),
+                    indices=tindices,
                 )
             )
             if kinds[self.i] != "+":
@@ -1294,7 +1373,11 @@ class _FastParser:
     def host(self) -> ast.Host:
         start = self.expect("host")
         self.expect("{")
+        return self.host_items(start, in_family=False)
+
+    def host_items(self, start: int, in_family: bool) -> ast.Host:
         lists: dict[str, list[ast.Name]] = {"input": [], "output": [], "restore": []}
+        families: list[ast.HostFamily] = []
         steps = 1
         until: ast.Expr | None = None
         steps_span = ast.NOWHERE
@@ -1304,9 +1387,14 @@ class _FastParser:
             if kind in lists:
                 self.i += 1
                 lists[kind] += self.statement(self.name)
+            elif kind == "for":
+                at = (len(lists["input"]), len(lists["output"]), len(lists["restore"]))
+                first, var, var_span, lo, hi = self.family_head()
+                body = self.host_items(first, in_family=True)
+                families.append(ast.HostFamily(var, var_span, lo, hi, body.span, body, at))
             elif kind == "run":
-                if ran:
-                    raise _GiveUp  # E0304
+                if ran or in_family:
+                    raise _GiveUp  # E0304, E0607
                 ran = True
                 self.i += 1
                 if self.kinds[self.i] == "until":
@@ -1329,6 +1417,7 @@ class _FastParser:
             steps=steps,
             until=until,
             steps_span=steps_span,
+            families=tuple(families),
         )
 
 

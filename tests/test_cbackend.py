@@ -23,6 +23,7 @@ from astbuild import enz, membrane, prog, sp, system, var
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_engines import host_models, models
+from test_modes import mode_models
 
 import penps
 from penps import ast, cbackend, cli, ir
@@ -39,9 +40,13 @@ WARN = ["-Wall", "-Wextra", "-pedantic", "-Werror"]
 if CC is None and os.environ.get("PENPS_REQUIRE_CC") != "1":
     pytest.skip("no C compiler (cc) on this machine", allow_module_level=True)
 
+#: the 2^16-membrane family example is too large to build here at its default size
+LARGE = {"grid_diffusion.penps"}
 MODEL_FILES = sorted(
-    glob.glob(str(ROOT / "models" / "**" / "*.penps"), recursive=True)
+    p
+    for p in glob.glob(str(ROOT / "models" / "**" / "*.penps"), recursive=True)
     + glob.glob(str(ROOT / "models" / "**" / "*.pep"), recursive=True)
+    if os.path.basename(p) not in LARGE
 )
 PEP_FILES = sorted(glob.glob(str(ROOT / "tests" / "fixtures" / "**" / "*.pep"), recursive=True))
 
@@ -201,6 +206,21 @@ def test_generated_models_c_equals_interp(
     irs = lower(model, "", "<test>")
     exe = build(irs, tmp_path_factory.mktemp("gen"), ieee=ieee)
     assert_same_trace(irs, exe, 25, seed, ieee)
+
+
+@settings(
+    max_examples=6,
+    derandomize=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+@given(model=mode_models(), seed=st.integers(0, 2**64 - 1))
+def test_generated_models_in_every_mode_c_equals_interp(
+    model: ast.System, seed: int, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    irs = lower(model, "", "<test>")
+    exe = build(irs, tmp_path_factory.mktemp("modes"), ieee=True)
+    assert_same_trace(irs, exe, 25, seed, True)
 
 
 @pytest.mark.parametrize("ieee", [False, True], ids=["checked", "ieee"])
