@@ -8,7 +8,7 @@
               [--set NAME=VALUE ...] [--csv OUT [--force]] [--ieee]
     penps bench FILE [--engine auto|jit|array] [--json]
     penps bench-scale [--sizes N,N,...] [--json]   generated models of growing size
-    penps graph FILE
+    penps graph FILE [--unfold]
     penps convert FILE [-o OUT] [--to penps|pep] [--expand]
     penps sim ...                             the robot simulator, a plug-in (below)
 
@@ -420,7 +420,13 @@ def cmd_graph(args: argparse.Namespace) -> int:
         from .graph import to_dot
     except ImportError:
         raise _Fail("penps graph is not available in this installation") from None
-    _write_out(args.output, to_dot(model.ast), args.force)
+    if args.unfold or model.source_ast is None:
+        text = to_dot(model.ast)
+    else:
+        from .expand import family_counts
+
+        text = to_dot(model.written, family_counts(model.written, model.fixed))
+    _write_out(args.output, text, args.force)
     return 0
 
 
@@ -541,6 +547,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(handler=cmd_bench_scale)
 
     c = file_command("graph", "the membrane tree as Graphviz DOT")
+    c.add_argument(
+        "--unfold", action="store_true", help="draw every instance of a family (default: once)"
+    )
     c.add_argument("-o", "--output", metavar="OUT")
     c.add_argument("--force", action="store_true")
     c.set_defaults(handler=cmd_graph)

@@ -853,3 +853,16 @@ def with_plain_names(system: ast.System) -> tuple[ast.System, list[Diagnostic]]:
             until=expr(host.until) if host.until is not None else None,
         )
     return dataclasses.replace(system, skin=membrane(system.skin), host=host), diags
+
+
+def family_counts(system: ast.System, params: dict[str, float] | None = None) -> dict[int, int]:
+    """The instance count of each family (by ``id``) whose bounds do not depend on an
+    enclosing loop variable (for drawings of the folded model)."""
+    ex = _Expander(system, dict(params or {}), MAX_ITEMS)
+    out: dict[int, int] = {}
+    for f in _families(system.skin):
+        try:
+            out[id(f)] = max(0, ex.value(f.hi, "") - ex.value(f.lo, "") + 1)
+        except _Bad:
+            continue
+    return out

@@ -12,7 +12,9 @@ from __future__ import annotations
 from . import ast
 from .ast import Binary, Call, Expr, Name, Num, Unary
 
-_PREC = {"<": 1, "<=": 1, ">": 1, ">=": 1, "==": 1, "!=": 1, "+": 2, "-": 2, "*": 3, "/": 3, "^": 5}
+_PREC = {
+    "<": 1, "<=": 1, ">": 1, ">=": 1, "==": 1, "!=": 1, "+": 2, "-": 2, "*": 3, "/": 3, "%": 3, "^": 5
+}  # fmt: skip
 
 
 def expr_text(e: Expr, parent: int = 0) -> str:
@@ -20,7 +22,7 @@ def expr_text(e: Expr, parent: int = 0) -> str:
     if isinstance(e, Num):
         return _num(e.value)
     if isinstance(e, Name):
-        return e.name
+        return ref_text(e.name, e.indices)
     if isinstance(e, Unary):
         text = "-" + expr_text(e.operand, 4)
         return f"({text})" if parent > 4 else text
@@ -37,6 +39,11 @@ def expr_text(e: Expr, parent: int = 0) -> str:
     raise TypeError(f"not an expression: {e!r}")
 
 
+def ref_text(name: str, indices: tuple[Expr, ...]) -> str:
+    """A name as written: ``x`` or ``x[i, (i + 1) % N]``."""
+    return f"{name}[{', '.join(expr_text(i) for i in indices)}]" if indices else name
+
+
 def _num(v: float) -> str:
     return str(int(v)) if v == int(v) and abs(v) < 1e15 else repr(v)
 
@@ -46,8 +53,14 @@ def _quote(text: str) -> str:
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
 
 
-def to_dot(system: ast.System) -> str:
-    """Render the system as DOT text (deterministic)."""
+def to_dot(system: ast.System, counts: dict[int, int] | None = None) -> str:
+    """Render the system as DOT text (deterministic).
+
+    A system as written draws each indexed family once, folded: a dotted cluster
+    labelled ``for i in 0..N-1`` with the instance count (``counts``, by ``id`` of the
+    family, when known), holding its body with names as written (``x[i]``); every name
+    of a family is one node (``x[...]``) whatever its index. The expanded system draws
+    every instance (``penps graph --unfold``)."""
     lines = [
         f"digraph {_quote(system.name)} {{",
         "  compound=true; rankdir=TB; newrank=true;",
@@ -61,36 +74,54 @@ def to_dot(system: ast.System) -> str:
     edges: list[str] = []
     counter = [0]
 
-    def node_id(name: str) -> str:
-        return _quote("v:" + name)
+    def node_id(name: str, indices: tuple[Expr, ...] = ()) -> str:
+        return _quote("v:" + name + ("[...]" if indices else ""))
 
     def walk(m: ast.Membrane, depth: int) -> None:
         ind = "  " * (depth + 1)
-        lines.append(f"{ind}subgraph {_quote('cluster_' + m.name)} {{")
+        name = ref_text(m.name, m.indices)
+        lines.append(f"{ind}subgraph {_quote('cluster_' + name)} {{")
         mode = "" if m.mode == ast.AUTO else f" ({m.mode})"
-        lines.append(f"{ind}  label={_quote(m.name + mode)}; style=rounded;")
+        lines.append(f"{ind}  label={_quote(name + mode)}; style=rounded;")
+        body(m, name, depth)
+        lines.append(f"{ind}}}")
+
+    def body(m: ast.Membrane, where: str, depth: int) -> None:
+        ind = "  " * (depth + 1)
         for d in m.decls:
             shape = "diamond" if d.kind == ast.ENZYME else "ellipse"
-            label = f"{d.name}\n[{expr_text(d.init)}]"
-            lines.append(f"{ind}  {node_id(d.name)} [shape={shape}, label={_quote(label)}];")
+            label = f"{ref_text(d.name, d.indices)}\n[{expr_text(d.init)}]"
+            nid = node_id(d.name, d.indices)
+            lines.append(f"{ind}  {nid} [shape={shape}, label={_quote(label)}];")
         for i, p in enumerate(m.programs, 1):
             counter[0] += 1
             pid = _quote(f"p:{counter[0]}")
-            head = f"{m.name} #{i}  (line {p.span.line})"
-            body = expr_text(p.production)
-            lines.append(f"{ind}  {pid} [shape=box, label={_quote(head + chr(10) + body)}];")
+            head = f"{where} #{i}  (line {p.span.line})"
+            text = expr_text(p.production)
+            lines.append(f"{ind}  {pid} [shape=box, label={_quote(head + chr(10) + text)}];")
             seen: set[str] = set()
             for n in ast.names_in(p.production):
-                if n.name not in seen and not _is_param(system, n.name):
-                    seen.add(n.name)
-                    edges.append(f"  {node_id(n.name)} -> {pid};")
+                key = node_id(n.name, n.indices)
+                if key not in seen and not _is_param(system, n.name):
+                    seen.add(key)
+                    edges.append(f"  {key} -> {pid};")
             if p.enzyme is not None:
-                edges.append(f"  {node_id(p.enzyme.name)} -> {pid} [style=dashed, arrowhead=odot];")
+                gate = node_id(p.enzyme.name, p.enzyme.indices)
+                edges.append(f"  {gate} -> {pid} [style=dashed, arrowhead=odot];")
             for t in p.targets:
-                edges.append(f"  {pid} -> {node_id(t.name)} [label={_quote(_num(t.coef))}];")
+                label = _num(t.coef) + (f" to {ref_text(t.name, t.indices)}" if t.indices else "")
+                edges.append(f"  {pid} -> {node_id(t.name, t.indices)} [label={_quote(label)}];")
         for c in m.children:
             walk(c, depth + 1)
-        lines.append(f"{ind}}}")
+        for f in m.families:
+            counter[0] += 1
+            head = f"for {f.var} in {expr_text(f.lo)}..{expr_text(f.hi)}"
+            n = (counts or {}).get(id(f))
+            label = head + (f"  (x{n})" if n is not None else "")
+            lines.append(f"{ind}  subgraph {_quote(f'cluster_family_{counter[0]}')} {{")
+            lines.append(f"{ind}    label={_quote(label)}; style=dotted;")
+            body(f.body, where, depth + 1)
+            lines.append(f"{ind}  }}")
 
     walk(system.skin, 0)
     lines.extend(edges)

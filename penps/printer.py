@@ -83,7 +83,7 @@ def penps_expr(e: ast.Expr) -> str:
 
 
 # penps levels: comparison 1 < additive 2 < multiplicative 3 < unary 4 < power 5 < atom 6
-_PENPS_LEVEL = {"+": 2, "-": 2, "*": 3, "/": 3, "^": 5}
+_PENPS_LEVEL = {"+": 2, "-": 2, "*": 3, "/": 3, "%": 3, "^": 5}
 
 
 def _penps(e: ast.Expr) -> tuple[str, int]:

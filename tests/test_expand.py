@@ -4,6 +4,8 @@ diagnostics, bounded size, and the commands that show or export the expansion.
 
 from __future__ import annotations
 
+import shutil
+import subprocess
 import time
 from pathlib import Path
 
@@ -300,3 +302,22 @@ def test_the_grid_example_has_two_to_the_sixteen_membranes() -> None:
 def test_a_family_that_is_fine_stays_clean_of_errors() -> None:
     with pytest.raises(CompileError):
         penps.load_text("system S { membrane m { for i in 0..1 { var x[i]; x[i] -> 1|x[i+1]; } } }")
+
+
+def test_graph_draws_a_family_once_with_its_count_and_unfolds_on_request(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    src = tmp_path / "ring.penps"
+    src.write_text(RING)
+    assert main(["graph", str(src)]) == 0
+    folded = capsys.readouterr().out
+    assert 'label="for i in 0..N - 1  (x5)"; style=dotted;' in folded
+    assert 'label="c[i] (one-parallel)"' in folded and "c[3]" not in folded
+    assert '"v:x[...]" [shape=ellipse, label="x[i]\\n[i]"]' in folded
+    assert 'label="1 to x[(i + 1)%N]"' in folded
+    assert main(["graph", str(src), "--unfold"]) == 0
+    unfolded = capsys.readouterr().out
+    assert "for i" not in unfolded
+    assert all(f'label="c[{i}] (one-parallel)"' in unfolded for i in range(5))
+    if shutil.which("dot"):
+        for text in (folded, unfolded):
+            out = subprocess.run(["dot", "-Tsvg"], input=text, capture_output=True, text=True)
+            assert out.returncode == 0 and "<svg" in out.stdout, out.stderr
