@@ -12,9 +12,8 @@ from __future__ import annotations
 from . import ast
 from .ast import Binary, Call, Expr, Name, Num, Unary
 
-_PREC = {
-    "<": 1, "<=": 1, ">": 1, ">=": 1, "==": 1, "!=": 1, "+": 2, "-": 2, "*": 3, "/": 3, "%": 3, "^": 5
-}  # fmt: skip
+_PREC = {"<": 1, "<=": 1, ">": 1, ">=": 1, "==": 1, "!=": 1, "+": 2, "-": 2}
+_PREC.update({"*": 3, "/": 3, "%": 3, "^": 5})
 
 
 def expr_text(e: Expr, parent: int = 0) -> str:
@@ -116,8 +115,8 @@ def to_dot(system: ast.System, counts: dict[int, int] | None = None) -> str:
         for f in m.families:
             counter[0] += 1
             head = f"for {f.var} in {expr_text(f.lo)}..{expr_text(f.hi)}"
-            n = (counts or {}).get(id(f))
-            label = head + (f"  (x{n})" if n is not None else "")
+            count = (counts or {}).get(id(f))
+            label = head + (f"  (x{count})" if count is not None else "")
             lines.append(f"{ind}  subgraph {_quote(f'cluster_family_{counter[0]}')} {{")
             lines.append(f"{ind}    label={_quote(label)}; style=dotted;")
             body(f.body, where, depth + 1)

@@ -33,7 +33,8 @@ E_NOT_PEP = "E0420"  # the model uses something the .pep format cannot express
 E_NOT_PENPS = "E0421"  # a .pep name that the penps language reserves
 
 INDENT = "    "
-_PENPS_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+#: a name, or an instance of an indexed family as the expansion names it (``x[3,-1]``)
+_PENPS_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\[-?[0-9]+(,-?[0-9]+)*\])?")
 WIDTH = 100
 
 
