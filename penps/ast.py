@@ -130,6 +130,24 @@ class Membrane:
     children: tuple[Membrane, ...] = ()
     indices: tuple[Expr, ...] = ()  # of an indexed membrane, until expanded
     families: tuple[Family, ...] = ()  # expanded away by penps.expand
+    uses: tuple[Use, ...] = ()  # instances of other systems, expanded by penps.compose
+
+
+@dataclass(frozen=True)
+class Use:
+    """``use "FILE" as NAME [mode] { PARAM = expr; ... }``: the system in FILE as a child
+    membrane named NAME (indexed inside a family); ``at`` as for :class:`Family`."""
+
+    path: str
+    path_span: Span
+    name: str
+    indices: tuple[Expr, ...]
+    name_span: Span
+    span: Span
+    mode: str = AUTO
+    mode_span: Span = NOWHERE
+    overrides: tuple[tuple[str, Expr, Span], ...] = ()
+    at: tuple[int, int, int] = (0, 0, 0)
 
 
 @dataclass(frozen=True)

@@ -182,7 +182,7 @@ def _csv(names: Sequence[str], rows: Any, out: IO[str]) -> None:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from .pipeline import diagnose, format_of
+    from .pipeline import format_of, front
 
     status = 0
     for path in args.files:
@@ -193,9 +193,10 @@ def cmd_check(args: argparse.Namespace) -> int:
             print(f"{PROG}: error: {e}", file=sys.stderr)
             status = 2
             continue
-        _, diags = diagnose(text, path, kind)
+        f = front(text, path, kind)
+        diags = f.diagnostics
         for d in diags:
-            print(render(d, text))
+            print(render(d, text if d.span.file == path else f.sources.get(d.span.file)))
         n_err = sum(d.is_error for d in diags)
         n_warn = len(diags) - n_err
         # one summary line per file, clean or not, so a silent success is never ambiguous
@@ -239,6 +240,11 @@ def cmd_compile(args: argparse.Namespace) -> int:
     elif args.emit == "expanded":
         from .printer import to_penps
 
+        if any("." in sl.name for sl in model.ir.slots):
+            raise _Fail(
+                f"{args.file}: the model uses other systems, whose names (ctl[0].x) the penps "
+                "language cannot write; --emit ir shows the expansion"
+            )
         text = to_penps(model.ast)
     elif args.emit == "ir":
         from .lower import format_ir

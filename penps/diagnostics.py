@@ -9,7 +9,8 @@ with a stable code and a :class:`Span`; :func:`render` prints it the way compile
        = note: declared names in membrane `m1`: x, y
 
 Codes are grouped: E00xx syntax, E01xx names and structure, E02xx programs,
-E03xx host interface, E04xx `.pep` import, E06xx indexed families, W01xx warnings.
+E03xx host interface, E04xx `.pep` import, E06xx families and composition, W01xx
+warnings.
 """
 
 from __future__ import annotations

@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import re
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
@@ -48,6 +50,9 @@ MAX_ITEMS = 2**21
 _MAX_VALUE = 2**62
 
 _FUNCTIONS = ("min", "max", "abs", "floor", "ceil")
+
+#: the name of one instance of an indexed declaration: ``x[3,-1]``
+_INSTANCE = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)\[(-?[0-9]+(?:,-?[0-9]+)*)\]")
 
 
 _T = TypeVar("_T")
@@ -91,7 +96,8 @@ class Expansion:
     system: ast.System
     diagnostics: tuple[Diagnostic, ...]
     fixed: dict[str, float]
-    expanded: bool  # whether the source had any family or indexed name
+    expanded: bool  # whether the source had any family, indexed name or instance
+    sources: dict[str, str] = dataclasses.field(default_factory=dict)  # of used files
 
 
 # ---------------------------------------------------------------- walking the source
@@ -176,7 +182,7 @@ def has_families(system: ast.System) -> bool:
 
 
 def _has_indexed_decl(m: ast.Membrane) -> bool:
-    if m.indices or m.families or any(d.indices for d in m.decls):
+    if m.indices or m.families or m.uses or any(d.indices for d in m.decls):
         return True
     if any(t.indices for p in m.programs for t in p.targets):
         return True
@@ -188,6 +194,8 @@ def _compile_time_names(system: ast.System) -> set[str]:
     roots: list[ast.Expr] = []
     for f in _families(system.skin):
         roots += [f.lo, f.hi]
+    for u in _uses(system.skin):
+        roots += [e for _, e, _ in u.overrides]
     if system.host is not None:
         for hf in _host_families(system.host):
             roots += [hf.lo, hf.hi]
@@ -200,6 +208,14 @@ def _compile_time_names(system: ast.System) -> set[str]:
     for r in roots:
         out.update(x.name for x in _walk(r) if isinstance(x, ast.Name))
     return out
+
+
+def _uses(m: ast.Membrane) -> Iterator[ast.Use]:
+    yield from m.uses
+    for c in m.children:
+        yield from _uses(c)
+    for f in m.families:
+        yield from _uses(f.body)
 
 
 def _membranes_all(m: ast.Membrane) -> Iterator[ast.Membrane]:
@@ -235,8 +251,17 @@ class _Frame:
 
 
 class _Expander:
-    def __init__(self, system: ast.System, params: dict[str, float], limit: int):
+    def __init__(
+        self,
+        system: ast.System,
+        params: dict[str, float],
+        limit: int,
+        using: tuple[str, ...] = (),
+    ):
         self.system = system
+        self.using = using
+        self.used: list[tuple[ast.Use, str, ast.Host]] = []
+        self.sources: dict[str, str] = {}
         self.limit = limit
         self.count = 0
         self.diags: list[Diagnostic] = []
@@ -477,7 +502,9 @@ class _Expander:
         children: list[ast.Membrane],
     ) -> None:
         done = (0, 0, 0)
-        for f in (*m.families, None):
+        inserts: list[ast.Family | ast.Use] = [*m.families, *m.uses]
+        inserts.sort(key=lambda x: (x.span.line, x.span.col))
+        for f in (*inserts, None):
             upto = f.at if f is not None else (len(m.decls), len(m.programs), len(m.children))
             for d in m.decls[done[0] : upto[0]]:
                 self.item(self.decl, d, decls)
@@ -488,9 +515,38 @@ class _Expander:
                 if child is not None:
                     children.append(child)
             done = upto
-            if f is not None:
+            if isinstance(f, ast.Use):
+                child = self.use(f)
+                if child is not None:
+                    children.append(child)
+            elif f is not None:
                 for _ in self.instances(f.var, f.var_span, f.lo, f.hi, f.span, f.body):
                     self.body(f.body, decls, programs, children)
+
+    def use(self, u: ast.Use) -> ast.Membrane | None:
+        """An instance of another system (:mod:`penps.compose`)."""
+        from .compose import instantiate
+
+        self.tick()
+        try:
+            name = self.instance(u.name, u.indices, "instance")
+            values = {k: float(self.exact(e, f"the value of `{k}`")) for k, e, _ in u.overrides}
+        except _Bad as bad:
+            self.report(bad)
+            return None
+        inst = instantiate(u, name, values, self.using, self.at)
+        self.sources.update(inst.sources)
+        for d in inst.diagnostics:
+            key = (d.span.line, d.span.col, d.code)
+            if d.span.file != u.span.file or key not in self.reported:
+                self.reported.add(key)
+                self.diags.append(d)
+        if inst.membrane is None:
+            return None
+        self.tick(_size(inst.membrane))
+        if inst.host is not None:
+            self.used.append((u, name, inst.host))
+        return inst.membrane
 
     def item(self, build: Callable[[_T], _U], node: _T, out: list[_U]) -> None:
         self.tick()
@@ -667,12 +723,12 @@ class _Expander:
         plain: set[str] = set()
         for m in ast.membranes(system):
             for d in m.decls:
-                base, sep, rest = d.name.partition("[")
-                if sep:
-                    declared.setdefault(base, []).append(
-                        tuple(int(v) for v in rest[:-1].split(","))
+                match = _INSTANCE.fullmatch(d.name)
+                if match:
+                    declared.setdefault(match.group(1), []).append(
+                        tuple(int(v) for v in match.group(2).split(","))
                     )
-                else:
+                elif "[" not in d.name:
                     plain.add(d.name)
         names = {d.name for m in ast.membranes(system) for d in m.decls}
         for inst, base, span in self.refs:
@@ -713,13 +769,23 @@ class _Expander:
             self.diags.append(error(code, msg, span, *where))
 
 
+def _size(m: ast.Membrane) -> int:
+    return 1 + len(m.decls) + len(m.programs) + sum(_size(c) for c in m.children)
+
+
 def expand(
-    system: ast.System, params: dict[str, float] | None = None, limit: int = MAX_ITEMS
+    system: ast.System,
+    params: dict[str, float] | None = None,
+    limit: int = MAX_ITEMS,
+    using: tuple[str, ...] = (),
 ) -> Expansion:
-    """Expand every family of ``system`` (parameter values: defaults, then ``params``)."""
+    """Expand every family and instance of ``system`` (parameter values: defaults, then
+    ``params``); ``using`` lists the files whose expansion led here (cycles)."""
     if not has_families(system):
         return Expansion(system, (), {}, False)
-    ex = _Expander(system, dict(params or {}), limit)
+    if system.span.file not in ("", "<string>"):
+        using = (*using, os.path.abspath(system.span.file)) if not using else using
+    ex = _Expander(system, dict(params or {}), limit, using)
     try:
         skin = ex.membrane(system.skin)
         host = ex.host(system.host) if system.host is not None else None
@@ -737,6 +803,11 @@ def expand(
     if skin is None:
         skin = ast.Membrane("", system.skin.span, system.skin.name_span)
     fixed = {n: ex.values[n] for n in sorted(ex.fixed)}
+    if ex.used:
+        from .compose import merge_hosts
+
+        host, merged = merge_hosts(host, ex.used, system.span)
+        ex.diags.extend(merged)
     out = ast.System(
         name=system.name,
         span=system.span,
@@ -748,7 +819,7 @@ def expand(
         comments=system.comments,
     )
     ex.check_refs(out)
-    return Expansion(out, tuple(ex.diags), fixed, True)
+    return Expansion(out, tuple(ex.diags), fixed, True, ex.sources)
 
 
 def fold_instances(diagnostics: Iterable[Diagnostic]) -> list[Diagnostic]:

@@ -112,6 +112,13 @@ def to_dot(system: ast.System, counts: dict[int, int] | None = None) -> str:
                 edges.append(f"  {pid} -> {node_id(t.name, t.indices)} [label={_quote(label)}];")
         for c in m.children:
             walk(c, depth + 1)
+        for u in m.uses:
+            counter[0] += 1
+            label = f'{ref_text(u.name, u.indices)} = use "{u.path}"'
+            label += "".join(f"\n{k} = {expr_text(e)}" for k, e, _ in u.overrides)
+            lines.append(
+                f"{ind}  {_quote(f'u:{counter[0]}')} [shape=component, label={_quote(label)}];"
+            )
         for f in m.families:
             counter[0] += 1
             head = f"for {f.var} in {expr_text(f.lo)}..{expr_text(f.hi)}"

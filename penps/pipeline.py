@@ -69,6 +69,7 @@ class Front:
     expanded: ast.System | None
     fixed: dict[str, float]
     diagnostics: list[Diagnostic]
+    sources: dict[str, str] = field(default_factory=dict)  # of the files it uses
 
 
 @contextmanager
@@ -104,11 +105,11 @@ def _front(text: str, filename: str, format: str, params: dict[str, float] | Non
         return Front(None, None, {}, sorted(e.diagnostics, key=sort_key))
     ex = expand(system, params)
     if any(d.is_error for d in ex.diagnostics):
-        return Front(system, None, ex.fixed, sorted(ex.diagnostics, key=sort_key))
+        return Front(system, None, ex.fixed, sorted(ex.diagnostics, key=sort_key), ex.sources)
     diags = [*system.warnings, *ex.diagnostics, *run_checks(ex.system)]
     if ex.expanded:
         diags = fold_instances(sorted(diags, key=sort_key))
-    return Front(system, ex.system, ex.fixed, sorted(diags, key=sort_key))
+    return Front(system, ex.system, ex.fixed, sorted(diags, key=sort_key), ex.sources)
 
 
 def diagnose(
@@ -189,7 +190,7 @@ def load_text(
     f = front(text, filename, format, {k: float(v) for k, v in (params or {}).items()})
     errors = [d for d in f.diagnostics if d.is_error]
     if f.expanded is None or errors:
-        raise CompileError(errors or f.diagnostics, {filename: text})
+        raise CompileError(errors or f.diagnostics, {**f.sources, filename: text})
     system = f.expanded
     with _no_cycle_collection():
         irs = lower(system, text, filename)

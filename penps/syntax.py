@@ -37,7 +37,7 @@ __all__ = ["parse", "recovering_parse", "parse_file", "get_parser", "KEYWORDS"]
 #: Reserved words of the language (they cannot be used as names; ``max`` is also a function).
 KEYWORDS = frozenset(
     "system param membrane var enzyme host input output restore run until max "
-    "random parallel global for in".split()
+    "random parallel global for in use as".split()
 )
 
 #: Stop collecting syntax errors after this many (the rest are usually consequences).
@@ -772,6 +772,7 @@ class _Builder:
         programs: list[ast.Program] = []
         children: list[ast.Membrane] = []
         families: list[ast.Family] = []
+        uses: list[ast.Use] = []
         items = t.children[1:]
         if t.data == "family":
             items = t.children[4:]
@@ -783,6 +784,8 @@ class _Builder:
                 body = self.membrane(item)
                 at = (len(decls), len(programs), len(children))
                 families.append(ast.Family(var, var_span, lo, hi, self.span(item), body, at))
+            elif item.data == "use":
+                uses.append(self.use(item, (len(decls), len(programs), len(children))))
             elif item.data == "mode":
                 mtok = item.children[0]
                 assert isinstance(mtok, Token)
@@ -808,6 +811,34 @@ class _Builder:
             children=tuple(children),
             indices=() if t.data == "family" else indices,
             families=tuple(families),
+            uses=tuple(uses),
+        )
+
+    def use(self, t: Tree, at: tuple[int, int, int]) -> ast.Use:
+        path_tok = t.children[1]
+        name, indices, name_span = self.ref(t.children[2])
+        mode, mode_span = ast.AUTO, ast.NOWHERE
+        overrides: list[tuple[str, ast.Expr, Span]] = []
+        for item in t.children[3:]:
+            if isinstance(item, Tree) and item.data == "mode":
+                mtok = item.children[0]
+                assert isinstance(mtok, Token)
+                mode_span = self.span(mtok)
+                mode = self.mode(mtok, mode_span)
+            elif isinstance(item, Tree) and item.data == "use_set":
+                ptok = item.children[0]
+                overrides.append((str(ptok), self.top_expr(item.children[1]), self.span(ptok)))
+        return ast.Use(
+            path=str(path_tok)[1:-1],
+            path_span=self.span(path_tok),
+            name=name,
+            indices=indices,
+            name_span=name_span,
+            span=self.span(t),
+            mode=mode,
+            mode_span=mode_span,
+            overrides=tuple(overrides),
+            at=at,
         )
 
     def mode(self, tok: Token, span: Span) -> str:
@@ -960,6 +991,7 @@ _FAST_TOKEN = re.compile(
     r"|(?P<nl>\n)"
     r"|(?P<comment>#[^\r\n]*|//[^\r\n]*)"
     r"|(?P<NUMBER>(?:\d+\.(?!\.)\d*|\.\d+|\d+)(?:[eE][+-]?\d+)?)"
+    r"|(?P<STRING>\"[^\"\n]*\")"
     r"|(?P<INDEXED>[A-Za-z_][A-Za-z0-9_]*\[)"  # a name and the `[` right after it
     r"|(?P<ONE_PARALLEL>one-parallel)"
     r"|(?P<NAME>[A-Za-z_][A-Za-z0-9_]*)"
@@ -1261,16 +1293,9 @@ class _FastParser:
             raise _GiveUp  # E0007
         start = self.expect("membrane")
         name, indices, name_span = self.ref()
-        mode, mode_span = ast.AUTO, ast.NOWHERE
-        kind = self.kinds[self.i]
-        if kind in ("random", "parallel", "ONE_PARALLEL", "NAME"):
-            mode = self.texts[self.i]
-            if mode not in ast.PLAIN_MODES and mode not in ast.ENZYMATIC_MODES:
-                raise _GiveUp  # E0008
-            mode_span = self.tspan(self.i)
-            self.i += 1
+        mode, mode_span = self.mode()
         self.expect("{")
-        decls, programs, children, families, close = self.body(depth)
+        decls, programs, children, families, uses, close = self.body(depth)
         return ast.Membrane(
             name=name,
             span=self.between(start, close),
@@ -1282,20 +1307,31 @@ class _FastParser:
             children=tuple(children),
             indices=indices,
             families=tuple(families),
+            uses=tuple(uses),
         )
 
     def body(
         self, depth: int
-    ) -> tuple[list[ast.VarDecl], list[ast.Program], list[ast.Membrane], list[ast.Family], int]:
+    ) -> tuple[
+        list[ast.VarDecl],
+        list[ast.Program],
+        list[ast.Membrane],
+        list[ast.Family],
+        list[ast.Use],
+        int,
+    ]:
         """The items of a membrane or a family up to its ``}`` (the index of the ``}``)."""
         decls: list[ast.VarDecl] = []
         programs: list[ast.Program] = []
         children: list[ast.Membrane] = []
         families: list[ast.Family] = []
+        uses: list[ast.Use] = []
         kinds = self.kinds
         while True:
             kind = kinds[self.i]
-            if kind == "var" or kind == "enzyme":
+            if kind == "use":
+                uses.append(self.use((len(decls), len(programs), len(children))))
+            elif kind == "var" or kind == "enzyme":
                 self.i += 1
                 decls += self.statement(self.var_decl if kind == "var" else self.enzyme_decl)
             elif kind == "membrane":
@@ -1305,7 +1341,7 @@ class _FastParser:
                     raise _GiveUp  # E0007
                 at = (len(decls), len(programs), len(children))
                 first, var, var_span, lo, hi = self.family_head()
-                d, p, c, f, close = self.body(depth + 1)
+                d, p, c, f, u, close = self.body(depth + 1)
                 span = self.between(first, close)
                 inner = ast.Membrane(
                     name="",
@@ -1315,6 +1351,7 @@ class _FastParser:
                     programs=tuple(p),
                     children=tuple(c),
                     families=tuple(f),
+                    uses=tuple(u),
                 )
                 families.append(ast.Family(var, var_span, lo, hi, span, inner, at))
             elif kind == "}":
@@ -1322,7 +1359,47 @@ class _FastParser:
             else:
                 programs.append(self.program())
                 self.expect(";")
-        return decls, programs, children, families, self.expect("}")
+        return decls, programs, children, families, uses, self.expect("}")
+
+    def use(self, at: tuple[int, int, int]) -> ast.Use:
+        start = self.expect("use")
+        path = self.expect("STRING")
+        self.expect("as")
+        name, indices, name_span = self.ref()
+        mode, mode_span = self.mode()
+        overrides: list[tuple[str, ast.Expr, Span]] = []
+        if self.kinds[self.i] == ";":
+            close = self.expect(";")
+        else:
+            self.expect("{")
+            while self.kinds[self.i] == "NAME":
+                p = self.expect("NAME")
+                self.expect("=")
+                overrides.append((self.texts[p], self.top_expr()[0], self.tspan(p)))
+                self.expect(";")
+            close = self.expect("}")
+        return ast.Use(
+            path=self.texts[path][1:-1],
+            path_span=self.tspan(path),
+            name=name,
+            indices=indices,
+            name_span=name_span,
+            span=self.between(start, close),
+            mode=mode,
+            mode_span=mode_span,
+            overrides=tuple(overrides),
+            at=at,
+        )
+
+    def mode(self) -> tuple[str, Span]:
+        """An optional mode word after a membrane's (or an instance's) name."""
+        if self.kinds[self.i] not in ("random", "parallel", "ONE_PARALLEL", "NAME"):
+            return ast.AUTO, ast.NOWHERE
+        mode = self.texts[self.i]
+        if mode not in ast.PLAIN_MODES and mode not in ast.ENZYMATIC_MODES:
+            raise _GiveUp  # E0008
+        self.i += 1
+        return mode, self.tspan(self.i - 1)
 
     def program(self) -> ast.Program:
         kinds = self.kinds

@@ -9,6 +9,7 @@ review the diff: they are the specification of the messages).
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -28,7 +29,8 @@ REFRESH = os.environ.get("PENPS_REFRESH_EXPECTED") == "1"
 def diagnose(path: Path) -> tuple[list[Diagnostic], str]:
     """Every diagnostic of a model file, from the parser or, if it parses, the checker."""
     text = path.read_text()
-    return front(text, path.name).diagnostics, text
+    with contextlib.chdir(path.parent):  # files a fixture uses are relative to it
+        return front(text, path.name).diagnostics, text
 
 
 def headers(diags: list[Diagnostic], text: str) -> str:
@@ -41,7 +43,7 @@ def test_every_code_has_a_pair() -> None:
         *(f"E01{i:02d}" for i in (1, 2, 3, 5)),
         *(f"E02{i:02d}" for i in (*range(1, 11), 12)),
         *(f"E03{i:02d}" for i in range(1, 6)),
-        *(f"E06{i:02d}" for i in range(1, 8)),
+        *(f"E06{i:02d}" for i in range(1, 12)),
         *(f"W01{i:02d}" for i in range(1, 5)),
     }
     assert expected <= set(CODES)

@@ -20,7 +20,13 @@ from penps.syntax import parse
 
 EXAMPLES = sorted((Path(__file__).parent.parent / "models" / "examples").glob("*.penps"))
 #: the 2^16-membrane grid example at a small size (every mutation is expanded and checked)
-SOURCES = [p.read_text().replace("param N = 256;", "param N = 3;") for p in EXAMPLES]
+#: and a used file named by its absolute path (the fuzzed text has no folder of its own)
+SOURCES = [
+    p.read_text()
+    .replace("param N = 256;", "param N = 3;")
+    .replace('"../pidmc.penps"', '"' + str(p.parent.parent / "pidmc.penps") + '"')
+    for p in EXAMPLES
+]
 TOKEN_RX = re.compile(r"\s+|#[^\n]*|//[^\n]*|[A-Za-z_]\w*|\d+\.?\d*(?:[eE][+-]?\d+)?|->|.", re.S)
 VOCAB = [
     "system", "membrane", "var", "enzyme", "param", "host", "input", "output", "restore",

@@ -56,7 +56,7 @@ def test_example_parses_and_checks_clean(path: Path) -> None:
     # families are expanded before the checks (the 2^16 grid at a small size here; at its
     # full size in test_expand, marked slow)
     small = {"N": 4.0} if path.name == "grid_diffusion.penps" else None
-    assert front(text, path.name, "penps", small).diagnostics == []
+    assert front(text, str(path), "penps", small).diagnostics == []  # (uses are relative)
 
 
 def test_pavel_buiu_structure() -> None:
