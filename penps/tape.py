@@ -235,8 +235,11 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
     header[H_ACTIVE] = active_at
     header[H_STACK] = stack_at
     tape[:HEADER] = header
+    unknown = sorted({m.mode for m in system.membranes if m.programs} - set(_MODES))
+    if unknown:  # (choose_engine refuses these first)
+        raise ValueError(f"the array engine does not run {', '.join(unknown)} membranes")
     mems = [
-        (_MODES[m.mode], m.programs[0] if m.programs else 0, len(m.programs))
+        (_MODES.get(m.mode, 0), m.programs[0] if m.programs else 0, len(m.programs))
         for m in system.membranes
     ]
     tape[mem_at - base : prog_at - base] = np.array(mems, dtype=np.float64).reshape(-1)

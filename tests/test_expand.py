@@ -321,3 +321,8 @@ def test_graph_draws_a_family_once_with_its_count_and_unfolds_on_request(tmp_pat
         for text in (folded, unfolded):
             out = subprocess.run(["dot", "-Tsvg"], input=text, capture_output=True, text=True)
             assert out.returncode == 0 and "<svg" in out.stdout, out.stderr
+
+
+def test_the_grid_runs_on_the_array_engine_as_on_the_interpreter() -> None:
+    model = penps.load(GRID, params={"N": 12})
+    assert_same_run(model.compile(engine="array"), model.compile(engine="interp"), 6)

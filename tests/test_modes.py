@@ -275,3 +275,15 @@ def test_pep_export_refuses_modes_with_e0420(name: str) -> None:
     assert any(
         d.code == "E0420" and "derivation modes" in d.message for d in info.value.diagnostics
     )
+
+
+def test_engine_choice_knows_which_engines_run_the_modes() -> None:
+    from penps.runtime import EngineRefused, choose_engine
+
+    model = penps.load(EXAMPLES / "one_parallel.penps")
+    engine, why = choose_engine(model.ir, "auto")
+    assert engine == "jit" and "one-parallel" in why
+    with pytest.raises(EngineRefused, match="array engine does not run one-parallel"):
+        choose_engine(model.ir, "array")
+    plain = penps.load(EXAMPLES / "pavel_buiu.penps")
+    assert choose_engine(plain.ir, "array")[0] == "array"
