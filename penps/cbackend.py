@@ -46,7 +46,6 @@ from .kernel import (
     SPLITMIX_M2,
 )
 from .lower import expr_text, reads_of
-from .pipeline import UsageError
 
 # ---------------------------------------------------------------- names
 
@@ -573,10 +572,8 @@ def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int,
         rng = q
         for j, pi in enumerate(m.programs):
             chosen[pi] = f"({r} == {j})"
-    elif m.mode in (ir.ENZYMATIC, ir.PARALLEL, ir.SEQUENTIAL, ir.ONE_PARALLEL):
-        lines.append(f"    /* membrane {c_comment(m.name, 60)}: {m.mode} */")
     else:
-        raise UsageError(f"the C back end does not know the membrane mode `{m.mode}`")
+        lines.append(f"    /* membrane {c_comment(m.name, 60)}: {m.mode} */")
     for pi in m.programs:
         p = s.programs[pi]
         terms = [chosen[pi]] if pi in chosen else []
