@@ -26,9 +26,14 @@ class Num(Expr):
 
 @dataclass(frozen=True)
 class Name(Expr):
-    """A reference to a variable, an enzyme or a parameter (resolved by the checker)."""
+    """A reference to a variable, an enzyme or a parameter (resolved by the checker).
+
+    ``indices`` are those of an indexed name ``x[i, j+1]`` (``name`` is then ``x``) until
+    :mod:`penps.expand` replaces it by the instance's name ``x[3,4]``.
+    """
 
     name: str
+    indices: tuple[Expr, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -69,6 +74,7 @@ class Target:
     span: Span  # the whole term
     name_span: Span = NOWHERE
     coef_span: Span = NOWHERE
+    indices: tuple[Expr, ...] = ()  # of an indexed target, until expanded
 
 
 @dataclass(frozen=True)
@@ -98,11 +104,18 @@ class VarDecl:
     kind: str  # VAR or ENZYME
     init: Expr
     span: Span
+    indices: tuple[Expr, ...] = ()  # of an indexed declaration, until expanded
 
 
-AUTO = "auto"  # enzymatic if the membrane declares enzymes, else random
+AUTO = "auto"  # `all` if the membrane declares enzymes, else `random`
 RANDOM = "random"  # one program per step, chosen uniformly from a seeded generator
 PARALLEL = "parallel"  # all programs every step (a plain membrane only)
+# derivation modes of an enzymatic membrane (Vasile, Pavel, Dumitrache and Paun, 2012)
+ALL = "all"  # every active program (the default)
+SEQUENTIAL = "sequential"  # one active program, uniformly at random
+ONE_PARALLEL = "one-parallel"  # a random maximal set of active programs with disjoint reads
+PLAIN_MODES = (RANDOM, PARALLEL)
+ENZYMATIC_MODES = (ALL, SEQUENTIAL, ONE_PARALLEL)
 
 
 @dataclass(frozen=True)
@@ -115,6 +128,59 @@ class Membrane:
     decls: tuple[VarDecl, ...] = ()
     programs: tuple[Program, ...] = ()
     children: tuple[Membrane, ...] = ()
+    indices: tuple[Expr, ...] = ()  # of an indexed membrane, until expanded
+    families: tuple[Family, ...] = ()  # expanded away by penps.expand
+    uses: tuple[Use, ...] = ()  # instances of other systems, expanded by penps.compose
+
+
+@dataclass(frozen=True)
+class Use:
+    """``use "FILE" as NAME [mode] { PARAM = expr; ... }``: the system in FILE as a child
+    membrane named NAME (indexed inside a family); ``at`` as for :class:`Family`."""
+
+    path: str
+    path_span: Span
+    name: str
+    indices: tuple[Expr, ...]
+    name_span: Span
+    span: Span
+    mode: str = AUTO
+    mode_span: Span = NOWHERE
+    overrides: tuple[tuple[str, Expr, Span], ...] = ()
+    at: tuple[int, int, int] = (0, 0, 0)
+
+
+@dataclass(frozen=True)
+class Family:
+    """``for var in lo..hi { body }``: the body once for each whole value lo..hi.
+
+    ``body`` holds the family's declarations, programs, membranes and nested families
+    (as a membrane without a name); ``at`` is how many declarations, programs and
+    membranes of the enclosing block come before the family, so that the expansion
+    keeps the source order.
+    """
+
+    var: str
+    var_span: Span
+    lo: Expr
+    hi: Expr
+    span: Span  # `for ... {` up to the closing `}`
+    body: Membrane
+    at: tuple[int, int, int] = (0, 0, 0)
+
+
+@dataclass(frozen=True)
+class HostFamily:
+    """``for var in lo..hi { input ...; output ...; }`` inside a host block; ``at`` counts
+    the inputs, outputs and restores before it."""
+
+    var: str
+    var_span: Span
+    lo: Expr
+    hi: Expr
+    span: Span
+    body: Host
+    at: tuple[int, int, int] = (0, 0, 0)
 
 
 @dataclass(frozen=True)
@@ -141,6 +207,7 @@ class Host:
     steps: int = 1
     until: Expr | None = None
     steps_span: Span = NOWHERE
+    families: tuple[HostFamily, ...] = ()  # expanded away by penps.expand
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,8 @@ E0203     gate is not an enzyme of the membrane
 E0204     non-positive coefficient             E0205  coefficients sum to zero or overflow
 E0206     unknown function                     E0207  wrong number of arguments
 E0208     parameter used as target or gate     E0209  initial value reads a variable
-E0210     mode keyword on an enzymatic membrane  E0211  expression nested too deeply
+E0210     plain mode on an enzymatic membrane  E0211  expression nested too deeply
+E0212     enzymatic mode on a plain membrane
 E0301     host name is not a variable/enzyme   E0302  halting condition never changes
 E0303     step count / bound not >= 1          E0305  name listed twice in a host list
 W0101     unused variable or enzyme            W0102  program that can never fire
@@ -62,14 +63,14 @@ def _name_span(decl: ast.VarDecl) -> Span:
     s = decl.span
     if s.line <= 0:
         return s
-    return Span(s.file, s.line, s.col, s.line, s.col + len(decl.name))
+    return Span(s.file, s.line, s.col, s.line, s.col + len(decl.name), s.context)
 
 
 def _param_name_span(p: ast.Param) -> Span:
     s = p.span
     if s.line <= 0:
         return s
-    return Span(s.file, s.line, s.col, s.line, s.col + len(p.name))
+    return Span(s.file, s.line, s.col, s.line, s.col + len(p.name), s.context)
 
 
 def errors_of(diagnostics: Iterable[Diagnostic]) -> list[Diagnostic]:
@@ -234,6 +235,7 @@ class _Checker:
         self.children: dict[str, list[str]] = {}  # membrane -> its child membranes
         self.decls: dict[str, ast.VarDecl] = {}  # name -> its first declaration
         self._near: dict[str, set[str]] = {}
+        self._visible: dict[str, list[str]] = {}
         self.members: dict[str, list[str]] = {}  # membrane -> its slot names
         self.has_enzymes: dict[str, bool] = {}
         # usage
@@ -338,7 +340,12 @@ class _Checker:
                 self.err("E0207", f"`{call.func}` takes {f.arity_text()}, but is given {n}", span)
 
     def visible_in(self, membrane: str) -> list[str]:
-        return [*self.members.get(membrane, []), *(p.name for p in self.system.params)]
+        """The names a program of ``membrane`` may read (computed once per membrane: a
+        membrane of a large family may hold many thousands)."""
+        if membrane not in self._visible:
+            params = (p.name for p in self.system.params)
+            self._visible[membrane] = [*self.members.get(membrane, []), *params]
+        return self._visible[membrane]
 
     def init(self, decl: ast.VarDecl, membrane: str) -> None:
         self.functions(decl.init)
@@ -723,20 +730,38 @@ class _Checker:
     def decl_of(self, name: str) -> ast.VarDecl | None:
         return self.decls.get(name)
 
+    # -- derivation modes
+
+    def mode(self, m: ast.Membrane) -> None:
+        """E0210/E0212: plain modes for plain membranes, enzymatic modes for the others."""
+        if m.mode == ast.AUTO:
+            return
+        span = m.mode_span if m.mode_span.line > 0 else m.name_span
+        enzymatic = self.has_enzymes.get(m.name, False)
+        if enzymatic and m.mode in ast.PLAIN_MODES:
+            self.err(
+                "E0210",
+                f"membrane `{m.name}` declares enzymes, so it cannot be `{m.mode}`",
+                span,
+                "a membrane with enzymes is `all` (the default), `sequential` or `one-parallel`;"
+                " `random` and `parallel` are for plain membranes",
+            )
+        elif not enzymatic and m.mode in ast.ENZYMATIC_MODES:
+            like = "`random`" if m.mode == ast.SEQUENTIAL else "`parallel`"
+            self.err(
+                "E0212",
+                f"membrane `{m.name}` declares no enzyme, so it cannot be `{m.mode}`",
+                span,
+                "a plain membrane is `random` (the default) or `parallel`"
+                + ("" if m.mode == ast.ONE_PARALLEL else f"; for it, `{m.mode}` is {like}"),
+            )
+
     # -- driver
 
     def run(self) -> list[Diagnostic]:
         self.collect()
         for m in ast.membranes(self.system):
-            if m.mode != ast.AUTO and self.has_enzymes.get(m.name, False):
-                span = m.mode_span if m.mode_span.line > 0 else m.name_span
-                self.err(
-                    "E0210",
-                    f"membrane `{m.name}` declares enzymes, so it cannot be `{m.mode}`",
-                    span,
-                    "a membrane with enzymes applies every active program each step; "
-                    "modes are for plain membranes",
-                )
+            self.mode(m)
             for d in m.decls:
                 self.init(d, m.name)
             for prog in m.programs:
@@ -794,7 +819,18 @@ def _too_deep(system: ast.System) -> list[Diagnostic]:
 
 
 def check(system: ast.System) -> list[Diagnostic]:
-    """Every error and warning of ``system``, sorted by place (file, line, column, code)."""
+    """Every error and warning of ``system``, sorted by place (file, line, column, code).
+
+    A system with indexed families is expanded first (default parameter values) and its
+    expansion checked; :func:`penps.pipeline.front` does the same with overrides.
+    """
+    from .expand import expand, fold_instances, has_families
+
+    if has_families(system):
+        ex = expand(system)
+        if any(d.is_error for d in ex.diagnostics):
+            return sorted(ex.diagnostics, key=sort_key)
+        return fold_instances(sorted([*ex.diagnostics, *check(ex.system)], key=sort_key))
     deep = _too_deep(system)
     if deep:
         return sorted(deep, key=sort_key)

@@ -1,14 +1,15 @@
 """The ``penps`` command line.
 
     penps check FILE...                       diagnostics only (exit 0 clean/warnings, 1 errors)
-    penps compile FILE [--emit ast|ir|python] [-o OUT]   (no --emit: build the jit cache)
+    penps compile FILE [--emit ast|ir|python|expanded] [--set NAME=VALUE ...] [-o OUT]
+              (no --emit: build the jit cache)
     penps compile FILE --emit c -o DIR [--force]         (DIR/NAME.h, NAME.c, NAME_main.c)
     penps run FILE --steps N [--engine auto|jit|array|interp] [-v] [--seed S]
               [--set NAME=VALUE ...] [--csv OUT [--force]] [--ieee]
     penps bench FILE... [--engine auto|jit|array] [--json]
     penps bench-scale [--sizes N,N,...] [--json]   generated models of growing size
-    penps graph FILE
-    penps convert FILE [-o OUT] [--to penps|pep]
+    penps graph FILE [--unfold]
+    penps convert FILE [-o OUT] [--to penps|pep] [--expand]
     penps sim ...                             the robot simulator, a plug-in (below)
 
 Every file command takes ``--format penps|pep`` (default: from the extension). A bad
@@ -261,7 +262,7 @@ def _min_csv_bytes(steps: int, n_slots: int) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from .pipeline import diagnose, format_of
+    from .pipeline import format_of, front
 
     status = 0
     for path in args.files:
@@ -272,9 +273,10 @@ def cmd_check(args: argparse.Namespace) -> int:
             print(f"{PROG}: error: {e}", file=sys.stderr)
             status = 2
             continue
-        _, diags = diagnose(text, path, kind)
+        f = front(text, path, kind)
+        diags = f.diagnostics
         for d in diags:
-            print(render(d, text))
+            print(render(d, text if d.span.file == path else f.sources.get(d.span.file)))
         n_err = sum(d.is_error for d in diags)
         n_warn = len(diags) - n_err
         # one summary line per file, clean or not, so a silent success is never ambiguous
@@ -289,7 +291,7 @@ def cmd_compile(args: argparse.Namespace) -> int:
         _check_out(args.output, args.force)
     elif args.emit is None and args.output is not None:
         raise _Fail("-o/--output needs --emit (without it, compile only fills the jit cache)")
-    model = _load(args.file, args.format)
+    model = _load(args.file, args.format, _parse_sets(args.set or []))
     if args.emit is None:
         from . import codegen, jit
 
@@ -318,7 +320,16 @@ def cmd_compile(args: argparse.Namespace) -> int:
         print("wrote " + ", ".join(paths), file=sys.stderr)
         return 0
     if args.emit == "ast":
-        text = dump_ast(model.ast) + "\n"
+        text = dump_ast(model.written) + "\n"
+    elif args.emit == "expanded":
+        from .printer import to_penps
+
+        if any("." in sl.name for sl in model.ir.slots):
+            raise _Fail(
+                f"{args.file}: the model uses other systems, whose names (ctl[0].x) the penps "
+                "language cannot write; --emit ir shows the expansion"
+            )
+        text = to_penps(model.ast)
     elif args.emit == "ir":
         from .lower import format_ir
 
@@ -554,7 +565,13 @@ def cmd_graph(args: argparse.Namespace) -> int:
         from .graph import to_dot
     except ImportError:
         raise _Fail("penps graph is not available in this installation") from None
-    _write_out(args.output, to_dot(model.ast), args.force)
+    if args.unfold or model.source_ast is None:
+        text = to_dot(model.ast)
+    else:
+        from .expand import family_counts
+
+        text = to_dot(model.written, family_counts(model.written, model.fixed))
+    _write_out(args.output, text, args.force)
     return 0
 
 
@@ -569,7 +586,24 @@ def cmd_convert(args: argparse.Namespace) -> int:
         from . import printer
     except ImportError:
         raise _Fail("penps convert is not available in this installation") from None
-    text = printer.to_pep(model.ast) if target == "pep" else printer.to_penps(model.ast)
+    system = model.ast if args.expand else model.written
+    if model.source_ast is not None and not args.expand and target == "penps":
+        raise _Fail(
+            f"{args.file}: the model has indexed families; penps convert writes them "
+            "expanded only (add --expand), penps compile --emit expanded prints them"
+        )
+    if target == "pep" and args.expand:
+        from .expand import with_plain_names
+
+        system, clashes = with_plain_names(system)
+        if clashes:
+            raise CompileError(clashes, {args.file: model.source})
+    try:
+        text = printer.to_pep(system) if target == "pep" else printer.to_penps(system)
+    except CompileError as e:
+        from .expand import fold_instances
+
+        raise CompileError(fold_instances(e.diagnostics), e.sources) from None
     _write_out(args.output, text, args.force)
     return 0
 
@@ -604,9 +638,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument(
         "--emit",
-        choices=("ast", "ir", "python", "c"),
-        help="what to emit (default: none, compile into the jit cache)",
+        choices=("ast", "ir", "python", "c", "expanded"),
+        help="what to emit (default: none, compile into the jit cache); expanded: the model "
+        "with its families written out (penps)",
     )
+    c.add_argument("--set", action="append", metavar="NAME=VALUE", help="set a parameter")
     c.add_argument(
         "-o", "--output", metavar="OUT", help="write here instead of stdout (--emit c: a folder)"
     )
@@ -689,6 +725,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(handler=cmd_bench_scale)
 
     c = file_command("graph", "the membrane tree as Graphviz DOT")
+    c.add_argument(
+        "--unfold", action="store_true", help="draw every instance of a family (default: once)"
+    )
     c.add_argument("-o", "--output", metavar="OUT", help="write here instead of stdout")
     c.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     c.set_defaults(handler=cmd_graph)
@@ -698,6 +737,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--to", choices=FORMATS,
         help="the output language (default: the other one: .pep -> penps, .penps -> pep)",
     )  # fmt: skip
+    c.add_argument(
+        "--expand",
+        action="store_true",
+        help="write indexed families expanded (x[3] as x_3 in .pep)",
+    )
     c.add_argument("-o", "--output", metavar="OUT", help="write here instead of stdout")
     c.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     c.set_defaults(handler=cmd_convert)

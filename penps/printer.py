@@ -33,7 +33,8 @@ E_NOT_PEP = "E0420"  # the model uses something the .pep format cannot express
 E_NOT_PENPS = "E0421"  # a .pep name that the penps language reserves
 
 INDENT = "    "
-_PENPS_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+#: a name, or an instance of an indexed family as the expansion names it (``x[3,-1]``)
+_PENPS_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\[-?[0-9]+(,-?[0-9]+)*\])?")
 WIDTH = 100
 
 
@@ -83,7 +84,7 @@ def penps_expr(e: ast.Expr) -> str:
 
 
 # penps levels: comparison 1 < additive 2 < multiplicative 3 < unary 4 < power 5 < atom 6
-_PENPS_LEVEL = {"+": 2, "-": 2, "*": 3, "/": 3, "^": 5}
+_PENPS_LEVEL = {"+": 2, "-": 2, "*": 3, "/": 3, "%": 3, "^": 5}
 
 
 def _penps(e: ast.Expr) -> tuple[str, int]:
@@ -484,20 +485,29 @@ def to_penps(system: ast.System, sources: dict[str, str] | None = None) -> str:
         key = ("membrane", m.name)
         for c in comments.lead(key):
             emit(c, depth)
-        mode = f" {m.mode}" if m.mode in (ast.RANDOM, ast.PARALLEL) else ""
+        mode = "" if m.mode == ast.AUTO else f" {m.mode}"
         emit(f"membrane {m.name}{mode} {{", depth, comments.trail(key))
         for note in renamed.get(m.name, []):
             emit(note, depth + 1)
-        for kind, word in ((ast.VAR, "var"), (ast.ENZYME, "enzyme")):
-            decls = [d for d in m.decls if d.kind == kind]
-            if not decls:
-                continue
+        # one line per run of declarations of one kind, in source order (the slot order);
+        # runs of one kind after another are joined unless that would reorder slots
+        runs: list[tuple[str, list[ast.VarDecl]]] = []
+        for d in m.decls:
+            if runs and runs[-1][0] == d.kind:
+                runs[-1][1].append(d)
+            else:
+                runs.append((d.kind, [d]))
+        seen: set[str] = set()
+        for kind, decls in runs:
+            word = "var" if kind == ast.VAR else "enzyme"
             dkey = ("decls", m.name, kind)
-            for c in comments.lead(dkey):
+            first_run = kind not in seen
+            seen.add(kind)
+            for c in comments.lead(dkey) if first_run else []:
                 emit(c, depth + 1)
             items = [f"{d.name} = {penps_expr(d.init)}" for d in decls]
             one = f"{word} {', '.join(items)};"
-            trail = comments.trail(dkey)
+            trail = comments.trail(dkey) if first_run else ""
             if len(INDENT * (depth + 1) + one) <= WIDTH:
                 emit(one, depth + 1, trail)
             else:
@@ -622,6 +632,27 @@ def _pep_name_problems(name: str, span: Span, what: str) -> list[Diagnostic]:
     return out
 
 
+def _family_spans(system: ast.System) -> list[Span]:
+    """Where the families of a system as written are (none once expanded)."""
+    out: list[Span] = []
+
+    def walk(m: ast.Membrane) -> None:
+        for f in m.families:
+            out.append(Span(f.span.file, f.span.line, f.span.col, f.span.line, f.span.col + 3))
+            walk(f.body)
+        for c in m.children:
+            walk(c)
+
+    walk(system.skin)
+    host = system.host
+    stack = list(host.families) if host is not None else []
+    while stack:
+        hf = stack.pop()
+        out.append(Span(hf.span.file, hf.span.line, hf.span.col, hf.span.line, hf.span.col + 3))
+        stack.extend(hf.body.families)
+    return out
+
+
 def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
     """The system in PeP's ``.pep`` format.
 
@@ -652,6 +683,12 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
     # a declaration PeP never reads or writes (see _qualified_base) is written with the
     # name PeP saw; the order of blocks and lists, kept below, makes PeP read it the same
     shown = {d.name: base for _, d, base in _qualified(system)}
+    for fam_span in _family_spans(system):
+        bad(
+            "an indexed family: .pep has no families",
+            fam_span,
+            "`penps convert --expand` writes the expansion (instance `x[3]` as `x_3`)",
+        )
     mems = ast.membranes(system)
     for m in mems:
         diags.extend(_pep_name_problems(m.name, m.name_span, "membrane name"))
@@ -661,6 +698,12 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
                 f"membrane `{m.name}` is `parallel`: .pep has no parallel plain membranes",
                 m.mode_span if m.mode_span.line > 0 else m.name_span,
                 "PeP applies one random program per step in a membrane without `E`",
+            )
+        if m.mode in (ast.SEQUENTIAL, ast.ONE_PARALLEL):
+            bad(
+                f"membrane `{m.name}` is `{m.mode}`: .pep has no derivation modes",
+                m.mode_span if m.mode_span.line > 0 else m.name_span,
+                "PeP applies every active program of a membrane with `E` (the mode `all`)",
             )
         for d in m.decls:
             diags.extend(_pep_name_problems(shown.get(d.name, d.name), d.span, "name"))

@@ -17,6 +17,7 @@ the ``}`` that closes the enclosing block) and resumes from the state at its sta
 
 from __future__ import annotations
 
+import difflib
 import importlib.resources
 import math
 import re
@@ -36,7 +37,7 @@ __all__ = ["parse", "recovering_parse", "parse_file", "get_parser", "KEYWORDS"]
 #: Reserved words of the language (they cannot be used as names; ``max`` is also a function).
 KEYWORDS = frozenset(
     "system param membrane var enzyme host input output restore run until max "
-    "random parallel global".split()
+    "random parallel global for in use as".split()
 )
 
 #: Stop collecting syntax errors after this many (the rest are usually consequences).
@@ -558,6 +559,16 @@ class _Parser:
                 notes.append("a repartition term is `coefficient|target`, e.g. `1|x`")
             if tok.type == "RSQB" and "ARROW" in expected:
                 notes.append("an enzymatic program is written `F [e ->] 1|x`")
+            opened = next(
+                (self.tokens[j] for j in range(i - 1, max(-1, i - 4), -1)
+                 if self.tokens[j].type == "INDEXED"),
+                None,
+            )  # fmt: skip
+            if tok.type == "ARROW" and opened is not None:
+                notes.append(
+                    f"`{opened}` opens an index (no space before `[`); for an enzyme, write "
+                    f"`{str(opened)[:-1]} [e ->]`"
+                )
             if not self.blocks and tok.type != "SYSTEM" and i == 0:
                 notes.append("a model is written `system NAME { ... }`")
         self._report(error("E0001", msg, span, *notes))
@@ -635,6 +646,9 @@ class _Builder:
             return ast.Num(span, self.number(t.children[0]))
         if d == "name":
             return ast.Name(span, str(t.children[0]))
+        if d == "iname":
+            base, indices, _ = self.ref(t.children[0])
+            return ast.Name(span, base, indices)
         if d == "neg":
             return ast.Unary(span, "-", self.expr(t.children[1]))
         if d in ("binary", "compare"):
@@ -737,21 +751,46 @@ class _Builder:
             host=hosts[0][1] if hosts else None,
         )
 
+    def ref(self, node: Tree | Token) -> tuple[str, tuple[ast.Expr, ...], Span]:
+        """A name or an indexed name ``x[i, j]``: (base name, index expressions, span)."""
+        if isinstance(node, Token):
+            return str(node), (), self.span(node)
+        head = node.children[0]
+        indices = tuple(self.top_expr(c) for c in node.children[1:] if c is not None)
+        return str(head)[:-1], indices, self.span(node)
+
+    def family(self, t: Tree) -> tuple[str, Span, ast.Expr, ast.Expr]:
+        """The head ``for NAME in lo..hi`` of a family: (variable, its span, lo, hi)."""
+        var_tok, lo, hi = t.children[1], t.children[2], t.children[3]
+        return str(var_tok), self.span(var_tok), self.top_expr(lo), self.top_expr(hi)
+
     def membrane(self, t: Tree) -> ast.Membrane:
-        name_tok = t.children[0]
+        name, indices, name_span = self.ref(t.children[0])
         mode = ast.AUTO
         mode_span = ast.NOWHERE
         decls: list[ast.VarDecl] = []
         programs: list[ast.Program] = []
         children: list[ast.Membrane] = []
-        for item in t.children[1:]:
+        families: list[ast.Family] = []
+        uses: list[ast.Use] = []
+        items = t.children[1:]
+        if t.data == "family":
+            items = t.children[4:]
+        for item in items:
             if not isinstance(item, Tree):
                 continue
-            if item.data == "mode":
+            if item.data == "family":
+                var, var_span, lo, hi = self.family(item)
+                body = self.membrane(item)
+                at = (len(decls), len(programs), len(children))
+                families.append(ast.Family(var, var_span, lo, hi, self.span(item), body, at))
+            elif item.data == "use":
+                uses.append(self.use(item, (len(decls), len(programs), len(children))))
+            elif item.data == "mode":
                 mtok = item.children[0]
                 assert isinstance(mtok, Token)
-                mode = ast.RANDOM if mtok.type == "RANDOM" else ast.PARALLEL
                 mode_span = self.span(mtok)
+                mode = self.mode(mtok, mode_span)
             elif item.data in ("var_decl", "enzyme_decl"):
                 kind = ast.VAR if item.data == "var_decl" else ast.ENZYME
                 for d in item.children:
@@ -762,24 +801,67 @@ class _Builder:
             elif item.data == "membrane":
                 children.append(self.membrane(item))
         return ast.Membrane(
-            name=str(name_tok),
+            name="" if t.data == "family" else name,
             span=self.span(t),
-            name_span=self.span(name_tok),
+            name_span=name_span,
             mode=mode,
             mode_span=mode_span,
             decls=tuple(decls),
             programs=tuple(programs),
             children=tuple(children),
+            indices=() if t.data == "family" else indices,
+            families=tuple(families),
+            uses=tuple(uses),
         )
 
+    def use(self, t: Tree, at: tuple[int, int, int]) -> ast.Use:
+        path_tok = t.children[1]
+        name, indices, name_span = self.ref(t.children[2])
+        mode, mode_span = ast.AUTO, ast.NOWHERE
+        overrides: list[tuple[str, ast.Expr, Span]] = []
+        for item in t.children[3:]:
+            if isinstance(item, Tree) and item.data == "mode":
+                mtok = item.children[0]
+                assert isinstance(mtok, Token)
+                mode_span = self.span(mtok)
+                mode = self.mode(mtok, mode_span)
+            elif isinstance(item, Tree) and item.data == "use_set":
+                ptok = item.children[0]
+                overrides.append((str(ptok), self.top_expr(item.children[1]), self.span(ptok)))
+        return ast.Use(
+            path=str(path_tok)[1:-1],
+            path_span=self.span(path_tok),
+            name=name,
+            indices=indices,
+            name_span=name_span,
+            span=self.span(t),
+            mode=mode,
+            mode_span=mode_span,
+            overrides=tuple(overrides),
+            at=at,
+        )
+
+    def mode(self, tok: Token, span: Span) -> str:
+        """The derivation mode a mode word names (``all`` and ``sequential`` are not
+        reserved words, so any name parses here and is judged now: E0008)."""
+        word = str(tok)
+        if word in ast.PLAIN_MODES or word in ast.ENZYMATIC_MODES:
+            return word
+        known = (*ast.ENZYMATIC_MODES, *ast.PLAIN_MODES)
+        near = difflib.get_close_matches(word, known, n=1, cutoff=0.6)
+        notes = [f"did you mean `{near[0]}`?"] if near else []
+        notes.append("the modes are " + ", ".join(f"`{m}`" for m in known))
+        self.diags.append(error("E0008", f"unknown derivation mode `{word}`", span, *notes))
+        return ast.AUTO
+
     def decl(self, t: Tree, kind: str) -> ast.VarDecl:
-        name_tok = t.children[0]
+        name, indices, name_span = self.ref(t.children[0])
         init_tree = t.children[1] if len(t.children) > 1 else None
         if init_tree is None:
-            init: ast.Expr = ast.Num(self.span(name_tok), 0.0)
+            init: ast.Expr = ast.Num(name_span, 0.0)
         else:
             init = self.top_expr(init_tree)
-        return ast.VarDecl(str(name_tok), kind, init, self.span(t))
+        return ast.VarDecl(name, kind, init, self.span(t), indices)
 
     def program(self, t: Tree) -> ast.Program:
         children = list(t.children)
@@ -791,19 +873,21 @@ class _Builder:
         arrow = children[1]
         enzyme = None
         if arrow.data == "enzyme_arrow":
-            etok = arrow.children[0]
-            enzyme = ast.Name(self.span(etok), str(etok))
+            ename, eindices, espan = self.ref(arrow.children[0])
+            enzyme = ast.Name(espan, ename, eindices)
         targets = []
         for term in children[2:]:
             if isinstance(term, Tree) and term.data == "term":
-                coef_tree, name_tok = term.children
+                coef_tree, name_node = term.children
+                tname, tindices, tspan = self.ref(name_node)
                 targets.append(
                     ast.Target(
                         coef=self.signed(coef_tree),
-                        name=str(name_tok),
+                        name=tname,
                         span=self.span(term),
-                        name_span=self.span(name_tok),
+                        name_span=tspan,
                         coef_span=self.span(coef_tree),
+                        indices=tindices,
                     )
                 )
         return ast.Program(
@@ -822,17 +906,35 @@ class _Builder:
         until: ast.Expr | None = None
         steps_span = ast.NOWHERE
         first_run: Token | None = None
+        families: list[ast.HostFamily] = []
         lists = {"host_input": inputs, "host_output": outputs, "host_restore": restore}
-        for item in t.children:
+        items = t.children[4:] if t.data == "host_family" else t.children
+        for item in items:
             if not isinstance(item, Tree):
                 continue
             if item.data in lists:
                 names = item.children[0]
-                for tok in names.children:
-                    if isinstance(tok, Token):
-                        lists[item.data].append(ast.Name(self.span(tok), str(tok)))
+                for node in names.children:
+                    if node is not None:
+                        name, indices, span = self.ref(node)
+                        lists[item.data].append(ast.Name(span, name, indices))
+                continue
+            if item.data == "host_family":
+                var, var_span, lo, hi = self.family(item)
+                at = (len(inputs), len(outputs), len(restore))
+                body = self.host(item)
+                families.append(ast.HostFamily(var, var_span, lo, hi, self.span(item), body, at))
                 continue
             run_tok = item.children[0]
+            if t.data == "host_family":
+                self.diags.append(
+                    error(
+                        "E0607",
+                        "a `run` line inside a family; a host block has one, outside families",
+                        self.span(run_tok),
+                    )
+                )
+                continue
             if first_run is not None:
                 self.diags.append(
                     error(
@@ -872,6 +974,7 @@ class _Builder:
             steps=steps,
             until=until,
             steps_span=steps_span,
+            families=tuple(families),
         )
 
 
@@ -887,12 +990,15 @@ _FAST_TOKEN = re.compile(
     r"(?P<ws>[ \t\f\r]+)"
     r"|(?P<nl>\n)"
     r"|(?P<comment>#[^\r\n]*|//[^\r\n]*)"
-    r"|(?P<NUMBER>(?:\d+\.\d*|\.\d+|\d+)(?:[eE][+-]?\d+)?)"
+    r"|(?P<NUMBER>(?:\d+\.(?!\.)\d*|\.\d+|\d+)(?:[eE][+-]?\d+)?)"
+    r"|(?P<STRING>\"[^\"\n]*\")"
+    r"|(?P<INDEXED>[A-Za-z_][A-Za-z0-9_]*\[)"  # a name and the `[` right after it
+    r"|(?P<ONE_PARALLEL>one-parallel)"
     r"|(?P<NAME>[A-Za-z_][A-Za-z0-9_]*)"
     r"|(?P<COMP><=|>=|==|!=|<|>)"
-    r"|(?P<op>->|[-+*/^{}();,=\[\]|])"
+    r"|(?P<op>->|\.\.|[-+*/%^{}();,=\[\]|])"
 )
-_MUL = {"*": "MUL", "/": "MUL"}
+_MUL = {"*": "MUL", "/": "MUL", "%": "MUL"}
 
 
 #: An expression as the fast path builds it: (node, depth, then the start line and column
@@ -1057,13 +1163,7 @@ class _FastParser:
             args: list[ast.Expr] = []
             depth = 0
             if self.kinds[self.i] != ")":
-                while True:
-                    r = self.expr()
-                    args.append(r[0])
-                    depth = r[1] if r[1] > depth else depth
-                    if self.kinds[self.i] != ",":
-                        break
-                    self.i += 1
+                args, depth = self.expr_list(self.expr)
             close = self.expect(")")
             s = self.between(i, close)
             call = ast.Call(s, self.texts[i], tuple(args), func_span=self.tspan(i))
@@ -1074,7 +1174,49 @@ class _FastParser:
             close = self.expect(")")
             end = self.cols[close] + 1
             return r[0], r[1], self.lines[i], self.cols[i], self.lines[close], end
+        if kind == "INDEXED":
+            name, indices, s, depth = self.indexed()
+            # the grammar's tree: iname > indexed > the index expressions
+            return ast.Name(s, name, indices), depth + 2, s.line, s.col, s.end_line, s.end_col
         raise _GiveUp
+
+    def indexed(self) -> tuple[str, tuple[ast.Expr, ...], Span, int]:
+        """``x[e, ...]``: (base name, indices, span, deepest index)."""
+        first = self.expect("INDEXED")
+        indices, depth = self.expr_list(self.top_expr)
+        close = self.expect("]")
+        return self.texts[first][:-1], tuple(indices), self.between(first, close), depth
+
+    def expr_list(self, item: Callable[[], _Res]) -> tuple[list[ast.Expr], int]:
+        """``e ("," e)*``: the expressions and the deepest one's depth."""
+        out: list[ast.Expr] = []
+        depth = 0
+        while True:
+            r = item()
+            out.append(r[0])
+            depth = r[1] if r[1] > depth else depth
+            if self.kinds[self.i] != ",":
+                return out, depth
+            self.i += 1
+
+    def ref(self) -> tuple[str, tuple[ast.Expr, ...], Span]:
+        """A name or an indexed name: (base name, indices, span)."""
+        if self.kinds[self.i] == "INDEXED":
+            name, indices, span, _ = self.indexed()
+            return name, indices, span
+        n = self.expect("NAME")
+        return self.texts[n], (), self.tspan(n)
+
+    def family_head(self) -> tuple[int, str, Span, ast.Expr, ast.Expr]:
+        """``for NAME in lo..hi {``: (first token, variable, its span, lo, hi)."""
+        first = self.expect("for")
+        var = self.expect("NAME")
+        self.expect("in")
+        lo = self.top_expr()[0]
+        self.expect("..")
+        hi = self.top_expr()[0]
+        self.expect("{")
+        return first, self.texts[var], self.tspan(var), lo, hi
 
     # -- structure
 
@@ -1094,14 +1236,13 @@ class _FastParser:
         return ast.Param(self.texts[name], value, self.between(name, last))
 
     def decl(self, kind: str) -> ast.VarDecl:
-        name = self.expect("NAME")
+        name, indices, nspan = self.ref()
         if self.kinds[self.i] == "=":
             self.i += 1
             r = self.top_expr()
-            span = Span(self.file, self.lines[name], self.cols[name], r[4], r[5])
-            return ast.VarDecl(self.texts[name], kind, r[0], span)
-        span = self.tspan(name)
-        return ast.VarDecl(self.texts[name], kind, ast.Num(span, 0.0), span)
+            span = Span(self.file, nspan.line, nspan.col, r[4], r[5])
+            return ast.VarDecl(name, kind, r[0], span, indices)
+        return ast.VarDecl(name, kind, ast.Num(nspan, 0.0), nspan, indices)
 
     def var_decl(self) -> ast.VarDecl:
         return self.decl(ast.VAR)
@@ -1110,8 +1251,8 @@ class _FastParser:
         return self.decl(ast.ENZYME)
 
     def name(self) -> ast.Name:
-        n = self.expect("NAME")
-        return ast.Name(self.tspan(n), self.texts[n])
+        name, indices, span = self.ref()
+        return ast.Name(span, name, indices)
 
     def system(self) -> ast.System:
         start = self.expect("system")
@@ -1151,40 +1292,114 @@ class _FastParser:
         if depth > MAX_NESTING:
             raise _GiveUp  # E0007
         start = self.expect("membrane")
-        name = self.expect("NAME")
-        mode, mode_span = ast.AUTO, ast.NOWHERE
-        if self.kinds[self.i] in ("random", "parallel"):
-            mode = ast.RANDOM if self.kinds[self.i] == "random" else ast.PARALLEL
-            mode_span = self.tspan(self.i)
-            self.i += 1
+        name, indices, name_span = self.ref()
+        mode, mode_span = self.mode()
         self.expect("{")
-        decls: list[ast.VarDecl] = []
-        programs: list[ast.Program] = []
-        children: list[ast.Membrane] = []
-        kinds = self.kinds
-        while True:
-            kind = kinds[self.i]
-            if kind == "var" or kind == "enzyme":
-                self.i += 1
-                decls += self.statement(self.var_decl if kind == "var" else self.enzyme_decl)
-            elif kind == "membrane":
-                children.append(self.membrane(depth + 1))
-            elif kind == "}":
-                break
-            else:
-                programs.append(self.program())
-                self.expect(";")
-        close = self.expect("}")
+        decls, programs, children, families, uses, close = self.body(depth)
         return ast.Membrane(
-            name=self.texts[name],
+            name=name,
             span=self.between(start, close),
-            name_span=self.tspan(name),
+            name_span=name_span,
             mode=mode,
             mode_span=mode_span,
             decls=tuple(decls),
             programs=tuple(programs),
             children=tuple(children),
+            indices=indices,
+            families=tuple(families),
+            uses=tuple(uses),
         )
+
+    def body(
+        self, depth: int
+    ) -> tuple[
+        list[ast.VarDecl],
+        list[ast.Program],
+        list[ast.Membrane],
+        list[ast.Family],
+        list[ast.Use],
+        int,
+    ]:
+        """The items of a membrane or a family up to its ``}`` (the index of the ``}``)."""
+        decls: list[ast.VarDecl] = []
+        programs: list[ast.Program] = []
+        children: list[ast.Membrane] = []
+        families: list[ast.Family] = []
+        uses: list[ast.Use] = []
+        kinds = self.kinds
+        while True:
+            kind = kinds[self.i]
+            if kind == "use":
+                uses.append(self.use((len(decls), len(programs), len(children))))
+            elif kind == "var" or kind == "enzyme":
+                self.i += 1
+                decls += self.statement(self.var_decl if kind == "var" else self.enzyme_decl)
+            elif kind == "membrane":
+                children.append(self.membrane(depth + 1))
+            elif kind == "for":
+                if depth + 1 > MAX_NESTING:
+                    raise _GiveUp  # E0007
+                at = (len(decls), len(programs), len(children))
+                first, var, var_span, lo, hi = self.family_head()
+                d, p, c, f, u, close = self.body(depth + 1)
+                span = self.between(first, close)
+                inner = ast.Membrane(
+                    name="",
+                    span=span,
+                    name_span=self.tspan(first),
+                    decls=tuple(d),
+                    programs=tuple(p),
+                    children=tuple(c),
+                    families=tuple(f),
+                    uses=tuple(u),
+                )
+                families.append(ast.Family(var, var_span, lo, hi, span, inner, at))
+            elif kind == "}":
+                break
+            else:
+                programs.append(self.program())
+                self.expect(";")
+        return decls, programs, children, families, uses, self.expect("}")
+
+    def use(self, at: tuple[int, int, int]) -> ast.Use:
+        start = self.expect("use")
+        path = self.expect("STRING")
+        self.expect("as")
+        name, indices, name_span = self.ref()
+        mode, mode_span = self.mode()
+        overrides: list[tuple[str, ast.Expr, Span]] = []
+        if self.kinds[self.i] == ";":
+            close = self.expect(";")
+        else:
+            self.expect("{")
+            while self.kinds[self.i] == "NAME":
+                p = self.expect("NAME")
+                self.expect("=")
+                overrides.append((self.texts[p], self.top_expr()[0], self.tspan(p)))
+                self.expect(";")
+            close = self.expect("}")
+        return ast.Use(
+            path=self.texts[path][1:-1],
+            path_span=self.tspan(path),
+            name=name,
+            indices=indices,
+            name_span=name_span,
+            span=self.between(start, close),
+            mode=mode,
+            mode_span=mode_span,
+            overrides=tuple(overrides),
+            at=at,
+        )
+
+    def mode(self) -> tuple[str, Span]:
+        """An optional mode word after a membrane's (or an instance's) name."""
+        if self.kinds[self.i] not in ("random", "parallel", "ONE_PARALLEL", "NAME"):
+            return ast.AUTO, ast.NOWHERE
+        mode = self.texts[self.i]
+        if mode not in ast.PLAIN_MODES and mode not in ast.ENZYMATIC_MODES:
+            raise _GiveUp  # E0008
+        self.i += 1
+        return mode, self.tspan(self.i - 1)
 
     def program(self) -> ast.Program:
         kinds = self.kinds
@@ -1197,8 +1412,8 @@ class _FastParser:
         enzyme = None
         if kinds[self.i] == "[":
             self.i += 1
-            e = self.expect("NAME")
-            enzyme = ast.Name(self.tspan(e), self.texts[e])
+            ename, eindices, espan = self.ref()
+            enzyme = ast.Name(espan, ename, eindices)
             self.expect("->")
             self.expect("]")
         else:
@@ -1207,14 +1422,17 @@ class _FastParser:
         while True:
             value, c0, c1 = self.signed()
             self.expect("|")
-            t = self.expect("NAME")
+            tname, tindices, tspan = self.ref()
             targets.append(
                 ast.Target(
                     coef=value,
-                    name=self.texts[t],
-                    span=self.between(c0, t),
-                    name_span=self.tspan(t),
+                    name=tname,
+                    span=Span(
+                        self.file, self.lines[c0], self.cols[c0], tspan.end_line, tspan.end_col
+                    ),
+                    name_span=tspan,
                     coef_span=self.between(c0, c1),
+                    indices=tindices,
                 )
             )
             if kinds[self.i] != "+":
@@ -1232,7 +1450,11 @@ class _FastParser:
     def host(self) -> ast.Host:
         start = self.expect("host")
         self.expect("{")
+        return self.host_items(start, in_family=False)
+
+    def host_items(self, start: int, in_family: bool) -> ast.Host:
         lists: dict[str, list[ast.Name]] = {"input": [], "output": [], "restore": []}
+        families: list[ast.HostFamily] = []
         steps = 1
         until: ast.Expr | None = None
         steps_span = ast.NOWHERE
@@ -1242,9 +1464,14 @@ class _FastParser:
             if kind in lists:
                 self.i += 1
                 lists[kind] += self.statement(self.name)
+            elif kind == "for":
+                at = (len(lists["input"]), len(lists["output"]), len(lists["restore"]))
+                first, var, var_span, lo, hi = self.family_head()
+                body = self.host_items(first, in_family=True)
+                families.append(ast.HostFamily(var, var_span, lo, hi, body.span, body, at))
             elif kind == "run":
-                if ran:
-                    raise _GiveUp  # E0304
+                if ran or in_family:
+                    raise _GiveUp  # E0304, E0607
                 ran = True
                 self.i += 1
                 if self.kinds[self.i] == "until":
@@ -1267,6 +1494,7 @@ class _FastParser:
             steps=steps,
             until=until,
             steps_span=steps_span,
+            families=tuple(families),
         )
 
 

@@ -9,6 +9,7 @@ review the diff: they are the specification of the messages).
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -16,7 +17,8 @@ import pytest
 
 from penps import ast
 from penps.check import check, check_membrane_tree, errors_of
-from penps.diagnostics import CompileError, Diagnostic, Span, render
+from penps.diagnostics import Diagnostic, Span, render
+from penps.pipeline import front
 from penps.syntax import parse
 
 FIXTURES = Path(__file__).parent / "fixtures" / "check"
@@ -28,11 +30,8 @@ REFRESHED = "rewrote {} from the code: review its diff (it is not checked agains
 def diagnose(path: Path) -> tuple[list[Diagnostic], str]:
     """Every diagnostic of a model file, from the parser or, if it parses, the checker."""
     text = path.read_text()
-    try:
-        system = parse(text, path.name)
-    except CompileError as e:
-        return list(e.diagnostics), text
-    return check(system), text
+    with contextlib.chdir(path.parent):  # files a fixture uses are relative to it
+        return front(text, path.name).diagnostics, text
 
 
 def headers(diags: list[Diagnostic], text: str) -> str:
@@ -41,10 +40,11 @@ def headers(diags: list[Diagnostic], text: str) -> str:
 
 def test_every_code_has_a_pair() -> None:
     expected = {
-        *(f"E000{i}" for i in range(1, 8)),
+        *(f"E000{i}" for i in range(1, 9)),
         *(f"E01{i:02d}" for i in (1, 2, 3, 5)),
-        *(f"E02{i:02d}" for i in range(1, 11)),
+        *(f"E02{i:02d}" for i in (*range(1, 11), 12)),
         *(f"E03{i:02d}" for i in range(1, 6)),
+        *(f"E06{i:02d}" for i in range(1, 12)),
         *(f"W01{i:02d}" for i in range(1, 5)),
     }
     assert expected <= set(CODES)
