@@ -1,4 +1,11 @@
-"""penps_sim: the wheeled-mobile-robot simulator and the paper's experiments.
+"""penps_sim: the wheeled-mobile-robot simulator and the paper's experiments, as a library.
+
+The public API (``docs/api.md``) is importable from here::
+
+    from penps_sim import run_loop, circle
+
+    run = run_loop(circle(10.0), kinematic="integrated", inner="pidmc", disturbance="32")
+    print(run.ok, run.metrics["ISE"])
 
 Installed from the folder ``sim/`` under the name ``penps_sim``; subpackages by concern:
 ``robot`` (kinematics, dynamics, plants, MuJoCo), ``control`` (kinematic laws, inner
@@ -6,3 +13,55 @@ controllers, kernel host loops), ``world`` (trajectories, maps, planner), ``loop
 and closed loop, metrics), ``experiments``, ``plotting``, ``bench`` and ``cli`` (``penps sim``,
 registered with penps as the plug-in command ``sim``).
 """
+
+from penps_sim.loops.closed_loop import COLUMNS, STATUS_TEXT, LoopRun
+from penps_sim.loops.run import BACKENDS, DISTURBANCES, inner_names, run_loop
+from penps_sim.loops.track import KinematicRun, run_kinematic
+from penps_sim.world.maps import GridMap, MapError, load_map, resolve_map, shipped_maps
+from penps_sim.world.planner import PlanError, PlannedPath, plan
+from penps_sim.world.trajectories import (
+    BUILDERS,
+    Reference,
+    TrajectoryError,
+    by_name,
+    circle,
+    circle_lateral,
+    figure_eight,
+    from_csv,
+    line,
+    polyline,
+    resolve,
+    sine,
+)
+
+__all__ = [
+    "BACKENDS",
+    "BUILDERS",
+    "COLUMNS",
+    "DISTURBANCES",
+    "STATUS_TEXT",
+    "GridMap",
+    "KinematicRun",
+    "LoopRun",
+    "MapError",
+    "PlanError",
+    "PlannedPath",
+    "Reference",
+    "TrajectoryError",
+    "by_name",
+    "circle",
+    "circle_lateral",
+    "figure_eight",
+    "from_csv",
+    "inner_names",
+    "line",
+    "load_map",
+    "plan",
+    "polyline",
+    "resolve",
+    "resolve_map",
+    "run_kinematic",
+    "run_loop",
+    "shipped_maps",
+    "sine",
+]

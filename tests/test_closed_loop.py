@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numba import njit
+
 from penps_sim.loops import closed_loop as cl
 from penps_sim.robot import dynamics as dyn
 from penps_sim.world.maps import load_map
@@ -32,8 +33,6 @@ def cl_maps_dir():
 
 @pytest.mark.parametrize("inner", REQUIRED)
 def test_every_inner_controller_tracks(inner: str, lane_path) -> None:
-    if inner == "pidmc" and "pidmc-enps" not in cl.inner_names():
-        pytest.skip("the compiled membrane model is not registered")
     cases = [
         (circle(10.0, 1e-3), None, 3.0),
         (figure_eight(T=20.0, dt=1e-3), None, 0.5),
@@ -51,8 +50,6 @@ def test_every_inner_controller_tracks(inner: str, lane_path) -> None:
 
 
 def test_membrane_model_equals_handwritten_pidmc_in_the_loop(lane_path) -> None:
-    if "pidmc-enps" not in cl.inner_names():
-        pytest.skip("the compiled membrane model is not registered")
     dist = dyn.disturbance_params("32")
     a = cl.run_loop(lane_path.reference, "pidmc", initial_pose=lane_path.start_pose, dist=dist)
     b = cl.run_loop(lane_path.reference, "pidmc-hand", initial_pose=lane_path.start_pose, dist=dist)

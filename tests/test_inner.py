@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from penps_sim.control.inner import (
     INNER,
     NNSMC,
@@ -29,8 +30,8 @@ def _step_response(ctl, n: int = 1000, dist: bool = False) -> tuple[np.ndarray, 
 
 #: Every registered controller with settings for the delayed plant (gain ~4.4, 6 ms delay).
 TRACKERS = {
-    "pidmc": lambda: PIDMC(),
-    "pidmc-enps": lambda: PIDMCEnps(),
+    "pidmc": lambda: PIDMCEnps(),
+    "pidmc-hand": lambda: PIDMC(),
     "pid": lambda: IncrementalPID(),
     "hebb": lambda: HebbPID(),
     "positional": lambda: PositionalPID(Kp=0.02, Ki=5.0, Kd=0.0),

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from numba import njit
+
 from penps_sim import outputs
 from penps_sim.cli import main as cli
 from penps_sim.experiments import report
@@ -152,7 +153,9 @@ def test_failed_full_loop_track_exits_1(
 
         return cl.InnerKernel("failing", _failing_sample, buf, np.zeros(8, np.uint64), reset)
 
-    monkeypatch.setitem(cl.EXTRA_INNER, "failing", make)
+    from penps_sim.control.inner import INNER
+
+    monkeypatch.setitem(INNER, "failing", make)
     code, out, _ = run(capsys, "track", "--trajectory", "circle", "--T", "1", "--inner", "failing")
     assert code == 1 and "FAILED" in out
 

@@ -33,6 +33,7 @@ sigmoid the paper mentions), 2 = +1 (the plant gain is known to be positive).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any, ClassVar
@@ -393,7 +394,7 @@ class InnerController:
 class PIDMC(InnerController):
     """The hand-written PID membrane controller (law (22)-(30), see the module docstring)."""
 
-    NAME = "pidmc"
+    NAME = "pidmc-hand"
     PARAMS = PIDMC_PARAMS
     DEFAULTS = PIDMC_DEFAULTS
     N_STATE = len(PIDMC_STATE)
@@ -508,7 +509,7 @@ class PIDMCEnps:
     the compiled System's kernel (fields ``sample``, ``buf``, ``ibuf``, and ``step``, ``init``).
     """
 
-    NAME = "pidmc-enps"
+    NAME = "pidmc"
 
     def __init__(self, *, engine: str = "jit", **params: float):
         from penps.runtime import System
@@ -518,7 +519,7 @@ class PIDMCEnps:
         unknown = [k for k in params if k not in known]
         if unknown:
             raise ValueError(
-                f"pidmc-enps: unknown parameter(s) {', '.join(unknown)} (known: {', '.join(known)})"
+                f"pidmc: unknown parameter(s) {', '.join(unknown)} (known: {', '.join(known)})"
             )
         self.system = System(
             model.ir, engine=engine, params={k: float(v) for k, v in params.items()}
@@ -579,24 +580,22 @@ def pidmc_model_path() -> str:
     return str(shipped_path("pidmc.penps"))
 
 
-_MODEL_CACHE: dict[str, Any] = {}
-
-
+@functools.cache
 def load_pidmc_model() -> Any:
-    """The loaded (parsed, checked, lowered) PIDMC membrane model, cached per process."""
-    if "model" not in _MODEL_CACHE:
-        from penps.pipeline import load
+    """The loaded (parsed, checked, lowered) PIDMC membrane model, once per process
+    (``load_pidmc_model.cache_clear()`` forgets it)."""
+    from penps.pipeline import load
 
-        _MODEL_CACHE["model"] = load(pidmc_model_path())
-    return _MODEL_CACHE["model"]
+    return load(pidmc_model_path())
 
 
-#: Every inner controller by name; each value builds one instance from keyword parameters.
+#: Every inner controller by name (the names of ``--inner`` and of every table and figure,
+#: :mod:`penps_sim.names`); each value builds one instance from keyword parameters.
 INNER: dict[str, Callable[..., Any]] = {
-    "pidmc": PIDMC,
+    "pidmc": PIDMCEnps,
+    "pidmc-hand": PIDMC,
     "pid": IncrementalPID,
     "hebb": HebbPID,
     "positional": PositionalPID,
     "nnsmc": NNSMC,
-    "pidmc-enps": PIDMCEnps,
 }

@@ -50,12 +50,13 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numba import njit
+
 from penps_sim.control import kinematic as kc
 from penps_sim.control.kernels import first_class, specialise
 from penps_sim.robot import dynamics as dyn
@@ -430,46 +431,29 @@ class InnerKernel:
         return np.array(s, dtype=np.int64)
 
 
-#: Inner controller factories registered here besides :data:`penps_sim.control.inner.INNER` (tests,
-#: adapters).
-EXTRA_INNER: dict[str, Callable[[], InnerKernel]] = {}
-
-
 def inner_names() -> list[str]:
-    """Names accepted by :func:`make_inner` (``pidmc`` means the membrane model if present)."""
-    names = list(EXTRA_INNER)
-    try:
-        from penps_sim.control.inner import INNER
+    """Names accepted by :func:`make_inner`: the keys of
+    :data:`penps_sim.control.inner.INNER`."""
+    from penps_sim.control.inner import INNER
 
-        names += [n for n in INNER if n not in names]
-    except ImportError:
-        pass
-    if "pidmc-enps" in names and "pidmc" not in names:
-        names.append("pidmc")
-    return names
+    return list(INNER)
 
 
 def make_inner(name: str, **params: float) -> InnerKernel:
     """Build one inner controller by name, with :data:`DEFAULT_INNER_PARAMS` under ``params``.
 
-    ``pidmc`` resolves to the compiled membrane model (``pidmc-enps``) when it is registered,
-    else to the hand-written PIDMC; ``pidmc-hand`` always means the hand-written one.
+    ``pidmc`` is the compiled membrane model, ``pidmc-hand`` the hand-written law. A registry
+    entry may also build a ready :class:`InnerKernel` (a controller that is no object of
+    :mod:`penps_sim.control.inner`).
     """
-    if name in EXTRA_INNER:
-        return EXTRA_INNER[name]()
-    from penps_sim.control import inner as inner_mod
+    from penps_sim.control.inner import INNER
 
-    registry: Mapping[str, Any] = inner_mod.INNER
-    key = name
-    if name == "pidmc" and "pidmc-enps" in registry:
-        key = "pidmc-enps"
-    elif name == "pidmc-hand":
-        key = "pidmc"
-    if key not in registry:
-        known = ", ".join(sorted(set(registry) | {"pidmc-hand"} | set(EXTRA_INNER)))
-        raise ValueError(f"unknown inner controller {name!r} (known: {known})")
-    merged = {**DEFAULT_INNER_PARAMS.get(key, {}), **params}
-    obj = registry[key](**merged)
+    if name not in INNER:
+        raise ValueError(f"unknown inner controller {name!r} (known: {', '.join(INNER)})")
+    merged = {**DEFAULT_INNER_PARAMS.get(name, {}), **params}
+    obj = INNER[name](**merged)
+    if isinstance(obj, InnerKernel):
+        return obj
     return adapt(name, obj)
 
 
@@ -521,7 +505,7 @@ DEFAULT_SHAPING: dict[str, dict[str, float]] = {
 #: lane path diverged without the floor). A floor of 0.05 keeps every branch alive.
 DEFAULT_INNER_PARAMS: dict[str, dict[str, float]] = {
     "pidmc": {"w_floor": 0.05},
-    "pidmc-enps": {"w_floor": 0.05},
+    "pidmc-hand": {"w_floor": 0.05},
 }
 
 _BASE_SHAPING = {
@@ -544,8 +528,7 @@ _BASE_SHAPING = {
 def loop_params(inner: str = "pidmc", **overrides: float) -> np.ndarray:
     """The loop shaping array (slots :data:`LOOP_NAMES`) for inner controller ``inner``."""
     values = dict(_BASE_SHAPING)
-    base = "pidmc" if inner in ("pidmc-enps", "pidmc-hand") else inner
-    values.update(DEFAULT_SHAPING.get(base, {}))
+    values.update(DEFAULT_SHAPING.get(inner, {}))
     for name, value in overrides.items():
         if name not in values:
             raise ValueError(f"unknown loop parameter {name!r} (known: {', '.join(LOOP_NAMES)})")
@@ -589,6 +572,11 @@ class LoopRun:
         return self.status == OK and self.n_valid == self.reference.n
 
     @property
+    def status_text(self) -> str:
+        """``"ok"``, or why the run stopped (:data:`STATUS_TEXT`)."""
+        return STATUS_TEXT.get(self.status, str(self.status))
+
+    @property
     def real_time_factor(self) -> float:
         """Simulated seconds per wall-clock second."""
         sim_time = self.n_valid * self.reference.dt
@@ -604,7 +592,7 @@ class LoopRun:
             "dt": self.reference.dt,
             "T": float(self.reference.t[-1]),
             "initial_pose": list(self.initial_pose),
-            "status": STATUS_TEXT.get(self.status, str(self.status)),
+            "status": self.status_text,
             "samples": self.n_valid,
             **self.metrics,
             "real_time_factor": self.real_time_factor,
