@@ -8,25 +8,27 @@
   Markdown line), and an existing file *without* that marker is refused unless ``--force``,
   so re-running a command replaces its own figures but never a user's file.
 
-Commands validate their outputs up front with :func:`single_file` / :func:`folder` (before a
-long run), and the writers call :func:`claim` right before writing. Both raise
-:class:`OutputError` (a ``ValueError``) with a one-line message naming the option and path.
+The rules are one object, :class:`Outputs` (``Outputs(force=True)`` for ``--force``), passed
+to whatever writes: commands validate their outputs up front with :meth:`Outputs.single_file`
+/ :meth:`Outputs.folder` (before a long run), and the writers call :meth:`Outputs.claim` right
+before writing and :meth:`Outputs.write` to write (a temporary file in the same folder, then a
+rename, so a file is never half-written). They raise :class:`OutputError` (a ``ValueError``)
+with a one-line message naming the option and path.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
-from collections.abc import Iterator
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 #: What penps puts into every file it writes, so that it can recognise its own files.
 MARKER = "penps sim"
 #: The first line of a Markdown report written by penps.
 REPORT_MARKER = "<!-- written by penps sim all; re-running it replaces this file -->"
-
-_force = False
 
 
 class OutputError(ValueError):
@@ -43,23 +45,6 @@ def add_folder_options(p: argparse.ArgumentParser, json_help: str, plot_help: st
     )
 
 
-@contextlib.contextmanager
-def allow_overwrite(force: bool) -> Iterator[None]:
-    """Within the block, :func:`claim` replaces existing files when ``force`` is true."""
-    global _force
-    saved = _force
-    _force = bool(force) or saved
-    try:
-        yield
-    finally:
-        _force = saved
-
-
-def overwrite_allowed() -> bool:
-    """True inside :func:`allow_overwrite` with ``force`` set (``--force``)."""
-    return _force
-
-
 def written_by_penps(path: str | os.PathLike[str]) -> bool:
     """True if the file at ``path`` carries penps's marker (read from its first 4 KiB)."""
     try:
@@ -70,81 +55,111 @@ def written_by_penps(path: str | os.PathLike[str]) -> bool:
     return MARKER.encode() in head
 
 
-def claim(path: str | os.PathLike[str], what: str = "output") -> Path:
-    """Check right before writing ``path``: not a folder, and not an existing file that
-    penps did not write (unless overwriting is allowed); its folder must exist."""
-    p = Path(path)
-    if p.is_dir():
-        raise OutputError(f"{what} {p}: is a folder, expected a file")
-    parent = p.parent
-    if not parent.is_dir():
-        raise OutputError(f"{what} {p}: folder {parent} does not exist")
-    if p.exists() and not _force and not written_by_penps(p):
-        raise OutputError(
-            f"{what} {p}: an existing file that penps did not write; use --force to replace it"
-        )
-    return p
+@dataclass(frozen=True)
+class Outputs:
+    """The output rules of one command: ``force`` replaces files penps did not write."""
 
+    force: bool = False
 
-def claim_report(path: str | os.PathLike[str], option: str = "--plot") -> Path:
-    """Like :func:`claim` for a Markdown report: penps's own report starts with
-    :data:`REPORT_MARKER` on its first line; any other existing file needs ``--force``."""
-    p = Path(path)
-    if p.is_dir():
-        raise OutputError(f"{option}: {p} is a folder, expected a file")
-    if p.exists() and not _force:
-        try:
-            with open(p, encoding="utf-8", errors="replace") as fh:
-                first = fh.readline().rstrip("\n")
-        except OSError as exc:
-            raise OutputError(f"{option}: cannot read {p}: {exc.strerror or exc}") from None
-        if first != REPORT_MARKER:
+    def claim(self, path: str | os.PathLike[str], what: str = "output") -> Path:
+        """Check right before writing ``path``: not a folder, and not an existing file that
+        penps did not write (unless ``force``); its folder must exist."""
+        p = Path(path)
+        if p.is_dir():
+            raise OutputError(f"{what} {p}: is a folder, expected a file")
+        parent = p.parent
+        if not parent.is_dir():
+            raise OutputError(f"{what} {p}: folder {parent} does not exist")
+        if p.exists() and not self.force and not written_by_penps(p):
             raise OutputError(
-                f"{option}: {p} exists and was not written by penps; use --force to replace it"
+                f"{what} {p}: an existing file that penps did not write; use --force to replace it"
             )
-    return p
+        return p
 
+    def claim_report(self, path: str | os.PathLike[str], option: str = "--plot") -> Path:
+        """Like :meth:`claim` for a Markdown report: penps's own report starts with
+        :data:`REPORT_MARKER` on its first line; any other existing file needs ``force``."""
+        p = Path(path)
+        if p.is_dir():
+            raise OutputError(f"{option}: {p} is a folder, expected a file")
+        if p.exists() and not self.force:
+            try:
+                with open(p, encoding="utf-8", errors="replace") as fh:
+                    first = fh.readline().rstrip("\n")
+            except OSError as exc:
+                raise OutputError(f"{option}: cannot read {p}: {exc.strerror or exc}") from None
+            if first != REPORT_MARKER:
+                raise OutputError(
+                    f"{option}: {p} exists and was not written by penps; use --force to replace it"
+                )
+        return p
 
-def single_file(path: str, option: str, extensions: tuple[str, ...], force: bool = False) -> Path:
-    """Validate a single-file output given as ``option`` (e.g. ``--plot``): the extension
-    must be one of ``extensions``, the folder must exist, an existing file needs ``force``."""
-    p = Path(path)
-    if p.is_dir():
-        raise OutputError(f"{option} {path}: is a folder, expected a {'/'.join(extensions)} file")
-    if p.suffix.lower() not in extensions:
-        raise OutputError(
-            f"{option} {path}: expected a file name ending in {' or '.join(extensions)}"
-        )
-    parent = p.parent
-    if not parent.is_dir():
-        raise OutputError(f"{option} {path}: folder {parent} does not exist")
-    if p.exists() and not force:
-        raise OutputError(f"{option} {path}: file exists; use --force to replace it")
-    return p
-
-
-def folder(path: str, option: str = "--plot") -> Path:
-    """Validate (and create) a folder output: not an existing file, parent folder exists."""
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise OutputError(f"{option} {path}: is a file, expected a folder")
-    if not p.exists():
+    def single_file(self, path: str, option: str, extensions: tuple[str, ...]) -> Path:
+        """Validate a single-file output given as ``option`` (e.g. ``--plot``): the extension
+        must be one of ``extensions``, the folder must exist, an existing file needs ``force``."""
+        p = Path(path)
+        if p.is_dir():
+            raise OutputError(
+                f"{option} {path}: is a folder, expected a {'/'.join(extensions)} file"
+            )
+        if p.suffix.lower() not in extensions:
+            raise OutputError(
+                f"{option} {path}: expected a file name ending in {' or '.join(extensions)}"
+            )
         parent = p.parent
         if not parent.is_dir():
             raise OutputError(f"{option} {path}: folder {parent} does not exist")
+        if p.exists() and not self.force:
+            raise OutputError(f"{option} {path}: file exists; use --force to replace it")
+        return p
+
+    def folder(self, path: str | os.PathLike[str], option: str = "--plot") -> Path:
+        """Validate (and create) a folder output: not an existing file, parent folder exists."""
+        p = Path(path)
+        if p.exists() and not p.is_dir():
+            raise OutputError(f"{option} {path}: is a file, expected a folder")
+        if not p.exists():
+            parent = p.parent
+            if not parent.is_dir():
+                raise OutputError(f"{option} {path}: folder {parent} does not exist")
+            try:
+                p.mkdir()
+            except OSError as exc:
+                raise OutputError(
+                    f"{option} {path}: cannot create: {exc.strerror or exc}"
+                ) from None
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise OutputError(f"{option} {path}: folder is not writable")
+        return p
+
+    @staticmethod
+    def subfolder(path: str | os.PathLike[str]) -> Path:
+        """A folder penps makes inside a validated output folder (``DIR/table1``)."""
+        p = Path(path)
+        if p.exists() and not p.is_dir():
+            raise OutputError(f"{p}: is a file, expected a folder")
+        p.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def write(
+        self,
+        path: str | os.PathLike[str],
+        writer: Callable[[str], object],
+        what: str = "output",
+    ) -> str:
+        """Claim ``path``, let ``writer`` write a temporary file in its folder (given its
+        name), then rename it over ``path``: a reader never sees a half-written file."""
+        p = self.claim(path, what)
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=p.suffix, dir=p.parent)
+        os.close(fd)
         try:
-            p.mkdir()
-        except OSError as exc:
-            raise OutputError(f"{option} {path}: cannot create: {exc.strerror or exc}") from None
-    if not os.access(p, os.W_OK | os.X_OK):
-        raise OutputError(f"{option} {path}: folder is not writable")
-    return p
+            writer(tmp)
+            os.replace(tmp, p)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return str(p)
 
-
-def subfolder(path: str | os.PathLike[str]) -> Path:
-    """A folder penps makes inside a validated output folder (``DIR/table1``)."""
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise OutputError(f"{p}: is a file, expected a folder")
-    p.mkdir(parents=True, exist_ok=True)
-    return p
+    def write_text(self, path: str | os.PathLike[str], text: str, what: str = "output") -> str:
+        """:meth:`write` for a text file (UTF-8)."""
+        return self.write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"), what)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+
 from penps_sim.bench import loop as bench_loop
 from penps_sim.cli import main as cli
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from penps_sim.robot import dynamics as dyn
 
 ROBOT = dyn.robot_params()

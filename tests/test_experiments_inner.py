@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+
 from penps_sim.cli.main import main
 
 
@@ -15,15 +16,15 @@ def _json(capsys: pytest.CaptureFixture[str], argv: list[str]) -> dict:
 
 def test_table3_json_and_plots(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
     out = _json(capsys, ["table3", "--json", "--plot", str(tmp_path)])
-    assert set(out) == {"normal", "ref", "pidmc"}
+    assert set(out) == {"pid", "hebb", "pidmc"}  # the names of --inner and every table
     for row in out.values():
         for key in ("ISE", "ITSE", "IAE", "ITAE"):
             assert row[key] > 0.0
             assert row[f"{key}_integral"] == pytest.approx(1e-3 * row[key])
     # the adaptive controllers beat the fixed one on every index
     for key in ("ISE", "IAE", "ITAE"):
-        assert out["pidmc"][key] < out["normal"][key]
-        assert out["ref"][key] < out["normal"][key]
+        assert out["pidmc"][key] < out["pid"][key]
+        assert out["hebb"][key] < out["pid"][key]
     for name in ("fig6a_step.png", "fig6b_sawtooth.png"):
         assert (tmp_path / name).stat().st_size > 10_000
 
@@ -44,7 +45,7 @@ def test_bad_model_parameter_is_one_line(capsys: pytest.CaptureFixture[str]) -> 
 
 def test_lugre(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
     out = _json(capsys, ["lugre", "--json", "--plot", str(tmp_path)])
-    assert set(out) == {"pid", "pidmc"}
+    assert set(out) == {"positional", "pidmc"}  # the positional PID (25, 4, 7), by its name
     for row in out.values():
         assert 0.0 < row["rms_error"] <= row["max_error"] < 0.1  # tracks the 0.05 rad sine
     assert (tmp_path / "fig7_lugre.png").stat().st_size > 10_000

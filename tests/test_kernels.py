@@ -10,6 +10,7 @@ import textwrap
 
 import numpy as np
 import pytest
+
 from penps_sim.control.inner import INNER, PIDMC, PIDMCEnps, load_pidmc_model
 from penps_sim.control.kernels import SampleFunction, first_class, specialise
 from penps_sim.experiments import lugre, table3

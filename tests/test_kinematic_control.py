@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from penps_sim.control import kinematic as kc
 from penps_sim.loops.track import run_kinematic
 from penps_sim.world import trajectories as tr

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
+
 from penps_sim.cli.main import main
 from penps_sim.experiments import report
 
@@ -97,7 +98,7 @@ def test_bench_loop_json(capsys: pytest.CaptureFixture[str]) -> None:
 def test_all_writes_a_report(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    experiments = (*report.EXPERIMENTS[:1], ("missing", "penps_sim.no_such_module", "absent"))
+    experiments = (*report.EXPERIMENTS[:1], ("missing", "penps_sim.no_such_module"))
     monkeypatch.setattr(report, "EXPERIMENTS", experiments)
     code, out, _ = run(capsys, "all", "--plot", str(tmp_path))
     assert code == 0

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from penps_sim.cli import main as cli
 from penps_sim.world.maps import load_map, parse_map, shipped_maps
 from penps_sim.world.planner import PlanError, plan

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from penps_sim.world.maps import MapError, load_map, parse_map, shipped_maps
 
 FIX = Path(__file__).parent / "fixtures" / "maps"

@@ -17,6 +17,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from numba import njit
+
 from penps_sim.control.inner import PIDMC, PIDMC_DEFAULTS, PIDMCEnps
 from penps_sim.robot.plants import run_delayed
 

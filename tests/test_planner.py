@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from penps_sim.world.maps import GridMap, load_map, parse_map, shipped_maps
 from penps_sim.world.planner import PlanError, astar, inflate, path_cost, plan
 

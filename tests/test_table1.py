@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from penps_sim.cli import main as cli
 from penps_sim.experiments import table1
 
@@ -58,17 +59,25 @@ def test_table1_text_names_eps_and_paper(capsys) -> None:
     assert "circle yes, circle-lateral no, sine yes" in out
 
 
-def _png_ok(path: Path) -> None:
+def _png_ok(path: Path, kinds: tuple[str, ...] = table1.CONTROLLERS) -> None:
     data = path.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
     import matplotlib.image as mpimg
 
     img = mpimg.imread(path)
     flat = img.reshape(-1, img.shape[-1])[:, :3]
-    # Non-empty: red (reference) and blue (robot) line pixels both present.
-    red = (flat[:, 0] > 0.8) & (flat[:, 1] < 0.3) & (flat[:, 2] < 0.3)
-    blue = (flat[:, 2] > 0.8) & (flat[:, 0] < 0.3) & (flat[:, 1] < 0.3)
-    assert red.sum() > 50 and blue.sum() > 50
+    # Non-empty: the reference (black) and each controller's robot in its own colour
+    # (penps_sim.names: the same colour in every figure) all have line pixels.
+    from matplotlib.colors import to_rgb
+
+    from penps_sim import names
+
+    dark = (flat < 0.15).all(axis=1)
+    assert dark.sum() > 50
+    for kind in kinds:
+        rgb = np.array(to_rgb(names.colour(kind)))
+        near = (np.abs(flat - rgb) < 0.06).all(axis=1)
+        assert near.sum() > 50, kind
 
 
 def test_table1_plots(tmp_path: Path, runs) -> None:
@@ -89,7 +98,7 @@ def test_track_prints_metrics_and_plots(tmp_path: Path, capsys) -> None:
     for name in ("ISE", "ITSE", "IAE", "ITAE"):
         assert f"{name:5s} integral" in out
     assert "sum over samples" in out
-    _png_ok(png)
+    _png_ok(png, ("classic",))
 
 
 def test_track_json_and_csv(tmp_path: Path, capsys) -> None:

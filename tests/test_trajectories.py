@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from penps_sim.world import trajectories as tr
 
 

@@ -21,10 +21,10 @@ import time
 
 import numpy as np
 from numba import njit
-from penps_sim.control.inner import PIDMC, PIDMCEnps
-from penps_sim.control.kernels import specialise
 
 from penps.kernel import Kernel, new_ibuf
+from penps_sim.control.inner import PIDMC, PIDMCEnps
+from penps_sim.control.kernels import specialise
 
 
 @njit(cache=True)

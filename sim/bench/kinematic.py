@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 from numba.core.registry import CPUDispatcher
+
 from penps_sim.control import kinematic as kc
 from penps_sim.loops.track import N_COLS, simulate_kinematic
 from penps_sim.robot.kinematics import METHODS

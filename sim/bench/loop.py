@@ -14,13 +14,15 @@ when mujoco is installed.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import time
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+from penps_sim.experiments.base import Experiment, code_block
 from penps_sim.loops import closed_loop as cl
+from penps_sim.outputs import Outputs
 from penps_sim.world.trajectories import circle
 
 
@@ -52,9 +54,8 @@ def time_loop(inner: str, seconds: float, repeat: int, record: bool) -> dict[str
 def time_sample(inner: str, n: int = 200_000) -> dict[str, float]:
     """Cost of one controller sample alone: :func:`penps_sim.bench.inner.time_kernel` (best of 3) on
     :func:`penps_sim.bench.inner.error_sequence`, the measurement of ``penps sim bench``."""
-    from penps_sim.bench.inner import error_sequence, run_host_loop, time_kernel
-
     from penps.kernel import Kernel
+    from penps_sim.bench.inner import error_sequence, run_host_loop, time_kernel
 
     k = cl.make_inner(inner)
     errors = error_sequence(n)
@@ -82,26 +83,13 @@ def run_bench(
     seconds: float = 60.0, repeat: int = 3, mujoco_seconds: float = 5.0
 ) -> dict[str, Any]:
     """All figures: membrane-model PIDMC, hand-written PIDMC, MuJoCo."""
-    names = cl.inner_names()
-    enps = "pidmc-enps" in names
     res: dict[str, Any] = {"dt": 1e-3, "trajectory": f"circle {seconds:g} s"}
-    if enps:
-        res["pidmc_enps"] = time_loop("pidmc", seconds, repeat, True)
-        res["pidmc_enps_norecord"] = time_loop("pidmc", seconds, repeat, False)
-    else:
-        res["pidmc_enps"] = None
-        res["note"] = "the compiled membrane model (pidmc-enps) is not registered yet"
-    res["sample_only"] = {
-        name: time_sample(name)
-        for name in ("pidmc", "pidmc-hand")
-        if name in names + ["pidmc-hand"]
-    }
+    res["pidmc_enps"] = time_loop("pidmc", seconds, repeat, True)
+    res["pidmc_enps_norecord"] = time_loop("pidmc", seconds, repeat, False)
+    res["sample_only"] = {name: time_sample(name) for name in ("pidmc", "pidmc-hand")}
     res["pidmc_hand"] = time_loop("pidmc-hand", seconds, repeat, True)
     res["pidmc_hand_norecord"] = time_loop("pidmc-hand", seconds, repeat, False)
-    if enps:
-        res["enps_over_hand"] = (
-            res["pidmc_enps"]["ns_per_sample"] / res["pidmc_hand"]["ns_per_sample"]
-        )
+    res["enps_over_hand"] = res["pidmc_enps"]["ns_per_sample"] / res["pidmc_hand"]["ns_per_sample"]
     from penps_sim.robot.mujoco_backend import available
 
     if available() and mujoco_seconds > 0:
@@ -153,30 +141,46 @@ def format_bench(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``bench-loop`` subcommand."""
-    p = subparsers.add_parser(
-        "bench-loop",
-        help="real-time factor and ns per 1 ms sample of the full loop (membrane PIDMC etc.)",
-        description="Time the full closed loop (kinematic law (10), two inner controllers, the "
-        "robot's dynamics) at dt = 1 ms on a circle: real-time factor and ns per sample with "
-        "PIDMC through the compiled membrane model and hand-written, with and without "
-        "recording; the cost of one controller sample alone (measured as `penps sim bench` "
-        "does); and the MuJoCo backend's real-time factor when mujoco is installed.",
-    )
-    p.add_argument("--seconds", type=float, default=60.0, help="simulated seconds per run")
-    p.add_argument("--repeat", type=int, default=3, help="runs per figure (best is kept)")
-    p.add_argument("--mujoco-seconds", type=float, default=5.0, help="MuJoCo run length (0: skip)")
-    p.add_argument("--json", action="store_true", help="print the figures as JSON")
-    p.set_defaults(handler=handle)
+@dataclass(frozen=True)
+class BenchLoopConfig:
+    """Simulated seconds per run, runs per figure (the best is kept), MuJoCo's run length
+    (0: skip)."""
+
+    seconds: float = 60.0
+    repeat: int = 3
+    mujoco_seconds: float = 5.0
 
 
-def handle(args: argparse.Namespace) -> int:
-    """Run the ``bench-loop`` subcommand."""
-    from penps_sim.cli.main import CliError
+@dataclass
+class BenchLoopResult:
+    config: BenchLoopConfig
+    figures_: dict[str, Any]
 
-    if not (args.seconds > 0 and math.isfinite(args.seconds)) or args.repeat < 1:
-        raise CliError("--seconds must be positive and --repeat at least 1")
-    res = run_bench(args.seconds, args.repeat, args.mujoco_seconds)
-    print(json.dumps(res, indent=2) if args.json else format_bench(res))
-    return 0
+    def text(self) -> str:
+        return format_bench(self.figures_)
+
+    def markdown(self) -> str:
+        return code_block(self.text())
+
+    def to_json(self) -> dict[str, Any]:
+        return self.figures_
+
+    def figures(self, folder: Path, out: Outputs) -> list[str]:
+        return []
+
+
+def run(config: BenchLoopConfig) -> BenchLoopResult:
+    """The loop's speed figures (ValueError for a non-positive duration or repeat count)."""
+    if not (config.seconds > 0 and math.isfinite(config.seconds)) or config.repeat < 1:
+        raise ValueError("seconds must be positive and repeat at least 1")
+    return BenchLoopResult(config, run_bench(config.seconds, config.repeat, config.mujoco_seconds))
+
+
+EXPERIMENT = Experiment(
+    "bench",
+    "Speed of the full loop (bench-loop)",
+    BenchLoopConfig,
+    run,
+    report_configs=lambda: [BenchLoopConfig(seconds=20.0, repeat=2, mujoco_seconds=3.0)],
+    command="penps sim bench-loop",
+)

@@ -1,14 +1,15 @@
-"""The ``penps sim`` command line: a registry of experiment subcommands.
+"""The ``penps sim`` command line: a thin layer over the library.
 
 Each module named in :data:`SUBCOMMANDS` exposes ``register(subparsers)``, which adds its
-parser and sets ``handler`` (a function ``(args) -> int``) with ``set_defaults``. Other parts of
-the simulator append their modules to the list. A handler reports bad input by raising
-:class:`CliError`; :func:`main` prints it as one line and returns exit code 2, as it does for
-usage errors. An ``OSError`` or ``ValueError`` escaping a handler is treated the same way (bad
-file or value, exit 2), a ``RuntimeError`` or ``ArithmeticError`` as a failed run (exit 1);
-never a traceback. A module whose ``register()`` fails is skipped with a one-line warning, so
-the other subcommands keep working. ``python -m penps_sim ARGS`` and ``penps sim ARGS`` both end up
-in :func:`main`.
+parsers and sets ``handler`` (a function ``(args) -> int``) with ``set_defaults``: the
+experiments' subcommands come from one adapter each (:mod:`penps_sim.cli.experiments`),
+``track`` from :mod:`penps_sim.cli.track`, the benchmarks from their modules. A handler
+reports bad input by raising :class:`CliError`; :func:`main` prints it as one line and
+returns exit code 2, as it does for usage errors. An ``OSError`` or ``ValueError`` escaping
+a handler is treated the same way (bad file or value, exit 2), a ``RuntimeError`` or
+``ArithmeticError`` as a failed run (exit 1); never a traceback. A module whose
+``register()`` fails is skipped with a one-line warning, so the other subcommands keep
+working. ``python -m penps_sim ARGS`` and ``penps sim ARGS`` both end up in :func:`main`.
 """
 
 from __future__ import annotations
@@ -20,17 +21,10 @@ from typing import NoReturn
 
 #: Modules that provide subcommands, in the order ``--help`` lists them.
 SUBCOMMANDS: list[str] = [
-    "penps_sim.experiments.table1",
-    "penps_sim.loops.track",
-    "penps_sim.bench.kinematic",
-    "penps_sim.cli.track_loop",  # extends `track` with the full loop (--inner, --backend, maps)
-    "penps_sim.experiments.table4",
-    "penps_sim.bench.loop",
-    "penps_sim.experiments.report",  # `all`
-    "penps_sim.experiments.table3",  # PIDMC part: Table 3 / Fig. 6
-    "penps_sim.experiments.lugre",  # Fig. 7
-    "penps_sim.experiments.robust",  # Fig. 8
-    "penps_sim.bench.inner",  # per-sample cost of the membrane model
+    "penps_sim.cli.experiments",  # table1, table4, bench-loop, table3, lugre, robust, all
+    "penps_sim.cli.track",  # one run: kinematic only or the full loop
+    "penps_sim.bench.kinematic",  # bench-kinematic
+    "penps_sim.bench.inner",  # bench: per-sample cost of the membrane model
 ]
 
 PROG = "penps sim"

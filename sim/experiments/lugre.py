@@ -15,18 +15,27 @@ thresholds for the servo). ``--pidmc-param`` overrides any of these.
 
 from __future__ import annotations
 
-import argparse
-import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
-from penps_sim.cli import experiment
+
+from penps_sim import names
 from penps_sim.control.inner import PIDMCEnps, PositionalPID, failure_text
+from penps_sim.experiments.base import Experiment, code_block
+from penps_sim.outputs import Outputs
 from penps_sim.robot.plants import lugre_params, run_lugre
 
 TS = 1e-3
 T_END = 3.0
 SUBSTEPS = 10
 PID_GAINS = {"Kp": 25.0, "Ki": 4.0, "Kd": 7.0}
+#: The rows of the table and the panels of Fig. 7: (controller, label).
+ROWS = (
+    ("positional", f"{names.label('positional')} (25, 4, 7)"),
+    ("pidmc", f"{names.label('pidmc')} (membrane)"),
+)
 
 
 def pidmc_servo_params() -> dict[str, float]:
@@ -67,7 +76,7 @@ def run_lugre_test(
     """Both controllers: ``({name: {max_error, rms_error, ...}}, {name: signals})``."""
     params = {**pidmc_servo_params(), **(pidmc_params or {})}
     runs = {
-        "pid": run_servo(PositionalPID(**PID_GAINS, ts=TS), np.ones(3)),
+        "positional": run_servo(PositionalPID(**PID_GAINS, ts=TS), np.ones(3)),
         "pidmc": run_servo(PIDMCEnps(engine="jit", **params), np.array([TS, 1.0, 1.0 / TS])),
     }
     table = {}
@@ -87,15 +96,15 @@ def format_table(table: dict[str, dict[str, float]]) -> str:
     """The errors of both controllers, with what the paper shows."""
     lines = [
         "LuGre servo, theta_d = 0.05 sin(2 pi t), 3 s (angle error in rad, speed error in rad/s)",
-        f"{'controller':<22}{'max |e|':>10}{'RMS e':>10}{'max |ev|':>10}{'RMS ev':>10}",
+        f"{'controller':<26}{'max |e|':>10}{'RMS e':>10}{'max |ev|':>10}{'RMS ev':>10}",
     ]
-    for name, label in (("pid", "PID (25, 4, 7)"), ("pidmc", "PIDMC (membrane)")):
+    for name, label in ROWS:
         r = table[name]
         lines.append(
-            f"{label:<22}{r['max_error']:>10.4f}{r['rms_error']:>10.4f}"
+            f"{label:<26}{r['max_error']:>10.4f}{r['rms_error']:>10.4f}"
             f"{r['max_speed_error']:>10.4f}{r['rms_speed_error']:>10.4f}"
         )
-    ratio = table["pidmc"]["rms_error"] / table["pid"]["rms_error"]
+    ratio = table["pidmc"]["rms_error"] / table["positional"]["rms_error"]
     lines += [
         "Paper (Fig. 7, no numbers): PID shows dead zone and flat tops, PIDMC tracks closely.",
         f"Here PIDMC's RMS angle error is {ratio:.2f}x the PID's. With the default settings it",
@@ -106,43 +115,71 @@ def format_table(table: dict[str, dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def plot_figures(runs: dict[str, dict[str, np.ndarray]], outdir: str) -> list[str]:
+def plot_figures(
+    runs: dict[str, dict[str, np.ndarray]], outdir: str | Path, out: Outputs | None = None
+) -> list[str]:
     """Fig. 7 (a) PID and (b) PIDMC: position and speed tracking."""
     from penps_sim.plotting import plots
 
     panels = []
-    for name, label in (("pid", "(a) PID (25, 4, 7)"), ("pidmc", "(b) PIDMC")):
+    for (name, label), tag in zip(ROWS, ("(a)", "(b)"), strict=True):
         r = runs[name]
+        label = f"{tag} {label}"
         panels.append(
             plots.SeriesPanel(
                 f"{label}: position",
                 "theta [rad]",
-                {"ref theta_d": (r["t"], r["ref"]), "theta": (r["t"], r["theta"])},
+                {"ref theta_d": (r["t"], r["ref"]), names.label(name): (r["t"], r["theta"])},
             )
         )
         panels.append(
             plots.SeriesPanel(
                 f"{label}: speed",
                 "speed [rad/s]",
-                {"ref speed": (r["t"], r["ref_v"]), "speed": (r["t"], r["v"])},
+                {"ref speed": (r["t"], r["ref_v"]), names.label(name): (r["t"], r["v"])},
             )
         )
-    path = os.path.join(outdir, "fig7_lugre.png")
-    return [plots.save_figure(path, panels, ncols=2, title="Fig. 7: servo with LuGre friction")]
+    path = Path(outdir) / "fig7_lugre.png"
+    title = "Fig. 7: servo with LuGre friction"
+    return [plots.save_figure(path, panels, ncols=2, title=title, out=out)]
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``lugre`` subcommand."""
-    experiment.add_command(
-        subparsers,
-        "lugre",
-        help="Fig. 7: servo with LuGre friction, conventional PID (25, 4, 7) vs PIDMC",
-        description="Track 0.05 sin(2 pi t) on I theta_dd = u - F(LuGre) for 3 s with the "
-        "positional PID (25, 4, 7) and with PIDMC (the compiled membrane model).",
-        json_help="print {controller: {max_error, ...}}",
-        plot_help="write the Fig. 7 PNG into DIR",
-        param_help="override a parameter of the membrane model (repeatable)",
-        run=run_lugre_test,
-        text=lambda table, runs, params: format_table(table),
-        plot=plot_figures,
-    )
+@dataclass(frozen=True)
+class LugreConfig:
+    """``pidmc_params``: overrides of the membrane model's parameters (on the servo's)."""
+
+    pidmc_params: Mapping[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class LugreResult:
+    config: LugreConfig
+    table: dict[str, dict[str, float]]
+    runs: dict[str, dict[str, np.ndarray]]
+
+    def text(self) -> str:
+        return format_table(self.table)
+
+    def markdown(self) -> str:
+        return code_block(self.text())
+
+    def to_json(self) -> dict[str, dict[str, float]]:
+        return self.table
+
+    def figures(self, folder: Path, out: Outputs) -> list[str]:
+        return plot_figures(self.runs, folder, out)
+
+
+def run(config: LugreConfig) -> LugreResult:
+    """Fig. 7: the positional PID and PIDMC on the LuGre servo."""
+    table, runs = run_lugre_test(dict(config.pidmc_params))
+    return LugreResult(config, table, runs)
+
+
+EXPERIMENT = Experiment(
+    "lugre",
+    "Fig. 7: servo with LuGre friction (Sec. 4.2 (2))",
+    LugreConfig,
+    run,
+    command="penps sim lugre",
+)

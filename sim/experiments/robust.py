@@ -21,12 +21,16 @@ variation sum |u(k) - u(k-1)| of u1 and u2 (smoothness; chattering makes it larg
 
 from __future__ import annotations
 
-import argparse
-import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
-from penps_sim.cli import experiment
+
+from penps_sim import names
 from penps_sim.control.inner import NNSMC, PIDMCEnps, failure_text
+from penps_sim.experiments.base import Experiment, code_block
+from penps_sim.outputs import Outputs
 from penps_sim.robot.plants import ROBOT, run_robot_velocity
 
 TS = 1e-3
@@ -164,7 +168,10 @@ def format_table(table: dict[str, dict[str, float]]) -> str:
         "total variation of u)",
         f"{'controller':<18}" + "".join(f"{h:>10}" for h in head),
     ]
-    for name, label in (("pidmc", "PIDMC (membrane)"), ("nnsmc", "NNSMC")):
+    for name, label in (
+        ("pidmc", f"{names.label('pidmc')} (membrane)"),
+        ("nnsmc", names.label("nnsmc")),
+    ):
         lines.append(f"{label:<18}" + "".join(f"{table[name][c]:>10.4f}" for c in cols))
     smoother = "PIDMC" if table["pidmc"]["tv_u1"] < table["nnsmc"]["tv_u1"] else "NNSMC"
     key = "rms_error_v_after_1s"
@@ -180,7 +187,9 @@ def format_table(table: dict[str, dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def plot_figures(runs: dict[str, dict[str, np.ndarray]], outdir: str) -> list[str]:
+def plot_figures(
+    runs: dict[str, dict[str, np.ndarray]], outdir: str | Path, out: Outputs | None = None
+) -> list[str]:
     """Fig. 8: (a) tracking errors, (b) velocities, (c) control outputs, plus m and I."""
     from penps_sim.plotting import plots
 
@@ -216,22 +225,46 @@ def plot_figures(runs: dict[str, dict[str, np.ndarray]], outdir: str) -> list[st
             "parameter variations (32)", "m [kg], I [kg m^2]", {"m": (t, p["m"]), "I": (t, p["I"])}
         ),
     ]
-    path = os.path.join(outdir, "fig8_robust.png")
-    return [plots.save_figure(path, panels, ncols=2, title="Fig. 8: PIDMC vs NNSMC")]
+    path = Path(outdir) / "fig8_robust.png"
+    return [plots.save_figure(path, panels, ncols=2, title="Fig. 8: PIDMC vs NNSMC", out=out)]
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``robust`` subcommand."""
-    experiment.add_command(
-        subparsers,
-        "robust",
-        help="Fig. 8: velocity tracking under the mass/inertia variations (32), PIDMC vs NNSMC",
-        description="Track 0.5 cos(2 pi t) with both velocity channels of the robot under the "
-        "variations (32), with PIDMC (the compiled membrane model) and NNSMC.",
-        json_help="print {controller: {metric: value}}",
-        plot_help="write the Fig. 8 PNG into DIR",
-        param_help="override a parameter of the membrane model on both channels (repeatable)",
-        run=run_robust,
-        text=lambda table, runs, params: format_table(table),
-        plot=plot_figures,
-    )
+@dataclass(frozen=True)
+class RobustConfig:
+    """``pidmc_params``: overrides of the membrane model's parameters on both channels."""
+
+    pidmc_params: Mapping[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class RobustResult:
+    config: RobustConfig
+    table: dict[str, dict[str, float]]
+    runs: dict[str, dict[str, np.ndarray]]
+
+    def text(self) -> str:
+        return format_table(self.table)
+
+    def markdown(self) -> str:
+        return code_block(self.text())
+
+    def to_json(self) -> dict[str, dict[str, float]]:
+        return self.table
+
+    def figures(self, folder: Path, out: Outputs) -> list[str]:
+        return plot_figures(self.runs, folder, out)
+
+
+def run(config: RobustConfig) -> RobustResult:
+    """Fig. 8: PIDMC and NNSMC on both velocity channels under the variations (32)."""
+    table, runs = run_robust(dict(config.pidmc_params))
+    return RobustResult(config, table, runs)
+
+
+EXPERIMENT = Experiment(
+    "robust",
+    "Fig. 8: PIDMC vs NNSMC under (32) (Sec. 4.2 (3))",
+    RobustConfig,
+    run,
+    command="penps sim robust",
+)

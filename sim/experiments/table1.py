@@ -10,20 +10,18 @@ both. The feed-forward column depends on eps (and dt), so the table prints the e
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
-from penps_sim import outputs
+
+from penps_sim import names
 from penps_sim.control import kinematic as kc
-from penps_sim.loops.track import (
-    KinematicRun,
-    add_kinematic_arguments,
-    params_from_args,
-    run_kinematic,
-)
+from penps_sim.experiments.base import Experiment, code_block
+from penps_sim.loops.track import KinematicRun, run_kinematic
+from penps_sim.outputs import Outputs
 from penps_sim.world.trajectories import Reference, by_name
 
 #: The scenarios, in the order of the table (docs/paper.md definitions).
@@ -112,7 +110,9 @@ def _zoom_for(runs: dict[str, KinematicRun]) -> tuple[float, float, float, float
     return (x0 - pad, y0 - pad, x1 + pad, y1 + pad)
 
 
-def plot_figures(runs: dict[str, dict[str, KinematicRun]], outdir: str) -> list[str]:
+def plot_figures(
+    runs: dict[str, dict[str, KinematicRun]], outdir: str | Path, out: Outputs | None = None
+) -> list[str]:
     """Figs. 4 and 5 equivalents, one PNG per scenario in ``outdir``.
 
     Row 1: one panel per controller (reference dashed, robot solid); for ``sine`` row 2 zooms
@@ -120,7 +120,7 @@ def plot_figures(runs: dict[str, dict[str, KinematicRun]], outdir: str) -> list[
     """
     from penps_sim.plotting import plots
 
-    outputs.subfolder(outdir)
+    Outputs.subfolder(outdir)
     files = {
         "circle": "fig4_circle.png",
         "circle-lateral": "fig4_circle_lateral.png",
@@ -134,63 +134,79 @@ def plot_figures(runs: dict[str, dict[str, KinematicRun]], outdir: str) -> list[
             k = r.n_valid
             title = f"{scen}: {kind} (ISE {r.ise:.3f})"
             ref = r.reference
-            panels.append(plots.XYPanel(title, ref.x, ref.y, r.x[:k], r.y[:k], equal=not flat))
+            panels.append(
+                plots.XYPanel(
+                    title, ref.x, ref.y, r.x[:k], r.y[:k], equal=not flat,
+                    colour=names.colour(kind),
+                )
+            )  # fmt: skip
         if flat:
             zoom = _zoom_for(row)
             for kind, r in row.items():
                 k = r.n_valid
                 ref = r.reference
                 panels.append(
-                    plots.XYPanel(f"zoom: {kind}", ref.x, ref.y, r.x[:k], r.y[:k], window=zoom)
-                )
+                    plots.XYPanel(
+                        f"zoom: {kind}", ref.x, ref.y, r.x[:k], r.y[:k], window=zoom,
+                        colour=names.colour(kind),
+                    )
+                )  # fmt: skip
         norms = {
             kind: (r.t[: r.n_valid], np.sqrt(r.xe**2 + r.ye**2 + r.the**2)[: r.n_valid] + 1e-12)
             for kind, r in row.items()
         }
         panels.append(plots.SeriesPanel("|(xe, ye, the)|", "error norm", norms, logy=True))
-        path = os.path.join(outdir, files.get(scen, f"table1_{scen}.png"))
+        path = Path(outdir) / files.get(scen, f"table1_{scen}.png")
         title = f"{scen}: reference dashed, robot solid"
-        written.append(plots.save_figure(path, panels, ncols=3, title=title))
+        written.append(plots.save_figure(path, panels, ncols=3, title=title, out=out))
     return written
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``table1`` subcommand."""
-    p = subparsers.add_parser(
-        "table1",
-        help="the paper's Table 1: ISE of the three kinematic controllers (and Figs. 4, 5)",
-        description="Run classic, feed-forward and integrated kinematic control on circle, "
-        "circle-lateral and sine, and print ISE next to the paper's Table 1.",
-    )
-    add_kinematic_arguments(p)
-    outputs.add_folder_options(
-        p,
-        json_help="print {scenario: {controller: ISE}}",
-        plot_help="write Fig. 4/5 PNGs into DIR (created if missing; its parent must exist)",
-    )
-    p.set_defaults(handler=handle)
+@dataclass(frozen=True)
+class Table1Config:
+    """The sample time, the integrator and overrides of the laws' parameters by name (the
+    same for the three controllers; :data:`penps_sim.control.kinematic.PARAM_NAMES`)."""
+
+    dt: float = 1e-3
+    method: str = "euler"
+    kinematic_params: Mapping[str, float | str] = field(default_factory=dict)
 
 
-def handle(args: argparse.Namespace) -> int:
-    """Run the ``table1`` subcommand."""
-    from penps_sim.cli.main import CliError
+@dataclass
+class Table1Result:
+    config: Table1Config
+    runs: dict[str, dict[str, KinematicRun]]
 
-    try:
-        params = {kind: params_from_args(kind, args) for kind in CONTROLLERS}
-        if args.plot:
-            outputs.folder(args.plot)
-        runs = run_table1(args.dt, args.method, params)
-    except ValueError as exc:  # bad parameter, sample time or output folder
-        raise CliError(str(exc)) from None
-    written = plot_figures(runs, args.plot) if args.plot else []
-    if args.json:
-        table = {
+    def text(self) -> str:
+        return format_table(self.runs)
+
+    def markdown(self) -> str:
+        return code_block(self.text())
+
+    def to_json(self) -> dict[str, dict[str, float | None]]:
+        # a diverged run's inf is not JSON: null
+        return {
             s: {k: (v if math.isfinite(v) else None) for k, v in row.items()}
-            for s, row in ise_table(runs).items()
-        }  # a diverged run's inf is not JSON: null
-        print(json.dumps(table, indent=2))
-    else:
-        print(format_table(runs))
-        for path in written:
-            print(f"wrote {path}")
-    return 0
+            for s, row in ise_table(self.runs).items()
+        }
+
+    def figures(self, folder: Path, out: Outputs) -> list[str]:
+        return plot_figures(self.runs, folder, out)
+
+
+def run(config: Table1Config) -> Table1Result:
+    """Table 1: every kinematic controller on every scenario (ValueError for a bad
+    parameter, sample time or integrator)."""
+    if not (config.dt > 0.0 and math.isfinite(config.dt)):
+        raise ValueError(f"dt must be a positive number, got {config.dt!r}")
+    params = {kind: kc.params_from(kind, config.kinematic_params) for kind in CONTROLLERS}
+    return Table1Result(config, run_table1(config.dt, config.method, params))
+
+
+EXPERIMENT = Experiment(
+    "table1",
+    "Table 1, Figs. 4-5: kinematic controllers (Sec. 4.1)",
+    Table1Config,
+    run,
+    command="penps sim table1",
+)

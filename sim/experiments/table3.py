@@ -1,4 +1,4 @@
-"""Table 3 of the paper: normal PID, ref PID [5,48] and PIDMC on the delayed plant, Fig. 6.
+"""Table 3 of the paper: normal PID (``pid``), ref PID [5,48] (``hebb``) and PIDMC, Fig. 6.
 
 The plant, disturbances and tests are docs/paper.md's: step r = 1 for 1000 samples with d1 (0.7 for
 200 < k < 400) and d2 (0.57 at k = 700) on the measured output; sawtooth r(t) = t mod 1 for
@@ -7,8 +7,8 @@ Metrics (penps_sim.loops.metrics): ISE and ITSE from the step test, IAE and ITAE
 sawtooth, as the paper's magnitudes are, sums over samples with time weight t = k ts in
 seconds; the integral forms (the sums times ts) are reported under ``*_integral`` keys.
 
-Controllers: ``normal`` = the incremental PID with the fixed normalised weights w(0) = (0.34,
-0.32, 0.33), K = 0.02 (PIDMC with learning and zones off); ``ref`` = the Hebb single-neuron
+Controllers: ``pid`` = the incremental PID with the fixed normalised weights w(0) = (0.34,
+0.32, 0.33), K = 0.02 (PIDMC with learning and zones off); ``hebb`` = the Hebb single-neuron
 PID (docs/paper.md constants); ``pidmc`` = the compiled membrane model ``models/pidmc.penps`` with
 the paper's constants (zones on, emax = 2, M1 = 0.8, M2 = 0.2). ``--pidmc-param NAME=VALUE``
 overrides a model parameter (e.g. ``zones=0``).
@@ -16,25 +16,28 @@ overrides a model parameter (e.g. ``zones=0``).
 
 from __future__ import annotations
 
-import argparse
-import os
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
-from penps_sim.cli import experiment
+
+from penps_sim import names
 from penps_sim.control.inner import PIDMC, HebbPID, IncrementalPID, PIDMCEnps, failure_text
+from penps_sim.experiments.base import Experiment, code_block
 from penps_sim.loops import metrics
+from penps_sim.outputs import Outputs
 from penps_sim.robot.plants import run_delayed, step_disturbance
 
 TS = 1e-3
 N_STEP = 1000
 N_SAW = 3000
-CONTROLLERS: tuple[str, ...] = ("normal", "ref", "pidmc")
-LABELS = {"normal": "Normal PID", "ref": "Ref PID [5,48]", "pidmc": "PIDMC"}
+CONTROLLERS: tuple[str, ...] = ("pid", "hebb", "pidmc")
+LABELS = {name: names.label(name) for name in CONTROLLERS}
 #: The paper's Table 3.
 PAPER: dict[str, dict[str, float]] = {
-    "normal": {"ISE": 37.78, "ITSE": 10.21, "IAE": 209.03, "ITAE": 315.57},
-    "ref": {"ISE": 29.90, "ITSE": 7.31, "IAE": 141.72, "ITAE": 247.80},
+    "pid": {"ISE": 37.78, "ITSE": 10.21, "IAE": 209.03, "ITAE": 315.57},
+    "hebb": {"ISE": 29.90, "ITSE": 7.31, "IAE": 141.72, "ITAE": 247.80},
     "pidmc": {"ISE": 20.21, "ITSE": 5.10, "IAE": 95.47, "ITAE": 168.12},
 }
 METRICS = ("ISE", "ITSE", "IAE", "ITAE")
@@ -53,9 +56,9 @@ class Response:
 
 def make_controller(name: str, pidmc_params: dict[str, float] | None = None):
     """A fresh controller object of :mod:`penps_sim.control.inner` for a Table 3 row."""
-    if name == "normal":
+    if name == "pid":
         return IncrementalPID()
-    if name == "ref":
+    if name == "hebb":
         return HebbPID()
     if name == "pidmc":
         return PIDMCEnps(engine="jit", **(pidmc_params or {}))
@@ -132,8 +135,8 @@ def controller_params(pidmc_params: dict[str, float] | None = None) -> dict[str,
     overrides included), read back from the controllers themselves."""
     system = PIDMCEnps(engine="jit", **(pidmc_params or {})).system
     return {
-        "normal": dict(IncrementalPID().params),
-        "ref": dict(HebbPID().params),
+        "pid": dict(IncrementalPID().params),
+        "hebb": dict(HebbPID().params),
         "pidmc": {
             n: float(v) for n, v in zip(system.param_names, system.param_values, strict=True)
         },
@@ -144,7 +147,7 @@ def _differences(params: dict[str, dict[str, float]] | None) -> list[str]:
     """The 'differences from the paper' paragraph with the parameter values in use."""
     if params is None:
         params = controller_params()
-    pm, ref = params["pidmc"], params["ref"]
+    pm, ref = params["pidmc"], params["hebb"]
     if pm["K"] == ref["K"]:
         k_text = f"K = {pm['K']:g}"
     else:
@@ -199,7 +202,9 @@ def format_table(
     return "\n".join(lines)
 
 
-def plot_figures(runs: dict[str, dict[str, Response]], outdir: str) -> list[str]:
+def plot_figures(
+    runs: dict[str, dict[str, Response]], outdir: str | Path, out: Outputs | None = None
+) -> list[str]:
     """Fig. 6 (a) step (with a zoom at the k = 700 disturbance) and (b) sawtooth."""
     from penps_sim.plotting import plots
 
@@ -221,28 +226,56 @@ def plot_figures(runs: dict[str, dict[str, Response]], outdir: str) -> list[str]
             panels.append(plots.SeriesPanel("zoom: k = 650..850 (d2 at k = 700)", "y", zoom))
         controls = {LABELS[n]: (runs[n][test].t, runs[n][test].u) for n in CONTROLLERS}
         panels.append(plots.SeriesPanel("control u", "u", controls))
-        written.append(plots.save_figure(os.path.join(outdir, fname), panels))
+        written.append(plots.save_figure(Path(outdir) / fname, panels, out=out))
     return written
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``table3`` subcommand."""
-    experiment.add_command(
-        subparsers,
-        "table3",
-        help="the paper's Table 3: normal PID, ref PID and PIDMC on the delayed plant (Fig. 6)",
-        description="Step (with disturbances) and sawtooth tracking on the delayed plant of "
-        "docs/paper.md; PIDMC runs through the compiled membrane model models/pidmc.penps.",
-        json_help="print {controller: {ISE, ITSE, ...}}",
-        plot_help="write Fig. 6 PNGs into DIR",
-        param_help="override a parameter of the membrane model (repeatable), e.g. zones=0",
-        run=run_table3,
-        text=_text,
-        plot=plot_figures,
+@dataclass(frozen=True)
+class Table3Config:
+    """``pidmc_params``: overrides of the membrane model's parameters (e.g. ``zones=0``)."""
+
+    pidmc_params: Mapping[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class Table3Result:
+    """Every controller on both tests, the hand-written check and PIDMC without zones."""
+
+    config: Table3Config
+    table: dict[str, dict[str, float]]
+    runs: dict[str, dict[str, Response]]
+    agrees: bool
+    zones_off: dict[str, float] | None
+    params: dict[str, dict[str, float]]
+
+    def text(self) -> str:
+        return format_table(self.table, self.agrees, self.zones_off, self.params)
+
+    def markdown(self) -> str:
+        return code_block(self.text())
+
+    def to_json(self) -> dict[str, dict[str, float]]:
+        return self.table
+
+    def figures(self, folder: Path, out: Outputs) -> list[str]:
+        return plot_figures(self.runs, folder, out)
+
+
+def run(config: Table3Config) -> Table3Result:
+    """Table 3: every controller on both tests, whether the hand-written PIDMC agrees, and
+    (unless zones are off already) PIDMC with the zones (30) off."""
+    params = dict(config.pidmc_params)
+    table, runs = run_table3(params)
+    off = None if params.get("zones") == 0.0 else pidmc_variant({**params, "zones": 0.0})
+    return Table3Result(
+        config, table, runs, handwritten_agrees(params, runs), off, controller_params(params)
     )
 
 
-def _text(table: dict[str, dict[str, float]], runs: dict, params: dict[str, float]) -> str:
-    """The text report: the table, whether the hand-written PIDMC agrees, PIDMC zones off."""
-    off = None if params.get("zones") == 0.0 else pidmc_variant({**params, "zones": 0.0})
-    return format_table(table, handwritten_agrees(params, runs), off, controller_params(params))
+EXPERIMENT = Experiment(
+    "table3",
+    "Table 3, Fig. 6: PID controllers on the delayed plant (Sec. 4.2)",
+    Table3Config,
+    run,
+    command="penps sim table3",
+)

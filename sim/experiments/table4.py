@@ -13,19 +13,19 @@ beside ours for orientation only: they are not comparable.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from penps_sim import outputs
+from penps_sim import names
+from penps_sim.experiments.base import Experiment
 from penps_sim.loops import closed_loop as cl
+from penps_sim.loops.run import run_loop
 from penps_sim.loops.track import run_kinematic
-from penps_sim.robot import dynamics as dyn
-from penps_sim.world.maps import GridMap, MapError, load_map, resolve_map
-from penps_sim.world.planner import PlanError, PlannedPath, plan
+from penps_sim.outputs import Outputs
+from penps_sim.world.maps import GridMap, load_map, resolve_map, shipped_maps
+from penps_sim.world.planner import PlannedPath, plan
 
 #: The paper's Table 4 (controller -> pair -> (ISE, ITSE)); "hebb" is the controller of [5,48].
 PAPER_TABLE4: dict[str, dict[str, tuple[float, float]]] = {
@@ -47,14 +47,11 @@ METRIC_NOTE = (
 DEFAULT_MAP = "lane"
 #: Controllers of the paper's Table 4 first, then the other baselines.
 DEFAULT_INNERS = ("hebb", "pidmc", "pid", "nnsmc")
-LABELS = {
-    "hebb": "Controller in [5,48] (Hebb PID)",
-    "pidmc": "PIDMC",
-    "pid": "Normal PID",
-    "nnsmc": "NNSMC",
-    "pidmc-hand": "PIDMC (hand-written)",
-    "positional": "Positional PID",
-}
+#: The paragraph of the report above the table of a run under scenario 32.
+DISTURBED_NOTE = (
+    "the disturbances of `penps_sim.robot.dynamics` scenario 32 (I + 0.35 from 3 s, m + 1.25 "
+    "for 6-9 s, a 0.05 N m torque pulse for 10-12 s, sensor noise 0.005 m/s and 0.01 rad/s)"
+)
 
 
 @dataclass
@@ -76,6 +73,21 @@ class Table4Result:
             pair: {name: {k: run.metrics[k] for k in keys} for name, run in by.items()}
             for pair, by in self.runs.items()
         }
+
+    def text(self) -> str:
+        return format_table(self)
+
+    def markdown(self) -> str:
+        if self.disturbance == "none":
+            head = f"Map `{self.gmap.name}`:"
+        elif self.disturbance == "32":
+            head = f"Map `{self.gmap.name}` with {DISTURBED_NOTE}:"
+        else:
+            head = f"Map `{self.gmap.name}`, disturbance {self.disturbance}:"
+        return f"{head}\n\n{format_table(self, True)}"
+
+    def figures(self, folder: Path, out: Outputs) -> list[str]:
+        return plot_figures(self, folder, out)
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready result with the paper's values and the caveat."""
@@ -135,7 +147,6 @@ def run_table4(
     for a bad map.
     """
     gmap = load_map(resolve_map(str(map_path or DEFAULT_MAP)))
-    dist = dyn.disturbance_params(disturbance)
     paths: dict[str, PlannedPath] = {}
     runs: dict[str, dict[str, cl.LoopRun]] = {}
     ideal: dict[str, dict[str, float]] = {}
@@ -150,19 +161,10 @@ def run_table4(
             "ITSE": kin.metrics["itse_integral"],
         }
         for inner in inners:
-            if backend == "mujoco":
-                from penps_sim.robot.mujoco_backend import run_mujoco
-
-                run = run_mujoco(
-                    pp.reference, inner, kinematic, initial_pose=pp.start_pose, dist=dist,
-                    seed=seed,
-                )  # fmt: skip
-            else:
-                run = cl.run_loop(
-                    pp.reference, inner, kinematic, initial_pose=pp.start_pose, dist=dist,
-                    seed=seed,
-                )  # fmt: skip
-            runs[key][inner] = run
+            runs[key][inner] = run_loop(
+                pp.reference, kinematic=kinematic, inner=inner, backend=backend,
+                disturbance=disturbance, initial_pose=pp.start_pose, seed=seed,
+            )  # fmt: skip
     return Table4Result(gmap, paths, runs, backend, disturbance, ideal)
 
 
@@ -182,7 +184,7 @@ def format_table(res: Table4Result, markdown: bool = False) -> str:
         ]  # fmt: skip
     rows = []
     for inner in inners:
-        row = [LABELS.get(inner, inner)]
+        row = [names.label(inner)]
         for p in pairs:
             m = res.runs[p][inner].metrics
             paper = PAPER_TABLE4.get(inner, {}).get(p)
@@ -226,90 +228,71 @@ def format_table(res: Table4Result, markdown: bool = False) -> str:
     return "\n".join([title, *lines, *info, note])
 
 
-def plot_figures(res: Table4Result, outdir: str | Path) -> list[str]:
+def plot_figures(res: Table4Result, outdir: str | Path, out: Outputs | None = None) -> list[str]:
     """Fig. 9-like figures: paths on the map, errors over time, velocities and torques."""
-    from penps_sim.experiments import report
+    from penps_sim.plotting import runs as figures
 
-    out = []
-    outdir = outputs.subfolder(outdir)
+    written = []
+    folder = Outputs.subfolder(outdir)
     for p, by in res.runs.items():
         tag = p.replace("->", "-") + ("" if res.disturbance == "none" else "_dist")
-        out.append(
-            report.plot_map_runs(
-                res.gmap, res.paths[p], by, outdir / f"fig9_{res.gmap.name}_{tag}.png",
-                title=f"{res.gmap.name}: {p}",
+        written.append(
+            figures.plot_map_runs(
+                res.gmap, res.paths[p], by, folder / f"fig9_{res.gmap.name}_{tag}.png",
+                title=f"{res.gmap.name}: {p}", out=out,
             )
         )  # fmt: skip
-        out.append(
-            report.plot_run_signals(
-                list(by.values()), outdir / f"table4_{res.gmap.name}_{tag}_signals.png"
+        written.append(
+            figures.plot_run_signals(
+                list(by.values()), folder / f"table4_{res.gmap.name}_{tag}_signals.png", out
             )
         )
-    return out
+    return written
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``table4`` subcommand."""
-    p = subparsers.add_parser(
-        "table4",
-        help="Table 4 / Fig. 9: track planned grid paths with PIDMC and the other controllers",
-        description="Plan S->T and S1->T1 on a grid map with A*, track them with the full loop "
-        "and print ISE/ITSE per path and controller next to the paper's Table 4.",
-    )
-    p.add_argument("--map", default=DEFAULT_MAP, metavar="FILE", help="map file or shipped name")
-    p.add_argument(
-        "--inner", action="append", default=None, metavar="NAME",
-        help=f"inner controller (repeatable; default {' '.join(DEFAULT_INNERS)})",
-    )  # fmt: skip
-    p.add_argument("--backend", choices=("equations", "mujoco"), default="equations")
-    p.add_argument("--speed", type=float, default=0.5, help="path speed in m/s (default 0.5)")
-    p.add_argument(
-        "--disturbance", choices=("none", "32"), default="none",
-        help="32: parameter variations (32), a torque pulse and sensor noise "
-        "(penps_sim.robot.dynamics)",
-    )  # fmt: skip
-    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
-    outputs.add_folder_options(
-        p,
-        json_help="print the result as JSON",
-        plot_help="write Fig. 9-like PNGs into DIR (created if missing; its parent must exist)",
-    )
-    p.set_defaults(handler=handle)
+@dataclass(frozen=True)
+class Table4Config:
+    """A map (file or shipped name), the inner controllers, and how the loop runs."""
+
+    map: str = DEFAULT_MAP
+    inners: tuple[str, ...] = DEFAULT_INNERS
+    backend: str = "equations"
+    speed: float = 0.5
+    kinematic: str = "integrated"
+    dt: float = 1e-3
+    disturbance: str = "none"
+    seed: int = 0
 
 
-def handle(args: argparse.Namespace) -> int:
-    """Run the ``table4`` subcommand."""
-    from penps_sim.cli.main import CliError
-
-    inners = tuple(args.inner) if args.inner else DEFAULT_INNERS
-    known = cl.inner_names() + ["pidmc-hand"]
-    for name in inners:
+def run(config: Table4Config) -> Table4Result:
+    """Table 4 on one map (ValueError for an unknown controller or a bad speed; MapError or
+    PlanError for a bad map)."""
+    known = cl.inner_names()
+    for name in config.inners:
         if name not in known:
-            raise CliError(f"unknown inner controller {name!r} (known: {', '.join(known)})")
-    if not (args.speed > 0 and math.isfinite(args.speed)):
-        raise CliError(f"--speed must be a positive number, got {args.speed}")
-    if args.backend == "mujoco":
-        from penps_sim.robot.mujoco_backend import available
+            raise ValueError(f"unknown inner controller {name!r} (known: {', '.join(known)})")
+    if not (config.speed > 0 and math.isfinite(config.speed)):
+        raise ValueError(f"speed must be a positive number, got {config.speed}")
+    return run_table4(
+        config.map, config.inners, backend=config.backend, speed=config.speed,
+        kinematic=config.kinematic, dt=config.dt, disturbance=config.disturbance,
+        seed=config.seed,
+    )  # fmt: skip
 
-        if not available():
-            raise CliError("the mujoco backend needs the mujoco package (pip install mujoco)")
 
-    try:
-        if args.plot:
-            outputs.folder(args.plot)
-        res = run_table4(
-            args.map, inners, backend=args.backend, speed=args.speed,
-            disturbance=args.disturbance, seed=args.seed,
-        )  # fmt: skip
-    except (MapError, PlanError, outputs.OutputError) as exc:
-        raise CliError(str(exc)) from None
-    files = plot_figures(res, args.plot) if args.plot else []
-    if args.json:
-        doc = res.to_json()
-        doc["figures"] = files
-        print(json.dumps(doc, indent=2))
-    else:
-        print(format_table(res))
-        for f in files:
-            print(f"wrote {f}")
-    return 0
+def _report_configs() -> list[Table4Config]:
+    """Every shipped map, then the first one under scenario 32."""
+    maps = shipped_maps()
+    return [Table4Config(map=str(mp)) for mp in maps] + [
+        Table4Config(map=str(maps[0]), disturbance="32")
+    ]
+
+
+EXPERIMENT = Experiment(
+    "table4",
+    "Table 4, Fig. 9: planned grid paths, full loop (Sec. 4.3)",
+    Table4Config,
+    run,
+    report_configs=_report_configs,
+    command="penps sim table4 --map NAME [--disturbance 32]",
+)

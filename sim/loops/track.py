@@ -11,19 +11,18 @@ gives (v, w), and the pose advances by dt with (v, w) held. The metrics cover sa
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
+
 from penps_sim.control import kinematic as kc
 from penps_sim.control.kinematic import control_trig
 from penps_sim.loops.metrics import METRIC_NAMES, all_metrics
 from penps_sim.robot.kinematics import EULER, METHODS, unicycle_step, wrap_angle
-from penps_sim.world.trajectories import Reference, TrajectoryError, resolve
+from penps_sim.world.trajectories import Reference
 
 # Columns of the recorded run.
 COL_X, COL_Y, COL_TH, COL_V, COL_W, COL_XE, COL_YE, COL_THE = range(8)
@@ -219,185 +218,3 @@ def run_kinematic(
         n_valid=n_valid,
         metrics=metrics,
     )
-
-
-# --------------------------------------------------------------------------- CLI
-
-
-def _pose(text: str) -> tuple[float, float, float]:
-    try:
-        parts = [float(p) for p in text.split(",")]
-    except ValueError:
-        parts = []
-    if len(parts) != 3 or not all(math.isfinite(p) for p in parts):
-        raise argparse.ArgumentTypeError(f"expected X,Y,THETA (three numbers), got {text!r}")
-    return (parts[0], parts[1], parts[2])
-
-
-def assignment(text: str) -> tuple[str, str]:
-    """argparse type of a ``NAME=VALUE`` option: ``(name, value)``, both stripped."""
-    name, sep, value = text.partition("=")
-    if not sep or not name:
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
-    return name.strip(), value.strip()
-
-
-def _positive(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (x > 0.0 and math.isfinite(x)):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return x
-
-
-def add_kinematic_arguments(p: argparse.ArgumentParser) -> None:
-    """Options shared by the kinematic experiments: dt, integrator, controller parameters."""
-    p.add_argument("--dt", type=_positive, default=1e-3, help="sample time in s (default 0.001)")
-    p.add_argument(
-        "--method", choices=sorted(METHODS), default="euler", help="integrator (default euler)"
-    )
-    p.add_argument(
-        "--eps", type=float, default=None, help="regularisation eps of law (9) (default 0.1)"
-    )
-    p.add_argument(
-        "--singular",
-        choices=sorted(kc.SINGULAR_MODES),
-        default=None,
-        help="treatment of the 1/ye term of law (9) (default damped)",
-    )
-    p.add_argument(
-        "--param",
-        type=assignment,
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help=f"override a controller parameter ({', '.join(kc.PARAM_NAMES)})",
-    )
-
-
-def params_from_args(kind: int | str, args: argparse.Namespace) -> np.ndarray:
-    """The parameter array for ``kind`` from the shared options (ValueError if invalid)."""
-    p = kc.default_params(kind)
-    for name, value in args.param:
-        if name == "singular":
-            kc.set_param(p, name, value)
-            continue
-        try:
-            num = float(value)
-        except ValueError:
-            raise ValueError(f"--param {name}: {value!r} is not a number") from None
-        kc.set_param(p, name, num)
-    if args.eps is not None:
-        kc.set_param(p, "eps", args.eps)
-    if args.singular is not None:
-        kc.set_param(p, "singular", args.singular)
-    return p
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``track`` subcommand."""
-    p = subparsers.add_parser(
-        "track",
-        help="track one trajectory with one kinematic controller and print its metrics",
-        description="Run one kinematic tracking case and print ISE/ITSE/IAE/ITAE "
-        "(integrals and sums over samples).",
-    )
-    p.add_argument(
-        "--trajectory",
-        required=True,
-        metavar="NAME|FILE.csv",
-        help="circle, circle-lateral, sine, figure-eight, line, or a CSV of t,x,y,theta",
-    )
-    p.add_argument(
-        "--kinematic", choices=list(kc.KINDS), default="integrated", help="kinematic controller"
-    )
-    p.add_argument("--T", type=_positive, default=None, help="duration in s (named trajectories)")
-    p.add_argument("--start", type=_pose, default=None, metavar="X,Y,THETA", help="robot start")
-    add_kinematic_arguments(p)
-    p.add_argument(
-        "--plot", metavar="FILE.png", default=None,
-        help="write a PNG of the run (its folder must exist; an existing file needs --force)",
-    )  # fmt: skip
-    p.add_argument("--force", action="store_true", help="replace existing output files")
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.set_defaults(handler=handle)
-
-
-def format_run(run: KinematicRun) -> str:
-    """A human-readable report of one run."""
-    r = run.reference
-    lines = [
-        f"trajectory {r.name}, kinematic {run.kind}, {run.method} dt = {r.dt:g} s, "
-        f"T = {r.duration:g} s, start = ({', '.join(f'{c:g}' for c in run.initial_pose)})",
-    ]
-    if run.kind != "classic":
-        p = run.params
-        mode = {v: k for k, v in kc.SINGULAR_MODES.items()}[int(p[kc.SINGULAR])]
-        lines.append(f"law (9): eps = {p[kc.EPS]:g}, singular = {mode}, floor = {p[kc.FLOOR]:g}")
-    if run.diverged:
-        lines.append(f"DIVERGED: non-finite command at t = {run.t[run.n_valid]:g} s")
-    else:
-        lines.append("posture error e = (xe, ye, the):")
-        m = run.metrics
-        for base in ("ise", "itse", "iae", "itae"):
-            lines.append(
-                f"  {base.upper():5s} integral = {m[base + '_integral']:.6g}"
-                f"   sum over samples = {m[base + '_sum']:.6g}"
-            )
-        last = run.n_valid - 1
-        lines.append(
-            f"final error: xe = {run.xe[last]:.3g}, ye = {run.ye[last]:.3g}, "
-            f"the = {run.the[last]:.3g}"
-        )
-    return "\n".join(lines)
-
-
-def plot_run(run: KinematicRun, path: str) -> str:
-    """Write a PNG with the path (reference dashed, robot solid) and the errors over time."""
-    from penps_sim.plotting import plots
-
-    r = run.reference
-    k = run.n_valid
-    return plots.save_figure(
-        path,
-        [
-            plots.XYPanel(f"{r.name}: {run.kind}", r.x, r.y, run.x[:k], run.y[:k]),
-            plots.SeriesPanel(
-                "posture error",
-                "error",
-                {
-                    "xe": (run.t[:k], run.xe[:k]),
-                    "ye": (run.t[:k], run.ye[:k]),
-                    "the": (run.t[:k], run.the[:k]),
-                },
-            ),
-        ],
-        ncols=2,
-    )
-
-
-def handle(args: argparse.Namespace) -> int:
-    """Run the ``track`` subcommand: exit code 0, or 1 when the run diverged."""
-    from penps_sim import outputs
-    from penps_sim.cli.main import CliError
-
-    try:
-        if args.plot:
-            outputs.single_file(args.plot, "--plot", (".png",), args.force)
-        reference = resolve(args.trajectory, dt=args.dt, T=args.T)
-        params = params_from_args(args.kinematic, args)
-    except (TrajectoryError, ValueError) as exc:
-        raise CliError(str(exc)) from None
-    run = run_kinematic(reference, args.kinematic, params, args.method, args.start)
-    if args.plot:
-        with outputs.allow_overwrite(args.force):
-            plot_run(run, args.plot)
-    if args.json:
-        print(json.dumps(run.summary(), indent=2))
-    else:
-        print(format_run(run))
-        if args.plot:
-            print(f"wrote {args.plot}")
-    return 1 if run.diverged else 0

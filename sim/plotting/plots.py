@@ -14,6 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from penps_sim import names
+from penps_sim.outputs import MARKER, Outputs
+
 
 @dataclass
 class XYPanel:
@@ -30,13 +33,16 @@ class XYPanel:
     window: tuple[float, float, float, float] | None = None
     #: Equal scales on both axes (a long flat path reads better without).
     equal: bool = True
+    #: The robot's colour: that of its controller (:func:`penps_sim.names.colour`).
+    colour: str | None = None
 
 
 @dataclass
 class SeriesPanel:
     """Signals over time: ``lines`` maps a legend label to ``(t, values)``.
 
-    Labels starting with ``ref`` are drawn dashed.
+    Labels starting with ``ref`` are drawn dashed and black; a controller's name or label
+    (:mod:`penps_sim.names`) gets its colour, the same in every panel and figure.
     """
 
     title: str
@@ -56,10 +62,11 @@ def _pyplot() -> Any:
 
 
 def _draw_xy(ax: Any, p: XYPanel) -> None:
-    ax.plot(p.ref_x, p.ref_y, "r--", lw=1.2, label=p.ref_label)
-    ax.plot(p.x, p.y, "b-", lw=1.0, label=p.label)
+    c = p.colour or "tab:blue"
+    ax.plot(p.ref_x, p.ref_y, "--", color=names.REFERENCE_COLOUR, lw=1.2, label=p.ref_label)
+    ax.plot(p.x, p.y, "-", color=c, lw=1.0, label=p.label)
     if len(p.x):
-        ax.plot([p.x[0]], [p.y[0]], "bo", ms=3)
+        ax.plot([p.x[0]], [p.y[0]], "o", color=c, ms=3)
     if p.window is not None:
         x0, y0, x1, y1 = p.window
         ax.set_xlim(x0, x1)
@@ -73,10 +80,20 @@ def _draw_xy(ax: Any, p: XYPanel) -> None:
     ax.legend(fontsize=7, loc="best")
 
 
+_STYLES = ("-", ":", "-.")
+
+
 def _draw_series(ax: Any, p: SeriesPanel) -> None:
+    used: dict[str, int] = {}  # a controller's second signal in a panel is dotted, ...
     for label, (t, y) in p.lines.items():
-        style = "--" if label.startswith("ref") else "-"
-        ax.plot(t, y, style, lw=1.0, label=label)
+        if label.startswith("ref"):
+            ax.plot(t, y, "--", color=names.REFERENCE_COLOUR, lw=1.0, label=label)
+            continue
+        c = names.colour(label)
+        k = used.get(c, 0) if c is not None else 0
+        if c is not None:
+            used[c] = k + 1
+        ax.plot(t, y, _STYLES[k % len(_STYLES)], color=c, lw=1.0, label=label)
     if p.logy:
         ax.set_yscale("log")
     ax.set_xlabel(p.xlabel)
@@ -93,15 +110,14 @@ def save_figure(
     ncols: int | None = None,
     title: str | None = None,
     panel_size: tuple[float, float] = (4.0, 3.6),
+    out: Outputs | None = None,
 ) -> str:
     """Draw ``panels`` on a grid (``ncols`` per row, default all in one row) and save a PNG.
 
-    The folder must exist (folder outputs create theirs first, :func:`penps_sim.outputs.subfolder`);
-    an existing file penps did not write is refused (:func:`penps_sim.outputs.claim`). The PNG
-    carries penps's marker in its metadata. Returns the path written.
+    The folder must exist (folder outputs create theirs first, :meth:`Outputs.subfolder`); an
+    existing file penps did not write is refused unless ``out.force`` (:meth:`Outputs.claim`).
+    The PNG carries penps's marker in its metadata. Returns the path written.
     """
-    from penps_sim import outputs
-
     if not panels:
         raise ValueError("a figure needs at least one panel")
     plt = _pyplot()
@@ -122,10 +138,16 @@ def save_figure(
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    out = os.fspath(path)
+    return save_png(fig, path, out)
+
+
+def save_png(fig: Any, path: str | os.PathLike[str], out: Outputs | None = None) -> str:
+    """Save (and close) a matplotlib figure as a PNG with penps's marker, atomically."""
+
+    def write(tmp: str) -> None:
+        fig.savefig(tmp, dpi=110, format="png", metadata={"Software": MARKER})
+
     try:
-        outputs.claim(out)
-        fig.savefig(out, dpi=110, format="png", metadata={"Software": outputs.MARKER})
+        return (out or Outputs()).write(path, write)
     finally:
-        plt.close(fig)
-    return out
+        _pyplot().close(fig)

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+
 from penps_sim.control import kinematic as kc
 from penps_sim.control.kernels import specialise
 from penps_sim.loops import closed_loop as cl

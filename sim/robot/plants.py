@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 from numba import njit
+
 from penps_sim.control.kernels import specialise
 
 #: Coefficients of the delayed plant: y(k) = A1 y(k-1) + A2 y(k-2) + B6 u(k-6) + B7 u(k-7).

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
 from penps_sim.shipped import shipped_path
 
 #: The characters a grid row may contain, and what they mean.

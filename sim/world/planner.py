@@ -26,6 +26,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from penps_sim.world.maps import GridMap
 from penps_sim.world.trajectories import Reference
 
