@@ -15,8 +15,8 @@ The registry :data:`EXPERIMENTS` lists them in the order of the paper
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -58,6 +58,37 @@ class Experiment:
 
     def configs_for_report(self) -> Sequence[Any]:
         return self.report_configs() if self.report_configs is not None else [self.config()]
+
+
+@dataclass(frozen=True)
+class PidmcConfig:
+    """The configuration of the inner-loop experiments (Table 3, Figs. 7 and 8):
+    ``pidmc_params`` override the membrane model's parameters (e.g. ``{"zones": 0}``)."""
+
+    pidmc_params: Mapping[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class TableResult:
+    """A result that is a table of metrics per controller (``table``, also its JSON), the runs
+    behind it (``runs``), and how to print it and draw its figures from them."""
+
+    table: dict[str, dict[str, float]]
+    runs: Any
+    render: Callable[[], str]
+    draw: Callable[[Path, Outputs], list[str]]
+
+    def text(self) -> str:
+        return self.render()
+
+    def markdown(self) -> str:
+        return code_block(self.render())
+
+    def to_json(self) -> dict[str, dict[str, float]]:
+        return self.table
+
+    def figures(self, folder: Path, out: Outputs) -> list[str]:
+        return self.draw(folder, out)
 
 
 def code_block(text: str) -> str:

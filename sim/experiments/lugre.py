@@ -15,15 +15,13 @@ thresholds for the servo). ``--pidmc-param`` overrides any of these.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from penps_sim import names
 from penps_sim.control.inner import PIDMCEnps, PositionalPID, failure_text
-from penps_sim.experiments.base import Experiment, code_block
+from penps_sim.experiments.base import Experiment, PidmcConfig, TableResult
 from penps_sim.outputs import Outputs
 from penps_sim.robot.plants import lugre_params, run_lugre
 
@@ -144,42 +142,18 @@ def plot_figures(
     return [plots.save_figure(path, panels, ncols=2, title=title, out=out)]
 
 
-@dataclass(frozen=True)
-class LugreConfig:
-    """``pidmc_params``: overrides of the membrane model's parameters (on the servo's)."""
-
-    pidmc_params: Mapping[str, float] = field(default_factory=dict)
-
-
-@dataclass
-class LugreResult:
-    config: LugreConfig
-    table: dict[str, dict[str, float]]
-    runs: dict[str, dict[str, np.ndarray]]
-
-    def text(self) -> str:
-        return format_table(self.table)
-
-    def markdown(self) -> str:
-        return code_block(self.text())
-
-    def to_json(self) -> dict[str, dict[str, float]]:
-        return self.table
-
-    def figures(self, folder: Path, out: Outputs) -> list[str]:
-        return plot_figures(self.runs, folder, out)
-
-
-def run(config: LugreConfig) -> LugreResult:
+def run(config: PidmcConfig) -> TableResult:
     """Fig. 7: the positional PID and PIDMC on the LuGre servo."""
     table, runs = run_lugre_test(dict(config.pidmc_params))
-    return LugreResult(config, table, runs)
+    return TableResult(
+        table, runs, lambda: format_table(table), lambda f, out: plot_figures(runs, f, out)
+    )
 
 
 EXPERIMENT = Experiment(
     "lugre",
     "Fig. 7: servo with LuGre friction (Sec. 4.2 (2))",
-    LugreConfig,
+    PidmcConfig,
     run,
     command="penps sim lugre",
 )

@@ -21,15 +21,13 @@ variation sum |u(k) - u(k-1)| of u1 and u2 (smoothness; chattering makes it larg
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from penps_sim import names
 from penps_sim.control.inner import NNSMC, PIDMCEnps, failure_text
-from penps_sim.experiments.base import Experiment, code_block
+from penps_sim.experiments.base import Experiment, PidmcConfig, TableResult
 from penps_sim.outputs import Outputs
 from penps_sim.robot.plants import ROBOT, run_robot_velocity
 
@@ -229,42 +227,18 @@ def plot_figures(
     return [plots.save_figure(path, panels, ncols=2, title="Fig. 8: PIDMC vs NNSMC", out=out)]
 
 
-@dataclass(frozen=True)
-class RobustConfig:
-    """``pidmc_params``: overrides of the membrane model's parameters on both channels."""
-
-    pidmc_params: Mapping[str, float] = field(default_factory=dict)
-
-
-@dataclass
-class RobustResult:
-    config: RobustConfig
-    table: dict[str, dict[str, float]]
-    runs: dict[str, dict[str, np.ndarray]]
-
-    def text(self) -> str:
-        return format_table(self.table)
-
-    def markdown(self) -> str:
-        return code_block(self.text())
-
-    def to_json(self) -> dict[str, dict[str, float]]:
-        return self.table
-
-    def figures(self, folder: Path, out: Outputs) -> list[str]:
-        return plot_figures(self.runs, folder, out)
-
-
-def run(config: RobustConfig) -> RobustResult:
+def run(config: PidmcConfig) -> TableResult:
     """Fig. 8: PIDMC and NNSMC on both velocity channels under the variations (32)."""
     table, runs = run_robust(dict(config.pidmc_params))
-    return RobustResult(config, table, runs)
+    return TableResult(
+        table, runs, lambda: format_table(table), lambda f, out: plot_figures(runs, f, out)
+    )
 
 
 EXPERIMENT = Experiment(
     "robust",
     "Fig. 8: PIDMC vs NNSMC under (32) (Sec. 4.2 (3))",
-    RobustConfig,
+    PidmcConfig,
     run,
     command="penps sim robust",
 )

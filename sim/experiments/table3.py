@@ -16,15 +16,14 @@ overrides a model parameter (e.g. ``zones=0``).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from penps_sim import names
 from penps_sim.control.inner import PIDMC, HebbPID, IncrementalPID, PIDMCEnps, failure_text
-from penps_sim.experiments.base import Experiment, code_block
+from penps_sim.experiments.base import Experiment, PidmcConfig, TableResult
 from penps_sim.loops import metrics
 from penps_sim.outputs import Outputs
 from penps_sim.robot.plants import run_delayed, step_disturbance
@@ -230,52 +229,26 @@ def plot_figures(
     return written
 
 
-@dataclass(frozen=True)
-class Table3Config:
-    """``pidmc_params``: overrides of the membrane model's parameters (e.g. ``zones=0``)."""
-
-    pidmc_params: Mapping[str, float] = field(default_factory=dict)
-
-
-@dataclass
-class Table3Result:
-    """Every controller on both tests, the hand-written check and PIDMC without zones."""
-
-    config: Table3Config
-    table: dict[str, dict[str, float]]
-    runs: dict[str, dict[str, Response]]
-    agrees: bool
-    zones_off: dict[str, float] | None
-    params: dict[str, dict[str, float]]
-
-    def text(self) -> str:
-        return format_table(self.table, self.agrees, self.zones_off, self.params)
-
-    def markdown(self) -> str:
-        return code_block(self.text())
-
-    def to_json(self) -> dict[str, dict[str, float]]:
-        return self.table
-
-    def figures(self, folder: Path, out: Outputs) -> list[str]:
-        return plot_figures(self.runs, folder, out)
-
-
-def run(config: Table3Config) -> Table3Result:
+def run(config: PidmcConfig) -> TableResult:
     """Table 3: every controller on both tests, whether the hand-written PIDMC agrees, and
     (unless zones are off already) PIDMC with the zones (30) off."""
     params = dict(config.pidmc_params)
     table, runs = run_table3(params)
     off = None if params.get("zones") == 0.0 else pidmc_variant({**params, "zones": 0.0})
-    return Table3Result(
-        config, table, runs, handwritten_agrees(params, runs), off, controller_params(params)
+    agrees = handwritten_agrees(params, runs)
+    used = controller_params(params)
+    return TableResult(
+        table,
+        runs,
+        lambda: format_table(table, agrees, off, used),
+        lambda folder, out: plot_figures(runs, folder, out),
     )
 
 
 EXPERIMENT = Experiment(
     "table3",
     "Table 3, Fig. 6: PID controllers on the delayed plant (Sec. 4.2)",
-    Table3Config,
+    PidmcConfig,
     run,
     command="penps sim table3",
 )
