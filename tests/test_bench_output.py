@@ -22,13 +22,15 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
 def test_bench_loop_ratio_label_and_help(capsys: pytest.CaptureFixture[str]) -> None:
     res = {
         "trajectory": "circle 1 s",
-        "pidmc_enps": {"real_time_factor": 1.0, "ns_per_sample": 300.0},
-        "pidmc_hand": {"real_time_factor": 2.0, "ns_per_sample": 100.0},
+        "loop": {
+            "pidmc": {"record": {"real_time_factor": 1.0, "ns_per_sample": 300.0}},
+            "pidmc-hand": {"record": {"real_time_factor": 2.0, "ns_per_sample": 100.0}},
+        },
         "sample_only": {
             "pidmc": {"ns_per_sample": 120.0, "steps_per_sample": 4.0},
             "pidmc-hand": {"ns_per_sample": 40.0, "steps_per_sample": 1.0},
         },
-        "enps_over_hand": 3.0,
+        "model_over_hand": 3.0,
     }
     text = bench_loop.format_bench(res)
     assert "full loop, membrane model / hand-written PIDMC (ns per loop sample" in text

@@ -89,10 +89,9 @@ def test_bench_loop_json(capsys: pytest.CaptureFixture[str]) -> None:
                        "--mujoco-seconds", "0", "--json")  # fmt: skip
     assert code == 0
     doc = json.loads(out)
-    hand = doc["pidmc_hand"]
+    hand = doc["loop"]["pidmc-hand"]["record"]  # keyed by the controllers' names
     assert hand["real_time_factor"] > 0 and hand["ns_per_sample"] > 0
-    if doc["pidmc_enps"] is not None:
-        assert doc["pidmc_enps"]["inner_steps_per_sample"] > 2  # ENPS steps, both controllers
+    assert doc["loop"]["pidmc"]["record"]["inner_steps_per_sample"] > 2  # ENPS steps, both
 
 
 def test_all_writes_a_report(

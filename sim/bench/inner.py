@@ -15,8 +15,6 @@ is that loop with a do-nothing controller (the host's own share). Figures are th
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 
 import numpy as np
@@ -274,30 +272,3 @@ def format_report(r: dict) -> str:
             "  the cost is steps x programs; the law itself is ~20 flops.",
         ]
     )
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``bench`` subcommand."""
-    p = subparsers.add_parser(
-        "bench",
-        help="per-sample cost of PIDMC: compiled membrane model, hand-written, interpreter",
-        description="Time the compiled models/pidmc.penps, the hand-written numba PIDMC and "
-        "the interpreter on the same error sequence, per controller sample.",
-    )
-    p.add_argument("--json", action="store_true", help="print the figures as JSON")
-    p.add_argument("--samples", type=int, default=200_000, help="samples per timed run")
-    p.add_argument("--interp-samples", type=int, default=300, help="samples for the interpreter")
-    p.add_argument("--repeat", type=int, default=5, help="timed runs (the best is kept)")
-    p.set_defaults(handler=handle)
-
-
-def handle(args: argparse.Namespace) -> int:
-    """Run the ``bench`` subcommand."""
-    from penps_sim.cli.main import CliError
-
-    for name in ("samples", "interp_samples", "repeat"):
-        if getattr(args, name) < 1:
-            raise CliError(f"--{name.replace('_', '-')} must be >= 1")
-    r = run_bench(args.samples, args.interp_samples, args.repeat)
-    print(json.dumps(r, indent=2) if args.json else format_report(r))
-    return 0

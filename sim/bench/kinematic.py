@@ -10,9 +10,6 @@ target :data:`TARGET_RATIO`.
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
 import time
 import types
 from collections.abc import Callable
@@ -91,50 +88,28 @@ def bench(
     return results
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``bench-kinematic`` subcommand."""
-    p = subparsers.add_parser(
-        "bench-kinematic",
-        help="speed of the kinematic loop: compiled vs plain Python",
-        description="Simulated seconds per wall second for each kinematic controller "
-        "(figure-eight, Euler, dt = 1 ms), compiled loop vs the same loop in plain Python.",
-    )
-    p.add_argument(
-        "--T", type=float, default=200.0, help="simulated s for the compiled loop (>= 0.002)"
-    )
-    p.add_argument(
-        "--T-python", type=float, default=5.0, help="simulated s for plain Python (>= 0.002)"
-    )
-    p.add_argument("--json", action="store_true", help="print the figures as JSON")
-    p.set_defaults(handler=handle)
-
-
-def handle(args: argparse.Namespace) -> int:
-    """Run the ``bench-kinematic`` subcommand."""
-    from penps_sim.cli.main import CliError
-
-    # Each run needs at least two samples (one step) of dt = 1 ms to be timed at all.
-    for opt, value in (("--T", args.T), ("--T-python", args.T_python)):
-        if not (math.isfinite(value) and value >= 2 * DT):
-            raise CliError(f"{opt} must be a number of seconds >= {2 * DT:g}, got {value:g}")
-    res = bench(args.T, args.T_python, dt=DT)
+def format_bench(res: dict[str, dict[str, float]]) -> str:
+    """The figures of :func:`bench` as a table, with whether the target is met."""
     worst = min(r["ratio"] for r in res.values())
-    met = worst >= TARGET_RATIO
-    if args.json:
-        # Per controller, so the top level stays {controller: figures}.
-        doc = {
-            name: {**r, "target_ratio": TARGET_RATIO, "meets_target": r["ratio"] >= TARGET_RATIO}
-            for name, r in res.items()
-        }
-        print(json.dumps(doc, indent=2))
-        return 0
-    print("kinematic loop, figure-eight, Euler, dt = 1 ms (simulated seconds per wall second)")
-    print(f"{'controller':<12}{'compiled':>14}{'plain Python':>14}{'ratio':>10}")
+    lines = [
+        "kinematic loop, figure-eight, Euler, dt = 1 ms (simulated seconds per wall second)",
+        f"{'controller':<12}{'compiled':>14}{'plain Python':>14}{'ratio':>10}",
+    ]
     for name, r in res.items():
-        print(
+        lines.append(
             f"{name:<12}{r['compiled_sim_s_per_s']:>14.4g}{r['python_sim_s_per_s']:>14.4g}"
             f"{r['ratio']:>9.0f}x"
         )
-    verdict = "met" if met else "NOT met"
-    print(f"target compiled / plain Python >= {TARGET_RATIO:g}x: {verdict} (lowest {worst:.0f}x)")
-    return 0
+    verdict = "met" if worst >= TARGET_RATIO else "NOT met"
+    lines.append(
+        f"target compiled / plain Python >= {TARGET_RATIO:g}x: {verdict} (lowest {worst:.0f}x)"
+    )
+    return "\n".join(lines)
+
+
+def to_json(res: dict[str, dict[str, float]]) -> dict[str, dict[str, object]]:
+    """Per controller its figures, the target and whether it is met."""
+    return {
+        name: {**r, "target_ratio": TARGET_RATIO, "meets_target": r["ratio"] >= TARGET_RATIO}
+        for name, r in res.items()
+    }

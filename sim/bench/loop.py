@@ -84,12 +84,17 @@ def run_bench(
 ) -> dict[str, Any]:
     """All figures: membrane-model PIDMC, hand-written PIDMC, MuJoCo."""
     res: dict[str, Any] = {"dt": 1e-3, "trajectory": f"circle {seconds:g} s"}
-    res["pidmc_enps"] = time_loop("pidmc", seconds, repeat, True)
-    res["pidmc_enps_norecord"] = time_loop("pidmc", seconds, repeat, False)
+    # keyed by the controllers' names (penps_sim.names), as in every table and JSON
+    res["loop"] = {
+        name: {
+            "record": time_loop(name, seconds, repeat, True),
+            "no_record": time_loop(name, seconds, repeat, False),
+        }
+        for name in ("pidmc", "pidmc-hand")
+    }
     res["sample_only"] = {name: time_sample(name) for name in ("pidmc", "pidmc-hand")}
-    res["pidmc_hand"] = time_loop("pidmc-hand", seconds, repeat, True)
-    res["pidmc_hand_norecord"] = time_loop("pidmc-hand", seconds, repeat, False)
-    res["enps_over_hand"] = res["pidmc_enps"]["ns_per_sample"] / res["pidmc_hand"]["ns_per_sample"]
+    ns = {name: r["record"]["ns_per_sample"] for name, r in res["loop"].items()}
+    res["model_over_hand"] = ns["pidmc"] / ns["pidmc-hand"]
     from penps_sim.robot.mujoco_backend import available
 
     if available() and mujoco_seconds > 0:
@@ -105,15 +110,15 @@ def format_bench(res: dict[str, Any]) -> str:
         f"full loop at dt = 1 ms on {res['trajectory']} (kinematic (10) + 2 inner + dynamics)",
         f"{'loop':34s} {'real-time factor':>17s} {'ns/sample':>10s}",
     ]
+    loops = res.get("loop", {})
     rows = [
-        ("PIDMC via membrane model", "pidmc_enps"),
-        ("  (no recording)", "pidmc_enps_norecord"),
-        ("PIDMC hand-written numba", "pidmc_hand"),
-        ("  (no recording)", "pidmc_hand_norecord"),
-        ("MuJoCo backend (Python stepping)", "mujoco"),
+        ("PIDMC via membrane model", loops.get("pidmc", {}).get("record")),
+        ("  (no recording)", loops.get("pidmc", {}).get("no_record")),
+        ("PIDMC hand-written numba", loops.get("pidmc-hand", {}).get("record")),
+        ("  (no recording)", loops.get("pidmc-hand", {}).get("no_record")),
+        ("MuJoCo backend (Python stepping)", res.get("mujoco")),
     ]
-    for label, key in rows:
-        r = res.get(key)
+    for label, r in rows:
         if r is None:
             lines.append(f"{label:34s} {'n/a':>17s}")
             continue
@@ -124,20 +129,19 @@ def format_bench(res: dict[str, Any]) -> str:
             f"one {label} PIDMC sample alone: {r['ns_per_sample']:.0f} ns "
             f"({r['steps_per_sample']:.0f} step(s))"
         )
-    if "enps_over_hand" in res:
+    if "model_over_hand" in res:
         lines.append(
             "full loop, membrane model / hand-written PIDMC (ns per loop sample, recording on): "
-            f"{res['enps_over_hand']:.2f}x"
+            f"{res['model_over_hand']:.2f}x"
         )
     only = res.get("sample_only", {})
     if "pidmc" in only and "pidmc-hand" in only:
         ratio = only["pidmc"]["ns_per_sample"] / only["pidmc-hand"]["ns_per_sample"]
         lines.append(f"one controller sample alone, membrane model / hand-written: {ratio:.2f}x")
-    if res.get("pidmc_enps"):
-        steps = res["pidmc_enps"].get("inner_steps_per_sample", 0.0)
+    model = loops.get("pidmc", {}).get("record")
+    if model:
+        steps = model.get("inner_steps_per_sample", 0.0)
         lines.append(f"ENPS steps per sample (both controllers): {steps:.1f}")
-    if "note" in res:
-        lines.append(f"note: {res['note']}")
     return "\n".join(lines)
 
 

@@ -3,7 +3,8 @@
 Each module named in :data:`SUBCOMMANDS` exposes ``register(subparsers)``, which adds its
 parsers and sets ``handler`` (a function ``(args) -> int``) with ``set_defaults``: the
 experiments' subcommands come from one adapter each (:mod:`penps_sim.cli.experiments`),
-``track`` from :mod:`penps_sim.cli.track`, the benchmarks from their modules. A handler
+``track`` from :mod:`penps_sim.cli.track`, ``bench`` and ``bench-kinematic`` from
+:mod:`penps_sim.cli.bench`. A handler
 reports bad input by raising :class:`CliError`; :func:`main` prints it as one line and
 returns exit code 2, as it does for usage errors. An ``OSError`` or ``ValueError`` escaping
 a handler is treated the same way (bad file or value, exit 2), a ``RuntimeError`` or
@@ -23,8 +24,7 @@ from typing import NoReturn
 SUBCOMMANDS: list[str] = [
     "penps_sim.cli.experiments",  # table1, table4, bench-loop, table3, lugre, robust, all
     "penps_sim.cli.track",  # one run: kinematic only or the full loop
-    "penps_sim.bench.kinematic",  # bench-kinematic
-    "penps_sim.bench.inner",  # bench: per-sample cost of the membrane model
+    "penps_sim.cli.bench",  # bench-kinematic, bench
 ]
 
 PROG = "penps sim"

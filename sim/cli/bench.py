@@ -1,0 +1,69 @@
+"""The benchmark subcommands ``bench`` and ``bench-kinematic`` (``bench-loop`` is an
+experiment, :mod:`penps_sim.cli.experiments`): options, then the library's figures printed."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from penps_sim.cli import parse
+
+
+def _seconds(text: str) -> float:
+    """A run length of at least two 1 ms samples (one timed step)."""
+    from penps_sim.bench.kinematic import DT
+
+    x = parse.positive(text)
+    if x < 2 * DT:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= {2 * DT:g}, got {x:g}")
+    return x
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``bench-kinematic`` and ``bench``."""
+    p = subparsers.add_parser(
+        "bench-kinematic",
+        help="speed of the kinematic loop: compiled vs plain Python",
+        description="Simulated seconds per wall second for each kinematic controller "
+        "(figure-eight, Euler, dt = 1 ms), compiled loop vs the same loop in plain Python.",
+    )
+    p.add_argument(
+        "--T", type=_seconds, default=200.0, help="simulated s for the compiled loop (>= 0.002)"
+    )
+    p.add_argument(
+        "--T-python", type=_seconds, default=5.0, help="simulated s for plain Python (>= 0.002)"
+    )
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.set_defaults(handler=_kinematic)
+
+    p = subparsers.add_parser(
+        "bench",
+        help="per-sample cost of PIDMC: compiled membrane model, hand-written, interpreter",
+        description="Time the compiled models/pidmc.penps, the hand-written numba PIDMC and "
+        "the interpreter on the same error sequence, per controller sample.",
+    )
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--samples", type=parse.count, default=200_000, help="samples per timed run")
+    p.add_argument(
+        "--interp-samples", type=parse.count, default=300, help="samples for the interpreter"
+    )
+    p.add_argument("--repeat", type=parse.count, default=5, help="timed runs (the best is kept)")
+    p.set_defaults(handler=_inner)
+
+
+def _kinematic(args: argparse.Namespace) -> int:
+    from penps_sim.bench import kinematic
+
+    res = kinematic.bench(args.T, args.T_python, dt=kinematic.DT)
+    print(
+        json.dumps(kinematic.to_json(res), indent=2) if args.json else kinematic.format_bench(res)
+    )
+    return 0
+
+
+def _inner(args: argparse.Namespace) -> int:
+    from penps_sim.bench import inner
+
+    r = inner.run_bench(args.samples, args.interp_samples, args.repeat)
+    print(json.dumps(r, indent=2) if args.json else inner.format_report(r))
+    return 0
