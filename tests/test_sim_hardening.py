@@ -41,7 +41,7 @@ def one_line_error(err: str, *words: str) -> None:
         (["table1", "--plot", "/proc/x"], ["--plot /proc/x"]),
         (["table1", "--dt", "1e9"], ["dt"]),
         (["bench-kinematic", "--T-python", "1e-7"], ["--T-python", ">= 0.002"]),
-        (["bench-kinematic", "--T", "nan"], ["--T "]),
+        (["bench-kinematic", "--T", "nan"], ["argument --T:"]),
         (["track", "--trajectory", "circle", "--plot", "/tmp"], ["is a folder"]),
         (["track", "--trajectory", "circle", "--inner", "pid", "--animate", "/tmp"],
          ["--animate /tmp", "is a folder"]),
