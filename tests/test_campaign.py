@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import pytest
+
 from penps_sim.cli.main import main
 from penps_sim.tuning import campaign
 from penps_sim.tuning.state import read_csv

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numba import njit
+
 from penps_sim.loops import closed_loop as cl
 from penps_sim.robot import dynamics as dyn
 from penps_sim.world.maps import load_map
@@ -72,8 +73,6 @@ def test_doing_nothing_is_far_off(lane_path) -> None:
 
 @pytest.mark.parametrize("inner", REQUIRED)
 def test_every_inner_controller_tracks(inner: str, lane_path) -> None:
-    if inner == "pidmc" and "pidmc-enps" not in cl.inner_names():
-        pytest.skip("the compiled membrane model is not registered")
     ises, finals, speed_rms = MEASURED[inner]
     for (ref, pose), ise, final, idle in zip(
         _cases(lane_path), ises, finals, IDLE_ISE, strict=True
@@ -114,8 +113,6 @@ def test_inner_controllers_are_told_apart_by_their_speed_tracking() -> None:
 
 
 def test_membrane_model_equals_handwritten_pidmc_in_the_loop(lane_path) -> None:
-    if "pidmc-enps" not in cl.inner_names():
-        pytest.skip("the compiled membrane model is not registered")
     dist = dyn.disturbance_params("32")
     a = cl.run_loop(lane_path.reference, "pidmc", initial_pose=lane_path.start_pose, dist=dist)
     b = cl.run_loop(lane_path.reference, "pidmc-hand", initial_pose=lane_path.start_pose, dist=dist)

@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
 from penps_sim.cli.main import main
 
 distributed = pytest.importorskip("distributed")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+
 from penps_sim.cli.main import main
 
 
@@ -15,30 +16,30 @@ def _json(capsys: pytest.CaptureFixture[str], argv: list[str]) -> dict:
 
 # Table 3 measured on this code: ISE, ITSE (step test), IAE, ITAE (sawtooth), sums
 TABLE3_MEASURED = {
-    "normal": (43.01, 7.207, 157.65, 238.70),
-    "ref": (29.34, 4.219, 95.65, 126.43),
+    "pid": (43.01, 7.207, 157.65, 238.70),
+    "hebb": (29.34, 4.219, 95.65, 126.43),
     "pidmc": (29.34, 4.334, 88.97, 124.82),
 }
 
 
 def test_table3_json_and_plots(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
     out = _json(capsys, ["table3", "--json", "--plot", str(tmp_path)])
-    assert set(out) == {"normal", "ref", "pidmc"}
+    assert set(out) == {"pid", "hebb", "pidmc"}  # the names of --inner and every table
     for row in out.values():
         for key in ("ISE", "ITSE", "IAE", "ITAE"):
             assert row[key] > 0.0
             assert row[f"{key}_integral"] == pytest.approx(1e-3 * row[key])
     # the adaptive controllers beat the fixed one on every index
     for key in ("ISE", "IAE", "ITAE"):
-        assert out["pidmc"][key] < out["normal"][key]
-        assert out["ref"][key] < out["normal"][key]
+        assert out["pidmc"][key] < out["pid"][key]
+        assert out["hebb"][key] < out["pid"][key]
     # Within 1.2x of the values measured here (deterministic runs: the margin is for another
-    # platform's rounding and small retuning); normal and pidmc are told apart by ISE (43.0
-    # against 29.3) and pidmc and ref by IAE (89.0 against 95.7, 7%: pinned by their ratio).
+    # platform's rounding and small retuning); pid and pidmc are told apart by ISE (43.0
+    # against 29.3) and pidmc and hebb by IAE (89.0 against 95.7, 7%: pinned by their ratio).
     for name, row in TABLE3_MEASURED.items():
         for key, value in zip(("ISE", "ITSE", "IAE", "ITAE"), row, strict=True):
             assert value / 1.2 <= out[name][key] <= 1.2 * value, (name, key, out[name][key])
-    assert 0.88 < out["pidmc"]["IAE"] / out["ref"]["IAE"] < 0.96
+    assert 0.88 < out["pidmc"]["IAE"] / out["hebb"]["IAE"] < 0.96
     # Doing nothing (a zero gain: u = 0) leaves the whole step and sawtooth as the error:
     # ISE 818, ITSE 445, IAE 1498.5, ITAE 2497, 7 to 28 times the controllers' figures.
     from penps_sim.control.inner import IncrementalPID
@@ -69,16 +70,17 @@ def test_bad_model_parameter_is_one_line(capsys: pytest.CaptureFixture[str]) -> 
 
 
 # LuGre servo (Sec. 4.2 (2)), measured on this code: rms/max angle error (rad)
-LUGRE_MEASURED = {"pid": (0.02529, 0.03863), "pidmc": (0.02555, 0.03966)}
+LUGRE_MEASURED = {"positional": (0.02529, 0.03863), "pidmc": (0.02555, 0.03966)}
 
 
 def test_lugre(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
     import numpy as np
+
     from penps_sim.control.inner import PositionalPID
     from penps_sim.experiments import lugre
 
     out = _json(capsys, ["lugre", "--json", "--plot", str(tmp_path)])
-    assert set(out) == {"pid", "pidmc"}
+    assert set(out) == {"positional", "pidmc"}
     # The do-nothing baseline, run on the same plant (a PID with zero gains): theta stays
     # 0, so the error is the reference 0.05 sin(2 pi t) itself, rms 0.05/sqrt(2) = 0.0354.
     idle = lugre.run_servo(PositionalPID(Kp=0.0, Ki=0.0, Kd=0.0, ts=lugre.TS), np.ones(3))
@@ -103,6 +105,7 @@ ROBUST_MEASURED = {"pidmc": (0.03725, 0.05895), "nnsmc": (0.01691, 0.03181)}
 
 def test_robust(capsys: pytest.CaptureFixture[str], tmp_path) -> None:
     import numpy as np
+
     from penps_sim.control.inner import IncrementalPID
     from penps_sim.experiments import robust
 

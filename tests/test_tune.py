@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from penps_sim.cli.main import main
 from penps_sim.tuning import evaluation
 
@@ -205,7 +206,7 @@ def test_study_verdict_names_a_winner_only_beyond_the_tie_margin() -> None:
     from penps_sim.experiments.tune_study import verdict
 
     assert verdict({"pidmc": 1.0, "pid": 1.015, "hebb": 1.5}, "x") == (
-        "x: a tie within 2 % (PIDMC (membrane), PID)"
+        "x: a tie within 2 % (PIDMC, Normal PID)"
     )
     assert verdict({"pidmc": 1.2, "pid": 1.0, "hebb": 1.5}, "x") == (
         "x: PID wins, 16.7 % below PIDMC (membrane)"

@@ -20,19 +20,20 @@ the next one by more than 2 %; closer than that, the report says they tie.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
-import os
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+from penps_sim import names
+from penps_sim.experiments.base import Experiment, code_block
+from penps_sim.outputs import Outputs
 from penps_sim.tuning.campaign import CampaignSettings, run_campaign
 from penps_sim.tuning.executors import ExecutorError, make_executor
-from penps_sim.tuning.options import add_executor_options, count, positive
 from penps_sim.tuning.tune import Settings, TuneResult, Tuning, run_tuning
 
 INNERS: tuple[str, ...] = ("pidmc", "pid", "hebb")
-LABELS = {"pidmc": "PIDMC (membrane)", "pid": "PID", "hebb": "Hebb PID"}
+LABELS = {name: names.label(name) for name in INNERS}
 TUNED: tuple[str, ...] = ("K=0.002:0.5:log", "w1_0=0.01:1:log", "w2_0=0.01:1:log",
                           "w3_0=0.01:1:log")  # fmt: skip
 TRAINING: tuple[str, ...] = ("circle", "figure-eight")
@@ -145,8 +146,9 @@ def format_study(doc: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def plot_study(doc: dict[str, Any], outdir: str) -> list[str]:
+def plot_study(doc: dict[str, Any], outdir: str | Path, out: Outputs | None = None) -> list[str]:
     import numpy as np
+
     from penps_sim.plotting import plots
 
     conv = {
@@ -155,16 +157,17 @@ def plot_study(doc: dict[str, Any], outdir: str) -> list[str]:
     }
     return [
         plots.save_figure(
-            os.path.join(outdir, "tune_study_convergence.png"),
+            Path(outdir) / "tune_study_convergence.png",
             [
                 plots.SeriesPanel(
                     "best training ISE so far", "ISE", conv, xlabel="generation", logy=True
                 )
             ],  # fmt: skip
             panel_size=(6.0, 4.0),
+            out=out,
         ),
         plots.save_figure(
-            os.path.join(outdir, "tune_study_campaign.png"),
+            Path(outdir) / "tune_study_campaign.png",
             [
                 plots.BoxPanel(
                     f"ISE over {doc['runs']} disturbed runs on the lane path",
@@ -174,61 +177,67 @@ def plot_study(doc: dict[str, Any], outdir: str) -> list[str]:
                 )
             ],
             panel_size=(9.0, 4.0),
+            out=out,
         ),
     ]
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``tune-study`` subcommand."""
-    p = subparsers.add_parser(
-        "tune-study",
-        help="PIDMC, PID and Hebb PID tuned with the same budget, compared held-out and in a "
-        "campaign",
-        description="Tune each inner controller with the same budget on the same training "
-        "runs, then compare them on held-out runs and in a Monte Carlo campaign.",
-    )
-    p.add_argument("--quick", action="store_true",
-                   help=f"a small study ({QUICK['budget']} evaluations, {QUICK['runs']} "
-                   f"campaign runs, {QUICK['T']:g} s runs), as penps sim all runs it")  # fmt: skip
-    p.add_argument("--budget", type=count, default=None,
-                   help=f"evaluations per controller (default {FULL['budget']})")  # fmt: skip
-    p.add_argument("--runs", type=count, default=None,
-                   help=f"campaign runs per controller (default {FULL['runs']})")  # fmt: skip
-    p.add_argument("--T", type=positive, default=None,
-                   help=f"duration of the named runs in s (default {FULL['T']:g})")  # fmt: skip
-    p.add_argument("--seed", type=int, default=0, help="seed of the searches and the campaign")
-    add_executor_options(p)
-    p.add_argument("--plot", metavar="DIR", default=None, help="write the figures into DIR")
-    p.add_argument("--force", action="store_true", help="replace files penps did not write")
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.set_defaults(handler=handle)
+@dataclass(frozen=True)
+class TuneStudyConfig:
+    """The search budget per controller, the campaign's runs, the runs' duration, the seed,
+    and where the runs go (``workers``/``scheduler``, :mod:`penps_sim.tuning.executors`)."""
+
+    budget: int = int(FULL["budget"])
+    runs: int = int(FULL["runs"])
+    T: float = float(FULL["T"])
+    seed: int = 0
+    workers: int | None = None
+    scheduler: str | None = None
+
+    @staticmethod
+    def quick() -> TuneStudyConfig:
+        # one worker: a pool's start-up (fresh interpreters importing and warming up) costs
+        # more than it saves on a hundred short runs
+        return TuneStudyConfig(
+            int(QUICK["budget"]), int(QUICK["runs"]), float(QUICK["T"]), workers=1
+        )
 
 
-def handle(args: argparse.Namespace) -> int:
-    from penps_sim import outputs
-    from penps_sim.cli.main import CliError
+@dataclass
+class TuneStudyResult:
+    config: TuneStudyConfig
+    doc: dict[str, Any]
 
-    preset = QUICK if args.quick else FULL
-    budget = args.budget or int(preset["budget"])
-    runs = args.runs or int(preset["runs"])
-    T = args.T or float(preset["T"])
+    def text(self) -> str:
+        return format_study(self.doc)
+
+    def markdown(self) -> str:
+        return code_block(self.text())
+
+    def to_json(self) -> dict[str, Any]:
+        return self.doc
+
+    def figures(self, folder: Path, out: Outputs) -> list[str]:
+        return plot_study(self.doc, folder, out)
+
+
+def run(config: TuneStudyConfig) -> TuneStudyResult:
+    """Tune each controller, score the held-out runs, run both campaigns (ValueError for an
+    executor that cannot start)."""
     try:
-        if args.plot:
-            outputs.folder(args.plot)
-        # --quick: one worker unless told otherwise; a pool's start-up (fresh interpreters
-        # importing and warming up) costs more than it saves on a hundred short runs
-        workers = 1 if args.quick and args.workers is None and not args.scheduler else args.workers
-        doc = run_study(budget, runs, T, args.seed, workers, args.scheduler)
-    except (ExecutorError, ValueError) as exc:
-        raise CliError(str(exc)) from None
-    files: list[str] = []
-    if args.plot:
-        with outputs.allow_overwrite(args.force):
-            files = plot_study(doc, args.plot)
-    if args.json:
-        print(json.dumps({**doc, "figures": files}, indent=2))
-    else:
-        print(format_study(doc))
-        for f in files:
-            print(f"wrote {f}")
-    return 0
+        doc = run_study(
+            config.budget, config.runs, config.T, config.seed, config.workers, config.scheduler
+        )
+    except ExecutorError as exc:
+        raise ValueError(str(exc)) from None
+    return TuneStudyResult(config, doc)
+
+
+EXPERIMENT = Experiment(
+    "tune-study",
+    "Beyond the paper: PIDMC, PID and Hebb PID tuned alike, held out and in a campaign",
+    TuneStudyConfig,
+    run,
+    report_configs=lambda: [TuneStudyConfig.quick()],
+    command="penps sim tune-study --quick",
+)

@@ -34,6 +34,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from penps_sim.outputs import Outputs
 from penps_sim.tuning import state as run_state
 from penps_sim.tuning.evaluation import (
     DEFAULT_PENALTY,
@@ -288,7 +290,7 @@ def format_result(r: CampaignResult) -> str:
     return "\n".join(lines)
 
 
-def plot_result(r: CampaignResult, outdir: str) -> list[str]:
+def plot_result(r: CampaignResult, outdir: str, out: Outputs | None = None) -> list[str]:
     """``campaign_box.png``: the metric per controller over the finished runs."""
     from penps_sim.plotting import plots
 
@@ -302,7 +304,7 @@ def plot_result(r: CampaignResult, outdir: str) -> list[str]:
     title = f"{m} over {r.settings.runs} disturbed runs (whiskers 5-95 %)"
     path = os.path.join(outdir, "campaign_box.png")
     return [plots.save_figure(path, [plots.BoxPanel(title, m, groups, logy=True)],
-                              panel_size=(6.0, 4.0))]  # fmt: skip
+                              panel_size=(6.0, 4.0), out=out)]  # fmt: skip
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -328,7 +330,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def handle(args: argparse.Namespace) -> int:
     """Run ``penps sim campaign``."""
-    from penps_sim import outputs
     from penps_sim.cli.main import CliError
 
     try:
@@ -348,7 +349,7 @@ def handle(args: argparse.Namespace) -> int:
             folder = run_state.prepare_out(args.out, KIND, args.force, [RUNS_FILE])
         _tasks(settings)  # every name, value and trajectory checked before any run
         if args.plot:
-            outputs.folder(args.plot)
+            Outputs().folder(args.plot)
         executor = make_executor(args.workers, args.scheduler)
     except (SpaceError, ExecutorError, run_state.StateError, ValueError) as exc:
         raise CliError(str(exc)) from None
@@ -359,8 +360,7 @@ def handle(args: argparse.Namespace) -> int:
         return interrupted("campaign", folder)
     files: list[str] = []
     if args.plot:
-        with outputs.allow_overwrite(args.force):
-            files = plot_result(result, args.plot)
+        files = plot_result(result, args.plot, out=Outputs(force=args.force))
     if args.json:
         doc = {
             "statistics": result.stats,

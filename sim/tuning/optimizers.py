@@ -28,6 +28,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from penps_sim.tuning.evaluation import TuneParam
 
 METHODS: tuple[str, ...] = ("cma", "de")

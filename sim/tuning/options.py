@@ -12,26 +12,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, TypeVar
 
+from penps_sim.cli.parse import assignment, count, positive
 from penps_sim.control import kinematic as kc
-from penps_sim.loops.track import _positive, assignment
 from penps_sim.tuning import state as run_state
 from penps_sim.tuning.evaluation import METRICS, Case, fixed_values
-
-
-def count(text: str) -> int:
-    """argparse type of a whole number >= 1."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {n}")
-    return n
-
-
-def positive(text: str) -> float:
-    """argparse type of a positive finite number."""
-    return _positive(text)
 
 
 def add_run_options(p: argparse.ArgumentParser, trajectory_help: str, inner_help: str) -> None:

@@ -66,7 +66,7 @@ def read_csv(path: str | os.PathLike[str]) -> list[dict[str, str]]:
 def prepare_out(path: str, kind: str, force: bool, files: Sequence[str]) -> Path:
     """Validate (and create) the ``--out`` folder of a new run of ``kind`` before it starts."""
     try:
-        folder = outputs.folder(path, "--out")
+        folder = outputs.Outputs(force=force).folder(path, "--out")
     except outputs.OutputError as exc:
         raise StateError(str(exc)) from None
     state = folder / STATE_FILE

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from penps_sim.loops import closed_loop as cl
+from penps_sim.outputs import Outputs
 from penps_sim.tuning import state as run_state
 from penps_sim.tuning.evaluation import (
     DEFAULT_PENALTY,
@@ -406,7 +407,12 @@ def format_result(r: TuneResult) -> str:
     return "\n".join(lines)
 
 
-def plot_result(r: TuneResult, outdir: str, executor: Executor | None = None) -> list[str]:
+def plot_result(
+    r: TuneResult,
+    outdir: str,
+    executor: Executor | None = None,
+    out: Outputs | None = None,
+) -> list[str]:
     """``tune_convergence.png`` (best so far and median per generation) and, with held-out
     runs, ``tune_tracks.png`` (each held-out path with the starting and the tuned parameters)."""
     from penps_sim.plotting import plots
@@ -442,6 +448,7 @@ def plot_result(r: TuneResult, outdir: str, executor: Executor | None = None) ->
                 )
             ],
             panel_size=(6.0, 4.0),
+            out=out,
         )
     ]
     if r.tuning.test:
@@ -466,6 +473,7 @@ def plot_result(r: TuneResult, outdir: str, executor: Executor | None = None) ->
                 panels,
                 ncols=2,
                 title=f"held-out runs, {s.inner}: start vs tuned",
+                out=out,
             )  # fmt: skip
         )
     return files
@@ -484,7 +492,6 @@ def _metric_text(run: cl.LoopRun, metric: str) -> str:
 
 def handle(args: argparse.Namespace) -> int:
     """Run ``penps sim tune``."""
-    from penps_sim import outputs
     from penps_sim.cli.main import CliError
 
     try:
@@ -499,7 +506,7 @@ def handle(args: argparse.Namespace) -> int:
         elif args.out:
             folder = run_state.prepare_out(args.out, KIND, args.force, [HISTORY_FILE])
         if args.plot:
-            outputs.folder(args.plot)
+            Outputs().folder(args.plot)
         executor = make_executor(args.workers, args.scheduler)
     except (SpaceError, SearchError, ExecutorError, run_state.StateError, ValueError) as exc:
         raise CliError(str(exc)) from None
@@ -512,8 +519,7 @@ def handle(args: argparse.Namespace) -> int:
         return interrupted("tune", folder)
     files: list[str] = []
     if args.plot:
-        with outputs.allow_overwrite(args.force):
-            files = plot_result(result, args.plot)
+        files = plot_result(result, args.plot, out=Outputs(force=args.force))
     if args.json:
         doc = result_json(result)
         doc["figures"] = files
