@@ -354,8 +354,11 @@ def _generated_identifiers() -> list[str]:
     examples = os.path.join(os.path.dirname(GOLDEN), "..", "models", "examples")
     for name in sorted(os.listdir(examples)):
         if name.endswith(".penps"):
+            model = load(os.path.join(examples, name))
+            if len(model.ir.programs) > 100:  # a family model: the array engine's, not the jit's
+                continue
             for ieee in (False, True):
-                text = generate(load(os.path.join(examples, name)).ir, ieee=ieee)
+                text = generate(model.ir, ieee=ieee)
                 for t in tokenize.generate_tokens(io.StringIO(text).readline):
                     if t.type == tokenize.NAME and t.string.isascii():
                         found.add(t.string)

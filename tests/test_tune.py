@@ -209,7 +209,7 @@ def test_study_verdict_names_a_winner_only_beyond_the_tie_margin() -> None:
         "x: a tie within 2 % (PIDMC, Normal PID)"
     )
     assert verdict({"pidmc": 1.2, "pid": 1.0, "hebb": 1.5}, "x") == (
-        "x: PID wins, 16.7 % below PIDMC (membrane)"
+        "x: Normal PID wins, 16.7 % below PIDMC"
     )
 
 
