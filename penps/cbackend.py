@@ -1143,7 +1143,13 @@ def _main(gen: _Gen) -> str:
         "        penps_report(&s);",
         "        return 1;",
         "    }",
-        f"    puts({c_string(header)});",
+        # pieces of 250 characters (at most 4 bytes, each escaped as 4): ISO C only promises
+        # string literals of 4095 characters
+        *[
+            f"    fputs({c_string(header[i : i + 250])}, stdout);"
+            for i in range(0, len(header), 250)
+        ],
+        "    putchar('\\n');",
         "    penps_row(0, &s);",
         "    for (k = 1; k <= steps; k++) {",
         f"        if ({n}_step(&s, 1) != 0) {{",

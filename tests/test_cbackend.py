@@ -30,6 +30,7 @@ from penps import ast, cbackend, cli, ir
 from penps.diagnostics import CompileError
 from penps.interp import PenpsRuntimeError
 from penps.lower import lower
+from penps.pipeline import load_text
 from penps.runtime import System
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -51,13 +52,15 @@ MODEL_FILES = sorted(
 PEP_FILES = sorted(glob.glob(str(ROOT / "tests" / "fixtures" / "**" / "*.pep"), recursive=True))
 
 
-def build(irs: ir.IRSystem, folder: Path, ieee: bool = False, warn: bool = False) -> Path:
+def build(
+    irs: ir.IRSystem, folder: Path, ieee: bool = False, warn: bool = False, opt: str = "-O2"
+) -> Path:
     """Generate, write and compile the driver; the program's path."""
     assert CC is not None, "PENPS_REQUIRE_CC=1 but no C compiler found"
     files = cbackend.generate(irs, ieee=ieee)
     cbackend.write(files, str(folder), force=True)
     exe = folder / "prog"
-    cmd = [CC, *CFLAGS, *(WARN if warn else [])]
+    cmd = [CC, *[opt if f == "-O2" else f for f in CFLAGS], *(WARN if warn else [])]
     cmd += [str(folder / f"{files.name}.c"), str(folder / f"{files.name}_main.c")]
     cmd += ["-lm", "-o", str(exe)]
     done = subprocess.run(cmd, capture_output=True, text=True)
@@ -108,7 +111,18 @@ def assert_same_trace(irs: ir.IRSystem, exe: Path, steps: int, seed: int, ieee: 
 # ---------------------------------------------------------------- shipped models, fixtures
 
 
-@pytest.mark.parametrize("path", MODEL_FILES, ids=[os.path.relpath(p, ROOT) for p in MODEL_FILES])
+@pytest.mark.parametrize(
+    "path",
+    [
+        # the composed swarm is a large C file and a cold numba compile for `penps run`
+        pytest.param(
+            p,
+            id=os.path.relpath(p, ROOT),
+            marks=[pytest.mark.slow] if p.endswith("swarm.penps") else [],
+        )
+        for p in MODEL_FILES
+    ],
+)
 def test_shipped_models_c_equals_penps_run(path: str, tmp_path: Path, capsys) -> None:
     exe = build(penps.load(path).ir, tmp_path, warn=True)
     for seed in (0, 7, 2**64 - 5):  # penps run refuses seeds outside 0..2^64-1
@@ -117,6 +131,15 @@ def test_shipped_models_c_equals_penps_run(path: str, tmp_path: Path, capsys) ->
         want = cli.main([*argv, "--engine", "interp"])
         captured = capsys.readouterr()
         assert (code, out) == (want, captured.out)
+
+
+def test_names_colliding_with_c_keywords_and_generated_identifiers(tmp_path: Path) -> None:
+    from test_codegen import colliding_model
+
+    model = load_text(colliding_model()[0], "collide.penps")
+    exe = build(model.ir, tmp_path, warn=True, opt="-O0")  # -O2 takes minutes on this file
+    for seed in (0, 7):
+        assert_same_trace(model.ir, exe, 6, seed)
 
 
 def _loadable(path: str) -> ir.IRSystem | None:

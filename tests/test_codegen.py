@@ -346,6 +346,10 @@ C_WORDS = (
 ).split()
 
 
+#: family models too large for the jit (loading them alone takes a minute)
+ARRAY_ONLY = {"grid_diffusion.penps"}
+
+
 def _generated_identifiers() -> list[str]:
     """Every identifier the code generator writes, for the shipped example models."""
     from penps.pipeline import load
@@ -354,9 +358,9 @@ def _generated_identifiers() -> list[str]:
     examples = os.path.join(os.path.dirname(GOLDEN), "..", "models", "examples")
     for name in sorted(os.listdir(examples)):
         if name.endswith(".penps"):
-            model = load(os.path.join(examples, name))
-            if len(model.ir.programs) > 100:  # a family model: the array engine's, not the jit's
+            if name in ARRAY_ONLY:
                 continue
+            model = load(os.path.join(examples, name))
             for ieee in (False, True):
                 text = generate(model.ir, ieee=ieee)
                 for t in tokenize.generate_tokens(io.StringIO(text).readline):
@@ -408,7 +412,19 @@ def test_names_colliding_with_generated_identifiers_and_c_keywords() -> None:
     assert_no_model_name_in_code(code, set(names))
     slots, params = constant_names(model.ir)
     assert len(set(slots + params)) == len(slots) + len(params)
-    jit = model.compile(engine="jit")
+    # what it computes: the C back end's build in test_cbackend.py (fast), numba's below (slow)
+
+
+@pytest.mark.slow  # numba compiles 276 slots of colliding names: about half a minute cold
+def test_names_colliding_with_generated_identifiers_compile_with_numba() -> None:
+    from penps.pipeline import load_text
+
+    model = load_text(colliding_model()[0], "collide.penps")
+    assert_colliding_runs_like_the_interpreter(model, "jit")
+
+
+def assert_colliding_runs_like_the_interpreter(model, engine: str) -> None:  # type: ignore[no-untyped-def]
+    jit = model.compile(engine=engine)
     ref = model.compile(engine="interp")
     np.testing.assert_array_equal(jit.run(4), ref.run(4))
     jit.reset()

@@ -37,9 +37,14 @@ def write(folder: Path, name: str, text: str) -> Path:
     return path
 
 
-def test_a_swarm_samples_as_its_controllers_do_alone() -> None:
+@pytest.mark.parametrize(
+    "engine",
+    # the jit compiles N specialised PIDMC copies: minutes on a cold cache (pytest -m slow)
+    ["array", pytest.param("jit", marks=pytest.mark.slow)],
+)
+def test_a_swarm_samples_as_its_controllers_do_alone(engine: str) -> None:
     n = 3
-    swarm = penps.load(SWARM, params={"N": n}).compile(engine="jit")
+    swarm = penps.load(SWARM, params={"N": n}).compile(engine=engine)
     alone = [
         penps.load(ROOT / "models" / "pidmc.penps", params={"zeta1": 12 + 2 * i}).compile()
         for i in range(n)

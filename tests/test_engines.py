@@ -81,8 +81,24 @@ def assert_same_run(jit: System, ref: System, n: int) -> None:
 # ---------------------------------------------------------------- shipped models
 
 
-@pytest.mark.parametrize("engine", ["jit", "array"])
-@pytest.mark.parametrize("path", MODEL_FILES, ids=[os.path.relpath(p, ROOT) for p in MODEL_FILES])
+#: numba compiles the composed swarm's PIDMC copies for minutes on a cold cache; its jit case
+#: runs with the slow tests (python -m pytest -m slow), the array engine's case always
+SLOW_JIT = {"swarm.penps"}
+SHIPPED = [
+    pytest.param(
+        path,
+        engine,
+        id=f"{os.path.relpath(path, ROOT)}-{engine}",
+        marks=(
+            [pytest.mark.slow] if engine == "jit" and os.path.basename(path) in SLOW_JIT else []
+        ),
+    )
+    for path in MODEL_FILES
+    for engine in ("jit", "array")
+]
+
+
+@pytest.mark.parametrize(("path", "engine"), SHIPPED)
 def test_shipped_models_jit_equals_interp(path: str, engine: str) -> None:
     import penps
 

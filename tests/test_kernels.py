@@ -123,6 +123,7 @@ def test_unimportable_samples_use_first_class_functions() -> None:
         specialise(_delayed_loop, {"smaple": local_sample})
 
 
+@pytest.mark.slow  # two processes each compile the closed loop cold (about a minute)
 def test_a_later_process_loads_the_host_loops_from_the_cache(tmp_path) -> None:
     script = textwrap.dedent(
         """

@@ -213,14 +213,15 @@ def test_track_plot_force_replaces(capsys: pytest.CaptureFixture[str], tmp_path:
 def test_folder_output_keeps_a_users_file(
     capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
-    code, _, _ = run(capsys, "table1", "--plot", str(tmp_path))
-    assert code == 0 and outputs.written_by_penps(tmp_path / "fig5_sine.png")
-    assert run(capsys, "table1", "--plot", str(tmp_path))[0] == 0  # its own files: replaced
-    (tmp_path / "fig5_sine.png").write_bytes(b"a user's picture")
-    code, _, err = run(capsys, "table1", "--plot", str(tmp_path))
+    # table3: the cheapest experiment that writes a folder of figures
+    code, _, _ = run(capsys, "table3", "--plot", str(tmp_path))
+    assert code == 0 and outputs.written_by_penps(tmp_path / "fig6a_step.png")
+    assert run(capsys, "table3", "--plot", str(tmp_path))[0] == 0  # its own files: replaced
+    (tmp_path / "fig6a_step.png").write_bytes(b"a user's picture")
+    code, _, err = run(capsys, "table3", "--plot", str(tmp_path))
     assert code == 2
-    one_line_error(err, "fig5_sine.png", "penps did not write", "--force")
-    assert (tmp_path / "fig5_sine.png").read_bytes() == b"a user's picture"
+    one_line_error(err, "fig6a_step.png", "penps did not write", "--force")
+    assert (tmp_path / "fig6a_step.png").read_bytes() == b"a user's picture"
 
 
 def test_gif_carries_the_marker(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
