@@ -12,6 +12,8 @@ import random
 
 ENV = "PENPS_TEST_SEED"
 RUN_SEED = int(os.environ.get(ENV) or random.SystemRandom().randrange(2**32))
+# pytest-xdist's workers inherit the environment: every worker draws the models of one seed
+os.environ[ENV] = str(RUN_SEED)
 
 
 def reproduce_line() -> str:

@@ -114,11 +114,11 @@ def assert_same_trace(irs: ir.IRSystem, exe: Path, steps: int, seed: int, ieee: 
 @pytest.mark.parametrize(
     "path",
     [
-        # the composed swarm is a large C file and a cold numba compile for `penps run`
+        # a composed model (copies of PIDMC) is a large C file: minutes at -O2
         pytest.param(
             p,
             id=os.path.relpath(p, ROOT),
-            marks=[pytest.mark.slow] if p.endswith("swarm.penps") else [],
+            marks=[pytest.mark.slow] if re.search(r'^\s*use\s+"', open(p).read(), re.M) else [],
         )
         for p in MODEL_FILES
     ],

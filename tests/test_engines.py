@@ -16,6 +16,7 @@ from __future__ import annotations
 import glob
 import math
 import os
+import re
 
 import numpy as np
 import pytest
@@ -81,17 +82,15 @@ def assert_same_run(jit: System, ref: System, n: int) -> None:
 # ---------------------------------------------------------------- shipped models
 
 
-#: numba compiles the composed swarm's PIDMC copies for minutes on a cold cache; its jit case
-#: runs with the slow tests (python -m pytest -m slow), the array engine's case always
-SLOW_JIT = {"swarm.penps"}
+#: numba compiles a composed model's copies of PIDMC for minutes on a cold cache: their jit
+#: cases run with the slow tests (python -m pytest -m slow), the array engine's always
+SLOW_JIT = {p for p in MODEL_FILES if re.search(r'^\s*use\s+"', open(p).read(), re.M)}
 SHIPPED = [
     pytest.param(
         path,
         engine,
         id=f"{os.path.relpath(path, ROOT)}-{engine}",
-        marks=(
-            [pytest.mark.slow] if engine == "jit" and os.path.basename(path) in SLOW_JIT else []
-        ),
+        marks=([pytest.mark.slow] if engine == "jit" and path in SLOW_JIT else []),
     )
     for path in MODEL_FILES
     for engine in ("jit", "array")
