@@ -12,8 +12,12 @@ Installed from the folder ``sim/`` under the name ``penps_sim``; subpackages by 
 controllers, kernel host loops), ``world`` (trajectories, maps, planner), ``loops`` (kinematic
 and closed loop, metrics), ``experiments``, ``plotting``, ``bench`` and ``cli`` (``penps sim``,
 registered with penps as the plug-in command ``sim``).
+
+The simulator's kernels are ``@njit(cache=True)``: importing the package makes numba treat a
+damaged cache file as a miss (removed, recompiled, said in one line) instead of an error.
 """
 
+from penps.jit import guard_numba_cache
 from penps_sim.loops.closed_loop import COLUMNS, STATUS_TEXT, LoopRun
 from penps_sim.loops.run import BACKENDS, DISTURBANCES, inner_names, run_loop
 from penps_sim.loops.track import KinematicRun, run_kinematic
@@ -33,6 +37,8 @@ from penps_sim.world.trajectories import (
     resolve,
     sine,
 )
+
+guard_numba_cache()  # numba loads a kernel's cache at its first call, never at import
 
 __all__ = [
     "BACKENDS",

@@ -8,7 +8,10 @@ experiments' subcommands come from one adapter each (:mod:`penps_sim.cli.experim
 reports bad input by raising :class:`CliError`; :func:`main` prints it as one line and
 returns exit code 2, as it does for usage errors. An ``OSError`` or ``ValueError`` escaping
 a handler is treated the same way (bad file or value, exit 2), a ``RuntimeError`` or
-``ArithmeticError`` as a failed run (exit 1); never a traceback. A module whose
+``ArithmeticError`` as a failed run (exit 1); Ctrl-C as one line and exit code 130 (every
+output is written to a temporary file and renamed, so none is left half-written); never a
+traceback. A damaged file in numba's cache of the simulator's own kernels is removed and
+rebuilt with one line (the package installs :func:`penps.jit.guard_numba_cache`). A module whose
 ``register()`` fails is skipped with a one-line warning, so the other subcommands keep
 working. ``python -m penps_sim ARGS`` and ``penps sim ARGS`` both end up in :func:`main`.
 """
@@ -18,7 +21,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from typing import NoReturn
+from typing import Any, NoReturn
 
 #: Modules that provide subcommands, in the order ``--help`` lists them.
 SUBCOMMANDS: list[str] = [
@@ -38,8 +41,44 @@ class CliError(Exception):
     """Bad command-line input (or an unreadable file): one line, exit code 2."""
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """The help of every ``penps sim`` command: an option's default is shown after its help
+    (unless the help already gives it, or there is none: ``None``, off, empty); a description
+    keeps its line breaks (each line is wrapped alone, an indented one under its indent)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        d = action.default
+        none = d is None or d is False or d is argparse.SUPPRESS or d == [] or d == ()
+        if none or not action.option_strings or "default" in text or "%(default)" in text:
+            return action.help
+        return f"{text} (default %(default)s)" if text else "default %(default)s"
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        import textwrap
+
+        lines = []
+        for line in text.splitlines():
+            body = line.lstrip()
+            pad = indent + line[: len(line) - len(body)]
+            lines.append(
+                textwrap.fill(
+                    " ".join(body.split()),
+                    width,
+                    initial_indent=pad,
+                    subsequent_indent=pad + ("  " if pad != indent else ""),
+                )  # fmt: skip
+            )
+        return "\n".join(lines)
+
+
 class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose usage errors become :class:`CliError` (one line, no usage dump)."""
+    """An ArgumentParser whose usage errors become :class:`CliError` (one line, no usage dump),
+    with :class:`HelpFormatter`."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         raise CliError(f"{self.prog}: error: {message}")
@@ -91,6 +130,9 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
             print(f"{prog}: error: a command is required", file=sys.stderr)
             return 2
         return int(handler(args))
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
     except CliError as exc:
         msg = str(exc)
         print(msg if msg.startswith(prog) else f"{prog}: error: {msg}", file=sys.stderr)

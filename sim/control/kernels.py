@@ -16,6 +16,11 @@ per run and recompile the loop (seconds) each time. Two remedies, both cached on
   :data:`SAMPLE_TYPE`, for loops that must serve any controller with one compiled body (the
   MuJoCo host's per-sample call, or a sample function that cannot be imported by name). The
   call then goes through a function pointer: ~10% slower for the compiled PIDMC model.
+
+With ``NUMBA_DISABLE_JIT=1`` every ``@njit`` function is the plain Python function, and so is
+a compiled System's ``sample`` (penps's jit module runs as Python then): both functions here
+hand the loop and its samples back as they are, and the same loops run in Python, slower,
+with the same numbers.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 from numba import types
 from numba.core.dispatcher import Dispatcher
@@ -80,14 +86,22 @@ class SampleFunction(WrapperAddressProtocol):
 _WRAPPED: dict[int, SampleFunction] = {}
 
 
-def first_class(sample: Any) -> SampleFunction:
+def jit_disabled() -> bool:
+    """True under ``NUMBA_DISABLE_JIT=1``: ``@njit`` gives back the Python function."""
+    return bool(getattr(numba.config, "DISABLE_JIT", 0))
+
+
+def first_class(sample: Any) -> Any:
     """``sample`` (a numba-jitted sample function, or an already wrapped one) as a
     :class:`SampleFunction`, for a cached host loop. One wrapper per dispatcher is kept.
+    With the jit disabled, a Python ``sample`` is returned as it is (the loops are Python too).
 
     Raises TypeError for anything else (e.g. the interpreter engine's Python ``sample``,
     which a jitted loop cannot call).
     """
     if isinstance(sample, SampleFunction):
+        return sample
+    if jit_disabled() and callable(sample) and not isinstance(sample, Dispatcher):
         return sample
     if not isinstance(sample, Dispatcher):
         raise TypeError(
@@ -150,12 +164,16 @@ def specialise(body: Dispatcher, samples: Mapping[str, Any]) -> Callable[..., An
     ``body`` and calls the samples as globals, so numba may inline them too (a direct call is
     ~10% faster than a first-class one for the compiled PIDMC model); a later process loads it
     from the cache, and a call passes only arrays and numbers. Otherwise it is ``body`` given
-    the samples as first-class functions (also cacheable).
+    the samples as first-class functions (also cacheable). With the jit disabled ``body`` is
+    a Python function, and so is the result.
     """
-    params = list(inspect.signature(body.py_func).parameters)
+    py = body.py_func if isinstance(body, Dispatcher) else body
+    params = list(inspect.signature(py).parameters)
     unknown = [name for name in samples if name not in params]
     if unknown:
-        raise TypeError(f"{body.py_func.__qualname__} has no parameter(s) {', '.join(unknown)}")
+        raise TypeError(f"{py.__qualname__} has no parameter(s) {', '.join(unknown)}")
+    if not isinstance(body, Dispatcher):  # NUMBA_DISABLE_JIT=1: nothing to compile
+        return _with_first_class(body, params, {n: first_class(s) for n, s in samples.items()})
     raw = {name: getattr(s, "dispatcher", s) for name, s in samples.items()}
     key = (id(body), tuple((name, id(d)) for name, d in raw.items()))
     loop = _LOOPS.get(key)
@@ -168,7 +186,7 @@ def specialise(body: Dispatcher, samples: Mapping[str, Any]) -> Callable[..., An
 
 
 def _with_first_class(
-    body: Dispatcher, params: list[str], fixed: Mapping[str, SampleFunction]
+    body: Callable[..., Any], params: list[str], fixed: Mapping[str, Any]
 ) -> Callable[..., Any]:
     """``body`` with the ``fixed`` parameters filled in (the fallback of :func:`specialise`)."""
     slots = [(i, fixed[p]) for i, p in enumerate(params) if p in fixed]
