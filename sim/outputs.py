@@ -13,22 +13,55 @@ to whatever writes: commands validate their outputs up front with :meth:`Outputs
 / :meth:`Outputs.folder` (before a long run), and the writers call :meth:`Outputs.claim` right
 before writing and :meth:`Outputs.write` to write (a temporary file in the same folder, then a
 rename, so a file is never half-written). They raise :class:`OutputError` (a ``ValueError``)
-with a one-line message naming the option and path.
+with a one-line message naming the option and path. A written file gets the mode a file
+written in place would (the replaced file's, or 0666 less the umask), not the temporary
+file's 0600.
+
+Every ``--json`` prints through :func:`to_json`: strict JSON, ``null`` for a non-finite number
+(a diverged run's infinite ISE), the document's ``status`` saying why.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from penps.outputs import file_mode
 
 #: What penps puts into every file it writes, so that it can recognise its own files.
 MARKER = "penps sim"
 #: The first line of a Markdown report written by penps.
 REPORT_MARKER = "<!-- written by penps sim all; re-running it replaces this file -->"
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with every non-finite float replaced by None (and numpy scalars and arrays
+    made Python numbers and lists), so that it prints as strict JSON."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def to_json(doc: Any) -> str:
+    """The text every ``--json`` prints: indented strict JSON (``null`` for inf and NaN)."""
+    return json.dumps(json_safe(doc), indent=2, allow_nan=False)
 
 
 class OutputError(ValueError):
@@ -153,6 +186,7 @@ class Outputs:
         fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=p.suffix, dir=p.parent)
         os.close(fd)
         try:
+            os.chmod(tmp, file_mode(p))  # as a file written in place would be, not 0600
             writer(tmp)
             os.replace(tmp, p)
         except BaseException:

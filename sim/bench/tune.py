@@ -15,12 +15,12 @@ identical to the first one's.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from collections.abc import Sequence
 from typing import Any
 
+from penps_sim.outputs import to_json
 from penps_sim.tuning.evaluation import Case, Outcome, Task
 from penps_sim.tuning.executors import DaskExecutor, Executor, InProcess, LocalPool
 from penps_sim.tuning.options import count
@@ -160,5 +160,5 @@ def handle(args: argparse.Namespace) -> int:
             "bench-tune needs Dask's distributed package: pip install 'penps[dask]'"
         ) from None
     doc = run_bench(args.evaluations, args.workers, args.repeat, args.scheduler)
-    print(json.dumps(doc, indent=2) if args.json else format_bench(doc))
+    print(to_json(doc) if args.json else format_bench(doc))
     return 0 if doc["identical_results"] else 1

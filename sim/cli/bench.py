@@ -4,9 +4,9 @@ experiment, :mod:`penps_sim.cli.experiments`): options, then the library's figur
 from __future__ import annotations
 
 import argparse
-import json
 
 from penps_sim.cli import parse
+from penps_sim.outputs import to_json
 
 
 def _seconds(text: str) -> float:
@@ -55,9 +55,7 @@ def _kinematic(args: argparse.Namespace) -> int:
     from penps_sim.bench import kinematic
 
     res = kinematic.bench(args.T, args.T_python, dt=kinematic.DT)
-    print(
-        json.dumps(kinematic.to_json(res), indent=2) if args.json else kinematic.format_bench(res)
-    )
+    print(to_json(kinematic.to_json(res)) if args.json else kinematic.format_bench(res))
     return 0
 
 
@@ -65,5 +63,5 @@ def _inner(args: argparse.Namespace) -> int:
     from penps_sim.bench import inner
 
     r = inner.run_bench(args.samples, args.interp_samples, args.repeat)
-    print(json.dumps(r, indent=2) if args.json else inner.format_report(r))
+    print(to_json(r) if args.json else inner.format_report(r))
     return 0

@@ -10,7 +10,7 @@ result (``text()`` or ``--json``), draw its figures. The experiments know nothin
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -19,7 +19,7 @@ from penps_sim.cli import parse
 from penps_sim.control import kinematic as kc
 from penps_sim.experiments.base import Experiment, load
 from penps_sim.loops.track import METHODS
-from penps_sim.outputs import OutputError, Outputs, add_folder_options
+from penps_sim.outputs import OutputError, Outputs, add_folder_options, to_json
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,7 @@ def handle(args: argparse.Namespace, adapter: Adapter) -> int:
         doc = result.to_json()
         if adapter.json_figures:
             doc = {**doc, "figures": files}
-        print(json.dumps(doc, indent=2))
+        print(to_json(doc))
     else:
         print(result.text())
         for path in files:
@@ -103,7 +103,9 @@ def add_kinematic_options(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help=f"override a controller parameter ({', '.join(kc.PARAM_NAMES)})",
+        help=f"override a controller parameter ({', '.join(kc.PARAM_NAMES)}; the classic "
+        "law (5) reads k1-k3, feedforward (9) the others, integrated (10) all: naming one "
+        "the law does not read is an error)",
     )
 
 
@@ -116,6 +118,9 @@ def kinematic_params(args: argparse.Namespace) -> dict[str, float | str]:
         values["singular"] = args.singular
     for name, value in values.items():  # validated here: a bad one is named before any run
         kc.set_param(kc.default_params(), name, value)
+    kind = getattr(args, "kinematic", None)  # the law of one run (track); table1 runs all three
+    if kind is not None:
+        kc.check_used(kind, values)
     return values
 
 
@@ -138,7 +143,10 @@ def _table4_options(p: argparse.ArgumentParser) -> None:
         "--inner", action="append", default=None, metavar="NAME",
         help=f"inner controller (repeatable; default {' '.join(DEFAULT_INNERS)})",
     )  # fmt: skip
-    p.add_argument("--backend", choices=("equations", "mujoco"), default="equations")
+    p.add_argument(
+        "--backend", choices=("equations", "mujoco"), default="equations",
+        help="the robot's plant: our equations (18)-(19) or MuJoCo (needs mujoco)",
+    )  # fmt: skip
     p.add_argument(
         "--speed", type=parse.positive, default=0.5, help="path speed in m/s (default 0.5)"
     )
@@ -311,8 +319,9 @@ def _add_all(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "all",
         help="run every experiment of the paper and write a Markdown report with figures",
-        description="Run every experiment (table1, table3, lugre, robust, table4, the full "
-        "loop, its speed) and write DIR/report.md from their results.",
+        description="Run every experiment and write DIR/report.md from their results, "
+        "saying on stderr as each starts. It runs, in this order:\n"
+        + "\n".join(f"  {line}" for line in _experiment_lines()),
     )
     p.add_argument(
         "--plot", metavar="DIR", required=True,
@@ -329,6 +338,23 @@ def _add_all(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_handle_all)
 
 
+def _experiment_lines() -> list[str]:
+    """``name: title`` of every experiment ``all`` runs, in its order."""
+    from penps_sim.experiments.base import EXPERIMENTS
+
+    lines = []
+    for name, module in EXPERIMENTS:
+        try:
+            lines.append(f"{name}: {load(module).title}")
+        except ImportError as exc:
+            lines.append(f"{name}: unavailable ({exc})")
+    return lines
+
+
+def _say(line: str) -> None:
+    print(f"penps sim all: {line}", file=sys.stderr, flush=True)
+
+
 def _handle_all(args: argparse.Namespace) -> int:
     from penps_sim.cli.main import CliError
     from penps_sim.experiments.report import run_all
@@ -336,7 +362,7 @@ def _handle_all(args: argparse.Namespace) -> int:
     out = Outputs(force=args.force)
     try:
         out.folder(args.plot)
-        path = run_all(args.plot, args.only, out)
+        path = run_all(args.plot, args.only, out, progress=_say)
     except OutputError as exc:
         raise CliError(str(exc)) from None
     print(f"wrote {path}")

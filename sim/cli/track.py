@@ -13,7 +13,6 @@ JSON output (``--json``) of a full-loop run has at least ``ISE``, ``ITSE``,
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -25,14 +24,20 @@ from penps_sim.control import kinematic as kc
 from penps_sim.loops import closed_loop as cl
 from penps_sim.loops.run import run_loop
 from penps_sim.loops.track import KinematicRun, run_kinematic
-from penps_sim.outputs import Outputs
+from penps_sim.outputs import Outputs, to_json
+from penps_sim.plotting.runs import MAX_FRAMES
 
 #: GIF frames when --animate is given without --frames.
 DEFAULT_FRAMES = 120
 
 
 def _frames(text: str) -> int:
-    return parse.count(text, least=2, why="a GIF needs at least 2 frames")
+    n = parse.count(text, least=2, why="a GIF needs at least 2 frames")
+    if n > MAX_FRAMES:
+        raise argparse.ArgumentTypeError(
+            f"at most {MAX_FRAMES} frames (each is drawn and encoded: {n} would take hours)"
+        )
+    return n
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -44,21 +49,35 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(ISE/ITSE/IAE/ITAE, integrals and sums over samples), or with --inner, --backend or "
         "a map the full loop.",
     )
+    from penps_sim.world.maps import shipped_maps
+    from penps_sim.world.trajectories import BUILDERS
+
     p.add_argument(
         "--trajectory",
         required=True,
         metavar="NAME|FILE.csv|MAP",
-        help="circle, circle-lateral, sine, figure-eight, line, a CSV of t,x,y,theta, or a "
-        "grid map (*.map or a shipped name such as lane)",
+        help=f"a named trajectory ({', '.join(BUILDERS)}), a CSV file of timed poses "
+        "t,x,y,theta, or a grid map: a map file (*.map) or a shipped map "
+        f"({', '.join(m.stem for m in shipped_maps())}), whose --pair path is planned with "
+        "A* (runs the full loop)",
     )
     p.add_argument(
         "--kinematic", choices=list(kc.KINDS), default="integrated", help="kinematic controller"
     )
     p.add_argument(
-        "--T", type=parse.positive, default=None, help="duration in s (named trajectories)"
+        "--T",
+        type=parse.positive,
+        default=None,
+        help="duration in s of a named trajectory (default its own: 10 for circle, 20 for "
+        "sine; a CSV or a map has its own)",
     )
     p.add_argument(
-        "--start", type=parse.pose, default=None, metavar="X,Y,THETA", help="robot start"
+        "--start",
+        type=parse.pose,
+        default=None,
+        metavar="X,Y,THETA",
+        help="robot start (default the scenario's: the origin, a CSV's first pose, one cell "
+        "off a planned path)",
     )
     add_kinematic_options(p)
     p.add_argument(
@@ -114,7 +133,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     g.add_argument(
         "--frames", type=_frames, default=None,
-        help="GIF frames, >= 2 (default 120; needs --animate)",
+        help=f"GIF frames, 2 to {MAX_FRAMES} (default {DEFAULT_FRAMES}; needs --animate)",
     )  # fmt: skip
     p.set_defaults(handler=handle)
 
@@ -165,7 +184,7 @@ def _kinematic(args: argparse.Namespace, kparams: dict[str, float | str], out: O
     if args.plot:
         plot_run(run, args.plot, out)
     if args.json:
-        print(json.dumps(run.summary(), indent=2))
+        print(to_json(run.summary()))
     else:
         print(format_run(run))
         if args.plot:
@@ -231,7 +250,7 @@ def _full_loop(
         doc["loop"] = {n: float(loop[i]) for i, n in enumerate(cl.LOOP_NAMES)}
         doc["disturbance"] = args.disturbance
         doc["figures"] = files
-        print(json.dumps(doc, indent=2))
+        print(to_json(doc))
     else:
         print(format_loop_run(run))
         for f in files:

@@ -21,7 +21,7 @@ ye/(ye^2 + eps^2)). The denominator 1 + phi_y xe has its magnitude floored, keep
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 
 import numpy as np
 from numba import njit
@@ -80,6 +80,28 @@ _DEFAULTS: dict[str, float] = {
     "singular": float(SINGULAR_DAMPED),
     "limits": 1.0,  # 1: eta1 sig(s1)/ye and kappa1 s1/ye by their analytic limits; 0: regularised
 }
+
+
+#: The parameters each law reads: (5) its three gains; (9) the sliding-mode terms and the
+#: treatment of its singularity; (10) both.
+_SLIDING = ("eta1", "eta2", "kappa1", "kappa2", "mu1", "mu2", "eps", "floor", "singular", "limits")
+USES: dict[int, tuple[str, ...]] = {
+    CLASSIC: ("k1", "k2", "k3"),
+    FEEDFORWARD: _SLIDING,
+    INTEGRATED: ("k1", "k2", "k3", *_SLIDING),
+}
+
+
+def check_used(kind: int | str, names: Iterable[str]) -> None:
+    """ValueError naming the parameters of ``names`` that law ``kind`` does not read (an
+    override of one would silently change nothing), and those it does read."""
+    k = kind_of(kind)
+    unused = [n for n in names if n in PARAM_NAMES and n not in USES[k]]
+    if unused:
+        raise ValueError(
+            f"the {KIND_NAMES[k]} law does not use {', '.join(unused)} "
+            f"(its parameters: {', '.join(USES[k])})"
+        )
 
 
 def kind_of(kind: int | str) -> int:

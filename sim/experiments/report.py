@@ -12,7 +12,7 @@ each with the reason.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from penps_sim.experiments.base import EXPERIMENTS, Experiment, load
@@ -47,21 +47,27 @@ def section(exp: Experiment, sub: Path, outdir: Path, out: Outputs) -> list[str]
 
 
 def run_all(
-    outdir: str | Path, only: Sequence[str] | None = None, out: Outputs | None = None
+    outdir: str | Path,
+    only: Sequence[str] | None = None,
+    out: Outputs | None = None,
+    progress: Callable[[str], object] | None = None,
 ) -> str:
     """Run every experiment, write ``outdir/report.md`` with tables and figures; returns it.
 
     ``outdir`` is created if missing. An existing ``report.md`` (or figure) that penps did not
     write is refused with :class:`penps_sim.outputs.OutputError` before anything runs, unless
-    ``out.force``.
+    ``out.force``. ``progress`` is given one line as each experiment starts (the whole run
+    takes a minute or more).
     """
     out = out or Outputs()
     folder = out.subfolder(outdir)
     report = out.claim_report(folder / "report.md")
     sections = [REPORT_MARKER, "# penps: the paper's experiments", "", INTRO, ""]
-    for name, module in EXPERIMENTS:
-        if only and name not in only:
-            continue
+    chosen = [(n, m) for n, m in EXPERIMENTS if not only or n in only]
+    started = time.perf_counter()
+    for i, (name, module) in enumerate(chosen, 1):
+        if progress is not None:
+            progress(f"[{i}/{len(chosen)}] {name} ({time.perf_counter() - started:.0f} s so far)")
         try:
             exp = load(module)
         except ImportError as exc:

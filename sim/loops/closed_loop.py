@@ -525,8 +525,15 @@ _BASE_SHAPING = {
 }
 
 
+#: The most Euler steps of the dynamics per sample (a 1 us step at 1 kHz): more changes
+#: nothing a 1 kHz controller sees and only multiplies the run time.
+MAX_SUBSTEPS = 1000
+
+
 def loop_params(inner: str = "pidmc", **overrides: float) -> np.ndarray:
-    """The loop shaping array (slots :data:`LOOP_NAMES`) for inner controller ``inner``."""
+    """The loop shaping array (slots :data:`LOOP_NAMES`) for inner controller ``inner``.
+    Every override must be a positive number; ``substeps`` a whole number 1 to
+    :data:`MAX_SUBSTEPS` (ValueError otherwise)."""
     values = dict(_BASE_SHAPING)
     values.update(DEFAULT_SHAPING.get(inner, {}))
     for name, value in overrides.items():
@@ -535,6 +542,11 @@ def loop_params(inner: str = "pidmc", **overrides: float) -> np.ndarray:
         x = float(value)
         if not (x > 0.0 and math.isfinite(x)):
             raise ValueError(f"loop parameter {name} must be a positive number, got {value!r}")
+        if name == "substeps" and (x != int(x) or x > MAX_SUBSTEPS):
+            raise ValueError(
+                f"loop parameter substeps must be a whole number from 1 to {MAX_SUBSTEPS} "
+                f"(Euler steps of the dynamics per sample), got {value!r}"
+            )
         values[name] = x
     return np.array([values[n] for n in LOOP_NAMES], dtype=np.float64)
 
@@ -614,7 +626,11 @@ def compute_metrics(ref: Reference, data: np.ndarray, n_valid: int) -> dict[str,
             "max_wheel_acceleration": inf,
             "max_torque": inf,
         }
-    d = data[:n_valid]
+    with np.errstate(over="ignore", invalid="ignore"):  # errors too large to square: inf
+        return _finite_run_metrics(ref, data[:n_valid], n_valid)
+
+
+def _finite_run_metrics(ref: Reference, d: np.ndarray, n_valid: int) -> dict[str, float]:
     dt = ref.dt
     e2 = d[:, C_XE] ** 2 + d[:, C_YE] ** 2 + d[:, C_THE] ** 2
     t = ref.t[:n_valid]

@@ -128,7 +128,8 @@ class KinematicRun:
         return self.metrics["ise_integral"]
 
     def summary(self) -> dict[str, object]:
-        """A JSON-ready summary (no arrays)."""
+        """A JSON-ready summary (no arrays). ``status`` is ``ok`` or ``diverged``; the metrics
+        of a diverged run are infinite and its final error None when no sample is valid."""
         last = self.n_valid - 1
         return {
             "trajectory": self.reference.name,
@@ -138,12 +139,14 @@ class KinematicRun:
             "T": self.reference.duration,
             "initial_pose": list(self.initial_pose),
             "params": kc.params_dict(self.params),
+            "status": "diverged" if self.diverged else "ok",
             "diverged": self.diverged,
+            "samples": self.n_valid,
             "metrics": dict(self.metrics),
             "final_error": {
-                "xe": float(self.xe[last]),
-                "ye": float(self.ye[last]),
-                "the": float(self.the[last]),
+                "xe": float(self.xe[last]) if last >= 0 else None,
+                "ye": float(self.ye[last]) if last >= 0 else None,
+                "the": float(self.the[last]) if last >= 0 else None,
             },
         }
 

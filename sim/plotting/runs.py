@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from penps.progress import Progress
 from penps_sim import names
 from penps_sim.loops.closed_loop import LoopRun
 from penps_sim.outputs import MARKER, Outputs
@@ -197,6 +198,11 @@ def plot_track(
     return save_png(fig, path, out)
 
 
+#: The most frames a GIF may have: each is drawn and encoded (tens of ms), so 1000 already
+#: take a minute or more, and more would not look smoother at 15 frames per second.
+MAX_FRAMES = 1000
+
+
 def animate_run(
     run: LoopRun,
     path: str | Path,
@@ -206,7 +212,11 @@ def animate_run(
     robot_radius: float = 0.1,
     out: Outputs | None = None,
 ) -> str:
-    """A GIF of the robot (disk with heading line) following the reference; needs pillow."""
+    """A GIF of the robot (disk with heading line) following the reference; needs pillow.
+    ``max_frames`` is 2 to :data:`MAX_FRAMES` (ValueError otherwise); a long write shows
+    its progress on stderr."""
+    if not 2 <= max_frames <= MAX_FRAMES:
+        raise ValueError(f"a GIF has 2 to {MAX_FRAMES} frames, not {max_frames}")
     plt = _plt()
     from matplotlib.animation import FuncAnimation, PillowWriter
     from matplotlib.patches import Circle
@@ -256,9 +266,18 @@ def animate_run(
             )  # fmt: skip
 
     anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    progress = Progress(len(frames), "frames")
+
+    def save(tmp: str) -> None:
+        try:
+            anim.save(
+                tmp, writer=_MarkedWriter(fps=fps),
+                progress_callback=lambda i, _n: progress.update(i + 1),
+            )  # fmt: skip
+        finally:
+            progress.close()
+
     try:
-        return (out or Outputs()).write(
-            path, lambda tmp: anim.save(tmp, writer=_MarkedWriter(fps=fps))
-        )
+        return (out or Outputs()).write(path, save)
     finally:
         plt.close(fig)

@@ -23,7 +23,6 @@ after every batch; ``--resume`` runs only the rows that are missing.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -35,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from penps_sim.outputs import Outputs
+from penps_sim.outputs import Outputs, to_json
 from penps_sim.tuning import state as run_state
 from penps_sim.tuning.evaluation import (
     DEFAULT_PENALTY,
@@ -371,7 +370,7 @@ def handle(args: argparse.Namespace) -> int:
             "executor": result.executor,
             "workers": result.workers,
         }
-        print(json.dumps(doc, indent=2))
+        print(to_json(doc))
     else:
         print(format_result(result))
         if folder:

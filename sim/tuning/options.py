@@ -37,7 +37,10 @@ def add_run_options(p: argparse.ArgumentParser, trajectory_help: str, inner_help
         "--kinematic", choices=list(kc.KINDS), default="integrated", help="kinematic controller"
     )
     p.add_argument("--inner", default="pidmc", metavar="NAME", help=inner_help)
-    p.add_argument("--backend", choices=("equations", "mujoco"), default="equations")
+    p.add_argument(
+        "--backend", choices=("equations", "mujoco"), default="equations",
+        help="the robot's plant: our equations (18)-(19) or MuJoCo (needs mujoco)",
+    )  # fmt: skip
     p.add_argument(
         "--disturbance", choices=("none", "32"), default="none",
         help="the disturbance scenario of every run (see penps_sim.robot.dynamics)",

@@ -19,7 +19,6 @@ from there and ends with exactly the result of an uninterrupted search."""
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
@@ -31,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from penps_sim.loops import closed_loop as cl
-from penps_sim.outputs import Outputs
+from penps_sim.outputs import Outputs, to_json
 from penps_sim.tuning import state as run_state
 from penps_sim.tuning.evaluation import (
     DEFAULT_PENALTY,
@@ -523,7 +522,7 @@ def handle(args: argparse.Namespace) -> int:
     if args.json:
         doc = result_json(result)
         doc["figures"] = files
-        print(json.dumps(doc, indent=2))
+        print(to_json(doc))
     else:
         print(format_result(result))
         for f in files:

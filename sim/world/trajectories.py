@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from penps.outputs import human_bytes
+
 Pose = tuple[float, float, float]
 
 #: The robot's start in the paper's scenarios (docs/paper.md).
@@ -105,6 +107,42 @@ def _pose3(pose: Sequence[float]) -> Pose:
     return (float(pose[0]), float(pose[1]), float(pose[2]))
 
 
+#: Memory one sample of a run takes: the reference's seven arrays, the recorded run (18
+#: columns for the full loop) and the temporaries of a CSV's splines and of the metrics
+#: (measured: 170 B a sample for a named trajectory, 220 B for a CSV one).
+BYTES_PER_SAMPLE = 240
+
+
+def available_memory() -> int | None:
+    """Bytes of memory a new allocation can have now (Linux: MemAvailable), or None."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def sample_count(span: float, dt: float, what: str = "the trajectory") -> int:
+    """The number of samples 0, dt, ... of ``span`` seconds; ValueError, before anything is
+    allocated, when a run that long would not fit into the memory available now."""
+    samples = math.floor(span / dt + 1e-9) + 1
+    need = samples * BYTES_PER_SAMPLE
+    free = available_memory()
+    if free is not None and need > free:
+        raise ValueError(
+            f"{what} spans {span:g} s at dt = {dt:g} s, {samples:.3g} samples: a run needs "
+            f"about {human_bytes(need)} of memory, and {human_bytes(free)} is available "
+            "(shorten it, or lengthen dt)"
+        )
+    return int(samples)
+
+
 def _times(T: float, dt: float) -> np.ndarray:
     """Sample times 0, dt, ..., up to T (inclusive when T is a multiple of dt)."""
     if not (dt > 0.0 and math.isfinite(dt)):
@@ -113,7 +151,7 @@ def _times(T: float, dt: float) -> np.ndarray:
         raise ValueError(f"the duration T must be a positive number, got {T!r}")
     if dt > T:
         raise ValueError(f"dt ({dt}) is longer than the duration T ({T})")
-    n = int(math.floor(T / dt + 1e-9)) + 1
+    n = sample_count(T, dt)
     return np.arange(n, dtype=np.float64) * dt
 
 
@@ -455,7 +493,7 @@ def polyline(
     t_end = t_move + hold
     # Samples up to t_end (the last within dt of the end: a sample past the end of a constant
     # profile would show a stopped reference).
-    n = int(math.floor(t_end / dt + 1e-9)) + 1
+    n = sample_count(t_end, dt, f"{name} (at {speed:g} m/s)")
     t = np.arange(n, dtype=np.float64) * dt
     tm = np.minimum(t, t_move)
     if t_ramp > 0.0:
@@ -612,7 +650,10 @@ def from_csv(
         raise TrajectoryError(
             p, last_line, f"the poses span {span:g} s, shorter than one step dt = {dt:g} s"
         )
-    n = int(math.floor(span / dt + 1e-9)) + 1
+    try:
+        n = sample_count(span, dt, "the CSV trajectory")
+    except ValueError as exc:
+        raise TrajectoryError(p, last_line, str(exc)) from None
     t = np.arange(n, dtype=np.float64) * dt
     tq = tk[0] + t
     x, dx, ddx = _spline_eval(tk, xk, _spline_second_derivatives(tk, xk), tq)
