@@ -352,3 +352,13 @@ def test_every_option_has_help_and_shows_its_default() -> None:
             assert f"default {shown}" in text or "default" in helped, (
                 f"{command} {action.option_strings}: default {d!r} not shown"
             )
+
+
+def test_state_files_get_the_usual_mode(tmp_path) -> None:
+    from penps_sim.tuning import state
+
+    state.atomic_write(tmp_path / "runs.csv", "a,b\n")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(os.stat(tmp_path / "runs.csv").st_mode) == 0o666 & ~umask
+    assert [f.name for f in tmp_path.iterdir()] == ["runs.csv"]

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from penps_sim.outputs import Outputs, to_json
+from penps_sim.outputs import Outputs
 from penps_sim.tuning import state as run_state
 from penps_sim.tuning.evaluation import (
     DEFAULT_PENALTY,
@@ -48,14 +48,14 @@ from penps_sim.tuning.evaluation import (
 from penps_sim.tuning.executors import Executor, ExecutorError, make_executor
 from penps_sim.tuning.options import (
     LoopOptions,
-    add_executor_options,
-    add_run_options,
-    add_state_options,
+    add_command,
     count,
     interrupted,
     positive,
+    print_result,
     settings_from,
     split_names,
+    state_folder,
 )
 
 KIND = "campaign"
@@ -308,23 +308,24 @@ def plot_result(r: CampaignResult, outdir: str, out: Outputs | None = None) -> l
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``campaign`` subcommand."""
-    p = subparsers.add_parser(
-        "campaign",
+    p = add_command(
+        subparsers, "campaign",
         help="Monte Carlo robustness: N disturbed runs per inner controller, statistics, box plot",
         description="Run every inner controller of --inner on the same N randomly disturbed "
         "full-loop runs and report the mean, median, p95 and max of the metric and the failures.",
-    )
-    add_run_options(p, "a run", "inner controllers, comma-separated (default pidmc,pid,hebb)")
+        runs=("a run", "inner controllers, comma-separated (default pidmc,pid,hebb)"),
+        own=_own_options, state="campaign", handler=handle,
+    )  # fmt: skip
     p.set_defaults(inner="pidmc,pid,hebb")
+
+
+def _own_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=count, default=DEFAULT_RUNS, help="runs per controller")
     p.add_argument("--seed", type=int, default=0, help="seed of the random scenarios")
     p.add_argument(
         "--tolerance", type=positive, default=DEFAULT_TOLERANCE,
         help=f"final position error (m) above which a run fails (default {DEFAULT_TOLERANCE})",
     )  # fmt: skip
-    add_executor_options(p)
-    add_state_options(p, "campaign")
-    p.set_defaults(handler=handle)
 
 
 def handle(args: argparse.Namespace) -> int:
@@ -338,17 +339,8 @@ def handle(args: argparse.Namespace) -> int:
         )
         if not settings.trajectory:
             raise SpaceError("give at least one run: --trajectory NAME|FILE|MAP")
-        done = None
-        folder: Path | None = None
-        if args.resume:
-            folder = Path(args.resume)
-            runs = folder / RUNS_FILE
-            done = _read_rows(runs) if runs.exists() else {}
-        elif args.out:
-            folder = run_state.prepare_out(args.out, KIND, args.force, [RUNS_FILE])
+        folder, done = state_folder(args, KIND, RUNS_FILE, _read_rows)
         _tasks(settings)  # every name, value and trajectory checked before any run
-        if args.plot:
-            Outputs().folder(args.plot)
         executor = make_executor(args.workers, args.scheduler)
     except (SpaceError, ExecutorError, run_state.StateError, ValueError) as exc:
         raise CliError(str(exc)) from None
@@ -357,24 +349,13 @@ def handle(args: argparse.Namespace) -> int:
             result = run_campaign(settings, executor, folder, done, quiet=args.json)
     except KeyboardInterrupt:
         return interrupted("campaign", folder)
-    files: list[str] = []
-    if args.plot:
-        files = plot_result(result, args.plot, out=Outputs(force=args.force))
-    if args.json:
-        doc = {
-            "statistics": result.stats,
-            "metric": settings.metric,
-            "runs_csv": str(folder / RUNS_FILE) if folder else None,
-            "figures": files,
-            "wall_s": result.wall_s,
-            "executor": result.executor,
-            "workers": result.workers,
-        }
-        print(to_json(doc))
-    else:
-        print(format_result(result))
-        if folder:
-            print(f"wrote {folder / RUNS_FILE}")
-        for f in files:
-            print(f"wrote {f}")
-    return 0
+    runs_csv = [folder / RUNS_FILE] if folder else []
+    return print_result(
+        args, lambda folder, out: plot_result(result, folder, out=out),
+        lambda files: {
+            "statistics": result.stats, "metric": settings.metric,
+            "runs_csv": str(runs_csv[0]) if runs_csv else None, "figures": files,
+            "wall_s": result.wall_s, "executor": result.executor, "workers": result.workers,
+        },
+        format_result(result), wrote=runs_csv,
+    )  # fmt: skip

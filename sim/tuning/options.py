@@ -1,21 +1,47 @@
 """The command line of a set of full-loop runs, shared by ``tune`` and ``campaign``: the run
 options (trajectories, laws, backend, disturbance, fixed parameter values), the executor
 options (``--workers``/``--scheduler``), the state options (``--out``/``--resume`` and the
-figure and JSON switches), and :class:`LoopOptions`, the stored form of the run options.
+figure and JSON switches), and :class:`LoopOptions`, the stored form of the run options;
+:func:`add_command` puts them together, :func:`state_folder` opens the state before a run and
+:func:`print_result` reports after it.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any, TypeVar
 
+from penps_sim import outputs
 from penps_sim.cli.parse import assignment, count, positive
 from penps_sim.control import kinematic as kc
 from penps_sim.tuning import state as run_state
 from penps_sim.tuning.evaluation import METRICS, Case, fixed_values
+
+
+def add_command(
+    subparsers: argparse._SubParsersAction,
+    name: str,
+    help: str,
+    description: str,
+    runs: tuple[str, str],
+    own: Callable[[argparse.ArgumentParser], None],
+    state: str,
+    handler: Callable[[argparse.Namespace], int],
+) -> argparse.ArgumentParser:
+    """A command over a set of full-loop runs: the run options (``runs``: the help of
+    ``--trajectory`` and of ``--inner``), the command's ``own`` options, the executor options
+    and the state options (``state`` names what ``--out`` keeps: search, campaign)."""
+    p = subparsers.add_parser(name, help=help, description=description)
+    add_run_options(p, *runs)
+    own(p)
+    add_executor_options(p)
+    add_state_options(p, state)
+    p.set_defaults(handler=handler)
+    return p
 
 
 def add_run_options(p: argparse.ArgumentParser, trajectory_help: str, inner_help: str) -> None:
@@ -128,6 +154,7 @@ class LoopOptions:
 
 
 _L = TypeVar("_L", bound=LoopOptions)
+_R = TypeVar("_R")
 
 
 def settings_from(
@@ -158,6 +185,45 @@ def settings_from(
     config = dict(state["config"])
     config.update({k: v for k, v in overrides.items() if v is not None})
     return cls.from_dict(config), state
+
+
+def state_folder(
+    args: argparse.Namespace, kind: str, table: str, read: Callable[[Path], _R]
+) -> tuple[Path | None, _R | None]:
+    """Where a run of ``kind`` keeps its state, and what ``--resume DIR`` has done already:
+    ``(DIR, read(DIR/table))`` (``read`` is not called when the table is missing: nothing done
+    yet gives ``{}``); ``--out DIR``, checked and created: ``(DIR, None)``; neither:
+    ``(None, None)``. A ``--plot DIR`` is checked here too, before any run."""
+    folder: Path | None = None
+    done: Any = None
+    if args.resume:
+        folder = Path(args.resume)
+        done = read(folder / table) if (folder / table).exists() else {}
+    elif args.out:
+        folder = run_state.prepare_out(args.out, kind, args.force, [table])
+    if args.plot:
+        outputs.Outputs().folder(args.plot)
+    return folder, done
+
+
+def print_result(
+    args: argparse.Namespace,
+    draw: Callable[[str, outputs.Outputs], list[str]],
+    doc: Callable[[list[str]], dict[str, Any]],
+    text: str,
+    wrote: Sequence[str | Path] = (),
+) -> int:
+    """After a run: the figures (``draw(DIR, outputs)`` for ``--plot DIR``, replacing files
+    only with ``--force``), then the JSON ``doc(figures)`` or the ``text`` and a ``wrote`` line
+    per file written. Returns exit code 0."""
+    files = draw(args.plot, outputs.Outputs(force=args.force)) if args.plot else []
+    if args.json:
+        print(outputs.to_json(doc(files)))
+    else:
+        print(text)
+        for f in [*wrote, *files]:
+            print(f"wrote {f}")
+    return 0
 
 
 def interrupted(command: str, folder: object) -> int:

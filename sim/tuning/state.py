@@ -12,16 +12,15 @@ state file a ``"written_by"`` key, the CSV files a first ``# written by penps si
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from penps.outputs import write_atomically
 from penps_sim import outputs
 
 STATE_FILE = "state.json"
@@ -32,17 +31,9 @@ class StateError(ValueError):
 
 
 def atomic_write(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename."""
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, p)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename
+    (:func:`penps.outputs.write_atomically`: the file keeps the usual mode, not 0600)."""
+    write_atomically(path, text)
 
 
 def csv_text(kind: str, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from penps_sim.loops import closed_loop as cl
-from penps_sim.outputs import Outputs, to_json
+from penps_sim.outputs import Outputs
 from penps_sim.tuning import state as run_state
 from penps_sim.tuning.evaluation import (
     DEFAULT_PENALTY,
@@ -47,13 +47,13 @@ from penps_sim.tuning.executors import Executor, ExecutorError, make_executor
 from penps_sim.tuning.optimizers import METHODS, Replay, SearchError, generation_size, search
 from penps_sim.tuning.options import (
     LoopOptions,
-    add_executor_options,
-    add_run_options,
-    add_state_options,
+    add_command,
     count,
     interrupted,
     positive,
+    print_result,
     settings_from,
+    state_folder,
 )
 
 KIND = "tune"
@@ -63,13 +63,17 @@ DEFAULT_BUDGET = 200
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``tune`` subcommand."""
-    p = subparsers.add_parser(
-        "tune",
+    add_command(
+        subparsers, "tune",
         help="tune controller parameters by CMA-ES or differential evolution over full-loop runs",
         description="Evolutionary tuning of full-loop runs: minimise the metric summed over the "
         "training runs, then score held-out runs with the starting and the tuned parameters.",
-    )
-    add_run_options(p, "a training run", "inner controller on both velocities (default pidmc)")
+        runs=("a training run", "inner controller on both velocities (default pidmc)"),
+        own=_own_options, state="search", handler=handle,
+    )  # fmt: skip
+
+
+def _own_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--tune", action="append", default=None, metavar="NAME=LO:HI",
         help="a parameter to tune and its range (repeatable; NAME=LO:HI:log for a log scale); "
@@ -90,9 +94,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--test", action="append", default=[], metavar="NAME|FILE|MAP",
         help="a held-out run (repeatable), scored with the default and the tuned parameters",
     )  # fmt: skip
-    add_executor_options(p)
-    add_state_options(p, "search")
-    p.set_defaults(handler=handle)
 
 
 # --------------------------------------------------------------------------- the search
@@ -496,16 +497,7 @@ def handle(args: argparse.Namespace) -> int:
     try:
         settings, _ = settings_from(Settings, args, KIND, budget=args.budget)
         tuning = Tuning.prepare(settings)
-        folder: Path | None = None
-        resume = None
-        if args.resume:
-            folder = Path(args.resume)
-            hist = folder / HISTORY_FILE
-            resume = _history_rows(hist) if hist.exists() else {}
-        elif args.out:
-            folder = run_state.prepare_out(args.out, KIND, args.force, [HISTORY_FILE])
-        if args.plot:
-            Outputs().folder(args.plot)
+        folder, resume = state_folder(args, KIND, HISTORY_FILE, _history_rows)
         executor = make_executor(args.workers, args.scheduler)
     except (SpaceError, SearchError, ExecutorError, run_state.StateError, ValueError) as exc:
         raise CliError(str(exc)) from None
@@ -516,15 +508,7 @@ def handle(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     except KeyboardInterrupt:
         return interrupted("tune", folder)
-    files: list[str] = []
-    if args.plot:
-        files = plot_result(result, args.plot, out=Outputs(force=args.force))
-    if args.json:
-        doc = result_json(result)
-        doc["figures"] = files
-        print(to_json(doc))
-    else:
-        print(format_result(result))
-        for f in files:
-            print(f"wrote {f}")
-    return 0
+    return print_result(
+        args, lambda folder, out: plot_result(result, folder, out=out),
+        lambda files: {**result_json(result), "figures": files}, format_result(result),
+    )  # fmt: skip
