@@ -362,3 +362,16 @@ def test_state_files_get_the_usual_mode(tmp_path) -> None:
     os.umask(umask)
     assert stat.S_IMODE(os.stat(tmp_path / "runs.csv").st_mode) == 0o666 & ~umask
     assert [f.name for f in tmp_path.iterdir()] == ["runs.csv"]
+
+
+def test_ctrl_c_between_a_table_and_its_state_waits_for_both(tmp_path) -> None:
+    from penps_sim.tuning import state
+
+    with pytest.raises(KeyboardInterrupt):
+        with state.together():
+            state.atomic_write(tmp_path / "history.csv", "a\n")
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)  # the handler runs here: held back, not raised
+            state.atomic_write(tmp_path / "state.json", "{}\n")
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["history.csv", "state.json"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -124,15 +124,23 @@ def kinematic_params(args: argparse.Namespace) -> dict[str, float | str]:
     return values
 
 
-def _pidmc_param(p: argparse.ArgumentParser, help: str) -> None:
-    p.add_argument(
-        "--pidmc-param", type=parse.number_assignment, action="append", default=[],
-        metavar="NAME=VALUE", help=help,
+def _pidmc_adapter(
+    command: str, help: str, description: str, param_help: str, json_help: str, plot_help: str
+) -> Adapter:
+    """An inner-loop experiment (:class:`~penps_sim.experiments.base.PidmcConfig`): its one
+    option is ``--pidmc-param NAME=VALUE``, the membrane model's overrides."""
+
+    def options(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "--pidmc-param", type=parse.number_assignment, action="append", default=[],
+            metavar="NAME=VALUE", help=param_help,
+        )  # fmt: skip
+
+    return Adapter(
+        command, f"penps_sim.experiments.{command}", help=help, description=description,
+        options=options, config=lambda args, config: config(pidmc_params=dict(args.pidmc_param)),
+        json_help=json_help, plot_help=plot_help,
     )  # fmt: skip
-
-
-def _pidmc_config(args: argparse.Namespace, config: type) -> Any:
-    return config(pidmc_params=dict(args.pidmc_param))
 
 
 def _table4_options(p: argparse.ArgumentParser) -> None:
@@ -252,42 +260,30 @@ ADAPTERS: tuple[Adapter, ...] = (
         json_help="print the figures as JSON",
         plot_help=None,
     ),
-    Adapter(
+    _pidmc_adapter(
         "table3",
-        "penps_sim.experiments.table3",
         help="the paper's Table 3: normal PID, ref PID and PIDMC on the delayed plant (Fig. 6)",
         description="Step (with disturbances) and sawtooth tracking on the delayed plant of "
         "docs/paper.md; PIDMC runs through the compiled membrane model models/pidmc.penps.",
-        options=lambda p: _pidmc_param(
-            p, "override a parameter of the membrane model (repeatable), e.g. zones=0"
-        ),
-        config=_pidmc_config,
+        param_help="override a parameter of the membrane model (repeatable), e.g. zones=0",
         json_help="print {controller: {ISE, ITSE, ...}}",
         plot_help="write Fig. 6 PNGs into DIR",
     ),
-    Adapter(
+    _pidmc_adapter(
         "lugre",
-        "penps_sim.experiments.lugre",
         help="Fig. 7: servo with LuGre friction, conventional PID (25, 4, 7) vs PIDMC",
         description="Track 0.05 sin(2 pi t) on I theta_dd = u - F(LuGre) for 3 s with the "
         "positional PID (25, 4, 7) and with PIDMC (the compiled membrane model).",
-        options=lambda p: _pidmc_param(
-            p, "override a parameter of the membrane model (repeatable)"
-        ),
-        config=_pidmc_config,
+        param_help="override a parameter of the membrane model (repeatable)",
         json_help="print {controller: {max_error, ...}}",
         plot_help="write the Fig. 7 PNG into DIR",
     ),
-    Adapter(
+    _pidmc_adapter(
         "robust",
-        "penps_sim.experiments.robust",
         help="Fig. 8: velocity tracking under the mass/inertia variations (32), PIDMC vs NNSMC",
         description="Track 0.5 cos(2 pi t) with both velocity channels of the robot under the "
         "variations (32), with PIDMC (the compiled membrane model) and NNSMC.",
-        options=lambda p: _pidmc_param(
-            p, "override a parameter of the membrane model on both channels (repeatable)"
-        ),
-        config=_pidmc_config,
+        param_help="override a parameter of the membrane model on both channels (repeatable)",
         json_help="print {controller: {metric: value}}",
         plot_help="write the Fig. 8 PNG into DIR",
     ),

@@ -91,6 +91,27 @@ class TableResult:
         return self.draw(folder, out)
 
 
+def table_experiment(
+    name: str,
+    title: str,
+    runner: Callable[[dict[str, float]], tuple[dict[str, dict[str, float]], Any]],
+    format_table: Callable[[dict[str, dict[str, float]]], str],
+    plot_figures: Callable[[Any, Path, Outputs], list[str]],
+) -> Experiment:
+    """An inner-loop experiment of :class:`PidmcConfig` whose result is a table: ``runner``
+    runs it for the membrane model's overrides (``(table, runs)``), ``format_table(table)``
+    prints it and ``plot_figures(runs, folder, out)`` draws its figures."""
+
+    def run(config: PidmcConfig) -> TableResult:
+        table, runs = runner(dict(config.pidmc_params))
+        return TableResult(
+            table, runs, lambda: format_table(table),
+            lambda folder, out: plot_figures(runs, folder, out),
+        )  # fmt: skip
+
+    return Experiment(name, title, PidmcConfig, run, command=f"penps sim {name}")
+
+
 def code_block(text: str) -> str:
     """``text`` as a Markdown code block (a printed table quoted in the report)."""
     return "```\n" + text.rstrip() + "\n```"

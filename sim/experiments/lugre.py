@@ -21,7 +21,7 @@ import numpy as np
 
 from penps_sim import names
 from penps_sim.control.inner import PIDMCEnps, PositionalPID, failure_text
-from penps_sim.experiments.base import Experiment, PidmcConfig, TableResult
+from penps_sim.experiments.base import table_experiment
 from penps_sim.outputs import Outputs
 from penps_sim.robot.plants import lugre_params, run_lugre
 
@@ -142,18 +142,8 @@ def plot_figures(
     return [plots.save_figure(path, panels, ncols=2, title=title, out=out)]
 
 
-def run(config: PidmcConfig) -> TableResult:
-    """Fig. 7: the positional PID and PIDMC on the LuGre servo."""
-    table, runs = run_lugre_test(dict(config.pidmc_params))
-    return TableResult(
-        table, runs, lambda: format_table(table), lambda f, out: plot_figures(runs, f, out)
-    )
-
-
-EXPERIMENT = Experiment(
-    "lugre",
-    "Fig. 7: servo with LuGre friction (Sec. 4.2 (2))",
-    PidmcConfig,
-    run,
-    command="penps sim lugre",
-)
+#: Fig. 7: the positional PID and PIDMC on the LuGre servo.
+EXPERIMENT = table_experiment(
+    "lugre", "Fig. 7: servo with LuGre friction (Sec. 4.2 (2))", run_lugre_test, format_table,
+    plot_figures,
+)  # fmt: skip

@@ -27,7 +27,7 @@ import numpy as np
 
 from penps_sim import names
 from penps_sim.control.inner import NNSMC, PIDMCEnps, failure_text
-from penps_sim.experiments.base import Experiment, PidmcConfig, TableResult
+from penps_sim.experiments.base import table_experiment
 from penps_sim.outputs import Outputs
 from penps_sim.robot.plants import ROBOT, run_robot_velocity
 
@@ -227,18 +227,8 @@ def plot_figures(
     return [plots.save_figure(path, panels, ncols=2, title="Fig. 8: PIDMC vs NNSMC", out=out)]
 
 
-def run(config: PidmcConfig) -> TableResult:
-    """Fig. 8: PIDMC and NNSMC on both velocity channels under the variations (32)."""
-    table, runs = run_robust(dict(config.pidmc_params))
-    return TableResult(
-        table, runs, lambda: format_table(table), lambda f, out: plot_figures(runs, f, out)
-    )
-
-
-EXPERIMENT = Experiment(
-    "robust",
-    "Fig. 8: PIDMC vs NNSMC under (32) (Sec. 4.2 (3))",
-    PidmcConfig,
-    run,
-    command="penps sim robust",
-)
+#: Fig. 8: PIDMC and NNSMC on both velocity channels under the variations (32).
+EXPERIMENT = table_experiment(
+    "robust", "Fig. 8: PIDMC vs NNSMC under (32) (Sec. 4.2 (3))", run_robust, format_table,
+    plot_figures,
+)  # fmt: skip

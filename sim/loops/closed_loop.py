@@ -63,79 +63,21 @@ from penps_sim.robot import dynamics as dyn
 from penps_sim.robot.kinematics import posture_error, unicycle_step
 from penps_sim.world.trajectories import Reference
 
-# Loop parameter slots.
-(
-    E_SCALE_V,
-    E_SCALE_W,
-    TAU_V,
-    TAU_W,
-    GAIN_V,
-    GAIN_W,
-    ACC_MAX_V,
-    ACC_MAX_W,
-    V_MAX,
-    W_MAX,
-    DV_MAX,
-    DW_MAX,
-    SUBSTEPS,
-) = range(13)
+#: Names of the loop parameter slots, in order (the constants below index them).
 LOOP_NAMES: tuple[str, ...] = (
-    "e_scale_v",
-    "e_scale_w",
-    "tau_v",
-    "tau_w",
-    "gain_v",
-    "gain_w",
-    "acc_max_v",
-    "acc_max_w",
-    "v_max",
-    "w_max",
-    "dv_max",
-    "dw_max",
-    "substeps",
-)
+    "e_scale_v", "e_scale_w", "tau_v", "tau_w", "gain_v", "gain_w", "acc_max_v", "acc_max_w",
+    "v_max", "w_max", "dv_max", "dw_max", "substeps",
+)  # fmt: skip
+(E_SCALE_V, E_SCALE_W, TAU_V, TAU_W, GAIN_V, GAIN_W, ACC_MAX_V, ACC_MAX_W,
+ V_MAX, W_MAX, DV_MAX, DW_MAX, SUBSTEPS) = range(len(LOOP_NAMES))  # fmt: skip
 
-# Columns of the recorded run.
-(
-    C_X,
-    C_Y,
-    C_TH,
-    C_V,
-    C_W,
-    C_VC,
-    C_WC,
-    C_XE,
-    C_YE,
-    C_THE,
-    C_U1,
-    C_U2,
-    C_TAUR,
-    C_TAUL,
-    C_AR,
-    C_AL,
-    C_SCALE,
-    C_STEPS,
-) = range(18)
+#: Columns of the recorded run, in order (the constants below index them).
 COLUMNS: tuple[str, ...] = (
-    "x",
-    "y",
-    "theta",
-    "v",
-    "w",
-    "v_c",
-    "w_c",
-    "xe",
-    "ye",
-    "the",
-    "u1",
-    "u2",
-    "tau_r",
-    "tau_l",
-    "a_r",
-    "a_l",
-    "limit_scale",
-    "inner_steps",
-)
+    "x", "y", "theta", "v", "w", "v_c", "w_c", "xe", "ye", "the", "u1", "u2", "tau_r",
+    "tau_l", "a_r", "a_l", "limit_scale", "inner_steps",
+)  # fmt: skip
+(C_X, C_Y, C_TH, C_V, C_W, C_VC, C_WC, C_XE, C_YE, C_THE, C_U1, C_U2, C_TAUR,
+ C_TAUL, C_AR, C_AL, C_SCALE, C_STEPS) = range(len(COLUMNS))  # fmt: skip
 N_COLS = len(COLUMNS)
 
 # Status codes of :func:`simulate`.

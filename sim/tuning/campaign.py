@@ -255,12 +255,13 @@ def _write(
 ) -> None:
     ordered = sorted(rows.values(), key=lambda r: (s.inner.index(r.inner), r.index))
     text = run_state.csv_text(KIND, HEADER, [_row_csv(r) for r in ordered])
-    run_state.atomic_write(folder / RUNS_FILE, text)
     doc: dict[str, Any] = {"config": s.__dict__, "finished": finished, "runs_done": len(rows),
                            "runs_total": total}  # fmt: skip
     if stats is not None:
         doc["statistics"] = stats
-    run_state.write_state(folder, KIND, doc)
+    with run_state.together():  # runs.csv then state.json, no Ctrl-C between them
+        run_state.atomic_write(folder / RUNS_FILE, text)
+        run_state.write_state(folder, KIND, doc)
 
 
 def format_result(r: CampaignResult) -> str:

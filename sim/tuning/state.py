@@ -12,11 +12,13 @@ state file a ``"written_by"`` key, the CSV files a first ``# written by penps si
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import os
-from collections.abc import Iterable, Sequence
+import signal
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +30,25 @@ STATE_FILE = "state.json"
 
 class StateError(ValueError):
     """A state folder that cannot be used as asked (one line, names the option and path)."""
+
+
+@contextlib.contextmanager
+def together() -> Iterator[None]:
+    """The files of one state written together: a Ctrl-C inside the block is held back and
+    raised at its end, so it cannot fall between a table and the state that counts its rows.
+    (Outside the main thread, where no signal handler can be set, the block runs as it is.)"""
+    caught: list[int] = []
+    try:
+        previous = signal.signal(signal.SIGINT, lambda signum, _frame: caught.append(signum))
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
 
 
 def atomic_write(path: str | os.PathLike[str], text: str) -> None:

@@ -305,10 +305,10 @@ def _write_state(
     finished: bool,
     result: TuneResult | None = None,
 ) -> None:
-    """``history.csv`` then ``state.json`` (so the state never names rows that are missing)."""
+    """``history.csv`` then ``state.json`` (so the state never names rows that are missing),
+    with no Ctrl-C between them."""
     header = ["generation", "index", *[f"x:{p.name}" for p in tuning.space], "value", "failures"]
     rows = [[g, i, *x, v, f] for g, i, x, v, f in history]
-    run_state.atomic_write(folder / HISTORY_FILE, run_state.csv_text(KIND, header, rows))
     best = min(history, key=lambda h: h[3]) if history else None
     doc: dict[str, Any] = {
         "config": tuning.settings.__dict__,
@@ -322,7 +322,9 @@ def _write_state(
     }
     if result is not None:
         doc["result"] = result_json(result)
-    run_state.write_state(folder, KIND, doc)
+    with run_state.together():
+        run_state.atomic_write(folder / HISTORY_FILE, run_state.csv_text(KIND, header, rows))
+        run_state.write_state(folder, KIND, doc)
 
 
 # --------------------------------------------------------------------------- output
