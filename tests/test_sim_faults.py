@@ -319,7 +319,7 @@ def test_sim_all_help_lists_everything_it_runs(capsys) -> None:
     code, out, _ = in_process(capsys, "all", "--help")
     assert code == 0
     for name, module in EXPERIMENTS:
-        assert f"  {name}: {load(module).title.split()[0]}" in out
+        assert f"  {name}: {load(module).title.split()[0]}" in out  # the epilog
 
 
 def test_trajectory_help_names_maps_and_shipped_maps(capsys) -> None:

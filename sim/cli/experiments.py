@@ -315,9 +315,8 @@ def _add_all(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "all",
         help="run every experiment of the paper and write a Markdown report with figures",
-        description="Run every experiment and write DIR/report.md from their results, "
-        "saying on stderr as each starts. It runs, in this order:\n"
-        + "\n".join(f"  {line}" for line in _experiment_lines()),
+        description="Run every experiment (table1, table3, lugre, robust, table4, the full "
+        "loop, its speed) and write DIR/report.md from their results.",
     )
     p.add_argument(
         "--plot", metavar="DIR", required=True,
@@ -331,6 +330,9 @@ def _add_all(subparsers: argparse._SubParsersAction) -> None:
         "--only", action="append", default=None, choices=[name for name, _ in EXPERIMENTS],
         help="run only this experiment (repeatable)",
     )  # fmt: skip
+    p.epilog = "It runs, in this order, with a line on stderr as each starts:\n" + "\n".join(
+        f"  {line}" for line in _experiment_lines()
+    )
     p.set_defaults(handler=_handle_all)
 
 

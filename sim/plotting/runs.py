@@ -27,6 +27,10 @@ from penps_sim.plotting.plots import save_png
 from penps_sim.robot.dynamics import TABLE2
 from penps_sim.world.maps import GridMap
 
+#: The most frames a GIF may have: each is drawn and encoded (tens of ms), so 1000 already
+#: take a minute or more, and more would not look smoother at 15 frames per second.
+MAX_FRAMES = 1000
+
 
 def _plt() -> Any:
     import matplotlib
@@ -196,11 +200,6 @@ def plot_track(
         a.legend(fontsize=7)
     fig.tight_layout()
     return save_png(fig, path, out)
-
-
-#: The most frames a GIF may have: each is drawn and encoded (tens of ms), so 1000 already
-#: take a minute or more, and more would not look smoother at 15 frames per second.
-MAX_FRAMES = 1000
 
 
 def animate_run(
