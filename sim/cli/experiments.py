@@ -10,7 +10,7 @@ result (``text()`` or ``--json``), draw its figures. The experiments know nothin
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -19,7 +19,7 @@ from penps_sim.cli import parse
 from penps_sim.control import kinematic as kc
 from penps_sim.experiments.base import Experiment, load
 from penps_sim.loops.track import METHODS
-from penps_sim.outputs import OutputError, Outputs, add_folder_options
+from penps_sim.outputs import OutputError, Outputs, add_folder_options, to_json
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,7 @@ def handle(args: argparse.Namespace, adapter: Adapter) -> int:
         doc = result.to_json()
         if adapter.json_figures:
             doc = {**doc, "figures": files}
-        print(json.dumps(doc, indent=2))
+        print(to_json(doc))
     else:
         print(result.text())
         for path in files:
@@ -103,7 +103,9 @@ def add_kinematic_options(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help=f"override a controller parameter ({', '.join(kc.PARAM_NAMES)})",
+        help=f"override a controller parameter ({', '.join(kc.PARAM_NAMES)}; the classic "
+        "law (5) reads k1-k3, feedforward (9) the others, integrated (10) all: naming one "
+        "the law does not read is an error)",
     )
 
 
@@ -116,18 +118,29 @@ def kinematic_params(args: argparse.Namespace) -> dict[str, float | str]:
         values["singular"] = args.singular
     for name, value in values.items():  # validated here: a bad one is named before any run
         kc.set_param(kc.default_params(), name, value)
+    kind = getattr(args, "kinematic", None)  # the law of one run (track); table1 runs all three
+    if kind is not None:
+        kc.check_used(kind, values)
     return values
 
 
-def _pidmc_param(p: argparse.ArgumentParser, help: str) -> None:
-    p.add_argument(
-        "--pidmc-param", type=parse.number_assignment, action="append", default=[],
-        metavar="NAME=VALUE", help=help,
+def _pidmc_adapter(
+    command: str, help: str, description: str, param_help: str, json_help: str, plot_help: str
+) -> Adapter:
+    """An inner-loop experiment (:class:`~penps_sim.experiments.base.PidmcConfig`): its one
+    option is ``--pidmc-param NAME=VALUE``, the membrane model's overrides."""
+
+    def options(p: argparse.ArgumentParser) -> None:
+        p.add_argument(
+            "--pidmc-param", type=parse.number_assignment, action="append", default=[],
+            metavar="NAME=VALUE", help=param_help,
+        )  # fmt: skip
+
+    return Adapter(
+        command, f"penps_sim.experiments.{command}", help=help, description=description,
+        options=options, config=lambda args, config: config(pidmc_params=dict(args.pidmc_param)),
+        json_help=json_help, plot_help=plot_help,
     )  # fmt: skip
-
-
-def _pidmc_config(args: argparse.Namespace, config: type) -> Any:
-    return config(pidmc_params=dict(args.pidmc_param))
 
 
 def _table4_options(p: argparse.ArgumentParser) -> None:
@@ -138,7 +151,10 @@ def _table4_options(p: argparse.ArgumentParser) -> None:
         "--inner", action="append", default=None, metavar="NAME",
         help=f"inner controller (repeatable; default {' '.join(DEFAULT_INNERS)})",
     )  # fmt: skip
-    p.add_argument("--backend", choices=("equations", "mujoco"), default="equations")
+    p.add_argument(
+        "--backend", choices=("equations", "mujoco"), default="equations",
+        help="the robot's plant: our equations (18)-(19) or MuJoCo (needs mujoco)",
+    )  # fmt: skip
     p.add_argument(
         "--speed", type=parse.positive, default=0.5, help="path speed in m/s (default 0.5)"
     )
@@ -244,42 +260,30 @@ ADAPTERS: tuple[Adapter, ...] = (
         json_help="print the figures as JSON",
         plot_help=None,
     ),
-    Adapter(
+    _pidmc_adapter(
         "table3",
-        "penps_sim.experiments.table3",
         help="the paper's Table 3: normal PID, ref PID and PIDMC on the delayed plant (Fig. 6)",
         description="Step (with disturbances) and sawtooth tracking on the delayed plant of "
         "docs/paper.md; PIDMC runs through the compiled membrane model models/pidmc.penps.",
-        options=lambda p: _pidmc_param(
-            p, "override a parameter of the membrane model (repeatable), e.g. zones=0"
-        ),
-        config=_pidmc_config,
+        param_help="override a parameter of the membrane model (repeatable), e.g. zones=0",
         json_help="print {controller: {ISE, ITSE, ...}}",
         plot_help="write Fig. 6 PNGs into DIR",
     ),
-    Adapter(
+    _pidmc_adapter(
         "lugre",
-        "penps_sim.experiments.lugre",
         help="Fig. 7: servo with LuGre friction, conventional PID (25, 4, 7) vs PIDMC",
         description="Track 0.05 sin(2 pi t) on I theta_dd = u - F(LuGre) for 3 s with the "
         "positional PID (25, 4, 7) and with PIDMC (the compiled membrane model).",
-        options=lambda p: _pidmc_param(
-            p, "override a parameter of the membrane model (repeatable)"
-        ),
-        config=_pidmc_config,
+        param_help="override a parameter of the membrane model (repeatable)",
         json_help="print {controller: {max_error, ...}}",
         plot_help="write the Fig. 7 PNG into DIR",
     ),
-    Adapter(
+    _pidmc_adapter(
         "robust",
-        "penps_sim.experiments.robust",
         help="Fig. 8: velocity tracking under the mass/inertia variations (32), PIDMC vs NNSMC",
         description="Track 0.5 cos(2 pi t) with both velocity channels of the robot under the "
         "variations (32), with PIDMC (the compiled membrane model) and NNSMC.",
-        options=lambda p: _pidmc_param(
-            p, "override a parameter of the membrane model on both channels (repeatable)"
-        ),
-        config=_pidmc_config,
+        param_help="override a parameter of the membrane model on both channels (repeatable)",
         json_help="print {controller: {metric: value}}",
         plot_help="write the Fig. 8 PNG into DIR",
     ),
@@ -326,7 +330,27 @@ def _add_all(subparsers: argparse._SubParsersAction) -> None:
         "--only", action="append", default=None, choices=[name for name, _ in EXPERIMENTS],
         help="run only this experiment (repeatable)",
     )  # fmt: skip
+    p.epilog = "It runs, in this order, with a line on stderr as each starts:\n" + "\n".join(
+        f"  {line}" for line in _experiment_lines()
+    )
     p.set_defaults(handler=_handle_all)
+
+
+def _experiment_lines() -> list[str]:
+    """``name: title`` of every experiment ``all`` runs, in its order."""
+    from penps_sim.experiments.base import EXPERIMENTS
+
+    lines = []
+    for name, module in EXPERIMENTS:
+        try:
+            lines.append(f"{name}: {load(module).title}")
+        except ImportError as exc:
+            lines.append(f"{name}: unavailable ({exc})")
+    return lines
+
+
+def _say(line: str) -> None:
+    print(f"penps sim all: {line}", file=sys.stderr, flush=True)
 
 
 def _handle_all(args: argparse.Namespace) -> int:
@@ -336,7 +360,7 @@ def _handle_all(args: argparse.Namespace) -> int:
     out = Outputs(force=args.force)
     try:
         out.folder(args.plot)
-        path = run_all(args.plot, args.only, out)
+        path = run_all(args.plot, args.only, out, progress=_say)
     except OutputError as exc:
         raise CliError(str(exc)) from None
     print(f"wrote {path}")

@@ -63,79 +63,21 @@ from penps_sim.robot import dynamics as dyn
 from penps_sim.robot.kinematics import posture_error, unicycle_step
 from penps_sim.world.trajectories import Reference
 
-# Loop parameter slots.
-(
-    E_SCALE_V,
-    E_SCALE_W,
-    TAU_V,
-    TAU_W,
-    GAIN_V,
-    GAIN_W,
-    ACC_MAX_V,
-    ACC_MAX_W,
-    V_MAX,
-    W_MAX,
-    DV_MAX,
-    DW_MAX,
-    SUBSTEPS,
-) = range(13)
+#: Names of the loop parameter slots, in order (the constants below index them).
 LOOP_NAMES: tuple[str, ...] = (
-    "e_scale_v",
-    "e_scale_w",
-    "tau_v",
-    "tau_w",
-    "gain_v",
-    "gain_w",
-    "acc_max_v",
-    "acc_max_w",
-    "v_max",
-    "w_max",
-    "dv_max",
-    "dw_max",
-    "substeps",
-)
+    "e_scale_v", "e_scale_w", "tau_v", "tau_w", "gain_v", "gain_w", "acc_max_v", "acc_max_w",
+    "v_max", "w_max", "dv_max", "dw_max", "substeps",
+)  # fmt: skip
+(E_SCALE_V, E_SCALE_W, TAU_V, TAU_W, GAIN_V, GAIN_W, ACC_MAX_V, ACC_MAX_W,
+ V_MAX, W_MAX, DV_MAX, DW_MAX, SUBSTEPS) = range(len(LOOP_NAMES))  # fmt: skip
 
-# Columns of the recorded run.
-(
-    C_X,
-    C_Y,
-    C_TH,
-    C_V,
-    C_W,
-    C_VC,
-    C_WC,
-    C_XE,
-    C_YE,
-    C_THE,
-    C_U1,
-    C_U2,
-    C_TAUR,
-    C_TAUL,
-    C_AR,
-    C_AL,
-    C_SCALE,
-    C_STEPS,
-) = range(18)
+#: Columns of the recorded run, in order (the constants below index them).
 COLUMNS: tuple[str, ...] = (
-    "x",
-    "y",
-    "theta",
-    "v",
-    "w",
-    "v_c",
-    "w_c",
-    "xe",
-    "ye",
-    "the",
-    "u1",
-    "u2",
-    "tau_r",
-    "tau_l",
-    "a_r",
-    "a_l",
-    "limit_scale",
-    "inner_steps",
-)
+    "x", "y", "theta", "v", "w", "v_c", "w_c", "xe", "ye", "the", "u1", "u2", "tau_r",
+    "tau_l", "a_r", "a_l", "limit_scale", "inner_steps",
+)  # fmt: skip
+(C_X, C_Y, C_TH, C_V, C_W, C_VC, C_WC, C_XE, C_YE, C_THE, C_U1, C_U2, C_TAUR,
+ C_TAUL, C_AR, C_AL, C_SCALE, C_STEPS) = range(len(COLUMNS))  # fmt: skip
 N_COLS = len(COLUMNS)
 
 # Status codes of :func:`simulate`.
@@ -525,8 +467,15 @@ _BASE_SHAPING = {
 }
 
 
+#: The most Euler steps of the dynamics per sample (a 1 us step at 1 kHz): more changes
+#: nothing a 1 kHz controller sees and only multiplies the run time.
+MAX_SUBSTEPS = 1000
+
+
 def loop_params(inner: str = "pidmc", **overrides: float) -> np.ndarray:
-    """The loop shaping array (slots :data:`LOOP_NAMES`) for inner controller ``inner``."""
+    """The loop shaping array (slots :data:`LOOP_NAMES`) for inner controller ``inner``.
+    Every override must be a positive number; ``substeps`` a whole number 1 to
+    :data:`MAX_SUBSTEPS` (ValueError otherwise)."""
     values = dict(_BASE_SHAPING)
     values.update(DEFAULT_SHAPING.get(inner, {}))
     for name, value in overrides.items():
@@ -535,6 +484,11 @@ def loop_params(inner: str = "pidmc", **overrides: float) -> np.ndarray:
         x = float(value)
         if not (x > 0.0 and math.isfinite(x)):
             raise ValueError(f"loop parameter {name} must be a positive number, got {value!r}")
+        if name == "substeps" and (x != int(x) or x > MAX_SUBSTEPS):
+            raise ValueError(
+                f"loop parameter substeps must be a whole number from 1 to {MAX_SUBSTEPS} "
+                f"(Euler steps of the dynamics per sample), got {value!r}"
+            )
         values[name] = x
     return np.array([values[n] for n in LOOP_NAMES], dtype=np.float64)
 
@@ -614,7 +568,11 @@ def compute_metrics(ref: Reference, data: np.ndarray, n_valid: int) -> dict[str,
             "max_wheel_acceleration": inf,
             "max_torque": inf,
         }
-    d = data[:n_valid]
+    with np.errstate(over="ignore", invalid="ignore"):  # errors too large to square: inf
+        return _finite_run_metrics(ref, data[:n_valid], n_valid)
+
+
+def _finite_run_metrics(ref: Reference, d: np.ndarray, n_valid: int) -> dict[str, float]:
     dt = ref.dt
     e2 = d[:, C_XE] ** 2 + d[:, C_YE] ** 2 + d[:, C_THE] ** 2
     t = ref.t[:n_valid]

@@ -17,11 +17,12 @@ import csv
 import io
 import json
 import os
-import tempfile
-from collections.abc import Iterable, Sequence
+import signal
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from penps.outputs import write_atomically
 from penps_sim import outputs
 
 STATE_FILE = "state.json"
@@ -31,18 +32,29 @@ class StateError(ValueError):
     """A state folder that cannot be used as asked (one line, names the option and path)."""
 
 
-def atomic_write(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename."""
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+@contextlib.contextmanager
+def together() -> Iterator[None]:
+    """The files of one state written together: a Ctrl-C inside the block is held back and
+    raised at its end, so it cannot fall between a table and the state that counts its rows.
+    (Outside the main thread, where no signal handler can be set, the block runs as it is.)"""
+    caught: list[int] = []
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, p)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+        previous = signal.signal(signal.SIGINT, lambda signum, _frame: caught.append(signum))
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
+
+
+def atomic_write(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename
+    (:func:`penps.outputs.write_atomically`: the file keeps the usual mode, not 0600)."""
+    write_atomically(path, text)
 
 
 def csv_text(kind: str, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
