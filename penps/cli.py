@@ -6,7 +6,8 @@
     penps compile FILE --emit c -o DIR [--force]         (DIR/NAME.h, NAME.c, NAME_main.c)
     penps run FILE --steps N [--engine auto|jit|array|interp] [-v] [--seed S]
               [--set NAME=VALUE ...] [--csv OUT [--force]] [--ieee]
-    penps bench FILE... [--engine auto|jit|array] [--json]
+              [--instances N [--vary NAME=START:STOP ...]]
+    penps bench FILE... [--engine auto|jit|array] [--instances N] [--json]
     penps bench-scale [--sizes N,N,...] [--json]   generated models of growing size
     penps graph FILE [--unfold]
     penps convert FILE [-o OUT] [--to penps|pep] [--expand]
@@ -31,9 +32,9 @@ import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib import metadata
-from typing import IO, Any, NoReturn
+from typing import IO, Any, NoReturn, TypeVar
 
 from . import __version__
 from .benchscale import DEFAULT_SIZES, ns_per_step
@@ -43,6 +44,8 @@ from .pipeline import FORMATS, UsageError
 from .runtime import AUTO_JIT_MAX_PROGRAMS, ENGINES
 
 PROG = "penps"
+
+T = TypeVar("T")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -143,6 +146,13 @@ def _nonneg_int(text: str) -> int:
     return v
 
 
+def _instances(text: str) -> int:
+    v = _nonneg_int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text}: an ensemble has at least 1 instance")
+    return v
+
+
 def dump_ast(node: Any, indent: int = 0) -> str:
     """A readable, indented dump of an AST (``--emit ast``); spans shown as @line:col."""
     pad = "  " * indent
@@ -190,14 +200,15 @@ class TableTrace:
     :data:`TABLE_BLOCK` rows (all of them for a short run); a wider value later widens its
     column from that row on."""
 
-    def __init__(self, names: Sequence[str], out: IO[str]):
-        self.cols = ["step", *names]
+    def __init__(self, names: Sequence[str], out: IO[str], instances: bool = False):
+        self.cols = ["instance"] * instances + ["step", *names]
         self.out = out
         self.pending: list[list[str]] = []
         self.widths: list[int] | None = None
 
-    def row(self, k: int, values: Sequence[float]) -> None:
-        cells = [str(k)] + [_fmt(v) for v in values]
+    def row(self, k: int, values: Sequence[float], instance: int | None = None) -> None:
+        cells = ([] if instance is None else [str(instance)]) + [str(k)]
+        cells += [_fmt(v) for v in values]
         if self.widths is None:
             self.pending.append(cells)
             if len(self.pending) >= TABLE_BLOCK:
@@ -229,14 +240,16 @@ class TableTrace:
 
 
 class CsvTrace:
-    """The trace as CSV (exact values, ``repr``), streamed row by row."""
+    """The trace as CSV (exact values, ``repr``), streamed row by row; an ensemble's rows
+    (``instances``) start with the instance."""
 
-    def __init__(self, names: Sequence[str], out: IO[str]):
+    def __init__(self, names: Sequence[str], out: IO[str], instances: bool = False):
         self.out = out
-        out.write(",".join(["step", *names]) + "\n")
+        out.write(",".join(["instance"] * instances + ["step", *names]) + "\n")
 
-    def row(self, k: int, values: Sequence[float]) -> None:
-        self.out.write(f"{k},{','.join(map(repr, values))}\n")
+    def row(self, k: int, values: Sequence[float], instance: int | None = None) -> None:
+        lead = "" if instance is None else f"{instance},"
+        self.out.write(f"{lead}{k},{','.join(map(repr, values))}\n")
 
     def close(self) -> None:
         pass
@@ -342,7 +355,7 @@ def cmd_compile(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_steps(steps: int, n_slots: int, csv_path: str | None) -> None:
+def _check_steps(steps: int, n_slots: int, csv_path: str | None, instances: int = 1) -> None:
     """Refuse a step count that cannot finish, saying why."""
     if steps > MAX_STEPS:
         raise _Fail(
@@ -355,7 +368,9 @@ def _check_steps(steps: int, n_slots: int, csv_path: str | None) -> None:
 
     from .outputs import human_bytes
 
-    need = _min_csv_bytes(steps, n_slots)
+    need = instances * _min_csv_bytes(steps, n_slots)
+    if instances > 1:  # the instance column: a digit at least, and a comma
+        need += instances * (steps + 1) * 2
     free = shutil.disk_usage(os.path.dirname(csv_path) or ".").free
     if need > free:
         raise _Fail(
@@ -384,34 +399,154 @@ def stream_trace(system: Any, steps: int, writer: Any, progress: Any = None) -> 
     return None
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+#: An ensemble's trace is computed this many values (instances x steps x slots) at a time.
+ENSEMBLE_CHUNK_VALUES = 1 << 21
+
+#: At most this many instances' runtime errors are printed in full.
+ERRORS_SHOWN = 5
+
+
+def stream_ensemble(ensemble: Any, steps: int, writer: Any, progress: Any = None) -> list[Any]:
+    """Step every instance of ``ensemble`` ``steps`` times, handing each state to ``writer``
+    (rows by step, then instance; a failed instance's rows stop at its failing step), in
+    chunks of :data:`ENSEMBLE_CHUNK_VALUES` values. Returns the instances' runtime errors."""
+    import numpy as np
+
+    n, n_slots = ensemble.n, ensemble.n_slots
+    for i, values in enumerate(ensemble.state.tolist()):
+        writer.row(0, values, i)
+    errors = []
+    chunk = max(1, min(steps, ENSEMBLE_CHUNK_VALUES // max(1, n * n_slots)))
+    done = 0
+    try:
+        while done < steps:
+            k = min(chunk, steps - done)
+            trace = np.empty((n, k + 1, n_slots))
+            before = ensemble.steps
+            failed = ensemble.run_into(trace)
+            ran = ensemble.steps - before  # a failed instance: the steps before its failure
+            for r in range(1, k + 1):
+                for i in np.flatnonzero(ran >= r).tolist():
+                    writer.row(done + r, trace[i, r].tolist(), i)
+            errors += [ensemble.instance_error(i) for i in failed.tolist()]
+            done += k
+            if progress is not None:
+                progress.update(done)
+    finally:
+        if progress is not None:
+            progress.close()
+    return errors
+
+
+def _parse_vary(items: Sequence[str], n: int, sets: dict[str, float], model: Any) -> dict[str, Any]:
+    """``--vary NAME=START:STOP``: per parameter the N evenly spaced values (the ends
+    included; START alone for one instance)."""
+    import numpy as np
+
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, rest = item.partition("=")
+        name = name.strip()
+        start, colon, stop = rest.partition(":")
+        try:
+            lo, hi = float(start), float(stop)
+        except ValueError:
+            lo = hi = math.nan
+        if not sep or not name or not colon or not (math.isfinite(lo) and math.isfinite(hi)):
+            raise _Fail(f"--vary {item!r}: expected NAME=START:STOP with two finite numbers")
+        if name in out:
+            raise _Fail(f"--vary {name} given twice")
+        if name in sets:
+            raise _Fail(f"--vary {name} and --set {name}: a parameter is varied or set, not both")
+        if name in model.fixed:
+            raise _Fail(
+                f"--vary {name}: `{name}` sizes the model's families, fixed when the model is "
+                "expanded; it cannot differ between instances (use --set)"
+            )
+        out[name] = np.linspace(lo, hi, n)
+    return out
+
+
+def _write_trace(
+    csv_path: str | None, make: Callable[[IO[str]], Any], run: Callable[[Any], T]
+) -> T:
+    """``run(writer)`` with a writer (``make(stream)``) on stdout, or on the CSV file written
+    atomically (Ctrl-C or an error leaves no file); returns what ``run`` returns."""
     from .outputs import atomic_file
 
-    _check_out(args.csv, args.force, "--csv")  # before the run, not after it
-    model = _load(args.file, args.format, _parse_sets(args.set or []))
-    _check_steps(args.steps, len(model.ir.slots), args.csv)
-    system = _compile(model, args.engine, args.verbose, seed=args.seed, ieee=args.ieee)
-    make = TableTrace if args.csv is None else CsvTrace
-    to_file = args.csv not in (None, "-")
+    if csv_path in (None, "-"):
+        writer = make(sys.stdout)
+        result = run(writer)
+        writer.close()
+        return result
+    try:
+        with atomic_file(csv_path) as f:
+            writer = make(f)
+            result = run(writer)
+            writer.close()
+    except KeyboardInterrupt:
+        raise _Interrupted(f"{csv_path} not written") from None
+    except OSError as e:
+        raise _Fail(f"{csv_path}: {e.strerror or e}") from None
+    return result
+
+
+def _run_progress(args: argparse.Namespace) -> Any:
+    """The progress line of ``penps run`` (from now: the compile is done), or None on a
+    terminal, where the rows themselves show progress."""
     from .progress import Progress, isatty
 
-    progress = None
-    if to_file or not isatty(sys.stdout):  # on a terminal the rows themselves show progress
-        progress = Progress(args.steps, "steps")
-    if to_file:
-        try:
-            with atomic_file(args.csv) as f:
-                writer = make(system.names, f)
-                failure = stream_trace(system, args.steps, writer, progress)
-                writer.close()
-        except KeyboardInterrupt:
-            raise _Interrupted(f"{args.csv} not written") from None
-        except OSError as e:
-            raise _Fail(f"{args.csv}: {e.strerror or e}") from None
-    else:
-        writer = make(system.names, sys.stdout)
-        failure = stream_trace(system, args.steps, writer, progress)
-        writer.close()
+    if args.csv not in (None, "-") or not isatty(sys.stdout):
+        return Progress(args.steps, "steps")
+    return None
+
+
+def _run_ensemble(args: argparse.Namespace, model: Any, make: Any) -> int:
+    from .ensemble import check_instances
+    from .kernel import IBUF_LEN, Layout
+
+    n = args.instances
+    check_instances(n, 8 * (Layout.of(model.ir).buf_len + IBUF_LEN), model.ir.name)
+    varied = _parse_vary(args.vary or [], n, _parse_sets(args.set or []), model)
+    ens = _compile(model, args.engine, False, seed=args.seed, ieee=args.ieee, instances=n,
+                   params=varied)  # fmt: skip
+    if args.verbose:
+        print(f"engine: {ens.engine} ({ens.engine_reason}); {n} instances on {ens.threads} "
+              f"thread{'s' * (ens.threads != 1)}", file=sys.stderr)  # fmt: skip
+    progress = _run_progress(args)
+    errors = _write_trace(
+        args.csv, make(ens.names, instances=True),
+        lambda writer: stream_ensemble(ens, args.steps, writer, progress),
+    )  # fmt: skip
+    if not errors:
+        return 0
+    for error in errors[:ERRORS_SHOWN]:
+        print(str(error), file=sys.stderr)
+    shown = f" (the first {ERRORS_SHOWN} shown)" if len(errors) > ERRORS_SHOWN else ""
+    print(f"{PROG}: {len(errors)} of {n} instances failed{shown}", file=sys.stderr)
+    return 1
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    if args.vary and args.instances is None:
+        raise _Fail("--vary needs --instances N (it spreads a parameter over the instances)")
+    _check_out(args.csv, args.force, "--csv")  # before the run, not after it
+    sets = _parse_sets(args.set or [])
+    model = _load(args.file, args.format, sets)
+    _check_steps(args.steps, len(model.ir.slots), args.csv, args.instances or 1)
+    kind = TableTrace if args.csv is None else CsvTrace
+
+    def make(names: Sequence[str], instances: bool = False) -> Callable[[IO[str]], Any]:
+        return lambda out: kind(names, out, instances)
+
+    if args.instances is not None:
+        return _run_ensemble(args, model, make)
+    system = _compile(model, args.engine, args.verbose, seed=args.seed, ieee=args.ieee)
+    progress = _run_progress(args)
+    failure = _write_trace(
+        args.csv, make(system.names),
+        lambda writer: stream_trace(system, args.steps, writer, progress),
+    )  # fmt: skip
     if failure is not None:
         print(str(failure), file=sys.stderr)
         return 1
@@ -434,13 +569,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for i, path in enumerate(args.files):
         if i and not args.json:
             print()
-        results.append(_bench_one(path, args.format, args.engine, args.json))
+        results.append(_bench_one(path, args.format, args.engine, args.json, args.instances))
     if args.json:
         print(json.dumps(results[0] if len(results) == 1 else results, indent=2))
     return 0
 
 
-def _bench_one(path: str, fmt: str | None, engine: str, quiet: bool) -> dict[str, Any]:
+def _bench_one(
+    path: str, fmt: str | None, engine: str, quiet: bool, instances: int | None = None
+) -> dict[str, Any]:
     from .interp import PenpsRuntimeError
 
     model = _load(path, fmt)
@@ -498,7 +635,80 @@ def _bench_one(path: str, fmt: str | None, engine: str, quiet: bool) -> dict[str
                 f"host loop, {result['steps_per_sample']:.2f} steps per sample)"
             )
         sys.stdout.flush()
+    if instances is not None:
+        result.update(_bench_ensemble(model, fast, instances, min(clean, cap), quiet))
     return result
+
+
+#: Seconds each of the ensemble benchmark's figures is measured for, per round.
+ENSEMBLE_BENCH_SECONDS = 0.3
+
+
+def _bench_ensemble(
+    model: Any, fast: Any, n: int, clean: int, quiet: bool, rounds: int = 3
+) -> dict[str, Any]:
+    """The per-instance step cost of an ensemble of ``n`` copies of the model (the same
+    parameters and seed, so each does the single run's work) against one instance doing the
+    same steps from the same start, on all of numba's threads and on one; the best of
+    ``rounds`` alternating rounds of each (the machine is shared)."""
+    import numba
+    import numpy as np
+
+    from .benchscale import ns_per_step
+
+    n_progs = len(model.ir.programs)
+    # about 10^8 program-steps per call of the ensemble, 10^6 at least per instance
+    per = max(1, min(clean, 1_000_000, 100_000_000 // (n_progs * n)))
+    ens = model.compile(engine=fast.engine, instances=n, seed=np.full(n, fast.seed))
+    threads = ens.threads
+
+    def batch(chunk: int, budget: float) -> float:
+        total, spent = 0, 0.0
+        while spent < budget or not total:
+            ens.state[:] = ens.initial  # (not timed) as ns_per_step does for one instance
+            t0 = time.perf_counter()
+            ens.step(chunk)
+            spent += time.perf_counter() - t0
+            total += chunk * n
+        return spent / total * 1e9
+
+    batch(1, 0.0)  # the drivers' first call
+    best = {"single": math.inf, "batch": math.inf, "batch1": math.inf}
+    for _ in range(rounds):
+        fast.reset()
+        best["single"] = min(best["single"], ns_per_step(fast, per, ENSEMBLE_BENCH_SECONDS))
+        best["batch"] = min(best["batch"], batch(per, ENSEMBLE_BENCH_SECONDS))
+        if threads > 1:
+            numba.set_num_threads(1)
+            try:
+                best["batch1"] = min(best["batch1"], batch(per, ENSEMBLE_BENCH_SECONDS))
+            finally:
+                numba.set_num_threads(threads)
+    if threads == 1:
+        best["batch1"] = best["batch"]
+    out = {
+        "instances": n,
+        "threads": threads,
+        "steps_per_instance_call": per,
+        "single_ns_per_instance_step": best["single"],
+        "batch_ns_per_instance_step": best["batch"],
+        "batch_over_single": best["batch"] / best["single"],
+        "batch_ns_per_instance_step_1_thread": best["batch1"],
+        "batch_over_single_1_thread": best["batch1"] / best["single"],
+    }
+    if not quiet:
+        print(
+            f"ensemble     {best['batch']:12.2f} ns per instance-step ({n} instances on "
+            f"{threads} thread{'s' * (threads != 1)}, {per} steps each per call): "
+            f"{out['batch_over_single']:.2f}x one instance ({best['single']:.2f} ns/step "
+            "on the same steps)"
+        )
+        print(
+            f"  1 thread   {best['batch1']:12.2f} ns per instance-step: "
+            f"{out['batch_over_single_1_thread']:.2f}x one instance"
+        )
+        sys.stdout.flush()
+    return out
 
 
 def cmd_bench_scale(args: argparse.Namespace) -> int:
@@ -689,6 +899,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--ieee", action="store_true", help="let inf/nan propagate instead of stopping the run"
     )
+    c.add_argument(
+        "--instances", type=_instances, metavar="N",
+        help="run N instances at once, in parallel (NUMBA_NUM_THREADS threads); instance i "
+        "gets the seed S+i; the trace's rows start with the instance",
+    )  # fmt: skip
+    c.add_argument(
+        "--vary", action="append", metavar="NAME=START:STOP",
+        help="with --instances N: instance i gets the i-th of N evenly spaced values of the "
+        "parameter NAME, START and STOP included (repeat for several parameters)",
+    )  # fmt: skip
     c.set_defaults(handler=cmd_run)
 
     c = sub.add_parser(
@@ -704,6 +924,11 @@ def build_parser() -> argparse.ArgumentParser:
         default="auto",
         help="the engine measured against the interpreter (default: auto's choice)",
     )
+    c.add_argument(
+        "--instances", type=_instances, metavar="N",
+        help="also measure an ensemble of N instances (per instance-step, on all threads and "
+        "on one, against one instance)",
+    )  # fmt: skip
     c.add_argument(
         "--json", action="store_true", help="print JSON (a list when several files are given)"
     )

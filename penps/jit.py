@@ -218,12 +218,12 @@ def _with_deep_stack(fn: Callable[[], None]) -> None:
         raise e
 
 
-def _cold(text: str | None) -> bool:
-    """Whether loading the module for ``text`` (None: the array engine's kernels) has to
-    compile: no numba index beside it. (If numba keeps the kernels' cache elsewhere, a
-    load that takes more than a second is announced too.)"""
+def _cold(text: str | None, kernels: str = "tape_kernels") -> bool:
+    """Whether loading the module for ``text`` (None: the package's module ``kernels``, the
+    array engine's by default) has to compile: no numba index beside it. (If numba keeps the
+    kernels' cache elsewhere, a load that takes more than a second is announced too.)"""
     if text is None:
-        path = Path(__file__).resolve().parent / "tape_kernels.py"
+        path = Path(__file__).resolve().parent / f"{kernels}.py"
     else:
         path = module_path(text)
     return not any((path.parent / "__pycache__").glob(f"{path.stem}.*.nbi"))
@@ -240,11 +240,16 @@ def _progress_delay() -> float:
 
 @contextmanager
 def compile_progress(
-    name: str, programs: int | None, enabled: bool, text: str | None = None
+    name: str,
+    programs: int | None,
+    enabled: bool,
+    text: str | None = None,
+    kernels: str = "tape_kernels",
 ) -> Iterator[None]:
     """While the body runs a cold compile for more than a second, say so on stderr
-    (``compiling NAME: N programs...``), then how long it took; silent on a warm cache."""
-    if not enabled or not _cold(text):
+    (``compiling NAME: N programs...``), then how long it took; silent on a warm cache.
+    What is compiled: the module of ``text``, else the package's module ``kernels``."""
+    if not enabled or not _cold(text, kernels):
         yield
         return
     shown = threading.Event()

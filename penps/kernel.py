@@ -9,7 +9,8 @@ host loops import it from here (``docs/semantics.md``, "The kernel contract"):
 - ``ibuf`` (uint64), :data:`IBUF_LEN` slots named ``IB_*``;
 - the error kinds recorded in ``ibuf[IB_ERROR_KIND]`` and their text;
 - the splitmix64 generator of random membranes (its constants and one draw);
-- :class:`Kernel`, the one kernel type: what a host loop is handed.
+- :class:`Kernel`, the one kernel type: what a host loop is handed (and
+  :class:`EnsembleKernel`, the same over the rows of an ensemble's buffers).
 """
 
 from __future__ import annotations
@@ -121,3 +122,20 @@ class Kernel(NamedTuple):
     ibuf: np.ndarray
     step: Any = None
     init: Any = None
+
+
+class EnsembleKernel(NamedTuple):
+    """What a host loop over an ensemble needs (:attr:`penps.ensemble.Ensemble.kernel`): the
+    engine's contract functions and the instances' buffers as rows, ``buf`` [N, L] and
+    ``ibuf`` [N, IBUF_LEN]; instance i is ``sample(buf[i], ibuf[i], inputs, outputs)``
+    (a row is a C-contiguous 1-d array, as the contract asks)."""
+
+    sample: Any
+    buf: np.ndarray
+    ibuf: np.ndarray
+    step: Any
+    init: Any
+
+    def instance(self, i: int) -> Kernel:
+        """Instance i's kernel: its rows of the buffers (views), for a single-instance loop."""
+        return Kernel(self.sample, self.buf[i], self.ibuf[i], self.step, self.init)

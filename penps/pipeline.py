@@ -9,17 +9,20 @@ from __future__ import annotations
 
 import gc
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, overload
 
 from . import ast, ir
 from .ast import System as _System  # (a Model's field `ast` hides the module)
 from .diagnostics import CompileError, Diagnostic, sort_key
 
 if TYPE_CHECKING:
+    import numpy as np
+
+    from .ensemble import Ensemble
     from .runtime import System
 
 FORMATS = ("penps", "pep")
@@ -150,22 +153,73 @@ class Model:
     def warnings(self) -> tuple[Diagnostic, ...]:
         return tuple(d for d in self.diagnostics if not d.is_error)
 
+    @overload
     def compile(
-        self, engine: str = "auto", seed: int = 0, ieee: bool = False, progress: bool = False
-    ) -> System:
+        self,
+        engine: str = ...,
+        seed: int = ...,
+        ieee: bool = ...,
+        progress: bool = ...,
+        *,
+        instances: None = ...,
+        params: Mapping[str, float] | None = ...,
+    ) -> System: ...
+
+    @overload
+    def compile(
+        self,
+        engine: str = ...,
+        seed: int | Sequence[int] | np.ndarray = ...,
+        ieee: bool = ...,
+        progress: bool = ...,
+        *,
+        instances: int,
+        params: Mapping[str, Any] | None = ...,
+    ) -> Ensemble: ...
+
+    def compile(
+        self,
+        engine: str = "auto",
+        seed: Any = 0,
+        ieee: bool = False,
+        progress: bool = False,
+        *,
+        instances: int | None = None,
+        params: Mapping[str, Any] | None = None,
+    ) -> System | Ensemble:
         """A runnable system: engine "auto" (the default: "jit" for small models, "array"
         above :data:`penps.runtime.AUTO_JIT_MAX_PROGRAMS` programs), "jit" (straight-line
         numba code), "array" (kernels compiled once, :mod:`penps.tape`) or "interp" (the
-        reference interpreter). ``progress``: a line on stderr during a long cold compile."""
+        reference interpreter). ``progress``: a line on stderr during a long cold compile.
+        ``params`` overrides parameter values (on those given to :func:`load`).
+
+        ``instances=N``: an :class:`penps.ensemble.Ensemble` of N instances instead, run in
+        parallel; a parameter may then be a scalar or N values, and ``seed`` a seed S
+        (instance i gets S + i) or N seeds."""
+        values = {**self.params, **_check_params(self.ir, params, per_instance=True)}
+        if instances is not None:
+            from .ensemble import Ensemble
+
+            return Ensemble(self.ir, instances, engine, seed, ieee, values, progress)
         from .runtime import System
 
-        return System(
-            self.ir, engine=engine, seed=seed, ieee=ieee, params=self.params, progress=progress
-        )
+        scalars = {k: float(v) for k, v in values.items()}
+        return System(self.ir, engine=engine, seed=seed, ieee=ieee, params=scalars,
+                      progress=progress)  # fmt: skip
 
 
-def _check_params(system: ir.IRSystem, params: dict[str, float] | None) -> dict[str, float]:
-    out: dict[str, float] = {}
+def _ndim(value: Any) -> int:
+    import numpy
+
+    return int(numpy.ndim(value))
+
+
+def _check_params(
+    system: ir.IRSystem, params: Mapping[str, Any] | None, per_instance: bool = False
+) -> dict[str, Any]:
+    """``params`` with its names checked and its values as floats (``per_instance``: an
+    array of values, one per instance, is kept as it is for the ensemble to check)."""
+    out: dict[str, Any] = {}
     known = {p.name for p in system.params}
     slots = {s.name for s in system.slots}
     for name, value in (params or {}).items():
@@ -173,6 +227,9 @@ def _check_params(system: ir.IRSystem, params: dict[str, float] | None) -> dict[
             listing = ", ".join(p.name for p in system.params) or "none"
             what = "a variable, not a parameter" if name in slots else "not a parameter"
             raise UsageError(f"`{name}` is {what} of {system.name} (parameters: {listing})")
+        if per_instance and _ndim(value) != 0:
+            out[name] = value
+            continue
         try:
             out[name] = float(value)
         except (TypeError, ValueError):

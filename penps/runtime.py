@@ -13,6 +13,7 @@ allocates nothing.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -427,6 +428,20 @@ class System:
             self.step(1)
             trace[k] = self.state
         return trace
+
+    def sharing(self, buf: np.ndarray, ibuf: np.ndarray, seed: int) -> System:
+        """This system's model, engine and compiled code over other buffers (of this
+        system's shape: an ensemble's row, :meth:`penps.ensemble.Ensemble.instance`):
+        nothing is compiled or copied, and everything the new system does happens in them."""
+        if buf.shape != self.buf.shape or ibuf.shape != self.ibuf.shape:
+            raise ValueError(
+                f"buffers of shapes {buf.shape}, {ibuf.shape}; this system's are "
+                f"{self.buf.shape}, {self.ibuf.shape}"
+            )
+        view = copy.copy(self)
+        view.buf, view.ibuf, view._seed = buf, ibuf, _checked_seed(seed)
+        view.params = Params(view)
+        return view
 
     @property
     def kernel(self) -> Kernel:

@@ -150,6 +150,9 @@ def test_compile_emit_and_output_file(capsys, tmp_path) -> None:
 
 def test_compile_builds_the_cache(capsys, tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("PENPS_CACHE", str(tmp_path))
+    # a module imported by an earlier test (from the other cache folder) is not reused
+    for name in [n for n in sys.modules if n.startswith("penps_kernel_")]:
+        monkeypatch.delitem(sys.modules, name)
     code, out, _ = run(capsys, "compile", CTL)
     assert code == 0 and str(tmp_path) in out
     assert any(p.name.startswith("penps_kernel_") for p in tmp_path.iterdir())

@@ -1,0 +1,495 @@
+"""Ensembles against single runs: instance i equals a System with its parameters and seed.
+
+Generated models (test_engines' batches of nested, enzymatic, random and parallel
+membranes, host blocks) get their constants turned into parameters, so that every instance
+runs the same model with values of its own; each engine's ensemble (the two compiled ones,
+and the interpreter's) must give each instance the reference interpreter's trace, outputs,
+buffers and errors, bit for bit. Then the API's shapes and checks, PIDMC, the host-loop
+kernel, and ``penps run/bench --instances``.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import os
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, note, settings
+from hypothesis import seed as seeded
+from hypothesis import strategies as st
+from runseed import RUN_SEED
+from test_engines import (
+    CONSTANTS,
+    CORNERS,
+    PROPERTY,
+    _note_model,
+    assert_bitwise,
+    batches,
+    host_models,
+    start_states,
+)
+
+import penps
+from penps import ast
+from penps.cli import main
+from penps.ensemble import Ensemble, InstanceError
+from penps.interp import PenpsRuntimeError
+from penps.lower import lower
+from penps.pipeline import UsageError
+from penps.runtime import System
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PIDMC = os.path.join(ROOT, "models", "pidmc.penps")
+FIX = os.path.join(ROOT, "tests", "fixtures", "backend")
+CTL = os.path.join(FIX, "controller.penps")
+DIV = os.path.join(FIX, "divzero.penps")
+DICE = os.path.join(FIX, "random.penps")
+N = 3
+
+
+# ---------------------------------------------------------------- generated models
+
+
+def parametrised(model: ast.System) -> ast.System:
+    """``model`` with each distinct constant of its expressions read from a parameter whose
+    default is that constant (so at the defaults it is the same model)."""
+    names: dict[str, str] = {}  # repr(value) -> parameter name
+    values: dict[str, float] = {}
+
+    def walk(node: Any) -> Any:
+        if isinstance(node, ast.Num):
+            key = repr(node.value)
+            if key not in names:
+                names[key] = f"p{len(names)}"
+                values[names[key]] = node.value
+            return ast.Name(node.span, names[key])
+        if isinstance(node, tuple):
+            return tuple(walk(x) for x in node)
+        if dataclasses.is_dataclass(node) and not isinstance(node, type):
+            changes = {f.name: walk(getattr(node, f.name)) for f in dataclasses.fields(node)}
+            return dataclasses.replace(node, **changes)
+        return node
+
+    skin = walk(model.skin)
+    host = walk(model.host)
+    params = tuple(ast.Param(n, v, model.span) for n, v in values.items())
+    return ast.System(model.name, model.span, skin, params, host)
+
+
+def instance_params(irs: Any, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Per parameter N values: instance 0 the defaults, the others often their own (zeros and
+    IEEE corners among them, so that instances fail where others do not)."""
+    out = {}
+    for p in irs.params:
+        col = np.full(N, p.default)
+        for i in range(1, N):
+            if rng.random() < 0.5:
+                col[i] = rng.choice(np.array(CONSTANTS + CORNERS[:5]))
+        out[p.name] = col
+    return out
+
+
+def singles(irs: Any, params: dict[str, np.ndarray], seeds: np.ndarray, ieee: bool) -> list[Any]:
+    """Per instance the reference: an interpreter System with its values, or the error
+    building it raised (an initial value that is not finite)."""
+    out: list[Any] = []
+    for i in range(N):
+        try:
+            out.append(
+                System(irs, "interp", int(seeds[i]), ieee, {k: v[i] for k, v in params.items()})
+            )
+        except PenpsRuntimeError as e:
+            out.append(e)
+    return out
+
+
+def ensemble_or_error(irs: Any, engine: str, **kw: Any) -> Ensemble | InstanceError:
+    try:
+        return Ensemble(irs, N, engine, **kw)
+    except InstanceError as e:
+        return e
+
+
+def check_construction(ens: Ensemble | InstanceError, refs: list[Any]) -> bool:
+    """Both failed at the same first instance with the same message, or neither; True if
+    the ensemble was built."""
+    first_bad = next((i for i, r in enumerate(refs) if isinstance(r, Exception)), None)
+    if isinstance(ens, InstanceError):
+        assert first_bad == ens.instance, (first_bad, ens)
+        assert str(ens.error) == str(refs[first_bad])
+        assert f"of instance {first_bad}" in str(ens)
+        return False
+    assert first_bad is None, refs[first_bad]
+    return True
+
+
+def step_both(ens: Ensemble, refs: list[System], steps: int) -> None:
+    """Step the ensemble and each reference one step at a time: the same states, the same
+    errors at the same step (the failed instance frozen, the others running on)."""
+    done = [False] * N
+    for _ in range(steps):
+        try:
+            ens.step(1)
+            failed: tuple[int, ...] = ()
+        except InstanceError as e:
+            failed = e.failed
+            assert e.instance == failed[0]
+            assert str(e.error) in str(e).replace(f" of instance {e.instance}", "")
+        for i, ref in enumerate(refs):
+            if done[i]:
+                continue
+            try:
+                ref.step(1)
+                assert i not in failed, f"instance {i} failed alone"
+            except PenpsRuntimeError as err:
+                assert i in failed, f"instance {i} did not fail: {err}"
+                with pytest.raises(PenpsRuntimeError) as info:
+                    ens.instance(i).check_error()
+                assert str(info.value) == str(err)
+                done[i] = True
+            assert_bitwise(ens.state[i], ref.state, f"instance {i}'s state")
+            assert_bitwise(ens.workspace[i], ref.workspace, f"instance {i}'s workspace")
+            assert (ens.ibuf[i, :5] == ref.ibuf[:5]).all()
+
+
+def ensembles_equal_single_runs(model: ast.System, trial_seed: int, ieee: bool) -> None:
+    model = parametrised(model)
+    _note_model(model, trial_seed)
+    irs = lower(model, "", "<test>")
+    rng = np.random.default_rng(trial_seed)
+    params = instance_params(irs, rng)
+    note(f"instance parameters: {params}")
+    seeds = np.arange(N) + trial_seed
+    refs = singles(irs, params, seeds, ieee)
+    for engine in ("jit", "array", "interp"):
+        ens = ensemble_or_error(irs, engine, seed=trial_seed, ieee=ieee, params=params)
+        if not check_construction(ens, refs):
+            continue
+        assert isinstance(ens, Ensemble)
+        for trial in range(3):
+            ens.reset()
+            for i, ref in enumerate(refs):
+                ref.reset()
+                start = start_states(rng, ens.n_slots, trial)
+                ens.state[i] = start
+                ref.state[:] = start
+            assert_bitwise(ens.buf[:, : refs[0].layout.buf_len], np.array([r.buf for r in refs]))
+            step_both(ens, refs, 6)
+
+
+def ensemble_samples_equal_single_samples(model: ast.System, trial_seed: int) -> None:
+    model = parametrised(model)
+    _note_model(model, trial_seed)
+    irs = lower(model, "", "<test>")
+    assert irs.host is not None
+    rng = np.random.default_rng(trial_seed)
+    params = instance_params(irs, rng)
+    refs = singles(irs, params, np.arange(N) + trial_seed, False)
+    n_in = len(irs.host.inputs)
+    for engine in ("jit", "array"):
+        ens = ensemble_or_error(irs, engine, seed=trial_seed, params=params)
+        if not check_construction(ens, refs):
+            continue
+        assert isinstance(ens, Ensemble)
+        ens.reset()
+        for r in refs:
+            r.reset()
+        done = [False] * N
+        for k in range(5):
+            inputs = rng.normal(size=(N, n_in)) if k % 2 else rng.choice(CORNERS, (N, n_in))
+            try:
+                out = ens.sample(inputs)
+                failed: tuple[int, ...] = ()
+            except InstanceError as e:
+                out, failed = None, e.failed
+            for i, ref in enumerate(refs):
+                if done[i]:
+                    continue
+                try:
+                    expect = ref.sample(inputs[i])
+                except PenpsRuntimeError as err:
+                    assert i in failed
+                    with pytest.raises(PenpsRuntimeError) as info:
+                        ens.instance(i).check_error()
+                    assert str(info.value) == str(err)
+                    done[i] = True
+                else:
+                    assert i not in failed
+                    if out is not None:
+                        assert_bitwise(out[i], expect, f"instance {i}'s outputs")
+                assert_bitwise(ens.buf[i, : ref.layout.buf_len], ref.buf, f"instance {i}")
+                assert (ens.ibuf[i] == ref.ibuf).all()
+
+
+# Each generated model costs a numba compile: the quick suite draws a few, the slow one as
+# many as test_engines (python -m pytest -m slow tests/test_ensemble.py).
+QUICK = settings(PROPERTY, max_examples=2)
+
+
+@pytest.mark.parametrize("ieee", [False, True], ids=["checked", "ieee"])
+@seeded(RUN_SEED)
+@QUICK
+@given(model=batches(), trial_seed=st.integers(0, 2**32))
+def test_generated_ensembles_equal_single_runs(model, trial_seed, ieee) -> None:
+    ensembles_equal_single_runs(model, trial_seed, ieee)
+
+
+@seeded(RUN_SEED)
+@QUICK
+@given(model=host_models(), trial_seed=st.integers(0, 2**32))
+def test_generated_ensemble_samples_equal_single_samples(model, trial_seed) -> None:
+    ensemble_samples_equal_single_samples(model, trial_seed)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ieee", [False, True], ids=["checked", "ieee"])
+@seeded(RUN_SEED + 1)
+@PROPERTY
+@given(model=batches(), trial_seed=st.integers(0, 2**32))
+def test_many_generated_ensembles_equal_single_runs(model, trial_seed, ieee) -> None:
+    ensembles_equal_single_runs(model, trial_seed, ieee)
+
+
+@pytest.mark.slow
+@seeded(RUN_SEED + 1)
+@PROPERTY
+@given(model=host_models(), trial_seed=st.integers(0, 2**32))
+def test_many_generated_ensemble_samples_equal_single_samples(model, trial_seed) -> None:
+    ensemble_samples_equal_single_samples(model, trial_seed)
+
+
+# ---------------------------------------------------------------- the API
+
+
+@pytest.fixture(scope="module")
+def pidmc() -> penps.pipeline.Model:
+    return penps.load(PIDMC)
+
+
+@pytest.mark.parametrize("engine", ["jit", "array"])
+def test_pidmc_ensemble_with_varied_gain_equals_single_controllers(pidmc, engine) -> None:
+    gains = np.linspace(0.01, 0.05, 5)
+    ens = pidmc.compile(engine=engine, instances=5, seed=11, params={"K": gains, "P": 3.0})
+    assert ens.engine == engine and ens.state.shape == (5, len(pidmc.ir.slots))
+    rng = np.random.default_rng(1)
+    inputs = rng.normal(scale=0.2, size=(40, 5, 3))
+    outs = np.array([ens.sample(x) for x in inputs])
+    assert outs.shape == (40, 5, 1)
+    for i, gain in enumerate(gains):
+        one = pidmc.compile(engine=engine, seed=11 + i, params={"K": gain, "P": 3.0})
+        expect = np.array([one.sample(x[i]) for x in inputs])
+        assert_bitwise(outs[:, i], expect, f"instance {i}")
+        assert (ens.buf[i] == one.buf).all() and (ens.ibuf[i] == one.ibuf).all()
+    assert len(np.unique(outs[-1, :, 0])) == 5  # the gains made a difference
+    assert (ens.last_steps == 4).all() and ens.halted.all()
+
+
+def test_run_traces_equal_single_runs_and_stop_at_a_failure() -> None:
+    model = penps.load(DIV)
+    ens = model.compile(engine="jit", instances=4)
+    ens["a"] = [2.0, 5.0, 1.0, 3.0]  # a = 0 after a steps, and 5 / a fails in the next
+    start = ens.state.copy()
+    with pytest.raises(InstanceError) as info:
+        ens.run(4)
+    e = info.value
+    assert e.failed == (0, 2, 3) and e.instance == 0
+    assert "of instance 0 at step 3" in str(e) and "2 more instances failed (2, 3)" in str(e)
+    assert e.trace is not None and e.trace.shape == (4, 5, 2)
+    for i in range(4):
+        one = model.compile(engine="interp")
+        one.state[:] = start[i]
+        rows = [one.state.copy()]
+        try:
+            for _ in range(4):
+                one.step()
+                rows.append(one.state.copy())
+        except PenpsRuntimeError:
+            pass
+        got = e.trace[i, : len(rows)]
+        assert_bitwise(got, np.array(rows), f"instance {i}")
+        assert np.isnan(e.trace[i, len(rows) :]).all()
+        assert ens.failed[i] == (len(rows) < 5)
+    # the failed instances are left alone until reset; the others run on
+    before = ens.state.copy()
+    ens.step(1)
+    assert (ens.state[[0, 2, 3]] == before[[0, 2, 3]]).all()
+    assert (ens.steps == [2, 5, 1, 3]).all()
+    ens.reset()
+    assert not ens.failed.any() and (ens.steps == 0).all()
+
+
+def test_seeds_are_s_plus_i_or_given() -> None:
+    model = penps.load(DICE)
+    ens = model.compile(instances=3, seed=40)
+    assert ens.seeds.tolist() == [40, 41, 42]
+    trace = ens.run(30)
+    for i in range(3):
+        one = model.compile(seed=40 + i)
+        assert_bitwise(trace[i], one.run(30), f"instance {i}")
+    assert not (trace[0] == trace[1]).all()  # the streams differ
+    ens.reset(seed=[7, 7, 9])
+    trace = ens.run(30)
+    assert (trace[0] == trace[1]).all() and not (trace[0] == trace[2]).all()
+    with pytest.raises(ValueError, match="2\\^64-1"):
+        model.compile(instances=3, seed=2**64 - 2)
+    with pytest.raises(ValueError, match="expected one integer or 3"):
+        model.compile(instances=3, seed=[1, 2])
+
+
+def test_bad_counts_and_parameters_are_one_line_errors() -> None:
+    model = penps.load(CTL)
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(UsageError, match="instances"):
+            model.compile(instances=bad)
+    with pytest.raises(UsageError, match="need .* each.*machine's memory"):
+        model.compile(instances=10**13)
+    with pytest.raises(UsageError, match="expected one value or 3"):
+        model.compile(instances=3, params={"gain": [1.0, 2.0]})
+    with pytest.raises(UsageError, match="not a parameter"):
+        model.compile(instances=3, params={"nope": 1.0})
+    ens = model.compile(instances=3, params={"gain": [1.0, 2.0, 3.0]})
+    assert ens.params["gain"].tolist() == [1.0, 2.0, 3.0]
+    assert ens["K"].tolist() == [1.0, 2.0, 3.0]  # initial values from each one's gain
+    ens.params["gain"] = 4.0
+    assert ens.initial[:, ens.index("K")].tolist() == [4.0] * 3
+    with pytest.raises(ValueError, match=r"expected shape \(3, 1\) or \(1,\)"):
+        ens.sample(np.zeros((2, 1)))
+    assert ens.sample([0.5]).shape == (3, 1)  # one input row for all
+
+
+def test_instance_view_and_host_loop_kernel() -> None:
+    import numba
+
+    model = penps.load(CTL)
+    ens = model.compile(engine="jit", instances=4, params={"gain": [1.0, 2.0, 3.0, 4.0]})
+    view = ens.instance(2)
+    assert view["gain"] == 3.0 and view.buf.base is not None
+    view.sample([0.25])
+    assert ens.steps.tolist() == [0, 0, view.steps, 0]
+
+    @numba.njit(parallel=True)
+    def host_loop(sample, buf, ibuf, inputs, outputs, samples):
+        for i in numba.prange(buf.shape[0]):
+            for _ in range(samples):
+                if sample(buf[i], ibuf[i], inputs[i], outputs[i]) < 0:
+                    break
+
+    ens.reset()
+    k = ens.kernel
+    inputs = np.array([[0.1], [0.2], [0.3], [0.4]])
+    outputs = np.zeros((4, 1))
+    host_loop(k.sample, k.buf, k.ibuf, inputs, outputs, 3)
+    for i in range(4):
+        one = model.compile(engine="jit", params={"gain": float(i + 1)})
+        for _ in range(3):
+            expect = one.sample(inputs[i])
+        assert_bitwise(outputs[i], expect, f"instance {i}")
+        assert (k.instance(i).buf == one.buf).all()
+
+
+# ---------------------------------------------------------------- the command line
+
+
+def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_cli_csv_has_an_instance_column_and_each_instance_is_its_single_run(capsys) -> None:
+    code, out, _ = run(capsys, "run", DICE, "--steps", "6", "--instances", "3", "--seed", "5",
+                       "--csv", "-")  # fmt: skip
+    assert code == 0
+    rows = list(csv.reader(io.StringIO(out)))
+    assert rows[0] == ["instance", "step", "n0", "n1", "n2"]
+    assert len(rows) == 1 + 3 * 7
+    for i in range(3):
+        code, single, _ = run(capsys, "run", DICE, "--steps", "6", "--seed", str(5 + i),
+                              "--csv", "-")  # fmt: skip
+        mine = [r[1:] for r in rows[1:] if r[0] == str(i)]
+        assert mine == list(csv.reader(io.StringIO(single)))[1:]
+
+
+def test_cli_vary_spaces_the_values_and_text_output(capsys, tmp_path) -> None:
+    target = tmp_path / "t.csv"
+    code, _, _ = run(capsys, "run", CTL, "--steps", "0", "--instances", "5",
+                     "--vary", "gain=1:3", "--csv", str(target))  # fmt: skip
+    assert code == 0
+    rows = list(csv.DictReader(target.open()))
+    assert [float(r["K"]) for r in rows] == [1.0, 1.5, 2.0, 2.5, 3.0]
+    code, out, _ = run(capsys, "run", CTL, "--steps", "1", "--instances", "2")
+    lines = out.splitlines()
+    assert lines[0].split() == ["instance", "step", "e", "u", "K", "E_T"]
+    assert [ln.split()[:2] for ln in lines[1:]] == [["0", "0"], ["1", "0"], ["0", "1"], ["1", "1"]]
+
+
+def test_cli_instance_errors(capsys) -> None:
+    code, out, err = run(capsys, "run", DIV, "--steps", "5", "--instances", "2", "--vary",
+                         "nope=1:2", "--csv", "-")  # fmt: skip
+    assert code == 2 and "nope" in err and len(err.strip().splitlines()) == 1
+    for argv, what in [
+        (["--instances", "0"], "--instances"),
+        (["--instances", "x"], "--instances"),
+        (["--instances", str(10**13)], "memory"),
+        (["--vary", "gain=1:2"], "--instances"),
+        (["--instances", "2", "--vary", "gain=1"], "START:STOP"),
+        (["--instances", "2", "--vary", "gain=a:2"], "START:STOP"),
+        (["--instances", "2", "--vary", "gain=1:2", "--vary", "gain=2:3"], "twice"),
+        (["--instances", "2", "--vary", "gain=1:2", "--set", "gain=1"], "gain"),
+    ]:
+        code, out, err = run(capsys, "run", CTL, "--steps", "1", *argv)
+        assert code == 2, (argv, err)
+        assert what in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+        assert out == ""
+
+
+DIV_PARAM = """
+system D {
+    param a0 = 1;
+    membrane m parallel {
+        var a = a0, out = 0;
+        5 / a -> 1|out;
+        a - 1 -> 1|a;
+    }
+}
+"""
+
+
+def test_cli_runtime_error_names_the_instance_and_keeps_the_others(capsys, tmp_path) -> None:
+    path = tmp_path / "d.penps"
+    path.write_text(DIV_PARAM)
+    # instance i starts at a = 1 + i and divides by zero at step 2 + i
+    code, out, err = run(capsys, "run", str(path), "--steps", "3", "--instances", "4",
+                         "--vary", "a0=1:4", "--csv", "-")  # fmt: skip
+    assert code == 1
+    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("compil")]
+    assert len(lines) == 3, err
+    for i, line in enumerate(lines[:2]):
+        assert "d.penps:6:9: runtime error: division by zero" in line
+        assert f"of instance {i} at step {2 + i}" in line
+    assert lines[2] == "penps: 2 of 4 instances failed"
+    rows = list(csv.reader(io.StringIO(out)))
+    keys = [(int(r[0]), int(r[1])) for r in rows[1:]]
+    assert keys == [(0, 0), (1, 0), (2, 0), (3, 0), (0, 1), (1, 1), (2, 1), (3, 1),
+                    (1, 2), (2, 2), (3, 2), (2, 3), (3, 3)]  # fmt: skip
+
+
+def test_cli_bench_instances_json(capsys, monkeypatch) -> None:
+    import json
+
+    from penps import cli
+
+    monkeypatch.setattr(cli, "ENSEMBLE_BENCH_SECONDS", 0.01)
+    code, out, err = run(capsys, "bench", CTL, "--engine", "jit", "--instances", "64", "--json")
+    assert code == 0, err
+    r = json.loads(out)
+    assert r["instances"] == 64 and r["threads"] >= 1
+    assert r["batch_ns_per_instance_step"] > 0
+    assert r["batch_over_single"] == pytest.approx(
+        r["batch_ns_per_instance_step"] / r["single_ns_per_instance_step"]
+    )
+    assert "jit_ns_per_step" in r  # the keys of a plain bench stay
