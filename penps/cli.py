@@ -654,8 +654,6 @@ def _bench_ensemble(
     import numba
     import numpy as np
 
-    from .benchscale import ns_per_step
-
     n_progs = len(model.ir.programs)
     # about 10^8 program-steps per call of the ensemble, 10^6 at least per instance
     per = max(1, min(clean, 1_000_000, 100_000_000 // (n_progs * n)))
@@ -686,6 +684,10 @@ def _bench_ensemble(
                 numba.set_num_threads(threads)
     if threads == 1:
         best["batch1"] = best["batch"]
+    try:  # other work on the machine takes cores from the threads: say how much there was
+        load = round(os.getloadavg()[0], 2)
+    except (AttributeError, OSError):
+        load = None
     out = {
         "instances": n,
         "threads": threads,
@@ -695,6 +697,8 @@ def _bench_ensemble(
         "batch_over_single": best["batch"] / best["single"],
         "batch_ns_per_instance_step_1_thread": best["batch1"],
         "batch_over_single_1_thread": best["batch1"] / best["single"],
+        "cores": os.cpu_count(),
+        "load_average": load,
     }
     if not quiet:
         print(
@@ -707,6 +711,8 @@ def _bench_ensemble(
             f"  1 thread   {best['batch1']:12.2f} ns per instance-step: "
             f"{out['batch_over_single_1_thread']:.2f}x one instance"
         )
+        if load is not None:
+            print(f"  (load average {load} on {os.cpu_count()} cores when measured)")
         sys.stdout.flush()
     return out
 

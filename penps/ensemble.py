@@ -109,15 +109,20 @@ def check_instances(instances: int, row_bytes: int, name: str) -> int:
 def seeds_of(seed: int | Sequence[int] | np.ndarray, n: int) -> np.ndarray:
     """The instances' seeds: S + i for a seed S, or an array of ``n`` seeds as given
     (each in 0..2^64-1; never wrapped)."""
-    if np.ndim(seed) == 0:
-        first = _checked_seed(seed)  # type: ignore[arg-type]
-        if first + n - 1 > MASK64:
-            raise ValueError(f"seed {first}: the seeds of {n} instances (S + i) would pass 2^64-1")
-        return np.arange(n, dtype=np.uint64) + np.uint64(first)
-    values = list(np.asarray(seed).reshape(-1).tolist())
-    if len(values) != n or np.ndim(seed) != 1:
-        raise ValueError(f"seeds: expected one integer or {n}, got shape {np.shape(seed)}")
-    return np.array([_checked_seed(v) for v in values], dtype=np.uint64)
+    try:
+        if np.ndim(seed) == 0:
+            first = _checked_seed(seed)  # type: ignore[arg-type]
+            if first + n - 1 > MASK64:
+                raise UsageError(
+                    f"seed {first}: the seeds of {n} instances (S + i) would pass 2^64-1"
+                )
+            return np.arange(n, dtype=np.uint64) + np.uint64(first)
+        values = list(np.asarray(seed).reshape(-1).tolist())
+        if len(values) != n or np.ndim(seed) != 1:
+            raise UsageError(f"seeds: expected one integer or {n}, got shape {np.shape(seed)}")
+        return np.array([_checked_seed(v) for v in values], dtype=np.uint64)
+    except (TypeError, ValueError) as e:  # (UsageError is a ValueError: one line either way)
+        raise UsageError(str(e)) from None
 
 
 def _values(name: str, value: Any, n: int) -> np.ndarray | float:

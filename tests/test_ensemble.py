@@ -225,17 +225,24 @@ def ensemble_samples_equal_single_samples(model: ast.System, trial_seed: int) ->
                 assert (ens.ibuf[i] == ref.ibuf).all()
 
 
-# Each generated model costs a numba compile: the quick suite draws a few, the slow one as
-# many as test_engines (python -m pytest -m slow tests/test_ensemble.py).
+# Each generated model costs a numba compile: the quick suite draws two (hypothesis's first
+# is the simplest model, the second a random one), the slow one as many as test_engines
+# (python -m pytest -m slow tests/test_ensemble.py).
 QUICK = settings(PROPERTY, max_examples=2)
 
 
-@pytest.mark.parametrize("ieee", [False, True], ids=["checked", "ieee"])
 @seeded(RUN_SEED)
 @QUICK
 @given(model=batches(), trial_seed=st.integers(0, 2**32))
-def test_generated_ensembles_equal_single_runs(model, trial_seed, ieee) -> None:
-    ensembles_equal_single_runs(model, trial_seed, ieee)
+def test_generated_ensembles_equal_single_runs(model, trial_seed) -> None:
+    ensembles_equal_single_runs(model, trial_seed, False)
+
+
+@seeded(RUN_SEED)
+@settings(QUICK, max_examples=1)
+@given(model=batches(), trial_seed=st.integers(0, 2**32))
+def test_generated_ieee_ensemble_equals_single_runs(model, trial_seed) -> None:
+    ensembles_equal_single_runs(model, trial_seed, True)
 
 
 @seeded(RUN_SEED)
@@ -288,6 +295,30 @@ def test_pidmc_ensemble_with_varied_gain_equals_single_controllers(pidmc, engine
     assert (ens.last_steps == 4).all() and ens.halted.all()
 
 
+#: the shipped models whose jit compile the suite pays once already (test_engines); the
+#: composed swarm and the 2^16-membrane family are left to those tests
+SHIPPED = [
+    os.path.join(ROOT, "models", "examples", name)
+    for name in ("exchange.penps", "host_interface.penps", "one_parallel.penps",
+                 "pavel_buiu.penps", "plain_nps.penps", "random_choice.penps",
+                 "sequential.penps")
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=os.path.basename)
+def test_shipped_models_ensembles_equal_single_runs(path: str) -> None:
+    model = penps.load(path)
+    lacking = {m.mode for m in model.ir.membranes} & {"sequential", "one-parallel"}
+    engines = ["jit"] + ([] if lacking else ["array"])
+    for engine in engines:
+        ens = model.compile(engine=engine, instances=3, seed=5)
+        traces = ens.run(40)
+        for i in range(3):
+            one = model.compile(engine=engine, seed=5 + i)
+            assert_bitwise(traces[i], one.run(40), f"{engine} instance {i}")
+            assert (ens.ibuf[i] == one.ibuf).all()
+
+
 def test_run_traces_equal_single_runs_and_stop_at_a_failure() -> None:
     model = penps.load(DIV)
     ens = model.compile(engine="jit", instances=4)
@@ -334,7 +365,7 @@ def test_seeds_are_s_plus_i_or_given() -> None:
     ens.reset(seed=[7, 7, 9])
     trace = ens.run(30)
     assert (trace[0] == trace[1]).all() and not (trace[0] == trace[2]).all()
-    with pytest.raises(ValueError, match="2\\^64-1"):
+    with pytest.raises(UsageError, match="2\\^64-1"):
         model.compile(instances=3, seed=2**64 - 2)
     with pytest.raises(ValueError, match="expected one integer or 3"):
         model.compile(instances=3, seed=[1, 2])
@@ -371,9 +402,9 @@ def test_instance_view_and_host_loop_kernel() -> None:
     view.sample([0.25])
     assert ens.steps.tolist() == [0, 0, view.steps, 0]
 
-    @numba.njit(parallel=True)
+    @numba.njit  # (docs/semantics.md's loop has parallel=True and prange: a longer compile)
     def host_loop(sample, buf, ibuf, inputs, outputs, samples):
-        for i in numba.prange(buf.shape[0]):
+        for i in range(buf.shape[0]):
             for _ in range(samples):
                 if sample(buf[i], ibuf[i], inputs[i], outputs[i]) < 0:
                     break
@@ -440,6 +471,7 @@ def test_cli_instance_errors(capsys) -> None:
         (["--instances", "2", "--vary", "gain=a:2"], "START:STOP"),
         (["--instances", "2", "--vary", "gain=1:2", "--vary", "gain=2:3"], "twice"),
         (["--instances", "2", "--vary", "gain=1:2", "--set", "gain=1"], "gain"),
+        (["--instances", "2", "--seed", str(2**64 - 1)], "2^64-1"),
     ]:
         code, out, err = run(capsys, "run", CTL, "--steps", "1", *argv)
         assert code == 2, (argv, err)
@@ -483,6 +515,8 @@ def test_cli_bench_instances_json(capsys, monkeypatch) -> None:
 
     from penps import cli
 
+    measure = cli.ns_per_step  # the figures' budgets cut short: only the keys are tested
+    monkeypatch.setattr(cli, "ns_per_step", lambda s, chunk, budget: measure(s, chunk, 0.01))
     monkeypatch.setattr(cli, "ENSEMBLE_BENCH_SECONDS", 0.01)
     code, out, err = run(capsys, "bench", CTL, "--engine", "jit", "--instances", "64", "--json")
     assert code == 0, err
