@@ -527,3 +527,21 @@ def test_cli_bench_instances_json(capsys, monkeypatch) -> None:
         r["batch_ns_per_instance_step"] / r["single_ns_per_instance_step"]
     )
     assert "jit_ns_per_step" in r  # the keys of a plain bench stay
+
+
+def test_the_simulators_loop_runs_ensemble_instances_as_its_controllers(pidmc) -> None:
+    from penps_sim import circle, run_loop
+
+    gains = [0.015, 0.025]
+    ens = pidmc.compile(engine="jit", instances=2, params={"K": gains})
+
+    def channels(controllers: list[Any]) -> Any:
+        it = iter(controllers)
+        return lambda: next(it)
+
+    ref = circle(0.2)
+    a = run_loop(ref, inner=channels([ens.instance(0), ens.instance(1)]))
+    b = run_loop(ref, inner=channels([pidmc.compile(params={"K": k}) for k in gains]))
+    assert a.ok and b.ok
+    assert_bitwise(a.data, b.data, "the loops' records")
+    assert (ens.steps == 4 * ref.n).all()  # each instance did its channel's samples
