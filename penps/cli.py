@@ -636,85 +636,14 @@ def _bench_one(
             )
         sys.stdout.flush()
     if instances is not None:
-        result.update(_bench_ensemble(model, fast, instances, min(clean, cap), quiet))
+        from . import benchensemble
+
+        figures = benchensemble.measure(model, fast, instances, min(clean, cap))
+        result.update(figures)
+        if not quiet:
+            print("\n".join(benchensemble.text(figures, result.get(f"{name}_ns_per_sample"))))
+            sys.stdout.flush()
     return result
-
-
-#: Seconds each of the ensemble benchmark's figures is measured for, per round.
-ENSEMBLE_BENCH_SECONDS = 0.3
-
-
-def _bench_ensemble(
-    model: Any, fast: Any, n: int, clean: int, quiet: bool, rounds: int = 3
-) -> dict[str, Any]:
-    """The per-instance step cost of an ensemble of ``n`` copies of the model (the same
-    parameters and seed, so each does the single run's work) against one instance doing the
-    same steps from the same start, on all of numba's threads and on one; the best of
-    ``rounds`` alternating rounds of each (the machine is shared)."""
-    import numba
-    import numpy as np
-
-    n_progs = len(model.ir.programs)
-    # about 10^8 program-steps per call of the ensemble, 10^6 at least per instance
-    per = max(1, min(clean, 1_000_000, 100_000_000 // (n_progs * n)))
-    ens = model.compile(engine=fast.engine, instances=n, seed=np.full(n, fast.seed))
-    threads = ens.threads
-
-    def batch(chunk: int, budget: float) -> float:
-        total, spent = 0, 0.0
-        while spent < budget or not total:
-            ens.state[:] = ens.initial  # (not timed) as ns_per_step does for one instance
-            t0 = time.perf_counter()
-            ens.step(chunk)
-            spent += time.perf_counter() - t0
-            total += chunk * n
-        return spent / total * 1e9
-
-    batch(1, 0.0)  # the drivers' first call
-    best = {"single": math.inf, "batch": math.inf, "batch1": math.inf}
-    for _ in range(rounds):
-        fast.reset()
-        best["single"] = min(best["single"], ns_per_step(fast, per, ENSEMBLE_BENCH_SECONDS))
-        best["batch"] = min(best["batch"], batch(per, ENSEMBLE_BENCH_SECONDS))
-        if threads > 1:
-            numba.set_num_threads(1)
-            try:
-                best["batch1"] = min(best["batch1"], batch(per, ENSEMBLE_BENCH_SECONDS))
-            finally:
-                numba.set_num_threads(threads)
-    if threads == 1:
-        best["batch1"] = best["batch"]
-    try:  # other work on the machine takes cores from the threads: say how much there was
-        load = round(os.getloadavg()[0], 2)
-    except (AttributeError, OSError):
-        load = None
-    out = {
-        "instances": n,
-        "threads": threads,
-        "steps_per_instance_call": per,
-        "single_ns_per_instance_step": best["single"],
-        "batch_ns_per_instance_step": best["batch"],
-        "batch_over_single": best["batch"] / best["single"],
-        "batch_ns_per_instance_step_1_thread": best["batch1"],
-        "batch_over_single_1_thread": best["batch1"] / best["single"],
-        "cores": os.cpu_count(),
-        "load_average": load,
-    }
-    if not quiet:
-        print(
-            f"ensemble     {best['batch']:12.2f} ns per instance-step ({n} instances on "
-            f"{threads} thread{'s' * (threads != 1)}, {per} steps each per call): "
-            f"{out['batch_over_single']:.2f}x one instance ({best['single']:.2f} ns/step "
-            "on the same steps)"
-        )
-        print(
-            f"  1 thread   {best['batch1']:12.2f} ns per instance-step: "
-            f"{out['batch_over_single_1_thread']:.2f}x one instance"
-        )
-        if load is not None:
-            print(f"  (load average {load} on {os.cpu_count()} cores when measured)")
-        sys.stdout.flush()
-    return out
 
 
 def cmd_bench_scale(args: argparse.Namespace) -> int:

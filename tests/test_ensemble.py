@@ -513,11 +513,11 @@ def test_cli_runtime_error_names_the_instance_and_keeps_the_others(capsys, tmp_p
 def test_cli_bench_instances_json(capsys, monkeypatch) -> None:
     import json
 
-    from penps import cli
+    from penps import benchensemble, cli
 
     measure = cli.ns_per_step  # the figures' budgets cut short: only the keys are tested
     monkeypatch.setattr(cli, "ns_per_step", lambda s, chunk, budget: measure(s, chunk, 0.01))
-    monkeypatch.setattr(cli, "ENSEMBLE_BENCH_SECONDS", 0.01)
+    monkeypatch.setattr(benchensemble, "SECONDS", 0.01)
     code, out, err = run(capsys, "bench", CTL, "--engine", "jit", "--instances", "64", "--json")
     assert code == 0, err
     r = json.loads(out)
@@ -526,7 +526,12 @@ def test_cli_bench_instances_json(capsys, monkeypatch) -> None:
     assert r["batch_over_single"] == pytest.approx(
         r["batch_ns_per_instance_step"] / r["single_ns_per_instance_step"]
     )
+    assert r["batch_ns_per_instance_sample"] > 0  # the model has a host block
     assert "jit_ns_per_step" in r  # the keys of a plain bench stay
+    code, out, err = run(capsys, "bench", DICE, "--engine", "array", "--instances", "3")
+    assert code == 0, err
+    assert "ns per instance-step (3 instances on" in out and "1 thread" in out
+    assert "per instance-sample" not in out  # no host block
 
 
 def test_the_simulators_loop_runs_ensemble_instances_as_its_controllers(pidmc) -> None:
