@@ -237,6 +237,11 @@ class _Drivers:
             self.step, self.sample, self.init = one._step, one._sample, one._init
             self.threads = 1
             return
+        # OpenMP threads spin between parallel regions by default; a batched sample is one
+        # short region, and on a machine shared with other work the spinning threads take
+        # the cores the working ones need (PIDMC, 4096 instances, load 7 on 2 cores: 1.3-4.9
+        # us per instance-sample spinning, 0.35 us passive). Only where the user has not chosen.
+        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
         import numba
 
         from . import jit
