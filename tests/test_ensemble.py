@@ -550,3 +550,46 @@ def test_the_simulators_loop_runs_ensemble_instances_as_its_controllers(pidmc) -
     assert a.ok and b.ok
     assert_bitwise(a.data, b.data, "the loops' records")
     assert (ens.steps == 4 * ref.n).all()  # each instance did its channel's samples
+
+
+def test_cli_long_ensemble_run_shows_progress(capsys, tmp_path, monkeypatch) -> None:
+    from penps import cli, progress
+
+    monkeypatch.setattr(progress, "DELAY", 0.0)
+    monkeypatch.setattr(progress, "EVERY_PLAIN", 0.0)
+    monkeypatch.setattr(cli, "ENSEMBLE_CHUNK_VALUES", 3 * 3 * 10)  # 10 steps of 3 instances
+    target = tmp_path / "t.csv"
+    code, _, err = run(capsys, "run", DICE, "--steps", "50", "--instances", "3",
+                       "--csv", str(target))  # fmt: skip
+    assert code == 0
+    assert [ln.split(" steps")[0] for ln in err.splitlines()] == [
+        f"penps: {k}/50" for k in (10, 20, 30, 40, 50)
+    ]
+    assert len(target.read_text().splitlines()) == 1 + 3 * 51
+
+
+def test_cli_interrupted_ensemble_keeps_the_original_csv(tmp_path) -> None:
+    import signal
+    import time
+
+    from test_faults import _spawn, one_line
+
+    target = tmp_path / "trace.csv"
+    target.write_text("precious\n")
+    p = _spawn("run", DICE, "--steps", "10000000", "--instances", "4", "--csv", str(target),
+               "--force")  # fmt: skip
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and p.poll() is None:  # until the new trace is written
+        temps = [f for f in tmp_path.iterdir() if f.name.endswith(".tmp")]
+        if temps and temps[0].stat().st_size > 100_000:
+            break
+        time.sleep(0.05)
+    else:
+        p.kill()
+        pytest.fail("the run never started writing")
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=240)
+    assert p.returncode == 130
+    assert one_line(err.decode()) == f"penps: interrupted; {target} not written"
+    assert target.read_text() == "precious\n"
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["trace.csv"]
