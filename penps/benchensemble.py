@@ -4,8 +4,9 @@ The ensemble is N copies of the model with the same parameters and seed, so each
 does exactly the single run's work; the single run is timed on the same steps from the same
 start. Figures are the best of a few alternating rounds (the machine may be shared): steps
 with all of numba's threads, steps with one thread, and, for a model with a host block, host
-samples through :meth:`penps.ensemble.Ensemble.sample`. The load average is kept beside
-them: other work on the machine takes cores from the threads.
+samples through :meth:`penps.ensemble.Ensemble.sample`. Beside them, the load average and
+the cores' worth of CPU time the threads got (CPU time over wall time): other work on a
+shared machine takes cores from the threads, and these say how much.
 """
 
 from __future__ import annotations
@@ -25,17 +26,19 @@ SECONDS = 0.3
 ROUNDS = 3
 
 
-def _steps_cost(ens: Any, chunk: int, budget: float) -> float:
+def _steps_cost(ens: Any, chunk: int, budget: float) -> tuple[float, float]:
     """ns per instance-step of ``ens.step(chunk)``, the states put back to their initial
-    values between calls (not timed), as :func:`penps.benchscale.ns_per_step` does."""
-    total, spent = 0, 0.0
+    values between calls (not timed), as :func:`penps.benchscale.ns_per_step` does; and the
+    cores' worth of CPU time the process got meanwhile (CPU time over wall time)."""
+    total, spent, cpu = 0, 0.0, 0.0
     while spent < budget or not total:
         ens.state[:] = ens.initial
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         ens.step(chunk)
         spent += time.perf_counter() - t0
+        cpu += time.process_time() - c0
         total += chunk * ens.n
-    return spent / total * 1e9
+    return spent / total * 1e9, cpu / spent
 
 
 def _samples_cost(ens: Any, inputs: list[np.ndarray], budget: float) -> float:
@@ -69,15 +72,18 @@ def measure(
     inputs = [rng.normal(scale=0.1, size=(n, len(ens.inputs))) for _ in range(8)]
     _steps_cost(ens, 1, 0.0)  # the drivers' first calls
     best = dict.fromkeys(("single", "batch", "batch1", "sample"), math.inf)
+    cores = 0.0  # (with the best 2-thread figure)
     sampled = host
     for _ in range(ROUNDS):
         single.reset()
         best["single"] = min(best["single"], ns_per_step(single, per, seconds))
-        best["batch"] = min(best["batch"], _steps_cost(ens, per, seconds))
+        ns, got = _steps_cost(ens, per, seconds)
+        if ns < best["batch"]:
+            best["batch"], cores = ns, got
         if threads > 1:
             numba.set_num_threads(1)
             try:
-                best["batch1"] = min(best["batch1"], _steps_cost(ens, per, seconds))
+                best["batch1"] = min(best["batch1"], _steps_cost(ens, per, seconds)[0])
             finally:
                 numba.set_num_threads(threads)
         if sampled:
@@ -99,6 +105,7 @@ def measure(
         "single_ns_per_instance_step": best["single"],
         "batch_ns_per_instance_step": best["batch"],
         "batch_over_single": best["batch"] / best["single"],
+        "batch_cores_used": round(cores, 2),
         "batch_ns_per_instance_step_1_thread": best["batch1"],
         "batch_over_single_1_thread": best["batch1"] / best["single"],
     }
@@ -117,7 +124,8 @@ def text(r: dict[str, Any], single_sample_ns: float | None = None) -> list[str]:
         f"ensemble     {r['batch_ns_per_instance_step']:12.2f} ns per instance-step "
         f"({r['instances']} instances on {threads} thread{'s' * (threads != 1)}, "
         f"{r['steps_per_instance_call']} steps each per call): {r['batch_over_single']:.2f}x "
-        f"one instance ({r['single_ns_per_instance_step']:.2f} ns/step on the same steps)",
+        f"one instance ({r['single_ns_per_instance_step']:.2f} ns/step on the same steps); "
+        f"its threads got {r['batch_cores_used']:.2f} cores' worth of CPU time",
         f"  1 thread   {r['batch_ns_per_instance_step_1_thread']:12.2f} ns per instance-step: "
         f"{r['batch_over_single_1_thread']:.2f}x one instance",
     ]
