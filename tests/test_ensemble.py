@@ -494,11 +494,12 @@ system D {
 def test_cli_runtime_error_names_the_instance_and_keeps_the_others(capsys, tmp_path) -> None:
     path = tmp_path / "d.penps"
     path.write_text(DIV_PARAM)
-    # instance i starts at a = 1 + i and divides by zero at step 2 + i
+    # instance i starts at a = 1 + i and divides by zero at step 2 + i (on the array engine,
+    # which compiles nothing for this model of a fresh path)
     code, out, err = run(capsys, "run", str(path), "--steps", "3", "--instances", "4",
-                         "--vary", "a0=1:4", "--csv", "-")  # fmt: skip
+                         "--vary", "a0=1:4", "--csv", "-", "--engine", "array")  # fmt: skip
     assert code == 1
-    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("compil")]
+    lines = err.strip().splitlines()
     assert len(lines) == 3, err
     for i, line in enumerate(lines[:2]):
         assert "d.penps:6:9: runtime error: division by zero" in line
