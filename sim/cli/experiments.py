@@ -165,6 +165,38 @@ def _table4_config(args: argparse.Namespace, config: type) -> Any:
     )  # fmt: skip
 
 
+def _swarm_options(p: argparse.ArgumentParser) -> None:
+    from penps_sim.experiments.swarm import MAX_ROBOTS, SwarmConfig
+    from penps_sim.loops.swarm import ENGINES
+
+    d = SwarmConfig()
+    add = p.add_argument
+    add("--robots", type=parse.count, default=d.robots,
+        help=f"robots (1..{MAX_ROBOTS}, default {d.robots})")  # fmt: skip
+    add("--trajectory", default=d.trajectory, metavar="NAME",
+        help=f"the robots' trajectory, a name or CSV file (default {d.trajectory})")  # fmt: skip
+    add("--T", type=parse.positive, default=None,
+        help="duration in s (default: the trajectory's own)")  # fmt: skip
+    add("--spacing", type=parse.non_negative, default=d.spacing,
+        help=f"grid distance of the formation in m (default {d.spacing:g})")  # fmt: skip
+    add("--start-offset", type=parse.non_negative, default=d.start_offset,
+        help=f"start distance off the reference in m (default {d.start_offset:g})")  # fmt: skip
+    add("--kinematic", choices=sorted(kc.KINDS), default=d.kinematic,
+        help=f"kinematic law (default {d.kinematic})")  # fmt: skip
+    add("--engine", choices=ENGINES, default=d.engine,
+        help="engine of the composed model (default auto: chosen by its size, "
+        "penps.runtime.choose_engine)")  # fmt: skip
+    add("--no-check", action="store_true", help="do not run each robot alone to compare")
+
+
+def _swarm_config(args: argparse.Namespace, config: type) -> Any:
+    return config(
+        robots=args.robots, trajectory=args.trajectory, T=args.T, spacing=args.spacing,
+        start_offset=args.start_offset, kinematic=args.kinematic, engine=args.engine,
+        check=not args.no_check,
+    )  # fmt: skip
+
+
 def _bench_loop_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=parse.positive, default=60.0, help="simulated seconds per run")
     p.add_argument("--repeat", type=parse.count, default=3, help="runs per figure (best is kept)")
@@ -226,6 +258,20 @@ ADAPTERS: tuple[Adapter, ...] = (
         options=_table4_options,
         config=_table4_config,
         plot_help="write Fig. 9-like PNGs into DIR (created if missing; its parent must exist)",
+        json_figures=True,
+    ),
+    Adapter(
+        "swarm",
+        "penps_sim.experiments.swarm",
+        help="N robots in one loop, their inner loops the composed PIDMC swarm model",
+        description="Run N robots together in one numba loop, each on its own offset copy of "
+        "a trajectory from its own start pose, their velocity loops the instances of "
+        "models/examples/robot_swarm.penps (2 N PIDMC copies) through the kernel contract; check "
+        "each robot against that robot alone with one PIDMC, bit for bit.",
+        options=_swarm_options,
+        config=_swarm_config,
+        json_help="print the swarm and every robot's metrics as JSON",
+        plot_help="write the paths PNG into DIR",
         json_figures=True,
     ),
     Adapter(
@@ -312,7 +358,7 @@ def _add_all(subparsers: argparse._SubParsersAction) -> None:
         "all",
         help="run every experiment of the paper and write a Markdown report with figures",
         description="Run every experiment (table1, table3, lugre, robust, table4, the full "
-        "loop, its speed) and write DIR/report.md from their results.",
+        "loop, the swarm, the loop's speed) and write DIR/report.md from their results.",
     )
     p.add_argument(
         "--plot", metavar="DIR", required=True,

@@ -104,6 +104,7 @@ EXPERIMENTS: tuple[tuple[str, str], ...] = (
     ("robust", "penps_sim.experiments.robust"),
     ("table4", "penps_sim.experiments.table4"),
     ("loop", "penps_sim.experiments.loop"),
+    ("swarm", "penps_sim.experiments.swarm"),
     ("bench", "penps_sim.bench.loop"),
     ("tune-study", "penps_sim.experiments.tune_study"),
 )

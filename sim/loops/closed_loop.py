@@ -143,11 +143,13 @@ OK = 0
 INNER_V_FAILED = 1
 INNER_W_FAILED = 2
 NON_FINITE = 3
+INNER_FAILED = 4  # one kernel for both channels (a swarm's composed system)
 STATUS_TEXT = {
     OK: "ok",
     INNER_V_FAILED: "the v inner controller reported a runtime error",
     INNER_W_FAILED: "the w inner controller reported a runtime error",
     NON_FINITE: "a non-finite value appeared",
+    INNER_FAILED: "an inner controller reported a runtime error",
 }
 
 
@@ -178,6 +180,102 @@ M_EV1, M_EV2, M_EW1, M_EW2, M_VC, M_WC = range(6)
 ) = range(11)
 N_MEM = 6
 N_IO = 11
+
+
+@njit(cache=True, inline="always")
+def controller_inputs(
+    kind: int,
+    xr: float,
+    yr: float,
+    thr: float,
+    vr: float,
+    wr: float,
+    vrdot: float,
+    kparams: np.ndarray,
+    dt: float,
+    pose: np.ndarray,
+    vm: float,
+    wm: float,
+    loop: np.ndarray,
+    mem: np.ndarray,
+    inp_v: np.ndarray,
+    inp_w: np.ndarray,
+    io: np.ndarray,
+) -> None:
+    """The controller's sample up to the inner controllers: posture error (3), kinematic law,
+    saturation and rate limits, and the two inner controllers' inputs (``inp_v``, ``inp_w``,
+    3 values each); the commands and errors go to ``io`` (slots ``IO_VC`` to ``IO_THE``)."""
+    xe, ye, the = posture_error(pose[0], pose[1], pose[2], xr, yr, thr)
+    vc, wc = kc.control(kind, xe, ye, the, vr, wr, vrdot, kparams)
+    vc = _clamp(vc, loop[V_MAX])
+    wc = _clamp(wc, loop[W_MAX])
+    # Rate limits: the commands start from the measured velocities at rest (mem zeroed).
+    vc = mem[M_VC] + _clamp(vc - mem[M_VC], loop[DV_MAX] * dt)
+    wc = mem[M_WC] + _clamp(wc - mem[M_WC], loop[DW_MAX] * dt)
+    mem[M_VC] = vc
+    mem[M_WC] = wc
+    ev = vc - vm
+    ew = wc - wm
+    # e(-1) = e(-2) = 0 (mem starts zeroed): an incremental controller gets its proportional
+    # action on the initial error through de(0) = e(0). A "bumpless" start (e(-1) = e(0)) would
+    # hide that error from the P branch for good, and in PIDMC's PD zone (no I branch) the
+    # controller would then stall with u = 0.
+    sv = loop[TAU_V] / dt
+    sw = loop[TAU_W] / dt
+    inv_ev = 1.0 / loop[E_SCALE_V]
+    inv_ew = 1.0 / loop[E_SCALE_W]
+    dev = ev - mem[M_EV1]
+    dew = ew - mem[M_EW1]
+    inp_v[0] = ev * inv_ev
+    inp_v[1] = dev * sv * inv_ev
+    inp_v[2] = (dev - (mem[M_EV1] - mem[M_EV2])) * sv * inv_ev
+    inp_w[0] = ew * inv_ew
+    inp_w[1] = dew * sw * inv_ew
+    inp_w[2] = (dew - (mem[M_EW1] - mem[M_EW2])) * sw * inv_ew
+    mem[M_EV2] = mem[M_EV1]
+    mem[M_EV1] = ev
+    mem[M_EW2] = mem[M_EW1]
+    mem[M_EW1] = ew
+    io[IO_VC] = vc
+    io[IO_WC] = wc
+    io[IO_XE] = xe
+    io[IO_YE] = ye
+    io[IO_THE] = the
+
+
+@njit(cache=True, inline="always")
+def controller_torques(
+    out_v: float,
+    out_w: float,
+    robot: np.ndarray,
+    loop: np.ndarray,
+    buf_v: np.ndarray,
+    slots_v: np.ndarray,
+    buf_w: np.ndarray,
+    slots_w: np.ndarray,
+    io: np.ndarray,
+) -> None:
+    """The controller's sample after the inner controllers: their outputs ``out_v``,
+    ``out_w`` clamped (and written back into their slots ``slots_v``/``slots_w`` of
+    ``buf_v``/``buf_w``: the anti-windup), turned into limited wheel torques in ``io``."""
+    uv = _clamp(out_v, loop[ACC_MAX_V] / loop[GAIN_V])
+    uw = _clamp(out_w, loop[ACC_MAX_W] / loop[GAIN_W])
+    for j in range(slots_v.shape[0]):
+        buf_v[slots_v[j]] = uv
+    for j in range(slots_w.shape[0]):
+        buf_w[slots_w[j]] = uw
+    # gain_* are accelerations per unit output; the nominal E^-1 turns them into torques:
+    # tau_r + tau_l = m r v_dot, tau_r - tau_l = I r w_dot / R.
+    r = robot[dyn.WHEEL]
+    u1 = 0.5 * robot[dyn.M] * r * loop[GAIN_V] * uv
+    u2 = 0.5 * robot[dyn.INERTIA] * r / robot[dyn.RADIUS] * loop[GAIN_W] * uw
+    tr, tl = dyn.torques(u1, u2, robot[dyn.TAU_MAX])
+    tr, tl, tscale = dyn.limit_torques(robot, tr, tl)
+    io[IO_U1] = u1
+    io[IO_U2] = u2
+    io[IO_TAUR] = tr
+    io[IO_TAUL] = tl
+    io[IO_TSCALE] = tscale
 
 
 # Inlined: a call would pay reference counting on its 13 arrays. Cached: the sample functions
@@ -216,72 +314,72 @@ def controller_sample(
 ) -> int:
     """One 1 ms sample of the whole controller: kinematic law, two inner controllers, torques.
 
-    Shared by both backends, so the equations and MuJoCo runs use the very same controller.
+    Shared by both backends, so the equations and MuJoCo runs use the very same controller
+    (and the swarm, :mod:`penps_sim.loops.swarm`, its two halves around its inner controllers).
     ``pose`` and ``(vm, wm)`` are what the robot's sensors report. Results go to ``io``
     (slots ``IO_*``); returns :data:`OK` or a failure code.
     """
-    xe, ye, the = posture_error(pose[0], pose[1], pose[2], xr, yr, thr)
-    vc, wc = kc.control(kind, xe, ye, the, vr, wr, vrdot, kparams)
-    vc = _clamp(vc, loop[V_MAX])
-    wc = _clamp(wc, loop[W_MAX])
-    # Rate limits: the commands start from the measured velocities at rest (mem zeroed).
-    vc = mem[M_VC] + _clamp(vc - mem[M_VC], loop[DV_MAX] * dt)
-    wc = mem[M_WC] + _clamp(wc - mem[M_WC], loop[DW_MAX] * dt)
-    mem[M_VC] = vc
-    mem[M_WC] = wc
-    ev = vc - vm
-    ew = wc - wm
-    # e(-1) = e(-2) = 0 (mem starts zeroed): an incremental controller gets its proportional
-    # action on the initial error through de(0) = e(0). A "bumpless" start (e(-1) = e(0)) would
-    # hide that error from the P branch for good, and in PIDMC's PD zone (no I branch) the
-    # controller would then stall with u = 0.
-    sv = loop[TAU_V] / dt
-    sw = loop[TAU_W] / dt
-    inv_ev = 1.0 / loop[E_SCALE_V]
-    inv_ew = 1.0 / loop[E_SCALE_W]
-    dev = ev - mem[M_EV1]
-    dew = ew - mem[M_EW1]
-    inp_v[0] = ev * inv_ev
-    inp_v[1] = dev * sv * inv_ev
-    inp_v[2] = (dev - (mem[M_EV1] - mem[M_EV2])) * sv * inv_ev
-    inp_w[0] = ew * inv_ew
-    inp_w[1] = dew * sw * inv_ew
-    inp_w[2] = (dew - (mem[M_EW1] - mem[M_EW2])) * sw * inv_ew
-    mem[M_EV2] = mem[M_EV1]
-    mem[M_EV1] = ev
-    mem[M_EW2] = mem[M_EW1]
-    mem[M_EW1] = ew
+    controller_inputs(
+        kind, xr, yr, thr, vr, wr, vrdot, kparams, dt, pose, vm, wm, loop, mem, inp_v, inp_w, io
+    )
     steps_v = sample_v(buf_v, ibuf_v, inp_v, o_v)
     if steps_v < 0:
         return INNER_V_FAILED
     steps_w = sample_w(buf_w, ibuf_w, inp_w, o_w)
     if steps_w < 0:
         return INNER_W_FAILED
-    uv = _clamp(o_v[0], loop[ACC_MAX_V] / loop[GAIN_V])
-    uw = _clamp(o_w[0], loop[ACC_MAX_W] / loop[GAIN_W])
-    for j in range(slots_v.shape[0]):
-        buf_v[slots_v[j]] = uv
-    for j in range(slots_w.shape[0]):
-        buf_w[slots_w[j]] = uw
-    # gain_* are accelerations per unit output; the nominal E^-1 turns them into torques:
-    # tau_r + tau_l = m r v_dot, tau_r - tau_l = I r w_dot / R.
-    r = robot[dyn.WHEEL]
-    u1 = 0.5 * robot[dyn.M] * r * loop[GAIN_V] * uv
-    u2 = 0.5 * robot[dyn.INERTIA] * r / robot[dyn.RADIUS] * loop[GAIN_W] * uw
-    tr, tl = dyn.torques(u1, u2, robot[dyn.TAU_MAX])
-    tr, tl, tscale = dyn.limit_torques(robot, tr, tl)
-    io[IO_VC] = vc
-    io[IO_WC] = wc
-    io[IO_XE] = xe
-    io[IO_YE] = ye
-    io[IO_THE] = the
-    io[IO_U1] = u1
-    io[IO_U2] = u2
-    io[IO_TAUR] = tr
-    io[IO_TAUL] = tl
-    io[IO_TSCALE] = tscale
+    controller_torques(o_v[0], o_w[0], robot, loop, buf_v, slots_v, buf_w, slots_w, io)
     io[IO_STEPS] = steps_v + steps_w
     return OK
+
+
+@njit(cache=True, inline="always")
+def plant_sample(
+    k: int,
+    dt: float,
+    substeps: int,
+    pose: np.ndarray,
+    vel: np.ndarray,
+    robot: np.ndarray,
+    dist: np.ndarray,
+    io: np.ndarray,
+    out: np.ndarray,
+    row: int,
+) -> bool:
+    """Sample ``k`` of the robot (equations backend) under the torques in ``io``: the dynamics
+    (18)-(19) over ``substeps`` Euler steps, row ``row`` of ``out`` recorded (the state at
+    the sample's start and ``io``), then the pose (2). False when a value is not finite."""
+    t = k * dt
+    h = dt / substeps
+    v_old = vel[0]
+    w_old = vel[1]
+    scale = io[IO_TSCALE]
+    for j in range(substeps):
+        s = dyn.velocity_step(vel, robot, dist, t + j * h, io[IO_TAUR], io[IO_TAUL], h)
+        if s < scale:
+            scale = s
+    big_r = robot[dyn.RADIUS]
+    out[row, C_X] = pose[0]
+    out[row, C_Y] = pose[1]
+    out[row, C_TH] = pose[2]
+    out[row, C_V] = v_old
+    out[row, C_W] = w_old
+    out[row, C_VC] = io[IO_VC]
+    out[row, C_WC] = io[IO_WC]
+    out[row, C_XE] = io[IO_XE]
+    out[row, C_YE] = io[IO_YE]
+    out[row, C_THE] = io[IO_THE]
+    out[row, C_U1] = io[IO_U1]
+    out[row, C_U2] = io[IO_U2]
+    out[row, C_TAUR] = io[IO_TAUR]
+    out[row, C_TAUL] = io[IO_TAUL]
+    out[row, C_AR] = ((vel[0] - v_old) + big_r * (vel[1] - w_old)) / dt
+    out[row, C_AL] = ((vel[0] - v_old) - big_r * (vel[1] - w_old)) / dt
+    out[row, C_SCALE] = scale
+    out[row, C_STEPS] = io[IO_STEPS]
+    # Pose: explicit Euler with the velocity held over the sample (as the kinematic runs).
+    unicycle_step(pose, v_old, w_old, dt)
+    return math.isfinite(pose[0]) and math.isfinite(vel[0]) and math.isfinite(vel[1])
 
 
 # Cached and inlined: run_loop runs it through penps_sim.control.kernels.specialise, which compiles
@@ -342,13 +440,10 @@ def simulate(
     mem = np.zeros(N_MEM)
     io = np.zeros(N_IO)
     substeps = max(1, int(loop[SUBSTEPS]))
-    h = dt / substeps
-    big_r = robot[dyn.RADIUS]
     status[0] = OK
     status[1] = -1
     noisy = dist[dyn.NOISE_V] > 0.0 or dist[dyn.NOISE_W] > 0.0
     for k in range(n):
-        t = k * dt
         if noisy:  # the generator's state lookup costs ~15 ns even when it is not drawn from
             vm, wm = dyn.measure(vel[0], vel[1], dist)
         else:
@@ -363,35 +458,7 @@ def simulate(
             status[0] = code
             status[1] = k
             return k
-        v_old = vel[0]
-        w_old = vel[1]
-        scale = io[IO_TSCALE]
-        for j in range(substeps):
-            s = dyn.velocity_step(vel, robot, dist, t + j * h, io[IO_TAUR], io[IO_TAUL], h)
-            if s < scale:
-                scale = s
-        row = k if record else 0
-        out[row, C_X] = pose[0]
-        out[row, C_Y] = pose[1]
-        out[row, C_TH] = pose[2]
-        out[row, C_V] = v_old
-        out[row, C_W] = w_old
-        out[row, C_VC] = io[IO_VC]
-        out[row, C_WC] = io[IO_WC]
-        out[row, C_XE] = io[IO_XE]
-        out[row, C_YE] = io[IO_YE]
-        out[row, C_THE] = io[IO_THE]
-        out[row, C_U1] = io[IO_U1]
-        out[row, C_U2] = io[IO_U2]
-        out[row, C_TAUR] = io[IO_TAUR]
-        out[row, C_TAUL] = io[IO_TAUL]
-        out[row, C_AR] = ((vel[0] - v_old) + big_r * (vel[1] - w_old)) / dt
-        out[row, C_AL] = ((vel[0] - v_old) - big_r * (vel[1] - w_old)) / dt
-        out[row, C_SCALE] = scale
-        out[row, C_STEPS] = io[IO_STEPS]
-        # Pose: explicit Euler with the velocity held over the sample (as the kinematic runs).
-        unicycle_step(pose, v_old, w_old, dt)
-        if not (math.isfinite(pose[0]) and math.isfinite(vel[0]) and math.isfinite(vel[1])):
+        if not plant_sample(k, dt, substeps, pose, vel, robot, dist, io, out, k if record else 0):
             status[0] = NON_FINITE
             status[1] = k
             return k + 1

@@ -4,9 +4,11 @@
 - :func:`plot_run_signals`: position error and posture errors over time, commanded and actual
   velocities, wheel torques, for one or several runs;
 - :func:`plot_track`: one run's path beside its signals;
-- :func:`animate_run`: a GIF of the robot (a disk with a heading mark) driving along.
+- :func:`animate_run`: a GIF of the robot (a disk with a heading mark) driving along;
+- :func:`plot_swarm`: every robot's reference and path on one plane, and their position errors.
 
-Every run is drawn in its controller's colour (:mod:`penps_sim.names`), the reference dashed
+Every run is drawn in its controller's colour (:mod:`penps_sim.names`; a swarm's robots, which
+share one controller, in the colours of matplotlib's cycle by robot), the reference dashed
 black; files are written by the :class:`~penps_sim.outputs.Outputs` given (atomically).
 """
 
@@ -193,6 +195,46 @@ def plot_track(
         a.set_xlabel("t [s]")
         a.grid(True, lw=0.3)
         a.legend(fontsize=7)
+    fig.tight_layout()
+    return save_png(fig, path, out)
+
+
+def plot_swarm(
+    runs: Sequence[LoopRun], path: str | Path, title: str = "", out: Outputs | None = None
+) -> str:
+    """A swarm run: every robot's reference (dashed) and path (robot ``r`` in colour ``Cr``,
+    its start a dot, its end a cross) on one plane, and each robot's position error."""
+    plt = _plt()
+    fig, (axp, axe) = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [3, 2]})
+    for r, run in enumerate(runs):
+        c = f"C{r % 10}"
+        ref = run.reference
+        n = run.n_valid
+        sl = _every(n)
+        axp.plot(ref.x[sl], ref.y[sl], "--", color=names.REFERENCE_COLOUR, lw=0.9,
+                 label="references" if r == 0 else None)  # fmt: skip
+        x, y = run.col("x"), run.col("y")
+        axp.plot(x[sl], y[sl], "-", color=c, lw=1.1,
+                 label=f"robot {r} (ISE {run.metrics.get('ISE', math.nan):.3f})")  # fmt: skip
+        axp.plot([run.initial_pose[0]], [run.initial_pose[1]], "o", color=c, ms=4)
+        if n:
+            axp.plot([x[-1]], [y[-1]], "x", color=c, ms=6)
+        pos = np.hypot(x - ref.x[:n], y - ref.y[:n])
+        axe.plot(run.t[sl], pos[sl], color=c, lw=1, label=f"robot {r}")
+    axp.set_aspect("equal", adjustable="datalim")
+    axp.set_xlabel("x [m]")
+    axp.set_ylabel("y [m]")
+    axp.grid(True, lw=0.3)
+    axp.legend(fontsize=7, loc="best")
+    axp.set_title("paths (dot: start, cross: end) and references", fontsize=9)
+    axe.set_yscale("log")
+    axe.set_xlabel("t [s]")
+    axe.set_ylabel("|p - p_r| [m]")
+    axe.grid(True, lw=0.3)
+    axe.legend(fontsize=7, loc="best")
+    axe.set_title("position error", fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return save_png(fig, path, out)
 
