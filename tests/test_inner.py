@@ -151,7 +151,41 @@ def test_hebb_update_by_hand() -> None:
     e, de, dde = 0.1, -0.1, -0.3
     w = [0.1 + 0.40 * e * u0 * 0.2, 0.1 + 0.35 * e * u0 * 0.2, 0.1 + 0.40 * e * u0 * 0.2]
     du = 0.02 * (w[0] * de + w[1] * e + w[2] * dde) / sum(abs(x) for x in w)
-    assert h.sample(e, de, dde) == pytest.approx(u0 + du, rel=1e-12)
+    u1 = h.sample(e, de, dde)
+    assert u1 == pytest.approx(u0 + du, rel=1e-12)
+    # the state kept for the next sample: the learnt weights and x(k-1) = (e, de, dde)
+    st = h.state
+    assert [st["w1"], st["w2"], st["w3"]] == pytest.approx(w, rel=1e-15)
+    assert (st["u"], st["xl1"], st["xl2"], st["xl3"]) == (u1, e, de, dde)
+    # a third sample learns from them: w_P with de(k-1) = -0.1, w_I with e(k-1) = 0.1, ...
+    e2 = 0.05
+    w2 = [w[0] + 0.40 * e2 * u1 * de, w[1] + 0.35 * e2 * u1 * e, w[2] + 0.40 * e2 * u1 * dde]
+    du2 = 0.02 * (w2[0] * 0.0 + w2[1] * e2 + w2[2] * 0.0) / sum(abs(x) for x in w2)
+    assert h.sample(e2, 0.0, 0.0) == pytest.approx(u1 + du2, rel=1e-12)
+
+
+def test_nnsmc_first_samples_by_hand() -> None:
+    # The defaults (ts 1 ms, lam 10, b_hat 25, k_s 20, eta 2, phi 0.02, gamma 50, width 0.7,
+    # e_ref 0.1, de_ref 2), the network's weights zero at first, on a 5 x 5 grid of centres
+    # -2, -1, 0, 1, 2 in both coordinates, stored after the 11 parameters, u and the integral.
+    c = NNSMC()
+    ts, lam, b_hat, k_s, eta, phi, gamma, width = 1e-3, 10.0, 25.0, 20.0, 2.0, 0.02, 50.0, 0.7
+    centres = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+    weights = np.zeros((5, 5))
+    integral = 0.0
+    for e, de in ((0.05, 0.001), (0.04, -0.0005), (-0.02, -0.002)):  # e/e_ref, de/ts/de_ref < 2
+        integral += e * ts
+        s = e + lam * integral
+        z1, z2 = e / 0.1, de / ts / 2.0
+        d = (z1 - centres[:, None]) ** 2 + (z2 - centres[None, :]) ** 2
+        h = np.exp(-d / (2.0 * width * width))
+        f_hat = float(np.sum(weights * h))
+        weights = weights + gamma * s * h * ts
+        u = (f_hat + lam * e + eta * max(-1.0, min(1.0, s / phi)) + k_s * s) / b_hat
+        assert c.sample(e, de, 0.0) == pytest.approx(u, rel=1e-12)
+        assert c.buf.shape == (11 + 2 + 25,)
+        np.testing.assert_allclose(c.buf[13:], weights.ravel(), rtol=1e-12, atol=0.0)
+        assert c.state == pytest.approx({"u": u, "integral": integral}, rel=1e-12)
 
 
 def test_positional_pid_by_hand_and_clamp() -> None:

@@ -310,8 +310,16 @@ def test_law_helpers_at_their_edges() -> None:
     assert kc._over_ye(1.0, -0.05, 0.1, clamp) == pytest.approx(-10.0)
     assert kc._over_ye(1.0, 0.0, 0.1, clamp) == pytest.approx(10.0)
     assert kc._over_ye(1.0, 0.5, 0.1, clamp) == pytest.approx(2.0)
-    # V of (5): (xe^2 + ye^2)/2 + (1 - cos(the))/k2 = 2.5 + 1/6 at (1, 2, pi/2), k2 = 6
+    # the damped 1/ye (the default) with eps = 0 (`--eps 0`) at ye = 0 exactly: 0 (the
+    # term's value as ye -> 0 along the damping), not 0/0 and not any other number
+    damped = kc.SINGULAR_DAMPED
+    assert kc._over_ye(3.0, 0.0, 0.0, damped) == 0.0
+    assert kc._over_ye(3.0, 0.5, 0.0, damped) == pytest.approx(6.0)  # eps = 0: plain 1/ye
+    # V of (5): (xe^2 + ye^2)/2 + (1 - cos(the))/k2 = 2.5 + 1/6 at (1, 2, pi/2), k2 = 6, and
+    # 2.5 + 0.5/6 at the = pi/3 (where cos(the) = 1/2 tells 1 - cos from 1 + cos)
     assert kc.lyapunov_classic(1.0, 2.0, math.pi / 2, 6.0) == pytest.approx(2.5 + 1.0 / 6.0)
+    assert kc.lyapunov_classic(1.0, 2.0, math.pi / 3, 6.0) == pytest.approx(2.5 + 0.5 / 6.0)
+    assert kc.lyapunov_classic(0.0, 0.0, 0.0, 6.0) == 0.0  # zero at zero error
 
 
 def test_integrated_law_near_zero_heading_error() -> None:
