@@ -1,6 +1,7 @@
 """Mutation testing: plant one small bug at a time and see whether the tests notice.
 
     python tests/mutate.py penps/check.py [--tests tests/test_check.py ...] [--max 60]
+        [--lines A-B] [--at LINE:COL,...] [--tests-rev REV] [--json OUT]
 
 For each mutant (one operator changed at one place, see OPERATORS) the repository is
 copied to a temporary folder, the module is rewritten there, and the chosen tests run
@@ -237,6 +238,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max", type=int, default=60, help="mutants to run (sampled, default 60)")
     ap.add_argument("--seed", type=int, default=1, help="sampling seed (default 1)")
     ap.add_argument("--lines", help="only mutants on lines A-B of the module")
+    ap.add_argument(
+        "--at",
+        help="only mutants at these places, LINE:COL[,LINE:COL...] (as printed: to rerun "
+        "the survivors of a run against new tests)",
+    )
     ap.add_argument("--timeout", type=float, default=0.0, help="per mutant (default 4x baseline)")
     ap.add_argument("--json", type=Path, help="also write the results here")
     ap.add_argument(
@@ -255,6 +261,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.lines:
         lo, hi = (int(x) for x in args.lines.split("-"))
         mutants = [m for m in mutants if lo <= m.line <= hi]
+    if args.at:
+        places = set()
+        for place in args.at.split(","):
+            line, _, col = place.partition(":")
+            if not (line.isdigit() and col.isdigit()):
+                ap.error(f"--at: {place!r} is not LINE:COL")
+            places.add((int(line), int(col)))
+        mutants = [m for m in mutants if (m.line, m.col) in places]
     total = len(mutants)
     if total > args.max:
         mutants = sorted(random.Random(args.seed).sample(mutants, args.max), key=lambda m: m.index)
