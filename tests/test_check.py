@@ -314,6 +314,7 @@ def test_w0102_not_given_for_a_positive_start(init: str) -> None:
         ("x - 1", True),
         ("x - 0", False),
         ("-2", True),
+        ("-0.5", True),  # a negative constant below 1 in magnitude too
         ("-0", False),
         ("x + 1", False),
         ("(y < 0)", False),  # a comparison is 0 or 1
@@ -405,3 +406,67 @@ def test_e0211_counts_call_levels() -> None:
     assert [d.message for d in check(system)] == [
         "this expression is nested 151 levels deep; the limit is 150"
     ]
+
+
+def test_unary_chains_count_in_the_depth_limit() -> None:
+    # - - ... - x, n minus signs: n + 1 levels (each minus one, the name one)
+    from penps.diagnostics import NOWHERE
+
+    def system(n: int) -> ast.System:
+        e: ast.Expr = ast.Name(NOWHERE, "x")
+        for _ in range(n):
+            e = ast.Unary(NOWHERE, "-", e)
+        decl = ast.VarDecl("x", ast.VAR, ast.Num(NOWHERE, 1.0), NOWHERE)
+        prog = ast.Program(e, (ast.Target(1.0, "x", NOWHERE),), NOWHERE)
+        return ast.System(
+            "S", NOWHERE, ast.Membrane("m", NOWHERE, NOWHERE, decls=(decl,), programs=(prog,))
+        )
+
+    assert check(system(149)) == []
+    (d,) = check(system(150))
+    assert d.message == "this expression is nested 151 levels deep; the limit is 150"
+
+
+def _notes(src: str, code: str) -> list[tuple[str, ...]]:
+    return [d.notes for d in diags_of(src) if d.code == code]
+
+
+def test_e0212_says_what_each_enzymatic_mode_is_for_a_plain_membrane() -> None:
+    def notes(mode: str) -> str:
+        src = f"system S {{ membrane m {mode} {{ var x; x -> 1|x; }} }}"
+        ((note,),) = _notes(src, "E0212")
+        return note
+
+    assert notes("sequential").endswith("; for it, `sequential` is `random`")
+    assert notes("all").endswith("; for it, `all` is `parallel`")
+    assert notes("one-parallel") == "a plain membrane is `random` (the default) or `parallel`"
+
+
+def test_e0205_advises_scaling_only_for_an_overflow() -> None:
+    zero = "system S { membrane m { var x, y; x -> 1|x + -1|y; } }"
+    big = "system S { membrane m { var x, y; x -> 1e308|x + 1e308|y; } }"
+    (z,) = [d for d in diags_of(zero) if d.code == "E0205"]
+    (b,) = [d for d in diags_of(big) if d.code == "E0205"]
+    assert z.message.endswith("sum to zero") and "scale" not in " ".join(z.notes)
+    assert b.message.endswith("sum to more than the largest float")
+    assert b.notes[-1].endswith("; scale the coefficients down (only their ratios matter)")
+
+
+def test_names_read_only_by_the_halting_condition_are_used() -> None:
+    # `lim` (a parameter) and `done` (an enzyme) appear only in `run until`: neither is
+    # unused (W0103, W0101), and the condition reads a value a program changes
+    src = (
+        "system S { param lim = 3; membrane m { var x, done; x + 1 -> 1|x; }"
+        " host { output x; run until x > lim + done max 5; } }"
+    )
+    assert [d.code for d in diags_of(src) if d.code.startswith("W01")] == []
+    # the same names unused anywhere are reported: the test above can fail
+    unused = "system S { param lim = 3; membrane m { var x, done; x + 1 -> 1|x; } }"
+    codes = sorted(d.code for d in diags_of(unused) if d.code.startswith("W01"))
+    assert codes == ["W0101", "W0103"]
+
+
+def test_suggestions_are_the_three_nearest_names() -> None:
+    src = "system S { membrane m { var speed1, speed2, speed3, speed4, y; speedx -> 1|y; } }"
+    (d,) = [d for d in diags_of(src) if d.code == "E0101"]
+    assert d.notes[0].startswith("did you mean ") and d.notes[0].count("`speed") == 3
