@@ -427,6 +427,34 @@ def test_unary_chains_count_in_the_depth_limit() -> None:
     assert d.message == "this expression is nested 151 levels deep; the limit is 150"
 
 
+def test_right_nested_chains_count_in_the_depth_limit() -> None:
+    # x + (x + (... + x)): n names, n levels, nested to the right this time
+    from penps.diagnostics import NOWHERE
+
+    def system(n: int) -> ast.System:
+        e: ast.Expr = ast.Name(NOWHERE, "x")
+        for _ in range(n - 1):
+            e = ast.Binary(NOWHERE, "*", ast.Name(NOWHERE, "x"), e)
+        decl = ast.VarDecl("x", ast.VAR, ast.Num(NOWHERE, 1.0), NOWHERE)
+        prog = ast.Program(e, (ast.Target(1.0, "x", NOWHERE),), NOWHERE)
+        return ast.System(
+            "S", NOWHERE, ast.Membrane("m", NOWHERE, NOWHERE, decls=(decl,), programs=(prog,))
+        )
+
+    assert check(system(150)) == []
+    (d,) = check(system(151))
+    assert d.message == "this expression is nested 151 levels deep; the limit is 150"
+
+
+def test_positions_of_diagnostics_on_the_first_line() -> None:
+    # counted by hand: `foo` starts at column 32, `0` after `run ` at column 70; the function's
+    # span is its name (3 characters), not the whole call `foo(x)`
+    src = "system S { membrane m { var x; foo(x) -> 1|x; } host { output x; run 0; } }"
+    by_code = {d.code: d.span for d in diags_of(src)}
+    assert (by_code["E0206"].line, by_code["E0206"].col, by_code["E0206"].end_col) == (1, 32, 35)
+    assert (by_code["E0303"].line, by_code["E0303"].col) == (1, 70)
+
+
 def _notes(src: str, code: str) -> list[tuple[str, ...]]:
     return [d.notes for d in diags_of(src) if d.code == code]
 
