@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import __version__, ir, specialise
-from .functions import FUNCTIONS
+from .emitter import Emitter, ExprWriter, Syntax
 from .jit import write_atomically
 from .kernel import (
     DIVISION_KIND,
@@ -174,89 +174,34 @@ def c_double(v: float) -> str:
 _DEG = math.pi / 180.0
 _HALF_PI = math.pi / 2.0
 
-_COMPARE = ("<", "<=", ">", ">=", "==", "!=")
+#: How C writes an expression (:mod:`penps.emitter`): every operand of a checked
+#: operation in a ``const double`` temporary, checked or not (readable, and free in C).
+C = Syntax(
+    literal=c_double,
+    code=lambda f: f.c,
+    temp="const double {name} = {value};",
+    assign="{name} = {value};",
+    compare="({a} {op} {b} ? 1.0 : 0.0)",
+    power="pow({a}, {b})",
+    both="{a} && {b}",
+    floor="floor({x})",
+    select="{c} ? {a} : {b}",
+    nonfinite="!isfinite({x})",
+    eager_temps=True,
+)
 
 
-class _Expr:
-    """Straight-line C for one expression: temporaries and checks, in the interpreter's
-    evaluation order (operands left to right, then the operation's own check), each
-    check an early exit through ``fail`` (a format string taking ``{kind}``)."""
+class _Expr(ExprWriter):
+    """Straight-line C for one expression, each check an early exit through ``fail`` (a
+    format string taking ``{kind}``)."""
 
-    def __init__(self, gen: _Gen, indent: int, fail: str, slot: Callable[[int], str]):
-        self.gen = gen
-        self.indent = indent
+    def __init__(self, gen: _Gen, out: Emitter, fail: str, slot: Callable[[int], str]):
+        fields = gen.param_fields
+        super().__init__(C, out, gen.checked, gen.fresh, slot, lambda i: f"p->{fields[i]}")
         self.fail = fail
-        self.slot = slot
-        self.lines: list[str] = []
 
-    def add(self, line: str) -> None:
-        self.lines.append("    " * self.indent + line)
-
-    def temp(self, value: str) -> str:
-        name = self.gen.fresh()
-        self.add(f"const double {name} = {value};")
-        return name
-
-    def check(self, condition: str, kind: int) -> None:
-        if self.gen.checked:
-            self.add(f"if ({condition}) {self.fail.replace('{kind}', str(kind))};")
-
-    def expr(self, e: ir.IExpr) -> str:
-        if isinstance(e, ir.Const):
-            return c_double(e.value)
-        if isinstance(e, ir.Ref):
-            return self.slot(e.slot)
-        if isinstance(e, ir.ParamRef):
-            return f"p->{self.gen.param_fields[e.index]}"
-        if isinstance(e, ir.Neg):
-            return f"(-{self.expr(e.operand)})"
-        if isinstance(e, ir.Bin):
-            return self._binary(e)
-        if isinstance(e, ir.Fn):
-            return self._call(e)
-        raise TypeError(f"not an IR expression: {e!r}")
-
-    def _binary(self, e: ir.Bin) -> str:
-        a = self.expr(e.left)
-        b = self.expr(e.right)
-        op = e.op
-        if op in ("+", "-", "*"):
-            return f"({a} {op} {b})"
-        if op in _COMPARE:
-            return f"({a} {op} {b} ? 1.0 : 0.0)"
-        if op == "/":
-            ta, tb = self.temp(a), self.temp(b)
-            self.check(f"{tb} == 0.0", DIVISION_KIND)
-            return f"({ta} / {tb})"
-        if op == "^":
-            ta, tb = self.temp(a), self.temp(b)
-            self.check(f"{ta} == 0.0 && {tb} < 0.0", DIVISION_KIND)
-            self.check(f"{ta} < 0.0 && {tb} != floor({tb})", DOMAIN_KIND)
-            return f"pow({ta}, {tb})"
-        raise ValueError(f"unknown operator {op!r}")
-
-    def _call(self, e: ir.Fn) -> str:
-        # the C form of penps.functions (read as penps.codegen reads the numba form)
-        f = FUNCTIONS.get(e.func)
-        if f is None:
-            raise ValueError(f"unknown function {e.func!r}")
-        args = [self.expr(a) for a in e.args]
-        if not f.accepts(len(args)):
-            raise ValueError(f"{e.func} takes {f.arity_text()}, got {len(args)}")
-        code = f.c
-        if code.fold:
-            # a left fold keeping the first of equals, as penps.functions
-            acc = self.temp(args[0])
-            for a in args[1:]:
-                v = self.temp(a)
-                acc = self.temp(f"{v} {code.fold} {acc} ? {v} : {acc}")
-            return acc
-        if not code.reads_operand():
-            return code.value.format(*args)
-        t = self.temp(code.operand.format(*args))
-        if code.error:
-            self.check(code.error.format(t=t), DOMAIN_KIND)
-        return code.value.format(t=t)
+    def on_check(self, condition: str, kind: int) -> None:
+        self.out(f"if ({condition}) {self.fail.replace('{kind}', str(kind))};")
 
 
 class _Gen:
@@ -278,11 +223,9 @@ class _Gen:
     ) -> list[str]:
         """Lines setting ``target`` (declared by the caller) to ``e``, checks included; the
         finiteness of the value is the last check, as in the interpreter."""
-        b = _Expr(self, indent, fail, slot)
-        text = b.expr(e)
-        b.add(f"{target} = {text};")
-        b.check(f"!isfinite({target})", NONFINITE_KIND)
-        return b.lines
+        out = Emitter(indent)
+        _Expr(self, out, fail, slot).value(e, target)
+        return out.lines
 
 
 # ---------------------------------------------------------------- the files
