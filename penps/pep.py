@@ -281,6 +281,18 @@ class _Block:
     enzyme_names: list[str] = field(default_factory=list)
 
 
+@dataclass
+class _Statements:
+    """A file's top-level statements: ``H`` (names and places), ``structure`` and the
+    membrane blocks in file order (each name once)."""
+
+    h_items: list[tuple[str, Span]] = field(default_factory=list)
+    h_span: Span | None = None
+    structure: Tree | None = None
+    blocks: list[_Block] = field(default_factory=list)
+    block_by_name: dict[str, _Block] = field(default_factory=dict)
+
+
 class _Builder:
     def __init__(self, file: str):
         self.file = file
@@ -518,117 +530,23 @@ class _Builder:
     # -- the file
 
     def system(self, tree: Tree) -> tuple[ast.System | None, list[Diagnostic]]:
+        """The AST of a whole file, or None and the errors (every one of the file)."""
         name_tok = tree.children[0]
         items = tree.children[1]
         self.check_empty_statements(items)
-
         call_names = {
             id(t.children[0])
             for t in tree.iter_subtrees()
             if t.data in ("call", "juxtaposed_call", "comma_call", "empty_call", "bare_call")
         }
         self.check_identifiers(tree, call_names)
-
-        h_items: list[tuple[str, Span]] = []
-        h_span: Span | None = None
-        structure: Tree | None = None
-        blocks: list[_Block] = []
-        block_by_name: dict[str, _Block] = {}
-
-        for item in items.children:
-            if not isinstance(item, Tree):
-                continue
-            if item.data == "h_decl":
-                if h_span is not None:
-                    self.err(
-                        E_STMT_TWICE,
-                        "`H` is given twice",
-                        self.tspan(item),
-                        f"the first `H` is at {_where(h_span)}",
-                    )
-                    continue
-                h_span = self.tspan(item)
-                seen_h: dict[str, Span] = {}
-                for tok in item.children[0].children:
-                    s = self.tspan(tok)
-                    if str(tok) in seen_h:
-                        self.err(
-                            E_DUP_MEMBRANE,
-                            f"membrane `{tok}` is named twice in `H`",
-                            s,
-                            f"first named at {_where(seen_h[str(tok)])}",
-                        )
-                        continue
-                    seen_h[str(tok)] = s
-                    h_items.append((str(tok), s))
-            elif item.data == "structure":
-                if structure is not None:
-                    self.err(
-                        E_STMT_TWICE,
-                        "`structure` is given twice",
-                        self.tspan(item),
-                        f"the first `structure` is at {_where(self.tspan(structure))}",
-                    )
-                    continue
-                structure = item
-            elif item.data == "membrane_block":
-                b = self.block(item, len(blocks))
-                if h_span is None and any(
-                    isinstance(i, Tree) and i.data == "h_decl" for i in items.children
-                ):
-                    self.err(
-                        E_BLOCK_BEFORE_H,
-                        f"membrane block `{b.name}` comes before `H`: PeP reads a block only "
-                        "for a name it has seen in `H`, and stops here",
-                        b.name_span,
-                        "write `H = {...};` first",
-                    )
-                if b.name in block_by_name:
-                    self.err(
-                        E_DUP_MEMBRANE,
-                        f"membrane `{b.name}` is defined twice",
-                        b.name_span,
-                        f"first defined at {_where(block_by_name[b.name].name_span)}",
-                    )
-                    continue
-                block_by_name[b.name] = b
-                blocks.append(b)
-
-        sys_span = self.tspan(tree)
-        if h_span is None:
-            self.err(
-                E_MISSING,
-                "the system has no `H` (the list of membrane names)",
-                self.tspan(name_tok),
-                "add e.g. `H = {m1, m2};`",
-            )
-        h_names = {n for n, _ in h_items}
-        if h_span is not None:
-            for b in blocks:
-                if b.name not in h_names:
-                    close = difflib.get_close_matches(b.name, list(h_names), n=1)
-                    notes = [f"did you mean `{close[0]}`?"] if close else []
-                    notes.append("H = {" + ", ".join(n for n, _ in h_items) + "}")
-                    self.err(
-                        E_NOT_IN_H,
-                        f"membrane block `{b.name}` is not named in `H`",
-                        b.name_span,
-                        *notes,
-                    )
-            for n, s in h_items:
-                if n not in block_by_name:
-                    self.err(
-                        E_NO_BLOCK,
-                        f"membrane `{n}` is named in `H` but has no block",
-                        s,
-                        f"add `{n} = {{ var = {{...}}; ... }};`",
-                    )
-
+        top = self.statements(items)
+        self.check_h(top, name_tok)
         # the membrane tree
         children: dict[str, list[str]] = {}
         parent: dict[str, str | None] = {}
         root: str | None = None
-        if structure is None:
+        if top.structure is None:
             self.err(
                 E_MISSING,
                 "the system has no `structure` (the membrane tree)",
@@ -636,66 +554,178 @@ class _Builder:
                 "add e.g. `structure = [m1 [m2 ]m2 ]m1;`",
             )
         else:
-            root = self.structure(structure, h_items, children, parent)
-
+            root = self.structure(top.structure, top.h_items, children, parent)
         # declarations: PeP's resolution of names declared more than once
-        declared, gates = self.resolve_names(blocks)
-        # programs
-        membranes_programs: dict[str, list[ast.Program]] = {}
-        for b in blocks:
-            own = set(b.var_names) | set(b.enzyme_names)
-            near = set(own)
-            p = parent.get(b.name)
-            near_blocks = [c for c in children.get(b.name, [])] + ([p] if p else [])
-            for nb in near_blocks:
-                blk = block_by_name.get(nb)
-                if blk is not None:
-                    near |= set(blk.var_names) | set(blk.enzyme_names)
-            progs = []
-            for pt in b.programs:
-                prog = self.program(pt, b, declared, gates, own, near)
-                if prog is not None:
-                    progs.append(prog)
-            membranes_programs[b.name] = progs
-
+        declared, gates = self.resolve_names(top.blocks)
+        programs = {
+            b.name: self.programs_of(b, top, children, parent, declared, gates) for b in top.blocks
+        }
         if self.diags:
             return None, self.diags
         assert root is not None
+        layout = [n for b in top.blocks for n in b.var_names]
+        layout += [n for b in top.blocks for n in b.enzyme_names]
+        skin = self.membrane(root, top, programs, children)
+        system = ast.System(
+            name=str(name_tok),
+            span=self.tspan(tree),
+            skin=skin,
+            layout=tuple(layout),
+            source_format="pep",
+        )
+        return system, []
 
-        def build(name: str) -> ast.Membrane:
-            b = block_by_name[name]
-            decls: list[ast.VarDecl] = []
-            for kind, names, inits, ast_names in (
-                (ast.VAR, b.vars, b.var0, b.var_names),
-                (ast.ENZYME, b.enzymes, b.e0, b.enzyme_names),
-            ):
-                for i, ((_, s), n) in enumerate(zip(names, ast_names, strict=True)):
-                    init = ast.Num(inits[i][1], inits[i][0]) if i < len(inits) else ast.Num(s, 0.0)
-                    decls.append(ast.VarDecl(n, kind, init, s))
-            decls.sort(key=lambda d: (d.span.line, d.span.col))
-            return ast.Membrane(
-                name=name,
-                span=b.span,
-                name_span=b.name_span,
-                mode=ast.AUTO,
-                decls=tuple(decls),
-                programs=tuple(membranes_programs[name]),
-                children=tuple(build(c) for c in children.get(name, [])),
+    def statements(self, items: Tree) -> _Statements:
+        """The file's ``H``, ``structure`` and membrane blocks (each named once)."""
+        top = _Statements()
+        has_h = any(isinstance(i, Tree) and i.data == "h_decl" for i in items.children)
+        for item in items.children:
+            if not isinstance(item, Tree):
+                continue
+            if item.data == "h_decl":
+                self.h_decl(item, top)
+            elif item.data == "structure":
+                if top.structure is not None:
+                    self.err(
+                        E_STMT_TWICE,
+                        "`structure` is given twice",
+                        self.tspan(item),
+                        f"the first `structure` is at {_where(self.tspan(top.structure))}",
+                    )
+                    continue
+                top.structure = item
+            elif item.data == "membrane_block":
+                b = self.block(item, len(top.blocks))
+                if top.h_span is None and has_h:
+                    self.err(
+                        E_BLOCK_BEFORE_H,
+                        f"membrane block `{b.name}` comes before `H`: PeP reads a block only "
+                        "for a name it has seen in `H`, and stops here",
+                        b.name_span,
+                        "write `H = {...};` first",
+                    )
+                if b.name in top.block_by_name:
+                    self.err(
+                        E_DUP_MEMBRANE,
+                        f"membrane `{b.name}` is defined twice",
+                        b.name_span,
+                        f"first defined at {_where(top.block_by_name[b.name].name_span)}",
+                    )
+                    continue
+                top.block_by_name[b.name] = b
+                top.blocks.append(b)
+        return top
+
+    def h_decl(self, item: Tree, top: _Statements) -> None:
+        """``H = {m1, m2};``: the membrane names, each once (a second ``H`` is an error)."""
+        if top.h_span is not None:
+            self.err(
+                E_STMT_TWICE,
+                "`H` is given twice",
+                self.tspan(item),
+                f"the first `H` is at {_where(top.h_span)}",
             )
+            return
+        top.h_span = self.tspan(item)
+        seen: dict[str, Span] = {}
+        for tok in item.children[0].children:
+            s = self.tspan(tok)
+            if str(tok) in seen:
+                self.err(
+                    E_DUP_MEMBRANE,
+                    f"membrane `{tok}` is named twice in `H`",
+                    s,
+                    f"first named at {_where(seen[str(tok)])}",
+                )
+                continue
+            seen[str(tok)] = s
+            top.h_items.append((str(tok), s))
 
-        skin = build(root)
-        layout = [n for b in blocks for n in b.var_names] + [
-            n for b in blocks for n in b.enzyme_names
-        ]
-        return (
-            ast.System(
-                name=str(name_tok),
-                span=sys_span,
-                skin=skin,
-                layout=tuple(layout),
-                source_format="pep",
+    def check_h(self, top: _Statements, name_tok: Tree | Token) -> None:
+        """``H`` is there, names every block, and every name in it has a block."""
+        if top.h_span is None:
+            self.err(
+                E_MISSING,
+                "the system has no `H` (the list of membrane names)",
+                self.tspan(name_tok),
+                "add e.g. `H = {m1, m2};`",
+            )
+            return
+        h_names = {n for n, _ in top.h_items}
+        for b in top.blocks:
+            if b.name not in h_names:
+                close = difflib.get_close_matches(b.name, list(h_names), n=1)
+                notes = [f"did you mean `{close[0]}`?"] if close else []
+                notes.append("H = {" + ", ".join(n for n, _ in top.h_items) + "}")
+                self.err(
+                    E_NOT_IN_H,
+                    f"membrane block `{b.name}` is not named in `H`",
+                    b.name_span,
+                    *notes,
+                )
+        for n, s in top.h_items:
+            if n not in top.block_by_name:
+                self.err(
+                    E_NO_BLOCK,
+                    f"membrane `{n}` is named in `H` but has no block",
+                    s,
+                    f"add `{n} = {{ var = {{...}}; ... }};`",
+                )
+
+    def programs_of(
+        self,
+        b: _Block,
+        top: _Statements,
+        children: dict[str, list[str]],
+        parent: dict[str, str | None],
+        declared: dict[str, tuple[str, str, Span]],
+        gates: dict[str, str],
+    ) -> list[ast.Program]:
+        """The programs of block ``b``: what they read and send to is checked against its
+        own names and those of its parent and children (``near``)."""
+        own = set(b.var_names) | set(b.enzyme_names)
+        near = set(own)
+        up = parent.get(b.name)
+        for nb in [*children.get(b.name, []), *([up] if up else [])]:
+            blk = top.block_by_name.get(nb)
+            if blk is not None:
+                near |= set(blk.var_names) | set(blk.enzyme_names)
+        progs = []
+        for pt in b.programs:
+            prog = self.program(pt, b, declared, gates, own, near)
+            if prog is not None:
+                progs.append(prog)
+        return progs
+
+    def membrane(
+        self,
+        name: str,
+        top: _Statements,
+        programs: dict[str, list[ast.Program]],
+        children: dict[str, list[str]],
+    ) -> ast.Membrane:
+        """The AST of membrane ``name`` and those inside it; its declarations in source
+        order (a missing ``var0``/``E0`` value is 0)."""
+        b = top.block_by_name[name]
+        decls: list[ast.VarDecl] = []
+        for kind, names, inits, ast_names in (
+            (ast.VAR, b.vars, b.var0, b.var_names),
+            (ast.ENZYME, b.enzymes, b.e0, b.enzyme_names),
+        ):
+            for i, ((_, s), n) in enumerate(zip(names, ast_names, strict=True)):
+                init = ast.Num(inits[i][1], inits[i][0]) if i < len(inits) else ast.Num(s, 0.0)
+                decls.append(ast.VarDecl(n, kind, init, s))
+        decls.sort(key=lambda d: (d.span.line, d.span.col))
+        return ast.Membrane(
+            name=name,
+            span=b.span,
+            name_span=b.name_span,
+            mode=ast.AUTO,
+            decls=tuple(decls),
+            programs=tuple(programs[name]),
+            children=tuple(
+                self.membrane(c, top, programs, children) for c in children.get(name, [])
             ),
-            [],
         )
 
     def structure(
