@@ -16,7 +16,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -64,8 +65,8 @@ def _cpu_ns_per_step(system: Any, n_programs: int) -> float:
     return ns_per_step(system, chunk, 0.3, time.process_time)
 
 
-def measure(size: int, folder: Path, steps: int = 10) -> dict[str, Any]:
-    """Every figure for one generated model of ``size`` programs."""
+def measure(size: int, folder: Path, steps: int = 10, engine: str = "auto") -> dict[str, Any]:
+    """Every figure for one generated model of ``size`` programs, ``run`` with ``engine``."""
     from .generate import tree_model
     from .pipeline import load_text
     from .runtime import AUTO_JIT_MAX_PROGRAMS, choose_engine
@@ -75,6 +76,7 @@ def measure(size: int, folder: Path, steps: int = 10) -> dict[str, Any]:
     path.write_text(text, encoding="utf-8")
     cache = folder / f"cache{size}"
     run = ["run", str(path), "--steps", str(steps), "--csv", os.devnull, "--force"]
+    run += ["--engine", engine]
     cold, cold_cpu, cold_mb, rc = _child(run, cache)
     warm, warm_cpu, warm_mb, rc2 = _child(run, cache)
     c0 = time.process_time()
@@ -86,7 +88,7 @@ def measure(size: int, folder: Path, steps: int = 10) -> dict[str, Any]:
     out: dict[str, Any] = {
         "programs": size,
         "bytes": len(text.encode()),
-        "engine": choose_engine(model.ir)[0],
+        "engine": choose_engine(model.ir)[0] if engine == "auto" else engine,
         "cold_run_s": cold,
         "cold_run_cpu_s": cold_cpu,
         "cold_peak_mb": cold_mb,
@@ -100,27 +102,44 @@ def measure(size: int, folder: Path, steps: int = 10) -> dict[str, Any]:
     ns = _cpu_ns_per_step(array, size)
     out["array_ns_per_step"] = ns
     out["array_ns_per_program_step"] = ns / size
-    if size <= AUTO_JIT_MAX_PROGRAMS:
-        jit = model.compile("jit")
+    if (engine == "jit" and rc == 0) or (engine == "auto" and size <= AUTO_JIT_MAX_PROGRAMS):
+        with _cache(cache):  # compiled by the runs above
+            jit = model.compile("jit")
         ns = _cpu_ns_per_step(jit, size)
         out["jit_ns_per_step"] = ns
         out["jit_ns_per_program_step"] = ns / size
     return out
 
 
+@contextmanager
+def _cache(folder: Path) -> Iterator[None]:
+    """The jit's cache folder is ``folder`` meanwhile."""
+    old = os.environ.get("PENPS_CACHE")
+    os.environ["PENPS_CACHE"] = str(folder)
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ["PENPS_CACHE"]
+        else:
+            os.environ["PENPS_CACHE"] = old
+
+
 def run(
     sizes: Sequence[int] = DEFAULT_SIZES,
     steps: int = 10,
     report: Callable[[dict[str, Any]], None] | None = None,
+    engine: str = "auto",
 ) -> list[dict[str, Any]]:
-    """Measure every size in order (``report`` gets each result as it is ready)."""
+    """Measure every size in order (``report`` gets each result as it is ready); the runs
+    use ``engine`` (auto, jit or array)."""
     from . import tape
 
     tape.kernels()  # compiled once per installation, not part of any model's cold start
     results = []
     with tempfile.TemporaryDirectory(prefix="penps-bench-scale-") as tmp:
         for size in sizes:
-            r = measure(size, Path(tmp), steps)
+            r = measure(size, Path(tmp), steps, engine)
             results.append(r)
             if report is not None:
                 report(r)

@@ -833,13 +833,11 @@ def _fast_sample(gen: _Gen, sched: specialise.Schedule) -> list[str]:
         readers = step.consumers(s)
         changed = step.changed(s)
         for i in changed:
-            who = readers.get(i, [])
-            if any(step.status[pi] == specialise.ACTIVE for pi in who):
+            who = step.consumed_if(readers, i)
+            if who is None:
                 base = "0.0"
-            elif who:
-                base = f"({' || '.join(flags[pi] for pi in who)}) ? 0.0 : v{i}"
             else:
-                base = f"v{i}"
+                base = f"({' || '.join(flags[pi] for pi in who)}) ? 0.0 : v{i}" if who else f"v{i}"
             lines.append(f"{ind}    double n{i}_{k} = {base};")
         for prog in s.programs:
             st = step.status[prog.index]

@@ -7,7 +7,7 @@
     penps run FILE --steps N [--engine auto|jit|array|interp] [-v] [--seed S]
               [--set NAME=VALUE ...] [--csv OUT [--force]] [--ieee]
     penps bench FILE... [--engine auto|jit|array] [--json]
-    penps bench-scale [--sizes N,N,...] [--json]   generated models of growing size
+    penps bench-scale [--sizes N,N,...] [--engine E] [--json]   generated models of growing size
     penps graph FILE [--unfold]
     penps convert FILE [-o OUT] [--to penps|pep] [--expand]
     penps sim ...                             the robot simulator, a plug-in (below)
@@ -517,7 +517,7 @@ def cmd_bench_scale(args: argparse.Namespace) -> int:
         if not args.json:
             print(benchscale.row(r), flush=True)
 
-    results = benchscale.run(sizes, report=show)
+    results = benchscale.run(sizes, report=show, engine=args.engine)
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
@@ -720,6 +720,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=",".join(str(n) for n in DEFAULT_SIZES),
         metavar="N,N,...",
         help="program counts (default: %(default)s)",
+    )
+    c.add_argument(
+        "--engine",
+        choices=("auto", "jit", "array"),
+        default="auto",
+        help="the engine of the runs (default: auto's choice per size)",
     )
     c.add_argument("--json", action="store_true")
     c.set_defaults(handler=cmd_bench_scale)

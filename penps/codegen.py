@@ -22,6 +22,10 @@ runs chosen by a random draw, which are branch-free selects; checks are folded i
 test per step; nothing does reference counting (``_nrt=False``), and float64 loads and
 stores go through three tiny intrinsics that numba compiles faster than ``buf[i]``.
 
+A large model (more than :data:`SPLIT_PROGRAMS` programs) gets the same stages in chunks
+of functions (:func:`_split_step`): numba's compile time grows faster than linearly in the
+size of one function, and linearly in the number of small ones.
+
 Safety: nothing from a model reaches the text except
 - slot and parameter names that match ``[A-Za-z_][A-Za-z0-9_]{0,39}`` (prefixed, so no
   keyword or builtin can be shadowed; other names become ``SLOT_<i>`` / ``PARAM_<i>``),
@@ -32,6 +36,7 @@ Operators and functions come from fixed tables; anything else is refused.
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 import sys
@@ -424,32 +429,61 @@ def _select_helper() -> list[str]:
 
 
 def _init(gen: _Gen) -> list[str]:
+    """``init(buf)``; for a model of many computed initial values (more than
+    :data:`SPLIT_PROGRAMS`), in chunks of functions of their own, as a split step."""
     system = gen.system
-    x0 = Layout.of(system).x0_offset
     out = Emitter()
+    computed = [i for i, e in enumerate(system.init) if not _literal_value(e)]
+    if len(computed) <= SPLIT_PROGRAMS:
+        out(_decorator("_INIT_SIG"), "def init(buf):")
+        with out.block():
+            out('"""Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""')
+            _initial_values(gen, out, range(len(system.slots)))
+        return out.lines
+    cuts = [0] + computed[CHUNK_PROGRAMS::CHUNK_PROGRAMS] + [len(system.slots)]
+    for c, (lo, hi) in enumerate(itertools.pairwise(cuts)):
+        out(_decorator(None, wrapper=False), f"def _init{c}(buf):")
+        with out.block():
+            out(f'"""The initial values of slots {lo} to {hi - 1}; 1 if one is not finite."""')
+            _initial_values(gen, out, range(lo, hi))
+        out("", "")
     out(_decorator("_INIT_SIG"), "def init(buf):")
     with out.block():
         out('"""Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""')
-        conds: list[str] = []
-        for i, (e, cname) in enumerate(zip(system.init, gen.slot_names, strict=True)):
-            if isinstance(e, ir.Const) and math.isfinite(e.value):
-                out(f"_st(buf, {x0 + i}, {literal(e.value)})  # X0 + {cname}")
-                continue
-            conds += [c for c, _ in gen.value(out, e, f"v{i}")]
-            out(f"_st(buf, {x0 + i}, v{i})  # X0 + {cname}")
-        if 0 < len(conds) <= 16:
-            # 1 if any value failed a check (the runtime asks the interpreter what and where)
-            out(f"return np.int64({_any(conds)})")
-        elif conds:
-            # a few checks per line, not one expression of thousands (Python's compiler
-            # recurses once per operator)
-            out("bad = False")
-            for at in range(0, len(conds), 16):
-                out(f"bad = bad | {_any(conds[at : at + 16])}")
-            out("return np.int64(bad)")
-        else:
-            out("return 0")
+        out("bad = _init0(buf)")
+        for c in range(1, len(cuts) - 1):
+            out(f"bad = bad | _init{c}(buf)")
+        out("return bad")
     return out.lines
+
+
+def _literal_value(e: ir.IExpr) -> bool:
+    return isinstance(e, ir.Const) and math.isfinite(e.value)
+
+
+def _initial_values(gen: _Gen, out: Emitter, slots: Sequence[int]) -> None:
+    """Store the initial values of ``slots``; return 1 if one failed a check, else 0."""
+    x0 = Layout.of(gen.system).x0_offset
+    conds: list[str] = []
+    for i in slots:
+        e, cname = gen.system.init[i], gen.slot_names[i]
+        if isinstance(e, ir.Const) and _literal_value(e):
+            out(f"_st(buf, {x0 + i}, {literal(e.value)})  # X0 + {cname}")
+            continue
+        conds += [c for c, _ in gen.value(out, e, f"v{i}")]
+        out(f"_st(buf, {x0 + i}, v{i})  # X0 + {cname}")
+    if 0 < len(conds) <= 16:
+        # 1 if any value failed a check (the runtime asks the interpreter what and where)
+        out(f"return np.int64({_any(conds)})")
+    elif conds:
+        # a few checks per line, not one expression of thousands (Python's compiler
+        # recurses once per operator)
+        out("bad = False")
+        for at in range(0, len(conds), 16):
+            out(f"bad = bad | {_any(conds[at : at + 16])}")
+        out("return np.int64(bad)")
+    else:
+        out("return 0")
 
 
 # ---------------------------------------------------------------- step: choose
@@ -951,7 +985,11 @@ def _step(gen: _Gen) -> list[str]:
     Pavel & Buiu ~2x slower). Runs chosen by a random draw are the exception (their
     branch is a coin toss): they are computed anyway and selected. Slots that no branch
     touches get their new value as one expression, stored once per step.
+
+    A model of more than :data:`SPLIT_PROGRAMS` programs gets :func:`_split_step`.
     """
+    if is_split(gen.system):
+        return _split_step(gen)
     system = gen.system
     sn = gen.slot_names
     progs = system.programs
@@ -1020,6 +1058,162 @@ def _step_function(gen: _Gen, out: Emitter, params: set[int], one_step: Callable
         out("return 0")
 
 
+# ---------------------------------------------------------------- step, split
+
+#: Above this many programs the step is split (:func:`_split_step`), and the sample has
+#: no specialised steps (their code would be one function as large as the model).
+SPLIT_PROGRAMS = 200
+#: Programs per chunk of a split step (a random, sequential or one-parallel membrane is
+#: never divided, so a chunk may hold more).
+CHUNK_PROGRAMS = 50
+
+
+def is_split(system: ir.IRSystem) -> bool:
+    """Whether the generated step of ``system`` is split into chunks."""
+    return len(system.programs) > SPLIT_PROGRAMS
+
+
+def chunks(system: ir.IRSystem, size: int | None = None) -> list[list[_Part]]:
+    """Consecutive programs in chunks of about ``size``: whole membranes, except that an
+    enzymatic or parallel membrane (whose programs are chosen one by one) is cut into
+    stretches of ``size``; a membrane that chooses among its programs stays whole."""
+    size = CHUNK_PROGRAMS if size is None else size
+    out: list[list[_Part]] = []
+    count = 0
+    for m in system.membranes:
+        whole = m.mode in (ir.RANDOM, ir.SEQUENTIAL, ir.ONE_PARALLEL)
+        step = len(m.programs) if whole else size
+        for at in range(0, len(m.programs), max(step, 1)):
+            piece = m.programs[at : at + step]
+            if not out or count + len(piece) > size:
+                out.append([])
+                count = 0
+            out[-1].append((m, piece))
+            count += len(piece)
+    return out
+
+
+@dataclass
+class _Chunk:
+    """The call of each of a chunk's functions, as ``step`` writes it."""
+
+    produce: str
+    consume: str | None
+    distribute: str
+    draws: bool  # whether the chunk advances the generator
+
+
+def _split_step(gen: _Gen) -> list[str]:
+    """``step`` of a large model: per chunk of programs, three functions of its own, so
+    that numba compiles many small functions (its time grows with the size of each) instead
+    of one as large as the model. ``_produce<c>`` chooses and produces on the start-of-step
+    values and writes nothing (so every chunk reads them from ``buf``), folding its checks
+    into the error code; only when no chunk failed, ``_consume<c>`` of every chunk, then
+    ``_distribute<c>`` of every chunk in program order (each slot receives its shares in
+    the interpreter's order, after it was consumed). Nothing is written before the test,
+    so a failing step leaves the state as it was at its start."""
+    out = Emitter()
+    calls = [_chunk(gen, out, c, parts) for c, parts in enumerate(chunks(gen.system))]
+
+    draws = any(call.draws for call in calls)
+
+    def one_step() -> None:
+        if gen.checked:
+            out("err = 0  # 4 * (N_PROGRAMS - p) + kind of the first failing program p")
+        if draws:
+            out("drawn = rng  # the generator's state, kept only if the step succeeds")
+        for call in calls:
+            out(call.produce)
+        if gen.checked:
+            _stop(gen, out, restore=False)
+        for call in calls:
+            if call.consume:
+                out(call.consume)
+        for call in calls:
+            out(call.distribute)
+        if draws:
+            out("rng = drawn")
+
+    _step_function(gen, out, set(), one_step)
+    return out.lines
+
+
+def _chunk(gen: _Gen, out: Emitter, c: int, parts: list[_Part]) -> _Chunk:
+    """Write the functions of chunk ``c``; return their calls."""
+    system = gen.system
+    progs = system.programs
+    sn = gen.slot_names
+    members = [pi for _, piece in parts for pi in piece]
+    what = f"programs {members[0]} to {members[-1]}"
+    where = ", ".join(dict.fromkeys(safe_comment(m.name, 40) for m, _ in parts))
+    body = Emitter(1)
+    chosen = body.child()
+    choice = _choose(gen, chosen, parts)
+    plan = _plan(progs, choice, members, direct=False)
+    used, params = _reads([progs[pi] for pi in members])
+    for i in sorted(params):
+        body(f"p{i} = _ld(buf, {gen.param_names[i]})")
+    for i in sorted(used):
+        body(f"s{i} = _ld(buf, {sn[i]})")
+    body.extend(chosen.lines)
+    value, finite_only = _produce(gen, body, choice, plan, consume=False)
+    if gen.checked:
+        _check(gen, body, value, finite_only, fin=f"_FIN{c}", stop=False)
+    flags = list(dict.fromkeys(a for pi in members if (a := choice.act[pi]) is not None))
+    values = [f"f{pi}" for pi in members]
+    draws = choice.rng != "rng"
+    ins = ["buf"] + ["rng"] * draws + ["err"] * gen.checked
+    args = ["buf"] + ["drawn"] * draws + ["err"] * gen.checked
+    results = [choice.rng] * draws + ["err"] * gen.checked
+    results += [_tuple(flags)] * bool(flags) + [_tuple(values)]
+    names = ["drawn"] * draws + ["err"] * gen.checked + [f"flags{c}"] * bool(flags)
+    names.append(f"values{c}")
+    body(f"return {', '.join(results)}")
+    out(_decorator(None, wrapper=False), f"def _produce{c}({', '.join(ins)}):")
+    with out.block():
+        out(f'"""Choose and produce {what} ({where}) on the start-of-step values."""')
+    out.extend(body.lines)
+    out("", "")
+    produce = f"{', '.join(names)} = _produce{c}({', '.join(args)})"
+
+    flag_in = [f"flags{c}"] * bool(flags)
+    consume = Emitter(1)
+    for run in plan.runs:
+        if any(progs[pi].reads for pi in run):
+            with _branch(consume, f"if {choice.act[run[0]]}:" if choice.act[run[0]] else None):
+                _consume_run(gen, consume, None, run)
+    if consume.lines:
+        out(_decorator(None, wrapper=False), f"def _consume{c}({', '.join(['buf', *flag_in])}):")
+        with out.block():
+            out(f'"""What {what} read becomes 0.0 where they apply."""')
+            if flags:
+                out(f"{_tuple(flags)} = flags{c}")
+        out.extend(consume.lines)
+        out("", "")
+
+    out(
+        _decorator(None, wrapper=False),
+        f"def _distribute{c}({', '.join(['buf', *flag_in, f'values{c}'])}):",
+    )
+    with out.block():
+        out(f'"""The shares of {what}, in program order, and their workspace."""')
+        if flags:
+            out(f"{_tuple(flags)} = flags{c}")
+        out(f"{_tuple(values)} = values{c}")
+        _distribute(gen, out, choice, plan)
+    out("", "")
+    return _Chunk(
+        produce,
+        f"_consume{c}({', '.join(['buf', *flag_in])})" if consume.lines else None,
+        f"_distribute{c}({', '.join(['buf', *flag_in, f'values{c}'])})",
+        draws,
+    )
+
+
+def _tuple(names: Sequence[str]) -> str:
+    return f"({', '.join(names)},)" if len(names) == 1 else f"({', '.join(names)})"
+
+
 # ---------------------------------------------------------------- sample
 
 
@@ -1050,7 +1244,7 @@ def _sample(gen: _Gen) -> list[str]:
             out("# inputs")
         for i, s in enumerate(host.inputs):
             out(f"_st(buf, {sn[s]}, _ld(inputs, {i}))")
-        sched = specialise.schedule(system, ieee=not gen.checked)
+        sched = None if is_split(system) else specialise.schedule(system, ieee=not gen.checked)
         out("done = 0")
         if sched is not None:
             _fast_sample(gen, out, sched)
@@ -1206,13 +1400,11 @@ class _Specialised:
         i: int,
     ) -> list[str]:
         """Slot i after step ``step``: its start value (0.0 if consumed), then the shares."""
-        who = readers.get(i, [])
-        if any(step.status[pi] == specialise.ACTIVE for pi in who):
+        who = step.consumed_if(readers, i)
+        if who is None:
             base = "0.0"
-        elif who:
-            base = f"_sel({' | '.join(flags[pi] for pi in who)}, 0.0, s{i})"
         else:
-            base = f"s{i}"
+            base = f"_sel({' | '.join(flags[pi] for pi in who)}, 0.0, s{i})" if who else f"s{i}"
         terms = [base]
         for p in self.gen.system.programs:
             st = step.status[p.index]

@@ -46,10 +46,17 @@ ENGINES = ("auto", "jit", "array", "interp")
 #: 100 programs a cold jit compile is ~8 s, paid back after about a million steps.
 AUTO_JIT_MAX_PROGRAMS = 100
 
-#: Above this many programs (or this many in one membrane) the jit engine refuses: numba
-#: would compile for minutes and gigabytes (1000 gated programs in one membrane: 5 min, 10 GB).
-JIT_MAX_PROGRAMS = 1000
+#: Above this many programs (counted as auto counts them) the jit engine refuses. A large
+#: model's step is compiled as chunks of functions (penps.codegen, "step, split"), so the
+#: cold compile grows linearly, about 0.07 s of CPU per program on a 2-core VM (README,
+#: "The jit at scale"): ~6 minutes at this limit, once (then cached); beyond, the array
+#: engine, which compiles nothing per model, is the one to use.
+JIT_MAX_PROGRAMS = 5000
+#: A random or sequential membrane is compiled whole (one draw chooses among all its
+#: programs), as one function: numba's time grows faster than linearly in its size.
 JIT_MAX_MEMBRANE_PROGRAMS = 400
+#: A one-parallel membrane's choice is unrolled (n^2 lines for n programs).
+JIT_MAX_ONE_PARALLEL_PROGRAMS = 40
 
 
 class EngineRefused(UsageError):
@@ -63,6 +70,24 @@ def jit_size(system: ir.IRSystem) -> int:
     return len(system.programs) + computed
 
 
+def _jit_refusal(system: ir.IRSystem, size: int, what: str) -> str:
+    """Why the jit refuses ``system`` ("" if it does not)."""
+    if size > JIT_MAX_PROGRAMS:
+        return f"{what} (the jit's limit is {JIT_MAX_PROGRAMS} in all)"
+    for mode, limit in (
+        (ir.RANDOM, JIT_MAX_MEMBRANE_PROGRAMS),
+        (ir.SEQUENTIAL, JIT_MAX_MEMBRANE_PROGRAMS),
+        (ir.ONE_PARALLEL, JIT_MAX_ONE_PARALLEL_PROGRAMS),
+    ):
+        widest = max((len(m.programs) for m in system.membranes if m.mode == mode), default=0)
+        if widest > limit:
+            return (
+                f"{widest} programs in one {mode} membrane (the jit's limit is {limit}, a "
+                f"{mode} membrane being compiled whole)"
+            )
+    return ""
+
+
 def choose_engine(system: ir.IRSystem, engine: str = "auto") -> tuple[str, str]:
     """The engine that runs ``system`` and why: ``engine`` itself, or auto's choice.
 
@@ -74,18 +99,12 @@ def choose_engine(system: ir.IRSystem, engine: str = "auto") -> tuple[str, str]:
     if size != len(system.programs):
         what += f" and {size - len(system.programs)} computed initial values"
     if engine == "jit":
-        widest = max((len(m.programs) for m in system.membranes), default=0)
-        if size > JIT_MAX_PROGRAMS or widest > JIT_MAX_MEMBRANE_PROGRAMS:
-            reason = (
-                f"{what} (the jit's limit is {JIT_MAX_PROGRAMS} in all)"
-                if size > JIT_MAX_PROGRAMS
-                else f"{widest} programs in one membrane (the jit's limit is "
-                f"{JIT_MAX_MEMBRANE_PROGRAMS})"
-            )
+        reason = _jit_refusal(system, size, what)
+        if reason:
             raise EngineRefused(
                 f"{system.name}: not compiling {reason}: straight-line numba code for it would "
-                "take minutes and gigabytes to compile; use --engine array (or auto), which "
-                "compiles nothing per model"
+                "take too long to compile; use --engine array (or auto), which compiles "
+                "nothing per model"
             )
     chosen = sorted(
         {m.mode for m in system.membranes if m.programs} & {ir.SEQUENTIAL, ir.ONE_PARALLEL}

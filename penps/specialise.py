@@ -226,6 +226,14 @@ class Step:
                     out.setdefault(r, []).append(p.index)
         return out
 
+    def consumed_if(self, readers: dict[int, list[int]], slot: int) -> list[int] | None:
+        """How ``slot`` starts its new value (``readers``: :meth:`consumers`): None if a
+        program that surely applies consumes it (from 0.0); else the gated programs that
+        consume it where one applies (from 0.0 then, from its value otherwise; no program:
+        from its value)."""
+        who = readers.get(slot, [])
+        return None if any(self.status[pi] == ACTIVE for pi in who) else who
+
     def changed(self, system: ir.IRSystem) -> list[int]:
         """The slots this step may change: consumed or sent to by a program that can apply."""
         sent = {

@@ -62,10 +62,13 @@ def test_jit_refuses_models_beyond_its_limits() -> None:
     big = load_text(tree_model(runtime.JIT_MAX_PROGRAMS + 40), "b.penps").ir
     with pytest.raises(EngineRefused, match="--engine array"):
         choose_engine(big, "jit")
-    wide = load_text(gated(runtime.JIT_MAX_MEMBRANE_PROGRAMS + 1), "w.penps").ir
-    with pytest.raises(EngineRefused, match="in one membrane"):
+    wide = load_text(random_sharing(runtime.JIT_MAX_MEMBRANE_PROGRAMS + 1), "w.penps").ir
+    with pytest.raises(EngineRefused, match="in one random membrane"):
         choose_engine(wide, "jit")
     assert choose_engine(big)[0] == "array"
+    # an enzymatic membrane is compiled in chunks: no limit of its own
+    gates = load_text(gated(runtime.JIT_MAX_MEMBRANE_PROGRAMS + 1), "g.penps").ir
+    assert choose_engine(gates, "jit") == ("jit", "as asked")
 
 
 @pytest.mark.parametrize("name", sorted(WIDE))
@@ -173,3 +176,13 @@ def test_bench_scale_measures_a_generated_model(capsys) -> None:
     assert r["cold_run_s"] > 0 and r["warm_run_cpu_s"] > 0 and r["cold_peak_mb"] > 0
     assert r["array_ns_per_program_step"] == pytest.approx(r["array_ns_per_step"] / 150)
     assert "jit_ns_per_step" not in r
+
+
+@pytest.mark.slow
+def test_bench_scale_with_the_jit_runs_and_times_the_jit(capsys) -> None:
+    import json
+
+    assert main(["bench-scale", "--sizes", "6", "--engine", "jit", "--json"]) == 0
+    (r,) = json.loads(capsys.readouterr().out)
+    assert r["engine"] == "jit" and r["exit"] == 0
+    assert r["jit_ns_per_program_step"] == pytest.approx(r["jit_ns_per_step"] / 6)
