@@ -40,6 +40,7 @@ import itertools
 import math
 import re
 import sys
+import textwrap
 from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager, ExitStack, nullcontext
 from dataclasses import dataclass, field
@@ -1211,7 +1212,12 @@ def _chunk(gen: _Gen, out: Emitter, c: int, parts: list[_Part]) -> _Chunk:
 
 
 def _tuple(names: Sequence[str]) -> str:
-    return f"({', '.join(names)},)" if len(names) == 1 else f"({', '.join(names)})"
+    """A tuple of names (over several lines when long)."""
+    one = f"({', '.join(names)},)" if len(names) == 1 else f"({', '.join(names)})"
+    if len(one) <= 80:
+        return one
+    lines = textwrap.wrap(", ".join(names) + ",", 80, break_on_hyphens=False)
+    return "(\n" + "\n".join(f"    {line}" for line in lines) + "\n)"
 
 
 # ---------------------------------------------------------------- sample

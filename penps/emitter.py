@@ -32,10 +32,11 @@ class Emitter:
         self.unit = unit
 
     def __call__(self, *texts: str) -> None:
-        """Write each text as one line at the current indentation (an empty text: a blank
-        line)."""
+        """Write each text at the current indentation, each of its lines (an empty text: a
+        blank line)."""
         for text in texts:
-            self.lines.append(self.unit * self.depth + text if text else "")
+            for line in text.split("\n"):
+                self.lines.append(self.unit * self.depth + line if line else "")
 
     @contextmanager
     def block(self, header: str | None = None, close: str | None = None) -> Iterator[Emitter]:

@@ -40,17 +40,19 @@ from .pipeline import UsageError
 ENGINES = ("auto", "jit", "array", "interp")
 
 #: ``auto`` picks the straight-line jit up to this many programs, the array engine above.
-#: Measured on a 2-core VM (README, "Speed"): a cold jit compile costs about 1.5 s plus
-#: 0.07 s of CPU per program and grows faster than linearly; the array engine compiles
-#: nothing per model but costs ~15x more per program-step than straight-line code. At
-#: 100 programs a cold jit compile is ~8 s, paid back after about a million steps.
+#: Measured on a 2-core VM (README, "The jit at scale"): a cold jit compile costs about
+#: 0.1 s of CPU per program (faster than linearly up to 200 programs, one function; then
+#: linearly, in chunks: 35 s at 400 programs); the array engine compiles nothing per model
+#: but costs ~5x more per program-step than the split jit (~10x the one-function jit). At
+#: 100 programs a cold jit compile is ~10 s, paid back after a few million steps; above
+#: it, auto prefers the array engine's start of about a second to the faster step.
 AUTO_JIT_MAX_PROGRAMS = 100
 
 #: Above this many programs (counted as auto counts them) the jit engine refuses. A large
 #: model's step is compiled as chunks of functions (penps.codegen, "step, split"), so the
-#: cold compile grows linearly, about 0.07 s of CPU per program on a 2-core VM (README,
-#: "The jit at scale"): ~6 minutes at this limit, once (then cached); beyond, the array
-#: engine, which compiles nothing per model, is the one to use.
+#: cold compile grows linearly, about 0.08 s of CPU per program on a 2-core VM (README,
+#: "The jit at scale"): ~7 minutes and ~1.5 GB at this limit, once (then cached); beyond,
+#: the array engine, which compiles nothing per model, is the one to use.
 JIT_MAX_PROGRAMS = 5000
 #: A random or sequential membrane is compiled whole (one draw chooses among all its
 #: programs), as one function: numba's time grows faster than linearly in its size.
