@@ -7,7 +7,7 @@
     penps run FILE --steps N [--engine auto|jit|array|interp] [-v] [--seed S]
               [--set NAME=VALUE ...] [--csv OUT [--force]] [--ieee]
     penps bench FILE... [--engine auto|jit|array] [--json]
-    penps bench-scale [--sizes N,N,...] [--engine E] [--json]   generated models of growing size
+    penps bench-scale [--sizes N,N,...] [--json]   generated models of growing size
     penps graph FILE [--unfold]
     penps convert FILE [-o OUT] [--to penps|pep] [--expand]
     penps sim ...                             the robot simulator, a plug-in (below)
