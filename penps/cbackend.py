@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import __version__, ir, specialise
-from .emitter import Emitter, ExprWriter, Syntax
+from .emitter import Emitter, ExprWriter, Syntax, program_text
 from .jit import write_atomically
 from .kernel import (
     DIVISION_KIND,
@@ -634,12 +634,10 @@ def _step(gen: _Gen) -> list[str]:
     for pi in flags:
         body.append(f"    const int a{pi} = {flags[pi]};")
     for p in progs:
-        where = f"{p.label} at {p.span}"
-        gate = " ->" if p.enzyme is None else f" [{s.slots[p.enzyme].name} ->]"
-        rep = " + ".join(f"{w!r}|{s.slots[t].name}" for t, w in p.repartition)
+        where, text = program_text(s, p)
         fail = f"return {n}_fail(s, {{kind}}, {p.index}, {p.span.line}, {p.span.col}, s->steps + 1)"
         body.append(f"    /* {c_comment(where, 100)}")
-        body.append(f"     *   {c_comment(expr_text(p.production, s) + gate + ' ' + rep)} */")
+        body.append(f"     *   {c_comment(text)} */")
         body.append(f"    double f{p.index} = 0.0;")
         body.append(f"    if (a{p.index}) {{")
         body += gen.value(p.production, 2, f"f{p.index}", fail, lambda i: f"s{i}")

@@ -46,7 +46,7 @@ from contextlib import AbstractContextManager, ExitStack, nullcontext
 from dataclasses import dataclass, field
 
 from . import __version__, ir, specialise
-from .emitter import Emitter, ExprWriter, Syntax
+from .emitter import Emitter, ExprWriter, Syntax, program_text
 from .functions import FUNCTIONS
 from .interp import params_read
 from .kernel import (
@@ -726,11 +726,8 @@ def _plan(
 
 def _program_comment(out: Emitter, system: ir.IRSystem, p: ir.IRProgram) -> None:
     """Two comment lines naming the program's source place and showing it."""
-    where = f"{p.label} at {p.span}"
-    gate = " ->" if p.enzyme is None else f" [{system.slots[p.enzyme].name} ->]"
-    rep = " + ".join(f"{wt!r}|{system.slots[s].name}" for s, wt in p.repartition)
-    out(f"# {safe_comment(where, 100)}")
-    out(f"#   {safe_comment(expr_text(p.production, system) + gate + ' ' + rep)}")
+    where, text = program_text(system, p)
+    out(f"# {safe_comment(where, 100)}", f"#   {safe_comment(text)}")
 
 
 def _produce(

@@ -21,6 +21,15 @@ from dataclasses import dataclass
 from . import ir
 from .functions import FUNCTIONS, Code, Function
 from .kernel import DIVISION_KIND, DOMAIN_KIND, NONFINITE_KIND
+from .lower import expr_text
+
+
+def program_text(system: ir.IRSystem, p: ir.IRProgram) -> tuple[str, str]:
+    """What the generated code says of a program in a comment: where it is written
+    (``m1 program 2 at file:3:5``) and the program itself, as the model writes it."""
+    gate = " ->" if p.enzyme is None else f" [{system.slots[p.enzyme].name} ->]"
+    rep = " + ".join(f"{w!r}|{system.slots[t].name}" for t, w in p.repartition)
+    return f"{p.label} at {p.span}", f"{expr_text(p.production, system)}{gate} {rep}"
 
 
 class Emitter:
