@@ -1143,7 +1143,7 @@ def _chunk(gen: _Gen, out: Emitter, c: int, parts: list[_Part]) -> _Chunk:
     sn = gen.slot_names
     members = [pi for _, piece in parts for pi in piece]
     what = f"programs {members[0]} to {members[-1]}"
-    where = ", ".join(dict.fromkeys(safe_comment(m.name, 40) for m, _ in parts))
+    where = safe_comment(", ".join(dict.fromkeys(m.name for m, _ in parts)))
     body = Emitter(1)
     chosen = body.child()
     choice = _choose(gen, chosen, parts)
@@ -1169,7 +1169,8 @@ def _chunk(gen: _Gen, out: Emitter, c: int, parts: list[_Part]) -> _Chunk:
     body(f"return {', '.join(results)}")
     out(_decorator(None, wrapper=False), f"def _produce{c}({', '.join(ins)}):")
     with out.block():
-        out(f'"""Choose and produce {what} ({where}) on the start-of-step values."""')
+        out(f'"""Choose and produce {what} on the start-of-step values."""')
+        out(f"# membranes: {where}")
     out.extend(body.lines)
     out("", "")
     produce = f"{', '.join(names)} = _produce{c}({', '.join(args)})"

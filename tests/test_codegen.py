@@ -127,6 +127,7 @@ ALLOWED_GLOBALS = {
     "kind", "offset", "err", "status", "rng", "steps", "_FIN", "_CON", "_NEG0", "j",
     "buf", "ibuf", "n", "inputs", "outputs", "halt", "eh", "r", "k", "h", "s0", "_",
     "steps0", "done",  # the host sample's counters
+    "drawn", "bad",  # a split step's generator state, a split init's flag
     # the select intrinsic: fixed text, no model name reaches it
     "_sel", "typingctx", "c", "a", "b", "sig", "codegen", "context", "builder", "signature",
     "args", "_ld", "_st", "_acc", "i", "v", "make", "ary", "ptr",
@@ -136,8 +137,18 @@ ALLOWED_GLOBALS = {
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
     r"|[acefgpqrstv]\d+|z[abc]\d+"
-    r"|[fgn]\d+_\d+|m\d+_\d+_\d+|bad\d+|h\d+)"  # the specialised steps (penps.specialise)
+    r"|[fgn]\d+_\d+|m\d+_\d+_\d+|bad\d+|h\d+"  # the specialised steps (penps.specialise)
+    r"|_(produce|consume|distribute|init|FIN)\d+|(flags|values)\d+)"  # a split step's chunks
 )
+
+
+def test_hostile_names_cannot_inject_code_into_a_split_step(monkeypatch) -> None:
+    import penps.codegen
+
+    monkeypatch.setattr(penps.codegen, "SPLIT_PROGRAMS", 0)
+    monkeypatch.setattr(penps.codegen, "CHUNK_PROGRAMS", 1)
+    assert "def _produce0(" in generate(lower(hostile_model(), "", "x.penps"))
+    test_hostile_names_cannot_inject_code()
 
 
 def test_hostile_names_cannot_inject_code() -> None:
@@ -156,6 +167,7 @@ def test_hostile_names_cannot_inject_code() -> None:
         if isinstance(node, pyast.Constant) and isinstance(node.value, str):
             docstring = ("Compiled ENPS", "Compute the", "Run n", "One host", "Record a runtime")
             docstring += ("``a if c else b``", "``a[i]")
+            docstring += ("Choose and produce", "What programs", "The shares of", "The initial")
             fixed = ("numpy", "ignore", "overflow encountered")  # error_model, warnings filter
             assert node.value in fixed or node.value.startswith(docstring)
     # comments stay on their line and are plain ASCII
