@@ -662,7 +662,7 @@ def cmd_bench_scale(args: argparse.Namespace) -> int:
         if not args.json:
             print(benchscale.row(r), flush=True)
 
-    results = benchscale.run(sizes, report=show)
+    results = benchscale.run(sizes, report=show, engine=args.engine)
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
@@ -880,6 +880,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=",".join(str(n) for n in DEFAULT_SIZES),
         metavar="N,N,...",
         help="program counts (default: %(default)s)",
+    )
+    c.add_argument(
+        "--engine",
+        choices=("auto", "jit", "array"),
+        default="auto",
+        help="the engine of the runs (default: auto's choice per size)",
     )
     c.add_argument("--json", action="store_true")
     c.set_defaults(handler=cmd_bench_scale)
