@@ -95,29 +95,29 @@ class Cluster:
         time.sleep(0.2)
         self.address = json.loads(sched_file.read_text())["address"]
         for i in range(workers):
-            self.workers.append(
-                self._start(
-                    [
-                        "worker",
-                        self.address,
-                        "--nthreads",
-                        "1",
-                        "--no-nanny",
-                        "--host",
-                        "127.0.0.1",
-                        "--no-dashboard",
-                        "--death-timeout",
-                        "60",
-                        "--name",
-                        f"w{i}",
-                    ],
-                    f"worker{i}",
-                )  # fmt: skip
-            )
+            self.workers.append(self._worker(i))
+        self.wait_for(workers)
+
+    def _worker(self, i: int) -> subprocess.Popen[bytes]:
+        return self._start(
+            ["worker", self.address, "--nthreads", "1", "--no-nanny", "--host", "127.0.0.1",
+             "--no-dashboard", "--death-timeout", "60", "--name", f"w{i}"],
+            f"worker{i}",
+        )  # fmt: skip
+
+    def wait_for(self, workers: int) -> None:
         from distributed import Client
 
         with Client(self.address, timeout=60) as c:
             c.wait_for_workers(workers, timeout=60)
+
+    def replace(self, i: int) -> None:
+        """Start worker ``i`` again (after a test killed it), so the module's later tests
+        find the whole cluster whatever order they run in."""
+        if self.workers[i].poll() is None:
+            return
+        self.workers[i] = self._worker(i)
+        self.wait_for(len(self.workers))
 
     def _start(self, args: list[str], log: str) -> subprocess.Popen[bytes]:
         out = open(self.folder / f"{log}.log", "wb")  # noqa: SIM115 - closed with the process
@@ -178,6 +178,7 @@ def test_a_killed_worker_changes_nothing(cluster: Cluster, tmp_path: Path) -> No
     finally:
         if proc.poll() is None:
             proc.kill()
+        cluster.replace(0)
     assert proc.returncode == 0, err.decode()
     got = json.loads(out)
     state = json.loads((folder / "state.json").read_text())
