@@ -109,20 +109,8 @@ def choose_engine(system: ir.IRSystem, engine: str = "auto") -> tuple[str, str]:
                 "take too long to compile; use --engine array (or auto), which compiles "
                 "nothing per model"
             )
-    chosen = sorted(
-        {m.mode for m in system.membranes if m.programs} & {ir.SEQUENTIAL, ir.ONE_PARALLEL}
-    )
-    if engine == "array" and chosen:
-        raise EngineRefused(
-            f"{system.name}: the array engine does not run {' or '.join(chosen)} membranes yet; "
-            "use --engine jit or interp (or auto)"
-        )
     if engine != "auto":
         return engine, "as asked"
-    if chosen:
-        if size <= JIT_MAX_PROGRAMS:
-            return "jit", f"auto: {' and '.join(chosen)} membranes, which the array engine lacks"
-        return "interp", f"auto: {' and '.join(chosen)} membranes and {what}: the interpreter"
     if size <= AUTO_JIT_MAX_PROGRAMS:
         return "jit", f"auto: {what} <= {AUTO_JIT_MAX_PROGRAMS}, straight-line numba code"
     return "array", f"auto: {what} > {AUTO_JIT_MAX_PROGRAMS}, no per-model compile"

@@ -17,8 +17,10 @@ space (production values, the active programs, the evaluation stack), so the ker
 allocate nothing.
 
 The kernels do what :mod:`penps.interp` does, operation for operation: per membrane in
-pre-order the draw of a random membrane, then each candidate's gate (its enzyme > the
-minimum of what F reads, first of equals) and its production on start-of-step values,
+pre-order its choice by its mode (a random membrane's draw before any gate; a sequential
+one's gates, then its draw; a one-parallel one's shuffle, then its greedy pass over the
+gates, with a claimed flag per slot), each candidate's gate (its enzyme > the minimum of
+what F reads, first of equals) and its production on start-of-step values,
 postfix being the interpreter's left-to-right evaluation order; faults are found at the
 same operation (so the same program and kind are reported first); then consumption, then
 the shares in program and source order. Functions use the forms of :mod:`penps.codegen`.
@@ -90,7 +92,17 @@ FUNCTION_CODES = {
     )
 }
 
-_MODES = {ir.ENZYMATIC: 0, ir.RANDOM: 1, ir.PARALLEL: 2}
+MODE_ALL = 0  # every active program (enzymatic `all`, plain `parallel`)
+MODE_RANDOM = 1
+MODE_SEQUENTIAL = 3
+MODE_ONE_PARALLEL = 4
+_MODES = {
+    ir.ENZYMATIC: MODE_ALL,
+    ir.PARALLEL: MODE_ALL,
+    ir.RANDOM: MODE_RANDOM,
+    ir.SEQUENTIAL: MODE_SEQUENTIAL,
+    ir.ONE_PARALLEL: MODE_ONE_PARALLEL,
+}
 
 # header words (offsets from the tape's start); every offset stored is absolute in buf
 H_CHECKED = 0
@@ -107,7 +119,9 @@ H_HOST = 12  # has host, has until, max steps, inputs, n, outputs, n, restore, n
 H_VALUES = 13  # scratch: the production value of each program this step
 H_ACTIVE = 14  # scratch: the programs applied this step
 H_STACK = 15  # scratch: the evaluation stack
-HEADER = 16
+H_ORDER = 16  # scratch, 2 words per program of the widest membrane (modes)
+H_CLAIMED = 17  # scratch: per slot, 1 while a program taken by one-parallel reads it
+HEADER = 18
 HOST_WORDS = 11
 
 
@@ -211,9 +225,12 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
     init_tab = code_at + len(code.words)
     host_at = init_tab + len(init_at)
     lists_at = host_at + HOST_WORDS
+    widest = 2 * max((len(m.programs) for m in system.membranes), default=0)
     values_at = lists_at + len(host_lists)
     active_at = values_at + n_p
-    stack_at = active_at + n_p
+    order_at = active_at + n_p
+    claimed_at = order_at + widest
+    stack_at = claimed_at + n_s
     end = stack_at + stack + 1  # the last word: where the tape starts
 
     tape = np.zeros(end - base, dtype=np.float64)
@@ -234,12 +251,11 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
     header[H_VALUES] = values_at
     header[H_ACTIVE] = active_at
     header[H_STACK] = stack_at
+    header[H_ORDER] = order_at
+    header[H_CLAIMED] = claimed_at
     tape[:HEADER] = header
-    unknown = sorted({m.mode for m in system.membranes if m.programs} - set(_MODES))
-    if unknown:  # (choose_engine refuses these first)
-        raise ValueError(f"the array engine does not run {', '.join(unknown)} membranes")
     mems = [
-        (_MODES.get(m.mode, 0), m.programs[0] if m.programs else 0, len(m.programs))
+        (_MODES[m.mode], m.programs[0] if m.programs else 0, len(m.programs))
         for m in system.membranes
     ]
     tape[mem_at - base : prog_at - base] = np.array(mems, dtype=np.float64).reshape(-1)

@@ -32,6 +32,7 @@ from .kernel import (
 from .tape import (
     H_ACTIVE,
     H_CHECKED,
+    H_CLAIMED,
     H_END,
     H_HOST,
     H_INIT,
@@ -39,11 +40,15 @@ from .tape import (
     H_N_MEMBRANES,
     H_N_PROGRAMS,
     H_N_SLOTS,
+    H_ORDER,
     H_PROGRAMS,
     H_STACK,
     H_VALUES,
     H_WORK,
     H_X0,
+    MODE_ONE_PARALLEL,
+    MODE_RANDOM,
+    MODE_SEQUENTIAL,
     OP_ADD,
     OP_ADD_K,
     OP_ADD_R,
@@ -266,6 +271,80 @@ def _evaluate(buf, pc, end, sp, checked):
     return value, 0
 
 
+@numba.njit(cache=True, error_model="numpy", nogil=True, boundscheck=False, inline="always")
+def _draw(rng):
+    """One splitmix64 draw: (new state, u in [0, 1))."""
+    rng = rng + _GAMMA
+    z = (rng ^ (rng >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    z = z ^ (z >> np.uint64(31))
+    return rng, np.float64(z >> np.uint64(11)) * _TWO_M53
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True, boundscheck=False, inline="always")
+def _gate_open(buf, progs, p, n_prog, reads_end):
+    """Whether program p is active: no gate, no reads, or its enzyme > min(what F reads)."""
+    row = progs + 4 * p
+    gate = int(buf[row])
+    if gate == 0:
+        return True
+    r0 = int(buf[row + 1])
+    r1 = int(buf[row + 5]) if p + 1 < n_prog else reads_end
+    if r1 <= r0:
+        return True
+    low = buf[int(buf[r0])]
+    for j in range(r0 + 1, r1):
+        v = buf[int(buf[j])]
+        if v < low:
+            low = v
+    return buf[gate - 1] > low
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True, boundscheck=False)
+def _one_parallel(buf, progs, first, count, n_prog, reads_end, order, claimed, rng):
+    """A one-parallel membrane's choice (docs/semantics.md): Fisher-Yates over its
+    ``count`` programs from the identity (count - 1 draws, i = count-1 first), then one
+    greedy pass in that order taking each active program that reads no slot already
+    claimed. Leaves buf[order + j] = 1.0 for the taken position j, else 0.0; the
+    claimed flags are all 0 again on return. Returns the generator state."""
+    perm = order + count  # the permutation; order[0..count) gets the taken flags
+    for j in range(count):
+        buf[perm + j] = j
+    for i in range(count - 1, 0, -1):
+        rng, u = _draw(rng)
+        j = int(u * (i + 1))
+        t = buf[perm + i]
+        buf[perm + i] = buf[perm + j]
+        buf[perm + j] = t
+    for j in range(count):
+        buf[order + j] = 0.0
+    for k in range(count):
+        j = int(buf[perm + k])
+        p = first + j
+        if not _gate_open(buf, progs, p, n_prog, reads_end):
+            continue
+        row = progs + 4 * p
+        r0 = int(buf[row + 1])
+        r1 = int(buf[row + 5]) if p + 1 < n_prog else reads_end
+        free = True
+        for r in range(r0, r1):
+            if buf[claimed + int(buf[r])] != 0.0:
+                free = False
+                break
+        if free:
+            for r in range(r0, r1):
+                buf[claimed + int(buf[r])] = 1.0
+            buf[order + j] = 1.0
+    for j in range(count):
+        if buf[order + j] != 0.0:
+            p = first + j
+            row = progs + 4 * p
+            r1 = int(buf[row + 5]) if p + 1 < n_prog else reads_end
+            for r in range(int(buf[row + 1]), r1):
+                buf[claimed + int(buf[r])] = 0.0
+    return rng
+
+
 _STEP_SIG = numba.int64(numba.float64[::1], numba.uint64[::1], numba.int64)
 
 
@@ -285,6 +364,8 @@ def step(buf, ibuf, n):
     values = int(buf[h + H_VALUES])
     active = int(buf[h + H_ACTIVE])
     stack = int(buf[h + H_STACK])
+    order = int(buf[h + H_ORDER])
+    claimed = int(buf[h + H_CLAIMED])
     rng = ibuf[IB_RNG]
     for _ in range(n):
         n_active = 0
@@ -294,27 +375,32 @@ def step(buf, ibuf, n):
             count = int(buf[mems + 3 * m + 2])
             if count == 0:
                 continue
-            if mode == 1:  # random: one splitmix64 draw picks the candidate
-                rng = rng + _GAMMA
-                z = (rng ^ (rng >> np.uint64(30))) * _M1
-                z = (z ^ (z >> np.uint64(27))) * _M2
-                z = z ^ (z >> np.uint64(31))
-                u = np.float64(z >> np.uint64(11)) * _TWO_M53
+            if mode == MODE_RANDOM:  # one draw picks the candidate
+                rng, u = _draw(rng)
                 first = first + int(u * count)
                 count = 1
+            elif mode == MODE_SEQUENTIAL:  # one draw picks one of the active programs
+                k = 0
+                for p in range(first, first + count):
+                    if _gate_open(buf, progs, p, n_prog, reads_end):
+                        buf[order + k] = p
+                        k += 1
+                rng, u = _draw(rng)
+                if k == 0:
+                    continue
+                first = int(buf[order + int(u * k)])
+                count = 1
+            elif mode == MODE_ONE_PARALLEL:
+                rng = _one_parallel(
+                    buf, progs, first, count, n_prog, reads_end, order, claimed, rng
+                )
             for p in range(first, first + count):
-                row = progs + 4 * p
-                gate = int(buf[row])
-                r0 = int(buf[row + 1])
-                r1 = int(buf[row + 5]) if p + 1 < n_prog else reads_end
-                if gate != 0 and r1 > r0:
-                    low = buf[int(buf[r0])]
-                    for j in range(r0 + 1, r1):
-                        v = buf[int(buf[j])]
-                        if v < low:
-                            low = v
-                    if not (buf[gate - 1] > low):
+                if mode == MODE_ONE_PARALLEL:
+                    if buf[order + p - first] == 0.0:  # not taken
                         continue
+                elif mode != MODE_SEQUENTIAL and not _gate_open(buf, progs, p, n_prog, reads_end):
+                    continue
+                row = progs + 4 * p
                 c0 = int(buf[row + 3])
                 c1 = int(buf[row + 7]) if p + 1 < n_prog else code_end
                 value, fault = _evaluate(buf, c0, c1, stack, checked)

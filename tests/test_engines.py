@@ -102,9 +102,6 @@ def test_shipped_models_jit_equals_interp(path: str, engine: str) -> None:
     import penps
 
     model = penps.load(path)
-    lacking = {m.mode for m in model.ir.membranes} & {"sequential", "one-parallel"}
-    if engine == "array" and lacking:
-        pytest.skip(f"the array engine does not run {', '.join(sorted(lacking))} membranes yet")
     for seed in (0, 7):
         jit = model.compile(engine=engine, seed=seed)
         ref = model.compile(engine="interp", seed=seed)

@@ -209,13 +209,53 @@ def test_jit_equals_interp_in_every_mode(model: ast.System, seed: int) -> None:
         assert_same_run(*engines, 12)
 
 
+@pytest.mark.parametrize("engine", ["jit", "array"])
 @pytest.mark.parametrize("name", ["sequential.penps", "one_parallel.penps"])
-def test_mode_examples_jit_equals_interp_over_seeds(name: str) -> None:
+def test_mode_examples_engines_equal_interp_over_seeds(name: str, engine: str) -> None:
     model = penps.load(EXAMPLES / name)
     for seed in (0, 1, 2**63 + 5):
         assert_same_run(
-            model.compile(engine="jit", seed=seed), model.compile(engine="interp", seed=seed), 40
+            model.compile(engine=engine, seed=seed), model.compile(engine="interp", seed=seed), 40
         )
+
+
+ARRAY_SETTINGS = settings(
+    max_examples=40,  # the array engine compiles nothing per model: many structures
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+
+
+@pytest.mark.parametrize("ieee", [False, True], ids=["checked", "ieee"])
+@ARRAY_SETTINGS
+@given(model=mode_models(), seed=st.integers(0, 2**64 - 1))
+def test_array_equals_interp_in_every_mode(model: ast.System, seed: int, ieee: bool) -> None:
+    # checked: the first fault (step, program, kind, message) is the same, and so is the state
+    irs = lower(model, "", "<test>")
+    engines = [System(irs, e, seed=seed, ieee=ieee) for e in ("array", "interp")]
+    starts = np.random.default_rng(seed % 2**32).normal(size=(6, len(irs.slots)))
+    for trial, start in enumerate(starts):
+        for s in engines:
+            s.reset()
+            s.state[:] = np.round(start) if trial == 5 else start * (10.0 if trial % 2 else 1.0)
+        assert_same_run(*engines, 12)
+
+
+def test_array_one_parallel_in_a_wide_membrane_equals_interp() -> None:
+    # 60 programs over 12 shared slots: long shuffles, many conflicts, a partial greedy set
+    lines = [
+        f"x{i % 12} * 0.5 + x{(i * 7 + 3) % 12} + 1 [e ->] 1|x{(i + 1) % 12};" for i in range(60)
+    ]
+    text = (
+        "system W { membrane m one-parallel { var "
+        + ", ".join(f"x{i} = {i}" for i in range(12))
+        + "; enzyme e = 1e300; "
+        + " ".join(lines)
+        + " } }"
+    )
+    model = penps.load_text(text, "w.penps")
+    for seed in (3, 2**64 - 1):
+        assert_same_run(model.compile("array", seed=seed), model.compile("interp", seed=seed), 30)
 
 
 # ---------------------------------------------------------------- `all` is today's mode
@@ -278,12 +318,16 @@ def test_pep_export_refuses_modes_with_e0420(name: str) -> None:
 
 
 def test_engine_choice_knows_which_engines_run_the_modes() -> None:
-    from penps.runtime import EngineRefused, choose_engine
+    from penps.runtime import choose_engine
 
     model = penps.load(EXAMPLES / "one_parallel.penps")
     engine, why = choose_engine(model.ir, "auto")
-    assert engine == "jit" and "one-parallel" in why
-    with pytest.raises(EngineRefused, match="array engine does not run one-parallel"):
-        choose_engine(model.ir, "array")
-    plain = penps.load(EXAMPLES / "pavel_buiu.penps")
-    assert choose_engine(plain.ir, "array")[0] == "array"
+    assert engine == "jit" and "programs <= " in why  # by size, whatever the modes
+    assert choose_engine(model.ir, "array") == ("array", "as asked")
+    wide = "\n".join(f"x + {i} [e ->] 1|x;" for i in range(150))
+    text = f"system B {{ membrane m sequential {{ var x; enzyme e = 1; {wide} }} }}"
+    big = penps.load_text(text, "b.penps")
+    engine, why = choose_engine(big.ir, "auto")
+    assert engine == "array" and "150 programs" in why
+    with pytest.raises(ValueError, match="unknown engine"):
+        choose_engine(model.ir, "fast")
