@@ -82,6 +82,21 @@ class Front:
     sources: dict[str, str] = field(default_factory=dict)  # of the files it uses
 
 
+#: A model at least this large (programs + slots) is moved out of the cycle collector's
+#: generations once it is built (:func:`_freeze`).
+FREEZE_AT = 100_000
+
+
+def _freeze() -> None:
+    """Move every object now alive (a large model's millions of AST and IR nodes among
+    them) to the collector's permanent generation, which no collection scans. They came
+    to life while the collector was off, so they all sit in its youngest generation: the
+    first collections after it is back on would scan them all, then again as they are
+    promoted (a 2^16-membrane family: 13 s of a 20 s load, and the numba import after it
+    as long again). They have no cycles and are still freed by reference counting."""
+    gc.freeze()
+
+
 @contextmanager
 def _no_cycle_collection() -> Iterator[None]:
     """The front end builds hundreds of thousands of small objects and no reference cycles;
@@ -259,6 +274,8 @@ def load_text(
     system = f.expanded
     with _no_cycle_collection():
         irs = lower(system, text, filename)
+        if len(irs.programs) + len(irs.slots) >= FREEZE_AT:
+            _freeze()
     rest = {k: v for k, v in (params or {}).items() if k not in f.fixed}
     return Model(
         system,

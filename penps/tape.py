@@ -1,33 +1,46 @@
 """The array engine: a model as flat arrays, run by kernels compiled once for every model.
 
-:func:`build` lowers the IR to a *tape* of float64 words: a header of offsets, a table of
-membranes (mode, first program, count), a table of programs (gate, and where its reads,
-its repartition and its code start; each list ends where the next program's begins, as in
-CSR), the read slots, the (slot, weight) pairs, and each production function as postfix
-code (two words per instruction: opcode, operand). Indices are stored as float64 (exact
-below 2^53), so the whole model fits in one array.
+:func:`build` lowers the IR to a *tape*, placed in the kernel-contract buffer after its
+contract part (``buf[:Layout.buf_len]``, unchanged); ``buf[-1]`` says where it starts. Its
+words are int64 where they are indices or code (the kernels read ``buf.view(np.int64)``:
+the same memory, no conversion) and float64 where they are values: a header of offsets,
+the constants (each distinct value once: the productions' constants and the weights), a
+table of membranes (mode, first program, count), a table of where each program's *record*
+starts, the records, the code of the initial values and of the halting condition, the
+host's lists, then scratch space (the programs applied this step, a membrane's shuffle, a
+claimed flag per slot; the production values and the evaluation stack). A program's
+record is contiguous, so a step reads the tape front to back::
 
-The tape lives in the kernel-contract buffer itself, after the contract part
-(``buf[:Layout.buf_len]``, unchanged), and ``buf[-1]`` says where it starts. So this
-engine's ``init(buf)``, ``step(buf, ibuf, n)`` and ``sample(buf, ibuf, inputs, outputs)``
-(:mod:`penps.tape_kernels`) have the contract's signatures, take any model, and are
-compiled once (numba's cache beside that file) instead of once per model: loading a
-model is building its tape, linear in its size. The tape also holds the step's scratch
-space (production values, the active programs, the evaluation stack), so the kernels
-allocate nothing.
+    gate slot + 1 (0: none) | n reads | n instructions | n targets |
+    reads ... | instructions ... | (target slot, weight's index in buf) ...
 
-The kernels do what :mod:`penps.interp` does, operation for operation: per membrane in
-pre-order its choice by its mode (a random membrane's draw before any gate; a sequential
-one's gates, then its draw; a one-parallel one's shuffle, then its greedy pass over the
-gates, with a claimed flag per slot), each candidate's gate (its enzyme > the minimum of
-what F reads, first of equals) and its production on start-of-step values,
-postfix being the interpreter's left-to-right evaluation order; faults are found at the
-same operation (so the same program and kind are reported first); then consumption, then
-the shares in program and source order. Functions use the forms of :mod:`penps.codegen`.
+So this engine's ``init(buf)``, ``step(buf, ibuf, n)`` and ``sample(buf, ibuf, inputs,
+outputs)`` (:mod:`penps.tape_kernels`) have the contract's signatures, take any model, and
+are compiled once (numba's cache beside that file) instead of once per model: loading a
+model is building its tape, linear in its size, and the kernels allocate nothing.
+
+**Instructions** run on an accumulator (the value of the expression so far) and a stack
+for the left operands still waiting. One int64 word each: the opcode (bits 0-5), a
+sub-code (a function or an operator, bits 6-11) and up to two operands (bits 12-37 and
+38-63), each the index in ``buf`` of a *leaf*: a state slot, a parameter or a constant.
+Common shapes are one instruction: ``x * y`` with both leaves (``*_2``), ``acc + y`` with
+a leaf (``*_R``), ``acc + c * x`` with ``c * x`` a product of leaves (``ADDMUL``), a
+function of a leaf (``FN_L``). Every instruction does the interpreter's operations on the
+interpreter's operands in its order (left operand first, faults checked where it checks
+them), so values are bit for bit the same and a fault is found at the same operation.
+
+The kernels do what :mod:`penps.interp` does: per membrane in pre-order its choice by its
+mode (a random membrane's draw before any gate; a sequential one's gates, then its draw;
+a one-parallel one's shuffle, then its greedy pass over the gates, with a claimed flag per
+slot), each candidate's gate (its enzyme > the minimum of what F reads, first of equals)
+and its production on start-of-step values; then consumption, then the shares in program
+and source order. Functions use the forms of :mod:`penps.codegen`.
 """
 
 from __future__ import annotations
 
+import struct
+from array import array
 from typing import Any
 
 import numpy as np
@@ -37,51 +50,63 @@ from .kernel import Layout
 
 # ---------------------------------------------------------------- the instruction set
 
-OP_REF = 0  # push buf[operand] (a state slot, or a parameter: operand is its buf index)
-OP_CONST = 1  # push operand
-OP_NEG = 2
-OP_ADD = 3
-OP_SUB = 4
-OP_MUL = 5
-OP_DIV = 6
-OP_POW = 7
-OP_LT = 8
-OP_LE = 9
-OP_GT = 10
-OP_GE = 11
-OP_EQ = 12
-OP_NE = 13
-OP_MIN = 14  # operand: the number of arguments, folded left, the first of equals kept
-OP_MAX = 15
-OP_FN = 16  # operand: a function code below, on the top of the stack
-OP_ATAN2 = 17
-OP_ATAN2D = 18
-# fused: a binary operation whose right operand is a leaf, read from the instruction
-# (the same operation on the same values as pushing the leaf, then operating)
-OP_ADD_R = 20  # right operand buf[operand] (a slot or a parameter)
-OP_SUB_R = 21
-OP_MUL_R = 22
-OP_DIV_R = 23
-OP_ADD_K = 24  # right operand the constant operand
-OP_SUB_K = 25
-OP_MUL_K = 26
-OP_DIV_K = 27
-_FUSED = {"+": OP_ADD_R, "-": OP_SUB_R, "*": OP_MUL_R, "/": OP_DIV_R}
-_CONST_OFFSET = OP_ADD_K - OP_ADD_R
+OP_LD = 0  # acc = buf[a]
+OP_PUSH = 1  # stack <- acc
+OP_ADD_R = 2  # acc = acc + buf[a]
+OP_SUB_R = 3
+OP_MUL_R = 4
+OP_DIV_R = 5
+OP_ADD_2 = 6  # acc = buf[a] + buf[b]
+OP_SUB_2 = 7
+OP_MUL_2 = 8
+OP_DIV_2 = 9
+OP_ADD_S = 10  # acc = (stack ->) + acc
+OP_SUB_S = 11
+OP_MUL_S = 12
+OP_DIV_S = 13
+OP_ADDMUL = 14  # acc = acc + buf[a] * buf[b]
+OP_SUBMUL = 15  # acc = acc - buf[a] * buf[b]
+OP_BIN_R = 16  # acc = acc (sub-code) buf[a]: the other binary operators, below
+OP_BIN_2 = 17  # acc = buf[a] (sub-code) buf[b]
+OP_BIN_S = 18  # acc = (stack ->) (sub-code) acc
+OP_NEG = 19
+OP_FN = 20  # acc = f(acc), f the function of the sub-code
+OP_FN_L = 21  # acc = f(buf[a])
+OP_MIN_R = 22  # acc = min(acc, buf[a]), the first of equals kept
+OP_MAX_R = 23
+OP_MIN_2 = 24  # acc = min(buf[a], buf[b])
+OP_MAX_2 = 25
+OP_MIN_S = 26  # acc = min((stack ->), acc)
+OP_MAX_S = 27
 
-_BINARY = {
-    "+": OP_ADD,
-    "-": OP_SUB,
-    "*": OP_MUL,
-    "/": OP_DIV,
-    "^": OP_POW,
-    "<": OP_LT,
-    "<=": OP_LE,
-    ">": OP_GT,
-    ">=": OP_GE,
-    "==": OP_EQ,
-    "!=": OP_NE,
+#: the sub-codes of OP_BIN_*
+BIN_POW = 0
+BIN_LT = 1
+BIN_LE = 2
+BIN_GT = 3
+BIN_GE = 4
+BIN_EQ = 5
+BIN_NE = 6
+BIN_ATAN2 = 7
+BIN_ATAN2D = 8
+_BIN = {
+    "^": BIN_POW,
+    "<": BIN_LT,
+    "<=": BIN_LE,
+    ">": BIN_GT,
+    ">=": BIN_GE,
+    "==": BIN_EQ,
+    "!=": BIN_NE,
+    "atan2": BIN_ATAN2,
+    "atan2d": BIN_ATAN2D,
 }
+#: + - * / have their own opcodes (offset 0..3 from the *_R, *_2 and *_S bases)
+_ARITH = {"+": 0, "-": 1, "*": 2, "/": 3}
+
+SUB_SHIFT = 6
+A_SHIFT = 12
+B_SHIFT = 38
+FIELD = (1 << 26) - 1  # an operand is a buf index below 2^26
 
 #: one-argument functions, by code (the order is the kernel's)
 FUNCTION_CODES = {
@@ -104,7 +129,7 @@ _MODES = {
     ir.ONE_PARALLEL: MODE_ONE_PARALLEL,
 }
 
-# header words (offsets from the tape's start); every offset stored is absolute in buf
+# header words, at the tape's start (buf[-1]); every offset stored is absolute in buf
 H_CHECKED = 0
 H_N_PROGRAMS = 1
 H_N_MEMBRANES = 2
@@ -112,178 +137,235 @@ H_N_SLOTS = 3
 H_X0 = 4
 H_WORK = 5
 H_MEMBRANES = 6  # 3 words each: mode, first program, count
-H_PROGRAMS = 7  # 4 words each: gate slot + 1 (0: none), reads, repartition, code starts
-H_END = 8  # 3 words: where the reads, the repartition and the programs' code end
-H_INIT = 11  # per slot: code start; one more word: the end
-H_HOST = 12  # has host, has until, max steps, inputs, n, outputs, n, restore, n, until code
-H_VALUES = 13  # scratch: the production value of each program this step
-H_ACTIVE = 14  # scratch: the programs applied this step
-H_STACK = 15  # scratch: the evaluation stack
-H_ORDER = 16  # scratch, 2 words per program of the widest membrane (modes)
-H_CLAIMED = 17  # scratch: per slot, 1 while a program taken by one-parallel reads it
-HEADER = 18
+H_PROGRAMS = 7  # per program: where its record starts
+H_INIT = 8  # per slot: where its initial value's code starts; one more word: the end
+H_HOST = 9  # has host, has until, max steps, inputs, n, outputs, n, restore, n, until code
+H_VALUES = 10  # scratch: the production value of each program applied this step
+H_STACK = 11  # scratch: the evaluation stack
+H_ACTIVE = 12  # scratch: the programs applied this step
+H_ORDER = 13  # scratch, 2 words per program of the widest membrane (sequential, one-parallel)
+H_CLAIMED = 14  # scratch: per slot, 1 while a program taken by one-parallel reads it
+HEADER = 16
 HOST_WORDS = 11
+R_READS = 4  # a record's reads start after its 4 counts
 
 
-def _max_stack(e: ir.IExpr) -> int:
-    """The stack depth the postfix code of ``e`` needs."""
-    if isinstance(e, ir.Neg):
-        return _max_stack(e.operand)
-    if isinstance(e, ir.Bin):
-        return max(_max_stack(e.left), 1 + _max_stack(e.right))
-    if isinstance(e, ir.Fn):
-        return max([i + _max_stack(a) for i, a in enumerate(e.args)], default=1)
-    return 1
+def _leaf(e: ir.IExpr) -> bool:
+    return isinstance(e, (ir.Ref, ir.ParamRef, ir.Const))
 
 
 class _Code:
-    """Postfix code of expressions, appended to one list of words."""
+    """Accumulator code of expressions, appended to one array of int64 words; leaves are
+    buf indices (constants are interned into the float part)."""
 
-    def __init__(self, param_offset: int):
-        self.words: list[float] = []
+    def __init__(self, param_offset: int, const_at: int):
+        self.words = array("q")
         self.param_offset = param_offset
+        self.const_at = const_at
+        self.consts = array("d")
+        self._const_index: dict[bytes, int] = {}
+        self.depth = 0  # the deepest stack so far
+        self._sp = 0
+
+    def const(self, value: float) -> int:
+        key = struct.pack("<d", value)  # -0.0 and 0.0 differ; every nan is its own bits
+        at = self._const_index.get(key)
+        if at is None:
+            at = self.const_at + len(self.consts)
+            self.consts.append(value)
+            self._const_index[key] = at
+        return at
+
+    def leaf(self, e: ir.IExpr) -> int:
+        if isinstance(e, ir.Ref):
+            return e.slot
+        if isinstance(e, ir.ParamRef):
+            return self.param_offset + e.index
+        assert isinstance(e, ir.Const)
+        return self.const(e.value)
+
+    def op(self, opcode: int, sub: int = 0, a: int = 0, b: int = 0) -> None:
+        if a > FIELD or b > FIELD:
+            raise ValueError("the model is too large for the array engine (2^26 buffer words)")
+        self.words.append(opcode | sub << SUB_SHIFT | a << A_SHIFT | b << B_SHIFT)
+
+    def push(self) -> None:
+        self.op(OP_PUSH)
+        self._sp += 1
+        self.depth = max(self.depth, self._sp)
+
+    def pop(self) -> None:
+        self._sp -= 1
 
     def emit(self, e: ir.IExpr) -> None:
-        w = self.words
-        if isinstance(e, ir.Ref):
-            w += (OP_REF, e.slot)
-        elif isinstance(e, ir.Const):
-            w += (OP_CONST, e.value)
-        elif isinstance(e, ir.ParamRef):
-            w += (OP_REF, self.param_offset + e.index)
+        """Code leaving the value of ``e`` in the accumulator (the stack as it was)."""
+        if _leaf(e):
+            self.op(OP_LD, a=self.leaf(e))
         elif isinstance(e, ir.Neg):
             self.emit(e.operand)
-            w += (OP_NEG, 0)
+            self.op(OP_NEG)
         elif isinstance(e, ir.Bin):
-            self.emit(e.left)
-            r = e.right
-            if e.op in _FUSED and isinstance(r, ir.Ref):
-                w += (_FUSED[e.op], r.slot)
-            elif e.op in _FUSED and isinstance(r, ir.ParamRef):
-                w += (_FUSED[e.op], self.param_offset + r.index)
-            elif e.op in _FUSED and isinstance(r, ir.Const):
-                w += (_FUSED[e.op] + _CONST_OFFSET, r.value)
-            else:
-                self.emit(r)
-                w += (_BINARY[e.op], 0)
+            self._binary(e.op, e.left, e.right)
         elif isinstance(e, ir.Fn):
-            for a in e.args:
-                self.emit(a)
-            if e.func in ("min", "max"):
-                w += (OP_MIN if e.func == "min" else OP_MAX, len(e.args))
-            elif e.func in ("atan2", "atan2d"):
-                w += (OP_ATAN2 if e.func == "atan2" else OP_ATAN2D, 0)
-            elif e.func in FUNCTION_CODES and len(e.args) == 1:
-                w += (OP_FN, FUNCTION_CODES[e.func])
-            else:
-                raise ValueError(f"unknown function {e.func!r} with {len(e.args)} argument(s)")
+            self._call(e)
         else:
             raise TypeError(f"not an IR expression: {e!r}")
+
+    def _binary(self, op: str, left: ir.IExpr, right: ir.IExpr) -> None:
+        arith = _ARITH.get(op)
+        sub = 0 if arith is not None else _BIN[op]
+        if _leaf(left) and _leaf(right):
+            base = OP_BIN_2 if arith is None else OP_ADD_2 + arith
+            self.op(base, sub, self.leaf(left), self.leaf(right))
+            return
+        self.emit(left)
+        if _leaf(right):
+            base = OP_BIN_R if arith is None else OP_ADD_R + arith
+            self.op(base, sub, self.leaf(right))
+        elif (
+            op in ("+", "-")
+            and isinstance(right, ir.Bin)
+            and right.op == "*"
+            and _leaf(right.left)
+            and _leaf(right.right)
+        ):
+            opcode = OP_ADDMUL if op == "+" else OP_SUBMUL
+            self.op(opcode, 0, self.leaf(right.left), self.leaf(right.right))
+        else:
+            self.push()
+            self.emit(right)
+            self.pop()
+            self.op(OP_BIN_S if arith is None else OP_ADD_S + arith, sub)
+
+    def _call(self, e: ir.Fn) -> None:
+        args = e.args
+        if e.func in ("min", "max"):
+            is_min = e.func == "min"
+            if len(args) >= 2 and _leaf(args[0]) and _leaf(args[1]):
+                self.op(OP_MIN_2 if is_min else OP_MAX_2, 0, self.leaf(args[0]), self.leaf(args[1]))
+                rest = args[2:]
+            else:
+                self.emit(args[0])
+                rest = args[1:]
+            for a in rest:  # folded left to right as each is evaluated: the first of equals
+                if _leaf(a):
+                    self.op(OP_MIN_R if is_min else OP_MAX_R, 0, self.leaf(a))
+                else:
+                    self.push()
+                    self.emit(a)
+                    self.pop()
+                    self.op(OP_MIN_S if is_min else OP_MAX_S)
+        elif e.func in ("atan2", "atan2d") and len(args) == 2:
+            self._binary(e.func, args[0], args[1])
+        elif e.func in FUNCTION_CODES and len(args) == 1:
+            code = FUNCTION_CODES[e.func]
+            if _leaf(args[0]):
+                self.op(OP_FN_L, code, self.leaf(args[0]))
+            else:
+                self.emit(args[0])
+                self.op(OP_FN, code)
+        else:
+            raise ValueError(f"unknown function {e.func!r} with {len(args)} argument(s)")
 
 
 def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
     """The tape of ``system``, to be placed at ``buf[Layout.buf_len:]`` (its last word
     included: it says where the tape starts)."""
     lay = Layout.of(system)
-    base = lay.buf_len
     progs = system.programs
     n_p, n_m, n_s = len(progs), len(system.membranes), len(system.slots)
-    code = _Code(lay.param_offset)
-    reads: list[float] = []
-    rep: list[float] = []
-    table: list[float] = []
-    stack = 1
+    base = lay.buf_len
+    code = _Code(lay.param_offset, base + HEADER)
+    # the integer part is built with offsets relative to its start (`rel`), which is known
+    # once the constants are: each offset stored below gets `at` added at the end
+    ints = array("q", bytes(8 * (3 * n_m + n_p)))
+    mem_rel, prog_rel = 0, 3 * n_m
     for p in progs:
-        table += (0 if p.enzyme is None else p.enzyme + 1, len(reads), len(rep), len(code.words))
-        reads += p.reads
-        for slot, weight in p.repartition:
-            rep += (slot, weight)
+        ints[prog_rel + p.index] = len(ints)
+        ws = [code.const(w) for _, w in p.repartition]
+        head = len(ints)
+        ints.extend((0 if p.enzyme is None else p.enzyme + 1, len(p.reads), 0, len(ws)))
+        ints.extend(p.reads)
+        code.words = array("q")
         code.emit(p.production)
-        stack = max(stack, _max_stack(p.production))
-    init_at: list[int] = []
+        ints[head + 2] = len(code.words)
+        ints.extend(code.words)
+        for (slot, _), w in zip(p.repartition, ws, strict=True):
+            ints.extend((slot, w))
+    init_at = array("q")
     for e in system.init:
-        init_at.append(len(code.words))
+        init_at.append(len(ints))
+        code.words = array("q")
         code.emit(e)
-        stack = max(stack, _max_stack(e))
-    init_at.append(len(code.words))
+        ints.extend(code.words)
+    init_at.append(len(ints))
     host = system.host
-    until_at = len(code.words)
+    until_at = until_end = len(ints)
     if host is not None and host.until is not None:
+        code.words = array("q")
         code.emit(host.until)
-        stack = max(stack, _max_stack(host.until))
-    until_end = len(code.words)
-    host_lists: list[float] = []
+        ints.extend(code.words)
+        until_end = len(ints)
+    init_rel = len(ints)
+    ints.extend(init_at)
+    host_rel = len(ints)
+    lists_rel = host_rel + HOST_WORDS
+    host_words = [0] * HOST_WORDS
+    host_lists: list[int] = []
     if host is not None:
         host_lists = [*host.inputs, *host.outputs, *host.restore]
-
-    # the sections, in order, after the header
-    mem_at = base + HEADER
-    prog_at = mem_at + 3 * n_m
-    reads_at = prog_at + 4 * n_p
-    rep_at = reads_at + len(reads)
-    code_at = rep_at + len(rep)
-    init_tab = code_at + len(code.words)
-    host_at = init_tab + len(init_at)
-    lists_at = host_at + HOST_WORDS
-    widest = 2 * max((len(m.programs) for m in system.membranes), default=0)
-    values_at = lists_at + len(host_lists)
-    active_at = values_at + n_p
-    order_at = active_at + n_p
-    claimed_at = order_at + widest
-    stack_at = claimed_at + n_s
-    end = stack_at + stack + 1  # the last word: where the tape starts
-
-    tape = np.zeros(end - base, dtype=np.float64)
-    header = [0.0] * HEADER
-    header[H_CHECKED] = 0.0 if ieee else 1.0
-    header[H_N_PROGRAMS] = n_p
-    header[H_N_MEMBRANES] = n_m
-    header[H_N_SLOTS] = n_s
-    header[H_X0] = lay.x0_offset
-    header[H_WORK] = lay.work_offset
-    header[H_MEMBRANES] = mem_at
-    header[H_PROGRAMS] = prog_at
-    header[H_END] = reads_at + len(reads)
-    header[H_END + 1] = rep_at + len(rep)
-    header[H_END + 2] = code_at + init_at[0]  # the programs' code ends where init's starts
-    header[H_INIT] = init_tab
-    header[H_HOST] = host_at
-    header[H_VALUES] = values_at
-    header[H_ACTIVE] = active_at
-    header[H_STACK] = stack_at
-    header[H_ORDER] = order_at
-    header[H_CLAIMED] = claimed_at
-    tape[:HEADER] = header
-    mems = [
-        (_MODES[m.mode], m.programs[0] if m.programs else 0, len(m.programs))
-        for m in system.membranes
-    ]
-    tape[mem_at - base : prog_at - base] = np.array(mems, dtype=np.float64).reshape(-1)
-    tab = np.array(table, dtype=np.float64).reshape(-1, 4) if n_p else np.zeros((0, 4))
-    tab[:, 1] += reads_at
-    tab[:, 2] += rep_at
-    tab[:, 3] += code_at
-    tape[prog_at - base : reads_at - base] = tab.reshape(-1)
-    tape[reads_at - base : rep_at - base] = reads
-    tape[rep_at - base : code_at - base] = rep
-    tape[code_at - base : init_tab - base] = code.words
-    tape[init_tab - base : host_at - base] = np.array(init_at, dtype=np.float64) + code_at
-    if host is not None:
         n_in, n_out, n_re = len(host.inputs), len(host.outputs), len(host.restore)
-        tape[host_at - base : lists_at - base] = (
-            1,
-            0 if host.until is None else 1,
-            host.max_steps,
-            lists_at,
-            n_in,
-            lists_at + n_in,
-            n_out,
-            lists_at + n_in + n_out,
-            n_re,
-            code_at + until_at,
-            code_at + until_end,
-        )
-        tape[lists_at - base : values_at - base] = host_lists
+        host_words = [1, 0 if host.until is None else 1, host.max_steps]
+        host_words += [lists_rel, n_in, lists_rel + n_in, n_out, lists_rel + n_in + n_out]
+        host_words += [n_re, until_at, until_end]
+    ints.extend(host_words)
+    ints.extend(host_lists)
+    widest = max((len(m.programs) for m in system.membranes), default=0)
+    active_rel = len(ints)
+    order_rel = active_rel + n_p
+    claimed_rel = order_rel + 2 * widest
+    ints.frombytes(bytes(8 * (n_p + 2 * widest + n_s)))
+
+    n_c = len(code.consts)
+    at = base + HEADER + n_c  # where the integer part starts in buf
+    values_at = at + len(ints)
+    stack_at = values_at + n_p
+    end = stack_at + code.depth + 1  # the last word: where the tape starts
+    tape = np.zeros(end - base, dtype=np.float64)
+    t = tape.view(np.int64)
+    t[:HEADER] = [
+        0 if ieee else 1,
+        n_p,
+        n_m,
+        n_s,
+        lay.x0_offset,
+        lay.work_offset,
+        at + mem_rel,
+        at + prog_rel,
+        at + init_rel,
+        at + host_rel,
+        values_at,
+        stack_at,
+        at + active_rel,
+        at + order_rel,
+        at + claimed_rel,
+        0,
+    ]
+    tape[HEADER : HEADER + n_c] = np.frombuffer(code.consts, dtype=np.float64)
+    body = t[HEADER + n_c : HEADER + n_c + len(ints)]
+    body[:] = np.frombuffer(ints, dtype=np.int64)
+    body[mem_rel:prog_rel] = np.array(
+        [
+            (_MODES[m.mode], m.programs[0] if m.programs else 0, len(m.programs))
+            for m in system.membranes
+        ],
+        dtype=np.int64,
+    ).reshape(-1)
+    body[prog_rel : prog_rel + n_p] += at
+    body[init_rel : init_rel + n_s + 1] += at
+    if host is not None:
+        for k in (3, 5, 7, 9, 10):  # the offsets among the host words
+            body[host_rel + k] += at
     tape[-1] = base
     return tape
 

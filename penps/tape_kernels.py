@@ -10,6 +10,7 @@ first use.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba
 import numpy as np
@@ -30,10 +31,20 @@ from .kernel import (
     SPLITMIX_M2,
 )
 from .tape import (
+    A_SHIFT,
+    B_SHIFT,
+    BIN_ATAN2,
+    BIN_EQ,
+    BIN_GE,
+    BIN_GT,
+    BIN_LE,
+    BIN_LT,
+    BIN_NE,
+    BIN_POW,
+    FIELD,
     H_ACTIVE,
     H_CHECKED,
     H_CLAIMED,
-    H_END,
     H_HOST,
     H_INIT,
     H_MEMBRANES,
@@ -49,28 +60,29 @@ from .tape import (
     MODE_ONE_PARALLEL,
     MODE_RANDOM,
     MODE_SEQUENTIAL,
-    OP_ADD,
-    OP_ADD_K,
+    OP_ADD_2,
     OP_ADD_R,
-    OP_ATAN2,
-    OP_CONST,
-    OP_DIV,
-    OP_EQ,
+    OP_ADD_S,
+    OP_ADDMUL,
+    OP_BIN_2,
+    OP_BIN_R,
+    OP_BIN_S,
+    OP_DIV_2,
+    OP_DIV_R,
+    OP_DIV_S,
     OP_FN,
-    OP_GE,
-    OP_GT,
-    OP_LE,
-    OP_LT,
-    OP_MAX,
-    OP_MIN,
-    OP_MUL,
-    OP_MUL_R,
-    OP_NE,
+    OP_FN_L,
+    OP_LD,
+    OP_MAX_2,
+    OP_MAX_R,
+    OP_MIN_2,
+    OP_MIN_R,
+    OP_MIN_S,
     OP_NEG,
-    OP_POW,
-    OP_REF,
-    OP_SUB,
-    OP_SUB_R,
+    OP_PUSH,
+    OP_SUBMUL,
+    R_READS,
+    SUB_SHIFT,
 )
 
 _GAMMA = np.uint64(SPLITMIX_GAMMA)
@@ -169,109 +181,115 @@ def _outside(code: int, x: float) -> bool:
     return False
 
 
-@numba.njit(
-    numba.types.Tuple((numba.float64, numba.int64))(
-        numba.float64[::1], numba.int64, numba.int64, numba.int64, numba.boolean
-    ),
-    cache=True,
-    error_model="numpy",
-    nogil=True,
-    boundscheck=False,
-    inline="always",
-)
-def _evaluate(buf, pc, end, sp, checked):
-    """Run postfix code buf[pc:end] on a stack at buf[sp:]: (value, fault kind or 0)."""
-    base = sp
-    while pc < end:
-        op = int(buf[pc])
-        arg = buf[pc + 1]
-        pc += 2
-        if op == OP_REF:
-            buf[sp] = buf[int(arg)]
-            sp += 1
-        elif op == OP_CONST:
-            buf[sp] = arg
-            sp += 1
-        elif op >= OP_ADD_R:  # fused with a leaf right operand
-            if op >= OP_ADD_K:
-                b = arg
-                op -= OP_ADD_K - OP_ADD_R
-            else:
-                b = buf[int(arg)]
-            a = buf[sp - 1]
-            if op == OP_MUL_R:
-                buf[sp - 1] = a * b
-            elif op == OP_ADD_R:
-                buf[sp - 1] = a + b
-            elif op == OP_SUB_R:
-                buf[sp - 1] = a - b
-            else:
-                if checked and b == 0.0:
-                    return 0.0, DIVISION_KIND
-                buf[sp - 1] = a / b
-        elif op == OP_NEG:
-            buf[sp - 1] = -buf[sp - 1]
-        elif op == OP_FN:
-            code = int(arg)
-            x = buf[sp - 1]
-            if checked and _outside(code, x):
+_OPTS: dict[str, Any] = {"cache": True, "error_model": "numpy", "nogil": True, "boundscheck": False}
+
+
+@numba.njit(inline="always", **_OPTS)
+def _binary(sub, x, y, checked):
+    """``x (sub) y`` for the operators without an opcode of their own: (value, fault)."""
+    if sub == BIN_POW:
+        if checked:
+            if x == 0.0 and y < 0.0:
+                return 0.0, DIVISION_KIND
+            if x < 0.0 and y != np.floor(y):
                 return 0.0, DOMAIN_KIND
-            buf[sp - 1] = _function(code, x)
-        elif op == OP_MIN or op == OP_MAX:
-            k = int(arg)
-            sp -= k
-            acc = buf[sp]
-            for j in range(sp + 1, sp + k):
-                v = buf[j]
-                if (v < acc) if op == OP_MIN else (v > acc):
-                    acc = v
+        return x**y, 0
+    if sub == BIN_LT:
+        return (1.0 if x < y else 0.0), 0
+    if sub == BIN_LE:
+        return (1.0 if x <= y else 0.0), 0
+    if sub == BIN_GT:
+        return (1.0 if x > y else 0.0), 0
+    if sub == BIN_GE:
+        return (1.0 if x >= y else 0.0), 0
+    if sub == BIN_EQ:
+        return (1.0 if x == y else 0.0), 0
+    if sub == BIN_NE:
+        return (1.0 if x != y else 0.0), 0
+    if sub == BIN_ATAN2:
+        return math.atan2(x, y), 0
+    return math.atan2(x, y) / _DEG, 0
+
+
+@numba.njit(inline="always", **_OPTS)
+def _arith(k, x, y, checked):
+    """``x + - * / y`` for k = 0 1 2 3: (value, fault)."""
+    if k == 2:
+        return x * y, 0
+    if k == 0:
+        return x + y, 0
+    if k == 1:
+        return x - y, 0
+    if checked and y == 0.0:
+        return 0.0, DIVISION_KIND
+    return x / y, 0
+
+
+@numba.njit(inline="always", **_OPTS)
+def _evaluate(buf, t, pc, end, sp, checked):
+    """Run the code t[pc:end] (stack at buf[sp:]): (value, fault kind or 0)."""
+    acc = 0.0
+    fault = 0
+    while pc < end:
+        w = t[pc]
+        pc += 1
+        op = w & 63
+        a = (w >> A_SHIFT) & FIELD
+        if op == OP_ADDMUL:
+            acc = acc + buf[a] * buf[(w >> B_SHIFT) & FIELD]
+        elif op <= OP_DIV_R and op >= OP_ADD_R:
+            acc, fault = _arith(op - OP_ADD_R, acc, buf[a], checked)
+        elif op <= OP_DIV_2 and op >= OP_ADD_2:
+            acc, fault = _arith(op - OP_ADD_2, buf[a], buf[(w >> B_SHIFT) & FIELD], checked)
+        elif op == OP_LD:
+            acc = buf[a]
+        elif op == OP_PUSH:
             buf[sp] = acc
             sp += 1
-        else:
+        elif op <= OP_DIV_S and op >= OP_ADD_S:
             sp -= 1
-            a = buf[sp - 1]
-            b = buf[sp]
-            if op == OP_ADD:
-                r = a + b
-            elif op == OP_SUB:
-                r = a - b
-            elif op == OP_MUL:
-                r = a * b
-            elif op == OP_DIV:
-                if checked and b == 0.0:
-                    return 0.0, DIVISION_KIND
-                r = a / b
-            elif op == OP_POW:
-                if checked:
-                    if a == 0.0 and b < 0.0:
-                        return 0.0, DIVISION_KIND
-                    if a < 0.0 and b != np.floor(b):
-                        return 0.0, DOMAIN_KIND
-                r = a**b
-            elif op == OP_LT:
-                r = 1.0 if a < b else 0.0
-            elif op == OP_LE:
-                r = 1.0 if a <= b else 0.0
-            elif op == OP_GT:
-                r = 1.0 if a > b else 0.0
-            elif op == OP_GE:
-                r = 1.0 if a >= b else 0.0
-            elif op == OP_EQ:
-                r = 1.0 if a == b else 0.0
-            elif op == OP_NE:
-                r = 1.0 if a != b else 0.0
-            elif op == OP_ATAN2:
-                r = math.atan2(a, b)
-            else:  # OP_ATAN2D
-                r = math.atan2(a, b) / _DEG
-            buf[sp - 1] = r
-    value = buf[base]
-    if checked and value - value != 0.0:
-        return value, NONFINITE_KIND
-    return value, 0
+            acc, fault = _arith(op - OP_ADD_S, buf[sp], acc, checked)
+        elif op == OP_SUBMUL:
+            acc = acc - buf[a] * buf[(w >> B_SHIFT) & FIELD]
+        elif op == OP_FN or op == OP_FN_L:
+            code = (w >> SUB_SHIFT) & 63
+            x = buf[a] if op == OP_FN_L else acc
+            if checked and _outside(code, x):
+                return 0.0, DOMAIN_KIND
+            acc = _function(code, x)
+        elif op == OP_BIN_R:
+            acc, fault = _binary((w >> SUB_SHIFT) & 63, acc, buf[a], checked)
+        elif op == OP_BIN_2:
+            sub = (w >> SUB_SHIFT) & 63
+            acc, fault = _binary(sub, buf[a], buf[(w >> B_SHIFT) & FIELD], checked)
+        elif op == OP_BIN_S:
+            sp -= 1
+            acc, fault = _binary((w >> SUB_SHIFT) & 63, buf[sp], acc, checked)
+        elif op == OP_NEG:
+            acc = -acc
+        elif op == OP_MIN_R or op == OP_MAX_R:
+            v = buf[a]
+            if (v < acc) if op == OP_MIN_R else (v > acc):
+                acc = v
+        elif op == OP_MIN_2 or op == OP_MAX_2:
+            acc = buf[a]
+            v = buf[(w >> B_SHIFT) & FIELD]
+            if (v < acc) if op == OP_MIN_2 else (v > acc):
+                acc = v
+        else:  # OP_MIN_S, OP_MAX_S: the accumulator is the later argument
+            sp -= 1
+            v = acc
+            acc = buf[sp]
+            if (v < acc) if op == OP_MIN_S else (v > acc):
+                acc = v
+        if fault != 0:
+            return 0.0, fault
+    if checked and acc - acc != 0.0:
+        return acc, NONFINITE_KIND
+    return acc, 0
 
 
-@numba.njit(cache=True, error_model="numpy", nogil=True, boundscheck=False, inline="always")
+@numba.njit(inline="always", **_OPTS)
 def _draw(rng):
     """One splitmix64 draw: (new state, u in [0, 1))."""
     rng = rng + _GAMMA
@@ -281,98 +299,93 @@ def _draw(rng):
     return rng, np.float64(z >> np.uint64(11)) * _TWO_M53
 
 
-@numba.njit(cache=True, error_model="numpy", nogil=True, boundscheck=False, inline="always")
-def _gate_open(buf, progs, p, n_prog, reads_end):
-    """Whether program p is active: no gate, no reads, or its enzyme > min(what F reads)."""
-    row = progs + 4 * p
-    gate = int(buf[row])
+@numba.njit(inline="always", **_OPTS)
+def _gate_open(buf, t, r):
+    """Whether the program whose record starts at t[r] is active: no gate, no reads, or
+    its enzyme > min(what F reads), the first of equals kept."""
+    gate = t[r]
     if gate == 0:
         return True
-    r0 = int(buf[row + 1])
-    r1 = int(buf[row + 5]) if p + 1 < n_prog else reads_end
-    if r1 <= r0:
+    n_reads = t[r + 1]
+    if n_reads == 0:
         return True
-    low = buf[int(buf[r0])]
-    for j in range(r0 + 1, r1):
-        v = buf[int(buf[j])]
+    j = r + R_READS
+    low = buf[t[j]]
+    for k in range(j + 1, j + n_reads):
+        v = buf[t[k]]
         if v < low:
             low = v
     return buf[gate - 1] > low
 
 
-@numba.njit(cache=True, error_model="numpy", nogil=True, boundscheck=False)
-def _one_parallel(buf, progs, first, count, n_prog, reads_end, order, claimed, rng):
+@numba.njit(**_OPTS)
+def _one_parallel(buf, t, progs, first, count, order, claimed, rng):
     """A one-parallel membrane's choice (docs/semantics.md): Fisher-Yates over its
     ``count`` programs from the identity (count - 1 draws, i = count-1 first), then one
     greedy pass in that order taking each active program that reads no slot already
-    claimed. Leaves buf[order + j] = 1.0 for the taken position j, else 0.0; the
-    claimed flags are all 0 again on return. Returns the generator state."""
+    claimed. Leaves t[order + j] = 1 for each taken position j, else 0; the claimed
+    flags are all 0 again on return. Returns the generator state."""
     perm = order + count  # the permutation; order[0..count) gets the taken flags
     for j in range(count):
-        buf[perm + j] = j
+        t[perm + j] = j
     for i in range(count - 1, 0, -1):
         rng, u = _draw(rng)
         j = int(u * (i + 1))
-        t = buf[perm + i]
-        buf[perm + i] = buf[perm + j]
-        buf[perm + j] = t
+        x = t[perm + i]
+        t[perm + i] = t[perm + j]
+        t[perm + j] = x
     for j in range(count):
-        buf[order + j] = 0.0
+        t[order + j] = 0
     for k in range(count):
-        j = int(buf[perm + k])
-        p = first + j
-        if not _gate_open(buf, progs, p, n_prog, reads_end):
+        j = t[perm + k]
+        r = t[progs + first + j]
+        if not _gate_open(buf, t, r):
             continue
-        row = progs + 4 * p
-        r0 = int(buf[row + 1])
-        r1 = int(buf[row + 5]) if p + 1 < n_prog else reads_end
+        r0 = r + R_READS
+        r1 = r0 + t[r + 1]
         free = True
-        for r in range(r0, r1):
-            if buf[claimed + int(buf[r])] != 0.0:
+        for q in range(r0, r1):
+            if t[claimed + t[q]] != 0:
                 free = False
                 break
         if free:
-            for r in range(r0, r1):
-                buf[claimed + int(buf[r])] = 1.0
-            buf[order + j] = 1.0
+            for q in range(r0, r1):
+                t[claimed + t[q]] = 1
+            t[order + j] = 1
     for j in range(count):
-        if buf[order + j] != 0.0:
-            p = first + j
-            row = progs + 4 * p
-            r1 = int(buf[row + 5]) if p + 1 < n_prog else reads_end
-            for r in range(int(buf[row + 1]), r1):
-                buf[claimed + int(buf[r])] = 0.0
+        if t[order + j] != 0:
+            r = t[progs + first + j]
+            r0 = r + R_READS
+            for q in range(r0, r0 + t[r + 1]):
+                t[claimed + t[q]] = 0
     return rng
 
 
 _STEP_SIG = numba.int64(numba.float64[::1], numba.uint64[::1], numba.int64)
 
 
-@numba.njit(_STEP_SIG, cache=True, error_model="numpy", nogil=True, boundscheck=False)
+@numba.njit(_STEP_SIG, **_OPTS)
 def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (the state as at the failing step's start)."""
     h = int(buf[buf.size - 1])
-    checked = buf[h + H_CHECKED] != 0.0
-    n_mem = int(buf[h + H_N_MEMBRANES])
-    n_prog = int(buf[h + H_N_PROGRAMS])
-    mems = int(buf[h + H_MEMBRANES])
-    progs = int(buf[h + H_PROGRAMS])
-    reads_end = int(buf[h + H_END])
-    rep_end = int(buf[h + H_END + 1])
-    code_end = int(buf[h + H_END + 2])
-    work = int(buf[h + H_WORK])
-    values = int(buf[h + H_VALUES])
-    active = int(buf[h + H_ACTIVE])
-    stack = int(buf[h + H_STACK])
-    order = int(buf[h + H_ORDER])
-    claimed = int(buf[h + H_CLAIMED])
+    t = buf.view(np.int64)
+    checked = t[h + H_CHECKED] != 0
+    n_mem = t[h + H_N_MEMBRANES]
+    mems = t[h + H_MEMBRANES]
+    progs = t[h + H_PROGRAMS]
+    work = t[h + H_WORK]
+    values = t[h + H_VALUES]
+    stack = t[h + H_STACK]
+    active = t[h + H_ACTIVE]
+    order = t[h + H_ORDER]
+    claimed = t[h + H_CLAIMED]
     rng = ibuf[IB_RNG]
     for _ in range(n):
         n_active = 0
         for m in range(n_mem):
-            mode = int(buf[mems + 3 * m])
-            first = int(buf[mems + 3 * m + 1])
-            count = int(buf[mems + 3 * m + 2])
+            mode = t[mems + 3 * m]
+            first = t[mems + 3 * m + 1]
+            count = t[mems + 3 * m + 2]
             if count == 0:
                 continue
             if mode == MODE_RANDOM:  # one draw picks the candidate
@@ -382,71 +395,65 @@ def step(buf, ibuf, n):
             elif mode == MODE_SEQUENTIAL:  # one draw picks one of the active programs
                 k = 0
                 for p in range(first, first + count):
-                    if _gate_open(buf, progs, p, n_prog, reads_end):
-                        buf[order + k] = p
+                    if _gate_open(buf, t, t[progs + p]):
+                        t[order + k] = p
                         k += 1
                 rng, u = _draw(rng)
                 if k == 0:
                     continue
-                first = int(buf[order + int(u * k)])
+                first = t[order + int(u * k)]
                 count = 1
             elif mode == MODE_ONE_PARALLEL:
-                rng = _one_parallel(
-                    buf, progs, first, count, n_prog, reads_end, order, claimed, rng
-                )
+                rng = _one_parallel(buf, t, progs, first, count, order, claimed, rng)
             for p in range(first, first + count):
+                r = t[progs + p]
                 if mode == MODE_ONE_PARALLEL:
-                    if buf[order + p - first] == 0.0:  # not taken
+                    if t[order + p - first] == 0:  # not taken
                         continue
-                elif mode != MODE_SEQUENTIAL and not _gate_open(buf, progs, p, n_prog, reads_end):
+                elif mode != MODE_SEQUENTIAL and not _gate_open(buf, t, r):
                     continue
-                row = progs + 4 * p
-                c0 = int(buf[row + 3])
-                c1 = int(buf[row + 7]) if p + 1 < n_prog else code_end
-                value, fault = _evaluate(buf, c0, c1, stack, checked)
+                c0 = r + R_READS + t[r + 1]
+                value, fault = _evaluate(buf, t, c0, c0 + t[r + 2], stack, checked)
                 if fault != 0:
                     ibuf[IB_ERROR] = p + 1
                     ibuf[IB_ERROR_STEP] = ibuf[IB_STEPS] + np.uint64(1)
                     ibuf[IB_ERROR_KIND] = fault
                     return 1
-                buf[values + p] = value
-                buf[active + n_active] = p
+                buf[values + n_active] = value
+                t[active + n_active] = p
                 n_active += 1
         # consume, then distribute, in program order
         for k in range(n_active):
-            p = int(buf[active + k])
-            row = progs + 4 * p
-            r1 = int(buf[row + 5]) if p + 1 < n_prog else reads_end
-            for j in range(int(buf[row + 1]), r1):
-                buf[int(buf[j])] = 0.0
+            r = t[progs + t[active + k]]
+            r0 = r + R_READS
+            for j in range(r0, r0 + t[r + 1]):
+                buf[t[j]] = 0.0
         for k in range(n_active):
-            p = int(buf[active + k])
-            row = progs + 4 * p
-            value = buf[values + p]
+            p = t[active + k]
+            r = t[progs + p]
+            value = buf[values + k]
             buf[work + p] = value
-            t1 = int(buf[row + 6]) if p + 1 < n_prog else rep_end
-            for j in range(int(buf[row + 2]), t1, 2):
-                s = int(buf[j])
-                buf[s] += buf[j + 1] * value
+            j0 = r + R_READS + t[r + 1] + t[r + 2]
+            for j in range(j0, j0 + 2 * t[r + 3], 2):
+                buf[t[j]] += buf[t[j + 1]] * value
         ibuf[IB_RNG] = rng
         ibuf[IB_STEPS] += np.uint64(1)
     return 0
 
 
-@numba.njit(
-    numba.int64(numba.float64[::1]), cache=True, error_model="numpy", nogil=True, boundscheck=False
-)
+@numba.njit(numba.int64(numba.float64[::1]), **_OPTS)
 def init(buf):
     """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters; 1 if one fails."""
     h = int(buf[buf.size - 1])
-    checked = buf[h + H_CHECKED] != 0.0
-    n_slots = int(buf[h + H_N_SLOTS])
-    x0 = int(buf[h + H_X0])
-    tab = int(buf[h + H_INIT])
-    stack = int(buf[h + H_STACK])
+    t = buf.view(np.int64)
+    checked = t[h + H_CHECKED] != 0
+    n_slots = t[h + H_N_SLOTS]
+    x0 = t[h + H_X0]
+    tab = t[h + H_INIT]
+    stack = t[h + H_STACK]
     failed = 0
     for i in range(n_slots):
-        value, fault = _evaluate(buf, int(buf[tab + i]), int(buf[tab + i + 1]), stack, checked)
+        value, fault = _evaluate(buf, t, t[tab + i], t[tab + i + 1], stack, checked)
         if fault != 0:
             failed = 1
         buf[x0 + i] = value
@@ -455,50 +462,48 @@ def init(buf):
 
 @numba.njit(
     numba.int64(numba.float64[::1], numba.uint64[::1], numba.float64[::1], numba.float64[::1]),
-    cache=True,
-    error_model="numpy",
-    nogil=True,
-    boundscheck=False,
+    **_OPTS,
 )
 def sample(buf, ibuf, inputs, outputs):
     """One host sample; the number of steps run, or -1 on a runtime error."""
     h = int(buf[buf.size - 1])
+    t = buf.view(np.int64)
     ibuf[IB_LAST_STEPS] = 0
     ibuf[IB_HALTED] = 0
-    host = int(buf[h + H_HOST])
+    host = t[h + H_HOST]
     s0 = ibuf[IB_STEPS]
-    if buf[host] == 0.0:
+    if t[host] == 0:
         if step(buf, ibuf, 1) != 0:
             return -1
         ibuf[IB_LAST_STEPS] = 1
         return 1
-    x0 = int(buf[h + H_X0])
-    max_steps = int(buf[host + 2])
-    inp, n_in = int(buf[host + 3]), int(buf[host + 4])
-    out, n_out = int(buf[host + 5]), int(buf[host + 6])
-    res, n_res = int(buf[host + 7]), int(buf[host + 8])
+    x0 = t[h + H_X0]
+    max_steps = t[host + 2]
+    inp, n_in = t[host + 3], t[host + 4]
+    out, n_out = t[host + 5], t[host + 6]
+    res, n_res = t[host + 7], t[host + 8]
     for j in range(res, res + n_res):
-        s = int(buf[j])
+        s = t[j]
         buf[s] = buf[x0 + s]
     for i in range(n_in):
-        buf[int(buf[inp + i])] = inputs[i]
-    if buf[host + 1] == 0.0:
+        buf[t[inp + i]] = inputs[i]
+    if t[host + 1] == 0:
         r = step(buf, ibuf, max_steps)
         k = ibuf[IB_STEPS] - s0
         ibuf[IB_LAST_STEPS] = k
         if r != 0:
             return -1
     else:
-        checked = buf[h + H_CHECKED] != 0.0
-        n_prog = int(buf[h + H_N_PROGRAMS])
-        work = int(buf[h + H_WORK])
-        stack = int(buf[h + H_STACK])
+        checked = t[h + H_CHECKED] != 0
+        n_prog = t[h + H_N_PROGRAMS]
+        work = t[h + H_WORK]
+        stack = t[h + H_STACK]
         for _ in range(max_steps):
             if step(buf, ibuf, 1) != 0:
                 ibuf[IB_LAST_STEPS] = ibuf[IB_STEPS] - s0
                 return -1
             ibuf[IB_LAST_STEPS] = ibuf[IB_STEPS] - s0
-            value, fault = _evaluate(buf, int(buf[host + 9]), int(buf[host + 10]), stack, checked)
+            value, fault = _evaluate(buf, t, t[host + 9], t[host + 10], stack, checked)
             if fault != 0:
                 ibuf[IB_ERROR] = n_prog + 1
                 ibuf[IB_ERROR_STEP] = ibuf[IB_STEPS]
@@ -510,5 +515,5 @@ def sample(buf, ibuf, inputs, outputs):
                 break
         k = ibuf[IB_STEPS] - s0
     for j in range(n_out):
-        outputs[j] = buf[int(buf[out + j])]
+        outputs[j] = buf[t[out + j]]
     return int(k)
