@@ -10,10 +10,14 @@ first use.
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Callable
+from typing import Any, cast
 
 import numba
 import numpy as np
+from llvmlite import ir as llvm
+from numba.core import types
+from numba.extending import intrinsic
 
 from .kernel import (
     DIVISION_KIND,
@@ -181,6 +185,71 @@ def _outside(code: int, x: float) -> bool:
     return False
 
 
+# ---------------------------------------------------------------- the tape's words
+#
+# The kernels read and write the tape through the address of buf's data (``mem``) with
+# these four intrinsics: a word as a float64 or as an int64 (the tape's indices and code),
+# at an index. Helpers that took the array itself would pay numba's reference counting
+# (two atomic operations) on every call, that is on every program of every step; an
+# address is a plain integer. Every index the kernels use comes from the tape that
+# penps.tape built for this buffer, so it is in bounds (the tests run every engine on it).
+
+
+def _pointer(builder, address, index, kind):
+    ptr = builder.inttoptr(address, llvm.PointerType(kind))
+    return builder.gep(ptr, [index])
+
+
+def _get_intrinsic(typingctx, address, index):
+    """buf[index] (a float64)."""
+
+    def codegen(context, builder, signature, args):
+        return builder.load(_pointer(builder, args[0], args[1], llvm.DoubleType()))
+
+    return types.float64(address, index), codegen
+
+
+_get = cast(Callable[[int, int], float], intrinsic(_get_intrinsic))
+
+
+def _int_intrinsic(typingctx, address, index):
+    """The word buf[index] read as an int64."""
+
+    def codegen(context, builder, signature, args):
+        return builder.load(_pointer(builder, args[0], args[1], llvm.IntType(64)))
+
+    return types.int64(address, index), codegen
+
+
+_int = cast(Callable[[int, int], int], intrinsic(_int_intrinsic))
+
+
+def _put_intrinsic(typingctx, address, index, value):
+    """buf[index] = value (a float64)."""
+
+    def codegen(context, builder, signature, args):
+        v = context.cast(builder, args[2], signature.args[2], types.float64)
+        builder.store(v, _pointer(builder, args[0], args[1], llvm.DoubleType()))
+
+    return types.void(address, index, value), codegen
+
+
+_put = cast(Callable[[int, int, float], None], intrinsic(_put_intrinsic))
+
+
+def _put_int_intrinsic(typingctx, address, index, value):
+    """The word buf[index] = value as an int64."""
+
+    def codegen(context, builder, signature, args):
+        v = context.cast(builder, args[2], signature.args[2], types.int64)
+        builder.store(v, _pointer(builder, args[0], args[1], llvm.IntType(64)))
+
+    return types.void(address, index, value), codegen
+
+
+_put_int = cast(Callable[[int, int, int], None], intrinsic(_put_int_intrinsic))
+
+
 _OPTS: dict[str, Any] = {"cache": True, "error_model": "numpy", "nogil": True, "boundscheck": False}
 
 
@@ -226,60 +295,62 @@ def _arith(k, x, y, checked):
 
 
 @numba.njit(inline="always", **_OPTS)
-def _evaluate(buf, t, pc, end, sp, checked):
-    """Run the code t[pc:end] (stack at buf[sp:]): (value, fault kind or 0)."""
+def _evaluate(mem, pc, end, sp, checked):
+    """Run the code _int(mem, pc:end) (stack at _get(mem, sp:)): (value, fault kind or 0)."""
     acc = 0.0
     fault = 0
     while pc < end:
-        w = t[pc]
+        w = _int(mem, pc)
         pc += 1
         op = w & 63
         a = (w >> A_SHIFT) & FIELD
         if op == OP_ADDMUL:
-            acc = acc + buf[a] * buf[(w >> B_SHIFT) & FIELD]
+            acc = acc + _get(mem, a) * _get(mem, (w >> B_SHIFT) & FIELD)
         elif op <= OP_DIV_R and op >= OP_ADD_R:
-            acc, fault = _arith(op - OP_ADD_R, acc, buf[a], checked)
+            acc, fault = _arith(op - OP_ADD_R, acc, _get(mem, a), checked)
         elif op <= OP_DIV_2 and op >= OP_ADD_2:
-            acc, fault = _arith(op - OP_ADD_2, buf[a], buf[(w >> B_SHIFT) & FIELD], checked)
+            acc, fault = _arith(
+                op - OP_ADD_2, _get(mem, a), _get(mem, (w >> B_SHIFT) & FIELD), checked
+            )
         elif op == OP_LD:
-            acc = buf[a]
+            acc = _get(mem, a)
         elif op == OP_PUSH:
-            buf[sp] = acc
+            _put(mem, sp, acc)
             sp += 1
         elif op <= OP_DIV_S and op >= OP_ADD_S:
             sp -= 1
-            acc, fault = _arith(op - OP_ADD_S, buf[sp], acc, checked)
+            acc, fault = _arith(op - OP_ADD_S, _get(mem, sp), acc, checked)
         elif op == OP_SUBMUL:
-            acc = acc - buf[a] * buf[(w >> B_SHIFT) & FIELD]
+            acc = acc - _get(mem, a) * _get(mem, (w >> B_SHIFT) & FIELD)
         elif op == OP_FN or op == OP_FN_L:
             code = (w >> SUB_SHIFT) & 63
-            x = buf[a] if op == OP_FN_L else acc
+            x = _get(mem, a) if op == OP_FN_L else acc
             if checked and _outside(code, x):
                 return 0.0, DOMAIN_KIND
             acc = _function(code, x)
         elif op == OP_BIN_R:
-            acc, fault = _binary((w >> SUB_SHIFT) & 63, acc, buf[a], checked)
+            acc, fault = _binary((w >> SUB_SHIFT) & 63, acc, _get(mem, a), checked)
         elif op == OP_BIN_2:
             sub = (w >> SUB_SHIFT) & 63
-            acc, fault = _binary(sub, buf[a], buf[(w >> B_SHIFT) & FIELD], checked)
+            acc, fault = _binary(sub, _get(mem, a), _get(mem, (w >> B_SHIFT) & FIELD), checked)
         elif op == OP_BIN_S:
             sp -= 1
-            acc, fault = _binary((w >> SUB_SHIFT) & 63, buf[sp], acc, checked)
+            acc, fault = _binary((w >> SUB_SHIFT) & 63, _get(mem, sp), acc, checked)
         elif op == OP_NEG:
             acc = -acc
         elif op == OP_MIN_R or op == OP_MAX_R:
-            v = buf[a]
+            v = _get(mem, a)
             if (v < acc) if op == OP_MIN_R else (v > acc):
                 acc = v
         elif op == OP_MIN_2 or op == OP_MAX_2:
-            acc = buf[a]
-            v = buf[(w >> B_SHIFT) & FIELD]
+            acc = _get(mem, a)
+            v = _get(mem, (w >> B_SHIFT) & FIELD)
             if (v < acc) if op == OP_MIN_2 else (v > acc):
                 acc = v
         else:  # OP_MIN_S, OP_MAX_S: the accumulator is the later argument
             sp -= 1
             v = acc
-            acc = buf[sp]
+            acc = _get(mem, sp)
             if (v < acc) if op == OP_MIN_S else (v > acc):
                 acc = v
         if fault != 0:
@@ -300,64 +371,64 @@ def _draw(rng):
 
 
 @numba.njit(inline="always", **_OPTS)
-def _gate_open(buf, t, r):
-    """Whether the program whose record starts at t[r] is active: no gate, no reads, or
+def _gate_open(mem, r):
+    """Whether the program whose record starts at _int(mem, r) is active: no gate, no reads, or
     its enzyme > min(what F reads), the first of equals kept."""
-    gate = t[r]
+    gate = _int(mem, r)
     if gate == 0:
         return True
-    n_reads = t[r + 1]
+    n_reads = _int(mem, r + 1)
     if n_reads == 0:
         return True
     j = r + R_READS
-    low = buf[t[j]]
+    low = _get(mem, _int(mem, j))
     for k in range(j + 1, j + n_reads):
-        v = buf[t[k]]
+        v = _get(mem, _int(mem, k))
         if v < low:
             low = v
-    return buf[gate - 1] > low
+    return _get(mem, gate - 1) > low
 
 
 @numba.njit(**_OPTS)
-def _one_parallel(buf, t, progs, first, count, order, claimed, rng):
+def _one_parallel(mem, progs, first, count, order, claimed, rng):
     """A one-parallel membrane's choice (docs/semantics.md): Fisher-Yates over its
     ``count`` programs from the identity (count - 1 draws, i = count-1 first), then one
     greedy pass in that order taking each active program that reads no slot already
-    claimed. Leaves t[order + j] = 1 for each taken position j, else 0; the claimed
+    claimed. Leaves word order + j = 1 for each taken position j, else 0; the claimed
     flags are all 0 again on return. Returns the generator state."""
     perm = order + count  # the permutation; order[0..count) gets the taken flags
     for j in range(count):
-        t[perm + j] = j
+        _put_int(mem, perm + j, j)
     for i in range(count - 1, 0, -1):
         rng, u = _draw(rng)
         j = int(u * (i + 1))
-        x = t[perm + i]
-        t[perm + i] = t[perm + j]
-        t[perm + j] = x
+        x = _int(mem, perm + i)
+        _put_int(mem, perm + i, _int(mem, perm + j))
+        _put_int(mem, perm + j, x)
     for j in range(count):
-        t[order + j] = 0
+        _put_int(mem, order + j, 0)
     for k in range(count):
-        j = t[perm + k]
-        r = t[progs + first + j]
-        if not _gate_open(buf, t, r):
+        j = _int(mem, perm + k)
+        r = _int(mem, progs + first + j)
+        if not _gate_open(mem, r):
             continue
         r0 = r + R_READS
-        r1 = r0 + t[r + 1]
+        r1 = r0 + _int(mem, r + 1)
         free = True
         for q in range(r0, r1):
-            if t[claimed + t[q]] != 0:
+            if _int(mem, claimed + _int(mem, q)) != 0:
                 free = False
                 break
         if free:
             for q in range(r0, r1):
-                t[claimed + t[q]] = 1
-            t[order + j] = 1
+                _put_int(mem, claimed + _int(mem, q), 1)
+            _put_int(mem, order + j, 1)
     for j in range(count):
-        if t[order + j] != 0:
-            r = t[progs + first + j]
+        if _int(mem, order + j) != 0:
+            r = _int(mem, progs + first + j)
             r0 = r + R_READS
-            for q in range(r0, r0 + t[r + 1]):
-                t[claimed + t[q]] = 0
+            for q in range(r0, r0 + _int(mem, r + 1)):
+                _put_int(mem, claimed + _int(mem, q), 0)
     return rng
 
 
@@ -367,25 +438,25 @@ _STEP_SIG = numba.int64(numba.float64[::1], numba.uint64[::1], numba.int64)
 @numba.njit(_STEP_SIG, **_OPTS)
 def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (the state as at the failing step's start)."""
+    mem = buf.ctypes.data
     h = int(buf[buf.size - 1])
-    t = buf.view(np.int64)
-    checked = t[h + H_CHECKED] != 0
-    n_mem = t[h + H_N_MEMBRANES]
-    mems = t[h + H_MEMBRANES]
-    progs = t[h + H_PROGRAMS]
-    work = t[h + H_WORK]
-    values = t[h + H_VALUES]
-    stack = t[h + H_STACK]
-    active = t[h + H_ACTIVE]
-    order = t[h + H_ORDER]
-    claimed = t[h + H_CLAIMED]
+    checked = _int(mem, h + H_CHECKED) != 0
+    n_mem = _int(mem, h + H_N_MEMBRANES)
+    mems = _int(mem, h + H_MEMBRANES)
+    progs = _int(mem, h + H_PROGRAMS)
+    work = _int(mem, h + H_WORK)
+    values = _int(mem, h + H_VALUES)
+    stack = _int(mem, h + H_STACK)
+    active = _int(mem, h + H_ACTIVE)
+    order = _int(mem, h + H_ORDER)
+    claimed = _int(mem, h + H_CLAIMED)
     rng = ibuf[IB_RNG]
     for _ in range(n):
         n_active = 0
         for m in range(n_mem):
-            mode = t[mems + 3 * m]
-            first = t[mems + 3 * m + 1]
-            count = t[mems + 3 * m + 2]
+            mode = _int(mem, mems + 3 * m)
+            first = _int(mem, mems + 3 * m + 1)
+            count = _int(mem, mems + 3 * m + 2)
             if count == 0:
                 continue
             if mode == MODE_RANDOM:  # one draw picks the candidate
@@ -395,47 +466,49 @@ def step(buf, ibuf, n):
             elif mode == MODE_SEQUENTIAL:  # one draw picks one of the active programs
                 k = 0
                 for p in range(first, first + count):
-                    if _gate_open(buf, t, t[progs + p]):
-                        t[order + k] = p
+                    if _gate_open(mem, _int(mem, progs + p)):
+                        _put_int(mem, order + k, p)
                         k += 1
                 rng, u = _draw(rng)
                 if k == 0:
                     continue
-                first = t[order + int(u * k)]
+                first = _int(mem, order + int(u * k))
                 count = 1
             elif mode == MODE_ONE_PARALLEL:
-                rng = _one_parallel(buf, t, progs, first, count, order, claimed, rng)
+                rng = _one_parallel(mem, progs, first, count, order, claimed, rng)
             for p in range(first, first + count):
-                r = t[progs + p]
+                r = _int(mem, progs + p)
                 if mode == MODE_ONE_PARALLEL:
-                    if t[order + p - first] == 0:  # not taken
+                    if _int(mem, order + p - first) == 0:  # not taken
                         continue
-                elif mode != MODE_SEQUENTIAL and not _gate_open(buf, t, r):
+                elif mode != MODE_SEQUENTIAL and not _gate_open(mem, r):
                     continue
-                c0 = r + R_READS + t[r + 1]
-                value, fault = _evaluate(buf, t, c0, c0 + t[r + 2], stack, checked)
+                c0 = r + R_READS + _int(mem, r + 1)
+                value, fault = _evaluate(mem, c0, c0 + _int(mem, r + 2), stack, checked)
                 if fault != 0:
                     ibuf[IB_ERROR] = p + 1
                     ibuf[IB_ERROR_STEP] = ibuf[IB_STEPS] + np.uint64(1)
                     ibuf[IB_ERROR_KIND] = fault
                     return 1
-                buf[values + n_active] = value
-                t[active + n_active] = p
+                _put(mem, values + n_active, value)
+                _put_int(mem, active + n_active, p)
                 n_active += 1
         # consume, then distribute, in program order
         for k in range(n_active):
-            r = t[progs + t[active + k]]
+            r = _int(mem, progs + _int(mem, active + k))
             r0 = r + R_READS
-            for j in range(r0, r0 + t[r + 1]):
-                buf[t[j]] = 0.0
+            for j in range(r0, r0 + _int(mem, r + 1)):
+                _put(mem, _int(mem, j), 0.0)
         for k in range(n_active):
-            p = t[active + k]
-            r = t[progs + p]
-            value = buf[values + k]
-            buf[work + p] = value
-            j0 = r + R_READS + t[r + 1] + t[r + 2]
-            for j in range(j0, j0 + 2 * t[r + 3], 2):
-                buf[t[j]] += buf[t[j + 1]] * value
+            p = _int(mem, active + k)
+            r = _int(mem, progs + p)
+            value = _get(mem, values + k)
+            _put(mem, work + p, value)
+            j0 = r + R_READS + _int(mem, r + 1) + _int(mem, r + 2)
+            for j in range(j0, j0 + 2 * _int(mem, r + 3), 2):
+                _put(
+                    mem, _int(mem, j), _get(mem, _int(mem, j)) + _get(mem, _int(mem, j + 1)) * value
+                )
         ibuf[IB_RNG] = rng
         ibuf[IB_STEPS] += np.uint64(1)
     return 0
@@ -443,20 +516,20 @@ def step(buf, ibuf, n):
 
 @numba.njit(numba.int64(numba.float64[::1]), **_OPTS)
 def init(buf):
-    """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters; 1 if one fails."""
+    """Compute the initial values _get(mem, X0:X0+N_SLOTS) from the parameters; 1 if one fails."""
+    mem = buf.ctypes.data
     h = int(buf[buf.size - 1])
-    t = buf.view(np.int64)
-    checked = t[h + H_CHECKED] != 0
-    n_slots = t[h + H_N_SLOTS]
-    x0 = t[h + H_X0]
-    tab = t[h + H_INIT]
-    stack = t[h + H_STACK]
+    checked = _int(mem, h + H_CHECKED) != 0
+    n_slots = _int(mem, h + H_N_SLOTS)
+    x0 = _int(mem, h + H_X0)
+    tab = _int(mem, h + H_INIT)
+    stack = _int(mem, h + H_STACK)
     failed = 0
     for i in range(n_slots):
-        value, fault = _evaluate(buf, t, t[tab + i], t[tab + i + 1], stack, checked)
+        value, fault = _evaluate(mem, _int(mem, tab + i), _int(mem, tab + i + 1), stack, checked)
         if fault != 0:
             failed = 1
-        buf[x0 + i] = value
+        _put(mem, x0 + i, value)
     return failed
 
 
@@ -466,54 +539,54 @@ def init(buf):
 )
 def sample(buf, ibuf, inputs, outputs):
     """One host sample; the number of steps run, or -1 on a runtime error."""
+    mem = buf.ctypes.data
     h = int(buf[buf.size - 1])
-    t = buf.view(np.int64)
     ibuf[IB_LAST_STEPS] = 0
     ibuf[IB_HALTED] = 0
-    host = t[h + H_HOST]
+    host = _int(mem, h + H_HOST)
     s0 = ibuf[IB_STEPS]
-    if t[host] == 0:
+    if _int(mem, host) == 0:
         if step(buf, ibuf, 1) != 0:
             return -1
         ibuf[IB_LAST_STEPS] = 1
         return 1
-    x0 = t[h + H_X0]
-    max_steps = t[host + 2]
-    inp, n_in = t[host + 3], t[host + 4]
-    out, n_out = t[host + 5], t[host + 6]
-    res, n_res = t[host + 7], t[host + 8]
+    x0 = _int(mem, h + H_X0)
+    max_steps = _int(mem, host + 2)
+    inp, n_in = _int(mem, host + 3), _int(mem, host + 4)
+    out, n_out = _int(mem, host + 5), _int(mem, host + 6)
+    res, n_res = _int(mem, host + 7), _int(mem, host + 8)
     for j in range(res, res + n_res):
-        s = t[j]
-        buf[s] = buf[x0 + s]
+        s = _int(mem, j)
+        _put(mem, s, _get(mem, x0 + s))
     for i in range(n_in):
-        buf[t[inp + i]] = inputs[i]
-    if t[host + 1] == 0:
+        _put(mem, _int(mem, inp + i), inputs[i])
+    if _int(mem, host + 1) == 0:
         r = step(buf, ibuf, max_steps)
         k = ibuf[IB_STEPS] - s0
         ibuf[IB_LAST_STEPS] = k
         if r != 0:
             return -1
     else:
-        checked = t[h + H_CHECKED] != 0
-        n_prog = t[h + H_N_PROGRAMS]
-        work = t[h + H_WORK]
-        stack = t[h + H_STACK]
+        checked = _int(mem, h + H_CHECKED) != 0
+        n_prog = _int(mem, h + H_N_PROGRAMS)
+        work = _int(mem, h + H_WORK)
+        stack = _int(mem, h + H_STACK)
         for _ in range(max_steps):
             if step(buf, ibuf, 1) != 0:
                 ibuf[IB_LAST_STEPS] = ibuf[IB_STEPS] - s0
                 return -1
             ibuf[IB_LAST_STEPS] = ibuf[IB_STEPS] - s0
-            value, fault = _evaluate(buf, t, t[host + 9], t[host + 10], stack, checked)
+            value, fault = _evaluate(mem, _int(mem, host + 9), _int(mem, host + 10), stack, checked)
             if fault != 0:
                 ibuf[IB_ERROR] = n_prog + 1
                 ibuf[IB_ERROR_STEP] = ibuf[IB_STEPS]
                 ibuf[IB_ERROR_KIND] = fault
                 return -1
-            buf[work + n_prog] = value
+            _put(mem, work + n_prog, value)
             if value != 0.0:
                 ibuf[IB_HALTED] = 1
                 break
         k = ibuf[IB_STEPS] - s0
     for j in range(n_out):
-        outputs[j] = buf[t[out + j]]
+        outputs[j] = _get(mem, _int(mem, out + j))
     return int(k)
