@@ -142,7 +142,7 @@ H_INIT = 8  # per slot: where its initial value's code starts; one more word: th
 H_HOST = 9  # has host, has until, max steps, inputs, n, outputs, n, restore, n, until code
 H_VALUES = 10  # scratch: the production value of each program applied this step
 H_STACK = 11  # scratch: the evaluation stack
-H_ACTIVE = 12  # scratch: the programs applied this step
+H_ACTIVE = 12  # scratch: the programs applied this step (index, record)
 H_ORDER = 13  # scratch, 2 words per program of the widest membrane (sequential, one-parallel)
 H_CLAIMED = 14  # scratch: per slot, 1 while a program taken by one-parallel reads it
 HEADER = 16
@@ -322,9 +322,9 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
     ints.extend(host_lists)
     widest = max((len(m.programs) for m in system.membranes), default=0)
     active_rel = len(ints)
-    order_rel = active_rel + n_p
+    order_rel = active_rel + 2 * n_p
     claimed_rel = order_rel + 2 * widest
-    ints.frombytes(bytes(8 * (n_p + 2 * widest + n_s)))
+    ints.frombytes(bytes(8 * (2 * n_p + 2 * widest + n_s)))
 
     n_c = len(code.consts)
     at = base + HEADER + n_c  # where the integer part starts in buf

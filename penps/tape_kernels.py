@@ -491,24 +491,25 @@ def step(buf, ibuf, n):
                     ibuf[IB_ERROR_KIND] = fault
                     return 1
                 _put(mem, values + n_active, value)
-                _put_int(mem, active + n_active, p)
+                _put_int(mem, active + 2 * n_active, p)
+                _put_int(mem, active + 2 * n_active + 1, r)
                 n_active += 1
         # consume, then distribute, in program order
         for k in range(n_active):
-            r = _int(mem, progs + _int(mem, active + k))
+            r = _int(mem, active + 2 * k + 1)
             r0 = r + R_READS
             for j in range(r0, r0 + _int(mem, r + 1)):
                 _put(mem, _int(mem, j), 0.0)
         for k in range(n_active):
-            p = _int(mem, active + k)
-            r = _int(mem, progs + p)
+            p = _int(mem, active + 2 * k)
+            r = _int(mem, active + 2 * k + 1)
             value = _get(mem, values + k)
             _put(mem, work + p, value)
             j0 = r + R_READS + _int(mem, r + 1) + _int(mem, r + 2)
-            for j in range(j0, j0 + 2 * _int(mem, r + 3), 2):
-                _put(
-                    mem, _int(mem, j), _get(mem, _int(mem, j)) + _get(mem, _int(mem, j + 1)) * value
-                )
+            for q in range(_int(mem, r + 3)):
+                j = j0 + 2 * q
+                s = _int(mem, j)
+                _put(mem, s, _get(mem, s) + _get(mem, _int(mem, j + 1)) * value)
         ibuf[IB_RNG] = rng
         ibuf[IB_STEPS] += np.uint64(1)
     return 0
