@@ -394,6 +394,23 @@ class Interpreter:
                     new[s] += w * value
         return new, rng, produced
 
+    def program_error(self, index: int, buf: np.ndarray, step: int) -> None:
+        """Raise the runtime error of program ``index`` at ``step`` on the state in ``buf``
+        (the start of that step), as :meth:`step_values` would: for an engine that found
+        that this program failed first, without re-running the whole step. Returns if the
+        program does not fail there."""
+        lay = self.layout
+        x = buf[: lay.n_slots].tolist()
+        p = buf[lay.param_offset : lay.work_offset].tolist()
+        prog = self.system.programs[index]
+        try:
+            v = evaluate(prog.production, x, p, self.ieee)
+        except _Fault as f:
+            raise self._error(f.kind, f.detail, prog, step, prog.production, x, p) from None
+        if not self.ieee and not math.isfinite(v):
+            detail = f"the production value is {v!r}"
+            raise self._error(NONFINITE_KIND, detail, prog, step, prog.production, x, p)
+
     def step(self, buf: np.ndarray, ibuf: np.ndarray, n: int) -> int:
         """Run ``n`` steps on the buffers; returns 0 (raises on a runtime error)."""
         lay = self.layout

@@ -359,13 +359,17 @@ class System:
         """Turn the error recorded in ibuf by the compiled code into a detailed exception.
 
         The compiled step left the state (and RNG) as at the start of the failing step,
-        so the interpreter re-runs it on copies and reports the same fault in full.
+        so the interpreter evaluates the failing program on it and reports the same fault
+        in full (re-running the whole step on copies if that program does not fail).
         """
         which = int(self.ibuf[IB_ERROR]) - 1
         step = int(self.ibuf[IB_ERROR_STEP])
         kind = int(self.ibuf[IB_ERROR_KIND])
         buf, ibuf = self.buf.copy(), self.ibuf.copy()
         if which < len(self.ir.programs):
+            # the failing program alone first (a step of a large model takes seconds in
+            # the interpreter), then the whole step
+            self._interp.program_error(which, buf, step)
             ibuf[IB_STEPS] = step - 1
             self._interp.step(buf, ibuf, 1)  # raises the detailed error
         else:

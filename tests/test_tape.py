@@ -180,3 +180,23 @@ def test_a_simulator_host_loop_runs_the_array_engine() -> None:
     assert loop(sample, arr.buf, arr.ibuf, inputs, outputs) == 0
     expected = np.array([ref.sample(x) for x in inputs])
     np.testing.assert_array_equal(outputs, expected)
+
+
+def test_a_runtime_error_is_explained_without_rerunning_the_step() -> None:
+    # the message comes from evaluating the failing program alone: a step of a model of
+    # 10^5 programs takes seconds in the interpreter
+    text = tree_model(400).replace("0.03*x3_1 - 0.02*x3_4 + 1", "0.03*x3_1 / (x3_4 - x3_4) + 1", 1)
+    model = load_text(text, "t.penps")
+    arr, ref = model.compile("array"), model.compile("interp")
+
+    def whole_step(*args: object) -> int:
+        raise AssertionError("the interpreter re-ran the whole step")
+
+    arr._interp.step = whole_step  # type: ignore[method-assign]
+    with pytest.raises(PenpsRuntimeError) as a:
+        arr.run(5)
+    with pytest.raises(PenpsRuntimeError) as b:
+        ref.run(5)
+    assert str(a.value) == str(b.value)
+    assert "division by zero" in str(a.value) and "t.penps:" in str(a.value)
+    np.testing.assert_array_equal(arr.state, ref.state)
