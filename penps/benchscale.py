@@ -1,12 +1,13 @@
 """``penps bench-scale``: the compiler and the engines on generated models of growing size.
 
-For each size it writes :func:`penps.generate.tree_model` to a temporary folder and
-measures, in fresh processes (so that nothing is warm that a user's first run would not
-have warm): the end-to-end time (wall and CPU) of ``penps run FILE --steps 10`` with an empty model
-cache (cold) and again with that cache (warm), with the peak memory of each; then, in this
-process, the front end (parse, check, lower, CPU time) and the per-step cost of the array
-engine and, for models auto gives it, the jit. The array engine's kernels are compiled
-once per installation, before the first size, so "cold" means a model never seen before.
+For each size it writes :func:`penps.generate.tree_model` to a temporary folder (and for
+each model file given, takes that file) and measures, in fresh processes (so that nothing
+is warm that a user's first run would not have warm): the end-to-end time (wall and CPU)
+of ``penps run FILE --steps 10`` with an empty model cache (cold) and again with that
+cache (warm), with the peak memory of each; then, in this process, the front end (parse,
+check, lower, CPU time) and the per-step cost of the array engine and, for models auto
+gives it, the jit. The array engine's kernels are compiled once per installation, before
+the first size, so "cold" means a model never seen before.
 """
 
 from __future__ import annotations
@@ -68,13 +69,20 @@ def _cpu_ns_per_step(system: Any, n_programs: int) -> float:
 def measure(size: int, folder: Path, steps: int = 10, engine: str = "auto") -> dict[str, Any]:
     """Every figure for one generated model of ``size`` programs, ``run`` with ``engine``."""
     from .generate import tree_model
+
+    path = folder / f"tree{size}.penps"
+    path.write_text(tree_model(size), encoding="utf-8")
+    return measure_file(path, folder, steps, engine)
+
+
+def measure_file(path: Path, folder: Path, steps: int = 10, engine: str = "auto") -> dict[str, Any]:
+    """Every figure for the model in ``path`` (its numba cache in ``folder``), ``run`` with
+    ``engine``."""
     from .pipeline import load_text
     from .runtime import AUTO_JIT_MAX_PROGRAMS, choose_engine
 
-    path = folder / f"tree{size}.penps"
-    text = tree_model(size)
-    path.write_text(text, encoding="utf-8")
-    cache = folder / f"cache{size}"
+    text = path.read_text(encoding="utf-8")
+    cache = folder / f"cache-{path.stem}"
     run = ["run", str(path), "--steps", str(steps), "--csv", os.devnull, "--force"]
     run += ["--engine", engine]
     cold, cold_cpu, cold_mb, rc = _child(run, cache)
@@ -85,7 +93,9 @@ def measure(size: int, folder: Path, steps: int = 10, engine: str = "auto") -> d
     c0 = time.process_time()
     array = model.compile("array")
     build = time.process_time() - c0
+    size = len(model.ir.programs)
     out: dict[str, Any] = {
+        "model": path.name,
         "programs": size,
         "bytes": len(text.encode()),
         "engine": choose_engine(model.ir)[0] if engine == "auto" else engine,
@@ -129,17 +139,25 @@ def run(
     sizes: Sequence[int] = DEFAULT_SIZES,
     steps: int = 10,
     report: Callable[[dict[str, Any]], None] | None = None,
+    models: Sequence[str | Path] = (),
     engine: str = "auto",
 ) -> list[dict[str, Any]]:
-    """Measure every size in order (``report`` gets each result as it is ready); the runs
-    use ``engine`` (auto, jit or array)."""
+    """Measure every size in order, then every model file (``report`` gets each result as
+    it is ready); the runs use ``engine`` (auto, jit or array)."""
     from . import tape
 
     tape.kernels()  # compiled once per installation, not part of any model's cold start
     results = []
     with tempfile.TemporaryDirectory(prefix="penps-bench-scale-") as tmp:
-        for size in sizes:
-            r = measure(size, Path(tmp), steps, engine)
+        folder = Path(tmp)
+        jobs: list[tuple[int, Path | None]] = [(n, None) for n in sizes]
+        jobs += [(0, Path(m)) for m in models]
+        for size, path in jobs:
+            r = (
+                measure(size, folder, steps, engine)
+                if path is None
+                else measure_file(path, folder, steps, engine)
+            )
             results.append(r)
             if report is not None:
                 report(r)
@@ -162,4 +180,5 @@ def row(r: dict[str, Any]) -> str:
         f"{max(r['cold_peak_mb'], r['warm_peak_mb']):>8} {r['front_end_cpu_s']:>9.2f}s "
         f"{r['array_ns_per_step']:>14.0f} {r['array_ns_per_program_step']:>13.1f} "
         f"{'-' if jit is None else f'{jit:.2f}':>17}"
+        + ("" if r["model"].startswith("tree") else f"  {r['model']}")
     )

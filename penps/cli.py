@@ -8,7 +8,7 @@
               [--set NAME=VALUE ...] [--csv OUT [--force]] [--ieee]
               [--instances N [--vary NAME=START:STOP ...]]
     penps bench FILE... [--engine auto|jit|array] [--instances N] [--json]
-    penps bench-scale [--sizes N,N,...] [--json]   generated models of growing size
+    penps bench-scale [--sizes N,N,...] [--model FILE] [--json]   generated models of growing size
     penps graph FILE [--unfold]
     penps convert FILE [-o OUT] [--to penps|pep] [--expand]
     penps sim ...                             the robot simulator, a plug-in (below)
@@ -649,12 +649,15 @@ def _bench_one(
 def cmd_bench_scale(args: argparse.Namespace) -> int:
     from . import benchscale
 
+    given = args.sizes
+    if given is None:  # the default sizes, unless model files are what is asked for
+        given = "" if args.model else ",".join(str(n) for n in DEFAULT_SIZES)
     try:
-        sizes = [int(x) for x in args.sizes.split(",") if x.strip()]
+        sizes = [int(x) for x in given.split(",") if x.strip()]
     except ValueError:
-        raise _Fail(f"--sizes {args.sizes!r}: expected numbers separated by commas") from None
-    if not sizes or min(sizes) < 1:
-        raise _Fail(f"--sizes {args.sizes!r}: every size must be >= 1")
+        raise _Fail(f"--sizes {given!r}: expected numbers separated by commas") from None
+    if (not sizes and not args.model) or (sizes and min(sizes) < 1):
+        raise _Fail(f"--sizes {given!r}: every size must be >= 1")
     if not args.json:
         print(benchscale.HEADER, flush=True)
 
@@ -662,7 +665,10 @@ def cmd_bench_scale(args: argparse.Namespace) -> int:
         if not args.json:
             print(benchscale.row(r), flush=True)
 
-    results = benchscale.run(sizes, report=show, engine=args.engine)
+    for m in args.model:
+        if not os.path.isfile(m):
+            raise _Fail(f"--model {m}: no such file")
+    results = benchscale.run(sizes, report=show, models=args.model, engine=args.engine)
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
@@ -877,9 +883,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument(
         "--sizes",
-        default=",".join(str(n) for n in DEFAULT_SIZES),
+        default=None,
         metavar="N,N,...",
-        help="program counts (default: %(default)s)",
+        help="program counts (default: "
+        + ",".join(str(n) for n in DEFAULT_SIZES)
+        + ", none when --model is given)",
+    )
+    c.add_argument(
+        "--model",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="also measure this model file (repeatable), e.g. models/examples/grid_diffusion.penps",
     )
     c.add_argument(
         "--engine",

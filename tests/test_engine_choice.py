@@ -162,8 +162,10 @@ def test_wide_models_compile_with_the_jit(name: str, tmp_path) -> None:
 def test_bench_scale_refuses_bad_sizes(capsys) -> None:
     assert main(["bench-scale", "--sizes", "10,x"]) == 2
     assert main(["bench-scale", "--sizes", "0"]) == 2
+    assert main(["bench-scale", "--model", "no/such/file.penps"]) == 2
     err = capsys.readouterr().err
     assert err.count("--sizes") == 2 and "Traceback" not in err
+    assert "--model no/such/file.penps: no such file" in err
 
 
 @pytest.mark.slow
@@ -186,3 +188,16 @@ def test_bench_scale_with_the_jit_runs_and_times_the_jit(capsys) -> None:
     (r,) = json.loads(capsys.readouterr().out)
     assert r["engine"] == "jit" and r["exit"] == 0
     assert r["jit_ns_per_program_step"] == pytest.approx(r["jit_ns_per_step"] / 6)
+
+
+@pytest.mark.slow
+def test_bench_scale_measures_a_model_file(capsys, tmp_path) -> None:
+    import json
+
+    grid = (Path(__file__).parent.parent / "models/examples/grid_diffusion.penps").read_text()
+    path = tmp_path / "grid.penps"
+    path.write_text(grid.replace("param N = 256;", "param N = 12;"))
+    assert main(["bench-scale", "--model", str(path), "--json"]) == 0
+    (r,) = json.loads(capsys.readouterr().out)  # the model alone: no generated sizes
+    assert r["model"] == "grid.penps" and r["programs"] == 2 * 12 * 12 and r["exit"] == 0
+    assert r["engine"] == "array" and r["cold_run_s"] > 0 and r["cold_peak_mb"] > 0
