@@ -7,8 +7,9 @@ the same memory, no conversion) and float64 where they are values: a header of o
 the constants (each distinct value once: the productions' constants and the weights), a
 table of membranes (mode, first program, count), a table of where each program's *record*
 starts, the records, the code of the initial values and of the halting condition, the
-host's lists, then scratch space (the programs applied this step, a membrane's shuffle, a
-claimed flag per slot; the production values and the evaluation stack). A program's
+host's lists, then scratch space (the programs applied this step, a membrane's shuffle,
+per slot a claimed and a consumed flag; the workspace values a failing step puts back, per
+slot its two candidate new values, the evaluation stack). A program's
 record is contiguous, so a step reads the tape front to back::
 
     gate slot + 1 (0: none) | n reads | n instructions | n targets |
@@ -140,12 +141,15 @@ H_MEMBRANES = 6  # 3 words each: mode, first program, count
 H_PROGRAMS = 7  # per program: where its record starts
 H_INIT = 8  # per slot: where its initial value's code starts; one more word: the end
 H_HOST = 9  # has host, has until, max steps, inputs, n, outputs, n, restore, n, until code
-H_VALUES = 10  # scratch: the production value of each program applied this step
+H_VALUES = 10  # scratch: the workspace value of each program applied this step, before it
 H_STACK = 11  # scratch: the evaluation stack
-H_ACTIVE = 12  # scratch: the programs applied this step (index, record)
+H_ACTIVE = 12  # scratch: the programs applied this step
 H_ORDER = 13  # scratch, 2 words per program of the widest membrane (sequential, one-parallel)
 H_CLAIMED = 14  # scratch: per slot, 1 while a program taken by one-parallel reads it
-HEADER = 16
+H_CONSUMED = 15  # scratch: per slot, 1 once a program applied this step has read it
+H_ACC0 = 16  # scratch: per slot, its new value if consumed (0.0 + the shares so far)
+H_ACCX = 17  # scratch: per slot, its new value if not (its value + the shares so far)
+HEADER = 18
 HOST_WORDS = 11
 R_READS = 4  # a record's reads start after its 4 counts
 
@@ -322,14 +326,17 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
     ints.extend(host_lists)
     widest = max((len(m.programs) for m in system.membranes), default=0)
     active_rel = len(ints)
-    order_rel = active_rel + 2 * n_p
+    order_rel = active_rel + n_p
     claimed_rel = order_rel + 2 * widest
-    ints.frombytes(bytes(8 * (2 * n_p + 2 * widest + n_s)))
+    consumed_rel = claimed_rel + n_s
+    ints.frombytes(bytes(8 * (n_p + 2 * widest + 2 * n_s)))
 
     n_c = len(code.consts)
     at = base + HEADER + n_c  # where the integer part starts in buf
     values_at = at + len(ints)
-    stack_at = values_at + n_p
+    acc0_at = values_at + n_p
+    accx_at = acc0_at + n_s
+    stack_at = accx_at + n_s
     end = stack_at + code.depth + 1  # the last word: where the tape starts
     tape = np.zeros(end - base, dtype=np.float64)
     t = tape.view(np.int64)
@@ -349,7 +356,9 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
         at + active_rel,
         at + order_rel,
         at + claimed_rel,
-        0,
+        at + consumed_rel,
+        acc0_at,
+        accx_at,
     ]
     tape[HEADER : HEADER + n_c] = np.frombuffer(code.consts, dtype=np.float64)
     body = t[HEADER + n_c : HEADER + n_c + len(ints)]

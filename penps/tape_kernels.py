@@ -46,9 +46,12 @@ from .tape import (
     BIN_NE,
     BIN_POW,
     FIELD,
+    H_ACC0,
+    H_ACCX,
     H_ACTIVE,
     H_CHECKED,
     H_CLAIMED,
+    H_CONSUMED,
     H_HOST,
     H_INIT,
     H_MEMBRANES,
@@ -450,6 +453,18 @@ def step(buf, ibuf, n):
     active = _int(mem, h + H_ACTIVE)
     order = _int(mem, h + H_ORDER)
     claimed = _int(mem, h + H_CLAIMED)
+    n_slots = _int(mem, h + H_N_SLOTS)
+    acc0 = _int(mem, h + H_ACC0)
+    accx = _int(mem, h + H_ACCX)
+    consumed = _int(mem, h + H_CONSUMED)
+    # One pass over the programs per step. Each slot's new value is computed twice as the
+    # shares come, in program order: from 0.0 (acc0, if the step consumes the slot) and
+    # from its value (accx, if not); at the end of the step the one that applies is kept.
+    # These are the interpreter's additions (consume everything, then add the shares),
+    # without a second and third pass over the programs' records.
+    for s in range(n_slots):
+        _put(mem, acc0 + s, 0.0)
+        _put(mem, accx + s, _get(mem, s))
     rng = ibuf[IB_RNG]
     for _ in range(n):
         n_active = 0
@@ -484,32 +499,36 @@ def step(buf, ibuf, n):
                 elif mode != MODE_SEQUENTIAL and not _gate_open(mem, r):
                     continue
                 c0 = r + R_READS + _int(mem, r + 1)
-                value, fault = _evaluate(mem, c0, c0 + _int(mem, r + 2), stack, checked)
-                if fault != 0:
+                c1 = c0 + _int(mem, r + 2)
+                value, fault = _evaluate(mem, c0, c1, stack, checked)
+                if fault != 0:  # the step changes nothing: the workspace back, no marks
+                    for k in range(n_active):
+                        q = _int(mem, active + k)
+                        _put(mem, work + q, _get(mem, values + k))
+                    for s in range(n_slots):
+                        _put_int(mem, consumed + s, 0)
                     ibuf[IB_ERROR] = p + 1
                     ibuf[IB_ERROR_STEP] = ibuf[IB_STEPS] + np.uint64(1)
                     ibuf[IB_ERROR_KIND] = fault
                     return 1
-                _put(mem, values + n_active, value)
-                _put_int(mem, active + 2 * n_active, p)
-                _put_int(mem, active + 2 * n_active + 1, r)
+                _put(mem, values + n_active, _get(mem, work + p))  # kept for a fault
+                _put(mem, work + p, value)
+                _put_int(mem, active + n_active, p)
                 n_active += 1
-        # consume, then distribute, in program order
-        for k in range(n_active):
-            r = _int(mem, active + 2 * k + 1)
-            r0 = r + R_READS
-            for j in range(r0, r0 + _int(mem, r + 1)):
-                _put(mem, _int(mem, j), 0.0)
-        for k in range(n_active):
-            p = _int(mem, active + 2 * k)
-            r = _int(mem, active + 2 * k + 1)
-            value = _get(mem, values + k)
-            _put(mem, work + p, value)
-            j0 = r + R_READS + _int(mem, r + 1) + _int(mem, r + 2)
-            for q in range(_int(mem, r + 3)):
-                j = j0 + 2 * q
-                s = _int(mem, j)
-                _put(mem, s, _get(mem, s) + _get(mem, _int(mem, j + 1)) * value)
+                for j in range(r + R_READS, c0):
+                    _put_int(mem, consumed + _int(mem, j), 1)
+                for q in range(_int(mem, r + 3)):
+                    j = c1 + 2 * q
+                    s = _int(mem, j)
+                    share = _get(mem, _int(mem, j + 1)) * value
+                    _put(mem, acc0 + s, _get(mem, acc0 + s) + share)
+                    _put(mem, accx + s, _get(mem, accx + s) + share)
+        for s in range(n_slots):
+            v = _get(mem, acc0 + s) if _int(mem, consumed + s) != 0 else _get(mem, accx + s)
+            _put(mem, s, v)
+            _put(mem, acc0 + s, 0.0)
+            _put(mem, accx + s, v)
+            _put_int(mem, consumed + s, 0)
         ibuf[IB_RNG] = rng
         ibuf[IB_STEPS] += np.uint64(1)
     return 0
