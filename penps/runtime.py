@@ -111,6 +111,9 @@ def choose_engine(system: ir.IRSystem, engine: str = "auto") -> tuple[str, str]:
             )
     if engine != "auto":
         return engine, "as asked"
+    refusal = _jit_refusal(system, size, what)
+    if refusal:  # a small model whose one membrane the jit would compile whole
+        return "array", f"auto: {refusal}; no per-model compile"
     if size <= AUTO_JIT_MAX_PROGRAMS:
         return "jit", f"auto: {what} <= {AUTO_JIT_MAX_PROGRAMS}, straight-line numba code"
     return "array", f"auto: {what} > {AUTO_JIT_MAX_PROGRAMS}, no per-model compile"

@@ -58,6 +58,21 @@ def test_auto_picks_jit_for_small_models_and_array_for_large_ones() -> None:
     assert choose_engine(init)[0] == "array"  # one program, but 300 computed values
 
 
+def test_auto_sends_a_small_model_with_a_wide_one_parallel_membrane_to_the_array() -> None:
+    n = runtime.JIT_MAX_ONE_PARALLEL_PROGRAMS + 1
+    xs = [f"x{i}" for i in range(n)]
+    text = (
+        "system S {\n    membrane m one-parallel {\n"
+        f"        var {', '.join(f'{x} = 1' for x in xs)};\n        enzyme e = 5;\n"
+        + "".join(f"        {x} [e ->] 1|{x};\n" for x in xs)
+        + "    }\n}\n"
+    )
+    system = load_text(text, "op.penps").ir
+    assert len(system.programs) == n <= runtime.AUTO_JIT_MAX_PROGRAMS
+    engine, reason = choose_engine(system)
+    assert engine == "array" and "one-parallel" in reason
+
+
 def test_jit_refuses_models_beyond_its_limits() -> None:
     big = load_text(tree_model(runtime.JIT_MAX_PROGRAMS + 40), "b.penps").ir
     with pytest.raises(EngineRefused, match="--engine array"):
