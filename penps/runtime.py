@@ -109,20 +109,11 @@ def choose_engine(system: ir.IRSystem, engine: str = "auto") -> tuple[str, str]:
                 "take too long to compile; use --engine array (or auto), which compiles "
                 "nothing per model"
             )
-    chosen = sorted(
-        {m.mode for m in system.membranes if m.programs} & {ir.SEQUENTIAL, ir.ONE_PARALLEL}
-    )
-    if engine == "array" and chosen:
-        raise EngineRefused(
-            f"{system.name}: the array engine does not run {' or '.join(chosen)} membranes yet; "
-            "use --engine jit or interp (or auto)"
-        )
     if engine != "auto":
         return engine, "as asked"
-    if chosen:
-        if size <= JIT_MAX_PROGRAMS:
-            return "jit", f"auto: {' and '.join(chosen)} membranes, which the array engine lacks"
-        return "interp", f"auto: {' and '.join(chosen)} membranes and {what}: the interpreter"
+    refusal = _jit_refusal(system, size, what)
+    if refusal:  # a small model whose one membrane the jit would compile whole
+        return "array", f"auto: {refusal}; no per-model compile"
     if size <= AUTO_JIT_MAX_PROGRAMS:
         return "jit", f"auto: {what} <= {AUTO_JIT_MAX_PROGRAMS}, straight-line numba code"
     return "array", f"auto: {what} > {AUTO_JIT_MAX_PROGRAMS}, no per-model compile"
@@ -371,13 +362,17 @@ class System:
         """Turn the error recorded in ibuf by the compiled code into a detailed exception.
 
         The compiled step left the state (and RNG) as at the start of the failing step,
-        so the interpreter re-runs it on copies and reports the same fault in full.
+        so the interpreter evaluates the failing program on it and reports the same fault
+        in full (re-running the whole step on copies if that program does not fail).
         """
         which = int(self.ibuf[IB_ERROR]) - 1
         step = int(self.ibuf[IB_ERROR_STEP])
         kind = int(self.ibuf[IB_ERROR_KIND])
         buf, ibuf = self.buf.copy(), self.ibuf.copy()
         if which < len(self.ir.programs):
+            # the failing program alone first (a step of a large model takes seconds in
+            # the interpreter), then the whole step
+            self._interp.program_error(which, buf, step)
             ibuf[IB_STEPS] = step - 1
             self._interp.step(buf, ibuf, 1)  # raises the detailed error
         else:

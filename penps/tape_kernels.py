@@ -10,9 +10,14 @@ first use.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any, cast
 
 import numba
 import numpy as np
+from llvmlite import ir as llvm
+from numba.core import types
+from numba.extending import intrinsic
 
 from .kernel import (
     DIVISION_KIND,
@@ -30,42 +35,61 @@ from .kernel import (
     SPLITMIX_M2,
 )
 from .tape import (
+    A_SHIFT,
+    B_SHIFT,
+    BIN_ATAN2,
+    BIN_EQ,
+    BIN_GE,
+    BIN_GT,
+    BIN_LE,
+    BIN_LT,
+    BIN_NE,
+    BIN_POW,
+    FIELD,
+    H_ACC0,
+    H_ACCX,
     H_ACTIVE,
     H_CHECKED,
-    H_END,
+    H_CLAIMED,
+    H_CONSUMED,
     H_HOST,
     H_INIT,
     H_MEMBRANES,
     H_N_MEMBRANES,
     H_N_PROGRAMS,
     H_N_SLOTS,
+    H_ORDER,
     H_PROGRAMS,
     H_STACK,
     H_VALUES,
     H_WORK,
     H_X0,
-    OP_ADD,
-    OP_ADD_K,
+    MODE_ONE_PARALLEL,
+    MODE_RANDOM,
+    MODE_SEQUENTIAL,
+    OP_ADD_2,
     OP_ADD_R,
-    OP_ATAN2,
-    OP_CONST,
-    OP_DIV,
-    OP_EQ,
+    OP_ADD_S,
+    OP_ADDMUL,
+    OP_BIN_2,
+    OP_BIN_R,
+    OP_BIN_S,
+    OP_DIV_2,
+    OP_DIV_R,
+    OP_DIV_S,
     OP_FN,
-    OP_GE,
-    OP_GT,
-    OP_LE,
-    OP_LT,
-    OP_MAX,
-    OP_MIN,
-    OP_MUL,
-    OP_MUL_R,
-    OP_NE,
+    OP_FN_L,
+    OP_LD,
+    OP_MAX_2,
+    OP_MAX_R,
+    OP_MIN_2,
+    OP_MIN_R,
+    OP_MIN_S,
     OP_NEG,
-    OP_POW,
-    OP_REF,
-    OP_SUB,
-    OP_SUB_R,
+    OP_PUSH,
+    OP_SUBMUL,
+    R_READS,
+    SUB_SHIFT,
 )
 
 _GAMMA = np.uint64(SPLITMIX_GAMMA)
@@ -164,265 +188,425 @@ def _outside(code: int, x: float) -> bool:
     return False
 
 
-@numba.njit(
-    numba.types.Tuple((numba.float64, numba.int64))(
-        numba.float64[::1], numba.int64, numba.int64, numba.int64, numba.boolean
-    ),
-    cache=True,
-    error_model="numpy",
-    nogil=True,
-    boundscheck=False,
-    inline="always",
-)
-def _evaluate(buf, pc, end, sp, checked):
-    """Run postfix code buf[pc:end] on a stack at buf[sp:]: (value, fault kind or 0)."""
-    base = sp
+# ---------------------------------------------------------------- the tape's words
+#
+# The kernels read and write the tape through the address of buf's data (``mem``) with
+# these four intrinsics: a word as a float64 or as an int64 (the tape's indices and code),
+# at an index. Helpers that took the array itself would pay numba's reference counting
+# (two atomic operations) on every call, that is on every program of every step; an
+# address is a plain integer. Every index the kernels use comes from the tape that
+# penps.tape built for this buffer, so it is in bounds (the tests run every engine on it).
+
+
+def _pointer(builder, address, index, kind):
+    ptr = builder.inttoptr(address, llvm.PointerType(kind))
+    return builder.gep(ptr, [index])
+
+
+def _get_intrinsic(typingctx, address, index):
+    """buf[index] (a float64)."""
+
+    def codegen(context, builder, signature, args):
+        return builder.load(_pointer(builder, args[0], args[1], llvm.DoubleType()))
+
+    return types.float64(address, index), codegen
+
+
+_get = cast(Callable[[int, int], float], intrinsic(_get_intrinsic))
+
+
+def _int_intrinsic(typingctx, address, index):
+    """The word buf[index] read as an int64."""
+
+    def codegen(context, builder, signature, args):
+        return builder.load(_pointer(builder, args[0], args[1], llvm.IntType(64)))
+
+    return types.int64(address, index), codegen
+
+
+_int = cast(Callable[[int, int], int], intrinsic(_int_intrinsic))
+
+
+def _put_intrinsic(typingctx, address, index, value):
+    """buf[index] = value (a float64)."""
+
+    def codegen(context, builder, signature, args):
+        v = context.cast(builder, args[2], signature.args[2], types.float64)
+        builder.store(v, _pointer(builder, args[0], args[1], llvm.DoubleType()))
+
+    return types.void(address, index, value), codegen
+
+
+_put = cast(Callable[[int, int, float], None], intrinsic(_put_intrinsic))
+
+
+def _put_int_intrinsic(typingctx, address, index, value):
+    """The word buf[index] = value as an int64."""
+
+    def codegen(context, builder, signature, args):
+        v = context.cast(builder, args[2], signature.args[2], types.int64)
+        builder.store(v, _pointer(builder, args[0], args[1], llvm.IntType(64)))
+
+    return types.void(address, index, value), codegen
+
+
+_put_int = cast(Callable[[int, int, int], None], intrinsic(_put_int_intrinsic))
+
+
+_OPTS: dict[str, Any] = {"cache": True, "error_model": "numpy", "nogil": True, "boundscheck": False}
+
+
+@numba.njit(inline="always", **_OPTS)
+def _binary(sub, x, y, checked):
+    """``x (sub) y`` for the operators without an opcode of their own: (value, fault)."""
+    if sub == BIN_POW:
+        if checked:
+            if x == 0.0 and y < 0.0:
+                return 0.0, DIVISION_KIND
+            if x < 0.0 and y != np.floor(y):
+                return 0.0, DOMAIN_KIND
+        return x**y, 0
+    if sub == BIN_LT:
+        return (1.0 if x < y else 0.0), 0
+    if sub == BIN_LE:
+        return (1.0 if x <= y else 0.0), 0
+    if sub == BIN_GT:
+        return (1.0 if x > y else 0.0), 0
+    if sub == BIN_GE:
+        return (1.0 if x >= y else 0.0), 0
+    if sub == BIN_EQ:
+        return (1.0 if x == y else 0.0), 0
+    if sub == BIN_NE:
+        return (1.0 if x != y else 0.0), 0
+    if sub == BIN_ATAN2:
+        return math.atan2(x, y), 0
+    return math.atan2(x, y) / _DEG, 0
+
+
+@numba.njit(inline="always", **_OPTS)
+def _arith(k, x, y, checked):
+    """``x + - * / y`` for k = 0 1 2 3: (value, fault)."""
+    if k == 2:
+        return x * y, 0
+    if k == 0:
+        return x + y, 0
+    if k == 1:
+        return x - y, 0
+    if checked and y == 0.0:
+        return 0.0, DIVISION_KIND
+    return x / y, 0
+
+
+@numba.njit(inline="always", **_OPTS)
+def _evaluate(mem, pc, end, sp, checked):
+    """Run the code _int(mem, pc:end) (stack at _get(mem, sp:)): (value, fault kind or 0)."""
+    acc = 0.0
+    fault = 0
     while pc < end:
-        op = int(buf[pc])
-        arg = buf[pc + 1]
-        pc += 2
-        if op == OP_REF:
-            buf[sp] = buf[int(arg)]
+        w = _int(mem, pc)
+        pc += 1
+        op = w & 63
+        a = (w >> A_SHIFT) & FIELD
+        if op == OP_ADDMUL:
+            acc = acc + _get(mem, a) * _get(mem, (w >> B_SHIFT) & FIELD)
+        elif op <= OP_DIV_R and op >= OP_ADD_R:
+            acc, fault = _arith(op - OP_ADD_R, acc, _get(mem, a), checked)
+        elif op <= OP_DIV_2 and op >= OP_ADD_2:
+            acc, fault = _arith(
+                op - OP_ADD_2, _get(mem, a), _get(mem, (w >> B_SHIFT) & FIELD), checked
+            )
+        elif op == OP_LD:
+            acc = _get(mem, a)
+        elif op == OP_PUSH:
+            _put(mem, sp, acc)
             sp += 1
-        elif op == OP_CONST:
-            buf[sp] = arg
-            sp += 1
-        elif op >= OP_ADD_R:  # fused with a leaf right operand
-            if op >= OP_ADD_K:
-                b = arg
-                op -= OP_ADD_K - OP_ADD_R
-            else:
-                b = buf[int(arg)]
-            a = buf[sp - 1]
-            if op == OP_MUL_R:
-                buf[sp - 1] = a * b
-            elif op == OP_ADD_R:
-                buf[sp - 1] = a + b
-            elif op == OP_SUB_R:
-                buf[sp - 1] = a - b
-            else:
-                if checked and b == 0.0:
-                    return 0.0, DIVISION_KIND
-                buf[sp - 1] = a / b
-        elif op == OP_NEG:
-            buf[sp - 1] = -buf[sp - 1]
-        elif op == OP_FN:
-            code = int(arg)
-            x = buf[sp - 1]
+        elif op <= OP_DIV_S and op >= OP_ADD_S:
+            sp -= 1
+            acc, fault = _arith(op - OP_ADD_S, _get(mem, sp), acc, checked)
+        elif op == OP_SUBMUL:
+            acc = acc - _get(mem, a) * _get(mem, (w >> B_SHIFT) & FIELD)
+        elif op == OP_FN or op == OP_FN_L:
+            code = (w >> SUB_SHIFT) & 63
+            x = _get(mem, a) if op == OP_FN_L else acc
             if checked and _outside(code, x):
                 return 0.0, DOMAIN_KIND
-            buf[sp - 1] = _function(code, x)
-        elif op == OP_MIN or op == OP_MAX:
-            k = int(arg)
-            sp -= k
-            acc = buf[sp]
-            for j in range(sp + 1, sp + k):
-                v = buf[j]
-                if (v < acc) if op == OP_MIN else (v > acc):
-                    acc = v
-            buf[sp] = acc
-            sp += 1
-        else:
+            acc = _function(code, x)
+        elif op == OP_BIN_R:
+            acc, fault = _binary((w >> SUB_SHIFT) & 63, acc, _get(mem, a), checked)
+        elif op == OP_BIN_2:
+            sub = (w >> SUB_SHIFT) & 63
+            acc, fault = _binary(sub, _get(mem, a), _get(mem, (w >> B_SHIFT) & FIELD), checked)
+        elif op == OP_BIN_S:
             sp -= 1
-            a = buf[sp - 1]
-            b = buf[sp]
-            if op == OP_ADD:
-                r = a + b
-            elif op == OP_SUB:
-                r = a - b
-            elif op == OP_MUL:
-                r = a * b
-            elif op == OP_DIV:
-                if checked and b == 0.0:
-                    return 0.0, DIVISION_KIND
-                r = a / b
-            elif op == OP_POW:
-                if checked:
-                    if a == 0.0 and b < 0.0:
-                        return 0.0, DIVISION_KIND
-                    if a < 0.0 and b != np.floor(b):
-                        return 0.0, DOMAIN_KIND
-                r = a**b
-            elif op == OP_LT:
-                r = 1.0 if a < b else 0.0
-            elif op == OP_LE:
-                r = 1.0 if a <= b else 0.0
-            elif op == OP_GT:
-                r = 1.0 if a > b else 0.0
-            elif op == OP_GE:
-                r = 1.0 if a >= b else 0.0
-            elif op == OP_EQ:
-                r = 1.0 if a == b else 0.0
-            elif op == OP_NE:
-                r = 1.0 if a != b else 0.0
-            elif op == OP_ATAN2:
-                r = math.atan2(a, b)
-            else:  # OP_ATAN2D
-                r = math.atan2(a, b) / _DEG
-            buf[sp - 1] = r
-    value = buf[base]
-    if checked and value - value != 0.0:
-        return value, NONFINITE_KIND
-    return value, 0
+            acc, fault = _binary((w >> SUB_SHIFT) & 63, _get(mem, sp), acc, checked)
+        elif op == OP_NEG:
+            acc = -acc
+        elif op == OP_MIN_R or op == OP_MAX_R:
+            v = _get(mem, a)
+            if (v < acc) if op == OP_MIN_R else (v > acc):
+                acc = v
+        elif op == OP_MIN_2 or op == OP_MAX_2:
+            acc = _get(mem, a)
+            v = _get(mem, (w >> B_SHIFT) & FIELD)
+            if (v < acc) if op == OP_MIN_2 else (v > acc):
+                acc = v
+        else:  # OP_MIN_S, OP_MAX_S: the accumulator is the later argument
+            sp -= 1
+            v = acc
+            acc = _get(mem, sp)
+            if (v < acc) if op == OP_MIN_S else (v > acc):
+                acc = v
+        if fault != 0:
+            return 0.0, fault
+    if checked and acc - acc != 0.0:
+        return acc, NONFINITE_KIND
+    return acc, 0
+
+
+@numba.njit(inline="always", **_OPTS)
+def _draw(rng):
+    """One splitmix64 draw: (new state, u in [0, 1))."""
+    rng = rng + _GAMMA
+    z = (rng ^ (rng >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    z = z ^ (z >> np.uint64(31))
+    return rng, np.float64(z >> np.uint64(11)) * _TWO_M53
+
+
+@numba.njit(inline="always", **_OPTS)
+def _gate_open(mem, r):
+    """Whether the program whose record starts at _int(mem, r) is active: no gate, no reads, or
+    its enzyme > min(what F reads), the first of equals kept."""
+    gate = _int(mem, r)
+    if gate == 0:
+        return True
+    n_reads = _int(mem, r + 1)
+    if n_reads == 0:
+        return True
+    j = r + R_READS
+    low = _get(mem, _int(mem, j))
+    for k in range(j + 1, j + n_reads):
+        v = _get(mem, _int(mem, k))
+        if v < low:
+            low = v
+    return _get(mem, gate - 1) > low
+
+
+@numba.njit(**_OPTS)
+def _one_parallel(mem, progs, first, count, order, claimed, rng):
+    """A one-parallel membrane's choice (docs/semantics.md): Fisher-Yates over its
+    ``count`` programs from the identity (count - 1 draws, i = count-1 first), then one
+    greedy pass in that order taking each active program that reads no slot already
+    claimed. Leaves word order + j = 1 for each taken position j, else 0; the claimed
+    flags are all 0 again on return. Returns the generator state."""
+    perm = order + count  # the permutation; order[0..count) gets the taken flags
+    for j in range(count):
+        _put_int(mem, perm + j, j)
+    for i in range(count - 1, 0, -1):
+        rng, u = _draw(rng)
+        j = int(u * (i + 1))
+        x = _int(mem, perm + i)
+        _put_int(mem, perm + i, _int(mem, perm + j))
+        _put_int(mem, perm + j, x)
+    for j in range(count):
+        _put_int(mem, order + j, 0)
+    for k in range(count):
+        j = _int(mem, perm + k)
+        r = _int(mem, progs + first + j)
+        if not _gate_open(mem, r):
+            continue
+        r0 = r + R_READS
+        r1 = r0 + _int(mem, r + 1)
+        free = True
+        for q in range(r0, r1):
+            if _int(mem, claimed + _int(mem, q)) != 0:
+                free = False
+                break
+        if free:
+            for q in range(r0, r1):
+                _put_int(mem, claimed + _int(mem, q), 1)
+            _put_int(mem, order + j, 1)
+    for j in range(count):
+        if _int(mem, order + j) != 0:
+            r = _int(mem, progs + first + j)
+            r0 = r + R_READS
+            for q in range(r0, r0 + _int(mem, r + 1)):
+                _put_int(mem, claimed + _int(mem, q), 0)
+    return rng
 
 
 _STEP_SIG = numba.int64(numba.float64[::1], numba.uint64[::1], numba.int64)
 
 
-@numba.njit(_STEP_SIG, cache=True, error_model="numpy", nogil=True, boundscheck=False)
+@numba.njit(_STEP_SIG, **_OPTS)
 def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (the state as at the failing step's start)."""
+    mem = buf.ctypes.data
     h = int(buf[buf.size - 1])
-    checked = buf[h + H_CHECKED] != 0.0
-    n_mem = int(buf[h + H_N_MEMBRANES])
-    n_prog = int(buf[h + H_N_PROGRAMS])
-    mems = int(buf[h + H_MEMBRANES])
-    progs = int(buf[h + H_PROGRAMS])
-    reads_end = int(buf[h + H_END])
-    rep_end = int(buf[h + H_END + 1])
-    code_end = int(buf[h + H_END + 2])
-    work = int(buf[h + H_WORK])
-    values = int(buf[h + H_VALUES])
-    active = int(buf[h + H_ACTIVE])
-    stack = int(buf[h + H_STACK])
+    checked = _int(mem, h + H_CHECKED) != 0
+    n_mem = _int(mem, h + H_N_MEMBRANES)
+    mems = _int(mem, h + H_MEMBRANES)
+    progs = _int(mem, h + H_PROGRAMS)
+    work = _int(mem, h + H_WORK)
+    values = _int(mem, h + H_VALUES)
+    stack = _int(mem, h + H_STACK)
+    active = _int(mem, h + H_ACTIVE)
+    order = _int(mem, h + H_ORDER)
+    claimed = _int(mem, h + H_CLAIMED)
+    n_slots = _int(mem, h + H_N_SLOTS)
+    acc0 = _int(mem, h + H_ACC0)
+    accx = _int(mem, h + H_ACCX)
+    consumed = _int(mem, h + H_CONSUMED)
+    # One pass over the programs per step. Each slot's new value is computed twice as the
+    # shares come, in program order: from 0.0 (acc0, if the step consumes the slot) and
+    # from its value (accx, if not); at the end of the step the one that applies is kept.
+    # These are the interpreter's additions (consume everything, then add the shares),
+    # without a second and third pass over the programs' records.
+    for s in range(n_slots):
+        _put(mem, acc0 + s, 0.0)
+        _put(mem, accx + s, _get(mem, s))
     rng = ibuf[IB_RNG]
     for _ in range(n):
         n_active = 0
         for m in range(n_mem):
-            mode = int(buf[mems + 3 * m])
-            first = int(buf[mems + 3 * m + 1])
-            count = int(buf[mems + 3 * m + 2])
+            mode = _int(mem, mems + 3 * m)
+            first = _int(mem, mems + 3 * m + 1)
+            count = _int(mem, mems + 3 * m + 2)
             if count == 0:
                 continue
-            if mode == 1:  # random: one splitmix64 draw picks the candidate
-                rng = rng + _GAMMA
-                z = (rng ^ (rng >> np.uint64(30))) * _M1
-                z = (z ^ (z >> np.uint64(27))) * _M2
-                z = z ^ (z >> np.uint64(31))
-                u = np.float64(z >> np.uint64(11)) * _TWO_M53
+            if mode == MODE_RANDOM:  # one draw picks the candidate
+                rng, u = _draw(rng)
                 first = first + int(u * count)
                 count = 1
+            elif mode == MODE_SEQUENTIAL:  # one draw picks one of the active programs
+                k = 0
+                for p in range(first, first + count):
+                    if _gate_open(mem, _int(mem, progs + p)):
+                        _put_int(mem, order + k, p)
+                        k += 1
+                rng, u = _draw(rng)
+                if k == 0:
+                    continue
+                first = _int(mem, order + int(u * k))
+                count = 1
+            elif mode == MODE_ONE_PARALLEL:
+                rng = _one_parallel(mem, progs, first, count, order, claimed, rng)
             for p in range(first, first + count):
-                row = progs + 4 * p
-                gate = int(buf[row])
-                r0 = int(buf[row + 1])
-                r1 = int(buf[row + 5]) if p + 1 < n_prog else reads_end
-                if gate != 0 and r1 > r0:
-                    low = buf[int(buf[r0])]
-                    for j in range(r0 + 1, r1):
-                        v = buf[int(buf[j])]
-                        if v < low:
-                            low = v
-                    if not (buf[gate - 1] > low):
+                r = _int(mem, progs + p)
+                if mode == MODE_ONE_PARALLEL:
+                    if _int(mem, order + p - first) == 0:  # not taken
                         continue
-                c0 = int(buf[row + 3])
-                c1 = int(buf[row + 7]) if p + 1 < n_prog else code_end
-                value, fault = _evaluate(buf, c0, c1, stack, checked)
-                if fault != 0:
+                elif mode != MODE_SEQUENTIAL and not _gate_open(mem, r):
+                    continue
+                c0 = r + R_READS + _int(mem, r + 1)
+                c1 = c0 + _int(mem, r + 2)
+                value, fault = _evaluate(mem, c0, c1, stack, checked)
+                if fault != 0:  # the step changes nothing: the workspace back, no marks
+                    for k in range(n_active):
+                        q = _int(mem, active + k)
+                        _put(mem, work + q, _get(mem, values + k))
+                    for s in range(n_slots):
+                        _put_int(mem, consumed + s, 0)
                     ibuf[IB_ERROR] = p + 1
                     ibuf[IB_ERROR_STEP] = ibuf[IB_STEPS] + np.uint64(1)
                     ibuf[IB_ERROR_KIND] = fault
                     return 1
-                buf[values + p] = value
-                buf[active + n_active] = p
+                _put(mem, values + n_active, _get(mem, work + p))  # kept for a fault
+                _put(mem, work + p, value)
+                _put_int(mem, active + n_active, p)
                 n_active += 1
-        # consume, then distribute, in program order
-        for k in range(n_active):
-            p = int(buf[active + k])
-            row = progs + 4 * p
-            r1 = int(buf[row + 5]) if p + 1 < n_prog else reads_end
-            for j in range(int(buf[row + 1]), r1):
-                buf[int(buf[j])] = 0.0
-        for k in range(n_active):
-            p = int(buf[active + k])
-            row = progs + 4 * p
-            value = buf[values + p]
-            buf[work + p] = value
-            t1 = int(buf[row + 6]) if p + 1 < n_prog else rep_end
-            for j in range(int(buf[row + 2]), t1, 2):
-                s = int(buf[j])
-                buf[s] += buf[j + 1] * value
+                for j in range(r + R_READS, c0):
+                    _put_int(mem, consumed + _int(mem, j), 1)
+                for q in range(_int(mem, r + 3)):
+                    j = c1 + 2 * q
+                    s = _int(mem, j)
+                    share = _get(mem, _int(mem, j + 1)) * value
+                    _put(mem, acc0 + s, _get(mem, acc0 + s) + share)
+                    _put(mem, accx + s, _get(mem, accx + s) + share)
+        for s in range(n_slots):
+            v = _get(mem, acc0 + s) if _int(mem, consumed + s) != 0 else _get(mem, accx + s)
+            _put(mem, s, v)
+            _put(mem, acc0 + s, 0.0)
+            _put(mem, accx + s, v)
+            _put_int(mem, consumed + s, 0)
         ibuf[IB_RNG] = rng
         ibuf[IB_STEPS] += np.uint64(1)
     return 0
 
 
-@numba.njit(
-    numba.int64(numba.float64[::1]), cache=True, error_model="numpy", nogil=True, boundscheck=False
-)
+@numba.njit(numba.int64(numba.float64[::1]), **_OPTS)
 def init(buf):
-    """Compute the initial values buf[X0:X0+N_SLOTS] from the parameters; 1 if one fails."""
+    """Compute the initial values _get(mem, X0:X0+N_SLOTS) from the parameters; 1 if one fails."""
+    mem = buf.ctypes.data
     h = int(buf[buf.size - 1])
-    checked = buf[h + H_CHECKED] != 0.0
-    n_slots = int(buf[h + H_N_SLOTS])
-    x0 = int(buf[h + H_X0])
-    tab = int(buf[h + H_INIT])
-    stack = int(buf[h + H_STACK])
+    checked = _int(mem, h + H_CHECKED) != 0
+    n_slots = _int(mem, h + H_N_SLOTS)
+    x0 = _int(mem, h + H_X0)
+    tab = _int(mem, h + H_INIT)
+    stack = _int(mem, h + H_STACK)
     failed = 0
     for i in range(n_slots):
-        value, fault = _evaluate(buf, int(buf[tab + i]), int(buf[tab + i + 1]), stack, checked)
+        value, fault = _evaluate(mem, _int(mem, tab + i), _int(mem, tab + i + 1), stack, checked)
         if fault != 0:
             failed = 1
-        buf[x0 + i] = value
+        _put(mem, x0 + i, value)
     return failed
 
 
 @numba.njit(
     numba.int64(numba.float64[::1], numba.uint64[::1], numba.float64[::1], numba.float64[::1]),
-    cache=True,
-    error_model="numpy",
-    nogil=True,
-    boundscheck=False,
+    **_OPTS,
 )
 def sample(buf, ibuf, inputs, outputs):
     """One host sample; the number of steps run, or -1 on a runtime error."""
+    mem = buf.ctypes.data
     h = int(buf[buf.size - 1])
     ibuf[IB_LAST_STEPS] = 0
     ibuf[IB_HALTED] = 0
-    host = int(buf[h + H_HOST])
+    host = _int(mem, h + H_HOST)
     s0 = ibuf[IB_STEPS]
-    if buf[host] == 0.0:
+    if _int(mem, host) == 0:
         if step(buf, ibuf, 1) != 0:
             return -1
         ibuf[IB_LAST_STEPS] = 1
         return 1
-    x0 = int(buf[h + H_X0])
-    max_steps = int(buf[host + 2])
-    inp, n_in = int(buf[host + 3]), int(buf[host + 4])
-    out, n_out = int(buf[host + 5]), int(buf[host + 6])
-    res, n_res = int(buf[host + 7]), int(buf[host + 8])
+    x0 = _int(mem, h + H_X0)
+    max_steps = _int(mem, host + 2)
+    inp, n_in = _int(mem, host + 3), _int(mem, host + 4)
+    out, n_out = _int(mem, host + 5), _int(mem, host + 6)
+    res, n_res = _int(mem, host + 7), _int(mem, host + 8)
     for j in range(res, res + n_res):
-        s = int(buf[j])
-        buf[s] = buf[x0 + s]
+        s = _int(mem, j)
+        _put(mem, s, _get(mem, x0 + s))
     for i in range(n_in):
-        buf[int(buf[inp + i])] = inputs[i]
-    if buf[host + 1] == 0.0:
+        _put(mem, _int(mem, inp + i), inputs[i])
+    if _int(mem, host + 1) == 0:
         r = step(buf, ibuf, max_steps)
         k = ibuf[IB_STEPS] - s0
         ibuf[IB_LAST_STEPS] = k
         if r != 0:
             return -1
     else:
-        checked = buf[h + H_CHECKED] != 0.0
-        n_prog = int(buf[h + H_N_PROGRAMS])
-        work = int(buf[h + H_WORK])
-        stack = int(buf[h + H_STACK])
+        checked = _int(mem, h + H_CHECKED) != 0
+        n_prog = _int(mem, h + H_N_PROGRAMS)
+        work = _int(mem, h + H_WORK)
+        stack = _int(mem, h + H_STACK)
         for _ in range(max_steps):
             if step(buf, ibuf, 1) != 0:
                 ibuf[IB_LAST_STEPS] = ibuf[IB_STEPS] - s0
                 return -1
             ibuf[IB_LAST_STEPS] = ibuf[IB_STEPS] - s0
-            value, fault = _evaluate(buf, int(buf[host + 9]), int(buf[host + 10]), stack, checked)
+            value, fault = _evaluate(mem, _int(mem, host + 9), _int(mem, host + 10), stack, checked)
             if fault != 0:
                 ibuf[IB_ERROR] = n_prog + 1
                 ibuf[IB_ERROR_STEP] = ibuf[IB_STEPS]
                 ibuf[IB_ERROR_KIND] = fault
                 return -1
-            buf[work + n_prog] = value
+            _put(mem, work + n_prog, value)
             if value != 0.0:
                 ibuf[IB_HALTED] = 1
                 break
         k = ibuf[IB_STEPS] - s0
     for j in range(n_out):
-        outputs[j] = buf[int(buf[out + j])]
+        outputs[j] = _get(mem, _int(mem, out + j))
     return int(k)
