@@ -8,7 +8,7 @@
               [--set NAME=VALUE ...] [--csv OUT [--force]] [--ieee]
               [--instances N [--vary NAME=START:STOP ...]]
     penps bench FILE... [--engine auto|jit|array] [--instances N] [--json]
-    penps bench-scale [--sizes N,N,...] [--model FILE] [--json]   generated models of growing size
+    penps bench-scale [--sizes N,N,...] [--model FILE] [--engine E] [--json]   generated models
     penps graph FILE [--unfold]
     penps convert FILE [-o OUT] [--to penps|pep] [--expand]
     penps sim ...                             the robot simulator, a plug-in (below)
