@@ -14,6 +14,7 @@ into one test; the C back end (:mod:`penps.cbackend`) writes each as an early ex
 from __future__ import annotations
 
 import re
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -96,7 +97,7 @@ class Syntax:
 _ATOM = re.compile(r"[A-Za-z_][A-Za-z0-9_]*|[0-9.e+\-]+")
 
 
-class ExprWriter:
+class ExprWriter(ABC):
     """Straight-line code for expressions, written to ``out``; ``slot(i)`` and ``param(i)``
     are the texts reading slot i and parameter i, ``fresh()`` names a new temporary.
     Subclasses say what a check becomes (:meth:`on_check`)."""
@@ -117,8 +118,9 @@ class ExprWriter:
         self.slot = slot
         self.param = param
 
+    @abstractmethod
     def on_check(self, condition: str, kind: int) -> None:
-        raise NotImplementedError
+        """Write what a failed ``condition`` of error ``kind`` does in this target."""
 
     def check(self, condition: str, kind: int) -> None:
         if self.checked:

@@ -570,27 +570,12 @@ def test_cli_long_ensemble_run_shows_progress(capsys, tmp_path, monkeypatch) -> 
 
 
 def test_cli_interrupted_ensemble_keeps_the_original_csv(tmp_path) -> None:
-    import signal
-    import time
-
-    from test_faults import _spawn, one_line
+    from test_faults import _spawn, interrupt_while_writing
 
     target = tmp_path / "trace.csv"
     target.write_text("precious\n")
     p = _spawn("run", DICE, "--steps", "10000000", "--instances", "4", "--csv", str(target),
                "--force")  # fmt: skip
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and p.poll() is None:  # until the new trace is written
-        temps = [f for f in tmp_path.iterdir() if f.name.endswith(".tmp")]
-        if temps and temps[0].stat().st_size > 100_000:
-            break
-        time.sleep(0.05)
-    else:
-        p.kill()
-        pytest.fail("the run never started writing")
-    p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=240)
-    assert p.returncode == 130
-    assert one_line(err.decode()) == f"penps: interrupted; {target} not written"
+    assert interrupt_while_writing(p, tmp_path) == f"penps: interrupted; {target} not written"
     assert target.read_text() == "precious\n"
     assert sorted(f.name for f in tmp_path.iterdir()) == ["trace.csv"]

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 import tracemalloc
+from pathlib import Path
 
 import pytest
 from test_cli import run
@@ -163,13 +164,12 @@ def test_compile_o_without_emit_is_an_error(capsys, tmp_path) -> None:
 # ------------------------------------------------------------------ atomic writes
 
 
-def test_interrupted_csv_with_force_keeps_the_original(tmp_path) -> None:
-    target = tmp_path / "trace.csv"
-    target.write_text("precious\n")
-    p = _spawn("run", EXCHANGE, "--steps", "1000000000", "--csv", str(target), "--force")
+def interrupt_while_writing(p: subprocess.Popen[bytes], folder: Path) -> str:
+    """Send ``p`` SIGINT once its temporary output in ``folder`` has grown past 100 kB; its
+    exit code must be 130; its one line on stderr."""
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:  # wait until the new trace is being written
-        temps = [f for f in tmp_path.iterdir() if f.name.endswith(".tmp")]
+    while time.monotonic() < deadline and p.poll() is None:  # until the new trace is written
+        temps = [f for f in folder.iterdir() if f.name.endswith(".tmp")]
         if temps and temps[0].stat().st_size > 100_000:
             break
         time.sleep(0.05)
@@ -179,7 +179,14 @@ def test_interrupted_csv_with_force_keeps_the_original(tmp_path) -> None:
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=240)  # a busy machine may take a while
     assert p.returncode == 130
-    line = one_line(err.decode())
+    return one_line(err.decode())
+
+
+def test_interrupted_csv_with_force_keeps_the_original(tmp_path) -> None:
+    target = tmp_path / "trace.csv"
+    target.write_text("precious\n")
+    p = _spawn("run", EXCHANGE, "--steps", "1000000000", "--csv", str(target), "--force")
+    line = interrupt_while_writing(p, tmp_path)
     assert line == f"penps: interrupted; {target} not written"
     assert target.read_text() == "precious\n"
     assert sorted(f.name for f in tmp_path.iterdir()) == ["trace.csv"]

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import Any
 
@@ -56,19 +57,20 @@ def _warm_worker(inners: Sequence[str]) -> int:
     return os.getpid()
 
 
-class Executor:
+class Executor(ABC):
     """Scores task lists; ``workers`` is how many run at once, ``name`` how reports call it."""
 
     name = "executor"
     workers = 1
 
+    @abstractmethod
     def score(self, tasks: Sequence[Task]) -> list[Outcome]:
-        raise NotImplementedError
+        """The outcome of every task, in the tasks' order."""
 
-    def warm(self, inners: Sequence[str]) -> None:
+    def warm(self, inners: Sequence[str]) -> None:  # noqa: B027 - by default nothing to warm
         """Compile the loops for ``inners`` on every worker (so timings exclude compilation)."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - by default nothing to close
         pass
 
     def __enter__(self) -> Executor:
@@ -89,7 +91,7 @@ class InProcess(Executor):
     def score(self, tasks: Sequence[Task]) -> list[Outcome]:
         return score_batch(list(tasks))
 
-    def warm(self, inners: Sequence[str]) -> None:
+    def warm(self, inners: Sequence[str]) -> None:  # noqa: B027 - by default nothing to warm
         _warm_worker(inners)
 
 
@@ -111,7 +113,7 @@ class LocalPool(Executor):
             self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
         return self._pool
 
-    def warm(self, inners: Sequence[str]) -> None:
+    def warm(self, inners: Sequence[str]) -> None:  # noqa: B027 - by default nothing to warm
         pool = self._get_pool()
         futures = [pool.submit(_warm_worker, list(inners)) for _ in range(self.workers)]
         for f in futures:
@@ -138,7 +140,7 @@ class LocalPool(Executor):
                     raise RuntimeError("local worker processes keep dying") from None
         raise AssertionError("unreachable")
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - by default nothing to close
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
@@ -170,7 +172,7 @@ class DaskExecutor(Executor):
                 raise ExecutorError(f"--scheduler {address}: no workers joined") from None
             self.workers = len(self.client.scheduler_info()["workers"])
 
-    def warm(self, inners: Sequence[str]) -> None:
+    def warm(self, inners: Sequence[str]) -> None:  # noqa: B027 - by default nothing to warm
         self.client.run(_warm_worker, list(inners))
 
     def score(self, tasks: Sequence[Task]) -> list[Outcome]:
@@ -183,7 +185,7 @@ class DaskExecutor(Executor):
             out.extend(result)
         return out
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - by default nothing to close
         self.client.close()
 
     def describe(self) -> str:
