@@ -1,8 +1,8 @@
 """The abstract syntax tree: shaped like the source, frozen, a span on every node.
 
-Both front ends (the penps language in :mod:`penps.syntax`, PeP's ``.pep`` format in
-:mod:`penps.pep`) build these nodes; every later stage (:mod:`penps.check`,
-:mod:`penps.lower`) reads only these nodes, so the two formats share one meaning.
+Both front ends (the penps language in :mod:`penps.frontend.syntax`, PeP's ``.pep`` format in
+:mod:`penps.frontend.pep`) build these nodes; every later stage (:mod:`penps.frontend.check`,
+:mod:`penps.frontend.lower`) reads only these nodes, so the two formats share one meaning.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ class Name(Expr):
     """A reference to a variable, an enzyme or a parameter (resolved by the checker).
 
     ``indices`` are those of an indexed name ``x[i, j+1]`` (``name`` is then ``x``) until
-    :mod:`penps.expand` replaces it by the instance's name ``x[3,4]``.
+    :mod:`penps.frontend.expand` replaces it by the instance's name ``x[3,4]``.
     """
 
     name: str
@@ -129,8 +129,8 @@ class Membrane:
     programs: tuple[Program, ...] = ()
     children: tuple[Membrane, ...] = ()
     indices: tuple[Expr, ...] = ()  # of an indexed membrane, until expanded
-    families: tuple[Family, ...] = ()  # expanded away by penps.expand
-    uses: tuple[Use, ...] = ()  # instances of other systems, expanded by penps.compose
+    families: tuple[Family, ...] = ()  # expanded away by penps.frontend.expand
+    uses: tuple[Use, ...] = ()  # instances of other systems, expanded by penps.frontend.compose
 
 
 @dataclass(frozen=True)
@@ -207,7 +207,7 @@ class Host:
     steps: int = 1
     until: Expr | None = None
     steps_span: Span = NOWHERE
-    families: tuple[HostFamily, ...] = ()  # expanded away by penps.expand
+    families: tuple[HostFamily, ...] = ()  # expanded away by penps.frontend.expand
 
 
 @dataclass(frozen=True)

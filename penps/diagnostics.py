@@ -31,7 +31,7 @@ class Span:
     col: int
     end_line: int
     end_col: int
-    # the instance of an indexed family this place stands for (set by penps.expand), e.g.
+    # the instance of an indexed family this place stands for (set by penps.frontend.expand), e.g.
     # "`for i in 0..N-1` at 5:9, with i = 7"; not part of the place itself
     context: str = field(default="", compare=False, repr=False)
 

@@ -4,7 +4,7 @@ An :class:`Ensemble` holds the kernel-contract buffers of its N instances as the
 arrays, ``buf`` [N, L] and ``ibuf`` [N, IBUF_LEN] (layout in :mod:`penps.kernel`). Row i is
 the buffer a single :class:`penps.runtime.System` with instance i's parameters and seed
 holds, and it is run by that engine's own ``step``/``sample``/``init``, called on the row by
-the drivers of :mod:`penps.ensemble_kernels` (numba ``prange``: the rows spread over
+the drivers of :mod:`penps.engines.ensemble_kernels` (numba ``prange``: the rows spread over
 ``NUMBA_NUM_THREADS`` threads, default one per core). So instance i's trace, outputs and
 errors are the single run's, bit for bit, with either compiled engine (and the interpreter,
 which runs the rows one after another in Python).
@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from . import ir
-from .interp import PenpsRuntimeError
+from .engines.interp import PenpsRuntimeError
 from .kernel import (
     IB_ERROR,
     IB_HALTED,
@@ -244,10 +244,10 @@ class _Drivers:
         os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
         import numba
 
-        from . import jit
+        from .engines import jit
 
         with jit.compile_progress("the ensemble drivers", None, progress, None, DRIVERS):
-            from . import ensemble_kernels as k
+            from .engines import ensemble_kernels as k
 
         self.step_all, self.sample_all = k.step_all, k.sample_all
         self.run_all, self.init_all = k.run_all, k.init_all

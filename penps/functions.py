@@ -8,7 +8,7 @@ Each :class:`Function` carries everything about one function: its name, arity an
 - ``ieee``: the IEEE result where ``python`` raises (overflow, inf/nan arguments, or an
   out-of-domain value in ieee mode), a numpy expression;
 - ``numba``: a :class:`Code`, how the code generator writes it in the generated module;
-- ``c``: a :class:`Code`, how the C back end (:mod:`penps.cbackend`) writes it.
+- ``c``: a :class:`Code`, how the C back end (:mod:`penps.codegen.c`) writes it.
 
 Adding a function is one entry of :data:`FUNCTIONS`; a new back end adds one field (a
 :class:`Code` of its own) and reads it as the code generator reads ``numba``. The degree
@@ -65,7 +65,7 @@ class Function:
     ieee: Callable[..., float] | None = None  # None: ``python`` never raises
     domain: str = ""  # human description of the domain, for error messages
     cheap: bool = False  # cheap enough to evaluate whether or not its program applies
-    c: Code = Code()  # the C form (penps.cbackend), over <math.h> and PENPS_DEG, PENPS_HALF_PI
+    c: Code = Code()  # the C form (penps.codegen.c), over <math.h> and PENPS_DEG, PENPS_HALF_PI
 
     def accepts(self, n: int) -> bool:
         return n >= self.min_args and (self.max_args is None or n <= self.max_args)

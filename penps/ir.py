@@ -4,8 +4,8 @@ Every variable and enzyme is a numbered slot of one float64 state vector; parame
 are numbered slots of a parameter vector; a program knows the slots its production
 function reads (which are exactly the slots it consumes), its gate slot, and its
 repartition as (slot, normalised weight) pairs computed once here. The reference
-interpreter (:mod:`penps.interp`) and the code generator (:mod:`penps.codegen`) read
-only this module's types. Built by :mod:`penps.lower` from a checked AST.
+interpreter (:mod:`penps.engines.interp`) and the code generator (:mod:`penps.codegen.python`) read
+only this module's types. Built by :mod:`penps.frontend.lower` from a checked AST.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The compiled-kernel contract: the buffers every engine and every host shares.
 
-One module states it, and the reference interpreter (:mod:`penps.interp`), the code
-generator (:mod:`penps.codegen`), the runtime (:mod:`penps.runtime`) and the simulator's
+One module states it, and the reference interpreter (:mod:`penps.engines.interp`), the code
+generator (:mod:`penps.codegen.python`), the runtime (:mod:`penps.runtime`) and the simulator's
 host loops import it from here (``docs/semantics.md``, "The kernel contract"):
 
 - ``buf`` (float64) = [state | initial values | parameters | workspace], offsets in

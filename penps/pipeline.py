@@ -59,11 +59,11 @@ def parse(text: str, filename: str, format: str = "penps") -> ast.System:
     UTF-8 byte-order mark (U+FEFF, which some editors write) is skipped."""
     text = strip_bom(text)
     if format == "pep":
-        from . import pep
+        from .frontend import pep
 
         return pep.parse(text, filename)
     if format == "penps":
-        from . import syntax
+        from .frontend import syntax
 
         return syntax.parse(text, filename)
     raise UsageError(f"unknown format `{format}` (choose from {', '.join(FORMATS)})")
@@ -121,8 +121,8 @@ def front(
 
 
 def _front(text: str, filename: str, format: str, params: dict[str, float] | None) -> Front:
-    from .check import check as run_checks
-    from .expand import expand, fold_instances
+    from .frontend.check import check as run_checks
+    from .frontend.expand import expand, fold_instances
 
     try:
         system = parse(text, filename, format)
@@ -204,7 +204,7 @@ class Model:
     ) -> System | Ensemble:
         """A runnable system: engine "auto" (the default: "jit" for small models, "array"
         above :data:`penps.runtime.AUTO_JIT_MAX_PROGRAMS` programs), "jit" (straight-line
-        numba code), "array" (kernels compiled once, :mod:`penps.tape`) or "interp" (the
+        numba code), "array" (kernels compiled once, :mod:`penps.engines.tape`) or "interp" (the
         reference interpreter). ``progress``: a line on stderr during a long cold compile.
         ``params`` overrides parameter values (on those given to :func:`load`).
 
@@ -259,7 +259,7 @@ def load_text(
     format: str = "penps",
 ) -> Model:
     """Parse, check and lower source text; raises CompileError with every error found."""
-    from .lower import lower
+    from .frontend.lower import lower
 
     text = strip_bom(text)
     for name, value in (params or {}).items():

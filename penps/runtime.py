@@ -2,7 +2,8 @@
 
 A :class:`System` owns two flat buffers (``buf`` float64, ``ibuf`` uint64; layout in
 :mod:`penps.kernel` and ``docs/semantics.md``) and runs them with either engine:
-``"jit"`` (the generated numba module, see :mod:`penps.codegen` and :mod:`penps.jit`) or
+``"jit"`` (the generated numba module, see :mod:`penps.codegen.python` and
+:mod:`penps.engines.jit`) or
 ``"interp"`` (the reference interpreter). Both engines read and write the same buffers in
 the same way, so a system can be inspected, tuned and stepped identically.
 
@@ -20,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from . import ir
-from .interp import Interpreter, PenpsRuntimeError
+from .engines.interp import Interpreter, PenpsRuntimeError
 from .kernel import (
     IB_ERROR,
     IB_ERROR_KIND,
@@ -50,7 +51,7 @@ ENGINES = ("auto", "jit", "array", "interp")
 AUTO_JIT_MAX_PROGRAMS = 100
 
 #: Above this many programs (counted as auto counts them) the jit engine refuses. A large
-#: model's step is compiled as chunks of functions (penps.codegen, "step, split"), so the
+#: model's step is compiled as chunks of functions (penps.codegen.python, "step, split"), so the
 #: cold compile grows linearly, about 0.08 s of CPU per program on a 2-core VM (README,
 #: "The jit at scale"): ~7 minutes and ~1.5 GB at this limit, once (then cached); beyond,
 #: the array engine, which compiles nothing per model, is the one to use.
@@ -174,7 +175,7 @@ class System:
 
     ``engine`` is ``"auto"`` (default: see :func:`choose_engine`), ``"jit"`` (straight-line
     numba code generated per model), ``"array"`` (the model as arrays, run by kernels
-    compiled once: :mod:`penps.tape`) or ``"interp"``; :attr:`engine` is the one chosen and
+    compiled once: :mod:`penps.engines.tape`) or ``"interp"``; :attr:`engine` is the one chosen and
     :attr:`engine_reason` says why. ``progress`` prints a line on stderr while a cold
     compile runs longer than a second. ``seed`` seeds the splitmix64
     generator of random membranes at every :meth:`reset`; ``ieee`` lets inf/nan propagate
@@ -197,13 +198,13 @@ class System:
         self.layout = Layout.of(system)
         tape: np.ndarray | None = None
         if engine == "array":
-            from . import tape as array_engine
+            from .engines import tape as array_engine
 
             tape = array_engine.build(system, ieee=ieee)
         extra = 0 if tape is None else tape.shape[0]
         self.buf = np.zeros(self.layout.buf_len + extra, dtype=np.float64)
         if tape is not None:
-            self.buf[self.layout.buf_len :] = tape  # after the contract part (penps.tape)
+            self.buf[self.layout.buf_len :] = tape  # after the contract part (penps.engines.tape)
         self.ibuf = new_ibuf()
         self._interp = Interpreter(system, ieee=ieee)
         self._slot_index = {s.name: s.index for s in system.slots}
@@ -215,7 +216,8 @@ class System:
             self.buf[po + self.params._index(name)] = float(value)
         self.module: Any = None
         if engine == "jit":
-            from . import codegen, jit
+            from .codegen import python as codegen
+            from .engines import jit
 
             text = codegen.generate(system, ieee=ieee)
             with jit.compile_progress(system.name, len(system.programs), progress, text):
@@ -224,7 +226,7 @@ class System:
             self._sample = self.module.sample
             self._init = self.module.init
         elif engine == "array":
-            from . import jit
+            from .engines import jit
 
             with jit.compile_progress("the array engine", None, progress):
                 kernels = array_engine.kernels()

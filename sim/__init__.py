@@ -17,7 +17,7 @@ The simulator's kernels are ``@njit(cache=True)``: importing the package makes n
 damaged cache file as a miss (removed, recompiled, said in one line) instead of an error.
 """
 
-from penps.jit import guard_numba_cache
+from penps.engines.jit import guard_numba_cache
 from penps_sim.loops.closed_loop import COLUMNS, STATUS_TEXT, LoopRun
 from penps_sim.loops.run import BACKENDS, DISTURBANCES, inner_names, run_loop
 from penps_sim.loops.track import KinematicRun, run_kinematic

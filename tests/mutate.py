@@ -1,6 +1,6 @@
 """Mutation testing: plant one small bug at a time and see whether the tests notice.
 
-    python tests/mutate.py penps/check.py [--tests tests/test_check.py ...] [--max 60]
+    python tests/mutate.py penps/frontend/check.py [--tests tests/test_check.py ...] [--max 60]
         [--lines A-B] [--at LINE:COL,...] [--tests-rev REV] [--json OUT]
 
 For each mutant (one operator changed at one place, see OPERATORS) the repository is
@@ -232,7 +232,7 @@ def run_tests(copy: Path, tests: list[str], timeout: float, env: dict[str, str])
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("module", help="the module to mutate, e.g. penps/check.py")
+    ap.add_argument("module", help="the module to mutate, e.g. penps/frontend/check.py")
     ap.add_argument("--tests", nargs="+", required=True, help="test files or node ids to run")
     ap.add_argument("--operators", default=",".join(OPERATORS), help="comma-separated subset")
     ap.add_argument("--max", type=int, default=60, help="mutants to run (sampled, default 60)")

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import math
 
-from penps import ast, interp, lower
+from penps import ast
+from penps.engines import interp
+from penps.frontend import lower
 
 
 def trace(system: ast.System, source: str, steps: int, seed: int = 12345) -> dict[str, list[float]]:

@@ -26,10 +26,11 @@ from test_engines import host_models, models
 from test_modes import mode_models
 
 import penps
-from penps import ast, cbackend, cli, ir
+from penps import ast, cli, ir
+from penps.codegen import c as cbackend
 from penps.diagnostics import CompileError
-from penps.interp import PenpsRuntimeError
-from penps.lower import lower
+from penps.engines.interp import PenpsRuntimeError
+from penps.frontend.lower import lower
 from penps.pipeline import load_text
 from penps.runtime import System
 

@@ -16,10 +16,10 @@ from pathlib import Path
 import pytest
 
 from penps import ast
-from penps.check import check, check_membrane_tree, errors_of
 from penps.diagnostics import Diagnostic, Span, render
+from penps.frontend.check import check, check_membrane_tree, errors_of
+from penps.frontend.syntax import parse
 from penps.pipeline import front
-from penps.syntax import parse
 
 FIXTURES = Path(__file__).parent / "fixtures" / "check"
 CODES = sorted({p.name.split("_")[0] for p in FIXTURES.glob("*_invalid.penps")})
@@ -219,8 +219,8 @@ def test_tree_duplicates_roots_and_unknown() -> None:
 def test_e0211_expression_too_deep_from_another_front_end() -> None:
     """The parser refuses deep expressions itself (E0006); check covers built ASTs."""
     from penps import ast
-    from penps.check import MAX_EXPR_DEPTH
     from penps.diagnostics import NOWHERE
+    from penps.frontend.check import MAX_EXPR_DEPTH
 
     def chain(n: int) -> ast.Expr:
         e: ast.Expr = ast.Name(NOWHERE, "x")

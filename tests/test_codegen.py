@@ -16,8 +16,8 @@ import pytest
 from astbuild import add, host_model, pavel_buiu, prog, sp, var
 
 from penps import ast, ir
-from penps.codegen import constant_names, generate, literal, safe_comment
-from penps.lower import lower
+from penps.codegen.python import constant_names, generate, literal, safe_comment
+from penps.frontend.lower import lower
 from penps.runtime import System
 
 GOLDEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "golden")
@@ -58,7 +58,7 @@ def test_generation_is_deterministic() -> None:
 def test_header_names_source_hash_and_versions_and_program_lines() -> None:
     text = generate(lower(pavel_buiu(), "some source", "models/pb.penps"))
     assert "# source: models/pb.penps" in text
-    from penps.lower import source_hash
+    from penps.frontend.lower import source_hash
 
     assert f"# source sha256: {source_hash('some source')}" in text
     assert re.search(r"^# penps \S+, numba \S+, python \S+$", text, re.M)
@@ -137,16 +137,16 @@ ALLOWED_GLOBALS = {
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
     r"|[acefgpqrstv]\d+|z[abc]\d+"
-    r"|[fgn]\d+_\d+|m\d+_\d+_\d+|bad\d+|h\d+"  # the specialised steps (penps.specialise)
+    r"|[fgn]\d+_\d+|m\d+_\d+_\d+|bad\d+|h\d+"  # the specialised steps (penps.codegen.specialise)
     r"|_(produce|consume|distribute|init|FIN)\d+|(flags|values)\d+)"  # a split step's chunks
 )
 
 
 def test_hostile_names_cannot_inject_code_into_a_split_step(monkeypatch) -> None:
-    import penps.codegen
+    import penps.codegen.python
 
-    monkeypatch.setattr(penps.codegen, "SPLIT_PROGRAMS", 0)
-    monkeypatch.setattr(penps.codegen, "CHUNK_PROGRAMS", 1)
+    monkeypatch.setattr(penps.codegen.python, "SPLIT_PROGRAMS", 0)
+    monkeypatch.setattr(penps.codegen.python, "CHUNK_PROGRAMS", 1)
     assert "def _produce0(" in generate(lower(hostile_model(), "", "x.penps"))
     test_hostile_names_cannot_inject_code()
 
@@ -240,7 +240,7 @@ def test_overflowing_sum_of_finite_values_is_not_an_error() -> None:
 
 
 def test_first_failing_program_is_reported_with_the_sum_check() -> None:
-    from penps.interp import PenpsRuntimeError
+    from penps.engines.interp import PenpsRuntimeError
 
     irs = lower(_big_values_model(0.0), "", "<test>")
     outcomes = []
@@ -263,7 +263,7 @@ def test_failing_step_leaves_every_consumed_slot_as_it_was() -> None:
     # more consumed slots than the generator restores one by one (it loops over them)
     from astbuild import binop, membrane, system
 
-    from penps.interp import PenpsRuntimeError
+    from penps.engines.interp import PenpsRuntimeError
 
     names = [f"x{i}" for i in range(7)]
     progs = [prog(n, [(1.0, names[(i + 1) % 7])]) for i, n in enumerate(names[:-1])]
@@ -285,7 +285,7 @@ def test_random_membrane_branch_free_checks_only_the_chosen_program() -> None:
     # in a step whose draw chose it
     from astbuild import binop, membrane, system
 
-    from penps.interp import PenpsRuntimeError
+    from penps.engines.interp import PenpsRuntimeError
 
     skin = membrane(
         "walk",
@@ -384,8 +384,8 @@ def _generated_identifiers() -> list[str]:
 def colliding_model() -> tuple[str, list[str]]:
     """A penps model whose every name (system, membranes, parameters, variables, enzymes,
     host names) is an identifier of the generated module or a C keyword."""
+    from penps.frontend.syntax import KEYWORDS
     from penps.functions import FUNCTIONS
-    from penps.syntax import KEYWORDS
 
     names = sorted(
         {n for n in _generated_identifiers() + C_WORDS if n not in KEYWORDS | set(FUNCTIONS)}

@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from penps import codegen, runtime
+from penps import runtime
 from penps.cli import main
+from penps.codegen import python as codegen
 from penps.generate import tree_model
 from penps.pipeline import load_text
 from penps.runtime import EngineRefused, choose_engine

@@ -27,12 +27,12 @@ from hypothesis import strategies as st
 from runseed import RUN_SEED, reproduce_line
 
 from penps import ast
+from penps.engines.interp import PenpsRuntimeError
+from penps.frontend.lower import lower
+from penps.frontend.printer import to_penps
+from penps.frontend.syntax import parse
 from penps.functions import FUNCTIONS
-from penps.interp import PenpsRuntimeError
-from penps.lower import lower
-from penps.printer import to_penps
 from penps.runtime import System
-from penps.syntax import parse
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: models too large for the straight-line jit at their default size (2^16 membranes);

@@ -36,9 +36,9 @@ from test_engines import (
 import penps
 from penps import ast
 from penps.cli import main
+from penps.engines.interp import PenpsRuntimeError
 from penps.ensemble import Ensemble, InstanceError
-from penps.interp import PenpsRuntimeError
-from penps.lower import lower
+from penps.frontend.lower import lower
 from penps.pipeline import UsageError
 from penps.runtime import System
 
@@ -514,7 +514,8 @@ def test_cli_runtime_error_names_the_instance_and_keeps_the_others(capsys, tmp_p
 def test_cli_bench_instances_json(capsys, monkeypatch) -> None:
     import json
 
-    from penps import benchensemble, cli
+    from penps.cli import bench as cli
+    from penps.cli import benchensemble
 
     measure = cli.ns_per_step  # the figures' budgets cut short: only the keys are tested
     monkeypatch.setattr(cli, "ns_per_step", lambda s, chunk, budget: measure(s, chunk, 0.01))

@@ -19,7 +19,7 @@ import penps
 from penps import ir
 from penps.cli import main
 from penps.diagnostics import CompileError, render
-from penps.expand import MAX_ITEMS, plain_name
+from penps.frontend.expand import MAX_ITEMS, plain_name
 from penps.pipeline import front
 
 ROOT = Path(__file__).resolve().parent.parent

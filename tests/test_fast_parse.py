@@ -1,7 +1,7 @@
 """The front end's one-pass parse of a valid file equals the error-recovering parse.
 
-:func:`penps.syntax.parse` takes the fast path for a file it can read in one pass and
-falls back to :func:`penps.syntax.recovering_parse` (Lark, token by token) otherwise. The
+:func:`penps.frontend.syntax.parse` takes the fast path for a file it can read in one pass and
+falls back to :func:`penps.frontend.syntax.recovering_parse` (Lark, token by token) otherwise. The
 two must give the same AST, spans and comments included, on every valid file, and the
 fast path must accept nothing the grammar rejects.
 """
@@ -17,9 +17,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_fuzz_frontend import SETTINGS, TOKEN_RX, VOCAB, models
 
-from penps import syntax
-from penps.check import check
 from penps.diagnostics import CompileError
+from penps.frontend import syntax
+from penps.frontend.check import check
 from penps.generate import tree_model
 
 #: the recovering parse of each generated model is the slow part; PENPS_FUZZ_EXAMPLES scales it

@@ -87,7 +87,7 @@ def test_run_table_streams_in_blocks_with_the_same_short_output(capsys, monkeypa
     assert code == 0
     assert short.splitlines()[0].split() == ["step", "a", "b", "e", "c"]
     assert short.splitlines()[2] == "   1        0.75        2.75  2    0.5"
-    import penps.cli as cli
+    import penps.cli.run as cli
 
     monkeypatch.setattr(cli, "TABLE_BLOCK", 2)  # widths from the first two rows, then grow
     code, out, _ = run(capsys, "run", EXCHANGE, "--steps", "3")

@@ -14,9 +14,9 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from penps.check import check
 from penps.diagnostics import CompileError, Diagnostic, render
-from penps.syntax import parse
+from penps.frontend.check import check
+from penps.frontend.syntax import parse
 
 EXAMPLES = sorted((Path(__file__).parent.parent / "models" / "examples").glob("*.penps"))
 #: the 2^16-membrane grid example at a small size (every mutation is expanded and checked)

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from penps import ast
-from penps.graph import expr_text, to_dot
-from penps.syntax import parse, parse_file
+from penps.frontend.graph import expr_text, to_dot
+from penps.frontend.syntax import parse, parse_file
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "models" / "examples"
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import pytest
 from astbuild import host_model
 
-from penps.lower import lower
+from penps.frontend.lower import lower
 from penps.runtime import ENGINES, System
 
 # rows: (state after the sample as {e_in, u, K, E_T}, output u, steps, halted)

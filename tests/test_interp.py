@@ -15,7 +15,8 @@ from astbuild import binop, call, enz, membrane, name, num, prog, system, var
 
 from penps import ast
 from penps.diagnostics import Span
-from penps.interp import PenpsRuntimeError
+from penps.engines.interp import PenpsRuntimeError
+from penps.frontend.lower import lower
 from penps.kernel import (
     DIVISION_KIND,
     DOMAIN_KIND,
@@ -26,7 +27,6 @@ from penps.kernel import (
     draw_index,
     splitmix64,
 )
-from penps.lower import lower
 from penps.runtime import System
 
 ENGINES = ["interp", "jit"]

@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 from astbuild import pavel_buiu
 
-from penps import jit
-from penps.codegen import generate
-from penps.lower import lower
+from penps.codegen.python import generate
+from penps.engines import jit
+from penps.frontend.lower import lower
 
 TESTS = os.path.dirname(os.path.abspath(__file__))
 EXCHANGE = os.path.join(os.path.dirname(TESTS), "models", "examples", "exchange.penps")
@@ -74,8 +74,8 @@ def test_second_process_loads_machine_code_from_cache(cache) -> None:
         import sys
         sys.path.insert(0, {TESTS!r})
         from astbuild import pavel_buiu
-        from penps.codegen import generate
-        from penps.lower import lower
+        from penps.codegen.python import generate
+        from penps.frontend.lower import lower
         from penps import jit
         mod = jit.load_module(generate(lower(pavel_buiu(), "src", "<test>")))
         hits = sum(sum(f.stats.cache_hits.values()) for f in (mod.init, mod.step, mod.sample))
@@ -238,8 +238,8 @@ def test_load_module_retries_once_without_the_damaged_entries(tmp_path) -> None:
         import sys
         sys.path.insert(0, {TESTS!r})
         from astbuild import pavel_buiu
-        from penps.codegen import generate
-        from penps.lower import lower
+        from penps.codegen.python import generate
+        from penps.frontend.lower import lower
         from penps import jit
         jit.guard_numba_cache = lambda: None
         mod = jit.load_module(generate(lower(pavel_buiu(), "src", "<test>")))

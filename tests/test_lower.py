@@ -7,7 +7,7 @@ from astbuild import add, host_model, membrane, mul, pavel_buiu, prog, system, v
 
 from penps import ast, ir
 from penps.diagnostics import CompileError
-from penps.lower import format_ir, lower, reads_of, source_hash
+from penps.frontend.lower import format_ir, lower, reads_of, source_hash
 
 
 def test_slots_in_preorder_declaration_order() -> None:
@@ -114,7 +114,7 @@ def test_format_ir_is_readable() -> None:
     assert "run until E_T > 0.5 max 4" in text
     assert "F = max(E_T, 0.0, 1.0 / (lim + 1.0))" in text
     e = ir.Neg(ir.Bin("^", ir.Const(2.0), ir.Const(2.0)))
-    from penps.lower import expr_text
+    from penps.frontend.lower import expr_text
 
     irs = lower(pavel_buiu(), "", "<t>")
     assert expr_text(e, irs) == "-2.0^2.0"

@@ -21,8 +21,8 @@ from test_engines import assert_same_run, models
 
 import penps
 from penps import ast, ir
-from penps.interp import Interpreter, draw_index, shuffle
-from penps.lower import lower
+from penps.engines.interp import Interpreter, draw_index, shuffle
+from penps.frontend.lower import lower
 from penps.runtime import System
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -307,7 +307,7 @@ def test_one_parallel_example_conserves_what_all_counts_twice() -> None:
 @pytest.mark.parametrize("name", ["sequential.penps", "one_parallel.penps"])
 def test_pep_export_refuses_modes_with_e0420(name: str) -> None:
     from penps.diagnostics import CompileError
-    from penps.printer import to_pep
+    from penps.frontend.printer import to_pep
 
     model = penps.load(EXAMPLES / name)
     with pytest.raises(CompileError) as info:

@@ -13,8 +13,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pep_trace import trace
 
-from penps import ast, lower, pep, pipeline
+from penps import ast, pipeline
 from penps.diagnostics import CompileError
+from penps.frontend import lower, pep
 
 FIXTURES = Path(__file__).parent / "fixtures" / "pep"
 INVALID = sorted(FIXTURES.glob("*_invalid.pep"))
@@ -490,7 +491,7 @@ def test_arbitrary_text_gives_a_compile_error(text: str) -> None:
 def test_division_by_zero_is_a_runtime_error_at_the_step_peps_raises() -> None:
     # divzero.pep: step 1 gives y = 1/2 and consumes x; step 2 divides by 0 (PeP raises
     # ZeroDivisionError there, tests/test_pep_reference.py compares the two)
-    from penps import interp
+    from penps.engines import interp
 
     system, text = load("divzero.pep")
     with pytest.raises(interp.PenpsRuntimeError) as info:
@@ -499,7 +500,7 @@ def test_division_by_zero_is_a_runtime_error_at_the_step_peps_raises() -> None:
 
 
 def test_shared_names_convert_with_the_same_meaning() -> None:
-    from penps import printer, syntax
+    from penps.frontend import printer, syntax
 
     system, text = load("shared_names.pep")
     penps_text = printer.to_penps(system)

@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 from test_pep_reference import deterministic
 
-from penps import pep
-from penps.interp import PenpsRuntimeError
-from penps.lower import lower
+from penps.engines.interp import PenpsRuntimeError
+from penps.frontend import pep
+from penps.frontend.lower import lower
 from penps.runtime import System
 
 FIXTURES = Path(__file__).parent / "fixtures" / "pep"

@@ -34,8 +34,10 @@ from types import ModuleType
 
 import pytest
 
-from penps import ast, interp, pep, pipeline
+from penps import ast, pipeline
 from penps.diagnostics import CompileError
+from penps.engines import interp
+from penps.frontend import pep
 
 FIXTURES = Path(__file__).parent / "fixtures" / "pep"
 STEPS = 20

@@ -13,8 +13,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pep_trace import same_trace, trace
 
-from penps import ast, check, interp, pep, printer, syntax
+from penps import ast
 from penps.diagnostics import NOWHERE, CompileError
+from penps.engines import interp
+from penps.frontend import check, pep, printer, syntax
 
 FIXTURES = Path(__file__).parent / "fixtures" / "pep"
 VALID_PEP = sorted(

@@ -8,8 +8,8 @@ import pytest
 from astbuild import host_model, membrane, num, pavel_buiu, prog, system, var
 
 from penps import ast
+from penps.frontend.lower import lower
 from penps.kernel import IB_HALTED, IB_LAST_STEPS, IB_STEPS, IBUF_LEN
-from penps.lower import lower
 from penps.runtime import System
 
 ENGINES = ["interp", "jit"]
@@ -186,7 +186,7 @@ def _failing_system(engine: str) -> System:
 
 
 def test_check_error_after_a_kernel_call() -> None:
-    from penps.interp import PenpsRuntimeError
+    from penps.engines.interp import PenpsRuntimeError
 
     s = _failing_system("jit")
     assert not s.failed and s.error_message() is None

@@ -18,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from penps import ast
-from penps.lower import lower
+from penps.frontend.lower import lower
 from penps.runtime import System
 
 values = st.floats(min_value=-100.0, max_value=100.0, allow_nan=False, allow_subnormal=False)

@@ -1,4 +1,4 @@
-"""The specialised host sample (penps.specialise) against the general one.
+"""The specialised host sample (penps.codegen.specialise) against the general one.
 
 The schedule decides PIDMC's gates; the compiled sample takes the specialised steps only
 under its guards, and falls back to the general step (same results, same errors) when a
@@ -14,9 +14,11 @@ import pytest
 from astbuild import binop, enz, membrane, prog, sp, system, var
 
 import penps
-from penps import ast, codegen, specialise
-from penps.interp import PenpsRuntimeError
-from penps.lower import lower
+from penps import ast
+from penps.codegen import python as codegen
+from penps.codegen import specialise
+from penps.engines.interp import PenpsRuntimeError
+from penps.frontend.lower import lower
 from penps.runtime import System
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -127,16 +129,16 @@ def test_a_fault_inside_the_specialised_steps_is_the_general_steps_fault() -> No
 
 def _outcome(e, x: list[float], p: list[float]) -> object:
     """The bytes of a value, or the kind of fault (the same faults must stay)."""
-    from penps.interp import evaluate
+    from penps.engines.interp import evaluate
 
     try:
         return np.float64(evaluate(e, x, p, False)).tobytes()
-    except Exception as e:  # penps.interp's internal fault carries the kind
+    except Exception as e:  # penps.engines.interp's internal fault carries the kind
         return ("fault", getattr(e, "kind", type(e)))
 
 
 def test_simplified_productions_give_the_same_doubles() -> None:
-    from penps.lower import expr_text
+    from penps.frontend.lower import expr_text
 
     irs = penps.load(PIDMC).ir
     sched = specialise.schedule(irs)

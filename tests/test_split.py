@@ -1,4 +1,4 @@
-"""The split step of a large model (penps.codegen._split_step) equals the interpreter.
+"""The split step of a large model (penps.codegen.python._split_step) equals the interpreter.
 
 A model of more than ``codegen.SPLIT_PROGRAMS`` programs gets its step as chunks of
 functions. Here the thresholds are lowered, so that small models, which compile in
@@ -16,10 +16,10 @@ from hypothesis import seed as seeded
 from hypothesis import strategies as st
 from runseed import RUN_SEED
 
-from penps import codegen
+from penps.codegen import python as codegen
+from penps.engines.interp import PenpsRuntimeError
+from penps.frontend.lower import lower
 from penps.generate import tree_model
-from penps.interp import PenpsRuntimeError
-from penps.lower import lower
 from penps.pipeline import load_text
 from penps.runtime import System
 

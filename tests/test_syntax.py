@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 
 from penps import ast
 from penps.diagnostics import CompileError, Span
+from penps.frontend.syntax import KEYWORDS, get_parser, parse, parse_file
 from penps.pipeline import front
-from penps.syntax import KEYWORDS, get_parser, parse, parse_file
 
 EXAMPLES = sorted((Path(__file__).parent.parent / "models" / "examples").glob("*.penps"))
 

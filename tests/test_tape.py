@@ -1,4 +1,4 @@
-"""The array engine (:mod:`penps.tape`) against the reference interpreter.
+"""The array engine (:mod:`penps.engines.tape`) against the reference interpreter.
 
 (The shipped models are in test_engines.) Its kernels are compiled once for every model,
 so unlike the jit tests these can draw many model structures: every one must give the
@@ -20,11 +20,11 @@ from hypothesis import strategies as st
 from test_engines import assert_same_run, host_models, models
 
 import penps
-from penps import tape
+from penps.engines import tape
+from penps.engines.interp import PenpsRuntimeError
+from penps.frontend.lower import lower
 from penps.functions import FUNCTIONS
 from penps.generate import tree_model
-from penps.interp import PenpsRuntimeError
-from penps.lower import lower
 from penps.pipeline import load_text
 from penps.runtime import System
 

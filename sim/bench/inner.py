@@ -167,7 +167,7 @@ def time_c_sample(errors: np.ndarray, repeat: int) -> tuple[float, float] | None
     import subprocess
     import tempfile
 
-    from penps import cbackend
+    from penps.codegen import c as cbackend
 
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:

@@ -11,7 +11,8 @@ a handler is treated the same way (bad file or value, exit 2), a ``RuntimeError`
 ``ArithmeticError`` as a failed run (exit 1); Ctrl-C as one line and exit code 130 (every
 output is written to a temporary file and renamed, so none is left half-written); never a
 traceback. A damaged file in numba's cache of the simulator's own kernels is removed and
-rebuilt with one line (the package installs :func:`penps.jit.guard_numba_cache`). A module whose
+rebuilt with one line (the package installs
+:func:`penps.engines.jit.guard_numba_cache`). A module whose
 ``register()`` fails is skipped with a one-line warning, so the other subcommands keep
 working. ``python -m penps_sim ARGS`` and ``penps sim ARGS`` both end up in :func:`main`.
 """

@@ -160,7 +160,7 @@ def specialise(body: Dispatcher, samples: Mapping[str, Any]) -> Callable[..., An
 
     Returns a callable taking ``body``'s other parameters, in order (the sample parameters
     are left out). Where every sample function can be imported by name, it is the jitted
-    function of a generated module in penps's disk cache (:mod:`penps.jit`) that inlines
+    function of a generated module in penps's disk cache (:mod:`penps.engines.jit`) that inlines
     ``body`` and calls the samples as globals, so numba may inline them too (a direct call is
     ~10% faster than a first-class one for the compiled PIDMC model); a later process loads it
     from the cache, and a call passes only arrays and numbers. Otherwise it is ``body`` given
@@ -207,7 +207,7 @@ def _generate(
     names = {p: _import_name(d) for p, d in raw.items()}
     if where is None or any(n is None for n in names.values()):
         return None
-    from penps import jit
+    from penps.engines import jit
 
     lines = [
         f"# A host loop specialised by penps_sim.control.kernels.specialise "

@@ -31,9 +31,9 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-from . import ast
-from .diagnostics import Diagnostic, Span, error, sort_key, warning
-from .functions import FUNCTIONS, DomainError
+from .. import ast
+from ..diagnostics import Diagnostic, Span, error, sort_key, warning
+from ..functions import FUNCTIONS, DomainError
 
 __all__ = ["check", "check_membrane_tree", "errors_of"]
 
@@ -796,7 +796,7 @@ def _depth(expr: ast.Expr) -> int:
 
 def _too_deep(system: ast.System) -> list[Diagnostic]:
     """E0211 for every expression nested beyond MAX_EXPR_DEPTH (front ends other than
-    :mod:`penps.syntax` may build them); the other checks walk expressions recursively."""
+    :mod:`penps.frontend.syntax` may build them); the other checks walk expressions recursively."""
     exprs: list[ast.Expr] = []
     for m in ast.membranes(system):
         exprs.extend(d.init for d in m.decls)

@@ -21,11 +21,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from decimal import Decimal
 
-from . import ast
-from .diagnostics import CompileError, Diagnostic, Span, error
-from .functions import FUNCTIONS
+from .. import ast
+from ..diagnostics import CompileError, Diagnostic, Span, error
+from ..functions import FUNCTIONS
+from .grammar import KEYWORDS as PENPS_KEYWORDS
 from .pep import PEP_FUNCTIONS, PEP_KEYWORDS, function_prefix
-from .syntax import KEYWORDS as PENPS_KEYWORDS
 
 __all__ = ["to_penps", "to_pep", "penps_expr", "pep_expr", "E_NOT_PEP", "E_NOT_PENPS"]
 

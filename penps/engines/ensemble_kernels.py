@@ -24,7 +24,7 @@ from numba import types
 from numba.core.dispatcher import Dispatcher
 from numba.core.types import WrapperAddressProtocol
 
-from .kernel import IB_ERROR
+from ..kernel import IB_ERROR
 
 #: The contract's signatures over C-contiguous rows, and the types of first-class kernels.
 STEP_SIG = types.int64(types.float64[::1], types.uint64[::1], types.int64)

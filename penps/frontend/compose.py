@@ -30,8 +30,8 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from . import ast
-from .diagnostics import CompileError, Diagnostic, Span, error
+from .. import ast
+from ..diagnostics import CompileError, Diagnostic, Span, error
 
 __all__ = ["Instance", "instantiate", "merge_hosts"]
 
@@ -63,8 +63,8 @@ def instantiate(
     membranes ``name.m``, its variables and enzymes ``name.x``); ``using`` holds the files
     being expanded (to refuse a cycle), ``at`` gives a span of the using file its context.
     """
+    from ..pipeline import format_of, parse
     from .expand import expand
-    from .pipeline import format_of, parse
 
     here = at(use.path_span)
     path = _resolve(use)

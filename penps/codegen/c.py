@@ -1,7 +1,7 @@
 """The C back end: IR -> ``NAME.h``, ``NAME.c`` and ``NAME_main.c`` (C99).
 
 The generated code performs the floating-point operations of the reference interpreter
-(:mod:`penps.interp`) in the same order and calls the same C library functions, so a
+(:mod:`penps.engines.interp`) in the same order and calls the same C library functions, so a
 program built with ``cc -std=c99 -O2 -ffp-contract=off NAME.c NAME_main.c -lm`` prints
 the same trace as ``penps run FILE --csv -``, bit for bit. ``-ffp-contract=off`` forbids
 the compiler to fuse ``a * b + c`` into one fused multiply-add, which rounds once instead
@@ -34,10 +34,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import __version__, ir, specialise
-from .emitter import Emitter, ExprWriter, Syntax, program_text
-from .jit import write_atomically
-from .kernel import (
+from .. import __version__, ir
+from ..engines.jit import write_atomically
+from ..frontend.lower import expr_text, reads_of
+from ..kernel import (
     DIVISION_KIND,
     DOMAIN_KIND,
     NONFINITE_KIND,
@@ -45,7 +45,8 @@ from .kernel import (
     SPLITMIX_M1,
     SPLITMIX_M2,
 )
-from .lower import expr_text, reads_of
+from . import specialise
+from .emitter import Emitter, ExprWriter, Syntax, program_text
 
 # ---------------------------------------------------------------- names
 
@@ -174,7 +175,7 @@ def c_double(v: float) -> str:
 _DEG = math.pi / 180.0
 _HALF_PI = math.pi / 2.0
 
-#: How C writes an expression (:mod:`penps.emitter`): every operand of a checked
+#: How C writes an expression (:mod:`penps.codegen.emitter`): every operand of a checked
 #: operation in a ``const double`` temporary, checked or not (readable, and free in C).
 C = Syntax(
     literal=c_double,
@@ -250,7 +251,7 @@ class CFiles:
 
 def generate(system: ir.IRSystem, ieee: bool = False, specialised: bool = True) -> CFiles:
     """The C files of a system (deterministic for a given IR and mode); ``specialised``:
-    ``NAME_sample`` takes the specialised steps of :mod:`penps.specialise` where it can
+    ``NAME_sample`` takes the specialised steps of :mod:`penps.codegen.specialise` where it can
     (faster, about twice the code)."""
     gen = _Gen(system, checked=not ieee, specialised=specialised)
     return CFiles(gen.name, _header(gen, ieee), _source(gen), _main(gen))
@@ -509,7 +510,7 @@ def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int,
             f"    {z} = ({z} ^ ({z} >> 30)) * UINT64_C({SPLITMIX_M1:#x});",
             f"    {z} = ({z} ^ ({z} >> 27)) * UINT64_C({SPLITMIX_M2:#x});",
             f"    {z} = {z} ^ ({z} >> 31);",
-            # u * k < k: the conversion is in range (see penps.interp.draw_index)
+            # u * k < k: the conversion is in range (see penps.engines.interp.draw_index)
             f"    const uint64_t {r} = (uint64_t)((double)({z} >> 11) * 0x1p-53 * {float(k)!r});",
         ]
         rng = q
@@ -687,7 +688,7 @@ def _step(gen: _Gen) -> list[str]:
 
 def _sample(gen: _Gen) -> list[str]:
     """``NAME_sample``: restore, inputs, the specialised steps where a schedule exists
-    (:mod:`penps.specialise`), then the general steps for whatever is left."""
+    (:mod:`penps.codegen.specialise`), then the general steps for whatever is left."""
     s = gen.system
     n = gen.name
     x = gen.slot_fields
@@ -769,7 +770,7 @@ def _fast_sample(gen: _Gen, sched: specialise.Schedule) -> list[str]:
             for slot in (*prog.reads, *(t for t, _ in prog.repartition))
         }
     )
-    out = ["    /* the specialised steps (penps.specialise), under these assumptions: */"]
+    out = ["    /* the specialised steps (penps.codegen.specialise), under these assumptions: */"]
     out.append(f"    if ({' && '.join(guard) or '1'}) {{")
     out.append(f"        const {n}_params *p = &s->p;")
     out.append("        uint64_t done = 0;")

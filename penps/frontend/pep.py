@@ -31,15 +31,15 @@ from pathlib import Path
 from lark import Lark, Token, Tree
 from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken
 
-from . import ast
-from .diagnostics import CompileError, Diagnostic, Span, error, warning
-from .functions import FUNCTIONS
-from .syntax import build_parser
+from .. import ast
+from ..diagnostics import CompileError, Diagnostic, Span, error, warning
+from ..functions import FUNCTIONS
+from .grammar import build_parser
 
 __all__ = ["parse", "parse_file", "PEP_KEYWORDS", "function_prefix"]
 
 #: Words that PeP reads as statement keywords; a name spelled like one cannot be written
-#: everywhere a name goes, so :func:`penps.printer.to_pep` refuses them.
+#: everywhere a name goes, so :func:`penps.frontend.printer.to_pep` refuses them.
 PEP_KEYWORDS = frozenset({"H", "structure", "var", "E", "var0", "E0", "pr"})
 
 # Codes of this front end (E04xx), next to the native ones it reuses.

@@ -1,9 +1,9 @@
 """The array engine's kernels: ``init``, ``step`` and ``sample`` over a tape in ``buf``.
 
-The tape's layout and the instruction set are :mod:`penps.tape`'s; these functions run any
+The tape's layout and the instruction set are :mod:`penps.engines.tape`'s; these functions run any
 model's tape, so numba compiles them once per installation (``cache=True``: the machine code
 is kept beside this file) and every model after that loads nothing new. Importing this
-module compiles them (or loads them from the cache): :func:`penps.tape.kernels` does it on
+module compiles them (or loads them from the cache): :func:`penps.engines.tape.kernels` does it on
 first use.
 """
 
@@ -19,7 +19,7 @@ from llvmlite import ir as llvm
 from numba.core import types
 from numba.extending import intrinsic
 
-from .kernel import (
+from ..kernel import (
     DIVISION_KIND,
     DOMAIN_KIND,
     IB_ERROR,
@@ -195,7 +195,7 @@ def _outside(code: int, x: float) -> bool:
 # at an index. Helpers that took the array itself would pay numba's reference counting
 # (two atomic operations) on every call, that is on every program of every step; an
 # address is a plain integer. Every index the kernels use comes from the tape that
-# penps.tape built for this buffer, so it is in bounds (the tests run every engine on it).
+# penps.engines.tape built for this buffer, so it is in bounds (the tests run every engine on it).
 
 
 def _pointer(builder, address, index, kind):

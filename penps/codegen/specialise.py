@@ -11,7 +11,7 @@ assumptions that the compiled sample checks (guards) at its start:
 - each other slot and each input a decision depends on lies within [-BOUND, BOUND].
 
 Starting from those intervals, each step is evaluated on intervals (outward rounded, so the
-real values always lie inside), with the semantics of :mod:`penps.interp`: a gate
+real values always lie inside), with the semantics of :mod:`penps.engines.interp`: a gate
 ``E > min(reads)`` is *active* when it holds for every value in the intervals, *idle* when it
 fails for every value, else *gated* (decided at run time, as the general step does). In
 checked arithmetic a production value is finite (else the step fails), which keeps intervals
@@ -33,9 +33,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import ir
-from .interp import Interpreter, _Fault, evaluate
-from .kernel import Layout, new_ibuf
+from .. import ir
+from ..engines.interp import Interpreter, _Fault, evaluate
+from ..kernel import Layout, new_ibuf
 
 #: The bound assumed (and checked) for the data a decision depends on.
 BOUND = 1e30

@@ -3,7 +3,7 @@
 Written straight from ``docs/semantics.md`` (and ENPS.md), for clarity rather than speed.
 It runs over the very buffers of the compiled-kernel contract (``buf`` float64, ``ibuf``
 uint64; :mod:`penps.kernel`), so that a :class:`penps.runtime.System` can switch
-engines and the compiled code (:mod:`penps.codegen`) can be tested against it trace for
+engines and the compiled code (:mod:`penps.codegen.python`) can be tested against it trace for
 trace. The compiled code performs the same floating-point operations in the same order.
 
 One step, all on start-of-step values:
@@ -25,10 +25,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from . import ir
-from .diagnostics import Span
-from .functions import FUNCTIONS, DomainError
-from .kernel import (
+from .. import ir
+from ..diagnostics import Span
+from ..functions import FUNCTIONS, DomainError
+from ..kernel import (
     DIVISION_KIND,
     DOMAIN_KIND,
     IB_ERROR,

@@ -9,8 +9,8 @@ expansion: their values (defaults, or the overrides given to :func:`expand`) are
 into every expression that reads them and they leave the parameter list, so they cannot
 change at run time without a new expansion (``penps run --set N=8`` expands again).
 
-The result is an ordinary AST (no family, no index left) that :mod:`penps.check` and
-:mod:`penps.lower` take as if it had been written out by hand, so every back end runs it
+The result is an ordinary AST (no family, no index left) that :mod:`penps.frontend.check` and
+:mod:`penps.frontend.lower` take as if it had been written out by hand, so every back end runs it
 unchanged. Each expanded node keeps the span of the family source it comes from, with the
 instance (``for i in 0..N-1 at 5:9, with i = 7``) as the span's ``context``;
 :func:`fold_instances` turns that into a note and folds the same error of many instances
@@ -37,8 +37,8 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import TypeVar
 
-from . import ast
-from .diagnostics import Diagnostic, Span, error
+from .. import ast
+from ..diagnostics import Diagnostic, Span, error
 
 __all__ = ["MAX_ITEMS", "Expansion", "expand", "fold_instances", "has_families"]
 
@@ -524,7 +524,7 @@ class _Expander:
                     self.body(f.body, decls, programs, children)
 
     def use(self, u: ast.Use) -> ast.Membrane | None:
-        """An instance of another system (:mod:`penps.compose`)."""
+        """An instance of another system (:mod:`penps.frontend.compose`)."""
         from .compose import instantiate
 
         self.tick()

@@ -6,7 +6,7 @@ when a front end fixes it), resolves every name to a slot or a parameter, and co
 once what every step needs: the distinct slots a production function reads (which are
 exactly the slots it consumes), the gate slot, and the repartition weights c_i / sum(c).
 
-Lowering assumes :func:`penps.check.check` found no errors; if a name still cannot be
+Lowering assumes :func:`penps.frontend.check.check` found no errors; if a name still cannot be
 resolved it raises :class:`CompileError` rather than a bare ``KeyError``.
 """
 
@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import hashlib
 
-from . import ast, ir
-from .diagnostics import CompileError, Span, error
+from .. import ast, ir
+from ..diagnostics import CompileError, Span, error
 
 
 def source_hash(source_text: str) -> str:

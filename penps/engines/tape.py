@@ -16,7 +16,7 @@ record is contiguous, so a step reads the tape front to back::
     reads ... | instructions ... | (target slot, weight's index in buf) ...
 
 So this engine's ``init(buf)``, ``step(buf, ibuf, n)`` and ``sample(buf, ibuf, inputs,
-outputs)`` (:mod:`penps.tape_kernels`) have the contract's signatures, take any model, and
+outputs)`` (:mod:`penps.engines.tape_kernels`) have the contract's signatures, take any model, and
 are compiled once (numba's cache beside that file) instead of once per model: loading a
 model is building its tape, linear in its size, and the kernels allocate nothing.
 
@@ -30,12 +30,12 @@ function of a leaf (``FN_L``). Every instruction does the interpreter's operatio
 interpreter's operands in its order (left operand first, faults checked where it checks
 them), so values are bit for bit the same and a fault is found at the same operation.
 
-The kernels do what :mod:`penps.interp` does: per membrane in pre-order its choice by its
+The kernels do what :mod:`penps.engines.interp` does: per membrane in pre-order its choice by its
 mode (a random membrane's draw before any gate; a sequential one's gates, then its draw;
 a one-parallel one's shuffle, then its greedy pass over the gates, with a claimed flag per
 slot), each candidate's gate (its enzyme > the minimum of what F reads, first of equals)
 and its production on start-of-step values; then consumption, then the shares in program
-and source order. Functions use the forms of :mod:`penps.codegen`.
+and source order. Functions use the forms of :mod:`penps.codegen.python`.
 """
 
 from __future__ import annotations
@@ -46,8 +46,8 @@ from typing import Any
 
 import numpy as np
 
-from . import ir
-from .kernel import Layout
+from .. import ir
+from ..kernel import Layout
 
 # ---------------------------------------------------------------- the instruction set
 
@@ -381,7 +381,7 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
 
 def kernels() -> tuple[Any, Any, Any]:
     """The kernels ``(step, sample, init)``, compiled once per installation (numba's cache
-    beside :mod:`penps.tape_kernels`) and loaded from there afterwards."""
+    beside :mod:`penps.engines.tape_kernels`) and loaded from there afterwards."""
     from . import tape_kernels
 
     return tape_kernels.step, tape_kernels.sample, tape_kernels.init

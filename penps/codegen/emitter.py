@@ -7,8 +7,8 @@ code: temporaries, then the value, with the checks of the checked arithmetic in 
 interpreter's evaluation order (operands left to right, then the operation's own check, the
 finiteness of the value last). What differs between targets is a :class:`Syntax` (how a
 temporary, a comparison, a power, a select are written) and what a check becomes: the numba
-back end (:mod:`penps.codegen`) collects the checks as branch-free conditions and folds them
-into one test; the C back end (:mod:`penps.cbackend`) writes each as an early exit.
+back end (:mod:`penps.codegen.python`) collects the checks as branch-free conditions and folds them
+into one test; the C back end (:mod:`penps.codegen.c`) writes each as an early exit.
 """
 
 from __future__ import annotations
@@ -19,10 +19,10 @@ from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
-from . import ir
-from .functions import FUNCTIONS, Code, Function
-from .kernel import DIVISION_KIND, DOMAIN_KIND, NONFINITE_KIND
-from .lower import expr_text
+from .. import ir
+from ..frontend.lower import expr_text
+from ..functions import FUNCTIONS, Code, Function
+from ..kernel import DIVISION_KIND, DOMAIN_KIND, NONFINITE_KIND
 
 
 def program_text(system: ir.IRSystem, p: ir.IRProgram) -> tuple[str, str]:

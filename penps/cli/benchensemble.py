@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from ..ensemble import InstanceError
 from .benchscale import ns_per_step
-from .ensemble import InstanceError
 
 #: Seconds each figure is measured for, per round.
 SECONDS = 0.3
@@ -28,7 +28,7 @@ ROUNDS = 3
 
 def _steps_cost(ens: Any, chunk: int, budget: float) -> tuple[float, float]:
     """ns per instance-step of ``ens.step(chunk)``, the states put back to their initial
-    values between calls (not timed), as :func:`penps.benchscale.ns_per_step` does; and the
+    values between calls (not timed), as :func:`penps.cli.benchscale.ns_per_step` does; and the
     cores' worth of CPU time the process got meanwhile (CPU time over wall time)."""
     total, spent, cpu = 0, 0.0, 0.0
     while spent < budget or not total:

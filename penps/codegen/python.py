@@ -4,15 +4,15 @@ The module implements the compiled-kernel contract (see ``docs/semantics.md``):
 ``init(buf)``, ``step(buf, ibuf, n)`` and ``sample(buf, ibuf, inputs, outputs)``, each
 ``@numba.njit`` with an explicit signature and ``cache=True``. The code is straight-line:
 the same floating-point operations in the same order as the reference interpreter
-(:mod:`penps.interp`), so traces agree bit for bit.
+(:mod:`penps.engines.interp`), so traces agree bit for bit.
 
 ``step`` is written stage by stage, as the semantics runs a step (one function each, below):
 :func:`_choose` (gates and draws on the start-of-step values: each program's activity
 flag), :func:`_produce` (the production values, consuming what they read), :func:`_check`
 (the checks of the checked arithmetic, folded into one test per step), :func:`_distribute`
 (the shares, in program order) and :func:`_halt` (the halting condition). Lines go through
-an :class:`penps.emitter.Emitter`, which owns the indentation; expressions through the
-:class:`penps.emitter.ExprWriter` the C back end uses too.
+an :class:`penps.codegen.emitter.Emitter`, which owns the indentation; expressions through the
+:class:`penps.codegen.emitter.ExprWriter` the C back end uses too.
 
 Shape of ``step`` (each choice measured on PIDMC and the examples; see ``_step``): the
 start-of-step values are loaded into locals; gates are computed once per distinct
@@ -45,11 +45,11 @@ from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager, ExitStack, nullcontext
 from dataclasses import dataclass, field
 
-from . import __version__, ir, specialise
-from .emitter import Emitter, ExprWriter, Syntax, program_text
-from .functions import FUNCTIONS
-from .interp import params_read
-from .kernel import (
+from .. import __version__, ir
+from ..engines.interp import params_read
+from ..frontend.lower import expr_text, reads_of
+from ..functions import FUNCTIONS
+from ..kernel import (
     IB_ERROR,
     IB_ERROR_KIND,
     IB_ERROR_STEP,
@@ -64,7 +64,8 @@ from .kernel import (
     SPLITMIX_M2,
     Layout,
 )
-from .lower import expr_text, reads_of
+from . import specialise
+from .emitter import Emitter, ExprWriter, Syntax, program_text
 
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,39}")
 
@@ -104,7 +105,7 @@ def constant_names(system: ir.IRSystem) -> tuple[list[str], list[str]]:
     return slots, params
 
 
-#: How the generated module writes an expression (:mod:`penps.emitter`).
+#: How the generated module writes an expression (:mod:`penps.codegen.emitter`).
 NUMBA = Syntax(
     literal=literal,
     code=lambda f: f.numba,
@@ -1278,7 +1279,7 @@ def _sample(gen: _Gen) -> list[str]:
 
 
 def _fast_sample(gen: _Gen, out: Emitter, sched: specialise.Schedule) -> None:
-    """The specialised steps (:mod:`penps.specialise`): under the schedule's guards, values
+    """The specialised steps (:mod:`penps.codegen.specialise`): under the schedule's guards, values
     in locals, each step evaluating only the programs that can apply and gates only where
     the schedule left them open. A failing check leaves its step uncommitted; the state is
     then stored and the general step takes over from that step (and fails as always)."""
@@ -1305,7 +1306,7 @@ def _fast_sample(gen: _Gen, out: Emitter, sched: specialise.Schedule) -> None:
     if until is not None:
         used |= set(reads_of(until))
         params.update(params_read(until))
-    out("# the specialised steps (penps.specialise), under these assumptions:")
+    out("# the specialised steps (penps.codegen.specialise), under these assumptions:")
     with out.block("if " + (" & ".join(guard) or "True") + ":"):
         for i in sorted(params):
             out(f"p{i} = _ld(buf, {gen.param_names[i]})")

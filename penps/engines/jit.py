@@ -33,8 +33,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
 
-from . import __version__
-from .outputs import write_atomically  # also used by the C back end
+from .. import __version__
+from ..outputs import write_atomically  # also used by the C back end
 
 MODULE_PREFIX = "penps_kernel_"
 

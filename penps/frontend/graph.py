@@ -9,8 +9,8 @@ the picture the membrane-computing papers draw by hand (Fig. 3 of the PIDMC pape
 
 from __future__ import annotations
 
-from . import ast
-from .ast import Binary, Call, Expr, Name, Num, Unary
+from .. import ast
+from ..ast import Binary, Call, Expr, Name, Num, Unary
 
 _PREC = {"<": 1, "<=": 1, ">": 1, ">=": 1, "==": 1, "!=": 1, "+": 2, "-": 2}
 _PREC.update({"*": 3, "/": 3, "%": 3, "^": 5})

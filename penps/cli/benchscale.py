@@ -68,7 +68,7 @@ def _cpu_ns_per_step(system: Any, n_programs: int) -> float:
 
 def measure(size: int, folder: Path, steps: int = 10, engine: str = "auto") -> dict[str, Any]:
     """Every figure for one generated model of ``size`` programs, ``run`` with ``engine``."""
-    from .generate import tree_model
+    from ..generate import tree_model
 
     path = folder / f"tree{size}.penps"
     path.write_text(tree_model(size), encoding="utf-8")
@@ -78,8 +78,8 @@ def measure(size: int, folder: Path, steps: int = 10, engine: str = "auto") -> d
 def measure_file(path: Path, folder: Path, steps: int = 10, engine: str = "auto") -> dict[str, Any]:
     """Every figure for the model in ``path`` (its numba cache in ``folder``), ``run`` with
     ``engine``."""
-    from .pipeline import load_text
-    from .runtime import AUTO_JIT_MAX_PROGRAMS, choose_engine
+    from ..pipeline import load_text
+    from ..runtime import AUTO_JIT_MAX_PROGRAMS, choose_engine
 
     text = path.read_text(encoding="utf-8")
     cache = folder / f"cache-{path.stem}"
@@ -144,7 +144,7 @@ def run(
 ) -> list[dict[str, Any]]:
     """Measure every size in order, then every model file (``report`` gets each result as
     it is ready); the runs use ``engine`` (auto, jit or array)."""
-    from . import tape
+    from ..engines import tape
 
     tape.kernels()  # compiled once per installation, not part of any model's cold start
     results = []

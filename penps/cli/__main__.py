@@ -1,0 +1,7 @@
+"""``python -m penps.cli``: the ``penps`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

@@ -1,0 +1,62 @@
+"""``penps convert FILE``: between ``.penps`` and ``.pep``."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from ..diagnostics import CompileError
+from ..pipeline import FORMATS
+from .common import _check_out, _Fail, _load, _write_out, file_command
+
+COMMANDS = ("convert",)
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    from ..pipeline import format_of
+
+    kind = format_of(args.file, args.format)
+    _check_out(args.output, args.force)
+    model = _load(args.file, kind)
+    target = args.to or ("pep" if kind == "penps" else "penps")
+    try:
+        from ..frontend import printer
+    except ImportError:
+        raise _Fail("penps convert is not available in this installation") from None
+    system = model.ast if args.expand else model.written
+    if model.source_ast is not None and not args.expand and target == "penps":
+        raise _Fail(
+            f"{args.file}: the model has indexed families; penps convert writes them "
+            "expanded only (add --expand), penps compile --emit expanded prints them"
+        )
+    if target == "pep" and args.expand:
+        from ..frontend.expand import with_plain_names
+
+        system, clashes = with_plain_names(system)
+        if clashes:
+            raise CompileError(clashes, {args.file: model.source})
+    try:
+        text = printer.to_pep(system) if target == "pep" else printer.to_penps(system)
+    except CompileError as e:
+        from ..frontend.expand import fold_instances
+
+        raise CompileError(fold_instances(e.diagnostics), e.sources) from None
+    _write_out(args.output, text, args.force)
+    return 0
+
+
+def register(sub: Any) -> None:
+    """Add `convert` to the subcommands ``sub``."""
+    c = file_command(sub, "convert", "convert between .penps and .pep")
+    c.add_argument(
+        "--to", choices=FORMATS,
+        help="the output language (default: the other one: .pep -> penps, .penps -> pep)",
+    )  # fmt: skip
+    c.add_argument(
+        "--expand",
+        action="store_true",
+        help="write indexed families expanded (x[3] as x_3 in .pep)",
+    )
+    c.add_argument("-o", "--output", metavar="OUT", help="write here instead of stdout")
+    c.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
+    c.set_defaults(handler=cmd_convert)
