@@ -555,7 +555,8 @@ def test_the_simulators_loop_runs_ensemble_instances_as_its_controllers(pidmc) -
 
 
 def test_cli_long_ensemble_run_shows_progress(capsys, tmp_path, monkeypatch) -> None:
-    from penps import cli, progress
+    from penps import progress
+    from penps.cli import run as cli
 
     monkeypatch.setattr(progress, "DELAY", 0.0)
     monkeypatch.setattr(progress, "EVERY_PLAIN", 0.0)
