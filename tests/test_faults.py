@@ -343,7 +343,7 @@ def test_language_docs_list_every_diagnostic_code() -> None:
     import re
 
     used: set[str] = set()
-    for path in glob.glob(os.path.join(ROOT, "penps", "*.py")):
+    for path in glob.glob(os.path.join(ROOT, "penps", "**", "*.py"), recursive=True):
         with open(path, encoding="utf-8") as f:
             used |= set(re.findall(r"[\"']([EW]0\d{3})[\"']", f.read()))
     with open(os.path.join(ROOT, "docs", "language.md"), encoding="utf-8") as f:
