@@ -15,6 +15,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -511,7 +512,170 @@ def test_cli_emit_c(tmp_path: Path, capsys) -> None:
 def test_driver_rejects_bad_arguments(tmp_path: Path) -> None:
     m = membrane("m", [var("x", 1.0)], [prog("x", [(1, "x")])])
     exe = build(lower(system(m, n="Args"), "", "<test>"), tmp_path)
-    for args in ([], ["-1"], ["x"], ["1", "2", "3"], ["1", "2x"], ["99999999999999999999999"]):
+    for args in ([], ["1", "2", "3"]):
         done = subprocess.run([str(exe), *args], capture_output=True, text=True)
-        assert done.returncode == 2 and done.stdout == ""
-        assert done.stderr.startswith("usage:")
+        assert (done.returncode, done.stdout) == (2, "")
+        assert done.stderr == f"usage: {exe} STEPS [SEED]\n"
+    for args in (["-1"], ["x"], ["1", "2x"], ["99999999999999999999999"], ["1", "-5"]):
+        done = subprocess.run([str(exe), *args], capture_output=True, text=True)
+        assert (done.returncode, done.stdout) == (2, "")
+        assert done.stderr.startswith(f"{exe}: error: argument ") and done.stderr.count("\n") == 1
+
+
+# ---------------------------------------------------------------- issue fixtures
+
+
+def _penps_run_csv(capsys, path: str, steps: int, seed: int, *extra: str) -> tuple[int, str, str]:
+    """What ``penps run PATH --steps STEPS --seed SEED --csv -`` prints (exit, out, err)."""
+    capsys.readouterr()
+    argv = ["run", path, "--steps", str(steps), "--seed", str(seed), "--csv", "-", *extra]
+    code = cli.main(argv)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+#: A sequential membrane (its gates are locals g0, g1 by program) beside a one-parallel one
+#: (membrane 1: its arrays were g1[], t1[], also the name of a temporary): the C did not build.
+CLASH = """system Clash {
+    membrane m sequential {
+        var a = 0, b = 0;
+        enzyme e = 1e9;
+        a + 1 [e ->] 1|a;
+        b + 1 [e ->] 1|b;
+        membrane n one-parallel {
+            var c = 0, d = 1;
+            enzyme f = 1e9;
+            c + 1 [f ->] 1|c;
+            c + log(d + 1) [f ->] 1|d;
+        }
+    }
+}
+"""
+
+
+def test_locals_of_sequential_and_one_parallel_membranes_do_not_clash(tmp_path: Path) -> None:
+    model = load_text(CLASH, "clash.penps")
+    exe = build(model.ir, tmp_path, warn=True, opt="-O0")
+    for seed in (0, 1, 5):
+        assert_same_trace(model.ir, exe, 12, seed)
+
+
+def test_local_names_are_one_per_role_and_keys() -> None:
+    names = {
+        cbackend.local(role, *keys)
+        for role in cbackend.LOCALS
+        for keys in [(0,), (1,), (12,), (1, 2), (12, 3), (1, 23), (0, 0, 1)]
+    }
+    assert len(names) == len(cbackend.LOCALS) * 7
+    assert not names & {"s", "p", "i", "j", "w", "q", "ok", "pos", "done", "begin", "init"}
+    with pytest.raises(ValueError):
+        cbackend.local("x", 1)  # not a role
+    with pytest.raises(ValueError):
+        cbackend.local("t")  # a local has keys
+
+
+#: C library calls on constants, on a parameter and in initial values: GCC folds each
+#: (correctly rounded, at any -O) where glibc's sinh, cosh, tanh and log10 differ from the
+#: correctly rounded value in the last bit; exp, pow and the degree functions as well.
+FOLD = """system Fold {
+    param k = 2, q = 0.4;
+    membrane m {
+        var a = 0, b = 0, c = 0, d = 0, e = sinh(k), f = cosh(q), g = 0, h = 0, x = 1;
+        sinh(2) + cosh(0.4) -> 1|a;
+        tanh(0.8) + log10(1.1) + exp(0.1) + x * 0 -> 1|b;
+        2^0.3 + 10^0.1 + sinh(k) + 3^0.7 -> 1|c;
+        sind(30) + tanh(3 / 10) + x^0.7 + log10(0.6) -> 1|d;
+        x + 0.1 -> 1|x;
+        e + f + cosh(q) + sinh(k * 1.2) -> 1|g;
+        sinh(x) + cosh(1.8) -> 1|h;
+    }
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def fold_model(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, dict[str, Path]]:
+    folder = tmp_path_factory.mktemp("fold")
+    path = folder / "fold.penps"
+    path.write_text(FOLD)
+    irs = penps.load(str(path)).ir
+    return str(path), {opt: build(irs, folder / opt.strip("-"), opt=opt) for opt in ("-O0", "-O2")}
+
+
+@pytest.mark.parametrize("opt", ["-O0", "-O2"])
+def test_library_calls_on_constants_are_not_folded(fold_model, opt: str, capsys) -> None:
+    path, exes = fold_model
+    code, out, err = run_c(exes[opt], 6, 0)
+    assert (code, err) == (0, "")
+    assert (0, out, "") == _penps_run_csv(capsys, path, 6, 0, "--engine", "interp")
+    text = (exes[opt].parent / "Fold.c").read_text()
+    assert "sinh(penps_opaque(2.0))" in text and "sinh(penps_opaque(p->k))" in text
+    assert "sinh(s8)" in text  # an operand that reads a slot cannot be folded: as it was
+
+
+# ---------------------------------------------------------------- the driver as penps run
+
+#: A random membrane: every seed gives its own trace.
+DRAWS = """system Draws {
+    membrane m random {
+        var x = 0, y = 0;
+        x + 1 -> 1|x;
+        y + 2 -> 1|y;
+    }
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def draws(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, Path]:
+    folder = tmp_path_factory.mktemp("draws")
+    path = folder / "draws.penps"
+    path.write_text(DRAWS)
+    return str(path), build(penps.load(str(path)).ir, folder)
+
+
+SEEDS = ["0", "7", "-5", "-0", "+3", " 5 ", "\t9\n", "0x10", "0X_1f", "0o17", "0b101", "0B1_1",
+         "1_000", "1__0", "_1", "1_", "007", "00", "0_0", "0_7", "0x", "0x_", "+-1", "1e3", "",
+         " ", "18446744073709551615", "18446744073709551616", "0x1" + "0" * 16, "0xffff_ffff",
+         "-18446744073709551616", "99999999999999999999999", "0" * 4300, "0" * 4301,
+         "0x" + "0" * 5000 + "3", "0" * 4300 + "_0"]  # fmt: skip
+STEPS = ["3", "+3", " 3", "0", "-0", "-1", "03", "0_3", "1_0", "0x3", "3.0", "",
+         "9223372036854775808", "18446744073709551616", "-9223372036854775809"]  # fmt: skip
+
+
+def test_driver_accepts_exactly_the_arguments_penps_run_accepts(draws, capsys) -> None:
+    path, exe = draws
+    cases = [("3", seed) for seed in SEEDS] + [(steps, "1") for steps in STEPS]
+    accepted = 0
+    for steps, seed in cases:
+        done = subprocess.run([str(exe), steps, seed], capture_output=True, text=True)
+        capsys.readouterr()
+        argv = ["run", path, f"--steps={steps}", f"--seed={seed}", "--csv", "-"]
+        want = cli.main([*argv, "--engine", "interp"])
+        out = capsys.readouterr().out
+        assert (done.returncode, done.stdout) == (want, out), (steps, seed, done.stderr)
+        if want == 0:
+            accepted += 1
+        else:
+            assert done.stderr.count("\n") == 1 and "error: argument " in done.stderr
+    assert 20 <= accepted <= len(cases) - 20  # neither all refused nor all accepted
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="no /dev/full")
+def test_driver_fails_on_a_write_error_as_penps_run_does(draws, capsys) -> None:
+    path, exe = draws
+    with open("/dev/full", "w") as full:
+        done = subprocess.run([str(exe), "100000"], stdout=full, stderr=subprocess.PIPE, text=True)
+        small = subprocess.run([str(exe), "3"], stdout=full, stderr=subprocess.PIPE, text=True)
+    assert done.returncode == small.returncode == 2  # a trace smaller than the buffer too
+    assert done.stderr == small.stderr == f"{exe}: error: [Errno 28] No space left on device\n"
+    closed = subprocess.run(
+        ["sh", "-c", f"exec '{exe}' 5 >&-"], capture_output=True, text=True, timeout=60
+    )
+    assert closed.returncode == 2 and "[Errno 9] Bad file descriptor" in closed.stderr
+    main = "import sys; from penps import cli; sys.exit(cli.main(sys.argv[1:]))"
+    with open("/dev/full", "w") as full:  # penps run itself, into the same device
+        argv = ["run", path, "--steps", "100000", "--csv", "-", "--engine", "interp"]
+        run = subprocess.run([sys.executable, "-c", main, *argv], stdout=full, timeout=120)
+    want = run.returncode
+    assert want == done.returncode

@@ -27,10 +27,11 @@ Safety: nothing from a model reaches the C text except
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -192,6 +193,23 @@ C = Syntax(
 )
 
 
+#: The identity, through a ``volatile`` the compiler may not see through: an operand of a
+#: function or a power that reads no slot goes through it. GCC evaluates a C library call on
+#: constants at compile time (``sinh(2.0)``, ``exp(0.1)``, ``pow(2.0, 0.5)``, also after
+#: propagating a ``const`` or a parameter default, even at -O0), correctly rounded, where the
+#: C library, which the interpreter calls at run time, may differ in the last bit.
+OPAQUE = "penps_opaque"
+_OPAQUE_DEFINITION = [
+    "/* v, read back through a volatile: the compiler cannot fold a call on it (penps.codegen.c) */",
+    f"static double {OPAQUE}(double v)",
+    "{",
+    "    volatile double t = v;",
+    "    return t;",
+    "}",
+    "",
+]
+
+
 class _Expr(ExprWriter):
     """Straight-line C for one expression, each check an early exit through ``fail`` (a
     format string taking ``{kind}``)."""
@@ -200,9 +218,56 @@ class _Expr(ExprWriter):
         fields = gen.param_fields
         super().__init__(C, out, gen.checked, gen.fresh, slot, lambda i: f"p->{fields[i]}")
         self.fail = fail
+        self.gen = gen
 
     def on_check(self, condition: str, kind: int) -> None:
         self.out(f"if ({condition}) {self.fail.replace('{kind}', str(kind))};")
+
+    def operand(self, e: ir.IExpr) -> str:
+        # an operand that reads no slot (constants, parameters): through OPAQUE, so that the
+        # compiler calls the C library at run time, as the interpreter does
+        text = self.expr(e)
+        if reads_of(e):
+            return text
+        self.gen.opaque = True
+        return f"{OPAQUE}({text})"
+
+
+#: The generated locals: each role's prefix (letters only, each once) and what it holds. A
+#: local is its role's prefix followed by its keys (decimal integers joined by ``_``): the
+#: name gives back the prefix (the letters before the first digit) and the keys, so two
+#: different locals never get the same name, whatever the model. Every other identifier of
+#: the generated functions (``s``, ``p``, ``i``, ``ok``, ...) has no digit, so it cannot be
+#: the name of a local either, and none of these is a <math.h> name (``y0``, ``j1``).
+LOCALS = {
+    "t": "a temporary of an expression",
+    "s": "the start-of-step value of a slot",
+    "n": "the new value of a slot (in a specialised step: slot, node)",
+    "v": "the value of a slot in the specialised steps",
+    "a": "the activity flag of a program (after the membrane's choice)",
+    "f": "the production value of a program (in a specialised step: program, node)",
+    "low": "the least value a gated program reads (program[, node])",
+    "g": "a gate of a sequential membrane's program, or of a specialised step (program, node)",
+    "h": "a sequential membrane's chosen program (program)",
+    "hv": "the halting condition after a specialised step (node)",
+    "q": "a random membrane: the generator state after its draw (membrane)",
+    "z": "the draw being mixed (membrane)",
+    "r": "the drawn index (membrane)",
+    "st": "the generator state a membrane draws from (membrane)",
+    "k": "the number of active programs of a sequential membrane (membrane)",
+    "c": "a sequential membrane's count of active programs passed (membrane)",
+    "ord": "a one-parallel membrane's shuffled order (membrane)",
+    "on": "a one-parallel membrane's active programs, by position (membrane)",
+    "took": "a one-parallel membrane's taken programs, by position (membrane)",
+}
+assert all(p.isalpha() for p in LOCALS)
+
+
+def local(role: str, *keys: int) -> str:
+    """The C name of a generated local: ``role`` (a prefix of :data:`LOCALS`) and its keys."""
+    if role not in LOCALS or not keys or any(k < 0 for k in keys):
+        raise ValueError(f"not a local: {role!r} {keys!r}")
+    return role + "_".join(str(k) for k in keys)
 
 
 class _Gen:
@@ -214,10 +279,11 @@ class _Gen:
         self.slot_fields = c_names([s.name for s in system.slots], "v")
         self.param_fields = c_names([p.name for p in system.params], "p")
         self.counter = 0
+        self.opaque = False  # whether a call reads an operand through OPAQUE
 
     def fresh(self) -> str:
         self.counter += 1
-        return f"t{self.counter}"
+        return local("t", self.counter)
 
     def value(
         self, e: ir.IExpr, indent: int, target: str, fail: str, slot: Callable[[int], str]
@@ -249,12 +315,38 @@ class CFiles:
         }
 
 
-def generate(system: ir.IRSystem, ieee: bool = False, specialised: bool = True) -> CFiles:
-    """The C files of a system (deterministic for a given IR and mode); ``specialised``:
-    ``NAME_sample`` takes the specialised steps of :mod:`penps.codegen.specialise` where it can
-    (faster, about twice the code)."""
+def generate(
+    system: ir.IRSystem,
+    ieee: bool = False,
+    specialised: bool = True,
+    params: Mapping[str, float] | None = None,
+) -> CFiles:
+    """The C files of a system (deterministic for a given IR, mode and parameters);
+    ``specialised``: ``NAME_sample`` takes the specialised steps of :mod:`penps.codegen.specialise`
+    where it can (faster, about twice the code); ``params``: parameter values by name
+    (``penps compile --set``) that replace the model's defaults, in ``NAME_default_params``
+    and in what the specialised steps assume (ValueError for a name the model lacks)."""
+    if params:
+        system = with_defaults(system, params)
     gen = _Gen(system, checked=not ieee, specialised=specialised)
     return CFiles(gen.name, _header(gen, ieee), _source(gen), _main(gen))
+
+
+def with_defaults(system: ir.IRSystem, params: Mapping[str, float]) -> ir.IRSystem:
+    """``system`` with the defaults of the parameters named in ``params`` replaced."""
+    known = {p.name for p in system.params}
+    unknown = sorted(set(params) - known)
+    if unknown:
+        raise ValueError(
+            f"no parameter {unknown[0]!r} (the model has: {', '.join(sorted(known)) or 'none'})"
+        )
+    return dataclasses.replace(
+        system,
+        params=tuple(
+            dataclasses.replace(p, default=float(params[p.name])) if p.name in params else p
+            for p in system.params
+        ),
+    )
 
 
 def write(files: CFiles, folder: str, force: bool = False) -> list[str]:
@@ -421,10 +513,12 @@ def _source(gen: _Gen) -> str:
     ]
     if gen.checked:  # IEEE code never fails
         out += fail_helper
-    out += _init(gen)
-    out += _step(gen)
+    body = _init(gen) + _step(gen)
     if s.host is not None:
-        out += _sample(gen)
+        body += _sample(gen)
+    if gen.opaque:
+        out += _OPAQUE_DEFINITION
+    out += body
     out += _texts(gen)
     return "\n".join(out)
 
@@ -433,11 +527,11 @@ def _init(gen: _Gen) -> list[str]:
     s = gen.system
     n = gen.name
     out = [
-        f"static int {n}_initial_values({n}_values *x0, const {n}_params *p, {n}_error *e)",
+        f"static int {n}_initial_values({n}_values *init, const {n}_params *p, {n}_error *e)",
         "{",
     ]
     if not s.slots:
-        out += ["    (void)x0;"]
+        out += ["    (void)init;"]
     out += ["    (void)p;", "    (void)e;"]
     for i, (sl, e) in enumerate(zip(s.slots, s.init, strict=True)):
         f = gen.slot_fields[i]
@@ -449,22 +543,22 @@ def _init(gen: _Gen) -> list[str]:
         out.append("    {")
         out.append(f"        double v;  /* {c_comment(sl.name, 60)} */")
         out += gen.value(e, 2, "v", fail, lambda _: "0.0")
-        out.append(f"        x0->{f} = v;")
+        out.append(f"        init->{f} = v;")
         out.append("    }")
     out += ["    return 0;", "}", ""]
     out += [
         f"int {n}_set_params({n}_state *s, const {n}_params *params)",
         "{",
-        f"    {n}_values x0;",
+        f"    {n}_values init;",
         f"    {n}_error e = {{0, 0, -1, 0, 0, 0}};",
-        f"    int r = {n}_initial_values(&x0, params, &e);",
+        f"    int r = {n}_initial_values(&init, params, &e);",
         "    if (r != 0) {",
         "        if (s->error.kind == 0)",
         "            s->error = e;",
         "        return r;",
         "    }",
         "    s->p = *params;",
-        "    s->x0 = x0;",
+        "    s->x0 = init;",
         "    return 0;",
         "}",
         "",
@@ -502,7 +596,7 @@ def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int,
     chosen: dict[int, str] = {}
     if m.mode == ir.RANDOM:
         k = len(m.programs)
-        q, z, r = f"q{m.index}", f"z{m.index}", f"r{m.index}"
+        q, z, r = local("q", m.index), local("z", m.index), local("r", m.index)
         lines += [
             f"    /* membrane {c_comment(m.name, 60)}: random, one of {k} (splitmix64) */",
             f"    const uint64_t {q} = {rng} + UINT64_C({SPLITMIX_GAMMA:#x});",
@@ -522,13 +616,13 @@ def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int,
         p = s.programs[pi]
         terms = [chosen[pi]] if pi in chosen else []
         if p.enzyme is not None and p.reads:
-            low = f"s{p.reads[0]}"
+            low = local("s", p.reads[0])
             if len(p.reads) > 1:
-                lines.append(f"    double low{pi} = s{p.reads[0]};")
+                low = local("low", pi)
+                lines.append(f"    double {low} = {local('s', p.reads[0])};")
                 for rd in p.reads[1:]:
-                    lines.append(f"    if (s{rd} < low{pi}) low{pi} = s{rd};")
-                low = f"low{pi}"
-            terms.append(f"(s{p.enzyme} > {low})")
+                    lines.append(f"    if ({local('s', rd)} < {low}) {low} = {local('s', rd)};")
+            terms.append(f"({local('s', p.enzyme)} > {low})")
         flags[pi] = " && ".join(terms) if terms else "1"
     if m.mode == ir.SEQUENTIAL:
         rng = _sequential(m, flags, rng, lines)
@@ -555,21 +649,22 @@ def _sequential(m: ir.IRMembrane, flags: dict[int, str], rng: str, lines: list[s
     active programs (1 if none); the active program at that position among the active
     ones applies."""
     t = m.index
-    st = f"st{t}"
+    st, k, r, c = local("st", t), local("k", t), local("r", t), local("c", t)
     lines.append("    /* sequential: one draw, the r-th of the k active programs */")
     lines.append(f"    uint64_t {st} = {rng};")
-    lines.append(f"    int k{t} = 0;")
+    lines.append(f"    int {k} = 0;")
     for pi in m.programs:
-        lines.append(f"    const int g{pi} = {flags[pi]};")
-        lines.append(f"    k{t} += g{pi};")
-    draw = _draw_lines(st, f"z{t}", f"(double)(k{t} > 0 ? k{t} : 1)")
+        lines.append(f"    const int {local('g', pi)} = {flags[pi]};")
+        lines.append(f"    {k} += {local('g', pi)};")
+    draw = _draw_lines(st, local("z", t), f"(double)({k} > 0 ? {k} : 1)")
     lines += ["    " + x for x in draw[:-1]]
-    lines.append(f"    const int r{t} = {draw[-1]};")
-    lines.append(f"    int c{t} = 0;")
+    lines.append(f"    const int {r} = {draw[-1]};")
+    lines.append(f"    int {c} = 0;")
     for pi in m.programs:
-        lines.append(f"    const int h{pi} = g{pi} && c{t} == r{t};")
-        lines.append(f"    c{t} += g{pi};")
-        flags[pi] = f"h{pi}"
+        g, h = local("g", pi), local("h", pi)
+        lines.append(f"    const int {h} = {g} && {c} == {r};")
+        lines.append(f"    {c} += {g};")
+        flags[pi] = h
     return st
 
 
@@ -581,33 +676,33 @@ def _one_parallel(
     each active program that reads no slot a taken one reads."""
     t = m.index
     n = len(m.programs)
-    st = f"st{t}"
+    st, o, on, took = local("st", t), local("ord", t), local("on", t), local("took", t)
     lines.append(f"    /* one-parallel: shuffle {n} programs, then take greedily */")
     lines.append(f"    uint64_t {st} = {rng};")
-    lines.append(f"    int o{t}[{n}], g{t}[{n}], t{t}[{n}];")
+    lines.append(f"    int {o}[{n}], {on}[{n}], {took}[{n}];")
     for j, pi in enumerate(m.programs):
-        lines.append(f"    o{t}[{j}] = {j}; g{t}[{j}] = {flags[pi]}; t{t}[{j}] = 0;")
-    draw = _draw_lines(st, f"z{t}", "(double)(i + 1)")
+        lines.append(f"    {o}[{j}] = {j}; {on}[{j}] = {flags[pi]}; {took}[{j}] = 0;")
+    draw = _draw_lines(st, local("z", t), "(double)(i + 1)")
     lines.append(f"    for (int i = {n - 1}; i >= 1; i--) {{")
     lines += ["        " + x for x in draw[:-1]]
     lines.append(f"        const int j = {draw[-1]};")
-    lines.append(f"        const int w = o{t}[i]; o{t}[i] = o{t}[j]; o{t}[j] = w;")
+    lines.append(f"        const int w = {o}[i]; {o}[i] = {o}[j]; {o}[j] = w;")
     lines.append("    }")
     clash = ir.conflicts(s.programs, m.programs)
     lines.append(f"    for (int pos = 0; pos < {n}; pos++) {{")
-    lines.append(f"        const int q = o{t}[pos];")
-    lines.append(f"        int ok = g{t}[q];")
+    lines.append(f"        const int q = {o}[pos];")
+    lines.append(f"        int ok = {on}[q];")
     lines.append("        switch (q) {")
     for q in range(n):
         if clash[q]:
-            others = " || ".join(f"t{t}[{c}]" for c in clash[q])
+            others = " || ".join(f"{took}[{c}]" for c in clash[q])
             lines.append(f"        case {q}: ok = ok && !({others}); break;")
     lines.append("        default: break;")
     lines.append("        }")
-    lines.append(f"        t{t}[q] = ok;")
+    lines.append(f"        {took}[q] = ok;")
     lines.append("    }")
     for j, pi in enumerate(m.programs):
-        flags[pi] = f"t{t}[{j}]"
+        flags[pi] = f"{took}[{j}]"
     return st
 
 
@@ -621,7 +716,7 @@ def _step(gen: _Gen) -> list[str]:
     progs = s.programs
     body: list[str] = []
     for i in range(len(s.slots)):
-        body.append(f"    const double s{i} = s->x.{x[i]};")
+        body.append(f"    const double {local('s', i)} = s->x.{x[i]};")
     body.append(f"    const {n}_params *p = &s->p;")
     body.append("    (void)p;")
     rng = "s->rng"
@@ -629,19 +724,20 @@ def _step(gen: _Gen) -> list[str]:
     for m in s.membranes:
         if not m.programs:
             continue
-        lines, f, rng = _choose(gen, m, rng)
+        lines, chosen, rng = _choose(gen, m, rng)
         body += lines
-        flags.update(f)
+        flags.update(chosen)
     for pi in flags:
-        body.append(f"    const int a{pi} = {flags[pi]};")
+        body.append(f"    const int {local('a', pi)} = {flags[pi]};")
     for p in progs:
         where, text = program_text(s, p)
         fail = f"return {n}_fail(s, {{kind}}, {p.index}, {p.span.line}, {p.span.col}, s->steps + 1)"
+        a, f = local("a", p.index), local("f", p.index)
         body.append(f"    /* {c_comment(where, 100)}")
         body.append(f"     *   {c_comment(text)} */")
-        body.append(f"    double f{p.index} = 0.0;")
-        body.append(f"    if (a{p.index}) {{")
-        body += gen.value(p.production, 2, f"f{p.index}", fail, lambda i: f"s{i}")
+        body.append(f"    double {f} = 0.0;")
+        body.append(f"    if ({a}) {{")
+        body += gen.value(p.production, 2, f, fail, lambda i: local("s", i))
         body.append("    }")
     # consume, then distribute in program order, source order
     readers: dict[int, list[int]] = {}
@@ -651,20 +747,21 @@ def _step(gen: _Gen) -> list[str]:
     for i in range(len(s.slots)):
         who = readers.get(i)
         if who:
-            cond = " || ".join(f"a{pi}" for pi in who)
-            body.append(f"    double n{i} = ({cond}) ? 0.0 : s{i};")
+            cond = " || ".join(local("a", pi) for pi in who)
+            body.append(f"    double {local('n', i)} = ({cond}) ? 0.0 : {local('s', i)};")
         else:
-            body.append(f"    double n{i} = s{i};")
+            body.append(f"    double {local('n', i)} = {local('s', i)};")
     for p in progs:
         if not p.repartition:
             continue
-        body.append(f"    if (a{p.index}) {{")
+        f = local("f", p.index)
+        body.append(f"    if ({local('a', p.index)}) {{")
         for t, w in p.repartition:
-            share = f"f{p.index}" if w == 1.0 else f"{c_double(w)} * f{p.index}"
-            body.append(f"        n{t} += {share};")
+            share = f if w == 1.0 else f"{c_double(w)} * {f}"
+            body.append(f"        {local('n', t)} += {share};")
         body.append("    }")
     for i in range(len(s.slots)):
-        body.append(f"    s->x.{x[i]} = n{i};")
+        body.append(f"    s->x.{x[i]} = {local('n', i)};")
     if rng != "s->rng":
         body.append(f"    s->rng = {rng};")
     body.append("    s->steps += 1;")
@@ -696,7 +793,7 @@ def _sample(gen: _Gen) -> list[str]:
     assert host is not None
     sched = specialise.schedule(s, ieee=not gen.checked) if gen.specialised else None
     out = [f"int {n}_sample({n}_state *s, const double *inputs, double *outputs)", "{"]
-    out += ["    const uint64_t s0 = s->steps;", "    int r;"]
+    out += ["    const uint64_t begin = s->steps;", "    int r;"]
     if not host.inputs:
         out.append("    (void)inputs;")
     if not host.outputs:
@@ -708,24 +805,24 @@ def _sample(gen: _Gen) -> list[str]:
         out.append(f"    s->x.{x[i]} = inputs[{j}];")
     if sched is not None:
         out += _fast_sample(gen, sched)
-        out.append("    s->last_steps = s->steps - s0;")
+        out.append("    s->last_steps = s->steps - begin;")
     if host.until is None:
         out += [
-            f"    r = {n}_step(s, {host.max_steps} - (s->steps - s0));",
-            "    s->last_steps = s->steps - s0;",
+            f"    r = {n}_step(s, {host.max_steps} - (s->steps - begin));",
+            "    s->last_steps = s->steps - begin;",
             "    if (r != 0)",
             "        return -r;",
         ]
     else:
         fail = (
-            f"{{ s->last_steps = s->steps - s0; "
+            f"{{ s->last_steps = s->steps - begin; "
             f"return -{n}_fail(s, {{kind}}, {n}_AT_HALT, 0, 0, s->steps); }}"
         )
         out += [
-            f"    while (!s->halted && s->steps - s0 < {host.max_steps}) {{",
+            f"    while (!s->halted && s->steps - begin < {host.max_steps}) {{",
             "        double h;",
             f"        r = {n}_step1(s);",
-            "        s->last_steps = s->steps - s0;",
+            "        s->last_steps = s->steps - begin;",
             "        if (r != 0)",
             "            return -r;",
             "        {",
@@ -782,9 +879,12 @@ def _fast_sample(gen: _Gen, sched: specialise.Schedule) -> list[str]:
     if host.until is not None:
         used |= set(reads_of(host.until))
     for i in sorted(used):
-        out.append(f"        double v{i} = s->x.{x[i]};")
+        out.append(f"        double {local('v', i)} = s->x.{x[i]};")
     out.append("        (void)p;")
     counter = [0]
+
+    def v(i: int) -> str:
+        return local("v", i)
 
     def node(step: specialise.Step, depth: int) -> list[str]:
         counter[0] += 1
@@ -798,30 +898,25 @@ def _fast_sample(gen: _Gen, sched: specialise.Schedule) -> list[str]:
             if st == specialise.GATED:
                 terms = []
                 if prog.enzyme is not None and prog.reads:
-                    low = f"v{prog.reads[0]}"
+                    low = v(prog.reads[0])
                     if len(prog.reads) > 1:
-                        lines.append(f"{ind}    double low{prog.index}_{k} = {low};")
+                        low = local("low", prog.index, k)
+                        lines.append(f"{ind}    double {low} = {v(prog.reads[0])};")
                         for rd in prog.reads[1:]:
-                            lines.append(
-                                f"{ind}    if (v{rd} < low{prog.index}_{k}) "
-                                f"low{prog.index}_{k} = v{rd};"
-                            )
-                        low = f"low{prog.index}_{k}"
-                    terms.append(f"(v{prog.enzyme} > {low})")
-                flags[prog.index] = f"g{prog.index}_{k}"
-                lines.append(f"{ind}    const int g{prog.index}_{k} = {' && '.join(terms) or '1'};")
+                            lines.append(f"{ind}    if ({v(rd)} < {low}) {low} = {v(rd)};")
+                    terms.append(f"({v(prog.enzyme)} > {low})")
+                flags[prog.index] = local("g", prog.index, k)
+                lines.append(
+                    f"{ind}    const int {flags[prog.index]} = {' && '.join(terms) or '1'};"
+                )
         for prog in s.programs:
             st = step.status[prog.index]
             if st == specialise.IDLE:
                 continue
-            f = f"f{prog.index}_{k}"
+            f = local("f", prog.index, k)
             lines.append(f"{ind}    double {f} = 0.0;  /* {c_comment(prog.label, 60)} */")
             body = gen.value(
-                specialise.simplify(prog.production, sched, step.start),
-                depth + 1,
-                f,
-                fail,
-                lambda i: f"v{i}",
+                specialise.simplify(prog.production, sched, step.start), depth + 1, f, fail, v
             )
             if st == specialise.ACTIVE:
                 lines += body
@@ -831,37 +926,36 @@ def _fast_sample(gen: _Gen, sched: specialise.Schedule) -> list[str]:
                 lines.append(f"{ind}    }}")
         readers = step.consumers(s)
         changed = step.changed(s)
+        new = {i: local("n", i, k) for i in changed}
         for i in changed:
             who = step.consumed_if(readers, i)
             if who is None:
                 base = "0.0"
             else:
-                base = f"({' || '.join(flags[pi] for pi in who)}) ? 0.0 : v{i}" if who else f"v{i}"
-            lines.append(f"{ind}    double n{i}_{k} = {base};")
+                base = f"({' || '.join(flags[pi] for pi in who)}) ? 0.0 : {v(i)}" if who else v(i)
+            lines.append(f"{ind}    double {new[i]} = {base};")
         for prog in s.programs:
             st = step.status[prog.index]
             if st == specialise.IDLE or not prog.repartition:
                 continue
-            f = f"f{prog.index}_{k}"
+            f = local("f", prog.index, k)
             adds = []
             for t, w in prog.repartition:
                 share = f if w == 1.0 else f"{c_double(w)} * {f}"
-                adds.append(f"n{t}_{k} += {share};")
+                adds.append(f"{new[t]} += {share};")
             if st == specialise.ACTIVE:
                 lines += [f"{ind}    {a}" for a in adds]
             else:
                 lines.append(f"{ind}    if ({flags[prog.index]}) {{ {' '.join(adds)} }}")
+        halt = local("hv", k)
         if host.until is not None:
-            names = {i: f"n{i}_{k}" for i in changed}
-            lines.append(f"{ind}    double h{k};")
-            lines += gen.value(
-                host.until, depth + 1, f"h{k}", fail, lambda i: names.get(i, f"v{i}")
-            )
+            lines.append(f"{ind}    double {halt};")
+            lines += gen.value(host.until, depth + 1, halt, fail, lambda i: new.get(i, v(i)))
         for i in changed:
-            lines.append(f"{ind}    v{i} = n{i}_{k};")
+            lines.append(f"{ind}    {v(i)} = {new[i]};")
         lines.append(f"{ind}    done += 1;")
         if host.until is not None:
-            lines.append(f"{ind}    if (h{k} != 0.0) {{ s->halted = 1; goto fast_end; }}")
+            lines.append(f"{ind}    if ({halt} != 0.0) {{ s->halted = 1; goto fast_end; }}")
         lines += children(step, depth + 1, k)
         lines.append(f"{ind}}}")
         return lines
@@ -873,7 +967,7 @@ def _fast_sample(gen: _Gen, sched: specialise.Schedule) -> list[str]:
             if j == len(step.forks):
                 child = step.children[bits]
                 return [f"{ind}goto fast_end;"] if child is None else node(child, depth)
-            flag = f"g{step.forks[j]}_{k}"
+            flag = local("g", step.forks[j], k)
             return (
                 [f"{ind}if ({flag}) {{"]
                 + ["    " + line for line in pick(j + 1, bits | 1 << j)]
@@ -887,7 +981,7 @@ def _fast_sample(gen: _Gen, sched: specialise.Schedule) -> list[str]:
     out += node(sched.root, 2)
     out.append("    fast_end:")
     for i in touched:
-        out.append(f"        s->x.{x[i]} = v{i};")
+        out.append(f"        s->x.{x[i]} = {local('v', i)};")
     out.append("        s->steps += done;")
     out.append("    }")
     return out
@@ -919,6 +1013,82 @@ def _texts(gen: _Gen) -> list[str]:
     return out
 
 
+#: The driver's arguments, read as ``penps run`` reads ``--steps`` and ``--seed``: Python's
+#: ``int(text)`` (STEPS: decimal) and ``int(text, 0)`` (SEED: also 0x, 0o, 0b), that is
+#: blanks around, a sign, ``_`` between digits (and after a prefix), no leading zero in a
+#: decimal SEED other than 0 itself, at most 4300 decimal digits; STEPS in 0..2^63-1 and
+#: SEED in 0..2^64-1 (-0 is 0). Only ASCII text: Python also takes other Unicode digits.
+_DRIVER_ARGUMENTS = r"""
+static int penps_digit(char c, int base)
+{
+    int d = 99;
+    if (c >= '0' && c <= '9') d = c - '0';
+    else if (c >= 'a' && c <= 'f') d = c - 'a' + 10;
+    else if (c >= 'A' && c <= 'F') d = c - 'A' + 10;
+    return d < base ? d : -1;
+}
+
+static int penps_blank(char c)
+{
+    return c == ' ' || (c >= '\t' && c <= '\r');
+}
+
+/* 1: an integer in 0..max (in *out); 0: not an integer; -1: an integer outside 0..max */
+static int penps_int(const char *t, int prefixes, uint64_t max, uint64_t *out)
+{
+    int neg = 0, base = 10, prefixed = 0, first = -1, big = 0, d;
+    long nd = 0;
+    uint64_t v = 0;
+    while (penps_blank(*t)) t++;
+    if (*t == '+' || *t == '-') neg = *t++ == '-';
+    if (prefixes && t[0] == '0' && t[1] != 0 && strchr("xXoObB", t[1]) != NULL) {
+        base = (t[1] == 'x' || t[1] == 'X') ? 16 : (t[1] == 'o' || t[1] == 'O') ? 8 : 2;
+        prefixed = 1;
+        t += 2;
+    }
+    for (;; t++) {
+        if (*t == '_') {  /* between two digits, or after a prefix */
+            if (nd == 0 && !prefixed) return 0;
+            t++;
+            if ((d = penps_digit(*t, base)) < 0) return 0;
+        } else if ((d = penps_digit(*t, base)) < 0) {
+            break;
+        }
+        if (nd == 0) first = d;
+        nd++;
+        if (v > (UINT64_MAX - (uint64_t)d) / (uint64_t)base) big = 1;
+        else v = v * (uint64_t)base + (uint64_t)d;
+    }
+    while (penps_blank(*t)) t++;
+    if (*t != 0 || nd == 0) return 0;
+    if (prefixes && !prefixed && first == 0 && (v != 0 || big)) return 0;  /* 007 */
+    if (base == 10 && nd > 4300) return 0;  /* Python's limit on decimal digits */
+    if (big || v > max || (neg && v != 0)) return -1;
+    *out = v;
+    return 1;
+}
+
+/* STEPS (prefixes 0) or SEED (1): 1 and *out, or 0 after one line on stderr */
+static int penps_argument(const char *prog, const char *what, const char *t, int prefixes,
+                          uint64_t *out)
+{
+    const uint64_t max = prefixes ? UINT64_MAX : (uint64_t)INT64_MAX;
+    const int r = penps_int(t, prefixes, max, out);
+    if (r == 1) return 1;
+    fprintf(stderr, "%s: error: argument %s: ", prog, what);
+    if (r == 0)
+        fprintf(stderr, "'%s' is not an integer", t);
+    else if (prefixes)
+        fprintf(stderr, "%s is outside 0..2^64-1 (18446744073709551615)", t);
+    else
+        fprintf(stderr, "'%s' is negative or more than the 64-bit step counter holds "
+                "(at most 9223372036854775807)", t);
+    fprintf(stderr, " (usage: %s STEPS [SEED])\n", prog);
+    return 0;
+}
+"""
+
+
 def _main(gen: _Gen) -> str:
     """The driver: ``./prog STEPS [SEED]`` prints the trace as ``penps run --csv -``."""
     s = gen.system
@@ -930,6 +1100,7 @@ def _main(gen: _Gen) -> str:
         "",
         f'#include "{n}.h"',
         "",
+        "#include <errno.h>",
         "#include <math.h>",
         "#include <stdio.h>",
         "#include <stdlib.h>",
@@ -1028,32 +1199,16 @@ def _main(gen: _Gen) -> str:
         "    }",
         "}",
         "",
-        "/* A decimal integer, optionally negative, modulo 2^64 (a Python int & (2^64 - 1)). */",
-        "static int penps_parse(const char *t, int allow_minus, uint64_t *out)",
-        "{",
-        "    uint64_t v = 0;",
-        "    int neg = 0, any = 0;",
-        "    if (allow_minus && *t == '-') { neg = 1; t++; }",
-        "    else if (*t == '+') t++;",
-        "    for (; *t; t++) {",
-        "        if (*t < '0' || *t > '9') return 0;",
-        "        if (!allow_minus && v > (UINT64_MAX - 9) / 10) return 0;",
-        "        v = v * 10u + (uint64_t)(*t - '0');",
-        "        any = 1;",
-        "    }",
-        "    *out = neg ? (uint64_t)0 - v : v;",
-        "    return any;",
-        "}",
-        "",
-        f"static void penps_row(uint64_t k, const {n}_state *s)",
+        *_DRIVER_ARGUMENTS.splitlines(),
+        f"static int penps_row(uint64_t k, const {n}_state *s)",
         "{",
         "    char buf[40];",
-        '    printf("%llu", (unsigned long long)k);',
+        '    if (printf("%llu", (unsigned long long)k) < 0) return -1;',
     ]
     for i in range(len(s.slots)):
-        out.append(f'    penps_repr(s->x.{x[i]}, buf); printf(",%s", buf);')
+        out.append(f'    penps_repr(s->x.{x[i]}, buf); if (printf(",%s", buf) < 0) return -1;')
     out += [
-        "    putchar('\\n');",
+        "    return putchar('\\n') == EOF ? -1 : 0;",
         "}",
         "",
         f"static void penps_report(const {n}_state *s)",
@@ -1069,36 +1224,54 @@ def _main(gen: _Gen) -> str:
         '        fprintf(stderr, " at init\\n");',
         "}",
         "",
+        "/* A failed write of the trace (or its final flush): one line, exit status 2. */",
+        "static int penps_write_error(const char *prog, int err)",
+        "{",
+        "    if (err != 0)",
+        '        fprintf(stderr, "%s: error: [Errno %d] %s\\n", prog, err, strerror(err));',
+        "    else",
+        '        fprintf(stderr, "%s: error: cannot write the trace\\n", prog);',
+        "    return 2;",
+        "}",
+        "",
         "int main(int argc, char **argv)",
         "{",
         f"    {n}_state s;",
         "    uint64_t steps, seed = 0, k;",
-        "    if (argc < 2 || argc > 3 || !penps_parse(argv[1], 0, &steps)",
-        "        || (argc == 3 && !penps_parse(argv[2], 1, &seed))) {",
-        '        fprintf(stderr, "usage: %s STEPS [SEED]  (STEPS >= 0, SEED an integer)\\n",',
-        '                argc > 0 ? argv[0] : "prog");',
+        '    const char *prog = argc > 0 ? argv[0] : "prog";',
+        "    if (argc < 2 || argc > 3) {",
+        '        fprintf(stderr, "usage: %s STEPS [SEED]\\n", prog);',
         "        return 2;",
         "    }",
+        '    if (!penps_argument(prog, "STEPS", argv[1], 0, &steps)',
+        '        || (argc == 3 && !penps_argument(prog, "SEED", argv[2], 1, &seed)))',
+        "        return 2;",
         f"    if ({n}_init(&s, NULL, seed) != 0) {{",
         "        penps_report(&s);",
         "        return 1;",
         "    }",
+        "    errno = 0;",
         # pieces of 250 characters (at most 4 bytes, each escaped as 4): ISO C only promises
         # string literals of 4095 characters
         *[
-            f"    fputs({c_string(header[i : i + 250])}, stdout);"
+            f"    if (fputs({c_string(header[i : i + 250])}, stdout) == EOF)"
+            " return penps_write_error(prog, errno);"
             for i in range(0, len(header), 250)
         ],
-        "    putchar('\\n');",
-        "    penps_row(0, &s);",
+        "    if (putchar('\\n') == EOF || penps_row(0, &s) != 0)",
+        "        return penps_write_error(prog, errno);",
         "    for (k = 1; k <= steps; k++) {",
         f"        if ({n}_step(&s, 1) != 0) {{",
-        "            fflush(stdout);",
+        "            if (fflush(stdout) != 0)",
+        "                return penps_write_error(prog, errno);",
         "            penps_report(&s);",
         "            return 1;",
         "        }",
-        "        penps_row(k, &s);",
+        "        if (penps_row(k, &s) != 0)",
+        "            return penps_write_error(prog, errno);",
         "    }",
+        "    if (fflush(stdout) != 0 || ferror(stdout) || fclose(stdout) != 0)",
+        "        return penps_write_error(prog, errno);",
         "    return 0;",
         "}",
         "",

@@ -160,11 +160,17 @@ class ExprWriter(ABC):
             return self._call(e)
         raise TypeError(f"not an IR expression: {e!r}")
 
+    def operand(self, e: ir.IExpr) -> str:
+        """An operand of a function call or a power, as :meth:`expr` (a target may hide the
+        value of a constant one from its compiler, which could otherwise fold the call)."""
+        return self.expr(e)
+
     def _binary(self, e: ir.Bin) -> str:
         syn = self.syntax
-        a = self.expr(e.left)
-        b = self.expr(e.right)
         op = e.op
+        value = self.operand if op == "^" else self.expr
+        a = value(e.left)
+        b = value(e.right)
         if op in ("+", "-", "*"):
             return f"({a} {op} {b})"
         if op in ("<", "<=", ">", ">=", "==", "!="):
@@ -185,10 +191,10 @@ class ExprWriter(ABC):
         f = FUNCTIONS.get(e.func)
         if f is None:
             raise ValueError(f"unknown function {e.func!r}")
-        args = [self.expr(a) for a in e.args]
+        code = self.syntax.code(f)
+        args = [self.expr(a) if code.fold else self.operand(a) for a in e.args]
         if not f.accepts(len(args)):
             raise ValueError(f"{e.func} takes {f.arity_text()}, got {len(args)}")
-        code = self.syntax.code(f)
         if code.fold:
             # a left fold keeping the first of equals (a later nan never wins, a first nan
             # stays), exactly as penps.functions; one select per argument, no branch
