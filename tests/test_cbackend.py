@@ -679,3 +679,294 @@ def test_driver_fails_on_a_write_error_as_penps_run_does(draws, capsys) -> None:
         run = subprocess.run([sys.executable, "-c", main, *argv], stdout=full, timeout=120)
     want = run.returncode
     assert want == done.returncode
+
+
+# ---------------------------------------------------------------- the specialised sample's guards
+
+
+def _command_harness(name: str) -> str:
+    """A host program reading commands: ``i P0 P1 ...`` (init with these parameters; ``d``: with
+    the defaults), ``x I V``
+    (slot I := V), ``s IN0 IN1 ...`` (one sample); every number a hex double."""
+    return f"""
+#include <stdio.h>
+#include "{name}.h"
+
+typedef char values_are_doubles[sizeof({name}_values) % sizeof(double) == 0 ? 1 : -1];
+
+int main(void)
+{{
+    {name}_state s;
+    {name}_params p = {name}_default_params;
+    double in[{name}_N_INPUTS + 1], out[{name}_N_OUTPUTS + 1], v;
+    char c;
+    int i;
+    while (scanf(" %c", &c) == 1) {{
+        if (c == 'i') {{
+            for (i = 0; i < {name}_N_PARAMS; i++)
+                if (scanf("%la", &((double *)&p)[i]) != 1) return 1;
+            printf("init %d\\n", {name}_init(&s, &p, 0));
+        }} else if (c == 'd') {{
+            printf("init %d\\n", {name}_init(&s, NULL, 0));
+        }} else if (c == 'x') {{
+            if (scanf("%d %la", &i, &v) != 2) return 1;
+            ((double *)&s.x)[i] = v;
+        }} else {{
+            for (i = 0; i < {name}_N_INPUTS; i++)
+                if (scanf("%la", &in[i]) != 1) return 1;
+            const int k = {name}_sample(&s, in, out);
+            if (k < 0) {{
+                printf("error %d %d %llu\\n", -k, s.error.where, (unsigned long long)s.error.step);
+                continue;
+            }}
+            printf("%d %d", k, s.halted);
+            for (i = 0; i < {name}_N_OUTPUTS; i++) printf(" %a", out[i]);
+            printf("\\n");
+        }}
+    }}
+    return 0;
+}}
+"""
+
+
+@pytest.fixture(scope="module")
+def pidmc_harness(tmp_path_factory: pytest.TempPathFactory) -> tuple[ir.IRSystem, Path]:
+    """PIDMC's specialised C sample behind :func:`_command_harness` (built once)."""
+    irs = penps.load(str(ROOT / "models" / "pidmc.penps")).ir
+    folder = tmp_path_factory.mktemp("guards")
+    files = cbackend.generate(irs)
+    assert "specialised step" in files.source
+    cbackend.write(files, str(folder))
+    (folder / "harness.c").write_text(_command_harness(files.name))
+    exe = folder / "harness"
+    cmd = [CC, *CFLAGS, *WARN, str(folder / f"{files.name}.c"), str(folder / "harness.c")]
+    subprocess.run([*cmd, "-lm", "-o", str(exe)], check=True)
+    return irs, exe
+
+
+def _schedule():
+    from penps.codegen import specialise
+
+    sched = specialise.schedule(penps.load(str(ROOT / "models" / "pidmc.penps")).ir)
+    assert sched is not None
+    return sched
+
+
+_SCHED = _schedule()
+_PIDMC = penps.load(str(ROOT / "models" / "pidmc.penps")).ir
+#: a value for every parameter the specialised steps assume, each far from its default
+_OTHER = {"zones": 0.0, "M1": 0.3, "M2": 0.6, "emax": 0.5, "sgn_mode": 1.0, "sgn_gain": 3.0,
+          "w_floor": 0.1, "big": 0.25, "K": 0.5, "zeta1": 0.1, "zeta2": 40.0, "zeta3": 0.0,
+          "P": 0.0, "Q": 7.0}  # fmt: skip
+GUARD_CASES = [f"param {_PIDMC.params[i].name}" for i, _ in _SCHED.params]
+# a restored slot is the initial value at every sample's start: only parameters change it
+GUARD_CASES += [
+    f"exact {_PIDMC.slots[i].name} {v}"
+    for i, _ in _SCHED.exact
+    if i not in _PIDMC.host.restore
+    for v in ("+", "-")
+]
+GUARD_CASES += [f"bounded {_PIDMC.slots[i].name} {v}" for i in _SCHED.bounded for v in ("+", "-")]
+
+
+def _same_u(
+    irs: ir.IRSystem,
+    exe: Path,
+    params: dict[str, float],
+    inputs: np.ndarray,
+    changes: dict[int, list[tuple[int, float]]],
+    defaults: bool = False,
+) -> None:
+    """The C sample's u(k) (and steps, halted, errors) against the interpreter's, sample by
+    sample; ``params``: the interpreter's, and the C's (``defaults``: the C's are its
+    defaults); ``changes``: slot values set before the sample of that index, in both."""
+    ref = System(irs, "interp", params=params)
+    values = [params.get(p.name, p.default) for p in irs.params]
+    feed = ["d" if defaults else "i " + " ".join(v.hex() for v in values)]
+    for k, row in enumerate(inputs.tolist()):
+        feed += [f"x {i} {v.hex()}" for i, v in changes.get(k, [])]
+        feed.append("s " + " ".join(v.hex() for v in row))
+    done = subprocess.run([str(exe)], input="\n".join(feed) + "\n", capture_output=True,
+                          text=True, check=True, timeout=60)  # fmt: skip
+    got = done.stdout.splitlines()
+    assert got[0] == "init 0" and len(got) == len(inputs) + 1
+    for k, row in enumerate(inputs):
+        for i, v in changes.get(k, []):
+            ref[irs.slots[i].name] = v
+        try:
+            want = ref.sample(row)
+        except PenpsRuntimeError as e:
+            where = -1 if e.program is None else e.program
+            assert got[k + 1] == f"error {e.kind} {where} {e.step}", k
+            return
+        fields = got[k + 1].split()
+        assert [int(fields[0]), int(fields[1])] == [ref.last_steps, int(ref.halted)], k
+        u = np.array([float.fromhex(f) for f in fields[2:]])
+        assert u.tobytes() == want.tobytes(), (k, u, want)
+
+
+@pytest.mark.parametrize("case", GUARD_CASES)
+def test_pidmc_c_sample_guards_with_other_parameters_and_state(case: str, pidmc_harness) -> None:
+    irs, exe = pidmc_harness
+    rng = np.random.default_rng(len(case))
+    kind, name, *sign = case.split()
+    if kind == "param":
+        assert name in _OTHER  # every assumed parameter has its other value
+        inputs = rng.normal(scale=0.7, size=(300, 3))
+        _same_u(irs, exe, {name: _OTHER[name]}, inputs, {})
+        return
+    # a slot outside what the specialised steps assume, before samples 5 and 20
+    i = irs.slot(name).index
+    if kind == "exact":
+        value = dict(_SCHED.exact)[i] + (0.5 if sign == ["+"] else -1e305)
+    else:
+        value = 1e305 if sign == ["+"] else -1e305  # beyond specialise.BOUND (1e30)
+    inputs = rng.normal(scale=0.7, size=(40, 3))
+    if i in irs.host.inputs:
+        inputs[[5, 20], irs.host.inputs.index(i)] = value
+        changes = {}
+    else:
+        changes = {5: [(i, value)], 20: [(i, value)]}
+    _same_u(irs, exe, {}, inputs, changes)
+
+
+# ---------------------------------------------------------------- penps compile --emit c
+
+#: a parameter in an initial value and in a production (the trace shows its value)
+PARAMS = """system Params {
+    param k = 1, j = 0.5;
+    membrane m {
+        var x = k, y = 0;
+        x * k + j -> 1|x;
+        sinh(k) -> 1|y;
+    }
+}
+"""
+
+
+def test_compile_emit_c_applies_set_to_plain_parameters(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "params.penps"
+    path.write_text(PARAMS)
+    out = tmp_path / "c"
+    argv = ["compile", str(path), "--emit", "c", "-o", str(out), "--set", "k=2"]
+    assert cli.main(argv) == 0
+    source = (out / "Params.c").read_text()
+    assert (
+        "Params_default_params = {\n    2.0,  /* k */\n    0x1.0000000000000p-1,  /* j */" in source
+    )
+    exe = tmp_path / "prog"
+    cmd = [CC, *CFLAGS, str(out / "Params.c"), str(out / "Params_main.c"), "-lm", "-o", str(exe)]
+    subprocess.run(cmd, check=True)
+    code, got, err = run_c(exe, 5)
+    want = _penps_run_csv(capsys, str(path), 5, 0, "--set", "k=2", "--engine", "interp")
+    assert (code, got, err) == want
+    assert got != _penps_run_csv(capsys, str(path), 5, 0, "--engine", "interp")[1]  # k matters
+    assert cli.main(["compile", str(path), "--emit", "c", "-o", str(out), "--set", "q=2"]) == 2
+    err = capsys.readouterr().err
+    assert "q" in err and err.count("\n") == 1
+    with pytest.raises(ValueError, match="no parameter 'q'"):
+        cbackend.generate(load_text(PARAMS, "p.penps").ir, params={"q": 2.0})
+
+
+def test_compile_emit_c_set_reaches_the_specialised_sample(tmp_path: Path) -> None:
+    irs = penps.load(str(ROOT / "models" / "pidmc.penps")).ir
+    files = cbackend.generate(irs, params={"zones": 0.0, "M1": 0.3})
+    assert "s->p.zones == 0.0" in files.source  # what the specialised steps assume
+    cbackend.write(files, str(tmp_path))
+    (tmp_path / "harness.c").write_text(_command_harness(files.name))
+    exe = tmp_path / "harness"
+    cmd = [CC, *CFLAGS, str(tmp_path / f"{files.name}.c"), str(tmp_path / "harness.c")]
+    subprocess.run([*cmd, "-lm", "-o", str(exe)], check=True)
+    inputs = np.random.default_rng(2).normal(scale=0.7, size=(200, 3))
+    _same_u(irs, exe, {"zones": 0.0, "M1": 0.3}, inputs, {}, defaults=True)
+
+
+def _emit_c(path: str, out: Path, *extra: str) -> int:
+    return cli.main(["compile", path, "--emit", "c", "-o", str(out), *extra])
+
+
+def test_emit_c_refuses_a_missing_parent_folder(tmp_path: Path, capsys) -> None:
+    path = str(ROOT / "models" / "examples" / "sequential.penps")
+    capsys.readouterr()
+    assert _emit_c(path, tmp_path / "no" / "a" / "b") == 2
+    err = capsys.readouterr().err
+    assert (
+        err
+        == f"penps: error: -o {tmp_path / 'no/a/b'}: folder {tmp_path / 'no/a'} does not exist\n"
+    )
+    assert list(tmp_path.iterdir()) == []  # nothing created
+    umask = os.umask(0o022)
+    try:
+        assert _emit_c(path, tmp_path / "new") == 0  # the folder itself is made
+    finally:
+        os.umask(umask)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["new"]  # no temporary folder left
+    assert (tmp_path / "new").stat().st_mode & 0o777 == 0o755
+    assert sorted(p.name for p in (tmp_path / "new").iterdir()) == [
+        "Workers.c", "Workers.h", "Workers_main.c"
+    ]  # fmt: skip
+    assert all((tmp_path / "new" / n).stat().st_mode & 0o777 == 0o644 for n in ["Workers.c"])
+
+
+def _old_set(folder: Path) -> dict[str, bytes]:
+    folder.mkdir()
+    old = {n: f"/* old {n} */\n".encode() for n in ["Workers.h", "Workers.c", "Workers_main.c"]}
+    old["notes.txt"] = b"mine\n"
+    for n, data in old.items():
+        (folder / n).write_bytes(data)
+    os.chmod(folder / "Workers.c", 0o600)
+    return old
+
+
+def _contents(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in folder.iterdir()}
+
+
+def test_emit_c_force_swaps_in_the_whole_set(tmp_path: Path, capsys) -> None:
+    path = str(ROOT / "models" / "examples" / "sequential.penps")
+    out = tmp_path / "c"
+    old = _old_set(out)
+    assert _emit_c(path, out) == 2  # without --force: nothing replaced
+    assert _contents(out) == old
+    assert _emit_c(path, out, "--force") == 0
+    new = _contents(out)
+    assert sorted(new) == sorted(old) and new["notes.txt"] == b"mine\n"  # no temporary folder
+    assert all(new[n] != old[n] for n in ["Workers.h", "Workers.c", "Workers_main.c"])
+    assert (out / "Workers.c").stat().st_mode & 0o777 == 0o600  # a replaced file keeps its mode
+
+
+def test_emit_c_force_keeps_the_old_set_when_one_file_cannot_be_replaced(
+    tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = str(ROOT / "models" / "examples" / "sequential.penps")
+    out = tmp_path / "c"
+    old = _old_set(out)
+    real = {"rename": os.rename, "replace": os.replace}
+
+    def refusing(kind: str):
+        # as an immutable file, or one of another user in a sticky folder: it can neither be
+        # moved nor replaced
+        def move(src, dst, *args, **kwargs):
+            locked = str(out / "Workers_main.c")
+            if os.fspath(src) == locked or (os.fspath(dst) == locked and os.path.lexists(locked)):
+                raise PermissionError(1, "Operation not permitted", locked)
+            return real[kind](src, dst, *args, **kwargs)
+
+        return move
+
+    for kind in real:  # the last file of the set cannot be replaced
+        monkeypatch.setattr(os, kind, refusing(kind))
+    capsys.readouterr()
+    assert _emit_c(path, out, "--force") == 2
+    err = capsys.readouterr().err
+    assert err == f"penps: error: {out}: Operation not permitted\n"
+    assert _contents(out) == old  # the old set, whole; the temporary folder removed
+    monkeypatch.undo()
+    os.remove(out / "Workers_main.c")
+    (out / "Workers_main.c").mkdir()  # a folder where a file of the set goes: refused first
+    (out / "Workers_main.c" / "keep").write_text("x")
+    assert _emit_c(path, out, "--force") == 2
+    assert "Workers_main.c: is a folder; not replacing it" in capsys.readouterr().err
+    assert (out / "Workers_main.c" / "keep").read_text() == "x"
+    assert (out / "Workers.c").read_bytes() == old["Workers.c"]
+    assert sorted(p.name for p in out.iterdir()) == sorted(old)

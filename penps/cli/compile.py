@@ -50,10 +50,23 @@ def dump_ast(node: Any, indent: int = 0) -> str:
     return f"{pad}{node!r}"
 
 
+def _check_c_folder(out: str | None) -> None:
+    """``--emit c -o DIR``, before any work: DIR a folder or missing, its parent a folder."""
+    if not out or out == "-":
+        raise _Fail("--emit c writes three files: give the folder with -o DIR")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise _Fail(f"{out}: not a folder (--emit c writes NAME.h, NAME.c, NAME_main.c)")
+    parent = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(out) and not os.path.isdir(parent):
+        raise _Fail(f"-o {out}: folder {parent} does not exist")
+
+
 def cmd_compile(args: argparse.Namespace) -> int:
-    if args.emit not in (None, "c"):  # --emit c checks its folder itself
+    if args.emit == "c":
+        _check_c_folder(args.output)
+    elif args.emit is not None:
         _check_out(args.output, args.force)
-    elif args.emit is None and args.output is not None:
+    elif args.output is not None:
         raise _Fail("-o/--output needs --emit (without it, compile only fills the jit cache)")
     model = _load(args.file, args.format, _parse_sets(args.set or []))
     if args.emit is None:
@@ -69,19 +82,13 @@ def cmd_compile(args: argparse.Namespace) -> int:
     if args.emit == "c":
         from ..codegen import c as cbackend
 
-        if not args.output or args.output == "-":
-            raise _Fail("--emit c writes three files: give the folder with -o DIR")
-        if os.path.exists(args.output) and not os.path.isdir(args.output):
-            raise _Fail(
-                f"{args.output}: not a folder (--emit c writes NAME.h, NAME.c, NAME_main.c)"
-            )
-        files = cbackend.generate(model.ir, ieee=args.ieee, specialised=not args.no_specialise)
+        files = cbackend.generate(
+            model.ir, ieee=args.ieee, specialised=not args.no_specialise, params=model.params
+        )  # the --set values of plain parameters become the defaults
         try:
             paths = cbackend.write(files, args.output, args.force)
-        except FileExistsError as e:
-            raise _Fail(str(e)) from None
-        except OSError as e:
-            raise _Fail(f"{args.output}: {e.strerror or e}") from None
+        except OSError as e:  # the messages of write's own refusals name the file
+            raise _Fail(f"{args.output}: {e.strerror}" if e.strerror else str(e)) from None
         print("wrote " + ", ".join(paths), file=sys.stderr)
         return 0
     if args.emit == "ast":

@@ -27,16 +27,17 @@ Safety: nothing from a model reaches the C text except
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
 import re
+import shutil
+import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 from .. import __version__, ir
-from ..engines.jit import write_atomically
 from ..frontend.lower import expr_text, reads_of
 from ..kernel import (
     DIVISION_KIND,
@@ -46,6 +47,7 @@ from ..kernel import (
     SPLITMIX_M1,
     SPLITMIX_M2,
 )
+from ..outputs import file_mode
 from . import specialise
 from .emitter import Emitter, ExprWriter, Syntax, program_text
 
@@ -200,7 +202,7 @@ C = Syntax(
 #: C library, which the interpreter calls at run time, may differ in the last bit.
 OPAQUE = "penps_opaque"
 _OPAQUE_DEFINITION = [
-    "/* v, read back through a volatile: the compiler cannot fold a call on it (penps.codegen.c) */",
+    "/* v, read back through a volatile: the compiler cannot fold a call on it */",
     f"static double {OPAQUE}(double v)",
     "{",
     "    volatile double t = v;",
@@ -350,18 +352,102 @@ def with_defaults(system: ir.IRSystem, params: Mapping[str, float]) -> ir.IRSyst
 
 
 def write(files: CFiles, folder: str, force: bool = False) -> list[str]:
-    """Write the files into ``folder`` (created if missing), each atomically; an existing
-    file is only replaced with ``force`` (FileExistsError names it, before anything is
-    written). Returns the paths written."""
-    os.makedirs(folder, exist_ok=True)
-    paths = {os.path.join(folder, n): t for n, t in files.files().items()}
-    if not force:
+    """Write the three files into ``folder`` as one set; returns their paths.
+
+    ``folder`` is created if missing, but not its parent (FileNotFoundError). An existing file
+    of the set is replaced only with ``force`` (FileExistsError names it, before anything is
+    written), and only if it is a file (IsADirectoryError). Other files in ``folder`` are
+    never touched. The set is written into a temporary folder first and then swapped in:
+
+    - a new ``folder``: the temporary folder is made beside it (``.NAME.penps-*`` in its
+      parent) and renamed to ``folder``, one atomic rename: ``folder`` appears with all three
+      files or not at all;
+    - an existing ``folder``: the temporary folder is made inside it, so that every rename
+      stays within one file system; each old file of the set is renamed into it, then each new
+      one out of it into place. POSIX has no atomic rename of several files, so if any rename
+      fails, those done are undone in reverse order (each an atomic rename too): the folder
+      then holds the whole old set, as before, and the error is raised. Only a crash between
+      two renames can leave a mixed set (and the temporary folder, with the old files in it).
+
+    Each new file is flushed to the disk (``fsync``) before it is renamed into place, and gets
+    the mode of the file it replaces (a new file: 0666 less the umask).
+    """
+    names = list(files.files())
+    paths = [os.path.join(folder, n) for n in names]
+    if os.path.isdir(folder):
         for path in paths:
-            if os.path.lexists(path):
+            if os.path.lexists(path) and not force:
                 raise FileExistsError(f"{path}: exists; not overwriting it (use --force)")
-    for path, text in paths.items():
-        write_atomically(Path(path), text)
-    return list(paths)
+            if os.path.isdir(path) and not os.path.islink(path):
+                raise IsADirectoryError(f"{path}: is a folder; not replacing it")
+        _swap_in(files, folder)
+        return paths
+    if os.path.lexists(folder):
+        raise NotADirectoryError(f"{folder}: not a folder")
+    parent = os.path.dirname(os.path.abspath(folder))
+    if not os.path.isdir(parent):
+        raise FileNotFoundError(f"{folder}: folder {parent} does not exist")
+    tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(folder)}.penps-", dir=parent)
+    try:
+        _write_new(files, tmp, folder)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 would stay the folder's
+        os.rename(tmp, folder)  # fails if a folder appeared there meanwhile
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    _sync_folder(parent)
+    return paths
+
+
+def _write_new(files: CFiles, tmp: str, folder: str) -> None:
+    """The set in the temporary folder ``tmp``, each with the mode of its namesake in
+    ``folder``, flushed to the disk."""
+    for name, text in files.files().items():
+        path = os.path.join(tmp, name)
+        with open(path, "x", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(path, file_mode(os.path.join(folder, name)))
+    _sync_folder(tmp)
+
+
+def _swap_in(files: CFiles, folder: str) -> None:
+    """Replace the set in the existing ``folder`` (see :func:`write`)."""
+    tmp = tempfile.mkdtemp(prefix=f".{files.name}.penps-", dir=folder)
+    done: list[tuple[str, str]] = []  # the renames made, to undo in reverse order
+    try:
+        _write_new(files, tmp, folder)
+        for name in files.files():
+            target = os.path.join(folder, name)
+            if os.path.isdir(target) and not os.path.islink(target):
+                raise IsADirectoryError(f"{target}: is a folder; not replacing it")
+            if os.path.lexists(target):
+                old = os.path.join(tmp, f"old-{name}")
+                os.rename(target, old)
+                done.append((target, old))
+            os.rename(os.path.join(tmp, name), target)
+            done.append((os.path.join(tmp, name), target))
+    except BaseException:
+        for src, dst in reversed(done):
+            with contextlib.suppress(OSError):
+                os.rename(dst, src)
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    shutil.rmtree(tmp, ignore_errors=True)  # the old files of the set, replaced with force
+    _sync_folder(folder)
+
+
+def _sync_folder(folder: str) -> None:
+    """Flush a folder's entries (the renames) to the disk, where the system allows it."""
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 def _banner(gen: _Gen, what: str) -> list[str]:
