@@ -384,10 +384,10 @@ def write(files: CFiles, folder: str, force: bool = False) -> list[str]:
         return paths
     if os.path.lexists(folder):
         raise NotADirectoryError(f"{folder}: not a folder")
-    parent = os.path.dirname(os.path.abspath(folder))
+    parent, base = os.path.split(os.path.abspath(folder))
     if not os.path.isdir(parent):
         raise FileNotFoundError(f"{folder}: folder {parent} does not exist")
-    tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(folder)}.penps-", dir=parent)
+    tmp = tempfile.mkdtemp(prefix=f".{base}.penps-", dir=parent)
     try:
         _write_new(files, tmp, folder)
         umask = os.umask(0)
