@@ -9,6 +9,7 @@ the same double. Without ``cc`` the tests are skipped, unless ``PENPS_REQUIRE_CC
 
 from __future__ import annotations
 
+import functools
 import glob
 import io
 import os
@@ -769,6 +770,12 @@ GUARD_CASES += [
 GUARD_CASES += [f"bounded {_PIDMC.slots[i].name} {v}" for i in _SCHED.bounded for v in ("+", "-")]
 
 
+@functools.cache
+def _pidmc_jit() -> System:
+    """One jit system of PIDMC for every case (its parameters set and reset by each)."""
+    return System(_PIDMC, "jit")
+
+
 def _same_u(
     irs: ir.IRSystem,
     exe: Path,
@@ -782,6 +789,10 @@ def _same_u(
     defaults); ``changes``: slot values set before the sample of that index, in both."""
     ref = System(irs, "interp", params=params)
     values = [params.get(p.name, p.default) for p in irs.params]
+    jit = _pidmc_jit()  # the jit's specialised sample, under the same parameters and changes
+    for p, v in zip(irs.params, values, strict=True):
+        jit.params[p.name] = v
+    jit.reset(0)
     feed = ["d" if defaults else "i " + " ".join(v.hex() for v in values)]
     for k, row in enumerate(inputs.tolist()):
         feed += [f"x {i} {v.hex()}" for i, v in changes.get(k, [])]
@@ -792,13 +803,18 @@ def _same_u(
     assert got[0] == "init 0" and len(got) == len(inputs) + 1
     for k, row in enumerate(inputs):
         for i, v in changes.get(k, []):
-            ref[irs.slots[i].name] = v
+            ref[irs.slots[i].name] = jit[irs.slots[i].name] = v
         try:
             want = ref.sample(row)
         except PenpsRuntimeError as e:
             where = -1 if e.program is None else e.program
             assert got[k + 1] == f"error {e.kind} {where} {e.step}", k
+            with pytest.raises(PenpsRuntimeError) as info:
+                jit.sample(row)
+            assert str(info.value) == str(e)
             return
+        assert jit.sample(row).tobytes() == want.tobytes(), ("jit", k)
+        assert (jit.last_steps, jit.halted) == (ref.last_steps, ref.halted), ("jit", k)
         fields = got[k + 1].split()
         assert [int(fields[0]), int(fields[1])] == [ref.last_steps, int(ref.halted)], k
         u = np.array([float.fromhex(f) for f in fields[2:]])
