@@ -594,22 +594,32 @@ FOLD = """system Fold {
 """
 
 
+FOLD_BUILDS = [("-O0", False), ("-O2", False), ("-O2", True)]
+
+
 @pytest.fixture(scope="module")
-def fold_model(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, dict[str, Path]]:
+def fold_model(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, dict[tuple, Path]]:
     folder = tmp_path_factory.mktemp("fold")
     path = folder / "fold.penps"
     path.write_text(FOLD)
     irs = penps.load(str(path)).ir
-    return str(path), {opt: build(irs, folder / opt.strip("-"), opt=opt) for opt in ("-O0", "-O2")}
+    exes = {
+        (opt, ieee): build(irs, folder / f"{opt.strip('-')}{'-ieee' * ieee}", ieee=ieee, opt=opt)
+        for opt, ieee in FOLD_BUILDS
+    }
+    return str(path), exes
 
 
-@pytest.mark.parametrize("opt", ["-O0", "-O2"])
-def test_library_calls_on_constants_are_not_folded(fold_model, opt: str, capsys) -> None:
+@pytest.mark.parametrize("opt, ieee", FOLD_BUILDS, ids=["O0", "O2", "O2-ieee"])
+def test_library_calls_on_constants_are_not_folded(
+    fold_model, opt: str, ieee: bool, capsys
+) -> None:
     path, exes = fold_model
-    code, out, err = run_c(exes[opt], 6, 0)
+    code, out, err = run_c(exes[opt, ieee], 6, 0)
     assert (code, err) == (0, "")
-    assert (0, out, "") == _penps_run_csv(capsys, path, 6, 0, "--engine", "interp")
-    text = (exes[opt].parent / "Fold.c").read_text()
+    extra = ["--engine", "interp"] + ["--ieee"] * ieee
+    assert (0, out, "") == _penps_run_csv(capsys, path, 6, 0, *extra)
+    text = (exes[opt, ieee].parent / "Fold.c").read_text()
     assert "sinh(penps_opaque(2.0))" in text and "sinh(penps_opaque(p->k))" in text
     assert "sinh(s8)" in text  # an operand that reads a slot cannot be folded: as it was
 
