@@ -359,7 +359,7 @@ def write(files: CFiles, folder: str, force: bool = False) -> list[str]:
     written), and only if it is a file (IsADirectoryError). Other files in ``folder`` are
     never touched. The set is written into a temporary folder first and then swapped in:
 
-    - a new ``folder``: the temporary folder is made beside it (``.NAME.penps-*`` in its
+    - a new ``folder``: the temporary folder is made beside it (``.FOLDER.penps-*`` in its
       parent) and renamed to ``folder``, one atomic rename: ``folder`` appears with all three
       files or not at all;
     - an existing ``folder``: the temporary folder is made inside it, so that every rename
@@ -393,7 +393,7 @@ def write(files: CFiles, folder: str, force: bool = False) -> list[str]:
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 would stay the folder's
-        os.rename(tmp, folder)  # fails if a folder appeared there meanwhile
+        os.rename(tmp, folder)  # fails if a folder with files in it appeared there meanwhile
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
