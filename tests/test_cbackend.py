@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from astbuild import enz, membrane, prog, sp, system, var
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from test_engines import host_models, models
 from test_modes import mode_models
@@ -622,6 +622,47 @@ def test_library_calls_on_constants_are_not_folded(
     text = (exes[opt, ieee].parent / "Fold.c").read_text()
     assert "sinh(penps_opaque(2.0))" in text and "sinh(penps_opaque(p->k))" in text
     assert "sinh(s8)" in text  # an operand that reads a slot cannot be folded: as it was
+
+
+def _constant_calls() -> st.SearchStrategy[list[tuple[str, tuple[float, ...]]]]:
+    """Calls of the C library's functions (and powers) on constants: (name, arguments)."""
+    from penps.functions import FUNCTIONS
+
+    names = sorted(n for n, f in FUNCTIONS.items() if not f.c.fold)
+    # tenths and eighths, where glibc's sinh, cosh, tanh, log10 often differ from the
+    # correctly rounded value (sinh(0.2), cosh(0.4), tanh(0.8), log10(1.1)), and any double
+    arg = st.integers(-60, 60).map(lambda k: k / 10) | st.integers(-40, 40).map(lambda k: k / 8)
+    arg |= st.floats(0.05, 6.0)
+
+    def args(n: str) -> st.SearchStrategy[tuple[float, ...]]:
+        f = FUNCTIONS.get(n)
+        return st.tuples(arg, arg) if f is None or f.min_args == 2 else st.tuples(arg)
+
+    name = st.sampled_from([*names, "^"])
+    return st.lists(name.flatmap(lambda n: args(n).map(lambda a: (n, a))), min_size=30, max_size=60)
+
+
+@settings(
+    max_examples=4,
+    derandomize=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    phases=[Phase.explicit, Phase.reuse, Phase.generate],  # no shrinking: a C build a try
+)
+@given(calls=_constant_calls(), ieee=st.booleans())
+def test_generated_calls_on_constants_c_equals_interp(
+    calls: list[tuple[str, tuple[float, ...]]], ieee: bool, tmp_path_factory
+) -> None:
+    from astbuild import binop, call, num
+
+    exprs = [binop("^", *map(num, a)) if n == "^" else call(n, *map(num, a)) for n, a in calls]
+    decls = [var(f"y{i}") for i in range(len(exprs))] + [var("x", 1.0)]
+    progs = [prog(e, [(1, f"y{i}")]) for i, e in enumerate(exprs)]
+    progs.append(prog("x", [(1, "x")]))
+    m = membrane("m", decls, progs, mode=ast.PARALLEL)
+    irs = lower(system(m, n="Calls"), "", "<test>")
+    exe = build(irs, tmp_path_factory.mktemp("calls"), ieee=ieee)
+    assert_same_trace(irs, exe, 2, 0, ieee)
 
 
 # ---------------------------------------------------------------- the driver as penps run
