@@ -12,6 +12,7 @@
     penps graph FILE [--unfold]
     penps convert FILE [-o OUT] [--to penps|pep] [--expand]
     penps fmt FILE... [--check] [--diff]      the canonical layout (`-`: stdin to stdout)
+    penps lsp [--bench FILE]                  the language server, over stdio
     penps sim ...                             the robot simulator, a plug-in (below)
 
 Every file command takes ``--format penps|pep`` (default: from the extension). A bad
@@ -36,7 +37,7 @@ from .. import __version__
 from ..diagnostics import CompileError
 from ..engines.jit import CompileFailed
 from ..pipeline import UsageError
-from . import bench, check, compile, convert, fmt, graph, run
+from . import bench, check, compile, convert, fmt, graph, lsp, run
 from .common import PROG, _Fail, _Interrupted, _Parser
 from .run import CsvTrace, stream_trace
 
@@ -52,7 +53,7 @@ __all__ = [
 
 #: The command modules, in ``--help`` order: each names its ``COMMANDS`` and adds them with
 #: ``register(subparsers)``. A new command is a module here and one entry in this tuple.
-COMMAND_MODULES = (check, compile, run, bench, graph, convert, fmt)
+COMMAND_MODULES = (check, compile, run, bench, graph, convert, fmt, lsp)
 
 
 def build_parser() -> argparse.ArgumentParser:
