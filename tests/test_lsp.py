@@ -442,6 +442,11 @@ def test_pep_diagnostics_hover_symbols(tmp_path: Path) -> None:
             "m3",
         }
         assert await c.formatting(uri) is None  # penps fmt formats .penps files only
+        (d,) = await c.definition(uri, pos(text, "x_2_1 + 3*x_3_1"))
+        assert d.range.start == pos(text, "x_2_1, x_3_1}")
+        assert await c.completion(uri, pos(text, "x_2_1 + 3*x_3_1")) == set()
+        with pytest.raises(Exception, match="rename works on .penps files"):
+            await c.rename(uri, pos(text, "x_2_1 + 3*x_3_1"), "y")
         bad = tmp_path / "bad.pep"
         btext = text.replace("E = {e_1_1, e_2_1};", "E = {e_1_1, e_2_1")
         buri, _ = await c.open(bad, btext)

@@ -424,6 +424,8 @@ def _overlap(a: Span, b: Span) -> bool:
 
 
 def rename(ls: PenpsServer, d: Doc, text: str, pos: T.Position, new: str) -> T.WorkspaceEdit | None:
+    if d.format != "penps":
+        raise JsonRpcInvalidRequest("rename works on .penps files (convert a .pep file first)")
     lines = text.splitlines()
     found = _symbol_at(ls, d, lines, pos)
     if found is None:
@@ -486,6 +488,8 @@ def _context(before: str) -> str:
 
 def completion(d: Doc, text: str, pos: T.Position) -> T.CompletionList | None:
     index = d.index
+    if d.format != "penps":
+        return None  # PeP's statements are not the language's: no completion there
     if index is None:
         return T.CompletionList(is_incomplete=False, items=_keywords())
     lines = text.splitlines()
