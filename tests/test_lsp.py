@@ -243,6 +243,8 @@ def test_pidmc_hover_definition_references_symbols_completion_formatting() -> No
             "ComputeQuadraticofControlIncrement",
         ]
         assert {"K", "big", "host"} <= {s.name for s in system.children or []}
+        ccv = next(s for s in (system.children or []) if s.name == "OutputControlValue")
+        assert ccv.detail == "skin, 2 vars, 3 enzymes"
 
         # completion follows locality: a production reads its own membrane and parameters
         here = pos(text, "-Q*Sum -> 1|ac", offset=1)
@@ -454,3 +456,15 @@ def test_pep_diagnostics_hover_symbols(tmp_path: Path) -> None:
         assert diags and got(diags) == expected(btext, bad, "pep")
 
     session(scenario)
+
+
+def test_without_the_extra_one_line(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from penps.cli import main
+
+    monkeypatch.setitem(sys.modules, "pygls", None)  # as if not installed
+    assert main(["lsp"]) == 2
+    assert capsys.readouterr().err == (
+        "penps: error: penps lsp needs the lsp extra: pip install 'penps[lsp]'\n"
+    )

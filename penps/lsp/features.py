@@ -139,21 +139,6 @@ def _declaration(sym: Symbol, index: Index) -> str:
     return name
 
 
-def _decl_ref(sym: Symbol, index: Index) -> Span:
-    """The name as declared, with its indices (`x[i, j]`)."""
-    s = sym.span
-    if not sym.indexed or s.line <= 0 or s.line > len(index.lines):
-        return s
-    line = index.lines[s.line - 1]
-    depth, i = 0, s.col - 1 + len(sym.name)
-    while i < len(line):
-        depth += {"[": 1, "]": -1}.get(line[i], 0)
-        i += 1
-        if depth == 0:
-            break
-    return Span(s.file, s.line, s.col, s.line, i + 1)
-
-
 def _programs(title: str, spans: list[Span], index: Index) -> list[str]:
     if not spans:
         return []
@@ -580,27 +565,10 @@ def document_symbols(index: Index) -> list[T.DocumentSymbol]:
 
     def membrane(m: ast.Membrane) -> list[T.DocumentSymbol]:
         out: list[T.DocumentSymbol] = []
-        for dcl in m.decls:
-            ref = _decl_ref(
-                index.symbols.get(dcl.name)
-                or Symbol(dcl.name, dcl.kind, name_span(dcl.span, dcl.name)),
-                index,
-            )
-            kind = K.Variable if dcl.kind == ast.VAR else K.Event
-            out.append(
-                sym(
-                    index.text_of(ref) or dcl.name,
-                    kind,
-                    dcl.span,
-                    name_span(dcl.span, dcl.name),
-                    dcl.kind,
-                )
-            )
         for c in m.children:
             ns = name_span(c.name_span, c.name)
             label = index.text_of(ns) if not c.indices else c.name + "[...]"
-            mode = "" if c.mode == ast.AUTO else c.mode
-            out.append(sym(label or c.name, K.Module, c.span, ns, mode, membrane(c)))
+            out.append(sym(label or c.name, K.Module, c.span, ns, _detail(c), membrane(c)))
         for f in m.families:
             label = index.text_of(f.span).split("{")[0].strip()
             out.append(sym(label, K.Array, f.span, f.var_span, "family", membrane(f.body)))
@@ -622,7 +590,8 @@ def document_symbols(index: Index) -> list[T.DocumentSymbol]:
     ]
     skin = s.skin
     ns = name_span(skin.name_span, skin.name)
-    children.append(sym(skin.name, K.Module, skin.span, ns, "skin", membrane(skin)))
+    detail = ", ".join(x for x in ("skin", _detail(skin)) if x)
+    children.append(sym(skin.name, K.Module, skin.span, ns, detail, membrane(skin)))
     if s.host is not None:
         h = s.host
         children.append(
@@ -630,6 +599,18 @@ def document_symbols(index: Index) -> list[T.DocumentSymbol]:
         )
     top = name_span(s.span, "system")
     return [sym(s.name, K.Class, s.span, top, "system", children)]
+
+
+def _detail(m: ast.Membrane) -> str:
+    """A membrane's mode and how many variables and enzymes it declares (its own lines)."""
+    n_var = sum(d.kind == ast.VAR for d in m.decls)
+    n_enz = len(m.decls) - n_var
+    parts = [] if m.mode == ast.AUTO else [m.mode]
+    if n_var:
+        parts.append(f"{n_var} var{'s' * (n_var != 1)}")
+    if n_enz:
+        parts.append(f"{n_enz} enzyme{'s' * (n_enz != 1)}")
+    return ", ".join(parts)
 
 
 def _inside(a: T.Range, b: T.Range) -> bool:
