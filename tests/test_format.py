@@ -214,6 +214,11 @@ def test_cli_refuses_bad_files_and_leaves_them(
     assert code == 1 and out == ""
     assert f"{bad}:2:24: error[E0001]" in err and f"{bad}: 1 error; not formatted" in err
     assert bad.read_text() == "system S {\n  membrane m { var x = ; }\n}\n"
+    # errors of the later checks do not stop it (formatting does not depend on them)
+    unchecked = tmp_path / "unchecked.penps"
+    unchecked.write_text("system S { membrane m { var x; y -> 1|x; } }\n")
+    assert fmt_cli(capsys, str(unchecked))[0] == 0
+    assert unchecked.read_text() == "system S { membrane m { var x; y -> 1|x; } }\n"
     # another format, a missing file, not UTF-8: one line each, exit 2
     pep = ROOT / "tests" / "fixtures" / "pep" / "pavel_buiu.pep"
     code, _, err = fmt_cli(capsys, str(pep))

@@ -372,6 +372,12 @@ def test_rename_across_a_family_and_refusals(tmp_path: Path) -> None:
             r = e.range
             assert lines[r.start.line][r.start.character : r.end.character] == "a"
             assert e.new_text == "amount"
+        # an instance's name leads to the family's declaration
+        (d,) = await c.definition(uri, pos(text, "inbox[(i + N - 1) % N, j]", offset=1))
+        assert d.range.start == pos(text, "inbox[i, j] = (i == 0)")
+        h = await c.hover(uri, pos(text, "inbox[(i + N - 1) % N, j]", offset=1))
+        assert h is not None and "var inbox[i, j] = (i == 0) * (j == 0)" in h
+        assert "in `for i in 0..N-1, for j in 0..N-1`" in h and "written by (1)" in h
         # a loop variable: only its family
         edit = await c.rename(uri, pos(text, "for j", offset=4), "col")
         assert edit is not None and edit.changes is not None

@@ -173,7 +173,9 @@ class Index:
             loop = Symbol(f.var, LOOP, f.var_span, here, family=fam, scope=f.span)
             self.loops.append(loop)
             self._occur(f.var_span, f.var, DECL, loop)
-            written = f"for {f.var} in {penps_expr(f.lo)}..{penps_expr(f.hi)}"
+            lo = self.text_of(f.lo.span) or penps_expr(f.lo)
+            hi = self.text_of(f.hi.span) or penps_expr(f.hi)
+            written = f"for {f.var} in {lo}..{hi}"
             self._membrane(
                 f.body, here, [*loops, loop], written if not fam else f"{fam}, {written}"
             )
