@@ -307,10 +307,15 @@ def document_symbol(ls: PenpsServer, params: T.DocumentSymbolParams) -> list[T.D
 
 
 @server.feature(T.TEXT_DOCUMENT_FORMATTING)
-@guarded
-def formatting(ls: PenpsServer, params: T.DocumentFormattingParams) -> list[T.TextEdit] | None:
-    d = ls.analyse(params.text_document.uri)
-    return features.formatting(d, ls.text(d.uri))
+async def formatting(
+    ls: PenpsServer, params: T.DocumentFormattingParams
+) -> list[T.TextEdit] | None:
+    """On a thread (a large file takes seconds), so that other requests are answered."""
+    uri = params.text_document.uri
+    d = ls.doc(uri)
+    text = ls.text(uri)
+    loop = asyncio.get_running_loop()
+    return await loop.run_in_executor(None, guarded(features.formatting), d, text)
 
 
 def main() -> int:
