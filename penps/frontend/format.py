@@ -29,6 +29,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+from .. import ast
 from ..diagnostics import CompileError, Span
 from . import syntax
 
@@ -48,7 +49,7 @@ class FormatError(Exception):
     """The formatted text would not mean what the input meant (a formatter bug)."""
 
 
-@dataclass
+@dataclass(slots=True)
 class _Item:
     """A token or a comment, with its place in the source."""
 
@@ -283,10 +284,10 @@ def format_text(text: str, filename: str = "<string>") -> str:
         raise FormatError(f"{filename}: the formatted text does not parse: {e}") from None
     if strip_spans(before) != strip_spans(after):
         raise FormatError(f"{filename}: formatting would change the model")  # pragma: no cover
-    if _comment_texts(items) != _comment_texts(_items(out)):
+    if _comment_texts(before) != _comment_texts(after):
         raise FormatError(f"{filename}: formatting would lose a comment")  # pragma: no cover
     return out
 
 
-def _comment_texts(items: list[_Item]) -> list[str]:
-    return [it.text for it in items if it.kind == "COMMENT"]
+def _comment_texts(system: ast.System) -> list[str]:
+    return [c.text.rstrip() for c in system.comments]
