@@ -241,3 +241,25 @@ def test_cli_stdin_to_stdout(
 
     monkeypatch.setattr("sys.stdin", io.StringIO(MESSY))
     assert fmt_cli(capsys, "-") == (0, CANONICAL, "")
+
+
+def test_a_layout_bug_is_caught_not_written(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The formatter checks its own output: a layout that changed the model or lost a
+    comment is refused, and the file stays as it was."""
+    text = "system S { # hello\n membrane m { var x; x -> 1|x; } }\n"
+    layout = fmt._layout
+    monkeypatch.setattr(fmt, "_layout", lambda items: layout(items).replace("1|x", "2|x"))
+    with pytest.raises(fmt.FormatError, match="would change the model"):
+        format_text(text)
+    monkeypatch.setattr(
+        fmt, "_layout", lambda items: layout([i for i in items if i.kind != "COMMENT"])
+    )
+    with pytest.raises(fmt.FormatError, match="would lose a comment"):
+        format_text(text)
+    path = tmp_path / "m.penps"
+    path.write_text(text)
+    code, _, err = fmt_cli(capsys, str(path))
+    assert code == 2 and err == f"penps: error: {path}: formatting would lose a comment\n"
+    assert path.read_text() == text

@@ -283,9 +283,9 @@ def format_text(text: str, filename: str = "<string>") -> str:
     except CompileError as e:  # pragma: no cover - a formatter bug
         raise FormatError(f"{filename}: the formatted text does not parse: {e}") from None
     if strip_spans(before) != strip_spans(after):
-        raise FormatError(f"{filename}: formatting would change the model")  # pragma: no cover
+        raise FormatError(f"{filename}: formatting would change the model")
     if _comment_texts(before) != _comment_texts(after):
-        raise FormatError(f"{filename}: formatting would lose a comment")  # pragma: no cover
+        raise FormatError(f"{filename}: formatting would lose a comment")
     return out
 
 
