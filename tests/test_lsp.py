@@ -474,3 +474,14 @@ def test_without_the_extra_one_line(
     assert capsys.readouterr().err == (
         "penps: error: penps lsp needs the lsp extra: pip install 'penps[lsp]'\n"
     )
+
+
+def test_a_checker_bug_is_a_diagnostic_not_a_crash(monkeypatch: pytest.MonkeyPatch) -> None:
+    from penps.lsp import server
+
+    def broken(*args: Any) -> Any:
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(server, "front", broken)
+    (d,) = server.diagnose("system S {}", "s.penps", "penps")
+    assert (d.code, d.is_error) == ("internal", True) and "boom" in d.message
