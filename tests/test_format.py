@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from penps.diagnostics import CompileError
 from penps.frontend import format as fmt
-from penps.frontend.format import format_text, strip_spans
+from penps.frontend.format import format_text, same_ast
 from penps.frontend.syntax import parse
 from penps.generate import tree_model
 
@@ -26,7 +26,7 @@ def comments(text: str) -> list[str]:
 
 
 def same_model(a: str, b: str) -> bool:
-    return strip_spans(parse(a)) == strip_spans(parse(b))
+    return same_ast(parse(a), parse(b))
 
 
 def test_there_are_models_and_fixtures() -> None:
@@ -113,6 +113,15 @@ CANONICAL = """system S {
 }
 # tail
 """
+
+
+def test_same_ast_ignores_spans_only() -> None:
+    a = parse("system S { membrane m { var x = 1; x -> 1|x; } }")
+    b = parse("system S {\n  membrane m {\n    var x = 1;\n    x -> 1|x;\n  }\n}\n")
+    assert a != b and same_ast(a, b)
+    for other in ("var x = 2; x -> 1|x;", "var x = 1; x -> 2|x;", "var y = 1; y -> 1|y;"):
+        assert not same_ast(a, parse(f"system S {{ membrane m {{ {other} }} }}"))
+    assert not same_ast(a, parse("system S { membrane m random { var x = 1; x -> 1|x; } }"))
 
 
 def test_canonical_layout() -> None:

@@ -33,7 +33,7 @@ from .. import ast
 from ..diagnostics import CompileError, Span
 from . import syntax
 
-__all__ = ["format_text", "FormatError", "strip_spans", "INDENT"]
+__all__ = ["format_text", "FormatError", "same_ast", "INDENT"]
 
 #: Spaces per block level.
 INDENT = 4
@@ -63,21 +63,23 @@ class _Item:
     enzyme_ref: bool = False  # the `e` of `[e ->]` (set by _roles)
 
 
-def strip_spans(node: Any) -> Any:
-    """``node`` with every :class:`Span` replaced by None, for comparing two ASTs."""
-    if isinstance(node, Span):
-        return None
-    if isinstance(node, tuple):
-        return tuple(strip_spans(x) for x in node)
-    cls = type(node)
+def same_ast(a: Any, b: Any) -> bool:
+    """Whether two ASTs are equal but for their spans (what they mean, not where)."""
+    if a is b:
+        return True
+    cls = type(a)
+    if cls is not type(b):
+        return False
+    if cls is Span:
+        return True
+    if cls is tuple:
+        return len(a) == len(b) and all(map(same_ast, a, b))
     names = _FIELDS.get(cls)
-    if names is not None:
-        return (cls.__name__, *(strip_spans(getattr(node, f)) for f in names))
-    if dataclasses.is_dataclass(node) and not isinstance(node, type):
-        if names is None:
-            names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(node) if f.compare)
-        return (cls.__name__, *(strip_spans(getattr(node, f)) for f in names))
-    return node
+    if names is None:
+        if not (dataclasses.is_dataclass(a) and not isinstance(a, type)):
+            return bool(a == b)
+        names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(a) if f.compare)
+    return all(same_ast(getattr(a, f), getattr(b, f)) for f in names)
 
 
 _FIELDS: dict[type, tuple[str, ...]] = {}
@@ -282,7 +284,7 @@ def format_text(text: str, filename: str = "<string>") -> str:
         after = syntax.parse(out, filename)
     except CompileError as e:  # pragma: no cover - a formatter bug
         raise FormatError(f"{filename}: the formatted text does not parse: {e}") from None
-    if strip_spans(before) != strip_spans(after):
+    if not same_ast(before, after):
         raise FormatError(f"{filename}: formatting would change the model")
     if _comment_texts(before) != _comment_texts(after):
         raise FormatError(f"{filename}: formatting would lose a comment")
