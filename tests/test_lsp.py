@@ -257,6 +257,9 @@ def test_pidmc_hover_definition_references_symbols_completion_formatting() -> No
         names = await c.completion(uri, pos(text, "[E_sg ->] 1|sgn", offset=1))
         assert {"E_sg", "E_11"} <= names and not {"sg", "E_c", "E_D"} & names
 
+        # a host line names any membrane's variables and enzymes
+        names = await c.completion(uri, pos(text, "run until E_T", offset=10))
+        assert {"E_T", "Ucur", "sg", "Sum"} <= names and "K" not in names
         # formatting: pidmc is formatted already; a change that needs it, one edit
         assert await c.formatting(uri) == []
         c.change(uri, text.replace("param K = 0.02;", "param K=0.02 ;"))

@@ -447,11 +447,12 @@ _STATEMENT_END = re.compile(r"[;{}]")
 def _context(before: str) -> str:
     """What the cursor is writing, from the statement's text up to it: "target" (after an
     arrow), "gate" (inside `[ ... ->]`), "init" (a declaration's value), "host" (a host
-    list), "global" (a `global` program) or "expr" (a production function)."""
+    list, a `run until` condition), "global" (a `global` program) or "expr" (a production
+    function)."""
     stmt = _STATEMENT_END.split(before)[-1]
     words = stmt.split()
     first = words[0] if words else ""
-    if first in ("input", "output", "restore"):
+    if first in ("input", "output", "restore", "run"):
         return "host"
     if first in ("var", "enzyme", "param", "for") or "=" in stmt.replace("==", "").replace(
         "<=", ""
