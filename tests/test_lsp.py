@@ -488,3 +488,21 @@ def test_a_checker_bug_is_a_diagnostic_not_a_crash(monkeypatch: pytest.MonkeyPat
     monkeypatch.setattr(server, "front", broken)
     (d,) = server.diagnose("system S {}", "s.penps", "penps")
     assert (d.code, d.is_error) == ("internal", True) and "boom" in d.message
+
+
+def test_an_error_in_a_used_file_shows_on_its_use(tmp_path: Path) -> None:
+    (tmp_path / "bad.penps").write_text("system B { membrane m { var x; y -> 1|x; } }\n")
+    main = tmp_path / "main.penps"
+    text = 'system A {\n    membrane top {\n        use "bad.penps" as b;\n    }\n}\n'
+    main.write_text(text)
+
+    async def scenario(c: Client) -> None:
+        uri, _ = await c.open(main)
+        (d,) = await c.diagnostics(uri, 1)
+        (want,) = front(text, str(main)).diagnostics
+        assert d.code == want.code == "E0101"
+        first = d.message.split("\n")[0]
+        assert first == f"{want.span.file}:{want.span.line}:{want.span.col}: {want.message}"
+        assert d.range.start == pos(text, '"bad.penps"')
+
+    session(scenario)
