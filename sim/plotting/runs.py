@@ -301,6 +301,8 @@ def animate_run(
 
         def finish(self) -> None:
             frames = self._frames  # type: ignore[attr-defined]
+            if not frames:  # interrupted before the first frame: nothing to write (matplotlib
+                return  # calls finish on the way out, and the interrupt must pass through)
             frames[0].save(
                 self.outfile, save_all=True, append_images=frames[1:],
                 duration=int(1000 / self.fps), loop=0, comment=MARKER.encode(),
