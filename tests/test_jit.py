@@ -76,7 +76,7 @@ def test_second_process_loads_machine_code_from_cache(cache) -> None:
         from astbuild import pavel_buiu
         from penps.codegen.python import generate
         from penps.frontend.lower import lower
-        from penps import jit
+        from penps.engines import jit
         mod = jit.load_module(generate(lower(pavel_buiu(), "src", "<test>")))
         hits = sum(sum(f.stats.cache_hits.values()) for f in (mod.init, mod.step, mod.sample))
         misses = sum(sum(f.stats.cache_misses.values()) for f in (mod.init, mod.step, mod.sample))
@@ -205,7 +205,7 @@ def test_guard_makes_any_damaged_numba_cache_a_miss(tmp_path, suffix) -> None:
         f"""
         import sys
         sys.path.insert(0, {str(tmp_path)!r})
-        from penps import jit
+        from penps.engines import jit
         jit.guard_numba_cache()
         import usermod
         print(usermod.triple(2.0), sum(usermod.triple.stats.cache_hits.values()))
@@ -240,7 +240,7 @@ def test_load_module_retries_once_without_the_damaged_entries(tmp_path) -> None:
         from astbuild import pavel_buiu
         from penps.codegen.python import generate
         from penps.frontend.lower import lower
-        from penps import jit
+        from penps.engines import jit
         jit.guard_numba_cache = lambda: None
         mod = jit.load_module(generate(lower(pavel_buiu(), "src", "<test>")))
         print(mod.__name__)
