@@ -38,14 +38,16 @@ class Name(Expr):
 
 @dataclass(frozen=True)
 class Unary(Expr):
-    op: str  # "-"
+    op: str  # "-", or "not" (a condition: in a guard only)
     operand: Expr
 
 
 #: Binary operators of the expression language, from loosest to tightest binding:
-#: comparisons, additive, multiplicative, power.
+#: ``or``, ``and`` (conditions, in a guard only), comparisons, additive, multiplicative,
+#: power.
+LOGIC_OPS = ("or", "and")
 COMPARISONS = ("<", "<=", ">", ">=", "==", "!=")
-BINARY_OPS = COMPARISONS + ("+", "-", "*", "/", "^")
+BINARY_OPS = LOGIC_OPS + COMPARISONS + ("+", "-", "*", "/", "^")
 
 
 @dataclass(frozen=True)
@@ -82,7 +84,7 @@ class Program:
     """``F -> c1|v1 + ...`` or, enzymatic, ``F [e ->] c1|v1 + ...``.
 
     ``nonlocal_`` marks a program that may read and send to variables of any membrane
-    (PeP's global names); the locality checks skip it.
+    (PeP's global names); the locality checks skip it. ``guard``: ``... when C``.
     """
 
     production: Expr
@@ -90,6 +92,9 @@ class Program:
     span: Span
     enzyme: Name | None = None
     nonlocal_: bool = False
+    #: ``when C``: the program applies only when the condition C holds (and its gate is
+    #: open); C reads what F may read and consumes nothing
+    guard: Expr | None = None
 
 
 VAR = "var"
@@ -131,6 +136,9 @@ class Membrane:
     indices: tuple[Expr, ...] = ()  # of an indexed membrane, until expanded
     families: tuple[Family, ...] = ()  # expanded away by penps.frontend.expand
     uses: tuple[Use, ...] = ()  # instances of other systems, expanded by penps.frontend.compose
+    #: `zero-reset`: every slot of the membrane but the host's inputs is 0 before each
+    #: step's shares are added (TENNCell's zero_reset_mode)
+    zero_reset: bool = False
 
 
 @dataclass(frozen=True)
@@ -273,6 +281,11 @@ def names_in(expr: Expr) -> list[Name]:
 
     walk(expr)
     return out
+
+
+def program_exprs(p: Program) -> tuple[Expr, ...]:
+    """The expressions of a program: its production, then its guard if it has one."""
+    return (p.production,) if p.guard is None else (p.production, p.guard)
 
 
 def calls_in(expr: Expr) -> list[Call]:

@@ -93,10 +93,13 @@ class IRProgram:
     membrane: int
     production: IExpr
     reads: tuple[int, ...]  # distinct slots F reads, first-appearance order; all consumed
-    enzyme: int | None  # gate slot; None for a plain program
+    enzyme: int | None  # gate slot; None for a plain program (a guard is ``guard``)
     repartition: tuple[tuple[int, float], ...]  # (slot, c_i / sum c), source order
     span: Span
     label: str  # e.g. "m1 program 2"
+    #: the guard as a number (1.0 holds, 0.0 not; see penps.lower.condition), evaluated
+    #: with IEEE arithmetic (it never fails); None: no guard
+    guard: IExpr | None = None
 
 
 @dataclass(frozen=True)
@@ -106,6 +109,8 @@ class IRMembrane:
     mode: str  # one of MODES
     parent: int | None
     programs: tuple[int, ...]
+    #: a `zero-reset` membrane's slots that are not host inputs: 0 at each step's consume
+    reset: tuple[int, ...] = ()
 
 
 def draws_per_step(mode: str, n_programs: int) -> int:

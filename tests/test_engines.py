@@ -13,6 +13,7 @@ so each run explores new models and ``PENPS_TEST_SEED`` replays a failing one.
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import math
 import os
@@ -223,6 +224,23 @@ def expressions(names: list[str]) -> st.SearchStrategy[ast.Expr]:
     return st.recursive(leaf, extend, max_leaves=6)
 
 
+def conditions(names: list[str]) -> st.SearchStrategy[ast.Expr]:
+    """Guards: comparisons of expressions, joined by `and` and `or`, negated by `not`."""
+    comparison = st.tuples(st.sampled_from(OPS[5:]), expressions(names), expressions(names)).map(
+        lambda t: ast.Binary(sp(), t[0], t[1], t[2])
+    )
+
+    def extend(inner: st.SearchStrategy[ast.Expr]) -> st.SearchStrategy[ast.Expr]:
+        return st.one_of(
+            st.tuples(st.sampled_from(ast.LOGIC_OPS), inner, inner).map(
+                lambda t: ast.Binary(sp(), t[0], t[1], t[2])
+            ),
+            inner.map(lambda c: ast.Unary(sp(), "not", c)),
+        )
+
+    return st.recursive(comparison, extend, max_leaves=3)
+
+
 def _skin(draw: st.DrawFn, prefix: str) -> ast.Membrane:
     """A random membrane tree: a skin and up to two children, every name led by ``prefix``."""
     n_mem = draw(st.integers(1, 3))
@@ -251,12 +269,17 @@ def _skin(draw: st.DrawFn, prefix: str) -> ast.Membrane:
             )
             gate = draw(st.sampled_from(enzs)) if enzs and draw(st.booleans()) else None
             progs.append(prog(production, targets, gate))
+            if draw(st.integers(0, 2)) == 0:  # a guard on one program in three
+                progs[-1] = dataclasses.replace(progs[-1], guard=draw(conditions(own)))
         mode = ast.AUTO if enzs else draw(st.sampled_from([ast.RANDOM, ast.PARALLEL]))
         decls = [var(v, 1.0) for v in vars_] + [enz(e, 1.0) for e in enzs]
         mems.append(membrane(f"{prefix}m{m}", decls, progs, mode=mode))
-    return membrane(
+        if draw(st.integers(0, 3)) == 0:  # one membrane in four is zero-reset
+            mems[-1] = dataclasses.replace(mems[-1], zero_reset=True)
+    skin = membrane(
         mems[0].name, list(mems[0].decls), list(mems[0].programs), mems[1:], mems[0].mode
     )
+    return dataclasses.replace(skin, zero_reset=mems[0].zero_reset)
 
 
 @st.composite

@@ -261,6 +261,7 @@ LOCALS = {
     "ord": "a one-parallel membrane's shuffled order (membrane)",
     "on": "a one-parallel membrane's active programs, by position (membrane)",
     "took": "a one-parallel membrane's taken programs, by position (membrane)",
+    "u": "the value of a program's guard, 1.0 or 0.0 (program)",
 }
 assert all(p.isalpha() for p in LOCALS)
 
@@ -709,6 +710,13 @@ def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int,
                 for rd in p.reads[1:]:
                     lines.append(f"    if ({local('s', rd)} < {low}) {low} = {local('s', rd)};")
             terms.append(f"({local('s', p.enzyme)} > {low})")
+        if p.guard is not None:  # IEEE arithmetic: a guard never fails
+            out = Emitter(1)
+            w = _Expr(gen, out, "", lambda i: local("s", i))
+            w.checked = False
+            out(f"const double {local('u', pi)} = {w.expr(p.guard)};  /* the guard */")
+            lines += out.lines
+            terms.append(f"({local('u', pi)} != 0.0)")
         flags[pi] = " && ".join(terms) if terms else "1"
     if m.mode == ir.SEQUENTIAL:
         rng = _sequential(m, flags, rng, lines)
@@ -830,9 +838,13 @@ def _step(gen: _Gen) -> list[str]:
     for p in progs:
         for r in p.reads:
             readers.setdefault(r, []).append(p.index)
+    reset = {r for m in s.membranes for r in m.reset}
     for i in range(len(s.slots)):
         who = readers.get(i)
-        if who:
+        if i in reset:
+            body.append(f"    double {local('n', i)} = 0.0;  /* zero-reset */")
+            body.append(f"    (void){local('s', i)};")
+        elif who:
             cond = " || ".join(local("a", pi) for pi in who)
             body.append(f"    double {local('n', i)} = ({cond}) ? 0.0 : {local('s', i)};")
         else:

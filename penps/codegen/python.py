@@ -525,6 +525,24 @@ class _Gates:
         return low
 
     def gate(self, p: ir.IRProgram) -> str:
+        """The name of the flag ``enzyme > min(reads)`` of ``p``, and its guard if it has
+        one ("" if it has neither)."""
+        flag = self.enzyme_gate(p)
+        if p.guard is None:
+            return flag
+        # a guard: IEEE arithmetic (it never fails), its own flag (never shared)
+        w = self.w
+        checked, w.checked = w.checked, False
+        try:
+            w.out(f"u{p.index} = {w.expr(p.guard)} != 0.0  # the guard")
+        finally:
+            w.checked = checked
+        if not flag:
+            return f"u{p.index}"
+        w.out(f"b{p.index} = {flag} & u{p.index}")
+        return f"b{p.index}"
+
+    def enzyme_gate(self, p: ir.IRProgram) -> str:
         """The name of the flag ``enzyme > min(reads)`` of ``p`` ("" if it has no gate)."""
         if p.enzyme is None or not p.reads:
             return ""
@@ -853,6 +871,16 @@ def _stop(gen: _Gen, out: Emitter, restore: bool) -> None:
         )
 
 
+def _zero_reset(gen: _Gen, out: Emitter, direct: Sequence[int]) -> None:
+    """The slots of zero-reset membranes (but the host's inputs) become 0.0, whether or not
+    anything read them, once the step is known to succeed (a direct slot gets its new
+    value whole, from 0.0: :func:`_direct_terms`)."""
+    for m in gen.system.membranes:
+        for slot in m.reset:
+            if slot not in direct:
+                out(f"_st(buf, {gen.slot_names[slot]}, 0.0)  # zero-reset")
+
+
 # ---------------------------------------------------------------- step: distribute
 
 
@@ -889,7 +917,7 @@ def _direct_terms(gen: _Gen, choice: _Choice, s: int) -> list[str]:
     progs = gen.system.programs
     act = choice.act
     who = [p for p in progs if s in p.reads]
-    if any(act[p.index] is None for p in who):
+    if any(act[p.index] is None for p in who) or any(s in m.reset for m in gen.system.membranes):
         base = "0.0"
     elif who:
         flags = " | ".join(dict.fromkeys(str(act[p.index]) for p in who))
@@ -967,6 +995,9 @@ def _reads(progs: Sequence[ir.IRProgram]) -> tuple[set[int], set[int]]:
         params.update(params_read(p.production))
         if p.enzyme is not None and p.reads:
             used.add(p.enzyme)
+        if p.guard is not None:
+            used.update(reads_of(p.guard))
+            params.update(params_read(p.guard))
     return used, params
 
 
@@ -1007,6 +1038,7 @@ def _step(gen: _Gen) -> list[str]:
         value, finite_only = _produce(gen, out, choice, plan)
         if gen.checked:
             _check(gen, out, value, finite_only)
+        _zero_reset(gen, out, plan.direct)
         _distribute(gen, out, choice, plan)
         if choice.rng != "rng":
             out(f"rng = {choice.rng}")
@@ -1128,6 +1160,7 @@ def _split_step(gen: _Gen) -> list[str]:
         for call in calls:
             if call.consume:
                 out(call.consume)
+        _zero_reset(gen, out, ())
         for call in calls:
             out(call.distribute)
         if draws:

@@ -381,7 +381,8 @@ def _enzymes(system: ir.IRSystem) -> set[int]:
 
 def schedule(system: ir.IRSystem, ieee: bool = False, leaves: int = LEAVES) -> Schedule | None:
     """The specialised schedule of a sample, or None when nothing is gained (no host block,
-    IEEE arithmetic, a random membrane, no decided gate, or a sample that fails at once).
+    IEEE arithmetic, a random membrane, no decided gate, or a sample that fails at once),
+    and for a model with a guard or a zero-reset membrane (not analysed here).
 
     The assumed start of a sample comes from a short interpreter run (:func:`_profile`): a
     slot that held the same value at the start of every profiled sample (every restored
@@ -393,6 +394,8 @@ def schedule(system: ir.IRSystem, ieee: bool = False, leaves: int = LEAVES) -> S
     # every program of an ENZYMATIC or PARALLEL membrane is a candidate each step; any other
     # mode (a random draw, ...) is not an interval question
     if any(m.programs and m.mode not in (ir.ENZYMATIC, ir.PARALLEL) for m in system.membranes):
+        return None
+    if any(p.guard is not None for p in system.programs) or any(m.reset for m in system.membranes):
         return None
     starts, most = _profile(system)
     n_steps = min(most, host.max_steps, MAX_STEPS)

@@ -8,13 +8,15 @@ trace. The compiled code performs the same floating-point operations in the same
 
 One step, all on start-of-step values:
 1. choose: per membrane in pre-order; a gated program is active only if its enzyme >
-   min(values its F reads) (or F reads none). ENZYMATIC and PARALLEL membranes apply
+   min(values its F reads) (or F reads none), a guarded one only if its guard holds (IEEE
+   arithmetic: a guard never fails). ENZYMATIC and PARALLEL membranes apply
    every active program; a RANDOM membrane draws one program (one splitmix64 draw), applied
    if active; a SEQUENTIAL one draws one of its active programs (one draw); a ONE_PARALLEL
    one shuffles its programs (n - 1 draws) and takes greedily the active programs whose
    reads are disjoint from those taken before;
 2. produce: F of every active program, in program order;
-3. consume: every slot read by an active program's F becomes 0 (once);
+3. consume: every slot read by an active program's F becomes 0 (once), and every slot of a
+   zero-reset membrane but the host's inputs;
 4. distribute: each active program adds w_i * F to target i, program order, source order.
 """
 
@@ -316,7 +318,11 @@ class Interpreter:
 
     # -- one step
 
-    def _gate_open(self, prog: ir.IRProgram, x: list[float]) -> bool:
+    def _gate_open(self, prog: ir.IRProgram, x: list[float], p: Sequence[float] = ()) -> bool:
+        """Whether ``prog`` is active on ``x``: its gate open (if it has one) and its guard
+        holding (if it has one; parameters ``p``)."""
+        if prog.guard is not None and evaluate(prog.guard, x, p, True) == 0.0:
+            return False
         if prog.enzyme is None or not prog.reads:
             return True
         low = x[prog.reads[0]]
@@ -325,7 +331,7 @@ class Interpreter:
                 low = x[r]
         return x[prog.enzyme] > low
 
-    def _active(self, x: list[float], rng: int) -> tuple[list[bool], int]:
+    def _active(self, x: list[float], p: Sequence[float], rng: int) -> tuple[list[bool], int]:
         sysm = self.system
         active = [False] * len(sysm.programs)
         for m in sysm.membranes:
@@ -334,9 +340,9 @@ class Interpreter:
             if m.mode == ir.RANDOM:
                 rng, k = draw_index(rng, len(m.programs))
                 pi = m.programs[k]
-                active[pi] = self._gate_open(sysm.programs[pi], x)
+                active[pi] = self._gate_open(sysm.programs[pi], x, p)
                 continue
-            open_ = [self._gate_open(sysm.programs[pi], x) for pi in m.programs]
+            open_ = [self._gate_open(sysm.programs[pi], x, p) for pi in m.programs]
             if m.mode == ir.SEQUENTIAL:
                 # one draw whether or not a program is active; the k-th active one applies
                 candidates = [pi for pi, o in zip(m.programs, open_, strict=True) if o]
@@ -361,7 +367,7 @@ class Interpreter:
         ``x`` is not modified. Raises PenpsRuntimeError (nothing is changed then).
         """
         sysm = self.system
-        active, rng = self._active(x, rng)
+        active, rng = self._active(x, p, rng)
         produced: list[float | None] = [None] * len(sysm.programs)
         for prog in sysm.programs:
             if not active[prog.index]:
@@ -386,6 +392,9 @@ class Interpreter:
             if active[prog.index]:
                 for r in prog.reads:
                     new[r] = 0.0
+        for m in sysm.membranes:  # and every slot of a zero-reset membrane but the inputs
+            for r in m.reset:
+                new[r] = 0.0
         for prog in sysm.programs:  # distribute
             if active[prog.index]:
                 value = produced[prog.index]

@@ -12,8 +12,9 @@ per slot a claimed and a consumed flag; the workspace values a failing step puts
 slot its two candidate new values, the evaluation stack). A program's
 record is contiguous, so a step reads the tape front to back::
 
-    gate slot + 1 (0: none) | n reads | n instructions | n targets |
-    reads ... | instructions ... | (target slot, weight's index in buf) ...
+    gate slot + 1 (0: none) | n reads | n instructions | n targets | n guard instructions |
+    reads ... | instructions ... | (target slot, weight's index in buf) ... |
+    guard instructions ... (run with IEEE arithmetic: a guard never fails)
 
 So this engine's ``init(buf)``, ``step(buf, ibuf, n)`` and ``sample(buf, ibuf, inputs,
 outputs)`` (:mod:`penps.engines.tape_kernels`) have the contract's signatures, take any model, and
@@ -149,9 +150,10 @@ H_CLAIMED = 14  # scratch: per slot, 1 while a program taken by one-parallel rea
 H_CONSUMED = 15  # scratch: per slot, 1 once a program applied this step has read it
 H_ACC0 = 16  # scratch: per slot, its new value if consumed (0.0 + the shares so far)
 H_ACCX = 17  # scratch: per slot, its new value if not (its value + the shares so far)
-HEADER = 18
+H_RESET = 18  # per slot, 1 if a zero-reset membrane clears it every step
+HEADER = 19
 HOST_WORDS = 11
-R_READS = 4  # a record's reads start after its 4 counts
+R_READS = 5  # a record's reads start after its 5 counts
 
 
 def _leaf(e: ir.IExpr) -> bool:
@@ -288,7 +290,7 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
         ints[prog_rel + p.index] = len(ints)
         ws = [code.const(w) for _, w in p.repartition]
         head = len(ints)
-        ints.extend((0 if p.enzyme is None else p.enzyme + 1, len(p.reads), 0, len(ws)))
+        ints.extend((0 if p.enzyme is None else p.enzyme + 1, len(p.reads), 0, len(ws), 0))
         ints.extend(p.reads)
         code.words = array("q")
         code.emit(p.production)
@@ -296,6 +298,11 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
         ints.extend(code.words)
         for (slot, _), w in zip(p.repartition, ws, strict=True):
             ints.extend((slot, w))
+        if p.guard is not None:
+            code.words = array("q")
+            code.emit(p.guard)
+            ints[head + 4] = len(code.words)
+            ints.extend(code.words)
     init_at = array("q")
     for e in system.init:
         init_at.append(len(ints))
@@ -330,6 +337,12 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
     claimed_rel = order_rel + 2 * widest
     consumed_rel = claimed_rel + n_s
     ints.frombytes(bytes(8 * (n_p + 2 * widest + 2 * n_s)))
+    reset_rel = len(ints)
+    reset = array("q", bytes(8 * n_s))
+    for m in system.membranes:
+        for slot in m.reset:
+            reset[slot] = 1
+    ints.extend(reset)
 
     n_c = len(code.consts)
     at = base + HEADER + n_c  # where the integer part starts in buf
@@ -359,6 +372,7 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
         at + consumed_rel,
         acc0_at,
         accx_at,
+        at + reset_rel,
     ]
     tape[HEADER : HEADER + n_c] = np.frombuffer(code.consts, dtype=np.float64)
     body = t[HEADER + n_c : HEADER + n_c + len(ints)]

@@ -60,6 +60,7 @@ from .tape import (
     H_N_SLOTS,
     H_ORDER,
     H_PROGRAMS,
+    H_RESET,
     H_STACK,
     H_VALUES,
     H_WORK,
@@ -374,26 +375,31 @@ def _draw(rng):
 
 
 @numba.njit(inline="always", **_OPTS)
-def _gate_open(mem, r):
-    """Whether the program whose record starts at _int(mem, r) is active: no gate, no reads, or
-    its enzyme > min(what F reads), the first of equals kept."""
+def _gate_open(mem, r, stack):
+    """Whether the program whose record starts at _int(mem, r) is active: its gate open (no
+    gate, no reads, or its enzyme > min(what F reads), the first of equals kept) and its
+    guard, if it has one, not 0.0 (IEEE arithmetic: it never fails; ``stack`` is free)."""
     gate = _int(mem, r)
-    if gate == 0:
-        return True
     n_reads = _int(mem, r + 1)
-    if n_reads == 0:
+    if gate != 0 and n_reads != 0:
+        j = r + R_READS
+        low = _get(mem, _int(mem, j))
+        for k in range(j + 1, j + n_reads):
+            v = _get(mem, _int(mem, k))
+            if v < low:
+                low = v
+        if not _get(mem, gate - 1) > low:
+            return False
+    n_guard = _int(mem, r + 4)
+    if n_guard == 0:
         return True
-    j = r + R_READS
-    low = _get(mem, _int(mem, j))
-    for k in range(j + 1, j + n_reads):
-        v = _get(mem, _int(mem, k))
-        if v < low:
-            low = v
-    return _get(mem, gate - 1) > low
+    g0 = r + R_READS + n_reads + _int(mem, r + 2) + 2 * _int(mem, r + 3)
+    value, _ = _evaluate(mem, g0, g0 + n_guard, stack, False)
+    return value != 0.0
 
 
 @numba.njit(**_OPTS)
-def _one_parallel(mem, progs, first, count, order, claimed, rng):
+def _one_parallel(mem, progs, first, count, order, claimed, rng, stack):
     """A one-parallel membrane's choice (docs/semantics.md): Fisher-Yates over its
     ``count`` programs from the identity (count - 1 draws, i = count-1 first), then one
     greedy pass in that order taking each active program that reads no slot already
@@ -413,7 +419,7 @@ def _one_parallel(mem, progs, first, count, order, claimed, rng):
     for k in range(count):
         j = _int(mem, perm + k)
         r = _int(mem, progs + first + j)
-        if not _gate_open(mem, r):
+        if not _gate_open(mem, r, stack):
             continue
         r0 = r + R_READS
         r1 = r0 + _int(mem, r + 1)
@@ -457,6 +463,7 @@ def step(buf, ibuf, n):
     acc0 = _int(mem, h + H_ACC0)
     accx = _int(mem, h + H_ACCX)
     consumed = _int(mem, h + H_CONSUMED)
+    reset = _int(mem, h + H_RESET)
     # One pass over the programs per step. Each slot's new value is computed twice as the
     # shares come, in program order: from 0.0 (acc0, if the step consumes the slot) and
     # from its value (accx, if not); at the end of the step the one that applies is kept.
@@ -481,7 +488,7 @@ def step(buf, ibuf, n):
             elif mode == MODE_SEQUENTIAL:  # one draw picks one of the active programs
                 k = 0
                 for p in range(first, first + count):
-                    if _gate_open(mem, _int(mem, progs + p)):
+                    if _gate_open(mem, _int(mem, progs + p), stack):
                         _put_int(mem, order + k, p)
                         k += 1
                 rng, u = _draw(rng)
@@ -490,13 +497,13 @@ def step(buf, ibuf, n):
                 first = _int(mem, order + int(u * k))
                 count = 1
             elif mode == MODE_ONE_PARALLEL:
-                rng = _one_parallel(mem, progs, first, count, order, claimed, rng)
+                rng = _one_parallel(mem, progs, first, count, order, claimed, rng, stack)
             for p in range(first, first + count):
                 r = _int(mem, progs + p)
                 if mode == MODE_ONE_PARALLEL:
                     if _int(mem, order + p - first) == 0:  # not taken
                         continue
-                elif mode != MODE_SEQUENTIAL and not _gate_open(mem, r):
+                elif mode != MODE_SEQUENTIAL and not _gate_open(mem, r, stack):
                     continue
                 c0 = r + R_READS + _int(mem, r + 1)
                 c1 = c0 + _int(mem, r + 2)
@@ -524,7 +531,8 @@ def step(buf, ibuf, n):
                     _put(mem, acc0 + s, _get(mem, acc0 + s) + share)
                     _put(mem, accx + s, _get(mem, accx + s) + share)
         for s in range(n_slots):
-            v = _get(mem, acc0 + s) if _int(mem, consumed + s) != 0 else _get(mem, accx + s)
+            cleared = _int(mem, consumed + s) != 0 or _int(mem, reset + s) != 0
+            v = _get(mem, acc0 + s) if cleared else _get(mem, accx + s)
             _put(mem, s, v)
             _put(mem, acc0 + s, 0.0)
             _put(mem, accx + s, v)

@@ -81,7 +81,9 @@ class _Builder:
             return ast.Name(span, base, indices)
         if d == "neg":
             return ast.Unary(span, "-", self.expr(t.children[1]))
-        if d in ("binary", "compare"):
+        if d == "negate":
+            return ast.Unary(span, "not", self.expr(t.children[1]))
+        if d in ("binary", "compare", "logic"):
             left, op, right = t.children
             return ast.Binary(span, str(op), self.expr(left), self.expr(right))
         if d == "call":
@@ -230,6 +232,7 @@ class _Builder:
                 programs.append(self.program(item))
             elif item.data == "membrane":
                 children.append(self.membrane(item))
+        zero_reset = any(isinstance(c, Token) and c.type == "ZERO_RESET" for c in t.children)
         return ast.Membrane(
             name="" if t.data == "family" else name,
             span=self.span(t),
@@ -242,6 +245,7 @@ class _Builder:
             indices=() if t.data == "family" else indices,
             families=tuple(families),
             uses=tuple(uses),
+            zero_reset=zero_reset,
         )
 
     def use(self, t: Tree, at: tuple[int, int, int]) -> ast.Use:
@@ -305,6 +309,11 @@ class _Builder:
         if arrow.data == "enzyme_arrow":
             ename, eindices, espan = self.ref(arrow.children[0])
             enzyme = ast.Name(espan, ename, eindices)
+        guard = None
+        when = [i for i, c in enumerate(children) if isinstance(c, Token) and c.type == "WHEN"]
+        if when:
+            guard = self.top_expr(children[when[0] + 1])
+            children = children[: when[0]]
         targets = []
         for term in children[2:]:
             if isinstance(term, Tree) and term.data == "term":
@@ -326,6 +335,7 @@ class _Builder:
             span=self.span(t),
             enzyme=enzyme,
             nonlocal_=nonlocal_,
+            guard=guard,
         )
 
     def host(self, t: Tree) -> ast.Host:

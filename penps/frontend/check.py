@@ -15,11 +15,13 @@ E0204     non-positive coefficient             E0205  coefficients sum to zero o
 E0206     unknown function                     E0207  wrong number of arguments
 E0208     parameter used as target or gate     E0209  initial value reads a variable
 E0210     plain mode on an enzymatic membrane  E0211  expression nested too deeply
-E0212     enzymatic mode on a plain membrane
+E0212     enzymatic mode on a plain membrane   E0213  a number where a condition is needed
+E0214     a condition where a number is needed
 E0301     host name is not a variable/enzyme   E0302  halting condition never changes
 E0303     step count / bound not >= 1          E0305  name listed twice in a host list
 W0101     unused variable or enzyme            W0102  program that can never fire
 W0103     unused parameter                     W0104  output that never changes
+W0215     a guard that can never hold
 ========  ===========================================================================
 (E0304, a second ``host`` block or ``run`` line, is reported by the parser.)
 """
@@ -96,10 +98,14 @@ def _const_value(expr: ast.Expr) -> float | None:
         if isinstance(e, ast.Num):
             return e.value
         if isinstance(e, ast.Unary):
-            return -ev(e.operand)
+            return float(ev(e.operand) == 0.0) if e.op == "not" else -ev(e.operand)
         if isinstance(e, ast.Binary):
             a, b = ev(e.left), ev(e.right)
             op = e.op
+            if op == "and":
+                return float(a != 0.0 and b != 0.0)
+            if op == "or":
+                return float(a != 0.0 or b != 0.0)
             if op == "+":
                 return a + b
             if op == "-":
@@ -240,6 +246,7 @@ class _Checker:
         self.has_enzymes: dict[str, bool] = {}
         # usage
         self.read: set[str] = set()  # read by a production (hence consumed when applied)
+        self.guard_read: set[str] = set()  # read by a guard (never consumed by it)
         self.targeted: set[str] = set()
         self.gates: set[str] = set()
         self.host_used: set[str] = set()
@@ -349,6 +356,7 @@ class _Checker:
 
     def init(self, decl: ast.VarDecl, membrane: str) -> None:
         self.functions(decl.init)
+        self.numeric(decl.init)
         for n in ast.names_in(decl.init):
             sym = self.symbols.get(n.name)
             if sym is None:
@@ -380,26 +388,10 @@ class _Checker:
     def program(self, prog: ast.Program, m: ast.Membrane) -> None:
         mname = m.name
         self.functions(prog.production)
-        for n in ast.names_in(prog.production):
-            sym = self.symbols.get(n.name)
-            if sym is None:
-                visible = self.visible_in(mname)
-                self.undeclared(n, visible, f"in membrane `{mname}` and as parameters")
-                continue
-            if sym.kind == PARAM:
-                self.params_used.add(n.name)
-                continue
-            self.read.add(n.name)
-            if sym.membrane != mname and not prog.nonlocal_ and n.name not in self.ambiguous:
-                self.err(
-                    "E0201",
-                    f"the production function reads `{n.name}`, {sym.describe()}",
-                    n.span,
-                    f"a program of membrane `{mname}` reads only its own membrane's variables"
-                    " and enzymes, and parameters",
-                    f"`{n.name}` is declared at {_at(sym.span)}; write `global` before the "
-                    "program to lift this rule",
-                )
+        self.numeric(prog.production)
+        if prog.guard is not None:
+            self.guard(prog, mname)
+        self.reads(prog.production, prog, mname, "the production function", self.read)
 
         if prog.enzyme is not None:
             self.gate(prog, prog.enzyme, mname)
@@ -487,6 +479,89 @@ class _Checker:
                 "a program is gated by an enzyme of its own membrane",
             )
 
+    def reads(self, e: ast.Expr, prog: ast.Program, mname: str, what: str, into: set[str]) -> None:
+        """The names ``e`` (a production or a guard of ``prog``) reads: declared (E0101),
+        of the program's own membrane unless it is `global` (E0201); each variable and
+        enzyme read is added to ``into``."""
+        for n in ast.names_in(e):
+            sym = self.symbols.get(n.name)
+            if sym is None:
+                visible = self.visible_in(mname)
+                self.undeclared(n, visible, f"in membrane `{mname}` and as parameters")
+                continue
+            if sym.kind == PARAM:
+                self.params_used.add(n.name)
+                continue
+            into.add(n.name)
+            if sym.membrane != mname and not prog.nonlocal_ and n.name not in self.ambiguous:
+                self.err(
+                    "E0201",
+                    f"{what} reads `{n.name}`, {sym.describe()}",
+                    n.span,
+                    f"a program of membrane `{mname}` reads only its own membrane's variables"
+                    " and enzymes, and parameters",
+                    f"`{n.name}` is declared at {_at(sym.span)}; write `global` before the "
+                    "program to lift this rule",
+                )
+
+    # -- guards
+
+    def guard(self, prog: ast.Program, mname: str) -> None:
+        """A guard: its names as a production's (but never consumed), a condition (E0213),
+        and a warning if it can never hold (W0215)."""
+        guard = prog.guard
+        assert guard is not None
+        self.functions(guard)
+        self.reads(guard, prog, mname, "the guard", self.guard_read)
+        before = len(self.diags)
+        self.condition(guard)
+        why = _never_holds(guard) if len(self.diags) == before else None
+        if why is not None:
+            self.warn(
+                "W0215", "this guard can never hold", guard.span, why, "the program never applies"
+            )
+
+    def condition(self, e: ast.Expr) -> None:
+        """E0213 where a guard, or an operand of `and`, `or`, `not`, is a number."""
+        if _is_logic(e):
+            for operand in _logic_operands(e):
+                self.condition(operand)
+        elif isinstance(e, ast.Binary) and e.op in ast.COMPARISONS:
+            self.numeric(e.left)
+            self.numeric(e.right)
+        else:
+            self.err(
+                "E0213",
+                "a number where a condition is needed",
+                e.span,
+                "a guard is a comparison (`< <= > >= == !=`), or conditions joined by `and`, "
+                "`or` and `not`",
+                "for a number x, write `x != 0`",
+            )
+            self.numeric(e)
+
+    def numeric(self, e: ast.Expr) -> None:
+        """E0214 for each outermost `and`, `or` or `not` in an expression that must be a
+        number (a production, an initial value, an operand of arithmetic, a comparison or a
+        function, the halting condition)."""
+        stack = [e]
+        while stack:
+            x = stack.pop()
+            if isinstance(x, ast.Unary | ast.Binary) and _is_logic(x):
+                self.err(
+                    "E0214",
+                    f"a condition (`{x.op}`) where a number is needed",
+                    x.span,
+                    "`and`, `or` and `not` may only stand in a guard (`F -> 1|y when C;`)",
+                    "a comparison alone gives 1.0 or 0.0 and may stand anywhere",
+                )
+            elif isinstance(x, ast.Unary):
+                stack.append(x.operand)
+            elif isinstance(x, ast.Binary):
+                stack += [x.right, x.left]
+            elif isinstance(x, ast.Call):
+                stack += reversed(x.args)
+
     def is_enzyme(self, name: str) -> bool:
         s = self.symbols.get(name)
         return s is not None and s.kind == ast.ENZYME
@@ -534,6 +609,7 @@ class _Checker:
             self.err("E0303", f"{what} must be >= 1, not {host.steps}", span)
         if host.until is not None:
             self.functions(host.until)
+            self.numeric(host.until)
             for n in ast.names_in(host.until):
                 sym = self.symbols.get(n.name)
                 if sym is None:
@@ -583,6 +659,7 @@ class _Checker:
                 if (d.span.file, d.span.line, d.span.col) in told:
                     continue
                 used = d.name in self.read or d.name in self.targeted or d.name in self.gates
+                used = used or d.name in self.guard_read
                 if not used and d.name not in self.host_used:
                     what = "variable" if d.kind == ast.VAR else "enzyme"
                     self.warn(
@@ -773,6 +850,88 @@ class _Checker:
         return sorted(self.diags, key=sort_key)
 
 
+def _is_logic(e: ast.Expr) -> bool:
+    return (isinstance(e, ast.Binary) and e.op in ast.LOGIC_OPS) or (
+        isinstance(e, ast.Unary) and e.op == "not"
+    )
+
+
+def _logic_operands(e: ast.Expr) -> tuple[ast.Expr, ...]:
+    if isinstance(e, ast.Unary):
+        return (e.operand,)
+    assert isinstance(e, ast.Binary)
+    return (e.left, e.right)
+
+
+#: (lowest, lowest excluded, highest, highest excluded): the values a comparison allows
+_Interval = tuple[float, bool, float, bool]
+_FLIP = {"<": ">", "<=": ">=", ">": "<", ">=": "<=", "==": "==", "!=": "!="}
+
+
+def _bound(e: ast.Expr) -> tuple[str, _Interval] | None:
+    """``name op number`` (either way round) as the interval of the name it allows."""
+    if not (isinstance(e, ast.Binary) and e.op in ast.COMPARISONS and e.op != "!="):
+        return None
+    op, left, right = e.op, e.left, e.right
+    if not isinstance(left, ast.Name) or left.indices:
+        op, left, right = _FLIP[op], right, left
+    if not isinstance(left, ast.Name) or left.indices:
+        return None
+    c = _const_value(right)
+    if c is None:
+        return None
+    inf = math.inf
+    return left.name, {
+        "<": (-inf, False, c, True),
+        "<=": (-inf, False, c, False),
+        ">": (c, True, inf, False),
+        ">=": (c, False, inf, False),
+        "==": (c, False, c, False),
+    }[op]
+
+
+def _never_holds(e: ast.Expr) -> str | None:
+    """Why a condition can never hold, where that can be seen without running it: it
+    compares numbers only, or the comparisons of one name with numbers that it needs all
+    together leave no value (a nan fails every comparison, so it does not help). None if
+    it might hold."""
+    if isinstance(e, ast.Binary) and e.op == "or":
+        left, right = _never_holds(e.left), _never_holds(e.right)
+        return f"{left}; {right}" if left and right else None
+    if isinstance(e, ast.Binary) and e.op == "and":
+        conjuncts: list[ast.Expr] = []
+        stack: list[ast.Expr] = [e]
+        while stack:
+            x = stack.pop()
+            if isinstance(x, ast.Binary) and x.op == "and":
+                stack += [x.right, x.left]
+            else:
+                conjuncts.append(x)
+        for c in conjuncts:
+            why = _never_holds(c)
+            if why:
+                return why
+        allowed: dict[str, _Interval] = {}
+        for c in conjuncts:
+            b = _bound(c)
+            if b is None:
+                continue
+            name, (lo, lo_x, hi, hi_x) = b
+            if name in allowed:
+                lo0, lo0_x, hi0, hi0_x = allowed[name]
+                if lo0 > lo or (lo0 == lo and lo0_x):
+                    lo, lo_x = lo0, lo0_x
+                if hi0 < hi or (hi0 == hi and hi0_x):
+                    hi, hi_x = hi0, hi0_x
+            allowed[name] = (lo, lo_x, hi, hi_x)
+            if lo > hi or (lo == hi and (lo_x or hi_x)):
+                return f"no value of `{name}` meets all its comparisons"
+        return None
+    if not ast.names_in(e) and _const_value(e) == 0.0:
+        return "it compares numbers only, and is false"
+    return None
+
+
 #: The deepest expression the later stages accept (the same limit as the parser's).
 MAX_EXPR_DEPTH = 150
 
@@ -800,7 +959,7 @@ def _too_deep(system: ast.System) -> list[Diagnostic]:
     exprs: list[ast.Expr] = []
     for m in ast.membranes(system):
         exprs.extend(d.init for d in m.decls)
-        exprs.extend(p.production for p in m.programs)
+        exprs.extend(e for p in m.programs for e in ast.program_exprs(p))
     if system.host is not None and system.host.until is not None:
         exprs.append(system.host.until)
     out = []

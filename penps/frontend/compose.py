@@ -171,10 +171,12 @@ def _renamed(
                     sp(p.span),
                     name(p.enzyme) if p.enzyme is not None else None,
                     p.nonlocal_,
+                    expr(p.guard) if p.guard is not None else None,
                 )
                 for p in m.programs
             ),
             children=tuple(membrane(c, False) for c in m.children),
+            zero_reset=m.zero_reset,
         )
 
     h = system.host

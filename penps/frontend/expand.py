@@ -109,7 +109,7 @@ def _exprs_of(m: ast.Membrane) -> Iterator[ast.Expr]:
         yield from d.indices
         yield d.init
     for p in m.programs:
-        yield p.production
+        yield from ast.program_exprs(p)
         if p.enzyme is not None:
             yield p.enzyme
         for t in p.targets:
@@ -358,6 +358,10 @@ class _Expander:
                 f"variables (in scope: {loops}) and parameters",
             )
         if isinstance(e, ast.Unary):
+            if e.op != "-":
+                raise _Bad(
+                    "E0601", f"{what} uses `{e.op}`, which is not compile-time arithmetic", e.span
+                )
             inner = self._compile(e.operand, what)
             return lambda: _bounded(-inner(), e.span)
         if isinstance(e, ast.Binary):
@@ -492,6 +496,7 @@ class _Expander:
             decls=tuple(decls),
             programs=tuple(programs),
             children=tuple(children),
+            zero_reset=m.zero_reset,
         )
 
     def body(
@@ -575,7 +580,10 @@ class _Expander:
             gate = self.expr(p.enzyme)
             assert isinstance(gate, ast.Name)
             enzyme = gate
-        return ast.Program(self.expr(p.production), targets, self.at(p.span), enzyme, p.nonlocal_)
+        guard = self.expr(p.guard) if p.guard is not None else None
+        return ast.Program(
+            self.expr(p.production), targets, self.at(p.span), enzyme, p.nonlocal_, guard
+        )
 
     def target(self, t: ast.Target) -> str:
         name = self.instance(t.name, t.indices, "target")
@@ -904,6 +912,7 @@ def with_plain_names(system: ast.System) -> tuple[ast.System, list[Diagnostic]]:
                 dataclasses.replace(
                     p,
                     production=expr(p.production),
+                    guard=expr(p.guard) if p.guard is not None else None,
                     enzyme=name(p.enzyme) if p.enzyme is not None else None,
                     targets=tuple(
                         dataclasses.replace(t, name=plain_name(t.name)) for t in p.targets

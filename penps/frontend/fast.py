@@ -22,6 +22,7 @@ _FAST_TOKEN = re.compile(
     r"|(?P<STRING>\"[^\"\n]*\")"
     r"|(?P<INDEXED>[A-Za-z_][A-Za-z0-9_]*\[)"  # a name and the `[` right after it
     r"|(?P<ONE_PARALLEL>one-parallel)"
+    r"|(?P<ZERO_RESET>zero-reset)"
     r"|(?P<NAME>[A-Za-z_][A-Za-z0-9_]*)"
     r"|(?P<COMP><=|>=|==|!=|<|>)"
     r"|(?P<op>->|\.\.|[-+*/%^{}();,=\[\]|])"
@@ -137,6 +138,34 @@ class _FastParser:
         return ast.Binary(span, op, a[0], b[0]), depth, a[2], a[3], b[4], b[5]
 
     def expr(self) -> _Res:
+        """``or`` < ``and`` < ``not`` < a comparison (the grammar's ``expr``)."""
+        left = self.conjunction()
+        while self.kinds[self.i] == "or":
+            self.i += 1
+            left = self._binary("or", left, self.conjunction())
+        return left
+
+    def conjunction(self) -> _Res:
+        left = self.negation()
+        while self.kinds[self.i] == "and":
+            self.i += 1
+            left = self._binary("and", left, self.negation())
+        return left
+
+    def _prefix(self, op: str, operand: Callable[[], _Res]) -> _Res:
+        """A prefix operator at the current token (``-`` or ``not``) and its operand."""
+        i = self.i
+        self.i = i + 1
+        r = operand()
+        span = Span(self.file, self.lines[i], self.cols[i], r[4], r[5])
+        return ast.Unary(span, op, r[0]), r[1] + 1, self.lines[i], self.cols[i], r[4], r[5]
+
+    def negation(self) -> _Res:
+        if self.kinds[self.i] == "not":
+            return self._prefix("not", self.negation)
+        return self.comparison()
+
+    def comparison(self) -> _Res:
         left = self.sum()
         if self.kinds[self.i] == "COMP":
             op = self.texts[self.i]
@@ -165,12 +194,8 @@ class _FastParser:
         return left
 
     def unary(self) -> _Res:
-        i = self.i
-        if self.kinds[i] == "-":
-            self.i = i + 1
-            r = self.unary()
-            span = Span(self.file, self.lines[i], self.cols[i], r[4], r[5])
-            return ast.Unary(span, "-", r[0]), r[1] + 1, self.lines[i], self.cols[i], r[4], r[5]
+        if self.kinds[self.i] == "-":
+            return self._prefix("-", self.unary)
         base = self.atom()
         if self.kinds[self.i] == "^":
             self.i += 1
@@ -326,6 +351,9 @@ class _FastParser:
         start = self.expect("membrane")
         name, indices, name_span = self.ref()
         mode, mode_span = self.mode()
+        zero_reset = self.kinds[self.i] == "ZERO_RESET"
+        if zero_reset:
+            self.i += 1
         self.expect("{")
         decls, programs, children, families, uses, close = self.body(depth)
         return ast.Membrane(
@@ -340,6 +368,7 @@ class _FastParser:
             indices=indices,
             families=tuple(families),
             uses=tuple(uses),
+            zero_reset=zero_reset,
         )
 
     def body(
@@ -470,13 +499,19 @@ class _FastParser:
             if kinds[self.i] != "+":
                 break
             self.i += 1
-        last = targets[-1].span
+        end_line, end_col = targets[-1].span.end_line, targets[-1].span.end_col
+        guard = None
+        if kinds[self.i] == "when":
+            self.i += 1
+            g = self.top_expr()
+            guard, end_line, end_col = g[0], g[4], g[5]
         return ast.Program(
             production=r[0],
             targets=tuple(targets),
-            span=Span(self.file, start_line, start_col, last.end_line, last.end_col),
+            span=Span(self.file, start_line, start_col, end_line, end_col),
             enzyme=enzyme,
             nonlocal_=nonlocal_,
+            guard=guard,
         )
 
     def host(self) -> ast.Host:

@@ -15,7 +15,7 @@ from ..diagnostics import Span
 #: Reserved words of the language (they cannot be used as names; ``max`` is also a function).
 KEYWORDS = frozenset(
     "system param membrane var enzyme host input output restore run until max "
-    "random parallel global for in use as".split()
+    "random parallel global for in use as when and or not".split()
 )
 
 

@@ -13,7 +13,7 @@ from .. import ast
 from ..ast import Binary, Call, Expr, Name, Num, Unary
 
 _PREC = {"<": 1, "<=": 1, ">": 1, ">=": 1, "==": 1, "!=": 1, "+": 2, "-": 2}
-_PREC.update({"*": 3, "/": 3, "%": 3, "^": 5})
+_PREC.update({"*": 3, "/": 3, "%": 3, "^": 5, "or": -2, "and": -1})  # `not` is 0
 
 
 def expr_text(e: Expr, parent: int = 0) -> str:
@@ -22,6 +22,9 @@ def expr_text(e: Expr, parent: int = 0) -> str:
         return _num(e.value)
     if isinstance(e, Name):
         return ref_text(e.name, e.indices)
+    if isinstance(e, Unary) and e.op == "not":
+        text = "not " + expr_text(e.operand, 0)
+        return f"({text})" if parent > 0 else text
     if isinstance(e, Unary):
         text = "-" + expr_text(e.operand, 4)
         return f"({text})" if parent > 4 else text
@@ -97,9 +100,11 @@ def to_dot(system: ast.System, counts: dict[int, int] | None = None) -> str:
             pid = _quote(f"p:{counter[0]}")
             head = f"{where} #{i}  (line {p.span.line})"
             text = expr_text(p.production)
+            if p.guard is not None:
+                text += "\nwhen " + expr_text(p.guard)
             lines.append(f"{ind}  {pid} [shape=box, label={_quote(head + chr(10) + text)}];")
             seen: set[str] = set()
-            for n in ast.names_in(p.production):
+            for n in ast.names_in(p.production):  # a guard's names are not consumed: not drawn
                 key = node_id(n.name, n.indices)
                 if key not in seen and not _is_param(system, n.name):
                     seen.add(key)

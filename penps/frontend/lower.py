@@ -45,12 +45,31 @@ class _Resolver:
             what = "name" if allow_slots else "parameter"
             raise self.fail(f"undeclared {what} `{e.name}`", e.span)
         if isinstance(e, ast.Unary):
+            if e.op != "-":
+                raise self.fail(f"a condition (`{e.op}`) where a number is needed", e.span)
             return ir.Neg(self.expr(e.operand, allow_slots))
         if isinstance(e, ast.Binary):
+            if e.op in ast.LOGIC_OPS:
+                raise self.fail(f"a condition (`{e.op}`) where a number is needed", e.span)
             return ir.Bin(e.op, self.expr(e.left, allow_slots), self.expr(e.right, allow_slots))
         if isinstance(e, ast.Call):
             return ir.Fn(e.func, tuple(self.expr(a, allow_slots) for a in e.args))
         raise TypeError(f"not an expression: {e!r}")
+
+    def condition(self, e: ast.Expr) -> ir.IExpr:
+        """A guard as a number every engine computes like any expression: a comparison is
+        1.0 or 0.0, ``not c`` is ``c == 0``, ``a and b`` is ``a * b``, ``a or b`` is
+        ``a + b > 0`` (exact on 0.0 and 1.0; every operand is evaluated)."""
+        if isinstance(e, ast.Unary) and e.op == "not":
+            return ir.Bin("==", self.condition(e.operand), ir.Const(0.0))
+        if isinstance(e, ast.Binary) and e.op == "and":
+            return ir.Bin("*", self.condition(e.left), self.condition(e.right))
+        if isinstance(e, ast.Binary) and e.op == "or":
+            total = ir.Bin("+", self.condition(e.left), self.condition(e.right))
+            return ir.Bin(">", total, ir.Const(0.0))
+        if isinstance(e, ast.Binary) and e.op in ast.COMPARISONS:
+            return self.expr(e)
+        raise self.fail("a number where a condition is needed", e.span)
 
 
 def reads_of(expr: ir.IExpr) -> tuple[int, ...]:
@@ -122,6 +141,7 @@ def lower(system: ast.System, source_text: str, filename: str | None = None) -> 
 
     programs: list[ir.IRProgram] = []
     membranes: list[ir.IRMembrane] = []
+    inputs = {n.name for n in system.host.inputs} if system.host is not None else set()
     index_of = {id(m): i for i, m in enumerate(mems)}
     parent: dict[int, int | None] = {0: None}
     for mi, m in enumerate(mems):
@@ -155,12 +175,21 @@ def lower(system: ast.System, source_text: str, filename: str | None = None) -> 
                     repartition=tuple(repartition),
                     span=p.span,
                     label=f"{m.name} program {k}",
+                    guard=None if p.guard is None else res.condition(p.guard),
                 )
             )
             mine.append(index)
+        reset: tuple[int, ...] = ()
+        if m.zero_reset:
+            reset = tuple(s.index for s in slots if s.membrane == mi and s.name not in inputs)
         membranes.append(
             ir.IRMembrane(
-                index=mi, name=m.name, mode=_mode(m), parent=parent.get(mi), programs=tuple(mine)
+                index=mi,
+                name=m.name,
+                mode=_mode(m),
+                parent=parent.get(mi),
+                programs=tuple(mine),
+                reset=reset,
             )
         )
 
@@ -241,7 +270,8 @@ def format_ir(system: ir.IRSystem) -> str:
     for m in system.membranes:
         up = "-" if m.parent is None else system.membranes[m.parent].name
         progs = ", ".join(str(i) for i in m.programs) or "-"
-        out.append(f"  [{m.index}] {m.name} mode={m.mode} parent={up} programs={progs}")
+        reset = " zero-reset" if m.reset else ""
+        out.append(f"  [{m.index}] {m.name} mode={m.mode}{reset} parent={up} programs={progs}")
     out.append("programs:")
     for p in system.programs:
         gate = "" if p.enzyme is None else f" gate={system.slots[p.enzyme].name}"
@@ -249,6 +279,8 @@ def format_ir(system: ir.IRSystem) -> str:
         rep = " + ".join(f"{w!r}|{system.slots[s].name}" for s, w in p.repartition)
         out.append(f"  [{p.index}] {p.label} at {p.span}{gate}")
         out.append(f"      F = {expr_text(p.production, system)}")
+        if p.guard is not None:
+            out.append(f"      guard = {expr_text(p.guard, system)}")
         out.append(f"      reads/consumes: {reads}")
         out.append(f"      repartition: {rep or '-'}")
     if system.host is not None:

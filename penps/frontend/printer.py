@@ -76,6 +76,7 @@ def pep_number(v: float) -> str:
 # ---------------------------------------------------------------- expressions
 
 _CMP = 1
+_OR, _AND, _NOT = -2, -1, 0  # the levels of the conditions of a guard, below comparisons
 
 
 def penps_expr(e: ast.Expr) -> str:
@@ -92,6 +93,9 @@ def _penps(e: ast.Expr) -> tuple[str, int]:
         return _signed(e.value, penps_number, "-", 4, 6)
     if isinstance(e, ast.Name):
         return e.name, 6
+    if isinstance(e, ast.Unary) and e.op == "not":
+        text, level = _penps(e.operand)
+        return "not " + _wrap(text, level < _NOT), _NOT
     if isinstance(e, ast.Unary):
         text, level = _penps(e.operand)
         # -a^b is -(a^b) in penps, so a power operand needs no brackets; a unary one does
@@ -103,6 +107,9 @@ def _penps(e: ast.Expr) -> tuple[str, int]:
         rt, rl = _penps(e.right)
         if e.op in ast.COMPARISONS:
             return _comparison(e.op, lt, ll, rt, rl)
+        if e.op in ast.LOGIC_OPS:  # left-associative, below every other level
+            level = _OR if e.op == "or" else _AND
+            return f"{_wrap(lt, ll < level)} {e.op} {_wrap(rt, rl <= level)}", level
         level = _PENPS_LEVEL[e.op]
         if e.op == "^":  # right-associative; a unary base needs brackets: (-2)^2
             return f"{_wrap(lt, ll < 6)}^{_wrap(rt, rl < 5)}", level
@@ -299,7 +306,7 @@ def _global_note(
         near.add(parent[m.name])
     parts: list[str] = []
     seen: set[str] = set()
-    for n in ast.names_in(p.production):
+    for n in (n for e in ast.program_exprs(p) for n in ast.names_in(e)):
         o = owner.get(n.name)
         if o is not None and o != m.name and n.name not in seen:
             seen.add(n.name)
@@ -360,6 +367,7 @@ def _rename_program(p: ast.Program, mapping: dict[str, str]) -> ast.Program:
     return replace(
         p,
         production=_rename_expr(p.production, mapping),
+        guard=None if p.guard is None else _rename_expr(p.guard, mapping),
         targets=tuple(replace(t, name=mapping.get(t.name, t.name)) for t in p.targets),
         enzyme=None
         if p.enzyme is None
@@ -486,6 +494,7 @@ def to_penps(system: ast.System, sources: dict[str, str] | None = None) -> str:
         for c in comments.lead(key):
             emit(c, depth)
         mode = "" if m.mode == ast.AUTO else f" {m.mode}"
+        mode += " zero-reset" if m.zero_reset else ""
         emit(f"membrane {m.name}{mode} {{", depth, comments.trail(key))
         for note in renamed.get(m.name, []):
             emit(note, depth + 1)
@@ -542,7 +551,8 @@ def _penps_program(p: ast.Program) -> str:
     arrow = "->" if p.enzyme is None else f"[{p.enzyme.name} ->]"
     terms = " + ".join(f"{penps_number(t.coef)}|{t.name}" for t in p.targets)
     head = "global " if p.nonlocal_ else ""
-    return f"{head}{penps_expr(p.production)} {arrow} {terms}"
+    guard = "" if p.guard is None else f" when {penps_expr(p.guard)}"
+    return f"{head}{penps_expr(p.production)} {arrow} {terms}{guard}"
 
 
 def _penps_host(h: ast.Host) -> list[str]:
@@ -657,10 +667,10 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
     """The system in PeP's ``.pep`` format.
 
     Raises :class:`CompileError` (E0420) naming every construct ``.pep`` cannot express:
-    parameters, the host interface, parallel membranes, non-integer coefficients, plain
-    programs in a membrane with enzymes, initial values that are not numbers, names that
-    PeP's tokenizer would split or read as keywords, non-finite numbers. ``sources`` as
-    for :func:`to_penps`.
+    parameters, the host interface, parallel and zero-reset membranes, guards, non-integer
+    coefficients, plain programs in a membrane with enzymes, initial values that are not
+    numbers, names that PeP's tokenizer would split or read as keywords, non-finite
+    numbers. ``sources`` as for :func:`to_penps`.
     """
     diags: list[Diagnostic] = []
 
@@ -699,6 +709,12 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
                 m.mode_span if m.mode_span.line > 0 else m.name_span,
                 "PeP applies one random program per step in a membrane without `E`",
             )
+        if m.zero_reset:
+            bad(
+                f"membrane `{m.name}` is `zero-reset`: .pep has no zero-reset membranes",
+                m.name_span,
+                "PeP keeps a value nothing consumes",
+            )
         if m.mode in (ast.SEQUENTIAL, ast.ONE_PARALLEL):
             bad(
                 f"membrane `{m.name}` is `{m.mode}`: .pep has no derivation modes",
@@ -723,6 +739,12 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
                     p.span,
                     "give it an enzyme that is always active, or move it to a membrane "
                     "without enzymes",
+                )
+            if p.guard is not None:
+                bad(
+                    "a guard (`when ...`): .pep has no guards",
+                    p.guard.span,
+                    "PeP applies a program whenever its enzyme allows it",
                 )
             if p.enzyme is not None and not has_enzymes:
                 bad(

@@ -44,7 +44,7 @@ _PUNCT = {
 _KEYWORD_TYPES = {k.upper(): k for k in KEYWORDS}
 
 
-_OPERATORS = {"PLUS", "MINUS", "MUL_OP", "POW", "COMP_OP"}
+_OPERATORS = {"PLUS", "MINUS", "MUL_OP", "POW", "COMP_OP", "AND", "OR"}
 
 
 _EXPR_START = {"NAME", "NUMBER", "LPAR", "MINUS"}
@@ -68,6 +68,7 @@ def _describe_expected(expected: set[str]) -> str:
     if _EXPR_START <= exp:
         exp -= _EXPR_START
         exp.discard("MAX")
+        exp.discard("NOT")
         parts.append("an expression")
     ops = exp & _OPERATORS
     exp -= _OPERATORS
