@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from .ensemble import Ensemble
     from .runtime import System
 
-FORMATS = ("penps", "pep")
+FORMATS = ("penps", "pep", "yaml")  # yaml: a TENNCell model (penps.frontend.tenncell)
 
 
 class UsageError(ValueError):
@@ -33,7 +33,7 @@ class UsageError(ValueError):
 
 
 def format_of(path: str | os.PathLike[str], format: str | None = None) -> str:
-    """The input format: explicit, or from the file extension (.penps / .pep)."""
+    """The input format: explicit, or from the file extension (.penps / .pep / .yaml)."""
     if format is not None:
         if format not in FORMATS:
             raise UsageError(f"unknown format `{format}` (choose from {', '.join(FORMATS)})")
@@ -43,9 +43,11 @@ def format_of(path: str | os.PathLike[str], format: str | None = None) -> str:
         return "pep"
     if ext == ".penps":
         return "penps"
+    if ext in (".yaml", ".yml"):
+        return "yaml"
     raise UsageError(
         f"{os.fspath(path)}: cannot tell the format from the extension `{ext or '(none)'}`; "
-        "use .penps or .pep, or pass --format"
+        "use .penps, .pep or .yaml, or pass --format"
     )
 
 
@@ -66,6 +68,10 @@ def parse(text: str, filename: str, format: str = "penps") -> ast.System:
         from .frontend import syntax
 
         return syntax.parse(text, filename)
+    if format == "yaml":
+        from .frontend import tenncell
+
+        return tenncell.parse(text, filename)
     raise UsageError(f"unknown format `{format}` (choose from {', '.join(FORMATS)})")
 
 

@@ -1,4 +1,4 @@
-"""``penps convert FILE``: between ``.penps`` and ``.pep``."""
+"""``penps convert FILE``: between ``.penps``, ``.pep`` and TENNCell's YAML."""
 
 from __future__ import annotations
 
@@ -36,7 +36,8 @@ def cmd_convert(args: argparse.Namespace) -> int:
         if clashes:
             raise CompileError(clashes, {args.file: model.source})
     try:
-        text = printer.to_pep(system) if target == "pep" else printer.to_penps(system)
+        write = {"pep": printer.to_pep, "yaml": printer.to_tenncell, "penps": printer.to_penps}
+        text = write[target](system)
     except CompileError as e:
         from ..frontend.expand import fold_instances
 
@@ -47,10 +48,11 @@ def cmd_convert(args: argparse.Namespace) -> int:
 
 def register(sub: Any) -> None:
     """Add `convert` to the subcommands ``sub``."""
-    c = file_command(sub, "convert", "convert between .penps and .pep")
+    c = file_command(sub, "convert", "convert between .penps, .pep and TENNCell's .yaml")
     c.add_argument(
         "--to", choices=FORMATS,
-        help="the output language (default: the other one: .pep -> penps, .penps -> pep)",
+        help="the output language (default: .pep and .yaml -> penps, .penps -> pep); yaml: "
+        "a TENNCell model",
     )  # fmt: skip
     c.add_argument(
         "--expand",

@@ -282,14 +282,94 @@ def _run_ensemble(args: argparse.Namespace, model: Any, make: Any) -> int:
     return 1
 
 
+def read_inputs(path: str, names: Sequence[str]) -> list[list[float]]:
+    """The rows of an inputs CSV, as the values of ``names`` (its columns matched by name, in
+    any order); a missing or unknown column, a ragged row or a value that is not a number
+    is one line naming the file and the line."""
+    import csv
+
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            lines = list(csv.reader(f))
+    except OSError as e:
+        raise _Fail(f"{path}: {e.strerror or e}") from None
+    except csv.Error as e:
+        raise _Fail(f"{path}: not a CSV file ({e})") from None
+    if not lines:
+        raise _Fail(f"{path}:1: no header (the model's inputs: {', '.join(names)})")
+    header = [h.strip() for h in lines[0]]
+    for h in header:
+        if h not in names:
+            raise _Fail(f"{path}:1: column `{h}` is not an input of the model "
+                        f"(its inputs: {', '.join(names)})")  # fmt: skip
+    for n in names:
+        if n not in header:
+            raise _Fail(f"{path}:1: no column `{n}` (the model's inputs: {', '.join(names)})")
+    where = [header.index(n) for n in names]
+    rows: list[list[float]] = []
+    for k, cells in enumerate(lines[1:], start=2):
+        if not cells:
+            continue  # a blank line
+        if len(cells) != len(header):
+            raise _Fail(f"{path}:{k}: {len(cells)} values, the header has {len(header)}")
+        row = []
+        for n, j in zip(names, where, strict=True):
+            try:
+                row.append(float(cells[j]))
+            except ValueError:
+                raise _Fail(f"{path}:{k}: `{cells[j]}` in column `{n}` is not a number") from None
+        rows.append(row)
+    return rows
+
+
+def _run_inputs(args: argparse.Namespace, model: Any, kind: Any) -> int:
+    """IO mode: one host sample per row of ``--inputs``; the rows of the trace are the
+    outputs (every value, if the host names no output) before the first sample (step 0)
+    and after each."""
+    import numpy as np
+
+    from ..engines.interp import PenpsRuntimeError
+
+    host = model.ir.host
+    if host is None or not host.inputs:
+        raise _Fail(f"{args.file}: --inputs needs a model with host inputs (it has none)")
+    slots = model.ir.slots
+    rows = read_inputs(args.inputs, [slots[i].name for i in host.inputs])
+    shown = list(host.outputs) or list(range(len(slots)))
+    names = [slots[i].name for i in shown]
+    system = _compile(model, args.engine, args.verbose, seed=args.seed, ieee=args.ieee)
+
+    def run(writer: Any) -> Exception | None:
+        writer.row(0, [float(system.state[i]) for i in shown])
+        for k, row in enumerate(rows, start=1):
+            try:
+                out = system.sample(np.array(row, dtype=np.float64))
+            except PenpsRuntimeError as e:
+                return e
+            writer.row(k, [float(v) for v in (out if host.outputs else system.state)])
+        return None
+
+    failure = _write_trace(args.csv, lambda out: kind(names, out), run)
+    if failure is not None:
+        print(str(failure), file=sys.stderr)
+        return 1
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    if (args.steps is None) == (args.inputs is None):
+        raise _Fail("give --steps N, or --inputs IN.csv (one host sample per row)")
+    if args.inputs is not None and args.instances is not None:
+        raise _Fail("--inputs runs one system; it does not take --instances")
     if args.vary and args.instances is None:
         raise _Fail("--vary needs --instances N (it spreads a parameter over the instances)")
     _check_out(args.csv, args.force, "--csv")  # before the run, not after it
     sets = _parse_sets(args.set or [])
     model = _load(args.file, args.format, sets)
-    _check_steps(args.steps, len(model.ir.slots), args.csv, args.instances or 1)
     kind = TableTrace if args.csv is None else CsvTrace
+    if args.inputs is not None:
+        return _run_inputs(args, model, kind)
+    _check_steps(args.steps, len(model.ir.slots), args.csv, args.instances or 1)
 
     def make(names: Sequence[str], instances: bool = False) -> Callable[[IO[str]], Any]:
         return lambda out: kind(names, out, instances)
@@ -316,8 +396,13 @@ def register(sub: Any) -> None:
         "run N steps and print the trace (rows are streamed; memory does not grow with N)",
     )
     c.add_argument(
-        "--steps", type=_nonneg_int, required=True, metavar="N",
+        "--steps", type=_nonneg_int, metavar="N",
         help=f"steps to run after the initial state (0..{MAX_STEPS})",
+    )  # fmt: skip
+    c.add_argument(
+        "--inputs", metavar="IN.csv",
+        help="IO mode (instead of --steps): one host sample per row of IN.csv, its columns "
+        "the host's inputs by name; the trace has the outputs, row 0 before the first sample",
     )  # fmt: skip
     c.add_argument(
         "--engine",

@@ -15,6 +15,7 @@ non-integer coefficients, ...), all at once.
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from collections.abc import Callable
@@ -884,3 +885,127 @@ def _pep_program(p: ast.Program) -> str:
 def _pep_structure(m: ast.Membrane) -> str:
     inner = " ".join(_pep_structure(c) for c in m.children)
     return f"[{m.name} {inner + ' ' if inner else ''}]{m.name}"
+
+
+# ---------------------------------------------------------------- TENNCell YAML
+
+E_NOT_TENNCELL = "E0422"  # the model uses something a TENNCell model cannot express
+#: penps functions whose TENNCell namesake (Python's math and builtins) gives the same value
+_TENNCELL_FUNCTIONS = frozenset(
+    "sin cos tan asin acos atan atan2 sinh cosh tanh exp log log10 sqrt abs floor ceil min max"
+    .split()
+)  # fmt: skip
+_TENNCELL_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def to_tenncell(system: ast.System, sources: dict[str, str] | None = None) -> str:
+    """The system as a TENNCell YAML model (``nnc-sim`` runs it with penps's trace).
+
+    Every membrane's variables and programs go into one module (TENNCell's names are
+    module-level); a program ``F -> c1|v1 + ...`` becomes one rule per target, ``w * (F)``
+    with its normalised weight w (the same product penps computes), its guard in
+    TENNCell's notation (``&&``, ``||``, ``!``); parameters become constants; initial
+    values are written as numbers; the host's inputs and outputs are the cell's (every
+    variable is an output when there is no host). Raises :class:`CompileError` (E0422)
+    naming each construct TENNCell cannot express: enzymes, a membrane that draws
+    (``random`` with several programs), zero-reset on some membranes only, a host that
+    restores or runs more than one step per sample, a comparison used as a number, a
+    function TENNCell lacks, a non-finite number, a name TENNCell cannot spell.
+    """
+    from ..engines.interp import Interpreter
+    from .lower import lower
+
+    diags: list[Diagnostic] = []
+
+    def bad(message: str, span: Span, *notes: str) -> None:
+        diags.append(error(E_NOT_TENNCELL, message, span, *notes))
+
+    mems = ast.membranes(system)
+    resets = {m.zero_reset for m in mems}
+    if len(resets) > 1:
+        bad("`zero-reset` on some membranes only: TENNCell's zero-reset is the module's",
+            system.skin.name_span)  # fmt: skip
+    for m in mems:
+        for d in m.decls:
+            if d.kind == ast.ENZYME:
+                note = "a gate `e > min(reads)` is a guard there; write it as `when` first"
+                bad(f"enzyme `{d.name}`: TENNCell has no enzymes", d.span, note)
+            if not _TENNCELL_NAME.fullmatch(d.name) or d.name.lower() in ("true", "false"):
+                bad(f"`{d.name}` is not a TENNCell name", d.span)
+        if m.mode in (ast.SEQUENTIAL, ast.ONE_PARALLEL) or (
+            m.mode in (ast.RANDOM, ast.AUTO) and len(m.programs) > 1
+        ):
+            bad(f"membrane `{m.name}` chooses its programs at random: TENNCell fires every rule",
+                m.name_span, "make it `parallel` if every program should apply")  # fmt: skip
+    host = system.host
+    if host is not None:
+        if host.restore:
+            bad("the host's `restore`: TENNCell has none", host.span)
+        if host.until is not None or host.steps != 1:
+            bad("a sample of more than one step: TENNCell steps once per input row", host.span)
+
+    def cond(e: ast.Expr) -> str:
+        if isinstance(e, ast.Unary) and e.op == "not":
+            return f"!({cond(e.operand)})"
+        if isinstance(e, ast.Binary) and e.op in ast.LOGIC_OPS:
+            joint = " && " if e.op == "and" else " || "
+            return f"({cond(e.left)}{joint}{cond(e.right)})"
+        assert isinstance(e, ast.Binary) and e.op in ast.COMPARISONS
+        return f"{num(e.left)} {e.op} {num(e.right)}"
+
+    def num(e: ast.Expr) -> str:
+        if isinstance(e, ast.Num):
+            if not math.isfinite(e.value):
+                bad(f"the number {e.value!r} has no TENNCell spelling", e.span)
+            return repr(e.value) if e.value >= 0 else f"(-{-e.value!r})"
+        if isinstance(e, ast.Name):
+            return e.name
+        if isinstance(e, ast.Unary):
+            return f"(-{num(e.operand)})"
+        if isinstance(e, ast.Binary) and e.op in ast.COMPARISONS:
+            bad("a comparison used as a number: TENNCell's comparisons are in guards only", e.span)
+            return "0"
+        if isinstance(e, ast.Binary) and e.op == "^":
+            return f"pow({num(e.left)}, {num(e.right)})"
+        if isinstance(e, ast.Binary):
+            return f"({num(e.left)} {e.op} {num(e.right)})"
+        if isinstance(e, ast.Call):
+            if e.func not in _TENNCELL_FUNCTIONS:
+                bad(f"`{e.func}` is not one of TENNCell's functions", e.func_span or e.span)
+            return f"{e.func}({', '.join(num(a) for a in e.args)})"
+        raise TypeError(f"not an expression: {e!r}")
+
+    rules: list[str] = []
+    for m in mems:
+        for p in m.programs:
+            guard = "" if p.guard is None else cond(p.guard) + " | "
+            total = 0.0
+            for t in p.targets:
+                total += t.coef
+            value = num(p.production)
+            for t in p.targets:
+                w = t.coef / total
+                share = value if w == 1.0 else f"{w!r} * {value}"
+                rules.append(f"{guard}{share} -> {t.name}")
+    if diags:
+        raise CompileError(diags, _sources(system, sources))
+    irs = lower(system, "", system.span.file)
+    x0 = Interpreter(irs).initial_values([p.default for p in irs.params])
+    out = [f"# converted from {system.span.file} by penps convert", "module:"]
+    out.append(f"  name: {json.dumps(system.name)}")
+    if resets == {True}:
+        out.append("  zero_reset_mode: true")
+    if system.params:
+        out.append("constants:")
+        out += [f"  {prm.name}: {prm.value!r}" for prm in system.params]
+    out += ["cells:", "  - id: 1", "    contents:"]
+    out += [
+        f"      - {json.dumps(f'{s.name} = {v!r}')}" for s, v in zip(irs.slots, x0, strict=True)
+    ]
+    inputs = [n.name for n in host.inputs] if host is not None else []
+    outputs = [n.name for n in host.outputs] if host is not None else [s.name for s in irs.slots]
+    out.append(f"    input: [{', '.join(inputs)}]")
+    out.append(f"    output: [{', '.join(outputs)}]")
+    out.append("rules:" if rules else "rules: []")
+    out += [f"  - {json.dumps(r)}" for r in rules]
+    return "\n".join(out) + "\n"

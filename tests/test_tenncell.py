@@ -1,0 +1,339 @@
+"""TENNCell YAML models (penps.frontend.tenncell) against TENNCell's own simulator.
+
+Every model of ``tests/fixtures/tenncell/`` (TENNCell's examples, README there) is run by
+``nnc-sim`` (the ``tenncell`` package, in the test extra) and by penps, in compute mode
+(``nnc-sim X -c -s N --csv``) for a model without inputs and in IO mode (``nnc-sim X IN
+OUT --csv-include-initial --csv-include-step``) for one with inputs: each value nnc-sim
+prints, under the same column name, equals penps's to 1e-12 relative (nnc-sim prints 17
+decimals: 1e-16 absolute). Generated models (guards, if blocks, FSMs, repeats,
+zero-reset, functions) are compared the same way. Without ``nnc-sim`` these tests skip,
+unless ``PENPS_REQUIRE_TENNCELL=1`` (CI), where a missing nnc-sim is a failure.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import random
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from runseed import RUN_SEED, reproduce_line
+
+from penps.diagnostics import CompileError
+from penps.frontend import tenncell
+from penps.frontend.printer import to_penps, to_tenncell
+from penps.frontend.syntax import parse
+from penps.pipeline import load
+from penps.runtime import System
+
+NNC = shutil.which("nnc-sim") or (
+    str(Path(sys.executable).parent / "nnc-sim")
+    if (Path(sys.executable).parent / "nnc-sim").exists()
+    else None
+)
+if NNC is None and os.environ.get("PENPS_REQUIRE_TENNCELL") != "1":
+    pytest.skip(
+        "nnc-sim (PyPI `tenncell`, in the test extra) is not installed", allow_module_level=True
+    )
+
+PENPS = shutil.which("penps") or str(Path(sys.executable).parent / "penps")
+FIXTURES = Path(__file__).parent / "fixtures" / "tenncell"
+FRAGMENTS = {"constants.yaml", "rules.yaml"}  # module.include fragments, not models
+#: refused, with the reason (docs/tenncell.md)
+REFUSED = {
+    "python_composed_controller.yaml": "E0704",  # imports
+    "math_functions_chain.yaml": "E0707",  # random()
+}
+MODELS = sorted(p for p in FIXTURES.rglob("*.yaml") if p.name not in FRAGMENTS)
+STEPS = 30
+#: inputs of the IO runs: every threshold of the examples is crossed (start > 0, x > 2,
+#: x > 10, x > 20, ...)
+PATTERN = [0.0, 1.0, 0.0, 3.0, 12.5, 25.0, -1.5, 0.0, 1.0, 21.0, 11.0, 2.5, 0.0, 7.25]
+
+
+def nnc_rows(args: list[str]) -> list[dict[str, float]]:
+    assert NNC is not None, "PENPS_REQUIRE_TENNCELL=1 but nnc-sim is not installed"
+    done = subprocess.run([NNC, *args], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(io.StringIO(done.stdout))]
+
+
+def input_csv(path: Path, names: list[str], rows: int = STEPS) -> Path:
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(names)
+        for k in range(rows):
+            w.writerow([repr(PATTERN[(k + 3 * j) % len(PATTERN)]) for j in range(len(names))])
+    return path
+
+
+def penps_rows(path: Path, inputs: Path | None, engine: str = "interp") -> list[dict[str, float]]:
+    model = load(path)
+    system = System(model.ir, engine)
+    names = [s.name for s in model.ir.slots]
+    rows = [dict(zip(names, map(float, system.state), strict=True))]
+    if inputs is None:
+        for _ in range(STEPS):
+            system.step()
+            rows.append(dict(zip(names, map(float, system.state), strict=True)))
+        return rows
+    with inputs.open(newline="") as f:
+        reader = csv.DictReader(f)
+        host = model.ir.host
+        assert host is not None
+        for r in reader:
+            system.sample(np.array([float(r[names[i]]) for i in host.inputs]))
+            rows.append(dict(zip(names, map(float, system.state), strict=True)))
+    return rows
+
+
+def assert_same(theirs: list[dict[str, float]], ours: list[dict[str, float]]) -> None:
+    assert len(theirs) == len(ours)
+    for k, (t, o) in enumerate(zip(theirs, ours, strict=True)):
+        assert t.pop("step") == k
+        for name, v in t.items():
+            assert name in o, f"nnc-sim column `{name}` is not a penps value"
+            assert math.isclose(v, o[name], rel_tol=1e-12, abs_tol=1e-16), (
+                f"{name} at step {k}: nnc-sim {v!r}, penps {o[name]!r}"
+            )
+
+
+def compare(path: Path, tmp: Path, engine: str = "interp") -> None:
+    model = load(path)
+    host = model.ir.host
+    assert host is not None
+    if not host.inputs:
+        theirs = nnc_rows([str(path), "-c", "-s", str(STEPS), "--csv", "--csv-precision", "17"])
+        assert_same(theirs, penps_rows(path, None, engine))
+        return
+    names = [model.ir.slots[i].name for i in host.inputs]
+    inputs = input_csv(tmp / "in.csv", names)
+    out = tmp / "nnc.csv"
+    args = [str(path), str(inputs), str(out), "--csv-include-initial", "--csv-include-step"]
+    nnc_rows([*args, "--csv-precision", "17"])
+    theirs = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(out.open())]
+    assert_same(theirs, penps_rows(path, inputs, engine))
+
+
+@pytest.mark.parametrize("path", [p for p in MODELS if p.name not in REFUSED], ids=lambda p: p.stem)
+def test_every_example_gives_nnc_sims_trace(path: Path, tmp_path: Path) -> None:
+    compare(path, tmp_path)
+
+
+@pytest.mark.parametrize("name", ["fir.yaml", "fsm_counter.yaml", "ballistic_if.yaml"])
+def test_the_jit_gives_it_too(name: str, tmp_path: Path) -> None:
+    compare(next(p for p in MODELS if p.name == name), tmp_path, "jit")
+
+
+@pytest.mark.parametrize("name, code", sorted(REFUSED.items()))
+def test_what_penps_refuses_is_one_line(name: str, code: str) -> None:
+    path = next(p for p in MODELS if p.name == name)
+    with pytest.raises(CompileError) as info:
+        tenncell.parse_file(path)
+    first = str(info.value).splitlines()[0]
+    assert f"error[{code}]" in first and first.startswith(str(path) + ":")
+
+
+def test_the_cli_io_mode_matches_nnc_sim(tmp_path: Path) -> None:
+    path = next(p for p in MODELS if p.name == "fsm_dual.yaml")
+    inputs = input_csv(tmp_path / "in.csv", ["stop", "start"])  # any column order
+    out = tmp_path / "nnc.csv"
+    nnc_rows([str(path), str(inputs), str(out), "--csv-include-initial", "--csv-include-step"])
+    done = subprocess.run(
+        [PENPS, "run", str(path), "--inputs", str(inputs), "--csv", "-",
+         "--engine", "interp"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    ours = list(csv.DictReader(io.StringIO(done.stdout)))
+    theirs = list(csv.DictReader(out.open()))
+    assert [list(r) for r in ours] == [list(r) for r in theirs]  # step, then the outputs
+    assert [{k: float(v) for k, v in r.items()} for r in ours] == [
+        {k: float(v) for k, v in r.items()} for r in theirs
+    ]
+
+
+# ---------------------------------------------------------------- bad YAML, one line each
+
+BAD = [
+    ("- a list", "E0702", "a TENNCell model is a YAML mapping", 1),
+    ("cells: []\nrule: []\n", "E0709", "unknown section `rule`", 2),
+    ("cells:\n  - id: 1\n    contents: [x = 1]\nrules:\n  - x + 1 -> K\n", "E0712", "`K`", 5),
+    ("constants: {A: 2}\ncells:\n  - id: 1\n    contents: [x = B]\n", "E0705", "`B`", 4),
+    ("cells:\n  - id: 1\n    contents: [x = 1]\n  - id: 2\n    contents: [x = 2]\n", "E0710",
+     "`x` has an initial value already", 5),
+    ("imports:\n  - module: a.yaml\n    as: a\ncells: []\n", "E0704", "imports", 1),
+    ("cells:\n  - id: 1\n    contents: [x = 1]\nrules:\n  - x > | x -> x\n", "E0703", "", 5),
+    ("cells: [\n", "E0701", "not valid YAML", 2),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("text, code, words, line", BAD, ids=[b[1] + b[2][:12] for b in BAD])
+def test_bad_yaml_is_one_line(text: str, code: str, words: str, line: int) -> None:
+    with pytest.raises(CompileError) as info:
+        tenncell.parse(text, "bad.yaml")
+    e = info.value
+    assert len(e.diagnostics) == 1
+    d = e.diagnostics[0]
+    assert d.code == code and words in d.message and d.span.line == line, str(e)
+    assert str(e).splitlines()[0].startswith(f"bad.yaml:{line}:")
+
+
+def test_a_cli_error_on_yaml_is_a_line_not_a_traceback(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("cells:\n  - id: 1\n    contents: [x = 1]\nrules:\n  - x + 1 -> nope\n")
+    done = subprocess.run([PENPS, "check", str(bad)], capture_output=True, text=True)
+    assert done.returncode != 0
+    said = done.stdout + done.stderr  # `check` prints its diagnostics on stdout
+    assert f"{bad}:5:14: error[E0712]" in said and "Traceback" not in said
+
+
+# ---------------------------------------------------------------- convert, both ways
+
+
+@pytest.mark.parametrize("path", [p for p in MODELS if p.name not in REFUSED], ids=lambda p: p.stem)
+def test_convert_to_yaml_gives_nnc_sim_the_same_trace(path: Path, tmp_path: Path) -> None:
+    """YAML -> penps AST -> YAML again: nnc-sim runs the converted model with the trace
+    penps gives the original."""
+    system, _ = tenncell.parse_file(path)
+    again = tmp_path / path.name
+    again.write_text(to_tenncell(system))
+    model = load(path)
+    host = model.ir.host
+    assert host is not None
+    if not host.inputs:
+        theirs = nnc_rows([str(again), "-c", "-s", str(STEPS), "--csv", "--csv-precision", "17"])
+        assert_same(theirs, penps_rows(path, None))
+        return
+    inputs = input_csv(tmp_path / "in.csv", [model.ir.slots[i].name for i in host.inputs])
+    out = tmp_path / "nnc.csv"
+    nnc_rows([str(again), str(inputs), str(out), "--csv-include-initial", "--csv-include-step",
+              "--csv-precision", "17"])  # fmt: skip
+    theirs = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(out.open())]
+    assert_same(theirs, penps_rows(path, inputs))
+
+
+@pytest.mark.parametrize("path", [p for p in MODELS if p.name not in REFUSED], ids=lambda p: p.stem)
+def test_convert_to_penps_keeps_the_trace(path: Path, tmp_path: Path) -> None:
+    system, _ = tenncell.parse_file(path)
+    try:
+        text = to_penps(system)
+    except CompileError as e:  # a TENNCell name that is a penps keyword (`max`)
+        assert "E0421" in str(e).splitlines()[0]
+        return
+    converted = tmp_path / (path.stem.replace("-", "_") + ".penps")
+    converted.write_text(text)
+    ours, back = load(path), load(converted)
+    a, b = System(ours.ir, "interp"), System(back.ir, "interp")
+    assert [s.name for s in ours.ir.slots] == [s.name for s in back.ir.slots]
+    for _ in range(STEPS):
+        a.step()
+        b.step()
+        assert np.array_equal(a.state, b.state)
+
+
+@pytest.mark.parametrize(
+    "src, words",
+    [
+        ("system S { membrane m { var x; enzyme e = 1; x [e ->] 1|x; } }", "enzyme `e`"),
+        ("system S { membrane m { var x, y; x -> 1|x; y -> 1|y; } }", "at random"),
+        ("system S { membrane m parallel { var x; (x > 1) + 1 -> 1|x; } }", "comparison"),
+        ("system S { membrane m parallel { var x; sgn(x) -> 1|x; } }", "`sgn`"),
+        ("system S { membrane m parallel { var x; x -> 1|x; } host { run 2; } }", "one step"),
+    ],
+)
+def test_convert_to_yaml_refuses_in_one_line(src: str, words: str) -> None:
+    with pytest.raises(CompileError) as info:
+        to_tenncell(parse(src, "s.penps"), {"s.penps": src})
+    first = str(info.value).splitlines()[0]
+    assert first.startswith("s.penps:1:") and "E0422" in first and words in first
+
+
+# ---------------------------------------------------------------- generated models
+
+GEN_FUNCS = ["sin({})", "cos({})", "sqrt(abs({}) + 1)", "log(abs({}) + 2)", "min({}, 2.5)",
+             "max({}, -1, 0.5)", "pow(abs({}) + 1, 0.5)", "abs({})", "floor({} * 4) / 8",
+             "degrees({}) / 360", "radians({} * 10)", "atan2({}, 1.5)", "tanh({})"]  # fmt: skip
+
+
+def generated_model(rnd: random.Random) -> str:
+    """A random TENNCell model: 2-5 variables (repeats write some), constants, guarded
+    rules, if blocks, an FSM, zero-reset, functions; values stay bounded (contractions)."""
+    n = rnd.randint(2, 5)
+    names = [f"v{i}" for i in range(n)]
+    out = ["module:", "  name: generated"]
+    if rnd.random() < 0.3:
+        out.append("  zero_reset_mode: true")
+    out += ["constants:", f"  K: {rnd.choice([0.5, 0.25, 0.75])}", "  H: K * 2 + 1"]
+    out += ["cells:", "  - id: 1", "    contents:"]
+    out += [
+        "      - repeat:",
+        "          var: i",
+        f"          range: [0, {n - 1}]",
+        "          body:",
+        f'            - "v${{i}} = {rnd.uniform(-2, 2)!r} + ${{i}}"',
+    ]
+    out.append("      - s = 0")
+    out += ["    input: []", f"    output: [{', '.join(names + ['s'])}]"]
+
+    def expr() -> str:
+        a, b = rnd.choice(names), rnd.choice(names)
+        shape = rnd.choice(GEN_FUNCS).format(a)
+        return rnd.choice([f"K * {a} - 0.3 * {b}", f"0.5 * {shape}", f"({a} + {b}) * 0.25",
+                           f"-{a} * 0.5 + H * 0.1", f"0.4 * {shape} + 0.1 * {b}"])  # fmt: skip
+
+    def cond() -> str:
+        a = rnd.choice(names)
+        c = f"{a} {rnd.choice(['<', '<=', '>', '>=', '==', '!='])} {rnd.uniform(-2, 2):.3f}"
+        r = rnd.random()
+        if r < 0.25:
+            return f"{c} && {cond()}"
+        if r < 0.45:
+            return f"({c} || {cond()})"
+        if r < 0.55:
+            return f"!({c})"
+        return c
+
+    out.append("rules:")
+    for _ in range(rnd.randint(2, 6)):
+        target = rnd.choice(names)
+        kind = rnd.random()
+        if kind < 0.35:
+            out.append(f'  - "{cond()} | {expr()} -> {target}"')
+        elif kind < 0.55:
+            out += [f'  - if: "{cond()}"', f'    then: "{expr()} -> {target}"',
+                    f'    else: "{expr()} -> {rnd.choice(names)}"']  # fmt: skip
+        elif kind < 0.7:
+            out += ["  - guard: " + json.dumps(cond()), f'    producer: "{expr()}"',
+                    f"    consumer: {target}"]  # fmt: skip
+        else:
+            out.append(f'  - "{expr()} -> {target}"')
+    out.append('  - "s + 1 -> s"')
+    if rnd.random() < 0.5:
+        out += ["fsm:", "  - name: f", "    variable: s", "    initial: B", "    states:",
+                "      - A:", "          rules:", f'            - "{cond()} | B -> s"',
+                f'            - "{expr()} -> {names[0]}"',
+                "      - B:", "          rules:", '            - "s >= 0 | A -> s"',
+                f'            - if: "{cond()}"', "              then: A -> s",
+                "              else: B -> s"]  # fmt: skip
+    return "\n".join(out) + "\n"
+
+
+@pytest.mark.parametrize("k", range(12))
+def test_generated_models_give_nnc_sims_trace(k: int, tmp_path: Path) -> None:
+    rnd = random.Random(RUN_SEED * 1000 + k)
+    path = tmp_path / "generated.yaml"
+    path.write_text(generated_model(rnd))
+    note = f"{reproduce_line()}; the model:\n{path.read_text()}"
+    try:
+        compare(path, tmp_path)
+    except AssertionError as e:
+        raise AssertionError(f"{e}\n{note}") from None
