@@ -284,3 +284,13 @@ def test_guard_values_are_not_finite_checked() -> None:
         1 -> 1|y when 0 * (1 / x) == 0 or 1 / x > 1e308;
     } }"""
     assert values(src, 1)[1]["y"] == 1.0  # nan == 0 is false, inf > 1e308 is true
+
+
+def test_the_editor_index_sees_the_names_a_guard_reads() -> None:
+    from penps.lsp.index import Index
+
+    index = Index(parse(GUARDED, "t.penps"), GUARDED)
+    hit = index.at(5, 23)  # `g` in `when g > 0 and c < k`
+    assert hit is not None and hit.symbol is not None and hit.symbol.name == "g"
+    k = index.at(5, 37)
+    assert k is not None and k.symbol is not None and k.symbol.name == "k"

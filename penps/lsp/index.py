@@ -160,6 +160,8 @@ class Index:
             self._expr(d.init, READ, loops, None)
         for p in m.programs:
             self._expr(p.production, READ, loops, p.span)
+            if p.guard is not None:
+                self._expr(p.guard, READ, loops, p.span)
             if p.enzyme is not None:
                 self._name(p.enzyme, GATE, loops, p.span)
             for t in p.targets:
