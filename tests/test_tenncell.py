@@ -266,9 +266,12 @@ GEN_FUNCS = ["sin({})", "cos({})", "sqrt(abs({}) + 1)", "log(abs({}) + 2)", "min
 
 def generated_model(rnd: random.Random) -> str:
     """A random TENNCell model: 2-5 variables (repeats write some), constants, guarded
-    rules, if blocks, an FSM, zero-reset, functions; values stay bounded (contractions)."""
+    rules, if blocks, an FSM, zero-reset, functions, in half of them an input `u` that
+    rules read (then run in IO mode); values stay bounded (contractions)."""
     n = rnd.randint(2, 5)
     names = [f"v{i}" for i in range(n)]
+    has_input = rnd.random() < 0.5
+    read = names + ["u"] * has_input  # what rules read; an input is never a consumer
     out = ["module:", "  name: generated"]
     if rnd.random() < 0.3:
         out.append("  zero_reset_mode: true")
@@ -281,17 +284,17 @@ def generated_model(rnd: random.Random) -> str:
         "          body:",
         f'            - "v${{i}} = {rnd.uniform(-2, 2)!r} + ${{i}}"',
     ]
-    out.append("      - s = 0")
-    out += ["    input: []", f"    output: [{', '.join(names + ['s'])}]"]
+    out.append("      - s = 0, u = 0")
+    out += [f"    input: [{'u' if has_input else ''}]", f"    output: [{', '.join(names + ['s'])}]"]
 
     def expr() -> str:
-        a, b = rnd.choice(names), rnd.choice(names)
+        a, b = rnd.choice(read), rnd.choice(read)
         shape = rnd.choice(GEN_FUNCS).format(a)
         return rnd.choice([f"K * {a} - 0.3 * {b}", f"0.5 * {shape}", f"({a} + {b}) * 0.25",
                            f"-{a} * 0.5 + H * 0.1", f"0.4 * {shape} + 0.1 * {b}"])  # fmt: skip
 
     def cond() -> str:
-        a = rnd.choice(names)
+        a = rnd.choice(read)
         c = f"{a} {rnd.choice(['<', '<=', '>', '>=', '==', '!='])} {rnd.uniform(-2, 2):.3f}"
         r = rnd.random()
         if r < 0.25:
@@ -317,13 +320,14 @@ def generated_model(rnd: random.Random) -> str:
         else:
             out.append(f'  - "{expr()} -> {target}"')
     out.append('  - "s + 1 -> s"')
-    if rnd.random() < 0.5:
+    if rnd.random() < 0.6:
         out += ["fsm:", "  - name: f", "    variable: s", "    initial: B", "    states:",
                 "      - A:", "          rules:", f'            - "{cond()} | B -> s"',
                 f'            - "{expr()} -> {names[0]}"',
-                "      - B:", "          rules:", '            - "s >= 0 | A -> s"',
+                "      - B:", "          rules:", '            - "s >= 0 | C -> s"',
                 f'            - if: "{cond()}"', "              then: A -> s",
-                "              else: B -> s"]  # fmt: skip
+                "              else: B -> s",  # the last write wins: never C here
+                "      - C:", "          rules:", f'            - "{cond()} | A -> s"']  # fmt: skip
     return "\n".join(out) + "\n"
 
 
