@@ -15,6 +15,7 @@ non-integer coefficients, ...), all at once.
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from collections.abc import Callable
@@ -76,6 +77,7 @@ def pep_number(v: float) -> str:
 # ---------------------------------------------------------------- expressions
 
 _CMP = 1
+_OR, _AND, _NOT = -2, -1, 0  # the levels of the conditions of a guard, below comparisons
 
 
 def penps_expr(e: ast.Expr) -> str:
@@ -92,6 +94,9 @@ def _penps(e: ast.Expr) -> tuple[str, int]:
         return _signed(e.value, penps_number, "-", 4, 6)
     if isinstance(e, ast.Name):
         return e.name, 6
+    if isinstance(e, ast.Unary) and e.op == "not":
+        text, level = _penps(e.operand)
+        return "not " + _wrap(text, level < _NOT), _NOT
     if isinstance(e, ast.Unary):
         text, level = _penps(e.operand)
         # -a^b is -(a^b) in penps, so a power operand needs no brackets; a unary one does
@@ -103,6 +108,9 @@ def _penps(e: ast.Expr) -> tuple[str, int]:
         rt, rl = _penps(e.right)
         if e.op in ast.COMPARISONS:
             return _comparison(e.op, lt, ll, rt, rl)
+        if e.op in ast.LOGIC_OPS:  # left-associative, below every other level
+            level = _OR if e.op == "or" else _AND
+            return f"{_wrap(lt, ll < level)} {e.op} {_wrap(rt, rl <= level)}", level
         level = _PENPS_LEVEL[e.op]
         if e.op == "^":  # right-associative; a unary base needs brackets: (-2)^2
             return f"{_wrap(lt, ll < 6)}^{_wrap(rt, rl < 5)}", level
@@ -299,7 +307,7 @@ def _global_note(
         near.add(parent[m.name])
     parts: list[str] = []
     seen: set[str] = set()
-    for n in ast.names_in(p.production):
+    for n in (n for e in ast.program_exprs(p) for n in ast.names_in(e)):
         o = owner.get(n.name)
         if o is not None and o != m.name and n.name not in seen:
             seen.add(n.name)
@@ -360,6 +368,7 @@ def _rename_program(p: ast.Program, mapping: dict[str, str]) -> ast.Program:
     return replace(
         p,
         production=_rename_expr(p.production, mapping),
+        guard=None if p.guard is None else _rename_expr(p.guard, mapping),
         targets=tuple(replace(t, name=mapping.get(t.name, t.name)) for t in p.targets),
         enzyme=None
         if p.enzyme is None
@@ -486,6 +495,7 @@ def to_penps(system: ast.System, sources: dict[str, str] | None = None) -> str:
         for c in comments.lead(key):
             emit(c, depth)
         mode = "" if m.mode == ast.AUTO else f" {m.mode}"
+        mode += " zero-reset" if m.zero_reset else ""
         emit(f"membrane {m.name}{mode} {{", depth, comments.trail(key))
         for note in renamed.get(m.name, []):
             emit(note, depth + 1)
@@ -542,7 +552,8 @@ def _penps_program(p: ast.Program) -> str:
     arrow = "->" if p.enzyme is None else f"[{p.enzyme.name} ->]"
     terms = " + ".join(f"{penps_number(t.coef)}|{t.name}" for t in p.targets)
     head = "global " if p.nonlocal_ else ""
-    return f"{head}{penps_expr(p.production)} {arrow} {terms}"
+    guard = "" if p.guard is None else f" when {penps_expr(p.guard)}"
+    return f"{head}{penps_expr(p.production)} {arrow} {terms}{guard}"
 
 
 def _penps_host(h: ast.Host) -> list[str]:
@@ -657,10 +668,10 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
     """The system in PeP's ``.pep`` format.
 
     Raises :class:`CompileError` (E0420) naming every construct ``.pep`` cannot express:
-    parameters, the host interface, parallel membranes, non-integer coefficients, plain
-    programs in a membrane with enzymes, initial values that are not numbers, names that
-    PeP's tokenizer would split or read as keywords, non-finite numbers. ``sources`` as
-    for :func:`to_penps`.
+    parameters, the host interface, parallel and zero-reset membranes, guards, non-integer
+    coefficients, plain programs in a membrane with enzymes, initial values that are not
+    numbers, names that PeP's tokenizer would split or read as keywords, non-finite
+    numbers. ``sources`` as for :func:`to_penps`.
     """
     diags: list[Diagnostic] = []
 
@@ -699,6 +710,12 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
                 m.mode_span if m.mode_span.line > 0 else m.name_span,
                 "PeP applies one random program per step in a membrane without `E`",
             )
+        if m.zero_reset:
+            bad(
+                f"membrane `{m.name}` is `zero-reset`: .pep has no zero-reset membranes",
+                m.name_span,
+                "PeP keeps a value nothing consumes",
+            )
         if m.mode in (ast.SEQUENTIAL, ast.ONE_PARALLEL):
             bad(
                 f"membrane `{m.name}` is `{m.mode}`: .pep has no derivation modes",
@@ -723,6 +740,12 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
                     p.span,
                     "give it an enzyme that is always active, or move it to a membrane "
                     "without enzymes",
+                )
+            if p.guard is not None:
+                bad(
+                    "a guard (`when ...`): .pep has no guards",
+                    p.guard.span,
+                    "PeP applies a program whenever its enzyme allows it",
                 )
             if p.enzyme is not None and not has_enzymes:
                 bad(
@@ -862,3 +885,127 @@ def _pep_program(p: ast.Program) -> str:
 def _pep_structure(m: ast.Membrane) -> str:
     inner = " ".join(_pep_structure(c) for c in m.children)
     return f"[{m.name} {inner + ' ' if inner else ''}]{m.name}"
+
+
+# ---------------------------------------------------------------- TENNCell YAML
+
+E_NOT_TENNCELL = "E0422"  # the model uses something a TENNCell model cannot express
+#: penps functions whose TENNCell namesake (Python's math and builtins) gives the same value
+_TENNCELL_FUNCTIONS = frozenset(
+    "sin cos tan asin acos atan atan2 sinh cosh tanh exp log log10 sqrt abs floor ceil min max"
+    .split()
+)  # fmt: skip
+_TENNCELL_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def to_tenncell(system: ast.System, sources: dict[str, str] | None = None) -> str:
+    """The system as a TENNCell YAML model (``nnc-sim`` runs it with penps's trace).
+
+    Every membrane's variables and programs go into one module (TENNCell's names are
+    module-level); a program ``F -> c1|v1 + ...`` becomes one rule per target, ``w * (F)``
+    with its normalised weight w (the same product penps computes), its guard in
+    TENNCell's notation (``&&``, ``||``, ``!``); parameters become constants; initial
+    values are written as numbers; the host's inputs and outputs are the cell's (every
+    variable is an output when there is no host). Raises :class:`CompileError` (E0422)
+    naming each construct TENNCell cannot express: enzymes, a membrane that draws
+    (``random`` with several programs), zero-reset on some membranes only, a host that
+    restores or runs more than one step per sample, a comparison used as a number, a
+    function TENNCell lacks, a non-finite number, a name TENNCell cannot spell.
+    """
+    from ..engines.interp import Interpreter
+    from .lower import lower
+
+    diags: list[Diagnostic] = []
+
+    def bad(message: str, span: Span, *notes: str) -> None:
+        diags.append(error(E_NOT_TENNCELL, message, span, *notes))
+
+    mems = ast.membranes(system)
+    resets = {m.zero_reset for m in mems}
+    if len(resets) > 1:
+        bad("`zero-reset` on some membranes only: TENNCell's zero-reset is the module's",
+            system.skin.name_span)  # fmt: skip
+    for m in mems:
+        for d in m.decls:
+            if d.kind == ast.ENZYME:
+                note = "a gate `e > min(reads)` is a guard there; write it as `when` first"
+                bad(f"enzyme `{d.name}`: TENNCell has no enzymes", d.span, note)
+            if not _TENNCELL_NAME.fullmatch(d.name) or d.name.lower() in ("true", "false"):
+                bad(f"`{d.name}` is not a TENNCell name", d.span)
+        if m.mode in (ast.SEQUENTIAL, ast.ONE_PARALLEL) or (
+            m.mode in (ast.RANDOM, ast.AUTO) and len(m.programs) > 1
+        ):
+            bad(f"membrane `{m.name}` chooses its programs at random: TENNCell fires every rule",
+                m.name_span, "make it `parallel` if every program should apply")  # fmt: skip
+    host = system.host
+    if host is not None:
+        if host.restore:
+            bad("the host's `restore`: TENNCell has none", host.span)
+        if host.until is not None or host.steps != 1:
+            bad("a sample of more than one step: TENNCell steps once per input row", host.span)
+
+    def cond(e: ast.Expr) -> str:
+        if isinstance(e, ast.Unary) and e.op == "not":
+            return f"!({cond(e.operand)})"
+        if isinstance(e, ast.Binary) and e.op in ast.LOGIC_OPS:
+            joint = " && " if e.op == "and" else " || "
+            return f"({cond(e.left)}{joint}{cond(e.right)})"
+        assert isinstance(e, ast.Binary) and e.op in ast.COMPARISONS
+        return f"{num(e.left)} {e.op} {num(e.right)}"
+
+    def num(e: ast.Expr) -> str:
+        if isinstance(e, ast.Num):
+            if not math.isfinite(e.value):
+                bad(f"the number {e.value!r} has no TENNCell spelling", e.span)
+            return repr(e.value) if e.value >= 0 else f"(-{-e.value!r})"
+        if isinstance(e, ast.Name):
+            return e.name
+        if isinstance(e, ast.Unary):
+            return f"(-{num(e.operand)})"
+        if isinstance(e, ast.Binary) and e.op in ast.COMPARISONS:
+            bad("a comparison used as a number: TENNCell's comparisons are in guards only", e.span)
+            return "0"
+        if isinstance(e, ast.Binary) and e.op == "^":
+            return f"pow({num(e.left)}, {num(e.right)})"
+        if isinstance(e, ast.Binary):
+            return f"({num(e.left)} {e.op} {num(e.right)})"
+        if isinstance(e, ast.Call):
+            if e.func not in _TENNCELL_FUNCTIONS:
+                bad(f"`{e.func}` is not one of TENNCell's functions", e.func_span or e.span)
+            return f"{e.func}({', '.join(num(a) for a in e.args)})"
+        raise TypeError(f"not an expression: {e!r}")
+
+    rules: list[str] = []
+    for m in mems:
+        for p in m.programs:
+            guard = "" if p.guard is None else cond(p.guard) + " | "
+            total = 0.0
+            for t in p.targets:
+                total += t.coef
+            value = num(p.production)
+            for t in p.targets:
+                w = t.coef / total
+                share = value if w == 1.0 else f"{w!r} * {value}"
+                rules.append(f"{guard}{share} -> {t.name}")
+    if diags:
+        raise CompileError(diags, _sources(system, sources))
+    irs = lower(system, "", system.span.file)
+    x0 = Interpreter(irs).initial_values([p.default for p in irs.params])
+    out = [f"# converted from {system.span.file} by penps convert", "module:"]
+    out.append(f"  name: {json.dumps(system.name)}")
+    if resets == {True}:
+        out.append("  zero_reset_mode: true")
+    if system.params:
+        out.append("constants:")
+        out += [f"  {prm.name}: {prm.value!r}" for prm in system.params]
+    out += ["cells:", "  - id: 1", "    contents:"]
+    out += [
+        f"      - {json.dumps(f'{s.name} = {v!r}')}" for s, v in zip(irs.slots, x0, strict=True)
+    ]
+    inputs = [n.name for n in host.inputs] if host is not None else []
+    outputs = [n.name for n in host.outputs] if host is not None else [s.name for s in irs.slots]
+    out.append(f"    input: [{', '.join(inputs)}]")
+    out.append(f"    output: [{', '.join(outputs)}]")
+    out.append("rules:" if rules else "rules: []")
+    out += [f"  - {json.dumps(r)}" for r in rules]
+    return "\n".join(out) + "\n"
