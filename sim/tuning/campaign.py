@@ -120,10 +120,15 @@ class Row:
         return self.outcome.failed or self.off_target
 
 
+def _durations(s: CampaignSettings) -> dict[str, float]:
+    """The duration in s of every trajectory of the campaign."""
+    return {t: float(reference_for(t, s.dt, s.T, s.speed)[0].t[-1]) for t in s.trajectory}
+
+
 def _tasks(s: CampaignSettings) -> list[tuple[str, int, str, dict[str, float], Task]]:
     """Every run of the campaign: ``(inner, index, trajectory, drawn, task)``, validated."""
     out = []
-    durations = {t: float(reference_for(t, s.dt, s.T, s.speed)[0].t[-1]) for t in s.trajectory}
+    durations = _durations(s)
     for inner in s.inner:
         inner_defaults(inner)
         fixed = s.fixed(inner)
@@ -156,15 +161,33 @@ HEADER = ["inner", "run", "trajectory", *DRAWN, "status", "diverged", "off_targe
           *RESULT_COLUMNS]  # fmt: skip
 
 
-def _read_rows(path: Path) -> dict[tuple[str, int], Row]:
+def _read_rows(path: Path, s: CampaignSettings) -> dict[tuple[str, int], Row]:
+    """The runs stored in ``runs.csv`` (StateError naming the file and line for anything penps
+    did not write there for this campaign)."""
+    table = run_state.read_table(path, KIND, HEADER)
+    durations = _durations(s)
     out = {}
-    for rec in run_state.read_csv(path):
-        metrics = {k: float(rec[k]) for k in RESULT_COLUMNS}
-        diverged = rec["diverged"] == "1"
+    for line, rec in table.rows:
+        inner, traj = rec["inner"], rec["trajectory"]
+        index = table.count(line, rec, "run")
+        if (
+            inner not in s.inner
+            or index >= s.runs
+            or traj != s.trajectory[index % len(s.trajectory)]
+        ):
+            raise table.error(line, f"run {inner} {index} on {traj} is not a run of this campaign")
+        flags = {}
+        for k in ("diverged", "off_target", "failed"):
+            if rec[k] not in ("0", "1"):
+                raise table.error(line, f"{k} {rec[k]!r} is not 0 or 1")
+            flags[k] = rec[k] == "1"
+        drawn = {k: table.number(line, rec, k) for k in DRAWN}
+        if drawn != draw(s.seed, index, durations[traj]):
+            raise table.error(line, f"run {index}'s scenario is not the one seed {s.seed} draws")
+        metrics = {k: table.number(line, rec, k) for k in RESULT_COLUMNS}
+        diverged = flags["diverged"]
         outcome = Outcome(DEFAULT_PENALTY if diverged else 0.0, diverged, rec["status"], metrics)
-        drawn = {k: float(rec[k]) for k in DRAWN}
-        row = Row(rec["inner"], int(rec["run"]), rec["trajectory"], drawn, outcome,
-                  rec["off_target"] == "1")  # fmt: skip
+        row = Row(inner, index, traj, drawn, outcome, flags["off_target"])
         out[(row.inner, row.index)] = row
     return out
 
@@ -340,7 +363,7 @@ def handle(args: argparse.Namespace) -> int:
         )
         if not settings.trajectory:
             raise SpaceError("give at least one run: --trajectory NAME|FILE|MAP")
-        folder, done = state_folder(args, KIND, RUNS_FILE, _read_rows)
+        folder, done = state_folder(args, KIND, RUNS_FILE, lambda path: _read_rows(path, settings))
         _tasks(settings)  # every name, value and trajectory checked before any run
         executor = make_executor(args.workers, args.scheduler)
     except (SpaceError, ExecutorError, run_state.StateError, ValueError) as exc:

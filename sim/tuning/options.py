@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import typing
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -184,7 +185,39 @@ def settings_from(
         )
     config = dict(state["config"])
     config.update({k: v for k, v in overrides.items() if v is not None})
+    _check_stored(
+        cls, config, parser, f"--resume {args.resume}: {run_state.state_path(args.resume)}"
+    )
     return cls.from_dict(config), state
+
+
+def _check_stored(
+    cls: type[LoopOptions], config: Mapping[str, Any], parser: argparse.ArgumentParser, where: str
+) -> None:
+    """The stored settings pass what the command line checks: each has its type, and the
+    value an option of that name accepts (its choices, ``count``, ``positive``)."""
+    import reprlib
+
+    hints = typing.get_type_hints(cls)
+    actions = {a.dest: a for a in parser._actions}
+    for name in cls.names():
+        if name not in config:
+            continue
+        value = config[name]
+        bad = f"{where}: setting {name} {reprlib.repr(value)}"
+        if not run_state.fits(value, hints[name]):
+            kind = hints[name].__name__ if isinstance(hints[name], type) else hints[name]
+            raise run_state.StateError(f"{bad} is not of type {kind}")
+        action = actions.get(name)
+        if action is None or value is None:
+            continue
+        if action.choices is not None and value not in action.choices:
+            raise run_state.StateError(f"{bad} is not one of {', '.join(map(str, action.choices))}")
+        if action.type in (count, positive):
+            try:
+                action.type(str(value))
+            except argparse.ArgumentTypeError as exc:
+                raise run_state.StateError(f"{bad}: {exc}") from None
 
 
 def state_folder(

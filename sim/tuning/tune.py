@@ -216,12 +216,22 @@ class TuneResult:
     computed: int
 
 
-def _history_rows(path: Path) -> dict[int, list[tuple[list[float], float, int]]]:
+def _header(tuning: Tuning) -> list[str]:
+    """The columns of ``history.csv``."""
+    return ["generation", "index", *[f"x:{p.name}" for p in tuning.space], "value", "failures"]
+
+
+def _history_rows(path: Path, tuning: Tuning) -> dict[int, list[tuple[list[float], float, int]]]:
+    """The evaluations stored in ``history.csv`` by generation (StateError naming the file and
+    line for anything penps did not write there)."""
+    table = run_state.read_table(path, KIND, _header(tuning))
+    xs = [f"x:{p.name}" for p in tuning.space]
     out: dict[int, list[tuple[list[float], float, int]]] = {}
-    for row in run_state.read_csv(path):
-        gen = int(row["generation"])
-        point = [float(v) for k, v in row.items() if k.startswith("x:")]
-        out.setdefault(gen, []).append((point, float(row["value"]), int(row["failures"])))
+    for line, row in table.rows:
+        gen = table.count(line, row, "generation")
+        point = [table.number(line, row, k) for k in xs]
+        value = table.number(line, row, "value")
+        out.setdefault(gen, []).append((point, value, table.count(line, row, "failures")))
     return out
 
 
@@ -307,7 +317,7 @@ def _write_state(
 ) -> None:
     """``history.csv`` then ``state.json`` (so the state never names rows that are missing),
     with no Ctrl-C between them."""
-    header = ["generation", "index", *[f"x:{p.name}" for p in tuning.space], "value", "failures"]
+    header = _header(tuning)
     rows = [[g, i, *x, v, f] for g, i, x, v, f in history]
     best = min(history, key=lambda h: h[3]) if history else None
     doc: dict[str, Any] = {
@@ -499,7 +509,9 @@ def handle(args: argparse.Namespace) -> int:
     try:
         settings, _ = settings_from(Settings, args, KIND, budget=args.budget)
         tuning = Tuning.prepare(settings)
-        folder, resume = state_folder(args, KIND, HISTORY_FILE, _history_rows)
+        folder, resume = state_folder(
+            args, KIND, HISTORY_FILE, lambda path: _history_rows(path, tuning)
+        )
         executor = make_executor(args.workers, args.scheduler)
     except (SpaceError, SearchError, ExecutorError, run_state.StateError, ValueError) as exc:
         raise CliError(str(exc)) from None
