@@ -222,3 +222,45 @@ def test_scheduler_without_distributed_is_a_clear_error(
     code, _, err = run(capsys, "tune", *POOR, "--tune", "K=0.001:0.2", "--scheduler", "tcp://x:1",
                        "--workers", "2")  # fmt: skip
     assert code == 2 and "not allowed with argument" in err
+
+
+def test_workers_are_capped_at_what_the_work_and_the_cores_can_use(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from penps_sim.tuning import executors
+
+    monkeypatch.setattr(executors, "usable_cores", lambda: 3)
+    ex = executors.make_executor(100000, most=4, who="penps sim tune")
+    assert isinstance(ex, executors.LocalPool) and ex.workers == 4
+    assert capsys.readouterr().err == (
+        "penps sim tune: --workers 100000: using 4 (4 runs at a time, 3 cores)\n"
+    )
+    assert executors.make_executor(100000, most=50).workers == 6  # 2 per core
+    assert isinstance(executors.make_executor(7, most=1), executors.InProcess)
+    capsys.readouterr()
+    assert executors.make_executor(None, most=50).workers == 3  # the default: every core
+    assert executors.make_executor(2, most=50).workers == 2
+    assert isinstance(executors.make_executor(None, most=1), executors.InProcess)
+    assert capsys.readouterr().err == ""  # not capped, or not asked for: nothing to say
+
+
+def test_a_huge_worker_count_starts_no_more_than_the_cap(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from penps_sim.tuning import executors
+
+    def pool(self: executors.LocalPool, workers: int) -> None:
+        raise AssertionError(f"a pool of {workers} processes")  # the cap is 1: none at all
+
+    monkeypatch.setattr(executors.LocalPool, "__init__", pool)
+    monkeypatch.setattr(executors, "usable_cores", lambda: 1)
+    monkeypatch.setattr(executors, "WORKERS_PER_CORE", 1)
+    code, out, err = run(capsys, "tune", *POOR, "--T", "0.5", "--tune", "K=0.001:0.2:log",
+                         "--budget", "4", "--workers", "100000", "--json")  # fmt: skip
+    assert code == 0, err
+    assert err == "penps sim tune: --workers 100000: using 1 (4 runs at a time, 1 core)\n"
+    assert json.loads(out)["workers"] == 1
+    code, out, err = run(capsys, "campaign", "--trajectory", "circle", "--T", "0.5", "--inner",
+                         "pid", "--runs", "3", "--workers", "100000", "--json")  # fmt: skip
+    assert code == 0, err
+    assert err == "penps sim campaign: --workers 100000: using 1 (3 runs at a time, 1 core)\n"

@@ -364,8 +364,9 @@ def handle(args: argparse.Namespace) -> int:
         if not settings.trajectory:
             raise SpaceError("give at least one run: --trajectory NAME|FILE|MAP")
         folder, done = state_folder(args, KIND, RUNS_FILE, lambda path: _read_rows(path, settings))
-        _tasks(settings)  # every name, value and trajectory checked before any run
-        executor = make_executor(args.workers, args.scheduler)
+        todo = len(_tasks(settings))  # every name, value and trajectory checked before any run
+        left = todo - len(done or {})
+        executor = make_executor(args.workers, args.scheduler, left, who="penps sim campaign")
     except (SpaceError, ExecutorError, run_state.StateError, ValueError) as exc:
         raise CliError(str(exc)) from None
     try:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import Any
@@ -31,6 +32,9 @@ from penps_sim.tuning.evaluation import Outcome, Task, score_batch, warm
 
 #: Batches per worker and call at least: more batches balance uneven runs, fewer cut overhead.
 BATCHES_PER_WORKER = 2
+#: Local workers per core at most: more would only wait for a core (and a huge ``--workers``
+#: would spawn processes without end).
+WORKERS_PER_CORE = 2
 #: Runs per batch at most: a batch of 4 runs (40-160 ms) pays a task's overhead (1-2 ms on
 #: Dask) a few percent at most, and small batches let a busy machine's fast workers take more
 #: of them (measured by ``penps sim bench-tune``: on a loaded machine one task per run beat
@@ -192,13 +196,39 @@ class DaskExecutor(Executor):
         return f"dask at {self.address} ({self.workers} workers)"
 
 
-def make_executor(workers: int | None = None, scheduler: str | None = None) -> Executor:
-    """The executor of ``--workers``/``--scheduler`` (default: a local pool on every core)."""
+def usable_cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
+
+
+def make_executor(
+    workers: int | None = None,
+    scheduler: str | None = None,
+    most: int | None = None,
+    who: str = "penps sim",
+) -> Executor:
+    """The executor of ``--workers``/``--scheduler`` (default: a local pool on every core).
+
+    Local workers are capped at what can be busy: ``most`` runs at a time (a generation, the
+    runs left), and :data:`WORKERS_PER_CORE` per core; a ``--workers`` above the cap says so
+    on stderr (``who`` names the command) and gets the cap, so no request spawns more."""
     if scheduler is not None:
         if workers is not None:
             raise ExecutorError("--workers and --scheduler exclude each other")
         return DaskExecutor(scheduler)
-    n = (os.cpu_count() or 1) if workers is None else int(workers)
+    cores = usable_cores()
+    n = cores if workers is None else int(workers)
     if n < 1:
         raise ExecutorError(f"--workers must be at least 1, got {n}")
+    cap = min(cores * WORKERS_PER_CORE, max(1, most) if most is not None else n)
+    if n > cap:
+        if workers is not None:
+            busy = f"{most} run{'s' if most != 1 else ''} at a time, " if most is not None else ""
+            plural = "s" if cores != 1 else ""
+            print(f"{who}: --workers {workers}: using {cap} ({busy}{cores} core{plural})",
+                  file=sys.stderr)  # fmt: skip
+        n = cap
     return InProcess() if n == 1 else LocalPool(n)

@@ -152,6 +152,13 @@ class Tuning:
             out.update(values_dict(self.space, point))
         return out
 
+    def most_at_once(self) -> int:
+        """The most runs scored in one call: a generation's, or the first call's (the starting
+        values on the training and held-out runs)."""
+        s = self.settings
+        size = generation_size(s.method, len(self.space), s.budget, s.popsize)
+        return max(size * len(self.training), len(self.training) + len(self.test))
+
     def tasks(self, cases: Sequence[Case], values: dict[str, float]) -> list[Task]:
         s = self.settings
         items = tuple(sorted(values.items()))
@@ -512,7 +519,9 @@ def handle(args: argparse.Namespace) -> int:
         folder, resume = state_folder(
             args, KIND, HISTORY_FILE, lambda path: _history_rows(path, tuning)
         )
-        executor = make_executor(args.workers, args.scheduler)
+        executor = make_executor(
+            args.workers, args.scheduler, tuning.most_at_once(), who="penps sim tune"
+        )
     except (SpaceError, SearchError, ExecutorError, run_state.StateError, ValueError) as exc:
         raise CliError(str(exc)) from None
     try:
