@@ -185,3 +185,47 @@ def test_a_killed_worker_changes_nothing(cluster: Cluster, tmp_path: Path) -> No
     assert state["finished"] and state["evaluations"] == budget
     for key in KEYS:
         assert got[key] == want[key]
+
+
+def _closed_port() -> int:
+    """A port on 127.0.0.1 that nothing listens on (bound, then released)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _tune_error(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[str, float]:
+    t0 = time.monotonic()
+    code = main(["tune", *ARGS, "--budget", "6", *argv])
+    elapsed = time.monotonic() - t0
+    out, err = capsys.readouterr()
+    assert code == 2 and out == ""
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    return err, elapsed
+
+
+def test_a_closed_port_fails_at_once(capsys: pytest.CaptureFixture[str]) -> None:
+    err, _ = _tune_error(capsys, "--timeout", "1")  # the commands imported: time the rest
+    assert "--timeout needs --scheduler" in err
+    address = f"tcp://127.0.0.1:{_closed_port()}"
+    err, elapsed = _tune_error(capsys, "--scheduler", address)
+    assert f"--scheduler {address}: cannot connect: nothing is listening there" in err
+    assert elapsed < 2.0  # not the scheduler's timeout (5 s) nor Dask's (10 s)
+
+
+def test_timeout_bounds_a_scheduler_that_does_not_answer(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    import socket
+
+    with socket.socket() as silent:  # accepts connections (the kernel does), never answers
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(8)
+        address = f"tcp://127.0.0.1:{silent.getsockname()[1]}"
+        err, elapsed = _tune_error(capsys, "--scheduler", address, "--timeout", "1")
+    assert f"--scheduler {address}: cannot connect: no Dask scheduler answered in 1 s" in err
+    assert 0.9 < elapsed < 4.0  # Dask's own Client waits forever here
+    err, _ = _tune_error(capsys, "--scheduler", "tcp://127.0.0.1:99999")
+    assert "--scheduler tcp://127.0.0.1:99999: expected tcp://HOST:PORT" in err

@@ -366,7 +366,9 @@ def handle(args: argparse.Namespace) -> int:
         folder, done = state_folder(args, KIND, RUNS_FILE, lambda path: _read_rows(path, settings))
         todo = len(_tasks(settings))  # every name, value and trajectory checked before any run
         left = todo - len(done or {})
-        executor = make_executor(args.workers, args.scheduler, left, who="penps sim campaign")
+        executor = make_executor(
+            args.workers, args.scheduler, left, who="penps sim campaign", timeout=args.timeout
+        )
     except (SpaceError, ExecutorError, run_state.StateError, ValueError) as exc:
         raise CliError(str(exc)) from None
     try:

@@ -32,6 +32,8 @@ from penps_sim.tuning.evaluation import Outcome, Task, score_batch, warm
 
 #: Batches per worker and call at least: more batches balance uneven runs, fewer cut overhead.
 BATCHES_PER_WORKER = 2
+#: Seconds to connect to a Dask scheduler and for a first worker to join (``--timeout``).
+DEFAULT_TIMEOUT = 5.0
 #: Local workers per core at most: more would only wait for a core (and a huge ``--workers``
 #: would spawn processes without end).
 WORKERS_PER_CORE = 2
@@ -150,18 +152,109 @@ class LocalPool(Executor):
             self._pool = None
 
 
+def _tcp_host_port(address: str) -> tuple[str, int] | None:
+    """``(host, port)`` of a ``tcp://`` or ``tls://`` scheduler address (a bare ``HOST:PORT``
+    is TCP; Dask's default port 8786), None for another transport."""
+    scheme, sep, loc = address.rpartition("://")
+    if sep and scheme not in ("tcp", "tls"):
+        return None
+    if loc.startswith("["):  # [IPv6]:PORT
+        host, _, rest = loc[1:].partition("]")
+        port = rest.removeprefix(":")
+    else:
+        host, colon, port = loc.rpartition(":")
+        if not colon:
+            host, port = loc, ""
+    try:
+        number = int(port) if port else 8786
+    except ValueError:
+        raise ExecutorError(f"--scheduler {address}: {port!r} is not a port number") from None
+    if not host or not 0 < number < 65536:
+        raise ExecutorError(f"--scheduler {address}: expected tcp://HOST:PORT")
+    return host, number
+
+
+def _probe(address: str, timeout: float) -> None:
+    """Fail at once, with one line, where no scheduler can be listening: a TCP connection to
+    the address is refused, times out, or its host is unknown (Dask itself retries a refused
+    connection until its timeout). Needs no Dask, so it runs before importing it."""
+    import socket
+
+    where = _tcp_host_port(address)
+    if where is None:
+        return
+    why = None
+    try:
+        socket.create_connection(where, timeout=timeout).close()
+    except ConnectionRefusedError:
+        why = "nothing is listening there (connection refused)"
+    except socket.gaierror:
+        why = f"unknown host {where[0]}"
+    except TimeoutError:
+        why = f"no answer in {timeout:g} s (more time: --timeout SECONDS)"
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+    if why is not None:
+        raise ExecutorError(f"--scheduler {address}: cannot connect: {why}")
+
+
+def _ask_identity(address: str, timeout: float) -> None:
+    """Ask a plain-TCP scheduler who it is, within ``timeout``: a listener that accepts but
+    never answers (another service's port) would make ``distributed.Client`` wait forever."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    if not address.startswith("tcp://") and "://" in address:
+        return  # TLS and other transports need their own settings: Client checks them
+    try:
+        asyncio.get_running_loop()
+        return  # inside an event loop: asyncio.run is not allowed here
+    except RuntimeError:
+        pass
+
+    async def identity() -> Any:
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity"})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    try:
+        answer = asyncio.run(asyncio.wait_for(identity(), timeout))
+    except TimeoutError:
+        why = f"no Dask scheduler answered in {timeout:g} s (more time: --timeout SECONDS)"
+        raise ExecutorError(f"--scheduler {address}: cannot connect: {why}") from None
+    except OSError as exc:
+        raise ExecutorError(f"--scheduler {address}: cannot connect: {exc}") from None
+    if not isinstance(answer, dict) or answer.get("type") != "Scheduler":
+        raise ExecutorError(f"--scheduler {address}: answers, but is not a Dask scheduler")
+
+
+def _have_distributed() -> bool:
+    import importlib.util
+
+    if "distributed" in sys.modules:
+        return sys.modules["distributed"] is not None
+    return importlib.util.find_spec("distributed") is not None
+
+
 class DaskExecutor(Executor):
-    """The workers of a running Dask ``distributed`` scheduler at ``address``."""
+    """The workers of a running Dask ``distributed`` scheduler at ``address``; ``timeout`` (s)
+    bounds the connection and the wait for a first worker."""
 
     name = "dask"
 
-    def __init__(self, address: str, timeout: float = 10.0):
-        try:
-            from distributed import Client
-        except ImportError:
+    def __init__(self, address: str, timeout: float = DEFAULT_TIMEOUT):
+        if not _have_distributed():
             raise ExecutorError(
                 "--scheduler needs Dask's distributed package: pip install 'penps[dask]'"
-            ) from None
+            )
+        _probe(address, timeout)  # before importing distributed (seconds on a busy machine)
+        _ask_identity(address, timeout)
+        from distributed import Client
+
         try:
             self.client = Client(address, timeout=timeout)
         except (OSError, TimeoutError) as exc:
@@ -173,7 +266,10 @@ class DaskExecutor(Executor):
                 self.client.wait_for_workers(1, timeout=timeout)
             except TimeoutError:
                 self.client.close()
-                raise ExecutorError(f"--scheduler {address}: no workers joined") from None
+                raise ExecutorError(
+                    f"--scheduler {address}: no workers joined in {timeout:g} s "
+                    "(more time: --timeout SECONDS)"
+                ) from None
             self.workers = len(self.client.scheduler_info()["workers"])
 
     def warm(self, inners: Sequence[str]) -> None:  # noqa: B027 - by default nothing to warm
@@ -209,8 +305,10 @@ def make_executor(
     scheduler: str | None = None,
     most: int | None = None,
     who: str = "penps sim",
+    timeout: float | None = None,
 ) -> Executor:
-    """The executor of ``--workers``/``--scheduler`` (default: a local pool on every core).
+    """The executor of ``--workers``/``--scheduler`` (default: a local pool on every core);
+    ``timeout`` (``--timeout``, s) is the scheduler's (default :data:`DEFAULT_TIMEOUT`).
 
     Local workers are capped at what can be busy: ``most`` runs at a time (a generation, the
     runs left), and :data:`WORKERS_PER_CORE` per core; a ``--workers`` above the cap says so
@@ -218,7 +316,9 @@ def make_executor(
     if scheduler is not None:
         if workers is not None:
             raise ExecutorError("--workers and --scheduler exclude each other")
-        return DaskExecutor(scheduler)
+        return DaskExecutor(scheduler, DEFAULT_TIMEOUT if timeout is None else timeout)
+    if timeout is not None:
+        raise ExecutorError("--timeout needs --scheduler")
     cores = usable_cores()
     n = cores if workers is None else int(workers)
     if n < 1:

@@ -21,6 +21,7 @@ from penps_sim.cli.parse import assignment, count, positive
 from penps_sim.control import kinematic as kc
 from penps_sim.tuning import state as run_state
 from penps_sim.tuning.evaluation import METRICS, Case, fixed_values
+from penps_sim.tuning.executors import DEFAULT_TIMEOUT
 
 
 def add_command(
@@ -85,7 +86,7 @@ def add_run_options(p: argparse.ArgumentParser, trajectory_help: str, inner_help
 
 
 def add_executor_options(p: argparse.ArgumentParser) -> None:
-    """``--workers N`` / ``--scheduler ADDRESS``."""
+    """``--workers N`` / ``--scheduler ADDRESS`` (and its ``--timeout SECONDS``)."""
     g = p.add_mutually_exclusive_group()
     g.add_argument(
         "--workers", type=count, default=None,
@@ -95,6 +96,11 @@ def add_executor_options(p: argparse.ArgumentParser) -> None:
         "--scheduler", metavar="ADDRESS", default=None,
         help="run on the workers of a Dask distributed scheduler (tcp://HOST:PORT); needs "
         "pip install 'penps[dask]'",
+    )  # fmt: skip
+    p.add_argument(
+        "--timeout", type=positive, default=None, metavar="SECONDS",
+        help=f"with --scheduler: seconds to connect and for a first worker to join (default "
+        f"{DEFAULT_TIMEOUT:g})",
     )  # fmt: skip
 
 

@@ -520,7 +520,11 @@ def handle(args: argparse.Namespace) -> int:
             args, KIND, HISTORY_FILE, lambda path: _history_rows(path, tuning)
         )
         executor = make_executor(
-            args.workers, args.scheduler, tuning.most_at_once(), who="penps sim tune"
+            args.workers,
+            args.scheduler,
+            tuning.most_at_once(),
+            who="penps sim tune",
+            timeout=args.timeout,
         )
     except (SpaceError, SearchError, ExecutorError, run_state.StateError, ValueError) as exc:
         raise CliError(str(exc)) from None
