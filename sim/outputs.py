@@ -88,6 +88,26 @@ def written_by_penps(path: str | os.PathLike[str]) -> bool:
     return MARKER.encode() in head
 
 
+def _unwritable(what: str, path: Path, exc: OSError) -> str:
+    return f"{what} {path}: cannot write into folder {path.parent}: {exc.strerror or exc}"
+
+
+def _probe_folder(folder: Path, option: str, given: Path) -> None:
+    """Create and remove a file in ``folder``: before a long run, a folder penps cannot write
+    into (read-only, even for root, where ``os.access`` says yes) is refused, naming ``given``
+    (the path the user gave: the folder, or the file to write in it)."""
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".penps-probe.", dir=folder)
+    except OSError as exc:
+        if given == folder:
+            why = f"{option} {given}: cannot write into it: {exc.strerror or exc}"
+        else:
+            why = _unwritable(option, given, exc)
+        raise OutputError(why) from None
+    os.close(fd)
+    os.unlink(probe)
+
+
 @dataclass(frozen=True)
 class Outputs:
     """The output rules of one command: ``force`` replaces files penps did not write."""
@@ -144,6 +164,7 @@ class Outputs:
             raise OutputError(f"{option} {path}: folder {parent} does not exist")
         if p.exists() and not self.force:
             raise OutputError(f"{option} {path}: file exists; use --force to replace it")
+        _probe_folder(parent, option, p)
         return p
 
     def folder(self, path: str | os.PathLike[str], option: str = "--plot") -> Path:
@@ -163,6 +184,7 @@ class Outputs:
                 ) from None
         if not os.access(p, os.W_OK | os.X_OK):
             raise OutputError(f"{option} {path}: folder is not writable")
+        _probe_folder(p, option, p)
         return p
 
     @staticmethod
@@ -183,12 +205,18 @@ class Outputs:
         """Claim ``path``, let ``writer`` write a temporary file in its folder (given its
         name), then rename it over ``path``: a reader never sees a half-written file."""
         p = self.claim(path, what)
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=p.suffix, dir=p.parent)
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=p.suffix, dir=p.parent)
+        except OSError as exc:  # its error names the temporary file: name the user's instead
+            raise OutputError(_unwritable(what, p, exc)) from None
         os.close(fd)
         try:
             os.chmod(tmp, file_mode(p))  # as a file written in place would be, not 0600
             writer(tmp)
             os.replace(tmp, p)
+        except OSError as exc:
+            Path(tmp).unlink(missing_ok=True)
+            raise OutputError(f"{what} {p}: cannot write: {exc.strerror or exc}") from None
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise

@@ -170,6 +170,60 @@ def test_a_replaced_figure_keeps_its_mode(capsys, tmp_path) -> None:
     assert [f.name for f in tmp_path.iterdir()] == ["run.png"]
 
 
+def _read_only_folder(tmp_path: Path) -> Path:
+    """A folder this process cannot create a file in: a chmod 0555 one, or as root (whom
+    permissions do not stop) the kernel's /sys."""
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    os.chmod(ro, 0o555)
+    for folder in (ro, Path("/sys")):
+        try:
+            (folder / ".probe").touch()
+        except OSError:
+            return folder
+        (folder / ".probe").unlink()
+    pytest.skip("no folder here refuses new files")
+
+
+@pytest.mark.parametrize(
+    ("option", "name"), [("--plot", "run.png"), ("--animate", "run.gif")]
+)  # fmt: skip
+def test_a_read_only_folder_is_named_not_a_temporary_file(capsys, tmp_path, option, name) -> None:
+    folder = _read_only_folder(tmp_path)
+    target = folder / name
+    code, _, err = in_process(capsys, "track", "--trajectory", "circle", "--T", "1", "--inner",
+                              "pid", option, str(target))  # fmt: skip
+    assert code == 2
+    line = one_line(err)
+    assert f"{option} {target}: cannot write into folder {folder}:" in line
+    assert f".{name}." not in line  # the temporary file's name
+
+
+def test_a_folder_made_read_only_during_the_run_is_named(tmp_path, monkeypatch) -> None:
+    import tempfile
+
+    from penps_sim import outputs
+
+    def refuse(prefix: str = "", suffix: str = "", dir: str | None = None) -> tuple[int, str]:
+        raise PermissionError(13, "Permission denied", f"{dir}/{prefix}x1y2z3{suffix}")
+
+    target = tmp_path / "fig.png"
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    with pytest.raises(outputs.OutputError) as info:
+        outputs.Outputs().write(target, lambda tmp: None, "--plot")
+    assert str(info.value) == (
+        f"--plot {target}: cannot write into folder {tmp_path}: Permission denied"
+    )
+    monkeypatch.undo()
+
+    def fail(tmp: str) -> None:
+        raise OSError(28, "No space left on device", tmp)
+
+    with pytest.raises(outputs.OutputError, match=r"fig.png: cannot write: No space left"):
+        outputs.Outputs().write(target, fail, "--plot")
+    assert list(tmp_path.iterdir()) == []  # the temporary file removed
+
+
 # ---------------------------------------------------------------- runs too long, hangs
 
 
