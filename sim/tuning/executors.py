@@ -252,9 +252,11 @@ class DaskExecutor(Executor):
                 "--scheduler needs Dask's distributed package: pip install 'penps[dask]'"
             )
         _probe(address, timeout)  # before importing distributed (seconds on a busy machine)
+        try:
+            from distributed import Client
+        except ImportError as exc:  # installed, but broken
+            raise ExecutorError(f"--scheduler: cannot import distributed: {exc}") from None
         _ask_identity(address, timeout)
-        from distributed import Client
-
         try:
             self.client = Client(address, timeout=timeout)
         except (OSError, TimeoutError) as exc:
