@@ -40,7 +40,9 @@ def test_the_test_extra_installs_what_the_figure_tests_need() -> None:
     assert {"pytest", "hypothesis", "pytest-xdist", "matplotlib", "pillow"} <= test
 
 
-@pytest.mark.parametrize(("extra", "module"), [("mujoco", "mujoco"), ("dask", "distributed")])
+@pytest.mark.parametrize(
+    ("extra", "module"), [("mujoco", "mujoco"), ("dask", "distributed"), ("lsp", "pygls")]
+)
 def test_what_the_test_extra_leaves_out_is_skipped_without_it(extra: str, module: str) -> None:
     extras = _extras()
     assert not _packages(extras, extra) <= _packages(extras, "test")
