@@ -92,6 +92,22 @@ def test_ctrl_c_while_writing_a_gif_keeps_the_old_one(tmp_path) -> None:
     assert [f.name for f in tmp_path.iterdir()] == ["run.gif"]  # no temporary file left
 
 
+def test_ctrl_c_before_the_first_gif_frame_is_one_line(capsys, tmp_path, monkeypatch) -> None:
+    from matplotlib.animation import PillowWriter
+
+    def interrupt(self: PillowWriter, **kwargs: object) -> None:
+        raise KeyboardInterrupt  # as a Ctrl-C arriving before any frame was grabbed
+
+    monkeypatch.setattr(PillowWriter, "grab_frame", interrupt)
+    gif = tmp_path / "run.gif"
+    gif.write_bytes(b"GIF89a the previous animation")
+    code, _, err = in_process(capsys, "track", "--trajectory", "circle", "--T", "1", "--inner",
+                              "pid", "--animate", str(gif), "--frames", "3", "--force")  # fmt: skip
+    assert code == 130 and one_line(err) == "penps sim: interrupted"
+    assert gif.read_bytes() == b"GIF89a the previous animation"
+    assert [f.name for f in tmp_path.iterdir()] == ["run.gif"]
+
+
 # ------------------------------------------------------------------- NUMBA_DISABLE_JIT=1
 
 
