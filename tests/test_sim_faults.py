@@ -92,6 +92,22 @@ def test_ctrl_c_while_writing_a_gif_keeps_the_old_one(tmp_path) -> None:
     assert [f.name for f in tmp_path.iterdir()] == ["run.gif"]  # no temporary file left
 
 
+def test_ctrl_c_before_the_first_gif_frame_is_one_line(capsys, tmp_path, monkeypatch) -> None:
+    from matplotlib.animation import PillowWriter
+
+    def interrupt(self: PillowWriter, **kwargs: object) -> None:
+        raise KeyboardInterrupt  # as a Ctrl-C arriving before any frame was grabbed
+
+    monkeypatch.setattr(PillowWriter, "grab_frame", interrupt)
+    gif = tmp_path / "run.gif"
+    gif.write_bytes(b"GIF89a the previous animation")
+    code, _, err = in_process(capsys, "track", "--trajectory", "circle", "--T", "1", "--inner",
+                              "pid", "--animate", str(gif), "--frames", "3", "--force")  # fmt: skip
+    assert code == 130 and one_line(err) == "penps sim: interrupted"
+    assert gif.read_bytes() == b"GIF89a the previous animation"
+    assert [f.name for f in tmp_path.iterdir()] == ["run.gif"]
+
+
 # ------------------------------------------------------------------- NUMBA_DISABLE_JIT=1
 
 
@@ -168,6 +184,60 @@ def test_a_replaced_figure_keeps_its_mode(capsys, tmp_path) -> None:
     assert code == 0, err
     assert png.read_bytes()[:4] == b"\x89PNG" and stat.S_IMODE(os.stat(png).st_mode) == 0o640
     assert [f.name for f in tmp_path.iterdir()] == ["run.png"]
+
+
+def _read_only_folder(tmp_path: Path) -> Path:
+    """A folder this process cannot create a file in: a chmod 0555 one, or as root (whom
+    permissions do not stop) the kernel's /sys."""
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    os.chmod(ro, 0o555)
+    for folder in (ro, Path("/sys")):
+        try:
+            (folder / ".probe").touch()
+        except OSError:
+            return folder
+        (folder / ".probe").unlink()
+    pytest.skip("no folder here refuses new files")
+
+
+@pytest.mark.parametrize(
+    ("option", "name"), [("--plot", "run.png"), ("--animate", "run.gif")]
+)  # fmt: skip
+def test_a_read_only_folder_is_named_not_a_temporary_file(capsys, tmp_path, option, name) -> None:
+    folder = _read_only_folder(tmp_path)
+    target = folder / name
+    code, _, err = in_process(capsys, "track", "--trajectory", "circle", "--T", "1", "--inner",
+                              "pid", option, str(target))  # fmt: skip
+    assert code == 2
+    line = one_line(err)
+    assert f"{option} {target}: cannot write into folder {folder}:" in line
+    assert f".{name}." not in line  # the temporary file's name
+
+
+def test_a_folder_made_read_only_during_the_run_is_named(tmp_path, monkeypatch) -> None:
+    import tempfile
+
+    from penps_sim import outputs
+
+    def refuse(prefix: str = "", suffix: str = "", dir: str | None = None) -> tuple[int, str]:
+        raise PermissionError(13, "Permission denied", f"{dir}/{prefix}x1y2z3{suffix}")
+
+    target = tmp_path / "fig.png"
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    with pytest.raises(outputs.OutputError) as info:
+        outputs.Outputs().write(target, lambda tmp: None, "--plot")
+    assert str(info.value) == (
+        f"--plot {target}: cannot write into folder {tmp_path}: Permission denied"
+    )
+    monkeypatch.undo()
+
+    def fail(tmp: str) -> None:
+        raise OSError(28, "No space left on device", tmp)
+
+    with pytest.raises(outputs.OutputError, match=r"fig.png: cannot write: No space left"):
+        outputs.Outputs().write(target, fail, "--plot")
+    assert list(tmp_path.iterdir()) == []  # the temporary file removed
 
 
 # ---------------------------------------------------------------- runs too long, hangs

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import typing
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -20,6 +21,7 @@ from penps_sim.cli.parse import assignment, count, positive
 from penps_sim.control import kinematic as kc
 from penps_sim.tuning import state as run_state
 from penps_sim.tuning.evaluation import METRICS, Case, fixed_values
+from penps_sim.tuning.executors import DEFAULT_TIMEOUT
 
 
 def add_command(
@@ -84,7 +86,7 @@ def add_run_options(p: argparse.ArgumentParser, trajectory_help: str, inner_help
 
 
 def add_executor_options(p: argparse.ArgumentParser) -> None:
-    """``--workers N`` / ``--scheduler ADDRESS``."""
+    """``--workers N`` / ``--scheduler ADDRESS`` (and its ``--timeout SECONDS``)."""
     g = p.add_mutually_exclusive_group()
     g.add_argument(
         "--workers", type=count, default=None,
@@ -94,6 +96,11 @@ def add_executor_options(p: argparse.ArgumentParser) -> None:
         "--scheduler", metavar="ADDRESS", default=None,
         help="run on the workers of a Dask distributed scheduler (tcp://HOST:PORT); needs "
         "pip install 'penps[dask]'",
+    )  # fmt: skip
+    p.add_argument(
+        "--timeout", type=positive, default=None, metavar="SECONDS",
+        help=f"with --scheduler: seconds to connect and for a first worker to join (default "
+        f"{DEFAULT_TIMEOUT:g})",
     )  # fmt: skip
 
 
@@ -184,7 +191,39 @@ def settings_from(
         )
     config = dict(state["config"])
     config.update({k: v for k, v in overrides.items() if v is not None})
+    _check_stored(
+        cls, config, parser, f"--resume {args.resume}: {run_state.state_path(args.resume)}"
+    )
     return cls.from_dict(config), state
+
+
+def _check_stored(
+    cls: type[LoopOptions], config: Mapping[str, Any], parser: argparse.ArgumentParser, where: str
+) -> None:
+    """The stored settings pass what the command line checks: each has its type, and the
+    value an option of that name accepts (its choices, ``count``, ``positive``)."""
+    import reprlib
+
+    hints = typing.get_type_hints(cls)
+    actions = {a.dest: a for a in parser._actions}
+    for name in cls.names():
+        if name not in config:
+            continue
+        value = config[name]
+        bad = f"{where}: setting {name} {reprlib.repr(value)}"
+        if not run_state.fits(value, hints[name]):
+            kind = hints[name].__name__ if isinstance(hints[name], type) else hints[name]
+            raise run_state.StateError(f"{bad} is not of type {kind}")
+        action = actions.get(name)
+        if action is None or value is None:
+            continue
+        if action.choices is not None and value not in action.choices:
+            raise run_state.StateError(f"{bad} is not one of {', '.join(map(str, action.choices))}")
+        if action.type in (count, positive):
+            try:
+                action.type(str(value))
+            except argparse.ArgumentTypeError as exc:
+                raise run_state.StateError(f"{bad}: {exc}") from None
 
 
 def state_folder(

@@ -152,6 +152,13 @@ class Tuning:
             out.update(values_dict(self.space, point))
         return out
 
+    def most_at_once(self) -> int:
+        """The most runs scored in one call: a generation's, or the first call's (the starting
+        values on the training and held-out runs)."""
+        s = self.settings
+        size = generation_size(s.method, len(self.space), s.budget, s.popsize)
+        return max(size * len(self.training), len(self.training) + len(self.test))
+
     def tasks(self, cases: Sequence[Case], values: dict[str, float]) -> list[Task]:
         s = self.settings
         items = tuple(sorted(values.items()))
@@ -216,12 +223,22 @@ class TuneResult:
     computed: int
 
 
-def _history_rows(path: Path) -> dict[int, list[tuple[list[float], float, int]]]:
+def _header(tuning: Tuning) -> list[str]:
+    """The columns of ``history.csv``."""
+    return ["generation", "index", *[f"x:{p.name}" for p in tuning.space], "value", "failures"]
+
+
+def _history_rows(path: Path, tuning: Tuning) -> dict[int, list[tuple[list[float], float, int]]]:
+    """The evaluations stored in ``history.csv`` by generation (StateError naming the file and
+    line for anything penps did not write there)."""
+    table = run_state.read_table(path, KIND, _header(tuning))
+    xs = [f"x:{p.name}" for p in tuning.space]
     out: dict[int, list[tuple[list[float], float, int]]] = {}
-    for row in run_state.read_csv(path):
-        gen = int(row["generation"])
-        point = [float(v) for k, v in row.items() if k.startswith("x:")]
-        out.setdefault(gen, []).append((point, float(row["value"]), int(row["failures"])))
+    for line, row in table.rows:
+        gen = table.count(line, row, "generation")
+        point = [table.number(line, row, k) for k in xs]
+        value = table.number(line, row, "value")
+        out.setdefault(gen, []).append((point, value, table.count(line, row, "failures")))
     return out
 
 
@@ -307,7 +324,7 @@ def _write_state(
 ) -> None:
     """``history.csv`` then ``state.json`` (so the state never names rows that are missing),
     with no Ctrl-C between them."""
-    header = ["generation", "index", *[f"x:{p.name}" for p in tuning.space], "value", "failures"]
+    header = _header(tuning)
     rows = [[g, i, *x, v, f] for g, i, x, v, f in history]
     best = min(history, key=lambda h: h[3]) if history else None
     doc: dict[str, Any] = {
@@ -499,8 +516,16 @@ def handle(args: argparse.Namespace) -> int:
     try:
         settings, _ = settings_from(Settings, args, KIND, budget=args.budget)
         tuning = Tuning.prepare(settings)
-        folder, resume = state_folder(args, KIND, HISTORY_FILE, _history_rows)
-        executor = make_executor(args.workers, args.scheduler)
+        folder, resume = state_folder(
+            args, KIND, HISTORY_FILE, lambda path: _history_rows(path, tuning)
+        )
+        executor = make_executor(
+            args.workers,
+            args.scheduler,
+            tuning.most_at_once(),
+            who="penps sim tune",
+            timeout=args.timeout,
+        )
     except (SpaceError, SearchError, ExecutorError, run_state.StateError, ValueError) as exc:
         raise CliError(str(exc)) from None
     try:
