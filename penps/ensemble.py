@@ -39,6 +39,7 @@ from .kernel import (
     MASK64,
     EnsembleKernel,
     Layout,
+    first_class,
 )
 from .pipeline import UsageError
 from .runtime import System, _checked_seed
@@ -251,9 +252,9 @@ class _Drivers:
 
         self.step_all, self.sample_all = k.step_all, k.sample_all
         self.run_all, self.init_all = k.run_all, k.init_all
-        self.step = k.first_class(one._step, k.STEP_SIG)
-        self.sample = k.first_class(one._sample, k.SAMPLE_SIG)
-        self.init = k.first_class(one._init, k.INIT_SIG)
+        self.step = first_class(one._step, "step")
+        self.sample = first_class(one._sample, "sample")
+        self.init = first_class(one._init, "init")
         self.threads = int(numba.get_num_threads())
 
 

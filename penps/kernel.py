@@ -10,11 +10,15 @@ host loops import it from here (``docs/semantics.md``, "The kernel contract"):
 - the error kinds recorded in ``ibuf[IB_ERROR_KIND]`` and their text;
 - the splitmix64 generator of random membranes (its constants and one draw);
 - :class:`Kernel`, the one kernel type: what a host loop is handed (and
-  :class:`EnsembleKernel`, the same over the rows of an ensemble's buffers).
+  :class:`EnsembleKernel`, the same over the rows of an ensemble's buffers);
+- :func:`first_class`, a jitted contract function as a first-class numba function of its
+  fixed type (:func:`signature`), for host loops compiled once for every model: the
+  ensemble's drivers and the simulator's loops.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -139,3 +143,102 @@ class EnsembleKernel(NamedTuple):
     def instance(self, i: int) -> Kernel:
         """Instance i's kernel: its rows of the buffers (views), for a single-instance loop."""
         return Kernel(self.sample, self.buf[i], self.ibuf[i], self.step, self.init)
+
+
+# ---------------------------------------------------------------- first-class functions
+
+#: The contract's functions, by the name :func:`signature` and :func:`first_class` take.
+FUNCTIONS = ("step", "sample", "init")
+
+
+@functools.cache
+def signature(function: str) -> Any:
+    """The numba signature of contract function ``function`` over C-contiguous 1-d arrays:
+    ``step(buf, ibuf, n)``, ``sample(buf, ibuf, inputs, outputs)``, ``init(buf)``, each
+    returning int64. numba is imported here, not when penps is."""
+    from numba import types
+
+    f64, u64 = types.float64[::1], types.uint64[::1]
+    sigs = {
+        "step": types.int64(f64, u64, types.int64),
+        "sample": types.int64(f64, u64, f64, f64),
+        "init": types.int64(f64),
+    }
+    if function not in sigs:
+        raise ValueError(f"no contract function {function!r} (functions: {', '.join(FUNCTIONS)})")
+    return sigs[function]
+
+
+@functools.cache
+def function_type(function: str) -> Any:
+    """The numba type of a first-class ``function`` (what a host loop is compiled for)."""
+    from numba import types
+
+    return types.FunctionType(signature(function))
+
+
+class FirstClass:
+    """A jitted contract function as a first-class numba function of the fixed type
+    :func:`function_type`: the machine address of its compiled code. A loop compiled for that
+    type serves every model and engine with one body (and caches on disk), at the price of a
+    call through a pointer. Callable from Python too (it forwards to the dispatcher).
+
+    numba's first-class functions are the objects of its ``WrapperAddressProtocol``; the class
+    is registered as one when the first instance is made, so that importing penps does not
+    import numba."""
+
+    def __init__(self, dispatcher: Any, function: str):
+        from numba.core.types import WrapperAddressProtocol
+
+        WrapperAddressProtocol.register(FirstClass)
+        sig = signature(function)
+        cres: Any = dispatcher.overloads.get(sig.args)
+        if cres is None:  # a lazily compiled function (one with explicit signatures is compiled)
+            try:
+                dispatcher.compile(sig)
+            except RuntimeError:  # compilation disabled: fixed signatures, none of them this
+                pass
+            cres = dispatcher.overloads.get(sig.args)
+        if cres is None:
+            raise TypeError(f"{dispatcher.py_func.__qualname__} has no {sig} version")
+        self.dispatcher = dispatcher
+        self.function = function
+        self._sig = sig
+        self._address = int(
+            cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
+        )
+
+    def __wrapper_address__(self) -> int:
+        return self._address
+
+    def signature(self) -> Any:
+        return self._sig
+
+    def __call__(self, *args: Any) -> int:
+        return int(self.dispatcher(*args))
+
+    def __repr__(self) -> str:
+        return f"FirstClass({self.function}: {self.dispatcher.py_func.__qualname__})"
+
+
+_FIRST_CLASS: dict[tuple[int, str], FirstClass] = {}
+
+
+def first_class(kernel: Any, function: str = "sample") -> Any:
+    """``kernel``, contract function ``function``, for a loop compiled for first-class
+    functions: a numba dispatcher as its :class:`FirstClass` (one per dispatcher and
+    function), a :class:`FirstClass` as it is; anything else (a plain Python function: with
+    ``NUMBA_DISABLE_JIT=1`` the loops are plain Python too) as it is."""
+    if isinstance(kernel, FirstClass):
+        if kernel.function != function:
+            raise TypeError(f"{kernel!r} is no first-class {function} function")
+        return kernel
+    from numba.core.dispatcher import Dispatcher
+
+    if not isinstance(kernel, Dispatcher):
+        return kernel
+    key = (id(kernel), function)
+    wrapped = _FIRST_CLASS.get(key)
+    if wrapped is None or wrapped.dispatcher is not kernel:
+        wrapped = _FIRST_CLASS[key] = FirstClass(kernel, function)
+    return wrapped

@@ -15,7 +15,8 @@ allocates nothing.
 from __future__ import annotations
 
 import copy
-from collections.abc import Iterator, Sequence
+import math
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -133,6 +134,7 @@ class Params:
 
     A parameter is read by production functions on every step; the initial values
     (``x0``, which ``restore`` and :meth:`System.reset` use) are recomputed at once too.
+    ``params[name] = value`` sets one, :meth:`update` several at once.
     """
 
     def __init__(self, system: System):
@@ -150,8 +152,27 @@ class Params:
         return float(s.buf[s.layout.param_offset + self._index(name)])
 
     def __setitem__(self, name: str, value: float) -> None:
+        self.update({name: value})
+
+    def update(self, values: Mapping[str, float]) -> None:
+        """Set the parameters named in ``values``; the initial values are recomputed once.
+
+        Every name and value is checked before anything is written: an unknown name raises
+        KeyError naming the parameters, a value that is not a finite number ValueError naming
+        the parameter; the system is then left as it was."""
+        checked: list[tuple[int, float]] = []
+        for name, value in values.items():
+            index = self._index(name)
+            try:
+                x = float(value)
+            except (TypeError, ValueError):
+                x = math.nan
+            if not math.isfinite(x):
+                raise ValueError(f"parameter `{name}`: {value!r} is not a finite number")
+            checked.append((index, x))
         s = self._system
-        s.buf[s.layout.param_offset + self._index(name)] = float(value)
+        for index, x in checked:
+            s.buf[s.layout.param_offset + index] = x
         s._compute_initial_values()
 
     def __iter__(self) -> Iterator[str]:

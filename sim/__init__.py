@@ -18,9 +18,17 @@ damaged cache file as a miss (removed, recompiled, said in one line) instead of 
 """
 
 from penps.engines.jit import guard_numba_cache
-from penps_sim.loops.closed_loop import COLUMNS, STATUS_TEXT, LoopRun
-from penps_sim.loops.run import BACKENDS, DISTURBANCES, inner_names, run_loop
+from penps_sim.control.registry import inner_names
+from penps_sim.loops.closed_loop import (
+    BACKENDS,
+    COLUMNS,
+    DISTURBANCES,
+    STATUS_TEXT,
+    LoopRun,
+    run_loop,
+)
 from penps_sim.loops.track import KinematicRun, run_kinematic
+from penps_sim.robot import mujoco_backend  # noqa: F401  (the plant "mujoco" of run_loop)
 from penps_sim.world.maps import GridMap, MapError, load_map, resolve_map, shipped_maps
 from penps_sim.world.planner import PlanError, PlannedPath, plan
 from penps_sim.world.trajectories import (

@@ -11,8 +11,9 @@ import textwrap
 import numpy as np
 import pytest
 
+from penps.kernel import FirstClass as SampleFunction
 from penps_sim.control.inner import INNER, PIDMC, PIDMCEnps, load_pidmc_model
-from penps_sim.control.kernels import SampleFunction, first_class, specialise
+from penps_sim.control.kernels import first_class, specialise
 from penps_sim.experiments import lugre, table3
 from penps_sim.loops import closed_loop as cl
 from penps_sim.robot.plants import _delayed_loop, run_delayed, step_disturbance

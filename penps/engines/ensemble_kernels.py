@@ -1,8 +1,9 @@
 """The ensemble's drivers: every instance's row of ``buf``/``ibuf`` run by one model kernel.
 
 Each driver takes the engine's kernel (``step``, ``sample`` or ``init`` of the contract,
-:mod:`penps.kernel`) as a first-class function and calls it on row i of the ensemble's
-two-dimensional ``buf`` [N, L] and ``ibuf`` [N, IBUF_LEN], the rows spread over numba's
+:mod:`penps.kernel`) as a first-class function (:func:`penps.kernel.first_class`) and calls
+it on row i of the ensemble's two-dimensional ``buf`` [N, L] and ``ibuf`` [N, IBUF_LEN], the
+rows spread over numba's
 threads (``prange``; as many as ``NUMBA_NUM_THREADS``, default: the cores). A row is exactly
 one instance's contract buffer and the kernel is the one a single run calls, so instance i
 computes what a single run with its parameters and seed computes, bit for bit; the
@@ -21,55 +22,19 @@ from typing import Any
 
 import numba
 from numba import types
-from numba.core.dispatcher import Dispatcher
-from numba.core.types import WrapperAddressProtocol
 
-from ..kernel import IB_ERROR
+from ..kernel import IB_ERROR, function_type
 
-#: The contract's signatures over C-contiguous rows, and the types of first-class kernels.
-STEP_SIG = types.int64(types.float64[::1], types.uint64[::1], types.int64)
-SAMPLE_SIG = types.int64(
-    types.float64[::1], types.uint64[::1], types.float64[::1], types.float64[::1]
-)
-INIT_SIG = types.int64(types.float64[::1])
-STEP_FN = types.FunctionType(STEP_SIG)
-SAMPLE_FN = types.FunctionType(SAMPLE_SIG)
-INIT_FN = types.FunctionType(INIT_SIG)
+#: The types of the first-class contract functions the drivers take
+#: (:func:`penps.kernel.first_class`).
+STEP_FN = function_type("step")
+SAMPLE_FN = function_type("sample")
+INIT_FN = function_type("init")
 
 _BUF = types.float64[:, ::1]
 _IBUF = types.uint64[:, ::1]
 _STATUS = types.int64[::1]
 _OPTIONS: dict[str, Any] = {"cache": True, "parallel": True, "nogil": True}
-
-
-class FirstClass(WrapperAddressProtocol):
-    """A jitted kernel as a first-class numba function of the given signature (the machine
-    address of its compiled code), for the drivers below."""
-
-    def __init__(self, dispatcher: Dispatcher, sig: Any):
-        cres: Any = dispatcher.overloads.get(sig.args)
-        if cres is None:
-            raise TypeError(f"{dispatcher.py_func.__qualname__} has no {sig} version")
-        self.dispatcher = dispatcher
-        self._sig = sig
-        self._address = int(
-            cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
-        )
-
-    def __wrapper_address__(self) -> int:
-        return self._address
-
-    def signature(self) -> Any:
-        return self._sig
-
-    def __repr__(self) -> str:
-        return f"FirstClass({self.dispatcher.py_func.__qualname__})"
-
-
-def first_class(kernel: Any, sig: Any) -> Any:
-    """``kernel`` for a driver: a :class:`FirstClass` of a numba dispatcher; a plain Python
-    function as it is (with ``NUMBA_DISABLE_JIT=1`` the drivers are plain Python too)."""
-    return FirstClass(kernel, sig) if isinstance(kernel, Dispatcher) else kernel
 
 
 @numba.njit(types.void(STEP_FN, _BUF, _IBUF, types.int64, _STATUS), **_OPTIONS)

@@ -7,20 +7,23 @@ is >= 1000) and nanoseconds per sample, with the recording of every sample on (t
 runs) and off (only the loop), and the cost of one controller sample alone, measured exactly as
 ``penps sim bench`` measures it (:func:`penps_sim.bench.inner.time_kernel`: the same jitted host
 loop and error sequence, best of 3 here, of ``--repeat`` there; only the controller's parameters
-differ: the loop's :data:`penps_sim.loops.closed_loop.DEFAULT_INNER_PARAMS` here, the model's own
+differ: the loop's :data:`penps_sim.control.registry.DEFAULT_INNER_PARAMS` here, the model's own
 there). The MuJoCo backend's factor follows
 when mujoco is installed.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from penps_sim.experiments.base import Experiment, code_block
+from penps_sim.cli import parse
+from penps_sim.control.registry import make_inner
+from penps_sim.experiments.base import Command, Experiment, code_block
 from penps_sim.loops import closed_loop as cl
 from penps_sim.outputs import Outputs
 from penps_sim.world.trajectories import circle
@@ -29,8 +32,8 @@ from penps_sim.world.trajectories import circle
 def time_loop(inner: str, seconds: float, repeat: int, record: bool) -> dict[str, float]:
     """Best-of-``repeat`` timing of the equations loop with ``inner`` over ``seconds``."""
     ref = circle(seconds, 1e-3)
-    iv = cl.make_inner(inner)
-    iw = cl.make_inner(inner)
+    iv = make_inner(inner)
+    iw = make_inner(inner)
     cl.run_loop(circle(0.01, 1e-3), inner, inner_v=iv, inner_w=iw, record=record)  # compile
     best = math.inf
     steps = 0.0
@@ -57,7 +60,7 @@ def time_sample(inner: str, n: int = 200_000) -> dict[str, float]:
     from penps.kernel import Kernel
     from penps_sim.bench.inner import error_sequence, run_host_loop, time_kernel
 
-    k = cl.make_inner(inner)
+    k = make_inner(inner)
     errors = error_sequence(n)
     ns = time_kernel(Kernel(k.sample, k.buf, k.ibuf), k.reset, errors, 3)
     k.reset()
@@ -180,11 +183,35 @@ def run(config: BenchLoopConfig) -> BenchLoopResult:
     return BenchLoopResult(config, run_bench(config.seconds, config.repeat, config.mujoco_seconds))
 
 
+def _options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seconds", type=parse.positive, default=60.0, help="simulated seconds per run")
+    p.add_argument("--repeat", type=parse.count, default=3, help="runs per figure (best is kept)")
+    p.add_argument(
+        "--mujoco-seconds", type=parse.non_negative, default=5.0,
+        help="MuJoCo run length (0: skip)",
+    )  # fmt: skip
+
+
 EXPERIMENT = Experiment(
     "bench",
     "Speed of the full loop (bench-loop)",
     BenchLoopConfig,
     run,
     report_configs=lambda: [BenchLoopConfig(seconds=20.0, repeat=2, mujoco_seconds=3.0)],
-    command="penps sim bench-loop",
+    order=8,
+    cli=Command(
+        help="real-time factor and ns per 1 ms sample of the full loop (membrane PIDMC etc.)",
+        description="Time the full closed loop (kinematic law (10), two inner controllers, the "
+        "robot's dynamics) at dt = 1 ms on a circle: real-time factor and ns per sample with "
+        "PIDMC through the compiled membrane model and hand-written, with and without "
+        "recording; the cost of one controller sample alone (measured as `penps sim bench` "
+        "does); and the MuJoCo backend's real-time factor when mujoco is installed.",
+        options=_options,
+        config=lambda args, config: config(
+            seconds=args.seconds, repeat=args.repeat, mujoco_seconds=args.mujoco_seconds
+        ),
+        json_help="print the figures as JSON",
+        plot_help=None,
+        name="bench-loop",
+    ),
 )

@@ -2,7 +2,7 @@
 
 Each module named in :data:`SUBCOMMANDS` exposes ``register(subparsers)``, which adds its
 parsers and sets ``handler`` (a function ``(args) -> int``) with ``set_defaults``: the
-experiments' subcommands come from one adapter each (:mod:`penps_sim.cli.experiments`),
+experiments' subcommands come from their registrations (:mod:`penps_sim.cli.experiments`),
 ``track`` from :mod:`penps_sim.cli.track`, ``bench`` and ``bench-kinematic`` from
 :mod:`penps_sim.cli.bench`. A handler
 reports bad input by raising :class:`CliError`; :func:`main` prints it as one line and
@@ -26,8 +26,7 @@ from typing import Any, NoReturn
 
 #: Modules that provide subcommands, in the order ``--help`` lists them.
 SUBCOMMANDS: list[str] = [
-    "penps_sim.cli.experiments",  # table1, table4, bench-loop, table3, lugre, robust,
-    # tune-study, all
+    "penps_sim.cli.experiments",  # every registered experiment (table1, ...), all
     "penps_sim.cli.track",  # one run: kinematic only or the full loop
     "penps_sim.cli.bench",  # bench-kinematic, bench
     "penps_sim.tuning.tune",  # evolutionary tuning of full-loop runs

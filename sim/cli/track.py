@@ -2,7 +2,7 @@
 
 Without ``--inner``, ``--backend`` or a map the run is the kinematic model alone
 (:func:`penps_sim.loops.track.run_kinematic`); with any of them it is the full loop
-(:func:`penps_sim.loops.run.run_loop`). ``--trajectory`` also accepts a grid map file
+(:func:`penps_sim.loops.closed_loop.run_loop`). ``--trajectory`` also accepts a grid map file
 (``*.map``, or the name of a shipped map such as ``lane``): the path of ``--pair`` is planned
 with A* and the robot starts one cell off it.
 
@@ -19,10 +19,10 @@ from typing import Any
 
 from penps_sim import names
 from penps_sim.cli import parse
-from penps_sim.cli.experiments import add_kinematic_options, kinematic_params
+from penps_sim.cli.options import add_kinematic_options, kinematic_params
 from penps_sim.control import kinematic as kc
 from penps_sim.loops import closed_loop as cl
-from penps_sim.loops.run import run_loop
+from penps_sim.loops.closed_loop import run_loop
 from penps_sim.loops.track import KinematicRun, run_kinematic
 from penps_sim.outputs import Outputs, to_json
 from penps_sim.plotting.runs import MAX_FRAMES

@@ -10,8 +10,8 @@ reset, ``IB_LAST_STEPS``: steps of the last sample = 1, ``IB_HALTED`` = 1). A sa
 and initialises the buffers and exposes ``kernel`` (a :class:`penps.kernel.Kernel`, as
 :attr:`penps.runtime.System.kernel`, without ``step`` and ``init``), ``reset()``,
 ``sample(e, de, dde) -> u`` and ``out_slot`` (the index of u in ``buf``), so a host loop
-(``penps_sim.loops.closed_loop``, the experiments) can take any of them from the registry
-:data:`INNER`, or a compiled penps System.
+(the loops, the experiments) can take any of them from the registry :data:`INNER`
+(:mod:`penps_sim.control.registry` hands them out by name), or a compiled penps System.
 
 The PIDMC law (22)-(30), as ``docs/paper.md`` resolves it, with the exact order of operations that
 ``models/pidmc.penps`` performs (so the two agree to the last bit on ordinary inputs):
@@ -503,7 +503,8 @@ class NNSMC(InnerController):
 
 
 class PIDMCEnps:
-    """PIDMC run by the compiled membrane model ``models/pidmc.penps`` (engine "jit").
+    """PIDMC run by the compiled membrane model ``models/pidmc.penps`` (engine "jit"), compiled
+    through the public facade (``penps.load(...).compile(...)``).
 
     Same parameter names as :class:`PIDMC` (plus ``big``, the enzyme level); ``kernel`` is
     the compiled System's kernel (fields ``sample``, ``buf``, ``ibuf``, and ``step``, ``init``).
@@ -512,8 +513,6 @@ class PIDMCEnps:
     NAME = "pidmc"
 
     def __init__(self, *, engine: str = "jit", **params: float):
-        from penps.runtime import System
-
         model = load_pidmc_model()
         known = [p.name for p in model.ir.params]
         unknown = [k for k in params if k not in known]
@@ -521,9 +520,7 @@ class PIDMCEnps:
             raise ValueError(
                 f"pidmc: unknown parameter(s) {', '.join(unknown)} (known: {', '.join(known)})"
             )
-        self.system = System(
-            model.ir, engine=engine, params={k: float(v) for k, v in params.items()}
-        )
+        self.system = model.compile(engine=engine, params=params)
         self._in = np.zeros(3, dtype=np.float64)
         self._out = np.zeros(1, dtype=np.float64)
 

@@ -12,10 +12,11 @@ per run and recompile the loop (seconds) each time. Two remedies, both cached on
 - :func:`specialise` (what the simulator uses): a generated module in penps's cache imports
   the loop and the sample functions by name and compiles the loop with direct calls to them,
   as fast as the uncached loop was;
-- :func:`first_class`: the dispatcher as a first-class function of the fixed type
-  :data:`SAMPLE_TYPE`, for loops that must serve any controller with one compiled body (the
-  MuJoCo host's per-sample call, or a sample function that cannot be imported by name). The
-  call then goes through a function pointer: ~10% slower for the compiled PIDMC model.
+- :func:`first_class`: the dispatcher as a first-class function of the contract's fixed type
+  (:func:`penps.kernel.first_class`, the wrapper the ensemble's drivers use too), for loops
+  that must serve any controller with one compiled body (a sample function that cannot be
+  imported by name). The call then goes through a function pointer: ~10% slower for the
+  compiled PIDMC model.
 
 With ``NUMBA_DISABLE_JIT=1`` every ``@njit`` function is the plain Python function, and so is
 a compiled System's ``sample`` (penps's jit module runs as Python then): both functions here
@@ -33,57 +34,9 @@ from pathlib import Path
 from typing import Any
 
 import numba
-import numpy as np
-from numba import types
 from numba.core.dispatcher import Dispatcher
-from numba.core.types import WrapperAddressProtocol
 
-#: ``sample(buf, ibuf, inputs, outputs) -> int64`` over C-contiguous 1-d arrays.
-SAMPLE_SIG = types.int64(
-    types.float64[::1], types.uint64[::1], types.float64[::1], types.float64[::1]
-)
-#: The numba type of a first-class sample function (what cached host loops are compiled for).
-SAMPLE_TYPE = types.FunctionType(SAMPLE_SIG)
-
-
-class SampleFunction(WrapperAddressProtocol):
-    """A jitted sample function as a first-class numba function of type :data:`SAMPLE_TYPE`.
-
-    Callable from Python too (it forwards to the dispatcher). ``dispatcher`` is the wrapped
-    function; its code for :data:`SAMPLE_SIG` is compiled (or loaded from cache) once here.
-    """
-
-    def __init__(self, dispatcher: Dispatcher):
-        self.dispatcher = dispatcher
-        cres: Any = dispatcher.overloads.get(SAMPLE_SIG.args)
-        if cres is None:  # a lazily compiled function (an explicit signature is compiled)
-            try:
-                dispatcher.compile(SAMPLE_SIG)
-            except RuntimeError:  # compilation disabled: fixed signatures, none of them this
-                pass
-            cres = dispatcher.overloads.get(SAMPLE_SIG.args)
-        if cres is None:
-            raise TypeError(f"{dispatcher.py_func.__qualname__} has no {SAMPLE_SIG} version")
-        self._address = int(
-            cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
-        )
-
-    def __wrapper_address__(self) -> int:
-        return self._address
-
-    def signature(self) -> Any:
-        return SAMPLE_SIG
-
-    def __call__(
-        self, buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs: np.ndarray
-    ) -> int:
-        return int(self.dispatcher(buf, ibuf, inputs, outputs))
-
-    def __repr__(self) -> str:
-        return f"SampleFunction({self.dispatcher.py_func.__qualname__})"
-
-
-_WRAPPED: dict[int, SampleFunction] = {}
+from penps import kernel
 
 
 def jit_disabled() -> bool:
@@ -91,29 +44,29 @@ def jit_disabled() -> bool:
     return bool(getattr(numba.config, "DISABLE_JIT", 0))
 
 
-def first_class(sample: Any) -> Any:
-    """``sample`` (a numba-jitted sample function, or an already wrapped one) as a
-    :class:`SampleFunction`, for a cached host loop. One wrapper per dispatcher is kept.
-    With the jit disabled, a Python ``sample`` is returned as it is (the loops are Python too).
+def host_sample(sample: Any) -> Any:
+    """``sample`` itself, checked to be a sample function a jitted host loop can call: a
+    numba-jitted function or a :class:`penps.kernel.FirstClass` of one (with the jit disabled,
+    any Python function: the loops are Python too).
 
     Raises TypeError for anything else (e.g. the interpreter engine's Python ``sample``,
     which a jitted loop cannot call).
     """
-    if isinstance(sample, SampleFunction):
+    if isinstance(sample, (Dispatcher, kernel.FirstClass)):
         return sample
-    if jit_disabled() and callable(sample) and not isinstance(sample, Dispatcher):
+    if jit_disabled() and callable(sample):
         return sample
-    if not isinstance(sample, Dispatcher):
-        raise TypeError(
-            f"a host loop needs a numba-jitted sample function, got {type(sample).__name__} "
-            "(a penps System must use engine 'jit' or 'array')"
-        )
-    key = id(sample)
-    wrapped = _WRAPPED.get(key)
-    if wrapped is None or wrapped.dispatcher is not sample:
-        wrapped = SampleFunction(sample)
-        _WRAPPED[key] = wrapped
-    return wrapped
+    raise TypeError(
+        f"a host loop needs a numba-jitted sample function, got {type(sample).__name__} "
+        "(a penps System must use engine 'jit' or 'array')"
+    )
+
+
+def first_class(sample: Any) -> Any:
+    """``sample`` (see :func:`host_sample`) as a first-class function for a cached host loop:
+    :func:`penps.kernel.first_class`, one wrapper per function; with the jit disabled a Python
+    ``sample`` as it is."""
+    return kernel.first_class(host_sample(sample), "sample")
 
 
 # --------------------------------------------------------------------------- specialised loops
@@ -156,7 +109,7 @@ def _sources_hash() -> str:
 
 def specialise(body: Dispatcher, samples: Mapping[str, Any]) -> Callable[..., Any]:
     """``body`` (an ``@njit(cache=True, inline="always")`` host loop) with the sample functions
-    of ``samples`` (parameter name -> jitted sample, or a :class:`SampleFunction`) built in.
+    of ``samples`` (parameter name -> jitted sample function, :func:`host_sample`) built in.
 
     Returns a callable taking ``body``'s other parameters, in order (the sample parameters
     are left out). Where every sample function can be imported by name, it is the jitted
@@ -174,13 +127,12 @@ def specialise(body: Dispatcher, samples: Mapping[str, Any]) -> Callable[..., An
         raise TypeError(f"{py.__qualname__} has no parameter(s) {', '.join(unknown)}")
     if not isinstance(body, Dispatcher):  # NUMBA_DISABLE_JIT=1: nothing to compile
         return _with_first_class(body, params, {n: first_class(s) for n, s in samples.items()})
-    raw = {name: getattr(s, "dispatcher", s) for name, s in samples.items()}
-    key = (id(body), tuple((name, id(d)) for name, d in raw.items()))
+    key = (id(body), tuple((name, id(s)) for name, s in samples.items()))
     loop = _LOOPS.get(key)
     if loop is None:
-        loop = _generate(body, params, raw)
+        loop = _generate(body, params, samples)
         if loop is None:
-            loop = _with_first_class(body, params, {n: first_class(d) for n, d in raw.items()})
+            loop = _with_first_class(body, params, {n: first_class(s) for n, s in samples.items()})
         _LOOPS[key] = loop
     return loop
 
@@ -201,10 +153,10 @@ def _with_first_class(
 
 
 def _generate(
-    body: Dispatcher, params: list[str], raw: Mapping[str, Any]
+    body: Dispatcher, params: list[str], samples: Mapping[str, Any]
 ) -> Callable[..., Any] | None:
     where = _import_name(body)
-    names = {p: _import_name(d) for p, d in raw.items()}
+    names = {p: _import_name(s) for p, s in samples.items()}
     if where is None or any(n is None for n in names.values()):
         return None
     from penps.engines import jit

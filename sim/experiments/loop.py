@@ -2,8 +2,8 @@
 
 Circle (10 s) and figure-eight (20 s) with the integrated kinematic law (10), the Table 2
 robot, dt = 1 ms, the robot at rest at the reference's start pose; every inner controller on
-both channels through :func:`penps_sim.loops.run.run_loop`, and the hand-written PIDMC on the
-MuJoCo backend too when mujoco is installed. The figures show the figure-eight runs.
+both channels through :func:`penps_sim.loops.closed_loop.run_loop`, and the hand-written PIDMC
+on the MuJoCo backend too when mujoco is installed. The figures show the figure-eight runs.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 
 from penps_sim.experiments.base import Experiment
 from penps_sim.loops import closed_loop as cl
-from penps_sim.loops.run import run_loop
+from penps_sim.loops.closed_loop import run_loop
 from penps_sim.outputs import Outputs
 from penps_sim.world.trajectories import Reference, circle, figure_eight
 
@@ -109,4 +109,5 @@ EXPERIMENT = Experiment(
     LoopConfig,
     run,
     command="penps sim track --trajectory NAME --inner NAME [--backend mujoco] --json",
+    order=6,
 )

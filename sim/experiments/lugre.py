@@ -21,7 +21,7 @@ import numpy as np
 
 from penps_sim import names
 from penps_sim.control.inner import PIDMCEnps, PositionalPID, failure_text
-from penps_sim.experiments.base import table_experiment
+from penps_sim.experiments.base import pidmc_command, table_experiment
 from penps_sim.outputs import Outputs
 from penps_sim.robot.plants import lugre_params, run_lugre
 
@@ -145,5 +145,13 @@ def plot_figures(
 #: Fig. 7: the positional PID and PIDMC on the LuGre servo.
 EXPERIMENT = table_experiment(
     "lugre", "Fig. 7: servo with LuGre friction (Sec. 4.2 (2))", run_lugre_test, format_table,
-    plot_figures,
+    plot_figures, order=3,
+    cli=pidmc_command(
+        help="Fig. 7: servo with LuGre friction, conventional PID (25, 4, 7) vs PIDMC",
+        description="Track 0.05 sin(2 pi t) on I theta_dd = u - F(LuGre) for 3 s with the "
+        "positional PID (25, 4, 7) and with PIDMC (the compiled membrane model).",
+        param_help="override a parameter of the membrane model (repeatable)",
+        json_help="print {controller: {max_error, ...}}",
+        plot_help="write the Fig. 7 PNG into DIR",
+    ),
 )  # fmt: skip

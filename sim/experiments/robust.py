@@ -27,7 +27,7 @@ import numpy as np
 
 from penps_sim import names
 from penps_sim.control.inner import NNSMC, PIDMCEnps, failure_text
-from penps_sim.experiments.base import table_experiment
+from penps_sim.experiments.base import pidmc_command, table_experiment
 from penps_sim.outputs import Outputs
 from penps_sim.robot.plants import ROBOT, run_robot_velocity
 
@@ -230,5 +230,13 @@ def plot_figures(
 #: Fig. 8: PIDMC and NNSMC on both velocity channels under the variations (32).
 EXPERIMENT = table_experiment(
     "robust", "Fig. 8: PIDMC vs NNSMC under (32) (Sec. 4.2 (3))", run_robust, format_table,
-    plot_figures,
+    plot_figures, order=4,
+    cli=pidmc_command(
+        help="Fig. 8: velocity tracking under the mass/inertia variations (32), PIDMC vs NNSMC",
+        description="Track 0.5 cos(2 pi t) with both velocity channels of the robot under the "
+        "variations (32), with PIDMC (the compiled membrane model) and NNSMC.",
+        param_help="override a parameter of the membrane model on both channels (repeatable)",
+        json_help="print {controller: {metric: value}}",
+        plot_help="write the Fig. 8 PNG into DIR",
+    ),
 )  # fmt: skip

@@ -17,6 +17,7 @@ gives each robot's do-nothing baseline: the ISE of a robot that stays at its sta
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import time
@@ -26,9 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from penps_sim.experiments.base import Experiment
+from penps_sim.cli import parse
+from penps_sim.control import kinematic as kc
+from penps_sim.experiments.base import Command, Experiment
 from penps_sim.loops import closed_loop as cl
-from penps_sim.loops.run import run_loop
+from penps_sim.loops.closed_loop import run_loop
 from penps_sim.loops.swarm import ENGINES, SwarmRun, run_swarm, zeta1
 from penps_sim.outputs import Outputs
 from penps_sim.robot.kinematics import posture_error
@@ -221,10 +224,51 @@ def run(config: SwarmConfig) -> SwarmResult:
     return SwarmResult(config, swarm, alone, baseline, wall)
 
 
+def _options(p: argparse.ArgumentParser) -> None:
+    d = SwarmConfig()
+    add = p.add_argument
+    add("--robots", type=parse.count, default=d.robots,
+        help=f"robots (1..{MAX_ROBOTS}, default {d.robots})")  # fmt: skip
+    add("--trajectory", default=d.trajectory, metavar="NAME",
+        help=f"the robots' trajectory, a name or CSV file (default {d.trajectory})")  # fmt: skip
+    add("--T", type=parse.positive, default=None,
+        help="duration in s (default: the trajectory's own)")  # fmt: skip
+    add("--spacing", type=parse.non_negative, default=d.spacing,
+        help=f"grid distance of the formation in m (default {d.spacing:g})")  # fmt: skip
+    add("--start-offset", type=parse.non_negative, default=d.start_offset,
+        help=f"start distance off the reference in m (default {d.start_offset:g})")  # fmt: skip
+    add("--kinematic", choices=sorted(kc.KINDS), default=d.kinematic,
+        help=f"kinematic law (default {d.kinematic})")  # fmt: skip
+    add("--engine", choices=ENGINES, default=d.engine,
+        help="engine of the composed model (default auto: chosen by its size, "
+        "penps.runtime.choose_engine)")  # fmt: skip
+    add("--no-check", action="store_true", help="do not run each robot alone to compare")
+
+
+def _config(args: argparse.Namespace, config: type) -> Any:
+    return config(
+        robots=args.robots, trajectory=args.trajectory, T=args.T, spacing=args.spacing,
+        start_offset=args.start_offset, kinematic=args.kinematic, engine=args.engine,
+        check=not args.no_check,
+    )  # fmt: skip
+
+
 EXPERIMENT = Experiment(
     "swarm",
     "A swarm of robots, its inner loops one composed PIDMC model (robot_swarm.penps)",
     SwarmConfig,
     run,
-    command="penps sim swarm",
+    order=7,
+    cli=Command(
+        help="N robots in one loop, their inner loops the composed PIDMC swarm model",
+        description="Run N robots together in one numba loop, each on its own offset copy of "
+        "a trajectory from its own start pose, their velocity loops the instances of "
+        "models/examples/robot_swarm.penps (2 N PIDMC copies) through the kernel contract; "
+        "check each robot against that robot alone with one PIDMC, bit for bit.",
+        options=_options,
+        config=_config,
+        json_help="print the swarm and every robot's metrics as JSON",
+        plot_help="write the paths PNG into DIR",
+        json_figures=True,
+    ),
 )

@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from penps_sim import names
+from penps_sim.cli.options import add_kinematic_options, kinematic_params
 from penps_sim.control import kinematic as kc
-from penps_sim.experiments.base import Experiment, code_block
+from penps_sim.experiments.base import Command, Experiment, code_block
 from penps_sim.loops.track import KinematicRun, run_kinematic
 from penps_sim.outputs import Outputs
 from penps_sim.world.trajectories import Reference, by_name
@@ -208,5 +209,16 @@ EXPERIMENT = Experiment(
     "Table 1, Figs. 4-5: kinematic controllers (Sec. 4.1)",
     Table1Config,
     run,
-    command="penps sim table1",
+    order=1,
+    cli=Command(
+        help="the paper's Table 1: ISE of the three kinematic controllers (and Figs. 4, 5)",
+        description="Run classic, feed-forward and integrated kinematic control on circle, "
+        "circle-lateral and sine, and print ISE next to the paper's Table 1.",
+        options=add_kinematic_options,
+        config=lambda args, config: config(
+            dt=args.dt, method=args.method, kinematic_params=kinematic_params(args)
+        ),
+        json_help="print {scenario: {controller: ISE}}",
+        plot_help="write Fig. 4/5 PNGs into DIR (created if missing; its parent must exist)",
+    ),
 )

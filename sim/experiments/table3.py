@@ -23,7 +23,7 @@ import numpy as np
 
 from penps_sim import names
 from penps_sim.control.inner import PIDMC, HebbPID, IncrementalPID, PIDMCEnps, failure_text
-from penps_sim.experiments.base import Experiment, PidmcConfig, TableResult
+from penps_sim.experiments.base import Experiment, PidmcConfig, TableResult, pidmc_command
 from penps_sim.loops import metrics
 from penps_sim.outputs import Outputs
 from penps_sim.robot.plants import run_delayed, step_disturbance
@@ -250,5 +250,13 @@ EXPERIMENT = Experiment(
     "Table 3, Fig. 6: PID controllers on the delayed plant (Sec. 4.2)",
     PidmcConfig,
     run,
-    command="penps sim table3",
+    order=2,
+    cli=pidmc_command(
+        help="the paper's Table 3: normal PID, ref PID and PIDMC on the delayed plant (Fig. 6)",
+        description="Step (with disturbances) and sawtooth tracking on the delayed plant of "
+        "docs/paper.md; PIDMC runs through the compiled membrane model models/pidmc.penps.",
+        param_help="override a parameter of the membrane model (repeatable), e.g. zones=0",
+        json_help="print {controller: {ISE, ITSE, ...}}",
+        plot_help="write Fig. 6 PNGs into DIR",
+    ),
 )

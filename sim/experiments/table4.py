@@ -13,15 +13,18 @@ beside ours for orientation only: they are not comparable.
 
 from __future__ import annotations
 
+import argparse
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from penps_sim import names
-from penps_sim.experiments.base import Experiment
+from penps_sim.cli import parse
+from penps_sim.control.registry import inner_names
+from penps_sim.experiments.base import Command, Experiment
 from penps_sim.loops import closed_loop as cl
-from penps_sim.loops.run import run_loop
+from penps_sim.loops.closed_loop import run_loop
 from penps_sim.loops.track import run_kinematic
 from penps_sim.outputs import Outputs
 from penps_sim.world.maps import GridMap, load_map, resolve_map, shipped_maps
@@ -267,7 +270,7 @@ class Table4Config:
 def run(config: Table4Config) -> Table4Result:
     """Table 4 on one map (ValueError for an unknown controller or a bad speed; MapError or
     PlanError for a bad map)."""
-    known = cl.inner_names()
+    known = inner_names()
     for name in config.inners:
         if name not in known:
             raise ValueError(f"unknown inner controller {name!r} (known: {', '.join(known)})")
@@ -288,6 +291,42 @@ def _report_configs() -> list[Table4Config]:
     ]
 
 
+def _options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--map", default=DEFAULT_MAP, metavar="FILE", help="map file or shipped name")
+    p.add_argument(
+        "--inner", action="append", default=None, metavar="NAME",
+        help=f"inner controller (repeatable; default {' '.join(DEFAULT_INNERS)})",
+    )  # fmt: skip
+    p.add_argument(
+        "--backend", choices=("equations", "mujoco"), default="equations",
+        help="the robot's plant: our equations (18)-(19) or MuJoCo (needs mujoco)",
+    )  # fmt: skip
+    p.add_argument(
+        "--speed", type=parse.positive, default=0.5, help="path speed in m/s (default 0.5)"
+    )
+    p.add_argument(
+        "--disturbance", choices=("none", "32"), default="none",
+        help="32: parameter variations (32), a torque pulse and sensor noise "
+        "(penps_sim.robot.dynamics)",
+    )  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+
+
+def _config(args: argparse.Namespace, config: type) -> Any:
+    if args.backend == "mujoco":
+        from penps_sim.robot.mujoco_backend import available
+
+        if not available():
+            raise ValueError("the mujoco backend needs the mujoco package (pip install mujoco)")
+    kw: dict[str, Any] = {}
+    if args.inner:
+        kw["inners"] = tuple(args.inner)
+    return config(
+        map=args.map, backend=args.backend, speed=args.speed, disturbance=args.disturbance,
+        seed=args.seed, **kw,
+    )  # fmt: skip
+
+
 EXPERIMENT = Experiment(
     "table4",
     "Table 4, Fig. 9: planned grid paths, full loop (Sec. 4.3)",
@@ -295,4 +334,14 @@ EXPERIMENT = Experiment(
     run,
     report_configs=_report_configs,
     command="penps sim table4 --map NAME [--disturbance 32]",
+    order=5,
+    cli=Command(
+        help="Table 4 / Fig. 9: track planned grid paths with PIDMC and the other controllers",
+        description="Plan S->T and S1->T1 on a grid map with A*, track them with the full loop "
+        "and print ISE/ITSE per path and controller next to the paper's Table 4.",
+        options=_options,
+        config=_config,
+        plot_help="write Fig. 9-like PNGs into DIR (created if missing; its parent must exist)",
+        json_figures=True,
+    ),
 )

@@ -20,16 +20,19 @@ the next one by more than 2 %; closer than that, the report says they tie.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from penps_sim import names
-from penps_sim.experiments.base import Experiment, code_block
+from penps_sim.cli import parse
+from penps_sim.experiments.base import Command, Experiment, code_block
 from penps_sim.outputs import Outputs
 from penps_sim.tuning.campaign import CampaignSettings, run_campaign
 from penps_sim.tuning.executors import ExecutorError, make_executor
+from penps_sim.tuning.options import add_executor_options
 from penps_sim.tuning.tune import Settings, TuneResult, Tuning, run_tuning
 
 INNERS: tuple[str, ...] = ("pidmc", "pid", "hebb")
@@ -233,6 +236,31 @@ def run(config: TuneStudyConfig) -> TuneStudyResult:
     return TuneStudyResult(config, doc)
 
 
+def _options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quick", action="store_true",
+                   help=f"a small study ({QUICK['budget']} evaluations, {QUICK['runs']} "
+                   f"campaign runs, {QUICK['T']:g} s runs), as penps sim all runs it")  # fmt: skip
+    p.add_argument("--budget", type=parse.count, default=None,
+                   help=f"evaluations per controller (default {FULL['budget']})")  # fmt: skip
+    p.add_argument("--runs", type=parse.count, default=None,
+                   help=f"campaign runs per controller (default {FULL['runs']})")  # fmt: skip
+    p.add_argument("--T", type=parse.positive, default=None,
+                   help=f"duration of the named runs in s (default {FULL['T']:g})")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the searches and the campaign")
+    add_executor_options(p)
+
+
+def _config(args: argparse.Namespace, config: Any) -> Any:
+    base = config.quick() if args.quick else config()
+    workers = args.workers
+    if args.quick and workers is None and not args.scheduler:
+        workers = base.workers  # --quick: one worker unless told otherwise
+    return config(
+        budget=args.budget or base.budget, runs=args.runs or base.runs, T=args.T or base.T,
+        seed=args.seed, workers=workers, scheduler=args.scheduler,
+    )  # fmt: skip
+
+
 EXPERIMENT = Experiment(
     "tune-study",
     "Beyond the paper: PIDMC, PID and Hebb PID tuned alike, held out and in a campaign",
@@ -240,4 +268,15 @@ EXPERIMENT = Experiment(
     run,
     report_configs=lambda: [TuneStudyConfig.quick()],
     command="penps sim tune-study --quick",
+    order=9,
+    cli=Command(
+        help="PIDMC, PID and Hebb PID tuned with the same budget, compared held-out and in a "
+        "campaign",
+        description="Tune each inner controller with the same budget on the same training "
+        "runs, then compare them on held-out runs and in a Monte Carlo campaign.",
+        options=_options,
+        config=_config,
+        plot_help="write the figures into DIR",
+        json_figures=True,
+    ),
 )

@@ -1,5 +1,16 @@
 """The full tracking loop of Fig. 2, compiled with numba end to end, at a 1 ms sample rate.
 
+:func:`run_loop` is its entry point, everything by name (the public API, ``docs/api.md``)::
+
+    from penps_sim import run_loop, circle
+
+    run = run_loop(circle(10.0), inner="pidmc", disturbance="32")
+    run.ok, run.metrics["ISE"], run.col("v")
+
+It builds the inner controllers (:mod:`penps_sim.control.registry`) and the parameter arrays
+and hands them to a plant of :data:`BACKENDS`: the equations (:func:`simulate`) or MuJoCo.
+Nothing keeps state between calls: two calls with the same arguments give the same run.
+
 Per sample ``k`` (time ``t = k dt``):
 
 1. measure the robot's velocities ``(v, w)`` (plus seeded sensor noise,
@@ -8,8 +19,8 @@ Per sample ``k`` (time ``t = k dt``):
    gives the commanded ``(v_c, w_c)``, saturated to ``+-v_max``, ``+-w_max``;
 3. two inner controllers, one per velocity, each a kernel ``sample(buf, ibuf, inputs, outputs)``
    (any entry of :data:`penps_sim.control.inner.INNER`, or the compiled membrane model's
-   jitted sample), get the normalised velocity error and its differences and return ``u1``
-   (for v) and ``u2`` (for w);
+   jitted sample, as :class:`penps_sim.control.registry.InnerKernel`), get the normalised
+   velocity error and its differences and return ``u1`` (for v) and ``u2`` (for w);
 4. the outputs are clamped, scaled to torques ``tau_r = u1 + u2``, ``tau_l = u1 - u2``;
 5. the dynamics (18)-(19) with the wheel rim acceleration limit advance ``(v, w)``, and the
    kinematic model (2) advances the pose (both explicit Euler over ``dt``).
@@ -50,7 +61,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -58,10 +69,11 @@ import numpy as np
 from numba import njit
 
 from penps_sim.control import kinematic as kc
-from penps_sim.control.kernels import first_class, specialise
+from penps_sim.control.kernels import specialise
+from penps_sim.control.registry import InnerKernel, adapt, inner_names, make_inner
 from penps_sim.robot import dynamics as dyn
 from penps_sim.robot.kinematics import posture_error, unicycle_step
-from penps_sim.world.trajectories import Reference
+from penps_sim.world.trajectories import Reference, resolve
 
 #: Names of the loop parameter slots, in order (the constants below index them).
 LOOP_NAMES: tuple[str, ...] = (
@@ -407,82 +419,6 @@ def simulate(
     return n
 
 
-# --------------------------------------------------------------------------- inner controllers
-
-
-@dataclass
-class InnerKernel:
-    """One inner controller instance as the loop needs it.
-
-    ``sample`` is a jitted ``(buf, ibuf, inputs, outputs) -> int64``, kept as a first-class
-    function (:func:`penps_sim.control.kernels.first_class`, applied here); ``reset`` restores its
-    initial state; ``out_slot`` is the index in ``buf`` of its stored last output (-1: none),
-    ``sync_slots`` further slots that hold a copy of it (the membrane model keeps u(k-1) in
-    ``sg`` too, for the sign of (27)); the anti-windup clamp writes all of them.
-    """
-
-    name: str
-    sample: Any
-    buf: np.ndarray
-    ibuf: np.ndarray
-    reset: Callable[[], None]
-    out_slot: int = -1
-    owner: Any = None  # the object that owns the buffers (kept alive)
-    sync_slots: tuple[int, ...] = ()
-
-    def __post_init__(self) -> None:
-        self.sample = first_class(self.sample)
-
-    @property
-    def slots(self) -> np.ndarray:
-        """Every slot the anti-windup clamp writes (int64 array, maybe empty)."""
-        s = ([self.out_slot] if self.out_slot >= 0 else []) + list(self.sync_slots)
-        return np.array(s, dtype=np.int64)
-
-
-def inner_names() -> list[str]:
-    """Names accepted by :func:`make_inner`: the keys of
-    :data:`penps_sim.control.inner.INNER`."""
-    from penps_sim.control.inner import INNER
-
-    return list(INNER)
-
-
-def make_inner(name: str, **params: float) -> InnerKernel:
-    """Build one inner controller by name, with :data:`DEFAULT_INNER_PARAMS` under ``params``.
-
-    ``pidmc`` is the compiled membrane model, ``pidmc-hand`` the hand-written law. A registry
-    entry may also build a ready :class:`InnerKernel` (a controller that is no object of
-    :mod:`penps_sim.control.inner`).
-    """
-    from penps_sim.control.inner import INNER
-
-    if name not in INNER:
-        raise ValueError(f"unknown inner controller {name!r} (known: {', '.join(INNER)})")
-    merged = {**DEFAULT_INNER_PARAMS.get(name, {}), **params}
-    obj = INNER[name](**merged)
-    if isinstance(obj, InnerKernel):
-        return obj
-    return adapt(name, obj)
-
-
-def adapt(name: str, obj: Any) -> InnerKernel:
-    """An :class:`InnerKernel` for a controller object of :mod:`penps_sim.control.inner` or a
-    compiled :class:`penps.runtime.System` (engine "jit"): anything with ``kernel`` (fields
-    ``sample``, ``buf``, ``ibuf``) and ``reset()``. ``out_slot``, where the object has one, is the
-    slot the anti-windup clamp writes; a bare System has none (-1)."""
-    kernel = obj.kernel
-    slot = int(getattr(obj, "out_slot", -1))
-    sync: tuple[int, ...] = ()
-    system = getattr(obj, "system", None)
-    if system is not None:  # the compiled membrane model: u(k-1) also lives in `sg`
-        try:
-            sync = (int(system.index("sg")),)
-        except (KeyError, ValueError, AttributeError):
-            sync = ()
-    return InnerKernel(name, kernel.sample, kernel.buf, kernel.ibuf, obj.reset, slot, obj, sync)
-
-
 # --------------------------------------------------------------------------- shaping defaults
 
 #: Per inner controller defaults of the loop shaping (see the module docstring), chosen so:
@@ -505,16 +441,6 @@ def adapt(name: str, obj: Any) -> InnerKernel:
 DEFAULT_SHAPING: dict[str, dict[str, float]] = {
     "nnsmc": {"tau_v": 1e-3, "tau_w": 1e-3, "gain_v": 25.0, "gain_w": 25.0},
     "positional": {"tau_v": 1e-3, "tau_w": 1e-3, "gain_v": 0.1, "gain_w": 0.1},
-}
-
-#: Per inner controller parameter overrides for the robot loop. PIDMC keeps the paper's
-#: constants and its sgn(u(k-1)) gradient, plus a weight floor: in a velocity loop u changes
-#: sign whenever the robot brakes, sgn(u) then has the wrong sign for the plant's Jacobian
-#: (which is +gain), learning drives the weights negative and the controller runs away (the
-#: lane path diverged without the floor). A floor of 0.05 keeps every branch alive.
-DEFAULT_INNER_PARAMS: dict[str, dict[str, float]] = {
-    "pidmc": {"w_floor": 0.05},
-    "pidmc-hand": {"w_floor": 0.05},
 }
 
 _BASE_SHAPING = {
@@ -656,37 +582,161 @@ def _finite_run_metrics(ref: Reference, d: np.ndarray, n_valid: int) -> dict[str
     }
 
 
+#: The named disturbance scenarios of :func:`penps_sim.robot.dynamics.disturbance_params`.
+DISTURBANCES: tuple[str, ...] = ("none", "32")
+
+#: An inner controller for :func:`run_loop`: a name of :func:`inner_names`, or a factory
+#: called once per channel that returns a controller object (with ``kernel`` and ``reset()``,
+#: e.g. a :class:`penps_sim.control.inner.PIDMC` or a compiled :class:`penps.runtime.System`)
+#: or a ready :class:`~penps_sim.control.registry.InnerKernel`.
+Inner = str | Callable[[], Any]
+
+#: A plant the loop can drive: ``backend(reference, inner, kinematic, **prepared)`` runs the
+#: loop over the prepared arrays and inner controllers (the keywords :func:`run_loop` passes)
+#: and returns the :class:`LoopRun`; it raises ValueError for what it cannot do.
+Backend = Callable[..., LoopRun]
+
+#: The plants :func:`run_loop` can drive, by name: ``equations`` (17)-(19), here, and
+#: ``mujoco``, a MuJoCo model of the robot (:mod:`penps_sim.robot.mujoco_backend`, which adds
+#: itself with :func:`backend`; importing penps_sim imports it).
+BACKENDS: dict[str, Backend] = {}
+
+
+def backend(name: str) -> Callable[[Backend], Backend]:
+    """Register a plant under ``name`` for :func:`run_loop` (a decorator)."""
+
+    def register(run: Backend) -> Backend:
+        BACKENDS[name] = run
+        return run
+
+    return register
+
+
+def _channel(inner: Inner, params: Mapping[str, float]) -> InnerKernel:
+    if isinstance(inner, str):
+        return make_inner(inner, **dict(params))
+    if params:
+        raise ValueError("inner_params need an inner controller given by name")
+    obj = inner()
+    if isinstance(obj, InnerKernel):
+        return obj
+    return adapt(getattr(obj, "NAME", type(obj).__name__), obj)
+
+
+def _finite(what: str, values: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, value in values.items():
+        if isinstance(value, str):
+            out[name] = value
+            continue
+        x = float(value)
+        if math.isnan(x):
+            raise ValueError(f"{what} {name} must be a number, got {value!r}")
+        out[name] = x
+    return out
+
+
 def run_loop(
-    reference: Reference,
-    inner: str = "pidmc",
+    reference: Reference | str,
+    inner: Inner = "pidmc",
     kinematic: str | int = "integrated",
     *,
-    kparams: np.ndarray | None = None,
-    loop: np.ndarray | None = None,
-    robot: np.ndarray | None = None,
-    dist: np.ndarray | None = None,
+    backend: str = "equations",
+    disturbance: str | Mapping[str, float] = "none",
+    kinematic_params: Mapping[str, float | str] | None = None,
+    inner_params: Mapping[str, float] | None = None,
+    shaping: Mapping[str, float] | None = None,
+    robot: Mapping[str, float] | None = None,
     initial_pose: Sequence[float] | None = None,
     initial_velocity: Sequence[float] = (0.0, 0.0),
     seed: int = 0,
+    record: bool = True,
     inner_v: InnerKernel | None = None,
     inner_w: InnerKernel | None = None,
-    record: bool = True,
+    dist: np.ndarray | None = None,
 ) -> LoopRun:
-    """Simulate the full loop on ``reference`` with inner controller ``inner`` on both channels.
+    """Run the full loop once and return its :class:`LoopRun`.
 
-    Defaults: integrated kinematic law (10) with the paper's gains, Table 2 robot, no
-    disturbance, the shaping of :func:`loop_params` for ``inner``, the reference's initial pose,
-    robot at rest. ``inner_v``/``inner_w`` pass ready-made kernels instead (they are reset).
+    - ``reference``: a :class:`~penps_sim.world.trajectories.Reference`, or a trajectory name
+      or CSV file (:func:`penps_sim.world.trajectories.resolve`, dt = 1 ms);
+    - ``inner``: the inner controller on both channels (:data:`Inner`): ``pidmc`` (the
+      compiled membrane model), ``pidmc-hand`` (the hand-written law), ``pid``, ``hebb``,
+      ``positional``, ``nnsmc``; ``inner_params`` override its parameters. ``inner_v`` and
+      ``inner_w`` pass ready controllers for a channel instead (they are reset; ``inner`` then
+      only names the run);
+    - ``kinematic``: ``classic`` (5), ``feedforward`` (9) or ``integrated`` (10), with
+      ``kinematic_params`` overriding the paper's gains
+      (:data:`penps_sim.control.kinematic.PARAM_NAMES`);
+    - ``backend``: ``equations`` or ``mujoco`` (:data:`BACKENDS`);
+    - ``disturbance``: ``none``, ``32`` (the variations (32), a torque pulse, sensor noise)
+      or a mapping of :data:`penps_sim.robot.dynamics.DIST_NAMES` to values; ``dist`` passes
+      the disturbance array itself instead (as
+      :func:`~penps_sim.robot.dynamics.disturbance_params` builds it); ``seed`` seeds the
+      sensor noise;
+    - ``shaping``: inner-loop shaping overrides (:data:`LOOP_NAMES`) on top of the defaults
+      for ``inner`` (:func:`loop_params`);
+    - ``robot``: robot parameter overrides (:data:`penps_sim.robot.dynamics.ROBOT_NAMES`,
+      equations backend only; MuJoCo simulates its own model of the Table 2 robot);
+    - ``initial_pose`` defaults to the reference's, the robot starts with ``initial_velocity``
+      (v, w); ``record=False`` keeps only the last sample (for timing), without metrics.
+
+    Raises ValueError for an unknown name or a bad value, ImportError for ``mujoco`` without
+    the mujoco package. A run that fails (an inner controller's runtime error, a non-finite
+    value) is returned with ``ok`` False and ``status_text`` saying why.
     """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
+    ref = resolve(reference) if isinstance(reference, str) else reference
+    if isinstance(disturbance, str) and disturbance not in DISTURBANCES:
+        raise ValueError(
+            f"unknown disturbance {disturbance!r} (choose from {', '.join(DISTURBANCES)})"
+        )
+    kparams = kc.params_from(kinematic, _finite("kinematic parameter", kinematic_params or {}))
+    if dist is None:
+        dist = dyn.disturbance_params(
+            disturbance if isinstance(disturbance, str) else dict(disturbance)
+        )
+    elif not (isinstance(disturbance, str) and disturbance == "none"):
+        raise ValueError("give the disturbance by name or mapping, or its array, not both")
+    iparams = _finite("inner parameter", inner_params or {})
+    name = inner if isinstance(inner, str) else "custom"
+    loop = loop_params(name if name in inner_names() else "pidmc", **dict(shaping or {}))
+    iv = _channel(inner, iparams) if inner_v is None else inner_v
+    iw = _channel(inner, iparams) if inner_w is None else inner_w
+    if len(initial_velocity) != 2:
+        raise ValueError("initial_velocity is (v, w)")
+    if initial_pose is not None and len(initial_pose) != 3:
+        raise ValueError("initial_pose is (x, y, theta)")
+    return BACKENDS[backend](
+        ref, name, kinematic, kparams=kparams, loop=loop, robot=dict(robot or {}),
+        dist=np.ascontiguousarray(dist, np.float64), initial_pose=initial_pose,
+        initial_velocity=initial_velocity, seed=seed, inner_v=iv, inner_w=iw, record=record,
+    )  # fmt: skip
+
+
+@backend("equations")
+def _run_equations(
+    reference: Reference,
+    inner: str,
+    kinematic: str | int,
+    *,
+    kparams: np.ndarray,
+    loop: np.ndarray,
+    robot: Mapping[str, float],
+    dist: np.ndarray,
+    initial_pose: Sequence[float] | None,
+    initial_velocity: Sequence[float],
+    seed: int,
+    inner_v: InnerKernel,
+    inner_w: InnerKernel,
+    record: bool,
+) -> LoopRun:
+    """The equations backend: :func:`simulate`, compiled with both sample functions built in
+    (:func:`penps_sim.control.kernels.specialise`)."""
     k = kc.kind_of(kinematic)
-    kp = kc.default_params(k) if kparams is None else np.ascontiguousarray(kparams, np.float64)
-    lp = loop_params(inner) if loop is None else np.ascontiguousarray(loop, np.float64)
-    rb = dyn.robot_params() if robot is None else np.ascontiguousarray(robot, np.float64)
-    ds = dyn.disturbance_params() if dist is None else np.ascontiguousarray(dist, np.float64)
-    iv = make_inner(inner) if inner_v is None else inner_v
-    iw = make_inner(inner) if inner_w is None else inner_w
-    iv.reset()
-    iw.reset()
+    rb = dyn.robot_params(**_finite("robot parameter", robot))
+    inner_v.reset()
+    inner_w.reset()
     pose = reference.initial_pose if initial_pose is None else initial_pose
     pose3 = (float(pose[0]), float(pose[1]), float(pose[2]))
     state0 = np.array([*pose3, float(initial_velocity[0]), float(initial_velocity[1])])
@@ -694,10 +744,11 @@ def run_loop(
     out = np.zeros((r.n if record else 1, N_COLS))
     status = np.zeros(2, dtype=np.int64)
     args = (
-        k, r.x, r.y, r.theta, r.v, r.w, r.vdot, kp, r.dt, state0, rb, ds, lp, int(seed),
-        iv.buf, iv.ibuf, iv.slots, iw.buf, iw.ibuf, iw.slots, out, record, status,
+        k, r.x, r.y, r.theta, r.v, r.w, r.vdot, kparams, r.dt, state0, rb, dist, loop, int(seed),
+        inner_v.buf, inner_v.ibuf, inner_v.slots, inner_w.buf, inner_w.ibuf, inner_w.slots, out,
+        record, status,
     )  # fmt: skip
-    compiled = specialise(simulate, {"sample_v": iv.sample, "sample_w": iw.sample})
+    compiled = specialise(simulate, {"sample_v": inner_v.sample, "sample_w": inner_w.sample})
     t0 = time.perf_counter()
     n_valid = compiled(*args)
     wall = time.perf_counter() - t0

@@ -35,6 +35,7 @@ from numba import njit
 
 from penps_sim.control import kinematic as kc
 from penps_sim.control.kernels import specialise
+from penps_sim.control.registry import DEFAULT_INNER_PARAMS
 from penps_sim.loops import closed_loop as cl
 from penps_sim.robot import dynamics as dyn
 from penps_sim.world.trajectories import Reference
@@ -177,7 +178,7 @@ def run_swarm(
     """Run ``len(references)`` robots together, robot ``r`` on ``references[r]`` from
     ``initial_poses[r]`` (at rest), its inner loops the instances ``v[r]`` and ``w[r]`` of the
     composed model (the robot loop's PIDMC parameters,
-    :data:`~penps_sim.loops.closed_loop.DEFAULT_INNER_PARAMS`, and the model's ``zeta1``),
+    :data:`~penps_sim.control.registry.DEFAULT_INNER_PARAMS`, and the model's ``zeta1``),
     the kinematic law ``kinematic`` with the paper's gains, the Table 2 robot, the PIDMC
     shaping. The references must share ``dt`` and length. ValueError for a bad request."""
     from penps.runtime import System
@@ -203,7 +204,7 @@ def run_swarm(
     lp = cl.loop_params("pidmc")
     rb = dyn.robot_params()
     ds = dyn.disturbance_params()
-    model = _swarm_model(n_robots, cl.DEFAULT_INNER_PARAMS["pidmc"]["w_floor"])
+    model = _swarm_model(n_robots, DEFAULT_INNER_PARAMS["pidmc"]["w_floor"])
     system = System(model.ir, engine=engine, progress=True)
     slots_v, slots_w = (
         np.array(

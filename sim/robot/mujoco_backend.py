@@ -20,14 +20,15 @@ MuJoCo, calls the jitted :func:`penps_sim.loops.closed_loop.controller_sample` (
 the equations backend runs), applies the torques and steps MuJoCo ``substeps`` times (timestep
 ``dt / substeps``, default 2). The disturbances of :mod:`penps_sim.robot.dynamics` apply here as
 well: torque disturbances are added to the motors, sensor noise to the measured velocities, and mass
-and inertia variations change the chassis body at run time.
+and inertia variations change the chassis body at run time. The module registers itself as the
+plant ``mujoco`` of :func:`penps_sim.loops.closed_loop.run_loop` (``backend="mujoco"``).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,7 @@ from numba import njit
 
 from penps_sim.control import kinematic as kc
 from penps_sim.control.kernels import specialise
+from penps_sim.control.registry import InnerKernel, make_inner
 from penps_sim.loops import closed_loop as cl
 from penps_sim.robot import dynamics as dyn
 from penps_sim.world.trajectories import Reference
@@ -149,8 +151,8 @@ def run_mujoco(
     initial_pose: Sequence[float] | None = None,
     seed: int = 0,
     substeps: int = 2,
-    inner_v: cl.InnerKernel | None = None,
-    inner_w: cl.InnerKernel | None = None,
+    inner_v: InnerKernel | None = None,
+    inner_w: InnerKernel | None = None,
 ) -> cl.LoopRun:
     """Run the closed loop with MuJoCo as the plant; same result type as ``run_loop``.
 
@@ -172,8 +174,8 @@ def run_mujoco(
     lp = cl.loop_params(inner) if loop is None else np.ascontiguousarray(loop, np.float64)
     rb = spec.robot_params()
     ds = dyn.disturbance_params() if dist is None else np.ascontiguousarray(dist, np.float64)
-    iv = cl.make_inner(inner) if inner_v is None else inner_v
-    iw = cl.make_inner(inner) if inner_w is None else inner_w
+    iv = make_inner(inner) if inner_v is None else inner_v
+    iw = make_inner(inner) if inner_w is None else inner_w
     iv.reset()
     iw.reset()
 
@@ -277,3 +279,34 @@ def run_mujoco(
     )
     run.metrics = cl.compute_metrics(r, out, n_valid)
     return run
+
+
+@cl.backend("mujoco")
+def _run_backend(
+    reference: Reference,
+    inner: str,
+    kinematic: str | int,
+    *,
+    kparams: np.ndarray,
+    loop: np.ndarray,
+    robot: Mapping[str, float],
+    dist: np.ndarray,
+    initial_pose: Sequence[float] | None,
+    initial_velocity: Sequence[float],
+    seed: int,
+    inner_v: InnerKernel,
+    inner_w: InnerKernel,
+    record: bool,
+) -> cl.LoopRun:
+    """:func:`run_mujoco` as the plant ``mujoco`` of :func:`penps_sim.loops.closed_loop.run_loop`:
+    MuJoCo simulates its own Table 2 robot, from rest, and always records."""
+    if robot:
+        raise ValueError("robot parameters need the equations backend (MuJoCo has its own)")
+    if not record:
+        raise ValueError("the mujoco backend always records its run")
+    if any(float(c) != 0.0 for c in initial_velocity):
+        raise ValueError("the mujoco backend starts the robot at rest")
+    return run_mujoco(
+        reference, inner, kinematic, kparams=kparams, loop=loop, dist=dist,
+        initial_pose=initial_pose, seed=seed, inner_v=inner_v, inner_w=inner_w,
+    )  # fmt: skip

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from penps_sim.control import kinematic as kc
+from penps_sim.control.registry import InnerKernel, inner_names, make_inner
 from penps_sim.loops import closed_loop as cl
 from penps_sim.robot import dynamics as dyn
 
@@ -90,9 +91,9 @@ def inner_defaults(inner: str) -> dict[str, float]:
     if hit is None:
         with _BUILD_LOCK:
             try:
-                kernel = cl.make_inner(inner)
+                kernel = make_inner(inner)
             except ValueError:
-                known = ", ".join(dict.fromkeys([*cl.inner_names(), "pidmc-hand"]))
+                known = ", ".join(dict.fromkeys([*inner_names(), "pidmc-hand"]))
                 raise SpaceError(f"unknown inner controller {inner!r} (known: {known})") from None
             hit = _DEFAULTS[inner] = _owner_params(kernel.owner)
     return dict(hit)
@@ -383,22 +384,21 @@ _LOCAL = threading.local()
 _BUILD_LOCK = threading.RLock()
 
 
-def _configure(inner: str, channel: int, params: Mapping[str, float]) -> cl.InnerKernel:
+def _configure(inner: str, channel: int, params: Mapping[str, float]) -> InnerKernel:
     """The inner controller of ``channel`` with ``params`` over its defaults, reset (one object
     per controller, channel and thread; the membrane model is compiled once per process)."""
     with _BUILD_LOCK:
         full = {**inner_defaults(inner), **params}
-        objects: dict[tuple[str, int], cl.InnerKernel] = _LOCAL.__dict__.setdefault("inner", {})
+        objects: dict[tuple[str, int], InnerKernel] = _LOCAL.__dict__.setdefault("inner", {})
         kernel = objects.get((inner, channel))
         if kernel is None:
-            kernel = cl.make_inner(inner, **full)
+            kernel = make_inner(inner, **full)
             objects[(inner, channel)] = kernel
             return kernel
     owner = kernel.owner
     system = getattr(owner, "system", None)
-    if system is not None:  # the membrane model: parameters live in its buffer
-        for name, value in full.items():
-            system.buf[system.layout.param_offset + system.params._index(name)] = value
+    if system is not None:  # the membrane model (a compiled penps System)
+        system.params.update(full)
     else:
         owner.params = {**owner.params, **full}
     owner.reset()
@@ -409,24 +409,14 @@ def run_case(case: Case, values: Mapping[str, float], record: bool = True) -> cl
     """The full-loop run of ``case`` with the qualified parameter ``values``."""
     groups = _split_values(values)
     reference, start, _ = reference_for(case.trajectory, case.dt, case.T, case.speed)
-    kparams = kc.default_params(case.kinematic)
-    for key, value in groups["kinematic"].items():
-        kc.set_param(kparams, key, value)
-    loop = cl.loop_params(case.inner, **groups["loop"])
     dist = dyn.disturbance_params(case.scenario, **dict(case.disturbance))
     pose = reference.initial_pose if start is None else start
     pose = tuple(float(p) + float(d) for p, d in zip(pose, case.start_offset, strict=True))
     iv = _configure(case.inner, 0, groups["inner"])
     iw = _configure(case.inner, 1, groups["inner"])
-    if case.backend == "mujoco":
-        from penps_sim.robot.mujoco_backend import run_mujoco
-
-        return run_mujoco(
-            reference, case.inner, case.kinematic, kparams=kparams, loop=loop, dist=dist,
-            initial_pose=pose, seed=case.seed, inner_v=iv, inner_w=iw,
-        )  # fmt: skip
     return cl.run_loop(
-        reference, case.inner, case.kinematic, kparams=kparams, loop=loop, dist=dist,
+        reference, case.inner, case.kinematic, backend=case.backend,
+        kinematic_params=groups["kinematic"], shaping=groups["loop"], dist=dist,
         initial_pose=pose, seed=case.seed, inner_v=iv, inner_w=iw, record=record,
     )  # fmt: skip
 
