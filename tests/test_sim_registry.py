@@ -68,9 +68,9 @@ def test_plants_come_from_the_registry_and_tuning_uses_them(
     calls: list[tuple[str, str, np.ndarray]] = []
     equations = cl.BACKENDS["equations"]
 
-    def spy(reference, inner, kinematic, **prepared):  # type: ignore[no-untyped-def]
-        calls.append((inner, str(kinematic), prepared["kparams"].copy()))
-        return equations(reference, inner, kinematic, **prepared)
+    def spy(p: cl.Prepared) -> cl.LoopRun:
+        calls.append((p.inner, str(p.kinematic), p.kparams.copy()))
+        return equations(p)
 
     monkeypatch.setitem(cl.BACKENDS, "equations", spy)
     case = evaluation.Case("circle", inner="pid", T=0.05)
@@ -192,6 +192,7 @@ def test_a_new_experiment_is_one_module_with_one_registration(
     assert base.EXPERIMENTS[0] == ("table1", "penps_sim.experiments.table1")
     assert base.EXPERIMENTS[1] == ("toy-study", "toy_experiments.toy")  # by its order
     assert list(base.registry())[:2] == ["table1", "toy-study"]
+    assert base.registry()["toy-study"].command == "penps sim toy-study"  # the name, once
     assert main(["toy-study", "--gain", "3", "--json"]) == 0
     assert json.loads(capsys.readouterr().out) == {"toy": {"gain": 3.0}}
     assert main(["toy-study"]) == 0

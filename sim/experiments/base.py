@@ -78,13 +78,17 @@ class Experiment:
     run: Callable[[Any], Result]
     #: The configurations the report runs (default: the paper's setting only).
     report_configs: Callable[[], Sequence[Any]] | None = None
-    #: The command that reproduces the report's section (shown under it; default: the
-    #: subcommand).
+    #: The command that reproduces the report's section (shown under it; default:
+    #: ``penps sim`` and the subcommand).
     command: str = ""
     #: Its place in the paper's order (``penps sim all`` runs, ``--help`` lists them by it).
     order: float = 0.0
     #: Its subcommand of ``penps sim`` (None: none, the report runs it only).
     cli: Command | None = None
+
+    def __post_init__(self) -> None:
+        if not self.command:
+            object.__setattr__(self, "command", f"penps sim {self.subcommand or self.name}")
 
     @property
     def subcommand(self) -> str | None:
@@ -92,11 +96,6 @@ class Experiment:
         if self.cli is None:
             return None
         return self.cli.name or self.name
-
-    @property
-    def reproduce(self) -> str:
-        """The command that reproduces the report's section."""
-        return self.command or f"penps sim {self.subcommand or self.name}"
 
     def configs_for_report(self) -> Sequence[Any]:
         return self.report_configs() if self.report_configs is not None else [self.config()]

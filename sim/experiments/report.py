@@ -37,7 +37,7 @@ def section(exp: Experiment, sub: Path, outdir: Path, out: Outputs) -> list[str]
     wall = time.perf_counter() - t0
     out.subfolder(sub)
     figures = [f for r in results for f in r.figures(sub, out)]
-    command = exp.reproduce + (f" --plot {sub}" if figures else "")
+    command = exp.command + (f" --plot {sub}" if figures else "")
     lines = [f"Command: `{command}` ({wall:.1f} s)", ""]
     for r in results:
         lines += [r.markdown(), ""]

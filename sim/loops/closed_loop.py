@@ -591,10 +591,32 @@ DISTURBANCES: tuple[str, ...] = ("none", "32")
 #: or a ready :class:`~penps_sim.control.registry.InnerKernel`.
 Inner = str | Callable[[], Any]
 
-#: A plant the loop can drive: ``backend(reference, inner, kinematic, **prepared)`` runs the
-#: loop over the prepared arrays and inner controllers (the keywords :func:`run_loop` passes)
-#: and returns the :class:`LoopRun`; it raises ValueError for what it cannot do.
-Backend = Callable[..., LoopRun]
+
+@dataclass(frozen=True, eq=False)
+class Prepared:
+    """A run as :func:`run_loop` hands it to a plant: the reference, the names of the inner
+    controller and the kinematic law, the parameter arrays (kinematic law, :func:`loop_params`,
+    disturbance), the robot overrides by name, the start, the seed and the two inner
+    controllers."""
+
+    reference: Reference
+    inner: str
+    kinematic: str | int
+    kparams: np.ndarray
+    loop: np.ndarray
+    robot: Mapping[str, float]
+    dist: np.ndarray
+    initial_pose: Sequence[float] | None
+    initial_velocity: Sequence[float]
+    seed: int
+    inner_v: InnerKernel
+    inner_w: InnerKernel
+    record: bool
+
+
+#: A plant the loop can drive: runs a :class:`Prepared` run and returns its :class:`LoopRun`;
+#: it raises ValueError for what it cannot do.
+Backend = Callable[[Prepared], LoopRun]
 
 #: The plants :func:`run_loop` can drive, by name: ``equations`` (17)-(19), here, and
 #: ``mujoco``, a MuJoCo model of the robot (:mod:`penps_sim.robot.mujoco_backend`, which adds
@@ -708,54 +730,41 @@ def run_loop(
     if initial_pose is not None and len(initial_pose) != 3:
         raise ValueError("initial_pose is (x, y, theta)")
     return BACKENDS[backend](
-        ref, name, kinematic, kparams=kparams, loop=loop, robot=dict(robot or {}),
-        dist=np.ascontiguousarray(dist, np.float64), initial_pose=initial_pose,
-        initial_velocity=initial_velocity, seed=seed, inner_v=iv, inner_w=iw, record=record,
+        Prepared(
+            ref, name, kinematic, kparams, loop, dict(robot or {}),
+            np.ascontiguousarray(dist, np.float64), initial_pose, initial_velocity, seed, iv,
+            iw, record,
+        )
     )  # fmt: skip
 
 
 @backend("equations")
-def _run_equations(
-    reference: Reference,
-    inner: str,
-    kinematic: str | int,
-    *,
-    kparams: np.ndarray,
-    loop: np.ndarray,
-    robot: Mapping[str, float],
-    dist: np.ndarray,
-    initial_pose: Sequence[float] | None,
-    initial_velocity: Sequence[float],
-    seed: int,
-    inner_v: InnerKernel,
-    inner_w: InnerKernel,
-    record: bool,
-) -> LoopRun:
+def _run_equations(p: Prepared) -> LoopRun:
     """The equations backend: :func:`simulate`, compiled with both sample functions built in
     (:func:`penps_sim.control.kernels.specialise`)."""
-    k = kc.kind_of(kinematic)
-    rb = dyn.robot_params(**_finite("robot parameter", robot))
-    inner_v.reset()
-    inner_w.reset()
-    pose = reference.initial_pose if initial_pose is None else initial_pose
+    k = kc.kind_of(p.kinematic)
+    rb = dyn.robot_params(**_finite("robot parameter", p.robot))
+    iv, iw = p.inner_v, p.inner_w
+    iv.reset()
+    iw.reset()
+    r = p.reference
+    pose = r.initial_pose if p.initial_pose is None else p.initial_pose
     pose3 = (float(pose[0]), float(pose[1]), float(pose[2]))
-    state0 = np.array([*pose3, float(initial_velocity[0]), float(initial_velocity[1])])
-    r = reference
-    out = np.zeros((r.n if record else 1, N_COLS))
+    state0 = np.array([*pose3, float(p.initial_velocity[0]), float(p.initial_velocity[1])])
+    out = np.zeros((r.n if p.record else 1, N_COLS))
     status = np.zeros(2, dtype=np.int64)
     args = (
-        k, r.x, r.y, r.theta, r.v, r.w, r.vdot, kparams, r.dt, state0, rb, dist, loop, int(seed),
-        inner_v.buf, inner_v.ibuf, inner_v.slots, inner_w.buf, inner_w.ibuf, inner_w.slots, out,
-        record, status,
+        k, r.x, r.y, r.theta, r.v, r.w, r.vdot, p.kparams, r.dt, state0, rb, p.dist, p.loop,
+        int(p.seed), iv.buf, iv.ibuf, iv.slots, iw.buf, iw.ibuf, iw.slots, out, p.record, status,
     )  # fmt: skip
-    compiled = specialise(simulate, {"sample_v": inner_v.sample, "sample_w": inner_w.sample})
+    compiled = specialise(simulate, {"sample_v": iv.sample, "sample_w": iw.sample})
     t0 = time.perf_counter()
     n_valid = compiled(*args)
     wall = time.perf_counter() - t0
     run = LoopRun(
-        r, kc.KIND_NAMES[k], inner, "equations", out, int(n_valid), int(status[0]), wall, pose3
+        r, kc.KIND_NAMES[k], p.inner, "equations", out, int(n_valid), int(status[0]), wall, pose3
     )
-    if record:
+    if p.record:
         run.metrics = compute_metrics(r, out, run.n_valid)
     return run
 

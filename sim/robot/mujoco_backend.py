@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -282,31 +282,16 @@ def run_mujoco(
 
 
 @cl.backend("mujoco")
-def _run_backend(
-    reference: Reference,
-    inner: str,
-    kinematic: str | int,
-    *,
-    kparams: np.ndarray,
-    loop: np.ndarray,
-    robot: Mapping[str, float],
-    dist: np.ndarray,
-    initial_pose: Sequence[float] | None,
-    initial_velocity: Sequence[float],
-    seed: int,
-    inner_v: InnerKernel,
-    inner_w: InnerKernel,
-    record: bool,
-) -> cl.LoopRun:
+def _run_backend(p: cl.Prepared) -> cl.LoopRun:
     """:func:`run_mujoco` as the plant ``mujoco`` of :func:`penps_sim.loops.closed_loop.run_loop`:
     MuJoCo simulates its own Table 2 robot, from rest, and always records."""
-    if robot:
+    if p.robot:
         raise ValueError("robot parameters need the equations backend (MuJoCo has its own)")
-    if not record:
+    if not p.record:
         raise ValueError("the mujoco backend always records its run")
-    if any(float(c) != 0.0 for c in initial_velocity):
+    if any(float(c) != 0.0 for c in p.initial_velocity):
         raise ValueError("the mujoco backend starts the robot at rest")
     return run_mujoco(
-        reference, inner, kinematic, kparams=kparams, loop=loop, dist=dist,
-        initial_pose=initial_pose, seed=seed, inner_v=inner_v, inner_w=inner_w,
+        p.reference, p.inner, p.kinematic, kparams=p.kparams, loop=p.loop, dist=p.dist,
+        initial_pose=p.initial_pose, seed=p.seed, inner_v=p.inner_v, inner_w=p.inner_w,
     )  # fmt: skip
