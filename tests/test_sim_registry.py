@@ -92,6 +92,9 @@ def test_one_first_class_wrapper_of_the_kernel_contract() -> None:
     # an inner controller keeps its jitted sample as it is (no wrap to unwrap again) ...
     hand = registry.make_inner("pidmc-hand")
     assert hand.sample is pidmc_sample
+    # so the loop gets it compiled in as a direct call (a generated module), not a pointer
+    loop = kernels.specialise(cl.simulate, {"sample_v": hand.sample, "sample_w": hand.sample})
+    assert type(loop).__name__ == "CPUDispatcher" and loop.__module__.startswith("penps_kernel_")
     # ... and the host loops and the ensemble's drivers wrap a sample with the same function
     f = kernels.first_class(pidmc_sample)
     assert isinstance(f, FirstClass) and f is contract_first_class(pidmc_sample, "sample")
