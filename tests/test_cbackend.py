@@ -24,7 +24,7 @@ import pytest
 from astbuild import enz, membrane, prog, sp, system, var
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
-from test_engines import host_models, models
+from test_engines import SHARED_GATES, host_models, models
 from test_modes import mode_models
 
 import penps
@@ -206,6 +206,24 @@ def test_initial_value_fault_is_reported(tmp_path: Path) -> None:
     code, out, err = run_c(exe, 3)
     assert (code, out) == (1, "")
     assert "runtime error: division by zero in an initial value at init" in err
+
+
+@pytest.mark.parametrize("name", list(SHARED_GATES))
+def test_shared_gates_c_equals_interp(name: str, tmp_path: Path) -> None:
+    # the C back end computes each program's gate on its own: no flag to share
+    src = SHARED_GATES[name]
+    irs = load_text(src, "t.penps").ir
+    exe = build(irs, tmp_path)
+    for seed in (0, 1, 2):
+        assert_same_trace(irs, exe, 12, seed)
+
+
+def test_ieee_constant_power_with_a_complex_value_c_equals_interp(tmp_path: Path) -> None:
+    src = "system P { membrane m { var x = 1, y; min(x, (-1.5)^0.5) -> 1|y; } }"
+    irs = load_text(src, "t.penps").ir
+    exe = build(irs, tmp_path, ieee=True)
+    assert run_c(exe, 1, 0)[1].splitlines()[-1] == "1,0.0,1.0"
+    assert_same_trace(irs, exe, 1, 0, ieee=True)
 
 
 # ---------------------------------------------------------------- generated models

@@ -33,6 +33,7 @@ from penps.frontend.lower import lower
 from penps.frontend.printer import to_penps
 from penps.frontend.syntax import parse
 from penps.functions import FUNCTIONS
+from penps.pipeline import load_text
 from penps.runtime import System
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -430,6 +431,77 @@ def test_gate_equal_to_the_least_read_value_does_not_fire(engine: str) -> None:
     s["e"] = math.nextafter(2.0, 3.0)  # the least value above min(x, y) = 2
     s.step()
     assert s.values() == {"x": 0.0, "y": 0.0, "z": 5.0, "e": math.nextafter(2.0, 3.0)}
+
+
+#: programs with the same gate (enzyme and read set) whose membrane's choice can switch one
+#: off and not the other: the jit computes such a gate once, and must not let the choice of
+#: one program overwrite the flag the others read
+SHARED_GATES = {
+    # the issue's fixture: the draw picks the second program, which must apply (e = 1)
+    "sequential": """system S { membrane m sequential {
+        enzyme e = 0, c = 1;
+        e [c ->] 1|c;
+        e + 1 [c ->] 1|e;
+    } }""",
+    # two global programs of a random membrane, gated by an enzyme of its child
+    "global, random": """system R {
+        membrane m random {
+            var y = 0, z = 0;
+            global x [e ->] 1|y;
+            global x + 1 [e ->] 1|z;
+            membrane c { var x = 1; enzyme e = 5; 1 -> 1|x; }
+        }
+    }""",
+    # a global program of a random membrane has the gate of a program of an `all` membrane
+    "global, random then all": """system G {
+        membrane b random {
+            var z = 0, w = 0;
+            global x [e ->] 1|z;
+            w -> 1|w;
+            membrane a {
+                var x = 1, y = 0; enzyme e = 5;
+                x [e ->] 1|y;
+                1 -> 1|x;
+            }
+        }
+    }""",
+    # a one-parallel membrane takes one of two programs reading t; a global program of its
+    # child has the gate of the first
+    "global, one-parallel then all": """system O {
+        membrane p one-parallel {
+            var t = 1, u = 0, v = 0; enzyme open = 1e9, shut = 1e9;
+            t [open ->] 1|u;
+            t [shut ->] 1|v;
+            1 [open ->] 1|t;
+            membrane c { var w = 0; global t [open ->] 1|w; }
+        }
+    }""",
+}
+
+
+@pytest.mark.parametrize("engine", ["jit", "array"])
+@pytest.mark.parametrize("name", list(SHARED_GATES))
+def test_shared_gates_engines_equal_interp(name: str, engine: str) -> None:
+    irs = load_text(SHARED_GATES[name], "t.penps").ir
+    for seed in (0, 1, 2):
+        assert_same_run(System(irs, engine, seed=seed), System(irs, "interp", seed=seed), 12)
+
+
+def test_shared_gate_sequential_fixture_applies_the_drawn_program() -> None:
+    model = load_text(SHARED_GATES["sequential"], "t.penps")
+    for s in (model.compile("jit"), model.compile("interp")):
+        s.step()
+        assert (s["e"], s["c"]) == (1.0, 1.0)
+
+
+@pytest.mark.parametrize("engine", ["jit", "array", "interp"])
+def test_ieee_constant_power_with_a_complex_value_is_nan(engine: str) -> None:
+    # CPython folds (-1.5) ** 0.5 into a complex number; the language gives nan, and
+    # min(1, nan) is 1 (a later nan never wins)
+    src = "system P { membrane m { var x = 1, y; min(x, (-1.5)^0.5) -> 1|y; } }"
+    s = load_text(src, "t.penps").compile(engine, ieee=True)
+    s.step()
+    assert (s["x"], s["y"]) == (0.0, 1.0)
 
 
 UNARY_ONLY = sorted(n for n, f in FUNCTIONS.items() if f.max_args == 1)

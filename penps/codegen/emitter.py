@@ -92,9 +92,24 @@ class Syntax:
     #: operands of ``/``, ``^`` and of functions with a domain always go into temporaries
     #: (numba: only where a check reads them, as each local costs compile time)
     eager_temps: bool = False
+    #: the base of a power of two constant operands, written so that the target's compiler
+    #: cannot fold the power with its own rules (CPython folds ``(-1.5) ** 0.5`` into a
+    #: complex number where the language gives nan); None: the target folds nothing
+    unfolded: str | None = None
 
 
 _ATOM = re.compile(r"[A-Za-z_][A-Za-z0-9_]*|[0-9.e+\-]+")
+
+
+def _constant(e: ir.IExpr) -> bool:
+    """Whether ``e`` is written with numbers and operators alone (no slot, parameter or call)."""
+    if isinstance(e, ir.Const):
+        return True
+    if isinstance(e, ir.Neg):
+        return _constant(e.operand)
+    if isinstance(e, ir.Bin):
+        return _constant(e.left) and _constant(e.right)
+    return False
 
 
 class ExprWriter(ABC):
@@ -179,6 +194,8 @@ class ExprWriter(ABC):
             raise ValueError(f"unknown operator {op!r}")
         if self.checked or syn.eager_temps:
             a, b = self.temp(a), self.temp(b)
+        elif op == "^" and syn.unfolded and _constant(e.left) and _constant(e.right):
+            a = syn.unfolded.format(x=a)
         if op == "/":
             self.check(f"{b} == 0.0", DIVISION_KIND)
             return f"({a} / {b})"

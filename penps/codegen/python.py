@@ -117,6 +117,7 @@ NUMBA = Syntax(
     floor="np.floor({x})",
     select="_sel({c}, {a}, {b})",
     nonfinite="{x} - {x} != 0.0",
+    unfolded="np.float64({x})",
 )
 
 
@@ -502,13 +503,27 @@ class _Choice:
     rng: str = "rng"
 
 
-class _Gates:
-    """Each distinct gate (enzyme, read set) compared once, each minimum computed once."""
+#: Programs of one membrane, the unit of the choice (a whole membrane, or for an
+#: enzymatic or parallel one, whose programs are chosen one by one, a stretch of it).
+_Part = tuple[ir.IRMembrane, Sequence[int]]
 
-    def __init__(self, w: _Expr):
+#: A gate: its enzyme and what its program reads.
+_GateKey = tuple[int, tuple[int, ...]]
+
+
+class _Gates:
+    """Each distinct gate (enzyme, read set) compared once, each minimum computed once.
+
+    A gate's flag is named after the first program that has it, ``a<p>``, unless the choice
+    then overwrites ``a<p>`` with that program's own activity (a random draw, a sequential
+    or one-parallel choice) while another program still reads the gate: those gates, the
+    keys of ``apart``, are named ``gate<p>`` instead."""
+
+    def __init__(self, w: _Expr, apart: set[_GateKey]):
         self.w = w
+        self.apart = apart
         self.mins: dict[tuple[int, ...], str] = {}
-        self.gates: dict[tuple[int, tuple[int, ...]], str] = {}
+        self.gates: dict[_GateKey, str] = {}
 
     def minimum(self, reads: tuple[int, ...]) -> str:
         # the minimum over what F reads, first of equals as in the interpreter; a read set
@@ -549,21 +564,41 @@ class _Gates:
         key = (p.enzyme, p.reads)
         if key not in self.gates:
             low = self.minimum(p.reads)
-            self.w.out(f"a{p.index} = s{p.enzyme} > {low}")
-            self.gates[key] = f"a{p.index}"
+            flag = f"gate{p.index}" if key in self.apart else f"a{p.index}"
+            self.w.out(f"{flag} = s{p.enzyme} > {low}")
+            self.gates[key] = flag
         return self.gates[key]
 
 
-#: Programs of one membrane, the unit of the choice (a whole membrane, or for an
-#: enzymatic or parallel one, whose programs are chosen one by one, a stretch of it).
-_Part = tuple[ir.IRMembrane, Sequence[int]]
+def _apart(progs: Sequence[ir.IRProgram], parts: Sequence[_Part]) -> set[_GateKey]:
+    """The gates of ``parts`` that a program reads after the choice overwrote the flag of
+    the first program having it: a random membrane's draw overwrites at once, a sequential
+    one after counting the active programs, a one-parallel one after its greedy pass (so
+    only a later membrane reads the overwritten flag)."""
+    first: dict[_GateKey, ir.IRMembrane] = {}
+    apart: set[_GateKey] = set()
+    for m, members in parts:
+        for pi in members:
+            p = progs[pi]
+            if p.enzyme is None or not p.reads:
+                continue
+            key = (p.enzyme, p.reads)
+            if key not in first:
+                first[key] = m
+                continue
+            owner = first[key]
+            drawn = owner.mode == ir.RANDOM and len(owner.programs) > 1
+            later = owner.mode == ir.ONE_PARALLEL and owner is not m
+            if drawn or later or owner.mode == ir.SEQUENTIAL:
+                apart.add(key)
+    return apart
 
 
 def _choose(gen: _Gen, out: Emitter, parts: Sequence[_Part]) -> _Choice:
     """Stage 1, on start-of-step values: the draws of random membranes (one per membrane,
     splitmix64), the gates, and the choice of sequential and one-parallel membranes."""
     w = gen.writer(out)
-    gates = _Gates(w)
+    gates = _Gates(w, _apart(gen.system.programs, parts))
     choice = _Choice()
     for m, members in parts:
         _choose_membrane(gen, w, gates, m, members, choice)
