@@ -25,6 +25,7 @@ from runseed import RUN_SEED
 from test_engines import (
     CONSTANTS,
     CORNERS,
+    HUGE,
     PROPERTY,
     _note_model,
     assert_bitwise,
@@ -456,6 +457,28 @@ def test_cli_vary_spaces_the_values_and_text_output(capsys, tmp_path) -> None:
     lines = out.splitlines()
     assert lines[0].split() == ["instance", "step", "e", "u", "K", "E_T"]
     assert [ln.split()[:2] for ln in lines[1:]] == [["0", "0"], ["1", "0"], ["0", "1"], ["1", "1"]]
+
+
+def test_cli_vary_whose_span_overflows_gives_finite_values_and_exact_ends(capsys) -> None:
+    # 1e308 - (-1e308) overflows: linspace gave nan and -inf
+    code, out, err = run(capsys, "run", CTL, "--steps", "0", "--instances", "3", "--ieee",
+                         "--vary", "gain=1e308:-1e308", "--csv", "-")  # fmt: skip
+    assert code == 0, err
+    assert [float(r["K"]) for r in csv.DictReader(io.StringIO(out))] == [1e308, 0.0, -1e308]
+
+
+@pytest.mark.parametrize(
+    ("lo", "hi", "n"),
+    [(1e308, -1e308, 2), (-HUGE, HUGE, 7), (HUGE, -HUGE, 1000), (0.0, HUGE, 10**5), (1.0, 3.0, 5)],
+)
+def test_vary_spacing_is_finite_monotone_with_exact_ends(lo: float, hi: float, n: int) -> None:
+    from penps.cli.run import spaced
+
+    v = spaced(lo, hi, n)
+    assert len(v) == n and v[0] == lo and v[-1] == hi and np.isfinite(v).all()
+    assert ((v[:-1] < v[1:]) if hi > lo else (v[:-1] > v[1:])).all()
+    if np.isfinite(hi - lo):
+        assert (v == np.linspace(lo, hi, n)).all()  # unchanged where linspace is finite
 
 
 def test_cli_instance_errors(capsys) -> None:

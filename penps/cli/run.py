@@ -196,7 +196,6 @@ def stream_ensemble(ensemble: Any, steps: int, writer: Any, progress: Any = None
 def _parse_vary(items: Sequence[str], n: int, sets: dict[str, float], model: Any) -> dict[str, Any]:
     """``--vary NAME=START:STOP``: per parameter the N evenly spaced values (the ends
     included; START alone for one instance)."""
-    import numpy as np
 
     out: dict[str, Any] = {}
     for item in items:
@@ -218,8 +217,22 @@ def _parse_vary(items: Sequence[str], n: int, sets: dict[str, float], model: Any
                 f"--vary {name}: `{name}` sizes the model's families, fixed when the model is "
                 "expanded; it cannot differ between instances (use --set)"
             )
-        out[name] = np.linspace(lo, hi, n)
+        out[name] = spaced(lo, hi, n)
     return out
+
+
+def spaced(lo: float, hi: float, n: int) -> Any:
+    """N evenly spaced values from ``lo`` to ``hi``, both included (numpy's linspace).
+    Where ``hi - lo`` overflows (``1e308:-1e308``), the spacing of the halves, doubled:
+    halving and doubling values that large is exact, so every value is finite, the ends
+    are ``lo`` and ``hi`` and the others what linspace would give with a wider exponent."""
+    import numpy as np
+
+    # linspace's last product i * step may overflow before it is replaced by the end
+    with np.errstate(over="ignore"):
+        if math.isfinite(hi - lo):
+            return np.linspace(lo, hi, n)
+        return 2.0 * np.linspace(lo / 2.0, hi / 2.0, n)
 
 
 def _write_trace(
