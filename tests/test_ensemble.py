@@ -426,6 +426,30 @@ def test_instance_view_and_host_loop_kernel() -> None:
 # ---------------------------------------------------------------- the command line
 
 
+@pytest.mark.parametrize("engine", ["jit", "array"])
+def test_instance_i_draws_with_seed_s_plus_i(engine: str) -> None:
+    # each instance's trace is the single run's with seed S + i: after construction, after
+    # reset(), after reset(seed) and after setting the seeds (random membranes, 4 instances)
+    model = penps.load(DICE)
+    ens = Ensemble(model.ir, 4, engine, seed=2**63)
+
+    def same(first: int) -> None:
+        ens.step(12)
+        for i in range(4):
+            one = model.compile(engine, seed=first + i)
+            one.step(12)
+            assert ens.state[i].tolist() == one.state.tolist(), (first, i)
+
+    same(2**63)
+    ens.reset()
+    same(2**63)
+    ens.reset(seed=7)
+    same(7)
+    ens.seeds = 100
+    ens.reset()
+    same(100)
+
+
 def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
     code = main(list(argv))
     out, err = capsys.readouterr()
