@@ -93,6 +93,36 @@ def test_generated_host_samples(model: penps.ast.System, seed: int) -> None:
         np.testing.assert_array_equal(arr.workspace, ref.workspace)
 
 
+#: a one-parallel membrane whose programs read one or two slots, overlapping on either: a
+#: taken program must claim every slot it reads (x and y), not only its first; each
+#: program counts its applications
+ONE_PARALLEL = """system Claims {
+    membrane m one-parallel {
+        var x = 1, y = 1, z = 1, nxy = 0, nx = 0, ny = 0, nyz = 0;
+        enzyme open = 1e9;
+        0 * (x + y) + 1 [open ->] 1|nxy;
+        0 * x + 1 [open ->] 1|nx;
+        0 * y + 1 [open ->] 1|ny;
+        0 * (y + z) + 1 [open ->] 1|nyz;
+    }
+}"""
+
+
+@pytest.mark.parametrize("engine", ["array", "jit"])
+def test_one_parallel_program_claims_every_slot_it_reads(engine: str) -> None:
+    model = load_text(ONE_PARALLEL, "claims.penps")
+    for seed in (0, 1, 2):
+        assert_same_run(model.compile(engine, seed=seed), model.compile("interp", seed=seed), 30)
+    s = model.compile(engine, seed=3)
+    for _ in range(200):
+        before = s.values()
+        s.step()
+        n = {k: s[k] - before[k] for k in ("nxy", "nx", "ny", "nyz")}
+        # x + y excludes x, y and y + z; y excludes y + z; the sets are maximal
+        assert n["nxy"] + n["nx"] <= 1 and n["nxy"] + n["ny"] + n["nyz"] <= 1, n
+        assert n["nxy"] + n["nx"] == 1 and n["nxy"] + n["ny"] + n["nyz"] == 1, n
+
+
 def test_a_thousand_program_tree() -> None:
     model = load_text(tree_model(1000), "tree.penps")
     assert len(model.ir.programs) == 1000
