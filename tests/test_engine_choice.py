@@ -89,9 +89,25 @@ def test_jit_refuses_models_beyond_its_limits() -> None:
 
 @pytest.mark.parametrize("name", sorted(WIDE))
 def test_wide_models_generate_code_python_can_compile(name: str) -> None:
-    # no nested-parentheses limit, no recursion in Python's compiler
-    text = codegen.generate(load_text(WIDE[name], f"{name}.penps").ir)
-    compile(text, name, "exec")
+    # no nested-parentheses limit, no recursion in Python's compiler; and what Python
+    # compiled is the model: run as plain Python (the module's NUMBA_DISABLE_JIT form, no
+    # numba compile), its init, step and sample give the interpreter's values
+    import numba
+
+    model = load_text(WIDE[name], f"{name}.penps")
+    code = compile(codegen.generate(model.ir), name, "exec")
+    module: dict[str, object] = {"__name__": f"wide_{name}"}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(numba.config, "DISABLE_JIT", True)
+        exec(code, module)
+    ref = model.compile("interp", seed=3)
+    plain = model.compile("interp", seed=3)
+    plain._step, plain._sample, plain._init = module["step"], module["sample"], module["init"]
+    plain.reset()
+    assert plain.state.tolist() == ref.state.tolist()
+    steps = 60 if name.startswith("random") else 4  # a draw among 200 needs many steps
+    assert plain.run(steps).tobytes() == ref.run(steps).tobytes()
+    assert (plain.ibuf == ref.ibuf).all()
 
 
 @pytest.mark.parametrize("name", sorted(WIDE))
