@@ -101,18 +101,26 @@ CLIQUE = """system S {
 """
 
 
-def test_one_parallel_on_a_clique_picks_one_uniformly() -> None:
-    sysm = penps.load_text(CLIQUE).compile(engine="jit", seed=99)
+@pytest.mark.parametrize("engine", ["jit", "array", "interp"])
+def test_one_parallel_on_a_clique_picks_one_uniformly(engine: str) -> None:
+    # the engine's own choice, read from its state: the program that applied is the one
+    # whose counter c<k> changed (it becomes (s + c<k> + 1) / 2, the others keep theirs);
+    # the interpreter's choice on the same seed is the same program
+    sysm = penps.load_text(CLIQUE).compile(engine=engine, seed=99)
     interp = Interpreter(sysm.ir)
     counts = [0, 0, 0]
     x = sysm.state.tolist()
     rng = 99
     steps = 3000
+    c = [sysm.names.index(f"c{i}") for i in range(3)]
     for k in range(steps):
-        x, rng, produced = interp.step_values(x, [], rng, k + 1)
-        applied = [i for i, v in enumerate(produced) if v is not None]
-        assert len(applied) == 1
+        before = sysm.state.copy()
+        sysm.step()
+        applied = [i for i in range(3) if sysm.state[c[i]] != before[c[i]]]
+        assert len(applied) == 1, (k, applied)
         counts[applied[0]] += 1
+        x, rng, produced = interp.step_values(x, [], rng, k + 1)
+        assert [i for i, v in enumerate(produced) if v is not None] == applied, k
     assert chi_square(counts, [steps / 3] * 3) < CHI2_999[2], counts
 
 
