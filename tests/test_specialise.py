@@ -78,22 +78,104 @@ def _same_samples(jit: System, ref: System, inputs: np.ndarray) -> None:
         assert (jit.ibuf == ref.ibuf).all()
 
 
-@pytest.mark.parametrize(
-    "change",
-    ["none", "param", "state out of bounds", "exact slot"],
-)
+#: a value of each parameter the specialised steps assume, one at a time, that changes
+#: the samples (flips gates or changes values; sgn_gain counts only with sgn_mode 1)
+PARAM_CHANGES = [
+    {"K": 0.05},
+    {"zeta1": 1.0},
+    {"zeta2": 1.0},
+    {"zeta3": 1.0},
+    {"P": 1.0},
+    {"Q": 3.0},
+    {"M1": 0.3},
+    {"M2": 0.5},
+    {"emax": 0.5},
+    {"zones": 0.0},
+    {"sgn_mode": 1.0},
+    {"sgn_mode": 1.0, "sgn_gain": 3.0},
+    {"w_floor": 0.0},
+    {"big": 1.0},
+]
+#: exact slots the first step writes before any program reads them: no value there changes
+#: a sample, so their guard cannot be seen failing
+OVERWRITTEN_FIRST = {"sgn", "Ek"}
+
+
+def _run(s: System, inputs: np.ndarray) -> list[object]:
+    """The outputs of each sample, and the state, or the error that stopped them."""
+    seen: list[object] = []
+    try:
+        for row in inputs:
+            seen.append(s.sample(row).tolist())
+    except PenpsRuntimeError as e:
+        seen.append(str(e))
+    return [*seen, s.state.tolist()]
+
+
+def _moved(v: float) -> float:
+    return 1e300 if v == 0.0 else -v
+
+
+@pytest.mark.parametrize("change", ["none", "param", "state out of bounds", "exact slot"])
 def test_pidmc_guards_fall_back_to_the_general_step(change: str) -> None:
+    # each guard of the specialised sample fails in turn: every parameter it assumes, every
+    # slot it assumes exact, every slot and input it assumes bounded; the jit must then give
+    # the general step's samples, and (for parameters and exact slots) those differ from
+    # the assumed case, so a sample that ignored the guard would be caught
     irs = penps.load(PIDMC).ir
-    params = {"big": 1e299} if change == "param" else {}
-    jit, ref = _pair(irs, **params)
+    sched = specialise.schedule(irs)
+    assert sched is not None and irs.host is not None
+    names = [s.name for s in irs.slots]
+    fixed = set(irs.host.restore) | set(irs.host.inputs)  # set by the sample itself
     rng = np.random.default_rng(3)
-    inputs = rng.normal(scale=0.7, size=(200, 3))
-    _same_samples(jit, ref, inputs[:50])
-    if change == "state out of bounds":
-        jit["w_1"] = ref["w_1"] = 3e30  # beyond specialise.BOUND
-    if change == "exact slot":
-        jit["z_c"] = ref["z_c"] = 0.5  # a zero the schedule assumes
-    _same_samples(jit, ref, inputs[50:])
+    inputs = rng.normal(scale=0.7, size=(40, 3))
+    jit, ref = _pair(irs)
+    _same_samples(jit, ref, inputs[:10])
+    warm = ref.buf.copy(), ref.ibuf.copy()  # after 10 samples, away from the initial state
+
+    def from_warm(**params: float) -> tuple[System, System]:
+        pair = _pair(irs, **params)
+        for s in pair:
+            s.buf[: warm[0].size] = warm[0]
+            s.ibuf[:] = warm[1]
+            for k, v in params.items():
+                s.params[k] = v
+        return pair
+
+    assumed = _run(from_warm()[1], inputs[10:13])
+    if change == "none":
+        _same_samples(*from_warm(), inputs[10:])
+    elif change == "param":
+        varied = {k for c in PARAM_CHANGES for k in c}
+        assert {irs.params[i].name for i, _ in sched.params} >= varied
+        for params in PARAM_CHANGES:
+            jit, ref = from_warm(**params)
+            _same_samples(jit, ref, inputs[10:])
+            assert _run(from_warm(**params)[1], inputs[10:13]) != assumed, params
+    elif change == "exact slot":
+        free = [(i, v) for i, v in sched.exact if i not in fixed]
+        assert {names[i] for i, _ in free} >= OVERWRITTEN_FIRST | {"z_c", "E_c", "x_1"}
+        for i, v in free:
+            for s in (pair := from_warm()):
+                s.state[i] = _moved(v)
+            _same_samples(*pair, inputs[10:20])
+            if names[i] not in OVERWRITTEN_FIRST:
+                ref = from_warm()[1]
+                ref.state[i] = _moved(v)
+                assert _run(ref, inputs[10:13]) != assumed, names[i]
+    else:  # state out of bounds, every bounded slot (BOUND = 1e30) and every bounded input,
+        # just beyond and beyond big (1e300), where the gates the schedule decided flip
+        for i in sched.bounded:
+            for far in (3e30, -3e30, 2e300, -2e300):
+                pair = from_warm()
+                if i in irs.host.inputs:
+                    rows = inputs[10:16].copy()
+                    rows[:, irs.host.inputs.index(i)] = far
+                else:
+                    rows = inputs[10:16]
+                    for s in pair:
+                        s.state[i] = far
+                _same_samples(*pair, rows)
 
 
 def _faulting_host() -> ast.System:
