@@ -21,7 +21,7 @@ import re
 
 import numpy as np
 import pytest
-from astbuild import enz, membrane, prog, sp, system, var
+from astbuild import enz, membrane, sp, system, var
 from hypothesis import HealthCheck, given, note, settings
 from hypothesis import seed as seeded
 from hypothesis import strategies as st
@@ -201,10 +201,38 @@ CORNERS = [
 CONSTANTS = [0.0, -0.0, 0.5, 1.0, 2.0, 3.0, -1.5, 1e-3, 1e308, TINY, 180.0]
 
 
-def expressions(names: list[str]) -> st.SearchStrategy[ast.Expr]:
+#: a negative base to a fractional power: nan in the language (complex in Python, which
+#: folds a power of two constants at compile time), a domain error when checked
+COMPLEX_POWERS = st.tuples(
+    st.sampled_from([-1.5, -2.0, -0.5, -8.0]), st.sampled_from([0.5, 1.0 / 3.0, 1.5, -0.5])
+).map(lambda t: ast.Binary(sp(), "^", ast.Num(sp(), t[0]), ast.Num(sp(), t[1])))
+#: a C library function of a constant (a C compiler may evaluate it at compile time,
+#: correctly rounded, where the C library called at run time differs in the last bit)
+LIBM_CONSTANTS = st.tuples(
+    st.sampled_from(FUNCS1), st.sampled_from([2.0, 0.5, 3.0, 1e-3, 0.1, 0.7, 1.5, 100.0])
+).map(lambda t: ast.Call(sp(), t[0], (ast.Num(sp(), t[1]),)))
+
+
+def expressions(
+    names: list[str], libm: bool = True, powers: bool = True
+) -> st.SearchStrategy[ast.Expr]:
+    """Expressions over ``names``; one leaf in six (if any is asked for) a library function
+    of a constant (``libm``) or a constant power whose value is complex (``powers``)."""
+    specials = [LIBM_CONSTANTS] * libm + [COMPLEX_POWERS] * powers
+    return expressions_of(names, [st.one_of(*specials)] if specials else [])
+
+
+def expressions_of(
+    names: list[str], specials: list[st.SearchStrategy[ast.Expr]]
+) -> st.SearchStrategy[ast.Expr]:
+    name = st.sampled_from(names).map(lambda n: ast.Name(sp(), n))
     leaf = st.one_of(
-        st.sampled_from(names).map(lambda n: ast.Name(sp(), n)),
+        name,
+        name,
+        name,
         st.sampled_from(CONSTANTS).map(lambda v: ast.Num(sp(), v)),
+        st.sampled_from(CONSTANTS).map(lambda v: ast.Num(sp(), v)),
+        *specials,
     )
 
     def extend(inner: st.SearchStrategy[ast.Expr]) -> st.SearchStrategy[ast.Expr]:
@@ -242,8 +270,30 @@ def conditions(names: list[str]) -> st.SearchStrategy[ast.Expr]:
     return st.recursive(comparison, extend, max_leaves=3)
 
 
-def _skin(draw: st.DrawFn, prefix: str) -> ast.Membrane:
-    """A random membrane tree: a skin and up to two children, every name led by ``prefix``."""
+def _twin(draw: st.DrawFn, production: ast.Expr) -> ast.Expr:
+    """A production reading exactly what ``production`` reads."""
+    c = ast.Num(sp(), draw(st.sampled_from([1.0, 0.5, -2.0])))
+    return draw(
+        st.sampled_from(
+            [
+                production,
+                ast.Binary(sp(), "+", production, c),
+                ast.Binary(sp(), "*", c, production),
+                ast.Call(sp(), "min", (production, c)),
+            ]
+        )
+    )
+
+
+def _skin(draw: st.DrawFn, prefix: str, libm: bool = True, powers: bool = True) -> ast.Membrane:
+    """A random membrane tree: a skin and up to two children, every name led by ``prefix``.
+
+    A membrane with enzymes is `all`, `sequential` or `one-parallel`, one without `random`
+    or `parallel`. One program in three is the twin of an earlier one: the same gate and the
+    same reads, in its membrane or (``global``) in another, so that gates and read sets are
+    shared within and across membranes (a random membrane's global program gated by another
+    membrane's enzyme among them); one gated program in eight is gated by the enzyme of
+    another membrane (``global``). ``libm``, ``powers``: see :func:`expressions`."""
     n_mem = draw(st.integers(1, 3))
     specs = []
     for m in range(n_mem):
@@ -252,6 +302,8 @@ def _skin(draw: st.DrawFn, prefix: str) -> ast.Membrane:
         vars_ = [f"{prefix}v{m}_{i}" for i in range(n_var)]
         enzs = [f"{prefix}e{m}_{i}" for i in range(n_enz)]
         specs.append((vars_, enzs))
+    every_enzyme = [e for _, enzs in specs for e in enzs]
+    earlier: list[tuple[int, ast.Program]] = []  # (membrane, program) with something read
     mems: list[ast.Membrane] = []
     # the skin is membrane 0; the others are its children
     for m in range(n_mem):
@@ -260,7 +312,6 @@ def _skin(draw: st.DrawFn, prefix: str) -> ast.Membrane:
         reach = own + ([n for v, e in specs[1:] for n in v + e] if m == 0 else specs[0][0])
         progs = []
         for _ in range(draw(st.integers(1, 3))):
-            production = draw(expressions(own))
             targets = draw(
                 st.lists(
                     st.tuples(st.sampled_from([1.0, 2.0, 0.5, 3.0]), st.sampled_from(reach)),
@@ -268,11 +319,29 @@ def _skin(draw: st.DrawFn, prefix: str) -> ast.Membrane:
                     max_size=3,
                 )
             )
-            gate = draw(st.sampled_from(enzs)) if enzs and draw(st.booleans()) else None
-            progs.append(prog(production, targets, gate))
+            terms = tuple(ast.Target(float(c), v, sp()) for c, v in targets)
+            if earlier and draw(st.integers(0, 2)) == 0:
+                src_m, src = draw(st.sampled_from(earlier))
+                production = _twin(draw, src.production)
+                enzyme, nonlocal_ = src.enzyme, src_m != m or src.nonlocal_
+            else:
+                production = draw(expressions(own, libm, powers))
+                enzyme, nonlocal_ = None, False
+                if enzs and draw(st.booleans()):
+                    enzyme = ast.Name(sp(), draw(st.sampled_from(enzs)))
+                foreign = [e for e in every_enzyme if e not in enzs]
+                if foreign and draw(st.integers(0, 7)) == 0:
+                    enzyme, nonlocal_ = ast.Name(sp(), draw(st.sampled_from(foreign))), True
+            p = ast.Program(production, terms, sp(1, 5), enzyme, nonlocal_)
+            progs.append(p)
+            if ast_reads(production):
+                earlier.append((m, p))
             if draw(st.integers(0, 2)) == 0:  # a guard on one program in three
                 progs[-1] = dataclasses.replace(progs[-1], guard=draw(conditions(own)))
-        mode = ast.AUTO if enzs else draw(st.sampled_from([ast.RANDOM, ast.PARALLEL]))
+        if enzs:
+            mode = draw(st.sampled_from([ast.AUTO, ast.SEQUENTIAL, ast.ONE_PARALLEL]))
+        else:
+            mode = draw(st.sampled_from([ast.RANDOM, ast.PARALLEL]))
         decls = [var(v, 1.0) for v in vars_] + [enz(e, 1.0) for e in enzs]
         mems.append(membrane(f"{prefix}m{m}", decls, progs, mode=mode))
         if draw(st.integers(0, 3)) == 0:  # one membrane in four is zero-reset
@@ -283,9 +352,24 @@ def _skin(draw: st.DrawFn, prefix: str) -> ast.Membrane:
     return dataclasses.replace(skin, zero_reset=mems[0].zero_reset)
 
 
+def ast_reads(e: ast.Expr) -> bool:
+    """Whether ``e`` reads a name."""
+    if isinstance(e, ast.Name):
+        return True
+    if isinstance(e, ast.Binary):
+        return ast_reads(e.left) or ast_reads(e.right)
+    if isinstance(e, ast.Unary):
+        return ast_reads(e.operand)
+    if isinstance(e, ast.Call):
+        return any(ast_reads(a) for a in e.args)
+    return False
+
+
 @st.composite
-def models(draw: st.DrawFn) -> ast.System:
-    return system(_skin(draw, ""))
+def models(draw: st.DrawFn, libm: bool = True) -> ast.System:
+    # complex powers in half the models: checked, each is a domain error when its program
+    # applies, which stops the run
+    return system(_skin(draw, "", libm, draw(st.booleans())))
 
 
 # Most of a numba compile is a fixed cost per module (~0.7 s of ~1 s here), so the property
@@ -297,8 +381,9 @@ BATCH = 5
 
 
 @st.composite
-def batches(draw: st.DrawFn) -> ast.System:
-    trees = [_skin(draw, f"b{i}_") for i in range(BATCH)]
+def batches(draw: st.DrawFn, libm: bool = True) -> ast.System:
+    powers = draw(st.booleans())  # (as in models)
+    trees = [_skin(draw, f"b{i}_", libm, powers) for i in range(BATCH)]
     return system(membrane("root", [], [], trees))
 
 
@@ -349,17 +434,17 @@ def test_generated_models_jit_equals_interp(model: ast.System, trial_seed: int, 
 
 
 @st.composite
-def host_models(draw: st.DrawFn) -> ast.System:
+def host_models(draw: st.DrawFn, libm: bool = True) -> ast.System:
     """A batch of generated models with a host interface; three in four halt on a condition, which
     may read inputs, outputs or anything else."""
-    base = draw(batches())
+    base = draw(batches(libm))
     names = [d.name for m in ast.membranes(base) for d in m.decls]
     inputs = draw(st.lists(st.sampled_from(names), min_size=0, max_size=2, unique=True))
     outputs = draw(st.lists(st.sampled_from(names), min_size=1, max_size=2, unique=True))
     restore = draw(st.lists(st.sampled_from(names), min_size=0, max_size=2, unique=True))
     until = None
     if draw(st.integers(0, 3)) > 0:
-        left = draw(expressions(names))
+        left = draw(expressions(names, libm, powers=False))
         op = draw(st.sampled_from(["<", "<=", ">", ">=", "==", "!="]))
         right = draw(st.sampled_from(CONSTANTS).map(lambda v: ast.Num(sp(), v)))
         until = ast.Binary(sp(), op, left, right)

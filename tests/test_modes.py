@@ -151,9 +151,11 @@ def test_one_parallel_draws_the_greedy_distribution_the_docs_state() -> None:
 
 
 @st.composite
-def mode_models(draw: st.DrawFn, modes: tuple[str, ...] = ast.ENZYMATIC_MODES) -> ast.System:
-    """test_engines' random models, each enzymatic membrane given a drawn mode."""
-    base = draw(models())
+def mode_models(
+    draw: st.DrawFn, modes: tuple[str, ...] = ast.ENZYMATIC_MODES, libm: bool = True
+) -> ast.System:
+    """test_engines' random models, each enzymatic membrane given a mode drawn from ``modes``."""
+    base = draw(models(libm))
 
     def redo(m: ast.Membrane) -> ast.Membrane:
         enzymatic = any(d.kind == ast.ENZYME for d in m.decls)
