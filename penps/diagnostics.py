@@ -64,6 +64,10 @@ def warning(code: str, message: str, span: Span, *notes: str) -> Diagnostic:
     return Diagnostic(WARNING, code, message, span, tuple(notes))
 
 
+class UsageError(ValueError):
+    """A request that cannot be met (unknown format, unknown parameter, ...): one line."""
+
+
 class CompileError(Exception):
     """Raised by a stage when the model has errors; carries all of them."""
 

@@ -12,12 +12,12 @@ import os
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any, overload
 
 from . import ast, ir
 from .ast import System as _System  # (a Model's field `ast` hides the module)
-from .diagnostics import CompileError, Diagnostic, sort_key
+from .diagnostics import CompileError, Diagnostic, UsageError, sort_key
+from .frontend.source import FORMATS, format_of, parse, read_source, strip_bom
 
 if TYPE_CHECKING:
     import numpy as np
@@ -25,54 +25,10 @@ if TYPE_CHECKING:
     from .ensemble import Ensemble
     from .runtime import System
 
-FORMATS = ("penps", "pep", "yaml")  # yaml: a TENNCell model (penps.frontend.tenncell)
-
-
-class UsageError(ValueError):
-    """A request that cannot be met (unknown format, unknown parameter, ...): one line."""
-
-
-def format_of(path: str | os.PathLike[str], format: str | None = None) -> str:
-    """The input format: explicit, or from the file extension (.penps / .pep / .yaml)."""
-    if format is not None:
-        if format not in FORMATS:
-            raise UsageError(f"unknown format `{format}` (choose from {', '.join(FORMATS)})")
-        return format
-    ext = Path(path).suffix.lower()
-    if ext == ".pep":
-        return "pep"
-    if ext == ".penps":
-        return "penps"
-    if ext in (".yaml", ".yml"):
-        return "yaml"
-    raise UsageError(
-        f"{os.fspath(path)}: cannot tell the format from the extension `{ext or '(none)'}`; "
-        "use .penps, .pep or .yaml, or pass --format"
-    )
-
-
-def strip_bom(text: str) -> str:
-    """``text`` without a leading byte-order mark (columns then count as an editor shows)."""
-    return text[1:] if text.startswith("\ufeff") else text
-
-
-def parse(text: str, filename: str, format: str = "penps") -> ast.System:
-    """Parse source text of the given format to an AST (raises CompileError). A leading
-    UTF-8 byte-order mark (U+FEFF, which some editors write) is skipped."""
-    text = strip_bom(text)
-    if format == "pep":
-        from .frontend import pep
-
-        return pep.parse(text, filename)
-    if format == "penps":
-        from .frontend import syntax
-
-        return syntax.parse(text, filename)
-    if format == "yaml":
-        from .frontend import tenncell
-
-        return tenncell.parse(text, filename)
-    raise UsageError(f"unknown format `{format}` (choose from {', '.join(FORMATS)})")
+__all__ = [
+    "FORMATS", "Front", "Model", "UsageError", "diagnose", "format_of", "front", "load",
+    "load_text", "parse", "strip_bom",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -302,6 +258,4 @@ def load(
 ) -> Model:
     """Load a model file (.penps or .pep, or ``format``); OSError if it cannot be read."""
     fmt = format_of(path, format)
-    with open(path, encoding="utf-8-sig") as f:  # -sig: a leading BOM is skipped
-        text = f.read()
-    return load_text(text, os.fspath(path), params, fmt)
+    return load_text(read_source(path), os.fspath(path), params, fmt)

@@ -10,7 +10,7 @@ import sys
 import time
 from typing import Any
 
-from ..pipeline import FORMATS
+from ..frontend.source import FORMATS
 from ..runtime import ENGINES
 from .benchscale import DEFAULT_SIZES, ns_per_step
 from .common import _compile, _Fail, _instances, _load

@@ -6,15 +6,15 @@ import argparse
 import sys
 from typing import Any
 
-from ..diagnostics import render
-from ..pipeline import FORMATS, UsageError
+from ..diagnostics import UsageError, render
+from ..frontend.source import FORMATS, format_of
 from .common import PROG, _Fail, _read
 
 COMMANDS = ("check",)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from ..pipeline import format_of, front
+    from ..pipeline import front
 
     status = 0
     for path in args.files:

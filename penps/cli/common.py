@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from typing import Any, NoReturn, TypeVar
 
 from ..diagnostics import render
-from ..pipeline import FORMATS
+from ..frontend.source import FORMATS, format_of, read_source
 
 PROG = "penps"
 
@@ -35,8 +35,7 @@ class _Interrupted(KeyboardInterrupt):
 
 def _read(path: str) -> str:
     try:
-        with open(path, encoding="utf-8-sig") as f:  # -sig: a leading BOM is skipped
-            return f.read()
+        return read_source(path)
     except UnicodeDecodeError:
         raise _Fail(f"{path}: not a UTF-8 text file") from None
     except OSError as e:
@@ -44,7 +43,7 @@ def _read(path: str) -> str:
 
 
 def _load(path: str, fmt: str | None, params: dict[str, float] | None = None) -> Any:
-    from ..pipeline import format_of, load_text
+    from ..pipeline import load_text
 
     kind = format_of(path, fmt)
     text = _read(path)

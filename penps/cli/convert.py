@@ -6,15 +6,13 @@ import argparse
 from typing import Any
 
 from ..diagnostics import CompileError
-from ..pipeline import FORMATS
+from ..frontend.source import FORMATS, format_of
 from .common import _check_out, _Fail, _load, _write_out, file_command
 
 COMMANDS = ("convert",)
 
 
 def cmd_convert(args: argparse.Namespace) -> int:
-    from ..pipeline import format_of
-
     kind = format_of(args.file, args.format)
     _check_out(args.output, args.force)
     model = _load(args.file, kind)

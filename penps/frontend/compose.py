@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 from .. import ast
 from ..diagnostics import CompileError, Diagnostic, Span, error
+from .source import format_of, parse, read_source
 
 __all__ = ["Instance", "instantiate", "merge_hosts"]
 
@@ -63,7 +64,6 @@ def instantiate(
     membranes ``name.m``, its variables and enzymes ``name.x``); ``using`` holds the files
     being expanded (to refuse a cycle), ``at`` gives a span of the using file its context.
     """
-    from ..pipeline import format_of, parse
     from .expand import expand
 
     here = at(use.path_span)
@@ -73,8 +73,7 @@ def instantiate(
         d = error("E0609", f"`{use.path}` uses itself ({chain})", here)
         return Instance(None, None, (d,), {})
     try:
-        with open(path, encoding="utf-8-sig") as f:
-            text = f.read()
+        text = read_source(path)
         system = parse(text, path, format_of(path))
     except (OSError, UnicodeDecodeError, ValueError) as e:
         reason = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
