@@ -64,11 +64,21 @@ def warning(code: str, message: str, span: Span, *notes: str) -> Diagnostic:
     return Diagnostic(WARNING, code, message, span, tuple(notes))
 
 
-class UsageError(ValueError):
+class PenpsError(Exception):
+    """The base of every error penps raises about a model or a request (not about a bug):
+    its message is meant for the user as it is. :attr:`exit_code` is the command line's
+    exit status for it."""
+
+    exit_code = 1
+
+
+class UsageError(PenpsError, ValueError):
     """A request that cannot be met (unknown format, unknown parameter, ...): one line."""
 
+    exit_code = 2
 
-class CompileError(Exception):
+
+class CompileError(PenpsError):
     """Raised by a stage when the model has errors; carries all of them."""
 
     def __init__(self, diagnostics: Sequence[Diagnostic], sources: dict[str, str] | None = None):

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from . import ir
+from .diagnostics import UsageError
 from .engines.interp import PenpsRuntimeError
 from .kernel import (
     IB_ERROR,
@@ -41,7 +42,6 @@ from .kernel import (
     Layout,
     first_class,
 )
-from .pipeline import UsageError
 from .runtime import System, _checked_seed
 
 #: The module of the compiled drivers (in this package).

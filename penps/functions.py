@@ -25,8 +25,10 @@ from typing import Any
 
 import numpy as np
 
+from .diagnostics import PenpsError
 
-class DomainError(ArithmeticError):
+
+class DomainError(PenpsError, ArithmeticError):
     """A value outside a function's domain, or a division by zero."""
 
 

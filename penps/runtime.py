@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from . import ir
+from .diagnostics import UsageError
 from .engines.interp import Interpreter, PenpsRuntimeError
 from .kernel import (
     IB_ERROR,
@@ -38,7 +39,6 @@ from .kernel import (
     Layout,
     new_ibuf,
 )
-from .pipeline import UsageError
 
 ENGINES = ("auto", "jit", "array", "interp")
 

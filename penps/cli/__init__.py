@@ -34,11 +34,10 @@ from collections.abc import Sequence
 from importlib import metadata
 
 from .. import __version__
-from ..diagnostics import CompileError
-from ..engines.jit import CompileFailed
-from ..pipeline import UsageError
+from ..diagnostics import CompileError, PenpsError
+from ..engines.interp import PenpsRuntimeError
 from . import bench, check, compile, convert, fmt, graph, lsp, run
-from .common import PROG, _Fail, _Interrupted, _Parser
+from .common import PROG, _Interrupted, _Parser
 from .run import CsvTrace, stream_trace
 
 __all__ = [
@@ -127,25 +126,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         n = sum(d.is_error for d in e.diagnostics)
         print(f"{PROG}: {n} error{'s' * (n != 1)}; stopped", file=sys.stderr)
         return 1
-    except (_Fail, UsageError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
-    except CompileFailed as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
+    except PenpsRuntimeError as e:  # the message names the program, the step, the values
+        print(str(e), file=sys.stderr)
         return 1
+    except PenpsError as e:  # a usage error (2), a compile that failed (1), ...
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return e.exit_code
     except BrokenPipeError:  # output piped into `head`: stop quietly, as `penps sim` does
         _silence_stdout()
         return 0
     except OSError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 2
-    except ArithmeticError as e:
-        from ..engines.interp import PenpsRuntimeError
-
-        if not isinstance(e, PenpsRuntimeError):  # a bug, not the model's fault
-            raise
-        print(str(e), file=sys.stderr)
-        return 1
     except KeyboardInterrupt as e:
         detail = f"; {e}" if isinstance(e, _Interrupted) and str(e) else ""
         print(f"{PROG}: interrupted{detail}", file=sys.stderr)

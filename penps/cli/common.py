@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn, TypeVar
 
-from ..diagnostics import render
+from ..diagnostics import PenpsError, render
 from ..frontend.source import FORMATS, format_of, read_source
 
 PROG = "penps"
@@ -25,8 +25,10 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-class _Fail(Exception):
+class _Fail(PenpsError):
     """A usage or file error: print one line, exit 2."""
+
+    exit_code = 2
 
 
 class _Interrupted(KeyboardInterrupt):

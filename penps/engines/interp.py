@@ -28,7 +28,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .. import ir
-from ..diagnostics import Span
+from ..diagnostics import PenpsError, Span
 from ..functions import FUNCTIONS, DomainError
 from ..kernel import (
     DIVISION_KIND,
@@ -87,7 +87,7 @@ def one_parallel_set(
 # ---------------------------------------------------------------- errors
 
 
-class PenpsRuntimeError(ArithmeticError):
+class PenpsRuntimeError(PenpsError, ArithmeticError):
     """A runtime error in a model: names the program, its place, the step and the values read."""
 
     def __init__(

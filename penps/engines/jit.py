@@ -34,6 +34,7 @@ from pathlib import Path
 from types import ModuleType
 
 from .. import __version__
+from ..diagnostics import PenpsError
 from ..outputs import write_atomically  # also used by the C back end
 
 MODULE_PREFIX = "penps_kernel_"
@@ -172,7 +173,7 @@ def _import(name: str, path: Path) -> ModuleType:
     return mod
 
 
-class CompileFailed(RuntimeError):
+class CompileFailed(PenpsError, RuntimeError):
     """numba (or Python) could not compile a generated module: one line, no traceback."""
 
 
