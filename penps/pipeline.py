@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import gc
 import os
-from collections.abc import Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, overload
 
 from . import ast, ir
 from .ast import System as _System  # (a Model's field `ast` hides the module)
-from .diagnostics import CompileError, Diagnostic, UsageError, sort_key
+from .diagnostics import CompileError, Diagnostic, UsageError
+from .frontend.front import Front, front, no_cycle_collection
 from .frontend.source import FORMATS, format_of, parse, read_source, strip_bom
 
 if TYPE_CHECKING:
@@ -29,19 +29,6 @@ __all__ = [
     "FORMATS", "Front", "Model", "UsageError", "diagnose", "format_of", "front", "load",
     "load_text", "parse", "strip_bom",
 ]  # fmt: skip
-
-
-@dataclass(frozen=True)
-class Front:
-    """What the front end makes of a source: the AST as written, the AST with its
-    families expanded (the same object when it has none; None if it does not parse or
-    expand), the parameters the expansion fixed, and every diagnostic, sorted."""
-
-    source: ast.System | None
-    expanded: ast.System | None
-    fixed: dict[str, float]
-    diagnostics: list[Diagnostic]
-    sources: dict[str, str] = field(default_factory=dict)  # of the files it uses
 
 
 #: A model at least this large (programs + slots) is moved out of the cycle collector's
@@ -57,46 +44,6 @@ def _freeze() -> None:
     promoted (a 2^16-membrane family: 13 s of a 20 s load, and the numba import after it
     as long again). They have no cycles and are still freed by reference counting."""
     gc.freeze()
-
-
-@contextmanager
-def _no_cycle_collection() -> Iterator[None]:
-    """The front end builds hundreds of thousands of small objects and no reference cycles;
-    Python's cycle collector would scan them again and again as they pile up (a 40 000
-    program model: a third of the front end's time; a 2^16-membrane family's expansion
-    most of it). They are freed by reference counting."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
-
-
-def front(
-    text: str, filename: str, format: str = "penps", params: dict[str, float] | None = None
-) -> Front:
-    """Parse, expand the families (with ``params`` overriding parameter values), check."""
-    with _no_cycle_collection():
-        return _front(text, filename, format, params)
-
-
-def _front(text: str, filename: str, format: str, params: dict[str, float] | None) -> Front:
-    from .frontend.check import check as run_checks
-    from .frontend.expand import expand, fold_instances
-
-    try:
-        system = parse(text, filename, format)
-    except CompileError as e:
-        return Front(None, None, {}, sorted(e.diagnostics, key=sort_key))
-    ex = expand(system, params)
-    if any(d.is_error for d in ex.diagnostics):
-        return Front(system, None, ex.fixed, sorted(ex.diagnostics, key=sort_key), ex.sources)
-    diags = [*system.warnings, *ex.diagnostics, *run_checks(ex.system)]
-    if ex.expanded:
-        diags = fold_instances(sorted(diags, key=sort_key))
-    return Front(system, ex.system, ex.fixed, sorted(diags, key=sort_key), ex.sources)
 
 
 def diagnose(
@@ -234,7 +181,7 @@ def load_text(
     if f.expanded is None or errors:
         raise CompileError(errors or f.diagnostics, {**f.sources, filename: text})
     system = f.expanded
-    with _no_cycle_collection():
+    with no_cycle_collection():
         irs = lower(system, text, filename)
         if len(irs.programs) + len(irs.slots) >= FREEZE_AT:
             _freeze()

@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from penps.diagnostics import CompileError, Diagnostic, render
-from penps.frontend.check import check
+from penps.frontend.front import check
 from penps.frontend.syntax import parse
 
 EXAMPLES = sorted((Path(__file__).parent.parent / "models" / "examples").glob("*.penps"))

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import ast
+from pathlib import Path
+
 import pytest
 
 from penps.cli.common import _Fail
@@ -43,3 +46,90 @@ def test_the_cli_gives_a_penps_error_one_line_and_its_exit_code(
     monkeypatch.setattr(check, "cmd_check", fails)
     assert cli.main(["check", "x.penps"]) == 1
     assert capsys.readouterr().err == "penps: error: numba could not compile it\n"
+
+
+# ---------------------------------------------------------------- the import graph
+
+PACKAGE = Path(__file__).resolve().parent.parent / "penps"
+
+
+def _modules() -> dict[str, Path]:
+    """Every module of penps by its dotted name (a package by its own name)."""
+    out = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = path
+    return out
+
+
+def _imports(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
+    """The modules of penps that ``name`` imports anywhere in its source (at the top, in
+    functions, under TYPE_CHECKING): ``from X import Y`` counts as X.Y where that is a
+    module, else as X."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = package.split(".")
+                base = ".".join(parts[: len(parts) - node.level + 1])
+                base = f"{base}.{node.module}" if node.module else base
+            else:
+                base = node.module or ""
+            for a in node.names:
+                out.add(f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base)
+    return {m for m in out if m in modules and m != name}
+
+
+def import_graph() -> dict[str, set[str]]:
+    modules = _modules()
+    return {name: _imports(name, path, modules) for name, path in modules.items()}
+
+
+def _a_cycle(graph: dict[str, set[str]]) -> list[str]:
+    """A cycle of ``graph`` as a path (first node repeated at the end), or []."""
+    state: dict[str, int] = {}  # 1 on the path, 2 done
+    path: list[str] = []
+
+    def visit(v: str) -> list[str]:
+        state[v] = 1
+        path.append(v)
+        for w in sorted(graph[v]):
+            if state.get(w) == 1:
+                return [*path[path.index(w) :], w]
+            if w not in state:
+                found = visit(w)
+                if found:
+                    return found
+        path.pop()
+        state[v] = 2
+        return []
+
+    for v in sorted(graph):
+        if v not in state:
+            found = visit(v)
+            if found:
+                return found
+    return []
+
+
+def test_the_import_graph_sees_imports_inside_functions() -> None:
+    graph = import_graph()
+    assert "penps.engines.tape_kernels" in graph["penps.engines.tape"]  # in kernels()
+    assert "penps.frontend.syntax" in graph["penps.frontend.source"]  # in parse()
+    assert _a_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert _a_cycle({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_cycles() -> None:
+    assert _a_cycle(import_graph()) == []
+
+
+def test_only_the_package_and_the_cli_import_the_facade() -> None:
+    importers = {m for m, imports in import_graph().items() if "penps.pipeline" in imports}
+    assert importers, "the graph finds no import of penps.pipeline at all"
+    assert {m for m in importers if m != "penps" and not m.startswith("penps.cli")} == set()

@@ -33,9 +33,9 @@ import sys
 from collections.abc import Sequence
 from importlib import metadata
 
-from .. import __version__
 from ..diagnostics import CompileError, PenpsError
 from ..engines.interp import PenpsRuntimeError
+from ..version import __version__
 from . import bench, check, compile, convert, fmt, graph, lsp, run
 from .common import PROG, _Interrupted, _Parser
 from .run import CsvTrace, stream_trace

@@ -14,7 +14,7 @@ COMMANDS = ("check",)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from ..pipeline import front
+    from ..frontend.front import front
 
     status = 0
     for path in args.files:

@@ -37,7 +37,7 @@ import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
-from .. import __version__, ir
+from .. import ir
 from ..frontend.lower import expr_text, reads_of
 from ..kernel import (
     DIVISION_KIND,
@@ -48,6 +48,7 @@ from ..kernel import (
     SPLITMIX_M2,
 )
 from ..outputs import file_mode
+from ..version import __version__
 from . import specialise
 from .emitter import Emitter, ExprWriter, Syntax, program_text
 

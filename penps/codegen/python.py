@@ -45,7 +45,7 @@ from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager, ExitStack, nullcontext
 from dataclasses import dataclass, field
 
-from .. import __version__, ir
+from .. import ir
 from ..engines.interp import params_read
 from ..frontend.lower import expr_text, reads_of
 from ..functions import FUNCTIONS
@@ -64,6 +64,7 @@ from ..kernel import (
     SPLITMIX_M2,
     Layout,
 )
+from ..version import __version__
 from . import specialise
 from .emitter import Emitter, ExprWriter, Syntax, program_text
 

@@ -33,9 +33,9 @@ from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
 
-from .. import __version__
 from ..diagnostics import PenpsError
 from ..outputs import write_atomically  # also used by the C back end
+from ..version import __version__
 
 MODULE_PREFIX = "penps_kernel_"
 

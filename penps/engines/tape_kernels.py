@@ -1,10 +1,10 @@
 """The array engine's kernels: ``init``, ``step`` and ``sample`` over a tape in ``buf``.
 
-The tape's layout and the instruction set are :mod:`penps.engines.tape`'s; these functions run any
-model's tape, so numba compiles them once per installation (``cache=True``: the machine code
-is kept beside this file) and every model after that loads nothing new. Importing this
-module compiles them (or loads them from the cache): :func:`penps.engines.tape.kernels` does it on
-first use.
+The tape's layout is :mod:`penps.engines.tape`'s, its instruction set
+:mod:`penps.engines.tape_isa`'s; these functions run any model's tape, so numba compiles
+them once per installation (``cache=True``: the machine code is kept beside this file) and
+every model after that loads nothing new. Importing this module compiles them (or loads
+them from the cache): :func:`penps.engines.tape.kernels` does it on first use.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from ..kernel import (
     SPLITMIX_M1,
     SPLITMIX_M2,
 )
-from .tape import (
+from .tape_isa import (
     A_SHIFT,
     B_SHIFT,
     BIN_ATAN2,

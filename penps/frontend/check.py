@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from .. import ast
 from ..diagnostics import Diagnostic, Span, error, sort_key, warning
 from ..functions import FUNCTIONS, DomainError
+from .expand import has_families
 
 __all__ = ["check", "check_membrane_tree", "errors_of"]
 
@@ -978,18 +979,14 @@ def _too_deep(system: ast.System) -> list[Diagnostic]:
 
 
 def check(system: ast.System) -> list[Diagnostic]:
-    """Every error and warning of ``system``, sorted by place (file, line, column, code).
-
-    A system with indexed families is expanded first (default parameter values) and its
-    expansion checked; :func:`penps.pipeline.front` does the same with overrides.
-    """
-    from .expand import expand, fold_instances, has_families
-
+    """Every error and warning of ``system``, a system without indexed families (their
+    expansion: :func:`penps.frontend.front.check` checks any system), sorted by place
+    (file, line, column, code)."""
     if has_families(system):
-        ex = expand(system)
-        if any(d.is_error for d in ex.diagnostics):
-            return sorted(ex.diagnostics, key=sort_key)
-        return fold_instances(sorted([*ex.diagnostics, *check(ex.system)], key=sort_key))
+        raise ValueError(
+            f"system `{system.name}` has indexed families: check their expansion "
+            "(penps.frontend.front.check)"
+        )
     deep = _too_deep(system)
     if deep:
         return sorted(deep, key=sort_key)

@@ -29,12 +29,29 @@ import dataclasses
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 from .. import ast
 from ..diagnostics import CompileError, Diagnostic, Span, error
 from .source import format_of, parse, read_source
 
 __all__ = ["Instance", "instantiate", "merge_hosts"]
+
+
+class Expanded(Protocol):
+    """What expanding a used system gives (:class:`penps.frontend.expand.Expansion`)."""
+
+    @property
+    def system(self) -> ast.System: ...
+    @property
+    def diagnostics(self) -> tuple[Diagnostic, ...]: ...
+    @property
+    def sources(self) -> dict[str, str]: ...
+
+
+#: How a used system is expanded: :func:`penps.frontend.expand.expand`, which calls
+#: :func:`instantiate` and hands itself over (so that this module need not import it).
+Expand = Callable[..., Expanded]
 
 
 @dataclass(frozen=True)
@@ -59,13 +76,13 @@ def instantiate(
     overrides: dict[str, float],
     using: tuple[str, ...],
     at: Callable[[Span], Span],
+    expand: Expand,
 ) -> Instance:
-    """The system ``use`` names, expanded with ``overrides`` and renamed ``name`` (its
-    membranes ``name.m``, its variables and enzymes ``name.x``); ``using`` holds the files
-    being expanded (to refuse a cycle), ``at`` gives a span of the using file its context.
+    """The system ``use`` names, expanded (by ``expand``) with ``overrides`` and renamed
+    ``name`` (its membranes ``name.m``, its variables and enzymes ``name.x``); ``using``
+    holds the files being expanded (to refuse a cycle), ``at`` gives a span of the using
+    file its context.
     """
-    from .expand import expand
-
     here = at(use.path_span)
     path = _resolve(use)
     if os.path.abspath(path) in using:

@@ -539,7 +539,7 @@ class _Expander:
         except _Bad as bad:
             self.report(bad)
             return None
-        inst = instantiate(u, name, values, self.using, self.at)
+        inst = instantiate(u, name, values, self.using, self.at, expand)
         self.sources.update(inst.sources)
         for d in inst.diagnostics:
             key = (d.span.line, d.span.col, d.code)

@@ -35,12 +35,9 @@ from .. import ast
 from ..diagnostics import CompileError, Diagnostic, Span, error, warning
 from ..functions import FUNCTIONS
 from .grammar import build_parser
+from .pep_vocabulary import PEP_FUNCTIONS, PEP_KEYWORDS, function_prefix
 
 __all__ = ["parse", "parse_file", "PEP_KEYWORDS", "function_prefix"]
-
-#: Words that PeP reads as statement keywords; a name spelled like one cannot be written
-#: everywhere a name goes, so :func:`penps.frontend.printer.to_pep` refuses them.
-PEP_KEYWORDS = frozenset({"H", "structure", "var", "E", "var0", "E0", "pr"})
 
 # Codes of this front end (E04xx), next to the native ones it reuses.
 E_SYNTAX = "E0001"  # as the native parser
@@ -75,32 +72,8 @@ W_BARE_CALL = "W0406"  # `sin x`: PeP applies a function to the operand right af
 W_SHARED_NAME = "W0401"  # a name declared in several places: PeP uses the first
 
 
-#: PeP's functions, as its tokenizer knows them (a subset of :data:`penps.functions.FUNCTIONS`),
-#: with the number of arguments each takes.
-PEP_FUNCTIONS = {
-    **dict.fromkeys(
-        "sin cos tan cot asin acos atan acot sind cosd tand cotd asind acosd atand acotd "
-        "sqrt abs log log10 log2".split(),
-        1,
-    ),
-    **dict.fromkeys(["atan2", "atan2d", "min", "max"], 2),
-}
-
 #: PeP's ranks of the comparisons, loosest first (the arithmetic operators rank above them).
 PEP_COMPARISON_RANK = {"==": 0, "!=": 1, "<": 2, "<=": 3, ">": 4, ">=": 5}
-
-
-def function_prefix(name: str) -> str | None:
-    """The function name that ``name`` is or starts with, as PeP's tokenizer sees it.
-
-    PeP matches function names before identifiers, so ``cost`` reads as ``cos`` then ``t``.
-    Returns the longest such function name, or None for a name PeP reads whole.
-    """
-    best: str | None = None
-    for f in PEP_FUNCTIONS:
-        if name.startswith(f) and (best is None or len(f) > len(best)):
-            best = f
-    return best
 
 
 # ---------------------------------------------------------------- the parser

@@ -26,7 +26,7 @@ from .. import ast
 from ..diagnostics import CompileError, Diagnostic, Span, error
 from ..functions import FUNCTIONS
 from .grammar import KEYWORDS as PENPS_KEYWORDS
-from .pep import PEP_FUNCTIONS, PEP_KEYWORDS, function_prefix
+from .pep_vocabulary import PEP_FUNCTIONS, PEP_KEYWORDS, function_prefix
 
 __all__ = ["to_penps", "to_pep", "penps_expr", "pep_expr", "E_NOT_PEP", "E_NOT_PENPS"]
 
