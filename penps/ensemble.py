@@ -29,6 +29,7 @@ import numpy as np
 
 from . import ir
 from .diagnostics import UsageError
+from .engines import registry as engines
 from .engines.interp import PenpsRuntimeError
 from .kernel import (
     IB_ERROR,
@@ -232,7 +233,7 @@ class _Drivers:
     """The four drivers and the kernels they are given, for one engine."""
 
     def __init__(self, one: System, progress: bool):
-        if one.engine == "interp":
+        if not engines.get(one.engine).compiled:  # Python functions, which raise
             self.step_all, self.sample_all = _py_step_all, _py_sample_all
             self.run_all, self.init_all = _py_run_all, _py_init_all
             self.step, self.sample, self.init = one._step, one._sample, one._init

@@ -22,8 +22,17 @@ from typing import Any
 import numpy as np
 
 from . import ir
-from .diagnostics import UsageError
+from .engines import registry as engines
 from .engines.interp import Interpreter, PenpsRuntimeError
+from .engines.registry import (  # (here as well: where they were first)
+    AUTO_JIT_MAX_PROGRAMS,
+    JIT_MAX_MEMBRANE_PROGRAMS,
+    JIT_MAX_ONE_PARALLEL_PROGRAMS,
+    JIT_MAX_PROGRAMS,
+    EngineRefused,
+    choose_engine,
+    jit_size,
+)
 from .kernel import (
     IB_ERROR,
     IB_ERROR_KIND,
@@ -40,85 +49,15 @@ from .kernel import (
     new_ibuf,
 )
 
-ENGINES = ("auto", "jit", "array", "interp")
+__all__ = [
+    "AUTO_JIT_MAX_PROGRAMS", "ENGINES", "EngineRefused", "JIT_MAX_MEMBRANE_PROGRAMS",
+    "JIT_MAX_ONE_PARALLEL_PROGRAMS", "JIT_MAX_PROGRAMS", "Params", "System", "choose_engine",
+    "jit_size",
+]  # fmt: skip
 
-#: ``auto`` picks the straight-line jit up to this many programs, the array engine above.
-#: Measured on a 2-core VM (README, "The jit at scale"): a cold jit compile costs about
-#: 0.1 s of CPU per program (faster than linearly up to 200 programs, one function; then
-#: linearly, in chunks: 35 s at 400 programs); the array engine compiles nothing per model
-#: but costs ~5x more per program-step than the split jit (~10x the one-function jit). At
-#: 100 programs a cold jit compile is ~10 s, paid back after a few million steps; above
-#: it, auto prefers the array engine's start of about a second to the faster step.
-AUTO_JIT_MAX_PROGRAMS = 100
-
-#: Above this many programs (counted as auto counts them) the jit engine refuses. A large
-#: model's step is compiled as chunks of functions (penps.codegen.python, "step, split"), so the
-#: cold compile grows linearly, about 0.08 s of CPU per program on a 2-core VM (README,
-#: "The jit at scale"): ~7 minutes and ~1.5 GB at this limit, once (then cached); beyond,
-#: the array engine, which compiles nothing per model, is the one to use.
-JIT_MAX_PROGRAMS = 5000
-#: A random or sequential membrane is compiled whole (one draw chooses among all its
-#: programs), as one function: numba's time grows faster than linearly in its size.
-JIT_MAX_MEMBRANE_PROGRAMS = 400
-#: A one-parallel membrane's choice is unrolled (n^2 lines for n programs).
-JIT_MAX_ONE_PARALLEL_PROGRAMS = 40
-
-
-class EngineRefused(UsageError):
-    """An engine that cannot reasonably run this model (one line, naming the alternative)."""
-
-
-def jit_size(system: ir.IRSystem) -> int:
-    """What the jit's compile time grows with: programs, plus initial values that are
-    computed (from parameters) rather than literal."""
-    computed = sum(not isinstance(e, ir.Const) for e in system.init)
-    return len(system.programs) + computed
-
-
-def _jit_refusal(system: ir.IRSystem, size: int, what: str) -> str:
-    """Why the jit refuses ``system`` ("" if it does not)."""
-    if size > JIT_MAX_PROGRAMS:
-        return f"{what} (the jit's limit is {JIT_MAX_PROGRAMS} in all)"
-    for mode, limit in (
-        (ir.RANDOM, JIT_MAX_MEMBRANE_PROGRAMS),
-        (ir.SEQUENTIAL, JIT_MAX_MEMBRANE_PROGRAMS),
-        (ir.ONE_PARALLEL, JIT_MAX_ONE_PARALLEL_PROGRAMS),
-    ):
-        widest = max((len(m.programs) for m in system.membranes if m.mode == mode), default=0)
-        if widest > limit:
-            return (
-                f"{widest} programs in one {mode} membrane (the jit's limit is {limit}, a "
-                f"{mode} membrane being compiled whole)"
-            )
-    return ""
-
-
-def choose_engine(system: ir.IRSystem, engine: str = "auto") -> tuple[str, str]:
-    """The engine that runs ``system`` and why: ``engine`` itself, or auto's choice.
-
-    Raises :class:`EngineRefused` for ``"jit"`` on a model too large for it."""
-    if engine not in ENGINES:
-        raise ValueError(f"unknown engine {engine!r} (choose from {', '.join(ENGINES)})")
-    size = jit_size(system)
-    what = f"{len(system.programs)} programs"
-    if size != len(system.programs):
-        what += f" and {size - len(system.programs)} computed initial values"
-    if engine == "jit":
-        reason = _jit_refusal(system, size, what)
-        if reason:
-            raise EngineRefused(
-                f"{system.name}: not compiling {reason}: straight-line numba code for it would "
-                "take too long to compile; use --engine array (or auto), which compiles "
-                "nothing per model"
-            )
-    if engine != "auto":
-        return engine, "as asked"
-    refusal = _jit_refusal(system, size, what)
-    if refusal:  # a small model whose one membrane the jit would compile whole
-        return "array", f"auto: {refusal}; no per-model compile"
-    if size <= AUTO_JIT_MAX_PROGRAMS:
-        return "jit", f"auto: {what} <= {AUTO_JIT_MAX_PROGRAMS}, straight-line numba code"
-    return "array", f"auto: {what} > {AUTO_JIT_MAX_PROGRAMS}, no per-model compile"
+#: The engines' names, ``auto`` first (those that come with penps: an engine added later is
+#: in :func:`penps.engines.registry.names`).
+ENGINES = engines.names()
 
 
 def _checked_seed(seed: int) -> int:
@@ -213,19 +152,16 @@ class System:
         progress: bool = False,
     ):
         engine, self.engine_reason = choose_engine(system, engine)
+        kind = engines.get(engine)
         self.ir = system
         self.engine = engine
         self.ieee = ieee
         self.layout = Layout.of(system)
-        tape: np.ndarray | None = None
-        if engine == "array":
-            from .engines import tape as array_engine
-
-            tape = array_engine.build(system, ieee=ieee)
-        extra = 0 if tape is None else tape.shape[0]
+        words = kind.words(system, ieee)
+        extra = 0 if words is None else words.shape[0]
         self.buf = np.zeros(self.layout.buf_len + extra, dtype=np.float64)
-        if tape is not None:
-            self.buf[self.layout.buf_len :] = tape  # after the contract part (penps.engines.tape)
+        if words is not None:
+            self.buf[self.layout.buf_len :] = words  # after the contract part (the engine's)
         self.ibuf = new_ibuf()
         self._interp = Interpreter(system, ieee=ieee)
         self._slot_index = {s.name: s.index for s in system.slots}
@@ -235,27 +171,9 @@ class System:
             self.buf[po + p.index] = p.default
         for name, value in (params or {}).items():
             self.buf[po + self.params._index(name)] = float(value)
-        self.module: Any = None
-        if engine == "jit":
-            from .codegen import python as codegen
-            from .engines import jit
-
-            text = codegen.generate(system, ieee=ieee)
-            with jit.compile_progress(system.name, len(system.programs), progress, text):
-                self.module = jit.load_module(text)
-            self._step = self.module.step
-            self._sample = self.module.sample
-            self._init = self.module.init
-        elif engine == "array":
-            from .engines import jit
-
-            with jit.compile_progress("the array engine", None, progress):
-                kernels = array_engine.kernels()
-            self._step, self._sample, self._init = kernels
-        else:
-            self._step = self._interp.step
-            self._sample = self._interp.sample
-            self._init = self._interp.init
+        built = kind.kernels(system, ieee, progress, self._interp)
+        self.module: Any = built.module
+        self._step, self._sample, self._init = built.step, built.sample, built.init
         self._seed = _checked_seed(seed)
         self.reset()
 

@@ -86,8 +86,13 @@ def _imports(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
 
 
 def import_graph() -> dict[str, set[str]]:
+    """Who imports whom; the engine registry imports each engine's module by name."""
+    from penps.engines import registry
+
     modules = _modules()
-    return {name: _imports(name, path, modules) for name, path in modules.items()}
+    graph = {name: _imports(name, path, modules) for name, path in modules.items()}
+    graph["penps.engines.registry"] |= {ref.partition(":")[0] for ref in registry.BUILTIN.values()}
+    return graph
 
 
 def _a_cycle(graph: dict[str, set[str]]) -> list[str]:

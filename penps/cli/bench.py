@@ -10,8 +10,8 @@ import sys
 import time
 from typing import Any
 
+from ..engines import registry as engines
 from ..frontend.source import FORMATS
-from ..runtime import ENGINES
 from .benchscale import DEFAULT_SIZES, ns_per_step
 from .common import _compile, _Fail, _instances, _load
 
@@ -176,7 +176,7 @@ def register(sub: Any) -> None:
     c.add_argument("--format", choices=FORMATS, help="input format (default: from extension)")
     c.add_argument(
         "--engine",
-        choices=[e for e in ENGINES if e != "interp"],
+        choices=[e for e in engines.names() if e != "interp"],
         default="auto",
         help="the engine measured against the interpreter (default: auto's choice)",
     )

@@ -78,8 +78,8 @@ def measure(size: int, folder: Path, steps: int = 10, engine: str = "auto") -> d
 def measure_file(path: Path, folder: Path, steps: int = 10, engine: str = "auto") -> dict[str, Any]:
     """Every figure for the model in ``path`` (its numba cache in ``folder``), ``run`` with
     ``engine``."""
+    from ..engines.registry import AUTO_JIT_MAX_PROGRAMS, choose_engine
     from ..pipeline import load_text
-    from ..runtime import AUTO_JIT_MAX_PROGRAMS, choose_engine
 
     text = path.read_text(encoding="utf-8")
     cache = folder / f"cache-{path.stem}"

@@ -9,7 +9,8 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import IO, Any
 
-from ..runtime import AUTO_JIT_MAX_PROGRAMS, ENGINES
+from ..engines import registry as engines
+from ..engines.registry import AUTO_JIT_MAX_PROGRAMS
 from .common import (
     PROG,
     T,
@@ -419,7 +420,7 @@ def register(sub: Any) -> None:
     )  # fmt: skip
     c.add_argument(
         "--engine",
-        choices=ENGINES,
+        choices=engines.names(),
         default="auto",
         help=f"auto (default): jit up to {AUTO_JIT_MAX_PROGRAMS} programs, array above; "
         "interp: the reference interpreter",

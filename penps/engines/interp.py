@@ -45,6 +45,7 @@ from ..kernel import (
     Layout,
     draw_index,
 )
+from .engine import Engine, Kernels
 
 
 def shuffle(state: int, n: int) -> tuple[int, list[int]]:
@@ -507,3 +508,11 @@ class Interpreter:
         for j, s in enumerate(host.outputs):
             outputs[j] = buf[s]
         return int(ibuf[IB_LAST_STEPS])
+
+
+def _kernels(system: ir.IRSystem, ieee: bool, progress: bool, interp: Interpreter) -> Kernels:
+    return Kernels(interp.step, interp.sample, interp.init)
+
+
+#: The reference interpreter as an engine: plain Python, run row by row in an ensemble.
+ENGINE = Engine("interp", _kernels, compiled=False)

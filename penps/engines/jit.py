@@ -33,9 +33,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
 
+from .. import ir
 from ..diagnostics import PenpsError
 from ..outputs import write_atomically  # also used by the C back end
 from ..version import __version__
+from .engine import Engine, Kernels
 
 MODULE_PREFIX = "penps_kernel_"
 
@@ -361,3 +363,18 @@ def load_module(text: str) -> ModuleType:
             "penps: the compiled-code cache of %s was damaged (%s); rebuilding it", path.name, why
         )
         return mod
+
+
+def _kernels(system: ir.IRSystem, ieee: bool, progress: bool, interp: object) -> Kernels:
+    """The model's straight-line numba module (:mod:`penps.codegen.python`), from the cache
+    or compiled (``progress``: a line on stderr while a cold compile runs)."""
+    from ..codegen import python as codegen
+
+    text = codegen.generate(system, ieee=ieee)
+    with compile_progress(system.name, len(system.programs), progress, text):
+        module = load_module(text)
+    return Kernels(module.step, module.sample, module.init, module)
+
+
+#: The jit as an engine: straight-line numba code generated and compiled per model.
+ENGINE = Engine("jit", _kernels)

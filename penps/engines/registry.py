@@ -1,0 +1,150 @@
+"""The engines by name, and which one runs a model.
+
+An :class:`Engine` turns a model's IR into the three functions of the kernel contract
+(:mod:`penps.kernel`: ``step``, ``sample``, ``init`` over ``buf``/``ibuf``), with any words
+of its own placed after the contract part of ``buf`` (the array engine's tape).
+:class:`penps.runtime.System` runs them on one buffer; :class:`penps.ensemble.Ensemble`
+runs them on every row of its buffers, through numba's parallel drivers when the
+engine's functions are compiled (:attr:`Engine.compiled`), else one row after another.
+
+Adding an engine is one module with an :class:`Engine` in it and one line in
+:data:`BUILTIN` (or a call of :func:`register`); ``penps run --engine``, ``Model.compile``
+and ensembles then offer it. :func:`choose_engine` is auto's choice between the jit and
+the array engine, with the jit's limits.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from .. import ir
+from ..diagnostics import UsageError
+from .engine import Engine, Kernels
+
+__all__ = [
+    "AUTO_JIT_MAX_PROGRAMS", "BUILTIN", "Engine", "EngineRefused", "JIT_MAX_MEMBRANE_PROGRAMS",
+    "JIT_MAX_ONE_PARALLEL_PROGRAMS", "JIT_MAX_PROGRAMS", "Kernels", "choose_engine", "get",
+    "jit_size", "names", "register",
+]  # fmt: skip
+
+
+#: The engines that come with penps: name -> "module:attribute" of its :class:`Engine`,
+#: imported on first use (so that naming the engines imports none of them).
+BUILTIN = {
+    "jit": "penps.engines.jit:ENGINE",
+    "array": "penps.engines.tape:ENGINE",
+    "interp": "penps.engines.interp:ENGINE",
+}
+
+_REGISTERED: dict[str, Engine] = {}
+
+
+def register(engine: Engine) -> None:
+    """Add ``engine`` (or replace the one of its name)."""
+    if engine.name == "auto":
+        raise ValueError("`auto` is not an engine's name: it chooses one")
+    _REGISTERED[engine.name] = engine
+
+
+def unregister(name: str) -> None:
+    """Remove an engine added by :func:`register`."""
+    del _REGISTERED[name]
+
+
+def names() -> tuple[str, ...]:
+    """Every name ``engine=`` takes: ``auto`` first, then the engines."""
+    return ("auto", *BUILTIN, *(n for n in _REGISTERED if n not in BUILTIN))
+
+
+def get(name: str) -> Engine:
+    """The engine called ``name`` (ValueError naming the choices if there is none)."""
+    found = _REGISTERED.get(name)
+    if found is not None:
+        return found
+    ref = BUILTIN.get(name)
+    if ref is None:
+        raise ValueError(f"unknown engine {name!r} (choose from {', '.join(names())})")
+    module, _, attribute = ref.partition(":")
+    engine: Engine = getattr(importlib.import_module(module), attribute)
+    return engine
+
+
+# ---------------------------------------------------------------- auto's choice
+
+#: ``auto`` picks the straight-line jit up to this many programs, the array engine above.
+#: Measured on a 2-core VM (README, "The jit at scale"): a cold jit compile costs about
+#: 0.1 s of CPU per program (faster than linearly up to 200 programs, one function; then
+#: linearly, in chunks: 35 s at 400 programs); the array engine compiles nothing per model
+#: but costs ~5x more per program-step than the split jit (~10x the one-function jit). At
+#: 100 programs a cold jit compile is ~10 s, paid back after a few million steps; above
+#: it, auto prefers the array engine's start of about a second to the faster step.
+AUTO_JIT_MAX_PROGRAMS = 100
+
+#: Above this many programs (counted as auto counts them) the jit engine refuses. A large
+#: model's step is compiled as chunks of functions (penps.codegen.python, "step, split"), so the
+#: cold compile grows linearly, about 0.08 s of CPU per program on a 2-core VM (README,
+#: "The jit at scale"): ~7 minutes and ~1.5 GB at this limit, once (then cached); beyond,
+#: the array engine, which compiles nothing per model, is the one to use.
+JIT_MAX_PROGRAMS = 5000
+#: A random or sequential membrane is compiled whole (one draw chooses among all its
+#: programs), as one function: numba's time grows faster than linearly in its size.
+JIT_MAX_MEMBRANE_PROGRAMS = 400
+#: A one-parallel membrane's choice is unrolled (n^2 lines for n programs).
+JIT_MAX_ONE_PARALLEL_PROGRAMS = 40
+
+
+class EngineRefused(UsageError):
+    """An engine that cannot reasonably run this model (one line, naming the alternative)."""
+
+
+def jit_size(system: ir.IRSystem) -> int:
+    """What the jit's compile time grows with: programs, plus initial values that are
+    computed (from parameters) rather than literal."""
+    computed = sum(not isinstance(e, ir.Const) for e in system.init)
+    return len(system.programs) + computed
+
+
+def _jit_refusal(system: ir.IRSystem, size: int, what: str) -> str:
+    """Why the jit refuses ``system`` ("" if it does not)."""
+    if size > JIT_MAX_PROGRAMS:
+        return f"{what} (the jit's limit is {JIT_MAX_PROGRAMS} in all)"
+    for mode, limit in (
+        (ir.RANDOM, JIT_MAX_MEMBRANE_PROGRAMS),
+        (ir.SEQUENTIAL, JIT_MAX_MEMBRANE_PROGRAMS),
+        (ir.ONE_PARALLEL, JIT_MAX_ONE_PARALLEL_PROGRAMS),
+    ):
+        widest = max((len(m.programs) for m in system.membranes if m.mode == mode), default=0)
+        if widest > limit:
+            return (
+                f"{widest} programs in one {mode} membrane (the jit's limit is {limit}, a "
+                f"{mode} membrane being compiled whole)"
+            )
+    return ""
+
+
+def choose_engine(system: ir.IRSystem, engine: str = "auto") -> tuple[str, str]:
+    """The engine that runs ``system`` and why: ``engine`` itself, or auto's choice.
+
+    Raises :class:`EngineRefused` for ``"jit"`` on a model too large for it."""
+    if engine not in names():
+        raise ValueError(f"unknown engine {engine!r} (choose from {', '.join(names())})")
+    size = jit_size(system)
+    what = f"{len(system.programs)} programs"
+    if size != len(system.programs):
+        what += f" and {size - len(system.programs)} computed initial values"
+    if engine == "jit":
+        reason = _jit_refusal(system, size, what)
+        if reason:
+            raise EngineRefused(
+                f"{system.name}: not compiling {reason}: straight-line numba code for it would "
+                "take too long to compile; use --engine array (or auto), which compiles "
+                "nothing per model"
+            )
+    if engine != "auto":
+        return engine, "as asked"
+    refusal = _jit_refusal(system, size, what)
+    if refusal:  # a small model whose one membrane the jit would compile whole
+        return "array", f"auto: {refusal}; no per-model compile"
+    if size <= AUTO_JIT_MAX_PROGRAMS:
+        return "jit", f"auto: {what} <= {AUTO_JIT_MAX_PROGRAMS}, straight-line numba code"
+    return "array", f"auto: {what} > {AUTO_JIT_MAX_PROGRAMS}, no per-model compile"
