@@ -1,4 +1,5 @@
-"""An engine added through the registry alone: the CLI, Model.compile and ensembles use it.
+"""An engine added through the registry alone: the CLI, Model.compile and ensembles use it;
+an ``--emit`` target added through its registry alone: ``penps compile --emit`` uses it.
 
 The toy engine wraps the reference interpreter, counting the calls of its functions, so
 each test sees both that the toy ran (the counts) and that it gave the interpreter's values.
@@ -16,6 +17,8 @@ import pytest
 import penps
 from penps import ir
 from penps.cli import main
+from penps.codegen.registry import TARGETS
+from penps.codegen.target import EmitOptions, Target
 from penps.engines import registry
 from penps.engines.engine import Engine, Kernels
 
@@ -93,3 +96,20 @@ def test_penps_run_engine_toy(toy: str, capsys: pytest.CaptureFixture[str]) -> N
 def test_the_cli_offers_only_registered_engines(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["run", CTL, "--steps", "1", "--engine", "toy"]) == 2
     assert "invalid choice: 'toy'" in capsys.readouterr().err
+
+
+def _names(model: Any, options: EmitOptions) -> str:
+    return "".join(f"{s.name}\n" for s in model.ir.slots)
+
+
+def test_an_emit_target_added_through_the_registry(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["compile", CTL, "--emit", "names"]) == 2  # not there yet
+    assert "invalid choice: 'names'" in capsys.readouterr().err
+    TARGETS.register("names", Target("names", _names))
+    try:
+        assert TARGETS.names()[-1] == "names"
+        assert main(["compile", CTL, "--emit", "names"]) == 0
+        out = capsys.readouterr().out
+    finally:
+        TARGETS.unregister("names")
+    assert out.split() == list(penps.load(CTL).compile(engine="interp").names)

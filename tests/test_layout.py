@@ -86,12 +86,17 @@ def _imports(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
 
 
 def import_graph() -> dict[str, set[str]]:
-    """Who imports whom; the engine registry imports each engine's module by name."""
-    from penps.engines import registry
+    """Who imports whom; a registry imports each of its modules by name."""
+    from penps.codegen.registry import TARGETS
+    from penps.engines.registry import ENGINES
 
     modules = _modules()
     graph = {name: _imports(name, path, modules) for name, path in modules.items()}
-    graph["penps.engines.registry"] |= {ref.partition(":")[0] for ref in registry.BUILTIN.values()}
+    for owner, registry in (
+        ("penps.engines.registry", ENGINES),
+        ("penps.codegen.registry", TARGETS),
+    ):
+        graph[owner] |= {ref.partition(":")[0] for ref in registry.builtin.values()}
     return graph
 
 

@@ -36,6 +36,7 @@ import shutil
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from .. import ir
 from ..frontend.lower import expr_text, reads_of
@@ -51,6 +52,7 @@ from ..outputs import file_mode
 from ..version import __version__
 from . import specialise
 from .emitter import Emitter, ExprWriter, Syntax, program_text
+from .target import EmitOptions, Target
 
 # ---------------------------------------------------------------- names
 
@@ -1376,3 +1378,14 @@ def _main(gen: _Gen) -> str:
         "",
     ]
     return "\n".join(out)
+
+
+def _emit(model: Any, options: EmitOptions) -> CFiles:
+    # the --set values of plain parameters become the defaults
+    return generate(
+        model.ir, ieee=options.ieee, specialised=options.specialised, params=model.params
+    )
+
+
+#: ``--emit c -o DIR``: the header, the source and the driver, written into DIR.
+TARGET = Target("c", _emit, write=write, files=("NAME.h", "NAME.c", "NAME_main.c"))

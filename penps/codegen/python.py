@@ -44,6 +44,7 @@ import textwrap
 from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager, ExitStack, nullcontext
 from dataclasses import dataclass, field
+from typing import Any
 
 from .. import ir
 from ..engines.interp import params_read
@@ -67,6 +68,7 @@ from ..kernel import (
 from ..version import __version__
 from . import specialise
 from .emitter import Emitter, ExprWriter, Syntax, program_text
+from .target import EmitOptions, Target
 
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,39}")
 
@@ -1505,3 +1507,11 @@ class _Specialised:
             self.children(step, k, j + 1, bits | 1 << j)
         with out.block("else:"):
             self.children(step, k, j + 1, bits)
+
+
+def _emit(model: Any, options: EmitOptions) -> str:
+    return generate(model.ir, ieee=options.ieee)
+
+
+#: ``--emit python``: the module the jit compiles.
+TARGET = Target("python", _emit)

@@ -8,65 +8,58 @@ runs them on every row of its buffers, through numba's parallel drivers when the
 engine's functions are compiled (:attr:`Engine.compiled`), else one row after another.
 
 Adding an engine is one module with an :class:`Engine` in it and one line in
-:data:`BUILTIN` (or a call of :func:`register`); ``penps run --engine``, ``Model.compile``
+:data:`ENGINES`'s list (or a call of :func:`register`); ``penps run --engine``, ``Model.compile``
 and ensembles then offer it. :func:`choose_engine` is auto's choice between the jit and
 the array engine, with the jit's limits.
 """
 
 from __future__ import annotations
 
-import importlib
-
 from .. import ir
 from ..diagnostics import UsageError
+from ..registry import Registry
 from .engine import Engine, Kernels
 
 __all__ = [
-    "AUTO_JIT_MAX_PROGRAMS", "BUILTIN", "Engine", "EngineRefused", "JIT_MAX_MEMBRANE_PROGRAMS",
+    "AUTO_JIT_MAX_PROGRAMS", "ENGINES", "Engine", "EngineRefused", "JIT_MAX_MEMBRANE_PROGRAMS",
     "JIT_MAX_ONE_PARALLEL_PROGRAMS", "JIT_MAX_PROGRAMS", "Kernels", "choose_engine", "get",
     "jit_size", "names", "register",
 ]  # fmt: skip
 
 
-#: The engines that come with penps: name -> "module:attribute" of its :class:`Engine`,
-#: imported on first use (so that naming the engines imports none of them).
-BUILTIN = {
-    "jit": "penps.engines.jit:ENGINE",
-    "array": "penps.engines.tape:ENGINE",
-    "interp": "penps.engines.interp:ENGINE",
-}
-
-_REGISTERED: dict[str, Engine] = {}
+#: The engines: name -> "module:attribute" of its :class:`Engine`, imported on first use.
+ENGINES: Registry[Engine] = Registry(
+    "engine",
+    {
+        "jit": "penps.engines.jit:ENGINE",
+        "array": "penps.engines.tape:ENGINE",
+        "interp": "penps.engines.interp:ENGINE",
+    },
+)
 
 
 def register(engine: Engine) -> None:
     """Add ``engine`` (or replace the one of its name)."""
     if engine.name == "auto":
         raise ValueError("`auto` is not an engine's name: it chooses one")
-    _REGISTERED[engine.name] = engine
+    ENGINES.register(engine.name, engine)
 
 
 def unregister(name: str) -> None:
     """Remove an engine added by :func:`register`."""
-    del _REGISTERED[name]
+    ENGINES.unregister(name)
 
 
 def names() -> tuple[str, ...]:
     """Every name ``engine=`` takes: ``auto`` first, then the engines."""
-    return ("auto", *BUILTIN, *(n for n in _REGISTERED if n not in BUILTIN))
+    return ("auto", *ENGINES.names())
 
 
 def get(name: str) -> Engine:
     """The engine called ``name`` (ValueError naming the choices if there is none)."""
-    found = _REGISTERED.get(name)
-    if found is not None:
-        return found
-    ref = BUILTIN.get(name)
-    if ref is None:
-        raise ValueError(f"unknown engine {name!r} (choose from {', '.join(names())})")
-    module, _, attribute = ref.partition(":")
-    engine: Engine = getattr(importlib.import_module(module), attribute)
-    return engine
+    if name == "auto":
+        raise ValueError("`auto` is not an engine: choose_engine() says which one it picks")
+    return ENGINES.get(name)
 
 
 # ---------------------------------------------------------------- auto's choice
