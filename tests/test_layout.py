@@ -64,13 +64,27 @@ def _modules() -> dict[str, Path]:
     return out
 
 
+def _run_nodes(tree: ast.AST) -> list[ast.AST]:
+    """Every node of ``tree`` but those under ``if TYPE_CHECKING:`` (never run)."""
+    out: list[ast.AST] = []
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        out.append(node)
+        if isinstance(node, ast.If) and ast.unparse(node.test).endswith("TYPE_CHECKING"):
+            todo.extend(node.orelse)
+        else:
+            todo.extend(ast.iter_child_nodes(node))
+    return out
+
+
 def _imports(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
-    """The modules of penps that ``name`` imports anywhere in its source (at the top, in
-    functions, under TYPE_CHECKING): ``from X import Y`` counts as X.Y where that is a
-    module, else as X."""
+    """The modules of penps that ``name`` imports anywhere in its source that runs (at the
+    top and in functions; not under TYPE_CHECKING): ``from X import Y`` counts as X.Y where
+    that is a module, else as X."""
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     out = set()
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+    for node in _run_nodes(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -131,6 +145,7 @@ def test_the_import_graph_sees_imports_inside_functions() -> None:
     graph = import_graph()
     assert "penps.engines.tape_kernels" in graph["penps.engines.tape"]  # in kernels()
     assert "penps.frontend.syntax" in graph["penps.frontend.source"]  # in parse()
+    assert "penps.lsp.server" not in graph["penps.lsp.features"]  # under TYPE_CHECKING
     assert _a_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert _a_cycle({"a": {"b"}, "b": set()}) == []
 

@@ -29,10 +29,11 @@ from lsprotocol import types as T
 from pygls.exceptions import JsonRpcInvalidRequest
 from pygls.lsp.server import LanguageServer
 
-from .. import __version__
 from ..diagnostics import ERROR, CompileError, Diagnostic, Span
+from ..frontend.front import front
+from ..frontend.source import parse
 from ..frontend.syntax import KEYWORDS
-from ..pipeline import front, parse
+from ..version import __version__
 from . import features
 from .index import Index, resolve_use
 
