@@ -30,6 +30,7 @@ import numpy as np
 from . import ir
 from .diagnostics import UsageError
 from .engines import registry as engines
+from .engines.engine import Options
 from .engines.interp import PenpsRuntimeError
 from .kernel import (
     IB_ERROR,
@@ -290,7 +291,7 @@ class Ensemble:
         seeds = seeds_of(seed, n)
         first = {k: v if isinstance(v, float) else float(v[0]) for k, v in values.items()}
         try:  # instance 0, which compiles the model; its buffers are every row's start
-            one = System(system, engine, int(seeds[0]), ieee, first, progress)
+            one = System.of(system, Options(engine, int(seeds[0]), ieee, progress), first)
         except PenpsRuntimeError as e:
             raise InstanceError(0, e, [0]) from None
         check_instances(n, one.buf.nbytes + one.ibuf.nbytes, system.name)
@@ -313,6 +314,18 @@ class Ensemble:
         self._seeds = seeds
         self.params = EnsembleParams(self)
         self.reset()
+
+    @classmethod
+    def of(
+        cls, system: ir.IRSystem, options: Options, params: Mapping[str, Any] | None = None
+    ) -> Ensemble:
+        """The ensemble ``options`` ask for (``options.instances`` of them)."""
+        if options.instances is None:
+            raise UsageError("an ensemble needs its number of instances")
+        return cls(
+            system, options.instances, options.engine, options.seed, options.ieee, params,
+            options.progress,
+        )  # fmt: skip
 
     # ------------------------------------------------------------ views
 

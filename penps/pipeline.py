@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any, overload
 from . import ast, ir
 from .ast import System as _System  # (a Model's field `ast` hides the module)
 from .diagnostics import CompileError, Diagnostic, UsageError
+from .engines.engine import Options
 from .frontend.front import Front, front, no_cycle_collection
 from .frontend.source import FORMATS, format_of, parse, read_source, strip_bom
 
@@ -120,16 +121,15 @@ class Model:
         ``instances=N``: an :class:`penps.ensemble.Ensemble` of N instances instead, run in
         parallel; a parameter may then be a scalar or N values, and ``seed`` a seed S
         (instance i gets S + i) or N seeds."""
-        values = {**self.params, **_check_params(self.ir, params, per_instance=True)}
+        options = Options(engine, seed, ieee, progress, instances)
         if instances is not None:
             from .ensemble import Ensemble
 
-            return Ensemble(self.ir, instances, engine, seed, ieee, values, progress)
+            extra = _check_params(self.ir, params, per_instance=True)
+            return Ensemble.of(self.ir, options, {**self.params, **extra})
         from .runtime import System
 
-        scalars = {k: float(v) for k, v in values.items()}
-        return System(self.ir, engine=engine, seed=seed, ieee=ieee, params=scalars,
-                      progress=progress)  # fmt: skip
+        return System.of(self.ir, options, {**self.params, **_check_params(self.ir, params)})
 
 
 def _ndim(value: Any) -> int:
@@ -151,14 +151,18 @@ def _check_params(
             listing = ", ".join(p.name for p in system.params) or "none"
             what = "a variable, not a parameter" if name in slots else "not a parameter"
             raise UsageError(f"`{name}` is {what} of {system.name} (parameters: {listing})")
-        if per_instance and _ndim(value) != 0:
-            out[name] = value
-            continue
-        try:
-            out[name] = float(value)
-        except (TypeError, ValueError):
-            raise UsageError(f"parameter `{name}`: {value!r} is not a number") from None
+        out[name] = value if per_instance and _ndim(value) != 0 else _number(name, value)
     return out
+
+
+def _number(name: str, value: Any) -> float:
+    """A parameter's value as a float (or one line saying it is not a number)."""
+    if isinstance(value, float):
+        return value
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise UsageError(f"parameter `{name}`: {value!r} is not a number") from None
 
 
 def load_text(
@@ -171,12 +175,8 @@ def load_text(
     from .frontend.lower import lower
 
     text = strip_bom(text)
-    for name, value in (params or {}).items():
-        try:
-            float(value)
-        except (TypeError, ValueError):
-            raise UsageError(f"parameter `{name}`: {value!r} is not a number") from None
-    f = front(text, filename, format, {k: float(v) for k, v in (params or {}).items()})
+    values = {name: _number(name, value) for name, value in (params or {}).items()}
+    f = front(text, filename, format, values)
     errors = [d for d in f.diagnostics if d.is_error]
     if f.expanded is None or errors:
         raise CompileError(errors or f.diagnostics, {**f.sources, filename: text})
@@ -185,7 +185,7 @@ def load_text(
         irs = lower(system, text, filename)
         if len(irs.programs) + len(irs.slots) >= FREEZE_AT:
             _freeze()
-    rest = {k: v for k, v in (params or {}).items() if k not in f.fixed}
+    rest = {k: v for k, v in values.items() if k not in f.fixed}
     return Model(
         system,
         irs,

@@ -23,6 +23,7 @@ import numpy as np
 
 from . import ir
 from .engines import registry as engines
+from .engines.engine import Options
 from .engines.interp import Interpreter, PenpsRuntimeError
 from .engines.registry import (  # (here as well: where they were first)
     AUTO_JIT_MAX_PROGRAMS,
@@ -153,11 +154,12 @@ class System:
     ):
         engine, self.engine_reason = choose_engine(system, engine)
         kind = engines.get(engine)
+        options = Options(engine, seed, ieee, progress)
         self.ir = system
         self.engine = engine
         self.ieee = ieee
         self.layout = Layout.of(system)
-        words = kind.words(system, ieee)
+        words = kind.words(system, options)
         extra = 0 if words is None else words.shape[0]
         self.buf = np.zeros(self.layout.buf_len + extra, dtype=np.float64)
         if words is not None:
@@ -171,11 +173,18 @@ class System:
             self.buf[po + p.index] = p.default
         for name, value in (params or {}).items():
             self.buf[po + self.params._index(name)] = float(value)
-        built = kind.kernels(system, ieee, progress, self._interp)
+        built = kind.kernels(system, options, self._interp)
         self.module: Any = built.module
         self._step, self._sample, self._init = built.step, built.sample, built.init
         self._seed = _checked_seed(seed)
         self.reset()
+
+    @classmethod
+    def of(
+        cls, system: ir.IRSystem, options: Options, params: dict[str, float] | None = None
+    ) -> System:
+        """The system ``options`` ask for (one system: ``options.instances`` is not read)."""
+        return cls(system, options.engine, options.seed, options.ieee, params, options.progress)
 
     # ------------------------------------------------------------ layout and views
 

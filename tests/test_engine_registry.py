@@ -20,7 +20,7 @@ from penps.cli import main
 from penps.codegen.registry import TARGETS
 from penps.codegen.target import EmitOptions, Target
 from penps.engines import registry
-from penps.engines.engine import Engine, Kernels
+from penps.engines.engine import Engine, Kernels, Options
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CTL = os.path.join(ROOT, "tests", "fixtures", "backend", "controller.penps")
@@ -37,7 +37,7 @@ def _counted(name: str, fn: Any) -> Any:
     return call
 
 
-def _toy_kernels(system: ir.IRSystem, ieee: bool, progress: bool, interp: Any) -> Kernels:
+def _toy_kernels(system: ir.IRSystem, options: Options, interp: Any) -> Kernels:
     return Kernels(
         _counted("step", interp.step),
         _counted("sample", interp.sample),

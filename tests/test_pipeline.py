@@ -68,3 +68,22 @@ def test_import_penps_is_cheap() -> None:
     code = "import penps, sys; print('numba' in sys.modules, 'lark' in sys.modules)"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.stdout.split() == ["False", "False"]
+
+
+class _Counted:
+    """A number that counts its conversions to float."""
+
+    def __init__(self, value: float):
+        self.value, self.calls = value, 0
+
+    def __float__(self) -> float:
+        self.calls += 1
+        return self.value
+
+
+def test_a_parameter_value_is_converted_once_from_load_to_the_running_system() -> None:
+    src = "system S { param K = 1; membrane m { var x = K; x -> 1|x; } }"
+    k = _Counted(2.5)
+    system = load_text(src, params={"K": k}).compile(engine="interp")  # type: ignore[dict-item]
+    assert system.params["K"] == 2.5 and system["x"] == 2.5
+    assert k.calls == 1

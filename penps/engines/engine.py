@@ -14,7 +14,22 @@ from .. import ir
 if TYPE_CHECKING:
     import numpy as np
 
-__all__ = ["Engine", "Kernels"]
+__all__ = ["Engine", "Kernels", "Options"]
+
+
+@dataclass(frozen=True)
+class Options:
+    """How a model is to run, from the facade (:meth:`penps.pipeline.Model.compile`) to the
+    engines: ``engine`` (a name, or ``auto``), the generator's ``seed`` (an ensemble: a seed
+    S, instance i getting S + i, or one seed per instance), ``ieee`` semantics, a
+    ``progress`` line on stderr during a long cold compile, and ``instances`` (None: one
+    system; N: an ensemble)."""
+
+    engine: str = "auto"
+    seed: Any = 0
+    ieee: bool = False
+    progress: bool = False
+    instances: int | None = None
 
 
 @dataclass(frozen=True)
@@ -30,14 +45,15 @@ class Kernels:
 
 @dataclass(frozen=True)
 class Engine:
-    """An engine: ``kernels(system, ieee, progress, interpreter)`` builds the functions
-    (``progress``: a line on stderr during a long cold compile; ``interpreter``: the
-    system's reference interpreter, which an engine may run or wrap); ``words(system,
-    ieee)`` gives the words it keeps after the contract part of ``buf`` (None: none).
+    """An engine: ``kernels(system, options, interpreter)`` builds the functions (with
+    ``options.ieee`` semantics; ``options.progress``: a line on stderr during a long cold
+    compile; ``interpreter``: the system's reference interpreter, which an engine may run
+    or wrap); ``words(system, options)`` gives the words it keeps after the contract part
+    of ``buf`` (None: none).
     ``compiled``: its functions are numba's (an ensemble runs them in parallel), else
     Python's (they raise instead of returning error codes)."""
 
     name: str
-    kernels: Callable[[ir.IRSystem, bool, bool, Any], Kernels]
-    words: Callable[[ir.IRSystem, bool], np.ndarray | None] = lambda system, ieee: None
+    kernels: Callable[[ir.IRSystem, Options, Any], Kernels]
+    words: Callable[[ir.IRSystem, Options], np.ndarray | None] = lambda system, options: None
     compiled: bool = True

@@ -45,7 +45,7 @@ from ..kernel import (
     Layout,
     draw_index,
 )
-from .engine import Engine, Kernels
+from .engine import Engine, Kernels, Options
 
 
 def shuffle(state: int, n: int) -> tuple[int, list[int]]:
@@ -510,7 +510,7 @@ class Interpreter:
         return int(ibuf[IB_LAST_STEPS])
 
 
-def _kernels(system: ir.IRSystem, ieee: bool, progress: bool, interp: Interpreter) -> Kernels:
+def _kernels(system: ir.IRSystem, options: Options, interp: Interpreter) -> Kernels:
     return Kernels(interp.step, interp.sample, interp.init)
 
 

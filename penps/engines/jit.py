@@ -37,7 +37,7 @@ from .. import ir
 from ..diagnostics import PenpsError
 from ..outputs import write_atomically  # also used by the C back end
 from ..version import __version__
-from .engine import Engine, Kernels
+from .engine import Engine, Kernels, Options
 
 MODULE_PREFIX = "penps_kernel_"
 
@@ -365,13 +365,13 @@ def load_module(text: str) -> ModuleType:
         return mod
 
 
-def _kernels(system: ir.IRSystem, ieee: bool, progress: bool, interp: object) -> Kernels:
+def _kernels(system: ir.IRSystem, options: Options, interp: object) -> Kernels:
     """The model's straight-line numba module (:mod:`penps.codegen.python`), from the cache
-    or compiled (``progress``: a line on stderr while a cold compile runs)."""
+    or compiled (``options.progress``: a line on stderr while a cold compile runs)."""
     from ..codegen import python as codegen
 
-    text = codegen.generate(system, ieee=ieee)
-    with compile_progress(system.name, len(system.programs), progress, text):
+    text = codegen.generate(system, ieee=options.ieee)
+    with compile_progress(system.name, len(system.programs), options.progress, text):
         module = load_module(text)
     return Kernels(module.step, module.sample, module.init, module)
 

@@ -49,7 +49,7 @@ import numpy as np
 
 from .. import ir
 from ..kernel import Layout
-from .engine import Engine, Kernels
+from .engine import Engine, Kernels, Options
 from .tape_isa import (
     A_SHIFT,
     ARITH_CODES,
@@ -328,14 +328,18 @@ def kernels() -> tuple[Any, Any, Any]:
     return tape_kernels.step, tape_kernels.sample, tape_kernels.init
 
 
-def _kernels(system: ir.IRSystem, ieee: bool, progress: bool, interp: object) -> Kernels:
+def _words(system: ir.IRSystem, options: Options) -> np.ndarray:
+    return build(system, ieee=options.ieee)
+
+
+def _kernels(system: ir.IRSystem, options: Options, interp: object) -> Kernels:
     from . import jit
 
-    with jit.compile_progress("the array engine", None, progress):
+    with jit.compile_progress("the array engine", None, options.progress):
         step, sample, init = kernels()
     return Kernels(step, sample, init)
 
 
 #: The array engine: the model's tape (after the contract part of ``buf``), run by kernels
 #: compiled once for every model.
-ENGINE = Engine("array", _kernels, words=build)
+ENGINE = Engine("array", _kernels, words=_words)
