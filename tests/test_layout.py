@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -158,3 +159,73 @@ def test_only_the_package_and_the_cli_import_the_facade() -> None:
     importers = {m for m, imports in import_graph().items() if "penps.pipeline" in imports}
     assert importers, "the graph finds no import of penps.pipeline at all"
     assert {m for m in importers if m != "penps" and not m.startswith("penps.cli")} == set()
+
+
+# ---------------------------------------------------------------- adding a derivation mode
+
+ROOT = PACKAGE.parent
+MODE_SPELLINGS = {
+    "sequential": re.compile(r"SEQUENTIAL|sequential"),
+    "one-parallel": re.compile(r"ONE_PARALLEL|one[-_]parallel"),
+}
+
+
+def _checklist() -> list[tuple[str, str, tuple[str, ...]]]:
+    """The ``file:symbol`` entries of docs/semantics.md's "Adding a derivation mode", each
+    with the modes it must handle (a parser's place for a mode word: those spelled so)."""
+    text = (ROOT / "docs" / "semantics.md").read_text(encoding="utf-8")
+    section = text.split("## Adding a derivation mode", 1)[1].split("\n## ", 1)[0]
+    out = []
+    for path, symbol, note in re.findall(r"^- `([^`:]+):([^`]+)`(.*)$", section, re.M):
+        if "(a terminal word)" in note:
+            modes: tuple[str, ...] = ("one-parallel",)
+        elif "(a NAME word)" in note:
+            modes = ("sequential",)
+        else:
+            modes = tuple(MODE_SPELLINGS)
+        out.append((path, symbol, modes))
+    return out
+
+
+def _source_of(path: str, symbol: str) -> str:
+    """The source of ``symbol`` (``Class.method``, a function, an assignment; in a grammar
+    a rule or terminal with the comments above it) in the file ``path``."""
+    text = (ROOT / path).read_text(encoding="utf-8")
+    if path.endswith(".lark"):
+        lines = text.splitlines()
+        at = next(i for i, s in enumerate(lines) if re.match(rf"{symbol}(\.\d+)?\s*:", s))
+        start = at
+        while start > 0 and lines[start - 1].lstrip().startswith("//"):
+            start -= 1
+        return "\n".join(lines[start : at + 1])
+    scope: list[ast.stmt] = ast.parse(text).body
+    node: ast.stmt | None = None
+    for part in symbol.split("."):
+        node = next(
+            n
+            for n in scope
+            if (isinstance(n, ast.FunctionDef | ast.ClassDef) and n.name == part)
+            or (isinstance(n, ast.Assign) and any(getattr(t, "id", "") == part for t in n.targets))
+            or (isinstance(n, ast.AnnAssign) and getattr(n.target, "id", "") == part)
+        )
+        scope = node.body if isinstance(node, ast.ClassDef) else []
+    assert node is not None
+    return ast.get_source_segment(text, node) or ""
+
+
+def test_the_checklist_for_a_new_derivation_mode_names_every_mode_switch() -> None:
+    entries = _checklist()
+    assert len(entries) >= 15, entries
+    for path, symbol, modes in entries:
+        try:
+            source = _source_of(path, symbol)
+        except StopIteration:
+            raise AssertionError(f"docs/semantics.md: {path}:{symbol} does not exist") from None
+        for mode in modes:
+            assert MODE_SPELLINGS[mode].search(source), f"{path}:{symbol} does not handle {mode}"
+
+
+def test_the_checklist_test_finds_a_place_that_does_not_handle_a_mode() -> None:
+    assert not MODE_SPELLINGS["one-parallel"].search(_source_of("penps/ir.py", "ENZYMATIC"))
+    with pytest.raises(StopIteration):
+        _source_of("penps/frontend/lower.py", "no_such_function")
