@@ -229,3 +229,25 @@ def test_the_checklist_test_finds_a_place_that_does_not_handle_a_mode() -> None:
     assert not MODE_SPELLINGS["one-parallel"].search(_source_of("penps/ir.py", "ENZYMATIC"))
     with pytest.raises(StopIteration):
         _source_of("penps/frontend/lower.py", "no_such_function")
+
+
+# ---------------------------------------------------------------- the size of functions
+
+LONG = 120  # lines
+MOST_LONG = 2
+
+
+def long_functions() -> list[tuple[int, str]]:
+    """Every function of penps longer than :data:`LONG` lines, longest first."""
+    out = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                lines = (node.end_lineno or node.lineno) - node.lineno + 1
+                if lines > LONG:
+                    out.append((lines, f"{path.relative_to(PACKAGE.parent)}:{node.name}"))
+    return sorted(out, reverse=True)
+
+
+def test_at_most_two_functions_are_over_120_lines() -> None:
+    assert len(long_functions()) <= MOST_LONG, long_functions()

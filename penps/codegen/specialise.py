@@ -379,6 +379,27 @@ def _enzymes(system: ir.IRSystem) -> set[int]:
     return {p.enzyme for p in system.programs if p.enzyme is not None}
 
 
+def _next_state(
+    progs: Sequence[ir.IRProgram], x: list[Iv], status: list[str], produced: list[Iv | None]
+) -> list[Iv]:
+    """The state after a step from ``x``: the reads of active programs consumed (of gated
+    ones, maybe), then their shares of ``produced`` added (of gated ones, maybe)."""
+    new = list(x)
+    for prog, st in zip(progs, status, strict=True):
+        for r in prog.reads:
+            if st == ACTIVE:
+                new[r] = Iv(0.0, 0.0)
+            elif st == GATED:
+                new[r] = _join(new[r], Iv(0.0, 0.0))
+    for prog, st, v in zip(progs, status, produced, strict=True):
+        if v is None or st == IDLE:
+            continue
+        for t, w in prog.repartition:
+            added = _add(new[t], _mul(_exact(w), v))
+            new[t] = added if st == ACTIVE else _join(new[t], added)
+    return new
+
+
 def schedule(system: ir.IRSystem, ieee: bool = False, leaves: int = LEAVES) -> Schedule | None:
     """The specialised schedule of a sample, or None when nothing is gained (no host block,
     IEEE arithmetic, a random membrane, no decided gate, or a sample that fails at once),
@@ -443,22 +464,6 @@ def schedule(system: ir.IRSystem, ieee: bool = False, leaves: int = LEAVES) -> S
             status.append(GATED)
         return status
 
-    def after(x: list[Iv], status: list[str], produced: list[Iv | None]) -> list[Iv]:
-        new = list(x)
-        for prog, st in zip(progs, status, strict=True):
-            for r in prog.reads:
-                if st == ACTIVE:
-                    new[r] = Iv(0.0, 0.0)
-                elif st == GATED:
-                    new[r] = _join(new[r], Iv(0.0, 0.0))
-        for prog, st, v in zip(progs, status, produced, strict=True):
-            if v is None or st == IDLE:
-                continue
-            for t, w in prog.repartition:
-                added = _add(new[t], _mul(_exact(w), v))
-                new[t] = added if st == ACTIVE else _join(new[t], added)
-        return new
-
     def halts(x: list[Iv]) -> bool:
         if host.until is None:
             return False
@@ -495,7 +500,7 @@ def schedule(system: ir.IRSystem, ieee: bool = False, leaves: int = LEAVES) -> S
             for j, pi in enumerate(forks):
                 st[pi] = ACTIVE if bits >> j & 1 else IDLE
                 feasible &= _refine(start, progs[pi], st[pi] == ACTIVE)
-            new = after(start, st, produce(start, st))
+            new = _next_state(progs, start, st, produce(start, st))
             if not feasible or k + 1 >= n_steps or halts(new):
                 children.append(None)
             else:

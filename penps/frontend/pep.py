@@ -959,23 +959,8 @@ class _Builder:
             return -value, _join(self.tspan(minus), s)
         return self.number(t.children[0])
 
-    def program(
-        self,
-        t: Tree,
-        b: _Block,
-        declared: dict[str, tuple[str, str, Span]],
-        gates: dict[str, str],
-        own: set[str],
-        near: set[str],
-    ) -> ast.Program | None:
-        expr_tree, arrow, dist = t.children
-        span = self.tspan(t)
-        production = self.expr(expr_tree)
-        enzyme: ast.Name | None = None
-        if arrow.data == "enzyme_arrow":
-            etok = arrow.children[0]
-            enzyme = ast.Name(self.tspan(etok), str(etok))
-
+    def repartition(self, dist: Tree) -> list[ast.Target]:
+        """The targets of a program's repartition ``c|x + ...``, its coefficients checked."""
         targets: list[ast.Target] = []
         total = 0.0
         for term in dist.children:
@@ -1029,6 +1014,26 @@ class _Builder:
         # PeP accepts a 0 coefficient next to positive ones; its share is 0, so the term
         # is left out (the native language asks for positive coefficients)
         targets = [tg for tg in targets if tg.coef != 0.0] or targets
+        return targets
+
+    def program(
+        self,
+        t: Tree,
+        b: _Block,
+        declared: dict[str, tuple[str, str, Span]],
+        gates: dict[str, str],
+        own: set[str],
+        near: set[str],
+    ) -> ast.Program | None:
+        expr_tree, arrow, dist = t.children
+        span = self.tspan(t)
+        production = self.expr(expr_tree)
+        enzyme: ast.Name | None = None
+        if arrow.data == "enzyme_arrow":
+            etok = arrow.children[0]
+            enzyme = ast.Name(self.tspan(etok), str(etok))
+
+        targets = self.repartition(dist)
 
         # mode: a membrane is enzymatic exactly when it declares E
         if b.declares_e and enzyme is None:

@@ -664,15 +664,10 @@ def _family_spans(system: ast.System) -> list[Span]:
     return out
 
 
-def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
-    """The system in PeP's ``.pep`` format.
-
-    Raises :class:`CompileError` (E0420) naming every construct ``.pep`` cannot express:
-    parameters, the host interface, parallel and zero-reset membranes, guards, non-integer
-    coefficients, plain programs in a membrane with enzymes, initial values that are not
-    numbers, names that PeP's tokenizer would split or read as keywords, non-finite
-    numbers. ``sources`` as for :func:`to_penps`.
-    """
+def _pep_problems(
+    system: ast.System, shown: dict[str, str], mems: list[ast.Membrane]
+) -> list[Diagnostic]:
+    """What :func:`to_pep` cannot write of ``system`` (``shown``: the names PeP sees)."""
     diags: list[Diagnostic] = []
 
     def bad(message: str, span: Span, *notes: str) -> None:
@@ -691,16 +686,12 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
             "PeP runs a system on its own, step by step; keep controllers in penps",
         )
     diags.extend(_pep_name_problems(system.name, system.span, "system name"))
-    # a declaration PeP never reads or writes (see _qualified_base) is written with the
-    # name PeP saw; the order of blocks and lists, kept below, makes PeP read it the same
-    shown = {d.name: base for _, d, base in _qualified(system)}
     for fam_span in _family_spans(system):
         bad(
             "an indexed family: .pep has no families",
             fam_span,
             "`penps convert --expand` writes the expansion (instance `x[3]` as `x_3`)",
         )
-    mems = ast.membranes(system)
     for m in mems:
         diags.extend(_pep_name_problems(m.name, m.name_span, "membrane name"))
         has_enzymes = any(d.kind == ast.ENZYME for d in m.decls)
@@ -772,6 +763,23 @@ def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
                         call.func_span if call.func_span.line > 0 else call.span,
                         "PeP's functions: " + ", ".join(PEP_FUNCTIONS),
                     )
+    return diags
+
+
+def to_pep(system: ast.System, sources: dict[str, str] | None = None) -> str:
+    """The system in PeP's ``.pep`` format.
+
+    Raises :class:`CompileError` (E0420) naming every construct ``.pep`` cannot express:
+    parameters, the host interface, parallel and zero-reset membranes, guards, non-integer
+    coefficients, plain programs in a membrane with enzymes, initial values that are not
+    numbers, names that PeP's tokenizer would split or read as keywords, non-finite
+    numbers. ``sources`` as for :func:`to_penps`.
+    """
+    # a declaration PeP never reads or writes (see _qualified_base) is written with the
+    # name PeP saw; the order of blocks and lists, kept below, makes PeP read it the same
+    shown = {d.name: base for _, d, base in _qualified(system)}
+    mems = ast.membranes(system)
+    diags = _pep_problems(system, shown, mems)
     if diags:
         raise CompileError(diags, _sources(system, sources))
 

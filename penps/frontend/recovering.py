@@ -387,6 +387,44 @@ class _Parser:
             j += 1
         return n
 
+    def _unexpected_notes(
+        self, tok: Token, prev: Token | None, expected: set[str], i: int
+    ) -> list[str]:
+        """Hints for an unexpected token ``tok`` (at index ``i``, after ``prev``)."""
+        notes: list[str] = []
+        if (
+            tok.type == "NAME"
+            and prev is not None
+            and prev.type == "NUMBER"
+            and prev.end_pos == tok.start_pos
+        ):
+            notes.append(f"to multiply, write `{prev}*{tok}`")
+        if tok.type == "EQUAL" and "COMP_OP" in expected:
+            notes.append(
+                "there is no assignment: a program is written `F -> 1|x`; to compare, write `==`"
+            )
+        if (
+            expected <= {"VBAR", "NUMBER", "MINUS"}
+            and prev is not None
+            and ("VBAR" in expected or prev.type in ("ARROW", "PLUS", "RSQB"))
+        ):
+            notes.append("a repartition term is `coefficient|target`, e.g. `1|x`")
+        if tok.type == "RSQB" and "ARROW" in expected:
+            notes.append("an enzymatic program is written `F [e ->] 1|x`")
+        opened = next(
+            (self.tokens[j] for j in range(i - 1, max(-1, i - 4), -1)
+             if self.tokens[j].type == "INDEXED"),
+            None,
+        )  # fmt: skip
+        if tok.type == "ARROW" and opened is not None:
+            notes.append(
+                f"`{opened}` opens an index (no space before `[`); for an enzyme, write "
+                f"`{str(opened)[:-1]} [e ->]`"
+            )
+        if not self.blocks and tok.type != "SYSTEM" and i == 0:
+            notes.append("a model is written `system NAME { ... }`")
+        return notes
+
     def _recover(
         self, ip: Any, i: int, expected: set[str], stmt_start: int
     ) -> tuple[str, Any, int] | None:
@@ -475,38 +513,7 @@ class _Parser:
             msg = "unexpected `}`; there is no open block to close"
         else:
             msg = f"unexpected {_describe_token(tok)}; expected {_describe_expected(expected)}"
-            if (
-                tok.type == "NAME"
-                and prev is not None
-                and prev.type == "NUMBER"
-                and prev.end_pos == tok.start_pos
-            ):
-                notes.append(f"to multiply, write `{prev}*{tok}`")
-            if tok.type == "EQUAL" and "COMP_OP" in expected:
-                notes.append(
-                    "there is no assignment: a program is written `F -> 1|x`; "
-                    "to compare, write `==`"
-                )
-            if (
-                expected <= {"VBAR", "NUMBER", "MINUS"}
-                and prev is not None
-                and ("VBAR" in expected or prev.type in ("ARROW", "PLUS", "RSQB"))
-            ):
-                notes.append("a repartition term is `coefficient|target`, e.g. `1|x`")
-            if tok.type == "RSQB" and "ARROW" in expected:
-                notes.append("an enzymatic program is written `F [e ->] 1|x`")
-            opened = next(
-                (self.tokens[j] for j in range(i - 1, max(-1, i - 4), -1)
-                 if self.tokens[j].type == "INDEXED"),
-                None,
-            )  # fmt: skip
-            if tok.type == "ARROW" and opened is not None:
-                notes.append(
-                    f"`{opened}` opens an index (no space before `[`); for an enzyme, write "
-                    f"`{str(opened)[:-1]} [e ->]`"
-                )
-            if not self.blocks and tok.type != "SYSTEM" and i == 0:
-                notes.append("a model is written `system NAME { ... }`")
+            notes.extend(self._unexpected_notes(tok, prev, expected, i))
         self._report(error("E0001", msg, span, *notes))
         return None
 
