@@ -113,7 +113,7 @@ class Model:
         params: Mapping[str, Any] | None = None,
     ) -> System | Ensemble:
         """A runnable system: engine "auto" (the default: "jit" for small models, "array"
-        above :data:`penps.runtime.AUTO_JIT_MAX_PROGRAMS` programs), "jit" (straight-line
+        above :data:`penps.engines.registry.AUTO_JIT_MAX_PROGRAMS` programs), "jit" (straight-line
         numba code), "array" (kernels compiled once, :mod:`penps.engines.tape`) or "interp" (the
         reference interpreter). ``progress``: a line on stderr during a long cold compile.
         ``params`` overrides parameter values (on those given to :func:`load`).

@@ -251,3 +251,15 @@ def long_functions() -> list[tuple[int, str]]:
 
 def test_at_most_two_functions_are_over_120_lines() -> None:
     assert len(long_functions()) <= MOST_LONG, long_functions()
+
+
+def test_the_readme_layout_names_every_module() -> None:
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    layout = readme.split("## Layout", 1)[1].split("```")[1]
+    missing = [
+        str(path.relative_to(ROOT))
+        for path in sorted(PACKAGE.rglob("*.py"))
+        if path.stem not in ("__init__", "__main__") and not re.search(rf"\b{path.stem}\b", layout)
+    ]
+    assert missing == []
+    assert "penps_sim" in layout  # sim/ installs as penps_sim

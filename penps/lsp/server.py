@@ -1,7 +1,7 @@
 """``penps lsp``: a Language Server Protocol server for ``.penps`` and ``.pep`` files.
 
 Built on pygls, over stdio. Every document is analysed by the project's own front end
-(:func:`penps.pipeline.front`, the path of ``penps check``), so its diagnostics are those of
+(:func:`penps.frontend.front.front`, the path of ``penps check``), so its diagnostics are those of
 ``penps check``: the same codes, messages (with their notes) and places. The checks run on
 a worker thread when a document is opened and a short pause after each change; a request
 is answered from the document's :class:`~penps.lsp.index.Index`, rebuilt (a parse) when the
