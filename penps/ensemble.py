@@ -28,6 +28,9 @@ from typing import Any
 import numpy as np
 
 from . import ir
+from .diagnostics import UsageError
+from .engines import registry as engines
+from .engines.engine import Options
 from .engines.interp import PenpsRuntimeError
 from .kernel import (
     IB_ERROR,
@@ -41,7 +44,6 @@ from .kernel import (
     Layout,
     first_class,
 )
-from .pipeline import UsageError
 from .runtime import System, _checked_seed
 
 #: The module of the compiled drivers (in this package).
@@ -232,7 +234,7 @@ class _Drivers:
     """The four drivers and the kernels they are given, for one engine."""
 
     def __init__(self, one: System, progress: bool):
-        if one.engine == "interp":
+        if not engines.get(one.engine).compiled:  # Python functions, which raise
             self.step_all, self.sample_all = _py_step_all, _py_sample_all
             self.run_all, self.init_all = _py_run_all, _py_init_all
             self.step, self.sample, self.init = one._step, one._sample, one._init
@@ -289,7 +291,7 @@ class Ensemble:
         seeds = seeds_of(seed, n)
         first = {k: v if isinstance(v, float) else float(v[0]) for k, v in values.items()}
         try:  # instance 0, which compiles the model; its buffers are every row's start
-            one = System(system, engine, int(seeds[0]), ieee, first, progress)
+            one = System.of(system, Options(engine, int(seeds[0]), ieee, progress), first)
         except PenpsRuntimeError as e:
             raise InstanceError(0, e, [0]) from None
         check_instances(n, one.buf.nbytes + one.ibuf.nbytes, system.name)
@@ -312,6 +314,18 @@ class Ensemble:
         self._seeds = seeds
         self.params = EnsembleParams(self)
         self.reset()
+
+    @classmethod
+    def of(
+        cls, system: ir.IRSystem, options: Options, params: Mapping[str, Any] | None = None
+    ) -> Ensemble:
+        """The ensemble ``options`` ask for (``options.instances`` of them)."""
+        if options.instances is None:
+            raise UsageError("an ensemble needs its number of instances")
+        return cls(
+            system, options.instances, options.engine, options.seed, options.ieee, params,
+            options.progress,
+        )  # fmt: skip
 
     # ------------------------------------------------------------ views
 

@@ -9,15 +9,16 @@ from __future__ import annotations
 
 import gc
 import os
-from collections.abc import Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any, overload
 
 from . import ast, ir
 from .ast import System as _System  # (a Model's field `ast` hides the module)
-from .diagnostics import CompileError, Diagnostic, sort_key
+from .diagnostics import CompileError, Diagnostic, UsageError
+from .engines.engine import Options
+from .frontend.front import Front, front, no_cycle_collection
+from .frontend.source import FORMATS, format_of, parse, read_source, strip_bom
 
 if TYPE_CHECKING:
     import numpy as np
@@ -25,67 +26,10 @@ if TYPE_CHECKING:
     from .ensemble import Ensemble
     from .runtime import System
 
-FORMATS = ("penps", "pep", "yaml")  # yaml: a TENNCell model (penps.frontend.tenncell)
-
-
-class UsageError(ValueError):
-    """A request that cannot be met (unknown format, unknown parameter, ...): one line."""
-
-
-def format_of(path: str | os.PathLike[str], format: str | None = None) -> str:
-    """The input format: explicit, or from the file extension (.penps / .pep / .yaml)."""
-    if format is not None:
-        if format not in FORMATS:
-            raise UsageError(f"unknown format `{format}` (choose from {', '.join(FORMATS)})")
-        return format
-    ext = Path(path).suffix.lower()
-    if ext == ".pep":
-        return "pep"
-    if ext == ".penps":
-        return "penps"
-    if ext in (".yaml", ".yml"):
-        return "yaml"
-    raise UsageError(
-        f"{os.fspath(path)}: cannot tell the format from the extension `{ext or '(none)'}`; "
-        "use .penps, .pep or .yaml, or pass --format"
-    )
-
-
-def strip_bom(text: str) -> str:
-    """``text`` without a leading byte-order mark (columns then count as an editor shows)."""
-    return text[1:] if text.startswith("\ufeff") else text
-
-
-def parse(text: str, filename: str, format: str = "penps") -> ast.System:
-    """Parse source text of the given format to an AST (raises CompileError). A leading
-    UTF-8 byte-order mark (U+FEFF, which some editors write) is skipped."""
-    text = strip_bom(text)
-    if format == "pep":
-        from .frontend import pep
-
-        return pep.parse(text, filename)
-    if format == "penps":
-        from .frontend import syntax
-
-        return syntax.parse(text, filename)
-    if format == "yaml":
-        from .frontend import tenncell
-
-        return tenncell.parse(text, filename)
-    raise UsageError(f"unknown format `{format}` (choose from {', '.join(FORMATS)})")
-
-
-@dataclass(frozen=True)
-class Front:
-    """What the front end makes of a source: the AST as written, the AST with its
-    families expanded (the same object when it has none; None if it does not parse or
-    expand), the parameters the expansion fixed, and every diagnostic, sorted."""
-
-    source: ast.System | None
-    expanded: ast.System | None
-    fixed: dict[str, float]
-    diagnostics: list[Diagnostic]
-    sources: dict[str, str] = field(default_factory=dict)  # of the files it uses
+__all__ = [
+    "FORMATS", "Front", "Model", "UsageError", "diagnose", "format_of", "front", "load",
+    "load_text", "parse", "strip_bom",
+]  # fmt: skip
 
 
 #: A model at least this large (programs + slots) is moved out of the cycle collector's
@@ -101,46 +45,6 @@ def _freeze() -> None:
     promoted (a 2^16-membrane family: 13 s of a 20 s load, and the numba import after it
     as long again). They have no cycles and are still freed by reference counting."""
     gc.freeze()
-
-
-@contextmanager
-def _no_cycle_collection() -> Iterator[None]:
-    """The front end builds hundreds of thousands of small objects and no reference cycles;
-    Python's cycle collector would scan them again and again as they pile up (a 40 000
-    program model: a third of the front end's time; a 2^16-membrane family's expansion
-    most of it). They are freed by reference counting."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
-
-
-def front(
-    text: str, filename: str, format: str = "penps", params: dict[str, float] | None = None
-) -> Front:
-    """Parse, expand the families (with ``params`` overriding parameter values), check."""
-    with _no_cycle_collection():
-        return _front(text, filename, format, params)
-
-
-def _front(text: str, filename: str, format: str, params: dict[str, float] | None) -> Front:
-    from .frontend.check import check as run_checks
-    from .frontend.expand import expand, fold_instances
-
-    try:
-        system = parse(text, filename, format)
-    except CompileError as e:
-        return Front(None, None, {}, sorted(e.diagnostics, key=sort_key))
-    ex = expand(system, params)
-    if any(d.is_error for d in ex.diagnostics):
-        return Front(system, None, ex.fixed, sorted(ex.diagnostics, key=sort_key), ex.sources)
-    diags = [*system.warnings, *ex.diagnostics, *run_checks(ex.system)]
-    if ex.expanded:
-        diags = fold_instances(sorted(diags, key=sort_key))
-    return Front(system, ex.system, ex.fixed, sorted(diags, key=sort_key), ex.sources)
 
 
 def diagnose(
@@ -209,7 +113,7 @@ class Model:
         params: Mapping[str, Any] | None = None,
     ) -> System | Ensemble:
         """A runnable system: engine "auto" (the default: "jit" for small models, "array"
-        above :data:`penps.runtime.AUTO_JIT_MAX_PROGRAMS` programs), "jit" (straight-line
+        above :data:`penps.engines.registry.AUTO_JIT_MAX_PROGRAMS` programs), "jit" (straight-line
         numba code), "array" (kernels compiled once, :mod:`penps.engines.tape`) or "interp" (the
         reference interpreter). ``progress``: a line on stderr during a long cold compile.
         ``params`` overrides parameter values (on those given to :func:`load`).
@@ -217,16 +121,15 @@ class Model:
         ``instances=N``: an :class:`penps.ensemble.Ensemble` of N instances instead, run in
         parallel; a parameter may then be a scalar or N values, and ``seed`` a seed S
         (instance i gets S + i) or N seeds."""
-        values = {**self.params, **_check_params(self.ir, params, per_instance=True)}
+        options = Options(engine, seed, ieee, progress, instances)
         if instances is not None:
             from .ensemble import Ensemble
 
-            return Ensemble(self.ir, instances, engine, seed, ieee, values, progress)
+            extra = _check_params(self.ir, params, per_instance=True)
+            return Ensemble.of(self.ir, options, {**self.params, **extra})
         from .runtime import System
 
-        scalars = {k: float(v) for k, v in values.items()}
-        return System(self.ir, engine=engine, seed=seed, ieee=ieee, params=scalars,
-                      progress=progress)  # fmt: skip
+        return System.of(self.ir, options, {**self.params, **_check_params(self.ir, params)})
 
 
 def _ndim(value: Any) -> int:
@@ -248,14 +151,18 @@ def _check_params(
             listing = ", ".join(p.name for p in system.params) or "none"
             what = "a variable, not a parameter" if name in slots else "not a parameter"
             raise UsageError(f"`{name}` is {what} of {system.name} (parameters: {listing})")
-        if per_instance and _ndim(value) != 0:
-            out[name] = value
-            continue
-        try:
-            out[name] = float(value)
-        except (TypeError, ValueError):
-            raise UsageError(f"parameter `{name}`: {value!r} is not a number") from None
+        out[name] = value if per_instance and _ndim(value) != 0 else _number(name, value)
     return out
+
+
+def _number(name: str, value: Any) -> float:
+    """A parameter's value as a float (or one line saying it is not a number)."""
+    if isinstance(value, float):
+        return value
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise UsageError(f"parameter `{name}`: {value!r} is not a number") from None
 
 
 def load_text(
@@ -268,21 +175,17 @@ def load_text(
     from .frontend.lower import lower
 
     text = strip_bom(text)
-    for name, value in (params or {}).items():
-        try:
-            float(value)
-        except (TypeError, ValueError):
-            raise UsageError(f"parameter `{name}`: {value!r} is not a number") from None
-    f = front(text, filename, format, {k: float(v) for k, v in (params or {}).items()})
+    values = {name: _number(name, value) for name, value in (params or {}).items()}
+    f = front(text, filename, format, values)
     errors = [d for d in f.diagnostics if d.is_error]
     if f.expanded is None or errors:
         raise CompileError(errors or f.diagnostics, {**f.sources, filename: text})
     system = f.expanded
-    with _no_cycle_collection():
+    with no_cycle_collection():
         irs = lower(system, text, filename)
         if len(irs.programs) + len(irs.slots) >= FREEZE_AT:
             _freeze()
-    rest = {k: v for k, v in (params or {}).items() if k not in f.fixed}
+    rest = {k: v for k, v in values.items() if k not in f.fixed}
     return Model(
         system,
         irs,
@@ -302,6 +205,4 @@ def load(
 ) -> Model:
     """Load a model file (.penps or .pep, or ``format``); OSError if it cannot be read."""
     fmt = format_of(path, format)
-    with open(path, encoding="utf-8-sig") as f:  # -sig: a leading BOM is skipped
-        text = f.read()
-    return load_text(text, os.fspath(path), params, fmt)
+    return load_text(read_source(path), os.fspath(path), params, fmt)

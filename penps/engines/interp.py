@@ -28,7 +28,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .. import ir
-from ..diagnostics import Span
+from ..diagnostics import PenpsError, Span
 from ..functions import FUNCTIONS, DomainError
 from ..kernel import (
     DIVISION_KIND,
@@ -45,6 +45,7 @@ from ..kernel import (
     Layout,
     draw_index,
 )
+from .engine import Engine, Kernels, Options
 
 
 def shuffle(state: int, n: int) -> tuple[int, list[int]]:
@@ -87,7 +88,7 @@ def one_parallel_set(
 # ---------------------------------------------------------------- errors
 
 
-class PenpsRuntimeError(ArithmeticError):
+class PenpsRuntimeError(PenpsError, ArithmeticError):
     """A runtime error in a model: names the program, its place, the step and the values read."""
 
     def __init__(
@@ -507,3 +508,11 @@ class Interpreter:
         for j, s in enumerate(host.outputs):
             outputs[j] = buf[s]
         return int(ibuf[IB_LAST_STEPS])
+
+
+def _kernels(system: ir.IRSystem, options: Options, interp: Interpreter) -> Kernels:
+    return Kernels(interp.step, interp.sample, interp.init)
+
+
+#: The reference interpreter as an engine: plain Python, run row by row in an ensemble.
+ENGINE = Engine("interp", _kernels, compiled=False)

@@ -33,8 +33,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
 
-from .. import __version__
+from .. import ir
+from ..diagnostics import PenpsError
 from ..outputs import write_atomically  # also used by the C back end
+from ..version import __version__
+from .engine import Engine, Kernels, Options
 
 MODULE_PREFIX = "penps_kernel_"
 
@@ -172,7 +175,7 @@ def _import(name: str, path: Path) -> ModuleType:
     return mod
 
 
-class CompileFailed(RuntimeError):
+class CompileFailed(PenpsError, RuntimeError):
     """numba (or Python) could not compile a generated module: one line, no traceback."""
 
 
@@ -360,3 +363,18 @@ def load_module(text: str) -> ModuleType:
             "penps: the compiled-code cache of %s was damaged (%s); rebuilding it", path.name, why
         )
         return mod
+
+
+def _kernels(system: ir.IRSystem, options: Options, interp: object) -> Kernels:
+    """The model's straight-line numba module (:mod:`penps.codegen.python`), from the cache
+    or compiled (``options.progress``: a line on stderr while a cold compile runs)."""
+    from ..codegen import python as codegen
+
+    text = codegen.generate(system, ieee=options.ieee)
+    with compile_progress(system.name, len(system.programs), options.progress, text):
+        module = load_module(text)
+    return Kernels(module.step, module.sample, module.init, module)
+
+
+#: The jit as an engine: straight-line numba code generated and compiled per model.
+ENGINE = Engine("jit", _kernels)

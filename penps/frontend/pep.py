@@ -35,12 +35,9 @@ from .. import ast
 from ..diagnostics import CompileError, Diagnostic, Span, error, warning
 from ..functions import FUNCTIONS
 from .grammar import build_parser
+from .pep_vocabulary import PEP_FUNCTIONS, PEP_KEYWORDS, function_prefix
 
 __all__ = ["parse", "parse_file", "PEP_KEYWORDS", "function_prefix"]
-
-#: Words that PeP reads as statement keywords; a name spelled like one cannot be written
-#: everywhere a name goes, so :func:`penps.frontend.printer.to_pep` refuses them.
-PEP_KEYWORDS = frozenset({"H", "structure", "var", "E", "var0", "E0", "pr"})
 
 # Codes of this front end (E04xx), next to the native ones it reuses.
 E_SYNTAX = "E0001"  # as the native parser
@@ -75,32 +72,8 @@ W_BARE_CALL = "W0406"  # `sin x`: PeP applies a function to the operand right af
 W_SHARED_NAME = "W0401"  # a name declared in several places: PeP uses the first
 
 
-#: PeP's functions, as its tokenizer knows them (a subset of :data:`penps.functions.FUNCTIONS`),
-#: with the number of arguments each takes.
-PEP_FUNCTIONS = {
-    **dict.fromkeys(
-        "sin cos tan cot asin acos atan acot sind cosd tand cotd asind acosd atand acotd "
-        "sqrt abs log log10 log2".split(),
-        1,
-    ),
-    **dict.fromkeys(["atan2", "atan2d", "min", "max"], 2),
-}
-
 #: PeP's ranks of the comparisons, loosest first (the arithmetic operators rank above them).
 PEP_COMPARISON_RANK = {"==": 0, "!=": 1, "<": 2, "<=": 3, ">": 4, ">=": 5}
-
-
-def function_prefix(name: str) -> str | None:
-    """The function name that ``name`` is or starts with, as PeP's tokenizer sees it.
-
-    PeP matches function names before identifiers, so ``cost`` reads as ``cos`` then ``t``.
-    Returns the longest such function name, or None for a name PeP reads whole.
-    """
-    best: str | None = None
-    for f in PEP_FUNCTIONS:
-        if name.startswith(f) and (best is None or len(f) > len(best)):
-            best = f
-    return best
 
 
 # ---------------------------------------------------------------- the parser
@@ -986,23 +959,8 @@ class _Builder:
             return -value, _join(self.tspan(minus), s)
         return self.number(t.children[0])
 
-    def program(
-        self,
-        t: Tree,
-        b: _Block,
-        declared: dict[str, tuple[str, str, Span]],
-        gates: dict[str, str],
-        own: set[str],
-        near: set[str],
-    ) -> ast.Program | None:
-        expr_tree, arrow, dist = t.children
-        span = self.tspan(t)
-        production = self.expr(expr_tree)
-        enzyme: ast.Name | None = None
-        if arrow.data == "enzyme_arrow":
-            etok = arrow.children[0]
-            enzyme = ast.Name(self.tspan(etok), str(etok))
-
+    def repartition(self, dist: Tree) -> list[ast.Target]:
+        """The targets of a program's repartition ``c|x + ...``, its coefficients checked."""
         targets: list[ast.Target] = []
         total = 0.0
         for term in dist.children:
@@ -1056,6 +1014,26 @@ class _Builder:
         # PeP accepts a 0 coefficient next to positive ones; its share is 0, so the term
         # is left out (the native language asks for positive coefficients)
         targets = [tg for tg in targets if tg.coef != 0.0] or targets
+        return targets
+
+    def program(
+        self,
+        t: Tree,
+        b: _Block,
+        declared: dict[str, tuple[str, str, Span]],
+        gates: dict[str, str],
+        own: set[str],
+        near: set[str],
+    ) -> ast.Program | None:
+        expr_tree, arrow, dist = t.children
+        span = self.tspan(t)
+        production = self.expr(expr_tree)
+        enzyme: ast.Name | None = None
+        if arrow.data == "enzyme_arrow":
+            etok = arrow.children[0]
+            enzyme = ast.Name(self.tspan(etok), str(etok))
+
+        targets = self.repartition(dist)
 
         # mode: a membrane is enzymatic exactly when it declares E
         if b.declares_e and enzyme is None:

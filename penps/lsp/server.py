@@ -1,7 +1,7 @@
 """``penps lsp``: a Language Server Protocol server for ``.penps`` and ``.pep`` files.
 
 Built on pygls, over stdio. Every document is analysed by the project's own front end
-(:func:`penps.pipeline.front`, the path of ``penps check``), so its diagnostics are those of
+(:func:`penps.frontend.front.front`, the path of ``penps check``), so its diagnostics are those of
 ``penps check``: the same codes, messages (with their notes) and places. The checks run on
 a worker thread when a document is opened and a short pause after each change; a request
 is answered from the document's :class:`~penps.lsp.index.Index`, rebuilt (a parse) when the
@@ -29,10 +29,11 @@ from lsprotocol import types as T
 from pygls.exceptions import JsonRpcInvalidRequest
 from pygls.lsp.server import LanguageServer
 
-from .. import __version__
 from ..diagnostics import ERROR, CompileError, Diagnostic, Span
+from ..frontend.front import front
+from ..frontend.source import parse
 from ..frontend.syntax import KEYWORDS
-from ..pipeline import front, parse
+from ..version import __version__
 from . import features
 from .index import Index, resolve_use
 
