@@ -13,11 +13,12 @@ controllers, kernel host loops), ``world`` (trajectories, maps, planner), ``loop
 and closed loop, metrics), ``experiments``, ``plotting``, ``bench`` and ``cli`` (``penps sim``,
 registered with penps as the plug-in command ``sim``).
 
-The simulator's kernels are ``@njit(cache=True)``: importing the package makes numba treat a
-damaged cache file as a miss (removed, recompiled, said in one line) instead of an error.
+The simulator's kernels are ``@njit(cache=True)``: importing the package puts numba's code for
+them in penps's cache folder (``$PENPS_CACHE/numba``) and makes numba treat a damaged cache
+file as a miss (removed, recompiled, said in one line) instead of an error.
 """
 
-from penps.engines.jit import guard_numba_cache
+from penps_sim import _kernel_cache  # noqa: F401 (first: before any kernel is decorated)
 from penps_sim.control.registry import inner_names
 from penps_sim.loops.closed_loop import (
     BACKENDS,
@@ -45,8 +46,6 @@ from penps_sim.world.trajectories import (
     resolve,
     sine,
 )
-
-guard_numba_cache()  # numba loads a kernel's cache at its first call, never at import
 
 __all__ = [
     "BACKENDS",

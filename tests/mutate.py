@@ -300,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
             target.write_text(mutate(source, m))
             # numba's cache of a function is keyed on its own file only, not on what it
             # inlines from other modules: drop every cache so the mutant is compiled in
-            for cached in copy.rglob("__pycache__"):
+            for cached in [*copy.rglob("__pycache__"), Path(env["PENPS_CACHE"]) / "numba"]:
                 shutil.rmtree(cached, ignore_errors=True)
             verdict, _ = run_tests(copy, args.tests, timeout, env)
             results.append((m, verdict))

@@ -107,6 +107,24 @@ def test_unwritable_cache_falls_back_to_a_private_folder(tmp_path, monkeypatch, 
     assert "\n" not in note
 
 
+def test_symlinked_fallback_folder_is_refused(tmp_path, monkeypatch, caplog) -> None:
+    # anyone can plant /tmp/penps-cache-<uid> as a link to a folder of this user's
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("PENPS_CACHE", str(blocker / "cache"))
+    target = tmp_path / "elsewhere"
+    target.mkdir(mode=0o700)
+    link = tmp_path / "fallback"
+    link.symlink_to(target)
+    monkeypatch.setattr(jit, "_fallback_dir", lambda: link)
+    with caplog.at_level("WARNING", logger="penps"):
+        path = jit.write_module("# not through the link\n")
+    assert path.parent not in (link, target) and not list(target.iterdir())
+    assert stat.S_IMODE(os.stat(path.parent).st_mode) == 0o700
+    with pytest.raises(jit.UnsafeCacheError, match="symbolic link"):
+        jit.check_private(link, follow=False)
+
+
 def test_cache_folder_is_created_private(cache) -> None:
     jit.write_module("# private\n")
     assert stat.S_IMODE(os.stat(cache).st_mode) == 0o700

@@ -10,10 +10,11 @@ computes what a single run with its parameters and seed computes, bit for bit; t
 threads share nothing but the read-only arguments.
 
 The functions' types are fixed (:data:`STEP_FN`, ...), so numba compiles these drivers once
-per installation (``cache=True``: the machine code is kept beside this file) and every model
-and engine after that uses the same code: an ensemble compiles nothing of its own. A row
-whose ``ibuf`` records a runtime error is left alone (its instance stays as at the start of
-its failing step until it is reset) and its status is not written.
+per installation (``cache=True``: the machine code is kept in penps's cache folder,
+:func:`penps.engines.jit.own_numba_cache`) and every model and engine after that uses the same
+code: an ensemble compiles nothing of its own. A row whose ``ibuf`` records a runtime error
+is left alone (its instance stays as at the start of its failing step until it is reset)
+and its status is not written.
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ import numba
 from numba import types
 
 from ..kernel import IB_ERROR, function_type
+from .jit import own_numba_cache
+
+own_numba_cache()  # numba's code for these drivers under PENPS_CACHE (penps.engines.jit)
 
 #: The types of the first-class contract functions the drivers take
 #: (:func:`penps.kernel.first_class`).

@@ -12,8 +12,14 @@ folder another user could have written into: the cache folder is created with mo
 and, before every load, it (and its ``__pycache__``) must be owned by this user and
 writable by nobody else. Otherwise, or if it cannot be written, a private folder of this
 user's in the system's temporary directory is used, and one line on stderr says so. A
-damaged cache entry (a truncated index or code file) is removed and rebuilt, with one
-line on stderr.
+damaged cache entry (a truncated index or code file, garbage, a folder in its place) is
+removed and rebuilt, with one line on stderr.
+
+numba's machine code for penps's own kernels (the array engine's, the ensemble drivers,
+the simulator's: every ``cache=True`` function in a source folder registered with
+:func:`own_numba_cache`) goes under the same folder too, in ``numba/`` (numba's own
+``NUMBA_CACHE_DIR``, when it is set, holds all of numba's caches and wins). If no folder
+can be written at all, the kernels are compiled in every process, with one line saying so.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import importlib.util
 import logging
 import os
 import pickle
+import shutil
 import stat
 import sys
 import tempfile
@@ -32,11 +39,14 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 from .. import __version__
 from ..outputs import write_atomically  # also used by the C back end
 
 MODULE_PREFIX = "penps_kernel_"
+#: The cache folder's subfolder for numba's code of penps's own kernels.
+NUMBA_FOLDER = "numba"
 
 #: Where the one-line cache notes go (shown on stderr unless the application configures
 #: logging itself).
@@ -79,10 +89,14 @@ def _uid() -> int | None:
     return os.getuid() if hasattr(os, "getuid") else None
 
 
-def check_private(folder: Path) -> None:
+def check_private(folder: Path, follow: bool = True) -> None:
     """Raise :class:`UnsafeCacheError` unless ``folder`` is a directory owned by this user
-    that no other user can write."""
-    st = os.stat(folder)
+    that no other user can write. With ``follow=False`` the check is of ``folder`` itself
+    (``lstat``), and a symbolic link is refused: in a shared folder such as the system's
+    temporary directory, anyone can plant a link to a folder of this user's."""
+    st = os.stat(folder) if follow else os.lstat(folder)
+    if stat.S_ISLNK(st.st_mode):
+        raise UnsafeCacheError(f"{folder} is a symbolic link")
     if not stat.S_ISDIR(st.st_mode):
         raise UnsafeCacheError(f"{folder} is not a folder")
     uid = _uid()
@@ -94,13 +108,14 @@ def check_private(folder: Path) -> None:
         )
 
 
-def _prepare(folder: Path) -> Path:
-    """Create ``folder`` (mode 0700) if needed and check it and its ``__pycache__``."""
+def _prepare(folder: Path, follow: bool = True) -> Path:
+    """Create ``folder`` (mode 0700) if needed and check it and its ``__pycache__`` and
+    ``numba`` (``follow=False``: ``folder`` itself must not be a symbolic link)."""
     folder.mkdir(mode=0o700, parents=True, exist_ok=True)
-    check_private(folder)
-    pycache = folder / "__pycache__"
-    if os.path.lexists(pycache):
-        check_private(pycache)
+    check_private(folder, follow)
+    for sub in ("__pycache__", NUMBA_FOLDER):
+        if os.path.lexists(folder / sub):
+            check_private(folder / sub, follow=False)
     if not os.access(folder, os.W_OK | os.X_OK):
         raise PermissionError(13, "Permission denied", str(folder))
     return folder
@@ -126,7 +141,7 @@ def _folder() -> Path:
     except OSError as e:
         reason = str(e) if isinstance(e, UnsafeCacheError) else (e.strerror or str(e))
         try:
-            use = _prepare(_fallback_dir())
+            use = _prepare(_fallback_dir(), follow=False)
         except OSError:  # the shared name is taken by someone else: a fresh private one
             use = Path(tempfile.mkdtemp(prefix="penps-cache-"))
         log.warning("penps: cannot use the cache folder %s (%s); using %s", wanted, reason, use)
@@ -220,13 +235,16 @@ def _with_deep_stack(fn: Callable[[], None]) -> None:
 
 def _cold(text: str | None, kernels: str = "tape_kernels") -> bool:
     """Whether loading the module for ``text`` (None: the package's module ``kernels``, the
-    array engine's by default) has to compile: no numba index beside it. (If numba keeps the
-    kernels' cache elsewhere, a load that takes more than a second is announced too.)"""
+    array engine's by default) has to compile: no numba index for it where numba keeps it.
+    (If numba keeps the code elsewhere, under ``NUMBA_CACHE_DIR``, a load that takes more
+    than a second is announced too.)"""
     if text is None:
         path = Path(__file__).resolve().parent / f"{kernels}.py"
+        where = own_numba_folder(str(path))
     else:
         path = module_path(text)
-    return not any((path.parent / "__pycache__").glob(f"{path.stem}.*.nbi"))
+        where = path.parent / "__pycache__"
+    return not any(where.glob(f"{path.stem}.*.nbi"))
 
 
 def _progress_delay() -> float:
@@ -271,28 +289,139 @@ def compile_progress(
             print(f"compiled {what} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
 
 
-#: What unpickling a truncated or garbled file raises.
+#: What unpickling a truncated or garbled file raises (and reading a folder in its place).
 _DAMAGE = (
     pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError,
-    KeyError, ImportError,
+    KeyError, ImportError, IsADirectoryError,
 )  # fmt: skip
-_told: list[str] = []  # the first damaged file reported (one line per process)
+_told: list[str] = []  # the first cache fault reported (one line per process)
 _guarded = False
 
 
+def _note(message: str, *args: object) -> None:
+    """One line about numba's cache: only the first of the process is shown."""
+    if not _told:
+        _told.append(message % args)
+        log.warning(message, *args)
+
+
+def _why(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+
+
 def _damaged(path: str, exc: BaseException) -> None:
-    """Remove an unreadable cache file; say so once (the first one) per process."""
+    """Remove an unreadable cache file (or the folder in its place); say so once per process."""
     try:
-        os.unlink(path)
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path)
+        else:
+            os.unlink(path)
     except OSError:
         pass
-    if not _told:
-        _told.append(path)
-        why = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-        log.warning(
-            "penps: the compiled-code cache in %s was damaged (%s: %s); rebuilding the "
-            "damaged entries", os.path.dirname(path), os.path.basename(path), why,
-        )  # fmt: skip
+    _note(
+        "penps: the compiled-code cache in %s was damaged (%s: %s); rebuilding the "
+        "damaged entries", os.path.dirname(path), os.path.basename(path), _why(exc),
+    )  # fmt: skip
+
+
+#: numba cache folders that are not used: nothing is loaded from them or saved to them (the
+#: folder penps chose could not be made private and writable, so the kernels are compiled
+#: in every process).
+_uncached: set[str] = set()
+#: The source folders whose numba caches :func:`own_numba_cache` keeps in the cache folder.
+_own_roots: list[str] = []
+_located = False
+
+
+def own_numba_folder(py_file: str) -> Path:
+    """Where numba's code for the ``cache=True`` functions of ``py_file`` (a module in a
+    folder given to :func:`own_numba_cache`) is kept: ``numba/<folder>_<hash>`` in the
+    cache folder (the name as numba's own ``NUMBA_CACHE_DIR`` layout gives it)."""
+    from numba.core.caching import _CacheLocator
+
+    sub = _CacheLocator.get_suitable_cache_subpath(py_file)
+    try:
+        base = _folder()
+    except OSError:  # not even a fresh private folder: the preferred place, unused
+        base = cache_dir()
+    return base / NUMBA_FOLDER / sub
+
+
+def _is_own(py_file: str) -> bool:
+    real = os.path.realpath(py_file)
+    return any(real.startswith(root + os.sep) for root in _own_roots)
+
+
+def own_numba_cache(root: str | os.PathLike[str] | None = None) -> None:
+    """Keep numba's machine code of every ``cache=True`` function of the modules under
+    ``root`` (default: the penps package) in the cache folder's ``numba/`` instead of the
+    source tree's ``__pycache__``, with the checks of the generated modules' cache (a private
+    folder, damage rebuilt, no writable folder: compiled in every process, one line).
+
+    numba chooses a function's cache folder when it is decorated, so a module calls this
+    before its first ``@njit(cache=True)``. Idempotent. Functions elsewhere keep numba's
+    own locators; numba's ``NUMBA_CACHE_DIR``, when it is set, still comes first."""
+    guard_numba_cache()
+    if root is None:
+        import penps
+
+        root = os.path.dirname(os.path.abspath(penps.__file__))
+    real = os.path.realpath(root)
+    if real not in _own_roots:
+        _own_roots.append(real)
+    _install_locator()
+
+
+def _install_locator() -> None:
+    """Put penps's locator in numba's list, right after the one of ``NUMBA_CACHE_DIR``."""
+    global _located
+    if _located:
+        return
+    _located = True
+    from numba.core import caching
+
+    provided = caching.UserProvidedCacheLocator
+
+    class OwnKernelLocator(provided):  # type: ignore[misc,valid-type]
+        """numba's locator for the modules under :func:`own_numba_cache`'s folders."""
+
+        def __init__(self, py_func: Any, py_file: str) -> None:
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            self._cache_path = str(own_numba_folder(py_file))
+
+        def ensure_cache_path(self) -> None:
+            if self._cache_path in _uncached:  # numba asks again before each save
+                return
+            path = Path(self._cache_path)
+            base = path.parent.parent
+            for folder in (path.parent, path):  # numba/ and its folder for this source
+                folder.mkdir(mode=0o700, exist_ok=True)
+                check_private(folder, follow=False)
+            check_private(base)
+            tempfile.TemporaryFile(dir=path).close()
+
+        @classmethod
+        def from_function(cls, py_func: Any, py_file: str) -> Any:
+            if not _is_own(py_file):
+                return None
+            self = cls(py_func, py_file)
+            try:
+                self.ensure_cache_path()
+            except OSError as e:
+                if self._cache_path not in _uncached:
+                    _uncached.add(self._cache_path)
+                    _note(
+                        "penps: cannot use %s for the compiled kernels (%s); compiling them "
+                        "in every run", self._cache_path, _why(e),
+                    )  # fmt: skip
+            return self  # never None: no "cannot cache function" for penps's kernels
+
+    impl = caching.CacheImpl
+    classes = list(impl._locator_classes)
+    at = classes.index(provided) + 1 if provided in classes else 0
+    classes.insert(at, OwnKernelLocator)
+    impl._locator_classes = classes
 
 
 def guard_numba_cache() -> None:
@@ -312,22 +441,38 @@ def guard_numba_cache() -> None:
     if load_index is None or load_data is None:  # pragma: no cover
         return
 
-    def _load_index(self: object) -> object:
+    save = IndexDataCacheFile.save
+
+    def _load_index(self: Any) -> object:
+        if self._cache_path in _uncached:
+            return {}
         try:
             return load_index(self)
         except _DAMAGE as e:
-            _damaged(self._index_path, e)  # type: ignore[attr-defined]
+            _damaged(self._index_path, e)
             return {}  # no entries: compile, then save a fresh index
 
-    def _load_data(self: object, name: str) -> object:
+    def _load_data(self: Any, name: str) -> object:
         try:
             return load_data(self, name)
         except _DAMAGE as e:
-            _damaged(self._data_path(name), e)  # type: ignore[attr-defined]
+            _damaged(self._data_path(name), e)
             raise OSError(f"damaged cache file {name}") from e  # numba: a miss
+
+    def _save(self: Any, key: object, data: object) -> None:
+        if self._cache_path in _uncached:
+            return
+        try:
+            save(self, key, data)
+        except OSError as e:  # the code is compiled; it is just not kept for the next run
+            _note(
+                "penps: cannot write the compiled-code cache in %s (%s); compiling again "
+                "in the next run", self._cache_path, _why(e),
+            )  # fmt: skip
 
     IndexDataCacheFile._load_index = _load_index  # type: ignore[method-assign]
     IndexDataCacheFile._load_data = _load_data  # type: ignore[method-assign]
+    IndexDataCacheFile.save = _save  # type: ignore[method-assign]
 
 
 def load_module(text: str) -> ModuleType:

@@ -395,7 +395,8 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
 
 def kernels() -> tuple[Any, Any, Any]:
     """The kernels ``(step, sample, init)``, compiled once per installation (numba's cache
-    beside :mod:`penps.engines.tape_kernels`) and loaded from there afterwards."""
+    in penps's cache folder, :func:`penps.engines.jit.own_numba_cache`) and loaded from there
+    afterwards."""
     from . import tape_kernels
 
     return tape_kernels.step, tape_kernels.sample, tape_kernels.init

@@ -2,9 +2,9 @@
 
 The tape's layout and the instruction set are :mod:`penps.engines.tape`'s; these functions run any
 model's tape, so numba compiles them once per installation (``cache=True``: the machine code
-is kept beside this file) and every model after that loads nothing new. Importing this
-module compiles them (or loads them from the cache): :func:`penps.engines.tape.kernels` does it on
-first use.
+is kept in penps's cache folder, :func:`penps.engines.jit.own_numba_cache`) and every model after
+that loads nothing new. Importing this module compiles them (or loads them from the cache):
+:func:`penps.engines.tape.kernels` does it on first use.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from ..kernel import (
     SPLITMIX_M1,
     SPLITMIX_M2,
 )
+from .jit import own_numba_cache
 from .tape import (
     A_SHIFT,
     B_SHIFT,
@@ -92,6 +93,8 @@ from .tape import (
     R_READS,
     SUB_SHIFT,
 )
+
+own_numba_cache()  # numba's code for these kernels under PENPS_CACHE (penps.engines.jit)
 
 _GAMMA = np.uint64(SPLITMIX_GAMMA)
 _M1 = np.uint64(SPLITMIX_M1)

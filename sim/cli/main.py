@@ -12,7 +12,7 @@ a handler is treated the same way (bad file or value, exit 2), a ``RuntimeError`
 output is written to a temporary file and renamed, so none is left half-written); never a
 traceback. A damaged file in numba's cache of the simulator's own kernels is removed and
 rebuilt with one line (the package installs
-:func:`penps.engines.jit.guard_numba_cache`). A module whose
+:func:`penps.engines.jit.own_numba_cache`). A module whose
 ``register()`` fails is skipped with a one-line warning, so the other subcommands keep
 working. ``python -m penps_sim ARGS`` and ``penps sim ARGS`` both end up in :func:`main`.
 """
