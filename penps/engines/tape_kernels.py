@@ -257,6 +257,36 @@ def _put_int_intrinsic(typingctx, address, index, value):
 _put_int = cast(Callable[[int, int, int], None], intrinsic(_put_int_intrinsic))
 
 
+@numba.njit(inline="always", cache=True)
+def _memory(buf):
+    """What the four accessors above take: the address of buf's data."""
+    return buf.ctypes.data
+
+
+if getattr(numba.config, "DISABLE_JIT", 0):  # NUMBA_DISABLE_JIT=1: the same kernels as Python
+    import warnings
+
+    # splitmix64 wraps modulo 2**64 on purpose, and --ieee lets a value overflow or divide
+    # by zero: numpy scalars warn about both, numba's code does not
+    warnings.filterwarnings("ignore", category=RuntimeWarning, module=__name__)
+
+    def _memory(buf):  # type: ignore[misc]
+        """buf's words as float64 and as int64 (an address cannot be read in Python)."""
+        return buf, buf.view(np.int64)
+
+    def _get(mem, index):
+        return mem[0][index]
+
+    def _int(mem, index):
+        return int(mem[1][index])
+
+    def _put(mem, index, value):
+        mem[0][index] = value
+
+    def _put_int(mem, index, value):
+        mem[1][index] = value
+
+
 _OPTS: dict[str, Any] = {"cache": True, "error_model": "numpy", "nogil": True, "boundscheck": False}
 
 
@@ -450,7 +480,7 @@ _STEP_SIG = numba.int64(numba.float64[::1], numba.uint64[::1], numba.int64)
 @numba.njit(_STEP_SIG, **_OPTS)
 def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (the state as at the failing step's start)."""
-    mem = buf.ctypes.data
+    mem = _memory(buf)
     h = int(buf[buf.size - 1])
     checked = _int(mem, h + H_CHECKED) != 0
     n_mem = _int(mem, h + H_N_MEMBRANES)
@@ -548,7 +578,7 @@ def step(buf, ibuf, n):
 @numba.njit(numba.int64(numba.float64[::1]), **_OPTS)
 def init(buf):
     """Compute the initial values _get(mem, X0:X0+N_SLOTS) from the parameters; 1 if one fails."""
-    mem = buf.ctypes.data
+    mem = _memory(buf)
     h = int(buf[buf.size - 1])
     checked = _int(mem, h + H_CHECKED) != 0
     n_slots = _int(mem, h + H_N_SLOTS)
@@ -570,7 +600,7 @@ def init(buf):
 )
 def sample(buf, ibuf, inputs, outputs):
     """One host sample; the number of steps run, or -1 on a runtime error."""
-    mem = buf.ctypes.data
+    mem = _memory(buf)
     h = int(buf[buf.size - 1])
     ibuf[IB_LAST_STEPS] = 0
     ibuf[IB_HALTED] = 0
