@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any, overload
 from . import ast, ir
 from .ast import System as _System  # (a Model's field `ast` hides the module)
 from .diagnostics import CompileError, Diagnostic, sort_key
+from .frontend.source import read_source
 
 if TYPE_CHECKING:
     import numpy as np
@@ -302,6 +303,5 @@ def load(
 ) -> Model:
     """Load a model file (.penps or .pep, or ``format``); OSError if it cannot be read."""
     fmt = format_of(path, format)
-    with open(path, encoding="utf-8-sig") as f:  # -sig: a leading BOM is skipped
-        text = f.read()
+    text = read_source(path)  # utf-8-sig: a leading BOM is skipped
     return load_text(text, os.fspath(path), params, fmt)

@@ -13,6 +13,7 @@ the first size, so "cold" means a model never seen before.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -22,12 +23,22 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from ..frontend.source import read_source
+
 DEFAULT_SIZES = (100, 1_000, 10_000)
 
 
 def _child(args: list[str], cache: Path) -> tuple[float, float, int, int]:
     """(wall seconds, CPU seconds, peak resident MB, exit code) of ``python -m penps.cli
-    ARGS``; the CPU time is the figure to compare on a shared machine."""
+    ARGS``; the CPU time is the figure to compare on a shared machine. A cold ``cache`` gets
+    a copy of penps's own kernels' code (the array engine's, compiled once per installation)
+    from this process's cache folder, so that "cold" is the model's own compile."""
+    from ..engines import jit
+
+    own = jit._folder() / jit.NUMBA_FOLDER
+    if own.is_dir() and not (cache / jit.NUMBA_FOLDER).exists():
+        cache.mkdir(mode=0o700, parents=True, exist_ok=True)
+        shutil.copytree(own, cache / jit.NUMBA_FOLDER)
     env = dict(os.environ, PENPS_CACHE=str(cache))
     t0 = time.perf_counter()
     proc = subprocess.Popen(
@@ -81,7 +92,7 @@ def measure_file(path: Path, folder: Path, steps: int = 10, engine: str = "auto"
     from ..pipeline import load_text
     from ..runtime import AUTO_JIT_MAX_PROGRAMS, choose_engine
 
-    text = path.read_text(encoding="utf-8")
+    text = read_source(path)
     cache = folder / f"cache-{path.stem}"
     run = ["run", str(path), "--steps", str(steps), "--csv", os.devnull, "--force"]
     run += ["--engine", engine]

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from typing import Any, NoReturn, TypeVar
 
 from ..diagnostics import render
+from ..frontend.source import read_source
 from ..pipeline import FORMATS
 
 PROG = "penps"
@@ -35,8 +36,7 @@ class _Interrupted(KeyboardInterrupt):
 
 def _read(path: str) -> str:
     try:
-        with open(path, encoding="utf-8-sig") as f:  # -sig: a leading BOM is skipped
-            return f.read()
+        return read_source(path)  # utf-8-sig: a leading BOM is skipped
     except UnicodeDecodeError:
         raise _Fail(f"{path}: not a UTF-8 text file") from None
     except OSError as e:

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 from .. import ast
 from ..diagnostics import CompileError, Diagnostic, Span, error
+from .source import read_source
 
 __all__ = ["Instance", "instantiate", "merge_hosts"]
 
@@ -73,8 +74,7 @@ def instantiate(
         d = error("E0609", f"`{use.path}` uses itself ({chain})", here)
         return Instance(None, None, (d,), {})
     try:
-        with open(path, encoding="utf-8-sig") as f:
-            text = f.read()
+        text = read_source(path)
         system = parse(text, path, format_of(path))
     except (OSError, UnicodeDecodeError, ValueError) as e:
         reason = e.strerror if isinstance(e, OSError) and e.strerror else str(e)

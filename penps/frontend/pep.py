@@ -35,6 +35,7 @@ from .. import ast
 from ..diagnostics import CompileError, Diagnostic, Span, error, warning
 from ..functions import FUNCTIONS
 from .grammar import build_parser
+from .source import read_source
 
 __all__ = ["parse", "parse_file", "PEP_KEYWORDS", "function_prefix"]
 
@@ -1289,6 +1290,5 @@ def parse_file(path: str | Path) -> tuple[ast.System, str]:
     Raises :class:`OSError` / :class:`UnicodeDecodeError` for unreadable files and
     :class:`~penps.diagnostics.CompileError` for a bad model.
     """
-    p = Path(path)
-    text = p.read_text(encoding="utf-8")
+    text = read_source(path, encoding="utf-8")
     return parse(text, str(path)), text

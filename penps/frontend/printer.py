@@ -27,6 +27,7 @@ from ..diagnostics import CompileError, Diagnostic, Span, error
 from ..functions import FUNCTIONS
 from .grammar import KEYWORDS as PENPS_KEYWORDS
 from .pep import PEP_FUNCTIONS, PEP_KEYWORDS, function_prefix
+from .source import read_source
 
 __all__ = ["to_penps", "to_pep", "penps_expr", "pep_expr", "E_NOT_PEP", "E_NOT_PENPS"]
 
@@ -44,8 +45,7 @@ def _sources(system: ast.System, given: dict[str, str] | None) -> dict[str, str]
     if given is not None:
         return given
     try:
-        with open(system.span.file, encoding="utf-8") as f:
-            return {system.span.file: f.read()}
+        return {system.span.file: read_source(system.span.file, encoding="utf-8")}
     except (OSError, UnicodeDecodeError, ValueError):
         return {}
 

@@ -23,6 +23,7 @@ from .. import ast
 from .fast import _fast_parse
 from .grammar import KEYWORDS, get_parser
 from .recovering import recovering_parse
+from .source import read_source
 
 __all__ = ["parse", "recovering_parse", "parse_file", "get_parser", "KEYWORDS"]
 
@@ -44,6 +45,5 @@ def parse_file(path: str | Path) -> tuple[ast.System, str]:
     Raises :class:`OSError` / :class:`UnicodeDecodeError` for unreadable files and
     :class:`~penps.diagnostics.CompileError` for a bad model.
     """
-    p = Path(path)
-    text = p.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the model
+    text = read_source(path)  # utf-8-sig: a byte-order mark is not part of the model
     return parse(text, str(path)), text
