@@ -125,6 +125,30 @@ def test_csv_that_cannot_fit_on_the_disk_is_refused_before_running(capsys, tmp_p
     assert "needs at least" in line and "free" in line
 
 
+def test_csv_to_a_device_needs_no_disk_space(capsys, tmp_path, monkeypatch) -> None:
+    import shutil
+    from collections import namedtuple
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(1, 1, 0))  # a full disk
+    code, _, err = run(capsys, "run", EXCHANGE, "--steps", "3", "--csv", os.devnull)
+    assert code == 0 and "needs" not in err, err
+    out = tmp_path / "t.csv"  # a regular file on the full disk is still refused
+    code, _, err = run(capsys, "run", EXCHANGE, "--steps", "3", "--csv", str(out))
+    assert code == 2 and "needs at least" in one_line(err) and not out.exists()
+
+
+@pytest.mark.parametrize("args", [["run", EXCHANGE, "--steps", "100"], ["check", EXCHANGE]])
+def test_closed_stdout_is_one_line_and_exit_2(args) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "penps.cli", *args],
+        stderr=subprocess.PIPE, text=True, timeout=120,
+        preexec_fn=lambda: os.close(1),  # as `>&-` leaves it
+    )  # fmt: skip
+    assert r.returncode == 2
+    assert r.stderr == "penps: error: [Errno 9] standard output is closed\n"
+
+
 # ------------------------------------------------------------------ outputs checked first
 
 

@@ -28,6 +28,8 @@ never imports it.
 from __future__ import annotations
 
 import argparse
+import errno
+import io
 import os
 import sys
 from collections.abc import Sequence
@@ -99,8 +101,21 @@ def _silence_stdout() -> None:
         pass
 
 
+class _ClosedOutput(io.TextIOBase):
+    """``sys.stdout`` when the process was started with it closed (``>&-``): Python leaves
+    None there. Writing to it fails as an output error does (one line, exit code 2)."""
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, s: str) -> int:
+        raise OSError(errno.EBADF, "standard output is closed")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code."""
+    if sys.stdout is None:  # started with stdout closed
+        sys.stdout = _ClosedOutput()
     args_list = list(sys.argv[1:] if argv is None else argv)
     if args_list and args_list[0] not in BUILTIN_COMMANDS:
         ep = plugins().get(args_list[0])

@@ -118,6 +118,8 @@ def _check_steps(steps: int, n_slots: int, csv_path: str | None, instances: int 
         )
     if csv_path in (None, "-") or not os.path.isdir(os.path.dirname(csv_path) or "."):
         return
+    if os.path.exists(csv_path) and not os.path.isfile(csv_path):
+        return  # a device or a pipe (/dev/null): written as it goes, it takes no disk space
     import shutil
 
     from ..outputs import human_bytes
