@@ -73,10 +73,42 @@ class CompileError(Exception):
         super().__init__(render_all(self.diagnostics, self.sources))
 
 
+#: The most characters of a source line a diagnostic quotes: a longer line (a generated
+#: model can have lines of megabytes) is cut to this many around the place, with ``...``
+#: where it was cut.
+MAX_QUOTED = 160
+ELLIPSIS = "..."
+
+_split: list[tuple[str, list[str]]] = []  # the last source split into lines (one at a time)
+
+
+def _lines(source: str) -> list[str]:
+    """``source.splitlines()``, kept for the next diagnostic of the same source (a model
+    with thousands of warnings would otherwise split its whole text for each)."""
+    if not _split or _split[0][0] is not source:
+        _split[:] = [(source, source.splitlines())]
+    return _split[0][1]
+
+
+def _window(text: str, start: int, width: int) -> tuple[str, int, int]:
+    """``text`` cut to :data:`MAX_QUOTED` characters around ``[start, start + width)``, and
+    the place's start and width in what is shown."""
+    if len(text) <= MAX_QUOTED:
+        return text, start, width
+    width = max(1, min(width, MAX_QUOTED // 2))
+    lo = max(0, min(start - (MAX_QUOTED - width) // 2, len(text) - MAX_QUOTED))
+    hi = lo + MAX_QUOTED
+    left = ELLIPSIS if lo > 0 else ""
+    right = ELLIPSIS if hi < len(text) else ""
+    width = max(1, min(width, hi - start))
+    return left + text[lo:hi] + right, start - lo + len(left), width
+
+
 def render(d: Diagnostic, source: str | None) -> str:
-    """Format one diagnostic with the source line and a caret under the place."""
+    """Format one diagnostic with the source line and a caret under the place (a long line
+    cut to :data:`MAX_QUOTED` characters around it)."""
     out = [f"{d.span}: {d.severity}[{d.code}]: {d.message}"]
-    lines = source.splitlines() if source is not None else []
+    lines = _lines(source) if source is not None else []
     if 1 <= d.span.line <= len(lines):
         raw = lines[d.span.line - 1]
         text = raw.expandtabs(4)
@@ -88,6 +120,7 @@ def render(d: Diagnostic, source: str | None) -> str:
         else:
             width = 1
         width = max(1, min(width, len(text) - start + 1))
+        text, start, width = _window(text, start, width)
         gutter = str(d.span.line)
         out.append(f" {gutter} | {text}")
         out.append(f" {' ' * len(gutter)} | {' ' * start}{'^' * width}")
