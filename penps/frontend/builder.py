@@ -10,7 +10,7 @@ from lark import Token, Tree
 
 from .. import ast
 from ..diagnostics import Diagnostic, Span, error
-from .grammar import MAX_EXPR_DEPTH, _tok_span
+from .grammar import MAX_EXPR_DEPTH, _tok_span, too_deep
 
 
 def _tree_depth(t: Tree | Token) -> int:
@@ -51,15 +51,7 @@ class _Builder:
         depth = _tree_depth(t)
         if depth > MAX_EXPR_DEPTH:
             span = self.span(t)
-            self.diags.append(
-                error(
-                    "E0006",
-                    f"this expression is nested {depth} levels deep; the limit is {MAX_EXPR_DEPTH}",
-                    Span(span.file, span.line, span.col, span.line, span.col + 1),
-                    "every operator counts one level: a sum of n terms is n levels deep",
-                    "split it over several programs or intermediate variables",
-                )
-            )
+            self.diags.append(too_deep(span.file, span.line, span.col, depth))
             return ast.Num(span, 0.0)
         return self.expr(t)
 

@@ -11,8 +11,8 @@ from collections.abc import Callable
 from typing import TypeVar
 
 from .. import ast
-from ..diagnostics import Span
-from .grammar import KEYWORDS, MAX_EXPR_DEPTH, MAX_NESTING
+from ..diagnostics import CompileError, Diagnostic, Span
+from .grammar import KEYWORDS, MAX_EXPR_DEPTH, MAX_NESTING, too_deep
 
 _FAST_TOKEN = re.compile(
     r"(?P<ws>[ \t\f\r]+)"
@@ -88,6 +88,9 @@ class _FastParser:
         cols.append(pos - line_start + 1)
         self.kinds, self.texts, self.lines, self.cols = kinds, texts, lines, cols
         self.i = 0
+        #: E0006 for each expression nested too deeply: a file valid but for these is
+        #: refused here, without the full parser's much slower pass over it
+        self.too_deep: list[Diagnostic] = []
 
     # -- tokens
 
@@ -128,8 +131,10 @@ class _FastParser:
 
     def top_expr(self) -> _Res:
         r = self.expr()
-        if r[1] > MAX_EXPR_DEPTH:
-            raise _GiveUp  # E0006
+        if r[1] > MAX_EXPR_DEPTH:  # E0006, as the full parser says it (and 0 in its place)
+            self.too_deep.append(too_deep(self.file, r[2], r[3], r[1]))
+            span = Span(self.file, r[2], r[3], r[4], r[5])
+            return ast.Num(span, 0.0), 1, r[2], r[3], r[4], r[5]
         return r
 
     def _binary(self, op: str, a: _Res, b: _Res) -> _Res:
@@ -566,8 +571,13 @@ class _FastParser:
 
 
 def _fast_parse(text: str, filename: str) -> ast.System | None:
-    """The AST of a valid file in one pass, or None if the full parser must look at it."""
+    """The AST of a valid file in one pass, or None if the full parser must look at it.
+    A file valid but for expressions nested too deeply: CompileError with their E0006s."""
     try:
-        return _FastParser(text, filename).system()
+        parser = _FastParser(text, filename)
+        system = parser.system()
     except (_GiveUp, RecursionError):
         return None
+    if parser.too_deep:
+        raise CompileError(parser.too_deep, {filename: text})
+    return system

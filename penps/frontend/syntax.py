@@ -13,6 +13,11 @@ one run can report every syntax error it finds: on an error the parser first tri
 one-token repair (a missing ``;``, a missing ``}`` at the end of the file, a keyword used
 as a name); if none fits it skips to the end of the current statement (the next ``;``, or
 the ``}`` that closes the enclosing block) and resumes from the state at its start.
+
+Before either, :func:`too_many_operators` looks for an expression of more than
+:data:`~penps.frontend.grammar.MAX_EXPR_OPERATORS` operators, with regular expressions over
+the text alone (E0006 at once: a 12 MB sum would otherwise be tokenised and parsed, by
+both paths, before its depth is known).
 """
 
 from __future__ import annotations
@@ -20,8 +25,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import ast
+from ..diagnostics import CompileError
 from .fast import _fast_parse
-from .grammar import KEYWORDS, get_parser
+from .grammar import KEYWORDS, get_parser, too_many_operators
 from .recovering import recovering_parse
 from .source import read_source
 
@@ -35,6 +41,9 @@ def parse(text: str, filename: str = "<string>") -> ast.System:
     structural errors E0105, E0303 for a non-integral step count, E0304), with ``text`` as the
     source for rendering.
     """
+    refused = too_many_operators(text, filename)
+    if refused:
+        raise CompileError(refused, {filename: text})
     fast = _fast_parse(text, filename)
     return fast if fast is not None else recovering_parse(text, filename)
 
