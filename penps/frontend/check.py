@@ -651,6 +651,8 @@ class _Checker:
         host = self.system.host
         # declarations the front end has already warned about (a .pep name declared twice)
         told = {(w.span.file, w.span.line, w.span.col) for w in self.system.warnings}
+        # once, not per program: 1000 PIDMC instances have 3000 inputs and 27 000 programs
+        inputs = {n.name for n in host.inputs} if host is not None else set()
         for m in ast.membranes(self.system):
             for d in m.decls:
                 sym = self.symbols.get(d.name)
@@ -669,7 +671,7 @@ class _Checker:
                         "no program reads or targets it and the host does not use it",
                     )
             for prog in m.programs:
-                self.never_fires(prog, host)
+                self.never_fires(prog, host, inputs)
         for p in self.system.params:
             if p.name not in self.params_used and p.name not in self.ambiguous:
                 self.warn("W0103", f"unused parameter `{p.name}`", _param_name_span(p))
@@ -691,7 +693,7 @@ class _Checker:
                         fate,
                     )
 
-    def never_fires(self, prog: ast.Program, host: ast.Host | None) -> None:
+    def never_fires(self, prog: ast.Program, host: ast.Host | None, inputs: set[str]) -> None:
         """W0102: a gate that is a constant c <= 0 while everything F reads stays >= 0.
 
         The program is active only when its enzyme exceeds the minimum of the values its
@@ -705,7 +707,6 @@ class _Checker:
         sym = self.symbols.get(e)
         if sym is None or sym.kind != ast.ENZYME or e in self.ambiguous:
             return
-        inputs = {n.name for n in host.inputs} if host is not None else set()
         if e in self.targeted or e in inputs or e in self.read:
             return  # its value can change
         decl = self.decl_of(e)

@@ -26,12 +26,15 @@ does not have; E0611 instances whose ``run`` lines differ.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from .. import ast
 from ..diagnostics import CompileError, Diagnostic, Span, error
+from .expand import MAX_ITEMS
 from .source import read_source
 
 __all__ = ["Instance", "instantiate", "merge_hosts"]
@@ -53,18 +56,66 @@ def _resolve(use: ast.Use) -> str:
     return os.path.normpath(os.path.join(base, use.path))
 
 
+@functools.lru_cache(maxsize=64)
+def _parse_at(path: str, mtime_ns: int, size: int) -> tuple[str, ast.System]:
+    from ..pipeline import format_of, parse
+
+    text = read_source(path)
+    return text, parse(text, path, format_of(path))
+
+
+def parsed(path: str) -> tuple[str, ast.System]:
+    """The text and syntax tree of the used file at ``path``, parsed once while it is
+    unchanged (a family of 1000 uses of one file reads and parses it once). OSError,
+    UnicodeDecodeError, ValueError or CompileError as :func:`penps.pipeline.parse`."""
+    st = os.stat(path)
+    return _parse_at(path, st.st_mtime_ns, st.st_size)
+
+
+def used_size(
+    use: ast.Use,
+    overrides: dict[str, float],
+    using: tuple[str, ...],
+    shared: dict[Any, Any],
+) -> int:
+    """How many items (declarations, programs, membranes, instances) ``use`` adds, counted
+    from its file's syntax tree without expanding it (its own families and uses estimated
+    as :meth:`penps.frontend.expand._Expander.size` does); 0 for a file that cannot be
+    read or has errors (reported when it is expanded). Memoised in ``shared``."""
+    from .expand import _Expander
+
+    path = _resolve(use)
+    real = os.path.abspath(path)
+    if real in using:
+        return 0
+    key = ("size", real, tuple(sorted(overrides.items())))
+    if key not in shared:
+        try:
+            _, system = parsed(path)
+        except (OSError, UnicodeDecodeError, ValueError, CompileError):
+            shared[key] = 0
+        else:
+            ex = _Expander(system, overrides, MAX_ITEMS, (*using, real), shared)
+            host = system.host
+            shared[key] = 1 + ex.size(system.skin) + (ex.size(host) if host is not None else 0)
+    return int(shared[key])
+
+
 def instantiate(
     use: ast.Use,
     name: str,
     overrides: dict[str, float],
     using: tuple[str, ...],
     at: Callable[[Span], Span],
+    limit: int = MAX_ITEMS,
+    shared: dict[Any, Any] | None = None,
 ) -> Instance:
     """The system ``use`` names, expanded with ``overrides`` and renamed ``name`` (its
     membranes ``name.m``, its variables and enzymes ``name.x``); ``using`` holds the files
     being expanded (to refuse a cycle), ``at`` gives a span of the using file its context.
+    Its expansion gets at most ``limit`` items, and is computed once per file and
+    overrides for all the instances of one expansion (``shared``).
     """
-    from ..pipeline import format_of, parse
     from .expand import expand
 
     here = at(use.path_span)
@@ -74,8 +125,7 @@ def instantiate(
         d = error("E0609", f"`{use.path}` uses itself ({chain})", here)
         return Instance(None, None, (d,), {})
     try:
-        text = read_source(path)
-        system = parse(text, path, format_of(path))
+        text, system = parsed(path)
     except (OSError, UnicodeDecodeError, ValueError) as e:
         reason = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
         return Instance(
@@ -83,7 +133,7 @@ def instantiate(
         )
     except CompileError as e:
         note = error("E0608", f"`{use.path}` has errors (shown with it)", here)
-        return Instance(None, None, (*e.diagnostics, note), {path: text})
+        return Instance(None, None, (*e.diagnostics, note), dict(e.sources))
     known = {p.name for p in system.params}
     bad = [
         error(
@@ -97,7 +147,13 @@ def instantiate(
     ]
     if bad:
         return Instance(None, None, tuple(bad), {path: text})
-    ex = expand(system, overrides, using=(*using, os.path.abspath(path)))
+    shared = {} if shared is None else shared
+    key = ("expansion", os.path.abspath(path), tuple(sorted(overrides.items())), using)
+    ex = shared.get(key)
+    if ex is None:
+        ex = expand(system, overrides, limit, (*using, os.path.abspath(path)), shared)
+        if not any(d.is_error for d in ex.diagnostics):
+            shared[key] = ex
     if any(d.is_error for d in ex.diagnostics):
         note = error("E0608", f"`{use.path}` has errors (shown with it)", here)
         return Instance(None, None, (*ex.diagnostics, note), {path: text, **ex.sources})

@@ -35,7 +35,7 @@ import re
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from .. import ast
 from ..diagnostics import Diagnostic, Span, error
@@ -257,9 +257,13 @@ class _Expander:
         params: dict[str, float],
         limit: int,
         using: tuple[str, ...] = (),
+        shared: dict[Any, Any] | None = None,
     ):
         self.system = system
         self.using = using
+        # what one expansion and the expansions of the files it uses share: each used file's
+        # size and expansion (per overrides), computed once for all its instances
+        self.shared: dict[Any, Any] = {} if shared is None else shared
         self.used: list[tuple[ast.Use, str, ast.Host]] = []
         self.sources: dict[str, str] = {}
         self.limit = limit
@@ -275,7 +279,11 @@ class _Expander:
         self.refs: list[tuple[str, str, Span]] = []
         self.reported: set[tuple[int, int, str]] = set()
         self._compiled: dict[int, Callable[[], Number]] = {}
-        self.overflow: tuple[Span, str] | None = None
+        # where the limit was passed, the family's or use's context, and how many items
+        # it would have made (0: not known)
+        # and the `use` that would have made them ("" for a family)
+        self.overflow: tuple[Span, str, int, str] | None = None
+        self.held: list[str] = []  # the uses in the family that passed the limit
 
     # -- bookkeeping
 
@@ -283,7 +291,7 @@ class _Expander:
         self.count += n
         if self.count > self.limit:
             if self.frames:  # where it overflowed (the frames unwind with the exception)
-                self.overflow = (self.frames[-1].span, self.context)
+                self.overflow = (self.frames[-1].span, self.context, 0, "")
             raise _TooBig
 
     def at(self, span: Span) -> Span:
@@ -539,7 +547,12 @@ class _Expander:
         except _Bad as bad:
             self.report(bad)
             return None
-        inst = instantiate(u, name, values, self.using, self.at)
+        estimate = self.use_size(u) - 1  # counted before it is expanded, as a family is
+        if self.count + estimate > self.limit:
+            self.overflow = (self.at(u.span), self.context, self.count + estimate, u.path)
+            raise _TooBig
+        left = self.limit - self.count
+        inst = instantiate(u, name, values, self.using, self.at, left, self.shared)
         self.sources.update(inst.sources)
         for d in inst.diagnostics:
             key = (d.span.line, d.span.col, d.code)
@@ -618,7 +631,9 @@ class _Expander:
         if n:
             estimate = n * (1 + max(self.size_at(body, var, lo), self.size_at(body, var, hi)))
             if self.count + estimate > self.limit:
-                self.overflow = (span, self.context)
+                self.overflow = (span, self.context, self.count + estimate, "")
+                uses = _uses(body) if isinstance(body, ast.Membrane) else iter(())
+                self.held = sorted({f'`use "{u.path}"`' for u in uses})
                 raise _TooBig
         from .printer import penps_expr
 
@@ -653,6 +668,7 @@ class _Expander:
         else:
             total = len(body.decls) + len(body.programs)
             total += sum(1 + self.size(c) for c in body.children)
+            total += sum(self.use_size(u) for u in body.uses)
             fams = body.families
         for f in fams:
             if total > self.limit:
@@ -667,6 +683,18 @@ class _Expander:
             one = max(self.size_at(f.body, f.var, lo), self.size_at(f.body, f.var, hi))
             total += (hi - lo + 1) * (1 + one)
         return total
+
+    def use_size(self, u: ast.Use) -> int:
+        """The items ``u`` adds (its instance, and what its file expands to), counted
+        before anything is read twice or expanded (:func:`penps.frontend.compose.used_size`);
+        overrides that do not evaluate count as none (they are reported when expanded)."""
+        from .compose import used_size
+
+        try:
+            values = {k: float(self.exact(e, f"the value of `{k}`")) for k, e, _ in u.overrides}
+        except _Bad:
+            return 1
+        return 1 + used_size(u, values, self.using, self.shared)
 
     def hides(self, var: str) -> str:
         if var in self.env:
@@ -786,26 +814,38 @@ def expand(
     params: dict[str, float] | None = None,
     limit: int = MAX_ITEMS,
     using: tuple[str, ...] = (),
+    shared: dict[Any, Any] | None = None,
 ) -> Expansion:
     """Expand every family and instance of ``system`` (parameter values: defaults, then
-    ``params``); ``using`` lists the files whose expansion led here (cycles)."""
+    ``params``); ``using`` lists the files whose expansion led here (cycles), ``shared``
+    what the expansion that uses this one has computed of used files."""
     if not has_families(system):
         return Expansion(system, (), {}, False)
     if system.span.file not in ("", "<string>"):
         using = (*using, os.path.abspath(system.span.file)) if not using else using
-    ex = _Expander(system, dict(params or {}), limit, using)
+    ex = _Expander(system, dict(params or {}), limit, using, shared)
     try:
         skin = ex.membrane(system.skin)
         host = ex.host(system.host) if system.host is not None else None
     except _TooBig:
-        span, context = ex.overflow or (system.span, "")
+        span, context, total, used = ex.overflow or (system.span, "", 0, "")
+        items = "declarations, programs, membranes and instances"
+        if used:
+            what = (
+                f'`use "{used}"` would make `{system.name}` expand to about {total} {items}, '
+                f"more than {limit}"
+            )
+        else:
+            count = f" (about {total})" if total else ""
+            what = f"the families of `{system.name}` expand to more than {limit} {items}{count}"
         too_big = error(
             "E0602",
-            f"the families of `{system.name}` expand to more than {limit} "
-            "declarations, programs, membranes and instances",
+            what,
             span,
             *([f"in {context}"] if context else []),
-            "that is the limit; check the bounds (and the parameters they read)",
+            *([f"each of its instances holds {', '.join(ex.held)}"] if ex.held else []),
+            "that is the limit; check the bounds (and the parameters they read, and the "
+            "files `use` names)",
         )
         return Expansion(system, (too_big,), {}, True)
     if skin is None:
