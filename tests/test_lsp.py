@@ -506,3 +506,28 @@ def test_an_error_in_a_used_file_shows_on_its_use(tmp_path: Path) -> None:
         assert d.range.start == pos(text, '"bad.penps"')
 
     session(scenario)
+
+
+def test_a_used_fifo_or_device_does_not_block_the_server(tmp_path: Path) -> None:
+    import os
+
+    if not hasattr(os, "mkfifo"):
+        pytest.skip("no FIFOs here")
+    os.mkfifo(tmp_path / "pipe.penps")  # no writer: opening it to read would wait forever
+    main = tmp_path / "main.penps"
+    text = (
+        'system A {\n    membrane top {\n        use "pipe.penps" as p;\n'
+        '        use "/dev/zero" as z;\n    }\n}\n'
+    )
+    main.write_text(text)
+
+    async def scenario(c: Client) -> None:
+        uri, _ = await c.open(main)
+        diags = await c.diagnostics(uri, 1)
+        assert {d.code for d in diags} == {"E0608"}
+        for needle in ('"pipe.penps"', '"/dev/zero"'):
+            at = pos(text, needle, offset=3)
+            await asyncio.wait_for(c.hover(uri, at), 30)
+            await asyncio.wait_for(c.definition(uri, at), 30)
+
+    session(scenario)

@@ -31,6 +31,7 @@ from pygls.lsp.server import LanguageServer
 
 from .. import __version__
 from ..diagnostics import ERROR, CompileError, Diagnostic, Span
+from ..frontend.source import read_source
 from ..frontend.syntax import KEYWORDS
 from ..pipeline import front, parse
 from . import features
@@ -176,8 +177,7 @@ class PenpsServer(LanguageServer):
             return cached[1]
         index: Index | None = None
         try:
-            with open(path, encoding="utf-8-sig") as fh:
-                text = fh.read()
+            text = read_source(path)  # not a device or FIFO: the server must not block
             index = Index(parse(text, path, format_of_uri(path)), text)
         except (OSError, UnicodeDecodeError, CompileError):
             index = None
