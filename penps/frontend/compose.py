@@ -26,10 +26,11 @@ does not have; E0611 instances whose ``run`` lines differ.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 from .. import ast
 from ..diagnostics import CompileError, Diagnostic, Span, error
@@ -70,6 +71,20 @@ def _resolve(use: ast.Use) -> str:
     return os.path.normpath(os.path.join(base, use.path))
 
 
+@functools.lru_cache(maxsize=64)
+def _parse_at(path: str, mtime_ns: int, size: int) -> tuple[str, ast.System]:
+    text = read_source(path)
+    return text, parse(text, path, format_of(path))
+
+
+def parsed(path: str) -> tuple[str, ast.System]:
+    """The text and syntax tree of the used file at ``path``, parsed once while it is
+    unchanged (a family of 1000 uses of one file reads and parses it once). OSError,
+    UnicodeDecodeError, ValueError or CompileError as :func:`penps.pipeline.parse`."""
+    st = os.stat(path)
+    return _parse_at(path, st.st_mtime_ns, st.st_size)
+
+
 def instantiate(
     use: ast.Use,
     name: str,
@@ -77,11 +92,14 @@ def instantiate(
     using: tuple[str, ...],
     at: Callable[[Span], Span],
     expand: Expand,
+    limit: int,
+    shared: dict[Any, Any] | None = None,
 ) -> Instance:
     """The system ``use`` names, expanded (by ``expand``) with ``overrides`` and renamed
     ``name`` (its membranes ``name.m``, its variables and enzymes ``name.x``); ``using``
     holds the files being expanded (to refuse a cycle), ``at`` gives a span of the using
-    file its context.
+    file its context. Its expansion gets at most ``limit`` items, and is computed once per
+    file and overrides for all the instances of one expansion (``shared``).
     """
     here = at(use.path_span)
     path = _resolve(use)
@@ -90,8 +108,7 @@ def instantiate(
         d = error("E0609", f"`{use.path}` uses itself ({chain})", here)
         return Instance(None, None, (d,), {})
     try:
-        text = read_source(path)
-        system = parse(text, path, format_of(path))
+        text, system = parsed(path)
     except (OSError, UnicodeDecodeError, ValueError) as e:
         reason = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
         return Instance(
@@ -99,7 +116,7 @@ def instantiate(
         )
     except CompileError as e:
         note = error("E0608", f"`{use.path}` has errors (shown with it)", here)
-        return Instance(None, None, (*e.diagnostics, note), {path: text})
+        return Instance(None, None, (*e.diagnostics, note), dict(e.sources))
     known = {p.name for p in system.params}
     bad = [
         error(
@@ -113,7 +130,13 @@ def instantiate(
     ]
     if bad:
         return Instance(None, None, tuple(bad), {path: text})
-    ex = expand(system, overrides, using=(*using, os.path.abspath(path)))
+    shared = {} if shared is None else shared
+    key = ("expansion", os.path.abspath(path), tuple(sorted(overrides.items())), using)
+    ex = shared.get(key)
+    if ex is None:
+        ex = expand(system, overrides, limit, (*using, os.path.abspath(path)), shared)
+        if not any(d.is_error for d in ex.diagnostics):
+            shared[key] = ex
     if any(d.is_error for d in ex.diagnostics):
         note = error("E0608", f"`{use.path}` has errors (shown with it)", here)
         return Instance(None, None, (*ex.diagnostics, note), {path: text, **ex.sources})

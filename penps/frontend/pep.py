@@ -36,6 +36,7 @@ from ..diagnostics import CompileError, Diagnostic, Span, error, warning
 from ..functions import FUNCTIONS
 from .grammar import build_parser
 from .pep_vocabulary import PEP_FUNCTIONS, PEP_KEYWORDS, function_prefix
+from .reader import read_source
 
 __all__ = ["parse", "parse_file", "PEP_KEYWORDS", "function_prefix"]
 
@@ -1267,6 +1268,5 @@ def parse_file(path: str | Path) -> tuple[ast.System, str]:
     Raises :class:`OSError` / :class:`UnicodeDecodeError` for unreadable files and
     :class:`~penps.diagnostics.CompileError` for a bad model.
     """
-    p = Path(path)
-    text = p.read_text(encoding="utf-8")
+    text = read_source(path, encoding="utf-8")
     return parse(text, str(path)), text

@@ -2,7 +2,13 @@
 
 :func:`read_source` is the one place a model file is read, whether it is named on the
 command line, given to :func:`penps.load` or used by another model (``use "FILE"``);
-:func:`parse` turns source text of either format into an AST.
+:func:`parse` turns source text of any format into an AST.
+
+Only a regular file is read (a symbolic link to one is fine). A device (``/dev/zero``,
+``/dev/urandom``), a FIFO, a socket or a folder is refused with one line before anything is
+read from it: its type is checked first, and the file is opened without blocking, so a
+FIFO with no writer cannot hold the reader. At most :data:`MAX_SOURCE_BYTES` are read; a
+larger file is refused whole, without reading it.
 """
 
 from __future__ import annotations
@@ -12,8 +18,17 @@ from pathlib import Path
 
 from .. import ast
 from ..diagnostics import UsageError
+from .reader import MAX_SOURCE_BYTES, SourceFileError, read_source
 
-__all__ = ["FORMATS", "format_of", "parse", "read_source", "strip_bom"]
+__all__ = [
+    "FORMATS",
+    "MAX_SOURCE_BYTES",
+    "SourceFileError",
+    "format_of",
+    "parse",
+    "read_source",
+    "strip_bom",
+]
 
 FORMATS = ("penps", "pep", "yaml")  # yaml: a TENNCell model (penps.frontend.tenncell)
 
@@ -44,13 +59,6 @@ def format_of(path: str | os.PathLike[str], format: str | None = None) -> str:
 def strip_bom(text: str) -> str:
     """``text`` without a leading byte-order mark (columns then count as an editor shows)."""
     return text[1:] if text.startswith("\ufeff") else text
-
-
-def read_source(path: str | os.PathLike[str]) -> str:
-    """The text of a model file, a leading byte-order mark skipped. Raises OSError if it
-    cannot be read, UnicodeDecodeError if it is not UTF-8 text."""
-    with open(path, encoding="utf-8-sig") as f:  # -sig: a leading BOM is skipped
-        return f.read()
 
 
 def parse(text: str, filename: str, format: str = "penps") -> ast.System:

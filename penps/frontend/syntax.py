@@ -13,6 +13,11 @@ one run can report every syntax error it finds: on an error the parser first tri
 one-token repair (a missing ``;``, a missing ``}`` at the end of the file, a keyword used
 as a name); if none fits it skips to the end of the current statement (the next ``;``, or
 the ``}`` that closes the enclosing block) and resumes from the state at its start.
+
+Before either, :func:`too_many_operators` looks for an expression of more than
+:data:`~penps.frontend.grammar.MAX_EXPR_OPERATORS` operators, with regular expressions over
+the text alone (E0006 at once: a 12 MB sum would otherwise be tokenised and parsed, by
+both paths, before its depth is known).
 """
 
 from __future__ import annotations
@@ -20,8 +25,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import ast
+from ..diagnostics import CompileError
 from .fast import _fast_parse
-from .grammar import KEYWORDS, get_parser
+from .grammar import KEYWORDS, get_parser, too_many_operators
+from .reader import read_source
 from .recovering import recovering_parse
 
 __all__ = ["parse", "recovering_parse", "parse_file", "get_parser", "KEYWORDS"]
@@ -34,6 +41,9 @@ def parse(text: str, filename: str = "<string>") -> ast.System:
     structural errors E0105, E0303 for a non-integral step count, E0304), with ``text`` as the
     source for rendering.
     """
+    refused = too_many_operators(text, filename)
+    if refused:
+        raise CompileError(refused, {filename: text})
     fast = _fast_parse(text, filename)
     return fast if fast is not None else recovering_parse(text, filename)
 
@@ -44,6 +54,5 @@ def parse_file(path: str | Path) -> tuple[ast.System, str]:
     Raises :class:`OSError` / :class:`UnicodeDecodeError` for unreadable files and
     :class:`~penps.diagnostics.CompileError` for a bad model.
     """
-    p = Path(path)
-    text = p.read_text(encoding="utf-8-sig")  # a byte-order mark is not part of the model
+    text = read_source(path)  # utf-8-sig: a byte-order mark is not part of the model
     return parse(text, str(path)), text

@@ -31,7 +31,7 @@ from pygls.lsp.server import LanguageServer
 
 from ..diagnostics import ERROR, CompileError, Diagnostic, Span
 from ..frontend.front import front
-from ..frontend.source import parse
+from ..frontend.source import parse, read_source
 from ..frontend.syntax import KEYWORDS
 from ..version import __version__
 from . import features
@@ -177,8 +177,7 @@ class PenpsServer(LanguageServer):
             return cached[1]
         index: Index | None = None
         try:
-            with open(path, encoding="utf-8-sig") as fh:
-                text = fh.read()
+            text = read_source(path)  # not a device or FIFO: the server must not block
             index = Index(parse(text, path, format_of_uri(path)), text)
         except (OSError, UnicodeDecodeError, CompileError):
             index = None
