@@ -36,8 +36,15 @@ FILES = sorted(
 
 
 def same_as_recovering(text: str) -> bool:
-    """Assert that both parsers agree on ``text``; True if it parsed."""
-    fast = syntax._fast_parse(text, "f.penps")
+    """Assert that both parsers agree on ``text``; True if it parsed. A file valid but for
+    expressions nested too deeply (E0006) is refused by both, with the same diagnostics."""
+    try:
+        fast = syntax._fast_parse(text, "f.penps")
+    except CompileError as e:
+        with pytest.raises(CompileError) as slow_error:
+            syntax.recovering_parse(text, "f.penps")
+        assert e.diagnostics == slow_error.value.diagnostics
+        return False
     try:
         slow = syntax.recovering_parse(text, "f.penps")
     except CompileError:
@@ -81,7 +88,6 @@ def test_spans_of_parenthesised_expressions() -> None:
         "system S { membrane m { var a; } } x",
         "system S { membrane m { var a; a -> 1|a } }",
         "system S { membrane m { var a $ ; } }",
-        "system S { membrane m { var a = " + "+".join(["1"] * 200) + "; } }",  # E0006
         "system S {" + " membrane m {" * 120 + "}" * 121,  # E0007
     ],
 )
@@ -90,6 +96,14 @@ def test_what_only_the_recovering_parser_reports(text: str) -> None:
     with pytest.raises(CompileError) as e:
         syntax.parse(text, "f.penps")
     assert e.value.diagnostics
+
+
+def test_too_deep_is_reported_by_the_fast_path_as_the_recovering_parse_does() -> None:
+    text = "system S { membrane m { var a = " + "+".join(["1"] * 200) + "; } }"  # E0006
+    with pytest.raises(CompileError) as fast:
+        syntax._fast_parse(text, "f.penps")
+    assert [d.code for d in fast.value.diagnostics] == ["E0006"]
+    assert not same_as_recovering(text)  # the same diagnostics from both
 
 
 def test_comments_lines_and_columns_with_crlf() -> None:
