@@ -7,7 +7,8 @@ Both front ends (the penps language in :mod:`penps.frontend.syntax`, PeP's ``.pe
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 
 from .diagnostics import NOWHERE, Diagnostic, Span
 
@@ -281,6 +282,19 @@ def names_in(expr: Expr) -> list[Name]:
 
     walk(expr)
     return out
+
+
+def renamed(expr: Expr, rename: Callable[[str], str]) -> Expr:
+    """The expression with every name ``n`` read as ``rename(n)``."""
+    if isinstance(expr, Name):
+        return replace(expr, name=rename(expr.name))
+    if isinstance(expr, Unary):
+        return replace(expr, operand=renamed(expr.operand, rename))
+    if isinstance(expr, Binary):
+        return replace(expr, left=renamed(expr.left, rename), right=renamed(expr.right, rename))
+    if isinstance(expr, Call):
+        return replace(expr, args=tuple(renamed(a, rename) for a in expr.args))
+    return expr
 
 
 def program_exprs(p: Program) -> tuple[Expr, ...]:

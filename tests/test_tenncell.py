@@ -49,10 +49,14 @@ FIXTURES = Path(__file__).parent / "fixtures" / "tenncell"
 FRAGMENTS = {"constants.yaml", "rules.yaml"}  # module.include fragments, not models
 #: refused, with the reason (docs/tenncell.md)
 REFUSED = {
-    "python_composed_controller.yaml": "E0704",  # imports
     "math_functions_chain.yaml": "E0707",  # random()
 }
-MODELS = sorted(p for p in FIXTURES.rglob("*.yaml") if p.name not in FRAGMENTS)
+#: a cycle of imports (local/cycle_a.yaml imports cycle_b.yaml, which imports it)
+CYCLE = {"cycle_a.yaml", "cycle_b.yaml"}
+MODELS = sorted(p for p in FIXTURES.rglob("*.yaml") if p.name not in FRAGMENTS | CYCLE)
+#: models with imports (one TENNCell step is one host sample of several penps steps)
+COMPOSED = {"python_composed_controller.yaml", "composed.yaml", "composed_io.yaml",
+            "stage.yaml"}  # fmt: skip
 STEPS = 30
 #: inputs of the IO runs: every threshold of the examples is crossed (start > 0, x > 2,
 #: x > 10, x > 20, ...)
@@ -82,7 +86,12 @@ def penps_rows(path: Path, inputs: Path | None, engine: str = "interp") -> list[
     rows = [dict(zip(names, map(float, system.state), strict=True))]
     if inputs is None:
         for _ in range(STEPS):
-            system.step()
+            if path.name in COMPOSED:  # one TENNCell step: a sample (the inputs held)
+                host = model.ir.host
+                assert host is not None and host.max_steps > 1
+                system.sample(system.state[list(host.inputs)])
+            else:
+                system.step()
             rows.append(dict(zip(names, map(float, system.state), strict=True)))
         return rows
     with inputs.open(newline="") as f:
@@ -128,7 +137,10 @@ def test_every_example_gives_nnc_sims_trace(path: Path, tmp_path: Path) -> None:
     compare(path, tmp_path)
 
 
-@pytest.mark.parametrize("name", ["fir.yaml", "fsm_counter.yaml", "ballistic_if.yaml"])
+@pytest.mark.parametrize(
+    "name", ["fir.yaml", "fsm_counter.yaml", "ballistic_if.yaml", "composed.yaml",
+             "composed_io.yaml", "zero_reset_input.yaml"],
+)  # fmt: skip
 def test_the_jit_gives_it_too(name: str, tmp_path: Path) -> None:
     compare(next(p for p in MODELS if p.name == name), tmp_path, "jit")
 
@@ -170,7 +182,8 @@ BAD = [
     ("constants: {A: 2}\ncells:\n  - id: 1\n    contents: [x = B]\n", "E0705", "`B`", 4),
     ("cells:\n  - id: 1\n    contents: [x = 1]\n  - id: 2\n    contents: [x = 2]\n", "E0710",
      "`x` has an initial value already", 5),
-    ("imports:\n  - module: a.yaml\n    as: a\ncells: []\n", "E0704", "imports", 1),
+    ("imports:\n  - module: a.yaml\n    as: a\ncells: []\n", "E0704", "cannot read `a.yaml`",
+     2),
     ("cells:\n  - id: 1\n    contents: [x = 1]\nrules:\n  - x > | x -> x\n", "E0703", "", 5),
     ("cells: [\n", "E0701", "not valid YAML", 2),
 ]  # fmt: skip
@@ -196,10 +209,113 @@ def test_a_cli_error_on_yaml_is_a_line_not_a_traceback(tmp_path: Path) -> None:
     assert f"{bad}:5:14: error[E0712]" in said and "Traceback" not in said
 
 
+# ---------------------------------------------------------------- imports
+
+
+def test_a_cycle_of_imports_is_one_line(tmp_path: Path) -> None:
+    a = FIXTURES / "local" / "cycle_a.yaml"
+    with pytest.raises(CompileError) as info:
+        tenncell.parse_file(a)
+    (d,) = info.value.diagnostics
+    assert d.code == "E0704" and d.span.file.endswith("cycle_b.yaml") and d.span.line == 3
+    assert d.message == "a cycle of imports: cycle_a.yaml -> cycle_b.yaml -> cycle_a.yaml"
+    done = subprocess.run([PENPS, "check", str(a)], capture_output=True, text=True)
+    assert done.returncode != 0 and "Traceback" not in done.stdout + done.stderr
+    assert "cycle_b.yaml:3:13: error[E0704]: a cycle of imports" in done.stdout
+    assert NNC is not None  # nnc-sim refuses it too
+    theirs = subprocess.run([NNC, str(a), "-c", "-s", "1"], capture_output=True, text=True)
+    assert "Import cycle detected" in theirs.stdout + theirs.stderr
+
+
+def _child(tmp: Path) -> None:
+    (tmp / "child.yaml").write_text(
+        "cells:\n  - id: 1\n    contents: [i = 0, o = 1]\n    input: [i]\n"
+        "    output: [o]\nrules:\n  - i + o * 0.5 -> o\n"
+    )
+
+
+BAD_IMPORTS = [
+    ("imports:\n  - module: child.yaml\n    as: c\n    connections: {nope: 1}\n"
+     "cells: []\n", "`nope` is not an input of import `c` (its inputs: i)", 4),
+    ("imports:\n  - module: child.yaml\n    as: c\n    connections: {i: zz}\n"
+     "cells: []\n", "`zz` is not a variable or a constant", 4),
+    ("imports:\n  - module: child.yaml\n    as: c\ncells:\n  - id: 1\n"
+     "    contents: [x = 0]\nrules:\n  - c.q -> x\n", "`c.q` is not an input or output", 8),
+    ("imports:\n  - module: child.yaml\n    as: c\ncells:\n  - id: 1\n"
+     "    contents: [x = 0]\nrules:\n  - k.o -> x\n", "there is no import `k`", 8),
+    ("imports:\n  - module: child.yaml\n    as: c\n  - module: child.yaml\n    as: c\n"
+     "cells: []\n", "a second import `c`", 5),
+    ("imports:\n  - module: child.yaml\n    as: c\ncells:\n  - id: 1\n"
+     "    contents: [x = 0]\nrules:\n  - x -> c.o\n", "the consumer `c.o`", 8),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("text, words, line", BAD_IMPORTS, ids=[b[1][:20] for b in BAD_IMPORTS])
+def test_a_bad_import_is_one_line(text: str, words: str, line: int, tmp_path: Path) -> None:
+    _child(tmp_path)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    with pytest.raises(CompileError) as info:
+        tenncell.parse_file(bad)
+    (d,) = info.value.diagnostics
+    assert words in d.message and d.span.line == line, str(info.value)
+    assert str(info.value).splitlines()[0].startswith(f"{bad}:{line}:")
+
+
+def test_an_error_in_an_imported_file_names_that_file(tmp_path: Path) -> None:
+    (tmp_path / "child.yaml").write_text("cells:\n  - id: 1\n    contents: [i = 0]\n"
+                                         "rules:\n  - i + 1 -> nope\n")  # fmt: skip
+    top = tmp_path / "top.yaml"
+    top.write_text("imports:\n  - module: child.yaml\n    as: c\ncells: []\n")
+    done = subprocess.run([PENPS, "check", str(top)], capture_output=True, text=True)
+    assert done.returncode != 0 and "Traceback" not in done.stdout + done.stderr
+    assert f"{tmp_path / 'child.yaml'}:5:14: error[E0712]" in done.stdout
+
+
+def test_an_import_steps_before_its_parent_on_the_values_before_the_step() -> None:
+    """composed.yaml by hand, step 1 (without nnc-sim): c is given x = 1 and d is given
+    c's level *before* the step (1, not c's new 1.5); z reads d's *new* level."""
+    model = load(FIXTURES / "local" / "composed.yaml")
+    s = System(model.ir, "interp")
+    s.sample([])
+    assert s["c.level"] == 0 + 1 + 1 * 0.5  # raw (x) + level * 0.5
+    assert s["d.level"] == 1 + 1 * 0.5  # raw = c.level before the step
+    assert s["mm.g.b"] == 1.5 * 0.25 + 2 * 0.5  # given mm.m = 1.5 in the same step
+    assert s["mm.out"] == s["mm.g.b"] + 1.5  # reads g's new b
+    assert s["z"] == s["d.level"] + s["mm.out"] + 0.0 + 0.0  # c.raw was consumed by c
+    assert s["mm.m"] == 1.5  # read by a zero-reset module: kept
+
+
+def test_a_model_with_imports_converts_to_nothing_in_one_line(tmp_path: Path) -> None:
+    path = FIXTURES / "local" / "composed.yaml"
+    for to in ("penps", "yaml"):
+        out = tmp_path / f"out.{to}"
+        done = subprocess.run([PENPS, "convert", str(path), "--to", to, "-o", str(out)],
+                              capture_output=True, text=True)  # fmt: skip
+        assert done.returncode != 0 and not (tmp_path / f"out.{to}").exists()
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and "with imports converts to neither" in lines[0]
+
+
+def test_the_cli_runs_a_composed_model_one_tenncell_step_per_row() -> None:
+    path = FIXTURES / "local" / "composed.yaml"
+    done = subprocess.run([PENPS, "run", str(path), "--steps", "6", "--csv", "-"],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    ours = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(io.StringIO(done.stdout))]
+    theirs = nnc_rows([str(path), "-c", "-s", "6", "--csv", "--csv-precision", "17"])
+    assert len(ours) == 7
+    for o, t in zip(ours, theirs, strict=True):
+        assert all(math.isclose(o[k], v, rel_tol=1e-12, abs_tol=1e-16) for k, v in t.items())
+
+
 # ---------------------------------------------------------------- convert, both ways
 
 
-@pytest.mark.parametrize("path", [p for p in MODELS if p.name not in REFUSED], ids=lambda p: p.stem)
+CONVERTIBLE = [p for p in MODELS if p.name not in REFUSED and p.name not in COMPOSED]
+
+
+@pytest.mark.parametrize("path", CONVERTIBLE, ids=lambda p: p.stem)
 def test_convert_to_yaml_gives_nnc_sim_the_same_trace(path: Path, tmp_path: Path) -> None:
     """YAML -> penps AST -> YAML again: nnc-sim runs the converted model with the trace
     penps gives the original."""
@@ -221,7 +337,7 @@ def test_convert_to_yaml_gives_nnc_sim_the_same_trace(path: Path, tmp_path: Path
     assert_same(theirs, penps_rows(path, inputs))
 
 
-@pytest.mark.parametrize("path", [p for p in MODELS if p.name not in REFUSED], ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", CONVERTIBLE, ids=lambda p: p.stem)
 def test_convert_to_penps_keeps_the_trace(path: Path, tmp_path: Path) -> None:
     system, _ = tenncell.parse_file(path)
     try:
@@ -248,6 +364,14 @@ def test_convert_to_penps_keeps_the_trace(path: Path, tmp_path: Path) -> None:
         ("system S { membrane m parallel { var x; (x > 1) + 1 -> 1|x; } }", "comparison"),
         ("system S { membrane m parallel { var x; sgn(x) -> 1|x; } }", "`sgn`"),
         ("system S { membrane m parallel { var x; x -> 1|x; } host { run 2; } }", "one step"),
+        (
+            "system S { membrane m parallel zero-reset { var u, y; u -> 1|y; } host { input u; } }",
+            "consumes the host input `u`",
+        ),
+        (
+            "system S { membrane m parallel { var u, y; y -> 1|u; } host { input u; } }",
+            "sends to the host input `u`",
+        ),
     ],
 )
 def test_convert_to_yaml_refuses_in_one_line(src: str, words: str) -> None:

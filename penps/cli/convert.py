@@ -21,6 +21,14 @@ def cmd_convert(args: argparse.Namespace) -> int:
         from ..frontend import printer
     except ImportError:
         raise _Fail("penps convert is not available in this installation") from None
+    from .run import composed_steps
+
+    if composed_steps(model):
+        raise _Fail(
+            f"{args.file}: a TENNCell model with imports converts to neither penps nor YAML "
+            "(its instances' names, `alias.x`, and its step of several penps steps have no "
+            "form there); run it from the YAML"
+        )
     system = model.ast if args.expand else model.written
     if model.source_ast is not None and not args.expand and target == "penps":
         raise _Fail(

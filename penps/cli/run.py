@@ -156,6 +156,32 @@ def stream_trace(system: Any, steps: int, writer: Any, progress: Any = None) -> 
     return None
 
 
+def composed_steps(model: Any) -> bool:
+    """A TENNCell model with imports: one of its steps is one host sample (several penps
+    steps, ``penps.frontend.tenncell``), so ``--steps N`` runs N samples."""
+    host = model.ir.host
+    return model.ast.source_format == "tenncell" and host is not None and host.max_steps > 1
+
+
+class SampleStepper:
+    """A system whose ``step`` is one host sample with its inputs held (their values
+    now): the trace of a TENNCell model with imports, one row per TENNCell step."""
+
+    def __init__(self, system: Any):
+        self.system = system
+        self.names = system.names
+        host = system.ir.host
+        self._inputs = list(host.inputs) if host is not None else []
+
+    @property
+    def state(self) -> Any:
+        return self.system.state
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.system.sample(self.system.state[self._inputs])
+
+
 #: An ensemble's trace is computed this many values (instances x steps x slots) at a time.
 ENSEMBLE_CHUNK_VALUES = 1 << 21
 
@@ -391,8 +417,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         return lambda out: kind(names, out, instances)
 
     if args.instances is not None:
+        if composed_steps(model):
+            raise _Fail(f"{args.file}: --instances does not run a TENNCell model with imports")
         return _run_ensemble(args, model, make)
     system = _compile(model, args.engine, args.verbose, seed=args.seed, ieee=args.ieee)
+    if composed_steps(model):
+        system = SampleStepper(system)
     progress = _run_progress(args)
     failure = _write_trace(
         args.csv, make(system.names),

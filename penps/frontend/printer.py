@@ -351,15 +351,7 @@ def _qualified(system: ast.System) -> list[tuple[ast.Membrane, ast.VarDecl, str]
 
 
 def _rename_expr(e: ast.Expr, mapping: dict[str, str]) -> ast.Expr:
-    if isinstance(e, ast.Name):
-        return replace(e, name=mapping.get(e.name, e.name))
-    if isinstance(e, ast.Unary):
-        return replace(e, operand=_rename_expr(e.operand, mapping))
-    if isinstance(e, ast.Binary):
-        return replace(e, left=_rename_expr(e.left, mapping), right=_rename_expr(e.right, mapping))
-    if isinstance(e, ast.Call):
-        return replace(e, args=tuple(_rename_expr(a, mapping) for a in e.args))
-    return e
+    return ast.renamed(e, lambda n: mapping.get(n, n))
 
 
 def _rename_program(p: ast.Program, mapping: dict[str, str]) -> ast.Program:
@@ -906,6 +898,17 @@ _TENNCELL_FUNCTIONS = frozenset(
 _TENNCELL_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
+def _keeps(p: ast.Program) -> bool:
+    """``v -> 1|v`` (no gate, no guard): what the step consumes of ``v`` given back."""
+    return (
+        isinstance(p.production, ast.Name)
+        and p.enzyme is None
+        and p.guard is None
+        and len(p.targets) == 1
+        and p.targets[0].name == p.production.name
+    )
+
+
 def to_tenncell(system: ast.System, sources: dict[str, str] | None = None) -> str:
     """The system as a TENNCell YAML model (``nnc-sim`` runs it with penps's trace).
 
@@ -984,8 +987,27 @@ def to_tenncell(system: ast.System, sources: dict[str, str] | None = None) -> st
         raise TypeError(f"not an expression: {e!r}")
 
     rules: list[str] = []
+    inputs_ = {n.name for n in host.inputs} if host is not None else set()
+    zero = resets == {True}
+    kept = {
+        p.targets[0].name
+        for m in mems
+        for p in m.programs
+        if zero and _keeps(p) and p.targets[0].name in inputs_
+    }
     for m in mems:
         for p in m.programs:
+            if zero and _keeps(p) and p.targets[0].name in inputs_:
+                continue  # TENNCell's zero-reset consumes nothing: an input stays as it is
+            for t in p.targets:
+                if t.name in inputs_:
+                    bad(f"a program sends to the host input `{t.name}`: TENNCell's inputs are "
+                        "only read", t.span)  # fmt: skip
+            consumed = {n.name for n in ast.names_in(p.production)} & (inputs_ - kept)
+            for name in sorted(consumed if zero else ()):
+                bad(f"this program consumes the host input `{name}`, which TENNCell's "
+                    "zero-reset mode never consumes", p.span,
+                    f"give it back with `{name} -> 1|{name};` to keep it")  # fmt: skip
             guard = "" if p.guard is None else cond(p.guard) + " | "
             total = 0.0
             for t in p.targets:

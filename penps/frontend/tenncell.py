@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -253,6 +253,8 @@ class _Scope:
     variables: dict[str, int]
     constants: dict[str, float]
     aliases: dict[str, ast.Expr]
+    #: the imports' aliases, each with its ports (inputs and outputs): ``alias.port``
+    imports: dict[str, frozenset[str]] = field(default_factory=dict)
 
 
 class _Expr:
@@ -356,13 +358,22 @@ class _Expr:
             const = word.replace(".", "__")
             if const in s.constants:
                 return ast.Num(span, s.constants[const])
-            raise _Bad(
-                "E0704",
-                f"`{word}` names an imported module's value: imports are not supported",
-                span,
-                "a TENNCell import steps before its parent within the step, which one "
-                "synchronous penps step cannot express (docs/tenncell.md)",
-            )
+            head, _, tail = word.partition(".")
+            if head not in s.imports:
+                raise _Bad(
+                    "E0705",
+                    f"`{word}`: there is no import `{head}`"
+                    + (" here (an import's value is read by rules only)" if not s.imports else ""),
+                    span,
+                )
+            if tail not in s.imports[head]:
+                ports = ", ".join(sorted(s.imports[head])) or "none"
+                raise _Bad(
+                    "E0705",
+                    f"`{word}` is not an input or output of import `{head}` (its ports: {ports})",
+                    span,
+                )
+            return ast.Name(span, word)
         if word in s.aliases:
             return replace(s.aliases[word], span=span)
         if word in s.constants:
@@ -522,8 +533,25 @@ class _Rule:
     producer_text: str  # a state name for an FSM transition
 
 
+@dataclass
+class _Import:
+    """``imports: [{module, as, connections}]``: the imported module (read), its alias,
+    and the value each of its inputs is given (a number, or a name of the importing
+    module: its variable or another import's ``alias.port``)."""
+
+    alias: str
+    module: _Reader
+    given: dict[str, ast.Expr]
+    span: Span
+
+
 class _Reader:
-    def __init__(self, file: str):
+    def __init__(
+        self,
+        file: str,
+        stack: tuple[Path, ...] = (),
+        texts: dict[str, str] | None = None,
+    ):
         self.file = file
         self.values: dict[str, float] = {}  # variable -> initial value, declaration order
         self.decl_at: dict[str, Span] = {}
@@ -531,6 +559,12 @@ class _Reader:
         self.outputs: list[str] = []
         self.scope = _Scope({}, {}, {})
         self.rules: list[_Rule] = []
+        self.zero = False
+        self.imports: list[_Import] = []
+        #: the files being read, importer first (a cycle of imports is refused)
+        self.stack = stack or (Path(file).resolve(),)
+        #: every file read (for diagnostics in an imported file)
+        self.texts: dict[str, str] = {} if texts is None else texts
 
     def whole(self, data: Any) -> Span:
         return data.span if isinstance(data, (LMap, LSeq)) else Span(self.file, 1, 1, 1, 2)
@@ -551,14 +585,6 @@ class _Reader:
                     self.key_at(data, key),
                     "TENNCell's sections: " + ", ".join(SECTIONS),
                 )
-        if data.get("imports"):
-            raise _Bad(
-                "E0704",
-                "imports are not supported",
-                self.key_at(data, "imports"),
-                "a TENNCell import steps before its parent within the step and the parent "
-                "reads its new outputs, which one synchronous penps step cannot express",
-            )
         module = data.get("module") or LMap()
         if not isinstance(module, LMap):
             raise _Bad("E0702", "`module` must be a mapping", self.key_at(data, "module"))
@@ -572,10 +598,12 @@ class _Reader:
                 "`module.zero_reset_mode` must be true or false",
                 module.keys_at["zero_reset_mode"],
             )
+        self.zero = zero
         self.constants(data.get("constants"))
         cells = _as_list(data.get("cells"))
         for i, cell in enumerate(cells):
             self.cell(cell, cells.items_at[i] if isinstance(cells, LSeq) else data.span)
+        self.import_section(data.get("imports"), data)
         fsm = _as_list(data.get("fsm"))
         states = self.fsm_constants(fsm)
         self.alias_section(data.get("aliases"))
@@ -583,7 +611,101 @@ class _Reader:
             self.rules += self.lower(item, True, None)
         for f, state_map in zip(fsm, states, strict=True):
             self.rules += self.lower_fsm(f, state_map)
+        if self.imports:
+            return _composed(self, data.span, _module_name(module, self.file))
         return self.system(data, module, zero)
+
+    # -- imports
+
+    def import_section(self, data: Any, doc: LMap) -> None:
+        """Read every imported module (each its own instance), then what each of their
+        inputs is given."""
+        if data is None:
+            return
+        if not isinstance(data, list):
+            raise _Bad("E0702", "`imports` must be a list", self.key_at(doc, "imports"))
+        places = data.items_at if isinstance(data, LSeq) else [self.whole(data)] * len(data)
+        read: list[tuple[LMap, str, _Reader, Span]] = []
+        for item, at in zip(data, places, strict=True):
+            if not isinstance(item, LMap):
+                raise _Bad("E0704", "an import is a mapping {module, as, connections}", at)
+            for key in item:
+                if key not in ("module", "as", "connections"):
+                    raise _Bad(
+                        "E0709",
+                        f"unknown key `{key}` in an import (module, as, connections)",
+                        item.keys_at[key],
+                    )
+            module, alias = item.get("module"), item.get("as")
+            if not isinstance(module, LStr) or not module.strip():
+                raise _Bad("E0704", "an import needs `module: FILE.yaml`", item.span)
+            if not isinstance(alias, LStr) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", alias):
+                where = alias.at(0, len(alias)) if isinstance(alias, LStr) else item.span
+                raise _Bad("E0704", "an import needs `as: NAME` (a name)", where)
+            if any(a == alias for _, a, _, _ in read):
+                raise _Bad("E0704", f"a second import `{alias}`", alias.at(0, len(alias)))
+            read.append((item, str(alias), self.read_import(module), at))
+        self.scope.imports = {a: frozenset(r.inputs) | frozenset(r.outputs) for _, a, r, _ in read}
+        for item, alias, child, at in read:
+            self.imports.append(_Import(alias, child, self.connections(item, alias, child), at))
+
+    def read_import(self, module: LStr) -> _Reader:
+        where = module.at(0, len(module))
+        name = str(Path(self.file).parent / module.strip())
+        target = Path(name).resolve()
+        if target in self.stack:
+            chain = [p.name for p in self.stack[self.stack.index(target) :]] + [target.name]
+            raise _Bad("E0704", "a cycle of imports: " + " -> ".join(chain), where)
+        try:
+            text = target.read_text(encoding="utf-8-sig")
+        except OSError as e:
+            raise _Bad("E0704", f"cannot read `{module}`: {e.strerror}", where) from None
+        self.texts[name] = text
+        child = _Reader(name, (*self.stack, target), self.texts)
+        child.module(_included(load_yaml(text, name), Path(name), (target,)))
+        return child
+
+    def connections(self, item: LMap, alias: str, child: _Reader) -> dict[str, ast.Expr]:
+        """The value each input of ``child`` is given: a number, a variable or constant of
+        this module, or another import's port (as before the step); 0 if not connected."""
+        conns = item.get("connections")
+        if conns is not None and not isinstance(conns, LMap):
+            raise _Bad("E0704", "`connections` maps inputs to values", item.keys_at["connections"])
+        given: dict[str, ast.Expr] = {}
+        conns = conns or LMap()
+        for port, value in conns.items():
+            at = conns.keys_at[port]
+            if port not in child.inputs:
+                ins = ", ".join(child.inputs) or "none"
+                raise _Bad(
+                    "E0704", f"`{port}` is not an input of import `{alias}` (its inputs: {ins})", at
+                )
+            if isinstance(value, LStr):
+                at = value.at(0, len(value))
+            if value is None:
+                given[port] = ast.Num(at, 0.0)
+            elif isinstance(value, bool) or not isinstance(value, (int, float, str)):
+                raise _Bad("E0704", f"connection `{port}` must be a name or a number", at)
+            elif isinstance(value, (int, float)) or _number(str(value)) is not None:
+                number = float(value) if not isinstance(value, str) else _number(value)
+                if number is None or not math.isfinite(number):
+                    raise _Bad("E0704", f"connection `{port}` must be a finite number", at)
+                given[port] = ast.Num(at, number)
+            else:
+                word = str(value).strip()
+                if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)?", word):
+                    raise _Bad("E0704", f"connection `{port}`: `{word}` is not a name", at)
+                if "." not in word and word not in self.values and word not in self.scope.constants:
+                    raise _Bad(
+                        "E0705",
+                        f"connection `{port}`: `{word}` is not a variable or a constant",
+                        at,
+                    )
+                given[port] = _Expr(_lstr(word, at.file, at.line, at.col, True), self.scope,
+                                    f"connection `{port}`").name(word, at)  # fmt: skip
+        for port in child.inputs:
+            given.setdefault(port, ast.Num(item.span, 0.0))
+        return {port: given[port] for port in child.inputs}
 
     def constants(self, data: Any) -> None:
         if data is None:
@@ -870,7 +992,12 @@ class _Reader:
 
     def lower_fsm(self, f: LMap, states: dict[str, float]) -> list[_Rule]:
         var = str(f["variable"])
-        scope = _Scope(self.scope.variables, {**self.scope.constants, **states}, self.scope.aliases)
+        scope = _Scope(
+            self.scope.variables,
+            {**self.scope.constants, **states},
+            self.scope.aliases,
+            self.scope.imports,
+        )
         rules: list[_Rule] = []
         for s in _as_list(f["states"]):
             state = str(next(iter(s)))
@@ -914,8 +1041,15 @@ class _Reader:
             for r in self.rules
             if r.guard is not False  # a rule that never fires changes nothing
         )
-        name = module.get("name") or Path(self.file).stem
-        name = re.sub(r"[^A-Za-z0-9_]", "_", str(name)) or "model"
+        if zero:  # TENNCell's zero-reset consumes nothing: an input read is given back
+            kept: dict[str, Span] = {}
+            for r in self.rules:
+                if r.guard is not False:
+                    for v in _names(r.production):
+                        if v in self.inputs:
+                            kept.setdefault(v, r.span)
+            programs = tuple(_keep(v, at) for v, at in kept.items()) + programs
+        name = _module_name(module, self.file)
         skin = ast.Membrane(
             name="cell",
             span=at,
@@ -931,6 +1065,157 @@ class _Reader:
             outputs=tuple(ast.Name(self.decl_at[n], n) for n in self.outputs),
         )
         return ast.System(name, at, skin, host=host, source_format="tenncell")
+
+
+def _keep(v: str, at: Span, guard: ast.Expr | None = None) -> ast.Program:
+    """``v -> 1|v``: what the step's productions consume of ``v`` is given back."""
+    return ast.Program(ast.Name(at, v), (ast.Target(1.0, v, at),), at, guard=guard)
+
+
+def _module_name(module: LMap, file: str) -> str:
+    name = module.get("name") or Path(file).stem
+    return re.sub(r"[^A-Za-z0-9_]", "_", str(name)) or "model"
+
+
+def _number(text: str) -> float | None:
+    """A connection written as a number (TENNCell reads numbers before names)."""
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) else None
+
+
+def _prefixed(e: ast.Expr, prefix: str) -> ast.Expr:
+    """``e`` with every name an instance's: ``prefix + name``."""
+    return ast.renamed(e, lambda n: prefix + n) if prefix else e
+
+
+def _names(e: ast.Expr) -> list[str]:
+    """The names ``e`` reads, each once, in order."""
+    return list(dict.fromkeys(n.name for n in ast.names_in(e)))
+
+
+def _composed(root: _Reader, span: Span, name: str) -> ast.System:
+    """A module with imports, as one penps system whose host sample is one TENNCell step.
+
+    TENNCell's step of a module: its imports are given their inputs (from the module's
+    values before the step), every import steps (its own imports first), then the
+    module's rules fire, reading the imports' new values. Each instance is written out,
+    its names prefixed by its path of aliases (``sensor0.level``, ``mid.g.b``), in one
+    ``parallel`` membrane, and a sample runs ``2H + 1`` steps (H: the depth of imports),
+    each step one phase, counted by ``phase`` (restored to 0 before each sample):
+
+    - phase ``d`` (``d < H``): the instances at depth ``d`` give their imports' inputs
+      their values (``S + 0 * IN -> 1|IN``: IN consumed, then given S; a source S read so
+      is given back, ``S -> 1|S``, unless it is given a value itself in that phase);
+    - phase ``2H - d``: the rules of the instances at depth ``d`` (deepest first), each
+      guarded by ``phase == k`` as well as its own guard. TENNCell never consumes an
+      import's value that a rule reads (``alias.port``), nor anything in zero-reset mode
+      but by the reset: each such value read by a production is given back
+      (``v -> 1|v``); a zero-reset instance's own variables but its inputs are consumed
+      first (``0 * v -> 1|v``, ahead of the rules), which is TENNCell's reset.
+
+    Every value is TENNCell's exactly: ``0 + S + (+-0)`` is S, ``0 + (+-0) + p`` is p
+    (the sign of a zero aside), and in a phase only that phase's programs apply.
+    """
+    instances: list[tuple[str, _Reader, int]] = []
+
+    def walk(m: _Reader, prefix: str, depth: int) -> None:
+        instances.append((prefix, m, depth))
+        for imp in m.imports:
+            walk(imp.module, f"{prefix}{imp.alias}.", depth + 1)
+
+    walk(root, "", 0)
+    height = max(d for _, _, d in instances)
+    taken = {prefix + v for prefix, m, _ in instances for v in m.values}
+    phase = "phase"
+    while phase in taken:
+        phase = "_" + phase
+    decls = [
+        ast.VarDecl(prefix + v, ast.VAR, ast.Num(m.decl_at[v], x), m.decl_at[v])
+        for prefix, m, _ in instances
+        for v, x in m.values.items()
+    ]
+    decls.append(ast.VarDecl(phase, ast.VAR, ast.Num(span, 0.0), span))
+
+    def at_phase(k: int, at: Span, guard: ast.Expr | None = None) -> ast.Expr:
+        here = ast.Binary(at, "==", ast.Name(at, phase), ast.Num(at, float(k)))
+        return here if guard is None else ast.Binary(at, "and", here, guard)
+
+    def program(prod: ast.Expr, target: str, at: Span, guard: ast.Expr | None) -> ast.Program:
+        return ast.Program(prod, (ast.Target(1.0, target, at),), at, guard=guard)
+
+    def zero_times(v: str, at: Span) -> ast.Expr:
+        return ast.Binary(at, "*", ast.Num(at, 0.0), ast.Name(at, v))
+
+    programs = [program(ast.Binary(span, "+", ast.Name(span, phase), ast.Num(span, 1.0)),
+                        phase, span, None)]  # fmt: skip
+    for d in range(height):  # phase d: inputs of the imports of the instances at depth d
+        targets = {
+            prefix + imp.alias + "." + port
+            for prefix, m, depth in instances
+            if depth == d
+            for imp in m.imports
+            for port in imp.given
+        }
+        kept: list[tuple[str, Span]] = []
+        copies: list[ast.Program] = []
+        for prefix, m, depth in instances:
+            if depth != d:
+                continue
+            for imp in m.imports:
+                for port, value in imp.given.items():
+                    into = prefix + imp.alias + "." + port
+                    source = _prefixed(value, prefix)
+                    at = value.span
+                    prod = ast.Binary(at, "+", source, zero_times(into, at))
+                    copies.append(program(prod, into, imp.span, at_phase(d, imp.span)))
+                    if isinstance(source, ast.Name) and source.name not in targets:
+                        if all(source.name != k for k, _ in kept):
+                            kept.append((source.name, at))
+        for v, at in kept:
+            programs.append(program(ast.Name(at, v), v, at, at_phase(d, at)))
+        programs += copies
+    for d in range(height, -1, -1):  # phase 2H - d: the rules at depth d
+        k = 2 * height - d
+        for prefix, m, depth in instances:
+            if depth != d:
+                continue
+            rules = [r for r in m.rules if r.guard is not False]
+            if m.zero:
+                for v in m.values:
+                    if v not in m.inputs:
+                        at = m.decl_at[v]
+                        programs.append(program(zero_times(prefix + v, at), prefix + v, at,
+                                                at_phase(k, at)))  # fmt: skip
+            kept = []
+            for r in rules:
+                for v in _names(r.production):
+                    if ("." in v or (m.zero and v in m.inputs)) and all(v != x for x, _ in kept):
+                        kept.append((v, r.span))
+            for v, at in kept:
+                programs.append(program(ast.Name(at, prefix + v), prefix + v, at, at_phase(k, at)))
+            for r in rules:
+                guard = _prefixed(r.guard, prefix) if isinstance(r.guard, ast.Expr) else None
+                programs.append(program(_prefixed(r.production, prefix), prefix + r.consumer,
+                                        r.span, at_phase(k, r.span, guard)))  # fmt: skip
+    skin = ast.Membrane(
+        name="cell",
+        span=span,
+        name_span=span,
+        mode=ast.PARALLEL,
+        decls=tuple(decls),
+        programs=tuple(programs),
+    )
+    host = ast.Host(
+        span,
+        inputs=tuple(ast.Name(root.decl_at[n], n) for n in root.inputs),
+        outputs=tuple(ast.Name(root.decl_at[n], n) for n in root.outputs),
+        restore=(ast.Name(span, phase),),
+        steps=2 * height + 1,
+    )
+    return ast.System(name, span, skin, host=host, source_format="tenncell")
 
 
 def _as_list(x: Any) -> Any:
@@ -1047,12 +1332,13 @@ def _merge(into: LMap, part: LMap) -> None:
 def parse(text: str, filename: str = "<string>") -> ast.System:
     """A TENNCell YAML model as a penps AST; raises CompileError (one diagnostic, with the
     YAML file's line and column)."""
+    reader = _Reader(filename)
     try:
         data = load_yaml(text, filename)
         data = _included(data, Path(filename), (Path(filename).resolve(),))
-        return _Reader(filename).module(data)
+        return reader.module(data)
     except _Bad as bad:
-        raise CompileError([bad.diagnostic], {filename: text}) from None
+        raise CompileError([bad.diagnostic], {**reader.texts, filename: text}) from None
 
 
 def parse_file(path: str | Path) -> tuple[ast.System, str]:
