@@ -17,10 +17,10 @@ evaluated now with TENNCell's function (so ``round(pi())`` is exact); otherwise 
 Python's factors, and ``round``, ``hypot`` and ``random()`` are refused (no exact penps
 form; ``random()`` is not reproducible in TENNCell).
 
-Not read: ``imports`` (a TENNCell import steps before its parent within the step and the
-parent reads its new outputs, which one synchronous step of a membrane system cannot
-express). The ``verilog``, ``webots`` and ``verification`` sections belong to TENNCell's
-other back ends and are ignored, as its simulator ignores them.
+``imports`` are written out instance by instance, and a TENNCell step becomes a host
+sample of several phases (:func:`_composed`). The ``verilog``, ``webots`` and
+``verification`` sections belong to TENNCell's other back ends and are ignored, as its
+simulator ignores them.
 
 Every diagnostic names the YAML file's line and column (E0701-E0712, docs/tenncell.md).
 """
