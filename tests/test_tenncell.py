@@ -31,7 +31,7 @@ from penps.diagnostics import CompileError
 from penps.frontend import tenncell
 from penps.frontend.printer import to_penps, to_tenncell
 from penps.frontend.syntax import parse
-from penps.pipeline import load
+from penps.pipeline import load, load_text
 from penps.runtime import System
 
 NNC = shutil.which("nnc-sim") or (
@@ -61,6 +61,10 @@ STEPS = 30
 #: inputs of the IO runs: every threshold of the examples is crossed (start > 0, x > 2,
 #: x > 10, x > 20, ...)
 PATTERN = [0.0, 1.0, 0.0, 3.0, 12.5, 25.0, -1.5, 0.0, 1.0, 21.0, 11.0, 2.5, 0.0, 7.25]
+
+
+def load_text_tenncell(text: str):  # type: ignore[no-untyped-def]
+    return load_text(text, "round.yaml", None, "yaml").ir
 
 
 def nnc_rows(args: list[str]) -> list[dict[str, float]]:
@@ -313,9 +317,38 @@ def test_the_cli_runs_a_composed_model_one_tenncell_step_per_row() -> None:
 
 
 CONVERTIBLE = [p for p in MODELS if p.name not in REFUSED and p.name not in COMPOSED]
+#: run-time `round` is written with comparisons as numbers, which TENNCell's rules lack
+NOT_BACK_TO_YAML = {"round.yaml"}
 
 
-@pytest.mark.parametrize("path", CONVERTIBLE, ids=lambda p: p.stem)
+def test_a_run_time_round_does_not_go_back_to_yaml() -> None:
+    system, _ = tenncell.parse_file(FIXTURES / "local" / "round.yaml")
+    with pytest.raises(CompileError) as info:
+        to_tenncell(system)
+    assert "E0422" in str(info.value).splitlines()[0] and "comparison" in str(info.value)
+
+
+def test_round_of_run_time_values_is_pythons_exactly() -> None:
+    """``round(u)`` as penps writes it, against Python's ``round`` (TENNCell's), on ties,
+    their neighbours, tiny, negative and huge values."""
+    text = ("module: {zero_reset_mode: true}\ncells:\n  - id: 1\n    contents: [u = 0, r = 0]\n"
+            "    input: [u]\n    output: [r]\nrules:\n  - round(u) -> r\n")  # fmt: skip
+    s = System(load_text_tenncell(text), "interp")
+    rnd = random.Random(RUN_SEED)
+    values = [k / 2 for k in range(-40, 41)] + [0.0, -0.0, 5e-324, -5e-324, 2.0**52 + 1,
+              -(2.0**53), 0.49999999999999994, -0.49999999999999994, 2.5 - 2**-51]  # fmt: skip
+    values += [math.nextafter(v, d) for v in values[:81] for d in (-math.inf, math.inf)]
+    values += [rnd.uniform(-1e6, 1e6) for _ in range(300)] + [
+        rnd.uniform(-3, 3) for _ in range(300)
+    ]
+    for v in values:
+        (out,) = s.sample([v])
+        assert out == round(v) and math.copysign(1, out) == math.copysign(1, round(v)), v
+
+
+@pytest.mark.parametrize(
+    "path", [p for p in CONVERTIBLE if p.name not in NOT_BACK_TO_YAML], ids=lambda p: p.stem
+)
 def test_convert_to_yaml_gives_nnc_sim_the_same_trace(path: Path, tmp_path: Path) -> None:
     """YAML -> penps AST -> YAML again: nnc-sim runs the converted model with the trace
     penps gives the original."""
@@ -385,7 +418,8 @@ def test_convert_to_yaml_refuses_in_one_line(src: str, words: str) -> None:
 
 GEN_FUNCS = ["sin({})", "cos({})", "sqrt(abs({}) + 1)", "log(abs({}) + 2)", "min({}, 2.5)",
              "max({}, -1, 0.5)", "pow(abs({}) + 1, 0.5)", "abs({})", "floor({} * 4) / 8",
-             "degrees({}) / 360", "radians({} * 10)", "atan2({}, 1.5)", "tanh({})"]  # fmt: skip
+             "degrees({}) / 360", "radians({} * 10)", "atan2({}, 1.5)", "tanh({})",
+             "round({} * 2) / 4", "round({} + 0.5) * 0.25"]  # fmt: skip
 
 
 def generated_model(rnd: random.Random) -> str:

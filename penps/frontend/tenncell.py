@@ -403,6 +403,8 @@ class _Expr:
             return ast.Call(span, func, tuple(args))
         if func == "pow":
             return ast.Binary(span, "^", args[0], args[1])
+        if func == "round":
+            return _round(args[0], span)
         if func in ("degrees", "radians"):  # x * radToDeg, x * degToRad: CPython's factors
             factor = 180.0 / math.pi if func == "degrees" else math.pi / 180.0
             return ast.Binary(span, "*", args[0], ast.Num(span, factor))
@@ -410,7 +412,7 @@ class _Expr:
             "E0707",
             f"`{func}` of a value known only at run time has no exact penps form",
             span,
-            "penps has no function that gives Python's `round` or `math.hypot` bit for bit",
+            "penps has no function that gives Python's `math.hypot` bit for bit",
         )
 
     # -- conditions
@@ -462,6 +464,24 @@ class _Expr:
     def done(self) -> None:
         if self.peek()[0] != "end":
             raise self.fail("the end")
+
+
+def _round(x: ast.Expr, at: Span) -> ast.Expr:
+    """Python's ``round(x)`` (half to even) of a run-time value, exactly:
+    ``f + (r > 0.5) + (r == 0.5) * (f - 2 * floor(f / 2) == 1)`` with ``f = floor(x)`` and
+    ``r = x - f`` (exact: Sterbenz, or ``x`` whole; a tie rounded to 0.5 is one whose
+    answer is the same). A non-finite x gives nan: a runtime error, where Python raises."""
+
+    def b(op: str, left: ast.Expr, right: ast.Expr) -> ast.Expr:
+        return ast.Binary(at, op, left, right)
+
+    def n(v: float) -> ast.Expr:
+        return ast.Num(at, v)
+
+    f = ast.Call(at, "floor", (x,), func_span=at)
+    r = b("-", x, f)
+    odd = b("==", b("-", f, b("*", n(2.0), ast.Call(at, "floor", (b("/", f, n(2.0)),)))), n(1.0))
+    return b("+", b("+", f, b(">", r, n(0.5))), b("*", b("==", r, n(0.5)), odd))
 
 
 def _join(a: Span, b: Span) -> Span:
