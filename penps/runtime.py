@@ -15,6 +15,7 @@ allocates nothing.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
@@ -59,6 +60,28 @@ __all__ = [
 #: The engines' names, ``auto`` first (those that come with penps: an engine added later is
 #: in :func:`penps.engines.registry.names`).
 ENGINES = engines.names()
+
+
+@functools.lru_cache(maxsize=64)
+def _samples_loop(sample: Any) -> Any:
+    """A jitted loop of ``sample`` (a numba dispatcher) over the rows of an inputs array:
+    ``loop(buf, ibuf, inputs, outputs)`` -> the rows done (all of them, or the index of
+    the failing one). numba calls ``sample`` directly (not through a pointer), so a sample
+    costs what its code costs; compiled once per model and process, on first use. None for
+    a kernel that is not a numba dispatcher (the array engine's, NUMBA_DISABLE_JIT)."""
+    from numba.core.dispatcher import Dispatcher
+
+    if not isinstance(sample, Dispatcher):
+        return None
+    import numba
+
+    def loop(buf: Any, ibuf: Any, inputs: Any, outputs: Any) -> int:
+        for k in range(inputs.shape[0]):
+            if sample(buf, ibuf, inputs[k], outputs[k]) < 0:
+                return k
+        return inputs.shape[0]
+
+    return numba.njit(nogil=True, error_model="numpy")(loop)
 
 
 def _checked_seed(seed: int) -> int:
@@ -381,6 +404,35 @@ class System:
             )
         out = np.zeros(n_out, dtype=np.float64)
         if self._sample(self.buf, self.ibuf, inp, out) < 0:
+            self._raise_runtime_error()
+        return out
+
+    def samples(self, inputs: Sequence[Sequence[float]] | np.ndarray) -> np.ndarray:
+        """One host sample per row of ``inputs`` (shape ``(k, len(self.inputs))``), all in
+        one call of the compiled code where the engine has it (the jit: no Python between
+        samples); the outputs, one row per sample. What ``k`` calls of :meth:`sample` do,
+        bit for bit: at the first failing sample it raises PenpsRuntimeError, the samples
+        before it done and the state as at the start of its failing step."""
+        host = self.ir.host
+        n_in = len(host.inputs) if host else 0
+        n_out = len(host.outputs) if host else 0
+        inp = np.ascontiguousarray(inputs, dtype=np.float64)
+        if inp.ndim != 2 or inp.shape[1] != n_in:
+            raise ValueError(
+                f"system {self.ir.name} takes rows of {n_in} input(s) "
+                f"({', '.join(self.inputs)}), got an array of shape {inp.shape}"
+            )
+        out = np.zeros((inp.shape[0], n_out), dtype=np.float64)
+        loop = _samples_loop(self._sample)
+        if loop is not None:
+            done = int(loop(self.buf, self.ibuf, inp, out))
+        else:
+            done = 0
+            while (
+                done < inp.shape[0] and self._sample(self.buf, self.ibuf, inp[done], out[done]) >= 0
+            ):
+                done += 1
+        if done < inp.shape[0]:
             self._raise_runtime_error()
         return out
 
