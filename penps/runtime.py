@@ -81,7 +81,7 @@ def _samples_loop(sample: Any) -> Any:
                 return k
         return inputs.shape[0]
 
-    return numba.njit(nogil=True, error_model="numpy")(loop)
+    return numba.njit(nogil=True, error_model="numpy", _nrt=False)(loop)
 
 
 def _checked_seed(seed: int) -> int:
@@ -423,7 +423,8 @@ class System:
                 f"({', '.join(self.inputs)}), got an array of shape {inp.shape}"
             )
         out = np.zeros((inp.shape[0], n_out), dtype=np.float64)
-        loop = _samples_loop(self._sample)
+        loop = getattr(self.module, "samples", None) if self.engine == "jit" else None
+        loop = loop or _samples_loop(self._sample)
         if loop is not None:
             done = int(loop(self.buf, self.ibuf, inp, out))
         else:

@@ -2,95 +2,165 @@
 ``NncSystem``), the Python ``nnc-gen -t python`` writes, and penps's engines, on TENNCell
 models (a FIR filter, Lotka-Volterra, an FSM). Prints one table::
 
-    python tests/bench_tenncell.py [MODEL.yaml ...]
+    python tests/bench_tenncell.py [--steps N] [MODEL.yaml ...]
 
-TENNCell's two steppers and penps's interpreter run ``STEPS_SLOW`` steps from Python, one
-call per step (inputs given each step); penps's jit and array engines run ``STEPS_FAST``
-steps in one call (``System.step(n)``, the inputs held), which is how a host runs them.
+Every tool runs the same ``N`` steps (default 20 000) of the same computation: a model
+with inputs is given row k of one input table at step k (TENNCell's two steppers:
+``step(inputs)``, one call per step; penps's interpreter: ``sample(row)``, one call per
+step; penps's jit and array engines: ``samples(rows)``, all the rows in one call); a model
+without inputs runs ``step()`` per step in TENNCell and the interpreter, ``step(N)`` in one
+call in the jit and array engines. Each figure is the best of ``REPEAT`` runs from the
+initial state. Then the results are checked: every tool's outputs after the last step
+equal nnc-sim's (1e-12 relative), or the bench stops with the difference.
 """
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
+import math
+import os
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 FIXTURES = ROOT / "tests" / "fixtures" / "tenncell"
 MODELS = [FIXTURES / "simple/fir.yaml", FIXTURES / "simple/lotka-voltera.yaml",
           FIXTURES / "fsm/fsm_counter.yaml"]  # fmt: skip
-STEPS_SLOW = 20_000
-STEPS_FAST = 2_000_000
+STEPS = 20_000
+REPEAT = 3
+#: the input table: input j at step k is PATTERN[(k + 3 j) % len(PATTERN)] (crosses the
+#: examples' thresholds: start > 0, x > 2, ...)
+PATTERN = [0.0, 1.0, 0.0, 3.0, 12.5, 25.0, -1.5, 0.0, 1.0, 21.0, 11.0, 2.5, 0.0, 7.25]
 
 
-def per_call(step, args: tuple, steps: int) -> float:
-    """Seconds per call of ``step(*args)``, one call per step."""
-    t = time.perf_counter()
-    for _ in range(steps):
-        step(*args)
-    return (time.perf_counter() - t) / steps
+def best(run: Callable[[], Any], fresh: Callable[[], None]) -> tuple[float, Any]:
+    """The fastest of REPEAT runs of ``run()`` (each after ``fresh()``), and its result."""
+    fastest, result = math.inf, None
+    for _ in range(REPEAT):
+        fresh()
+        t = time.perf_counter()
+        result = run()
+        fastest = min(fastest, time.perf_counter() - t)
+    return fastest, result
 
 
-def per_step(run, steps: int) -> float:
-    """Seconds per step of ``run(steps)``, all the steps in one call."""
-    t = time.perf_counter()
-    run(steps)
-    return (time.perf_counter() - t) / steps
+def same(a: list[float], b: list[float]) -> bool:
+    return len(a) == len(b) and all(
+        math.isclose(x, y, rel_tol=1e-12, abs_tol=1e-300) for x, y in zip(a, b, strict=True)
+    )
 
 
-def main(paths: list[Path]) -> None:
+def measure(path: Path, steps: int) -> tuple[dict[str, float], list[str]]:
     from nnc.model.system import NncSystem
 
     from penps.pipeline import load
     from penps.runtime import System
 
+    model = load(path)
+    host = model.ir.host
+    assert host is not None
+    names = [model.ir.slots[i].name for i in host.inputs]
+    outs = [model.ir.slots[i].name for i in host.outputs]
+    table = np.array(
+        [[PATTERN[(k + 3 * j) % len(PATTERN)] for j in range(len(names))] for k in range(steps)]
+    ).reshape(steps, len(names))
+    dicts = [dict(zip(names, map(float, row), strict=True)) for row in table]
+    seconds: dict[str, float] = {}
+    results: dict[str, list[float]] = {}
+
+    box: dict[str, Any] = {}
+
+    def tenncell_loop() -> list[float]:
+        step = box["system"].step
+        out: dict[str, float] = {}
+        if names:
+            for d in dicts:
+                out = step(d)
+        else:
+            for _ in range(steps):
+                out = step()
+        return [float(out[n]) for n in outs]
+
+    def fresh_sim() -> None:
+        box["system"] = NncSystem.from_yaml(str(path))
+
+    seconds["nnc-sim"], results["nnc-sim"] = best(tenncell_loop, fresh_sim)
+
     gen_exe = Path(sys.executable).parent / "nnc-gen"
-    rows = []
-    for path in paths:
-        model = load(path)
-        host = model.ir.host
-        names = [model.ir.slots[i].name for i in host.inputs] if host else []
-        inputs = {n: 1.0 for n in names}
+    with tempfile.TemporaryDirectory() as tmp:
+        subprocess.run([str(gen_exe), str(path), "-t", "python", "-o", tmp], check=True,
+                       capture_output=True)  # fmt: skip
+        spec = importlib.util.spec_from_file_location("gen", Path(tmp) / f"{path.stem}.py")
+        assert spec is not None and spec.loader is not None
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
 
-        sim = NncSystem.from_yaml(str(path))
-        t_sim = per_call(sim.step, (inputs if names else None,), STEPS_SLOW)
-        with tempfile.TemporaryDirectory() as tmp:
-            subprocess.run([str(gen_exe), str(path), "-t", "python", "-o", tmp], check=True,
-                           capture_output=True)  # fmt: skip
-            spec = importlib.util.spec_from_file_location("gen", Path(tmp) / f"{path.stem}.py")
-            assert spec is not None and spec.loader is not None
-            mod = importlib.util.module_from_spec(spec)
-            spec.loader.exec_module(mod)
-        gen = mod.NncSystem()
-        t_gen = per_call(gen.step, (inputs,) if names else (), STEPS_SLOW)
+    def fresh_gen() -> None:
+        box["system"] = mod.NncSystem()
 
-        figures = {}
-        for engine in ("interp", "jit", "array"):
-            s = System(model.ir, engine)
-            for name in names:
-                s[name] = 1.0
+    seconds["nnc-gen python"], results["nnc-gen python"] = best(tenncell_loop, fresh_gen)
+
+    for engine in ("interp", "jit", "array"):
+        s = System(model.ir, engine)
+
+        def penps_loop(s: Any = s, engine: str = engine) -> list[float]:
             if engine == "interp":
-                figures[engine] = per_call(s.step, (), STEPS_SLOW)
-            else:
-                s.step(1000)  # compiled and warm
-                s.reset()
-                for name in names:
-                    s[name] = 1.0
-                figures[engine] = per_step(s.step, STEPS_FAST)
-        rows.append((path.name, t_sim, t_gen, figures))
+                out = np.zeros(len(outs))
+                if names:
+                    for row in table:
+                        out = s.sample(row)
+                else:
+                    for _ in range(steps):
+                        s.step()
+                    out = s.state[list(host.outputs)]
+                return [float(v) for v in out]
+            if names:
+                return [float(v) for v in s.samples(table)[-1]]
+            s.step(steps)
+            return [float(v) for v in s.state[list(host.outputs)]]
 
+        if engine != "interp":  # compiled and warm
+            s.samples(table[:10]) if names else s.step(10)
+        seconds[f"penps {engine}"], results[f"penps {engine}"] = best(penps_loop, s.reset)
+
+    theirs = results["nnc-sim"]
+    for tool, got in results.items():
+        if not same(got, theirs):
+            raise SystemExit(
+                f"{path.name}: {tool}'s outputs {dict(zip(outs, got, strict=True))} after "
+                f"{steps} steps are not nnc-sim's {dict(zip(outs, theirs, strict=True))}"
+            )
+    return {k: v / steps for k, v in seconds.items()}, outs
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=STEPS)
+    parser.add_argument("models", nargs="*", type=Path)
+    args = parser.parse_args()
+    print(f"load before: {os.getloadavg()[0]:.2f} (1 min), {os.cpu_count()} cores")
+    rows = [(p.name, measure(p, args.steps)[0]) for p in args.models or MODELS]
     head = ["model", "nnc-sim", "nnc-gen python", "penps interp", "penps jit", "penps array",
             "jit vs gen", "jit vs sim"]  # fmt: skip
+    print(f"{args.steps:,} steps each, best of {REPEAT}; ns per step")
     print(" | ".join(head))
-    for name, t_sim, t_gen, f in rows:
-        cells = [name, *(f"{v * 1e9:,.0f} ns" for v in (t_sim, t_gen, f["interp"], f["jit"],
-                                                          f["array"]))]  # fmt: skip
-        cells += [f"{t_gen / f['jit']:,.0f}x", f"{t_sim / f['jit']:,.0f}x"]
+    for name, f in rows:
+        tools = ("nnc-sim", "nnc-gen python", "penps interp", "penps jit", "penps array")
+        cells = [name, *(f"{f[t] * 1e9:,.1f}" for t in tools)]
+        cells += [f"{f['nnc-gen python'] / f['penps jit']:,.0f}x",
+                  f"{f['nnc-sim'] / f['penps jit']:,.0f}x"]  # fmt: skip
         print(" | ".join(cells))
+    print(f"checked: every tool's outputs after {args.steps:,} steps equal nnc-sim's (1e-12)")
+    print(f"load after: {os.getloadavg()[0]:.2f} (1 min)")
 
 
 if __name__ == "__main__":
-    main([Path(a) for a in sys.argv[1:]] or MODELS)
+    main()

@@ -38,6 +38,27 @@ def test_samples_are_the_samples_one_by_one(path: Path, engine: str) -> None:
     assert got.shape == want.shape and got.tobytes() == want.tobytes()
     assert many.state.tobytes() == one.state.tobytes()
     assert many.steps == one.steps > 0
+    assert np.array_equal(many.ibuf, one.ibuf)  # counters, generator, last sample's record
+
+
+RANDOM = """system R {
+    param k = 0.5;
+    membrane m { var u, y = 1, z; u * k + y * 0.25 -> 1|y; u + z * 0.5 -> 1|z + 1|y; }
+    host { input u; output y, z; }
+}"""
+
+
+@pytest.mark.parametrize("ieee", [False, True])
+@pytest.mark.parametrize("engine", ENGINES)
+def test_samples_of_a_random_membrane_draw_what_sample_draws(engine: str, ieee: bool) -> None:
+    ir = load_text(RANDOM, "r.penps").ir
+    rows = _rows(1, 500)
+    many, one = System(ir, engine, seed=11, ieee=ieee), System(ir, engine, seed=11, ieee=ieee)
+    many.params["k"] = one.params["k"] = 0.75
+    got = many.samples(rows)
+    want = np.array([one.sample(r) for r in rows])
+    assert got.tobytes() == want.tobytes() and many.state.tobytes() == one.state.tobytes()
+    assert np.array_equal(many.ibuf, one.ibuf)
 
 
 FAILS = """system F {
@@ -59,6 +80,8 @@ def test_a_runtime_error_stops_the_rows_where_sample_stops(engine: str) -> None:
     with pytest.raises(PenpsRuntimeError):
         one.sample(rows[3])
     assert many.state.tobytes() == one.state.tobytes() and many.steps == one.steps == 3
+    assert np.array_equal(many.ibuf, one.ibuf)  # the error's program, step and kind
+    assert many.error_message() == one.error_message()
 
 
 def test_samples_wants_rows_of_the_inputs() -> None:

@@ -1082,7 +1082,69 @@ def _step(gen: _Gen) -> list[str]:
             out(f"rng = {choice.rng}")
 
     _step_function(gen, out, params, one_step)
+    if has_plain_samples(system):
+        out("", "")
+        _samples_function(gen, out, params, one_step)
     return out.lines
+
+
+def has_plain_samples(system: ir.IRSystem) -> bool:
+    """Whether the module has ``samples``: a host sample that is one step (no `restore`,
+    no `run` line), and a step that is not split."""
+    host = system.host
+    return (
+        host is not None
+        and not host.restore
+        and host.until is None
+        and host.max_steps == 1
+        and not is_split(system)
+    )
+
+
+def _samples_function(
+    gen: _Gen, out: Emitter, params: set[int], one_step: Callable[[], None]
+) -> None:
+    """``samples(buf, ibuf, inputs, outputs)``: ``sample`` for each row of ``inputs`` in one
+    loop, the step's code inline (no call per sample); compiled on its first call. The
+    buffers end as ``len(inputs)`` calls of ``sample`` leave them; returns the rows done
+    (all of them, or the index of the one whose step failed)."""
+    system = gen.system
+    host = system.host
+    assert host is not None
+    sn = gen.slot_names
+    checked = gen.checked
+    has_random = any(ir.draws_per_step(m.mode, len(m.programs)) for m in system.membranes)
+    out(_decorator(None), "def samples(buf, ibuf, inputs, outputs):")
+    with out.block():
+        out('"""sample() for each row of inputs; the rows done (a failing one: its index)."""')
+        if has_random:
+            out(f"rng = ibuf[{IB_RNG}]")
+        for i in sorted(params):
+            out(f"p{i} = _ld(buf, {gen.param_names[i]})")
+        out(f"steps = ibuf[{IB_STEPS}]")
+        if checked:
+            out("status = 0  # 2: runtime error")
+            out("which = kind = offset = 0")
+        out("rows = 0")
+        with out.block("for row in range(inputs.shape[0]):"):
+            for j, slot in enumerate(host.inputs):
+                out(f"_st(buf, {sn[slot]}, inputs[row, {j}])")
+            one_step()
+            out("steps += _ONE")
+            for j, slot in enumerate(host.outputs):
+                out(f"outputs[row, {j}] = _ld(buf, {sn[slot]})")
+            out("rows += 1")
+        out(f"ibuf[{IB_STEPS}] = steps")
+        if has_random:
+            out(f"ibuf[{IB_RNG}] = rng")
+        with out.block("if inputs.shape[0] > 0:"):
+            out(f"ibuf[{IB_HALTED}] = 0")
+            out(f"ibuf[{IB_LAST_STEPS}] = 1")
+        if checked:
+            with out.block("if status == 2:"):
+                out(f"ibuf[{IB_LAST_STEPS}] = 0")
+                out("_fail(ibuf, which, kind, offset)")
+        out("return rows")
 
 
 def _step_function(gen: _Gen, out: Emitter, params: set[int], one_step: Callable[[], None]) -> None:
