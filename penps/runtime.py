@@ -81,7 +81,9 @@ def _samples_loop(sample: Any) -> Any:
                 return k
         return inputs.shape[0]
 
-    return numba.njit(nogil=True, error_model="numpy", _nrt=False)(loop)
+    # no reference counting: the loop only borrows its arrays (as the kernels do)
+    options: dict[str, Any] = {"nogil": True, "error_model": "numpy", "_nrt": False}
+    return numba.njit(**options)(loop)
 
 
 def _checked_seed(seed: int) -> int:
