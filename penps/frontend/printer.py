@@ -909,6 +909,40 @@ def _keeps(p: ast.Program) -> bool:
     )
 
 
+def _tenncell_inputs(
+    mems: list[ast.Membrane],
+    host: ast.Host | None,
+    zero: bool,
+    bad: Callable[..., None],
+) -> set[int]:
+    """The host's inputs against TENNCell's (only read, never consumed in zero-reset
+    mode): ``bad`` for a program that sends to one, or in zero-reset mode consumes one that
+    is not given back; the ids of the programs that give one back (``u -> 1|u``), which the
+    YAML leaves out."""
+    inputs = {n.name for n in host.inputs} if host is not None else set()
+    keeps = {
+        id(p): p.targets[0].name
+        for m in mems
+        for p in m.programs
+        if zero and _keeps(p) and p.targets[0].name in inputs
+    }
+    kept = set(keeps.values())
+    for m in mems:
+        for p in m.programs:
+            if id(p) in keeps:
+                continue
+            for t in p.targets:
+                if t.name in inputs:
+                    bad(f"a program sends to the host input `{t.name}`: TENNCell's inputs are "
+                        "only read", t.span)  # fmt: skip
+            consumed = {n.name for n in ast.names_in(p.production)} & (inputs - kept)
+            for name in sorted(consumed if zero else ()):
+                bad(f"this program consumes the host input `{name}`, which TENNCell's "
+                    "zero-reset mode never consumes", p.span,
+                    f"give it back with `{name} -> 1|{name};` to keep it")  # fmt: skip
+    return set(keeps)
+
+
 def to_tenncell(system: ast.System, sources: dict[str, str] | None = None) -> str:
     """The system as a TENNCell YAML model (``nnc-sim`` runs it with penps's trace).
 
@@ -987,27 +1021,11 @@ def to_tenncell(system: ast.System, sources: dict[str, str] | None = None) -> st
         raise TypeError(f"not an expression: {e!r}")
 
     rules: list[str] = []
-    inputs_ = {n.name for n in host.inputs} if host is not None else set()
-    zero = resets == {True}
-    kept = {
-        p.targets[0].name
-        for m in mems
-        for p in m.programs
-        if zero and _keeps(p) and p.targets[0].name in inputs_
-    }
+    left_out = _tenncell_inputs(mems, host, resets == {True}, bad)
     for m in mems:
         for p in m.programs:
-            if zero and _keeps(p) and p.targets[0].name in inputs_:
+            if id(p) in left_out:
                 continue  # TENNCell's zero-reset consumes nothing: an input stays as it is
-            for t in p.targets:
-                if t.name in inputs_:
-                    bad(f"a program sends to the host input `{t.name}`: TENNCell's inputs are "
-                        "only read", t.span)  # fmt: skip
-            consumed = {n.name for n in ast.names_in(p.production)} & (inputs_ - kept)
-            for name in sorted(consumed if zero else ()):
-                bad(f"this program consumes the host input `{name}`, which TENNCell's "
-                    "zero-reset mode never consumes", p.span,
-                    f"give it back with `{name} -> 1|{name};` to keep it")  # fmt: skip
             guard = "" if p.guard is None else cond(p.guard) + " | "
             total = 0.0
             for t in p.targets:
