@@ -100,6 +100,8 @@ class IRProgram:
     #: the guard as a number (1.0 holds, 0.0 not; see penps.lower.condition), evaluated
     #: with IEEE arithmetic (it never fails); None: no guard
     guard: IExpr | None = None
+    #: each target's coefficient c_i as written (fixed point splits by their exact ratios)
+    coefficients: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)

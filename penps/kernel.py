@@ -44,10 +44,12 @@ IBUF_LEN = 8
 DIVISION_KIND = 1
 DOMAIN_KIND = 2
 NONFINITE_KIND = 3
+OVERFLOW_KIND = 4  # fixed point: a result outside the format (penps.fixed)
 KIND_TEXT = {
     DIVISION_KIND: "division by zero",
     DOMAIN_KIND: "domain error",
     NONFINITE_KIND: "non-finite value",
+    OVERFLOW_KIND: "overflow",
 }
 
 # ---------------------------------------------------------------- the generator

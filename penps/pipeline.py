@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, overload
 
-from . import ast, ir
+from . import ast, fixed, ir
 from .ast import System as _System  # (a Model's field `ast` hides the module)
 from .diagnostics import CompileError, Diagnostic, UsageError
 from .engines.engine import Options
@@ -88,6 +88,7 @@ class Model:
         *,
         instances: None = ...,
         params: Mapping[str, float] | None = ...,
+        number: str = ...,
     ) -> System: ...
 
     @overload
@@ -100,6 +101,7 @@ class Model:
         *,
         instances: int,
         params: Mapping[str, Any] | None = ...,
+        number: str = ...,
     ) -> Ensemble: ...
 
     def compile(
@@ -111,6 +113,7 @@ class Model:
         *,
         instances: int | None = None,
         params: Mapping[str, Any] | None = None,
+        number: str = "float",
     ) -> System | Ensemble:
         """A runnable system: engine "auto" (the default: "jit" for small models, "array"
         above :data:`penps.engines.registry.AUTO_JIT_MAX_PROGRAMS` programs), "jit" (straight-line
@@ -120,9 +123,16 @@ class Model:
 
         ``instances=N``: an :class:`penps.ensemble.Ensemble` of N instances instead, run in
         parallel; a parameter may then be a scalar or N values, and ``seed`` a seed S
-        (instance i gets S + i) or N seeds."""
-        options = Options(engine, seed, ieee, progress, instances)
+        (instance i gets S + i) or N seeds.
+
+        ``number``: ``"float"`` (IEEE doubles) or ``"fixed:W.F"``, exact W-bit fixed point with
+        F fraction bits (docs/semantics.md, "Fixed point"; one system only for now)."""
+        options = Options(engine, seed, ieee, progress, instances, number)
         if instances is not None:
+            if fixed.parse_number(number) is not None:
+                raise fixed.NumberError(
+                    f"--number {number}: ensembles (instances) run doubles only for now"
+                )
             from .ensemble import Ensemble
 
             extra = _check_params(self.ir, params, per_instance=True)

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from . import ir
+from . import fixed, ir
 from .engines import registry as engines
 from .engines.engine import Options
 from .engines.interp import Interpreter, PenpsRuntimeError
@@ -109,6 +109,14 @@ class Params:
                 x = math.nan
             if not math.isfinite(x):
                 raise ValueError(f"parameter `{name}`: {value!r} is not a finite number")
+            fmt = self._system.number
+            if fmt is not None:
+                r = fmt.round(x)
+                if r is None:
+                    raise ValueError(
+                        f"parameter `{name}`: {value!r} does not fit {fmt.range_text()}"
+                    )
+                x = fmt.value(r)
             checked.append((index, x))
         s = self._system
         for index, x in checked:
@@ -140,7 +148,9 @@ class System:
     :attr:`engine_reason` says why. ``progress`` prints a line on stderr while a cold
     compile runs longer than a second. ``seed`` seeds the splitmix64
     generator of random membranes at every :meth:`reset`; ``ieee`` lets inf/nan propagate
-    instead of raising :class:`PenpsRuntimeError`; ``params`` overrides parameter values.
+    instead of raising :class:`PenpsRuntimeError`; ``params`` overrides parameter values;
+    ``number`` is ``"float"`` or ``"fixed:W.F"`` (docs/semantics.md, "Fixed point"; :attr:`number`
+    is its :class:`penps.fixed.Format`, None for doubles).
     """
 
     def __init__(
@@ -151,10 +161,13 @@ class System:
         ieee: bool = False,
         params: dict[str, float] | None = None,
         progress: bool = False,
+        number: str = "float",
     ):
-        engine, self.engine_reason = choose_engine(system, engine)
+        self.number = fixed.parse_number(number)
+        self._interp = Interpreter(system, ieee=ieee, number=self.number)  # checks the format
+        engine, self.engine_reason = choose_engine(system, engine, self.number)
         kind = engines.get(engine)
-        options = Options(engine, seed, ieee, progress)
+        options = Options(engine, seed, ieee, progress, number=number)
         self.ir = system
         self.engine = engine
         self.ieee = ieee
@@ -165,7 +178,6 @@ class System:
         if words is not None:
             self.buf[self.layout.buf_len :] = words  # after the contract part (the engine's)
         self.ibuf = new_ibuf()
-        self._interp = Interpreter(system, ieee=ieee)
         self._slot_index = {s.name: s.index for s in system.slots}
         self.params = Params(self)
         po = self.layout.param_offset
@@ -184,7 +196,15 @@ class System:
         cls, system: ir.IRSystem, options: Options, params: dict[str, float] | None = None
     ) -> System:
         """The system ``options`` ask for (one system: ``options.instances`` is not read)."""
-        return cls(system, options.engine, options.seed, options.ieee, params, options.progress)
+        return cls(
+            system,
+            options.engine,
+            options.seed,
+            options.ieee,
+            params,
+            options.progress,
+            options.number,
+        )
 
     # ------------------------------------------------------------ layout and views
 
@@ -259,7 +279,14 @@ class System:
         if name not in self._slot_index and name in self.params:
             self.params[name] = value
             return
-        self.buf[self.index(name)] = float(value)
+        index = self.index(name)
+        v = float(value)
+        if self.number is not None:
+            r = self.number.round(v)
+            if r is None:
+                raise ValueError(f"`{name}`: {value!r} does not fit {self.number.range_text()}")
+            v = self.number.value(r)
+        self.buf[index] = v
 
     def values(self) -> dict[str, float]:
         """The state as a dict name -> value."""
@@ -319,6 +346,12 @@ class System:
         step = int(self.ibuf[IB_ERROR_STEP])
         kind = int(self.ibuf[IB_ERROR_KIND])
         buf, ibuf = self.buf.copy(), self.ibuf.copy()
+        if which == len(self.ir.programs) + 1:  # fixed point: a host input out of range
+            fmt = self.number
+            assert fmt is not None
+            raise PenpsRuntimeError(
+                kind, f"a host input does not fit {fmt.range_text()}", "a sample", None, step, ()
+            )
         if which < len(self.ir.programs):
             # the failing program alone first (a step of a large model takes seconds in
             # the interpreter), then the whole step
@@ -380,6 +413,8 @@ class System:
                 f"got {inp.shape[0]}"
             )
         out = np.zeros(n_out, dtype=np.float64)
+        if self.number is not None and host is not None:
+            self._interp.check_inputs(self.ibuf, inp)  # the detailed error, before the kernel
         if self._sample(self.buf, self.ibuf, inp, out) < 0:
             self._raise_runtime_error()
         return out

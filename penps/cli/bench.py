@@ -13,7 +13,7 @@ from typing import Any
 from ..engines import registry as engines
 from ..frontend.source import FORMATS
 from .benchscale import DEFAULT_SIZES, ns_per_step
-from .common import _compile, _Fail, _instances, _load
+from .common import _compile, _Fail, _instances, _load, _parse_sets, add_number
 
 COMMANDS = ("bench", "bench-scale")
 
@@ -25,24 +25,40 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for i, path in enumerate(args.files):
         if i and not args.json:
             print()
-        results.append(_bench_one(path, args.format, args.engine, args.json, args.instances))
+        results.append(
+            _bench_one(
+                path,
+                args.format,
+                args.engine,
+                args.json,
+                args.instances,
+                args.number,
+                _parse_sets(args.set or []),
+            )
+        )
     if args.json:
         print(json.dumps(results[0] if len(results) == 1 else results, indent=2))
     return 0
 
 
 def _bench_one(
-    path: str, fmt: str | None, engine: str, quiet: bool, instances: int | None = None
+    path: str,
+    fmt: str | None,
+    engine: str,
+    quiet: bool,
+    instances: int | None = None,
+    number: str = "float",
+    sets: dict[str, float] | None = None,
 ) -> dict[str, Any]:
     from ..engines.interp import PenpsRuntimeError
 
-    model = _load(path, fmt)
+    model = _load(path, fmt, sets)
     n_progs = len(model.ir.programs)
     if not n_progs:
         raise _Fail(f"{path}: the model has no programs, so there is no step to measure")
-    fast = _compile(model, engine, verbose=not quiet, quiet=quiet)
+    fast = _compile(model, engine, verbose=not quiet, quiet=quiet, number=number)
     name = fast.engine
-    interp_sys = model.compile(engine="interp")
+    interp_sys = model.compile(engine="interp", number=number)
     # how long the model runs without a runtime error (values may grow without bound);
     # a large model gets fewer steps (about 10^8 program-steps at most)
     cap = max(10, min(1_000_000, 100_000_000 // n_progs))
@@ -61,6 +77,7 @@ def _bench_one(
     fast_ns = ns_per_step(fast, min(clean, cap), 0.5)
     result: dict[str, Any] = {
         "model": path,
+        "number": number,
         "engine": name,
         "engine_reason": fast.engine_reason,
         "programs": n_progs,
@@ -77,7 +94,7 @@ def _bench_one(
     if not quiet:
         print(
             f"model        {path} ({model.ir.name}, {len(model.ir.slots)} slots, "
-            f"{len(model.ir.programs)} programs)"
+            f"{len(model.ir.programs)} programs; numbers: {number})"
         )
         print(f"interpreter  {interp_ns:12.1f} ns/step")
         print(
@@ -185,6 +202,8 @@ def register(sub: Any) -> None:
         help="also measure an ensemble of N instances (per instance-step, on all threads and "
         "on one, against one instance)",
     )  # fmt: skip
+    add_number(c)
+    c.add_argument("--set", action="append", metavar="NAME=VALUE", help="set a parameter")
     c.add_argument(
         "--json", action="store_true", help="print JSON (a list when several files are given)"
     )

@@ -6,9 +6,9 @@ import argparse
 import sys
 from typing import Any
 
-from ..diagnostics import UsageError, render
+from ..diagnostics import PenpsError, UsageError, render
 from ..frontend.source import FORMATS, format_of
-from .common import PROG, _Fail, _read
+from .common import PROG, _Fail, _parse_sets, _read, add_number
 
 COMMANDS = ("check",)
 
@@ -31,11 +31,35 @@ def cmd_check(args: argparse.Namespace) -> int:
             print(render(d, text if d.span.file == path else f.sources.get(d.span.file)))
         n_err = sum(d.is_error for d in diags)
         n_warn = len(diags) - n_err
+        if not n_err and args.number != "float":
+            problem = _fixed_problem(text, path, kind, args.number, _parse_sets(args.set or []))
+            if problem:
+                print(problem)
+                n_err += 1
         # one summary line per file, clean or not, so a silent success is never ambiguous
         print(f"{path}: {n_err} error{'s' * (n_err != 1)}, {n_warn} warning{'s' * (n_warn != 1)}")
         if n_err and status == 0:
             status = 1
     return status
+
+
+def _fixed_problem(
+    text: str, path: str, kind: str, number: str, sets: dict[str, float]
+) -> str | None:
+    """Why the model cannot run in the fixed-point format ``number`` (a refused function, a
+    constant, a parameter or an initial value that does not fit), or None."""
+    from ..engines.interp import Interpreter
+    from ..fixed import parse_number
+    from ..pipeline import load_text
+
+    try:
+        model = load_text(text, path, sets or None, kind)
+        interp = Interpreter(model.ir, number=parse_number(number))
+        values = {**{p.name: p.default for p in model.ir.params}, **model.params}
+        interp.initial_values([values[p.name] for p in model.ir.params])
+    except PenpsError as e:
+        return str(e)
+    return None
 
 
 def register(sub: Any) -> None:
@@ -45,4 +69,8 @@ def register(sub: Any) -> None:
     )
     c.add_argument("files", metavar="FILE", nargs="+")
     c.add_argument("--format", choices=FORMATS, help="input format (default: from extension)")
+    add_number(c)
+    c.add_argument(
+        "--set", action="append", metavar="NAME=VALUE", help="with --number: set a parameter"
+    )
     c.set_defaults(handler=cmd_check)

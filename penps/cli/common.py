@@ -120,6 +120,26 @@ def _instances(text: str) -> int:
     return v
 
 
+def _number(text: str) -> str:
+    """``--number float`` or ``fixed:W.F`` (checked here: one line for a bad one)."""
+    from ..fixed import NumberError, parse_number
+
+    try:
+        parse_number(text)
+    except NumberError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix(f"--number {text}: ")) from None
+    return text
+
+
+def add_number(c: argparse.ArgumentParser) -> None:
+    """The ``--number`` option (docs/semantics.md, "Fixed point")."""
+    c.add_argument(
+        "--number", type=_number, default="float", metavar="float|fixed:W.F",
+        help="float: IEEE doubles (default); fixed:W.F: exact W-bit two's-complement fixed "
+        "point with F fraction bits (2 <= W <= 53, F < W)",
+    )  # fmt: skip
+
+
 def _fmt(v: float) -> str:
     return f"{v:.10g}"
 

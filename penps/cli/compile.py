@@ -11,7 +11,10 @@ from typing import Any
 
 from ..codegen.registry import TARGETS
 from ..codegen.target import EmitOptions, Target
-from .common import _check_out, _Fail, _load, _parse_sets, _write_out, file_command
+from .common import _check_out, _Fail, _load, _parse_sets, _write_out, add_number, file_command
+
+#: the targets that do not depend on the number format (the others need --number float)
+NUMBERLESS_TARGETS = ("ast", "ir", "expanded")
 
 COMMANDS = ("compile",)
 
@@ -44,6 +47,8 @@ def cmd_compile(args: argparse.Namespace) -> int:
     elif args.output is not None:
         raise _Fail("-o/--output needs --emit (without it, compile only fills the jit cache)")
     model = _load(args.file, args.format, _parse_sets(args.set or []))
+    if args.number != "float":
+        _check_fixed(model, args.number, target)
     if target is None:
         from ..codegen import python as codegen
         from ..engines import jit
@@ -68,6 +73,18 @@ def cmd_compile(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_fixed(model: Any, number: str, target: Target | None) -> None:
+    """A fixed-point compile: the model must run in the format (one line if not), and the
+    target must be one that does not depend on it."""
+    from ..engines.interp import Interpreter
+    from ..fixed import parse_number
+
+    Interpreter(model.ir, number=parse_number(number))  # a refused function or constant
+    if target is None or target.name not in NUMBERLESS_TARGETS:
+        what = "the jit cache" if target is None else f"--emit {target.name}"
+        raise _Fail(f"--number {number}: {what} is generated for doubles only for now")
+
+
 def register(sub: Any) -> None:
     """Add `compile` to the subcommands ``sub``."""
     c = file_command(
@@ -90,6 +107,7 @@ def register(sub: Any) -> None:
     )
     c.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     c.add_argument("--ieee", action="store_true", help="compile for IEEE semantics")
+    add_number(c)
     c.add_argument(
         "--no-specialise",
         action="store_true",

@@ -24,6 +24,7 @@ from .common import (
     _nonneg_int,
     _parse_sets,
     _seed,
+    add_number,
     file_command,
 )
 
@@ -39,7 +40,9 @@ class TableTrace:
     :data:`TABLE_BLOCK` rows (all of them for a short run); a wider value later widens its
     column from that row on."""
 
-    def __init__(self, names: Sequence[str], out: IO[str], instances: bool = False):
+    def __init__(
+        self, names: Sequence[str], out: IO[str], instances: bool = False, number: Any = None
+    ):
         self.cols = ["instance"] * instances + ["step", *names]
         self.out = out
         self.pending: list[list[str]] = []
@@ -82,13 +85,19 @@ class CsvTrace:
     """The trace as CSV (exact values, ``repr``), streamed row by row; an ensemble's rows
     (``instances``) start with the instance."""
 
-    def __init__(self, names: Sequence[str], out: IO[str], instances: bool = False):
+    def __init__(
+        self, names: Sequence[str], out: IO[str], instances: bool = False, number: Any = None
+    ):
         self.out = out
         out.write(",".join(["instance"] * instances + ["step", *names]) + "\n")
+        # fixed point (a penps.fixed.Format): each value's exact decimal expansion
+        self.text: Callable[[float], str] = (
+            repr if number is None else (lambda v: number.text(number.raw(v)))
+        )
 
     def row(self, k: int, values: Sequence[float], instance: int | None = None) -> None:
         lead = "" if instance is None else f"{instance},"
-        self.out.write(f"{lead}{k},{','.join(map(repr, values))}\n")
+        self.out.write(f"{lead}{k},{','.join(map(self.text, values))}\n")
 
     def close(self) -> None:
         pass
@@ -98,10 +107,11 @@ class CsvTrace:
 MAX_STEPS = 2**63 - 1
 
 
-def _min_csv_bytes(steps: int, n_slots: int) -> int:
+def _min_csv_bytes(steps: int, n_slots: int, fixed_point: bool = False) -> int:
     """A lower bound on the size of a CSV trace of ``steps`` steps: every value takes at
-    least 3 characters (``0.0``) and a separator, every step number its digits."""
-    total = (steps + 1) * (4 * n_slots + 1)
+    least 3 characters (``0.0``; 1 in fixed point, ``0``) and a separator, every step number
+    its digits."""
+    total = (steps + 1) * ((2 if fixed_point else 4) * n_slots + 1)
     digits, lo = 1, 0
     while lo <= steps:
         hi = min(steps, 10**digits - 1)
@@ -110,7 +120,9 @@ def _min_csv_bytes(steps: int, n_slots: int) -> int:
     return total
 
 
-def _check_steps(steps: int, n_slots: int, csv_path: str | None, instances: int = 1) -> None:
+def _check_steps(
+    steps: int, n_slots: int, csv_path: str | None, instances: int = 1, fixed_point: bool = False
+) -> None:
     """Refuse a step count that cannot finish, saying why."""
     if steps > MAX_STEPS:
         raise _Fail(
@@ -125,7 +137,7 @@ def _check_steps(steps: int, n_slots: int, csv_path: str | None, instances: int 
 
     from ..outputs import human_bytes
 
-    need = instances * _min_csv_bytes(steps, n_slots)
+    need = instances * _min_csv_bytes(steps, n_slots, fixed_point)
     if instances > 1:  # the instance column: a digit at least, and a comma
         need += instances * (steps + 1) * 2
     free = shutil.disk_usage(os.path.dirname(csv_path) or ".").free
@@ -280,7 +292,7 @@ def _run_ensemble(args: argparse.Namespace, model: Any, make: Any) -> int:
     check_instances(n, 8 * (Layout.of(model.ir).buf_len + IBUF_LEN), model.ir.name)
     varied = _parse_vary(args.vary or [], n, _parse_sets(args.set or []), model)
     ens = _compile(model, args.engine, False, seed=args.seed, ieee=args.ieee, instances=n,
-                   params=varied)  # fmt: skip
+                   params=varied, number=args.number)  # fmt: skip
     if args.verbose:
         print(f"engine: {ens.engine} ({ens.engine_reason}); {n} instances on {ens.threads} "
               f"thread{'s' * (ens.threads != 1)}", file=sys.stderr)  # fmt: skip
@@ -353,7 +365,9 @@ def _run_inputs(args: argparse.Namespace, model: Any, kind: Any) -> int:
     rows = read_inputs(args.inputs, [slots[i].name for i in host.inputs])
     shown = list(host.outputs) or list(range(len(slots)))
     names = [slots[i].name for i in shown]
-    system = _compile(model, args.engine, args.verbose, seed=args.seed, ieee=args.ieee)
+    system = _compile(
+        model, args.engine, args.verbose, seed=args.seed, ieee=args.ieee, number=args.number
+    )
 
     def run(writer: Any) -> Exception | None:
         writer.row(0, [float(system.state[i]) for i in shown])
@@ -365,7 +379,7 @@ def _run_inputs(args: argparse.Namespace, model: Any, kind: Any) -> int:
             writer.row(k, [float(v) for v in (out if host.outputs else system.state)])
         return None
 
-    failure = _write_trace(args.csv, lambda out: kind(names, out), run)
+    failure = _write_trace(args.csv, lambda out: kind(names, out, number=system.number), run)
     if failure is not None:
         print(str(failure), file=sys.stderr)
         return 1
@@ -385,17 +399,22 @@ def cmd_run(args: argparse.Namespace) -> int:
     kind = TableTrace if args.csv is None else CsvTrace
     if args.inputs is not None:
         return _run_inputs(args, model, kind)
-    _check_steps(args.steps, len(model.ir.slots), args.csv, args.instances or 1)
+    fixed_point = args.number != "float"
+    _check_steps(args.steps, len(model.ir.slots), args.csv, args.instances or 1, fixed_point)
 
-    def make(names: Sequence[str], instances: bool = False) -> Callable[[IO[str]], Any]:
-        return lambda out: kind(names, out, instances)
+    def make(
+        names: Sequence[str], instances: bool = False, number: Any = None
+    ) -> Callable[[IO[str]], Any]:
+        return lambda out: kind(names, out, instances, number)
 
     if args.instances is not None:
         return _run_ensemble(args, model, make)
-    system = _compile(model, args.engine, args.verbose, seed=args.seed, ieee=args.ieee)
+    system = _compile(
+        model, args.engine, args.verbose, seed=args.seed, ieee=args.ieee, number=args.number
+    )
     progress = _run_progress(args)
     failure = _write_trace(
-        args.csv, make(system.names),
+        args.csv, make(system.names, number=system.number),
         lambda writer: stream_trace(system, args.steps, writer, progress),
     )  # fmt: skip
     if failure is not None:
@@ -447,6 +466,7 @@ def register(sub: Any) -> None:
     c.add_argument(
         "--ieee", action="store_true", help="let inf/nan propagate instead of stopping the run"
     )
+    add_number(c)
     c.add_argument(
         "--instances", type=_instances, metavar="N",
         help="run N instances at once, in parallel (NUMBA_NUM_THREADS threads); instance i "

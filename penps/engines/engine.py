@@ -30,6 +30,8 @@ class Options:
     ieee: bool = False
     progress: bool = False
     instances: int | None = None
+    #: ``"float"`` (IEEE doubles) or ``"fixed:W.F"`` (penps.fixed)
+    number: str = "float"
 
 
 @dataclass(frozen=True)

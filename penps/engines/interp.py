@@ -24,10 +24,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-from .. import ir
+from .. import fixed, ir
 from ..diagnostics import PenpsError, Span
 from ..functions import FUNCTIONS, DomainError
 from ..kernel import (
@@ -42,6 +43,7 @@ from ..kernel import (
     IB_STEPS,
     KIND_TEXT,
     NONFINITE_KIND,
+    OVERFLOW_KIND,
     Layout,
     draw_index,
 )
@@ -266,16 +268,73 @@ class Interpreter:
     leaving the state, RNG included, as at the start of the failing step).
     """
 
-    def __init__(self, system: ir.IRSystem, ieee: bool = False):
+    def __init__(self, system: ir.IRSystem, ieee: bool = False, number: fixed.Format | None = None):
         self.system = system
         self.ieee = ieee
         self.layout = Layout.of(system)
+        #: None: IEEE doubles; a Format: fixed point on raw integers (penps.fixed)
+        self.number = number
+        if number is not None:
+            fixed.check_system(system, number)
+            self._fractions = [fixed.share_fractions(p.coefficients) for p in system.programs]
+
+    # -- the number representation: lists of doubles, or of raw integers in fixed point
+
+    def _load(self, values: np.ndarray) -> list[Any]:
+        if self.number is None:
+            return values.tolist()
+        fmt = self.number
+        return [fmt.raw(v) for v in values.tolist()]
+
+    def _store(self, values: Sequence[Any]) -> list[float]:
+        if self.number is None:
+            return list(values)
+        return [self.number.value(r) for r in values]
+
+    def _eval(self, e: ir.IExpr, x: Sequence[Any], p: Sequence[Any]) -> Any:
+        if self.number is None:
+            return evaluate(e, x, p, self.ieee)
+        try:
+            return fixed.evaluate(e, x, p, self.number)
+        except fixed.Fault as f:
+            raise _Fault(f.kind, f.detail) from None
+
+    def _shown(self, v: Any) -> float:
+        return float(v) if self.number is None else self.number.value(v)
+
+    def raw_params(self, params: Sequence[float]) -> list[int]:
+        """Fixed point: the parameters' raw values (PenpsRuntimeError for one that does not
+        fit the format)."""
+        fmt = self.number
+        assert fmt is not None
+        out = []
+        for prm, v in zip(self.system.params, params, strict=True):
+            r = fmt.round(v)
+            if r is None:
+                raise PenpsRuntimeError(
+                    OVERFLOW_KIND,
+                    f"parameter `{prm.name}` = {v!r} does not fit {fmt.range_text()}",
+                    f"parameter `{prm.name}`",
+                    prm.span,
+                    0,
+                    (),
+                )
+            out.append(r)
+        return out
 
     # -- values
 
     def initial_values(self, params: Sequence[float]) -> list[float]:
         """The initial value of every slot for the given parameter values."""
         out = []
+        if self.number is not None:
+            raw = self.raw_params(params)
+            for s, e in zip(self.system.slots, self.system.init, strict=True):
+                try:
+                    out.append(self.number.value(self._eval(e, (), raw)))
+                except _Fault as f:
+                    raise self._error(f.kind, f.detail, s, 0, e, (), raw) from None
+            return out
         for s, e in zip(self.system.slots, self.system.init, strict=True):
             try:
                 v = evaluate(e, (), params, self.ieee)
@@ -292,6 +351,8 @@ class Interpreter:
         lay = self.layout
         params = buf[lay.param_offset : lay.work_offset].tolist()
         buf[lay.x0_offset : lay.param_offset] = self.initial_values(params)
+        if self.number is not None:  # the parameters as the format holds them
+            buf[lay.param_offset : lay.work_offset] = self._store(self.raw_params(params))
         return 0
 
     def _error(
@@ -305,8 +366,8 @@ class Interpreter:
         p: Sequence[float],
     ) -> PenpsRuntimeError:
         sysm = self.system
-        values = [(sysm.slots[i].name, x[i]) for i in _slots_read(expr)]
-        values += [(sysm.params[i].name, p[i]) for i in params_read(expr)]
+        values = [(sysm.slots[i].name, self._shown(x[i])) for i in _slots_read(expr)]
+        values += [(sysm.params[i].name, self._shown(p[i])) for i in params_read(expr)]
         if isinstance(where, ir.IRProgram):
             return PenpsRuntimeError(
                 kind, detail, f"program `{where.label}`", where.span, step, values, where.index
@@ -322,8 +383,12 @@ class Interpreter:
     def _gate_open(self, prog: ir.IRProgram, x: list[float], p: Sequence[float] = ()) -> bool:
         """Whether ``prog`` is active on ``x``: its gate open (if it has one) and its guard
         holding (if it has one; parameters ``p``)."""
-        if prog.guard is not None and evaluate(prog.guard, x, p, True) == 0.0:
-            return False
+        if prog.guard is not None:
+            if self.number is not None:
+                if not fixed.guard(prog.guard, x, p, self.number):
+                    return False
+            elif evaluate(prog.guard, x, p, True) == 0.0:
+                return False
         if prog.enzyme is None or not prog.reads:
             return True
         low = x[prog.reads[0]]
@@ -374,10 +439,10 @@ class Interpreter:
             if not active[prog.index]:
                 continue
             try:
-                v = evaluate(prog.production, x, p, self.ieee)
+                v = self._eval(prog.production, x, p)
             except _Fault as f:
                 raise self._error(f.kind, f.detail, prog, step, prog.production, x, p) from None
-            if not self.ieee and not math.isfinite(v):
+            if self.number is None and not self.ieee and not math.isfinite(v):
                 raise self._error(
                     NONFINITE_KIND,
                     f"the production value is {v!r}",
@@ -389,13 +454,17 @@ class Interpreter:
                 )
             produced[prog.index] = v
         new = list(x)
+        zero = 0.0 if self.number is None else 0
         for prog in sysm.programs:  # consume: each read slot becomes 0, once
             if active[prog.index]:
                 for r in prog.reads:
-                    new[r] = 0.0
+                    new[r] = zero
         for m in sysm.membranes:  # and every slot of a zero-reset membrane but the inputs
             for r in m.reset:
-                new[r] = 0.0
+                new[r] = zero
+        if self.number is not None:
+            self._distribute_fixed(new, active, produced, x, p, step)
+            return new, rng, produced
         for prog in sysm.programs:  # distribute
             if active[prog.index]:
                 value = produced[prog.index]
@@ -404,28 +473,56 @@ class Interpreter:
                     new[s] += w * value
         return new, rng, produced
 
+    def _distribute_fixed(
+        self,
+        new: list[Any],
+        active: list[bool],
+        produced: Sequence[int | float | None],
+        x: Sequence[Any],
+        p: Sequence[Any],
+        step: int,
+    ) -> None:
+        fmt = self.number
+        assert fmt is not None
+        for prog in self.system.programs:
+            if not active[prog.index]:
+                continue
+            value = produced[prog.index]
+            assert isinstance(value, int)
+            parts = fixed.shares(value, self._fractions[prog.index])
+            for (s, _), share in zip(prog.repartition, parts, strict=True):
+                total = new[s] + share
+                if not fmt.fits(total):
+                    name = self.system.slots[s].name
+                    detail = (
+                        f"`{name}` = {fmt.text(new[s])} + {fmt.text(share)} = "
+                        f"{fmt.text(total)} is outside {fmt.range_text()}"
+                    )
+                    raise self._error(OVERFLOW_KIND, detail, prog, step, prog.production, x, p)
+                new[s] = total
+
     def program_error(self, index: int, buf: np.ndarray, step: int) -> None:
         """Raise the runtime error of program ``index`` at ``step`` on the state in ``buf``
         (the start of that step), as :meth:`step_values` would: for an engine that found
         that this program failed first, without re-running the whole step. Returns if the
         program does not fail there."""
         lay = self.layout
-        x = buf[: lay.n_slots].tolist()
-        p = buf[lay.param_offset : lay.work_offset].tolist()
+        x = self._load(buf[: lay.n_slots])
+        p = self._load(buf[lay.param_offset : lay.work_offset])
         prog = self.system.programs[index]
         try:
-            v = evaluate(prog.production, x, p, self.ieee)
+            v = self._eval(prog.production, x, p)
         except _Fault as f:
             raise self._error(f.kind, f.detail, prog, step, prog.production, x, p) from None
-        if not self.ieee and not math.isfinite(v):
+        if self.number is None and not self.ieee and not math.isfinite(v):
             detail = f"the production value is {v!r}"
             raise self._error(NONFINITE_KIND, detail, prog, step, prog.production, x, p)
 
     def step(self, buf: np.ndarray, ibuf: np.ndarray, n: int) -> int:
         """Run ``n`` steps on the buffers; returns 0 (raises on a runtime error)."""
         lay = self.layout
-        x = buf[: lay.n_slots].tolist()
-        p = buf[lay.param_offset : lay.work_offset].tolist()
+        x = self._load(buf[: lay.n_slots])
+        p = self._load(buf[lay.param_offset : lay.work_offset])
         rng = int(ibuf[IB_RNG])
         steps = int(ibuf[IB_STEPS])
         try:
@@ -434,14 +531,14 @@ class Interpreter:
                 steps += 1
                 for i, v in enumerate(produced):
                     if v is not None:
-                        buf[lay.work_offset + i] = v
+                        buf[lay.work_offset + i] = self._shown(v)
         except PenpsRuntimeError as e:
             ibuf[IB_ERROR] = (len(self.system.programs) if e.program is None else e.program) + 1
             ibuf[IB_ERROR_STEP] = e.step
             ibuf[IB_ERROR_KIND] = e.kind
             raise
         finally:
-            buf[: lay.n_slots] = x
+            buf[: lay.n_slots] = self._store(x)
             ibuf[IB_RNG] = np.uint64(rng)
             ibuf[IB_STEPS] = steps
         return 0
@@ -451,18 +548,18 @@ class Interpreter:
         host = self.system.host
         assert host is not None and host.until is not None
         lay = self.layout
-        x = buf[: lay.n_slots].tolist()
-        p = buf[lay.param_offset : lay.work_offset].tolist()
+        x = self._load(buf[: lay.n_slots])
+        p = self._load(buf[lay.param_offset : lay.work_offset])
         try:
-            v = evaluate(host.until, x, p, self.ieee)
+            v = self._eval(host.until, x, p)
         except _Fault as f:
             raise self._error(f.kind, f.detail, None, step, host.until, x, p) from None
-        if not self.ieee and not math.isfinite(v):
+        if self.number is None and not self.ieee and not math.isfinite(v):
             raise self._error(
                 NONFINITE_KIND, f"the halting condition is {v!r}", None, step, host.until, x, p
             )
-        buf[lay.work_offset + lay.n_programs] = v
-        return v != 0.0
+        buf[lay.work_offset + lay.n_programs] = self._shown(v)
+        return v != 0
 
     def sample(
         self, buf: np.ndarray, ibuf: np.ndarray, inputs: np.ndarray, outputs: np.ndarray
@@ -479,10 +576,14 @@ class Interpreter:
             self.step(buf, ibuf, 1)
             ibuf[IB_LAST_STEPS] = 1
             return 1
+        if self.number is not None:
+            self.check_inputs(ibuf, inputs)
         for s in host.restore:
             buf[s] = buf[lay.x0_offset + s]
         for i, s in enumerate(host.inputs):
-            buf[s] = inputs[i]
+            buf[s] = (
+                inputs[i] if self.number is None else self.number.value(self.number.raw(inputs[i]))
+            )
         if host.until is None:
             s0 = int(ibuf[IB_STEPS])
             try:
@@ -508,6 +609,29 @@ class Interpreter:
         for j, s in enumerate(host.outputs):
             outputs[j] = buf[s]
         return int(ibuf[IB_LAST_STEPS])
+
+    def check_inputs(self, ibuf: np.ndarray, inputs: np.ndarray) -> None:
+        """Fixed point: raise (and record in ``ibuf``) the error of a host input that does not
+        fit the format, before the sample changes anything."""
+        fmt = self.number
+        host = self.system.host
+        assert fmt is not None and host is not None
+        for i, s in enumerate(host.inputs):
+            v = float(inputs[i])
+            if fmt.round(v) is None:
+                step = int(ibuf[IB_STEPS]) + 1
+                ibuf[IB_ERROR] = self.layout.n_programs + 2
+                ibuf[IB_ERROR_STEP] = step
+                ibuf[IB_ERROR_KIND] = OVERFLOW_KIND
+                name = self.system.slots[s].name
+                raise PenpsRuntimeError(
+                    OVERFLOW_KIND,
+                    f"input `{name}` = {v!r} does not fit {fmt.range_text()}",
+                    f"the input `{name}`",
+                    self.system.slots[s].span,
+                    step,
+                    (),
+                )
 
 
 def _kernels(system: ir.IRSystem, options: Options, interp: Interpreter) -> Kernels:

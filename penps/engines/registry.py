@@ -15,7 +15,7 @@ the array engine, with the jit's limits.
 
 from __future__ import annotations
 
-from .. import ir
+from .. import fixed, ir
 from ..diagnostics import UsageError
 from ..registry import Registry
 from .engine import Engine, Kernels
@@ -115,12 +115,43 @@ def _jit_refusal(system: ir.IRSystem, size: int, what: str) -> str:
     return ""
 
 
-def choose_engine(system: ir.IRSystem, engine: str = "auto") -> tuple[str, str]:
-    """The engine that runs ``system`` and why: ``engine`` itself, or auto's choice.
+#: The engines that run fixed point, with the widest format each runs (docs/semantics.md,
+#: "Fixed point"); the others run doubles only.
+FIXED_WIDTH = {"interp": fixed.MAX_WIDTH}
 
-    Raises :class:`EngineRefused` for ``"jit"`` on a model too large for it."""
+
+def _choose_fixed(system: ir.IRSystem, engine: str, number: fixed.Format) -> tuple[str, str]:
+    if engine != "auto":
+        widest = FIXED_WIDTH.get(engine)
+        if widest is None:
+            raise EngineRefused(
+                f"--engine {engine} does not run fixed point (--number {number.name}); "
+                f"use --engine {' or '.join(sorted(FIXED_WIDTH))}"
+            )
+        if number.width > widest:
+            raise EngineRefused(
+                f"--engine {engine} runs fixed point up to W = {widest} (--number "
+                f"{number.name}); use --engine interp"
+            )
+        return engine, "as asked"
+    if "jit" in FIXED_WIDTH and number.width <= FIXED_WIDTH["jit"]:
+        return "jit", f"auto: {number.name}, W <= {FIXED_WIDTH['jit']}: int64 numba code"
+    why = f"W > {FIXED_WIDTH['jit']}" if "jit" in FIXED_WIDTH else "the jit runs doubles only"
+    return "interp", f"auto: {number.name}, {why}: the reference interpreter"
+
+
+def choose_engine(
+    system: ir.IRSystem, engine: str = "auto", number: fixed.Format | None = None
+) -> tuple[str, str]:
+    """The engine that runs ``system`` (in ``number``, None: doubles) and why: ``engine``
+    itself, or auto's choice.
+
+    Raises :class:`EngineRefused` for ``"jit"`` on a model too large for it, and for an
+    engine that does not run the fixed-point format asked for."""
     if engine not in names():
         raise ValueError(f"unknown engine {engine!r} (choose from {', '.join(names())})")
+    if number is not None:
+        return _choose_fixed(system, engine, number)
     size = jit_size(system)
     what = f"{len(system.programs)} programs"
     if size != len(system.programs):

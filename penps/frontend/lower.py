@@ -104,6 +104,20 @@ def _mode(m: ast.Membrane) -> str:
     return ir.RANDOM
 
 
+def _repartition(res: _Resolver, p: ast.Program) -> tuple[tuple[int, float], ...]:
+    """(target slot, c_i / sum c) of each target, the sum taken left to right (so that the
+    weights are reproducible)."""
+    total = 0.0
+    for t in p.targets:
+        total += float(t.coef)
+    repartition: list[tuple[int, float]] = []
+    for t in p.targets:
+        if t.name not in res.slots:
+            raise res.fail(f"undeclared target `{t.name}`", t.name_span or t.span)
+        repartition.append((res.slots[t.name], float(t.coef) / total))
+    return tuple(repartition)
+
+
 def lower(system: ast.System, source_text: str, filename: str | None = None) -> ir.IRSystem:
     """Lower a checked AST to the execution IR."""
     file = filename if filename is not None else system.span.file
@@ -156,14 +170,7 @@ def lower(system: ast.System, source_text: str, filename: str | None = None) -> 
                 if p.enzyme.name not in res.slots:
                     raise res.fail(f"undeclared enzyme `{p.enzyme.name}`", p.enzyme.span)
                 gate = res.slots[p.enzyme.name]
-            total = 0.0
-            for t in p.targets:  # left-to-right, so the weights are reproducible
-                total += float(t.coef)
-            repartition: list[tuple[int, float]] = []
-            for t in p.targets:
-                if t.name not in res.slots:
-                    raise res.fail(f"undeclared target `{t.name}`", t.name_span or t.span)
-                repartition.append((res.slots[t.name], float(t.coef) / total))
+            repartition = _repartition(res, p)
             index = len(programs)
             programs.append(
                 ir.IRProgram(
@@ -172,7 +179,8 @@ def lower(system: ast.System, source_text: str, filename: str | None = None) -> 
                     production=production,
                     reads=reads_of(production),
                     enzyme=gate,
-                    repartition=tuple(repartition),
+                    repartition=repartition,
+                    coefficients=tuple(float(t.coef) for t in p.targets),  # fixed point's
                     span=p.span,
                     label=f"{m.name} program {k}",
                     guard=None if p.guard is None else res.condition(p.guard),

@@ -1,0 +1,187 @@
+"""Fixed point (docs/semantics.md, "Fixed point"): the format, a hand-computed trace at
+fixed:16.8, printing, and the one-line refusals."""
+
+from __future__ import annotations
+
+import io
+from contextlib import redirect_stderr, redirect_stdout
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+import penps
+from penps import fixed
+from penps.cli import main
+from penps.engines.interp import PenpsRuntimeError
+
+# At fixed:16.8 a value is r/256 for a 16-bit r: -128 .. 127.99609375.
+HAND = """system H {
+    param k = 0.3;
+    membrane m parallel {
+        var a = 1.5, b = -2, c = 0, d = 20;
+        a*k -> 1|a + 2|c;
+        b/3 -> 1|b;
+        d + d -> 1|d;
+    }
+}
+"""
+
+
+def _cli(*argv: str) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with redirect_stdout(out), redirect_stderr(err):
+        code = main(list(argv))
+    return code, out.getvalue(), err.getvalue()
+
+
+def test_hand_trace_16_8(tmp_path):
+    s = penps.load_text(HAND).compile(engine="interp", number="fixed:16.8")
+    # k = 0.3 * 256 = 76.8 -> 77 (nearest): 0.30078125
+    assert s.params["k"] == 77 / 256
+    # raw: a = 384, b = -512, c = 0, d = 5120
+    trace = s.run(2)
+    raw = (trace * 256).astype(int).tolist()
+    assert raw[0] == [384, -512, 0, 5120]
+    # step 1: a*k = 384*77 = 29568, >> 8 = 115 (115.5 rounded down);
+    #   shares 1/3 and 2/3: a gets floor(115/3) = 38, c the rest 115 - 38 = 77;
+    #   b/3 = floor(-512*256 / 768) = floor(-170.67) = -171 (toward minus infinity);
+    #   d + d = 10240
+    assert raw[1] == [38, -171, 77, 10240]
+    # step 2: a*k = 38*77 = 2926 >> 8 = 11 (11.43); a = floor(11/3) = 3, c = 77 + 8 = 85;
+    #   b/3 = -171*256 / 768 = -57 exactly; d = 20480 (80)
+    assert raw[2] == [3, -57, 85, 20480]
+    # step 3: d + d = 40960 > 32767: an overflow of program 3 at step 3, nothing changed
+    with pytest.raises(PenpsRuntimeError) as e:
+        s.step(1)
+    msg = str(e.value)
+    assert "runtime error: overflow" in msg and "`m program 3` at step 3" in msg
+    assert "80 + 80 = 160 is outside fixed:16.8: -128 .. 127.99609375" in msg
+    assert msg.startswith("<string>:7:9:")
+    assert (s.state * 256).astype(int).tolist() == raw[2]
+    assert s.steps == 2
+    # the CSV prints exact decimals, which read back to the same values
+    path = tmp_path / "h.penps"
+    path.write_text(HAND)
+    code, out, err = _cli("run", str(path), "--steps", "2", "--number", "fixed:16.8", "--csv", "-")
+    assert code == 0, err
+    assert out.splitlines() == [
+        "step,a,b,c,d",
+        "0,1.5,-2,0,20",
+        "1,0.1484375,-0.66796875,0.30078125,40",
+        "2,0.01171875,-0.22265625,0.33203125,80",
+    ]
+    for line, row in zip(out.splitlines()[1:], raw, strict=True):
+        assert [Fraction(v) * 256 for v in line.split(",")[1:]] == row
+
+
+def test_float_mode_unchanged():
+    s = penps.load_text(HAND).compile(engine="interp")
+    assert s.number is None
+    s.step(1)
+    assert s["b"] == -2 / 3
+
+
+def test_format_rounding_and_text():
+    f = fixed.parse_number("fixed:16.8")
+    assert f is not None and (f.lo, f.hi) == (-32768, 32767)
+    # ties to even: 1.5/256 -> 2, 2.5/256 -> 2, -1.5/256 -> -2
+    assert f.round(1.5 / 256) == 2 and f.round(2.5 / 256) == 2 and f.round(-1.5 / 256) == -2
+    assert f.round(127.99609375) == 32767 and f.round(128.0) is None
+    assert f.round(float("nan")) is None and f.round(-128.0) == -32768
+    assert f.text(-32768) == "-128" and f.text(1) == "0.00390625" and f.text(-3) == "-0.01171875"
+    wide = fixed.parse_number("fixed:53.52")
+    assert wide is not None and wide.text(1) == "0." + str(5**52).rjust(52, "0")
+    for r in (1, -1, 12345, -(2**52), 2**52 - 1):
+        assert wide.round(float(Fraction(wide.text(r)))) == r
+    assert fixed.parse_number("float") is None
+
+
+def test_shares_add_up_exactly():
+    # 1|x + 1|y + 1.1|z: 10/31, 10/31, and the rest 11/31 plus the floors' remainder
+    fr = fixed.share_fractions((1.0, 1.0, 1.1))
+    assert fr == ((10, 31), (10, 31))
+    for v in (-1000, -1, 0, 1, 31, 1000, 12345):
+        parts = fixed.shares(v, fr)
+        assert sum(parts) == v
+        assert parts[0] == (v * 10) // 31
+
+
+def test_arithmetic_rounding_and_errors():
+    f = fixed.Format(16, 8)
+    # products and quotients round toward minus infinity
+    assert fixed.multiply(-384, 77, f) == -116  # -115.5 -> -116
+    assert fixed.divide(256, 768, f) == 85  # 1/3 -> 85.33 -> 85
+    with pytest.raises(fixed.Fault) as e:
+        fixed.divide(256, 0, f)
+    assert e.value.kind == fixed.DIVISION_KIND
+    # a true comparison with F = W - 1 cannot give 1
+    g = fixed.Format(8, 7)
+    sysm = penps.load_text(
+        "system C { membrane m { var a = 0.5, b = 0; (a > 0.25) -> 1|b; } }"
+    ).compile(engine="interp", number="fixed:8.7")
+    with pytest.raises(PenpsRuntimeError, match="overflow: a true comparison"):
+        sysm.step(1)
+    assert g.hi == 127
+
+
+@pytest.mark.parametrize(
+    "number, fragment",
+    [
+        ("fixed:64.40", "W = 64 is outside 2..53"),
+        ("fixed:16.16", "F = 16 must be below W = 16"),
+        ("fixed:16", "expected `float` or `fixed:W.F`"),
+        ("fixed:1.0", "W = 1 is outside"),
+        ("double", "expected `float` or `fixed:W.F`"),
+    ],
+)
+def test_bad_number_one_line(number, fragment):
+    for command in ("run", "bench", "compile", "check"):
+        argv = [command, "models/pidmc.penps", "--number", number]
+        if command == "run":
+            argv += ["--steps", "1"]
+        code, out, err = _cli(*argv)
+        assert code == 2 and fragment in err and len(err.strip().splitlines()) == 1, (
+            command,
+            err,
+        )
+    with pytest.raises(fixed.NumberError, match=fragment.split(" ")[0]):
+        penps.load_text(HAND).compile(engine="interp", number=number)
+
+
+def test_refused_function_and_constant_one_line(tmp_path):
+    code, out, err = _cli("run", "models/pidmc.penps", "--steps", "1", "--number", "fixed:32.16")
+    assert code == 1 or code == 2
+    assert err.count("\n") == 1 and "models/pidmc.penps:93:17: `tanh` cannot be computed" in err
+    big = tmp_path / "big.penps"
+    big.write_text("system B {\n membrane m { var a = 1;\n  1000*a -> 1|a; } }\n")
+    code, out, err = _cli("run", str(big), "--steps", "1", "--number", "fixed:16.8")
+    assert code != 0 and err.count("\n") == 1
+    assert f"{big}:3:3: the constant 1000.0 does not fit fixed:16.8: -128 .. 127.99609375" in err
+    code, out, err = _cli("check", str(big), "--number", "fixed:16.8")
+    assert code == 1 and "the constant 1000.0 does not fit" in out
+    code, out, err = _cli("check", str(big), "--number", "fixed:32.8")
+    assert code == 0 and "0 errors" in out
+    # a parameter's value out of range: at compile (reset), and when set
+    code, out, err = _cli("check", "models/pidmc.penps", "--number", "fixed:32.16",
+                          "--set", "sgn_mode=0")  # fmt: skip
+    assert code == 1
+    prm = tmp_path / "p.penps"
+    prm.write_text("system P {\n param g = 200;\n membrane m { var a = 1;\n  g*a -> 1|a; } }\n")
+    code, out, err = _cli("run", str(prm), "--steps", "1", "--number", "fixed:16.8")
+    assert code == 1 and "parameter `g` = 200.0 does not fit fixed:16.8" in err
+    assert err.count("\n") == 1
+    s = penps.load(str(prm)).compile(engine="interp", number="fixed:16.8", params={"g": 2})
+    with pytest.raises(ValueError, match="does not fit"):
+        s.params["g"] = 1e9
+    assert s.params["g"] == 2.0
+
+
+def test_input_out_of_range():
+    src = """system I { membrane m { var x = 0, y = 0; x*2 -> 1|y; }
+        host { input x; output y; run 1; } }"""
+    s = penps.load_text(src).compile(engine="interp", number="fixed:16.8")
+    assert s.sample([1.001]).tolist() == [2.0]  # 1.001 -> 256.256 -> 256: 1.0
+    with pytest.raises(PenpsRuntimeError, match="input `x` = 300.0 does not fit"):
+        s.sample([300.0])
+    assert s.steps == 1 and np.isfinite(s.state).all()
