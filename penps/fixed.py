@@ -136,8 +136,8 @@ def _walk(e: ir.IExpr) -> list[ir.IExpr]:
     out = [e]
     if isinstance(e, ir.Neg):
         out += _walk(e.operand)
-    elif isinstance(e, ir.Bin):
-        out += _walk(e.left) + _walk(e.right)
+    elif isinstance(e, ir.Bin):  # the exponent of `^` is a count, not a value
+        out += _walk(e.left) + ([] if e.op == "^" else _walk(e.right))
     elif isinstance(e, ir.Fn):
         for a in e.args:
             out += _walk(a)

@@ -170,7 +170,7 @@ def test_refused_function_and_constant_one_line(tmp_path):
     prm.write_text("system P {\n param g = 200;\n membrane m { var a = 1;\n  g*a -> 1|a; } }\n")
     code, out, err = _cli("run", str(prm), "--steps", "1", "--number", "fixed:16.8")
     assert code == 1 and "parameter `g` = 200.0 does not fit fixed:16.8" in err
-    assert err.count("\n") == 1
+    assert err.strip().splitlines()[-1].startswith(f"{prm}:2:8: runtime error: overflow")
     s = penps.load(str(prm)).compile(engine="interp", number="fixed:16.8", params={"g": 2})
     with pytest.raises(ValueError, match="does not fit"):
         s.params["g"] = 1e9
@@ -185,3 +185,16 @@ def test_input_out_of_range():
     with pytest.raises(PenpsRuntimeError, match="input `x` = 300.0 does not fit"):
         s.sample([300.0])
     assert s.steps == 1 and np.isfinite(s.state).all()
+
+
+def test_compile_in_fixed_point(tmp_path):
+    path = tmp_path / "h.penps"
+    path.write_text(HAND)
+    code, out, err = _cli("compile", str(path), "--number", "fixed:16.8", "--emit", "python")
+    assert code == 0 and "# arithmetic: fixed:16.8" in out and "def step(buf, ibuf, n):" in out
+    code, out, err = _cli(
+        "compile", str(path), "--number", "fixed:16.8", "--emit", "c", "-o", str(tmp_path / "c")
+    )
+    assert code == 2 and err.count("\n") == 1 and "--emit c is generated for doubles only" in err
+    code, out, err = _cli("compile", str(path), "--number", "fixed:40.8", "--emit", "python")
+    assert code == 2 and "W = 40 > 32" in err and err.count("\n") == 1

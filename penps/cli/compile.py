@@ -48,7 +48,7 @@ def cmd_compile(args: argparse.Namespace) -> int:
         raise _Fail("-o/--output needs --emit (without it, compile only fills the jit cache)")
     model = _load(args.file, args.format, _parse_sets(args.set or []))
     if args.number != "float":
-        _check_fixed(model, args.number, target)
+        return _compile_fixed(model, args, target)
     if target is None:
         from ..codegen import python as codegen
         from ..engines import jit
@@ -73,16 +73,36 @@ def cmd_compile(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_fixed(model: Any, number: str, target: Target | None) -> None:
-    """A fixed-point compile: the model must run in the format (one line if not), and the
-    target must be one that does not depend on it."""
+def _compile_fixed(model: Any, args: argparse.Namespace, target: Target | None) -> int:
+    """``compile --number fixed:W.F``: the model must run in the format (one line if not);
+    the jit cache is filled with, or ``--emit python`` prints, the fixed-point module
+    (:mod:`penps.codegen.fixed_python`); a target independent of numbers is emitted as usual."""
+    from ..codegen import fixed_python
     from ..engines.interp import Interpreter
     from ..fixed import parse_number
 
-    Interpreter(model.ir, number=parse_number(number))  # a refused function or constant
-    if target is None or target.name not in NUMBERLESS_TARGETS:
-        what = "the jit cache" if target is None else f"--emit {target.name}"
-        raise _Fail(f"--number {number}: {what} is generated for doubles only for now")
+    number = parse_number(args.number)
+    assert number is not None
+    Interpreter(model.ir, number=number)  # a refused function or constant
+    if target is not None and target.name in NUMBERLESS_TARGETS:
+        _write_out(args.output, target.emit(model, EmitOptions(args.file)), args.force)
+        return 0
+    if target is not None and target.name != "python":
+        raise _Fail(f"--number {args.number}: --emit {target.name} is generated for doubles only")
+    why = fixed_python.refusal(model.ir, number)
+    if why:
+        raise _Fail(f"--number {args.number}: the jit does not compile it: {why}")
+    text = fixed_python.generate(model.ir, number)
+    if target is not None:
+        _write_out(args.output, text, args.force)
+        return 0
+    from ..engines import jit
+
+    t0 = time.perf_counter()
+    mod = jit.load_module(text)
+    dt = time.perf_counter() - t0
+    print(f"compiled {model.ir.name} ({args.number}) -> {mod.__file__} ({dt:.2f} s)")
+    return 0
 
 
 def register(sub: Any) -> None:

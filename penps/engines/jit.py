@@ -512,8 +512,15 @@ def _kernels(system: ir.IRSystem, options: Options, interp: object) -> Kernels:
     """The model's straight-line numba module (:mod:`penps.codegen.python`), from the cache
     or compiled (``options.progress``: a line on stderr while a cold compile runs)."""
     from ..codegen import python as codegen
+    from ..fixed import parse_number
 
-    text = codegen.generate(system, ieee=options.ieee)
+    number = parse_number(options.number)
+    if number is not None:
+        from ..codegen import fixed_python
+
+        text = fixed_python.generate(system, number)
+    else:
+        text = codegen.generate(system, ieee=options.ieee)
     with compile_progress(system.name, len(system.programs), options.progress, text):
         module = load_module(text)
     return Kernels(module.step, module.sample, module.init, module)

@@ -117,10 +117,24 @@ def _jit_refusal(system: ir.IRSystem, size: int, what: str) -> str:
 
 #: The engines that run fixed point, with the widest format each runs (docs/semantics.md,
 #: "Fixed point"); the others run doubles only.
-FIXED_WIDTH = {"interp": fixed.MAX_WIDTH}
+FIXED_WIDTH = {"interp": fixed.MAX_WIDTH, "jit": 32}
+
+
+def _fixed_jit_refusal(system: ir.IRSystem, number: fixed.Format) -> str:
+    from ..codegen.fixed_python import refusal
+
+    size = jit_size(system)
+    return refusal(system, number) or _jit_refusal(system, size, f"{size} programs")
 
 
 def _choose_fixed(system: ir.IRSystem, engine: str, number: fixed.Format) -> tuple[str, str]:
+    if engine == "jit":
+        why = _fixed_jit_refusal(system, number)
+        if why:
+            raise EngineRefused(
+                f"{system.name}: the jit does not compile --number {number.name}: {why}; "
+                "use --engine interp (or auto)"
+            )
     if engine != "auto":
         widest = FIXED_WIDTH.get(engine)
         if widest is None:
@@ -134,10 +148,12 @@ def _choose_fixed(system: ir.IRSystem, engine: str, number: fixed.Format) -> tup
                 f"{number.name}); use --engine interp"
             )
         return engine, "as asked"
-    if "jit" in FIXED_WIDTH and number.width <= FIXED_WIDTH["jit"]:
+    why = _fixed_jit_refusal(system, number)
+    if not why and jit_size(system) > AUTO_JIT_MAX_PROGRAMS:
+        why = f"more than {AUTO_JIT_MAX_PROGRAMS} programs"
+    if not why:
         return "jit", f"auto: {number.name}, W <= {FIXED_WIDTH['jit']}: int64 numba code"
-    why = f"W > {FIXED_WIDTH['jit']}" if "jit" in FIXED_WIDTH else "the jit runs doubles only"
-    return "interp", f"auto: {number.name}, {why}: the reference interpreter"
+    return "interp", f"auto: {number.name}, not the jit ({why}): the reference interpreter"
 
 
 def choose_engine(
