@@ -8,10 +8,12 @@ two's complement. The buffers of the kernel contract keep values as doubles (exa
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
+from decimal import ROUND_HALF_EVEN, Decimal, localcontext
 from fractions import Fraction
 from typing import Any
 
@@ -23,8 +25,12 @@ MAX_WIDTH = 53
 #: the largest whole exponent of ``^`` in fixed point (repeated products)
 MAX_POWER = 64
 
-#: the functions with an exact fixed-point form; every other one is refused
-EXACT_FUNCTIONS = ("abs", "sgn", "min", "max", "floor", "ceil")
+#: the functions with a fixed-point form: exact ones, and tanh by its table (:func:`tanh`);
+#: every other one is refused
+EXACT_FUNCTIONS = ("abs", "sgn", "min", "max", "floor", "ceil", "tanh")
+#: tanh's table: tanh at the multiples of 2^-TANH_BITS in [0, TANH_END]
+TANH_BITS = 6
+TANH_END = 8
 
 DIVISION_KIND = 1  # the kernel's kinds (penps.kernel), repeated to keep this module a leaf
 OVERFLOW_KIND = 4
@@ -221,6 +227,36 @@ def shares(value: int, fractions: Sequence[tuple[int, int]]) -> list[int]:
 # ---------------------------------------------------------------- evaluation
 
 
+@functools.lru_cache(maxsize=64)
+def tanh_table(frac: int) -> tuple[int, ...]:
+    """``T[i]``: tanh(i / 2^TANH_BITS) * 2^frac rounded to the nearest integer (ties cannot
+    occur), for i = 0 .. TANH_END * 2^TANH_BITS; computed in 60-digit decimal arithmetic, so
+    the table is the same everywhere (no C library involved)."""
+    out = []
+    with localcontext() as ctx:
+        ctx.prec = 60
+        scale = Decimal(2) ** frac
+        for i in range(TANH_END * (1 << TANH_BITS) + 1):
+            e = (Decimal(2 * i) / Decimal(1 << TANH_BITS)).exp()
+            t = (e - 1) / (e + 1) * scale
+            out.append(int(t.quantize(Decimal(1), rounding=ROUND_HALF_EVEN)))
+    return tuple(out)
+
+
+def tanh(a: int, fmt: Format) -> int:
+    """Fixed-point tanh of raw ``a``: the table at ``|a|``'s cell, linearly interpolated with
+    the product rounded down, the sign of ``a``; ``tanh(TANH_END)`` beyond the table."""
+    table = tanh_table(fmt.frac)
+    m = -a if a < 0 else a
+    t = m << TANH_BITS
+    i = t >> fmt.frac
+    if i >= len(table) - 1:
+        y = table[-1]
+    else:
+        y = table[i] + (((table[i + 1] - table[i]) * (t - (i << fmt.frac))) >> fmt.frac)
+    return fmt.check(-y if a < 0 else y, f"tanh({fmt.text(a)})")
+
+
 def multiply(a: int, b: int, fmt: Format) -> int:
     return fmt.check((a * b) >> fmt.frac, f"{fmt.text(a)} * {fmt.text(b)}")
 
@@ -301,6 +337,8 @@ def evaluate(e: ir.IExpr, x: Sequence[int], p: Sequence[int], fmt: Format) -> in
             return (a >> fmt.frac) << fmt.frac
         if f == "ceil":
             return fmt.check(((a + fmt.one - 1) >> fmt.frac) << fmt.frac, f"ceil({fmt.text(a)})")
+        if f == "tanh":
+            return tanh(a, fmt)
         raise ValueError(f"`{f}` has no fixed-point form")
     raise TypeError(f"not an IR expression: {e!r}")
 

@@ -150,9 +150,15 @@ def test_bad_number_one_line(number, fragment):
 
 
 def test_refused_function_and_constant_one_line(tmp_path):
+    root = tmp_path / "root.penps"
+    root.write_text("system Q {\n membrane m { var a = 1;\n  2 + sqrt(a) -> 1|a; } }\n")
+    code, out, err = _cli("run", str(root), "--steps", "1", "--number", "fixed:32.16")
+    assert code == 1 and err.count("\n") == 1
+    assert f"{root}:3:3: `sqrt` cannot be computed exactly in fixed point" in err
+    # PIDMC's enzyme level `big` (1e300) does not fit: one line naming the parameter
     code, out, err = _cli("run", "models/pidmc.penps", "--steps", "1", "--number", "fixed:32.16")
-    assert code == 1 or code == 2
-    assert err.count("\n") == 1 and "models/pidmc.penps:93:17: `tanh` cannot be computed" in err
+    assert code == 1 and err.count("\n") == 1
+    assert "models/pidmc.penps:56:11: runtime error: overflow: parameter `w_floor` = -1e+300" in err
     big = tmp_path / "big.penps"
     big.write_text("system B {\n membrane m { var a = 1;\n  1000*a -> 1|a; } }\n")
     code, out, err = _cli("run", str(big), "--steps", "1", "--number", "fixed:16.8")
@@ -198,3 +204,45 @@ def test_compile_in_fixed_point(tmp_path):
     assert code == 2 and err.count("\n") == 1 and "--emit c is generated for doubles only" in err
     code, out, err = _cli("compile", str(path), "--number", "fixed:40.8", "--emit", "python")
     assert code == 2 and "W = 40 > 32" in err and err.count("\n") == 1
+
+
+def test_tanh_by_its_table():
+    import math
+
+    f = fixed.Format(16, 8)
+    table = fixed.tanh_table(8)
+    assert len(table) == 8 * 64 + 1 and table[0] == 0 and table[-1] == 256  # tanh(8) -> 1
+    assert table[64] == round(math.tanh(1.0) * 256)  # 194.96 -> 195
+    # 0.5 = raw 128: t = 128 << 6 = 8192, cell i = 8192 >> 8 = 32 exactly: table[32]
+    assert fixed.tanh(128, f) == table[32] == round(math.tanh(0.5) * 256)
+    # between cells: raw 3 (0.01171875): t = 192, i = 0, table[1] = round(256 tanh(1/64)) = 4,
+    # y = 0 + (4 * 192) >> 8 = 3; odd: tanh(-x) = -tanh(x)
+    assert fixed.tanh(3, f) == 3 and fixed.tanh(-3, f) == -3
+    assert fixed.tanh(f.hi, f) == 256 and fixed.tanh(f.lo, f) == -256
+    g = fixed.Format(32, 16)
+    worst = max(
+        abs(g.value(fixed.tanh(r, g)) - math.tanh(g.value(r))) for r in range(-600000, 600000, 997)
+    )
+    assert worst <= 2.4e-5 + 1.5 * 2**-16
+
+
+PIDMC_FIXED = {"big": 1000.0, "w_floor": -1000.0}
+
+
+def test_pidmc_in_fixed_point_jit_equals_interp_and_tracks_float():
+    model = penps.load("models/pidmc.penps", params=PIDMC_FIXED)
+    jit = model.compile(number="fixed:32.16")
+    ref = model.compile(engine="interp", number="fixed:32.16")
+    flt = model.compile()
+    assert jit.engine == "jit"
+    rng = np.random.default_rng(3)
+    for k in range(40):
+        e = rng.normal(scale=0.3, size=3)
+        a, b, c = jit.sample(e), ref.sample(e), flt.sample(e)
+        assert np.array_equal(a, b) and np.array_equal(jit.buf, ref.buf), k
+        assert (jit.ibuf == ref.ibuf).all()
+        assert abs(a[0] - c[0]) < 2e-3, (k, a, c)
+    # fixed:16.8 cannot hold big = 1000; at fixed:24.8 the products lose most bits
+    narrow = model.compile(number="fixed:24.8")
+    out = narrow.sample([0.5, 0.1, 0.01])
+    assert out[0] == 0.00390625  # the increment rounds down to one unit, 2^-8

@@ -22,7 +22,7 @@ from penps.fixed import NumberError, parse_number
 FORMATS = ["fixed:16.8", "fixed:32.16", "fixed:10.9", "fixed:8.0", "fixed:24.12"]
 CONSTANTS = ["0", "0.5", "1", "2", "3", "-1.5", "0.25", "0.1", "1.1", "7"]
 BINARY = ["+", "-", "*", "/", "<", "<=", ">", ">=", "==", "!=", "*", "+"]
-UNARY = ["abs", "sgn", "floor", "ceil"]
+UNARY = ["abs", "sgn", "floor", "ceil", "tanh"]
 
 
 def expressions(names: list[str]) -> st.SearchStrategy[str]:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import sys
 
 from .. import fixed, ir
-from ..frontend.lower import reads_of
 from ..kernel import (
     DIVISION_KIND,
     IB_ERROR,
@@ -73,6 +72,7 @@ class _Expr:
         self.out = out
         self.kind = "k"  # the variable that receives the kind (None: a guard, just break)
         self.n = 0
+        self.last = len(fixed.tanh_table(fmt.frac)) - 1
 
     def fail_if(self, cond: str, kind: int) -> None:
         with self.out.block(f"if {cond}:"):
@@ -154,6 +154,14 @@ class _Expr:
             return self.temp(f"({a} >> _F) << _F", check=False)
         if f == "ceil":
             return self.temp(f"(({a} + (_ONE - 1)) >> _F) << _F")
+        if f == "tanh":  # penps.fixed.tanh, its table in _TANH
+            m = self.temp(f"-{a} if {a} < 0 else {a}", check=False)
+            t = self.temp(f"{m} << {fixed.TANH_BITS}", check=False)
+            i = self.temp(f"{t} >> _F", check=False)
+            last = self.last
+            cell = f"_TANH[{i}] + (((_TANH[{i} + 1] - _TANH[{i}]) * ({t} - ({i} << _F))) >> _F)"
+            y = self.temp(f"_TANH[{last}] if {i} >= {last} else {cell}", check=False)
+            return self.temp(f"-{y} if {a} < 0 else {y}")
         raise Unsupported(f"`{f}` has no fixed-point form")
 
 
@@ -200,6 +208,7 @@ def generate(system: ir.IRSystem, fmt: fixed.Format) -> str:
         f"_M1 = np.uint64({SPLITMIX_M1:#x})",
         f"_M2 = np.uint64({SPLITMIX_M2:#x})",
         "_TWO_M53 = 2.0**-53",
+        f"_TANH = np.array({list(fixed.tanh_table(fmt.frac))!r}, dtype=np.int64)",
         "_INIT_SIG = numba.int64(numba.float64[::1])",
         "_STEP_SIG = numba.int64(numba.float64[::1], numba.uint64[::1], numba.int64)",
         "_SAMPLE_SIG = numba.int64(",
@@ -311,69 +320,86 @@ def _choose(w: _Expr, system: ir.IRSystem) -> None:
                 out(f"a{pi} = o{pi}")
 
 
-def _step(w: _Expr, system: ir.IRSystem, lay: Layout) -> None:
+def _body(w: _Expr, system: ir.IRSystem, lay: Layout) -> None:
+    """One step inside a loop over the locals ``x<i>``, ``p<i>``, ``rng``: on a runtime
+    error ``status`` = 1, the error recorded, ``rng`` back to the step's start and ``break``
+    (the locals are those of the step's start); else the step committed to the locals, the
+    workspace and the step counter."""
     out = w.out
     progs = system.programs
-    n_slots = lay.n_slots
     readers: dict[int, list[int]] = {}
     for p in progs:
         for r in p.reads:
             readers.setdefault(r, []).append(p.index)
     reset = {r for m in system.membranes for r in m.reset}
+    out("q0 = rng")
+    _choose(w, system)
+    for p in progs:  # produce, in program order
+        out(f"v{p.index} = np.int64(0)")
+        with out.block(f"if a{p.index}:"):
+            _inline(w, p.production, f"v{p.index}")
+            with out.block("if k != 0:"):
+                out(f"status = _fail(ibuf, {p.index + 1}, k, 1)", "rng = q0", "break")
+    for i in range(lay.n_slots):  # consume
+        if i in reset:
+            out(f"y{i} = np.int64(0)")
+        elif i in readers:
+            cond = " or ".join(f"a{pi}" for pi in readers[i])
+            out(f"y{i} = np.int64(0) if ({cond}) else x{i}")
+        else:
+            out(f"y{i} = x{i}")
+    out("bad = 0")
+    for p in progs:  # distribute, program order then source order
+        fr = fixed.share_fractions(p.coefficients)
+        with out.block(f"if a{p.index} and bad == 0:"):
+            if not p.repartition:
+                out("pass")
+            rest = f"v{p.index}"
+            for k, (s, _) in enumerate(p.repartition):
+                if k < len(fr):
+                    num, den = fr[k]
+                    out(f"h{k} = (v{p.index} * {num}) // {den}", f"y{s} = y{s} + h{k}")
+                    rest = f"{rest} - h{k}"
+                else:
+                    out(f"y{s} = y{s} + ({rest})")
+                out(f"if y{s} < _LO or y{s} > _HI:", f"    bad = {p.index + 1}")
+    with out.block("if bad != 0:"):
+        out(f"status = _fail(ibuf, bad, {OVERFLOW_KIND}, 1)", "rng = q0", "break")
+    for i in range(lay.n_slots):
+        out(f"x{i} = y{i}")
+    for p in progs:
+        out(f"if a{p.index}:", f"    buf[{lay.work_offset + p.index}] = v{p.index} * _INV")
+    out(f"ibuf[{IB_STEPS}] += np.uint64(1)")
+
+
+def _load(out: Emitter, lay: Layout) -> None:
+    _load_params(out, lay)
+    for i in range(lay.n_slots):
+        out(f"x{i} = np.int64(np.rint(buf[{i}] * _SCALE))")
+    out(f"rng = ibuf[{IB_RNG}]", "status = 0")
+
+
+def _store(out: Emitter, lay: Layout) -> None:
+    for i in range(lay.n_slots):
+        out(f"buf[{i}] = np.float64(x{i}) * _INV")
+    out(f"ibuf[{IB_RNG}] = rng")
+
+
+def _step(w: _Expr, system: ir.IRSystem, lay: Layout) -> None:
+    out = w.out
     out(_decorator("_STEP_SIG"), "def step(buf, ibuf, n):")
     with out.block():
-        _load_params(out, lay)
-        for i in range(n_slots):
-            out(f"x{i} = np.int64(np.rint(buf[{i}] * _SCALE))")
-        out(f"rng = ibuf[{IB_RNG}]", "status = 0")
+        _load(out, lay)
         with out.block("for _ in range(n):"):
-            out("q0 = rng")
-            _choose(w, system)
-            for p in progs:  # produce, in program order
-                out(f"v{p.index} = np.int64(0)")
-                with out.block(f"if a{p.index}:"):
-                    _inline(w, p.production, f"v{p.index}")
-                    with out.block("if k != 0:"):
-                        out(f"status = _fail(ibuf, {p.index + 1}, k, 1)", "rng = q0", "break")
-            for i in range(n_slots):  # consume
-                if i in reset:
-                    out(f"y{i} = np.int64(0)")
-                elif i in readers:
-                    cond = " or ".join(f"a{pi}" for pi in readers[i])
-                    out(f"y{i} = np.int64(0) if ({cond}) else x{i}")
-                else:
-                    out(f"y{i} = x{i}")
-            out("bad = 0")
-            for p in progs:  # distribute, program order then source order
-                fr = fixed.share_fractions(p.coefficients)
-                with out.block(f"if a{p.index} and bad == 0:"):
-                    if not p.repartition:
-                        out("pass")
-                    rest = f"v{p.index}"
-                    for k, (s, _) in enumerate(p.repartition):
-                        if k < len(fr):
-                            num, den = fr[k]
-                            out(f"h = (v{p.index} * {num}) // {den}")
-                            rest = f"{rest} - h{k}"
-                            out(f"h{k} = h")
-                        else:
-                            out(f"h = {rest}")
-                        out(f"y{s} = y{s} + h")
-                        out(f"if y{s} < _LO or y{s} > _HI:", f"    bad = {p.index + 1}")
-            with out.block("if bad != 0:"):
-                out(f"status = _fail(ibuf, bad, {OVERFLOW_KIND}, 1)", "rng = q0", "break")
-            for i in range(n_slots):
-                out(f"x{i} = y{i}")
-            for p in progs:
-                out(f"if a{p.index}:", f"    buf[{lay.work_offset + p.index}] = v{p.index} * _INV")
-            out(f"ibuf[{IB_STEPS}] += np.uint64(1)")
-        for i in range(n_slots):
-            out(f"buf[{i}] = np.float64(x{i}) * _INV")
-        out(f"ibuf[{IB_RNG}] = rng", "return status")
+            _body(w, system, lay)
+        _store(out, lay)
+        out("return status")
     out("", "")
 
 
 def _sample(w: _Expr, system: ir.IRSystem, lay: Layout) -> None:
+    """The host sample; its steps run on locals (loaded once, stored once), the halting
+    condition evaluated on them after each step."""
     out = w.out
     host = system.host
     out(_decorator("_SAMPLE_SIG"), "def sample(buf, ibuf, inputs, outputs):")
@@ -391,24 +417,21 @@ def _sample(w: _Expr, system: ir.IRSystem, lay: Layout) -> None:
             out(f"buf[{s}] = buf[{lay.x0_offset + s}]")
         for j, s in enumerate(host.inputs):
             out(f"buf[{s}] = np.float64(u{j}) * _INV")
-        if host.until is None:
-            out(f"s0 = ibuf[{IB_STEPS}]", f"r = step(buf, ibuf, {host.max_steps})")
-            out(f"ibuf[{IB_LAST_STEPS}] = ibuf[{IB_STEPS}] - s0", "if r != 0:", "    return -1")
-        else:
-            out("done = 0")
-            with out.block(f"while done < {host.max_steps}:"):
-                out("if step(buf, ibuf, 1) != 0:", "    return -1")
-                out("done += 1", f"ibuf[{IB_LAST_STEPS}] = done")
-                _load_params(out, lay)
-                for i in sorted(set(reads_of(host.until))):
-                    out(f"x{i} = np.int64(np.rint(buf[{i}] * _SCALE))")
+        _load(out, lay)
+        out("done = 0")
+        with out.block(f"while done < {host.max_steps}:"):
+            _body(w, system, lay)
+            out("done += 1")
+            if host.until is not None:
                 _inline(w, host.until, "v")
                 with out.block("if k != 0:"):
-                    out(f"_fail(ibuf, {lay.n_programs + 1}, k, 0)", "return -1")
+                    out(f"status = _fail(ibuf, {lay.n_programs + 1}, k, 0)", "break")
                 out(f"buf[{lay.work_offset + lay.n_programs}] = np.float64(v) * _INV")
                 with out.block("if v != 0:"):
                     out(f"ibuf[{IB_HALTED}] = 1", "break")
+        _store(out, lay)
+        out(f"ibuf[{IB_LAST_STEPS}] = done", "if status != 0:", "    return -1")
         for j, s in enumerate(host.outputs):
             out(f"outputs[{j}] = buf[{s}]")
-        out(f"return np.int64(ibuf[{IB_LAST_STEPS}])")
+        out("return done")
     out("", "")
