@@ -246,3 +246,19 @@ def test_pidmc_in_fixed_point_jit_equals_interp_and_tracks_float():
     narrow = model.compile(number="fixed:24.8")
     out = narrow.sample([0.5, 0.1, 0.01])
     assert out[0] == 0.00390625  # the increment rounds down to one unit, 2^-8
+
+
+def test_bench_in_fixed_point_measures_against_float(tmp_path):
+    import json
+
+    path = tmp_path / "io.penps"
+    path.write_text(
+        "system I { membrane m { var x = 0, y = 0; x*0.5 -> 1|y; }\n"
+        "host { input x; output y; run 2; } }\n"
+    )
+    code, out, err = _cli("bench", str(path), "--number", "fixed:16.8", "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["number"] == "fixed:16.8" and d["engine"] == "jit" and d["float_engine"] == "jit"
+    ratio = d["fixed_ns_per_sample_best"] / d["float_ns_per_sample_best"]
+    assert d["fixed_over_float"] == pytest.approx(ratio) and ratio > 0

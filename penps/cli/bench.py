@@ -91,6 +91,8 @@ def _bench_one(
         per_sample = _sample_cost(fast)
         if per_sample is not None:
             result[f"{name}_ns_per_sample"], result["steps_per_sample"] = per_sample
+        if per_sample is not None and number != "float":
+            result.update(_against_float(model, engine, fast, quiet))
     if not quiet:
         print(
             f"model        {path} ({model.ir.name}, {len(model.ir.slots)} slots, "
@@ -106,6 +108,13 @@ def _bench_one(
             print(
                 f"sample       {result[f'{name}_ns_per_sample']:12.1f} ns/sample (from a jitted "
                 f"host loop, {result['steps_per_sample']:.2f} steps per sample)"
+            )
+        if "fixed_over_float" in result:
+            print(
+                f"vs float     {result['fixed_ns_per_sample_best']:12.1f} ns/sample in {number}, "
+                f"{result['float_ns_per_sample_best']:.1f} in doubles ({result['float_engine']}): "
+                f"{result['fixed_over_float']:.2f}x (best of {AGAINST_FLOAT_ROUNDS} each, "
+                "alternated)"
             )
         sys.stdout.flush()
     if instances is not None:
@@ -145,6 +154,29 @@ def cmd_bench_scale(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
+
+
+#: fixed point against doubles: each sample loop measured this many times, alternately
+AGAINST_FLOAT_ROUNDS = 5
+
+
+def _against_float(model: Any, engine: str, fixed: Any, quiet: bool) -> dict[str, Any]:
+    """The same host loop on the model in doubles, measured alternately with the
+    fixed-point one (the best of :data:`AGAINST_FLOAT_ROUNDS` each, so that a shared
+    machine's load falls on both alike)."""
+    flt = _compile(model, engine, verbose=False, quiet=quiet)
+    best_fixed = best_float = math.inf
+    for _ in range(AGAINST_FLOAT_ROUNDS):
+        a, b = _sample_cost(fixed), _sample_cost(flt)
+        if a is None or b is None:
+            return {}
+        best_fixed, best_float = min(best_fixed, a[0]), min(best_float, b[0])
+    return {
+        "fixed_ns_per_sample_best": best_fixed,
+        "float_ns_per_sample_best": best_float,
+        "fixed_over_float": best_fixed / best_float,
+        "float_engine": flt.engine,
+    }
 
 
 def _sample_cost(system: Any, n: int = 20000) -> tuple[float, float] | None:

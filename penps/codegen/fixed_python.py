@@ -57,6 +57,11 @@ def refusal(system: ir.IRSystem, fmt: fixed.Format) -> str:
     return ""
 
 
+def _outside(t: str) -> str:
+    """``t`` outside [_LO, _HI], as one unsigned comparison."""
+    return f"np.uint64({t} - _LO) > _SPAN"
+
+
 def _decorator(sig: str | None = None) -> str:
     sig = "" if sig is None else f"{sig}, "
     return f'@numba.njit({sig}cache=True, error_model="numpy", nogil=True, _nrt=False)'
@@ -85,7 +90,7 @@ class _Expr:
         t = f"t{self.n}"
         self.out(f"{t} = {text}")
         if check:
-            self.fail_if(f"{t} < _LO or {t} > _HI", OVERFLOW_KIND)
+            self.fail_if(_outside(t), OVERFLOW_KIND)
         return t
 
     def one(self, cond: str) -> str:
@@ -202,6 +207,7 @@ def generate(system: ir.IRSystem, fmt: fixed.Format) -> str:
         f"_ONE = np.int64({fmt.one})",
         f"_LO = np.int64({fmt.lo})",
         f"_HI = np.int64({fmt.hi})",
+        f"_SPAN = np.uint64({fmt.hi - fmt.lo})",
         f"_SCALE = {float(fmt.one)!r}",
         f"_INV = {2.0**-fmt.frac!r}",
         f"_GAMMA = np.uint64({SPLITMIX_GAMMA:#x})",
@@ -358,11 +364,15 @@ def _body(w: _Expr, system: ir.IRSystem, lay: Layout) -> None:
             for k, (s, _) in enumerate(p.repartition):
                 if k < len(fr):
                     num, den = fr[k]
-                    out(f"h{k} = (v{p.index} * {num}) // {den}", f"y{s} = y{s} + h{k}")
+                    if den & (den - 1) == 0:  # a power of two: floor by a shift
+                        out(f"h{k} = (v{p.index} * {num}) >> {den.bit_length() - 1}")
+                    else:
+                        out(f"h{k} = (v{p.index} * {num}) // {den}")
+                    out(f"y{s} = y{s} + h{k}")
                     rest = f"{rest} - h{k}"
                 else:
                     out(f"y{s} = y{s} + ({rest})")
-                out(f"if y{s} < _LO or y{s} > _HI:", f"    bad = {p.index + 1}")
+                out(f"if {_outside(f'y{s}')}:", f"    bad = {p.index + 1}")
     with out.block("if bad != 0:"):
         out(f"status = _fail(ibuf, bad, {OVERFLOW_KIND}, 1)", "rng = q0", "break")
     for i in range(lay.n_slots):
