@@ -130,7 +130,7 @@ class Model:
         options = Options(engine, seed, ieee, progress, instances, number)
         if instances is not None:
             if fixed.parse_number(number) is not None:
-                raise fixed.NumberError(
+                raise UsageError(
                     f"--number {number}: ensembles (instances) run doubles only for now"
                 )
             from .ensemble import Ensemble

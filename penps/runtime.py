@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from . import fixed, ir
+from .diagnostics import UsageError
 from .engines import registry as engines
 from .engines.engine import Options
 from .engines.interp import Interpreter, PenpsRuntimeError
@@ -164,6 +165,8 @@ class System:
         number: str = "float",
     ):
         self.number = fixed.parse_number(number)
+        if self.number is not None and ieee:
+            raise UsageError(f"--ieee and --number {number}: IEEE semantics are for doubles only")
         self._interp = Interpreter(system, ieee=ieee, number=self.number)  # checks the format
         engine, self.engine_reason = choose_engine(system, engine, self.number)
         kind = engines.get(engine)

@@ -183,6 +183,13 @@ def test_refused_function_and_constant_one_line(tmp_path):
     assert s.params["g"] == 2.0
 
 
+def test_ieee_is_for_doubles_only(tmp_path):
+    path = tmp_path / "h.penps"
+    path.write_text(HAND)
+    code, out, err = _cli("run", str(path), "--steps", "1", "--number", "fixed:16.8", "--ieee")
+    assert code == 2 and err.count("\n") == 1 and "IEEE semantics are for doubles only" in err
+
+
 def test_input_out_of_range():
     src = """system I { membrane m { var x = 0, y = 0; x*2 -> 1|y; }
         host { input x; output y; run 1; } }"""
@@ -262,3 +269,29 @@ def test_bench_in_fixed_point_measures_against_float(tmp_path):
     assert d["number"] == "fixed:16.8" and d["engine"] == "jit" and d["float_engine"] == "jit"
     ratio = d["fixed_ns_per_sample_best"] / d["float_ns_per_sample_best"]
     assert d["fixed_over_float"] == pytest.approx(ratio) and ratio > 0
+
+
+def test_ensembles_refuse_fixed_point(tmp_path):
+    path = tmp_path / "h.penps"
+    path.write_text(HAND)
+    code, out, err = _cli(
+        "run", str(path), "--steps", "1", "--number", "fixed:16.8", "--instances", "2"
+    )
+    assert code == 2 and err.count("\n") == 1 and "ensembles (instances) run doubles only" in err
+
+
+@pytest.mark.parametrize(
+    "path", ["models/examples/exchange.penps", "models/examples/plain_nps.penps"]
+)
+def test_differences_from_doubles_are_those_of_rounding(path):
+    # every step rounds each product and share down by less than one unit 2^-F, so over n
+    # steps a value drifts from the doubles' by at most a few units per step; and the drift
+    # shrinks with the unit (by 2^8 from F = 8 to F = 16, up to the first few steps' luck)
+    model = penps.load(path)
+    ref = model.compile(engine="interp").run(30)
+    drift = {}
+    for frac in (8, 16, 24):
+        got = model.compile(engine="interp", number=f"fixed:48.{frac}").run(30)
+        drift[frac] = float(np.max(np.abs(got - ref)))
+        assert drift[frac] <= 30 * 4 * 2.0**-frac, (frac, drift)
+    assert drift[24] < drift[16] < drift[8]

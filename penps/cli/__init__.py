@@ -8,6 +8,7 @@
               [--set NAME=VALUE ...] [--csv OUT [--force]] [--ieee]
               [--instances N [--vary NAME=START:STOP ...]]
     penps bench FILE... [--engine auto|jit|array] [--instances N] [--json]
+    penps run|bench|check|compile FILE ... --number fixed:W.F    exact fixed point (not doubles)
     penps bench-scale [--sizes N,N,...] [--model FILE] [--engine E] [--json]   generated models
     penps graph FILE [--unfold]
     penps convert FILE [-o OUT] [--to penps|pep] [--expand]
