@@ -91,3 +91,27 @@ def test_samples_wants_rows_of_the_inputs() -> None:
     with pytest.raises(ValueError, match="shape"):
         s.samples(np.zeros(3))
     assert s.samples(np.zeros((0, 1))).shape == (0, 1)
+
+
+FIXED = """system Q {
+    membrane m { var u, y = 1; u * 0.5 + y * 0.25 -> 1|y; }
+    host { input u; output y; }
+}"""
+
+
+@pytest.mark.parametrize("engine", ["interp", "jit"])
+def test_fixed_point_samples_check_each_rows_inputs(engine: str) -> None:
+    # fixed:16.8 holds [-128, 128): row 3 does not fit, and fails as sample() fails on it
+    rows = np.array([[0.3], [-1.7], [100.0], [200.0], [1.0]])
+    model = load_text(FIXED)
+    many = model.compile(engine=engine, number="fixed:16.8")
+    one = model.compile(engine=engine, number="fixed:16.8")
+    with pytest.raises(PenpsRuntimeError) as got:
+        many.samples(rows)
+    want = [one.sample(r) for r in rows[:3]]
+    with pytest.raises(PenpsRuntimeError) as err:
+        one.sample(rows[3])
+    assert str(got.value) == str(err.value) and "does not fit" in str(got.value)
+    assert many.state.tobytes() == one.state.tobytes() and many.steps == one.steps == 3
+    assert np.array_equal(many.ibuf, one.ibuf)
+    assert float(want[0][0]) != 0.0

@@ -13,7 +13,7 @@ from typing import Any
 from ..engines import registry as engines
 from ..frontend.source import FORMATS
 from .benchscale import DEFAULT_SIZES, ns_per_step
-from .common import _compile, _Fail, _instances, _load
+from .common import _compile, _Fail, _instances, _load, _parse_sets, add_number
 
 COMMANDS = ("bench", "bench-scale")
 
@@ -25,24 +25,40 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for i, path in enumerate(args.files):
         if i and not args.json:
             print()
-        results.append(_bench_one(path, args.format, args.engine, args.json, args.instances))
+        results.append(
+            _bench_one(
+                path,
+                args.format,
+                args.engine,
+                args.json,
+                args.instances,
+                args.number,
+                _parse_sets(args.set or []),
+            )
+        )
     if args.json:
         print(json.dumps(results[0] if len(results) == 1 else results, indent=2))
     return 0
 
 
 def _bench_one(
-    path: str, fmt: str | None, engine: str, quiet: bool, instances: int | None = None
+    path: str,
+    fmt: str | None,
+    engine: str,
+    quiet: bool,
+    instances: int | None = None,
+    number: str = "float",
+    sets: dict[str, float] | None = None,
 ) -> dict[str, Any]:
     from ..engines.interp import PenpsRuntimeError
 
-    model = _load(path, fmt)
+    model = _load(path, fmt, sets)
     n_progs = len(model.ir.programs)
     if not n_progs:
         raise _Fail(f"{path}: the model has no programs, so there is no step to measure")
-    fast = _compile(model, engine, verbose=not quiet, quiet=quiet)
+    fast = _compile(model, engine, verbose=not quiet, quiet=quiet, number=number)
     name = fast.engine
-    interp_sys = model.compile(engine="interp")
+    interp_sys = model.compile(engine="interp", number=number)
     # how long the model runs without a runtime error (values may grow without bound);
     # a large model gets fewer steps (about 10^8 program-steps at most)
     cap = max(10, min(1_000_000, 100_000_000 // n_progs))
@@ -61,6 +77,7 @@ def _bench_one(
     fast_ns = ns_per_step(fast, min(clean, cap), 0.5)
     result: dict[str, Any] = {
         "model": path,
+        "number": number,
         "engine": name,
         "engine_reason": fast.engine_reason,
         "programs": n_progs,
@@ -74,10 +91,12 @@ def _bench_one(
         per_sample = _sample_cost(fast)
         if per_sample is not None:
             result[f"{name}_ns_per_sample"], result["steps_per_sample"] = per_sample
+        if per_sample is not None and number != "float":
+            result.update(_against_float(model, engine, fast, quiet))
     if not quiet:
         print(
             f"model        {path} ({model.ir.name}, {len(model.ir.slots)} slots, "
-            f"{len(model.ir.programs)} programs)"
+            f"{len(model.ir.programs)} programs; numbers: {number})"
         )
         print(f"interpreter  {interp_ns:12.1f} ns/step")
         print(
@@ -89,6 +108,13 @@ def _bench_one(
             print(
                 f"sample       {result[f'{name}_ns_per_sample']:12.1f} ns/sample (from a jitted "
                 f"host loop, {result['steps_per_sample']:.2f} steps per sample)"
+            )
+        if "fixed_over_float" in result:
+            print(
+                f"vs float     {result['fixed_ns_per_sample_best']:12.1f} ns/sample in {number}, "
+                f"{result['float_ns_per_sample_best']:.1f} in doubles ({result['float_engine']}): "
+                f"{result['fixed_over_float']:.2f}x (best of {AGAINST_FLOAT_ROUNDS} each, "
+                "alternated)"
             )
         sys.stdout.flush()
     if instances is not None:
@@ -128,6 +154,29 @@ def cmd_bench_scale(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
+
+
+#: fixed point against doubles: each sample loop measured this many times, alternately
+AGAINST_FLOAT_ROUNDS = 5
+
+
+def _against_float(model: Any, engine: str, fixed: Any, quiet: bool) -> dict[str, Any]:
+    """The same host loop on the model in doubles, measured alternately with the
+    fixed-point one (the best of :data:`AGAINST_FLOAT_ROUNDS` each, so that a shared
+    machine's load falls on both alike)."""
+    flt = _compile(model, engine, verbose=False, quiet=quiet)
+    best_fixed = best_float = math.inf
+    for _ in range(AGAINST_FLOAT_ROUNDS):
+        a, b = _sample_cost(fixed), _sample_cost(flt)
+        if a is None or b is None:
+            return {}
+        best_fixed, best_float = min(best_fixed, a[0]), min(best_float, b[0])
+    return {
+        "fixed_ns_per_sample_best": best_fixed,
+        "float_ns_per_sample_best": best_float,
+        "fixed_over_float": best_fixed / best_float,
+        "float_engine": flt.engine,
+    }
 
 
 def _sample_cost(system: Any, n: int = 20000) -> tuple[float, float] | None:
@@ -185,6 +234,8 @@ def register(sub: Any) -> None:
         help="also measure an ensemble of N instances (per instance-step, on all threads and "
         "on one, against one instance)",
     )  # fmt: skip
+    add_number(c)
+    c.add_argument("--set", action="append", metavar="NAME=VALUE", help="set a parameter")
     c.add_argument(
         "--json", action="store_true", help="print JSON (a list when several files are given)"
     )

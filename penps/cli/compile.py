@@ -11,7 +11,10 @@ from typing import Any
 
 from ..codegen.registry import TARGETS
 from ..codegen.target import EmitOptions, Target
-from .common import _check_out, _Fail, _load, _parse_sets, _write_out, file_command
+from .common import _check_out, _Fail, _load, _parse_sets, _write_out, add_number, file_command
+
+#: the targets that do not depend on the number format (the others need --number float)
+NUMBERLESS_TARGETS = ("ast", "ir", "expanded")
 
 COMMANDS = ("compile",)
 
@@ -44,6 +47,8 @@ def cmd_compile(args: argparse.Namespace) -> int:
     elif args.output is not None:
         raise _Fail("-o/--output needs --emit (without it, compile only fills the jit cache)")
     model = _load(args.file, args.format, _parse_sets(args.set or []))
+    if args.number != "float":
+        return _compile_fixed(model, args, target)
     if target is None:
         from ..codegen import python as codegen
         from ..engines import jit
@@ -65,6 +70,38 @@ def cmd_compile(args: argparse.Namespace) -> int:
         return 0
     text = target.emit(model, options)
     _write_out(args.output, text, args.force)
+    return 0
+
+
+def _compile_fixed(model: Any, args: argparse.Namespace, target: Target | None) -> int:
+    """``compile --number fixed:W.F``: the model must run in the format (one line if not);
+    the jit cache is filled with, or ``--emit python`` prints, the fixed-point module
+    (:mod:`penps.codegen.fixed_python`); a target independent of numbers is emitted as usual."""
+    from ..codegen import fixed_python
+    from ..engines.interp import Interpreter
+    from ..fixed import parse_number
+
+    number = parse_number(args.number)
+    assert number is not None
+    Interpreter(model.ir, number=number)  # a refused function or constant
+    if target is not None and target.name in NUMBERLESS_TARGETS:
+        _write_out(args.output, target.emit(model, EmitOptions(args.file)), args.force)
+        return 0
+    if target is not None and target.name != "python":
+        raise _Fail(f"--number {args.number}: --emit {target.name} is generated for doubles only")
+    why = fixed_python.refusal(model.ir, number)
+    if why:
+        raise _Fail(f"--number {args.number}: the jit does not compile it: {why}")
+    text = fixed_python.generate(model.ir, number)
+    if target is not None:
+        _write_out(args.output, text, args.force)
+        return 0
+    from ..engines import jit
+
+    t0 = time.perf_counter()
+    mod = jit.load_module(text)
+    dt = time.perf_counter() - t0
+    print(f"compiled {model.ir.name} ({args.number}) -> {mod.__file__} ({dt:.2f} s)")
     return 0
 
 
@@ -90,6 +127,7 @@ def register(sub: Any) -> None:
     )
     c.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     c.add_argument("--ieee", action="store_true", help="compile for IEEE semantics")
+    add_number(c)
     c.add_argument(
         "--no-specialise",
         action="store_true",
