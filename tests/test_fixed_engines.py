@@ -45,9 +45,9 @@ def expressions(names: list[str]) -> st.SearchStrategy[str]:
 
 
 @st.composite
-def trees(draw: st.DrawFn, prefix: str) -> tuple[str, list[str]]:
-    """A membrane and up to two children (every mode, gates, guards, zero-reset): its text
-    and every name declared."""
+def trees(draw: st.DrawFn, prefix: str) -> tuple[str, list[str], list[str]]:
+    """A membrane and up to two children (every mode, gates, guards, zero-reset): its text,
+    every name declared and every name a program sends to."""
     n_mem = draw(st.integers(1, 3))
     specs = []
     for m in range(n_mem):
@@ -55,6 +55,7 @@ def trees(draw: st.DrawFn, prefix: str) -> tuple[str, list[str]]:
         enzs = [f"{prefix}e{m}_{i}" for i in range(draw(st.integers(0, 2)))]
         specs.append((vars_, enzs))
     texts = []
+    sent: list[str] = []
     for m, (vars_, enzs) in enumerate(specs):
         own = vars_ + enzs
         reach = own + ([n for v, e in specs[1:] for n in v + e] if m == 0 else specs[0][0])
@@ -84,6 +85,7 @@ def trees(draw: st.DrawFn, prefix: str) -> tuple[str, list[str]]:
                 )
             )
             rep = " + ".join(f"{c}|{v}" for c, v in targets)
+            sent += [v for _, v in targets]
             guard = ""
             if draw(st.integers(0, 2)) == 0:
                 op = draw(st.sampled_from(["<", ">", ">=", "!="]))
@@ -91,14 +93,15 @@ def trees(draw: st.DrawFn, prefix: str) -> tuple[str, list[str]]:
             lines.append(f"{prod}{gate}{rep}{guard};")
         texts.append(lines)
     body = texts[0] + [line for t in texts[1:] for line in t + ["}"]] + ["}"]
-    return "\n".join(body), [n for v, e in specs for n in v + e]
+    return "\n".join(body), [n for v, e in specs for n in v + e], sent
 
 
 @st.composite
 def fixed_models(draw: st.DrawFn, host: bool = False) -> str:
     parts = [draw(trees(f"b{i}_")) for i in range(3)]
-    names = [n for _, ns in parts for n in ns]
-    src = "system R {\nmembrane root {\n" + "\n".join(t for t, _ in parts) + "\n}\n"
+    names = [n for _, ns, _ in parts for n in ns]
+    sent = [n for _, _, ns in parts for n in ns]
+    src = "system R {\nmembrane root {\n" + "\n".join(t for t, _, _ in parts) + "\n}\n"
     if host:
         ins = draw(st.lists(st.sampled_from(names), max_size=2, unique=True))
         outs = draw(st.lists(st.sampled_from(names), min_size=1, max_size=2, unique=True))
@@ -110,7 +113,10 @@ def fixed_models(draw: st.DrawFn, host: bool = False) -> str:
             lines.append(f"restore {', '.join(rest)};")
         n = draw(st.integers(1, 5))
         if draw(st.booleans()):
-            lines.append(f"run until {draw(expressions(names))} > 1 max {n};")
+            # the condition reads a name some program sends to, so that it can change
+            # during a sample (E0302 otherwise)
+            moving = draw(st.sampled_from(sent))
+            lines.append(f"run until ({draw(expressions(names))}) + {moving} > 1 max {n};")
         else:
             lines.append(f"run {n};")
         src += "host {\n" + "\n".join(lines) + "\n}\n"
