@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -185,3 +186,48 @@ def test_damaged_array_engine_cache_is_rebuilt(tmp_path: Path) -> None:
     assert "damaged" in line and "rebuilding" in line
     third = run()
     assert third.returncode == 0 and third.stderr == "" and third.stdout == first.stdout
+
+
+def test_a_second_process_waits_for_the_first_ones_compile(kernels: Path, tmp_path: Path) -> None:
+    # the first process, once it holds the lock, waits for the test before it compiles; the
+    # second, started meanwhile, must wait for it and load its code rather than compile
+    cache, started, go = tmp_path / "cache", tmp_path / "started", tmp_path / "go"
+    slow = f"""
+        import os, time
+        from numba.core import dispatcher
+        plain = dispatcher.Dispatcher.compile
+        def held(self, sig):
+            open({str(started)!r}, "w").close()
+            while not os.path.exists({str(go)!r}):
+                time.sleep(0.01)
+            return plain(self, sig)
+        dispatcher.Dispatcher.compile = held
+    """
+    env = dict(os.environ, PENPS_CACHE=str(cache))
+    env.pop("NUMBA_CACHE_DIR", None)
+    script = SCRIPT.format(root=str(kernels), before=textwrap.dedent(slow))
+    first = subprocess.Popen(
+        [sys.executable, "-c", script], env=env, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        for _ in range(6000):
+            if started.exists() or first.poll() is not None:
+                break
+            time.sleep(0.01)
+        assert started.exists(), "the first process never compiled"
+        second = subprocess.Popen(
+            [sys.executable, "-c", SCRIPT.format(root=str(kernels), before="")],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        time.sleep(1.0)  # long enough for the second to reach the lock
+        assert second.poll() is None, "the second process did not wait"
+        go.touch()
+        out, err = second.communicate(timeout=120)
+        assert first.wait(timeout=120) == 0
+    finally:
+        go.touch()
+        if first.poll() is None:
+            first.kill()
+    assert second.returncode == 0, err
+    assert out.split() == ["10.0", "2"], err  # both functions loaded, none compiled again
+    assert first.stdout is not None and first.stdout.read().split() == ["10.0", "0"]

@@ -474,6 +474,105 @@ def guard_numba_cache() -> None:
     IndexDataCacheFile._load_index = _load_index  # type: ignore[method-assign]
     IndexDataCacheFile._load_data = _load_data  # type: ignore[method-assign]
     IndexDataCacheFile.save = _save  # type: ignore[method-assign]
+    _install_compile_lock()
+
+
+#: Longest wait, in seconds, for another process's compile of the same function; after it
+#: the function is compiled here too (a stopped process must not stop every other one).
+COMPILE_WAIT = 600.0
+_held = threading.local()  # the lock files this thread holds (a nested compile of the same
+# function, for another signature, must not wait for itself)
+
+
+def _lock_path(dispatcher: Any) -> str | None:
+    """The lock file of a ``cache=True`` function of penps's (its own kernels, a generated
+    module in the cache folder) beside its numba index, or None (no disk cache, another
+    program's function, or a cache folder that is not used)."""
+    from numba.core.caching import FunctionCache
+
+    cache = getattr(dispatcher, "_cache", None)
+    if not isinstance(cache, FunctionCache):
+        return None
+    folder = getattr(cache, "_cache_path", None)
+    base = getattr(getattr(cache, "_impl", None), "filename_base", None)
+    py_file = getattr(getattr(cache, "_py_func", None), "__code__", None)
+    py_file = getattr(py_file, "co_filename", None)
+    if not (isinstance(folder, str) and isinstance(base, str) and isinstance(py_file, str)):
+        return None
+    if folder in _uncached:
+        return None
+    if not (_is_own(py_file) or Path(py_file).parent in set(_chosen.values())):
+        return None
+    return os.path.join(folder, f".{base}.lock")
+
+
+@contextmanager
+def _compile_lock(path: str) -> Iterator[None]:
+    """Hold an exclusive lock on ``path`` (created if needed) while the body runs: the
+    other processes compiling the same function wait for this one's code (then load it
+    from the cache) instead of compiling it again. Without ``fcntl``, or when the file cannot
+    be opened, the body runs unlocked; after :data:`COMPILE_WAIT` seconds it runs anyway."""
+    held: set[str] = _held.__dict__.setdefault("paths", set())
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        fcntl = None  # type: ignore[assignment]
+    fd = -1
+    if fcntl is not None and path not in held:
+        try:  # the folder is this user's alone (checked before numba uses it)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o600)
+        except OSError:
+            fd = -1
+    if fd < 0:
+        yield
+        return
+    try:
+        deadline = time.monotonic() + COMPILE_WAIT
+        locked = False
+        while not locked:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                locked = True
+            except BlockingIOError:  # another process compiles it now
+                if time.monotonic() > deadline:
+                    break
+                time.sleep(0.05)
+            except OSError:  # a file system without locks
+                break
+        held.add(path)
+        try:
+            yield
+        finally:
+            held.discard(path)
+    finally:
+        os.close(fd)  # closing the file releases the lock
+
+
+def _install_compile_lock() -> None:
+    """Make numba compile each of penps's cached functions in one process at a time: two
+    processes (test workers, tuning workers, two runs) that need the same cold kernel at once
+    compile it once; the later one waits and loads the first one's code from the cache.
+    What is compiled, and the machine code, are numba's as before."""
+    from numba.core import dispatcher
+    from numba.core.compiler_lock import global_compiler_lock
+    from numba.core.sigutils import normalize_signature
+
+    compile = dispatcher.Dispatcher.compile
+    if getattr(compile, "_penps_lock", False):
+        return
+
+    def locked_compile(self: Any, sig: Any) -> Any:
+        # numba's own lock first (as in Dispatcher.compile): within a process compiles are
+        # one at a time, so a thread never waits for a file another thread of it holds
+        with global_compiler_lock:
+            path = _lock_path(self)
+            if path is None or tuple(normalize_signature(sig)[0]) in self.overloads:
+                return compile(self, sig)
+            with _compile_lock(path):
+                return compile(self, sig)
+
+    locked_compile._penps_lock = True  # type: ignore[attr-defined]
+    dispatcher.Dispatcher.compile = locked_compile  # type: ignore[method-assign]
 
 
 def load_module(text: str) -> ModuleType:
