@@ -162,7 +162,12 @@ def test_resume_after_ctrl_c_equals_an_uninterrupted_search(
     folder = tmp_path / "state"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     cmd = [sys.executable, "-m", "penps_sim", "tune", *args, "--out", str(folder), "--json"]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # SIGINT's default action in the child even where the suite runs as a background job
+    # (started with SIGINT ignored, which Python would keep)
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
     deadline = time.monotonic() + 120
     while not _state_ready(folder, 1) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
