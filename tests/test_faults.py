@@ -70,16 +70,24 @@ def test_run_streams_rows_before_a_huge_run_ends() -> None:
 
 
 def test_run_memory_does_not_grow_with_the_steps(capsys, tmp_path) -> None:
+    # what a run allocates whatever its length (reading the model, loading its compiled code
+    # from the cache: a few MB) is the peak of a short run; a long run's peak may not exceed
+    # it by more than 1 MB, where a kept trace of 60000 rows x 4 floats is over 10 MB
     out = tmp_path / "trace.csv"
     assert main(["run", EXCHANGE, "--steps", "10", "--csv", str(out)]) == 0  # compiled
-    tracemalloc.start()
-    try:
-        assert main(["run", EXCHANGE, "--steps", "60000", "--csv", str(out), "--force"]) == 0
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
+
+    def peak(steps: int) -> int:
+        tracemalloc.start()
+        try:
+            assert main(["run", EXCHANGE, "--steps", str(steps), "--csv", str(out), "--force"]) == 0
+            return tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+
+    short = peak(600)
+    long = peak(60000)
     assert out.read_text().count("\n") == 60002
-    assert peak < 4_000_000  # a kept trace is ~ 60000 rows x 4 floats as lists: > 10 MB
+    assert long - short < 1_000_000, (short, long)
 
 
 def test_run_table_streams_in_blocks_with_the_same_short_output(capsys, monkeypatch) -> None:
