@@ -513,6 +513,18 @@ class PIDMCEnps:
     NAME = "pidmc"
 
     def __init__(self, *, engine: str = "jit", **params: float):
+        self._build(engine, "float", params)
+
+    @classmethod
+    def in_format(cls, number: str, **params: float) -> PIDMCEnps:
+        """The model compiled by the jit in the number format ``number`` (``"float"``, or
+        ``"fixed:W.F"`` with ``W <= 32``; the values still cross the kernel boundary as
+        doubles). Raises PenpsError where a parameter or initial value does not fit."""
+        obj = cls.__new__(cls)
+        obj._build("jit", number, params)
+        return obj
+
+    def _build(self, engine: str, number: str, params: dict[str, float]) -> None:
         model = load_pidmc_model()
         known = [p.name for p in model.ir.params]
         unknown = [k for k in params if k not in known]
@@ -520,7 +532,7 @@ class PIDMCEnps:
             raise ValueError(
                 f"pidmc: unknown parameter(s) {', '.join(unknown)} (known: {', '.join(known)})"
             )
-        self.system = model.compile(engine=engine, params=params)
+        self.system = model.compile(engine=engine, params=params, number=number)
         self._in = np.zeros(3, dtype=np.float64)
         self._out = np.zeros(1, dtype=np.float64)
 
