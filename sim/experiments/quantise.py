@@ -17,8 +17,8 @@ same run bit for bit (checked in the tests).
 
 A run that stops on a runtime error of the model (an overflow, a division by zero, an input
 that does not fit) is a row with that status, ``overflow at step k (v channel)``, where k is
-the loop's sample (1 ms), never an exception; a format whose parameters or initial values do
-not fit is a row per trajectory with status ``error: ...``.
+the loop's sample (1 ms, counted from 0), never an exception; a format whose constants,
+parameters or initial values do not fit is a row per trajectory with status ``error: ...``.
 """
 
 from __future__ import annotations
@@ -33,17 +33,19 @@ from typing import Any
 from penps import fixed
 from penps.diagnostics import PenpsError
 from penps.kernel import IB_ERROR_KIND, KIND_TEXT
+from penps_sim.cli import parse
 from penps_sim.experiments.base import Command, Experiment, code_block
 from penps_sim.loops import closed_loop as cl
 from penps_sim.outputs import Outputs
 
-#: The report's formats: W = 32 with F from 8 to 24 (every 2 bits from 8 to 12, where the
-#: loop crosses 1 % of float, then every 4), and W = 16 with F = 4, 8, 12. Each new format
-#: costs one compilation of the model (about a minute on a loaded 2-core machine, then
-#: cached on disk); a run of the three paths about 0.2 s.
+#: The report's formats: W = 32 with F from 8 to 24 (every bit from 10 to 12, where the loop
+#: crosses 1 % of float, then every 4), and W = 16 with F = 4, 8, 10, 11, 12 (12 is refused:
+#: the model's constant 8 does not fit). Each new format costs one compilation of the model
+#: (30 to 90 s on a loaded 2-core machine, then cached on disk), a run of the three paths
+#: about 0.3 s.
 DEFAULT_FORMATS: tuple[str, ...] = (
-    "fixed:32.8", "fixed:32.10", "fixed:32.12", "fixed:32.16", "fixed:32.20", "fixed:32.24",
-    "fixed:16.4", "fixed:16.8", "fixed:16.12",
+    "fixed:32.8", "fixed:32.10", "fixed:32.11", "fixed:32.12", "fixed:32.16", "fixed:32.20",
+    "fixed:32.24", "fixed:16.4", "fixed:16.8", "fixed:16.10", "fixed:16.11", "fixed:16.12",
 )  # fmt: skip
 TRAJECTORIES: tuple[str, ...] = ("circle", "figure-eight", "lane")
 #: A format is "within tolerance" when its run is ok and |ISE - float ISE| <= TOLERANCE *
@@ -79,11 +81,14 @@ def parse_format(text: str) -> str:
 
 @dataclass(frozen=True)
 class QuantiseConfig:
-    """The formats (``fixed:W.F``, W <= 32) and the trajectories (names of
-    :func:`penps_sim.tuning.evaluation.reference_for`: a trajectory or a map)."""
+    """The formats (``fixed:W.F``, W <= 32), the trajectories (names of
+    :func:`penps_sim.tuning.evaluation.reference_for`: a trajectory or a map) and inner-loop
+    shaping overrides (:data:`penps_sim.loops.closed_loop.LOOP_NAMES`) for every run, the
+    baselines included."""
 
     formats: tuple[str, ...] = DEFAULT_FORMATS
     trajectories: tuple[str, ...] = TRAJECTORIES
+    shaping: tuple[tuple[str, float], ...] = ()
 
 
 def _membrane(number: str, big: float) -> cl.InnerKernel:
@@ -213,11 +218,16 @@ def run(config: QuantiseConfig) -> QuantiseResult:
     """Every format on every trajectory (see the module docstring)."""
     from penps_sim.tuning.evaluation import reference_for
 
+    shaping = dict(config.shaping)
+    try:
+        cl.loop_params("pidmc", **shaping)
+    except ValueError as exc:
+        raise ValueError(f"--loop-param: {exc}") from None
     refs = {name: reference_for(name)[:2] for name in config.trajectories}
     base: dict[str, dict[str, float]] = {}
     for name, (ref, start) in refs.items():
         base[name] = {
-            inner: cl.run_loop(ref, inner=inner, initial_pose=start).metrics["ISE"]
+            inner: cl.run_loop(ref, inner=inner, initial_pose=start, shaping=shaping).metrics["ISE"]
             for inner in ("pidmc", "pidmc-hand")
         }
     rows: list[dict[str, Any]] = []
@@ -239,7 +249,9 @@ def run(config: QuantiseConfig) -> QuantiseResult:
                 })  # fmt: skip
             continue
         for name, (ref, start) in refs.items():
-            r = cl.run_loop(ref, inner="pidmc", inner_v=iv, inner_w=iw, initial_pose=start)
+            r = cl.run_loop(
+                ref, inner="pidmc", inner_v=iv, inner_w=iw, initial_pose=start, shaping=shaping
+            )
             status, detail = _status(r, iv, iw)
             ise = r.metrics["ISE"] if r.ok and math.isfinite(r.metrics["ISE"]) else None
             rows.append({
@@ -259,12 +271,17 @@ def _options(p: argparse.ArgumentParser) -> None:
         "--trajectory", action="append", default=None, metavar="NAME",
         help="a trajectory or map (repeatable; default: " + ", ".join(TRAJECTORIES) + ")",
     )  # fmt: skip
+    p.add_argument(
+        "--loop-param", type=parse.number_assignment, action="append", default=[],
+        metavar="NAME=VALUE",
+        help=f"override an inner-loop shaping parameter for every run ({', '.join(cl.LOOP_NAMES)})",
+    )  # fmt: skip
 
 
 def _config(args: argparse.Namespace, config: type) -> QuantiseConfig:
     formats: Sequence[str] = args.format or DEFAULT_FORMATS
     trajs: Sequence[str] = args.trajectory or TRAJECTORIES
-    return QuantiseConfig(tuple(formats), tuple(trajs))
+    return QuantiseConfig(tuple(formats), tuple(trajs), tuple(args.loop_param))
 
 
 EXPERIMENT = Experiment(
