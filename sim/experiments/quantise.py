@@ -111,6 +111,11 @@ def _status(run: cl.LoopRun, iv: cl.InnerKernel, iw: cl.InnerKernel) -> tuple[st
     return f"{run.status_text} at step {run.n_valid}", ""
 
 
+def _relative(ratio: float) -> str:
+    """ISE / float ISE as a change in percent, or as a factor from 10 times up."""
+    return f"x{ratio:.3g}" if ratio >= 10.0 else f"{100 * (ratio - 1):+.2f}%"
+
+
 @dataclass
 class QuantiseResult:
     config: QuantiseConfig
@@ -142,7 +147,7 @@ class QuantiseResult:
         ]
         for r in self.rows:
             ise = "-" if r["ISE"] is None else f"{r['ISE']:.5g}"
-            rel = "-" if r["ISE"] is None else f"{100 * (r['ISE'] / r['float_ISE'] - 1):+.2f}%"
+            rel = "-" if r["ISE"] is None else _relative(r["ISE"] / r["float_ISE"])
             lines.append(
                 f"{r['format']:<12}{r['big']:>6g}{r['trajectory']:>14}{ise:>11}"
                 f"{r['float_ISE']:>11.5g}{r['hand_ISE']:>11.5g}{rel:>12}  {r['status']}"
