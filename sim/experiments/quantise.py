@@ -182,8 +182,10 @@ class QuantiseResult:
         }
 
     def figures(self, folder: Path, out: Outputs) -> list[str]:
-        """ISE against F, one panel per trajectory: a line per W (runs that stopped marked x
-        at the panel's top), the float model and the hand-written law as horizontal lines."""
+        """One column per trajectory. Top: ISE against F, a line per W (runs that stopped
+        marked x at the panel's top), the float model and the hand-written law as horizontal
+        lines. Bottom: |ISE / float ISE - 1| in percent (log; an exact match at 1e-4 %),
+        with the 1 % tolerance."""
         from penps_sim.plotting import plots
 
         trajs = [
@@ -192,28 +194,35 @@ class QuantiseResult:
         if not trajs:
             return []
         plt = plots._pyplot()
-        fig, axes = plt.subplots(1, len(trajs), figsize=(4.4 * len(trajs), 3.8), squeeze=False)
-        for ax, traj in zip(axes[0], trajs, strict=True):
+        fig, axes = plt.subplots(2, len(trajs), figsize=(4.4 * len(trajs), 7.0), squeeze=False)
+        for col, traj in enumerate(trajs):
+            ax, rel_ax = axes[0][col], axes[1][col]
             rows = [r for r in self.rows if r["trajectory"] == traj]
+            flt = rows[0]["float_ISE"]
             done = [r["ISE"] for r in rows if r["ISE"] is not None]
-            top = max([*done, rows[0]["float_ISE"]]) * 3.0
+            top = max([*done, flt]) * 3.0
             for w in sorted({r["W"] for r in rows}, reverse=True):
                 mine = sorted((r["F"], r["ISE"]) for r in rows if r["W"] == w)
                 ok = [(f, i) for f, i in mine if i is not None]
                 line = ax.plot([f for f, _ in ok], [i for _, i in ok], "o-", label=f"W = {w}")
+                colour = line[0].get_color()
+                rel = [max(100.0 * abs(i / flt - 1.0), 1e-4) for _, i in ok]
+                rel_ax.plot([f for f, _ in ok], rel, "o-", color=colour, label=f"W = {w}")
                 bad = [f for f, i in mine if i is None]
                 if bad:
-                    colour = line[0].get_color()
                     ax.plot(bad, [top] * len(bad), "x", color=colour, markersize=9,
                             label=f"W = {w}: stopped")  # fmt: skip
-            ax.axhline(rows[0]["float_ISE"], color="k", linestyle="--", label="float PIDMC")
+            ax.axhline(flt, color="k", linestyle="--", label="float PIDMC")
             ax.axhline(rows[0]["hand_ISE"], color="grey", linestyle=":", label="hand-written")
-            ax.set_yscale("log")
+            rel_ax.axhline(100.0 * TOLERANCE, color="k", linestyle="--", label="1 %")
             ax.set_title(traj)
-            ax.set_xlabel("F (fraction bits)")
             ax.set_ylabel("ISE")
-            ax.grid(True, alpha=0.3)
-            ax.legend(fontsize=7)
+            rel_ax.set_ylabel("|ISE / float ISE - 1| [%]")
+            for a in (ax, rel_ax):
+                a.set_yscale("log")
+                a.set_xlabel("F (fraction bits)")
+                a.grid(True, alpha=0.3)
+                a.legend(fontsize=7)
         fig.suptitle("Membrane PIDMC in fixed:W.F: ISE against F")
         fig.tight_layout()
         return [plots.save_png(fig, folder / "quantise_ise.png", out)]
