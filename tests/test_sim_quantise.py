@@ -16,6 +16,11 @@ from penps_sim.loops.closed_loop import run_loop
 KEYS = {"format", "trajectory", "ISE", "float_ISE", "hand_ISE", "status"}
 
 
+# The tests marked slow compile PIDMC at formats no other test needs (on a fresh install,
+# 30 to 100 s of CPU each); the default suite keeps the command line at fixed:32.16, which
+# tests/test_fixed.py compiles too, and the refusal, which compiles nothing.
+
+
 @pytest.fixture(scope="module")
 def result():
     # fixed:32.16 and fixed:24.8 are compiled by tests/test_fixed.py too (one disk cache)
@@ -24,6 +29,7 @@ def result():
     return run(config)
 
 
+@pytest.mark.slow
 def test_rows_shape_and_baselines(result):
     rows = result.rows
     assert [(r["format"], r["trajectory"]) for r in rows] == [
@@ -39,6 +45,7 @@ def test_rows_shape_and_baselines(result):
             assert r["float_ISE"] == flt and r["hand_ISE"] == hand
 
 
+@pytest.mark.slow
 def test_wide_format_tracks_float_and_is_really_fixed_point(result):
     wide = [r for r in result.rows if r["format"] == "fixed:32.16"]
     for r in wide:
@@ -50,6 +57,7 @@ def test_wide_format_tracks_float_and_is_really_fixed_point(result):
     assert result.smallest() == {"circle": "fixed:32.16", "figure-eight": "fixed:32.16"}
 
 
+@pytest.mark.slow
 def test_narrow_formats_fail_as_statuses(result):
     by = {(r["format"], r["trajectory"]): r for r in result.rows}
     # fixed:24.8 (8 fraction bits): the loop runs but loses the path on the figure-eight
@@ -63,20 +71,35 @@ def test_narrow_formats_fail_as_statuses(result):
     assert "pidmc.penps:82:13" in r["detail"]
 
 
-def test_overflow_and_refusal_are_statuses():
+@pytest.mark.slow
+def test_overflow_is_a_status():
     # errors normalised by 0.01 on the v channel: at fixed:16.10 (-32 .. 32) the P branch's
-    # learning product overflows in the second sample; fixed:16.12 (-8 .. 8) cannot hold
-    # the model's constant 8 and is refused before it runs
-    config = QuantiseConfig(formats=("fixed:16.10", "fixed:16.12"), trajectories=("circle",),
+    # learning product overflows in the second sample
+    config = QuantiseConfig(formats=("fixed:16.10",), trajectories=("circle",),
                             shaping=(("e_scale_v", 0.01),))  # fmt: skip
     res = run(config)
-    over, refused = res.rows
+    (over,) = res.rows
     assert over["ISE"] is None and over["status"] == "overflow at step 1 (v channel)"
     assert "is outside fixed:16.10" in over["detail"]
-    assert refused["ISE"] is None and refused["status"].startswith("error: ")
-    assert "the constant 8.0 does not fit fixed:16.12" in refused["status"]
     assert over["float_ISE"] == run_loop("circle", shaping={"e_scale_v": 0.01}).metrics["ISE"]
     assert res.smallest() == {"circle": None}
+
+
+def test_refusal_is_a_status():
+    # fixed:16.12 (-8 .. 8) cannot hold the model's constant 8: refused before it runs
+    res = run(QuantiseConfig(formats=("fixed:16.12",), trajectories=("circle",)))
+    (refused,) = res.rows
+    assert refused["ISE"] is None and refused["status"].startswith("error: ")
+    assert "the constant 8.0 does not fit fixed:16.12" in refused["status"]
+    assert refused["float_ISE"] == run_loop("circle", inner="pidmc").metrics["ISE"]
+    assert res.smallest() == {"circle": None}
+
+
+def test_the_report_finds_what_the_full_set_finds():
+    from penps_sim.experiments.quantise import DEFAULT_FORMATS, REPORT_FORMATS
+
+    assert QuantiseConfig().formats == REPORT_FORMATS
+    assert set(REPORT_FORMATS) <= set(DEFAULT_FORMATS)
 
 
 def test_big_for():
@@ -92,6 +115,10 @@ def test_command_line(capsys, tmp_path):
     assert main([*argv, "--plot", str(tmp_path)]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert [r["format"] for r in doc["rows"]] == ["fixed:32.16"]
+    (row,) = doc["rows"]
+    # near float (1e-4 relative measured), but not equal: the run was in fixed point
+    assert row["status"] == "ok" and row["ISE"] != row["float_ISE"]
+    assert abs(row["ISE"] - row["float_ISE"]) <= 1e-3 * row["float_ISE"]
     assert doc["smallest_within_tolerance"] == {"circle": "fixed:32.16"}
     assert (tmp_path / "quantise_ise.png").stat().st_size > 0
     for bad, why in (("fixed:40.16", "W <= 32"), ("fixed:16.16", "F = 16 must be below W")):

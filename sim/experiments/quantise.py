@@ -47,6 +47,14 @@ DEFAULT_FORMATS: tuple[str, ...] = (
     "fixed:32.8", "fixed:32.10", "fixed:32.11", "fixed:32.12", "fixed:32.16", "fixed:32.20",
     "fixed:32.24", "fixed:16.4", "fixed:16.8", "fixed:16.10", "fixed:16.11", "fixed:16.12",
 )  # fmt: skip
+#: The formats of ``penps sim all``'s section: where the loop crosses 1 % of float (F = 11,
+#: 12 at W = 32 and 16), one that loses the path (32.8) and one near exact (32.16). Each is
+#: a cold compile of its own on a fresh install, so the report keeps to these five; the
+#: command ``penps sim quantise`` runs :data:`DEFAULT_FORMATS`. The smallest format within
+#: 1 % per path is the same from both sets.
+REPORT_FORMATS: tuple[str, ...] = (
+    "fixed:32.8", "fixed:32.11", "fixed:32.12", "fixed:32.16", "fixed:16.11",
+)  # fmt: skip
 TRAJECTORIES: tuple[str, ...] = ("circle", "figure-eight", "lane")
 #: A format is "within tolerance" when its run is ok and |ISE - float ISE| <= TOLERANCE *
 #: float ISE.
@@ -86,7 +94,7 @@ class QuantiseConfig:
     shaping overrides (:data:`penps_sim.loops.closed_loop.LOOP_NAMES`) for every run, the
     baselines included."""
 
-    formats: tuple[str, ...] = DEFAULT_FORMATS
+    formats: tuple[str, ...] = REPORT_FORMATS
     trajectories: tuple[str, ...] = TRAJECTORIES
     shaping: tuple[tuple[str, float], ...] = ()
 
