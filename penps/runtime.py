@@ -213,6 +213,10 @@ class System:
             self.buf[po + p.index] = p.default
         for name, value in (params or {}).items():
             self.buf[po + self.params._index(name)] = float(value)
+        if self.number is not None:
+            # a parameter or initial value that does not fit the format: its error before
+            # the compile, not after it (a cold fixed-point compile of PIDMC takes 30 s)
+            self._interp.initial_values(self.buf[po : po + len(system.params)].tolist())
         built = kind.kernels(system, options, self._interp)
         self.module: Any = built.module
         self._step, self._sample, self._init = built.step, built.sample, built.init

@@ -295,3 +295,26 @@ def test_differences_from_doubles_are_those_of_rounding(path):
         drift[frac] = float(np.max(np.abs(got - ref)))
         assert drift[frac] <= 30 * 4 * 2.0**-frac, (frac, drift)
     assert drift[24] < drift[16] < drift[8]
+
+
+def test_a_value_that_does_not_fit_is_refused_before_the_compile(monkeypatch):
+    # the engine's kernels are never built: the error comes from the check before them (a
+    # cold fixed-point compile of PIDMC would take 30 s before saying the same)
+    import penps.runtime
+    from penps.engines.interp import PenpsRuntimeError
+
+    real = penps.runtime.engines.get
+
+    class NoKernels:
+        def __init__(self, name):
+            self.engine = real(name)
+
+        def words(self, *args):
+            return self.engine.words(*args)
+
+        def kernels(self, *args):
+            raise AssertionError("compiled a model whose parameter does not fit")
+
+    monkeypatch.setattr(penps.runtime.engines, "get", NoKernels)
+    with pytest.raises(PenpsRuntimeError, match="parameter `w_floor` = -1e\\+300"):
+        penps.load("models/pidmc.penps").compile(engine="jit", number="fixed:32.16")
