@@ -100,6 +100,12 @@ def test_the_report_finds_what_the_full_set_finds():
 
     assert QuantiseConfig().formats == REPORT_FORMATS
     assert set(REPORT_FORMATS) <= set(DEFAULT_FORMATS)
+    # the command under the report's section reproduces it (the subcommand alone runs all)
+    from penps_sim.experiments.quantise import EXPERIMENT
+
+    cmd = EXPERIMENT.command.split()
+    assert cmd[:3] == ["penps", "sim", "quantise"]
+    assert cmd[3:] == [w for f in REPORT_FORMATS for w in ("--format", f)]
 
 
 def test_big_for():

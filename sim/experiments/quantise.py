@@ -312,6 +312,8 @@ EXPERIMENT = Experiment(
     QuantiseConfig,
     run,
     order=10,
+    # the report runs REPORT_FORMATS; the subcommand alone runs DEFAULT_FORMATS
+    command="penps sim quantise " + " ".join(f"--format {f}" for f in REPORT_FORMATS),
     cli=Command(
         help="the full loop with the membrane PIDMC in fixed point at several formats",
         description="Run the full robot loop with the membrane PIDMC compiled in fixed point "
