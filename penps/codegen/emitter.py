@@ -230,3 +230,14 @@ class ExprWriter(ABC):
         if code.error:
             self.check(code.error.format(t=t), DOMAIN_KIND)
         return code.value.format(t=t)
+
+
+def njit_decorator(sig: str | None = None, wrapper: bool = True) -> str:
+    """The ``@numba.njit`` line of a generated kernel (``sig`` None: typed at its call, from
+    a kernel). No reference counting (``_nrt=False``): the kernels allocate nothing and only
+    borrow the arrays they are given, and the incref/decref pairs numba would put around a
+    large function cost ~20 ns per call; a helper called only from kernels needs no Python
+    wrapper (``wrapper=False``: less to compile)."""
+    extra = "" if wrapper else ", no_cpython_wrapper=True"
+    sig = "" if sig is None else f"{sig}, "
+    return f'@numba.njit({sig}cache=True, error_model="numpy", nogil=True, _nrt=False{extra})'

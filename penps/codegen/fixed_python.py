@@ -35,7 +35,7 @@ from ..kernel import (
     Layout,
 )
 from ..version import __version__
-from .emitter import Emitter
+from .emitter import Emitter, njit_decorator
 from .python import safe_comment
 
 #: the widest format this generator compiles (products in int64)
@@ -60,11 +60,6 @@ def refusal(system: ir.IRSystem, fmt: fixed.Format) -> str:
 def _outside(t: str) -> str:
     """``t`` outside [_LO, _HI], as one unsigned comparison."""
     return f"np.uint64({t} - _LO) > _SPAN"
-
-
-def _decorator(sig: str | None = None) -> str:
-    sig = "" if sig is None else f"{sig}, "
-    return f'@numba.njit({sig}cache=True, error_model="numpy", nogil=True, _nrt=False)'
 
 
 class _Expr:
@@ -222,7 +217,7 @@ def generate(system: ir.IRSystem, fmt: fixed.Format) -> str:
         ")",
         "",
         "",
-        _decorator(),
+        njit_decorator(),
         "def _draw(q, n):",
         '    """One splitmix64 draw: (new state, int(u * n))."""',
         "    q = q + _GAMMA",
@@ -232,7 +227,7 @@ def generate(system: ir.IRSystem, fmt: fixed.Format) -> str:
         "    return q, np.int64(np.float64(z >> np.uint64(11)) * _TWO_M53 * n)",
         "",
         "",
-        _decorator(),
+        njit_decorator(),
         "def _raw(v):",
         '    """A double rounded into the format (nearest, ties to even): (raw, fits)."""',
         "    t = np.rint(v * _SCALE)",
@@ -241,7 +236,7 @@ def generate(system: ir.IRSystem, fmt: fixed.Format) -> str:
         "    return np.int64(t), True",
         "",
         "",
-        _decorator(),
+        njit_decorator(),
         "def _fail(ibuf, which, kind, offset):",
         f"    ibuf[{IB_ERROR}] = np.uint64(which)",
         f"    ibuf[{IB_ERROR_STEP}] = ibuf[{IB_STEPS}] + np.uint64(offset)",
@@ -264,7 +259,7 @@ def _load_params(out: Emitter, lay: Layout) -> None:
 
 def _init(w: _Expr, system: ir.IRSystem, lay: Layout) -> None:
     out = w.out
-    out(_decorator("_INIT_SIG"), "def init(buf):")
+    out(njit_decorator("_INIT_SIG"), "def init(buf):")
     with out.block():
         for i in range(lay.n_params):
             out(f"p{i}, ok = _raw(buf[{lay.param_offset + i}])", "if not ok:", "    return 1")
@@ -397,7 +392,7 @@ def _store(out: Emitter, lay: Layout) -> None:
 
 def _step(w: _Expr, system: ir.IRSystem, lay: Layout) -> None:
     out = w.out
-    out(_decorator("_STEP_SIG"), "def step(buf, ibuf, n):")
+    out(njit_decorator("_STEP_SIG"), "def step(buf, ibuf, n):")
     with out.block():
         _load(out, lay)
         with out.block("for _ in range(n):"):
@@ -412,7 +407,7 @@ def _sample(w: _Expr, system: ir.IRSystem, lay: Layout) -> None:
     condition evaluated on them after each step."""
     out = w.out
     host = system.host
-    out(_decorator("_SAMPLE_SIG"), "def sample(buf, ibuf, inputs, outputs):")
+    out(njit_decorator("_SAMPLE_SIG"), "def sample(buf, ibuf, inputs, outputs):")
     with out.block():
         out(f"ibuf[{IB_LAST_STEPS}] = 0", f"ibuf[{IB_HALTED}] = 0")
         if host is None:

@@ -67,7 +67,7 @@ from ..kernel import (
 )
 from ..version import __version__
 from . import specialise
-from .emitter import Emitter, ExprWriter, Syntax, program_text
+from .emitter import Emitter, ExprWriter, Syntax, njit_decorator, program_text
 from .target import EmitOptions, Target
 
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,39}")
@@ -330,19 +330,9 @@ def _module_header(gen: _Gen, ieee: bool) -> list[str]:
     return out.lines
 
 
-def _decorator(sig: str | None, wrapper: bool = True) -> str:
-    # no reference counting (_nrt=False): the kernels allocate nothing and only borrow
-    # the arrays they are given, and the incref/decref pairs numba would put around a
-    # large function cost ~20 ns per call; a helper called only from kernels needs no
-    # Python wrapper (less to compile)
-    extra = "" if wrapper else ", no_cpython_wrapper=True"
-    sig = "" if sig is None else f"{sig}, "  # None: typed at its call, from a kernel
-    return f'@numba.njit({sig}cache=True, error_model="numpy", nogil=True, _nrt=False{extra})'
-
-
 def _fail_helper() -> list[str]:
     return [
-        _decorator("_FAIL_SIG", wrapper=False),
+        njit_decorator("_FAIL_SIG", wrapper=False),
         "def _fail(ibuf, which, kind, offset):",
         '    """Record a runtime error: ibuf[1] = which, [2] = the step, [3] = kind; 1."""',
         f"    ibuf[{IB_ERROR}] = which",
@@ -441,19 +431,19 @@ def _init(gen: _Gen) -> list[str]:
     out = Emitter()
     computed = [i for i, e in enumerate(system.init) if not _literal_value(e)]
     if len(computed) <= SPLIT_PROGRAMS:
-        out(_decorator("_INIT_SIG"), "def init(buf):")
+        out(njit_decorator("_INIT_SIG"), "def init(buf):")
         with out.block():
             out('"""Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""')
             _initial_values(gen, out, range(len(system.slots)))
         return out.lines
     cuts = [0] + computed[CHUNK_PROGRAMS::CHUNK_PROGRAMS] + [len(system.slots)]
     for c, (lo, hi) in enumerate(itertools.pairwise(cuts)):
-        out(_decorator(None, wrapper=False), f"def _init{c}(buf):")
+        out(njit_decorator(None, wrapper=False), f"def _init{c}(buf):")
         with out.block():
             out(f'"""The initial values of slots {lo} to {hi - 1}; 1 if one is not finite."""')
             _initial_values(gen, out, range(lo, hi))
         out("", "")
-    out(_decorator("_INIT_SIG"), "def init(buf):")
+    out(njit_decorator("_INIT_SIG"), "def init(buf):")
     with out.block():
         out('"""Compute the initial values buf[X0:X0+N_SLOTS] from the parameters."""')
         out("bad = _init0(buf)")
@@ -1114,7 +1104,7 @@ def _samples_function(
     sn = gen.slot_names
     checked = gen.checked
     has_random = any(ir.draws_per_step(m.mode, len(m.programs)) for m in system.membranes)
-    out(_decorator(None), "def samples(buf, ibuf, inputs, outputs):")
+    out(njit_decorator(None), "def samples(buf, ibuf, inputs, outputs):")
     with out.block():
         out('"""sample() for each row of inputs; the rows done (a failing one: its index)."""')
         if has_random:
@@ -1156,7 +1146,7 @@ def _step_function(gen: _Gen, out: Emitter, params: set[int], one_step: Callable
     host = system.host
     until = host.until if host is not None else None
     has_random = any(ir.draws_per_step(m.mode, len(m.programs)) for m in system.membranes)
-    out(_decorator("_STEP_SIG"), "def step(buf, ibuf, n):")
+    out(njit_decorator("_STEP_SIG"), "def step(buf, ibuf, n):")
     with out.block():
         out('"""Run n steps; 0, or 1 on a runtime error (state as at its start)."""')
         if until is not None:
@@ -1301,7 +1291,7 @@ def _chunk(gen: _Gen, out: Emitter, c: int, parts: list[_Part]) -> _Chunk:
     names = ["drawn"] * draws + ["err"] * gen.checked + [f"flags{c}"] * bool(flags)
     names.append(f"values{c}")
     body(f"return {', '.join(results)}")
-    out(_decorator(None, wrapper=False), f"def _produce{c}({', '.join(ins)}):")
+    out(njit_decorator(None, wrapper=False), f"def _produce{c}({', '.join(ins)}):")
     with out.block():
         out(f'"""Choose and produce {what} on the start-of-step values."""')
         out(f"# membranes: {where}")
@@ -1316,7 +1306,7 @@ def _chunk(gen: _Gen, out: Emitter, c: int, parts: list[_Part]) -> _Chunk:
             with _branch(consume, f"if {choice.act[run[0]]}:" if choice.act[run[0]] else None):
                 _consume_run(gen, consume, None, run)
     if consume.lines:
-        out(_decorator(None, wrapper=False), f"def _consume{c}({', '.join(['buf', *flag_in])}):")
+        out(njit_decorator(wrapper=False), f"def _consume{c}({', '.join(['buf', *flag_in])}):")
         with out.block():
             out(f'"""What {what} read becomes 0.0 where they apply."""')
             if flags:
@@ -1325,7 +1315,7 @@ def _chunk(gen: _Gen, out: Emitter, c: int, parts: list[_Part]) -> _Chunk:
         out("", "")
 
     out(
-        _decorator(None, wrapper=False),
+        njit_decorator(None, wrapper=False),
         f"def _distribute{c}({', '.join(['buf', *flag_in, f'values{c}'])}):",
     )
     with out.block():
@@ -1361,7 +1351,7 @@ def _sample(gen: _Gen) -> list[str]:
     sn = gen.slot_names
     host = system.host
     out = Emitter()
-    out(_decorator("_SAMPLE_SIG"), "def sample(buf, ibuf, inputs, outputs):")
+    out(njit_decorator("_SAMPLE_SIG"), "def sample(buf, ibuf, inputs, outputs):")
     with out.block():
         out(
             '"""One host sample; the number of steps run, or -1 on a runtime error."""',
