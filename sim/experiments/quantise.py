@@ -33,6 +33,7 @@ from typing import Any
 from penps import fixed
 from penps.diagnostics import PenpsError
 from penps.kernel import IB_ERROR_KIND, KIND_TEXT
+from penps.progress import Progress
 from penps_sim.cli import parse
 from penps_sim.experiments.base import Command, Experiment, code_block
 from penps_sim.loops import closed_loop as cl
@@ -253,33 +254,39 @@ def run(config: QuantiseConfig) -> QuantiseResult:
             for inner in ("pidmc", "pidmc-hand")
         }
     rows: list[dict[str, Any]] = []
-    for text in config.formats:
-        fmt = fixed.parse_number(text)
-        if fmt is None:
-            raise ValueError(f"{text}: expected fixed:W.F")
-        big = big_for(fmt)
-        common = {"format": fmt.name, "W": fmt.width, "F": fmt.frac, "big": big}
-        try:
-            iv, iw = _membrane(fmt.name, big), _membrane(fmt.name, big)
-        except (PenpsError, ValueError) as exc:
-            why = " ".join(str(exc).split())
-            for name in refs:
+    # a cold format compiles the model (30 to 100 s): a line on stderr as formats finish
+    progress = Progress(len(config.formats), "formats")
+    try:
+        for done, text in enumerate(config.formats):
+            progress.update(done)
+            fmt = fixed.parse_number(text)
+            if fmt is None:
+                raise ValueError(f"{text}: expected fixed:W.F")
+            big = big_for(fmt)
+            common = {"format": fmt.name, "W": fmt.width, "F": fmt.frac, "big": big}
+            try:
+                iv, iw = _membrane(fmt.name, big), _membrane(fmt.name, big)
+            except (PenpsError, ValueError) as exc:
+                why = " ".join(str(exc).split())
+                for name in refs:
+                    rows.append({
+                        **common, "trajectory": name, "ISE": None,
+                        "float_ISE": base[name]["pidmc"], "hand_ISE": base[name]["pidmc-hand"],
+                        "status": f"error: {why}", "detail": why,
+                    })  # fmt: skip
+                continue
+            for name, (ref, start) in refs.items():
+                r = cl.run_loop(
+                    ref, inner="pidmc", inner_v=iv, inner_w=iw, initial_pose=start, shaping=shaping
+                )
+                status, detail = _status(r, iv, iw)
+                ise = r.metrics["ISE"] if r.ok and math.isfinite(r.metrics["ISE"]) else None
                 rows.append({
-                    **common, "trajectory": name, "ISE": None,
-                    "float_ISE": base[name]["pidmc"], "hand_ISE": base[name]["pidmc-hand"],
-                    "status": f"error: {why}", "detail": why,
+                    **common, "trajectory": name, "ISE": ise, "float_ISE": base[name]["pidmc"],
+                    "hand_ISE": base[name]["pidmc-hand"], "status": status, "detail": detail,
                 })  # fmt: skip
-            continue
-        for name, (ref, start) in refs.items():
-            r = cl.run_loop(
-                ref, inner="pidmc", inner_v=iv, inner_w=iw, initial_pose=start, shaping=shaping
-            )
-            status, detail = _status(r, iv, iw)
-            ise = r.metrics["ISE"] if r.ok and math.isfinite(r.metrics["ISE"]) else None
-            rows.append({
-                **common, "trajectory": name, "ISE": ise, "float_ISE": base[name]["pidmc"],
-                "hand_ISE": base[name]["pidmc-hand"], "status": status, "detail": detail,
-            })  # fmt: skip
+    finally:
+        progress.close()
     return QuantiseResult(config, rows, base)
 
 
