@@ -208,7 +208,8 @@ def test_compile_in_fixed_point(tmp_path):
     code, out, err = _cli(
         "compile", str(path), "--number", "fixed:16.8", "--emit", "c", "-o", str(tmp_path / "c")
     )
-    assert code == 2 and err.count("\n") == 1 and "--emit c is generated for doubles only" in err
+    assert code == 0 and "wrote" in err  # integer-only C (tests/test_cfixed.py)
+    assert "int64_t" in (tmp_path / "c" / "H.h").read_text()
     code, out, err = _cli("compile", str(path), "--number", "fixed:40.8", "--emit", "python")
     assert code == 2 and "W = 40 > 32" in err and err.count("\n") == 1
 

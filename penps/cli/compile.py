@@ -87,6 +87,8 @@ def _compile_fixed(model: Any, args: argparse.Namespace, target: Target | None) 
     if target is not None and target.name in NUMBERLESS_TARGETS:
         _write_out(args.output, target.emit(model, EmitOptions(args.file)), args.force)
         return 0
+    if target is not None and target.name == "c":
+        return _emit_fixed_c(model, args, number, target)
     if target is not None and target.name != "python":
         raise _Fail(f"--number {args.number}: --emit {target.name} is generated for doubles only")
     why = fixed_python.refusal(model.ir, number)
@@ -102,6 +104,24 @@ def _compile_fixed(model: Any, args: argparse.Namespace, target: Target | None) 
     mod = jit.load_module(text)
     dt = time.perf_counter() - t0
     print(f"compiled {model.ir.name} ({args.number}) -> {mod.__file__} ({dt:.2f} s)")
+    return 0
+
+
+def _emit_fixed_c(model: Any, args: argparse.Namespace, number: Any, target: Target) -> int:
+    """``--emit c --number fixed:W.F -o DIR``: the integer-only C files
+    (:mod:`penps.codegen.c_fixed`; the host sample is the general one)."""
+    from ..codegen import c_fixed
+
+    assert target.write is not None
+    try:
+        files = c_fixed.generate(model.ir, number, params=model.params)
+    except c_fixed.Refused as e:
+        raise _Fail(f"--number {args.number}: --emit c does not compile it: {e}") from None
+    try:
+        paths = target.write(files, args.output, args.force)
+    except OSError as e:  # the messages of write's own refusals name the file
+        raise _Fail(f"{args.output}: {e.strerror}" if e.strerror else str(e)) from None
+    print("wrote " + ", ".join(paths), file=sys.stderr)
     return 0
 
 

@@ -11,6 +11,7 @@ from typing import IO, Any
 
 from ..engines import registry as engines
 from ..engines.registry import AUTO_JIT_MAX_PROGRAMS
+from ..fixed import parse_number
 from .common import (
     PROG,
     T,
@@ -337,10 +338,11 @@ def _run_ensemble(args: argparse.Namespace, model: Any, make: Any) -> int:
     return 1
 
 
-def read_inputs(path: str, names: Sequence[str]) -> list[list[float]]:
+def read_inputs(path: str, names: Sequence[str], number: Any = None) -> list[list[float]]:
     """The rows of an inputs CSV, as the values of ``names`` (its columns matched by name, in
     any order); a missing or unknown column, a ragged row or a value that is not a number
-    is one line naming the file and the line."""
+    is one line naming the file and the line. In fixed point (``number``, a Format) each
+    decimal is rounded into the format exactly (:func:`_fixed_cell`)."""
     import csv
 
     try:
@@ -370,11 +372,27 @@ def read_inputs(path: str, names: Sequence[str]) -> list[list[float]]:
         row = []
         for n, j in zip(names, where, strict=True):
             try:
-                row.append(float(cells[j]))
+                v = float(cells[j])
+                row.append(v if number is None else _fixed_cell(cells[j], v, number))
             except ValueError:
                 raise _Fail(f"{path}:{k}: `{cells[j]}` in column `{n}` is not a number") from None
         rows.append(row)
     return rows
+
+
+def _fixed_cell(cell: str, v: float, number: Any) -> float:
+    """A decimal cell in fixed point: round(cell * 2^F) from its exact decimal (ties to even,
+    one rounding; not through the nearest double), as the value of the format; a value the
+    format does not hold stays out of range, for the sample to refuse."""
+    from decimal import Decimal
+    from fractions import Fraction
+
+    if not math.isfinite(v):
+        return v
+    r = round(Fraction(Decimal(cell.strip().replace("_", ""))) * number.one)
+    if number.fits(r):
+        return float(number.value(r))
+    return v if number.round(v) is None else math.ldexp(float(r), -number.frac)
 
 
 def _run_inputs(args: argparse.Namespace, model: Any, kind: Any) -> int:
@@ -389,7 +407,8 @@ def _run_inputs(args: argparse.Namespace, model: Any, kind: Any) -> int:
     if host is None or not host.inputs:
         raise _Fail(f"{args.file}: --inputs needs a model with host inputs (it has none)")
     slots = model.ir.slots
-    rows = read_inputs(args.inputs, [slots[i].name for i in host.inputs])
+    number = parse_number(args.number)
+    rows = read_inputs(args.inputs, [slots[i].name for i in host.inputs], number)
     shown = list(host.outputs) or list(range(len(slots)))
     names = [slots[i].name for i in shown]
     system = _compile(
