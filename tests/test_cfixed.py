@@ -68,8 +68,11 @@ def c_fixed_write(files: c_fixed.CFiles, folder: Path) -> None:
 
 
 def penps_run(args: list[str], tmp: Path) -> tuple[int, str, str]:
-    """``penps run ARGS --csv FILE``: exit status, the CSV's text, stderr."""
+    """``penps run ARGS --csv FILE`` (the reference interpreter, unless ARGS name another
+    engine): exit status, the CSV's text, stderr."""
     out = tmp / "penps.csv"
+    if "--engine" not in args:
+        args = [*args, "--engine", "interp"]
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
         code = cli.main(["run", *args, "--csv", str(out), "--force"])
@@ -446,6 +449,48 @@ def test_faults_at_the_interpreters_step(number: str, kind: str, program: str, t
     assert same_outcome(got, ref) == 11
     assert f"runtime error: {kind} in {program} at step 11" in got[2]
     assert got[1].splitlines()[-1] == "10,100,0,1024,0,1"  # the state before the failing step
+
+
+OPERATIONS = """system O {
+    membrane m parallel zero-reset {
+        var a = -2.75, b = 0.3, c = 7, g = 1;
+        var r1 = 0, r2 = 0, r3 = 0, r4 = 0, r5 = 0, r6 = 0, r7 = 0, r8 = 0, r9 = 0;
+        var s1 = 0, s2 = 0, s3 = 0;
+        a + 0 -> 1|a;
+        b + 0 -> 1|b;
+        c + 0 -> 1|c;
+        g * 1.5 -> 1|g;
+        a / b + (-a) / c -> 1|r1;
+        a * b - floor(a) + ceil(a) * 2 -> 1|r2;
+        abs(a) + sgn(a) - sgn(b) * (a < b) + (a >= c) -> 1|r3;
+        tanh(a) + tanh(b * 3) - tanh(c) -> 1|r4;
+        a ^ 3 / c + b ^ 0 -> 1|r5;
+        min(a, b, c) - max(a, -c) + (a != a) -> 1|r6;
+        min(g * 3, 1) -> 1|r7;
+        a * c / 3 -> 1|s1 + 2|s2 + 1.1|s3;
+        -(c / 3) -> 3|s1 + 1|s2;
+        (g + 0) / (c - 6 - (r9 > 15)) -> 1|r8;
+        r9 + 1 -> 1|r9;
+    }
+}
+"""
+
+
+@pytest.mark.parametrize(
+    "number", ["fixed:16.8", "fixed:20.13", "fixed:32.16", "fixed:40.20", "fixed:53.30"]
+)
+def test_every_operation_c_equals_penps_run(number: str, tmp_path: Path) -> None:
+    # negative operands (floors, not truncations), shares of negative productions, tanh on
+    # and off its table, and g growing by 1.5 a step until g * 3 overflows inside min()
+    # (where no later check would see it), or (g > 20) opens g / 0
+    path = tmp_path / "o.penps"
+    path.write_text(OPERATIONS)
+    model = penps.load(str(path))
+    fmt = parse_number(number)
+    assert fmt is not None
+    exe = build(c_fixed.generate(model.ir, fmt), tmp_path / "c")
+    ref = penps_run([str(path), "--number", number, "--steps", "60"], tmp_path)
+    assert same_outcome(run_c(exe, "60"), ref) is not None  # every format fails, at its step
 
 
 def test_refusals_are_one_line(tmp_path: Path, capsys) -> None:
