@@ -517,9 +517,17 @@ def _header(gen: _Gen, ieee: bool) -> str:
         )
     if not s.slots:
         out.append("    double unused_;  /* the model has no variables */")
-    out += [
-        f"}} {n}_values;",
-        "",
+    out += [f"}} {n}_values;", "", *state_and_api(n)]
+    if host is not None:
+        out += sample_declaration(gen, "double")
+    out += header_end(n, guard)
+    return "\n".join(out)
+
+
+def state_and_api(n: str) -> list[str]:
+    """The header's state struct and the declarations of init, set_params and step (one
+    text for every number format)."""
+    return [
         "typedef struct {",
         f"    {n}_values x;      /* the current values */",
         f"    {n}_values x0;     /* the initial values (what restore writes back) */",
@@ -542,20 +550,31 @@ def _header(gen: _Gen, ieee: bool) -> str:
         " * failing step and s->error says which program failed, where and at which step. */",
         f"int {n}_step({n}_state *s, uint64_t n);",
     ]
-    if host is not None:
-        ins = ", ".join(s.slots[i].name for i in host.inputs) or "none"
-        outs = ", ".join(s.slots[i].name for i in host.outputs) or "none"
-        cond = "" if host.until is None else f" until {expr_text(host.until, s)}"
-        out += [
-            "/* One host sample: restore, write the inputs, run "
-            + c_comment(f"{host.max_steps} steps" if host.until is None else "the steps" + cond)
-            + f" (at most {host.max_steps}), read the outputs.",
-            f" * inputs[{n}_N_INPUTS]: {c_comment(ins)}",
-            f" * outputs[{n}_N_OUTPUTS]: {c_comment(outs)}",
-            " * Returns the number of steps run, or minus an error kind (outputs untouched). */",
-            f"int {n}_sample({n}_state *s, const double *inputs, double *outputs);",
-        ]
-    out += [
+
+
+def sample_declaration(gen: Any, ctype: str, note: str = "") -> list[str]:
+    """The comment and declaration of NAME_sample, its inputs and outputs of ``ctype``."""
+    s = gen.system
+    n = gen.name
+    host = s.host
+    assert host is not None
+    ins = ", ".join(s.slots[i].name for i in host.inputs) or "none"
+    outs = ", ".join(s.slots[i].name for i in host.outputs) or "none"
+    cond = "" if host.until is None else f" until {expr_text(host.until, s)}"
+    return [
+        "/* One host sample: restore, write the inputs, run "
+        + c_comment(f"{host.max_steps} steps" if host.until is None else "the steps" + cond)
+        + f" (at most {host.max_steps}), read the outputs{note}.",
+        f" * inputs[{n}_N_INPUTS]: {c_comment(ins)}",
+        f" * outputs[{n}_N_OUTPUTS]: {c_comment(outs)}",
+        " * Returns the number of steps run, or minus an error kind (outputs untouched). */",
+        f"int {n}_sample({n}_state *s, const {ctype} *inputs, {ctype} *outputs);",
+    ]
+
+
+def header_end(n: str, guard: str) -> list[str]:
+    """The header's last lines: the texts of errors and places, the include guard's end."""
+    return [
         '/* The text of an error kind, and the label of a program ("m1 program 2"). */',
         f"const char *{n}_error_text(int kind);",
         f"const char *{n}_where_text(int where);",
@@ -563,7 +582,6 @@ def _header(gen: _Gen, ieee: bool) -> str:
         f"#endif /* {guard} */",
         "",
     ]
-    return "\n".join(out)
 
 
 def _source(gen: _Gen) -> str:
@@ -586,7 +604,21 @@ def _source(gen: _Gen) -> str:
     if not s.params:
         out.append("    0.0")
     out += ["};", ""]
-    fail_helper = [
+    if gen.checked:  # IEEE code never fails
+        out += fail_helper(n)
+    body = _init(gen) + _step(gen)
+    if s.host is not None:
+        body += _sample(gen)
+    if gen.opaque:
+        out += _OPAQUE_DEFINITION
+    out += body
+    out += _texts(gen)
+    return "\n".join(out)
+
+
+def fail_helper(n: str) -> list[str]:
+    """NAME_fail: the first error recorded in the state; returns its kind."""
+    return [
         f"static int {n}_fail({n}_state *s, int kind, int where, int line, int col, uint64_t step)",
         "{",
         "    if (s->error.kind == 0) {",
@@ -601,16 +633,6 @@ def _source(gen: _Gen) -> str:
         "}",
         "",
     ]
-    if gen.checked:  # IEEE code never fails
-        out += fail_helper
-    body = _init(gen) + _step(gen)
-    if s.host is not None:
-        body += _sample(gen)
-    if gen.opaque:
-        out += _OPAQUE_DEFINITION
-    out += body
-    out += _texts(gen)
-    return "\n".join(out)
 
 
 def _init(gen: _Gen) -> list[str]:
@@ -636,7 +658,12 @@ def _init(gen: _Gen) -> list[str]:
         out.append(f"        init->{f} = v;")
         out.append("    }")
     out += ["    return 0;", "}", ""]
-    out += [
+    return out + set_params_and_init(n)
+
+
+def set_params_and_init(n: str) -> list[str]:
+    """NAME_set_params and NAME_init, on NAME_initial_values (one text for every format)."""
+    return [
         f"int {n}_set_params({n}_state *s, const {n}_params *params)",
         "{",
         f"    {n}_values init;",
@@ -669,7 +696,6 @@ def _init(gen: _Gen) -> list[str]:
         "}",
         "",
     ]
-    return out
 
 
 def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int, str], str]:
@@ -741,7 +767,19 @@ def _draw_lines(state: str, z: str, scale: str) -> list[str]:
     ]
 
 
-def _sequential(m: ir.IRMembrane, flags: dict[int, str], rng: str, lines: list[str]) -> str:
+def _double_draw(state: str, z: str, count: str) -> list[str]:
+    """:func:`_draw_lines` with the index ``int(u * count)`` of an int ``count``."""
+    return _draw_lines(state, z, f"(double)({count})")
+
+
+#: A draw's lines for a back end: (state, z, the int count) -> lines advancing ``state``,
+#: the last one the expression of the drawn index (as :func:`_draw_lines`).
+Draw = Callable[[str, str, str], list[str]]
+
+
+def _sequential(
+    m: ir.IRMembrane, flags: dict[int, str], rng: str, lines: list[str], draw: Draw = _double_draw
+) -> str:
     """Sequential (docs/semantics.md): one draw every step, scaled by the number k of
     active programs (1 if none); the active program at that position among the active
     ones applies."""
@@ -753,9 +791,9 @@ def _sequential(m: ir.IRMembrane, flags: dict[int, str], rng: str, lines: list[s
     for pi in m.programs:
         lines.append(f"    const int {local('g', pi)} = {flags[pi]};")
         lines.append(f"    {k} += {local('g', pi)};")
-    draw = _draw_lines(st, local("z", t), f"(double)({k} > 0 ? {k} : 1)")
-    lines += ["    " + x for x in draw[:-1]]
-    lines.append(f"    const int {r} = {draw[-1]};")
+    drawn = draw(st, local("z", t), f"{k} > 0 ? {k} : 1")
+    lines += ["    " + x for x in drawn[:-1]]
+    lines.append(f"    const int {r} = {drawn[-1]};")
     lines.append(f"    int {c} = 0;")
     for pi in m.programs:
         g, h = local("g", pi), local("h", pi)
@@ -766,7 +804,12 @@ def _sequential(m: ir.IRMembrane, flags: dict[int, str], rng: str, lines: list[s
 
 
 def _one_parallel(
-    s: ir.IRSystem, m: ir.IRMembrane, flags: dict[int, str], rng: str, lines: list[str]
+    s: ir.IRSystem,
+    m: ir.IRMembrane,
+    flags: dict[int, str],
+    rng: str,
+    lines: list[str],
+    draw: Draw = _double_draw,
 ) -> str:
     """One-parallel (docs/semantics.md): Fisher-Yates over the n programs from the
     identity (n - 1 draws, i = n-1 down to 1), then a greedy pass in that order taking
@@ -779,10 +822,10 @@ def _one_parallel(
     lines.append(f"    int {o}[{n}], {on}[{n}], {took}[{n}];")
     for j, pi in enumerate(m.programs):
         lines.append(f"    {o}[{j}] = {j}; {on}[{j}] = {flags[pi]}; {took}[{j}] = 0;")
-    draw = _draw_lines(st, local("z", t), "(double)(i + 1)")
+    drawn = draw(st, local("z", t), "i + 1")
     lines.append(f"    for (int i = {n - 1}; i >= 1; i--) {{")
-    lines += ["        " + x for x in draw[:-1]]
-    lines.append(f"        const int j = {draw[-1]};")
+    lines += ["        " + x for x in drawn[:-1]]
+    lines.append(f"        const int j = {drawn[-1]};")
     lines.append(f"        const int w = {o}[i]; {o}[i] = {o}[j]; {o}[j] = w;")
     lines.append("    }")
     clash = ir.conflicts(s.programs, m.programs)
@@ -807,13 +850,35 @@ def _step(gen: _Gen) -> list[str]:
     """``NAME_step``: one static function per step (start-of-step values in locals, the
     choice, the production of every active program with its checks, then consume and
     distribute into new locals, stored only when the whole step succeeded)."""
+
+    def distribute(p: ir.IRProgram) -> list[str]:
+        f = local("f", p.index)
+        lines = [f"    if ({local('a', p.index)}) {{"]
+        for t, w in p.repartition:
+            share = f if w == 1.0 else f"{c_double(w)} * {f}"
+            lines.append(f"        {local('n', t)} += {share};")
+        return lines + ["    }"]
+
+    return step_functions(gen, "double", "0.0", _choose, distribute)
+
+
+def step_functions(
+    gen: Any,
+    ctype: str,
+    zero: str,
+    choose: Callable[[Any, ir.IRMembrane, str], tuple[list[str], dict[int, str], str]],
+    distribute: Callable[[ir.IRProgram], list[str]],
+) -> list[str]:
+    """NAME_step1 and NAME_step for values of C type ``ctype`` (``zero`` its 0): ``choose``
+    gives a membrane's lines, flags and generator state; ``distribute`` a program's lines
+    adding its shares (the program has targets)."""
     s = gen.system
     n = gen.name
     x = gen.slot_fields
     progs = s.programs
     body: list[str] = []
     for i in range(len(s.slots)):
-        body.append(f"    const double {local('s', i)} = s->x.{x[i]};")
+        body.append(f"    const {ctype} {local('s', i)} = s->x.{x[i]};")
     body.append(f"    const {n}_params *p = &s->p;")
     body.append("    (void)p;")
     rng = "s->rng"
@@ -821,7 +886,7 @@ def _step(gen: _Gen) -> list[str]:
     for m in s.membranes:
         if not m.programs:
             continue
-        lines, chosen, rng = _choose(gen, m, rng)
+        lines, chosen, rng = choose(gen, m, rng)
         body += lines
         flags.update(chosen)
     for pi in flags:
@@ -832,7 +897,7 @@ def _step(gen: _Gen) -> list[str]:
         a, f = local("a", p.index), local("f", p.index)
         body.append(f"    /* {c_comment(where, 100)}")
         body.append(f"     *   {c_comment(text)} */")
-        body.append(f"    double {f} = 0.0;")
+        body.append(f"    {ctype} {f} = {zero};")
         body.append(f"    if ({a}) {{")
         body += gen.value(p.production, 2, f, fail, lambda i: local("s", i))
         body.append("    }")
@@ -845,22 +910,16 @@ def _step(gen: _Gen) -> list[str]:
     for i in range(len(s.slots)):
         who = readers.get(i)
         if i in reset:
-            body.append(f"    double {local('n', i)} = 0.0;  /* zero-reset */")
+            body.append(f"    {ctype} {local('n', i)} = {zero};  /* zero-reset */")
             body.append(f"    (void){local('s', i)};")
         elif who:
             cond = " || ".join(local("a", pi) for pi in who)
-            body.append(f"    double {local('n', i)} = ({cond}) ? 0.0 : {local('s', i)};")
+            body.append(f"    {ctype} {local('n', i)} = ({cond}) ? {zero} : {local('s', i)};")
         else:
-            body.append(f"    double {local('n', i)} = {local('s', i)};")
+            body.append(f"    {ctype} {local('n', i)} = {local('s', i)};")
     for p in progs:
-        if not p.repartition:
-            continue
-        f = local("f", p.index)
-        body.append(f"    if ({local('a', p.index)}) {{")
-        for t, w in p.repartition:
-            share = f if w == 1.0 else f"{c_double(w)} * {f}"
-            body.append(f"        {local('n', t)} += {share};")
-        body.append("    }")
+        if p.repartition:
+            body += distribute(p)
     for i in range(len(s.slots)):
         body.append(f"    s->x.{x[i]} = {local('n', i)};")
     if rng != "s->rng":
@@ -888,24 +947,36 @@ def _sample(gen: _Gen) -> list[str]:
     """``NAME_sample``: restore, inputs, the specialised steps where a schedule exists
     (:mod:`penps.codegen.specialise`), then the general steps for whatever is left."""
     s = gen.system
+    assert s.host is not None
+    sched = specialise.schedule(s, ieee=not gen.checked) if gen.specialised else None
+    fast = [] if sched is None else _fast_sample(gen, sched)
+    return sample_function(gen, "double", "0.0", [], fast)
+
+
+def sample_function(
+    gen: Any, ctype: str, zero: str, checks: list[str], fast: list[str]
+) -> list[str]:
+    """NAME_sample for values of C type ``ctype`` (``zero`` its 0): ``checks`` first (lines
+    that may return before anything changes), restore, the inputs, the ``fast`` steps (lines
+    that may run some steps first), then the general steps and the halting condition."""
+    s = gen.system
     n = gen.name
     x = gen.slot_fields
     host = s.host
     assert host is not None
-    sched = specialise.schedule(s, ieee=not gen.checked) if gen.specialised else None
-    out = [f"int {n}_sample({n}_state *s, const double *inputs, double *outputs)", "{"]
+    out = [f"int {n}_sample({n}_state *s, const {ctype} *inputs, {ctype} *outputs)", "{"]
     out += ["    const uint64_t begin = s->steps;", "    int r;"]
     if not host.inputs:
         out.append("    (void)inputs;")
     if not host.outputs:
         out.append("    (void)outputs;")
-    out += ["    s->last_steps = 0;", "    s->halted = 0;"]
+    out += ["    s->last_steps = 0;", "    s->halted = 0;", *checks]
     for i in host.restore:
         out.append(f"    s->x.{x[i]} = s->x0.{x[i]};  /* restore */")
     for j, i in enumerate(host.inputs):
         out.append(f"    s->x.{x[i]} = inputs[{j}];")
-    if sched is not None:
-        out += _fast_sample(gen, sched)
+    if fast:
+        out += fast
         out.append("    s->last_steps = s->steps - begin;")
     if host.until is None:
         out += [
@@ -921,7 +992,7 @@ def _sample(gen: _Gen) -> list[str]:
         )
         out += [
             f"    while (!s->halted && s->steps - begin < {host.max_steps}) {{",
-            "        double h;",
+            f"        {ctype} h;",
             f"        r = {n}_step1(s);",
             "        s->last_steps = s->steps - begin;",
             "        if (r != 0)",
@@ -933,7 +1004,7 @@ def _sample(gen: _Gen) -> list[str]:
         out += [f"            /* halting condition: {c_comment(expr_text(host.until, s), 100)} */"]
         out += gen.value(host.until, 3, "h", fail, lambda i: f"s->x.{x[i]}")
         out += [
-            "            if (h != 0.0) {",
+            f"            if (h != {zero}) {{",
             "                s->halted = 1;",
             "                break;",
             "            }",
@@ -1089,15 +1160,20 @@ def _fast_sample(gen: _Gen, sched: specialise.Schedule) -> list[str]:
 
 
 def _texts(gen: _Gen) -> list[str]:
+    kinds = [(DIVISION_KIND, "division by zero"), (DOMAIN_KIND, "domain error")]
+    return texts(gen, [*kinds, (NONFINITE_KIND, "non-finite value")], [])
+
+
+def texts(gen: Any, kinds: list[tuple[int, str]], places: list[tuple[str, str]]) -> list[str]:
+    """NAME_error_text (``kinds``: code, text) and NAME_where_text (the program labels, the
+    halting condition, the initial values and ``places``: C constant, text)."""
     n = gen.name
     out = [
         f"const char *{n}_error_text(int kind)",
         "{",
         "    switch (kind) {",
         '    case 0: return "no error";',
-        f'    case {DIVISION_KIND}: return "division by zero";',
-        f'    case {DOMAIN_KIND}: return "domain error";',
-        f'    case {NONFINITE_KIND}: return "non-finite value";',
+        *[f'    case {k}: return "{text}";' for k, text in kinds],
         '    default: return "unknown error";',
         "    }",
         "}",
@@ -1107,6 +1183,7 @@ def _texts(gen: _Gen) -> list[str]:
         "    switch (where) {",
         f'    case {n}_AT_HALT: return "the halting condition";',
         f'    case {n}_AT_INIT: return "an initial value";',
+        *[f'    case {c}: return "{text}";' for c, text in places],
     ]
     for p in gen.system.programs:
         out.append(f"    case {p.index}: return {c_string(p.label)};")
@@ -1188,6 +1265,37 @@ static int penps_argument(const char *prog, const char *what, const char *t, int
     return 0;
 }
 """
+
+
+def driver_report(gen: Any) -> list[str]:
+    """The driver's report of a runtime error, and of a failed write (one line each)."""
+    n = gen.name
+    s = gen.system
+    return [
+        f"static void penps_report(const {n}_state *s)",
+        "{",
+        f"    const {n}_error *e = &s->error;",
+        "    if (e->line > 0)",
+        f'        fprintf(stderr, "%s:%d:%d: ", {c_string(s.file)}, e->line, e->col);',
+        f'    fprintf(stderr, "runtime error: %s in %s", {n}_error_text(e->kind),',
+        f"            {n}_where_text(e->where));",
+        "    if (e->step > 0)",
+        '        fprintf(stderr, " at step %llu\\n", (unsigned long long)e->step);',
+        "    else",
+        '        fprintf(stderr, " at init\\n");',
+        "}",
+        "",
+        "/* A failed write of the trace (or its final flush): one line, exit status 2. */",
+        "static int penps_write_error(const char *prog, int err)",
+        "{",
+        "    if (err != 0)",
+        '        fprintf(stderr, "%s: error: [Errno %d] %s\\n", prog, err, strerror(err));',
+        "    else",
+        '        fprintf(stderr, "%s: error: cannot write the trace\\n", prog);',
+        "    return 2;",
+        "}",
+        "",
+    ]
 
 
 def _main(gen: _Gen) -> str:
@@ -1312,29 +1420,7 @@ def _main(gen: _Gen) -> str:
         "    return putchar('\\n') == EOF ? -1 : 0;",
         "}",
         "",
-        f"static void penps_report(const {n}_state *s)",
-        "{",
-        f"    const {n}_error *e = &s->error;",
-        "    if (e->line > 0)",
-        f'        fprintf(stderr, "%s:%d:%d: ", {c_string(s.file)}, e->line, e->col);',
-        f'    fprintf(stderr, "runtime error: %s in %s", {n}_error_text(e->kind),',
-        f"            {n}_where_text(e->where));",
-        "    if (e->step > 0)",
-        '        fprintf(stderr, " at step %llu\\n", (unsigned long long)e->step);',
-        "    else",
-        '        fprintf(stderr, " at init\\n");',
-        "}",
-        "",
-        "/* A failed write of the trace (or its final flush): one line, exit status 2. */",
-        "static int penps_write_error(const char *prog, int err)",
-        "{",
-        "    if (err != 0)",
-        '        fprintf(stderr, "%s: error: [Errno %d] %s\\n", prog, err, strerror(err));',
-        "    else",
-        '        fprintf(stderr, "%s: error: cannot write the trace\\n", prog);',
-        "    return 2;",
-        "}",
-        "",
+        *driver_report(gen),
         "int main(int argc, char **argv)",
         "{",
         f"    {n}_state s;",

@@ -27,20 +27,30 @@ from collections.abc import Callable
 from typing import Any, cast
 
 from .. import fixed, ir
-from ..frontend.lower import expr_text
-from ..kernel import DIVISION_KIND, OVERFLOW_KIND, SPLITMIX_GAMMA, SPLITMIX_M1, SPLITMIX_M2
+from ..kernel import DIVISION_KIND, OVERFLOW_KIND
 from .c import (
     _DRIVER_ARGUMENTS,
     CFiles,
+    _draw_lines,
+    _one_parallel,
+    _sequential,
     c_comment,
     c_names,
     c_prefix,
     c_string,
+    driver_report,
+    fail_helper,
+    header_end,
     local,
+    sample_declaration,
+    sample_function,
+    set_params_and_init,
+    state_and_api,
+    step_functions,
+    texts,
     with_defaults,
 )
 from .c import _banner as _c_banner
-from .emitter import program_text
 
 #: the widest format whose products fit in int64 (wider ones use __int128)
 NARROW_WIDTH = 32
@@ -303,53 +313,11 @@ def _header(gen: _Gen) -> str:
         )
     if not s.slots:
         out.append("    int64_t unused_;  /* the model has no variables */")
-    out += [
-        f"}} {n}_values;",
-        "",
-        "typedef struct {",
-        f"    {n}_values x;      /* the current values */",
-        f"    {n}_values x0;     /* the initial values (what restore writes back) */",
-        f"    {n}_params p;      /* the parameters the programs read */",
-        "    uint64_t rng;        /* splitmix64 state of the random membranes */",
-        "    uint64_t steps;      /* steps run since init */",
-        "    uint64_t last_steps; /* steps run by the last sample */",
-        "    int halted;          /* 1 if the last sample stopped on its halting condition */",
-        f"    {n}_error error;   /* the first runtime error since init */",
-        f"}} {n}_state;",
-        "",
-        f"extern const {n}_params {n}_default_params;",
-        "",
-        "/* Initial values from the parameters (NULL: the defaults), counters cleared, the",
-        " * generator seeded; 0, or an error kind (then s->error says where). */",
-        f"int {n}_init({n}_state *s, const {n}_params *params, uint64_t seed);",
-        "/* New parameter values: the initial values are recomputed, the state is kept. */",
-        f"int {n}_set_params({n}_state *s, const {n}_params *params);",
-        "/* Run n steps; 0, or an error kind: the state is then as at the start of the",
-        " * failing step and s->error says which program failed, where and at which step. */",
-        f"int {n}_step({n}_state *s, uint64_t n);",
-    ]
+    out += [f"}} {n}_values;", "", *state_and_api(n)]
     if host is not None:
-        ins = ", ".join(s.slots[i].name for i in host.inputs) or "none"
-        outs = ", ".join(s.slots[i].name for i in host.outputs) or "none"
-        cond = "" if host.until is None else f" until {expr_text(host.until, s)}"
-        out += [
-            "/* One host sample: restore, write the inputs, run "
-            + c_comment(f"{host.max_steps} steps" if host.until is None else "the steps" + cond)
-            + f" (at most {host.max_steps}), read the outputs (raw values).",
-            f" * inputs[{n}_N_INPUTS]: {c_comment(ins)}",
-            f" * outputs[{n}_N_OUTPUTS]: {c_comment(outs)}",
-            " * Returns the number of steps run, or minus an error kind (outputs untouched;",
-            " * an input outside RAW_MIN..RAW_MAX is an error before anything changes). */",
-            f"int {n}_sample({n}_state *s, const int64_t *inputs, int64_t *outputs);",
-        ]
-    out += [
-        '/* The text of an error kind, and the label of a program ("m1 program 2"). */',
-        f"const char *{n}_error_text(int kind);",
-        f"const char *{n}_where_text(int where);",
-        "",
-        f"#endif /* {guard} */",
-        "",
-    ]
+        note = " (raw values; an input outside the format is an error)"
+        out += sample_declaration(gen, "int64_t", note)
+    out += header_end(n, guard)
     return "\n".join(out)
 
 
@@ -532,23 +500,10 @@ def _source(gen: _Gen) -> str:
     if not s.params:
         out.append("    0")
     out += ["};", ""]
-    out += [
-        f"static int {n}_fail({n}_state *s, int kind, int where, int line, int col, uint64_t step)",
-        "{",
-        "    if (s->error.kind == 0) {",
-        "        s->error.kind = kind;",
-        "        s->error.where = where;",
-        "        s->error.slot = -1;",
-        "        s->error.line = line;",
-        "        s->error.col = col;",
-        "        s->error.step = step;",
-        "    }",
-        "    return kind;",
-        "}",
-        "",
-    ]
+    out += fail_helper(n)
     out += body
-    out += _texts(gen)
+    places = [(f"{n}_AT_INPUT", "a host input"), (f"{n}_AT_PARAM", "a parameter")]
+    out += texts(gen, [(DIVISION_KIND, "division by zero"), (OVERFLOW_KIND, "overflow")], places)
     return "\n".join(out)
 
 
@@ -583,52 +538,13 @@ def _init(gen: _Gen) -> list[str]:
         out.append(f"        init->{f} = v;")
         out.append("    }")
     out += ["    return 0;", "}", ""]
-    out += [
-        f"int {n}_set_params({n}_state *s, const {n}_params *params)",
-        "{",
-        f"    {n}_values init;",
-        f"    {n}_error e = {{0, 0, -1, 0, 0, 0}};",
-        f"    int r = {n}_initial_values(&init, params, &e);",
-        "    if (r != 0) {",
-        "        if (s->error.kind == 0)",
-        "            s->error = e;",
-        "        return r;",
-        "    }",
-        "    s->p = *params;",
-        "    s->x0 = init;",
-        "    return 0;",
-        "}",
-        "",
-        f"int {n}_init({n}_state *s, const {n}_params *params, uint64_t seed)",
-        "{",
-        f"    {n}_error none = {{0, 0, -1, 0, 0, 0}};",
-        "    int r;",
-        "    s->error = none;",
-        "    s->rng = seed;",
-        "    s->steps = 0;",
-        "    s->last_steps = 0;",
-        "    s->halted = 0;",
-        f"    r = {n}_set_params(s, params ? params : &{n}_default_params);",
-        "    if (r != 0)",
-        "        return r;",
-        "    s->x = s->x0;",
-        "    return 0;",
-        "}",
-        "",
-    ]
-    return out
+    return out + set_params_and_init(n)
 
 
-def _draw(state: str, z: str, count: str, into: str, ind: str) -> list[str]:
-    """One splitmix64 draw advancing ``state``; ``into`` (declared here) = int(u * count)."""
-    return [
-        f"{ind}{state} += UINT64_C({SPLITMIX_GAMMA:#x});",
-        f"{ind}uint64_t {z} = {state};",
-        f"{ind}{z} = ({z} ^ ({z} >> 30)) * UINT64_C({SPLITMIX_M1:#x});",
-        f"{ind}{z} = ({z} ^ ({z} >> 27)) * UINT64_C({SPLITMIX_M2:#x});",
-        f"{ind}{z} = {z} ^ ({z} >> 31);",
-        f"{ind}const int {into} = (int)penps_index({z}, (uint64_t)({count}));",
-    ]
+def _draw(state: str, z: str, count: str) -> list[str]:
+    """One splitmix64 draw advancing ``state`` (:func:`penps.codegen.c._draw_lines`), the
+    last line the index int(u * count) in integers (:func:`_index_function`)."""
+    return [*_draw_lines(state, z, "")[:-1], f"(int)penps_index({z}, (uint64_t)({count}))"]
 
 
 def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int, str], str]:
@@ -645,7 +561,9 @@ def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int,
             f"    /* membrane {c_comment(m.name, 60)}: random, one of {len(m.programs)} */"
         )
         lines.append(f"    uint64_t {st} = {rng};")
-        lines += _draw(st, local("z", t), str(len(m.programs)), r, "    ")
+        drawn = _draw(st, local("z", t), str(len(m.programs)))
+        lines += ["    " + x for x in drawn[:-1]]
+        lines.append(f"    const int {r} = {drawn[-1]};")
         rng = st
         for j, pi in enumerate(m.programs):
             chosen[pi] = f"({r} == {j})"
@@ -673,49 +591,9 @@ def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int,
             terms.append(u)
         flags[pi] = " && ".join(terms) if terms else "1"
     if m.mode == ir.SEQUENTIAL:
-        st, k, r, c = local("st", t), local("k", t), local("r", t), local("c", t)
-        lines.append("    /* sequential: one draw, the r-th of the k active programs */")
-        lines.append(f"    uint64_t {st} = {rng};")
-        lines.append(f"    int {k} = 0;")
-        for pi in m.programs:
-            lines.append(f"    const int {local('g', pi)} = {flags[pi]};")
-            lines.append(f"    {k} += {local('g', pi)};")
-        lines += _draw(st, local("z", t), f"{k} > 0 ? {k} : 1", r, "    ")
-        lines.append(f"    int {c} = 0;")
-        for pi in m.programs:
-            g, h = local("g", pi), local("h", pi)
-            lines.append(f"    const int {h} = {g} && {c} == {r};")
-            lines.append(f"    {c} += {g};")
-            flags[pi] = h
-        rng = st
+        rng = _sequential(m, flags, rng, lines, draw=_draw)
     elif m.mode == ir.ONE_PARALLEL:
-        n = len(m.programs)
-        st, o, on, took = local("st", t), local("ord", t), local("on", t), local("took", t)
-        lines.append(f"    /* one-parallel: shuffle {n} programs, then take greedily */")
-        lines.append(f"    uint64_t {st} = {rng};")
-        lines.append(f"    int {o}[{n}], {on}[{n}], {took}[{n}];")
-        for j, pi in enumerate(m.programs):
-            lines.append(f"    {o}[{j}] = {j}; {on}[{j}] = {flags[pi]}; {took}[{j}] = 0;")
-        lines.append(f"    for (int i = {n - 1}; i >= 1; i--) {{")
-        lines += _draw(st, local("z", t), "i + 1", "j", "        ")
-        lines.append(f"        const int w = {o}[i]; {o}[i] = {o}[j]; {o}[j] = w;")
-        lines.append("    }")
-        clash = ir.conflicts(s.programs, m.programs)
-        lines.append(f"    for (int pos = 0; pos < {n}; pos++) {{")
-        lines.append(f"        const int q = {o}[pos];")
-        lines.append(f"        int ok = {on}[q];")
-        lines.append("        switch (q) {")
-        for q in range(n):
-            if clash[q]:
-                others = " || ".join(f"{took}[{c}]" for c in clash[q])
-                lines.append(f"        case {q}: ok = ok && !({others}); break;")
-        lines.append("        default: break;")
-        lines.append("        }")
-        lines.append(f"        {took}[q] = ok;")
-        lines.append("    }")
-        for j, pi in enumerate(m.programs):
-            flags[pi] = f"{took}[{j}]"
-        rng = st
+        rng = _one_parallel(s, m, flags, rng, lines, draw=_draw)
     return lines, flags, rng
 
 
@@ -734,118 +612,46 @@ def _share(gen: _Gen, f: str, num: int, den: int) -> str:
 
 
 def _step(gen: _Gen) -> list[str]:
-    """``NAME_step``: start-of-step values in locals, the choice, every applied program's
-    production with its checks, then consume and distribute into new locals (each share
-    added and checked), stored only when the whole step succeeded."""
-    s = gen.system
+    """``NAME_step`` (:func:`penps.codegen.c.step_functions` on int64_t): every share added
+    and checked, the remainder to the last target (docs/semantics.md, "Shares")."""
     n = gen.name
-    x = gen.slot_fields
-    progs = s.programs
-    body: list[str] = []
-    for i in range(len(s.slots)):
-        body.append(f"    const int64_t {local('s', i)} = s->x.{x[i]};")
-    body.append(f"    const {n}_params *p = &s->p;")
-    body.append("    (void)p;")
-    rng = "s->rng"
-    flags: dict[int, str] = {}
-    for m in s.membranes:
-        if not m.programs:
-            continue
-        lines, chosen, rng = _choose(gen, m, rng)
-        body += lines
-        flags.update(chosen)
-    for pi in flags:
-        body.append(f"    const int {local('a', pi)} = {flags[pi]};")
-    for p in progs:
-        where, text = program_text(s, p)
-        fail = f"return {n}_fail(s, {{kind}}, {p.index}, {p.span.line}, {p.span.col}, s->steps + 1)"
-        a, f = local("a", p.index), local("f", p.index)
-        body.append(f"    /* {c_comment(where, 100)}")
-        body.append(f"     *   {c_comment(text)} */")
-        body.append(f"    int64_t {f} = 0;")
-        body.append(f"    if ({a}) {{")
-        body += gen.value(p.production, 2, f, fail, lambda i: local("s", i))
-        body.append("    }")
-    readers: dict[int, list[int]] = {}
-    for p in progs:
-        for r in p.reads:
-            readers.setdefault(r, []).append(p.index)
-    reset = {r for m in s.membranes for r in m.reset}
-    for i in range(len(s.slots)):
-        who = readers.get(i)
-        if i in reset:
-            body.append(f"    int64_t {local('n', i)} = 0;  /* zero-reset */")
-            body.append(f"    (void){local('s', i)};")
-        elif who:
-            cond = " || ".join(local("a", pi) for pi in who)
-            body.append(f"    int64_t {local('n', i)} = ({cond}) ? 0 : {local('s', i)};")
-        else:
-            body.append(f"    int64_t {local('n', i)} = {local('s', i)};")
-    for p in progs:
-        if not p.repartition:
-            continue
+
+    def distribute(p: ir.IRProgram) -> list[str]:
         f = local("f", p.index)
         fail = (
             f"return {n}_fail(s, {OVERFLOW_KIND}, {p.index}, {p.span.line}, {p.span.col}, "
             "s->steps + 1)"
         )
         fractions = fixed.share_fractions(p.coefficients)
-        body.append(f"    if ({local('a', p.index)}) {{  /* the shares of {c_comment(p.label)} */")
+        lines = [f"    if ({local('a', p.index)}) {{  /* the shares of {c_comment(p.label)} */"]
         rest = f
         for k, (t, _) in enumerate(p.repartition):
             nt = local("n", t)
             if k < len(fractions):
                 num, den = fractions[k]
                 h = f"h{k}"
-                body.append(f"        const int64_t {h} = {_share(gen, f, num, den)};")
+                lines.append(f"        const int64_t {h} = {_share(gen, f, num, den)};")
                 rest = f"{rest} - {h}"
-                body.append(f"        {nt} += {h};")
+                lines.append(f"        {nt} += {h};")
             else:
-                body.append(f"        {nt} += {rest};")
-            body.append(f"        if (PENPS_OUT({nt})) {fail};")
-        body.append("    }")
-    for i in range(len(s.slots)):
-        body.append(f"    s->x.{x[i]} = {local('n', i)};")
-    if rng != "s->rng":
-        body.append(f"    s->rng = {rng};")
-    body.append("    s->steps += 1;")
-    body.append("    return 0;")
-    out: list[str] = []
-    out += [f"static int {n}_step1({n}_state *s)", "{", *body, "}", ""]
-    out += [
-        f"int {n}_step({n}_state *s, uint64_t n)",
-        "{",
-        "    uint64_t k;",
-        "    for (k = 0; k < n; k++) {",
-        f"        const int r = {n}_step1(s);",
-        "        if (r != 0)",
-        "            return r;",
-        "    }",
-        "    return 0;",
-        "}",
-        "",
-    ]
-    return out
+                lines.append(f"        {nt} += {rest};")
+            lines.append(f"        if (PENPS_OUT({nt})) {fail};")
+        return lines + ["    }"]
+
+    return step_functions(gen, "int64_t", "0", _choose, distribute)
 
 
 def _sample(gen: _Gen) -> list[str]:
-    """``NAME_sample``: the inputs checked, restore, the inputs written, the steps (and the
-    halting condition after each)."""
+    """``NAME_sample`` (:func:`penps.codegen.c.sample_function` on int64_t, the general
+    steps only): each input checked against the format first, in order."""
     s = gen.system
     n = gen.name
-    x = gen.slot_fields
     host = s.host
     assert host is not None
-    out = [f"int {n}_sample({n}_state *s, const int64_t *inputs, int64_t *outputs)", "{"]
-    out += ["    const uint64_t begin = s->steps;", "    int r;"]
-    if not host.inputs:
-        out.append("    (void)inputs;")
-    if not host.outputs:
-        out.append("    (void)outputs;")
-    out += ["    s->last_steps = 0;", "    s->halted = 0;"]
+    checks: list[str] = []
     for j, i in enumerate(host.inputs):
         sp = s.slots[i].span
-        out += [
+        checks += [
             f"    if (PENPS_OUT(inputs[{j}])) {{",
             f"        {n}_fail(s, {OVERFLOW_KIND}, {n}_AT_INPUT, {sp.line}, {sp.col},",
             "                 s->steps + 1);",
@@ -854,74 +660,7 @@ def _sample(gen: _Gen) -> list[str]:
             f"        return -{OVERFLOW_KIND};",
             "    }",
         ]
-    for i in host.restore:
-        out.append(f"    s->x.{x[i]} = s->x0.{x[i]};  /* restore */")
-    for j, i in enumerate(host.inputs):
-        out.append(f"    s->x.{x[i]} = inputs[{j}];")
-    if host.until is None:
-        out += [
-            f"    r = {n}_step(s, {host.max_steps});",
-            "    s->last_steps = s->steps - begin;",
-            "    if (r != 0)",
-            "        return -r;",
-        ]
-    else:
-        fail = (
-            f"{{ s->last_steps = s->steps - begin; "
-            f"return -{n}_fail(s, {{kind}}, {n}_AT_HALT, 0, 0, s->steps); }}"
-        )
-        out += [
-            f"    while (!s->halted && s->steps - begin < {host.max_steps}) {{",
-            "        int64_t h;",
-            f"        r = {n}_step1(s);",
-            "        s->last_steps = s->steps - begin;",
-            "        if (r != 0)",
-            "            return -r;",
-            "        {",
-            f"            const {n}_params *p = &s->p;",
-            "            (void)p;",
-            f"            /* halting condition: {c_comment(expr_text(host.until, s), 100)} */",
-        ]
-        out += gen.value(host.until, 3, "h", fail, lambda i: f"s->x.{x[i]}")
-        out += [
-            "            if (h != 0) {",
-            "                s->halted = 1;",
-            "                break;",
-            "            }",
-            "        }",
-            "    }",
-        ]
-    for j, i in enumerate(host.outputs):
-        out.append(f"    outputs[{j}] = s->x.{x[i]};")
-    out += ["    return (int)s->last_steps;", "}", ""]
-    return out
-
-
-def _texts(gen: _Gen) -> list[str]:
-    n = gen.name
-    out = [
-        f"const char *{n}_error_text(int kind)",
-        "{",
-        "    switch (kind) {",
-        '    case 0: return "no error";',
-        f'    case {DIVISION_KIND}: return "division by zero";',
-        f'    case {OVERFLOW_KIND}: return "overflow";',
-        '    default: return "unknown error";',
-        "    }",
-        "}",
-        "",
-        f"const char *{n}_where_text(int where)",
-        "{",
-        "    switch (where) {",
-        f'    case {n}_AT_HALT: return "the halting condition";',
-        f'    case {n}_AT_INIT: return "an initial value";',
-        f'    case {n}_AT_INPUT: return "a host input";',
-        f'    case {n}_AT_PARAM: return "a parameter";',
-    ]
-    for p in gen.system.programs:
-        out.append(f"    case {p.index}: return {c_string(p.label)};")
-    out += ['    default: return "nowhere";', "    }", "}", ""]
-    return out
+    return sample_function(gen, "int64_t", "0", checks, [])
 
 
 #: The driver's exact decimal of a raw value (as penps.fixed.Format.text).
@@ -1197,28 +936,7 @@ def _main(gen: _Gen) -> str:
         f"    return penps_values(k, v, {len(s.slots)});",
         "}",
         "",
-        f"static void penps_report(const {n}_state *s)",
-        "{",
-        f"    const {n}_error *e = &s->error;",
-        "    if (e->line > 0)",
-        f'        fprintf(stderr, "%s:%d:%d: ", {c_string(s.file)}, e->line, e->col);',
-        f'    fprintf(stderr, "runtime error: %s in %s", {n}_error_text(e->kind),',
-        f"            {n}_where_text(e->where));",
-        "    if (e->step > 0)",
-        '        fprintf(stderr, " at step %llu\\n", (unsigned long long)e->step);',
-        "    else",
-        '        fprintf(stderr, " at init\\n");',
-        "}",
-        "",
-        "static int penps_write_error(const char *prog, int err)",
-        "{",
-        "    if (err != 0)",
-        '        fprintf(stderr, "%s: error: [Errno %d] %s\\n", prog, err, strerror(err));',
-        "    else",
-        '        fprintf(stderr, "%s: error: cannot write the trace\\n", prog);',
-        "    return 2;",
-        "}",
-        "",
+        *driver_report(gen),
         "static int penps_header(const char *const *names, int count)",
         "{",
         "    int i;",
