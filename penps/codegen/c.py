@@ -1426,8 +1426,26 @@ def _main(gen: _Gen) -> str:
         f"    {n}_state s;",
         "    uint64_t steps, seed = 0, k;",
         '    const char *prog = argc > 0 ? argv[0] : "prog";',
+        *driver_arguments(n, "STEPS [SEED]"),
+        # pieces of 250 characters (at most 4 bytes, each escaped as 4): ISO C only promises
+        # string literals of 4095 characters
+        *[
+            f"    if (fputs({c_string(header[i : i + 250])}, stdout) == EOF)"
+            " return penps_write_error(prog, errno);"
+            for i in range(0, len(header), 250)
+        ],
+        "    if (putchar('\\n') == EOF || penps_row(0, &s) != 0)",
+        "        return penps_write_error(prog, errno);",
+        *driver_steps(n),
+    ]
+    return "\n".join(out)
+
+
+def driver_arguments(n: str, usage: str) -> list[str]:
+    """main's STEPS [SEED] read, and the system initialised (its error reported)."""
+    return [
         "    if (argc < 2 || argc > 3) {",
-        '        fprintf(stderr, "usage: %s STEPS [SEED]\\n", prog);',
+        f'        fprintf(stderr, "usage: %s {usage}\\n", prog);',
         "        return 2;",
         "    }",
         '    if (!penps_argument(prog, "STEPS", argv[1], 0, &steps)',
@@ -1438,15 +1456,13 @@ def _main(gen: _Gen) -> str:
         "        return 1;",
         "    }",
         "    errno = 0;",
-        # pieces of 250 characters (at most 4 bytes, each escaped as 4): ISO C only promises
-        # string literals of 4095 characters
-        *[
-            f"    if (fputs({c_string(header[i : i + 250])}, stdout) == EOF)"
-            " return penps_write_error(prog, errno);"
-            for i in range(0, len(header), 250)
-        ],
-        "    if (putchar('\\n') == EOF || penps_row(0, &s) != 0)",
-        "        return penps_write_error(prog, errno);",
+    ]
+
+
+def driver_steps(n: str) -> list[str]:
+    """main's steps after row 0: a row after each, a runtime error reported after the rows
+    before it are flushed, the trace closed."""
+    return [
         "    for (k = 1; k <= steps; k++) {",
         f"        if ({n}_step(&s, 1) != 0) {{",
         "            if (fflush(stdout) != 0)",
@@ -1463,7 +1479,6 @@ def _main(gen: _Gen) -> str:
         "}",
         "",
     ]
-    return "\n".join(out)
 
 
 def _emit(model: Any, options: EmitOptions) -> CFiles:
