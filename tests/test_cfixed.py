@@ -540,3 +540,20 @@ def test_cli_emit_c_in_fixed_point_and_its_driver(tmp_path: Path, capsys) -> Non
     (tmp_path / "in.csv").write_text("Ne,x_2,x_3\n1,2,3\n1,2\n")
     bad = run_c(exe, "--inputs", str(tmp_path / "in.csv"))
     assert bad[0] == 2 and bad[2].endswith("in.csv:3: 2 values, the header has 3\n")
+
+
+def test_sim_bench_c_fixed_runs_the_interpreters_samples() -> None:
+    # `penps sim bench --c-fixed`: the fixed-point C in the benchmark's host loop gives the
+    # interpreter's outputs (the figures compare like with like)
+    from penps_sim.bench import inner
+
+    errors = inner.error_sequence(300)
+    r = inner.time_c_fixed(errors, 1, "fixed:40.20")
+    assert r is not None and r["c_fixed_steps"] == r["c_double_steps"]
+    ref = penps.load(PIDMC, params=PIDMC_SETS).compile(engine="interp", number="fixed:40.20")
+    acc, e1, de1 = 0.0, 0.0, 0.0
+    for e in errors.tolist():
+        de = e - e1
+        acc += float(ref.sample([e, de, de - de1])[0])
+        e1, de1 = e, de
+    assert r["c_fixed_sum_u"] == acc

@@ -189,6 +189,147 @@ def time_c_sample(errors: np.ndarray, repeat: int) -> tuple[float, float] | None
     return float(ns), float.fromhex(acc)
 
 
+_C_FIXED_LOOP = r"""
+#define _POSIX_C_SOURCE 199309L
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "@NAME@.h"
+
+/* The host loop above for the fixed-point C: the host's doubles rounded into the format
+ * (llrint: nearest, ties to even) on the way in, u back to a double on the way out. */
+static double now(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+int main(int argc, char **argv)
+{
+    FILE *f;
+    long n, k;
+    int r, repeat;
+    double *err, best = 1e300, acc = 0.0;
+    const double scale = ldexp(1.0, @NAME@_FRAC_BITS), inv = ldexp(1.0, -@NAME@_FRAC_BITS);
+    unsigned long long steps = 0;
+    if (argc != 3 || (f = fopen(argv[1], "rb")) == NULL) return 2;
+    repeat = atoi(argv[2]);
+    fseek(f, 0, SEEK_END);
+    n = ftell(f) / (long)sizeof(double);
+    fseek(f, 0, SEEK_SET);
+    err = malloc((size_t)n * sizeof *err);
+    if (err == NULL || fread(err, sizeof *err, (size_t)n, f) != (size_t)n) return 2;
+    for (r = 0; r < repeat; r++) {
+        @NAME@_state s;
+        int64_t in[3], out[1];
+        double e1 = 0.0, de1 = 0.0, t0;
+        if (@NAME@_init(&s, NULL, 0) != 0) return 1;
+        acc = 0.0;
+        steps = 0;
+        t0 = now();
+        for (k = 0; k < n; k++) {
+            const double e = err[k], de = e - e1;
+            int ran;
+            in[0] = (int64_t)llrint(e * scale);
+            in[1] = (int64_t)llrint(de * scale);
+            in[2] = (int64_t)llrint((de - de1) * scale);
+            ran = @NAME@_sample(&s, in, out);
+            if (ran < 0) return 1;
+            acc += (double)out[0] * inv;
+            steps += (unsigned long long)ran;
+            e1 = e;
+            de1 = de;
+        }
+        t0 = now() - t0;
+        if (t0 < best) best = t0;
+    }
+    printf("%.17g %a %llu\n", best / (double)n * 1e9, acc, steps);
+    return 0;
+}
+"""
+
+#: PIDMC's parameters in fixed point: its enzyme level 1e300 fits no format
+FIXED_PARAMS = {"big": 1000.0, "w_floor": -1000.0}
+
+
+def time_c_fixed(errors: np.ndarray, repeat: int, number: str) -> dict | None:
+    """ns per PIDMC sample through the C back end in fixed point (``number``) and in doubles,
+    both with :data:`FIXED_PARAMS` and the general host sample (the fixed-point C has no
+    specialised one), built alike (``cc -std=c99 -O2``, the double one also
+    ``-ffp-contract=off``) and timed alternately; None without a C compiler."""
+    import os
+    import shutil
+    import subprocess
+    import tempfile
+
+    from penps.codegen import c as cbackend
+    from penps.codegen import c_fixed
+    from penps.fixed import parse_number
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        return None
+    fmt = parse_number(number)
+    assert fmt is not None
+    ir = PIDMCEnps().system.ir
+    out: dict = {"c_fixed_number": number}
+    with tempfile.TemporaryDirectory(prefix="penps-cbench-") as tmp:
+        data = os.path.join(tmp, "errors.bin")
+        np.ascontiguousarray(errors, dtype=np.float64).tofile(data)
+        exes = {}
+        for kind, files, loop_text, flags in (
+            (
+                "double",
+                cbackend.generate(ir, specialised=False, params=FIXED_PARAMS),
+                _C_HOST_LOOP,
+                ["-ffp-contract=off"],
+            ),
+            ("fixed", c_fixed.generate(ir, fmt, params=FIXED_PARAMS), _C_FIXED_LOOP, []),
+        ):
+            folder = os.path.join(tmp, kind)
+            cbackend.write(files, folder)
+            loop = os.path.join(folder, "host_loop.c")
+            with open(loop, "w", encoding="utf-8") as f:
+                f.write(loop_text.replace("@NAME@", files.name))
+            exe = os.path.join(folder, "host_loop")
+            src = os.path.join(folder, f"{files.name}.c")
+            cmd = [cc, "-std=c99", "-O2", *flags, src, loop, "-lm", "-o", exe]
+            subprocess.run(cmd, check=True, capture_output=True)
+            exes[kind] = exe
+        best: dict[str, float] = {}
+        for _ in range(3):  # alternately, the best of each
+            for kind, exe in exes.items():
+                done = subprocess.run(
+                    [exe, data, str(repeat)], capture_output=True, text=True, check=True
+                )
+                ns, acc, steps = done.stdout.split()
+                best[kind] = min(best.get(kind, float("inf")), float(ns))
+                out[f"c_{kind}_sum_u"] = float.fromhex(acc)
+                out[f"c_{kind}_steps"] = int(steps)
+    out["c_double_ns_per_sample"] = best["double"]
+    out["c_fixed_ns_per_sample"] = best["fixed"]
+    out["c_fixed_over_double"] = best["fixed"] / best["double"]
+    return out
+
+
+def format_c_fixed(r: dict | None) -> str:
+    if r is None:
+        return "C back end in fixed point: (no C compiler)"
+    return "\n".join(
+        [
+            "PIDMC through the C back end, big = 1000, w_floor = -1000, the general sample",
+            "(best of runs, alternately)",
+            f"  C, doubles                {r['c_double_ns_per_sample']:10.1f} ns   "
+            f"({r['c_double_steps']} steps in all, sum of u {r['c_double_sum_u']:.6g})",
+            f"  C, {r['c_fixed_number']:<22s} {r['c_fixed_ns_per_sample']:10.1f} ns   "
+            f"({r['c_fixed_steps']} steps in all, sum of u {r['c_fixed_sum_u']:.6g})",
+            f"  fixed / double = {r['c_fixed_over_double']:.2f}x",
+        ]
+    )
+
+
 def run_bench(samples: int = 200_000, interp_samples: int = 300, repeat: int = 5) -> dict:
     """The figures of ``penps sim bench`` as a dict."""
     errors = error_sequence(samples)

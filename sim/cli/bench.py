@@ -19,6 +19,18 @@ def _seconds(text: str) -> float:
     return x
 
 
+def _fixed_format(text: str) -> str:
+    from penps.fixed import NumberError, parse_number
+
+    try:
+        fmt = parse_number(text)
+    except NumberError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    if fmt is None:
+        raise argparse.ArgumentTypeError("expected fixed:W.F (e.g. fixed:32.16)")
+    return text
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``bench-kinematic`` and ``bench``."""
     p = subparsers.add_parser(
@@ -48,6 +60,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--interp-samples", type=parse.count, default=300, help="samples for the interpreter"
     )
     p.add_argument("--repeat", type=parse.count, default=5, help="timed runs (the best is kept)")
+    p.add_argument(
+        "--c-fixed", metavar="fixed:W.F", type=_fixed_format,
+        help="also time the C back end in this fixed-point format against the double C "
+        "(both with big = 1000, w_floor = -1000)",
+    )  # fmt: skip
     p.set_defaults(handler=_inner)
 
 
@@ -63,5 +80,12 @@ def _inner(args: argparse.Namespace) -> int:
     from penps_sim.bench import inner
 
     r = inner.run_bench(args.samples, args.interp_samples, args.repeat)
-    print(to_json(r) if args.json else inner.format_report(r))
+    if args.c_fixed is None:
+        print(to_json(r) if args.json else inner.format_report(r))
+        return 0
+    fx = inner.time_c_fixed(inner.error_sequence(args.samples), args.repeat, args.c_fixed)
+    if args.json:
+        print(to_json({**r, **(fx or {})}))
+    else:
+        print(inner.format_report(r) + "\n" + inner.format_c_fixed(fx))
     return 0
