@@ -509,6 +509,10 @@ def test_refusals_are_one_line(tmp_path: Path, capsys) -> None:
     assert code != 0 and err.count("\n") == 1 and "`w_floor`" in err and "pidmc.penps:" in err
     code = cli.main(["compile", PIDMC, "--emit", "c", "--number", "fixed:64.8", "-o", "x"])
     assert code == 2 and capsys.readouterr().err.count("\n") == 1
+    ieee = ["compile", PIDMC, "--emit", "c", "--number", "fixed:32.16", "--ieee"]
+    code = cli.main([*ieee, "-o", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "IEEE semantics are for doubles only" in err
 
 
 def test_cli_emit_c_in_fixed_point_and_its_driver(tmp_path: Path, capsys) -> None:

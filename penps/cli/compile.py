@@ -83,6 +83,8 @@ def _compile_fixed(model: Any, args: argparse.Namespace, target: Target | None) 
 
     number = parse_number(args.number)
     assert number is not None
+    if args.ieee:
+        raise _Fail(f"--ieee and --number {args.number}: IEEE semantics are for doubles only")
     Interpreter(model.ir, number=number)  # a refused function or constant
     if target is not None and target.name in NUMBERLESS_TARGETS:
         _write_out(args.output, target.emit(model, EmitOptions(args.file)), args.force)
