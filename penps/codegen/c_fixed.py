@@ -885,6 +885,59 @@ static int penps_cell(const penps_record *rec, int i, char *buf, int cap)
     buf[k] = 0;
     return k;
 }
+
+static void penps_fail(const char *prog, const char *path, long line, const char *msg,
+                       const char *a, const char *b)
+{
+    fprintf(stderr, "%s: error: %s", prog, path);
+    if (line > 0) fprintf(stderr, ":%ld", line);
+    fprintf(stderr, ": ");
+    fprintf(stderr, msg, a, b);
+    fputc('\n', stderr);
+}
+
+static int penps_is_blank_text(const char *t, const char *e)
+{
+    while (t < e && penps_blank(*t)) t++;
+    return t == e;
+}
+
+/* the whole file (NULL after one line on stderr), its size in *size */
+static char *penps_read_file(const char *prog, const char *path, long *size)
+{
+    long cap = 1 << 16;
+    char *text;
+    FILE *f = fopen(path, "rb");
+    *size = 0;
+    if (f == NULL) {
+        penps_fail(prog, path, 0, "%s%s", strerror(errno), "");
+        return NULL;
+    }
+    text = malloc((size_t)cap);
+    while (text != NULL) {
+        const size_t got = fread(text + *size, 1, (size_t)(cap - *size), f);
+        *size += (long)got;
+        if (*size < cap) break;
+        cap *= 2;
+        text = realloc(text, (size_t)cap);
+    }
+    fclose(f);
+    if (text == NULL) fprintf(stderr, "%s: error: %s: out of memory\n", prog, path);
+    return text;
+}
+
+/* cell c of rec without its quoting and its blanks around, in buf (of size cap) */
+static const char *penps_name_cell(const penps_record *rec, int c, char *buf, int cap)
+{
+    int len = penps_cell(rec, c, buf, cap);
+    const char *t = buf, *e;
+    if (len < 0) len = 0;
+    e = buf + len;
+    while (t < e && penps_blank(*t)) t++;
+    while (e > t && penps_blank(e[-1])) e--;
+    buf[e - buf] = 0;
+    return t;
+}
 """
 
 
@@ -981,6 +1034,43 @@ def _main(gen: _Gen) -> str:
     return "\n".join(out)
 
 
+def _inputs_rows(gen: _Gen) -> list[str]:
+    """``--inputs``: the rows after the header, each cell a number of the format (raw), or
+    RAW_MAX + 1 for one outside it (the sample refuses it); a ragged row or a cell that is not
+    a number is one line and exit status 2, before anything runs."""
+    host = gen.system.host
+    assert host is not None
+    k = len(host.inputs)
+    n = gen.name
+    return [
+        f"    rows = malloc((size_t)(size / 2 + 1) * sizeof(int64_t) * {k} + 1);",
+        "    if (rows == NULL) return 2;",
+        "    for (line = 2;; line++) {",
+        "        const int got = penps_next(&pos, stop, &rec);",
+        "        if (got == 0) break;",
+        "        if (got < 0 || rec.n != ncols) {",
+        "            if (rec.n == 0 && got > 0) continue;  /* a blank line */",
+        '            fprintf(stderr, "%s: error: %s:%ld: %d values, the header has %d\\n", prog,',
+        "                    path, line, got < 0 ? PENPS_MAX_CELLS + 1 : rec.n, ncols);",
+        "            return 2;",
+        "        }",
+        f"        for (j = 0; j < {k}; j++) {{",
+        "            int64_t v = 0;",
+        "            const int len = penps_cell(&rec, where[j], cell, (int)sizeof cell);",
+        "            const int ok = len < 0 ? 0 : penps_parse(cell, cell + len, &v);",
+        "            if (ok == 0 || penps_is_blank_text(cell, cell + (len < 0 ? 0 : len))) {",
+        '                fprintf(stderr, "%s: error: %s:%ld: `%s` in column `%s` "',
+        '                        "is not a number\\n",',
+        '                        prog, path, line, len < 0 ? "..." : cell, penps_inputs_names[j]);',
+        "                return 2;",
+        "            }",
+        f"            rows[nrows * {k} + j] = ok == 1 ? v : {n}_RAW_MAX + 1;",
+        "        }",
+        "        nrows++;",
+        "    }",
+    ]
+
+
 def _inputs_mode(gen: _Gen) -> list[str]:
     """``--inputs IN.csv``: the file read whole and checked first (its messages those of
     ``penps run --inputs``), then one sample per row."""
@@ -1001,22 +1091,6 @@ def _inputs_mode(gen: _Gen) -> list[str]:
         *[f"    {c_string(s.slots[i].name)}," for i in shown],
         "};",
         "",
-        "static void penps_fail(const char *prog, const char *path, long line, const char *msg,",
-        "                       const char *a, const char *b)",
-        "{",
-        '    fprintf(stderr, "%s: error: %s", prog, path);',
-        '    if (line > 0) fprintf(stderr, ":%ld", line);',
-        '    fprintf(stderr, ": ");',
-        "    fprintf(stderr, msg, a, b);",
-        "    fputc('\\n', stderr);",
-        "}",
-        "",
-        "static int penps_is_blank_text(const char *t, const char *e)",
-        "{",
-        "    while (t < e && penps_blank(*t)) t++;",
-        "    return t == e;",
-        "}",
-        "",
         "static int penps_inputs(const char *prog, const char *path, uint64_t seed)",
         "{",
         f"    {n}_state s;",
@@ -1024,26 +1098,12 @@ def _inputs_mode(gen: _Gen) -> list[str]:
         f"    int where[{len(ins)}], j, c, ncols;",
         "    char *text;",
         "    const char *pos, *stop;",
-        "    long size = 0, cap = 1 << 16, line, nrows = 0, r;",
+        "    long size = 0, line, nrows = 0, r;",
         "    int64_t *rows;",
         "    penps_record rec;",
         "    char cell[512];",
-        '    FILE *f = fopen(path, "rb");',
-        "    if (f == NULL) {",
-        '        penps_fail(prog, path, 0, "%s%s", strerror(errno), "");',
+        "    if ((text = penps_read_file(prog, path, &size)) == NULL)",
         "        return 2;",
-        "    }",
-        "    text = malloc((size_t)cap);",
-        "    if (text == NULL) { fclose(f); return 2; }",
-        "    for (;;) {",
-        "        size_t got = fread(text + size, 1, (size_t)(cap - size), f);",
-        "        size += (long)got;",
-        "        if (size < cap) break;",
-        "        cap *= 2;",
-        "        text = realloc(text, (size_t)cap);",
-        "        if (text == NULL) { fclose(f); return 2; }",
-        "    }",
-        "    fclose(f);",
         "    pos = text;",
         "    stop = text + size;",
         "    if (size >= 3 && (unsigned char)text[0] == 0xEF && (unsigned char)text[1] == 0xBB",
@@ -1056,14 +1116,8 @@ def _inputs_mode(gen: _Gen) -> list[str]:
         "    }",
         "    ncols = rec.n;",
         "    for (c = 0; c < ncols; c++) {  /* every column an input, by its stripped name */",
-        "        const char *t = rec.start[c], *e;",
-        "        int len = penps_cell(&rec, c, cell, (int)sizeof cell), found = 0;",
-        "        if (len < 0) len = 0;",
-        "        t = cell;",
-        "        e = cell + len;",
-        "        while (t < e && penps_blank(*t)) t++;",
-        "        while (e > t && penps_blank(e[-1])) e--;",
-        "        cell[e - cell] = 0;",
+        "        const char *t = penps_name_cell(&rec, c, cell, (int)sizeof cell);",
+        "        int found = 0;",
         f"        for (j = 0; j < {len(ins)}; j++)",
         "            if (strcmp(t, penps_inputs_names[j]) == 0) found = 1;",
         "        if (!found) {",
@@ -1075,14 +1129,7 @@ def _inputs_mode(gen: _Gen) -> list[str]:
         f"    for (j = 0; j < {len(ins)}; j++) {{",
         "        where[j] = -1;",
         "        for (c = ncols - 1; c >= 0; c--) {  /* the first column of the name */",
-        "            const char *t, *e;",
-        "            int len = penps_cell(&rec, c, cell, (int)sizeof cell);",
-        "            if (len < 0) len = 0;",
-        "            t = cell;",
-        "            e = cell + len;",
-        "            while (t < e && penps_blank(*t)) t++;",
-        "            while (e > t && penps_blank(e[-1])) e--;",
-        "            cell[e - cell] = 0;",
+        "            const char *t = penps_name_cell(&rec, c, cell, (int)sizeof cell);",
         "            if (strcmp(t, penps_inputs_names[j]) == 0) where[j] = c;",
         "        }",
         "        if (where[j] < 0) {",
@@ -1091,31 +1138,7 @@ def _inputs_mode(gen: _Gen) -> list[str]:
         "            return 2;",
         "        }",
         "    }",
-        f"    rows = malloc((size_t)(size / 2 + 1) * sizeof(int64_t) * {len(ins)} + 1);",
-        "    if (rows == NULL) return 2;",
-        "    for (line = 2;; line++) {",
-        "        const int got = penps_next(&pos, stop, &rec);",
-        "        if (got == 0) break;",
-        "        if (got < 0 || rec.n != ncols) {",
-        "            if (rec.n == 0 && got > 0) continue;  /* a blank line */",
-        '            fprintf(stderr, "%s: error: %s:%ld: %d values, the header has %d\\n", prog,',
-        "                    path, line, got < 0 ? PENPS_MAX_CELLS + 1 : rec.n, ncols);",
-        "            return 2;",
-        "        }",
-        f"        for (j = 0; j < {len(ins)}; j++) {{",
-        "            int64_t v = 0;",
-        "            const int len = penps_cell(&rec, where[j], cell, (int)sizeof cell);",
-        "            const int ok = len < 0 ? 0 : penps_parse(cell, cell + len, &v);",
-        "            if (ok == 0 || penps_is_blank_text(cell, cell + (len < 0 ? 0 : len))) {",
-        '                fprintf(stderr, "%s: error: %s:%ld: `%s` in column `%s` "',
-        '                        "is not a number\\n",',
-        '                        prog, path, line, len < 0 ? "..." : cell, penps_inputs_names[j]);',
-        "                return 2;",
-        "            }",
-        f"            rows[nrows * {len(ins)} + j] = ok == 1 ? v : {n}_RAW_MAX + 1;",
-        "        }",
-        "        nrows++;",
-        "    }",
+        *_inputs_rows(gen),
         "    free(text);",
         f"    if ({n}_init(&s, NULL, seed) != 0) {{",
         "        penps_report(&s);",
