@@ -189,66 +189,30 @@ def time_c_sample(errors: np.ndarray, repeat: int) -> tuple[float, float] | None
     return float(ns), float.fromhex(acc)
 
 
-_C_FIXED_LOOP = r"""
-#define _POSIX_C_SOURCE 199309L
-#include <math.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <time.h>
-#include "@NAME@.h"
+def _fixed_loop() -> str:
+    """The host loop above for the fixed-point C: the host's doubles rounded into the format
+    (llrint: nearest, ties to even) on the way in, u back to a double on the way out."""
+    text = _C_HOST_LOOP
+    for old, new in (
+        ("#include <stdio.h>", "#include <math.h>\n#include <stdio.h>"),
+        (
+            "    unsigned long long steps = 0;",
+            "    unsigned long long steps = 0;\n    const double scale = "
+            "ldexp(1.0, @NAME@_FRAC_BITS), inv = ldexp(1.0, -@NAME@_FRAC_BITS);",
+        ),
+        (
+            "double in[3], out[1], e1 = 0.0,",
+            "int64_t in[3], out[1];\n        double e1 = 0.0,",
+        ),
+        ("in[0] = e;", "in[0] = (int64_t)llrint(e * scale);"),
+        ("in[1] = de;", "in[1] = (int64_t)llrint(de * scale);"),
+        ("in[2] = de - de1;", "in[2] = (int64_t)llrint((de - de1) * scale);"),
+        ("acc += out[0];", "acc += (double)out[0] * inv;"),
+    ):
+        assert old in text, old
+        text = text.replace(old, new)
+    return text
 
-/* The host loop above for the fixed-point C: the host's doubles rounded into the format
- * (llrint: nearest, ties to even) on the way in, u back to a double on the way out. */
-static double now(void)
-{
-    struct timespec t;
-    clock_gettime(CLOCK_MONOTONIC, &t);
-    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
-}
-
-int main(int argc, char **argv)
-{
-    FILE *f;
-    long n, k;
-    int r, repeat;
-    double *err, best = 1e300, acc = 0.0;
-    const double scale = ldexp(1.0, @NAME@_FRAC_BITS), inv = ldexp(1.0, -@NAME@_FRAC_BITS);
-    unsigned long long steps = 0;
-    if (argc != 3 || (f = fopen(argv[1], "rb")) == NULL) return 2;
-    repeat = atoi(argv[2]);
-    fseek(f, 0, SEEK_END);
-    n = ftell(f) / (long)sizeof(double);
-    fseek(f, 0, SEEK_SET);
-    err = malloc((size_t)n * sizeof *err);
-    if (err == NULL || fread(err, sizeof *err, (size_t)n, f) != (size_t)n) return 2;
-    for (r = 0; r < repeat; r++) {
-        @NAME@_state s;
-        int64_t in[3], out[1];
-        double e1 = 0.0, de1 = 0.0, t0;
-        if (@NAME@_init(&s, NULL, 0) != 0) return 1;
-        acc = 0.0;
-        steps = 0;
-        t0 = now();
-        for (k = 0; k < n; k++) {
-            const double e = err[k], de = e - e1;
-            int ran;
-            in[0] = (int64_t)llrint(e * scale);
-            in[1] = (int64_t)llrint(de * scale);
-            in[2] = (int64_t)llrint((de - de1) * scale);
-            ran = @NAME@_sample(&s, in, out);
-            if (ran < 0) return 1;
-            acc += (double)out[0] * inv;
-            steps += (unsigned long long)ran;
-            e1 = e;
-            de1 = de;
-        }
-        t0 = now() - t0;
-        if (t0 < best) best = t0;
-    }
-    printf("%.17g %a %llu\n", best / (double)n * 1e9, acc, steps);
-    return 0;
-}
-"""
 
 #: PIDMC's parameters in fixed point: its enzyme level 1e300 fits no format
 FIXED_PARAMS = {"big": 1000.0, "w_floor": -1000.0}
@@ -286,7 +250,7 @@ def time_c_fixed(errors: np.ndarray, repeat: int, number: str) -> dict | None:
                 _C_HOST_LOOP,
                 ["-ffp-contract=off"],
             ),
-            ("fixed", c_fixed.generate(ir, fmt, params=FIXED_PARAMS), _C_FIXED_LOOP, []),
+            ("fixed", c_fixed.generate(ir, fmt, params=FIXED_PARAMS), _fixed_loop(), []),
         ):
             folder = os.path.join(tmp, kind)
             cbackend.write(files, folder)
