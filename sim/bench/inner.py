@@ -189,6 +189,111 @@ def time_c_sample(errors: np.ndarray, repeat: int) -> tuple[float, float] | None
     return float(ns), float.fromhex(acc)
 
 
+def _fixed_loop() -> str:
+    """The host loop above for the fixed-point C: the host's doubles rounded into the format
+    (llrint: nearest, ties to even) on the way in, u back to a double on the way out."""
+    text = _C_HOST_LOOP
+    for old, new in (
+        ("#include <stdio.h>", "#include <math.h>\n#include <stdio.h>"),
+        (
+            "    unsigned long long steps = 0;",
+            "    unsigned long long steps = 0;\n    const double scale = "
+            "ldexp(1.0, @NAME@_FRAC_BITS), inv = ldexp(1.0, -@NAME@_FRAC_BITS);",
+        ),
+        (
+            "double in[3], out[1], e1 = 0.0,",
+            "int64_t in[3], out[1];\n        double e1 = 0.0,",
+        ),
+        ("in[0] = e;", "in[0] = (int64_t)llrint(e * scale);"),
+        ("in[1] = de;", "in[1] = (int64_t)llrint(de * scale);"),
+        ("in[2] = de - de1;", "in[2] = (int64_t)llrint((de - de1) * scale);"),
+        ("acc += out[0];", "acc += (double)out[0] * inv;"),
+    ):
+        assert old in text, old
+        text = text.replace(old, new)
+    return text
+
+
+#: PIDMC's parameters in fixed point: its enzyme level 1e300 fits no format
+FIXED_PARAMS = {"big": 1000.0, "w_floor": -1000.0}
+
+
+def time_c_fixed(errors: np.ndarray, repeat: int, number: str) -> dict | None:
+    """ns per PIDMC sample through the C back end in fixed point (``number``) and in doubles,
+    both with :data:`FIXED_PARAMS` and the general host sample (the fixed-point C has no
+    specialised one), built alike (``cc -std=c99 -O2``, the double one also
+    ``-ffp-contract=off``) and timed alternately; None without a C compiler."""
+    import os
+    import shutil
+    import subprocess
+    import tempfile
+
+    from penps.codegen import c as cbackend
+    from penps.codegen import c_fixed
+    from penps.fixed import parse_number
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        return None
+    fmt = parse_number(number)
+    assert fmt is not None
+    ir = PIDMCEnps().system.ir
+    out: dict = {"c_fixed_number": number}
+    with tempfile.TemporaryDirectory(prefix="penps-cbench-") as tmp:
+        data = os.path.join(tmp, "errors.bin")
+        np.ascontiguousarray(errors, dtype=np.float64).tofile(data)
+        exes = {}
+        for kind, files, loop_text, flags in (
+            (
+                "double",
+                cbackend.generate(ir, specialised=False, params=FIXED_PARAMS),
+                _C_HOST_LOOP,
+                ["-ffp-contract=off"],
+            ),
+            ("fixed", c_fixed.generate(ir, fmt, params=FIXED_PARAMS), _fixed_loop(), []),
+        ):
+            folder = os.path.join(tmp, kind)
+            cbackend.write(files, folder)
+            loop = os.path.join(folder, "host_loop.c")
+            with open(loop, "w", encoding="utf-8") as f:
+                f.write(loop_text.replace("@NAME@", files.name))
+            exe = os.path.join(folder, "host_loop")
+            src = os.path.join(folder, f"{files.name}.c")
+            cmd = [cc, "-std=c99", "-O2", *flags, src, loop, "-lm", "-o", exe]
+            subprocess.run(cmd, check=True, capture_output=True)
+            exes[kind] = exe
+        best: dict[str, float] = {}
+        for _ in range(3):  # alternately, the best of each
+            for kind, exe in exes.items():
+                done = subprocess.run(
+                    [exe, data, str(repeat)], capture_output=True, text=True, check=True
+                )
+                ns, acc, steps = done.stdout.split()
+                best[kind] = min(best.get(kind, float("inf")), float(ns))
+                out[f"c_{kind}_sum_u"] = float.fromhex(acc)
+                out[f"c_{kind}_steps"] = int(steps)
+    out["c_double_ns_per_sample"] = best["double"]
+    out["c_fixed_ns_per_sample"] = best["fixed"]
+    out["c_fixed_over_double"] = best["fixed"] / best["double"]
+    return out
+
+
+def format_c_fixed(r: dict | None) -> str:
+    if r is None:
+        return "C back end in fixed point: (no C compiler)"
+    return "\n".join(
+        [
+            "PIDMC through the C back end, big = 1000, w_floor = -1000, the general sample",
+            "(best of runs, alternately)",
+            f"  C, doubles                {r['c_double_ns_per_sample']:10.1f} ns   "
+            f"({r['c_double_steps']} steps in all, sum of u {r['c_double_sum_u']:.6g})",
+            f"  C, {r['c_fixed_number']:<22s} {r['c_fixed_ns_per_sample']:10.1f} ns   "
+            f"({r['c_fixed_steps']} steps in all, sum of u {r['c_fixed_sum_u']:.6g})",
+            f"  fixed / double = {r['c_fixed_over_double']:.2f}x",
+        ]
+    )
+
+
 def run_bench(samples: int = 200_000, interp_samples: int = 300, repeat: int = 5) -> dict:
     """The figures of ``penps sim bench`` as a dict."""
     errors = error_sequence(samples)
