@@ -164,7 +164,8 @@ class EnsembleParams:
 
     def __setitem__(self, name: str, value: Any) -> None:
         e = self._ensemble
-        e.buf[:, self._column(name)] = _values(name, value, e.n)
+        column = self._column(name)
+        e.buf[:, column] = e._rounded(f"parameter `{name}`", _values(name, value, e.n))
         e._compute_initial_values()
 
     def __iter__(self) -> Iterator[str]:
@@ -283,6 +284,7 @@ class Ensemble:
         ieee: bool = False,
         params: Mapping[str, Any] | None = None,
         progress: bool = False,
+        number: str = "float",
     ):
         layout = Layout.of(system)
         # before compiling anything: the contract part alone must fit (the tape is added below)
@@ -291,7 +293,8 @@ class Ensemble:
         seeds = seeds_of(seed, n)
         first = {k: v if isinstance(v, float) else float(v[0]) for k, v in values.items()}
         try:  # instance 0, which compiles the model; its buffers are every row's start
-            one = System.of(system, Options(engine, int(seeds[0]), ieee, progress), first)
+            options = Options(engine, int(seeds[0]), ieee, progress, number=number)
+            one = System.of(system, options, first)
         except PenpsRuntimeError as e:
             raise InstanceError(0, e, [0]) from None
         check_instances(n, one.buf.nbytes + one.ibuf.nbytes, system.name)
@@ -301,6 +304,8 @@ class Ensemble:
         self.engine = one.engine
         self.engine_reason = one.engine_reason
         self.ieee = ieee
+        #: None: doubles; else the fixed-point format every instance runs (penps.fixed)
+        self.number = one.number
         self._one = one
         self._drivers = _Drivers(one, progress)
         try:
@@ -324,7 +329,7 @@ class Ensemble:
             raise UsageError("an ensemble needs its number of instances")
         return cls(
             system, options.instances, options.engine, options.seed, options.ieee, params,
-            options.progress,
+            options.progress, options.number,
         )  # fmt: skip
 
     # ------------------------------------------------------------ views
@@ -372,7 +377,23 @@ class Ensemble:
         if name not in self._one._slot_index and name in self.params:
             self.params[name] = value
             return
-        self.buf[:, self.index(name)] = _values(name, value, self.n)
+        self.buf[:, self.index(name)] = self._rounded(f"`{name}`", _values(name, value, self.n))
+
+    def _rounded(self, what: str, values: np.ndarray | float) -> np.ndarray | float:
+        """Fixed point: ``values`` rounded into the format, as a single run rounds one
+        (ValueError naming ``what`` and the first instance whose value does not fit);
+        doubles: as they are."""
+        fmt = self.number
+        if fmt is None:
+            return values
+        raw = np.rint(np.asarray(values, dtype=np.float64) * fmt.one)
+        with np.errstate(invalid="ignore"):
+            bad = np.flatnonzero(~((raw >= fmt.lo) & (raw <= fmt.hi)).reshape(-1))
+        if bad.size:
+            v = np.asarray(values).reshape(-1)[bad[0]]
+            where = "" if np.ndim(values) == 0 else f" (instance {bad[0]})"
+            raise ValueError(f"{what}: {float(v)!r}{where} does not fit {fmt.range_text()}")
+        return raw / fmt.one if np.ndim(values) else float(raw) / fmt.one
 
     @property
     def state(self) -> np.ndarray:
@@ -507,12 +528,36 @@ class Ensemble:
         inp = np.ascontiguousarray(inp)
         out = np.zeros((self.n, n_out), dtype=np.float64)
         status = np.zeros(self.n, dtype=np.int64)
+        early = self._check_inputs(inp, status)
         d = self._drivers
         d.sample_all(d.sample, self.buf, self.ibuf, inp, out, status)
         failed = np.flatnonzero(status < 0)
         if failed.size:
+            first = int(failed[0])
+            if first in early:  # the single run's own error for an input out of the format
+                raise InstanceError(first, early[first], failed.tolist())
             raise self._error(failed)
         return out
+
+    def _check_inputs(self, inputs: np.ndarray, status: np.ndarray) -> dict[int, PenpsRuntimeError]:
+        """Fixed point: each running instance whose inputs do not fit the format gets the
+        error a single run's sample gives (recorded in its row, which the sample then leaves
+        alone; its status -1); returns those errors by instance."""
+        fmt, host = self.number, self.ir.host
+        if fmt is None or host is None or not host.inputs:
+            return {}
+        raw = np.rint(inputs * fmt.one)
+        with np.errstate(invalid="ignore"):
+            fits = ((raw >= fmt.lo) & (raw <= fmt.hi)).all(axis=1)
+        errors: dict[int, PenpsRuntimeError] = {}
+        interp = self._one._interp
+        for i in np.flatnonzero(~fits & ~self.failed).tolist():
+            try:
+                interp.check_inputs(self.ibuf[i], inputs[i])
+            except PenpsRuntimeError as e:
+                errors[i] = e
+                status[i] = -1
+        return errors
 
     def run(self, n: int) -> np.ndarray:
         """The traces of ``n`` steps: [N, n + 1, slots], row 0 the current states. If an

@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, overload
 
-from . import ast, fixed, ir
+from . import ast, ir
 from .ast import System as _System  # (a Model's field `ast` hides the module)
 from .diagnostics import CompileError, Diagnostic, UsageError
 from .engines.engine import Options
@@ -126,13 +126,9 @@ class Model:
         (instance i gets S + i) or N seeds.
 
         ``number``: ``"float"`` (IEEE doubles) or ``"fixed:W.F"``, exact W-bit fixed point with
-        F fraction bits (docs/semantics.md, "Fixed point"; one system only for now)."""
+        F fraction bits (docs/semantics.md, "Fixed point"), for one system or an ensemble."""
         options = Options(engine, seed, ieee, progress, instances, number)
         if instances is not None:
-            if fixed.parse_number(number) is not None:
-                raise UsageError(
-                    f"--number {number}: ensembles (instances) run doubles only for now"
-                )
             from .ensemble import Ensemble
 
             extra = _check_params(self.ir, params, per_instance=True)

@@ -271,13 +271,23 @@ def test_bench_in_fixed_point_measures_against_float(tmp_path):
     assert d["fixed_over_float"] == pytest.approx(ratio) and ratio > 0
 
 
-def test_ensembles_refuse_fixed_point(tmp_path):
+@pytest.mark.parametrize("engine", ["auto", "array"])
+def test_ensembles_run_fixed_point(tmp_path, engine):
     path = tmp_path / "h.penps"
     path.write_text(HAND)
-    code, out, err = _cli(
-        "run", str(path), "--steps", "1", "--number", "fixed:16.8", "--instances", "2"
-    )
-    assert code == 2 and err.count("\n") == 1 and "ensembles (instances) run doubles only" in err
+    argv = ["run", str(path), "--steps", "3", "--number", "fixed:16.8", "--engine", engine]
+    code, single, err1 = _cli(*argv, "--csv", "-")
+    code2, out, err = _cli(*argv, "--instances", "2", "--csv", "-")
+    # each instance prints the single run's rows (exact decimals), then the same error
+    assert code == code2 == 1 and single.splitlines()[2] == "1,0.1484375,-0.66796875,0.30078125,40"
+    rows = out.splitlines()
+    assert rows[0] == "instance," + single.splitlines()[0]
+    for line in single.splitlines()[1:]:
+        assert {f"0,{line}", f"1,{line}"} <= set(rows)
+    assert len(rows) == 1 + 2 * (len(single.splitlines()) - 1)
+    for i in (0, 1):
+        assert f"`m program 3` of instance {i} at step 3" in err
+    assert err.splitlines()[-1] == "penps: 2 of 2 instances failed"
 
 
 @pytest.mark.parametrize(

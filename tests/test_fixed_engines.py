@@ -1,6 +1,7 @@
-"""Fixed point: the jit against the reference interpreter, bit for bit, errors included, on
-random models (every derivation mode, gates, guards, zero-reset, hosts) at several formats,
-narrow ones among them (fixed:16.8, fixed:10.9, fixed:8.0) where overflow is common.
+"""Fixed point: the jit, the array engine and ensembles (each member) against the reference
+interpreter, bit for bit, errors included, on random models (every derivation mode, gates,
+guards, zero-reset, hosts) at several formats, narrow ones among them (fixed:16.8,
+fixed:10.9, fixed:8.0) where overflow is common.
 
 The models come from this run's seed (``runseed``), as in test_engines."""
 
@@ -17,7 +18,9 @@ from test_engines import _outcome
 import penps
 from penps.engines.interp import PenpsRuntimeError
 from penps.engines.registry import EngineRefused
+from penps.ensemble import InstanceError
 from penps.fixed import NumberError, parse_number
+from penps.generate import tree_model
 
 FORMATS = ["fixed:16.8", "fixed:32.16", "fixed:10.9", "fixed:8.0", "fixed:24.12"]
 CONSTANTS = ["0", "0.5", "1", "2", "3", "-1.5", "0.25", "0.1", "1.1", "7"]
@@ -138,55 +141,91 @@ PROPERTY = settings(
 )
 
 
+#: the engines checked against the interpreter: "ensemble:E" is an ensemble of MEMBERS
+#: instances on engine E, each member against a single interpreter run of its seed; the
+#: array engine's kernels and the ensemble drivers are compiled once for every model, the
+#: jit per model (an ensemble on it, which compiles the model again, is in the slow runs)
+ENGINES = ["jit", "array", "ensemble:array", pytest.param("ensemble:jit", marks=pytest.mark.slow)]
+MEMBERS = 4
+
+
+def _member_outcomes(ens, n: int) -> list[tuple[np.ndarray, tuple[object, ...] | None]]:
+    """What _outcome gives for each member of an ensemble run for ``n`` steps at once."""
+    trace = np.full((ens.n, n + 1, ens.n_slots), np.nan)
+    ens.run_into(trace)
+    out = []
+    for i in range(ens.n):
+        error = ens.instance_error(i)
+        done = int(ens.steps[i])
+        e = None if error is None else error.error
+        out.append((trace[i, : done + 1], None if e is None else (e.step, e.where, e.kind, str(e))))
+    return out
+
+
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("number", FORMATS)
 @seeded(RUN_SEED)
 @PROPERTY
 @given(src=fixed_models(), trial_seed=st.integers(0, 2**32))
-def test_random_models_jit_equals_interp(src: str, trial_seed: int, number: str) -> None:
+def test_random_models_equal_interp(src: str, trial_seed: int, number: str, engine: str) -> None:
     note(reproduce_line())
     note(src)
     model = penps.load_text(src)
     fmt = parse_number(number)
     assert fmt is not None
+    kind = engine.removeprefix("ensemble:")
+    members = MEMBERS if engine.startswith("ensemble:") else None
     try:
         ref = model.compile(engine="interp", seed=trial_seed, number=number)
     except (NumberError, PenpsRuntimeError) as e:  # a constant that does not fit: both refuse
         with pytest.raises(type(e), match="does not fit"):
-            model.compile(engine="jit", seed=trial_seed, number=number)
+            model.compile(engine=kind, seed=trial_seed, number=number, instances=members)
         return
-    jit = model.compile(engine="jit", seed=trial_seed, number=number)
+    fast = model.compile(engine=kind, seed=trial_seed, number=number, instances=members)
+    assert fast.engine == kind
     rng = np.random.default_rng(trial_seed)
     errors = 0
     for trial in range(8):
-        jit.reset()
-        ref.reset()
-        start = _start(rng, fmt, jit.n_slots, trial)
-        jit.state[:] = start
-        ref.state[:] = start
-        a, ea = _outcome(jit, 10)
-        b, eb = _outcome(ref, 10)
-        assert np.array_equal(a, b)
-        assert ea == eb
-        errors += ea is not None
-        assert (jit.ibuf == ref.ibuf).all()
-        assert np.array_equal(jit.buf, ref.buf)
-    note(f"{errors} runs of 8 stopped on an error")
+        fast.reset()
+        starts = [_start(rng, fmt, ref.n_slots, trial) for _ in range(members or 1)]
+        if members is None:
+            fast.state[:] = starts[0]
+            got = [_outcome(fast, 10)]
+        else:
+            fast.state[:] = np.array(starts)
+            got = _member_outcomes(fast, 10)
+        for i, (a, ea) in enumerate(got):  # member i: seed trial_seed + i
+            ref.reset(trial_seed + i)
+            ref.state[:] = starts[i]
+            b, eb = _outcome(ref, 10)
+            assert np.array_equal(a, b)
+            assert ea == eb
+            errors += ea is not None
+            row = fast.buf[i] if members else fast.buf
+            irow = fast.ibuf[i] if members else fast.ibuf
+            assert (irow == ref.ibuf).all()
+            assert np.array_equal(row[: ref.layout.buf_len], ref.buf)
+    note(f"{errors} runs of {8 * (members or 1)} stopped on an error")
 
 
+@pytest.mark.parametrize("engine", ["jit", "array"])
 @pytest.mark.parametrize("number", ["fixed:16.8", "fixed:32.16"])
 @seeded(RUN_SEED)
 @PROPERTY
 @given(src=fixed_models(host=True), trial_seed=st.integers(0, 2**32))
-def test_random_host_samples_jit_equals_interp(src: str, trial_seed: int, number: str) -> None:
+def test_random_host_samples_equal_interp(
+    src: str, trial_seed: int, number: str, engine: str
+) -> None:
     note(reproduce_line())
     note(src)
     model = penps.load_text(src)
     fmt = parse_number(number)
     assert fmt is not None
-    jit = model.compile(engine="jit", seed=trial_seed, number=number)
+    jit = model.compile(engine=engine, seed=trial_seed, number=number)
     ref = model.compile(engine="interp", seed=trial_seed, number=number)
     rng = np.random.default_rng(trial_seed)
     n_in = len(jit.inputs)
+    contract = ref.layout.buf_len  # (the array engine's tape follows)
     for trial in range(6):
         jit.reset()
         ref.reset()
@@ -198,11 +237,11 @@ def test_random_host_samples_jit_equals_interp(src: str, trial_seed: int, number
                 with pytest.raises(PenpsRuntimeError) as info:
                     ref.sample(inputs)
                 assert str(info.value) == str(e)
-                assert np.array_equal(jit.buf, ref.buf) and (jit.ibuf == ref.ibuf).all()
+                assert np.array_equal(jit.buf[:contract], ref.buf) and (jit.ibuf == ref.ibuf).all()
                 break
             out_r = ref.sample(inputs)
             assert np.array_equal(out_j, out_r)
-            assert np.array_equal(jit.buf, ref.buf) and (jit.ibuf == ref.ibuf).all()
+            assert np.array_equal(jit.buf[:contract], ref.buf) and (jit.ibuf == ref.ibuf).all()
         # the kernel itself, as a host loop calls it: an input out of range is recorded
         k = jit.kernel
         if n_in:
@@ -212,14 +251,63 @@ def test_random_host_samples_jit_equals_interp(src: str, trial_seed: int, number
             jit.reset()
 
 
-def test_the_hand_trace_on_the_jit():
+@pytest.mark.parametrize("number", ["fixed:16.8", "fixed:32.16"])
+@seeded(RUN_SEED)
+@PROPERTY
+@given(src=fixed_models(host=True), trial_seed=st.integers(0, 2**32))
+def test_random_host_samples_of_ensemble_members_equal_interp(
+    src: str, trial_seed: int, number: str
+) -> None:
+    """Each member's samples (its own inputs, some out of the format) are a single
+    interpreter run's: outputs, buffers and errors (the same message)."""
+    note(reproduce_line())
+    note(src)
+    model = penps.load_text(src)
+    ens = model.compile(engine="array", seed=trial_seed, number=number, instances=MEMBERS)
+    ref = model.compile(engine="interp", seed=trial_seed, number=number)
+    rng = np.random.default_rng(trial_seed)
+    n_in, contract = len(ens.inputs), ref.layout.buf_len
+    for _ in range(4):
+        ens.reset()
+        rows = [rng.normal(scale=[1.0, 50.0, 1e4][k % 3], size=(5, n_in)) for k in range(MEMBERS)]
+        outputs, errors = np.zeros((5, MEMBERS, len(ens.outputs))), {}
+        for k in range(5):
+            try:
+                outputs[k] = ens.sample(np.array([r[k] for r in rows]).reshape(MEMBERS, n_in))
+            except InstanceError as e:  # the first failed member's error is its own
+                errors.setdefault(e.instance, str(e.error))
+                outputs[k] = np.nan
+        for i in range(MEMBERS):
+            ref.reset(trial_seed + i)
+            for k in range(5):
+                try:
+                    out = ref.sample(rows[i][k])
+                except PenpsRuntimeError as e:
+                    assert errors.get(i, str(e)) == str(e)
+                    assert ens.instance_error(i) is not None
+                    break
+                assert np.array_equal(outputs[k, i], out) or np.isnan(outputs[k]).all()
+            else:
+                assert ens.instance_error(i) is None
+            assert np.array_equal(ens.buf[i, :contract], ref.buf)
+            assert (ens.ibuf[i] == ref.ibuf).all()
+
+
+@pytest.mark.parametrize("engine", ["jit", "array", "ensemble"])
+def test_the_hand_trace_on_the_compiled_engines(engine: str):
     from test_fixed import HAND
 
-    jit = penps.load_text(HAND).compile(engine="jit", number="fixed:16.8")
-    ref = penps.load_text(HAND).compile(engine="interp", number="fixed:16.8")
-    assert jit.engine == "jit"
-    a, ea = _outcome(jit, 5)
+    model = penps.load_text(HAND)
+    ref = model.compile(engine="interp", number="fixed:16.8")
     b, eb = _outcome(ref, 5)
+    if engine == "ensemble":  # two members, each the single run
+        ens = model.compile(engine="array", number="fixed:16.8", instances=2)
+        for a, ea in _member_outcomes(ens, 5):
+            assert np.array_equal(a, b) and ea == eb and ea is not None and ea[0] == 3
+        return
+    fast = model.compile(engine=engine, number="fixed:16.8")
+    assert fast.engine == engine
+    a, ea = _outcome(fast, 5)
     assert np.array_equal(a, b) and ea == eb and ea is not None and ea[0] == 3
 
 
@@ -230,5 +318,32 @@ def test_engine_choice_in_fixed_point():
     assert wide.engine == "interp" and "W = 48 > 32" in wide.engine_reason
     with pytest.raises(EngineRefused, match="use --engine interp"):
         model.compile(engine="jit", number="fixed:40.16")
-    with pytest.raises(EngineRefused, match="--engine array does not run fixed point"):
-        model.compile(engine="array", number="fixed:16.8")
+    assert model.compile(engine="array", number="fixed:32.20").engine == "array"
+    # a large model: the array engine, as auto picks it for doubles
+    big = penps.load_text(tree_model(150).replace("sin(", "tanh("))
+    assert big.compile().engine == "array"
+    chosen = big.compile(number="fixed:32.16", engine="auto")
+    assert chosen.engine == "array" and "fixed:32.16, W <= 32; 150 programs > 100" in (
+        chosen.engine_reason
+    )
+    assert big.compile(number="fixed:33.16").engine == "interp"
+
+
+@pytest.mark.parametrize("instances", [None, 3])
+def test_wider_formats_are_refused_by_the_array_engine(instances):
+    model = penps.load_text("system S { membrane m { var a = 1; a -> 1|a; } }")
+    with pytest.raises(EngineRefused) as e:
+        model.compile(engine="array", number="fixed:40.16", instances=instances)
+    assert str(e.value) == (
+        "--engine array runs fixed point up to W = 32 (--number fixed:40.16); use --engine interp"
+    )
+
+
+def test_the_array_engine_refuses_a_share_ratio_it_cannot_hold():
+    model = penps.load_text(
+        "system S { membrane m { var a = 1, b = 0; a -> 1.1|a + 0.30000000001|b; } }"
+    )
+    with pytest.raises(EngineRefused) as e:
+        model.compile(engine="array", number="fixed:32.16")
+    assert "\n" not in str(e.value) and "a share's ratio needs more than 31 bits" in str(e.value)
+    assert model.compile(number="fixed:32.16").engine == "interp"

@@ -325,7 +325,7 @@ def _run_ensemble(args: argparse.Namespace, model: Any, make: Any) -> int:
               f"thread{'s' * (ens.threads != 1)}", file=sys.stderr)  # fmt: skip
     progress = _run_progress(args)
     errors = _write_trace(
-        args.csv, make(ens.names, instances=True),
+        args.csv, make(ens.names, instances=True, number=ens.number),
         lambda writer: stream_ensemble(ens, args.steps, writer, progress),
     )  # fmt: skip
     if not errors:

@@ -117,7 +117,7 @@ def _jit_refusal(system: ir.IRSystem, size: int, what: str) -> str:
 
 #: The engines that run fixed point, with the widest format each runs (docs/semantics.md,
 #: "Fixed point"); the others run doubles only.
-FIXED_WIDTH = {"interp": fixed.MAX_WIDTH, "jit": 32}
+FIXED_WIDTH = {"interp": fixed.MAX_WIDTH, "jit": 32, "array": 32}
 
 
 def _fixed_jit_refusal(system: ir.IRSystem, number: fixed.Format) -> str:
@@ -127,12 +127,25 @@ def _fixed_jit_refusal(system: ir.IRSystem, number: fixed.Format) -> str:
     return refusal(system, number) or _jit_refusal(system, size, f"{size} programs")
 
 
+def _fixed_array_refusal(system: ir.IRSystem, number: fixed.Format) -> str:
+    from .tape import refusal
+
+    return refusal(system, number)
+
+
 def _choose_fixed(system: ir.IRSystem, engine: str, number: fixed.Format) -> tuple[str, str]:
     if engine == "jit":
         why = _fixed_jit_refusal(system, number)
         if why:
             raise EngineRefused(
                 f"{system.name}: the jit does not compile --number {number.name}: {why}; "
+                "use --engine interp (or auto)"
+            )
+    if engine == "array" and number.width <= FIXED_WIDTH["array"]:
+        why = _fixed_array_refusal(system, number)
+        if why:
+            raise EngineRefused(
+                f"{system.name}: the array engine does not run --number {number.name}: {why}; "
                 "use --engine interp (or auto)"
             )
     if engine != "auto":
@@ -148,6 +161,12 @@ def _choose_fixed(system: ir.IRSystem, engine: str, number: fixed.Format) -> tup
                 f"{number.name}); use --engine interp"
             )
         return engine, "as asked"
+    # the array engine where auto picks it for doubles (a large model, or one membrane the
+    # jit would compile whole), if it runs the format; else the jit; else the interpreter
+    in_float, reason = choose_engine(system)
+    if in_float == "array" and not _fixed_array_refusal(system, number):
+        as_float = reason.removeprefix("auto: ")
+        return "array", f"auto: {number.name}, W <= {FIXED_WIDTH['array']}; {as_float}"
     why = _fixed_jit_refusal(system, number)
     if not why and jit_size(system) > AUTO_JIT_MAX_PROGRAMS:
         why = f"more than {AUTO_JIT_MAX_PROGRAMS} programs"

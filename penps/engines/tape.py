@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import ir
+from .. import fixed, ir
 from ..kernel import Layout
 from .engine import Engine, Kernels, Options
 from .tape_isa import (
@@ -91,7 +91,8 @@ class _Code:
     """Accumulator code of expressions, appended to one array of int64 words; leaves are
     buf indices (constants are interned into the float part)."""
 
-    def __init__(self, param_offset: int, const_at: int):
+    def __init__(self, param_offset: int, const_at: int, fmt: fixed.Format | None = None):
+        self.fmt = fmt  # fixed point: constants as the format rounds them (penps.fixed)
         self.words = array("q")
         self.param_offset = param_offset
         self.const_at = const_at
@@ -109,13 +110,36 @@ class _Code:
             self._const_index[key] = at
         return at
 
+    def pair(self, num: int, den: int) -> int:
+        """Where two consecutive constants ``num``, ``den`` are (a fixed-point share's ratio,
+        exact as doubles below 2^53; each distinct pair once)."""
+        key = struct.pack("<dd", num, den)
+        at = self._const_index.get(key)
+        if at is None:
+            at = self.const_at + len(self.consts)
+            self.consts.extend((float(num), float(den)))
+            self._const_index[key] = at
+        return at
+
     def leaf(self, e: ir.IExpr) -> int:
         if isinstance(e, ir.Ref):
             return e.slot
         if isinstance(e, ir.ParamRef):
             return self.param_offset + e.index
         assert isinstance(e, ir.Const)
-        return self.const(e.value)
+        if self.fmt is None:
+            return self.const(e.value)
+        r = self.fmt.round(e.value)
+        assert r is not None  # fixed.check_system refuses a constant that does not fit
+        return self.const(self.fmt.value(r))
+
+    def operand(self, op: str, e: ir.IExpr) -> int:
+        """The right operand's leaf: in fixed point the exponent of `^` is a count (the
+        constant as it is), not a value of the format."""
+        if op == "^" and self.fmt is not None:
+            assert isinstance(e, ir.Const)
+            return self.const(float(e.value))
+        return self.leaf(e)
 
     def op(self, opcode: int, sub: int = 0, a: int = 0, b: int = 0) -> None:
         if a > FIELD or b > FIELD:
@@ -149,12 +173,12 @@ class _Code:
         sub = 0 if arith is not None else BIN_CODES[op]
         if _leaf(left) and _leaf(right):
             base = OP_BIN_2 if arith is None else OP_ADD_2 + arith
-            self.op(base, sub, self.leaf(left), self.leaf(right))
+            self.op(base, sub, self.leaf(left), self.operand(op, right))
             return
         self.emit(left)
         if _leaf(right):
             base = OP_BIN_R if arith is None else OP_ADD_R + arith
-            self.op(base, sub, self.leaf(right))
+            self.op(base, sub, self.operand(op, right))
         elif (
             op in ("+", "-")
             and isinstance(right, ir.Bin)
@@ -201,21 +225,67 @@ class _Code:
             raise ValueError(f"unknown function {e.func!r} with {len(args)} argument(s)")
 
 
-def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
+def _calls(e: ir.IExpr, name: str) -> bool:
+    if isinstance(e, ir.Fn):
+        return e.func == name or any(_calls(a, name) for a in e.args)
+    if isinstance(e, ir.Bin):
+        return _calls(e.left, name) or _calls(e.right, name)
+    return isinstance(e, ir.Neg) and _calls(e.operand, name)
+
+
+def _expressions(system: ir.IRSystem) -> list[ir.IExpr]:
+    out = list(system.init)
+    for p in system.programs:
+        out += [p.production] if p.guard is None else [p.production, p.guard]
+    if system.host is not None and system.host.until is not None:
+        out.append(system.host.until)
+    return out
+
+
+#: a fixed-point share's ratio is kept as two doubles, and its product with a raw value
+#: of at most 32 bits must fit in an int64
+_MAX_DENOMINATOR = 1 << 53
+
+
+def refusal(system: ir.IRSystem, fmt: fixed.Format) -> str:
+    """Why the array engine cannot run ``system`` in ``fmt`` ("" if it can): the jit's
+    limits (``W <= 32``: every product of two raw values in an int64; a share's ratio of at
+    most 31 bits), and a ratio's denominator below 2^53 (kept as a double)."""
+    from ..codegen.fixed_python import refusal as jit_refusal
+
+    why = jit_refusal(system, fmt)
+    if why:
+        return why
+    for p in system.programs:
+        for _, den in fixed.share_fractions(p.coefficients):
+            if den >= _MAX_DENOMINATOR:
+                return f"program `{p.label}`: a share's ratio needs more than 53 bits"
+    return ""
+
+
+def build(
+    system: ir.IRSystem, ieee: bool = False, number: fixed.Format | None = None
+) -> np.ndarray:
     """The tape of ``system``, to be placed at ``buf[Layout.buf_len:]`` (its last word
-    included: it says where the tape starts)."""
+    included: it says where the tape starts). ``number``: fixed point (its constants
+    rounded into the format, each share's ratio as two constants, tanh's table if the
+    model uses it; the caller has checked :func:`refusal`)."""
     lay = Layout.of(system)
     progs = system.programs
     n_p, n_m, n_s = len(progs), len(system.membranes), len(system.slots)
     base = lay.buf_len
-    code = _Code(lay.param_offset, base + HEADER)
+    code = _Code(lay.param_offset, base + HEADER, number)
     # the integer part is built with offsets relative to its start (`rel`), which is known
     # once the constants are: each offset stored below gets `at` added at the end
     ints = array("q", bytes(8 * (3 * n_m + n_p)))
     mem_rel, prog_rel = 0, 3 * n_m
     for p in progs:
         ints[prog_rel + p.index] = len(ints)
-        ws = [code.const(w) for _, w in p.repartition]
+        if number is None:
+            ws = [code.const(w) for _, w in p.repartition]
+        else:  # (numerator, denominator) of every share but the last, which takes the rest
+            fractions = fixed.share_fractions(p.coefficients) if p.repartition else ()
+            ws = [code.pair(num, den) for num, den in fractions] + [0] * bool(p.repartition)
         head = len(ints)
         ints.extend((0 if p.enzyme is None else p.enzyme + 1, len(p.reads), 0, len(ws), 0))
         ints.extend(p.reads)
@@ -270,6 +340,13 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
         for slot in m.reset:
             reset[slot] = 1
     ints.extend(reset)
+    tanh_rel = overflow_rel = -1
+    if number is not None:
+        if any(_calls(e, "tanh") for e in _expressions(system)):
+            tanh_rel = len(ints)
+            ints.extend(fixed.tanh_table(number.frac))
+        overflow_rel = len(ints)
+        ints.frombytes(bytes(8 * 2 * n_s))
 
     n_c = len(code.consts)
     at = base + HEADER + n_c  # where the integer part starts in buf
@@ -300,6 +377,11 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
         acc0_at,
         accx_at,
         at + reset_rel,
+        0 if number is None else number.frac + 1,
+        0 if number is None else number.lo,
+        0 if number is None else number.hi,
+        0 if tanh_rel < 0 else at + tanh_rel,
+        0 if overflow_rel < 0 else at + overflow_rel,
     ]
     tape[HEADER : HEADER + n_c] = np.frombuffer(code.consts, dtype=np.float64)
     body = t[HEADER + n_c : HEADER + n_c + len(ints)]
@@ -330,7 +412,7 @@ def kernels() -> tuple[Any, Any, Any]:
 
 
 def _words(system: ir.IRSystem, options: Options) -> np.ndarray:
-    return build(system, ieee=options.ieee)
+    return build(system, ieee=options.ieee, number=fixed.parse_number(options.number))
 
 
 def _kernels(system: ir.IRSystem, options: Options, interp: object) -> Kernels:

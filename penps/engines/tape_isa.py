@@ -109,6 +109,13 @@ H_CONSUMED = 15  # scratch: per slot, 1 once a program applied this step has rea
 H_ACC0 = 16  # scratch: per slot, its new value if consumed (0.0 + the shares so far)
 H_ACCX = 17  # scratch: per slot, its new value if not (its value + the shares so far)
 H_RESET = 18  # per slot, 1 if a zero-reset membrane clears it every step
-HEADER = 19
+# fixed point (docs/semantics.md, "Fixed point"): H_FRAC is F + 1 (0: doubles)
+H_FRAC = 19
+H_LO = 20  # the smallest raw value, -2^(W-1)
+H_HI = 21  # the largest, 2^(W-1) - 1
+H_TANH = 22  # where tanh's table of raw values starts (0: the model has no tanh)
+H_OVERFLOW = 23  # scratch: per slot, the first program (+ 1) whose share took acc0 out of
+# the format, then per slot the same for accx (0: none)
+HEADER = 24
 HOST_WORDS = 11
 R_READS = 5  # a record's reads start after its 5 counts

@@ -20,6 +20,7 @@ from llvmlite import ir as llvm
 from numba.core import types
 from numba.extending import intrinsic
 
+from ..fixed import TANH_BITS, TANH_END
 from ..kernel import (
     DIVISION_KIND,
     DOMAIN_KIND,
@@ -31,6 +32,7 @@ from ..kernel import (
     IB_RNG,
     IB_STEPS,
     NONFINITE_KIND,
+    OVERFLOW_KIND,
     SPLITMIX_GAMMA,
     SPLITMIX_M1,
     SPLITMIX_M2,
@@ -48,22 +50,28 @@ from .tape_isa import (
     BIN_NE,
     BIN_POW,
     FIELD,
+    FUNCTION_CODES,
     H_ACC0,
     H_ACCX,
     H_ACTIVE,
     H_CHECKED,
     H_CLAIMED,
     H_CONSUMED,
+    H_FRAC,
+    H_HI,
     H_HOST,
     H_INIT,
+    H_LO,
     H_MEMBRANES,
     H_N_MEMBRANES,
     H_N_PROGRAMS,
     H_N_SLOTS,
     H_ORDER,
+    H_OVERFLOW,
     H_PROGRAMS,
     H_RESET,
     H_STACK,
+    H_TANH,
     H_VALUES,
     H_WORK,
     H_X0,
@@ -398,6 +406,175 @@ def _evaluate(mem, pc, end, sp, checked):
     return acc, 0
 
 
+# ---------------------------------------------------------------- fixed point
+#
+# docs/semantics.md, "Fixed point" (penps.fixed is the reference): the buffers hold the
+# values as doubles (r * 2^-F, exact), a leaf is loaded as its raw int64 r, and every
+# operation is penps.fixed's on raw values with W <= 32 (a product of two raw values, or
+# one shifted left by F, fits in an int64), its result checked against [lo, hi]. The
+# stack and the new values of a step (acc0, accx) hold raw int64 words in this mode.
+
+_FX_ABS = FUNCTION_CODES["abs"]
+_FX_SGN = FUNCTION_CODES["sgn"]
+_FX_FLOOR = FUNCTION_CODES["floor"]
+_FX_CEIL = FUNCTION_CODES["ceil"]
+_FX_TANH_CELLS = TANH_END << TANH_BITS  # the table's last index
+
+
+@numba.njit(inline="always", **_OPTS)
+def _raw(mem, a, scale):
+    """The raw value of the double at buf[a] (a value of the format)."""
+    return int(np.rint(_get(mem, a) * scale))
+
+
+@numba.njit(inline="always", **_OPTS)
+def _fx_binary(code, x, y, f, one):
+    """Raw ``x (code) y``, unchecked: code 0..3 is + - * /, 4 + sub the other operators
+    (``^``: y is the whole exponent, repeated products checked by the caller); (value,
+    fault)."""
+    if code == 0:
+        return x + y, 0
+    if code == 1:
+        return x - y, 0
+    if code == 2:
+        return (x * y) >> f, 0
+    if code == 3:
+        if y == 0:
+            return np.int64(0), DIVISION_KIND
+        return (x << f) // y, 0
+    sub = code - 4
+    if sub == BIN_LT:
+        t = x < y
+    elif sub == BIN_LE:
+        t = x <= y
+    elif sub == BIN_GT:
+        t = x > y
+    elif sub == BIN_GE:
+        t = x >= y
+    elif sub == BIN_EQ:
+        t = x == y
+    else:
+        t = x != y
+    return (one if t else np.int64(0)), 0
+
+
+@numba.njit(**_OPTS)
+def _fx_power(x, n, f, lo, hi, one):
+    """Raw ``x ^ n`` for a whole 0 <= n <= 64: 1, or n - 1 products left to right, each
+    checked; (value, fault)."""
+    if n == 0:
+        return one, (OVERFLOW_KIND if one > hi else 0)
+    acc = x
+    for _ in range(n - 1):
+        acc = (acc * x) >> f
+        if acc < lo or acc > hi:
+            return acc, OVERFLOW_KIND
+    return acc, 0
+
+
+@numba.njit(**_OPTS)
+def _fx_function(mem, code, x, f, one, tanh):
+    """Raw ``abs sgn floor ceil tanh`` of ``x``, unchecked (penps.fixed's forms; tanh by
+    its table at ``tanh``)."""
+    if code == _FX_ABS:
+        return -x if x < 0 else x
+    if code == _FX_SGN:
+        return one if x > 0 else (-one if x < 0 else np.int64(0))
+    if code == _FX_FLOOR:
+        return (x >> f) << f
+    if code == _FX_CEIL:
+        return ((x + (one - 1)) >> f) << f
+    m = -x if x < 0 else x  # tanh
+    t = m << TANH_BITS
+    i = t >> f
+    if i >= _FX_TANH_CELLS:
+        y = _int(mem, tanh + _FX_TANH_CELLS)
+    else:
+        y0 = _int(mem, tanh + i)
+        y = y0 + (((_int(mem, tanh + i + 1) - y0) * (t - (i << f))) >> f)
+    return -y if x < 0 else y
+
+
+@numba.njit(**_OPTS)
+def _evaluate_fixed(mem, pc, end, sp, h):
+    """Run the code _int(mem, pc:end) on raw values (stack of int64 words at sp): (raw
+    value, fault kind or 0), the first failing operation in penps.fixed's order."""
+    f = _int(mem, h + H_FRAC) - 1
+    lo = _int(mem, h + H_LO)
+    hi = _int(mem, h + H_HI)
+    tanh = _int(mem, h + H_TANH)
+    one = np.int64(1) << f
+    scale = np.float64(one)
+    acc = 0
+    while pc < end:
+        w = _int(mem, pc)
+        pc += 1
+        op = w & 63
+        a = (w >> A_SHIFT) & FIELD
+        b = (w >> B_SHIFT) & FIELD
+        sub = (w >> SUB_SHIFT) & 63
+        fault = 0
+        if op == OP_LD:
+            acc = _raw(mem, a, scale)
+            continue
+        if op == OP_PUSH:
+            _put_int(mem, sp, acc)
+            sp += 1
+            continue
+        if op == OP_ADDMUL or op == OP_SUBMUL:  # acc +- (a * b), the product checked first
+            t = (_raw(mem, a, scale) * _raw(mem, b, scale)) >> f
+            if t < lo or t > hi:
+                return t, OVERFLOW_KIND
+            acc = acc + t if op == OP_ADDMUL else acc - t
+        elif op == OP_NEG:
+            acc = -acc
+        elif op == OP_FN or op == OP_FN_L:
+            acc = _fx_function(mem, sub, _raw(mem, a, scale) if op == OP_FN_L else acc, f, one,
+                               tanh)  # fmt: skip
+        elif op >= OP_MIN_R:  # min and max: the first of equals kept, nothing to check
+            is_min = op == OP_MIN_R or op == OP_MIN_2 or op == OP_MIN_S
+            if op == OP_MIN_R or op == OP_MAX_R:
+                x, y = acc, _raw(mem, a, scale)
+            elif op == OP_MIN_2 or op == OP_MAX_2:
+                x, y = _raw(mem, a, scale), _raw(mem, b, scale)
+            else:
+                sp -= 1
+                x, y = _int(mem, sp), acc
+            acc = y if ((y < x) if is_min else (y > x)) else x
+            continue
+        else:  # the binary operators: left operand x, right y
+            if op >= OP_ADD_R and op <= OP_DIV_R:
+                x, code = acc, op - OP_ADD_R
+            elif op >= OP_ADD_2 and op <= OP_DIV_2:
+                x, code = _raw(mem, a, scale), op - OP_ADD_2
+                a = b
+            elif op >= OP_ADD_S and op <= OP_DIV_S:
+                x, code = _int(mem, sp - 1), op - OP_ADD_S
+            elif op == OP_BIN_R:
+                x, code = acc, 4 + sub
+            elif op == OP_BIN_2:
+                x, code = _raw(mem, a, scale), 4 + sub
+                a = b
+            else:  # OP_BIN_S
+                x, code = _int(mem, sp - 1), 4 + sub
+            if op == OP_BIN_S or (op >= OP_ADD_S and op <= OP_DIV_S):
+                sp -= 1
+                y = acc
+            elif code == 4 + BIN_POW:  # the exponent: a whole count, not a raw value
+                acc, fault = _fx_power(x, np.int64(_get(mem, a)), f, lo, hi, one)
+                if fault != 0:
+                    return acc, fault
+                continue
+            else:
+                y = _raw(mem, a, scale)
+            acc, fault = _fx_binary(code, x, y, f, one)
+            if fault != 0:
+                return acc, fault
+        if acc < lo or acc > hi:
+            return acc, OVERFLOW_KIND
+    return acc, 0
+
+
 @numba.njit(inline="always", **_OPTS)
 def _draw(rng):
     """One splitmix64 draw: (new state, u in [0, 1))."""
@@ -409,10 +586,12 @@ def _draw(rng):
 
 
 @numba.njit(inline="always", **_OPTS)
-def _gate_open(mem, r, stack):
+def _gate_open(mem, r, stack, h):
     """Whether the program whose record starts at _int(mem, r) is active: its gate open (no
     gate, no reads, or its enzyme > min(what F reads), the first of equals kept) and its
-    guard, if it has one, not 0.0 (IEEE arithmetic: it never fails; ``stack`` is free)."""
+    guard, if it has one, not 0.0 (IEEE arithmetic: it never fails; ``stack`` is free). In
+    fixed point (the tape at ``h`` says) the gate compares the doubles of raw values (the
+    same order) and the guard is computed on raw values, a fault making it not hold."""
     gate = _int(mem, r)
     n_reads = _int(mem, r + 1)
     if gate != 0 and n_reads != 0:
@@ -428,12 +607,15 @@ def _gate_open(mem, r, stack):
     if n_guard == 0:
         return True
     g0 = r + R_READS + n_reads + _int(mem, r + 2) + 2 * _int(mem, r + 3)
+    if _int(mem, h + H_FRAC) != 0:
+        raw, fault = _evaluate_fixed(mem, g0, g0 + n_guard, stack, h)
+        return fault == 0 and raw != 0
     value, _ = _evaluate(mem, g0, g0 + n_guard, stack, False)
     return value != 0.0
 
 
 @numba.njit(**_OPTS)
-def _one_parallel(mem, progs, first, count, order, claimed, rng, stack):
+def _one_parallel(mem, progs, first, count, order, claimed, rng, stack, h):
     """A one-parallel membrane's choice (docs/semantics.md): Fisher-Yates over its
     ``count`` programs from the identity (count - 1 draws, i = count-1 first), then one
     greedy pass in that order taking each active program that reads no slot already
@@ -453,7 +635,7 @@ def _one_parallel(mem, progs, first, count, order, claimed, rng, stack):
     for k in range(count):
         j = _int(mem, perm + k)
         r = _int(mem, progs + first + j)
-        if not _gate_open(mem, r, stack):
+        if not _gate_open(mem, r, stack, h):
             continue
         r0 = r + R_READS
         r1 = r0 + _int(mem, r + 1)
@@ -473,6 +655,59 @@ def _one_parallel(mem, progs, first, count, order, claimed, rng, stack):
             for q in range(r0, r0 + _int(mem, r + 1)):
                 _put_int(mem, claimed + _int(mem, q), 0)
     return rng
+
+
+@numba.njit(**_OPTS)
+def _fx_shares(mem, c1, n_targets, raw, acc0, accx, overflow, n_slots, lo, hi, which):
+    """Fixed point: add a production's raw shares to its targets' two candidate new values
+    (floor(raw * c_i / C) for each target but the last, the rest to the last); a sum out
+    of the format marks the slot's candidate with ``which`` (the program + 1) if it is the
+    first to take it out."""
+    rest = raw
+    for q in range(n_targets):
+        j = c1 + 2 * q
+        s = _int(mem, j)
+        if q == n_targets - 1:
+            share = rest
+        else:
+            k = _int(mem, j + 1)
+            share = (raw * np.int64(_get(mem, k))) // np.int64(_get(mem, k + 1))
+            rest -= share
+        v0 = _int(mem, acc0 + s) + share
+        vx = _int(mem, accx + s) + share
+        _put_int(mem, acc0 + s, v0)
+        _put_int(mem, accx + s, vx)
+        if (v0 < lo or v0 > hi) and _int(mem, overflow + s) == 0:
+            _put_int(mem, overflow + s, which)
+        if (vx < lo or vx > hi) and _int(mem, overflow + n_slots + s) == 0:
+            _put_int(mem, overflow + n_slots + s, which)
+
+
+@numba.njit(**_OPTS)
+def _fx_overflow(mem, n_slots, consumed, reset, overflow):
+    """Fixed point, at the end of a step: the first program (+ 1) whose share took a slot's
+    new value out of the format (the candidate that applies), 0 if none."""
+    first = 0
+    for s in range(n_slots):
+        cleared = _int(mem, consumed + s) != 0 or _int(mem, reset + s) != 0
+        which = _int(mem, overflow + s) if cleared else _int(mem, overflow + n_slots + s)
+        if which != 0 and (first == 0 or which < first):
+            first = which
+    return first
+
+
+@numba.njit(inline="always", **_OPTS)
+def _fail(mem, ibuf, work, values, active, n_active, consumed, n_slots, which, kind):
+    """A failing step changes nothing: the workspace back, no marks; the error recorded."""
+    for k in range(n_active):
+        q = _int(mem, active + k)
+        _put(mem, work + q, _get(mem, values + k))
+    for s in range(n_slots):
+        _put_int(mem, consumed + s, 0)
+    ibuf[IB_ERROR] = which
+    ibuf[IB_ERROR_STEP] = ibuf[IB_STEPS] + np.uint64(1)
+    ibuf[IB_ERROR_KIND] = kind
+    return 1
 
 
 _STEP_SIG = numba.int64(numba.float64[::1], numba.uint64[::1], numba.int64)
@@ -498,14 +733,27 @@ def step(buf, ibuf, n):
     accx = _int(mem, h + H_ACCX)
     consumed = _int(mem, h + H_CONSUMED)
     reset = _int(mem, h + H_RESET)
+    # fixed point: acc0 and accx hold raw int64 words; overflow marks the sums out of range
+    fx = _int(mem, h + H_FRAC) != 0
+    scale = np.float64(np.int64(1) << (_int(mem, h + H_FRAC) - 1)) if fx else 1.0
+    inv = 1.0 / scale
+    lo = _int(mem, h + H_LO)
+    hi = _int(mem, h + H_HI)
+    overflow = _int(mem, h + H_OVERFLOW)
     # One pass over the programs per step. Each slot's new value is computed twice as the
     # shares come, in program order: from 0.0 (acc0, if the step consumes the slot) and
     # from its value (accx, if not); at the end of the step the one that applies is kept.
     # These are the interpreter's additions (consume everything, then add the shares),
     # without a second and third pass over the programs' records.
     for s in range(n_slots):
-        _put(mem, acc0 + s, 0.0)
-        _put(mem, accx + s, _get(mem, s))
+        if fx:
+            _put_int(mem, acc0 + s, 0)
+            _put_int(mem, accx + s, _raw(mem, s, scale))
+            _put_int(mem, overflow + s, 0)
+            _put_int(mem, overflow + n_slots + s, 0)
+        else:
+            _put(mem, acc0 + s, 0.0)
+            _put(mem, accx + s, _get(mem, s))
     rng = ibuf[IB_RNG]
     for _ in range(n):
         n_active = 0
@@ -522,7 +770,7 @@ def step(buf, ibuf, n):
             elif mode == MODE_SEQUENTIAL:  # one draw picks one of the active programs
                 k = 0
                 for p in range(first, first + count):
-                    if _gate_open(mem, _int(mem, progs + p), stack):
+                    if _gate_open(mem, _int(mem, progs + p), stack, h):
                         _put_int(mem, order + k, p)
                         k += 1
                 rng, u = _draw(rng)
@@ -531,45 +779,58 @@ def step(buf, ibuf, n):
                 first = _int(mem, order + int(u * k))
                 count = 1
             elif mode == MODE_ONE_PARALLEL:
-                rng = _one_parallel(mem, progs, first, count, order, claimed, rng, stack)
+                rng = _one_parallel(mem, progs, first, count, order, claimed, rng, stack, h)
             for p in range(first, first + count):
                 r = _int(mem, progs + p)
                 if mode == MODE_ONE_PARALLEL:
                     if _int(mem, order + p - first) == 0:  # not taken
                         continue
-                elif mode != MODE_SEQUENTIAL and not _gate_open(mem, r, stack):
+                elif mode != MODE_SEQUENTIAL and not _gate_open(mem, r, stack, h):
                     continue
                 c0 = r + R_READS + _int(mem, r + 1)
                 c1 = c0 + _int(mem, r + 2)
-                value, fault = _evaluate(mem, c0, c1, stack, checked)
-                if fault != 0:  # the step changes nothing: the workspace back, no marks
-                    for k in range(n_active):
-                        q = _int(mem, active + k)
-                        _put(mem, work + q, _get(mem, values + k))
-                    for s in range(n_slots):
-                        _put_int(mem, consumed + s, 0)
-                    ibuf[IB_ERROR] = p + 1
-                    ibuf[IB_ERROR_STEP] = ibuf[IB_STEPS] + np.uint64(1)
-                    ibuf[IB_ERROR_KIND] = fault
-                    return 1
+                raw = np.int64(0)
+                if fx:
+                    raw, fault = _evaluate_fixed(mem, c0, c1, stack, h)
+                    value = np.float64(raw) * inv
+                else:
+                    value, fault = _evaluate(mem, c0, c1, stack, checked)
+                if fault != 0:
+                    return _fail(mem, ibuf, work, values, active, n_active, consumed, n_slots,
+                                 p + 1, fault)  # fmt: skip
                 _put(mem, values + n_active, _get(mem, work + p))  # kept for a fault
                 _put(mem, work + p, value)
                 _put_int(mem, active + n_active, p)
                 n_active += 1
                 for j in range(r + R_READS, c0):
                     _put_int(mem, consumed + _int(mem, j), 1)
+                if fx:
+                    _fx_shares(mem, c1, _int(mem, r + 3), raw, acc0, accx, overflow, n_slots, lo,
+                               hi, p + 1)  # fmt: skip
+                    continue
                 for q in range(_int(mem, r + 3)):
                     j = c1 + 2 * q
                     s = _int(mem, j)
                     share = _get(mem, _int(mem, j + 1)) * value
                     _put(mem, acc0 + s, _get(mem, acc0 + s) + share)
                     _put(mem, accx + s, _get(mem, accx + s) + share)
+        if fx:
+            which = _fx_overflow(mem, n_slots, consumed, reset, overflow)
+            if which != 0:
+                return _fail(mem, ibuf, work, values, active, n_active, consumed, n_slots,
+                             which, OVERFLOW_KIND)  # fmt: skip
         for s in range(n_slots):
             cleared = _int(mem, consumed + s) != 0 or _int(mem, reset + s) != 0
-            v = _get(mem, acc0 + s) if cleared else _get(mem, accx + s)
-            _put(mem, s, v)
-            _put(mem, acc0 + s, 0.0)
-            _put(mem, accx + s, v)
+            if fx:
+                r = _int(mem, acc0 + s) if cleared else _int(mem, accx + s)
+                _put(mem, s, np.float64(r) * inv)
+                _put_int(mem, acc0 + s, 0)
+                _put_int(mem, accx + s, r)
+            else:
+                v = _get(mem, acc0 + s) if cleared else _get(mem, accx + s)
+                _put(mem, s, v)
+                _put(mem, acc0 + s, 0.0)
+                _put(mem, accx + s, v)
             _put_int(mem, consumed + s, 0)
         ibuf[IB_RNG] = rng
         ibuf[IB_STEPS] += np.uint64(1)
@@ -586,9 +847,25 @@ def init(buf):
     x0 = _int(mem, h + H_X0)
     tab = _int(mem, h + H_INIT)
     stack = _int(mem, h + H_STACK)
+    fx = _int(mem, h + H_FRAC) != 0
+    if fx:  # the parameters rounded into the format first (1 if one does not fit)
+        scale = np.float64(np.int64(1) << (_int(mem, h + H_FRAC) - 1))
+        lo = np.float64(_int(mem, h + H_LO))
+        hi = np.float64(_int(mem, h + H_HI))
+        for j in range(x0 + n_slots, _int(mem, h + H_WORK)):
+            t = np.rint(_get(mem, j) * scale)
+            if not (t >= lo and t <= hi):
+                return 1
+        for j in range(x0 + n_slots, _int(mem, h + H_WORK)):
+            _put(mem, j, np.rint(_get(mem, j) * scale) / scale)
     failed = 0
     for i in range(n_slots):
-        value, fault = _evaluate(mem, _int(mem, tab + i), _int(mem, tab + i + 1), stack, checked)
+        if fx:
+            raw, fault = _evaluate_fixed(mem, _int(mem, tab + i), _int(mem, tab + i + 1), stack, h)
+            value = np.float64(raw) / scale
+        else:
+            value, fault = _evaluate(mem, _int(mem, tab + i), _int(mem, tab + i + 1), stack,
+                                     checked)  # fmt: skip
         if fault != 0:
             failed = 1
         _put(mem, x0 + i, value)
@@ -617,11 +894,25 @@ def sample(buf, ibuf, inputs, outputs):
     inp, n_in = _int(mem, host + 3), _int(mem, host + 4)
     out, n_out = _int(mem, host + 5), _int(mem, host + 6)
     res, n_res = _int(mem, host + 7), _int(mem, host + 8)
+    n_prog = _int(mem, h + H_N_PROGRAMS)
+    fx = _int(mem, h + H_FRAC) != 0
+    scale = np.float64(np.int64(1) << (_int(mem, h + H_FRAC) - 1)) if fx else 1.0
+    if fx:  # an input that does not fit the format: the sample changes nothing
+        lo = np.float64(_int(mem, h + H_LO))
+        hi = np.float64(_int(mem, h + H_HI))
+        for i in range(n_in):
+            t = np.rint(inputs[i] * scale)
+            if not (t >= lo and t <= hi):
+                ibuf[IB_ERROR] = n_prog + 2
+                ibuf[IB_ERROR_STEP] = s0 + np.uint64(1)
+                ibuf[IB_ERROR_KIND] = OVERFLOW_KIND
+                return -1
     for j in range(res, res + n_res):
         s = _int(mem, j)
         _put(mem, s, _get(mem, x0 + s))
     for i in range(n_in):
-        _put(mem, _int(mem, inp + i), inputs[i])
+        v = np.rint(inputs[i] * scale) / scale if fx else inputs[i]
+        _put(mem, _int(mem, inp + i), v)
     if _int(mem, host + 1) == 0:
         r = step(buf, ibuf, max_steps)
         k = ibuf[IB_STEPS] - s0
@@ -630,7 +921,6 @@ def sample(buf, ibuf, inputs, outputs):
             return -1
     else:
         checked = _int(mem, h + H_CHECKED) != 0
-        n_prog = _int(mem, h + H_N_PROGRAMS)
         work = _int(mem, h + H_WORK)
         stack = _int(mem, h + H_STACK)
         for _ in range(max_steps):
@@ -638,7 +928,12 @@ def sample(buf, ibuf, inputs, outputs):
                 ibuf[IB_LAST_STEPS] = ibuf[IB_STEPS] - s0
                 return -1
             ibuf[IB_LAST_STEPS] = ibuf[IB_STEPS] - s0
-            value, fault = _evaluate(mem, _int(mem, host + 9), _int(mem, host + 10), stack, checked)
+            u0, u1 = _int(mem, host + 9), _int(mem, host + 10)
+            if fx:
+                raw, fault = _evaluate_fixed(mem, u0, u1, stack, h)
+                value = np.float64(raw) / scale
+            else:
+                value, fault = _evaluate(mem, u0, u1, stack, checked)
             if fault != 0:
                 ibuf[IB_ERROR] = n_prog + 1
                 ibuf[IB_ERROR_STEP] = ibuf[IB_STEPS]
