@@ -147,6 +147,7 @@ PROPERTY = settings(
 #: jit per model (an ensemble on it, which compiles the model again, is in the slow runs)
 ENGINES = ["jit", "array", "ensemble:array", pytest.param("ensemble:jit", marks=pytest.mark.slow)]
 MEMBERS = 4
+EXAMPLES = {"jit": 3, "array": 15, "ensemble:array": 5, "ensemble:jit": 3}
 
 
 def _member_outcomes(ens, n: int) -> list[tuple[np.ndarray, tuple[object, ...] | None]]:
@@ -164,48 +165,53 @@ def _member_outcomes(ens, n: int) -> list[tuple[np.ndarray, tuple[object, ...] |
 
 @pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("number", FORMATS)
-@seeded(RUN_SEED)
-@PROPERTY
-@given(src=fixed_models(), trial_seed=st.integers(0, 2**32))
-def test_random_models_equal_interp(src: str, trial_seed: int, number: str, engine: str) -> None:
-    note(reproduce_line())
-    note(src)
-    model = penps.load_text(src)
-    fmt = parse_number(number)
-    assert fmt is not None
-    kind = engine.removeprefix("ensemble:")
-    members = MEMBERS if engine.startswith("ensemble:") else None
-    try:
-        ref = model.compile(engine="interp", seed=trial_seed, number=number)
-    except (NumberError, PenpsRuntimeError) as e:  # a constant that does not fit: both refuse
-        with pytest.raises(type(e), match="does not fit"):
-            model.compile(engine=kind, seed=trial_seed, number=number, instances=members)
-        return
-    fast = model.compile(engine=kind, seed=trial_seed, number=number, instances=members)
-    assert fast.engine == kind
-    rng = np.random.default_rng(trial_seed)
-    errors = 0
-    for trial in range(8):
-        fast.reset()
-        starts = [_start(rng, fmt, ref.n_slots, trial) for _ in range(members or 1)]
-        if members is None:
-            fast.state[:] = starts[0]
-            got = [_outcome(fast, 10)]
-        else:
-            fast.state[:] = np.array(starts)
-            got = _member_outcomes(fast, 10)
-        for i, (a, ea) in enumerate(got):  # member i: seed trial_seed + i
-            ref.reset(trial_seed + i)
-            ref.state[:] = starts[i]
-            b, eb = _outcome(ref, 10)
-            assert np.array_equal(a, b)
-            assert ea == eb
-            errors += ea is not None
-            row = fast.buf[i] if members else fast.buf
-            irow = fast.ibuf[i] if members else fast.ibuf
-            assert (irow == ref.ibuf).all()
-            assert np.array_equal(row[: ref.layout.buf_len], ref.buf)
-    note(f"{errors} runs of {8 * (members or 1)} stopped on an error")
+def test_random_models_equal_interp(number: str, engine: str) -> None:
+    # examples per engine: the jit compiles each model, the array engine nothing (its
+    # products and shares round on few of them: many constants are powers of two)
+    @seeded(RUN_SEED)
+    @settings(PROPERTY, max_examples=EXAMPLES[engine])
+    @given(src=fixed_models(), trial_seed=st.integers(0, 2**32))
+    def check(src: str, trial_seed: int) -> None:
+        note(reproduce_line())
+        note(src)
+        model = penps.load_text(src)
+        fmt = parse_number(number)
+        assert fmt is not None
+        kind = engine.removeprefix("ensemble:")
+        members = MEMBERS if engine.startswith("ensemble:") else None
+        try:
+            ref = model.compile(engine="interp", seed=trial_seed, number=number)
+        except (NumberError, PenpsRuntimeError) as e:  # a constant that does not fit: both refuse
+            with pytest.raises(type(e), match="does not fit"):
+                model.compile(engine=kind, seed=trial_seed, number=number, instances=members)
+            return
+        fast = model.compile(engine=kind, seed=trial_seed, number=number, instances=members)
+        assert fast.engine == kind
+        rng = np.random.default_rng(trial_seed)
+        errors = 0
+        for trial in range(8):
+            fast.reset()
+            starts = [_start(rng, fmt, ref.n_slots, trial) for _ in range(members or 1)]
+            if members is None:
+                fast.state[:] = starts[0]
+                got = [_outcome(fast, 10)]
+            else:
+                fast.state[:] = np.array(starts)
+                got = _member_outcomes(fast, 10)
+            for i, (a, ea) in enumerate(got):  # member i: seed trial_seed + i
+                ref.reset(trial_seed + i)
+                ref.state[:] = starts[i]
+                b, eb = _outcome(ref, 10)
+                assert np.array_equal(a, b)
+                assert ea == eb
+                errors += ea is not None
+                row = fast.buf[i] if members else fast.buf
+                irow = fast.ibuf[i] if members else fast.ibuf
+                assert (irow == ref.ibuf).all()
+                assert np.array_equal(row[: ref.layout.buf_len], ref.buf)
+        note(f"{errors} runs of {8 * (members or 1)} stopped on an error")
+
+    check()
 
 
 @pytest.mark.parametrize("engine", ["jit", "array"])
@@ -347,3 +353,28 @@ def test_the_array_engine_refuses_a_share_ratio_it_cannot_hold():
         model.compile(engine="array", number="fixed:32.16")
     assert "\n" not in str(e.value) and "a share's ratio needs more than 31 bits" in str(e.value)
     assert model.compile(number="fixed:32.16").engine == "interp"
+
+
+def test_ensemble_values_and_parameters_round_as_a_single_run():
+    model = penps.load_text(
+        "system S { param k = 0.5; membrane m parallel { var a = 1, b = 0; a*k -> 1|b; } }"
+    )
+    ens = model.compile(engine="array", number="fixed:16.8", instances=3)
+    one = model.compile(engine="interp", number="fixed:16.8")
+    ens["a"] = [0.3, -1.001, 2]  # 0.3 * 256 = 76.8 -> 77; -1.001 * 256 = -256.256 -> -256
+    assert ens["a"].tolist() == [77 / 256, -1.0, 2.0]
+    ens.params["k"] = [0.1, 0.2, 0.3]
+    assert ens.params["k"].tolist() == [26 / 256, 51 / 256, 77 / 256]
+    for i in range(3):
+        one.params["k"] = [0.1, 0.2, 0.3][i]
+        one.reset()
+        one["a"] = [0.3, -1.001, 2][i]
+        assert np.array_equal(ens.buf[i, : one.layout.buf_len], one.buf)
+    with pytest.raises(ValueError) as e:
+        ens.params["k"] = [0.1, 200.0, 0.3]
+    assert str(e.value) == (
+        "parameter `k`: 200.0 (instance 1) does not fit fixed:16.8: -128 .. 127.99609375"
+    )
+    with pytest.raises(ValueError, match="`a`: 1e\\+30 does not fit fixed:16.8"):
+        ens["a"] = 1e30
+    assert ens.params["k"].tolist() == [26 / 256, 51 / 256, 77 / 256]  # nothing written

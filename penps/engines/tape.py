@@ -31,6 +31,14 @@ function of a leaf (``FN_L``). Every instruction does the interpreter's operatio
 interpreter's operands in its order (left operand first, faults checked where it checks
 them), so values are bit for bit the same and a fault is found at the same operation.
 
+**Fixed point** (``build(..., number=fmt)``, ``W <= 32``: :func:`refusal`): the same tape
+and instructions, its constants rounded into the format (the exponent of ``^`` kept as the
+count it is), each target's weight word replaced by where its share's ratio ``c_i / C`` is
+(two constants, numerator and denominator; 0 for the last target, which takes the rest),
+tanh's table of raw values if the model calls tanh, and header words for F, the range and
+where the per-slot overflow marks go. The same kernels then run every instruction as
+:mod:`penps.fixed` does, on raw int64 values loaded from the doubles of ``buf``.
+
 The kernels do what :mod:`penps.engines.interp` does: per membrane in pre-order its choice by its
 mode (a random membrane's draw before any gate; a sequential one's gates, then its draw;
 a one-parallel one's shuffle, then its greedy pass over the gates, with a claimed flag per
