@@ -378,3 +378,23 @@ def test_ensemble_values_and_parameters_round_as_a_single_run():
     with pytest.raises(ValueError, match="`a`: 1e\\+30 does not fit fixed:16.8"):
         ens["a"] = 1e30
     assert ens.params["k"].tolist() == [26 / 256, 51 / 256, 77 / 256]  # nothing written
+
+
+def test_bench_instances_measures_an_ensemble_in_the_format(monkeypatch):
+    from test_fixed import HAND
+
+    from penps.cli import benchensemble
+
+    model = penps.load_text(HAND)
+    single = model.compile(engine="array", number="fixed:16.8")
+    made = []
+    real = type(model).compile
+
+    def spy(self, *args, **kwargs):
+        made.append(real(self, *args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(type(model), "compile", spy)
+    figures = benchensemble.measure(model, single, 2, 2, seconds=0.01)
+    assert made[0].number == single.number and made[0].engine == "array"
+    assert figures["instances"] == 2 and figures["batch_ns_per_instance_step"] > 0

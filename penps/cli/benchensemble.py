@@ -65,7 +65,10 @@ def measure(
     n_progs = max(1, len(model.ir.programs))
     # about 10^8 program-steps per call of the ensemble, at most 10^6 steps per instance
     per = max(1, min(clean, 1_000_000, 100_000_000 // (n_progs * n)))
-    ens = model.compile(engine=single.engine, instances=n, seed=np.full(n, single.seed))
+    number = "float" if single.number is None else single.number.name  # as the single run
+    ens = model.compile(
+        engine=single.engine, instances=n, seed=np.full(n, single.seed), number=number
+    )
     threads = ens.threads
     host = model.ir.host is not None
     rng = np.random.default_rng(0)

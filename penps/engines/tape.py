@@ -176,6 +176,13 @@ class _Code:
         else:
             raise TypeError(f"not an IR expression: {e!r}")
 
+    def append(self, ints: array, e: ir.IExpr) -> int:
+        """Append the code of ``e`` to ``ints``; how many words it is."""
+        self.words = array("q")
+        self.emit(e)
+        ints.extend(self.words)
+        return len(self.words)
+
     def _binary(self, op: str, left: ir.IExpr, right: ir.IExpr) -> None:
         arith = ARITH_CODES.get(op)
         sub = 0 if arith is not None else BIN_CODES[op]
@@ -271,6 +278,24 @@ def refusal(system: ir.IRSystem, fmt: fixed.Format) -> str:
     return ""
 
 
+def _record(code: _Code, p: ir.IRProgram, ints: array, number: fixed.Format | None) -> None:
+    """Append the record of program ``p`` to ``ints`` (the layout above; fixed point: each
+    target's word is where its share's ratio is, 0 for the last, which takes the rest)."""
+    if number is None:
+        ws = [code.const(w) for _, w in p.repartition]
+    else:  # (numerator, denominator) of every share but the last
+        fractions = fixed.share_fractions(p.coefficients) if p.repartition else ()
+        ws = [code.pair(num, den) for num, den in fractions] + [0] * bool(p.repartition)
+    head = len(ints)
+    ints.extend((0 if p.enzyme is None else p.enzyme + 1, len(p.reads), 0, len(ws), 0))
+    ints.extend(p.reads)
+    ints[head + 2] = code.append(ints, p.production)
+    for (slot, _), w in zip(p.repartition, ws, strict=True):
+        ints.extend((slot, w))
+    if p.guard is not None:
+        ints[head + 4] = code.append(ints, p.guard)
+
+
 def build(
     system: ir.IRSystem, ieee: bool = False, number: fixed.Format | None = None
 ) -> np.ndarray:
@@ -289,38 +314,16 @@ def build(
     mem_rel, prog_rel = 0, 3 * n_m
     for p in progs:
         ints[prog_rel + p.index] = len(ints)
-        if number is None:
-            ws = [code.const(w) for _, w in p.repartition]
-        else:  # (numerator, denominator) of every share but the last, which takes the rest
-            fractions = fixed.share_fractions(p.coefficients) if p.repartition else ()
-            ws = [code.pair(num, den) for num, den in fractions] + [0] * bool(p.repartition)
-        head = len(ints)
-        ints.extend((0 if p.enzyme is None else p.enzyme + 1, len(p.reads), 0, len(ws), 0))
-        ints.extend(p.reads)
-        code.words = array("q")
-        code.emit(p.production)
-        ints[head + 2] = len(code.words)
-        ints.extend(code.words)
-        for (slot, _), w in zip(p.repartition, ws, strict=True):
-            ints.extend((slot, w))
-        if p.guard is not None:
-            code.words = array("q")
-            code.emit(p.guard)
-            ints[head + 4] = len(code.words)
-            ints.extend(code.words)
+        _record(code, p, ints, number)
     init_at = array("q")
     for e in system.init:
         init_at.append(len(ints))
-        code.words = array("q")
-        code.emit(e)
-        ints.extend(code.words)
+        code.append(ints, e)
     init_at.append(len(ints))
     host = system.host
     until_at = until_end = len(ints)
     if host is not None and host.until is not None:
-        code.words = array("q")
-        code.emit(host.until)
-        ints.extend(code.words)
+        code.append(ints, host.until)
         until_end = len(ints)
     init_rel = len(ints)
     ints.extend(init_at)

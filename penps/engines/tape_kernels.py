@@ -737,9 +737,7 @@ def step(buf, ibuf, n):
     fx = _int(mem, h + H_FRAC) != 0
     scale = np.float64(np.int64(1) << (_int(mem, h + H_FRAC) - 1)) if fx else 1.0
     inv = 1.0 / scale
-    lo = _int(mem, h + H_LO)
-    hi = _int(mem, h + H_HI)
-    overflow = _int(mem, h + H_OVERFLOW)
+    lo, hi, overflow = _int(mem, h + H_LO), _int(mem, h + H_HI), _int(mem, h + H_OVERFLOW)
     # One pass over the programs per step. Each slot's new value is computed twice as the
     # shares come, in program order: from 0.0 (acc0, if the step consumes the slot) and
     # from its value (accx, if not); at the end of the step the one that applies is kept.
