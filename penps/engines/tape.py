@@ -31,6 +31,14 @@ function of a leaf (``FN_L``). Every instruction does the interpreter's operatio
 interpreter's operands in its order (left operand first, faults checked where it checks
 them), so values are bit for bit the same and a fault is found at the same operation.
 
+**Fixed point** (``build(..., number=fmt)``, ``W <= 32``: :func:`refusal`): the same tape
+and instructions, its constants rounded into the format (the exponent of ``^`` kept as the
+count it is), each target's weight word replaced by where its share's ratio ``c_i / C`` is
+(two constants, numerator and denominator; 0 for the last target, which takes the rest),
+tanh's table of raw values if the model calls tanh, and header words for F, the range and
+where the per-slot overflow marks go. The same kernels then run every instruction as
+:mod:`penps.fixed` does, on raw int64 values loaded from the doubles of ``buf``.
+
 The kernels do what :mod:`penps.engines.interp` does: per membrane in pre-order its choice by its
 mode (a random membrane's draw before any gate; a sequential one's gates, then its draw;
 a one-parallel one's shuffle, then its greedy pass over the gates, with a claimed flag per
@@ -47,7 +55,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import ir
+from .. import fixed, ir
 from ..kernel import Layout
 from .engine import Engine, Kernels, Options
 from .tape_isa import (
@@ -91,7 +99,8 @@ class _Code:
     """Accumulator code of expressions, appended to one array of int64 words; leaves are
     buf indices (constants are interned into the float part)."""
 
-    def __init__(self, param_offset: int, const_at: int):
+    def __init__(self, param_offset: int, const_at: int, fmt: fixed.Format | None = None):
+        self.fmt = fmt  # fixed point: constants as the format rounds them (penps.fixed)
         self.words = array("q")
         self.param_offset = param_offset
         self.const_at = const_at
@@ -109,13 +118,36 @@ class _Code:
             self._const_index[key] = at
         return at
 
+    def pair(self, num: int, den: int) -> int:
+        """Where two consecutive constants ``num``, ``den`` are (a fixed-point share's ratio,
+        exact as doubles below 2^53; each distinct pair once)."""
+        key = struct.pack("<dd", num, den)
+        at = self._const_index.get(key)
+        if at is None:
+            at = self.const_at + len(self.consts)
+            self.consts.extend((float(num), float(den)))
+            self._const_index[key] = at
+        return at
+
     def leaf(self, e: ir.IExpr) -> int:
         if isinstance(e, ir.Ref):
             return e.slot
         if isinstance(e, ir.ParamRef):
             return self.param_offset + e.index
         assert isinstance(e, ir.Const)
-        return self.const(e.value)
+        if self.fmt is None:
+            return self.const(e.value)
+        r = self.fmt.round(e.value)
+        assert r is not None  # fixed.check_system refuses a constant that does not fit
+        return self.const(self.fmt.value(r))
+
+    def operand(self, op: str, e: ir.IExpr) -> int:
+        """The right operand's leaf: in fixed point the exponent of `^` is a count (the
+        constant as it is), not a value of the format."""
+        if op == "^" and self.fmt is not None:
+            assert isinstance(e, ir.Const)
+            return self.const(float(e.value))
+        return self.leaf(e)
 
     def op(self, opcode: int, sub: int = 0, a: int = 0, b: int = 0) -> None:
         if a > FIELD or b > FIELD:
@@ -144,17 +176,24 @@ class _Code:
         else:
             raise TypeError(f"not an IR expression: {e!r}")
 
+    def append(self, ints: array, e: ir.IExpr) -> int:
+        """Append the code of ``e`` to ``ints``; how many words it is."""
+        self.words = array("q")
+        self.emit(e)
+        ints.extend(self.words)
+        return len(self.words)
+
     def _binary(self, op: str, left: ir.IExpr, right: ir.IExpr) -> None:
         arith = ARITH_CODES.get(op)
         sub = 0 if arith is not None else BIN_CODES[op]
         if _leaf(left) and _leaf(right):
             base = OP_BIN_2 if arith is None else OP_ADD_2 + arith
-            self.op(base, sub, self.leaf(left), self.leaf(right))
+            self.op(base, sub, self.leaf(left), self.operand(op, right))
             return
         self.emit(left)
         if _leaf(right):
             base = OP_BIN_R if arith is None else OP_ADD_R + arith
-            self.op(base, sub, self.leaf(right))
+            self.op(base, sub, self.operand(op, right))
         elif (
             op in ("+", "-")
             and isinstance(right, ir.Bin)
@@ -201,48 +240,90 @@ class _Code:
             raise ValueError(f"unknown function {e.func!r} with {len(args)} argument(s)")
 
 
-def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
+def _calls(e: ir.IExpr, name: str) -> bool:
+    if isinstance(e, ir.Fn):
+        return e.func == name or any(_calls(a, name) for a in e.args)
+    if isinstance(e, ir.Bin):
+        return _calls(e.left, name) or _calls(e.right, name)
+    return isinstance(e, ir.Neg) and _calls(e.operand, name)
+
+
+def _expressions(system: ir.IRSystem) -> list[ir.IExpr]:
+    out = list(system.init)
+    for p in system.programs:
+        out += [p.production] if p.guard is None else [p.production, p.guard]
+    if system.host is not None and system.host.until is not None:
+        out.append(system.host.until)
+    return out
+
+
+#: a fixed-point share's ratio is kept as two doubles, and its product with a raw value
+#: of at most 32 bits must fit in an int64
+_MAX_DENOMINATOR = 1 << 53
+
+
+def refusal(system: ir.IRSystem, fmt: fixed.Format) -> str:
+    """Why the array engine cannot run ``system`` in ``fmt`` ("" if it can): the jit's
+    limits (``W <= 32``: every product of two raw values in an int64; a share's ratio of at
+    most 31 bits), and a ratio's denominator below 2^53 (kept as a double)."""
+    from ..codegen.fixed_python import refusal as jit_refusal
+
+    why = jit_refusal(system, fmt)
+    if why:
+        return why
+    for p in system.programs:
+        for _, den in fixed.share_fractions(p.coefficients):
+            if den >= _MAX_DENOMINATOR:
+                return f"program `{p.label}`: a share's ratio needs more than 53 bits"
+    return ""
+
+
+def _record(code: _Code, p: ir.IRProgram, ints: array, number: fixed.Format | None) -> None:
+    """Append the record of program ``p`` to ``ints`` (the layout above; fixed point: each
+    target's word is where its share's ratio is, 0 for the last, which takes the rest)."""
+    if number is None:
+        ws = [code.const(w) for _, w in p.repartition]
+    else:  # (numerator, denominator) of every share but the last
+        fractions = fixed.share_fractions(p.coefficients) if p.repartition else ()
+        ws = [code.pair(num, den) for num, den in fractions] + [0] * bool(p.repartition)
+    head = len(ints)
+    ints.extend((0 if p.enzyme is None else p.enzyme + 1, len(p.reads), 0, len(ws), 0))
+    ints.extend(p.reads)
+    ints[head + 2] = code.append(ints, p.production)
+    for (slot, _), w in zip(p.repartition, ws, strict=True):
+        ints.extend((slot, w))
+    if p.guard is not None:
+        ints[head + 4] = code.append(ints, p.guard)
+
+
+def build(
+    system: ir.IRSystem, ieee: bool = False, number: fixed.Format | None = None
+) -> np.ndarray:
     """The tape of ``system``, to be placed at ``buf[Layout.buf_len:]`` (its last word
-    included: it says where the tape starts)."""
+    included: it says where the tape starts). ``number``: fixed point (its constants
+    rounded into the format, each share's ratio as two constants, tanh's table if the
+    model uses it; the caller has checked :func:`refusal`)."""
     lay = Layout.of(system)
     progs = system.programs
     n_p, n_m, n_s = len(progs), len(system.membranes), len(system.slots)
     base = lay.buf_len
-    code = _Code(lay.param_offset, base + HEADER)
+    code = _Code(lay.param_offset, base + HEADER, number)
     # the integer part is built with offsets relative to its start (`rel`), which is known
     # once the constants are: each offset stored below gets `at` added at the end
     ints = array("q", bytes(8 * (3 * n_m + n_p)))
     mem_rel, prog_rel = 0, 3 * n_m
     for p in progs:
         ints[prog_rel + p.index] = len(ints)
-        ws = [code.const(w) for _, w in p.repartition]
-        head = len(ints)
-        ints.extend((0 if p.enzyme is None else p.enzyme + 1, len(p.reads), 0, len(ws), 0))
-        ints.extend(p.reads)
-        code.words = array("q")
-        code.emit(p.production)
-        ints[head + 2] = len(code.words)
-        ints.extend(code.words)
-        for (slot, _), w in zip(p.repartition, ws, strict=True):
-            ints.extend((slot, w))
-        if p.guard is not None:
-            code.words = array("q")
-            code.emit(p.guard)
-            ints[head + 4] = len(code.words)
-            ints.extend(code.words)
+        _record(code, p, ints, number)
     init_at = array("q")
     for e in system.init:
         init_at.append(len(ints))
-        code.words = array("q")
-        code.emit(e)
-        ints.extend(code.words)
+        code.append(ints, e)
     init_at.append(len(ints))
     host = system.host
     until_at = until_end = len(ints)
     if host is not None and host.until is not None:
-        code.words = array("q")
-        code.emit(host.until)
-        ints.extend(code.words)
+        code.append(ints, host.until)
         until_end = len(ints)
     init_rel = len(ints)
     ints.extend(init_at)
@@ -270,6 +351,13 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
         for slot in m.reset:
             reset[slot] = 1
     ints.extend(reset)
+    tanh_rel = overflow_rel = -1
+    if number is not None:
+        if any(_calls(e, "tanh") for e in _expressions(system)):
+            tanh_rel = len(ints)
+            ints.extend(fixed.tanh_table(number.frac))
+        overflow_rel = len(ints)
+        ints.frombytes(bytes(8 * 2 * n_s))
 
     n_c = len(code.consts)
     at = base + HEADER + n_c  # where the integer part starts in buf
@@ -300,6 +388,11 @@ def build(system: ir.IRSystem, ieee: bool = False) -> np.ndarray:
         acc0_at,
         accx_at,
         at + reset_rel,
+        0 if number is None else number.frac + 1,
+        0 if number is None else number.lo,
+        0 if number is None else number.hi,
+        0 if tanh_rel < 0 else at + tanh_rel,
+        0 if overflow_rel < 0 else at + overflow_rel,
     ]
     tape[HEADER : HEADER + n_c] = np.frombuffer(code.consts, dtype=np.float64)
     body = t[HEADER + n_c : HEADER + n_c + len(ints)]
@@ -330,7 +423,7 @@ def kernels() -> tuple[Any, Any, Any]:
 
 
 def _words(system: ir.IRSystem, options: Options) -> np.ndarray:
-    return build(system, ieee=options.ieee)
+    return build(system, ieee=options.ieee, number=fixed.parse_number(options.number))
 
 
 def _kernels(system: ir.IRSystem, options: Options, interp: object) -> Kernels:
