@@ -202,6 +202,17 @@ class Param:
 
 
 @dataclass(frozen=True)
+class InputRange:
+    """``input x in [lo, hi]``: the values a host writes to input ``x`` (the range
+    analysis, :mod:`penps.ranges`, starts from them; a run does not check them)."""
+
+    name: Name
+    lo: float
+    hi: float
+    span: Span  # from the name to the closing bracket
+
+
+@dataclass(frozen=True)
 class Host:
     """The host interface: what a controller host writes, reads and restores each sample.
 
@@ -217,6 +228,7 @@ class Host:
     until: Expr | None = None
     steps_span: Span = NOWHERE
     families: tuple[HostFamily, ...] = ()  # expanded away by penps.frontend.expand
+    ranges: tuple[InputRange, ...] = ()  # the declared ranges of inputs, in source order
 
 
 @dataclass(frozen=True)

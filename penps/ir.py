@@ -147,6 +147,9 @@ class IRHost:
     restore: tuple[int, ...]
     max_steps: int  # the fixed count when ``until`` is None, else the upper bound
     until: IExpr | None
+    #: (input slot, lo, hi): the declared ranges of inputs (``input x in [lo, hi]``), read
+    #: by the range analysis (penps.ranges) only
+    ranges: tuple[tuple[int, float, float], ...] = ()
 
 
 @dataclass(frozen=True)

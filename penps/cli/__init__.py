@@ -9,6 +9,8 @@
               [--instances N [--vary NAME=START:STOP ...]]
     penps bench FILE... [--engine auto|jit|array] [--instances N] [--json]
     penps run|bench|check|compile FILE ... --number fixed:W.F    exact fixed point (not doubles)
+    penps ranges FILE [--number fixed:W.F] [--horizon N] [--input NAME=LO:HI ...] [--json]
+              interval analysis: overflows, the smallest format proved not to overflow
     penps bench-scale [--sizes N,N,...] [--model FILE] [--engine E] [--json]   generated models
     penps graph FILE [--unfold]
     penps convert FILE [-o OUT] [--to penps|pep] [--expand]
@@ -39,7 +41,7 @@ from importlib import metadata
 from ..diagnostics import CompileError, PenpsError
 from ..engines.interp import PenpsRuntimeError
 from ..version import __version__
-from . import bench, check, compile, convert, fmt, graph, lsp, run
+from . import bench, check, compile, convert, fmt, graph, lsp, ranges, run
 from .common import PROG, _Interrupted, _Parser
 from .run import CsvTrace, stream_trace
 
@@ -55,7 +57,7 @@ __all__ = [
 
 #: The command modules, in ``--help`` order: each names its ``COMMANDS`` and adds them with
 #: ``register(subparsers)``. A new command is a module here and one entry in this tuple.
-COMMAND_MODULES = (check, compile, run, bench, graph, convert, fmt, lsp)
+COMMAND_MODULES = (check, compile, run, bench, graph, convert, fmt, lsp, ranges)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -339,10 +339,21 @@ class _Builder:
         steps_span = ast.NOWHERE
         first_run: Token | None = None
         families: list[ast.HostFamily] = []
+        ranges: list[ast.InputRange] = []
         lists = {"host_input": inputs, "host_output": outputs, "host_restore": restore}
         items = t.children[4:] if t.data == "host_family" else t.children
         for item in items:
             if not isinstance(item, Tree):
+                continue
+            if item.data == "host_input":
+                for one in item.children:
+                    if not isinstance(one, Tree):
+                        continue
+                    name, indices, span = self.ref(one.children[0])
+                    n = ast.Name(span, name, indices)
+                    inputs.append(n)
+                    if len(one.children) == 3:
+                        ranges.append(self.input_range(n, one))
                 continue
             if item.data in lists:
                 names = item.children[0]
@@ -407,4 +418,19 @@ class _Builder:
             until=until,
             steps_span=steps_span,
             families=tuple(families),
+            ranges=tuple(ranges),
         )
+
+    def input_range(self, n: ast.Name, t: Tree) -> ast.InputRange:
+        """``x in [lo, hi]``; E0306 if lo > hi."""
+        lo, hi = self.signed(t.children[1]), self.signed(t.children[2])
+        span = self.span(t)
+        if not lo <= hi:
+            self.diags.append(
+                error(
+                    "E0306",
+                    f"the range [{lo!r}, {hi!r}] of input `{n.name}` is empty (lo > hi)",
+                    span,
+                )
+            )
+        return ast.InputRange(n, lo, hi, span)

@@ -229,6 +229,7 @@ def _renamed(
             steps=h.steps,
             until=expr(h.until) if h.until is not None else None,
             steps_span=sp(h.steps_span),
+            ranges=tuple(ast.InputRange(name(r.name), r.lo, r.hi, sp(r.span)) for r in h.ranges),
         )
     return membrane(system.skin, True), host
 
@@ -244,6 +245,7 @@ def merge_hosts(
     inputs = list(own.inputs if own else ()) + [n for h in hosts for n in h.inputs]
     outputs = list(own.outputs if own else ()) + [n for h in hosts for n in h.outputs]
     restore = list(own.restore if own else ()) + [n for h in hosts for n in h.restore]
+    ranges = list(own.ranges if own else ()) + [r for h in hosts for r in h.ranges]
     explicit = own is not None and (own.steps_span.line > 0 or own.until is not None)
     diags: list[Diagnostic] = []
     if explicit:
@@ -282,6 +284,7 @@ def merge_hosts(
             steps=steps,
             until=until,
             steps_span=steps_span,
+            ranges=tuple(ranges),
         ),
         diags,
     )

@@ -715,7 +715,8 @@ class _Expander:
 
     def host(self, h: ast.Host) -> ast.Host:
         lists: tuple[list[ast.Name], list[ast.Name], list[ast.Name]] = ([], [], [])
-        self.host_body(h, lists)
+        ranges: list[ast.InputRange] = []
+        self.host_body(h, lists, ranges)
         until = self.expr(h.until) if h.until is not None else None
         return ast.Host(
             span=h.span,
@@ -725,11 +726,22 @@ class _Expander:
             steps=h.steps,
             until=until,
             steps_span=h.steps_span,
+            ranges=tuple(ranges),
         )
 
     def host_body(
-        self, h: ast.Host, lists: tuple[list[ast.Name], list[ast.Name], list[ast.Name]]
+        self,
+        h: ast.Host,
+        lists: tuple[list[ast.Name], list[ast.Name], list[ast.Name]],
+        ranges: list[ast.InputRange],
     ) -> None:
+        for r in h.ranges:  # each instance's own names
+            try:
+                e = self.expr(r.name)
+            except _Bad:
+                continue  # reported with the input itself
+            assert isinstance(e, ast.Name)
+            ranges.append(dataclasses.replace(r, name=e))
         done = (0, 0, 0)
         own = (h.inputs, h.outputs, h.restore)
         for f in (*h.families, None):
@@ -747,7 +759,7 @@ class _Expander:
             done = (upto[0], upto[1], upto[2])
             if f is not None:
                 for _ in self.instances(f.var, f.var_span, f.lo, f.hi, f.span, f.body):
-                    self.host_body(f.body, lists)
+                    self.host_body(f.body, lists, ranges)
 
     # -- after expansion
 
@@ -969,6 +981,7 @@ def with_plain_names(system: ast.System) -> tuple[ast.System, list[Diagnostic]]:
             outputs=tuple(name(n) for n in host.outputs),
             restore=tuple(name(n) for n in host.restore),
             until=expr(host.until) if host.until is not None else None,
+            ranges=tuple(dataclasses.replace(r, name=name(r.name)) for r in host.ranges),
         )
     return dataclasses.replace(system, skin=membrane(system.skin), host=host), diags
 

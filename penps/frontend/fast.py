@@ -527,13 +527,20 @@ class _FastParser:
     def host_items(self, start: int, in_family: bool) -> ast.Host:
         lists: dict[str, list[ast.Name]] = {"input": [], "output": [], "restore": []}
         families: list[ast.HostFamily] = []
+        ranges: list[ast.InputRange] = []
         steps = 1
         until: ast.Expr | None = None
         steps_span = ast.NOWHERE
         ran = False
         while True:
             kind = self.kinds[self.i]
-            if kind in lists:
+            if kind == "input":
+                self.i += 1
+                for n, rng in self.statement(self.input_name):
+                    lists["input"].append(n)
+                    if rng is not None:
+                        ranges.append(rng)
+            elif kind in lists:
                 self.i += 1
                 lists[kind] += self.statement(self.name)
             elif kind == "for":
@@ -567,7 +574,25 @@ class _FastParser:
             until=until,
             steps_span=steps_span,
             families=tuple(families),
+            ranges=tuple(ranges),
         )
+
+    def input_name(self) -> tuple[ast.Name, ast.InputRange | None]:
+        """``x`` or ``x in [lo, hi]``"""
+        n = self.name()
+        if self.kinds[self.i] != "in":
+            return n, None
+        self.i += 1
+        self.expect("[")
+        lo, _, _ = self.signed()
+        self.expect(",")
+        hi, _, _ = self.signed()
+        close = self.expect("]")
+        if not lo <= hi:
+            raise _GiveUp  # E0306
+        end = self.between(close, close)
+        span = Span(self.file, n.span.line, n.span.col, end.end_line, end.end_col)
+        return n, ast.InputRange(n, lo, hi, span)
 
 
 def _fast_parse(text: str, filename: str) -> ast.System | None:

@@ -219,6 +219,10 @@ def lower(system: ast.System, source_text: str, filename: str | None = None) -> 
             restore=slot_list(h.restore),
             max_steps=int(h.steps),
             until=res.expr(h.until) if h.until is not None else None,
+            ranges=tuple(
+                (s, r.lo, r.hi)
+                for r, s in zip(h.ranges, slot_list(tuple(r.name for r in h.ranges)), strict=True)
+            ),
         )
 
     return ir.IRSystem(

@@ -550,7 +550,17 @@ def _penps_program(p: ast.Program) -> str:
 
 def _penps_host(h: ast.Host) -> list[str]:
     out = [f"{INDENT}host {{"]
-    for word, names in (("input", h.inputs), ("output", h.outputs), ("restore", h.restore)):
+    ranges = {r.name.name: r for r in h.ranges}
+
+    def shown(n: ast.Name) -> str:
+        r = ranges.get(n.name)
+        if r is None:
+            return n.name
+        return f"{n.name} in [{penps_number(r.lo)}, {penps_number(r.hi)}]"
+
+    if h.inputs:
+        out.append(f"{INDENT * 2}input {', '.join(shown(n) for n in h.inputs)};")
+    for word, names in (("output", h.outputs), ("restore", h.restore)):
         if names:
             out.append(f"{INDENT * 2}{word} {', '.join(n.name for n in names)};")
     if h.until is None:
