@@ -125,9 +125,11 @@ class Fixed:
     def div(self, a: Interval, b: Interval) -> tuple[Interval, bool]:
         """The quotient over the nonzero divisors (0 is a division error, not a value) and
         whether the divisor can be 0."""
-        if a is None or b is None:
+        if b is None:
             return None, True
         zero = b[0] <= 0 <= b[1]
+        if a is None:
+            return None, zero
         parts = []
         if b[0] <= -1:
             parts.append((b[0], min(b[1], -1)))
@@ -1153,8 +1155,11 @@ def warnings(res: Result, width: int | None) -> list[Diagnostic]:
                 )
             )
     _ = unit
-    out.sort(key=lambda g: (g.span.file, g.span.line, g.span.col, g.code))
-    return out
+    # the instances of a composed model share their places: one warning each
+    seen: dict[tuple[Span, str, str], Diagnostic] = {}
+    for g in out:
+        seen.setdefault((g.span, g.code, g.message), g)
+    return sorted(seen.values(), key=lambda g: (g.span.file, g.span.line, g.span.col, g.code))
 
 
 def _text(d: Fixed, r: int) -> str:

@@ -44,7 +44,7 @@ def cmd_check(args: argparse.Namespace) -> int:
                     status = 2
                     continue
                 for d in found:
-                    print(render(d, text))
+                    print(render(d, text if d.span.file == path else f.sources.get(d.span.file)))
                 n_warn += len(found)
         # one summary line per file, clean or not, so a silent success is never ambiguous
         print(f"{path}: {n_err} error{'s' * (n_err != 1)}, {n_warn} warning{'s' * (n_warn != 1)}")

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from ..diagnostics import Diagnostic, render
+from ..frontend.source import read_source
 from .common import _Fail, _fmt, _load, _nonneg_int, _parse_sets, add_number, file_command
 
 COMMANDS = ("ranges",)
@@ -112,8 +113,14 @@ def cmd_ranges(args: argparse.Namespace) -> int:
         json.dump(report, sys.stdout, indent=2)
         sys.stdout.write("\n")
         return 0
+    sources = {args.file: model.source}
     for d in warns:
-        print(render(d, model.source))
+        if d.span.file not in sources:  # a used system's file
+            try:
+                sources[d.span.file] = read_source(d.span.file)
+            except (OSError, UnicodeDecodeError):
+                sources[d.span.file] = ""
+        print(render(d, sources[d.span.file] or None))
     _print(report)
     return 0
 
