@@ -49,6 +49,8 @@ def cmd_compile(args: argparse.Namespace) -> int:
     model = _load(args.file, args.format, _parse_sets(args.set or []))
     if args.number != "float":
         return _compile_fixed(model, args, target)
+    if target is not None and target.name == "verilog":
+        raise _Fail("--emit verilog generates fixed point: give --number fixed:W.F")
     if target is None:
         from ..codegen import python as codegen
         from ..engines import jit
@@ -87,6 +89,8 @@ def _compile_fixed(model: Any, args: argparse.Namespace, target: Target | None) 
     if target is not None and target.name in NUMBERLESS_TARGETS:
         _write_out(args.output, target.emit(model, EmitOptions(args.file)), args.force)
         return 0
+    if target is not None and target.name == "verilog":
+        return _compile_verilog(model, args, target)
     if target is not None and target.name != "python":
         raise _Fail(f"--number {args.number}: --emit {target.name} is generated for doubles only")
     why = fixed_python.refusal(model.ir, number)
@@ -102,6 +106,25 @@ def _compile_fixed(model: Any, args: argparse.Namespace, target: Target | None) 
     mod = jit.load_module(text)
     dt = time.perf_counter() - t0
     print(f"compiled {model.ir.name} ({args.number}) -> {mod.__file__} ({dt:.2f} s)")
+    return 0
+
+
+def _compile_verilog(model: Any, args: argparse.Namespace, target: Target) -> int:
+    """``--emit verilog --number fixed:W.F -o DIR``: the module, its testbench and a README
+    (:mod:`penps.codegen.verilog`); the cycles per step and per sample on stderr."""
+    from ..codegen.verilog import Unsupported
+
+    assert target.write is not None
+    try:
+        files = target.emit(model, EmitOptions(args.file, number=args.number))
+    except Unsupported as e:
+        raise _Fail(str(e)) from None
+    try:
+        paths = target.write(files, args.output, args.force)
+    except OSError as e:
+        raise _Fail(f"{args.output}: {e.strerror}" if e.strerror else str(e)) from None
+    print("wrote " + ", ".join(paths), file=sys.stderr)
+    print(files.schedule.text(files.name), file=sys.stderr)
     return 0
 
 

@@ -21,6 +21,7 @@ TARGETS: Registry[Target] = Registry(
         "ir": "penps.codegen.text:IR",
         "python": "penps.codegen.python:TARGET",
         "c": "penps.codegen.c:TARGET",
+        "verilog": "penps.codegen.verilog:TARGET",
         "expanded": "penps.codegen.text:EXPANDED",
     },
 )

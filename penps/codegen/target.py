@@ -14,12 +14,14 @@ __all__ = ["EmitOptions", "Target"]
 
 @dataclass(frozen=True)
 class EmitOptions:
-    """What ``penps compile`` passes a target: the model's file, IEEE semantics, and
-    whether the C back end specialises its host sample."""
+    """What ``penps compile`` passes a target: the model's file, IEEE semantics,
+    whether the C back end specialises its host sample, and the number format
+    (``--number``, for a fixed-point target)."""
 
     file: str
     ieee: bool = False
     specialised: bool = True
+    number: str = "float"
 
 
 @dataclass(frozen=True)
