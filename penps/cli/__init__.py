@@ -39,7 +39,7 @@ from importlib import metadata
 from ..diagnostics import CompileError, PenpsError
 from ..engines.interp import PenpsRuntimeError
 from ..version import __version__
-from . import bench, check, compile, convert, fmt, graph, lsp, run
+from . import bench, bench_hw, check, compile, convert, fmt, graph, lsp, run
 from .common import PROG, _Interrupted, _Parser
 from .run import CsvTrace, stream_trace
 
@@ -55,7 +55,7 @@ __all__ = [
 
 #: The command modules, in ``--help`` order: each names its ``COMMANDS`` and adds them with
 #: ``register(subparsers)``. A new command is a module here and one entry in this tuple.
-COMMAND_MODULES = (check, compile, run, bench, graph, convert, fmt, lsp)
+COMMAND_MODULES = (check, compile, run, bench, bench_hw, graph, convert, fmt, lsp)
 
 
 def build_parser() -> argparse.ArgumentParser:

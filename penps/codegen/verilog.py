@@ -34,11 +34,13 @@ from .emitter import Emitter, program_text
 from .python import safe_comment
 from .target import EmitOptions, Target
 
-#: a membrane draws an index below n as ((z >> 11) * n) >> 53, which equals the
-#: interpreter's int(u * n) (u = (z >> 11) * 2^-53, a product of doubles) for every
-#: n up to this bound (checked for every n and every integer the product can fall just below:
-#: tests/test_verilog.py::test_draw_index_equals_the_double_product); larger ones are refused
+#: the most programs a membrane may draw among (its index is 16 bits wide in the RTL;
+#: :func:`draw_index` is what the RTL computes)
 MAX_DRAW_N = 4096
+
+#: the most programs, and slots, a module is generated for (each slot is a register, each
+#: program its own logic: larger models are refused, with one line)
+MAX_SIZE = 2000
 
 #: SystemVerilog's reserved words (IEEE 1800-2017, Annex B), refused as a module name
 SV_KEYWORDS = frozenset(
@@ -137,8 +139,46 @@ def comment(text: str) -> str:
 
 
 def draw_index(z: int, n: int) -> int:
-    """The index below ``n`` of the draw ``z`` as the RTL computes it (integers only)."""
-    return ((z >> 11) * n) >> 53
+    """The index below ``n`` of the draw ``z`` as the RTL computes it, in integers: the
+    interpreter's ``int(u * n)`` with ``u = (z >> 11) * 2^-53``. The exact product
+    ``p = (z >> 11) * n`` is rounded to 53 significant bits, to nearest, ties to even (the
+    double product), then shifted right by 53. Without that rounding, ``p >> 53`` differs
+    from the double product where it rounds up onto a whole number (``z >> 11 =
+    6004799503160661``, ``n = 3``: 1, but ``int(u * 3)`` = 2)."""
+    p = (z >> 11) * n
+    s = max(p.bit_length() - 53, 0)
+    if s:
+        keep, rem = p >> s, p & ((1 << s) - 1)
+        half = 1 << (s - 1)
+        if rem > half or (rem == half and keep & 1):
+            keep += 1
+        p = keep << s
+    return p >> 53
+
+
+def _wrap_casts(text: str) -> str:
+    """Every size cast ``N'(...)`` in parentheses: Yosys reads ``-33'(x)`` as a cast to
+    size -33."""
+    out = []
+    i = 0
+    cast = re.compile(r"(?<![\w'])\d+'\(")
+    while True:
+        m = cast.search(text, i)
+        if m is None:
+            out.append(text[i:])
+            return "".join(out)
+        depth, j = 0, m.end() - 1
+        while True:
+            if text[j] == "(":
+                depth += 1
+            elif text[j] == ")":
+                depth -= 1
+                if depth == 0:
+                    break
+            j += 1
+        inner = _wrap_casts(text[m.end() : j])
+        out.append(f"{text[i : m.start()]}({text[m.start() : m.end()]}{inner}))")
+        i = j + 1
 
 
 @dataclass(frozen=True)
@@ -239,6 +279,12 @@ def refuse(system: ir.IRSystem, fmt: fixed.Format) -> None:
     """Raise :class:`Unsupported` (one line, its place) for what is outside the subset: the
     format checks of :func:`penps.fixed.check_system`, a share ratio of more than 31 bits,
     a random membrane of more than :data:`MAX_DRAW_N` programs."""
+    for what, items in (("programs", system.programs), ("slots", system.slots)):
+        if len(items) > MAX_SIZE:
+            raise Unsupported(
+                f"{items[MAX_SIZE].span}: the model has {len(items)} {what}; --emit verilog "
+                f"generates at most {MAX_SIZE} (each its own logic)"
+            )
     try:
         fixed.check_system(system, fmt)
     except fixed.NumberError as e:
@@ -290,6 +336,7 @@ class _Gen:
     decls: list[str] = field(default_factory=list)
     divs: list[_Div] = field(default_factory=list)
     tanh: bool = False
+    outputs: list[int] = field(default_factory=list)  # the slots with an output port
     used_params: set[int] = field(default_factory=set)
 
     @property
@@ -519,6 +566,10 @@ def generate(
         system, fmt, raw_params, name, sv_names([s.name for s in system.slots]),
         sv_names([p.name for p in system.params]),
     )  # fmt: skip
+    host = system.host
+    # the output ports: the host's outputs; every slot without a host (or without outputs)
+    gen.outputs = list(host.outputs) if host is not None and host.outputs else []
+    gen.outputs = gen.outputs or list(range(len(system.slots)))
     init = []
     for s, e in zip(system.slots, system.init, strict=True):
         try:
@@ -531,7 +582,7 @@ def generate(
         fmt.width + fmt.frac + 1, gen.levels("step"), gen.levels("halt"), host is not None,
         host is not None and host.until is not None, host.max_steps if host else 1,
     )  # fmt: skip
-    module = _module(gen, body, sched)
+    module = _wrap_casts(_module(gen, body, sched))
     tb = _testbench(gen, sched)
     return VFiles(name, module, tb, _readme(gen, sched), sched)
 
@@ -907,8 +958,13 @@ def _tanh_function(gen: _Gen) -> list[str]:
         f"function automatic logic signed [{w}:0] tanh_table(input logic [9:0] i);",
         "  case (i)",
     ]
-    lines += [f"    10'd{i}: return {_lit(v, w + 1)};" for i, v in enumerate(table)]
-    lines += [f"    default: return {_lit(table[-1], w + 1)};", "  endcase", "endfunction", ""]
+    lines += [f"    10'd{i}: tanh_table = {_lit(v, w + 1)};" for i, v in enumerate(table)]
+    lines += [
+        f"    default: tanh_table = {_lit(table[-1], w + 1)};",
+        "  endcase",
+        "endfunction",
+        "",
+    ]
     return lines
 
 
@@ -938,11 +994,11 @@ def _module(gen: _Gen, body: list[str], sched: Schedule) -> str:
         for s in host.inputs:
             lines.append(f"  input  logic signed [{w - 1}:0] in_{gen.slot[s]},"
                          f"  // {comment(system.slots[s].name)}")  # fmt: skip
-        for s in host.outputs:
-            lines.append(f"  output logic signed [{w - 1}:0] out_{gen.slot[s]},"
-                         f"  // {comment(system.slots[s].name)}")  # fmt: skip
         lines.append("  output logic halted,            // the last sample's condition held")
         lines.append("  output logic [31:0] sample_steps, // steps of the last sample")
+    for s in gen.outputs:
+        lines.append(f"  output logic signed [{w - 1}:0] out_{gen.slot[s]},"
+                     f"  // {comment(system.slots[s].name)}")  # fmt: skip
     lines += [
         "  output logic busy,              // a step or a sample is running",
         "  output logic done,              // one cycle: it finished (or failed)",
@@ -977,25 +1033,36 @@ def _module(gen: _Gen, body: list[str], sched: Schedule) -> str:
         "    logic [63:0] z;",
         f"    z = (s ^ (s >> 30)) * 64'h{SPLITMIX_M1:016x};",
         f"    z = (z ^ (z >> 27)) * 64'h{SPLITMIX_M2:016x};",
-        "    return z ^ (z >> 31);",
+        "    splitmix = z ^ (z >> 31);",
         "  endfunction",
         "",
-        "  // an index below n: ((z >> 11) * n) >> 53 (= int(u * n), u = (z >> 11) * 2^-53)",
+        "  // an index below n: int(u * n), u = (z >> 11) * 2^-53, as the double product does",
+        "  // it: p = (z >> 11) * n rounded to 53 significant bits (ties to even), then >> 53",
         "  function automatic logic [15:0] draw_index(input logic [63:0] z, input logic [15:0] n);",
         "    logic [63:0] m;",
-        "    logic [68:0] t;",
+        "    logic [69:0] p;",
+        "    logic [69:0] keep;",
+        "    logic [69:0] rest;",
+        "    logic [69:0] half;",
+        "    int s;",
         "    m = z >> 11;",
-        "    t = 69'(m) * 69'(n);",
-        "    return 16'(t >> 53);",
+        "    p = 70'(m) * 70'(n);",
+        "    s = 0;",
+        "    for (int i = 53; i < 70; i++) if (p[i]) s = i - 52;  // bit length - 53",
+        "    keep = p >> s;",
+        "    rest = p - (keep << s);",
+        "    half = (s == 0) ? 70'd0 : 70'd1 << (s - 1);",
+        "    if (s != 0 && (rest > half || (rest == half && keep[0]))) keep = keep + 70'd1;",
+        "    p = keep << s;",
+        "    draw_index = 16'(p >> 53);",
         "  endfunction",
         "",
     ]
     if gen.tanh:
         lines += ["  " + t if t else "" for t in _tanh_function(gen)]
     lines.append("  assign busy = phase != IDLE;")
-    if host is not None:
-        for s in host.outputs:
-            lines.append(f"  assign out_{gen.slot[s]} = x_{gen.slot[s]};")
+    for s in gen.outputs:
+        lines.append(f"  assign out_{gen.slot[s]} = x_{gen.slot[s]};")
     lines.append("")
     lines += ["  " + t if t else "" for t in body]
     lines.append("endmodule")
@@ -1038,11 +1105,11 @@ def _testbench(gen: _Gen, sched: Schedule) -> str:
             for s in host.inputs:
                 out(f"logic signed [{w - 1}:0] in_{gen.slot[s]} = '0;")
                 ports.append(f".in_{gen.slot[s]}")
-            for s in host.outputs:
-                out(f"logic signed [{w - 1}:0] out_{gen.slot[s]};")
-                ports.append(f".out_{gen.slot[s]}")
             if not ins:
                 out("/* verilator lint_on UNUSEDSIGNAL */")
+        for s in gen.outputs:
+            out(f"logic signed [{w - 1}:0] out_{gen.slot[s]};")
+            ports.append(f".out_{gen.slot[s]}")
         out(f"{name} dut ({', '.join(ports)});", "")
         with out.block("initial begin : clock", "end"):
             out("while (running) #1 clk = ~clk;")
@@ -1070,7 +1137,7 @@ def _testbench(gen: _Gen, sched: Schedule) -> str:
             out("$fflush();", '$fdisplay(32\'h8000_0002, "%s", msg);', "$fflush();", "_exit(1);")
         out("")
         with out.block("task automatic runtime_error();", "endtask"):
-            out("string what;", "string where;")
+            out("string what;", "string where;", "string kind;")
             with out.block("case (error_index)", "endcase"):
                 for p in system.programs:
                     out(f"16'd{p.index + 1}: begin where = "
@@ -1079,9 +1146,10 @@ def _testbench(gen: _Gen, sched: Schedule) -> str:
                 out(f"16'd{n + 1}: begin where = {sv_string(system.file + ': ')}; "
                     'what = "the halting condition"; end')  # fmt: skip
                 out('default: begin where = ""; what = "?"; end')
+            out('kind = "overflow";', 'if (error_kind == 3\'d1) kind = "division by zero";')
             out(
                 f'die($sformatf("%sruntime error: %s in %s at step %0d (fixed point, {name}.sv)",'
-                ' where, error_kind == 3\'d1 ? "division by zero" : "overflow", what,'
+                " where, kind, what,"
                 f" steps + ((error_index <= 16'd{n}) ? 64'd1 : 64'd0)));"
             )
         out("")
@@ -1091,8 +1159,7 @@ def _testbench(gen: _Gen, sched: Schedule) -> str:
             with out.block(f"task automatic {task}(input longint unsigned k);", "endtask"):
                 out('$write("%0d", k);')
                 for i in cells:
-                    port = task == "sample_row" and host is not None and bool(host.outputs)
-                    src = f"out_{gen.slot[i]}" if port else f"dut.x_{gen.slot[i]}"
+                    src = f"out_{gen.slot[i]}" if i in gen.outputs else f"dut.x_{gen.slot[i]}"
                     out(f'$write(",%s", fx({src}));')
                 out('$write("\\n");')
             out("")

@@ -1,0 +1,214 @@
+"""``penps bench-hw FILE --number fixed:W.F``: what the generated SystemVerilog costs on an
+FPGA: Yosys ``synth_ice40`` and ``synth_xilinx`` (LUTs, flip-flops, DSP blocks, latches),
+the cycles per step and per host sample, and, where the design fits an iCE40, nextpnr-ice40's
+Fmax with the time per step and per sample that gives."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from typing import Any
+
+from .common import _Fail, _load, _parse_sets, add_number, file_command
+
+COMMANDS = ("bench-hw",)
+
+#: the Debian package of each tool
+PACKAGES = {"yosys": "yosys", "nextpnr-ice40": "nextpnr-ice40"}
+
+#: the iCE40 parts tried for place and route, smallest first: (nextpnr option, package,
+#: LUTs, DSP blocks)
+ICE40_PARTS = (("--up5k", "sg48", 5280, 8), ("--hx8k", "ct256", 7680, 0))
+
+
+@dataclass
+class Synthesis:
+    """One Yosys run: the cells by type and the latches it reported."""
+
+    target: str
+    cells: dict[str, int] = field(default_factory=dict)
+    latches: int = 0
+
+    def count(self, pattern: str) -> int:
+        rx = re.compile(pattern)
+        return sum(n for c, n in self.cells.items() if rx.fullmatch(c))
+
+
+def need(tool: str) -> str:
+    path = shutil.which(tool)
+    if path is None:
+        raise _Fail(f"{tool} is not installed (Debian: apt-get install {PACKAGES[tool]})")
+    return path
+
+
+def _stat(log: str) -> dict[str, int]:
+    """The cell counts of the last ``stat`` in a Yosys log."""
+    cells: dict[str, int] = {}
+    part = log[log.rfind("Number of cells:") :]
+    for m in re.finditer(r"^\s+(\S+)\s+(\d+)\s*$", part, re.M):
+        cells[m.group(1)] = int(m.group(2))
+    return cells
+
+
+def synthesize(sv: str, top: str, target: str, folder: str, dsp: bool = True) -> Synthesis:
+    """Yosys ``synth_<target>`` on the module ``top`` of the file ``sv``."""
+    yosys = need("yosys")
+    json_out = os.path.join(folder, f"{top}_{target}.json")
+    synth = {
+        "ice40": f"synth_ice40 -top {top}{' -dsp' if dsp else ''} -json {json_out}",
+        "xilinx": f"synth_xilinx -top {top} -family xc7",
+    }[target]
+    log = os.path.join(folder, f"yosys_{target}.log")
+    script = f"read_verilog -sv {sv}; {synth}; stat"
+    r = subprocess.run([yosys, "-l", log, "-q", "-p", script], capture_output=True, text=True,
+                       check=False)  # fmt: skip
+    if r.returncode != 0:
+        tail = (r.stderr or r.stdout).strip().splitlines()[-1:] or ["(no message)"]
+        raise _Fail(f"yosys {target}: {tail[0]}")
+    with open(log, encoding="utf-8", errors="replace") as f:
+        text = f.read()
+    cells = _stat(text)
+    latches = len(re.findall(r"Latch inferred", text))
+    latches += sum(n for c, n in cells.items() if "LATCH" in c.upper())
+    return Synthesis(target, cells, latches)
+
+
+def fmax(json_path: str, part: str, package: str, folder: str) -> float | None:
+    """nextpnr-ice40's Fmax (MHz) for the clock ``clk``, None if it does not place."""
+    tool = need("nextpnr-ice40")
+    report = os.path.join(folder, "nextpnr.json")
+    r = subprocess.run(
+        [tool, part, "--package", package, "--json", json_path, "--report", report,
+         "--freq", "12", "-q"],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    if r.returncode != 0 or not os.path.exists(report):
+        return None
+    with open(report, encoding="utf-8") as f:
+        data = json.load(f)
+    clocks = data.get("fmax", {})
+    values: list[float] = [
+        float(v["achieved"])
+        for v in clocks.values()
+        if isinstance(v, dict) and isinstance(v.get("achieved"), int | float)
+    ]
+    return min(values) if values else None
+
+
+_PORT = re.compile(r"^\s+(input|output)\s+logic(?:\s+signed)?(?:\s+\[(\d+):0\])?\s+(\w+)", re.M)
+
+
+def wrapper(module: str, top: str) -> str:
+    """A top for place and route with two pins: a shift register from ``din`` drives every
+    input port of ``top`` (clk aside), every output bit is folded into the register ``dout``
+    (so nothing is optimised away and the design fits a package's pins)."""
+    head = module[module.index(f"module {top} (") : module.index(");")]
+    ins: list[tuple[str, int]] = []
+    outs: list[tuple[str, int]] = []
+    for m in _PORT.finditer(head):
+        width = int(m.group(2)) + 1 if m.group(2) else 1
+        if m.group(3) != "clk":
+            (ins if m.group(1) == "input" else outs).append((m.group(3), width))
+    ni, no = sum(w for _, w in ins), sum(w for _, w in outs)
+    conns, at = [".clk(clk)"], 0
+    for name, width in ins:
+        conns.append(f".{name}(sh[{at + width - 1}:{at}])")
+        at += width
+    at = 0
+    for name, width in outs:
+        conns.append(f".{name}(folded[{at + width - 1}:{at}])")
+        at += width
+    return "\n".join([
+        "module penps_bench (input logic clk, input logic din, output logic dout);",
+        f"  logic [{ni}:0] sh;",
+        f"  logic [{no - 1}:0] folded;",
+        f"  always_ff @(posedge clk) sh <= {{sh[{ni - 1}:0], din}};",
+        f"  {top} dut ({', '.join(conns)});",
+        "  always_ff @(posedge clk) dout <= ^folded;",
+        "endmodule",
+        "",
+    ])  # fmt: skip
+
+
+def cmd_bench_hw(args: argparse.Namespace) -> int:
+    from ..codegen import verilog
+    from ..fixed import parse_number
+
+    number = parse_number(args.number)
+    if number is None:
+        raise _Fail("bench-hw measures the fixed-point RTL: give --number fixed:W.F")
+    need("yosys")
+    model = _load(args.file, args.format, _parse_sets(args.set or []))
+    try:
+        files = verilog.generate(model.ir, number, params=model.params)
+    except verilog.Unsupported as e:
+        raise _Fail(str(e)) from None
+    sched = files.schedule
+    host = model.ir.host
+    steps = host.max_steps if host is not None else 1
+    sample = sched.sample(steps) if host is not None else sched.step
+    print(f"{files.name} ({number.name}): {sched.text(files.name)}")
+    with tempfile.TemporaryDirectory(prefix="penps-hw-") as folder:
+        sv = os.path.join(folder, f"{files.name}.sv")
+        with open(sv, "w", encoding="utf-8") as f:
+            f.write(files.module)
+        ice = synthesize(sv, files.name, "ice40", folder, dsp=True)
+        luts, ffs, dsps = ice.count("SB_LUT4"), ice.count(r"SB_DFF\w*"), ice.count("SB_MAC16")
+        print(f"ice40 (yosys synth_ice40 -dsp): {luts} LUT4, {ffs} flip-flops, {dsps} SB_MAC16, "
+              f"{ice.latches} latches")  # fmt: skip
+        xil = synthesize(sv, files.name, "xilinx", folder)
+        print(
+            f"xilinx 7-series (yosys synth_xilinx): {xil.count(r'LUT[1-6]')} LUTs, "
+            f"{xil.count(r'FD[CPRS]E')} flip-flops, {xil.count(r'DSP48E1')} DSP48E1, "
+            f"{xil.count(r'CARRY4')} CARRY4, {xil.latches} latches"
+        )
+        if args.no_pnr:
+            return 0
+        bench = os.path.join(folder, "penps_bench.sv")
+        with open(bench, "w", encoding="utf-8") as f:
+            f.write(files.module + wrapper(files.module, files.name))
+        for part, package, lut_cap, dsp_cap in ICE40_PARTS:
+            if luts > lut_cap or dsps > dsp_cap:
+                if dsp_cap or luts > lut_cap:
+                    continue
+            placed = synthesize(bench, "penps_bench", "ice40", folder, dsp=dsp_cap > 0)
+            if placed.count("SB_LUT4") > lut_cap or placed.count("SB_MAC16") > dsp_cap:
+                continue
+            mhz = fmax(os.path.join(folder, "penps_bench_ice40.json"), part, package, folder)
+            if mhz is None:
+                print(f"ice40 {part[2:]}: nextpnr-ice40 did not place and route it")
+                continue
+            per_sample = (
+                f", {sample * 1e3 / mhz:.0f} ns per host sample of {steps} steps"
+                if host is not None
+                else ""
+            )
+            print(
+                f"ice40 {part[2:]} (nextpnr-ice40, {placed.count('SB_LUT4')} LUT4 with the "
+                f"two-pin harness): Fmax {mhz:.1f} MHz; {sched.step * 1e3 / mhz:.0f} ns per "
+                f"step{per_sample}"
+            )
+            return 0
+        print(f"ice40: {luts} LUT4 and {dsps} SB_MAC16 fit neither up5k nor hx8k (no Fmax)")
+    return 0
+
+
+def register(sub: Any) -> None:
+    """Add `bench-hw` to the subcommands ``sub``."""
+    c = file_command(
+        sub,
+        "bench-hw",
+        "synthesize the SystemVerilog of --emit verilog with Yosys (iCE40, Xilinx 7-series): "
+        "LUTs, flip-flops, DSP blocks, cycles per step and per host sample; Fmax from "
+        "nextpnr-ice40 where it fits an iCE40",
+    )
+    add_number(c)
+    c.add_argument("--set", action="append", metavar="NAME=VALUE", help="set a parameter")
+    c.add_argument("--no-pnr", action="store_true", help="synthesis only (no nextpnr-ice40)")
+    c.set_defaults(handler=cmd_bench_hw)
