@@ -184,8 +184,9 @@ def cmd_bench_hw(args: argparse.Namespace) -> int:
             if mhz is None:
                 print(f"ice40 {part[2:]}: nextpnr-ice40 did not place and route it")
                 continue
+            bound = "at most " if host is not None and host.until is not None else ""
             per_sample = (
-                f", {sample * 1e3 / mhz:.0f} ns per host sample of {steps} steps"
+                f", {sample * 1e3 / mhz:.0f} ns per host sample of {bound}{steps} steps"
                 if host is not None
                 else ""
             )
