@@ -250,7 +250,7 @@ def test_pidmc_20000_samples(pidmc: Built, tmp_path: Path) -> None:
 SHIPPED = [
     ("exchange", "fixed:24.12"),
     ("grid_diffusion", "fixed:24.12"),
-    ("host_interface", "fixed:16.4"),
+    ("host_interface", "fixed:24.12"),
     ("one_parallel", "fixed:48.8"),
     ("pavel_buiu", "fixed:24.12"),
     ("plain_nps", "fixed:24.12"),

@@ -1071,9 +1071,7 @@ def _module(gen: _Gen, body: list[str], sched: Schedule) -> str:
 
 def _testbench(gen: _Gen, sched: Schedule) -> str:
     system, fmt, w = gen.system, gen.fmt, gen.w
-    f = fmt.frac
     host = system.host
-    n = len(system.programs)
     slots = system.slots
     name = gen.name
     ins = list(host.inputs) if host is not None else []
@@ -1114,45 +1112,7 @@ def _testbench(gen: _Gen, sched: Schedule) -> str:
         with out.block("initial begin : clock", "end"):
             out("while (running) #1 clk = ~clk;")
         out("")
-        # exact decimal of a raw value
-        with out.block(
-            f"function automatic string fx(input logic signed [{w - 1}:0] r);", "endfunction"
-        ):
-            out(f"logic [{w - 1}:0] a;", "string s;")
-            if f:
-                out(f"logic [{f + 3}:0] rest;")
-            out(f"a = r < 0 ? {w}'(-r) : {w}'(r);")
-            out('s = "";', 'if (r < 0) s = "-";', f's = {{s, $sformatf("%0d", a >> {f})}};')
-            if f:
-                out(f"rest = {f + 4}'(a[{f - 1}:0]);")
-                with out.block("if (rest != 0) begin", "end"):
-                    out('s = {s, "."};')
-                    with out.block("while (rest != 0) begin", "end"):
-                        out(f"rest = rest * {f + 4}'d10;")
-                        out(f's = {{s, $sformatf("%0d", rest >> {f})}};')
-                        out(f"rest = rest & {f + 4}'d{(1 << f) - 1};")
-            out("return s;")
-        out("")
-        with out.block("task automatic die(input string msg);", "endtask"):
-            out("$fflush();", '$fdisplay(32\'h8000_0002, "%s", msg);', "$fflush();", "_exit(1);")
-        out("")
-        with out.block("task automatic runtime_error();", "endtask"):
-            out("string what;", "string where;", "string kind;")
-            with out.block("case (error_index)", "endcase"):
-                for p in system.programs:
-                    out(f"16'd{p.index + 1}: begin where = "
-                        f"{sv_string(f'{p.span}: ')}; what = {sv_string(f'program `{p.label}`')};"
-                        " end")  # fmt: skip
-                out(f"16'd{n + 1}: begin where = {sv_string(system.file + ': ')}; "
-                    'what = "the halting condition"; end')  # fmt: skip
-                out('default: begin where = ""; what = "?"; end')
-            out('kind = "overflow";', 'if (error_kind == 3\'d1) kind = "division by zero";')
-            out(
-                f'die($sformatf("%sruntime error: %s in %s at step %0d (fixed point, {name}.sv)",'
-                " where, kind, what,"
-                f" steps + ((error_index <= 16'd{n}) ? 64'd1 : 64'd0)));"
-            )
-        out("")
+        _tb_helpers(gen, out)
         for task, cells in (("row", range(len(slots))), ("sample_row", shown)):
             if task == "sample_row" and not ins:
                 continue
@@ -1198,6 +1158,52 @@ def _testbench(gen: _Gen, sched: Schedule) -> str:
             out("running = 1'b0;")
     out("endmodule")
     return "\n".join(out.lines) + "\n"
+
+
+def _tb_helpers(gen: _Gen, out: Emitter) -> None:
+    """The testbench's exact decimal printing and its runtime-error report."""
+    system, w, f = gen.system, gen.w, gen.fmt.frac
+    n = len(system.programs)
+    name = gen.name
+    # exact decimal of a raw value
+    with out.block(
+        f"function automatic string fx(input logic signed [{w - 1}:0] r);", "endfunction"
+    ):
+        out(f"logic [{w - 1}:0] a;", "string s;")
+        if f:
+            out(f"logic [{f + 3}:0] rest;")
+        out(f"a = r < 0 ? {w}'(-r) : {w}'(r);")
+        out('s = "";', 'if (r < 0) s = "-";', f's = {{s, $sformatf("%0d", a >> {f})}};')
+        if f:
+            out(f"rest = {f + 4}'(a[{f - 1}:0]);")
+            with out.block("if (rest != 0) begin", "end"):
+                out('s = {s, "."};')
+                with out.block("while (rest != 0) begin", "end"):
+                    out(f"rest = rest * {f + 4}'d10;")
+                    out(f's = {{s, $sformatf("%0d", rest >> {f})}};')
+                    out(f"rest = rest & {f + 4}'d{(1 << f) - 1};")
+        out("return s;")
+    out("")
+    with out.block("task automatic die(input string msg);", "endtask"):
+        out("$fflush();", '$fdisplay(32\'h8000_0002, "%s", msg);', "$fflush();", "_exit(1);")
+    out("")
+    with out.block("task automatic runtime_error();", "endtask"):
+        out("string what;", "string where;", "string kind;")
+        with out.block("case (error_index)", "endcase"):
+            for p in system.programs:
+                out(f"16'd{p.index + 1}: begin where = "
+                    f"{sv_string(f'{p.span}: ')}; what = {sv_string(f'program `{p.label}`')};"
+                    " end")  # fmt: skip
+            out(f"16'd{n + 1}: begin where = {sv_string(system.file + ': ')}; "
+                'what = "the halting condition"; end')  # fmt: skip
+            out('default: begin where = ""; what = "?"; end')
+        out('kind = "overflow";', 'if (error_kind == 3\'d1) kind = "division by zero";')
+        out(
+            f'die($sformatf("%sruntime error: %s in %s at step %0d (fixed point, {name}.sv)",'
+            " where, kind, what,"
+            f" steps + ((error_index <= 16'd{n}) ? 64'd1 : 64'd0)));"
+        )
+    out("")
 
 
 def _tb_inputs(gen: _Gen, out: Emitter, ins: list[int], shown: list[int]) -> None:
