@@ -249,7 +249,6 @@ def test_pidmc_20000_samples(pidmc: Built, tmp_path: Path) -> None:
 
 SHIPPED = [
     ("exchange", "fixed:24.12"),
-    ("grid_diffusion", "fixed:24.12"),
     ("host_interface", "fixed:24.12"),
     ("one_parallel", "fixed:48.8"),
     ("pavel_buiu", "fixed:24.12"),
@@ -385,6 +384,11 @@ def test_refusals_are_one_line_with_the_place(tmp_path: Path) -> None:
     r = penps_cli("compile", str(PIDMC), "--emit", "verilog", "--number", "fixed:32.16",
                   "-o", str(tmp_path / "o"))  # fmt: skip
     assert r.returncode != 0 and "does not fit" in r.stderr and r.stderr.count("\n") == 1
+    grid = ROOT / "models" / "examples" / "grid_diffusion.penps"  # 131072 programs
+    r = penps_cli("compile", str(grid), "--emit", "verilog", "--number", "fixed:24.12",
+                  "-o", str(tmp_path / "o"))  # fmt: skip
+    assert r.returncode != 0 and "generates at most 2000" in r.stderr, r.stderr
+    assert r.stderr.count("\n") == 1 and not (tmp_path / "o").exists()
 
 
 def test_the_folder_is_written_once_and_kept_without_force(tmp_path: Path) -> None:
