@@ -49,6 +49,8 @@ def cmd_compile(args: argparse.Namespace) -> int:
     model = _load(args.file, args.format, _parse_sets(args.set or []))
     if args.number != "float":
         return _compile_fixed(model, args, target)
+    if target is not None and target.name == "verilog":
+        raise _Fail("--emit verilog generates fixed point: give --number fixed:W.F")
     if target is None:
         from ..codegen import python as codegen
         from ..engines import jit
@@ -91,6 +93,8 @@ def _compile_fixed(model: Any, args: argparse.Namespace, target: Target | None) 
         return 0
     if target is not None and target.name == "c":
         return _emit_fixed_c(model, args, number, target)
+    if target is not None and target.name == "verilog":
+        return _compile_verilog(model, args, target)
     if target is not None and target.name != "python":
         raise _Fail(f"--number {args.number}: --emit {target.name} is generated for doubles only")
     why = fixed_python.refusal(model.ir, number)
@@ -119,11 +123,33 @@ def _emit_fixed_c(model: Any, args: argparse.Namespace, number: Any, target: Tar
         files = c_fixed.generate(model.ir, number, params=model.params)
     except c_fixed.Refused as e:
         raise _Fail(f"--number {args.number}: --emit c does not compile it: {e}") from None
+    _write_files(target, files, args)
+    return 0
+
+
+def _write_files(target: Target, files: Any, args: argparse.Namespace) -> None:
+    """Write a target's files into the folder ``-o DIR`` (atomically, ``--force`` to replace
+    it) and name them on stderr."""
+    assert target.write is not None
     try:
         paths = target.write(files, args.output, args.force)
     except OSError as e:  # the messages of write's own refusals name the file
         raise _Fail(f"{args.output}: {e.strerror}" if e.strerror else str(e)) from None
     print("wrote " + ", ".join(paths), file=sys.stderr)
+
+
+def _compile_verilog(model: Any, args: argparse.Namespace, target: Target) -> int:
+    """``--emit verilog --number fixed:W.F -o DIR``: the module, its testbench and a README
+    (:mod:`penps.codegen.verilog`); the cycles per step and per sample on stderr."""
+    from ..codegen.verilog import Unsupported
+
+    assert target.write is not None
+    try:
+        files = target.emit(model, EmitOptions(args.file, number=args.number))
+    except Unsupported as e:
+        raise _Fail(str(e)) from None
+    _write_files(target, files, args)
+    print(files.schedule.text(files.name), file=sys.stderr)
     return 0
 
 
