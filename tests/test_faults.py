@@ -108,14 +108,14 @@ def test_long_run_shows_progress(capsys, tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(progress, "EVERY_PLAIN", 0.0)
     code, _, err = run(capsys, "run", EXCHANGE, "--steps", "50", "--csv", str(tmp_path / "t.csv"))
     assert code == 0
-    lines = err.splitlines()
+    lines = without_compile_progress(err).splitlines()
     assert len(lines) == 50
     assert lines[-1].startswith("penps: 50/50 steps (100.0%)") and "left" in lines[-1]
 
 
 def test_short_run_shows_no_progress(capsys, tmp_path) -> None:
     code, _, err = run(capsys, "run", EXCHANGE, "--steps", "50", "--csv", str(tmp_path / "t.csv"))
-    assert code == 0 and err == ""
+    assert code == 0 and without_compile_progress(err) == ""
 
 
 @pytest.mark.parametrize("steps", ["99999999999999999999999", str(2**63)])
@@ -211,7 +211,17 @@ def interrupt_while_writing(p: subprocess.Popen[bytes], folder: Path) -> str:
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=240)  # a busy machine may take a while
     assert p.returncode == 130
-    return one_line(err.decode())
+    return one_line(without_compile_progress(err.decode()))
+
+
+def without_compile_progress(err: str) -> str:
+    """``err`` without the two lines a cold compile of over a second prints before the run
+    starts (``compiling NAME: N programs...``, ``compiled NAME: ... in T s``: a fresh install,
+    or a busy machine); the run's own message must then be one line."""
+    lines = err.strip().splitlines()
+    if len(lines) >= 2 and lines[0].startswith("compiling ") and lines[1].startswith("compiled "):
+        lines = lines[2:]
+    return "\n".join(lines)
 
 
 def test_interrupted_csv_with_force_keeps_the_original(tmp_path) -> None:
