@@ -424,6 +424,24 @@ def test_bench_hw_reports_the_synthesis(tmp_path: Path) -> None:
         assert re.search(r"Fmax \d+\.\d MHz; \d+ ns per step, \d+ ns per host sample", r.stdout)
 
 
+@pytest.mark.slow
+def test_pidmc_synthesizes_for_ice40_without_latches(tmp_path: Path) -> None:
+    """Yosys synth_ice40 (the flow of bench-hw, without ``share``) takes PIDMC's module at
+    fixed:32.16 without an error or a latch; its multipliers go to SB_MAC16 blocks."""
+    if shutil.which("yosys") is None:
+        pytest.skip("yosys is not on PATH (Debian: apt-get install yosys)")
+    from penps.cli import bench_hw
+
+    model = penps.load(str(PIDMC), params={"big": 1000, "w_floor": -1000})
+    files = verilog.generate(model.ir, fixed.parse_number("fixed:32.16"), params=model.params)
+    sv = tmp_path / "PIDMC.sv"
+    sv.write_text(files.module)
+    ice = bench_hw.synthesize(str(sv), files.name, "ice40", str(tmp_path), dsp=True)
+    assert ice.latches == 0
+    assert ice.count("SB_LUT4") > 1000 and ice.count(r"SB_DFF\w*") > 32 * 35
+    assert ice.count("SB_MAC16") > 0
+
+
 def test_bench_hw_names_a_missing_tool(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

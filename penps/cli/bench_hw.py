@@ -11,6 +11,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from typing import Any
@@ -56,16 +57,50 @@ def _stat(log: str) -> dict[str, int]:
     return cells
 
 
+#: synth_ice40's and synth_xilinx's ``coarse`` steps (Yosys 0.23, as ``help synth_ice40``
+#: lists them) without ``share``: its SAT-based merging of exclusive operations ran for over
+#: 12 minutes on PIDMC's module without finishing; without it PIDMC synthesizes in about a
+#: minute of CPU (docs/verilog.md). The rest of each flow is the command's own (``-run``).
+_ICE40_DSP = (
+    "techmap -map +/mul2dsp.v -map +/ice40/dsp_map.v -D DSP_A_MAXWIDTH=16 -D DSP_B_MAXWIDTH=16 "
+    "-D DSP_A_MINWIDTH=2 -D DSP_B_MINWIDTH=2 -D DSP_Y_MINWIDTH=11 -D DSP_NAME=$__MUL16X16; "
+    "select a:mul2dsp; setattr -unset mul2dsp; opt_expr -fine; wreduce; select -clear; "
+    "ice40_dsp; chtype -set $mul t:$__soft_mul; "
+)
+_COARSE = {
+    "ice40": (
+        "opt_expr; opt_clean; check; opt -nodffe -nosdff; fsm; opt; wreduce; peepopt; "
+        "opt_clean; techmap -map +/cmp2lut.v -D LUT_WIDTH=4; opt_expr; opt_clean; memory_dff; "
+        "wreduce t:$mul; {dsp}alumacc; opt; memory -nomap; opt_clean"
+    ),
+    "xilinx": (
+        "techmap -map +/cmp2lut.v -map +/cmp2lcu.v -D LUT_WIDTH=6; alumacc; opt; "
+        "memory -nomap; opt_clean"
+    ),
+}
+
+
+def synth_script(sv: str, top: str, target: str, json_out: str, dsp: bool = True) -> str:
+    """The Yosys script of :func:`synthesize`: the target's flow with ``share`` left out."""
+    if target == "ice40":
+        flow = f"synth_ice40 -top {top}{' -dsp' if dsp else ''}"
+        coarse = _COARSE["ice40"].format(dsp=_ICE40_DSP if dsp else "")
+        tail = f"{flow} -run map_ram: -json {json_out}"
+    else:
+        flow = f"synth_xilinx -top {top} -family xc7"
+        coarse = _COARSE["xilinx"]
+        tail = f"{flow} -run map_memory:"
+    return f"read_verilog -sv {sv}; {flow} -run :coarse; {coarse}; {tail}; stat"
+
+
 def synthesize(sv: str, top: str, target: str, folder: str, dsp: bool = True) -> Synthesis:
-    """Yosys ``synth_<target>`` on the module ``top`` of the file ``sv``."""
+    """Yosys ``synth_<target>`` (without ``share``: :data:`_COARSE`) on the module ``top`` of
+    the file ``sv``."""
     yosys = need("yosys")
     json_out = os.path.join(folder, f"{top}_{target}.json")
-    synth = {
-        "ice40": f"synth_ice40 -top {top}{' -dsp' if dsp else ''} -json {json_out}",
-        "xilinx": f"synth_xilinx -top {top} -family xc7",
-    }[target]
+    script = synth_script(sv, top, target, json_out, dsp)
+    print(f"penps bench-hw: yosys synth_{target} on {top}...", file=sys.stderr, flush=True)
     log = os.path.join(folder, f"yosys_{target}.log")
-    script = f"read_verilog -sv {sv}; {synth}; stat"
     r = subprocess.run([yosys, "-l", log, "-q", "-p", script], capture_output=True, text=True,
                        check=False)  # fmt: skip
     if r.returncode != 0:
