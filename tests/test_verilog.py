@@ -184,6 +184,20 @@ def test_kitchen_host_samples_and_errors(kitchen: Built, tmp_path: Path) -> None
     assert rc == 1 and "outside fixed:16.8" in err
 
 
+def test_a_slot_nothing_reads_lints_clean(tmp_path: Path) -> None:
+    # `u` of a zero-reset membrane is written and never read (only `v` is an output): still
+    # state, printed by the testbench, so no UNUSEDSIGNAL warning (found by the random models)
+    _need("verilator")
+    src = tmp_path / "unused.penps"
+    src.write_text("system R {\nmembrane root {\nmembrane a zero-reset {\nvar u = 0, v = 0;\n"
+                   "0.25 -> 0.5|u;\n}\n}\nhost {\noutput v;\nrun 1;\n}\n}\n")  # fmt: skip
+    out = tmp_path / "rtl"
+    r = penps_cli("compile", str(src), "--emit", "verilog", "--number", "fixed:32.16", "-o",
+                  str(out))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    lint(out)
+
+
 def test_kitchen_lint_and_mangled_names(kitchen: Built) -> None:
     _need("verilator")
     lint(kitchen.folder)

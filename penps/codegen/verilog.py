@@ -594,9 +594,13 @@ def _module_body(gen: _Gen, init: list[int]) -> list[str]:
     host = system.host
     out = Emitter(unit="  ")
     x = [f"x_{s}" for s in gen.slot]
+    # a slot that no program, gate, guard or output reads (a variable of a zero-reset
+    # membrane, say) is still state: the testbench prints it through the hierarchy
+    gen.decls.append("/* verilator lint_off UNUSEDSIGNAL */")
     for i, s in enumerate(system.slots):
         gen.declare(x[i], w, note=f"{s.kind} {s.name} ({s.span})")
         gen.declare(f"y_{gen.slot[i]}", w, note=f"{s.name} at the end of the step")
+    gen.decls.append("/* verilator lint_on UNUSEDSIGNAL */")
     # ---- gates and guards
     for p in progs:
         o = gen.declare(f"p{p.index}_open", 1, signed=False)
