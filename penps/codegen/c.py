@@ -698,6 +698,19 @@ def set_params_and_init(n: str) -> list[str]:
     ]
 
 
+def gate_term(p: ir.IRProgram, ctype: str, lines: list[str]) -> str:
+    """The C condition of ``p``'s enzyme gate, ``E > min(reads)`` over the step's start values
+    (``s`` locals of type ``ctype``); the minimum of several reads goes into ``lines``."""
+    assert p.enzyme is not None and p.reads
+    low = local("s", p.reads[0])
+    if len(p.reads) > 1:
+        low = local("low", p.index)
+        lines.append(f"    {ctype} {low} = {local('s', p.reads[0])};")
+        for rd in p.reads[1:]:
+            lines.append(f"    if ({local('s', rd)} < {low}) {low} = {local('s', rd)};")
+    return f"({local('s', p.enzyme)} > {low})"
+
+
 def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int, str], str]:
     """A membrane's choice of programs on start-of-step values: the C lines, each
     program's activity flag (a C expression) and the generator state after the choice.
@@ -732,13 +745,7 @@ def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int,
         p = s.programs[pi]
         terms = [chosen[pi]] if pi in chosen else []
         if p.enzyme is not None and p.reads:
-            low = local("s", p.reads[0])
-            if len(p.reads) > 1:
-                low = local("low", pi)
-                lines.append(f"    double {low} = {local('s', p.reads[0])};")
-                for rd in p.reads[1:]:
-                    lines.append(f"    if ({local('s', rd)} < {low}) {low} = {local('s', rd)};")
-            terms.append(f"({local('s', p.enzyme)} > {low})")
+            terms.append(gate_term(p, "double", lines))
         if p.guard is not None:  # IEEE arithmetic: a guard never fails
             out = Emitter(1)
             w = _Expr(gen, out, "", lambda i: local("s", i))

@@ -42,6 +42,7 @@ from .c import (
     driver_report,
     driver_steps,
     fail_helper,
+    gate_term,
     header_end,
     local,
     sample_declaration,
@@ -575,13 +576,7 @@ def _choose(gen: _Gen, m: ir.IRMembrane, rng: str) -> tuple[list[str], dict[int,
         p = s.programs[pi]
         terms = [chosen[pi]] if pi in chosen else []
         if p.enzyme is not None and p.reads:
-            low = local("s", p.reads[0])
-            if len(p.reads) > 1:
-                low = local("low", pi)
-                lines.append(f"    int64_t {low} = {local('s', p.reads[0])};")
-                for rd in p.reads[1:]:
-                    lines.append(f"    if ({local('s', rd)} < {low}) {low} = {local('s', rd)};")
-            terms.append(f"({local('s', p.enzyme)} > {low})")
+            terms.append(gate_term(p, "int64_t", lines))
         if p.guard is not None:  # a failing operation makes the guard not hold
             u = local("u", pi)
             lines.append(f"    int {u} = 0;  /* the guard */")
