@@ -1,6 +1,7 @@
 """Per-step cost, side by side in one run: TENNCell's simulator (``nnc-sim``'s
 ``NncSystem``), the Python ``nnc-gen -t python`` writes, and penps's engines, on TENNCell
-models (a FIR filter, Lotka-Volterra, an FSM). Prints one table::
+models (a FIR filter, Lotka-Volterra, an FSM, and a 64-tap FIR of 128 rules), and the same
+steps written by hand in numba (the floor for exact compiled code). Prints one table::
 
     python tests/bench_tenncell.py [--steps N] [MODEL.yaml ...]
 
@@ -11,7 +12,8 @@ step; penps's jit and array engines: ``samples(rows)``, all the rows in one call
 without inputs runs ``step()`` per step in TENNCell and the interpreter, ``step(N)`` in one
 call in the jit and array engines. Each figure is the best of ``REPEAT`` runs from the
 initial state. Then the results are checked: every tool's outputs after the last step
-equal nnc-sim's (1e-12 relative), or the bench stops with the difference.
+equal nnc-sim's (1e-12 relative), and the hand-written step's equal penps's jit's bit for
+bit, or the bench stops with the difference.
 """
 
 from __future__ import annotations
@@ -28,17 +30,106 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 FIXTURES = ROOT / "tests" / "fixtures" / "tenncell"
 MODELS = [FIXTURES / "simple/fir.yaml", FIXTURES / "simple/lotka-voltera.yaml",
-          FIXTURES / "fsm/fsm_counter.yaml"]  # fmt: skip
+          FIXTURES / "fsm/fsm_counter.yaml", FIXTURES / "local/fir64.yaml"]  # fmt: skip
 STEPS = 20_000
 REPEAT = 3
 #: the input table: input j at step k is PATTERN[(k + 3 j) % len(PATTERN)] (crosses the
 #: examples' thresholds: start > 0, x > 2, ...)
 PATTERN = [0.0, 1.0, 0.0, 3.0, 12.5, 25.0, -1.5, 0.0, 1.0, 21.0, 11.0, 2.5, 0.0, 7.25]
+
+
+# The same computation written by hand in numba, as a person who knows the model would
+# write it: the state in local variables across the steps, the same operations in the same
+# order as the semantics gives them (so the same bits as penps's engines: checked below), a
+# finite check per step on what can become infinite, and nothing else. The fastest exact
+# code for the step: its floor is the chain of dependent operations from one step's values
+# to the next's. Each returns the outputs after the last step (a model with inputs is given
+# one row per step).
+
+
+@numba.njit(cache=False)
+def _hand_fir(inputs: np.ndarray) -> tuple[float, ...]:
+    x1 = x2 = y = 0.0
+    for k in range(inputs.shape[0]):
+        x = inputs[k, 0]
+        f2 = 0.2 * x + 0.5 * x1 + 0.3 * x2
+        f3, f4, f5 = 0.0 * y, 0.0 * x1, 0.0 * x2
+        if f2 - f2 != 0.0 or f3 - f3 != 0.0:
+            raise ValueError("not finite")
+        x1, x2, y = 0.0 + x + f4, 0.0 + x1 + f5, 0.0 + f2 + f3
+    return (y,)
+
+
+@numba.njit(cache=False)
+def _hand_lotka(steps: int) -> tuple[float, ...]:
+    t, x, y = 0.0, 40.0, 9.0
+    for _ in range(steps):
+        cx = x + 0.01 * (1.0 * x - 0.1 * x * y)
+        cy = y + 0.01 * (0.075 * x * y - 1.5 * y)
+        if cx - cx != 0.0 or cy - cy != 0.0:
+            raise ValueError("not finite")
+        t = 0.0 + (t + 0.01)
+        x, y = 0.0 + (cx if cx > 0.0 else 0.0 * x), 0.0 + (cy if cy > 0.0 else 0.0 * y)
+    return (t, x, y)
+
+
+@numba.njit(cache=False)
+def _hand_fsm_counter(inputs: np.ndarray) -> tuple[float, ...]:
+    state = counter = done = 0.0
+    for k in range(inputs.shape[0]):
+        start = inputs[k, 0]
+        if state == 0.0:
+            if start > 0.0:  # to RUN: counter and done to 0
+                state, counter, done = (
+                    0.0 + (state * 0.0 + 1.0),
+                    0.0 + counter * 0.0,
+                    0.0 + done * 0.0,
+                )
+            else:
+                done = 0.0 + done * 0.0
+        elif state == 1.0:
+            if counter >= 3.0:  # to DONE
+                state, done = 0.0 + (state * 0.0 + 2.0), done + 1.0
+            else:
+                counter = 0.0 + (counter + 1.0)
+        elif state == 2.0:
+            done = 0.0 + done
+        if counter - counter != 0.0 or done - done != 0.0:
+            raise ValueError("not finite")
+    return (counter, done)
+
+
+@numba.njit(cache=False)
+def _hand_fir64(inputs: np.ndarray) -> tuple[float, ...]:
+    line = np.zeros(64)  # a ring: line[(head + i) % 64] is x_i (x_0 = the input)
+    y, head = 0.0, 0
+    for k in range(inputs.shape[0]):
+        head = (head + 63) % 64
+        x = inputs[k, 0]
+        line[head] = 0.0 + x  # x_1 = 0 + x, as the consumed x_1 gets it
+        s = 0.0
+        for i in range(64):  # x, x_1, ..., x_63 in the rules' order
+            s += 0.015625 * line[(head + i) % 64]
+        s += 0.0 * y
+        if s - s != 0.0:
+            raise ValueError("not finite")
+        y = s
+    return (y,)
+
+
+#: model file name -> (hand-written step, takes the input table (else: the step count))
+HAND: dict[str, tuple[Callable[..., tuple[float, ...]], bool]] = {
+    "fir.yaml": (_hand_fir, True),
+    "lotka-voltera.yaml": (_hand_lotka, False),
+    "fsm_counter.yaml": (_hand_fsm_counter, True),
+    "fir64.yaml": (_hand_fir64, True),
+}
 
 
 def best(run: Callable[[], Any], fresh: Callable[[], None]) -> tuple[float, Any]:
@@ -131,6 +222,14 @@ def measure(path: Path, steps: int) -> tuple[dict[str, float], list[str]]:
             s.samples(table[:10]) if names else s.step(10)
         seconds[f"penps {engine}"], results[f"penps {engine}"] = best(penps_loop, s.reset)
 
+    if path.name in HAND:
+        hand, with_inputs = HAND[path.name]
+        arg = table if with_inputs else steps
+        hand(table[:10] if with_inputs else 10)  # compiled
+        seconds["hand numba"], got = best(lambda: list(hand(arg)), lambda: None)
+        if got != results["penps jit"]:  # the same bits, or it is not the same computation
+            raise SystemExit(f"{path.name}: hand-written {got} != penps jit {results['penps jit']}")
+        results["hand numba"] = got
     theirs = results["nnc-sim"]
     for tool, got in results.items():
         if not same(got, theirs):
@@ -149,14 +248,21 @@ def main() -> None:
     print(f"load before: {os.getloadavg()[0]:.2f} (1 min), {os.cpu_count()} cores")
     rows = [(p.name, measure(p, args.steps)[0]) for p in args.models or MODELS]
     head = ["model", "nnc-sim", "nnc-gen python", "penps interp", "penps jit", "penps array",
-            "jit vs gen", "jit vs sim"]  # fmt: skip
+            "hand numba", "jit vs gen", "jit vs sim", "jit vs hand", "hand vs gen"]  # fmt: skip
     print(f"{args.steps:,} steps each, best of {REPEAT}; ns per step")
     print(" | ".join(head))
     for name, f in rows:
         tools = ("nnc-sim", "nnc-gen python", "penps interp", "penps jit", "penps array")
         cells = [name, *(f"{f[t] * 1e9:,.1f}" for t in tools)]
+        hand = f.get("hand numba")
+        cells.append("-" if hand is None else f"{hand * 1e9:,.1f}")
         cells += [f"{f['nnc-gen python'] / f['penps jit']:,.0f}x",
                   f"{f['nnc-sim'] / f['penps jit']:,.0f}x"]  # fmt: skip
+        cells += (
+            ["-", "-"]
+            if hand is None
+            else [f"{f['penps jit'] / hand:,.2f}x", f"{f['nnc-gen python'] / hand:,.0f}x"]
+        )
         print(" | ".join(cells))
     print(f"checked: every tool's outputs after {args.steps:,} steps equal nnc-sim's (1e-12)")
     print(f"load after: {os.getloadavg()[0]:.2f} (1 min)")
