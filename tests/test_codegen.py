@@ -136,7 +136,7 @@ ALLOWED_GLOBALS = {
 }  # fmt: skip
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
-    r"|[acefgpqrstv]\d+|z[abc]\d+"
+    r"|[acefgpqrstvwy]\d+|z[abc]\d+"
     r"|[fgn]\d+_\d+|m\d+_\d+_\d+|bad\d+|h\d+"  # the specialised steps (penps.codegen.specialise)
     r"|_(produce|consume|distribute|init|FIN)\d+|(flags|values)\d+)"  # a split step's chunks
 )
@@ -260,7 +260,8 @@ def test_kernels_do_no_reference_counting() -> None:
 
 
 def test_failing_step_leaves_every_consumed_slot_as_it_was() -> None:
-    # more consumed slots than the generator restores one by one (it loops over them)
+    # six consumptions before the failing program: the step's new values are locals, so
+    # nothing of the failing step reaches buf
     from astbuild import binop, membrane, system
 
     from penps.engines.interp import PenpsRuntimeError
@@ -270,7 +271,6 @@ def test_failing_step_leaves_every_consumed_slot_as_it_was() -> None:
     progs.append(prog(binop("/", "x6", "x0"), [(1.0, "x0")]))
     skin = membrane("m", [var(n, float(i)) for i, n in enumerate(names)], progs)
     irs = lower(system(skin), "", "<test>")
-    assert "_CON = (" in generate(irs)
     outcomes = []
     for engine in ("jit", "interp"):
         s = System(irs, engine)
@@ -463,3 +463,26 @@ def assert_no_model_name_in_code(text: str, names: set[str]) -> None:
     ]
     assert len(bound) == len(set(bound))
     assert {f"X_{n}" for n in names} & set(bound)  # the model's names are there, prefixed
+
+
+def test_halting_condition_reading_a_parameter_runs_on_the_steps_locals(tmp_path) -> None:
+    # the halting condition reads a parameter and a slot the programs never read: both
+    # must be locals of the step function (its state is kept in locals for the call)
+    import penps
+
+    src = tmp_path / "h.penps"
+    src.write_text(
+        "system H {\n    param limit = 2.5;\n    membrane m {\n        var x = 0, seen = 0;\n"
+        "        x + 1 -> 1|x;\n        1 -> 1|seen;\n    }\n"
+        "    host {\n        input x;\n        output x, seen;\n"
+        "        run until seen > limit max 6;\n    }\n}\n"
+    )
+    outs = {}
+    for engine in ("jit", "interp"):
+        for limit in (2.5, 0.5):
+            s = penps.load(src, params={"limit": limit}).compile(engine=engine)
+            rows = [s.sample([v]).tolist() + [s.last_steps] for v in (0.0, 4.0, -1.0)]
+            outs[engine, limit] = rows
+    assert outs["jit", 2.5] == outs["interp", 2.5]
+    assert outs["jit", 0.5] == outs["interp", 0.5]
+    assert outs["jit", 2.5] != outs["jit", 0.5]  # the parameter decides when it halts

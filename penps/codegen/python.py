@@ -15,7 +15,9 @@ an :class:`penps.codegen.emitter.Emitter`, which owns the indentation; expressio
 :class:`penps.codegen.emitter.ExprWriter` the C back end uses too.
 
 Shape of ``step`` (each choice measured on PIDMC and the examples; see ``_step``): the
-start-of-step values are loaded into locals; gates are computed once per distinct
+state and the workspace are locals for the whole call (loaded before the loop over the
+steps, stored after it), so that one step's new values reach the next through registers,
+not through a store and a reload of ``buf``; gates are computed once per distinct
 (enzyme, read set) with branch-free minima; each run of consecutive programs sharing an
 activity flag is one branch (the membrane's phases repeat, so these predict well), except
 runs chosen by a random draw, which are branch-free selects; checks are folded into one
@@ -167,6 +169,31 @@ class _Gen:
         self.slot_names, self.param_names = constant_names(system)
         self.counter = 0
         self.header: list[str] = []  # module-level constants the functions need
+        # local: the step keeps the slots and the workspace in locals for the whole call
+        # (``s<i>`` the slot's value, ``y<i>`` its new value during a step, ``w<k>`` the
+        # workspace), loaded before the loop and stored after it (:func:`_step_function`);
+        # else every step reads and writes them in ``buf``
+        self.local = False
+
+    def ld(self, slot: int) -> str:
+        """A slot's current value within the step's stages (after its consumption)."""
+        return f"y{slot}" if self.local else f"_ld(buf, {self.slot_names[slot]})"
+
+    def st(self, slot: int, value: str) -> str:
+        return f"y{slot} = {value}" if self.local else f"_st(buf, {self.slot_names[slot]}, {value})"
+
+    def acc(self, slot: int, value: str) -> str:
+        if self.local:
+            return f"y{slot} = y{slot} + {value}"
+        return f"_acc(buf, {self.slot_names[slot]}, {value})"
+
+    def ld_work(self, k: int) -> str:
+        return f"w{k}" if self.local else f"_ld(buf, {Layout.of(self.system).work_offset + k})"
+
+    def st_work(self, k: int, value: str) -> str:
+        if self.local:
+            return f"w{k} = {value}  # WORK + {k}"
+        return f"_st(buf, {Layout.of(self.system).work_offset + k}, {value})  # WORK + {k}"
 
     def fresh(self) -> str:
         self.counter += 1
@@ -517,6 +544,7 @@ class _Gates:
         self.apart = apart
         self.mins: dict[tuple[int, ...], str] = {}
         self.gates: dict[_GateKey, str] = {}
+        self.guards: dict[str, str] = {}  # repr of a guard -> the flag computed for it
 
     def minimum(self, reads: tuple[int, ...]) -> str:
         # the minimum over what F reads, first of equals as in the interpreter; a read set
@@ -538,16 +566,21 @@ class _Gates:
         flag = self.enzyme_gate(p)
         if p.guard is None:
             return flag
-        # a guard: IEEE arithmetic (it never fails), its own flag (never shared)
+        # a guard: IEEE arithmetic (it never fails), computed once for the programs that
+        # have the same one (repr tells -0.0 from 0.0); no choice overwrites its flag
         w = self.w
-        checked, w.checked = w.checked, False
-        try:
-            w.out(f"u{p.index} = {w.expr(p.guard)} != 0.0  # the guard")
-        finally:
-            w.checked = checked
+        key = repr(p.guard)
+        guard = self.guards.get(key)
+        if guard is None:
+            guard = self.guards[key] = f"u{p.index}"
+            checked, w.checked = w.checked, False
+            try:
+                w.out(f"{guard} = {w.expr(p.guard)} != 0.0  # the guard")
+            finally:
+                w.checked = checked
         if not flag:
-            return f"u{p.index}"
-        w.out(f"b{p.index} = {flag} & u{p.index}")
+            return guard
+        w.out(f"b{p.index} = {flag} & {guard}")
         return f"b{p.index}"
 
     def enzyme_gate(self, p: ir.IRProgram) -> str:
@@ -782,7 +815,8 @@ def _produce(
 ) -> tuple[dict[int, str], list[int]]:
     """Stage 2: each run's production values from the start-of-step locals (``f<p>``, 0.0
     when idle), each program's checks folded into the step's error code ``err``, and what
-    the run reads consumed (buf[slot] = 0.0: nothing reads buf until the next step).
+    the run reads consumed (its new value ``y<slot>``, or buf[slot] in a split step, set to
+    0.0: the productions read the start-of-step locals).
 
     Returns the name each program's value has for the checks (``g<p>`` for a selected one:
     0.0 when idle) and the programs whose only check is that the value is finite (checked
@@ -825,7 +859,6 @@ def _consume_run(
 ) -> None:
     """What the programs of ``run`` read becomes 0.0 (``select``: only where that flag
     holds, branch-free); a direct slot gets its new value whole, later."""
-    sn = gen.slot_names
     consumed: list[int] = []
     for pi in run:
         consumed += [s for s in gen.system.programs[pi].reads if s not in consumed]
@@ -833,9 +866,9 @@ def _consume_run(
         if slot in direct:
             continue
         if select is not None:
-            out(f"_st(buf, {sn[slot]}, _sel({select}, 0.0, _ld(buf, {sn[slot]})))")
+            out(gen.st(slot, f"_sel({select}, 0.0, {gen.ld(slot)})"))
         else:
-            out(f"_st(buf, {sn[slot]}, 0.0)")
+            out(gen.st(slot, "0.0"))
 
 
 # ---------------------------------------------------------------- step: check
@@ -865,31 +898,17 @@ def _check(
                 with out.block("if v1[j] - v1[j] != 0.0:"):
                     out(f"err = max(err, {fin}[j])", "break")
         if stop:
-            _stop(gen, out, restore=True)
+            _stop(gen, out)
     if finite_only:
         codes = ", ".join(str(4 * (n_progs - pi) + NONFINITE_KIND) for pi in finite_only)
         gen.header.append(f"{fin} = ({codes},)  # error code of each value in the sum v0")
 
 
-def _stop(gen: _Gen, out: Emitter, restore: bool) -> None:
-    """On an error, leave the loop with the failing program and kind. ``restore``: the
-    consumed slots get their start-of-step values back first, so that the state is as at
-    the start of the failing step."""
+def _stop(gen: _Gen, out: Emitter) -> None:
+    """On an error, leave the loop with the failing program and kind. Nothing of the
+    failing step is in ``buf`` or the state's locals yet: the state stays as at its start."""
     progs = gen.system.programs
-    all_consumed = sorted({slot for p in progs for slot in p.reads})
     with out.block("if err != 0:"):
-        if not restore:
-            pass
-        elif len(all_consumed) > 4:
-            # the consumed slots get their start-of-step values back (a loop: less code)
-            out(f"v2 = ({', '.join(f's{r}' for r in all_consumed)})")
-            with out.block(f"for j in range({len(all_consumed)}):"):
-                out("_st(buf, _CON[j], v2[j])")
-            slots = ", ".join(str(r) for r in all_consumed)
-            gen.header.append(f"_CON = ({slots})  # the slots a step may consume")
-        else:
-            for slot in all_consumed:
-                out(f"_st(buf, {gen.slot_names[slot]}, s{slot})")
         out(
             f"which = {len(progs) + 1} - err // 4  # 1 + program index",
             "kind = err % 4",
@@ -906,7 +925,7 @@ def _zero_reset(gen: _Gen, out: Emitter, direct: Sequence[int]) -> None:
     for m in gen.system.membranes:
         for slot in m.reset:
             if slot not in direct:
-                out(f"_st(buf, {gen.slot_names[slot]}, 0.0)  # zero-reset")
+                out(gen.st(slot, "0.0") + "  # zero-reset")
 
 
 # ---------------------------------------------------------------- step: distribute
@@ -916,27 +935,25 @@ def _distribute(gen: _Gen, out: Emitter, choice: _Choice, plan: _Plan) -> None:
     """Stage 4, in program order (so every slot receives its shares in the interpreter's
     order): one branch per run again, storing the workspace too; then the direct slots."""
     progs = gen.system.programs
-    sn = gen.slot_names
-    work = Layout.of(gen.system).work_offset
     direct = set(plan.direct)
     for run in plan.runs:
         flag = choice.act[run[0]]
         if run[0] in plan.selected:
             for pi in run:
-                out(f"_st(buf, {work + pi}, _sel({flag}, f{pi}, _ld(buf, {work + pi})))")
+                out(gen.st_work(pi, f"_sel({flag}, f{pi}, {gen.ld_work(pi)})"))
                 for target, wt in progs[pi].repartition:
                     if target not in direct:
                         share = _share(f"f{pi}", wt)
-                        out(f"_acc(buf, {sn[target]}, _sel({flag}, {share}, _NEG0))")
+                        out(gen.acc(target, f"_sel({flag}, {share}, _NEG0)"))
             continue
         with _branch(out, f"if {flag}:" if flag is not None else None):
             for pi in run:
-                out(f"_st(buf, {work + pi}, f{pi})  # WORK + {pi}")
+                out(gen.st_work(pi, f"f{pi}"))
                 for target, wt in progs[pi].repartition:
                     if target not in direct:
-                        out(f"_acc(buf, {sn[target]}, {_share(f'f{pi}', wt)})")
+                        out(gen.acc(target, _share(f"f{pi}", wt)))
     for s in plan.direct:
-        out(f"_st(buf, {sn[s]}, {' + '.join(_direct_terms(gen, choice, s))})")
+        out(gen.st(s, " + ".join(_direct_terms(gen, choice, s))))
 
 
 def _direct_terms(gen: _Gen, choice: _Choice, s: int) -> list[str]:
@@ -991,10 +1008,9 @@ def _halt(gen: _Gen, out: Emitter, until: ir.IExpr) -> None:
     value stored in the workspace); a failing check is an error of the halting condition
     after the step (which stays done)."""
     n_progs = len(gen.system.programs)
-    work = Layout.of(gen.system).work_offset
     out(f"# halting condition: {safe_comment(expr_text(until, gen.system), 100)}")
     with out.block("if halt:"):
-        checks = gen.value(out, until, "h")
+        checks = gen.value(out, until, "h", local=gen.local)
         if checks:
             pre, kind = _first_failure(checks, "eh")
             out(*pre)
@@ -1006,7 +1022,7 @@ def _halt(gen: _Gen, out: Emitter, until: ir.IExpr) -> None:
                     "status = 2",
                     "break",
                 )
-        out(f"_st(buf, {work + n_progs}, h)  # WORK + {n_progs}")
+        out(gen.st_work(n_progs, "h"))
         with out.block("if h != 0.0:"):
             out("status = 1", "break")
 
@@ -1049,17 +1065,25 @@ def _step(gen: _Gen) -> list[str]:
     if is_split(gen.system):
         return _split_step(gen)
     system = gen.system
-    sn = gen.slot_names
     progs = system.programs
     used, params = _reads(progs)
     out = Emitter()
+    # every slot a step may change: what it consumes, its targets, the zero-reset slots
+    written = {s for p in progs for s in (*p.reads, *(t for t, _ in p.repartition))}
+    written |= {s for m in system.membranes for s in m.reset}
+    host = system.host
+    until: set[int] = set()
+    if host is not None and host.until is not None:  # read from the locals too
+        until = set(reads_of(host.until))
+        params = params | set(params_read(host.until))
+    work = [p.index for p in progs] + [len(progs)] * bool(until)
 
     def one_step() -> None:
         chosen = out.child()
         choice = _choose(gen, chosen, [(m, m.programs) for m in system.membranes if m.programs])
         plan = _plan(progs, choice, range(len(progs)))
-        for i in sorted(used | set(plan.direct)):
-            out(f"s{i} = _ld(buf, {sn[i]})")
+        for i in sorted(written - set(plan.direct)):  # the new values start from the old
+            out(f"y{i} = s{i}")
         out.extend(chosen.lines)
         if gen.checked:
             out("err = 0  # 4 * (N_PROGRAMS - p) + kind of the first failing program p")
@@ -1068,14 +1092,53 @@ def _step(gen: _Gen) -> list[str]:
             _check(gen, out, value, finite_only)
         _zero_reset(gen, out, plan.direct)
         _distribute(gen, out, choice, plan)
+        if written:
+            out("# the step is done: its new values are the state")
+            out(*(f"s{i} = y{i}" for i in sorted(written)))
         if choice.rng != "rng":
             out(f"rng = {choice.rng}")
 
-    _step_function(gen, out, params, one_step)
-    if has_plain_samples(system):
-        out("", "")
-        _samples_function(gen, out, params, one_step)
+    gen.local = True
+    try:
+        frame = _Frame(sorted(used | written | until), sorted(written), work)
+        _step_function(gen, out, params, one_step, frame)
+        if has_plain_samples(system):
+            assert host is not None
+            out("", "")
+            ends = set(host.inputs) | set(host.outputs)
+            frame = _Frame(
+                sorted(used | written | until | ends), sorted(written | set(host.inputs)), work
+            )
+            _samples_function(gen, out, params, one_step, frame)
+    finally:
+        gen.local = False
     return out.lines
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """What a step function keeps in locals for the whole call (:attr:`_Gen.local`): the
+    slots read or written (``s<i>``, loaded before the loop), those stored back after it,
+    and the workspace entries (``w<k>``, loaded before and stored after)."""
+
+    slots: list[int]
+    stored: list[int]
+    work: list[int]
+
+    def load(self, gen: _Gen, out: Emitter) -> None:
+        work = Layout.of(gen.system).work_offset
+        out("# the state and the workspace in locals for the whole call")
+        for i in self.slots:
+            out(f"s{i} = _ld(buf, {gen.slot_names[i]})")
+        for k in self.work:
+            out(f"w{k} = _ld(buf, {work + k})  # WORK + {k}")
+
+    def store(self, gen: _Gen, out: Emitter) -> None:
+        work = Layout.of(gen.system).work_offset
+        for i in self.stored:
+            out(f"_st(buf, {gen.slot_names[i]}, s{i})")
+        for k in self.work:
+            out(f"_st(buf, {work + k}, w{k})  # WORK + {k}")
 
 
 def has_plain_samples(system: ir.IRSystem) -> bool:
@@ -1092,7 +1155,7 @@ def has_plain_samples(system: ir.IRSystem) -> bool:
 
 
 def _samples_function(
-    gen: _Gen, out: Emitter, params: set[int], one_step: Callable[[], None]
+    gen: _Gen, out: Emitter, params: set[int], one_step: Callable[[], None], frame: _Frame
 ) -> None:
     """``samples(buf, ibuf, inputs, outputs)``: ``sample`` for each row of ``inputs`` in one
     loop, the step's code inline (no call per sample); compiled on its first call. The
@@ -1101,7 +1164,6 @@ def _samples_function(
     system = gen.system
     host = system.host
     assert host is not None
-    sn = gen.slot_names
     checked = gen.checked
     has_random = any(ir.draws_per_step(m.mode, len(m.programs)) for m in system.membranes)
     out(njit_decorator(None), "def samples(buf, ibuf, inputs, outputs):")
@@ -1116,14 +1178,16 @@ def _samples_function(
             out("status = 0  # 2: runtime error")
             out("which = kind = offset = 0")
         out("rows = 0")
+        frame.load(gen, out)
         with out.block("for row in range(inputs.shape[0]):"):
             for j, slot in enumerate(host.inputs):
-                out(f"_st(buf, {sn[slot]}, inputs[row, {j}])")
+                out(f"s{slot} = inputs[row, {j}]")
             one_step()
             out("steps += _ONE")
             for j, slot in enumerate(host.outputs):
-                out(f"outputs[row, {j}] = _ld(buf, {sn[slot]})")
+                out(f"outputs[row, {j}] = s{slot}")
             out("rows += 1")
+        frame.store(gen, out)
         out(f"ibuf[{IB_STEPS}] = steps")
         if has_random:
             out(f"ibuf[{IB_RNG}] = rng")
@@ -1137,7 +1201,13 @@ def _samples_function(
         out("return rows")
 
 
-def _step_function(gen: _Gen, out: Emitter, params: set[int], one_step: Callable[[], None]) -> None:
+def _step_function(
+    gen: _Gen,
+    out: Emitter,
+    params: set[int],
+    one_step: Callable[[], None],
+    frame: _Frame | None = None,
+) -> None:
     """``step(buf, ibuf, n)`` around the stages of one step (written by ``one_step`` at
     the loop's indentation): the counters in locals, the halting condition after each
     step in a sample's halt mode, the error recorded at the end."""
@@ -1162,11 +1232,15 @@ def _step_function(gen: _Gen, out: Emitter, params: set[int], one_step: Callable
             out("status = 0  # 1: halted, 2: runtime error")
         if checked:
             out("which = kind = offset = 0")
+        if frame is not None:
+            frame.load(gen, out)
         with out.block("for _ in range(n):"):
             one_step()
             out("steps += _ONE")
             if until is not None:
                 _halt(gen, out, until)
+        if frame is not None:
+            frame.store(gen, out)
         out(f"ibuf[{IB_STEPS}] = steps")
         if has_random:
             out(f"ibuf[{IB_RNG}] = rng")
@@ -1246,7 +1320,7 @@ def _split_step(gen: _Gen) -> list[str]:
         for call in calls:
             out(call.produce)
         if gen.checked:
-            _stop(gen, out, restore=False)
+            _stop(gen, out)
         for call in calls:
             if call.consume:
                 out(call.consume)
