@@ -136,7 +136,7 @@ ALLOWED_GLOBALS = {
 }  # fmt: skip
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
-    r"|[acefgpqrstvwy]\d+|z[abc]\d+"
+    r"|[acefgpqrstvy]\d+|z[abc]\d+"
     r"|[fgn]\d+_\d+|m\d+_\d+_\d+|bad\d+|h\d+"  # the specialised steps (penps.codegen.specialise)
     r"|_(produce|consume|distribute|init|FIN)\d+|(flags|values)\d+)"  # a split step's chunks
 )

@@ -15,7 +15,7 @@ an :class:`penps.codegen.emitter.Emitter`, which owns the indentation; expressio
 :class:`penps.codegen.emitter.ExprWriter` the C back end uses too.
 
 Shape of ``step`` (each choice measured on PIDMC and the examples; see ``_step``): the
-state and the workspace are locals for the whole call (loaded before the loop over the
+state is in locals for the whole call (loaded before the loop over the
 steps, stored after it), so that one step's new values reach the next through registers,
 not through a store and a reload of ``buf``; gates are computed once per distinct
 (enzyme, read set) with branch-free minima; each run of consecutive programs sharing an
@@ -169,30 +169,32 @@ class _Gen:
         self.slot_names, self.param_names = constant_names(system)
         self.counter = 0
         self.header: list[str] = []  # module-level constants the functions need
-        # local: the step keeps the slots and the workspace in locals for the whole call
-        # (``s<i>`` the slot's value, ``y<i>`` its new value during a step, ``w<k>`` the
-        # workspace), loaded before the loop and stored after it (:func:`_step_function`);
-        # else every step reads and writes them in ``buf``
-        self.local = False
+        # local: the slots the step keeps in locals for the whole call (``s<i>`` the
+        # slot's value, ``y<i>`` its new value during a step), loaded before the loop and
+        # stored after it (:func:`_step_function`): those no branch of the step changes
+        # (measured: slots updated inside branches are faster in ``buf``, whose stores
+        # stay in their branch, than as locals merged after each one). The others, and
+        # the workspace, are read and written in ``buf`` as the programs apply.
+        self.local: frozenset[int] = frozenset()
 
     def ld(self, slot: int) -> str:
         """A slot's current value within the step's stages (after its consumption)."""
-        return f"y{slot}" if self.local else f"_ld(buf, {self.slot_names[slot]})"
+        return f"y{slot}" if slot in self.local else f"_ld(buf, {self.slot_names[slot]})"
 
     def st(self, slot: int, value: str) -> str:
-        return f"y{slot} = {value}" if self.local else f"_st(buf, {self.slot_names[slot]}, {value})"
+        if slot in self.local:
+            return f"y{slot} = {value}"
+        return f"_st(buf, {self.slot_names[slot]}, {value})"
 
     def acc(self, slot: int, value: str) -> str:
-        if self.local:
+        if slot in self.local:
             return f"y{slot} = y{slot} + {value}"
         return f"_acc(buf, {self.slot_names[slot]}, {value})"
 
     def ld_work(self, k: int) -> str:
-        return f"w{k}" if self.local else f"_ld(buf, {Layout.of(self.system).work_offset + k})"
+        return f"_ld(buf, {Layout.of(self.system).work_offset + k})"
 
     def st_work(self, k: int, value: str) -> str:
-        if self.local:
-            return f"w{k} = {value}  # WORK + {k}"
         return f"_st(buf, {Layout.of(self.system).work_offset + k}, {value})  # WORK + {k}"
 
     def fresh(self) -> str:
@@ -575,7 +577,7 @@ class _Gates:
             guard = self.guards[key] = f"u{p.index}"
             checked, w.checked = w.checked, False
             try:
-                w.out(f"{guard} = {w.expr(p.guard)} != 0.0  # the guard")
+                w.out(f"{guard} = {_truth(w, p.guard)}  # the guard")
             finally:
                 w.checked = checked
         if not flag:
@@ -594,6 +596,38 @@ class _Gates:
             self.w.out(f"{flag} = s{p.enzyme} > {low}")
             self.gates[key] = flag
         return self.gates[key]
+
+
+_COMPARE = ("<", "<=", ">", ">=", "==", "!=")
+
+
+def _is_condition(e: ir.IExpr) -> bool:
+    """Whether ``e`` is always 0.0 or 1.0 as :func:`penps.frontend.lower` writes a guard's
+    ``and`` (a product), ``or`` (a sum compared with 0) and ``not`` (``== 0``)."""
+    if not isinstance(e, ir.Bin):
+        return False
+    if e.op in _COMPARE:
+        return True
+    return e.op == "*" and _is_condition(e.left) and _is_condition(e.right)
+
+
+def _truth(w: _Expr, e: ir.IExpr) -> str:
+    """``e != 0.0`` as a Boolean expression: comparisons, and ``and``/``or``/``not`` of
+    conditions as ``&``/``|``/``^ True`` (exact, each operand 0.0 or 1.0, every one
+    evaluated), with no conversion to a number and back (a shorter chain for the CPU)."""
+    if isinstance(e, ir.Bin):
+        zero = isinstance(e.right, ir.Const) and e.right.value == 0.0
+        if e.op == "==" and zero and _is_condition(e.left):
+            return f"({_truth(w, e.left)} ^ True)"
+        if e.op == "*" and _is_condition(e.left) and _is_condition(e.right):
+            return f"({_truth(w, e.left)} & {_truth(w, e.right)})"
+        if e.op == ">" and zero and isinstance(e.left, ir.Bin) and e.left.op == "+":
+            a, b = e.left.left, e.left.right
+            if _is_condition(a) and _is_condition(b):
+                return f"({_truth(w, a)} | {_truth(w, b)})"
+        if e.op in _COMPARE:
+            return f"({w.expr(e.left)} {e.op} {w.expr(e.right)})"
+    return f"({w.expr(e)} != 0.0)"
 
 
 def _apart(progs: Sequence[ir.IRProgram], parts: Sequence[_Part]) -> set[_GateKey]:
@@ -898,17 +932,28 @@ def _check(
                 with out.block("if v1[j] - v1[j] != 0.0:"):
                     out(f"err = max(err, {fin}[j])", "break")
         if stop:
-            _stop(gen, out)
+            _stop(gen, out, restore=True)
     if finite_only:
         codes = ", ".join(str(4 * (n_progs - pi) + NONFINITE_KIND) for pi in finite_only)
         gen.header.append(f"{fin} = ({codes},)  # error code of each value in the sum v0")
 
 
-def _stop(gen: _Gen, out: Emitter) -> None:
-    """On an error, leave the loop with the failing program and kind. Nothing of the
-    failing step is in ``buf`` or the state's locals yet: the state stays as at its start."""
+def _stop(gen: _Gen, out: Emitter, restore: bool) -> None:
+    """On an error, leave the loop with the failing program and kind. ``restore``: the
+    consumed slots kept in ``buf`` get their start-of-step values back first, so that the
+    state is as at the start of the failing step (nothing of the step is in the locals)."""
     progs = gen.system.programs
+    back = sorted({slot for p in progs for slot in p.reads} - gen.local) if restore else []
     with out.block("if err != 0:"):
+        if len(back) > 4:
+            # the consumed slots get their start-of-step values back (a loop: less code)
+            out(f"v2 = ({', '.join(f's{r}' for r in back)})")
+            with out.block(f"for j in range({len(back)}):"):
+                out("_st(buf, _CON[j], v2[j])")
+            gen.header.append(f"_CON = ({', '.join(map(str, back))})  # the slots to restore")
+        else:
+            for slot in back:
+                out(f"_st(buf, {gen.slot_names[slot]}, s{slot})")
         out(
             f"which = {len(progs) + 1} - err // 4  # 1 + program index",
             "kind = err % 4",
@@ -1010,7 +1055,7 @@ def _halt(gen: _Gen, out: Emitter, until: ir.IExpr) -> None:
     n_progs = len(gen.system.programs)
     out(f"# halting condition: {safe_comment(expr_text(until, gen.system), 100)}")
     with out.block("if halt:"):
-        checks = gen.value(out, until, "h", local=gen.local)
+        checks = gen.value(out, until, "h", slot={i: f"s{i}" for i in gen.local})
         if checks:
             pre, kind = _first_failure(checks, "eh")
             out(*pre)
@@ -1073,17 +1118,25 @@ def _step(gen: _Gen) -> list[str]:
     written |= {s for m in system.membranes for s in m.reset}
     host = system.host
     until: set[int] = set()
-    if host is not None and host.until is not None:  # read from the locals too
+    if host is not None and host.until is not None:
         until = set(reads_of(host.until))
-        params = params | set(params_read(host.until))
-    work = [p.index for p in progs] + [len(progs)] * bool(until)
+        params = params | set(params_read(host.until))  # read from the locals too
+    parts = [(m, m.programs) for m in system.membranes if m.programs]
+    # the direct slots (no branch changes them), as one_step will find them
+    counter, header = gen.counter, len(gen.header)
+    direct = set(_plan(progs, _choose(gen, Emitter(), parts), range(len(progs))).direct)
+    gen.counter = counter
+    del gen.header[header:]
+    # in locals for the whole call: the direct slots, and those no step changes
+    local = direct | ((used | until) - written)
 
     def one_step() -> None:
         chosen = out.child()
-        choice = _choose(gen, chosen, [(m, m.programs) for m in system.membranes if m.programs])
+        choice = _choose(gen, chosen, parts)
         plan = _plan(progs, choice, range(len(progs)))
-        for i in sorted(written - set(plan.direct)):  # the new values start from the old
-            out(f"y{i} = s{i}")
+        assert set(plan.direct) == direct
+        for i in sorted((used | direct) - gen.local):
+            out(f"s{i} = _ld(buf, {gen.slot_names[i]})")
         out.extend(chosen.lines)
         if gen.checked:
             out("err = 0  # 4 * (N_PROGRAMS - p) + kind of the first failing program p")
@@ -1092,53 +1145,43 @@ def _step(gen: _Gen) -> list[str]:
             _check(gen, out, value, finite_only)
         _zero_reset(gen, out, plan.direct)
         _distribute(gen, out, choice, plan)
-        if written:
-            out("# the step is done: its new values are the state")
-            out(*(f"s{i} = y{i}" for i in sorted(written)))
+        if direct:
+            out("# the step is done: the new values of the slots in locals")
+            out(*(f"s{i} = y{i}" for i in sorted(direct)))
         if choice.rng != "rng":
             out(f"rng = {choice.rng}")
 
-    gen.local = True
     try:
-        frame = _Frame(sorted(used | written | until), sorted(written), work)
-        _step_function(gen, out, params, one_step, frame)
+        gen.local = frozenset(local)
+        _step_function(gen, out, params, one_step, _Frame(sorted(local), sorted(direct)))
         if has_plain_samples(system):
             assert host is not None
             out("", "")
-            ends = set(host.inputs) | set(host.outputs)
-            frame = _Frame(
-                sorted(used | written | until | ends), sorted(written | set(host.inputs)), work
-            )
-            _samples_function(gen, out, params, one_step, frame)
+            # the host's inputs and outputs too, where no step changes them
+            gen.local = frozenset(local | ((set(host.inputs) | set(host.outputs)) - written))
+            stored = sorted(direct | (gen.local & set(host.inputs)))
+            _samples_function(gen, out, params, one_step, _Frame(sorted(gen.local), stored))
     finally:
-        gen.local = False
+        gen.local = frozenset()
     return out.lines
 
 
 @dataclass(frozen=True)
 class _Frame:
-    """What a step function keeps in locals for the whole call (:attr:`_Gen.local`): the
-    slots read or written (``s<i>``, loaded before the loop), those stored back after it,
-    and the workspace entries (``w<k>``, loaded before and stored after)."""
+    """What a step function keeps in locals for the whole call (:attr:`_Gen.local`): those
+    slots (``s<i>``, loaded before the loop) and the ones stored back after it."""
 
     slots: list[int]
     stored: list[int]
-    work: list[int]
 
     def load(self, gen: _Gen, out: Emitter) -> None:
-        work = Layout.of(gen.system).work_offset
-        out("# the state and the workspace in locals for the whole call")
+        out("# the state in locals for the whole call")
         for i in self.slots:
             out(f"s{i} = _ld(buf, {gen.slot_names[i]})")
-        for k in self.work:
-            out(f"w{k} = _ld(buf, {work + k})  # WORK + {k}")
 
     def store(self, gen: _Gen, out: Emitter) -> None:
-        work = Layout.of(gen.system).work_offset
         for i in self.stored:
             out(f"_st(buf, {gen.slot_names[i]}, s{i})")
-        for k in self.work:
-            out(f"_st(buf, {work + k}, w{k})  # WORK + {k}")
 
 
 def has_plain_samples(system: ir.IRSystem) -> bool:
@@ -1181,11 +1224,15 @@ def _samples_function(
         frame.load(gen, out)
         with out.block("for row in range(inputs.shape[0]):"):
             for j, slot in enumerate(host.inputs):
-                out(f"s{slot} = inputs[row, {j}]")
+                if slot in gen.local:
+                    out(f"s{slot} = inputs[row, {j}]")
+                else:
+                    out(f"_st(buf, {gen.slot_names[slot]}, inputs[row, {j}])")
             one_step()
             out("steps += _ONE")
             for j, slot in enumerate(host.outputs):
-                out(f"outputs[row, {j}] = s{slot}")
+                value = f"s{slot}" if slot in gen.local else gen.ld(slot)
+                out(f"outputs[row, {j}] = {value}")
             out("rows += 1")
         frame.store(gen, out)
         out(f"ibuf[{IB_STEPS}] = steps")
@@ -1320,7 +1367,7 @@ def _split_step(gen: _Gen) -> list[str]:
         for call in calls:
             out(call.produce)
         if gen.checked:
-            _stop(gen, out)
+            _stop(gen, out, restore=False)
         for call in calls:
             if call.consume:
                 out(call.consume)

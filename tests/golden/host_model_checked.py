@@ -154,18 +154,12 @@ def step(buf, ibuf, n):
     steps = ibuf[4]  # in a register for the call, stored at its end
     status = 0  # 1: halted, 2: runtime error
     which = kind = offset = 0
-    # the state and the workspace in locals for the whole call
+    # the state in locals for the whole call
     s0 = _ld(buf, X_e_in)
-    s1 = _ld(buf, X_u)
     s2 = _ld(buf, X_K)
-    s3 = _ld(buf, X_E_T)
-    w0 = _ld(buf, 10)  # WORK + 0
-    w1 = _ld(buf, 11)  # WORK + 1
-    w2 = _ld(buf, 12)  # WORK + 2
-    w3 = _ld(buf, 13)  # WORK + 3
     for _ in range(n):
-        y1 = s1
-        y3 = s3
+        s1 = _ld(buf, X_u)
+        s3 = _ld(buf, X_E_T)
         # membrane ctl: enzymatic
         a2 = s3 > s1
         err = 0  # 4 * (N_PROGRAMS - p) + kind of the first failing program p
@@ -182,7 +176,7 @@ def step(buf, ibuf, n):
         f1 = t5
         c1 = max((t2 == 0.0) * 9, (f1 - f1 != 0.0) * 7)
         err = max(err, (c1 != 0) * (8 + c1 % 4))
-        y3 = 0.0
+        _st(buf, X_E_T, 0.0)
         f2 = 0.0
         if a2:
             # ctl program 3 at <test>:1:5
@@ -192,7 +186,7 @@ def step(buf, ibuf, n):
             f2 = (t6 ** t7)
             c2 = max(((t6 == 0.0) & (t7 < 0.0)) * 13, ((t6 < 0.0) & (t7 != np.floor(t7))) * 10, (f2 - f2 != 0.0) * 7)
             err = max(err, (c2 != 0) * (4 + c2 % 4))
-            y1 = 0.0
+            _st(buf, X_u, 0.0)
         v0 = f0
         if (err != 0) | (v0 - v0 != 0.0):
             v1 = (f0,)
@@ -201,48 +195,42 @@ def step(buf, ibuf, n):
                     err = max(err, _FIN[j])
                     break
             if err != 0:
+                _st(buf, X_u, s1)
+                _st(buf, X_E_T, s3)
                 which = 4 - err // 4  # 1 + program index
                 kind = err % 4
                 offset = 1  # the failing step is the next one
                 status = 2
                 break
-        w0 = f0  # WORK + 0
-        y1 = y1 + f0
-        w1 = f1  # WORK + 1
-        y3 = y3 + f1
+        _st(buf, 10, f0)  # WORK + 0
+        _acc(buf, X_u, f0)
+        _st(buf, 11, f1)  # WORK + 1
+        _acc(buf, X_E_T, f1)
         if a2:
-            w2 = f2  # WORK + 2
-            y1 = y1 + 0.75 * f2
-            y3 = y3 + 0.25 * f2
+            _st(buf, 12, f2)  # WORK + 2
+            _acc(buf, X_u, 0.75 * f2)
+            _acc(buf, X_E_T, 0.25 * f2)
         y0 = 0.0
         y2 = 0.0
-        # the step is done: its new values are the state
+        # the step is done: the new values of the slots in locals
         s0 = y0
-        s1 = y1
         s2 = y2
-        s3 = y3
         steps += _ONE
         # halting condition: E_T > 0.5
         if halt:
-            h = np.float64(s3 > 0.5)
+            h = np.float64(_ld(buf, X_E_T) > 0.5)
             if h - h != 0.0:
                 which = 4
                 kind = 3
                 offset = 0  # the step completed: the state stays after it
                 status = 2
                 break
-            w3 = h  # WORK + 3
+            _st(buf, 13, h)  # WORK + 3
             if h != 0.0:
                 status = 1
                 break
     _st(buf, X_e_in, s0)
-    _st(buf, X_u, s1)
     _st(buf, X_K, s2)
-    _st(buf, X_E_T, s3)
-    _st(buf, 10, w0)  # WORK + 0
-    _st(buf, 11, w1)  # WORK + 1
-    _st(buf, 12, w2)  # WORK + 2
-    _st(buf, 13, w3)  # WORK + 3
     ibuf[4] = steps
     if status == 1:
         ibuf[6] = 1

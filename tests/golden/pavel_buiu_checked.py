@@ -153,6 +153,7 @@ def init(buf):
     return 0
 
 
+_CON = (0, 1, 2, 5, 6)  # the slots to restore
 _FIN = (23, 19, 15, 11, 7,)  # error code of each value in the sum v0
 
 
@@ -163,29 +164,19 @@ def step(buf, ibuf, n):
     steps = ibuf[4]  # in a register for the call, stored at its end
     status = 0  # 1: halted, 2: runtime error
     which = kind = offset = 0
-    # the state and the workspace in locals for the whole call
-    s0 = _ld(buf, X_x_1_1)
-    s1 = _ld(buf, X_x_2_1)
-    s2 = _ld(buf, X_x_3_1)
+    # the state in locals for the whole call
     s3 = _ld(buf, X_e_1_1)
     s4 = _ld(buf, X_e_2_1)
-    s5 = _ld(buf, X_x_1_2)
-    s6 = _ld(buf, X_x_2_2)
     s7 = _ld(buf, X_e_1_2)
     s8 = _ld(buf, X_x_1_3)
     s9 = _ld(buf, X_x_2_3)
     s10 = _ld(buf, X_x_3_3)
-    w0 = _ld(buf, 22)  # WORK + 0
-    w1 = _ld(buf, 23)  # WORK + 1
-    w2 = _ld(buf, 24)  # WORK + 2
-    w3 = _ld(buf, 25)  # WORK + 3
-    w4 = _ld(buf, 26)  # WORK + 4
     for _ in range(n):
-        y0 = s0
-        y1 = s1
-        y2 = s2
-        y5 = s5
-        y6 = s6
+        s0 = _ld(buf, X_x_1_1)
+        s1 = _ld(buf, X_x_2_1)
+        s2 = _ld(buf, X_x_3_1)
+        s5 = _ld(buf, X_x_1_2)
+        s6 = _ld(buf, X_x_2_2)
         # membrane m1: enzymatic
         t1 = _sel(s1 < s0, s1, s0)
         a0 = s3 > t1
@@ -204,29 +195,29 @@ def step(buf, ibuf, n):
             # m1 program 1 at <test>:5:5
             #   2.0 * x_1_1 + x_2_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.3333333333333333|x_3_1 + 0.3333333333333333|x_1_2
             f0 = ((2.0 * s0) + s1)
-            y0 = 0.0
-            y1 = 0.0
+            _st(buf, X_x_1_1, 0.0)
+            _st(buf, X_x_2_1, 0.0)
         f1 = 0.0
         if a1:
             # m1 program 2 at <test>:6:5
             #   x_2_1 + 3.0 * x_3_1 [e_1_1 ->] 0.3333333333333333|x_2_1 + 0.6666666666666666|x_1_2
             f1 = (s1 + (3.0 * s2))
-            y1 = 0.0
-            y2 = 0.0
+            _st(buf, X_x_2_1, 0.0)
+            _st(buf, X_x_3_1, 0.0)
         f2 = 0.0
         if a2:
             # m1 program 3 at <test>:7:5
             #   x_1_1 + 4.0 * x_3_1 [e_2_1 ->] 0.3333333333333333|x_1_1 + 0.6666666666666666|x_2_1
             f2 = (s0 + (4.0 * s2))
-            y0 = 0.0
-            y2 = 0.0
+            _st(buf, X_x_1_1, 0.0)
+            _st(buf, X_x_3_1, 0.0)
         f3 = 0.0
         if a3:
             # m2 program 1 at <test>:10:5
             #   x_1_2 + x_2_2 [e_1_2 ->] 0.3333333333333333|x_1_2 + 0.3333333333333333|x_2_2 + 0.3333333333333333|x_2_1
             f3 = (s5 + s6)
-            y5 = 0.0
-            y6 = 0.0
+            _st(buf, X_x_1_2, 0.0)
+            _st(buf, X_x_2_2, 0.0)
         # m3 program 1 at <test>:12:5
         #   x_1_3 + x_2_3 + x_3_3 -> 0.3333333333333333|x_1_3 + 0.3333333333333333|x_2_3 + 0.3333333333333333|x_3_3
         f4 = ((s8 + s9) + s10)
@@ -238,57 +229,45 @@ def step(buf, ibuf, n):
                     err = max(err, _FIN[j])
                     break
             if err != 0:
+                v2 = (s0, s1, s2, s5, s6)
+                for j in range(5):
+                    _st(buf, _CON[j], v2[j])
                 which = 6 - err // 4  # 1 + program index
                 kind = err % 4
                 offset = 1  # the failing step is the next one
                 status = 2
                 break
         if a0:
-            w0 = f0  # WORK + 0
-            y1 = y1 + 0.3333333333333333 * f0
-            y2 = y2 + 0.3333333333333333 * f0
-            y5 = y5 + 0.3333333333333333 * f0
+            _st(buf, 22, f0)  # WORK + 0
+            _acc(buf, X_x_2_1, 0.3333333333333333 * f0)
+            _acc(buf, X_x_3_1, 0.3333333333333333 * f0)
+            _acc(buf, X_x_1_2, 0.3333333333333333 * f0)
         if a1:
-            w1 = f1  # WORK + 1
-            y1 = y1 + 0.3333333333333333 * f1
-            y5 = y5 + 0.6666666666666666 * f1
+            _st(buf, 23, f1)  # WORK + 1
+            _acc(buf, X_x_2_1, 0.3333333333333333 * f1)
+            _acc(buf, X_x_1_2, 0.6666666666666666 * f1)
         if a2:
-            w2 = f2  # WORK + 2
-            y0 = y0 + 0.3333333333333333 * f2
-            y1 = y1 + 0.6666666666666666 * f2
+            _st(buf, 24, f2)  # WORK + 2
+            _acc(buf, X_x_1_1, 0.3333333333333333 * f2)
+            _acc(buf, X_x_2_1, 0.6666666666666666 * f2)
         if a3:
-            w3 = f3  # WORK + 3
-            y5 = y5 + 0.3333333333333333 * f3
-            y6 = y6 + 0.3333333333333333 * f3
-            y1 = y1 + 0.3333333333333333 * f3
-        w4 = f4  # WORK + 4
+            _st(buf, 25, f3)  # WORK + 3
+            _acc(buf, X_x_1_2, 0.3333333333333333 * f3)
+            _acc(buf, X_x_2_2, 0.3333333333333333 * f3)
+            _acc(buf, X_x_2_1, 0.3333333333333333 * f3)
+        _st(buf, 26, f4)  # WORK + 4
         y8 = 0.0 + 0.3333333333333333 * f4
         y9 = 0.0 + 0.3333333333333333 * f4
         y10 = 0.0 + 0.3333333333333333 * f4
-        # the step is done: its new values are the state
-        s0 = y0
-        s1 = y1
-        s2 = y2
-        s5 = y5
-        s6 = y6
+        # the step is done: the new values of the slots in locals
         s8 = y8
         s9 = y9
         s10 = y10
         rng = q2
         steps += _ONE
-    _st(buf, X_x_1_1, s0)
-    _st(buf, X_x_2_1, s1)
-    _st(buf, X_x_3_1, s2)
-    _st(buf, X_x_1_2, s5)
-    _st(buf, X_x_2_2, s6)
     _st(buf, X_x_1_3, s8)
     _st(buf, X_x_2_3, s9)
     _st(buf, X_x_3_3, s10)
-    _st(buf, 22, w0)  # WORK + 0
-    _st(buf, 23, w1)  # WORK + 1
-    _st(buf, 24, w2)  # WORK + 2
-    _st(buf, 25, w3)  # WORK + 3
-    _st(buf, 26, w4)  # WORK + 4
     ibuf[4] = steps
     ibuf[0] = rng
     if status == 2:
