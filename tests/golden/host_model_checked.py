@@ -154,10 +154,11 @@ def step(buf, ibuf, n):
     steps = ibuf[4]  # in a register for the call, stored at its end
     status = 0  # 1: halted, 2: runtime error
     which = kind = offset = 0
+    # the state in locals for the whole call
+    s0 = _ld(buf, X_e_in)
+    s2 = _ld(buf, X_K)
     for _ in range(n):
-        s0 = _ld(buf, X_e_in)
         s1 = _ld(buf, X_u)
-        s2 = _ld(buf, X_K)
         s3 = _ld(buf, X_E_T)
         # membrane ctl: enzymatic
         a2 = s3 > s1
@@ -194,9 +195,7 @@ def step(buf, ibuf, n):
                     err = max(err, _FIN[j])
                     break
             if err != 0:
-                _st(buf, X_e_in, s0)
                 _st(buf, X_u, s1)
-                _st(buf, X_K, s2)
                 _st(buf, X_E_T, s3)
                 which = 4 - err // 4  # 1 + program index
                 kind = err % 4
@@ -211,8 +210,11 @@ def step(buf, ibuf, n):
             _st(buf, 12, f2)  # WORK + 2
             _acc(buf, X_u, 0.75 * f2)
             _acc(buf, X_E_T, 0.25 * f2)
-        _st(buf, X_e_in, 0.0)
-        _st(buf, X_K, 0.0)
+        y0 = 0.0
+        y2 = 0.0
+        # the step is done: the new values of the slots in locals
+        s0 = y0
+        s2 = y2
         steps += _ONE
         # halting condition: E_T > 0.5
         if halt:
@@ -227,6 +229,8 @@ def step(buf, ibuf, n):
             if h != 0.0:
                 status = 1
                 break
+    _st(buf, X_e_in, s0)
+    _st(buf, X_K, s2)
     ibuf[4] = steps
     if status == 1:
         ibuf[6] = 1

@@ -153,7 +153,7 @@ def init(buf):
     return 0
 
 
-_CON = (0, 1, 2, 5, 6, 8, 9, 10)  # the slots a step may consume
+_CON = (0, 1, 2, 5, 6)  # the slots to restore
 _FIN = (23, 19, 15, 11, 7,)  # error code of each value in the sum v0
 
 
@@ -164,18 +164,19 @@ def step(buf, ibuf, n):
     steps = ibuf[4]  # in a register for the call, stored at its end
     status = 0  # 1: halted, 2: runtime error
     which = kind = offset = 0
+    # the state in locals for the whole call
+    s3 = _ld(buf, X_e_1_1)
+    s4 = _ld(buf, X_e_2_1)
+    s7 = _ld(buf, X_e_1_2)
+    s8 = _ld(buf, X_x_1_3)
+    s9 = _ld(buf, X_x_2_3)
+    s10 = _ld(buf, X_x_3_3)
     for _ in range(n):
         s0 = _ld(buf, X_x_1_1)
         s1 = _ld(buf, X_x_2_1)
         s2 = _ld(buf, X_x_3_1)
-        s3 = _ld(buf, X_e_1_1)
-        s4 = _ld(buf, X_e_2_1)
         s5 = _ld(buf, X_x_1_2)
         s6 = _ld(buf, X_x_2_2)
-        s7 = _ld(buf, X_e_1_2)
-        s8 = _ld(buf, X_x_1_3)
-        s9 = _ld(buf, X_x_2_3)
-        s10 = _ld(buf, X_x_3_3)
         # membrane m1: enzymatic
         t1 = _sel(s1 < s0, s1, s0)
         a0 = s3 > t1
@@ -228,8 +229,8 @@ def step(buf, ibuf, n):
                     err = max(err, _FIN[j])
                     break
             if err != 0:
-                v2 = (s0, s1, s2, s5, s6, s8, s9, s10)
-                for j in range(8):
+                v2 = (s0, s1, s2, s5, s6)
+                for j in range(5):
                     _st(buf, _CON[j], v2[j])
                 which = 6 - err // 4  # 1 + program index
                 kind = err % 4
@@ -255,11 +256,18 @@ def step(buf, ibuf, n):
             _acc(buf, X_x_2_2, 0.3333333333333333 * f3)
             _acc(buf, X_x_2_1, 0.3333333333333333 * f3)
         _st(buf, 26, f4)  # WORK + 4
-        _st(buf, X_x_1_3, 0.0 + 0.3333333333333333 * f4)
-        _st(buf, X_x_2_3, 0.0 + 0.3333333333333333 * f4)
-        _st(buf, X_x_3_3, 0.0 + 0.3333333333333333 * f4)
+        y8 = 0.0 + 0.3333333333333333 * f4
+        y9 = 0.0 + 0.3333333333333333 * f4
+        y10 = 0.0 + 0.3333333333333333 * f4
+        # the step is done: the new values of the slots in locals
+        s8 = y8
+        s9 = y9
+        s10 = y10
         rng = q2
         steps += _ONE
+    _st(buf, X_x_1_3, s8)
+    _st(buf, X_x_2_3, s9)
+    _st(buf, X_x_3_3, s10)
     ibuf[4] = steps
     ibuf[0] = rng
     if status == 2:

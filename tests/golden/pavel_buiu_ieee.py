@@ -158,18 +158,19 @@ def step(buf, ibuf, n):
     """Run n steps; 0, or 1 on a runtime error (state as at its start)."""
     rng = ibuf[0]
     steps = ibuf[4]  # in a register for the call, stored at its end
+    # the state in locals for the whole call
+    s3 = _ld(buf, X_e_1_1)
+    s4 = _ld(buf, X_e_2_1)
+    s7 = _ld(buf, X_e_1_2)
+    s8 = _ld(buf, X_x_1_3)
+    s9 = _ld(buf, X_x_2_3)
+    s10 = _ld(buf, X_x_3_3)
     for _ in range(n):
         s0 = _ld(buf, X_x_1_1)
         s1 = _ld(buf, X_x_2_1)
         s2 = _ld(buf, X_x_3_1)
-        s3 = _ld(buf, X_e_1_1)
-        s4 = _ld(buf, X_e_2_1)
         s5 = _ld(buf, X_x_1_2)
         s6 = _ld(buf, X_x_2_2)
-        s7 = _ld(buf, X_e_1_2)
-        s8 = _ld(buf, X_x_1_3)
-        s9 = _ld(buf, X_x_2_3)
-        s10 = _ld(buf, X_x_3_3)
         # membrane m1: enzymatic
         t1 = _sel(s1 < s0, s1, s0)
         a0 = s3 > t1
@@ -232,11 +233,18 @@ def step(buf, ibuf, n):
             _acc(buf, X_x_2_2, 0.3333333333333333 * f3)
             _acc(buf, X_x_2_1, 0.3333333333333333 * f3)
         _st(buf, 26, f4)  # WORK + 4
-        _st(buf, X_x_1_3, 0.0 + 0.3333333333333333 * f4)
-        _st(buf, X_x_2_3, 0.0 + 0.3333333333333333 * f4)
-        _st(buf, X_x_3_3, 0.0 + 0.3333333333333333 * f4)
+        y8 = 0.0 + 0.3333333333333333 * f4
+        y9 = 0.0 + 0.3333333333333333 * f4
+        y10 = 0.0 + 0.3333333333333333 * f4
+        # the step is done: the new values of the slots in locals
+        s8 = y8
+        s9 = y9
+        s10 = y10
         rng = q2
         steps += _ONE
+    _st(buf, X_x_1_3, s8)
+    _st(buf, X_x_2_3, s9)
+    _st(buf, X_x_3_3, s10)
     ibuf[4] = steps
     ibuf[0] = rng
     return 0
