@@ -266,11 +266,13 @@ def compile_progress(
     enabled: bool,
     text: str | None = None,
     kernels: str = "tape_kernels",
+    cold: bool | None = None,
 ) -> Iterator[None]:
     """While the body runs a cold compile for more than a second, say so on stderr
     (``compiling NAME: N programs...``), then how long it took; silent on a warm cache.
-    What is compiled: the module of ``text``, else the package's module ``kernels``."""
-    if not enabled or not _cold(text, kernels):
+    What is compiled: the module of ``text``, else the package's module ``kernels``
+    (``cold``: whether that is cold, when the caller knows better)."""
+    if not enabled or not (_cold(text, kernels) if cold is None else cold):
         yield
         return
     shown = threading.Event()

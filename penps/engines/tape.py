@@ -413,13 +413,59 @@ def build(
     return tape
 
 
-def kernels() -> tuple[Any, Any, Any]:
+def kernels(host: bool = True) -> tuple[Any, Any, Any]:
     """The kernels ``(step, sample, init)``, compiled once per installation (numba's cache
     in penps's cache folder, :func:`penps.engines.jit.own_numba_cache`) and loaded from there
-    afterwards."""
+    afterwards. ``host``: compile ``sample`` now too (else on its first call, if any: a
+    model without a host never samples)."""
     from . import tape_kernels
 
+    if host:
+        tape_kernels.sample.compile(tape_kernels.SAMPLE_SIG)
     return tape_kernels.step, tape_kernels.sample, tape_kernels.init
+
+
+#: The kernels of :mod:`penps.engines.tape_kernels` that a run needs: always ``step`` and
+#: ``init``, ``sample`` for a model with a host.
+KERNELS = ("step", "init")
+HOST_KERNELS = ("sample",)
+
+
+def numba_subfolder(py_file: str) -> str:
+    """The folder, under numba's cache root, that holds the code of ``py_file``'s cached
+    functions: the source folder's name and the SHA-1 of its absolute path (the layout of
+    numba's ``NUMBA_CACHE_DIR``, which penps's own locator uses too; a test checks that it
+    is numba's), computed without importing numba."""
+    import hashlib
+    import os
+
+    folder = os.path.dirname(os.path.abspath(py_file))
+    digest = hashlib.sha1(folder.encode()).hexdigest()
+    return f"{os.path.basename(folder)}_{digest}"
+
+
+def cached(host: bool = True) -> bool:
+    """Whether numba's cache holds an index of every kernel a run needs (``host``: a model
+    with a host, which samples): if so, loading them takes a second; if not, compiling them
+    takes tens of seconds of CPU (once per installation). Imports neither numba nor the
+    kernels. An index that numba finds stale (the kernels' source changed since) counts as
+    cached: that run compiles them in the foreground, as before."""
+    import os
+    import sys
+    from pathlib import Path
+
+    from . import jit
+
+    source = str(Path(__file__).resolve().parent / "tape_kernels.py")
+    root = os.environ.get("NUMBA_CACHE_DIR")  # numba's own setting wins (jit.own_numba_cache)
+    try:
+        base = Path(root) if root else jit._folder() / jit.NUMBA_FOLDER
+    except OSError:
+        return False
+    where = base / numba_subfolder(source)
+    tag = f"py{sys.version_info[0]}{sys.version_info[1]}"
+    names = KERNELS + (HOST_KERNELS if host else ())
+    return all(any(where.glob(f"tape_kernels.{name}-*.{tag}.nbi")) for name in names)
 
 
 def _words(system: ir.IRSystem, options: Options) -> np.ndarray:
@@ -429,8 +475,10 @@ def _words(system: ir.IRSystem, options: Options) -> np.ndarray:
 def _kernels(system: ir.IRSystem, options: Options, interp: object) -> Kernels:
     from . import jit
 
-    with jit.compile_progress("the array engine", None, options.progress):
-        step, sample, init = kernels()
+    host = system.host is not None
+    cold = options.progress and not cached(host)
+    with jit.compile_progress("the array engine", None, options.progress, cold=cold):
+        step, sample, init = kernels(host)
     return Kernels(step, sample, init)
 
 

@@ -4,8 +4,11 @@ The tape's layout is :mod:`penps.engines.tape`'s, its instruction set
 :mod:`penps.engines.tape_isa`'s; these functions run any model's tape, so numba compiles
 them once per installation (``cache=True``: the machine code is kept in penps's cache
 folder, :func:`penps.engines.jit.own_numba_cache`) and every model after that loads nothing
-new. Importing this module compiles them (or loads them from the cache):
-:func:`penps.engines.tape.kernels` does it on first use.
+new. Importing this module compiles ``step`` and ``init`` (or loads them from the cache),
+and :func:`penps.engines.tape.kernels` compiles ``sample`` too for a model with a host:
+it does it on first use. A helper that is inlined (``inline="always"``) is compiled again
+in every function that calls it, so only the code of a step's productions inlines the
+evaluation loop; the rest calls one compiled copy (:func:`_evaluate_called`).
 """
 
 from __future__ import annotations
@@ -406,6 +409,20 @@ def _evaluate(mem, pc, end, sp, checked):
     return acc, 0
 
 
+@numba.njit(
+    types.Tuple((types.float64, types.int64))(
+        types.uint64, types.int64, types.int64, types.int64, types.boolean
+    ),
+    **_OPTS,
+)
+def _evaluate_called(mem, pc, end, sp, checked):
+    """:func:`_evaluate` compiled once as a function of its own, for the code that runs
+    less often than a step's productions (guards, initial values, the halting condition):
+    numba compiles an inlined helper again at every call site, and each copy of this one
+    costs seconds of the kernels' first compile."""
+    return _evaluate(mem, pc, end, sp, checked)
+
+
 # ---------------------------------------------------------------- fixed point
 #
 # docs/semantics.md, "Fixed point" (penps.fixed is the reference): the buffers hold the
@@ -610,7 +627,7 @@ def _gate_open(mem, r, stack, h):
     if _int(mem, h + H_FRAC) != 0:
         raw, fault = _evaluate_fixed(mem, g0, g0 + n_guard, stack, h)
         return fault == 0 and raw != 0
-    value, _ = _evaluate(mem, g0, g0 + n_guard, stack, False)
+    value, _ = _evaluate_called(mem, g0, g0 + n_guard, stack, False)
     return value != 0.0
 
 
@@ -862,7 +879,7 @@ def init(buf):
             raw, fault = _evaluate_fixed(mem, _int(mem, tab + i), _int(mem, tab + i + 1), stack, h)
             value = np.float64(raw) / scale
         else:
-            value, fault = _evaluate(mem, _int(mem, tab + i), _int(mem, tab + i + 1), stack,
+            value, fault = _evaluate_called(mem, _int(mem, tab + i), _int(mem, tab + i + 1), stack,
                                      checked)  # fmt: skip
         if fault != 0:
             failed = 1
@@ -870,10 +887,15 @@ def init(buf):
     return failed
 
 
-@numba.njit(
-    numba.int64(numba.float64[::1], numba.uint64[::1], numba.float64[::1], numba.float64[::1]),
-    **_OPTS,
+#: ``sample``'s signature: compiled when a model with a host needs it
+#: (:func:`penps.engines.tape.kernels`), not on import (a model without a host never
+#: calls it).
+SAMPLE_SIG = numba.int64(
+    numba.float64[::1], numba.uint64[::1], numba.float64[::1], numba.float64[::1]
 )
+
+
+@numba.njit(**_OPTS)
 def sample(buf, ibuf, inputs, outputs):
     """One host sample; the number of steps run, or -1 on a runtime error."""
     mem = _memory(buf)
@@ -931,7 +953,7 @@ def sample(buf, ibuf, inputs, outputs):
                 raw, fault = _evaluate_fixed(mem, u0, u1, stack, h)
                 value = np.float64(raw) / scale
             else:
-                value, fault = _evaluate(mem, u0, u1, stack, checked)
+                value, fault = _evaluate_called(mem, u0, u1, stack, checked)
             if fault != 0:
                 ibuf[IB_ERROR] = n_prog + 1
                 ibuf[IB_ERROR_STEP] = ibuf[IB_STEPS]
