@@ -89,6 +89,7 @@ class Model:
         instances: None = ...,
         params: Mapping[str, float] | None = ...,
         number: str = ...,
+        steps: int | None = ...,
     ) -> System: ...
 
     @overload
@@ -102,6 +103,7 @@ class Model:
         instances: int,
         params: Mapping[str, Any] | None = ...,
         number: str = ...,
+        steps: int | None = ...,
     ) -> Ensemble: ...
 
     def compile(
@@ -114,6 +116,7 @@ class Model:
         instances: int | None = None,
         params: Mapping[str, Any] | None = None,
         number: str = "float",
+        steps: int | None = None,
     ) -> System | Ensemble:
         """A runnable system: engine "auto" (the default: "jit" for small models, "array"
         above :data:`penps.engines.registry.AUTO_JIT_MAX_PROGRAMS` programs), "jit" (straight-line
@@ -126,8 +129,13 @@ class Model:
         (instance i gets S + i) or N seeds.
 
         ``number``: ``"float"`` (IEEE doubles) or ``"fixed:W.F"``, exact W-bit fixed point with
-        F fraction bits (docs/semantics.md, "Fixed point"), for one system or an ensemble."""
-        options = Options(engine, seed, ieee, progress, instances, number)
+        F fraction bits (docs/semantics.md, "Fixed point"), for one system or an ensemble.
+
+        ``steps``: how many steps the run will take, if known (one system): where auto would
+        pick the array engine while its kernels are not compiled yet (a fresh install) and
+        the reference interpreter would finish sooner, auto picks the interpreter and has the
+        kernels compiled in the background (:func:`penps.engines.registry.choose_engine`)."""
+        options = Options(engine, seed, ieee, progress, instances, number, steps)
         if instances is not None:
             from .ensemble import Ensemble
 

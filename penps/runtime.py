@@ -29,6 +29,7 @@ from .engines.engine import Options
 from .engines.interp import Interpreter, PenpsRuntimeError
 from .engines.registry import (  # (here as well: where they were first)
     AUTO_JIT_MAX_PROGRAMS,
+    COLD_ARRAY,
     JIT_MAX_MEMBRANE_PROGRAMS,
     JIT_MAX_ONE_PARALLEL_PROGRAMS,
     JIT_MAX_PROGRAMS,
@@ -176,7 +177,10 @@ class System:
     generator of random membranes at every :meth:`reset`; ``ieee`` lets inf/nan propagate
     instead of raising :class:`PenpsRuntimeError`; ``params`` overrides parameter values;
     ``number`` is ``"float"`` or ``"fixed:W.F"`` (docs/semantics.md, "Fixed point"; :attr:`number`
-    is its :class:`penps.fixed.Format`, None for doubles).
+    is its :class:`penps.fixed.Format`, None for doubles). ``steps``: how many steps the run
+    will take, if known; on a fresh install auto may then run a short run with the reference
+    interpreter while the array engine's kernels compile in the background
+    (:func:`choose_engine`, :mod:`penps.engines.background`).
     """
 
     def __init__(
@@ -188,12 +192,18 @@ class System:
         params: dict[str, float] | None = None,
         progress: bool = False,
         number: str = "float",
+        steps: int | None = None,
     ):
         self.number = fixed.parse_number(number)
         if self.number is not None and ieee:
             raise UsageError(f"--ieee and --number {number}: IEEE semantics are for doubles only")
         self._interp = Interpreter(system, ieee=ieee, number=self.number)  # checks the format
-        engine, self.engine_reason = choose_engine(system, engine, self.number)
+        engine, self.engine_reason = choose_engine(system, engine, self.number, steps)
+        if self.engine_reason.startswith(f"auto: {COLD_ARRAY}"):
+            from .engines import background
+
+            if background.start():
+                self.engine_reason += "; compiling them in the background for the next run"
         kind = engines.get(engine)
         options = Options(engine, seed, ieee, progress, number=number)
         self.ir = system
@@ -236,6 +246,7 @@ class System:
             params,
             options.progress,
             options.number,
+            options.steps,
         )
 
     # ------------------------------------------------------------ layout and views

@@ -3,8 +3,14 @@ the run's seed for generated models in the report header."""
 
 from __future__ import annotations
 
+import os
+
 import pytest
 from runseed import reproduce_line
+
+# a run on a cold cache starts no background compile of the array engine's kernels while
+# the suite runs (tests/test_first_run.py turns it on where it tests it)
+os.environ.setdefault("PENPS_BACKGROUND_COMPILE", "0")
 
 
 def pytest_report_header(config: pytest.Config) -> str:

@@ -120,6 +120,9 @@ def test_wide_models_run_by_auto_as_the_interpreter_does(name: str) -> None:
 
 
 def test_run_verbose_says_which_engine_and_why(capsys, tmp_path) -> None:
+    from penps.engines import tape
+
+    tape.kernels(host=False)  # in the cache: on a cold one, a short run is the interpreter's
     path = tmp_path / "tree.penps"
     path.write_text(tree_model(150))
     assert main(["run", str(path), "--steps", "3", "-v", "--csv", "-"]) == 0

@@ -457,10 +457,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         if composed_steps(model):
             raise _Fail(f"{args.file}: --instances does not run a TENNCell model with imports")
         return _run_ensemble(args, model, make)
+    composed = composed_steps(model)  # a step is then a host sample (many steps)
     system = _compile(
-        model, args.engine, args.verbose, seed=args.seed, ieee=args.ieee, number=args.number
-    )
-    if composed_steps(model):
+        model, args.engine, args.verbose, seed=args.seed, ieee=args.ieee, number=args.number,
+        steps=None if composed else args.steps,
+    )  # fmt: skip
+    if composed:
         system = SampleStepper(system)
     progress = _run_progress(args)
     failure = _write_trace(

@@ -32,6 +32,9 @@ class Options:
     instances: int | None = None
     #: ``"float"`` (IEEE doubles) or ``"fixed:W.F"`` (penps.fixed)
     number: str = "float"
+    #: how many steps the run will take, if known (auto's choice on a cold cache:
+    #: :func:`penps.engines.registry.choose_engine`)
+    steps: int | None = None
 
 
 @dataclass(frozen=True)

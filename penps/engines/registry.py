@@ -175,11 +175,49 @@ def _choose_fixed(system: ir.IRSystem, engine: str, number: fixed.Format) -> tup
     return "interp", f"auto: {number.name}, not the jit ({why}): the reference interpreter"
 
 
+#: What the reference interpreter costs per program-step, in microseconds: 3.8 on the
+#: tree models (penps.generate.tree_model) of 1000 programs on a 2-core VM (README, "Speed").
+INTERP_US_PER_PROGRAM_STEP = 4.0
+#: What compiling the array engine's kernels costs, in seconds of CPU, once per installation
+#: (README, "Speed": 10-12 s on a 2-core VM; a run then takes 1.5 s more to load them).
+ARRAY_COMPILE_S = 12.0
+#: The start of auto's reason when it runs the interpreter for that compile.
+COLD_ARRAY = "the array engine's kernels are not compiled yet"
+
+
+def _cold_array(system: ir.IRSystem, steps: int | None) -> str:
+    """Why auto runs ``steps`` steps of ``system`` with the reference interpreter instead
+    of the array engine ("" if it does not): the kernels are not in the cache, and the
+    interpreter's estimated time for the run is below their compile's."""
+    if steps is None or steps < 0:
+        return ""
+    from .tape import cached
+
+    if cached(system.host is not None):
+        return ""
+    estimate = len(system.programs) * steps * INTERP_US_PER_PROGRAM_STEP * 1e-6
+    if estimate >= ARRAY_COMPILE_S:
+        return ""
+    return (
+        f"{COLD_ARRAY} (about {ARRAY_COMPILE_S:.0f} s of CPU, once per installation): "
+        f"the reference interpreter, about {estimate:.1f} s for {steps} steps"
+    )
+
+
 def choose_engine(
-    system: ir.IRSystem, engine: str = "auto", number: fixed.Format | None = None
+    system: ir.IRSystem,
+    engine: str = "auto",
+    number: fixed.Format | None = None,
+    steps: int | None = None,
 ) -> tuple[str, str]:
     """The engine that runs ``system`` (in ``number``, None: doubles) and why: ``engine``
     itself, or auto's choice.
+
+    ``steps``: how many steps the run will take, if known. Where auto picks the array
+    engine for doubles, its kernels are not in the cache yet and the reference interpreter
+    would finish those steps before they are compiled (:data:`INTERP_US_PER_PROGRAM_STEP`,
+    :data:`ARRAY_COMPILE_S`), auto picks the interpreter (the same values, bit for bit) and
+    says so (the reason starts with :data:`COLD_ARRAY` after ``auto: ``).
 
     Raises :class:`EngineRefused` for ``"jit"`` on a model too large for it, and for an
     engine that does not run the fixed-point format asked for."""
@@ -203,7 +241,12 @@ def choose_engine(
         return engine, "as asked"
     refusal = _jit_refusal(system, size, what)
     if refusal:  # a small model whose one membrane the jit would compile whole
-        return "array", f"auto: {refusal}; no per-model compile"
-    if size <= AUTO_JIT_MAX_PROGRAMS:
+        choice = "array", f"auto: {refusal}; no per-model compile"
+    elif size <= AUTO_JIT_MAX_PROGRAMS:
         return "jit", f"auto: {what} <= {AUTO_JIT_MAX_PROGRAMS}, straight-line numba code"
-    return "array", f"auto: {what} > {AUTO_JIT_MAX_PROGRAMS}, no per-model compile"
+    else:
+        choice = "array", f"auto: {what} > {AUTO_JIT_MAX_PROGRAMS}, no per-model compile"
+    cold = _cold_array(system, steps)
+    if cold:
+        return "interp", f"auto: {cold} ({choice[1].removeprefix('auto: ')})"
+    return choice
