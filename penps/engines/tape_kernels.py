@@ -602,6 +602,20 @@ def _draw(rng):
     return rng, np.float64(z >> np.uint64(11)) * _TWO_M53
 
 
+@numba.njit(
+    types.boolean(types.uint64, types.int64, types.int64, types.int64, types.int64), **_OPTS
+)
+def _guard_holds(mem, pc, end, stack, h):
+    """Whether the guard whose code is _int(mem, pc:end) holds (IEEE arithmetic: it never
+    fails; in fixed point, a fault makes it not hold). A function of its own: the step
+    inlines the gate's test, and calls this only for a program that has a guard."""
+    if _int(mem, h + H_FRAC) != 0:
+        raw, fault = _evaluate_fixed(mem, pc, end, stack, h)
+        return fault == 0 and raw != 0
+    value, _ = _evaluate_called(mem, pc, end, stack, False)
+    return value != 0.0
+
+
 @numba.njit(inline="always", **_OPTS)
 def _gate_open(mem, r, stack, h):
     """Whether the program whose record starts at _int(mem, r) is active: its gate open (no
@@ -624,11 +638,7 @@ def _gate_open(mem, r, stack, h):
     if n_guard == 0:
         return True
     g0 = r + R_READS + n_reads + _int(mem, r + 2) + 2 * _int(mem, r + 3)
-    if _int(mem, h + H_FRAC) != 0:
-        raw, fault = _evaluate_fixed(mem, g0, g0 + n_guard, stack, h)
-        return fault == 0 and raw != 0
-    value, _ = _evaluate_called(mem, g0, g0 + n_guard, stack, False)
-    return value != 0.0
+    return _guard_holds(mem, g0, g0 + n_guard, stack, h)
 
 
 @numba.njit(**_OPTS)
