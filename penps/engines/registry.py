@@ -179,7 +179,7 @@ def _choose_fixed(system: ir.IRSystem, engine: str, number: fixed.Format) -> tup
 #: tree models (penps.generate.tree_model) of 1000 programs on a 2-core VM (README, "Speed").
 INTERP_US_PER_PROGRAM_STEP = 4.0
 #: What compiling the array engine's kernels costs, in seconds of CPU, once per installation
-#: (README, "Speed": 10-12 s on a 2-core VM; a run then takes 1.5 s more to load them).
+#: (README, "The first run on a fresh install": 12-15 s on a 2-core VM).
 ARRAY_COMPILE_S = 12.0
 #: The start of auto's reason when it runs the interpreter for that compile.
 COLD_ARRAY = "the array engine's kernels are not compiled yet"
