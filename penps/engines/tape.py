@@ -420,8 +420,9 @@ def kernels(host: bool = True) -> tuple[Any, Any, Any]:
     model without a host never samples)."""
     from . import tape_kernels
 
-    if host:
-        tape_kernels.sample.compile(tape_kernels.SAMPLE_SIG)
+    compile = getattr(tape_kernels.sample, "compile", None)  # None: NUMBA_DISABLE_JIT=1
+    if host and compile is not None:
+        compile(tape_kernels.SAMPLE_SIG)
     return tape_kernels.step, tape_kernels.sample, tape_kernels.init
 
 
