@@ -956,7 +956,8 @@ def test_compile_emit_c_applies_set_to_plain_parameters(tmp_path: Path, capsys) 
 def test_compile_emit_c_set_reaches_the_specialised_sample(tmp_path: Path) -> None:
     irs = penps.load(str(ROOT / "models" / "pidmc.penps")).ir
     files = cbackend.generate(irs, params={"zones": 0.0, "M1": 0.3})
-    assert "s->p.zones == 0.0" in files.source  # what the specialised steps assume
+    # what the specialised steps assume: zones is +0.0, bit for bit
+    assert "PIDMC_bits(s->p.zones)" in files.source
     cbackend.write(files, str(tmp_path))
     (tmp_path / "harness.c").write_text(_command_harness(files.name))
     exe = tmp_path / "harness"

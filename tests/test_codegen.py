@@ -131,13 +131,14 @@ ALLOWED_GLOBALS = {
     # the select intrinsic: fixed text, no model name reaches it
     "_sel", "typingctx", "c", "a", "b", "sig", "codegen", "context", "builder", "signature",
     "args", "_ld", "_st", "_acc", "i", "v", "make", "ary", "ptr",
+    "_bits", "x", "fast",  # the bits of a double; whether the specialised sample ran
     # the plain-Python fallback for NUMBA_DISABLE_JIT=1: fixed text too
     "warnings", "RuntimeWarning", "__name__",
 }  # fmt: skip
 ALLOWED_PATTERN = re.compile(
     r"(X_[A-Za-z0-9_]{1,40}|SLOT_\d+|P_[A-Za-z0-9_]{1,40}|PARAM_\d+"
     r"|[acefgpqrstv]\d+|z[abc]\d+"
-    r"|[fgn]\d+_\d+|m\d+_\d+_\d+|bad\d+|h\d+"  # the specialised steps (penps.codegen.specialise)
+    r"|[fgn]\d+_\d+|m\d+_\d+_\d+|bad\d+|h\d+|b\d+"  # the specialised sample
     r"|_(produce|consume|distribute|init|FIN)\d+|(flags|values)\d+)"  # a split step's chunks
 )
 
@@ -166,7 +167,7 @@ def test_hostile_names_cannot_inject_code() -> None:
             assert isinstance(base, pyast.Attribute | pyast.Name)
         if isinstance(node, pyast.Constant) and isinstance(node.value, str):
             docstring = ("Compiled ENPS", "Compute the", "Run n", "One host", "Record a runtime")
-            docstring += ("``a if c else b``", "``a[i]")
+            docstring += ("``a if c else b``", "``a[i]", "The 64 bits of a float64")
             docstring += ("Choose and produce", "What programs", "The shares of", "The initial")
             fixed = ("numpy", "ignore", "overflow encountered")  # error_model, warnings filter
             assert node.value in fixed or node.value.startswith(docstring)

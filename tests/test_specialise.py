@@ -54,7 +54,7 @@ def test_pidmc_schedule_decides_the_phases() -> None:
         }
     assert sched.params and sched.exact and sched.bounded
     text = codegen.generate(irs)
-    assert "# specialised step, node 1" in text
+    assert "# the specialised sample (penps.codegen.specialise)" in text
 
 
 def _pair(irs, **params: float) -> tuple[System, System]:

@@ -265,6 +265,8 @@ LOCALS = {
     "on": "a one-parallel membrane's active programs, by position (membrane)",
     "took": "a one-parallel membrane's taken programs, by position (membrane)",
     "u": "the value of a program's guard, 1.0 or 0.0 (program)",
+    "e": "a value of the specialised sample (number)",
+    "b": "a flag of the specialised sample: a gate or the halting condition (number)",
 }
 assert all(p.isalpha() for p in LOCALS)
 
@@ -286,6 +288,7 @@ class _Gen:
         self.param_fields = c_names([p.name for p in system.params], "p")
         self.counter = 0
         self.opaque = False  # whether a call reads an operand through OPAQUE
+        self.bits = False  # whether the specialised sample compares the bits of doubles
 
     def fresh(self) -> str:
         self.counter += 1
@@ -593,6 +596,7 @@ def _source(gen: _Gen) -> str:
         f'#include "{n}.h"',
         "",
         "#include <math.h>",
+        "#include <string.h>",
         "",
         f"#define PENPS_DEG {c_double(_DEG)}  /* pi / 180 */",
         f"#define PENPS_HALF_PI {c_double(_HALF_PI)}  /* pi / 2 */",
@@ -611,6 +615,17 @@ def _source(gen: _Gen) -> str:
         body += _sample(gen)
     if gen.opaque:
         out += _OPAQUE_DEFINITION
+    if gen.bits:
+        out += [
+            "/* the 64 bits of a double (the specialised sample compares them) */",
+            f"static uint64_t {n}_bits(double v)",
+            "{",
+            "    uint64_t b;",
+            "    memcpy(&b, &v, sizeof b);",
+            "    return b;",
+            "}",
+            "",
+        ]
     out += body
     out += _texts(gen)
     return "\n".join(out)
@@ -956,16 +971,26 @@ def _sample(gen: _Gen) -> list[str]:
     s = gen.system
     assert s.host is not None
     sched = specialise.schedule(s, ieee=not gen.checked) if gen.specialised else None
-    fast = [] if sched is None else _fast_sample(gen, sched)
-    return sample_function(gen, "double", "0.0", [], fast)
+    if sched is None:
+        return sample_function(gen, "double", "0.0", [], [])
+    fast, resume = _whole_sample(gen, specialise.plan(s, sched))
+    return sample_function(gen, "double", "0.0", [], [], first=fast, resume=resume)
 
 
 def sample_function(
-    gen: Any, ctype: str, zero: str, checks: list[str], fast: list[str]
+    gen: Any,
+    ctype: str,
+    zero: str,
+    checks: list[str],
+    fast: list[str],
+    first: Sequence[str] = (),
+    resume: str | None = None,
 ) -> list[str]:
     """NAME_sample for values of C type ``ctype`` (``zero`` its 0): ``checks`` first (lines
-    that may return before anything changes), restore, the inputs, the ``fast`` steps (lines
-    that may run some steps first), then the general steps and the halting condition."""
+    that may return before anything changes), then ``first`` (lines that may run the whole
+    sample and return, or run some steps and jump to the label ``resume``), restore, the
+    inputs, the ``fast`` steps (lines that may run some steps first), then the general
+    steps and the halting condition."""
     s = gen.system
     n = gen.name
     x = gen.slot_fields
@@ -977,11 +1002,13 @@ def sample_function(
         out.append("    (void)inputs;")
     if not host.outputs:
         out.append("    (void)outputs;")
-    out += ["    s->last_steps = 0;", "    s->halted = 0;", *checks]
+    out += ["    s->last_steps = 0;", "    s->halted = 0;", *checks, *first]
     for i in host.restore:
         out.append(f"    s->x.{x[i]} = s->x0.{x[i]};  /* restore */")
     for j, i in enumerate(host.inputs):
         out.append(f"    s->x.{x[i]} = inputs[{j}];")
+    if resume is not None:
+        out.append(f"{resume}:")
     if fast:
         out += fast
         out.append("    s->last_steps = s->steps - begin;")
@@ -1024,146 +1051,123 @@ def sample_function(
     return out
 
 
-def _fast_sample(gen: _Gen, sched: specialise.Schedule) -> list[str]:
-    """The specialised steps: guarded by the schedule's assumptions; values in locals
-    ``v<i>``; each step evaluates only the programs that can apply, gates only where the
-    schedule left them open; a failing check leaves the step uncommitted and jumps to the
-    end, where the state is stored and the general steps take over from that step."""
+class _Checks(_Expr):
+    """An expression's checks collected (the whole sample folds them into ``bad``)."""
+
+    def __init__(self, gen: _Gen, out: Emitter, slot: Callable[[int], str]):
+        super().__init__(gen, out, "", slot)
+        self.checks: list[str] = []
+
+    def on_check(self, condition: str, kind: int) -> None:
+        self.checks.append(condition)
+
+
+def _whole_sample(gen: _Gen, plan: specialise.SamplePlan) -> tuple[list[str], str | None]:
+    """The whole specialised sample (:func:`penps.codegen.specialise.plan`): under the
+    schedule's guards, values in locals (``v<i>``: slot i at the start of the sample, ``e<j>``
+    a value computed, ``b<j>`` a flag); each leaf stores what its path changed if no check
+    failed (``bad``) and returns, or jumps to the general steps (the label returned, None if
+    no leaf does); if a guard or a check fails, nothing is written and the general steps run
+    the whole sample. The workspace is the Python kernels' alone: no statement for it here."""
     s = gen.system
     n = gen.name
     x = gen.slot_fields
     host = s.host
     assert host is not None
-    guard = [f"s->p.{gen.param_fields[i]} == {c_double(v)}" for i, v in sched.params]
-    guard += [f"s->x.{x[i]} == {c_double(v)}" for i, v in sched.exact]
-    guard += [f"fabs(s->x.{x[i]}) <= {c_double(specialise.BOUND)}" for i in sched.bounded]
-    touched = sorted(
-        {
-            slot
-            for node in sched.root.nodes()
-            for prog in s.programs
-            if node.status[prog.index] != specialise.IDLE
-            for slot in (*prog.reads, *(t for t, _ in prog.repartition))
-        }
-    )
-    out = ["    /* the specialised steps (penps.codegen.specialise), under these assumptions: */"]
-    out.append(f"    if ({' && '.join(guard) or '1'}) {{")
-    out.append(f"        const {n}_params *p = &s->p;")
-    out.append("        uint64_t done = 0;")
-    used = set(touched)
-    for nd in sched.root.nodes():
-        for prog in s.programs:
-            if nd.status[prog.index] == specialise.GATED and prog.enzyme is not None:
-                used.add(prog.enzyme)
-    if host.until is not None:
-        used |= set(reads_of(host.until))
-    for i in sorted(used):
-        out.append(f"        double {local('v', i)} = s->x.{x[i]};")
-    out.append("        (void)p;")
-    counter = [0]
+    sched = plan.schedule
+    n_slots = plan.n_slots
+    source = {i: f"s->x.{x[i]}" for i in range(n_slots)}
+    for i in host.restore:
+        source[i] = f"s->x0.{x[i]}"
+    for j, i in enumerate(host.inputs):
+        source[i] = f"inputs[{j}]"
 
-    def v(i: int) -> str:
-        return local("v", i)
+    def name(e: object) -> str:
+        if isinstance(e, ir.Const):
+            return c_double(e.value)
+        if isinstance(e, ir.Ref):
+            return local("v", e.slot) if e.slot < n_slots else local("e", e.slot)
+        if isinstance(e, specialise.Scaled):
+            return f"{c_double(e.weight)} * {name(e.value)}"
+        if isinstance(e, specialise.Pick):
+            flags = " || ".join(local("b", f) for f in e.flags)
+            return f"(({flags}) ? {name(e.a)} : {name(e.b)})"
+        raise TypeError(f"not an atom: {e!r}")
 
-    def node(step: specialise.Step, depth: int) -> list[str]:
-        counter[0] += 1
-        k = counter[0]
-        ind = "    " * depth
-        lines = [f"{ind}{{  /* specialised step, node {k} */"]
-        fail = "goto fast_end"
-        flags: dict[int, str] = {}
-        for prog in s.programs:
-            st = step.status[prog.index]
-            if st == specialise.GATED:
-                terms = []
-                if prog.enzyme is not None and prog.reads:
-                    low = v(prog.reads[0])
-                    if len(prog.reads) > 1:
-                        low = local("low", prog.index, k)
-                        lines.append(f"{ind}    double {low} = {v(prog.reads[0])};")
-                        for rd in prog.reads[1:]:
-                            lines.append(f"{ind}    if ({v(rd)} < {low}) {low} = {v(rd)};")
-                    terms.append(f"({v(prog.enzyme)} > {low})")
-                flags[prog.index] = local("g", prog.index, k)
-                lines.append(
-                    f"{ind}    const int {flags[prog.index]} = {' && '.join(terms) or '1'};"
-                )
-        for prog in s.programs:
-            st = step.status[prog.index]
-            if st == specialise.IDLE:
-                continue
-            f = local("f", prog.index, k)
-            lines.append(f"{ind}    double {f} = 0.0;  /* {c_comment(prog.label, 60)} */")
-            body = gen.value(
-                specialise.simplify(prog.production, sched, step.start), depth + 1, f, fail, v
-            )
-            if st == specialise.ACTIVE:
-                lines += body
-            else:
-                lines.append(f"{ind}    if ({flags[prog.index]}) {{")
-                lines += ["    " + line for line in body]
-                lines.append(f"{ind}    }}")
-        readers = step.consumers(s)
-        changed = step.changed(s)
-        new = {i: local("n", i, k) for i in changed}
-        for i in changed:
-            who = step.consumed_if(readers, i)
-            if who is None:
-                base = "0.0"
-            else:
-                base = f"({' || '.join(flags[pi] for pi in who)}) ? 0.0 : {v(i)}" if who else v(i)
-            lines.append(f"{ind}    double {new[i]} = {base};")
-        for prog in s.programs:
-            st = step.status[prog.index]
-            if st == specialise.IDLE or not prog.repartition:
-                continue
-            f = local("f", prog.index, k)
-            adds = []
-            for t, w in prog.repartition:
-                share = f if w == 1.0 else f"{c_double(w)} * {f}"
-                adds.append(f"{new[t]} += {share};")
-            if st == specialise.ACTIVE:
-                lines += [f"{ind}    {a}" for a in adds]
-            else:
-                lines.append(f"{ind}    if ({flags[prog.index]}) {{ {' '.join(adds)} }}")
-        halt = local("hv", k)
-        if host.until is not None:
-            lines.append(f"{ind}    double {halt};")
-            lines += gen.value(host.until, depth + 1, halt, fail, lambda i: new.get(i, v(i)))
-        for i in changed:
-            lines.append(f"{ind}    {v(i)} = {new[i]};")
-        lines.append(f"{ind}    done += 1;")
-        if host.until is not None:
-            lines.append(f"{ind}    if ({halt} != 0.0) {{ s->halted = 1; goto fast_end; }}")
-        lines += children(step, depth + 1, k)
-        lines.append(f"{ind}}}")
-        return lines
+    gen.bits = True
+    out = Emitter(1)
+    out("/* the specialised sample (penps.codegen.specialise): all its specialised steps,")
+    out("   under these assumptions: */")
+    for i in plan.loads:
+        out(f"const double {local('v', i)} = {source[i]};")
+    # the values assumed, bit for bit (so a zero is +0.0): one test of all their bits
+    same = [(f"s->p.{gen.param_fields[i]}", v) for i, v in sched.params]
+    same += [(local("v", i), v) for i, v in sched.exact]
+    terms = []
+    for text, v in same:
+        b = specialise.bits(v) & (2**64 - 1)
+        terms.append(f"({n}_bits({text}) ^ UINT64_C({b:#x}))" if b else f"{n}_bits({text})")
+    guard = [f"({' | '.join(terms)}) == 0"] if terms else []
+    guard += [f"fabs({local('v', i)}) <= {c_double(specialise.BOUND)}" for i in sched.bounded]
+    resume = [False]
+    with out.block(f"if ({' && '.join(guard) or '1'}) {{", "}"):
+        out(f"const {n}_params *p = &s->p;", "int bad = 0;", "(void)p;")
 
-    def children(step: specialise.Step, depth: int, k: int) -> list[str]:
-        ind = "    " * depth
+        def bad(conds: list[str], mask: int | None) -> None:
+            if conds:
+                any_ = " | ".join(f"({c})" for c in conds)
+                out(f"bad |= {any_};" if mask is None else f"bad |= {local('b', mask)} & ({any_});")
 
-        def pick(j: int, bits: int) -> list[str]:
-            if j == len(step.forks):
-                child = step.children[bits]
-                return [f"{ind}goto fast_end;"] if child is None else node(child, depth)
-            flag = local("g", step.forks[j], k)
-            return (
-                [f"{ind}if ({flag}) {{"]
-                + ["    " + line for line in pick(j + 1, bits | 1 << j)]
-                + [f"{ind}}} else {{"]
-                + ["    " + line for line in pick(j + 1, bits)]
-                + [f"{ind}}}"]
-            )
+        def block(stmts: Sequence[specialise.Stmt]) -> None:
+            for st in stmts:
+                if isinstance(st, specialise.Let):
+                    w = _Checks(gen, out, lambda i: name(ir.Ref(i)))
+                    text = w.expr(st.expr)
+                    var = local("e", st.var)
+                    out(f"const double {var} = {text};")
+                    conds = list(w.checks)
+                    if st.final:
+                        conds.append(f"!isfinite({var})")
+                    bad(conds, st.mask)
+                elif isinstance(st, specialise.Check):
+                    bad([f"!isfinite({name(st.value)})"], st.mask)
+                elif isinstance(st, specialise.Gate):
+                    low = name(st.reads[0])
+                    for r in st.reads[1:]:
+                        t = gen.fresh()
+                        out(f"const double {t} = {name(r)} < {low} ? {name(r)} : {low};")
+                        low = t
+                    out(f"const int {local('b', st.flag)} = {name(st.enzyme)} > {low};")
+                elif isinstance(st, specialise.Nonzero):
+                    out(f"const int {local('b', st.flag)} = {name(st.value)} != 0.0;")
+                elif isinstance(st, specialise.Sum):
+                    if not st.work:
+                        terms = [name(st.base), *(name(t) for t in st.terms)]
+                        out(f"const double {local('e', st.var)} = {' + '.join(terms)};")
+                elif isinstance(st, specialise.Branch):
+                    with out.block(f"if ({local('b', st.flag)}) {{", "}"):
+                        block(st.then)
+                    with out.block("else {", "}"):
+                        block(st.other)
+                else:
+                    commit(st)
 
-        return pick(0, 0)
+        def commit(c: specialise.Commit) -> None:
+            with out.block("if (!bad) {", "}"):
+                for i, v in c.stores:
+                    out(f"s->x.{x[i]} = {name(v)};")
+                out(f"s->steps += {c.steps};")
+                if c.halted:
+                    out("s->halted = 1;", f"s->last_steps = {c.steps};")
+                    for j, v in enumerate(c.outputs):
+                        out(f"outputs[{j}] = {name(v)};")
+                    out(f"return {c.steps};")
+                else:
+                    resume[0] = True
+                    out(f"goto {n}_general;")
 
-    out += node(sched.root, 2)
-    out.append("    fast_end:")
-    for i in touched:
-        out.append(f"        s->x.{x[i]} = {local('v', i)};")
-    out.append("        s->steps += done;")
-    out.append("    }")
-    return out
+        block(plan.body)
+    return out.lines, (f"{n}_general" if resume[0] else None)
 
 
 def _texts(gen: _Gen) -> list[str]:

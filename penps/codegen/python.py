@@ -42,7 +42,7 @@ import re
 import sys
 import textwrap
 from collections.abc import Callable, Sequence
-from contextlib import AbstractContextManager, ExitStack, nullcontext
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -402,6 +402,17 @@ def _select_helper() -> list[str]:
         "    return sig, codegen",
         "",
         "",
+        "@numba.extending.intrinsic",
+        "def _bits(typingctx, x):",
+        '    """The 64 bits of a float64, as an int64 (equal bits: the same double)."""',
+        "    sig = numba.int64(numba.float64)",
+        "",
+        "    def codegen(context, builder, signature, args):",
+        "        return builder.bitcast(args[0], context.get_value_type(signature.return_type))",
+        "",
+        "    return sig, codegen",
+        "",
+        "",
         "if numba.config.DISABLE_JIT:  # NUMBA_DISABLE_JIT=1: the same kernels as plain Python",
         "    import warnings",
         "",
@@ -421,6 +432,10 @@ def _select_helper() -> list[str]:
         "",
         "    def _sel(c, a, b):",
         "        return a if c else b",
+        "",
+        "    def _bits(x):",
+        "        a = np.array([x], dtype=np.float64)",
+        "        return int(a.view(np.int64)[0])",
     ]
 
 
@@ -1364,18 +1379,21 @@ def _sample(gen: _Gen) -> list[str]:
                 out(f"ibuf[{IB_LAST_STEPS}] = ibuf[{IB_STEPS}] - steps0", "return -1")
             out(f"ibuf[{IB_LAST_STEPS}] = 1", "return 1")
             return out.lines
-        if host.restore:
-            out("# restore")
-        for s in host.restore:
-            out(f"_st(buf, {sn[s]}, _ld(buf, {x0 + s}))  # X0 + {sn[s]}")
-        if host.inputs:
-            out("# inputs")
-        for i, s in enumerate(host.inputs):
-            out(f"_st(buf, {sn[s]}, _ld(inputs, {i}))")
         sched = None if is_split(system) else specialise.schedule(system, ieee=not gen.checked)
         out("done = 0")
         if sched is not None:
-            _fast_sample(gen, out, sched)
+            _whole_sample(gen, out, specialise.plan(system, sched))
+        with _branch(out, None if sched is None else "if not fast:"):
+            if host.restore:
+                out("# restore")
+            for s in host.restore:
+                out(f"_st(buf, {sn[s]}, _ld(buf, {x0 + s}))  # X0 + {sn[s]}")
+            if host.inputs:
+                out("# inputs")
+            for i, s in enumerate(host.inputs):
+                out(f"_st(buf, {sn[s]}, _ld(inputs, {i}))")
+            if not host.restore and not host.inputs:
+                out("pass")
         if host.until is None:
             with out.block(f"if step(buf, ibuf, {host.max_steps} - done) != 0:"):
                 out(f"ibuf[{IB_LAST_STEPS}] = ibuf[{IB_STEPS}] - steps0", "return -1")
@@ -1401,164 +1419,122 @@ def _sample(gen: _Gen) -> list[str]:
     return out.lines
 
 
-def _fast_sample(gen: _Gen, out: Emitter, sched: specialise.Schedule) -> None:
-    """The specialised steps (:mod:`penps.codegen.specialise`): under the schedule's guards, values
-    in locals, each step evaluating only the programs that can apply and gates only where
-    the schedule left them open. A failing check leaves its step uncommitted; the state is
-    then stored and the general step takes over from that step (and fails as always)."""
+def _whole_sample(gen: _Gen, out: Emitter, plan: specialise.SamplePlan) -> None:
+    """The whole specialised sample (:func:`penps.codegen.specialise.plan`): under the
+    schedule's guards, every value in a local (``s<i>``: slot i at the start of the sample,
+    ``e<j>``: a value computed, ``b<j>``: a flag), each leaf storing what its path changed
+    if no check failed (``bad``); else nothing is written, ``fast`` stays False and the
+    general steps run the whole sample."""
     system = gen.system
-    sn = gen.slot_names
-    progs = system.programs
     host = system.host
     assert host is not None
-    until = host.until
-    nodes = sched.root.nodes()
-    guard = [f"(_ld(buf, {gen.param_names[i]}) == {literal(v)})" for i, v in sched.params]
-    guard += [f"(_ld(buf, {sn[i]}) == {literal(v)})" for i, v in sched.exact]
-    guard += [f"(abs(_ld(buf, {sn[i]})) <= {literal(specialise.BOUND)})" for i in sched.bounded]
-    active = [p for p in progs if sched.may_apply(p.index)]
-    touched = sorted({s for p in active for s in (*p.reads, *(t for t, _ in p.repartition))})
-    used = set(touched)
-    params: set[int] = set()
-    for nd in nodes:
-        for p in progs:
-            if nd.status[p.index] == specialise.GATED and p.enzyme is not None:
-                used.add(p.enzyme)
-            if nd.status[p.index] != specialise.IDLE:
-                params.update(params_read(p.production))
-    if until is not None:
-        used |= set(reads_of(until))
-        params.update(params_read(until))
-    out("# the specialised steps (penps.codegen.specialise), under these assumptions:")
+    lay = Layout.of(system)
+    sn, pn = gen.slot_names, gen.param_names
+    sched = plan.schedule
+    source = {i: f"_ld(buf, {sn[i]})" for i in range(len(system.slots))}
+    for i in host.restore:
+        source[i] = f"_ld(buf, {lay.x0_offset + i})"
+    for j, i in enumerate(host.inputs):
+        source[i] = f"_ld(inputs, {j})"
+    out("fast = False")
+    out("# the specialised sample (penps.codegen.specialise): all its specialised steps,")
+    out("# under these assumptions:")
+    for i in plan.loads:
+        out(f"s{i} = {source[i]}")
+    # the values assumed, bit for bit (so a zero is +0.0): one test of all their bits
+    same = [(f"_ld(buf, {pn[i]})", v) for i, v in sched.params]
+    same += [(f"s{i}", v) for i, v in sched.exact]
+    bits = [f"(_bits({x}) ^ {specialise.bits(v)})" if v else f"_bits({x})" for x, v in same]
+    guard = [f"(({' | '.join(bits)}) == 0)"] if bits else []
+    guard += [f"(abs(s{i}) <= {literal(specialise.BOUND)})" for i in sched.bounded]
     with out.block("if " + (" & ".join(guard) or "True") + ":"):
-        for i in sorted(params):
-            out(f"p{i} = _ld(buf, {gen.param_names[i]})")
-        for i in sorted(used):
-            out(f"s{i} = _ld(buf, {sn[i]})")
-        _Specialised(gen, out, sched).node(sched.root)
-        for i in touched:
-            out(f"_st(buf, {sn[i]}, s{i})")
-        out(f"ibuf[{IB_STEPS}] = ibuf[{IB_STEPS}] + np.uint64(done)")
+        for i in plan.params:
+            out(f"p{i} = _ld(buf, {pn[i]})")
+        out("bad = False")
+        _Whole(gen, out, plan).block(plan.body)
 
 
-class _Specialised:
-    """The tree of specialised steps: each node one step, its forks (gates the schedule
-    left open that decide what comes next) branching to the node of each outcome."""
+class _Whole:
+    """The statements of a :class:`penps.codegen.specialise.SamplePlan` in Python."""
 
-    def __init__(self, gen: _Gen, out: Emitter, sched: specialise.Schedule):
+    def __init__(self, gen: _Gen, out: Emitter, plan: specialise.SamplePlan):
         self.gen = gen
         self.out = out
-        self.sched = sched
-        self.counter = 0
+        self.n = plan.n_slots
+        self.work = Layout.of(gen.system).work_offset
 
-    def node(self, step: specialise.Step) -> None:
-        gen, out = self.gen, self.out
-        system = gen.system
-        progs = system.programs
-        work = Layout.of(system).work_offset
-        host = system.host
-        assert host is not None
-        until = host.until
-        self.counter += 1
-        k = self.counter
-        out(f"# specialised step, node {k}")
-        flags: dict[int, str] = {}
-        for p in progs:
-            if step.status[p.index] != specialise.GATED:
-                continue
-            flag = f"g{p.index}_{k}"
-            flags[p.index] = flag
-            if p.enzyme is None or not p.reads:
-                out(f"{flag} = True")
-                continue
-            low = f"s{p.reads[0]}"
-            for j, r in enumerate(p.reads[1:]):
-                out(f"m{p.index}_{k}_{j} = _sel(s{r} < {low}, s{r}, {low})")
-                low = f"m{p.index}_{k}_{j}"
-            out(f"{flag} = s{p.enzyme} > {low}")
-        out(f"bad{k} = False")
-        for p in progs:
-            st = step.status[p.index]
-            if st == specialise.IDLE:
-                continue
-            f = f"f{p.index}_{k}"
-            header = None
-            if st == specialise.GATED:
-                out(f"{f} = 0.0")
-                header = f"if {flags[p.index]}:"
-            with _branch(out, header):
-                production = specialise.simplify(p.production, self.sched, step.start)
-                checks = gen.value(out, production, f, local=True)
-                if checks:
-                    out(f"bad{k} = bad{k} | {_any([c for c, _ in checks])}")
-        with out.block(f"if not bad{k}:"), ExitStack() as nested:
-            readers = step.consumers(system)
-            changed = step.changed(system)
-            for i in changed:
-                out(f"n{i}_{k} = {' + '.join(self._new_value(step, k, flags, readers, i))}")
-            if until is not None:
-                # the halting condition on the new values (before they are committed)
-                new = {i: f"n{i}_{k}" for i in changed}
-                checks = gen.value(out, until, f"h{k}", local=True, slot=new)
-                if checks:
-                    nested.enter_context(out.block(f"if not ({_any([c for c, _ in checks])}):"))
-            for i in changed:
-                out(f"s{i} = n{i}_{k}")
-            out("done += 1")
-            for p in progs:
-                st = step.status[p.index]
-                if st == specialise.ACTIVE:
-                    out(f"_st(buf, {work + p.index}, f{p.index}_{k})")
-                elif st == specialise.GATED:
-                    with out.block(f"if {flags[p.index]}:"):
-                        out(f"_st(buf, {work + p.index}, f{p.index}_{k})")
-            if until is not None:
-                out(f"_st(buf, {work + len(progs)}, h{k})")
-                with out.block(f"if h{k} != 0.0:"):
-                    out(f"ibuf[{IB_HALTED}] = 1")
-                nested.enter_context(out.block("else:"))
-            self.children(step, k, 0)
+    def atom(self, e: object) -> str:
+        if isinstance(e, ir.Const):
+            return literal(e.value)
+        if isinstance(e, ir.Ref):
+            return f"s{e.slot}" if e.slot < self.n else f"e{e.slot}"
+        if isinstance(e, specialise.Workspace):
+            return f"_ld(buf, {self.work + e.index})"
+        if isinstance(e, specialise.Scaled):
+            return f"{literal(e.weight)} * {self.atom(e.value)}"
+        if isinstance(e, specialise.Pick):
+            flags = " | ".join(f"b{f}" for f in e.flags)
+            return f"_sel({flags}, {self.atom(e.a)}, {self.atom(e.b)})"
+        raise TypeError(f"not an atom: {e!r}")
 
-    def _new_value(
-        self,
-        step: specialise.Step,
-        k: int,
-        flags: dict[int, str],
-        readers: dict[int, list[int]],
-        i: int,
-    ) -> list[str]:
-        """Slot i after step ``step``: its start value (0.0 if consumed), then the shares."""
-        who = step.consumed_if(readers, i)
-        if who is None:
-            base = "0.0"
-        else:
-            base = f"_sel({' | '.join(flags[pi] for pi in who)}, 0.0, s{i})" if who else f"s{i}"
-        terms = [base]
-        for p in self.gen.system.programs:
-            st = step.status[p.index]
-            if st == specialise.IDLE:
-                continue
-            for t, w in p.repartition:
-                if t == i:
-                    share = _share(f"f{p.index}_{k}", w)
-                    active = st == specialise.ACTIVE
-                    terms.append(share if active else f"_sel({flags[p.index]}, {share}, _NEG0)")
-        return terms
+    def bad(self, conds: list[str], mask: int | None) -> None:
+        if conds:
+            any_ = _any(conds)
+            self.out(f"bad = bad | {any_}" if mask is None else f"bad = bad | (b{mask} & ({any_}))")
 
-    def children(self, step: specialise.Step, k: int, j: int, bits: int = 0) -> None:
-        """The node after ``step`` for each outcome of its forks from the j-th on."""
+    def block(self, stmts: Sequence[specialise.Stmt]) -> None:
         out = self.out
-        if j == len(step.forks):
-            child = step.children[bits]
-            if child is None:
-                out("pass")
+        if not stmts:
+            out("pass")
+        for st in stmts:
+            if isinstance(st, specialise.Let):
+                w = self.gen.writer(out)
+                w.slot = lambda i: f"s{i}" if i < self.n else f"e{i}"
+                name = f"e{st.var}"
+                out(f"{name} = {w.expr(st.expr)}")
+                conds = [c for c, _ in w.checks]
+                if st.final:
+                    conds.append(f"{name} - {name} != 0.0")
+                self.bad(conds, st.mask)
+            elif isinstance(st, specialise.Check):
+                x = self.atom(st.value)
+                self.bad([f"{x} - {x} != 0.0"], st.mask)
+            elif isinstance(st, specialise.Gate):
+                low = self.atom(st.reads[0])
+                for r in st.reads[1:]:
+                    t = self.gen.fresh()
+                    out(f"{t} = _sel({self.atom(r)} < {low}, {self.atom(r)}, {low})")
+                    low = t
+                out(f"b{st.flag} = {self.atom(st.enzyme)} > {low}")
+            elif isinstance(st, specialise.Nonzero):
+                out(f"b{st.flag} = {self.atom(st.value)} != 0.0")
+            elif isinstance(st, specialise.Sum):
+                terms = [self.atom(st.base), *(self.atom(t) for t in st.terms)]
+                out(f"e{st.var} = {' + '.join(terms)}")
+            elif isinstance(st, specialise.Branch):
+                with out.block(f"if b{st.flag}:"):
+                    self.block(st.then)
+                with out.block("else:"):
+                    self.block(st.other)
             else:
-                self.node(child)
-            return
-        with out.block(f"if g{step.forks[j]}_{k}:"):
-            self.children(step, k, j + 1, bits | 1 << j)
-        with out.block("else:"):
-            self.children(step, k, j + 1, bits)
+                self.commit(st)
+
+    def commit(self, c: specialise.Commit) -> None:
+        out = self.out
+        sn = self.gen.slot_names
+        with out.block("if not bad:"):
+            for i, v in c.stores:
+                out(f"_st(buf, {sn[i]}, {self.atom(v)})")
+            for p, v in c.work:
+                out(f"_st(buf, {self.work + p}, {self.atom(v)})")
+            out(f"ibuf[{IB_STEPS}] = ibuf[{IB_STEPS}] + np.uint64({c.steps})")
+            if c.halted:
+                out(f"ibuf[{IB_HALTED}] = 1", f"ibuf[{IB_LAST_STEPS}] = {c.steps}")
+                for j, v in enumerate(c.outputs):
+                    out(f"_st(outputs, {j}, {self.atom(v)})")
+                out(f"return {c.steps}")
+            else:
+                out(f"done = {c.steps}", "fast = True")
 
 
 def _emit(model: Any, options: EmitOptions) -> str:

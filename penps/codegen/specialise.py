@@ -468,6 +468,8 @@ def schedule(system: ir.IRSystem, ieee: bool = False, leaves: int = LEAVES) -> S
         if host.until is None:
             return False
         h = interval(host.until, x, p)
+        if h.finite and (h.lo > 0.0 or h.hi < 0.0 or h.lo == h.hi == 0.0):
+            used.update(h.deps)  # decided: the whole sample may rest on it
         return h.finite and (h.lo > 0.0 or h.hi < 0.0)
 
     def produce(x: list[Iv], status: list[str]) -> list[Iv | None]:
@@ -517,3 +519,564 @@ def schedule(system: ir.IRSystem, ieee: bool = False, leaves: int = LEAVES) -> S
         tuple(sorted((i, exact[i]) for k, i in used if k == "slot" and i in exact)),
         tuple(sorted(i for k, i in used if k == "slot" and i not in exact)),
     )
+
+
+# ---------------------------------------------------------------- the whole sample
+#
+# The schedule says which programs can apply at each step; :func:`plan` goes further and
+# evaluates the whole specialised sample symbolically from the state the guards admit. Each
+# slot's value is an *atom*: a constant, the slot's value at the start of the sample (a
+# ``Ref`` below ``n_slots``), or a value the sample computed (a ``Ref`` at ``n_slots`` and
+# above, a local of the generated code). Productions are reduced on those atoms: guarded
+# parameters and exact slots become constants, subexpressions over constants their values
+# (computed by the interpreter's own ``evaluate``), and comparisons the intervals decide
+# their 1.0 or 0.0. A production left with work to do becomes one local; a value two
+# productions of a step share, one local too. Every gate whose enzyme and reads are
+# constants is decided here; the rest become flags, and a flag deciding what comes next
+# (a fork) becomes the one branch of its outcome. Nothing is written to ``buf`` until the
+# end of the sample, where each leaf stores the slots, the workspace and the outputs it
+# changed, if no check failed on its way (else nothing was written, and the general steps
+# run the whole sample from its start).
+
+
+@dataclass(frozen=True)
+class Scaled:
+    """``weight * value`` (a repartition share)."""
+
+    weight: float
+    value: ir.IExpr
+
+
+@dataclass(frozen=True)
+class Pick:
+    """``a`` where one of the flags holds, else ``b``."""
+
+    flags: tuple[int, ...]
+    a: ir.IExpr | Scaled
+    b: ir.IExpr | Scaled
+
+
+@dataclass(frozen=True)
+class Workspace(ir.IExpr):
+    """The workspace value of program ``index`` as ``buf`` holds it (before the sample)."""
+
+    index: int
+
+
+@dataclass(frozen=True)
+class Let:
+    """``var = expr``; its checks count where flag ``mask`` holds (None: always); ``final``:
+    a production or halting value, whose finiteness is checked too."""
+
+    var: int
+    expr: ir.IExpr
+    mask: int | None
+    final: bool
+
+
+@dataclass(frozen=True)
+class Check:
+    """The finiteness check of a value computed earlier (where flag ``mask`` holds)."""
+
+    value: ir.IExpr
+    mask: int | None
+
+
+@dataclass(frozen=True)
+class Gate:
+    """``flag = enzyme > min(reads)`` (the minimum a left fold keeping the first of equals)."""
+
+    flag: int
+    enzyme: ir.IExpr
+    reads: tuple[ir.IExpr, ...]
+
+
+@dataclass(frozen=True)
+class Nonzero:
+    """``flag = value != 0.0`` (the halting condition held)."""
+
+    flag: int
+    value: ir.IExpr
+
+
+@dataclass(frozen=True)
+class Sum:
+    """``var = base + terms[0] + terms[1] ...``, left to right; ``work``: a workspace value
+    only (a target without a workspace skips it)."""
+
+    var: int
+    base: ir.IExpr | Scaled | Pick
+    terms: tuple[ir.IExpr | Scaled | Pick, ...]
+    work: bool = False
+
+
+@dataclass(frozen=True)
+class Branch:
+    flag: int
+    then: tuple[Stmt, ...]
+    other: tuple[Stmt, ...]
+
+
+@dataclass(frozen=True)
+class Commit:
+    """The end of a specialised path: ``steps`` steps ran; store ``stores`` (slot, value) and
+    ``work`` (workspace index, value); ``halted``: the halting condition held, the sample
+    ends here with ``outputs``; else the general steps go on from this state."""
+
+    steps: int
+    halted: bool
+    stores: tuple[tuple[int, ir.IExpr], ...]
+    work: tuple[tuple[int, ir.IExpr], ...]
+    outputs: tuple[ir.IExpr, ...]
+
+
+Stmt = Let | Check | Gate | Nonzero | Sum | Branch | Commit
+
+
+@dataclass(frozen=True)
+class SamplePlan:
+    """A whole specialised sample: the guards (as :class:`Schedule`'s, checked on the
+    values the sample starts from: restored slots from their initial values, inputs from
+    the inputs), the slots it reads at its start, the parameters it still reads, and its
+    statements."""
+
+    schedule: Schedule
+    loads: tuple[int, ...]
+    params: tuple[int, ...]
+    body: tuple[Stmt, ...]
+    n_slots: int
+
+
+def bits(v: float) -> int:
+    """The 64 bits of the double ``v`` as a signed integer (what the guards compare)."""
+    return int(np.float64(v).view(np.int64))
+
+
+def _is_atom(e: object) -> bool:
+    return isinstance(e, ir.Const | ir.Ref | Workspace)
+
+
+def _neg_zero(e: object) -> bool:
+    return isinstance(e, ir.Const) and e.value == 0.0 and math.copysign(1.0, e.value) < 0.0
+
+
+def _const_value(n: ir.IExpr) -> ir.IExpr:
+    """A subexpression over constants: its value, unless it fails or is not finite."""
+    try:
+        v = evaluate(n, (), (), False)
+    except (ArithmeticError, _Fault):
+        return n
+    return ir.Const(v) if math.isfinite(v) else n
+
+
+def _subterms(e: ir.IExpr) -> list[ir.IExpr]:
+    if isinstance(e, ir.Neg):
+        return [e.operand]
+    if isinstance(e, ir.Bin):
+        return [e.left, e.right]
+    if isinstance(e, ir.Fn):
+        return list(e.args)
+    return []
+
+
+@dataclass
+class _Scope:
+    """What one path of the sample knows: each slot's atom, each workspace value written so
+    far, the values bound to locals (expression -> (local, mask of its checks)), the
+    values known finite."""
+
+    state: list[ir.IExpr]
+    work: dict[int, ir.IExpr]
+    memo: dict[object, tuple[ir.IExpr, int | None]]
+    finite: set[ir.IExpr]
+
+    def copy(self) -> _Scope:
+        return _Scope(list(self.state), dict(self.work), dict(self.memo), set(self.finite))
+
+
+class _Planner:
+    def __init__(self, system: ir.IRSystem, sched: Schedule):
+        self.system = system
+        self.sched = sched
+        self.n = len(system.slots)
+        self.counter = self.n  # locals: Ref(n), Ref(n + 1), ...
+        self.flags = 0
+        self.params = dict(sched.params)
+        self.guarded: set[tuple[str, int]] = {("param", i) for i in self.params}
+        self.guarded |= {("slot", i) for i, _ in sched.exact}
+        self.guarded |= {("slot", i) for i in sched.bounded}
+        self.p = [TOP] * len(system.params)
+        for i, v in self.params.items():
+            self.p[i] = _exact(v, frozenset({("param", i)}))
+
+    def local(self) -> ir.Ref:
+        r = ir.Ref(self.counter)
+        self.counter += 1
+        return r
+
+    def flag(self) -> int:
+        self.flags += 1
+        return self.flags
+
+    # ------------------------------------------------ values
+
+    def reduce(self, e: ir.IExpr, sc: _Scope, x: Sequence[Iv] | None) -> ir.IExpr:
+        """``e`` (over the slots at the start of the step, whose intervals are ``x``) on the
+        atoms of ``sc``: the same double wherever the guards hold and the checks pass."""
+        if x is not None:
+            e = simplify(e, self.sched, x)
+        xs = list(x) if x is not None else None
+
+        def walk(n: ir.IExpr) -> ir.IExpr:
+            if xs is not None and not isinstance(n, ir.Const):
+                iv = interval(n, xs, self.p)
+                compare = isinstance(n, ir.Bin) and n.op in ("<", "<=", ">", ">=", "==", "!=")
+                # a point interval is that double, but a zero could be either zero: only a
+                # comparison's 0.0 is surely +0.0
+                if (
+                    iv.finite
+                    and iv.lo == iv.hi
+                    and iv.deps <= self.guarded
+                    and (iv.lo != 0.0 or compare)
+                ):
+                    return ir.Const(iv.lo + 0.0 if compare else iv.lo)
+            if isinstance(n, ir.Const):
+                return n
+            if isinstance(n, ir.Ref):
+                return sc.state[n.slot]
+            if isinstance(n, ir.ParamRef):
+                return ir.Const(self.params[n.index]) if n.index in self.params else n
+            if isinstance(n, ir.Neg):
+                o = walk(n.operand)
+                return _const_value(ir.Neg(o)) if isinstance(o, ir.Const) else ir.Neg(o)
+            if isinstance(n, ir.Bin):
+                a, b = walk(n.left), walk(n.right)
+                if isinstance(a, ir.Const) and isinstance(b, ir.Const):
+                    return _const_value(ir.Bin(n.op, a, b))
+                if n.op == "*":
+                    if isinstance(a, ir.Const) and a.value == 1.0:
+                        return b  # 1.0 * y == y for every double
+                    if isinstance(b, ir.Const) and b.value == 1.0:
+                        return a
+                return ir.Bin(n.op, a, b)
+            if isinstance(n, ir.Fn):
+                args = tuple(walk(a) for a in n.args)
+                out = ir.Fn(n.func, args)
+                return _const_value(out) if all(isinstance(a, ir.Const) for a in args) else out
+            raise TypeError(f"not an IR expression: {n!r}")
+
+        return walk(e)
+
+    def bind(
+        self, out: list[Stmt], e: ir.IExpr, sc: _Scope, mask: int | None, final: bool
+    ) -> ir.IExpr:
+        """An atom holding ``e`` (a new local if it is not one already), its checks counted
+        where ``mask`` holds."""
+        if _is_atom(e):
+            if final and e not in sc.finite and not isinstance(e, ir.Const):
+                out.append(Check(e, mask))
+                if mask is None:
+                    sc.finite.add(e)
+            return e
+        known = sc.memo.get(e)
+        if known is not None and (known[1] is None or known[1] == mask):
+            atom = known[0]
+            if final and atom not in sc.finite:
+                out.append(Check(atom, mask))
+                if mask is None:
+                    sc.finite.add(atom)
+            return atom
+        atom = self.local()
+        out.append(Let(atom.slot, e, mask, final))
+        sc.memo[e] = (atom, mask)
+        if final and mask is None:
+            sc.finite.add(atom)
+        return atom
+
+    def hoist(self, out: list[Stmt], es: list[ir.IExpr], sc: _Scope) -> list[ir.IExpr]:
+        """``es`` with each subexpression that occurs twice or more among them (or was bound
+        before) read from a local."""
+        count: dict[ir.IExpr, int] = {}
+
+        def tally(e: ir.IExpr) -> None:
+            for s in _subterms(e):
+                if not _is_atom(s):
+                    count[s] = count.get(s, 0) + 1
+                    tally(s)
+
+        for e in es:
+            if not _is_atom(e):
+                count[e] = count.get(e, 0) + 1
+            tally(e)
+
+        def walk(e: ir.IExpr, top: bool) -> ir.IExpr:
+            if _is_atom(e):
+                return e
+            if isinstance(e, ir.Neg):
+                r: ir.IExpr = ir.Neg(walk(e.operand, False))
+            elif isinstance(e, ir.Bin):
+                r = ir.Bin(e.op, walk(e.left, False), walk(e.right, False))
+            else:
+                assert isinstance(e, ir.Fn)
+                r = ir.Fn(e.func, tuple(walk(a, False) for a in e.args))
+            known = sc.memo.get(r)
+            if known is not None and known[1] is None:
+                return known[0]
+            if top:
+                return r
+            if count.get(e, 0) >= 2:
+                return self.bind(out, r, sc, None, False)
+            return r
+
+        return [walk(e, True) for e in es]
+
+    def total(
+        self,
+        out: list[Stmt],
+        base: ir.IExpr | Pick,
+        terms: list[ir.IExpr | Scaled | Pick],
+        sc: _Scope,
+        work: bool = False,
+    ) -> ir.IExpr:
+        """An atom holding ``base + terms...`` (left to right): constants added here while
+        nothing else came before them, ``-0.0`` terms dropped (``x + -0.0 == x``)."""
+        value: ir.IExpr | Scaled | Pick = base
+        rest: list[ir.IExpr | Scaled | Pick] = []
+        for t in terms:
+            if _neg_zero(t):
+                continue
+            if not rest and isinstance(value, ir.Const) and isinstance(t, ir.Const):
+                s = value.value + t.value
+                if math.isfinite(s):
+                    value = ir.Const(s)
+                    continue
+            if not rest and _neg_zero(value):
+                value = t  # -0.0 + t == t
+                continue
+            rest.append(t)
+        if not rest and _is_atom(value):
+            assert isinstance(value, ir.IExpr)
+            return value
+        key = ("sum", value, tuple(rest))
+        known = sc.memo.get(key)
+        if known is not None:
+            return known[0]
+        atom = self.local()
+        out.append(Sum(atom.slot, value, tuple(rest), work))
+        sc.memo[key] = (atom, None)
+        return atom
+
+    # ------------------------------------------------ steps
+
+    def node(self, step: Step, k: int, sc: _Scope) -> list[Stmt]:
+        """Step ``k`` (0-based) of the sample, and everything after it on this path."""
+        out: list[Stmt] = []
+        status = list(step.status)
+        flags: dict[int, int] = {}
+        for p in self.system.programs:
+            if status[p.index] != GATED:
+                continue
+            assert p.enzyme is not None
+            enzyme = sc.state[p.enzyme]
+            reads = tuple(sc.state[r] for r in p.reads)
+            if isinstance(enzyme, ir.Const) and all(isinstance(r, ir.Const) for r in reads):
+                low = reads[0]
+                for r in reads[1:]:
+                    assert isinstance(r, ir.Const) and isinstance(low, ir.Const)
+                    low = r if r.value < low.value else low
+                assert isinstance(low, ir.Const)
+                status[p.index] = ACTIVE if enzyme.value > low.value else IDLE
+                continue
+            key = ("gate", enzyme, reads)
+            known = sc.memo.get(key)
+            if known is None:
+                f = self.flag()
+                out.append(Gate(f, enzyme, reads))
+                sc.memo[key] = (ir.Const(float(f)), None)
+            else:
+                f = int(known[0].value)  # type: ignore[attr-defined]
+            flags[p.index] = f
+        out += self.forks(step, k, sc, status, flags, 0, 0, list(step.start))
+        return out
+
+    def forks(
+        self,
+        step: Step,
+        k: int,
+        sc: _Scope,
+        status: list[str],
+        flags: dict[int, int],
+        j: int,
+        bits: int,
+        x: list[Iv],
+    ) -> list[Stmt]:
+        if j == len(step.forks):
+            return self.body(step, k, sc, status, flags, bits, x)
+        pi = step.forks[j]
+        prog = self.system.programs[pi]
+
+        def outcome(active: bool) -> list[Stmt]:
+            xs = list(x)
+            st = list(status)
+            st[pi] = ACTIVE if active else IDLE
+            if not _refine(xs, prog, active):
+                return []  # impossible: nothing is committed, the general steps run
+            return self.forks(step, k, sc.copy(), st, flags, j + 1, bits | active << j, xs)
+
+        if status[pi] != GATED:  # decided on constants
+            return outcome(status[pi] == ACTIVE)
+        return [Branch(flags[pi], tuple(outcome(True)), tuple(outcome(False)))]
+
+    def body(
+        self,
+        step: Step,
+        k: int,
+        sc: _Scope,
+        status: list[str],
+        flags: dict[int, int],
+        bits: int,
+        x: list[Iv],
+    ) -> list[Stmt]:
+        system = self.system
+        progs = system.programs
+        host = system.host
+        assert host is not None
+        out: list[Stmt] = []
+        on = [p for p in progs if status[p.index] != IDLE]
+        reduced = {p.index: self.reduce(p.production, sc, x) for p in on}
+        active = [p.index for p in on if status[p.index] == ACTIVE]
+        hoisted = self.hoist(out, [reduced[i] for i in active], sc)
+        reduced.update(zip(active, hoisted, strict=True))
+        value: dict[int, ir.IExpr] = {}
+        for p in on:
+            mask = None if status[p.index] == ACTIVE else flags[p.index]
+            value[p.index] = self.bind(out, reduced[p.index], sc, mask, True)
+        readers: dict[int, list[int]] = {}
+        for p in on:
+            for r in p.reads:
+                readers.setdefault(r, []).append(p.index)
+        changed = sorted(set(readers) | {t for p in on for t, _ in p.repartition})
+        new = list(sc.state)
+        for i in changed:
+            who = readers.get(i, [])
+            base: ir.IExpr | Pick
+            if any(status[w] == ACTIVE for w in who):
+                base = ir.Const(0.0)
+            elif who:
+                base = Pick(tuple(dict.fromkeys(flags[w] for w in who)), ir.Const(0.0), sc.state[i])
+            else:
+                base = sc.state[i]
+            terms: list[ir.IExpr | Scaled | Pick] = []
+            for p in on:
+                for t, w in p.repartition:
+                    if t != i:
+                        continue
+                    f = value[p.index]
+                    share: ir.IExpr | Scaled
+                    if w == 1.0:
+                        share = f
+                    elif isinstance(f, ir.Const) and math.isfinite(w * f.value):
+                        share = ir.Const(w * f.value)
+                    else:
+                        share = Scaled(w, f)
+                    if status[p.index] == ACTIVE:
+                        terms.append(share)
+                    else:
+                        terms.append(Pick((flags[p.index],), share, ir.Const(-0.0)))
+            new[i] = self.total(out, base, terms, sc)
+        for p in on:
+            if status[p.index] == ACTIVE:
+                sc.work[p.index] = value[p.index]
+            else:
+                before = sc.work.get(p.index, Workspace(p.index))
+                pick = Pick((flags[p.index],), value[p.index], before)
+                sc.work[p.index] = self.total(out, pick, [], sc, work=True)
+        sc.state = new
+        child = step.children[bits]
+        done = k + 1
+        if host.until is None:
+            out += self.next(child, done, sc)
+            return out
+        h = self.reduce(host.until, sc, None if child is None else child.start)
+        h = self.bind(out, h, sc, None, True)
+        sc.work[len(progs)] = h
+        if isinstance(h, ir.Const):
+            if h.value != 0.0:
+                out.append(self.commit(done, True, sc))
+            else:
+                out += self.next(child, done, sc)
+            return out
+        held = self.flag()
+        out.append(Nonzero(held, h))
+        rest = self.next(child, done, sc.copy())
+        out.append(Branch(held, (self.commit(done, True, sc),), tuple(rest)))
+        return out
+
+    def next(self, child: Step | None, done: int, sc: _Scope) -> list[Stmt]:
+        if child is None:
+            return [self.commit(done, False, sc)]
+        return self.node(child, done, sc)
+
+    def commit(self, done: int, halted: bool, sc: _Scope) -> Commit:
+        host = self.system.host
+        assert host is not None
+        fixed = set(host.restore) | set(host.inputs)  # not in buf before the commit
+        exact = dict(self.sched.exact)
+
+        def kept(i: int, v: ir.IExpr) -> bool:
+            # buf still holds the slot's value: it was read there, or guarded to these bits
+            if i in fixed:
+                return False
+            if v == ir.Ref(i):
+                return True
+            return i in exact and isinstance(v, ir.Const) and bits(v.value) == bits(exact[i])
+
+        stores = tuple((i, v) for i, v in enumerate(sc.state) if not kept(i, v))
+        outputs = tuple(sc.state[s] for s in host.outputs) if halted else ()
+        return Commit(done, halted, stores, tuple(sorted(sc.work.items())), outputs)
+
+
+def _walk_values(stmts: Sequence[Stmt]) -> list[object]:
+    out: list[object] = []
+    for s in stmts:
+        if isinstance(s, Branch):
+            out += _walk_values(s.then) + _walk_values(s.other)
+        elif isinstance(s, Let):
+            out.append(s.expr)
+        elif isinstance(s, Check | Nonzero):
+            out.append(s.value)
+        elif isinstance(s, Gate):
+            out += [s.enzyme, *s.reads]
+        elif isinstance(s, Sum):
+            out += [s.base, *s.terms]
+        elif isinstance(s, Commit):
+            out += [v for _, v in s.stores] + [v for _, v in s.work] + list(s.outputs)
+    return out
+
+
+def _leaves(v: object) -> list[ir.IExpr]:
+    if isinstance(v, Scaled):
+        return _leaves(v.value)
+    if isinstance(v, Pick):
+        return _leaves(v.a) + _leaves(v.b)
+    if isinstance(v, ir.Ref | ir.ParamRef):
+        return [v]
+    if isinstance(v, ir.IExpr):
+        return [leaf for s in _subterms(v) for leaf in _leaves(s)]
+    return []
+
+
+def plan(system: ir.IRSystem, sched: Schedule) -> SamplePlan:
+    """The whole specialised sample of ``sched`` (see the comment above :class:`Scaled`)."""
+    n = len(system.slots)
+    planner = _Planner(system, sched)
+    state: list[ir.IExpr] = [ir.Ref(i) for i in range(n)]
+    for i, v in sched.exact:
+        state[i] = ir.Const(v)  # the guard checks the value, and the sign of a zero
+    finite: set[ir.IExpr] = {ir.Ref(i) for i in sched.bounded}  # |x| <= BOUND
+    body = planner.node(sched.root, 0, _Scope(state, {}, {}, finite))
+    leaves = [leaf for v in _walk_values(body) for leaf in _leaves(v)]
+    loads = {r.slot for r in leaves if isinstance(r, ir.Ref) and r.slot < n}
+    loads |= {i for i, _ in sched.exact} | set(sched.bounded)
+    params = {r.index for r in leaves if isinstance(r, ir.ParamRef)}
+    return SamplePlan(sched, tuple(sorted(loads)), tuple(sorted(params)), tuple(body), n)

@@ -102,6 +102,17 @@ def _sel(typingctx, c, a, b):
     return sig, codegen
 
 
+@numba.extending.intrinsic
+def _bits(typingctx, x):
+    """The 64 bits of a float64, as an int64 (equal bits: the same double)."""
+    sig = numba.int64(numba.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
+
+
 if numba.config.DISABLE_JIT:  # NUMBA_DISABLE_JIT=1: the same kernels as plain Python
     import warnings
 
@@ -121,6 +132,10 @@ if numba.config.DISABLE_JIT:  # NUMBA_DISABLE_JIT=1: the same kernels as plain P
 
     def _sel(c, a, b):
         return a if c else b
+
+    def _bits(x):
+        a = np.array([x], dtype=np.float64)
+        return int(a.view(np.int64)[0])
 
 
 @numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False, no_cpython_wrapper=True)
@@ -241,11 +256,11 @@ def sample(buf, ibuf, inputs, outputs):
     ibuf[5] = 0
     ibuf[6] = 0
     steps0 = ibuf[4]  # (s<i>: the values of slot i)
+    done = 0
     # restore
     _st(buf, X_K, _ld(buf, 6))  # X0 + X_K
     # inputs
     _st(buf, X_e_in, _ld(inputs, 0))
-    done = 0
     # run until E_T > 0.5, at most 4 steps (the step checks it)
     if ibuf[6] == 0 and done < 4:
         ibuf[7] = 1

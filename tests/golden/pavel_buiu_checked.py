@@ -106,6 +106,17 @@ def _sel(typingctx, c, a, b):
     return sig, codegen
 
 
+@numba.extending.intrinsic
+def _bits(typingctx, x):
+    """The 64 bits of a float64, as an int64 (equal bits: the same double)."""
+    sig = numba.int64(numba.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
+
+
 if numba.config.DISABLE_JIT:  # NUMBA_DISABLE_JIT=1: the same kernels as plain Python
     import warnings
 
@@ -125,6 +136,10 @@ if numba.config.DISABLE_JIT:  # NUMBA_DISABLE_JIT=1: the same kernels as plain P
 
     def _sel(c, a, b):
         return a if c else b
+
+    def _bits(x):
+        a = np.array([x], dtype=np.float64)
+        return int(a.view(np.int64)[0])
 
 
 @numba.njit(_FAIL_SIG, cache=True, error_model="numpy", nogil=True, _nrt=False, no_cpython_wrapper=True)
