@@ -757,7 +757,8 @@ def test_driver_fails_on_a_write_error_as_penps_run_does(draws, capsys) -> None:
 def _command_harness(name: str) -> str:
     """A host program reading commands: ``i P0 P1 ...`` (init with these parameters; ``d``: with
     the defaults), ``x I V``
-    (slot I := V), ``s IN0 IN1 ...`` (one sample); every number a hex double."""
+    (slot I := V), ``g I`` (print slot I), ``s IN0 IN1 ...`` (one sample); every number a hex
+    double."""
     return f"""
 #include <stdio.h>
 #include "{name}.h"
@@ -781,6 +782,9 @@ int main(void)
         }} else if (c == 'x') {{
             if (scanf("%d %la", &i, &v) != 2) return 1;
             ((double *)&s.x)[i] = v;
+        }} else if (c == 'g') {{
+            if (scanf("%d", &i) != 1) return 1;
+            printf("%a\\n", ((double *)&s.x)[i]);
         }} else {{
             for (i = 0; i < {name}_N_INPUTS; i++)
                 if (scanf("%la", &in[i]) != 1) return 1;
@@ -913,6 +917,40 @@ def test_pidmc_c_sample_guards_with_other_parameters_and_state(case: str, pidmc_
     else:
         changes = {5: [(i, value)], 20: [(i, value)]}
     _same_u(irs, exe, {}, inputs, changes)
+
+
+def _held_slots() -> list[str]:
+    from penps.codegen import specialise
+
+    plan = specialise.plan(_PIDMC, _SCHED)
+    return [_PIDMC.slots[i].name for kind, i, _ in plan.held if kind == "slot"]
+
+
+@pytest.mark.parametrize("name", _held_slots())
+def test_pidmc_c_sample_checks_what_the_state_must_hold(name: str, pidmc_harness) -> None:
+    # a slot every leaf of the specialised sample would set to the same value, so that none
+    # writes it (E_D's 0 at the end of a sample, ...), changed between samples: the C sample
+    # must find it and give the interpreter's samples
+    irs, exe = pidmc_harness
+    inputs = np.random.default_rng(9).normal(scale=0.7, size=(30, 3))
+    i = irs.slot(name).index
+    changes = {5: [(i, 5.0)], 20: [(i, -0.0)]}
+    _same_u(irs, exe, {}, inputs, changes)
+    # and the slot after each sample (a sample that did not check would leave it changed)
+    ref = System(irs, "interp")
+    feed = ["d"]
+    for k, row in enumerate(inputs.tolist()):
+        feed += [f"x {j} {v.hex()}" for j, v in changes.get(k, [])]
+        feed += ["s " + " ".join(v.hex() for v in row), f"g {i}"]
+    done = subprocess.run([str(exe)], input="\n".join(feed) + "\n", capture_output=True,
+                          text=True, check=True, timeout=60)  # fmt: skip
+    got = done.stdout.splitlines()[1:][1::2]
+    for k, row in enumerate(inputs):
+        for j, v in changes.get(k, []):
+            ref[irs.slots[j].name] = v
+        ref.sample(row)
+        c_value = np.float64(float.fromhex(got[k]))
+        assert c_value.tobytes() == np.float64(ref[name]).tobytes(), (k, got[k], ref[name])
 
 
 # ---------------------------------------------------------------- penps compile --emit c

@@ -57,6 +57,10 @@ def run_plan(
             return "guard", []
     if any(not abs(start[i]) <= specialise.BOUND for i in sched.bounded):
         return "guard", []
+    for kind, i, v in plan.held:
+        at = i if kind == "slot" else lay.work_offset + i
+        if specialise.bits(buf[at]) != specialise.bits(v):
+            return "guard", []
     vals: dict[int, float] = {i: float(start[i]) for i in range(n)}
     flags: dict[int, bool] = {}
     bad = [False]
@@ -192,7 +196,9 @@ def check_plan(system: ir.IRSystem, states, rows) -> dict[str, int]:
     return seen
 
 
-def _pidmc_states(system: ir.IRSystem, n: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+def _pidmc_states(
+    system: ir.IRSystem, n: int, seed: int, zeros: bool = True
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """Interpreter states after 0..n samples of PIDMC, a few with slots set to -0.0."""
     s = System(system, "interp")
     rng = np.random.default_rng(seed)
@@ -201,7 +207,7 @@ def _pidmc_states(system: ir.IRSystem, n: int, seed: int) -> list[tuple[np.ndarr
     for k in range(n):
         s.sample(rng.normal(scale=rng.choice([0.05, 0.7, 3.0]), size=3))
         buf = s.buf.copy()
-        if k % 3 == 1:  # zeros of the other sign where the sample reads data
+        if zeros and k % 3 == 1:  # zeros of the other sign where the sample reads data
             for name in ("ac", "sg", "xl_1", "xl_2", "w_3", "x_2"):
                 if buf[names.index(name)] == 0.0 or rng.random() < 0.3:
                     buf[names.index(name)] = -0.0
@@ -217,9 +223,12 @@ def test_pidmc_plan_is_the_interpreter_bit_for_bit() -> None:
     rows += [np.array([0.5, -0.0, 0.0]), np.array([-0.0, 0.0, -0.0]), np.array([1.7, -0.0, 2.0])]
     rows += [rng.choice(np.array(CORNERS), size=3) for _ in range(6)]
     rows += [np.array([3.2, 0.1, -0.1]), np.array([0.1, 1e-300, -1e-300])]  # PD / PI zones
-    seen = check_plan(system, states, rows)
-    # the ordinary samples commit: the plan is what runs, not the fallback
-    assert seen.get("halted", 0) >= 0.6 * sum(seen.values()), seen
+    check_plan(system, states, rows)
+    # ordinary samples commit: the plan is what runs, not the fallback (the first sample
+    # after a reset falls back: buf does not hold yet what every leaf would store)
+    ordinary = _pidmc_states(system, 24, 6, zeros=False)
+    seen = check_plan(system, ordinary, [rng.normal(scale=0.7, size=3) for _ in range(4)])
+    assert seen.get("halted", 0) >= 0.9 * sum(seen.values()), seen
 
 
 def test_the_plan_folds_the_phases_and_shares_values() -> None:
@@ -281,3 +290,29 @@ def test_a_guard_that_fails_writes_nothing(change: str) -> None:
     before = buf.copy()
     assert run_plan(system, plan, buf, ibuf, np.array([0.2, 0.1, 0.0]))[0] == "guard"
     _same_bits(buf, before, "a failed guard writes nothing")
+
+
+def test_what_buf_must_hold_is_checked_before_the_sample() -> None:
+    # the plan stores no value that every leaf would store alike (E_D's 0, the phase
+    # programs' workspace values): a guard checks that buf holds them; change one between
+    # samples and the jit's sample must still be the interpreter's (the general steps run
+    # it). tests/test_cbackend.py does the same for the C back end's slots.
+    system = penps.load(PIDMC).ir
+    sched = specialise.schedule(system)
+    assert sched is not None
+    plan = specialise.plan(system, sched)
+    assert {kind for kind, _, _ in plan.held} == {"slot", "work"}, plan.held
+    lay = Layout.of(system)
+    rows = np.random.default_rng(4).normal(scale=0.7, size=(8, 3))
+    for kind, i, v in plan.held:
+        at = i if kind == "slot" else lay.work_offset + i
+        ref = System(system, "interp")
+        for row in rows[:3]:
+            ref.sample(row)
+        ref.buf[at] = 5.0 if v != 5.0 else 6.0
+        jit = System(system, "jit")
+        jit.buf[:] = ref.buf
+        jit.ibuf[:] = ref.ibuf
+        for row in rows[3:]:
+            _same_bits(jit.sample(row), ref.sample(row), "outputs")
+            _same_bits(jit.buf, ref.buf, f"buf after changing {kind} {i}")

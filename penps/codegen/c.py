@@ -51,7 +51,7 @@ from ..kernel import (
 from ..outputs import file_mode
 from ..version import __version__
 from . import specialise
-from .emitter import Emitter, ExprWriter, Syntax, program_text
+from .emitter import Emitter, ExprWriter, Syntax, pairwise, program_text
 from .target import EmitOptions, Target
 
 # ---------------------------------------------------------------- names
@@ -1103,20 +1103,41 @@ def _whole_sample(gen: _Gen, plan: specialise.SamplePlan) -> tuple[list[str], st
     # the values assumed, bit for bit (so a zero is +0.0): one test of all their bits
     same = [(f"s->p.{gen.param_fields[i]}", v) for i, v in sched.params]
     same += [(local("v", i), v) for i, v in sched.exact]
+    same += [(f"s->x.{x[i]}", v) for kind, i, v in plan.held if kind == "slot"]
     terms = []
     for text, v in same:
         b = specialise.bits(v) & (2**64 - 1)
         terms.append(f"({n}_bits({text}) ^ UINT64_C({b:#x}))" if b else f"{n}_bits({text})")
-    guard = [f"({' | '.join(terms)}) == 0"] if terms else []
-    guard += [f"fabs({local('v', i)}) <= {c_double(specialise.BOUND)}" for i in sched.bounded]
+    guard = [f"{pairwise(terms, '|')} == 0"] if terms else []
+    # every bounded value within BOUND (a sum of magnitudes is a stricter test; nan fails)
+    if sched.bounded:
+        size = pairwise([f"fabs({local('v', i)})" for i in sched.bounded], "+")
+        guard.append(f"{size} <= {c_double(specialise.BOUND)}")
     resume = [False]
     with out.block(f"if ({' && '.join(guard) or '1'}) {{", "}"):
         out(f"const {n}_params *p = &s->p;", "int bad = 0;", "(void)p;")
 
-        def bad(conds: list[str], mask: int | None) -> None:
+        waiting: tuple[list[str], list[str]] = ([], [])  # checks that always count
+
+        def bad(conds: list[str], mask: int | None, finite: Sequence[str] = ()) -> None:
+            if mask is None:
+                waiting[0].extend(conds)
+                waiting[1].extend(finite)
+                return
+            conds = conds + [f"!isfinite({v})" for v in finite]
             if conds:
                 any_ = " | ".join(f"({c})" for c in conds)
-                out(f"bad |= {any_};" if mask is None else f"bad |= {local('b', mask)} & ({any_});")
+                out(f"bad |= {local('b', mask)} & ({any_});")
+
+        def flush() -> None:
+            # one test: a sum of v - v is 0.0 only if every v is finite
+            conds = list(waiting[0])
+            if waiting[1]:
+                conds.append(pairwise([f"({v} - {v})" for v in waiting[1]], "+") + " != 0.0")
+            if conds:
+                out(f"bad |= {' | '.join(f'({c})' for c in conds)};")
+            waiting[0].clear()
+            waiting[1].clear()
 
         def block(stmts: Sequence[specialise.Stmt]) -> None:
             for st in stmts:
@@ -1125,12 +1146,9 @@ def _whole_sample(gen: _Gen, plan: specialise.SamplePlan) -> tuple[list[str], st
                     text = w.expr(st.expr)
                     var = local("e", st.var)
                     out(f"const double {var} = {text};")
-                    conds = list(w.checks)
-                    if st.final:
-                        conds.append(f"!isfinite({var})")
-                    bad(conds, st.mask)
+                    bad(list(w.checks), st.mask, [var] if st.final else [])
                 elif isinstance(st, specialise.Check):
-                    bad([f"!isfinite({name(st.value)})"], st.mask)
+                    bad([], st.mask, [name(st.value)])
                 elif isinstance(st, specialise.Gate):
                     low = name(st.reads[0])
                     for r in st.reads[1:]:
@@ -1145,6 +1163,7 @@ def _whole_sample(gen: _Gen, plan: specialise.SamplePlan) -> tuple[list[str], st
                         terms = [name(st.base), *(name(t) for t in st.terms)]
                         out(f"const double {local('e', st.var)} = {' + '.join(terms)};")
                 elif isinstance(st, specialise.Branch):
+                    flush()
                     with out.block(f"if ({local('b', st.flag)}) {{", "}"):
                         block(st.then)
                     with out.block("else {", "}"):
@@ -1153,6 +1172,7 @@ def _whole_sample(gen: _Gen, plan: specialise.SamplePlan) -> tuple[list[str], st
                     commit(st)
 
         def commit(c: specialise.Commit) -> None:
+            flush()
             with out.block("if (!bad) {", "}"):
                 for i, v in c.stores:
                     out(f"s->x.{x[i]} = {name(v)};")

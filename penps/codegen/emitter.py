@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import re
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -230,6 +230,15 @@ class ExprWriter(ABC):
         if code.error:
             self.check(code.error.format(t=t), DOMAIN_KIND)
         return code.value.format(t=t)
+
+
+def pairwise(terms: Sequence[str], op: str) -> str:
+    """``terms`` joined by the operator ``op`` pairwise, in parentheses: a short chain of
+    dependent operations (compilers keep the order of floating-point operations)."""
+    if len(terms) == 1:
+        return terms[0]
+    half = len(terms) // 2
+    return f"({pairwise(terms[:half], op)} {op} {pairwise(terms[half:], op)})"
 
 
 def njit_decorator(sig: str | None = None, wrapper: bool = True) -> str:

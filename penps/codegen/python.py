@@ -67,7 +67,7 @@ from ..kernel import (
 )
 from ..version import __version__
 from . import specialise
-from .emitter import Emitter, ExprWriter, Syntax, njit_decorator, program_text
+from .emitter import Emitter, ExprWriter, Syntax, njit_decorator, pairwise, program_text
 from .target import EmitOptions, Target
 
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,39}")
@@ -1442,11 +1442,20 @@ def _whole_sample(gen: _Gen, out: Emitter, plan: specialise.SamplePlan) -> None:
     for i in plan.loads:
         out(f"s{i} = {source[i]}")
     # the values assumed, bit for bit (so a zero is +0.0): one test of all their bits
-    same = [(f"_ld(buf, {pn[i]})", v) for i, v in sched.params]
-    same += [(f"s{i}", v) for i, v in sched.exact]
-    bits = [f"(_bits({x}) ^ {specialise.bits(v)})" if v else f"_bits({x})" for x, v in same]
-    guard = [f"(({' | '.join(bits)}) == 0)"] if bits else []
-    guard += [f"(abs(s{i}) <= {literal(specialise.BOUND)})" for i in sched.bounded]
+    # (in the order of their places in memory, which the compiler may read as vectors)
+    same = [(lay.param_offset + i, f"_ld(buf, {pn[i]})", v) for i, v in sched.params]
+    for i, v in sched.exact:
+        same.append((lay.x0_offset + i if i in host.restore else i, f"s{i}", v))
+    work = lay.work_offset
+    for kind, i, v in plan.held:
+        at = i if kind == "slot" else work + i
+        same.append((at, f"_ld(buf, {sn[i]})" if kind == "slot" else f"_ld(buf, {at})", v))
+    same.sort()
+    bits = [f"(_bits({x}) ^ {specialise.bits(v)})" if v else f"_bits({x})" for _, x, v in same]
+    guard = [f"({pairwise(bits, '|')} == 0)"] if bits else []
+    # every bounded value within BOUND (a sum of magnitudes is a stricter test; nan fails)
+    size = pairwise([f"abs(s{i})" for i in sched.bounded], "+") if sched.bounded else ""
+    guard += [f"({size} <= {literal(specialise.BOUND)})"] if sched.bounded else []
     with out.block("if " + (" & ".join(guard) or "True") + ":"):
         for i in plan.params:
             out(f"p{i} = _ld(buf, {pn[i]})")
@@ -1462,6 +1471,8 @@ class _Whole:
         self.out = out
         self.n = plan.n_slots
         self.work = Layout.of(gen.system).work_offset
+        self.conds: list[str] = []
+        self.finite: list[str] = []
 
     def atom(self, e: object) -> str:
         if isinstance(e, ir.Const):
@@ -1477,10 +1488,25 @@ class _Whole:
             return f"_sel({flags}, {self.atom(e.a)}, {self.atom(e.b)})"
         raise TypeError(f"not an atom: {e!r}")
 
-    def bad(self, conds: list[str], mask: int | None) -> None:
+    def bad(self, conds: list[str], mask: int | None, finite: Sequence[str] = ()) -> None:
+        """Checks: ``conds`` fail where true, the values ``finite`` where not finite; those
+        that always count wait for :meth:`flush`, in one test."""
+        if mask is None:
+            self.conds += conds
+            self.finite += finite
+            return
+        conds = conds + [f"{x} - {x} != 0.0" for x in finite]
         if conds:
-            any_ = _any(conds)
-            self.out(f"bad = bad | {any_}" if mask is None else f"bad = bad | (b{mask} & ({any_}))")
+            self.out(f"bad = bad | (b{mask} & ({_any(conds)}))")
+
+    def flush(self) -> None:
+        """The waiting checks: a sum of ``x - x`` is 0.0 only if every x is finite."""
+        conds = list(self.conds)
+        if self.finite:  # added pairwise: a short chain of dependent additions
+            conds.append(pairwise([f"({x} - {x})" for x in self.finite], "+") + " != 0.0")
+        if conds:
+            self.out(f"bad = bad | {_any(conds)}")
+        self.conds, self.finite = [], []
 
     def block(self, stmts: Sequence[specialise.Stmt]) -> None:
         out = self.out
@@ -1492,13 +1518,9 @@ class _Whole:
                 w.slot = lambda i: f"s{i}" if i < self.n else f"e{i}"
                 name = f"e{st.var}"
                 out(f"{name} = {w.expr(st.expr)}")
-                conds = [c for c, _ in w.checks]
-                if st.final:
-                    conds.append(f"{name} - {name} != 0.0")
-                self.bad(conds, st.mask)
+                self.bad([c for c, _ in w.checks], st.mask, [name] if st.final else [])
             elif isinstance(st, specialise.Check):
-                x = self.atom(st.value)
-                self.bad([f"{x} - {x} != 0.0"], st.mask)
+                self.bad([], st.mask, [self.atom(st.value)])
             elif isinstance(st, specialise.Gate):
                 low = self.atom(st.reads[0])
                 for r in st.reads[1:]:
@@ -1512,6 +1534,7 @@ class _Whole:
                 terms = [self.atom(st.base), *(self.atom(t) for t in st.terms)]
                 out(f"e{st.var} = {' + '.join(terms)}")
             elif isinstance(st, specialise.Branch):
+                self.flush()
                 with out.block(f"if b{st.flag}:"):
                     self.block(st.then)
                 with out.block("else:"):
@@ -1522,6 +1545,7 @@ class _Whole:
     def commit(self, c: specialise.Commit) -> None:
         out = self.out
         sn = self.gen.slot_names
+        self.flush()
         with out.block("if not bad:"):
             for i, v in c.stores:
                 out(f"_st(buf, {sn[i]}, {self.atom(v)})")

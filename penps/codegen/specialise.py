@@ -645,6 +645,10 @@ class SamplePlan:
     params: tuple[int, ...]
     body: tuple[Stmt, ...]
     n_slots: int
+    #: what ``buf`` must already hold, bit for bit, for the sample to run: (``"slot"``, i,
+    #: value) for slot i before restore and inputs, (``"work"``, program, value) for a
+    #: workspace value; every leaf would store these same values, so none does
+    held: tuple[tuple[str, int, float], ...] = ()
 
 
 def bits(v: float) -> int:
@@ -1079,4 +1083,66 @@ def plan(system: ir.IRSystem, sched: Schedule) -> SamplePlan:
     loads = {r.slot for r in leaves if isinstance(r, ir.Ref) and r.slot < n}
     loads |= {i for i, _ in sched.exact} | set(sched.bounded)
     params = {r.index for r in leaves if isinstance(r, ir.ParamRef)}
-    return SamplePlan(sched, tuple(sorted(loads)), tuple(sorted(params)), tuple(body), n)
+    held = _held(body)
+    host = system.host
+    assert host is not None
+    fixed = set(host.restore) | set(host.inputs)
+    for i, _ in sched.exact:  # guarded already, at the start of the sample
+        if i not in fixed:
+            held.pop(("slot", i), None)
+    body = _without(body, held)
+    return SamplePlan(
+        sched,
+        tuple(sorted(loads)),
+        tuple(sorted(params)),
+        tuple(body),
+        n,
+        tuple((kind, i, v) for (kind, i), v in sorted(held.items())),
+    )
+
+
+def _commits(stmts: Sequence[Stmt]) -> list[Commit]:
+    out: list[Commit] = []
+    for st in stmts:
+        if isinstance(st, Branch):
+            out += _commits(st.then) + _commits(st.other)
+        elif isinstance(st, Commit):
+            out.append(st)
+    return out
+
+
+def _held(body: Sequence[Stmt]) -> dict[tuple[str, int], float]:
+    """The stores every leaf makes with the same constant (bit for bit): once ``buf`` holds
+    those values (a guard checks it), no leaf needs to write them. Every leaf must write it:
+    then any sample that ends as one of them (the general steps' too, after a reset or a
+    change) leaves ``buf`` so."""
+    commits = _commits(body)
+    seen: dict[tuple[str, int], list[int | None]] = {}
+    value: dict[tuple[str, int], float] = {}
+    for c in commits:
+        for kind, pairs in (("slot", c.stores), ("work", c.work)):
+            for i, v in pairs:
+                key = (kind, i)
+                if isinstance(v, ir.Const):
+                    seen.setdefault(key, []).append(bits(v.value))
+                    value[key] = v.value
+                else:
+                    seen.setdefault(key, []).append(None)
+    return {
+        k: value[k]
+        for k, b in seen.items()
+        if len(b) == len(commits) and len(set(b)) == 1 and None not in b
+    }
+
+
+def _without(stmts: Sequence[Stmt], held: dict[tuple[str, int], float]) -> list[Stmt]:
+    out: list[Stmt] = []
+    for st in stmts:
+        if isinstance(st, Branch):
+            st = Branch(st.flag, tuple(_without(st.then, held)), tuple(_without(st.other, held)))
+        elif isinstance(st, Commit):
+            stores = tuple((i, v) for i, v in st.stores if ("slot", i) not in held)
+            work = tuple((p, v) for p, v in st.work if ("work", p) not in held)
+            st = Commit(st.steps, st.halted, stores, work, st.outputs)
+        out.append(st)
+    return out

@@ -349,9 +349,13 @@ def run_bench(samples: int = 200_000, interp_samples: int = 300, repeat: int = 5
     }
 
 
+#: The target of the membrane model's sample against the hand-written law (both back ends).
+TARGET = 1.5
+
+
 def format_report(r: dict) -> str:
     """The figures as a small table."""
-    target = "meets" if r["enps_over_handwritten"] <= 3.0 else "misses"
+    target = "meets" if r["enps_over_handwritten"] <= TARGET else "misses"
     return "\n".join(
         [
             f"PIDMC per controller sample (best of runs; {r['samples']} samples, jitted loop)",
@@ -363,17 +367,18 @@ def format_report(r: dict) -> str:
                 "  C back end (cc -O2)       (no C compiler)"
                 if r["c_ns_per_sample"] is None
                 else f"  C back end (cc -O2)       {r['c_ns_per_sample']:10.1f} ns   "
-                f"({r['c_over_handwritten']:.1f}x hand-written; same sum of u: "
+                f"({r['c_over_handwritten']:.2f}x hand-written; same sum of u: "
                 f"{r['c_outputs_identical']})"
             ),
             f"  interpreter (Python loop) {r['interp_ns_per_sample']:10.1f} ns   "
             f"({r['interp_samples']} samples)",
             f"  host loop alone           {r['null_ns_per_sample']:10.1f} ns",
-            f"  ratios: membrane / hand-written = {r['enps_over_handwritten']:.1f}x "
-            f"({target} the 3x target); interpreter / membrane = {r['interp_over_enps']:.0f}x",
+            f"  ratios: membrane / hand-written = {r['enps_over_handwritten']:.2f}x "
+            f"({target} the {TARGET:g}x target); interpreter / membrane = "
+            f"{r['interp_over_enps']:.0f}x",
             f"  outputs identical: {r['outputs_identical']}",
-            "  What limits it: a synchronous ENPS step evaluates every program's gate (the min",
-            "  over what F reads) and bookkeeping (consume, distribute, workspace) each step, so",
-            "  the cost is steps x programs; the law itself is ~20 flops.",
+            "  What remains above the law (the specialised sample, penps.codegen.specialise):",
+            "  the guards on what it assumes, the workspace (each program's last value), the",
+            "  finiteness checks; the law itself is ~20 flops.",
         ]
     )
