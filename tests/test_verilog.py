@@ -398,10 +398,11 @@ def test_refusals_are_one_line_with_the_place(tmp_path: Path) -> None:
     r = penps_cli("compile", str(PIDMC), "--emit", "verilog", "--number", "fixed:32.16",
                   "-o", str(tmp_path / "o"))  # fmt: skip
     assert r.returncode != 0 and "does not fit" in r.stderr and r.stderr.count("\n") == 1
-    grid = ROOT / "models" / "examples" / "grid_diffusion.penps"  # 131072 programs
+    grid = ROOT / "models" / "examples" / "grid_diffusion.penps"  # 2 N^2 programs
     r = penps_cli("compile", str(grid), "--emit", "verilog", "--number", "fixed:24.12",
-                  "-o", str(tmp_path / "o"))  # fmt: skip
+                  "--set", "N=32", "-o", str(tmp_path / "o"))  # fmt: skip
     assert r.returncode != 0 and "generates at most 2000" in r.stderr, r.stderr
+    assert "has 2048 programs" in r.stderr and f"{grid}:" in r.stderr, r.stderr
     assert r.stderr.count("\n") == 1 and not (tmp_path / "o").exists()
 
 
