@@ -236,3 +236,16 @@ def test_bench_scale_measures_a_model_file(capsys, tmp_path) -> None:
     (r,) = json.loads(capsys.readouterr().out)  # the model alone: no generated sizes
     assert r["model"] == "grid.penps" and r["programs"] == 2 * 12 * 12 and r["exit"] == 0
     assert r["engine"] == "array" and r["cold_run_s"] > 0 and r["cold_peak_mb"] > 0
+
+
+def test_bench_scale_rows_print_the_ratio_to_the_target() -> None:
+    from penps.cli.benchscale import HEADER, TARGET_NS_PER_PROGRAM_STEP, row
+
+    r = {"programs": 100000, "engine": "array", "cold_run_s": 30.0, "cold_run_cpu_s": 20.0,
+         "warm_run_s": 29.0, "warm_run_cpu_s": 19.5, "cold_peak_mb": 870, "warm_peak_mb": 860,
+         "front_end_cpu_s": 14.2, "array_ns_per_step": 2.32e6,
+         "array_ns_per_program_step": 23.2, "model": "tree100000"}  # fmt: skip
+    line = row(r)
+    assert TARGET_NS_PER_PROGRAM_STEP == 10.0 and "vs 10 ns" in HEADER
+    assert " 2.32x " in line and "23.2" in line
+    assert len(line.split()) == len(row({**r, "array_ns_per_program_step": 5.0}).split())

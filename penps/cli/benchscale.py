@@ -175,9 +175,13 @@ def run(
     return results
 
 
+#: The array engine's target per program-step at 10^5 programs (README, Speed): each row
+#: prints its figure as a ratio to it.
+TARGET_NS_PER_PROGRAM_STEP = 10.0
 HEADER = (
     f"{'programs':>9} {'engine':>6} {'cold run (CPU)':>16} {'warm run (CPU)':>16} {'peak MB':>8} "
-    f"{'front end':>10} {'array ns/step':>14} {'ns/prog-step':>13} {'jit ns/prog-step':>17}"
+    f"{'front end':>10} {'array ns/step':>14} {'ns/prog-step':>13} {'vs 10 ns':>9} "
+    f"{'jit ns/prog-step':>17}"
 )
 
 
@@ -190,6 +194,7 @@ def row(r: dict[str, Any]) -> str:
         f"{r['warm_run_s']:>7.1f}s ({r['warm_run_cpu_s']:>5.1f}s) "
         f"{max(r['cold_peak_mb'], r['warm_peak_mb']):>8} {r['front_end_cpu_s']:>9.2f}s "
         f"{r['array_ns_per_step']:>14.0f} {r['array_ns_per_program_step']:>13.1f} "
+        f"{r['array_ns_per_program_step'] / TARGET_NS_PER_PROGRAM_STEP:>8.2f}x "
         f"{'-' if jit is None else f'{jit:.2f}':>17}"
         + ("" if r["model"].startswith("tree") else f"  {r['model']}")
     )
