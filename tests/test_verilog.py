@@ -44,11 +44,13 @@ def penps_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProces
 class Built:
     """A model compiled with --emit verilog and its testbench built by Verilator."""
 
-    def __init__(self, model: Path, number: str, folder: Path, sets: list[str] | None = None):
+    def __init__(self, model: Path, number: str, folder: Path, sets: list[str] | None = None,
+                 schedule: str = "parallel"):  # fmt: skip
         _need("verilator")
         self.model, self.number, self.folder, self.sets = model, number, folder, sets or []
+        self.schedule = schedule
         r = penps_cli("compile", str(model), "--emit", "verilog", "--number", number,
-                      "-o", str(folder), *self.sets)  # fmt: skip
+                      "-o", str(folder), "--schedule", schedule, *self.sets)  # fmt: skip
         assert r.returncode == 0, r.stderr
         self.compile_err = r.stderr
         self.name = next(folder.glob("*_tb.sv")).name[: -len("_tb.sv")]
@@ -141,11 +143,14 @@ system module {
 """
 
 
-@pytest.fixture(scope="module")
-def kitchen(tmp_path_factory: pytest.TempPathFactory) -> Built:
+SCHEDULES = ["parallel", "serial"]
+
+
+@pytest.fixture(scope="module", params=SCHEDULES)
+def kitchen(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Built:
     d = tmp_path_factory.mktemp("kitchen")
     (d / "kitchen.penps").write_text(KITCHEN)
-    return Built(d / "kitchen.penps", "fixed:16.8", d / "out")
+    return Built(d / "kitchen.penps", "fixed:16.8", d / "out", schedule=request.param)
 
 
 def test_kitchen_steps_byte_for_byte_and_the_failing_step(kitchen: Built) -> None:
@@ -204,14 +209,25 @@ def test_kitchen_lint_and_mangled_names(kitchen: Built) -> None:
     sv = (kitchen.folder / "penps_module.sv").read_text()
     assert "module penps_module (" in sv
     for hostile in ("x_clk", "x_x_a", "x_in_sample", "x_step", "x_p0_value", "x_rng"):
-        assert f" {hostile};" in sv
+        if kitchen.schedule == "parallel":
+            assert f" {hostile};" in sv
+        else:  # the slots live in the register file: named in its comments only
+            assert re.search(rf"^  //   \d+: slot {hostile[2:]}$", sv, re.M), hostile
     assert "input  logic signed [15:0] in_in_sample" in sv
     assert "cycles per step" in kitchen.compile_err
 
 
-@pytest.fixture(scope="module")
-def pidmc(tmp_path_factory: pytest.TempPathFactory) -> Built:
-    return Built(PIDMC, "fixed:32.16", tmp_path_factory.mktemp("pidmc") / "out", PIDMC_SETS)
+@pytest.fixture(scope="module", params=["parallel", pytest.param("serial", marks=pytest.mark.slow)])
+def pidmc(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Built:
+    folder = tmp_path_factory.mktemp("pidmc") / "out"
+    return Built(PIDMC, "fixed:32.16", folder, PIDMC_SETS, schedule=request.param)
+
+
+def busy_cycles(stderr: str) -> tuple[int, int]:
+    """The testbench's ``+cycles`` line: busy cycles and steps."""
+    m = re.fullmatch(r"cycles: (\d+) busy cycles in (\d+) steps\n", stderr)
+    assert m, stderr
+    return int(m.group(1)), int(m.group(2))
 
 
 def pidmc_inputs(n: int, seed: int) -> tuple[str, dict[str, int]]:
@@ -236,8 +252,18 @@ def test_pidmc_samples_byte_for_byte(pidmc: Built, tmp_path: Path) -> None:
     path.write_text(text)
     err, rc = pidmc.same_inputs(path)
     assert rc == 0 and err == ""
-    assert "PIDMC: 50 cycles per step" in pidmc.compile_err
-    assert "1 + k x (50 + 1) cycles" in pidmc.compile_err
+    if pidmc.schedule == "parallel":
+        assert "PIDMC: 50 cycles per step" in pidmc.compile_err
+        assert "1 + k x (50 + 1) cycles" in pidmc.compile_err
+    else:
+        # every sample is 4 steps: the measured cycles stay within the printed bound
+        m = re.search(r"at most (\d+) cycles per step .*: at most 1 \+ (\d+) \+ k x \((\d+) "
+                      r"\+ (\d+)\) cycles", pidmc.compile_err)  # fmt: skip
+        assert m, pidmc.compile_err
+        step, prologue, _, halt = (int(g) for g in m.groups())
+        cycles, steps = busy_cycles(pidmc.tb(f"+inputs={path}", "+seed=0", "+cycles").stderr)
+        assert steps == 4 * 400
+        assert prologue + halt * 4 < cycles / 400 < prologue + 4 * (step + halt)
 
 
 def test_pidmc_lint_and_an_input_out_of_range(pidmc: Built, tmp_path: Path) -> None:
@@ -274,21 +300,28 @@ SHIPPED = [
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("schedule", SCHEDULES)
 @pytest.mark.parametrize(("model", "number"), SHIPPED)
-def test_shipped_models(model: str, number: str, tmp_path: Path) -> None:
+def test_shipped_models(model: str, number: str, schedule: str, tmp_path: Path) -> None:
     path = ROOT / "models" / "examples" / f"{model}.penps"
-    built = Built(path, number, tmp_path / "out")
+    built = Built(path, number, tmp_path / "out", schedule=schedule)
     lint(built.folder)
     for seed in (0, 11):
         built.same_steps(150, seed)
+    if schedule == "serial":
+        m = re.search(r"at most (\d+) cycles per step", built.compile_err)
+        assert m, built.compile_err
+        cycles, steps = busy_cycles(built.tb("+steps=150", "+seed=0", "+cycles").stderr)
+        assert steps == 150 and 0 < cycles <= 150 * int(m.group(1))
 
 
 # ---------------------------------------------------------------- random models
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("schedule", SCHEDULES)
 @pytest.mark.parametrize("number", ["fixed:16.8", "fixed:10.9", "fixed:8.0", "fixed:32.16"])
-def test_random_models(number: str, tmp_path: Path) -> None:
+def test_random_models(number: str, schedule: str, tmp_path: Path) -> None:
     """Random models of every mode (tests/test_fixed_engines.py's generator), with hosts
     and without: overflow and division by zero are common in the narrow formats."""
     from hypothesis import HealthCheck, given, settings
@@ -308,7 +341,7 @@ def test_random_models(number: str, tmp_path: Path) -> None:
             verilog.generate(penps.load(str(d / "m.penps")).ir, fixed.parse_number(number))
         except fixed.NumberError:
             return  # a constant out of range, refused as by the interpreter
-        built = Built(d / "m.penps", number, d / "out")
+        built = Built(d / "m.penps", number, d / "out", schedule=schedule)
         lint(built.folder)
         for seed in (1, 2):
             _, rc = built.same_steps(40, seed)
@@ -465,3 +498,67 @@ def test_bench_hw_names_a_missing_tool(
     assert main(["bench-hw", str(PIDMC), "--number", "fixed:32.16"]) != 0
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "apt-get install yosys" in err, err
+
+
+def test_serial_microprogram_is_listed_with_its_source() -> None:
+    """The serial module of PIDMC: its micro-program names each program's place in every
+    instruction's comment, the register file lists every slot, and the size of the module's
+    text does not grow with the operations (one multiplier, one divider)."""
+    model = penps.load(str(PIDMC), params={"big": 1000, "w_floor": -1000})
+    fmt = fixed.parse_number("fixed:32.16")
+    files = verilog.generate(model.ir, fmt, params=model.params, schedule="serial")
+    sv = files.module
+    ucode = re.findall(r"^\s+ucode\[(\d+)\] = \{OP_(\w+),.*// (.*)$", sv, re.M)
+    assert (
+        [int(i) for i, _, _ in ucode] == list(range(len(ucode))) == list(range(files.schedule.ops))
+    )
+    for p in model.ir.programs:
+        assert any(f"{p.span}" in note for _, _, note in ucode), p.span
+    ops = [op for _, op, _ in ucode]
+    # PIDMC: 4 divisions (|Ne| / emax twice, Sum_i / Sum_all twice); every program skipped
+    # when it does not apply
+    assert ops.count("DIV") == 4 and ops.count("SKIP") >= len(model.ir.programs)
+    assert ops.count("STEPEND") == 1 and ops.count("HALTCHK") == 1
+    for s in model.ir.slots:
+        assert re.search(rf"^  //   \d+: slot {s.name}$", sv, re.M), s.name
+    # the one multiplier (and the generator's three, in splitmix and draw_index)
+    assert _products(sv) == 4
+    assert files.schedule.step < files.schedule.sample(4) < files.schedule.sample(8)
+    assert "serial schedule, at most" in files.schedule.text(files.name)
+    # the parallel module multiplies side by side
+    par = verilog.generate(model.ir, fmt, params=model.params).module
+    assert _products(par) > 20
+
+
+def _products(sv: str) -> int:
+    return sum(line.split("//")[0].count(" * ") for line in sv.splitlines())
+
+
+def test_schedule_option_is_checked(tmp_path: Path) -> None:
+    r = penps_cli("compile", str(PIDMC), "--emit", "c", "--schedule", "serial", "-o",
+                  str(tmp_path / "o"))  # fmt: skip
+    assert r.returncode != 0 and r.stderr.count("\n") == 1 and "--schedule" in r.stderr
+    assert not (tmp_path / "o").exists()
+    r = penps_cli("compile", str(PIDMC), "--emit", "verilog", "--schedule", "fast")
+    assert r.returncode != 0 and "--schedule" in r.stderr
+
+
+@pytest.mark.slow
+def test_serial_pidmc_synthesizes_for_ice40_without_latches(tmp_path: Path) -> None:
+    """The serial PIDMC at fixed:32.16 in Yosys synth_ice40: no latch, its register file,
+    micro-program and tanh table in block RAM, one multiplier's SB_MAC16s, within an up5k
+    (5280 LUT4, 8 SB_MAC16, 30 SB_RAM40_4K)."""
+    if shutil.which("yosys") is None:
+        pytest.skip("yosys is not on PATH (Debian: apt-get install yosys)")
+    from penps.cli import bench_hw
+
+    model = penps.load(str(PIDMC), params={"big": 1000, "w_floor": -1000})
+    files = verilog.generate(model.ir, fixed.parse_number("fixed:32.16"), params=model.params,
+                             schedule="serial")  # fmt: skip
+    sv = tmp_path / "PIDMC.sv"
+    sv.write_text(files.module)
+    ice = bench_hw.synthesize(str(sv), files.name, "ice40", str(tmp_path), dsp=True)
+    assert ice.latches == 0
+    assert 0 < ice.count("SB_LUT4") <= 5280
+    assert 0 < ice.count("SB_MAC16") <= 8
+    assert 3 <= ice.count("SB_RAM40_4K") <= 30

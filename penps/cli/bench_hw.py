@@ -24,8 +24,15 @@ COMMANDS = ("bench-hw",)
 PACKAGES = {"yosys": "yosys", "nextpnr-ice40": "nextpnr-ice40"}
 
 #: the iCE40 parts tried for place and route, smallest first: (nextpnr option, package,
-#: LUTs, DSP blocks)
-ICE40_PARTS = (("--up5k", "sg48", 5280, 8), ("--hx8k", "ct256", 7680, 0))
+#: LUTs, DSP blocks, 4 kbit block RAMs)
+ICE40_PARTS = (("--up5k", "sg48", 5280, 8, 30), ("--hx8k", "ct256", 7680, 0, 32))
+
+#: the Xilinx 7 cells counted as block RAM, and as LUT RAM
+BRAM_XILINX = r"RAMB\w+"
+LUTRAM_XILINX = r"RAM\d+[SDMX]\w*"
+
+#: seconds between two progress lines while nextpnr-ice40 runs
+PROGRESS_EVERY = 30.0
 
 
 @dataclass
@@ -60,7 +67,7 @@ def _stat(log: str) -> dict[str, int]:
 #: synth_ice40's and synth_xilinx's ``coarse`` steps (Yosys 0.23, as ``help synth_ice40``
 #: lists them) without ``share``: its SAT-based merging of exclusive operations ran for over
 #: 12 minutes on PIDMC's module without finishing; without it PIDMC synthesizes in about a
-#: minute of CPU (docs/verilog.md). The rest of each flow is the command's own (``-run``).
+#: minute of CPU (docs/hardware.md). The rest of each flow is the command's own (``-run``).
 _ICE40_DSP = (
     "techmap -map +/mul2dsp.v -map +/ice40/dsp_map.v -D DSP_A_MAXWIDTH=16 -D DSP_B_MAXWIDTH=16 "
     "-D DSP_A_MINWIDTH=2 -D DSP_B_MINWIDTH=2 -D DSP_Y_MINWIDTH=11 -D DSP_NAME=$__MUL16X16; "
@@ -116,14 +123,27 @@ def synthesize(sv: str, top: str, target: str, folder: str, dsp: bool = True) ->
 
 def fmax(json_path: str, part: str, package: str, folder: str) -> float | None:
     """nextpnr-ice40's Fmax (MHz) for the clock ``clk``, None if it does not place."""
+    import time
+
     tool = need("nextpnr-ice40")
     report = os.path.join(folder, "nextpnr.json")
-    r = subprocess.run(
-        [tool, part, "--package", package, "--json", json_path, "--report", report,
-         "--freq", "12", "-q"],
-        capture_output=True, text=True, check=False,
-    )  # fmt: skip
-    if r.returncode != 0 or not os.path.exists(report):
+    log = os.path.join(folder, "nextpnr.log")
+    cmd = [tool, part, "--package", package, "--json", json_path, "--report", report,
+           "--freq", "12", "-q", "-l", log]  # fmt: skip
+    print(f"penps bench-hw: nextpnr-ice40 {part} --package {package} (place and route; "
+          "this can take minutes)...", file=sys.stderr, flush=True)  # fmt: skip
+    t0 = time.monotonic()
+    with subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as proc:
+        while True:
+            try:
+                rc = proc.wait(timeout=PROGRESS_EVERY)
+                break
+            except subprocess.TimeoutExpired:
+                print(f"penps bench-hw: nextpnr-ice40 still running ({time.monotonic() - t0:.0f} s)"
+                      f"{_phase(log)}", file=sys.stderr, flush=True)  # fmt: skip
+    print(f"penps bench-hw: nextpnr-ice40 done in {time.monotonic() - t0:.0f} s",
+          file=sys.stderr, flush=True)  # fmt: skip
+    if rc != 0 or not os.path.exists(report):
         return None
     with open(report, encoding="utf-8") as f:
         data = json.load(f)
@@ -136,6 +156,20 @@ def fmax(json_path: str, part: str, package: str, folder: str) -> float | None:
     return min(values) if values else None
 
 
+def _phase(log: str) -> str:
+    """What nextpnr's log says it is doing (its last ``Info: ...`` line naming a phase)."""
+    try:
+        with open(log, encoding="utf-8", errors="replace") as f:
+            lines = f.read().splitlines()
+    except OSError:
+        return ""
+    for line in reversed(lines):
+        m = re.match(r"Info: (Running|Placed|Routing|Device utilisation|\s*\d+ \|)(.*)", line)
+        if m:
+            return f": {line[6:].strip()[:70]}"
+    return ""
+
+
 _PORT = re.compile(r"^\s+(input|output)\s+logic(?:\s+signed)?(?:\s+\[(\d+):0\])?\s+(\w+)", re.M)
 
 
@@ -143,7 +177,8 @@ def wrapper(module: str, top: str) -> str:
     """A top for place and route with two pins: a shift register from ``din`` drives every
     input port of ``top`` (clk aside), every output bit is folded into the register ``dout``
     (so nothing is optimised away and the design fits a package's pins)."""
-    head = module[module.index(f"module {top} (") : module.index(");")]
+    at = module.index(f"module {top} (")
+    head = module[at : module.index(");", at)]
     ins: list[tuple[str, int]] = []
     outs: list[tuple[str, int]] = []
     for m in _PORT.finditer(head):
@@ -173,6 +208,7 @@ def wrapper(module: str, top: str) -> str:
 
 def cmd_bench_hw(args: argparse.Namespace) -> int:
     from ..codegen import verilog
+    from ..codegen.verilog_serial import SerialSchedule
     from ..fixed import parse_number
 
     number = parse_number(args.number)
@@ -181,7 +217,7 @@ def cmd_bench_hw(args: argparse.Namespace) -> int:
     need("yosys")
     model = _load(args.file, args.format, _parse_sets(args.set or []))
     try:
-        files = verilog.generate(model.ir, number, params=model.params)
+        files = verilog.generate(model.ir, number, params=model.params, schedule=args.schedule)
     except verilog.Unsupported as e:
         raise _Fail(str(e)) from None
     sched = files.schedule
@@ -196,25 +232,35 @@ def cmd_bench_hw(args: argparse.Namespace) -> int:
         ice = synthesize(sv, files.name, "ice40", folder, dsp=True)
         luts, ffs, dsps = ice.count("SB_LUT4"), ice.count(r"SB_DFF\w*"), ice.count("SB_MAC16")
         print(f"ice40 (yosys synth_ice40 -dsp): {luts} LUT4, {ffs} flip-flops, {dsps} SB_MAC16, "
-              f"{ice.latches} latches")  # fmt: skip
+              f"{ice.count('SB_RAM40_4K')} SB_RAM40_4K, {ice.latches} latches")  # fmt: skip
         xil = synthesize(sv, files.name, "xilinx", folder)
         print(
             f"xilinx 7-series (yosys synth_xilinx): {xil.count(r'LUT[1-6]')} LUTs, "
             f"{xil.count(r'FD[CPRS]E')} flip-flops, {xil.count(r'DSP48E1')} DSP48E1, "
-            f"{xil.count(r'CARRY4')} CARRY4, {xil.latches} latches"
+            f"{xil.count(r'CARRY4')} CARRY4, {xil.count(BRAM_XILINX)} block RAMs, "
+            f"{xil.count(LUTRAM_XILINX)} LUT RAMs, {xil.latches} latches"
         )
+        measured = _measure(files, folder, args.inputs) if args.inputs else None
         if args.no_pnr:
             return 0
         bench = os.path.join(folder, "penps_bench.sv")
         with open(bench, "w", encoding="utf-8") as f:
             f.write(files.module + wrapper(files.module, files.name))
-        for part, package, lut_cap, dsp_cap in ICE40_PARTS:
-            if luts > lut_cap or dsps > dsp_cap:
-                if dsp_cap or luts > lut_cap:
+        brams = ice.count("SB_RAM40_4K")
+        for part, package, lut_cap, dsp_cap, bram_cap in ICE40_PARTS:
+            if luts > lut_cap or dsps > dsp_cap or brams > bram_cap:
+                if dsp_cap or luts > lut_cap or brams > bram_cap:
                     continue
             placed = synthesize(bench, "penps_bench", "ice40", folder, dsp=dsp_cap > 0)
-            if placed.count("SB_LUT4") > lut_cap or placed.count("SB_MAC16") > dsp_cap:
+            if (
+                placed.count("SB_LUT4") > lut_cap
+                or placed.count("SB_MAC16") > dsp_cap
+                or placed.count("SB_RAM40_4K") > bram_cap
+            ):
                 continue
+            print(f"ice40 {part[2:]} fits: {placed.count('SB_LUT4')} LUT4, "
+                  f"{placed.count('SB_MAC16')} SB_MAC16, {placed.count('SB_RAM40_4K')} "
+                  f"SB_RAM40_4K with the two-pin harness; package {package}")  # fmt: skip
             mhz = fmax(os.path.join(folder, "penps_bench_ice40.json"), part, package, folder)
             if mhz is None:
                 print(f"ice40 {part[2:]}: nextpnr-ice40 did not place and route it")
@@ -225,14 +271,76 @@ def cmd_bench_hw(args: argparse.Namespace) -> int:
                 if host is not None
                 else ""
             )
+            most = "at most " if isinstance(sched, SerialSchedule) else ""
             print(
                 f"ice40 {part[2:]} (nextpnr-ice40, {placed.count('SB_LUT4')} LUT4 with the "
-                f"two-pin harness): Fmax {mhz:.1f} MHz; {sched.step * 1e3 / mhz:.0f} ns per "
-                f"step{per_sample}"
+                f"two-pin harness): Fmax {mhz:.1f} MHz; {most}{sched.step * 1e3 / mhz:.0f} ns "
+                f"per step{per_sample.replace(', ', ', ' + most, 1)}"
             )
+            if measured is not None:
+                step_c, sample_c, n = measured
+                print(f"ice40 {part[2:]} at {mhz:.1f} MHz, measured over the {n} samples of "
+                      f"{args.inputs}: {step_c * 1e3 / mhz:.0f} ns per step, "
+                      f"{sample_c * 1e3 / mhz:.0f} ns per host sample")  # fmt: skip
+            _c_beside(model, number.name)
             return 0
         print(f"ice40: {luts} LUT4 and {dsps} SB_MAC16 fit neither up5k nor hx8k (no Fmax)")
     return 0
+
+
+def _measure(files: Any, folder: str, inputs: str) -> tuple[float, float, int]:
+    """The mean busy cycles per step and per host sample (one more: the cycle that takes
+    ``start``) of the module over the samples of ``inputs``, from its testbench in Verilator
+    (``+cycles``)."""
+    tool = shutil.which("verilator")
+    if tool is None:
+        raise _Fail("--inputs needs verilator (Debian: apt-get install verilator)")
+    if not os.path.isfile(inputs):
+        raise _Fail(f"{inputs}: no such file (--inputs)")
+    tb = os.path.join(folder, f"{files.name}_tb.sv")
+    with open(tb, "w", encoding="utf-8") as f:
+        f.write(files.testbench)
+    print(f"penps bench-hw: verilator --binary {files.name}_tb (the cycles of {inputs})...",
+          file=sys.stderr, flush=True)  # fmt: skip
+    b = subprocess.run(
+        [tool, "--binary", "--top-module", f"{files.name}_tb", f"{files.name}.sv",
+         f"{files.name}_tb.sv"], cwd=folder, capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    if b.returncode != 0:
+        raise _Fail(f"verilator: {(b.stderr or b.stdout).strip().splitlines()[-1:]}")
+    exe = os.path.join(folder, "obj_dir", f"V{files.name}_tb")
+    r = subprocess.run([exe, f"+inputs={os.path.abspath(inputs)}", "+seed=0", "+cycles"],
+                       capture_output=True, text=True, check=False)  # fmt: skip
+    m = re.search(r"cycles: (\d+) busy cycles in (\d+) steps", r.stderr)
+    if r.returncode != 0 or m is None:
+        raise _Fail(f"{inputs}: the testbench stopped: {r.stderr.strip()[:200]}")
+    samples = len(r.stdout.splitlines()) - 2  # the header and the initial row
+    cycles, steps = int(m.group(1)), int(m.group(2))
+    if samples <= 0 or steps <= 0:
+        raise _Fail(f"{inputs}: no sample ran")
+    print(f"measured (Verilator, {samples} samples of {inputs}, seed 0): {cycles / steps:.1f} "
+          f"cycles per step, {cycles / samples + 1:.1f} per host sample (mean)")  # fmt: skip
+    return cycles / steps, cycles / samples + 1, samples
+
+
+def _c_beside(model: Any, number: str) -> None:
+    """For PIDMC: the C back end's ns per sample on this CPU, in the same run (the host loop
+    of ``penps sim bench --c-fixed``, with its parameters big = 1000, w_floor = -1000)."""
+    if model.ir.name != "PIDMC":
+        return
+    try:
+        from penps_sim.bench import inner
+    except ImportError:
+        return
+    print("penps bench-hw: the C back end's host loop (penps sim bench)...", file=sys.stderr,
+          flush=True)  # fmt: skip
+    r = inner.time_c_fixed(inner.error_sequence(100_000), 3, number)
+    if r is None:
+        print("C back end: no C compiler")
+        return
+    print(f"C back end on this CPU (models/pidmc.penps, big = 1000, w_floor = -1000, "
+          f"cc -O2): {r['c_fixed_ns_per_sample']:.1f} ns per sample in {number}, "
+          f"{r['c_double_ns_per_sample']:.1f} in doubles")  # fmt: skip
 
 
 def register(sub: Any) -> None:
@@ -247,4 +355,16 @@ def register(sub: Any) -> None:
     add_number(c)
     c.add_argument("--set", action="append", metavar="NAME=VALUE", help="set a parameter")
     c.add_argument("--no-pnr", action="store_true", help="synthesis only (no nextpnr-ice40)")
+    c.add_argument(
+        "--schedule",
+        choices=("parallel", "serial"),
+        default="parallel",
+        help="the schedule of the generated module (penps compile --emit verilog --schedule)",
+    )
+    c.add_argument(
+        "--inputs",
+        metavar="IN.csv",
+        help="also run the testbench (Verilator) on these host samples: the measured mean "
+        "cycles, and ns, per step and per sample",
+    )
     c.set_defaults(handler=cmd_bench_hw)

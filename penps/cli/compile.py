@@ -40,6 +40,8 @@ def _check_folder(out: str | None, target: Target) -> None:
 
 def cmd_compile(args: argparse.Namespace) -> int:
     target = None if args.emit is None else TARGETS.get(args.emit)
+    if args.schedule != "parallel" and (target is None or target.name != "verilog"):
+        raise _Fail(f"--schedule {args.schedule} is an option of --emit verilog")
     if target is not None and target.write is not None:
         _check_folder(args.output, target)
     elif target is not None:
@@ -145,7 +147,8 @@ def _compile_verilog(model: Any, args: argparse.Namespace, target: Target) -> in
 
     assert target.write is not None
     try:
-        files = target.emit(model, EmitOptions(args.file, number=args.number))
+        options = EmitOptions(args.file, number=args.number, schedule=args.schedule)
+        files = target.emit(model, options)
     except Unsupported as e:
         raise _Fail(str(e)) from None
     _write_files(target, files, args)
@@ -180,5 +183,12 @@ def register(sub: Any) -> None:
         "--no-specialise",
         action="store_true",
         help="--emit c: no specialised host sample (smaller code, slower samples)",
+    )
+    c.add_argument(
+        "--schedule",
+        choices=("parallel", "serial"),
+        default="parallel",
+        help="--emit verilog: every operation of a step side by side (parallel, the default) "
+        "or one shared datapath run by a micro-program (serial: much smaller, more cycles)",
     )
     c.set_defaults(handler=cmd_compile)

@@ -2,7 +2,7 @@
 
 ``penps compile FILE --emit verilog --number fixed:W.F -o DIR`` writes ``NAME.sv`` (the
 module), ``NAME_tb.sv`` (a testbench that prints the trace of ``penps run --csv``, byte for
-byte) and ``README.txt`` (the commands). docs/verilog.md describes the interface and the
+byte) and ``README.txt`` (the commands). docs/hardware.md describes the interface and the
 schedule; the arithmetic is the reference one of :mod:`penps.fixed`, operation for operation.
 
 The schedule. Everything a step computes is combinational logic over the state registers,
@@ -338,6 +338,9 @@ class _Gen:
     tanh: bool = False
     outputs: list[int] = field(default_factory=list)  # the slots with an output port
     used_params: set[int] = field(default_factory=set)
+    #: how the testbench reads a slot that has no output port (the serial schedule keeps
+    #: the state in a register file): slot -> hierarchical name
+    probe: dict[int, str] = field(default_factory=dict)
 
     @property
     def w(self) -> int:
@@ -534,7 +537,7 @@ class VFiles:
     module: str
     testbench: str
     readme: str
-    schedule: Schedule
+    schedule: Schedule | Any
 
     def files(self) -> dict[str, str]:
         return {
@@ -544,10 +547,21 @@ class VFiles:
         }
 
 
+#: the schedules of ``--schedule``: every operation of a step side by side (the default),
+#: or one shared datapath run by a micro-program (:mod:`penps.codegen.verilog_serial`)
+SCHEDULES = ("parallel", "serial")
+
+
 def generate(
-    system: ir.IRSystem, fmt: fixed.Format, params: dict[str, float] | None = None
+    system: ir.IRSystem,
+    fmt: fixed.Format,
+    params: dict[str, float] | None = None,
+    schedule: str = "parallel",
 ) -> VFiles:
-    """The files of ``system`` in ``fmt``, the parameters' values (``--set``) baked in."""
+    """The files of ``system`` in ``fmt``, the parameters' values (``--set``) baked in, in
+    the schedule ``schedule`` (one of :data:`SCHEDULES`)."""
+    if schedule not in SCHEDULES:
+        raise Unsupported(f"--schedule {schedule}: give one of {', '.join(SCHEDULES)}")
     from .c import with_defaults
 
     if params:
@@ -576,6 +590,15 @@ def generate(
             init.append(fixed.evaluate(e, [0] * len(system.slots), raw_params, fmt))
         except fixed.Fault as f:
             raise Unsupported(f"{s.span}: the initial value of `{s.name}`: {f.detail}") from None
+    if schedule == "serial":
+        from . import verilog_serial
+
+        body, serial, notes = verilog_serial.generate(gen, init)
+        module = _wrap_casts(
+            _module(gen, body, serial, "IDLE, READ, EXEC", notes, registered_outputs=True)
+        )
+        tb = _testbench(gen, serial)
+        return VFiles(name, module, tb, _readme(gen, serial), serial)
     body = _module_body(gen, init)
     host = system.host
     sched = Schedule(
@@ -856,6 +879,14 @@ def _divider(gen: _Gen, out: Emitter, d: _Div) -> None:
     out("")
 
 
+def reset_counters(out: Emitter, host: bool) -> None:
+    """What ``rst`` clears in both schedules: the generator, the counters, the error."""
+    out("rng <= seed;", "steps <= 64'd0;", "error <= 1'b0;", "error_kind <= 3'd0;")
+    out("error_index <= 16'd0;")
+    if host:
+        out("sampling <= 1'b0;", "halted <= 1'b0;", "sample_steps <= 32'd0;")
+
+
 def _control(gen: _Gen, out: Emitter, init: list[int]) -> None:
     system, w = gen.system, gen.w
     host = system.host
@@ -880,12 +911,10 @@ def _control(gen: _Gen, out: Emitter, init: list[int]) -> None:
         with out.block("if (rst) begin", None):
             for i, r in enumerate(init):
                 out(f"{x[i]} <= {_lit(r, w)};")
-            out("rng <= seed;", "steps <= 64'd0;", "error <= 1'b0;", "error_kind <= 3'd0;")
-            out("error_index <= 16'd0;", "phase <= IDLE;")
+            reset_counters(out, host is not None)
+            out("phase <= IDLE;")
             if gen.divs:
                 out("level <= 8'd0;", "count <= 8'd0;")
-            if host is not None:
-                out("sampling <= 1'b0;", "halted <= 1'b0;", "sample_steps <= 32'd0;")
         with out.block("end else begin", "end"):
             with out.block("case (phase)", "endcase"):
                 with out.block("IDLE: begin", "end"):
@@ -972,7 +1001,14 @@ def _tanh_function(gen: _Gen) -> list[str]:
     return lines
 
 
-def _module(gen: _Gen, body: list[str], sched: Schedule) -> str:
+def _module(
+    gen: _Gen,
+    body: list[str],
+    sched: Schedule | Any,
+    phases: str = "IDLE, STEP_DIV, COMMIT, HALT_DIV, HALT_CHECK",
+    notes: Sequence[str] = (),
+    registered_outputs: bool = False,
+) -> str:
     system, fmt, w = gen.system, gen.fmt, gen.w
     host = system.host
     n = len(system.programs)
@@ -982,7 +1018,7 @@ def _module(gen: _Gen, body: list[str], sched: Schedule) -> str:
         f"// source sha256: {system.source_hash}",
         f"// penps {__version__}; arithmetic {fmt.name} (docs/semantics.md, Fixed point)",
         f"// schedule: {comment(sched.text(gen.name))}",
-        f"// a divider takes {sched.div_cycles} cycles (load + W + F quotient bits)",
+        *(notes or [f"// a divider takes {sched.div_cycles} cycles (load + W + F quotient bits)"]),
         "// errors: error_kind 1 division by zero, 4 overflow; error_index 1 + the program",
         f"// (1..{n}), {n + 1} the halting condition; the state is that of the failing",
         "// step's start (the halting condition: its step's end) and stays until rst",
@@ -1020,7 +1056,7 @@ def _module(gen: _Gen, body: list[str], sched: Schedule) -> str:
             f"  // {comment(p.name)} = {fmt.text(gen.params[i])}"
         )
     lines += [
-        "  typedef enum logic [2:0] {IDLE, STEP_DIV, COMMIT, HALT_DIV, HALT_CHECK} phase_t;",
+        f"  typedef enum logic [2:0] {{{phases}}} phase_t;",
         "  phase_t phase;",
         "  logic [63:0] rng;     // splitmix64 state",
     ]
@@ -1066,14 +1102,15 @@ def _module(gen: _Gen, body: list[str], sched: Schedule) -> str:
         lines += ["  " + t if t else "" for t in _tanh_function(gen)]
     lines.append("  assign busy = phase != IDLE;")
     for s in gen.outputs:
-        lines.append(f"  assign out_{gen.slot[s]} = x_{gen.slot[s]};")
+        if not registered_outputs:
+            lines.append(f"  assign out_{gen.slot[s]} = x_{gen.slot[s]};")
     lines.append("")
     lines += ["  " + t if t else "" for t in body]
     lines.append("endmodule")
     return "\n".join(lines) + "\n"
 
 
-def _testbench(gen: _Gen, sched: Schedule) -> str:
+def _testbench(gen: _Gen, sched: Schedule | Any) -> str:
     system, fmt, w = gen.system, gen.fmt, gen.w
     host = system.host
     slots = system.slots
@@ -1116,6 +1153,8 @@ def _testbench(gen: _Gen, sched: Schedule) -> str:
         with out.block("initial begin : clock", "end"):
             out("while (running) #1 clk = ~clk;")
         out("")
+        out("longint unsigned busy_cycles = 0;  // +cycles: printed on stderr at the end")
+        out("always @(posedge clk) if (!rst && busy) busy_cycles <= busy_cycles + 64'd1;", "")
         _tb_helpers(gen, out)
         for task, cells in (("row", range(len(slots))), ("sample_row", shown)):
             if task == "sample_row" and not ins:
@@ -1123,7 +1162,11 @@ def _testbench(gen: _Gen, sched: Schedule) -> str:
             with out.block(f"task automatic {task}(input longint unsigned k);", "endtask"):
                 out('$write("%0d", k);')
                 for i in cells:
-                    src = f"out_{gen.slot[i]}" if i in gen.outputs else f"dut.x_{gen.slot[i]}"
+                    src = (
+                        f"out_{gen.slot[i]}"
+                        if i in gen.outputs
+                        else gen.probe.get(i, f"dut.x_{gen.slot[i]}")
+                    )
                     out(f'$write(",%s", fx({src}));')
                 out('$write("\\n");')
             out("")
@@ -1141,6 +1184,7 @@ def _testbench(gen: _Gen, sched: Schedule) -> str:
             out("string text;", "logic [63:0] n;")
             out('if ($value$plusargs("seed=%s", text)) number(text, seed);')
             out("repeat (2) @(posedge clk);", "rst = 1'b0;")
+            out("@(negedge clk);", "while (busy) @(negedge clk);  // the reset's own cycles")
             if ins:
                 out('if ($value$plusargs("inputs=%s", text)) begin')
                 out("  run_inputs(text);")
@@ -1159,6 +1203,9 @@ def _testbench(gen: _Gen, sched: Schedule) -> str:
                     out("row(k);")
             if ins:
                 out("end")
+            with out.block('if ($test$plusargs("cycles")) begin', "end"):
+                out('$fdisplay(32\'h8000_0002, "cycles: %0d busy cycles in %0d steps", '
+                    "busy_cycles, steps);")  # fmt: skip
             out("running = 1'b0;")
     out("endmodule")
     return "\n".join(out.lines) + "\n"
@@ -1316,14 +1363,14 @@ def _tb_inputs(gen: _Gen, out: Emitter, ins: list[int], shown: list[int]) -> Non
     out("")
 
 
-def _readme(gen: _Gen, sched: Schedule) -> str:
+def _readme(gen: _Gen, sched: Schedule | Any) -> str:
     name = gen.name
     host = gen.system.host
     lines = [
         f"{name}: SystemVerilog generated by penps {__version__} from {gen.system.file}",
         f"arithmetic {gen.fmt.name}; {sched.text(name)}",
         "",
-        f"{name}.sv      the module (synthesizable; docs/verilog.md describes its ports)",
+        f"{name}.sv      the module (synthesizable; docs/hardware.md describes its ports)",
         f"{name}_tb.sv   its testbench: prints the trace of penps run ... --csv -",
         "",
         "Build and run (Verilator 5, from the folder that holds these files):",
@@ -1358,7 +1405,7 @@ def _emit(model: Any, options: EmitOptions) -> VFiles:
     number = fixed.parse_number(options.number)
     if number is None:
         raise Unsupported("--emit verilog needs --number fixed:W.F (it generates fixed point)")
-    return generate(model.ir, number, params=model.params)
+    return generate(model.ir, number, params=model.params, schedule=options.schedule)
 
 
 #: ``--emit verilog --number fixed:W.F -o DIR``: the module, its testbench and a README.
