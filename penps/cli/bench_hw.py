@@ -126,10 +126,12 @@ def fmax(json_path: str, part: str, package: str, folder: str) -> float | None:
     import time
 
     tool = need("nextpnr-ice40")
-    report = os.path.join(folder, "nextpnr.json")
-    log = os.path.join(folder, "nextpnr.log")
+    report = os.path.join(folder, f"nextpnr{part[1:]}.json")
+    log = os.path.join(folder, f"nextpnr{part[1:]}.log")
+    # --timing-allow-fail: below the 12 MHz asked for, nextpnr still routes and reports its
+    # Fmax (else it stops with an error)
     cmd = [tool, part, "--package", package, "--json", json_path, "--report", report,
-           "--freq", "12", "-q", "-l", log]  # fmt: skip
+           "--freq", "12", "--timing-allow-fail", "-q", "-l", log]  # fmt: skip
     print(f"penps bench-hw: nextpnr-ice40 {part} --package {package} (place and route; "
           "this can take minutes)...", file=sys.stderr, flush=True)  # fmt: skip
     t0 = time.monotonic()

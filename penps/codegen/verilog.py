@@ -1386,7 +1386,8 @@ def _readme(gen: _Gen, sched: Schedule | Any) -> str:
         "",
         "Lint and synthesis figures:",
         f"  verilator --lint-only -Wall {name}.sv",
-        f"  penps bench-hw {gen.system.file} --number {gen.fmt.name}",
+        f"  penps bench-hw {gen.system.file} --number {gen.fmt.name}"
+        + (" --schedule serial" if hasattr(sched, "ops") else ""),
     ]
     return "\n".join(lines) + "\n"
 
