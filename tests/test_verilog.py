@@ -22,7 +22,7 @@ import pytest
 
 import penps
 from penps import fixed
-from penps.codegen import verilog
+from penps.codegen import verilog, verilog_serial
 
 ROOT = Path(__file__).resolve().parent.parent
 PIDMC = ROOT / "models" / "pidmc.penps"
@@ -506,7 +506,7 @@ def test_serial_microprogram_is_listed_with_its_source() -> None:
     text does not grow with the operations (one multiplier, one divider)."""
     model = penps.load(str(PIDMC), params={"big": 1000, "w_floor": -1000})
     fmt = fixed.parse_number("fixed:32.16")
-    files = verilog.generate(model.ir, fmt, params=model.params, schedule="serial")
+    files = verilog_serial.generate_files(model.ir, fmt, params=model.params)
     sv = files.module
     ucode = re.findall(r"^\s+ucode\[(\d+)\] = \{OP_(\w+),.*// (.*)$", sv, re.M)
     assert (
@@ -553,8 +553,9 @@ def test_serial_pidmc_synthesizes_for_ice40_without_latches(tmp_path: Path) -> N
     from penps.cli import bench_hw
 
     model = penps.load(str(PIDMC), params={"big": 1000, "w_floor": -1000})
-    files = verilog.generate(model.ir, fixed.parse_number("fixed:32.16"), params=model.params,
-                             schedule="serial")  # fmt: skip
+    files = verilog_serial.generate_files(
+        model.ir, fixed.parse_number("fixed:32.16"), params=model.params
+    )
     sv = tmp_path / "PIDMC.sv"
     sv.write_text(files.module)
     ice = bench_hw.synthesize(str(sv), files.name, "ice40", str(tmp_path), dsp=True)

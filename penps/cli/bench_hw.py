@@ -209,7 +209,7 @@ def wrapper(module: str, top: str) -> str:
 
 
 def cmd_bench_hw(args: argparse.Namespace) -> int:
-    from ..codegen import verilog
+    from ..codegen import verilog, verilog_serial
     from ..codegen.verilog_serial import SerialSchedule
     from ..fixed import parse_number
 
@@ -219,7 +219,10 @@ def cmd_bench_hw(args: argparse.Namespace) -> int:
     need("yosys")
     model = _load(args.file, args.format, _parse_sets(args.set or []))
     try:
-        files = verilog.generate(model.ir, number, params=model.params, schedule=args.schedule)
+        if args.schedule == "serial":
+            files = verilog_serial.generate_files(model.ir, number, params=model.params)
+        else:
+            files = verilog.generate(model.ir, number, params=model.params)
     except verilog.Unsupported as e:
         raise _Fail(str(e)) from None
     sched = files.schedule

@@ -147,8 +147,15 @@ def _compile_verilog(model: Any, args: argparse.Namespace, target: Target) -> in
 
     assert target.write is not None
     try:
-        options = EmitOptions(args.file, number=args.number, schedule=args.schedule)
-        files = target.emit(model, options)
+        if args.schedule == "serial":
+            from ..codegen import verilog_serial
+            from ..fixed import parse_number
+
+            number = parse_number(args.number)
+            assert number is not None
+            files = verilog_serial.generate_files(model.ir, number, params=model.params)
+        else:
+            files = target.emit(model, EmitOptions(args.file, number=args.number))
     except Unsupported as e:
         raise _Fail(str(e)) from None
     _write_files(target, files, args)

@@ -22,7 +22,6 @@ class EmitOptions:
     ieee: bool = False
     specialised: bool = True
     number: str = "float"
-    schedule: str = "parallel"  # --emit verilog: parallel or serial
 
 
 @dataclass(frozen=True)

@@ -547,21 +547,15 @@ class VFiles:
         }
 
 
-#: the schedules of ``--schedule``: every operation of a step side by side (the default),
-#: or one shared datapath run by a micro-program (:mod:`penps.codegen.verilog_serial`)
-SCHEDULES = ("parallel", "serial")
-
-
 def generate(
     system: ir.IRSystem,
     fmt: fixed.Format,
     params: dict[str, float] | None = None,
-    schedule: str = "parallel",
+    serial: Any = None,
 ) -> VFiles:
-    """The files of ``system`` in ``fmt``, the parameters' values (``--set``) baked in, in
-    the schedule ``schedule`` (one of :data:`SCHEDULES`)."""
-    if schedule not in SCHEDULES:
-        raise Unsupported(f"--schedule {schedule}: give one of {', '.join(SCHEDULES)}")
+    """The files of ``system`` in ``fmt``, the parameters' values (``--set``) baked in; with
+    ``serial`` (:func:`penps.codegen.verilog_serial.generate`, which
+    :func:`penps.codegen.verilog_serial.generate_files` passes) in the serial schedule."""
     from .c import with_defaults
 
     if params:
@@ -590,15 +584,13 @@ def generate(
             init.append(fixed.evaluate(e, [0] * len(system.slots), raw_params, fmt))
         except fixed.Fault as f:
             raise Unsupported(f"{s.span}: the initial value of `{s.name}`: {f.detail}") from None
-    if schedule == "serial":
-        from . import verilog_serial
-
-        body, serial, notes = verilog_serial.generate(gen, init)
+    if serial is not None:
+        body, plan, notes = serial(gen, init)
         module = _wrap_casts(
-            _module(gen, body, serial, "IDLE, READ, EXEC", notes, registered_outputs=True)
+            _module(gen, body, plan, "IDLE, READ, EXEC", notes, registered_outputs=True)
         )
-        tb = _testbench(gen, serial)
-        return VFiles(name, module, tb, _readme(gen, serial), serial)
+        tb = _testbench(gen, plan)
+        return VFiles(name, module, tb, _readme(gen, plan), plan)
     body = _module_body(gen, init)
     host = system.host
     sched = Schedule(
@@ -1406,7 +1398,7 @@ def _emit(model: Any, options: EmitOptions) -> VFiles:
     number = fixed.parse_number(options.number)
     if number is None:
         raise Unsupported("--emit verilog needs --number fixed:W.F (it generates fixed point)")
-    return generate(model.ir, number, params=model.params, schedule=options.schedule)
+    return generate(model.ir, number, params=model.params)
 
 
 #: ``--emit verilog --number fixed:W.F -o DIR``: the module, its testbench and a README.

@@ -28,9 +28,11 @@ slot gets its initial value (``busy`` is high meanwhile).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Any
 
 from .. import fixed, ir
+from . import verilog
 from .emitter import Emitter, program_text
 from .verilog import (
     DIVISION_KIND,
@@ -409,6 +411,57 @@ def generate(gen: _Gen, init: list[int]) -> tuple[list[str], SerialSchedule, lis
     )  # fmt: skip
     d = gen.declare
     out = Emitter(unit="  ")
+    size = 1 << kw
+    c = SimpleNamespace(**locals())
+    _declare(c)
+    _memories(c)
+    _units(c)
+    _alu(c)
+    _control(gen, out, labels, x, aw, pw, has_div, has_tanh, has_share, n_in, size, dn, dd)
+    text = "\n".join(out.lines)
+    lines = [
+        line
+        for line in out.lines
+        if not line.startswith("localparam logic") or text.count(line.split()[3]) > 1
+    ]
+    return (
+        lines,
+        sched,
+        [
+            "// serial schedule: one shared datapath (register file, multiplier, divider, ALU)",
+            f"// run by a micro-program of {length} instructions; {nregs} registers of {w} bits",
+        ],
+    )
+
+
+def _declare(c: SimpleNamespace) -> None:
+    """The serial module's signals (into ``gen.decls``)."""
+    gen = c.gen
+    system = c.system
+    w = c.w
+    host = c.host
+    length = c.length
+    nregs = c.nregs
+    aw = c.aw
+    pw = c.pw
+    n_in = c.n_in
+    kw = c.kw
+    ow = c.ow
+    iw = c.iw
+    bw = c.bw
+    mw = c.mw
+    dn = c.dn
+    dd = c.dd
+    rw = c.rw
+    res_w = c.res_w
+    last = c.last
+    tb_w = c.tb_w
+    has_div = c.has_div
+    has_mul = c.has_mul
+    has_tanh = c.has_tanh
+    has_share = c.has_share
+    d = c.d
+    size = c.size
     # ---- declarations
     gen.decls.append("/* verilator lint_off UNUSEDSIGNAL */")
     d("instr", iw, signed=False, note="the micro-instruction being run (ucode[pc])")
@@ -483,6 +536,29 @@ def generate(gen: _Gen, init: list[int]) -> tuple[list[str], SerialSchedule, lis
     gen.decls.append(f"logic [{iw - 1}:0] ucode [0:{length - 1}];  // the micro-program")
     if has_tanh:
         gen.decls.append(f"logic signed [{tb_w - 1}:0] tanh_rom [0:{last - 1}];  // T[0 .. 511]")
+
+
+def _memories(c: SimpleNamespace) -> None:
+    """Op codes, the register file, the micro-program, decode, the flags."""
+    gen = c.gen
+    system = c.system
+    w = c.w
+    n = c.n
+    pr = c.pr
+    labels = c.labels
+    ops = c.ops
+    aw = c.aw
+    pw = c.pw
+    n_in = c.n_in
+    kw = c.kw
+    ow = c.ow
+    iw = c.iw
+    table = c.table
+    last = c.last
+    tb_w = c.tb_w
+    has_tanh = c.has_tanh
+    out = c.out
+    size = c.size
     # ---- op codes
     for i, o in enumerate(OPS):
         out(f"localparam logic [{ow - 1}:0] OP_{o} = {ow}'d{i};")
@@ -557,6 +633,27 @@ def generate(gen: _Gen, init: list[int]) -> tuple[list[str], SerialSchedule, lis
             for j in range(1, n_in):
                 out(f"if (u_k == {kw}'d{j}) in_sel = in_latch{j};")
         out("")
+
+
+def _units(c: SimpleNamespace) -> None:
+    """The multiplier, the share constants, the divider, tanh."""
+    w = c.w
+    f = c.f
+    pr = c.pr
+    kw = c.kw
+    bw = c.bw
+    mw = c.mw
+    dn = c.dn
+    dd = c.dd
+    res_w = c.res_w
+    table = c.table
+    last = c.last
+    tb_w = c.tb_w
+    has_div = c.has_div
+    has_mul = c.has_mul
+    has_tanh = c.has_tanh
+    has_share = c.has_share
+    out = c.out
     # ---- the multiplier
     if has_mul:
         out("// the one multiplier: a product, a share's V * num, tanh's interpolation")
@@ -597,6 +694,23 @@ def generate(gen: _Gen, init: list[int]) -> tuple[list[str], SerialSchedule, lis
             out(f"th_y = th_big ? {res_w}'sd{table[last]} : {res_w}'(th_t0) + "
                 f"({res_w}'(mul_p) >>> {f});")  # fmt: skip
         out("")
+
+
+def _alu(c: SimpleNamespace) -> None:
+    """The ALU: every operation's exact result and its range check."""
+    fmt = c.fmt
+    w = c.w
+    f = c.f
+    n_in = c.n_in
+    kw = c.kw
+    res_w = c.res_w
+    one = c.one
+    uses = c.uses
+    has_div = c.has_div
+    has_mul = c.has_mul
+    has_tanh = c.has_tanh
+    has_share = c.has_share
+    out = c.out
     # ---- the ALU and its check
     lo, hi = _lit(fmt.lo, res_w), _lit(fmt.hi, res_w)
     out("// the ALU: every operation's exact result, one range check")
@@ -652,21 +766,14 @@ def generate(gen: _Gen, init: list[int]) -> tuple[list[str], SerialSchedule, lis
         out(f"fail = fin && (dz || (ovf && ({writes})));")
         out(f"rf_we = fin && !fail && ({writes});")
     out("")
-    _control(gen, out, labels, x, aw, pw, has_div, has_tanh, has_share, n_in, size, dn, dd)
-    text = "\n".join(out.lines)
-    lines = [
-        line
-        for line in out.lines
-        if not line.startswith("localparam logic") or text.count(line.split()[3]) > 1
-    ]
-    return (
-        lines,
-        sched,
-        [
-            "// serial schedule: one shared datapath (register file, multiplier, divider, ALU)",
-            f"// run by a micro-program of {length} instructions; {nregs} registers of {w} bits",
-        ],
-    )
+
+
+def generate_files(
+    system: ir.IRSystem, fmt: fixed.Format, params: dict[str, float] | None = None
+) -> verilog.VFiles:
+    """The files of ``system`` in ``fmt`` in the serial schedule (as
+    :func:`penps.codegen.verilog.generate`: the same ports and testbench)."""
+    return verilog.generate(system, fmt, params=params, serial=generate)
 
 
 def _stepend(ops: list[UOp], labels: dict[str, int]) -> int:
