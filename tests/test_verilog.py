@@ -465,7 +465,7 @@ def test_bench_hw_reports_the_synthesis(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     assert "1 cycle per step" in r.stdout
     assert re.search(r"ice40 \(yosys synth_ice40 -dsp\): [1-9]\d* LUT4, [1-9]\d* flip-flops, "
-                     r"\d+ SB_MAC16, 0 latches", r.stdout), r.stdout  # fmt: skip
+                     r"\d+ SB_MAC16, \d+ SB_RAM40_4K, 0 latches", r.stdout), r.stdout  # fmt: skip
     assert re.search(r"xilinx 7-series .*: [1-9]\d* LUTs, .* 0 latches", r.stdout), r.stdout
     if shutil.which("nextpnr-ice40"):
         assert re.search(r"Fmax \d+\.\d MHz; \d+ ns per step, \d+ ns per host sample", r.stdout)
