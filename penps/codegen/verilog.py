@@ -1173,10 +1173,11 @@ def _testbench(gen: _Gen, sched: Schedule | Any) -> str:
         if ins:
             _tb_inputs(gen, out, ins, shown)
         with out.block("initial begin : run", "end"):
-            out("string text;", "logic [63:0] n;")
+            out("string text;", "logic [63:0] n;", "longint unsigned reset_cycles;")
             out('if ($value$plusargs("seed=%s", text)) number(text, seed);')
             out("repeat (2) @(posedge clk);", "rst = 1'b0;")
             out("@(negedge clk);", "while (busy) @(negedge clk);  // the reset's own cycles")
+            out("reset_cycles = busy_cycles;")
             if ins:
                 out('if ($value$plusargs("inputs=%s", text)) begin')
                 out("  run_inputs(text);")
@@ -1197,7 +1198,7 @@ def _testbench(gen: _Gen, sched: Schedule | Any) -> str:
                 out("end")
             with out.block('if ($test$plusargs("cycles")) begin', "end"):
                 out('$fdisplay(32\'h8000_0002, "cycles: %0d busy cycles in %0d steps", '
-                    "busy_cycles, steps);")  # fmt: skip
+                    "busy_cycles - reset_cycles, steps);")  # fmt: skip
             out("running = 1'b0;")
     out("endmodule")
     return "\n".join(out.lines) + "\n"
