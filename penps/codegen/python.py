@@ -1136,23 +1136,19 @@ def _step(gen: _Gen) -> list[str]:
     if host is not None and host.until is not None:
         until = set(reads_of(host.until))
         params = params | set(params_read(host.until))  # read from the locals too
-    parts = [(m, m.programs) for m in system.membranes if m.programs]
-    # the direct slots (no branch changes them), as one_step will find them
-    counter, header = gen.counter, len(gen.header)
-    direct = set(_plan(progs, _choose(gen, Emitter(), parts), range(len(progs))).direct)
-    gen.counter = counter
-    del gen.header[header:]
+    # the choice and the plan, once for step and samples (its lines at no indentation,
+    # written again at the loop's); the direct slots are those no branch changes
+    chosen = Emitter()
+    choice = _choose(gen, chosen, [(m, m.programs) for m in system.membranes if m.programs])
+    plan = _plan(progs, choice, range(len(progs)))
+    direct = set(plan.direct)
     # in locals for the whole call: the direct slots, and those no step changes
     local = direct | ((used | until) - written)
 
     def one_step() -> None:
-        chosen = out.child()
-        choice = _choose(gen, chosen, parts)
-        plan = _plan(progs, choice, range(len(progs)))
-        assert set(plan.direct) == direct
         for i in sorted((used | direct) - gen.local):
             out(f"s{i} = _ld(buf, {gen.slot_names[i]})")
-        out.extend(chosen.lines)
+        out(*chosen.lines)
         if gen.checked:
             out("err = 0  # 4 * (N_PROGRAMS - p) + kind of the first failing program p")
         value, finite_only = _produce(gen, out, choice, plan)
