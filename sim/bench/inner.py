@@ -16,6 +16,7 @@ is that loop with a do-nothing controller (the host's own share). Figures are th
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -162,9 +163,7 @@ int main(int argc, char **argv)
 def time_c_sample(errors: np.ndarray, repeat: int) -> tuple[float, float] | None:
     """ns per PIDMC sample through the C back end, and the sum of u (as the jitted host loop
     sums it); None without a C compiler. Built with ``cc -std=c99 -O2 -ffp-contract=off``."""
-    import os
     import shutil
-    import subprocess
     import tempfile
 
     from penps.codegen import c as cbackend
@@ -174,19 +173,46 @@ def time_c_sample(errors: np.ndarray, repeat: int) -> tuple[float, float] | None
         return None
     files = cbackend.generate(PIDMCEnps().system.ir)
     with tempfile.TemporaryDirectory(prefix="penps-cbench-") as tmp:
-        cbackend.write(files, tmp)
-        loop = os.path.join(tmp, "host_loop.c")
-        with open(loop, "w", encoding="utf-8") as f:
-            f.write(_C_HOST_LOOP.replace("@NAME@", files.name))
-        exe = os.path.join(tmp, "host_loop")
-        src = os.path.join(tmp, f"{files.name}.c")
-        cmd = [cc, "-std=c99", "-O2", "-ffp-contract=off", src, loop, "-lm", "-o", exe]
-        subprocess.run(cmd, check=True, capture_output=True)
-        data = os.path.join(tmp, "errors.bin")
-        np.ascontiguousarray(errors, dtype=np.float64).tofile(data)
-        done = subprocess.run([exe, data, str(repeat)], capture_output=True, text=True, check=True)
-    ns, acc, _ = done.stdout.split()
-    return float(ns), float.fromhex(acc)
+        exe = _build_host_loop(cc, files, _C_HOST_LOOP, tmp, ["-ffp-contract=off"])
+        ns, acc, _ = _run_host_loop(exe, _write_errors(errors, tmp), repeat)
+    return ns, acc
+
+
+def _build_host_loop(cc: str, files: Any, loop_text: str, folder: str, flags: list[str]) -> str:
+    """Write the C back end's ``files`` and the host loop ``loop_text`` (``@NAME@``: the
+    model's name) into ``folder`` and build them (``cc -std=c99 -O2 flags``): the program."""
+    import os
+    import subprocess
+
+    from penps.codegen import c as cbackend
+
+    cbackend.write(files, folder)
+    loop = os.path.join(folder, "host_loop.c")
+    with open(loop, "w", encoding="utf-8") as f:
+        f.write(loop_text.replace("@NAME@", files.name))
+    exe = os.path.join(folder, "host_loop")
+    src = os.path.join(folder, f"{files.name}.c")
+    cmd = [cc, "-std=c99", "-O2", *flags, src, loop, "-lm", "-o", exe]
+    subprocess.run(cmd, check=True, capture_output=True)
+    return exe
+
+
+def _write_errors(errors: np.ndarray, folder: str) -> str:
+    """The error sequence as the host loop reads it (raw doubles), in ``folder``."""
+    import os
+
+    data = os.path.join(folder, "errors.bin")
+    np.ascontiguousarray(errors, dtype=np.float64).tofile(data)
+    return data
+
+
+def _run_host_loop(exe: str, data: str, repeat: int) -> tuple[float, float, int]:
+    """One run of a built host loop: ns per sample, the sum of u, the steps in all."""
+    import subprocess
+
+    done = subprocess.run([exe, data, str(repeat)], capture_output=True, text=True, check=True)
+    ns, acc, steps = done.stdout.split()
+    return float(ns), float.fromhex(acc), int(steps)
 
 
 def _fixed_loop() -> str:
@@ -225,7 +251,6 @@ def time_c_fixed(errors: np.ndarray, repeat: int, number: str) -> dict | None:
     ``-ffp-contract=off``) and timed alternately; None without a C compiler."""
     import os
     import shutil
-    import subprocess
     import tempfile
 
     from penps.codegen import c as cbackend
@@ -240,8 +265,7 @@ def time_c_fixed(errors: np.ndarray, repeat: int, number: str) -> dict | None:
     ir = PIDMCEnps().system.ir
     out: dict = {"c_fixed_number": number}
     with tempfile.TemporaryDirectory(prefix="penps-cbench-") as tmp:
-        data = os.path.join(tmp, "errors.bin")
-        np.ascontiguousarray(errors, dtype=np.float64).tofile(data)
+        data = _write_errors(errors, tmp)
         exes = {}
         for kind, files, loop_text, flags in (
             (
@@ -252,26 +276,14 @@ def time_c_fixed(errors: np.ndarray, repeat: int, number: str) -> dict | None:
             ),
             ("fixed", c_fixed.generate(ir, fmt, params=FIXED_PARAMS), _fixed_loop(), []),
         ):
-            folder = os.path.join(tmp, kind)
-            cbackend.write(files, folder)
-            loop = os.path.join(folder, "host_loop.c")
-            with open(loop, "w", encoding="utf-8") as f:
-                f.write(loop_text.replace("@NAME@", files.name))
-            exe = os.path.join(folder, "host_loop")
-            src = os.path.join(folder, f"{files.name}.c")
-            cmd = [cc, "-std=c99", "-O2", *flags, src, loop, "-lm", "-o", exe]
-            subprocess.run(cmd, check=True, capture_output=True)
-            exes[kind] = exe
+            exes[kind] = _build_host_loop(cc, files, loop_text, os.path.join(tmp, kind), flags)
         best: dict[str, float] = {}
         for _ in range(3):  # alternately, the best of each
             for kind, exe in exes.items():
-                done = subprocess.run(
-                    [exe, data, str(repeat)], capture_output=True, text=True, check=True
-                )
-                ns, acc, steps = done.stdout.split()
-                best[kind] = min(best.get(kind, float("inf")), float(ns))
-                out[f"c_{kind}_sum_u"] = float.fromhex(acc)
-                out[f"c_{kind}_steps"] = int(steps)
+                ns, acc, steps = _run_host_loop(exe, data, repeat)
+                best[kind] = min(best.get(kind, float("inf")), ns)
+                out[f"c_{kind}_sum_u"] = acc
+                out[f"c_{kind}_steps"] = steps
     out["c_double_ns_per_sample"] = best["double"]
     out["c_fixed_ns_per_sample"] = best["fixed"]
     out["c_fixed_over_double"] = best["fixed"] / best["double"]
